@@ -1,0 +1,40 @@
+# density_planner_ros: the two commands are `make demo` and `make test`.
+# Both create .venv from requirements.lock (exact pins), build the interface package
+# msg_defs/ into it and install this package; a second run reinstalls nothing.
+
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+# DDS discovery stays on this machine; each run gets its own domain.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 37
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup demo test benchmarks clean
+
+$(VENV)/.deps-stamp: requirements.lock
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --disable-pip-version-check -q -r requirements.lock
+	@touch $@
+
+$(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(shell find msg_defs -type f 2>/dev/null)
+	tools/build_msgs.sh $(VENV)
+	@touch $@
+
+$(VENV)/.pkg-stamp: $(VENV)/.deps-stamp setup.py setup.cfg package.xml
+	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	@touch $@
+
+setup: $(VENV)/.deps-stamp $(VENV)/.msgs-stamp $(VENV)/.pkg-stamp
+
+demo: setup
+	$(VENV)/bin/density-planner demo
+
+test: setup
+	$(PY) -m pytest -q -p no:cacheprovider test
+
+benchmarks: setup
+	$(PY) benchmarks/prob_vs_samples.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

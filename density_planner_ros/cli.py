@@ -1,0 +1,263 @@
+"""``density-planner``: the command line of the numerical core.
+
+Subcommands print human-readable text by default and one JSON object with ``--json``.
+Errors in user input exit with status 2 and a one-line reason on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from density_planner_ros.core.config import SYSTEMS, ConfigError, load_system_config
+
+DATA_DIR = Path("data")
+
+
+class UsageError(Exception):
+    """Bad user input: reported as one line, exit status 2."""
+
+
+def _emit(obj: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], str]) -> None:
+    print(json.dumps(obj) if as_json else text(obj))
+
+
+# ----------------------------------------------------------------- learned density
+def cmd_generate_data(args: argparse.Namespace) -> int:
+    from density_planner_ros.core import dataset
+    cfg = load_system_config(args.system)
+    n = args.trajectories or cfg.training.trajectories
+    out = Path(args.out) if args.out else DATA_DIR / f"{args.system}_seed{args.seed}.npz"
+    data = dataset.generate(cfg, n, args.seed, progress=not args.quiet)
+    data.save(out)
+    print(f"wrote {n} {args.system} trajectories x {cfg.horizon} steps (seed {args.seed}) to {out}")
+    return 0
+
+
+def _load_or_generate(system: str, path: str | None, seed: int, n: int | None, quiet: bool):
+    from density_planner_ros.core import dataset
+    cfg = load_system_config(system)
+    if path:
+        data = dataset.TrajectoryData.load(path)
+        if data.system != system:
+            raise UsageError(f"{path} holds {data.system} data, not {system}")
+        return cfg, data
+    return cfg, dataset.generate(cfg, n or cfg.training.trajectories, seed, progress=not quiet)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from density_planner_ros.core import network, training
+    from density_planner_ros.resources import share_path
+    cfg, data = _load_or_generate(args.system, args.data, args.data_seed, None, args.quiet)
+    n_val = cfg.training.validation if len(data) == cfg.training.trajectories else max(1, len(data) // 5)
+    train_data, val_data = data.subset(slice(0, len(data) - n_val)), data.subset(slice(len(data) - n_val, None))
+    settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads)
+    net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
+    out = Path(args.out) if args.out else share_path("models").joinpath(f"{args.system}.pt")
+    import torch
+    meta = {"data_seed": data.seed, "train_seed": settings.seed, "epochs": settings.epochs,
+            "batch_size": settings.batch_size, "max_lr": settings.max_lr,
+            "architecture": f"MLP {settings.layers}x{settings.hidden} ReLU, input (e0, d, u_ref, t)",
+            "torch": str(torch.__version__), "validation": metrics}
+    network.save_checkpoint(out, net, cfg, meta)
+    network.load_checkpoint(out, cfg)  # what we ship must pass the loader that guards it
+    print(json.dumps({"checkpoint": str(out), **metrics}, indent=2))
+    return 0
+
+
+def default_checkpoint(system: str) -> Path:
+    from density_planner_ros.resources import share_path
+    return share_path("models", f"{system}.pt")
+
+
+def cmd_model_info(args: argparse.Namespace) -> int:
+    from density_planner_ros.core.network import load_checkpoint
+    systems = [args.system] if args.system else list(SYSTEMS)
+    out: dict[str, Any] = {}
+    for system in systems:
+        path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(system)
+        model = load_checkpoint(path, load_system_config(system))
+        out[system] = {"path": str(path), "sha256": model.sha256, "system": model.system,
+                       "dims": {"error": model.net.error_dim,
+                                "disturbance": model.net.disturbance_dim,
+                                "control": model.net.control_dim},
+                       "config": model.config, "metadata": model.metadata}
+
+    def text(o: dict[str, Any]) -> str:
+        lines = []
+        for s, m in o.items():
+            v = m["metadata"].get("validation", {})
+            lines.append(f"{s}: {m['path']} (sha256 {m['sha256'][:12]})")
+            lines.append(f"  architecture: {m['metadata'].get('architecture')}")
+            lines.append(f"  data seed {m['metadata'].get('data_seed')}, epochs "
+                         f"{m['metadata'].get('epochs')}, train time "
+                         f"{v.get('train_time_s', float('nan')):.0f} s")
+            pct = v.get("state_rmse_percent_of_range", {})
+            lines.append("  validation state RMSE (% of range): "
+                         + ", ".join(f"{k} {x:.3f}" for k, x in pct.items()))
+            lines.append(f"  validation log-density-ratio RMSE: {v.get('log_ratio_rmse', float('nan')):.4f}")
+        return "\n".join(lines)
+
+    _emit(out, args.json, text)
+    return 0
+
+
+def cmd_model_eval(args: argparse.Namespace) -> int:
+    from density_planner_ros.core import dataset, training
+    from density_planner_ros.core.network import load_checkpoint
+    cfg = load_system_config(args.system)
+    path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system)
+    model = load_checkpoint(path, cfg)
+    if args.seed == model.metadata.get("data_seed"):
+        raise UsageError(f"seed {args.seed} is the training data seed; pick another for a held-out set")
+    data = dataset.generate(cfg, args.trajectories, args.seed, progress=not args.quiet)
+    metrics = training.evaluate(model.net, data, args.system)
+    metrics.update({"system": args.system, "seed": args.seed, "checkpoint": str(path)})
+
+    def text(o: dict[str, Any]) -> str:
+        pct = ", ".join(f"{k} {v:.3f}%" for k, v in o["state_rmse_percent_of_range"].items())
+        return (f"{o['system']}: held-out seed {o['seed']}, {o['trajectories']} trajectories\n"
+                f"  state RMSE (% of range): {pct}\n"
+                f"  log-density-ratio RMSE: {o['log_ratio_rmse']:.4f}")
+
+    _emit(metrics, args.json, text)
+    return 0
+
+
+# ----------------------------------------------------------------- risk
+def _system_params(scenario) -> dict[str, Any]:
+    cfg = scenario.config
+    return {"dt": cfg.dt, "gains": dict(cfg.gains),
+            "initial_std": list(scenario.uncertainty.std),
+            "disturbance_bounds": list(scenario.uncertainty.disturbance_bounds)}
+
+
+def _risk_text(o: dict[str, Any]) -> str:
+    head = (f"{o['estimator']} ({o['flow']} flow, {o['samples']} samples): total risk "
+            f"{o['total_risk'] if o['total_risk'] is not None else 'n/a'} -> "
+            f"{'SAFE' if o['safe'] else 'UNSAFE'} (threshold {o['threshold']:g})")
+    if not o["valid"]:
+        head += f"\n  invalid: {o['reason']}"
+    rows = [f"  segment {s['index']}: risk {s['risk']:.3e} {'safe' if s['safe'] else 'UNSAFE'}"
+            for s in o["segments"]]
+    return "\n".join([head, *rows, f"  compute time {o['compute_time_s']:.3f} s"])
+
+
+def cmd_risk(args: argparse.Namespace) -> int:
+    import statistics
+
+    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.risk import make_estimator
+    from density_planner_ros.core.scenario import load_scenario
+    if args.samples < 10 or args.repeat < 1:
+        raise UsageError("--samples must be >= 10 and --repeat >= 1")
+    scenario = load_scenario(args.scenario)
+    flow = make_flow(args.flow, scenario.config, args.checkpoint)
+    if scenario.steps_per_segment > flow.horizon:
+        raise UsageError(f"steps_per_segment {scenario.steps_per_segment} exceeds the network "
+                         f"horizon of {flow.horizon} steps")
+    try:
+        estimator = make_estimator(args.estimator, samples=args.samples, seed=args.seed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    results = [estimator.estimate(scenario, flow) for _ in range(args.repeat)]
+    out = results[-1].to_dict()
+    times = [r.compute_time_s for r in results]
+    out.update({"compute_time_s": statistics.median(times), "compute_times_s": times,
+                "repeat": args.repeat, "seed": args.seed, "system": scenario.system,
+                "system_params": _system_params(scenario)})
+    _emit(out, args.json, _risk_text)
+    return 0 if results[-1].valid else 3
+
+
+def cmd_ground_truth(args: argparse.Namespace) -> int:
+    from density_planner_ros.core.ground_truth import ground_truth
+    from density_planner_ros.core.scenario import load_scenario
+    if args.rollouts < 1:
+        raise UsageError("-n must be >= 1")
+    scenario = load_scenario(args.scenario, horizon=10**6)
+    gt = ground_truth(scenario, args.rollouts, args.seed, progress=not args.quiet)
+    out = gt.to_dict()
+    out.update({"seed": args.seed, "system": scenario.system,
+                "system_params": _system_params(scenario)})
+    _emit(out, args.json, _risk_text)
+    return 0
+
+
+# ----------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="density-planner", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate-data", help="simulate labelled trajectories")
+    g.add_argument("--system", choices=SYSTEMS, required=True)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--trajectories", type=int, default=None, help="default: from config")
+    g.add_argument("--out", default=None, help="default: data/<system>_seed<seed>.npz")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=cmd_generate_data)
+
+    t = sub.add_parser("train", help="train the flow/density network on CPU")
+    t.add_argument("--system", choices=SYSTEMS, required=True)
+    t.add_argument("--data", default=None, help="an npz from generate-data (default: generate)")
+    t.add_argument("--data-seed", type=int, default=0)
+    t.add_argument("--epochs", type=int, default=60)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=1,
+                   help="torch threads; 1 is robust when other work shares the 2 cores")
+    t.add_argument("--out", default=None, help="default: the shipped models/<system>.pt")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    i = sub.add_parser("model-info", help="print the metadata of the shipped checkpoints")
+    i.add_argument("--system", choices=SYSTEMS, default=None)
+    i.add_argument("--checkpoint", default=None)
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_model_info)
+
+    e = sub.add_parser("model-eval", help="accuracy of a checkpoint on fresh held-out data")
+    e.add_argument("--system", choices=SYSTEMS, required=True)
+    e.add_argument("--checkpoint", default=None)
+    e.add_argument("--seed", type=int, default=12345)
+    e.add_argument("--trajectories", type=int, default=10000)
+    e.add_argument("--json", action="store_true")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=cmd_model_eval)
+
+    r = sub.add_parser("risk", help="collision risk of a scenario's reference plan")
+    r.add_argument("--scenario", required=True)
+    r.add_argument("--estimator", default="barycentric")
+    r.add_argument("--samples", type=int, default=1000)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--repeat", type=int, default=1, help="runs; compute_time_s is their median")
+    r.add_argument("--flow", choices=("network", "exact"), default="network",
+                   help="learned network (default) or the exact closed loop")
+    r.add_argument("--checkpoint", default=None)
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_risk)
+
+    gt = sub.add_parser("ground-truth", help="true-system Monte Carlo of a scenario")
+    gt.add_argument("--scenario", required=True)
+    gt.add_argument("-n", "--rollouts", type=int, default=1_000_000)
+    gt.add_argument("--seed", type=int, default=0)
+    gt.add_argument("--json", action="store_true")
+    gt.add_argument("--quiet", action="store_true")
+    gt.set_defaults(func=cmd_ground_truth)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from density_planner_ros.core.network import CheckpointError
+    try:
+        return int(args.func(args) or 0)
+    except (UsageError, ConfigError, CheckpointError, FileNotFoundError) as exc:
+        print(f"density-planner {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""Typed, validated system configuration loaded from ``config/<system>.yaml``.
+
+One :class:`SystemConfig` object is shared by the dynamics, the data generator,
+the network, the estimators, the planner and the nodes, so every part agrees on
+gains, limits and the default uncertainty.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from density_planner_ros.resources import share_path
+
+SYSTEMS = ("car", "hovercraft")
+
+#: Names of the coordinates per system, in the order used everywhere.
+STATE_NAMES = {"car": ("x", "y", "theta"), "hovercraft": ("x", "y", "z", "theta")}
+ERROR_NAMES = {"car": ("e_x", "e_y", "e_theta"), "hovercraft": ("e_x", "e_y", "e_z", "e_theta")}
+CONTROL_NAMES = {"car": ("v", "w"), "hovercraft": ("v", "v_z", "w")}
+DISTURBANCE_NAMES = {"car": ("d_v", "d_w"), "hovercraft": ("d_v", "d_vz", "d_w")}
+GAIN_NAMES = {"car": ("k1", "k2", "k3"), "hovercraft": ("k1", "k2", "k3", "k4")}
+
+
+class ConfigError(ValueError):
+    """A configuration or scenario value is missing, malformed or out of range."""
+
+
+def validated_vector(name: str, value: Any, length: int, *, positive: bool = False,
+            nonnegative: bool = False) -> tuple[float, ...]:
+    """Validate a fixed-length finite float vector and return it as a tuple."""
+    if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
+        raise ConfigError(f"{name} must be a list of {length} numbers, got {value!r}")
+    if len(value) != length:
+        raise ConfigError(f"{name} must have {length} entries, got {len(value)}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"{name} entries must be numbers, got {v!r}")
+        f = float(v)
+        if not math.isfinite(f):
+            raise ConfigError(f"{name} entries must be finite, got {v!r}")
+        if positive and f <= 0:
+            raise ConfigError(f"{name} entries must be > 0, got {v!r}")
+        if nonnegative and f < 0:
+            raise ConfigError(f"{name} entries must be >= 0, got {v!r}")
+        out.append(f)
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Where the training data is sampled: boxes wider than the default uncertainty."""
+
+    error_box: tuple[float, ...]
+    disturbance_box: tuple[float, ...]
+    trajectories: int = 50_000
+    validation: int = 10_000
+
+    def validate(self, system: str) -> None:
+        validated_vector("training.error_box", self.error_box, len(ERROR_NAMES[system]), positive=True)
+        validated_vector("training.disturbance_box", self.disturbance_box,
+                len(DISTURBANCE_NAMES[system]), nonnegative=True)
+        if not (0 < self.validation < self.trajectories):
+            raise ConfigError("training.validation must be in (0, trajectories)")
+
+
+@dataclass(frozen=True)
+class SystemConfig:
+    """Everything about one robot model that the paper's method needs."""
+
+    system: str
+    dt: float
+    horizon: int
+    gains: Mapping[str, float]
+    control_low: tuple[float, ...]
+    control_high: tuple[float, ...]
+    initial_std: tuple[float, ...]
+    disturbance_bounds: tuple[float, ...]
+    training: TrainingConfig
+
+    @property
+    def state_dim(self) -> int:
+        return len(STATE_NAMES[self.system])
+
+    @property
+    def error_dim(self) -> int:
+        return len(ERROR_NAMES[self.system])
+
+    @property
+    def control_dim(self) -> int:
+        return len(CONTROL_NAMES[self.system])
+
+    @property
+    def disturbance_dim(self) -> int:
+        return len(DISTURBANCE_NAMES[self.system])
+
+    @property
+    def position_dim(self) -> int:
+        """Dimension of the space obstacles live in (2: circles, 3: spheres)."""
+        return self.state_dim - 1
+
+    @property
+    def gain_vector(self) -> tuple[float, ...]:
+        return tuple(self.gains[k] for k in GAIN_NAMES[self.system])
+
+    def validate(self) -> "SystemConfig":
+        if self.system not in SYSTEMS:
+            raise ConfigError(f"unknown system {self.system!r}; expected one of {SYSTEMS}")
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+            raise ConfigError(f"dt must be a positive number, got {self.dt!r}")
+        if not (isinstance(self.horizon, int) and self.horizon > 0):
+            raise ConfigError(f"horizon must be a positive integer, got {self.horizon!r}")
+        names = GAIN_NAMES[self.system]
+        if set(self.gains) != set(names):
+            raise ConfigError(f"gains must be exactly {names}, got {sorted(self.gains)}")
+        validated_vector("gains", [self.gains[k] for k in names], len(names), positive=True)
+        low = validated_vector("control_low", self.control_low, self.control_dim)
+        high = validated_vector("control_high", self.control_high, self.control_dim)
+        if any(lo >= hi for lo, hi in zip(low, high)):
+            raise ConfigError("control_low must be below control_high in every coordinate")
+        validated_vector("initial_std", self.initial_std, self.error_dim, positive=True)
+        validated_vector("disturbance_bounds", self.disturbance_bounds, self.disturbance_dim,
+                nonnegative=True)
+        self.training.validate(self.system)
+        return self
+
+    def with_uncertainty(self, initial_std: Sequence[float] | None = None,
+                         disturbance_bounds: Sequence[float] | None = None) -> "SystemConfig":
+        """A copy with another default uncertainty (validated)."""
+        changes: dict[str, Any] = {}
+        if initial_std is not None:
+            changes["initial_std"] = validated_vector("initial_std", list(initial_std), self.error_dim,
+                                             positive=True)
+        if disturbance_bounds is not None:
+            changes["disturbance_bounds"] = validated_vector(
+                "disturbance_bounds", list(disturbance_bounds), self.disturbance_dim,
+                nonnegative=True)
+        return replace(self, **changes).validate()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, stored in checkpoints and printed by the CLI."""
+        return {
+            "system": self.system, "dt": self.dt, "horizon": self.horizon,
+            "gains": dict(self.gains), "control_low": list(self.control_low),
+            "control_high": list(self.control_high), "initial_std": list(self.initial_std),
+            "disturbance_bounds": list(self.disturbance_bounds),
+            "training": {"error_box": list(self.training.error_box),
+                         "disturbance_box": list(self.training.disturbance_box),
+                         "trajectories": self.training.trajectories,
+                         "validation": self.training.validation},
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "SystemConfig":
+        if not isinstance(data, Mapping):
+            raise ConfigError("system config must be a mapping")
+        system = data.get("system")
+        if system not in SYSTEMS:
+            raise ConfigError(f"unknown system {system!r}; expected one of {SYSTEMS}")
+        try:
+            tr = data["training"]
+            training = TrainingConfig(
+                error_box=tuple(tr["error_box"]),
+                disturbance_box=tuple(tr["disturbance_box"]),
+                trajectories=int(tr.get("trajectories", 50_000)),
+                validation=int(tr.get("validation", 10_000)))
+            gains = {str(k): float(v) for k, v in dict(data["gains"]).items()}
+            cfg = cls(system=system, dt=float(data["dt"]), horizon=int(data["horizon"]),
+                      gains=gains, control_low=tuple(data["control_low"]),
+                      control_high=tuple(data["control_high"]),
+                      initial_std=tuple(data["initial_std"]),
+                      disturbance_bounds=tuple(data["disturbance_bounds"]),
+                      training=training)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"malformed {system} config: {exc!r}") from exc
+        return cfg.validate()
+
+
+def load_system_config(system: str, path: str | Path | None = None) -> SystemConfig:
+    """Load ``config/<system>.yaml`` (or ``path``) into a validated :class:`SystemConfig`."""
+    if system not in SYSTEMS:
+        raise ConfigError(f"unknown system {system!r}; expected one of {SYSTEMS}")
+    file = Path(path) if path is not None else share_path("config", f"{system}.yaml")
+    with open(file, encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    cfg = SystemConfig.from_dict(data)
+    if cfg.system != system:
+        raise ConfigError(f"{file} describes system {cfg.system!r}, not {system!r}")
+    return cfg

@@ -1,0 +1,123 @@
+"""Flow models behind the estimators: the learned network or the exact closed loop.
+
+Both push augmented samples (e0, d) through one segment of constant reference
+control and return the errors and log-density ratios at every step. With
+:class:`ExactFlow` the estimators' own error can be measured apart from the network's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from density_planner_ros.core.config import ConfigError, SystemConfig
+from density_planner_ros.core.network import LoadedModel, load_checkpoint, predict
+from density_planner_ros.core.systems import TrackingSystem
+
+
+@dataclass(frozen=True)
+class Push:
+    """Result of one segment push: e (steps+1, n, de), log ratio (steps+1, n)."""
+
+    e: np.ndarray
+    log_ratio: np.ndarray
+
+
+class FlowModel(Protocol):
+    """Maps (e0, d, u_ref) to errors and log-density ratios over ``steps`` Euler steps."""
+
+    name: str
+    config: SystemConfig
+
+    @property
+    def horizon(self) -> int: ...
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> str | None:
+        """Why these inputs are outside what the model is valid for (None when inside)."""
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push: ...
+
+
+class ExactFlow:
+    """The true closed-loop error flow (world-frame Euler) with the Liouville quadrature."""
+
+    name = "exact"
+
+    def __init__(self, config: SystemConfig):
+        self.config = config
+        self.system = TrackingSystem(config)
+
+    @property
+    def horizon(self) -> int:
+        return 10**6
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> str | None:
+        return None
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
+        es, lr = self.system.error_flow(e0, d, u_ref, steps)
+        return Push(es, lr)
+
+
+class NetworkFlow:
+    """The trained network: one batched forward pass over all steps of a segment."""
+
+    name = "network"
+
+    def __init__(self, model: LoadedModel, config: SystemConfig):
+        self.model = model
+        self.config = config
+        torch.set_num_threads(1)  # estimators run beside numpy/qhull on 2 cores
+
+    @classmethod
+    def from_checkpoint(cls, config: SystemConfig, path: str | Path | None = None) -> "NetworkFlow":
+        from density_planner_ros.resources import share_path
+        file = Path(path) if path is not None else share_path("models", f"{config.system}.pt")
+        return cls(load_checkpoint(file, config), config)
+
+    @property
+    def horizon(self) -> int:
+        return self.model.horizon
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> str | None:
+        tr = self.model.config["training"]
+        box, dbox = np.asarray(tr["error_box"]), np.asarray(tr["disturbance_box"])
+        lo, hi = np.asarray(self.model.config["control_low"]), np.asarray(self.model.config["control_high"])
+        tol = 1e-9
+        if e0.size and np.any(np.abs(e0) > box + tol):
+            frac = float(np.mean(np.any(np.abs(e0) > box + tol, axis=1)))
+            return (f"{100 * frac:.1f}% of the initial errors lie outside the network's training "
+                    f"box +-{box.tolist()}")
+        if d.size and np.any(np.abs(d) > dbox + tol):
+            return f"disturbances outside the network's training box +-{dbox.tolist()}"
+        u = np.asarray(u_ref)
+        if np.any(u < lo - tol) or np.any(u > hi + tol):
+            return f"reference control {u.tolist()} outside the control limits {lo.tolist()}..{hi.tolist()}"
+        return None
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
+        if steps > self.horizon:
+            raise ConfigError(f"{steps} steps exceed the network horizon of {self.horizon}")
+        n, de = e0.shape
+        k = np.arange(1, steps + 1)
+        x = np.empty((steps, n, de + d.shape[1] + u_ref.shape[-1] + 1), dtype=np.float32)
+        x[..., :de] = e0
+        x[..., de:de + d.shape[1]] = d
+        x[..., de + d.shape[1]:-1] = u_ref
+        x[..., -1] = (k * self.config.dt)[:, None]
+        e, r = predict(self.model.net, x.reshape(-1, x.shape[-1]))
+        es = np.concatenate([e0[None].astype(np.float64), e.reshape(steps, n, de)], axis=0)
+        lr = np.concatenate([np.zeros((1, n)), r.reshape(steps, n)], axis=0)
+        return Push(es, lr)
+
+
+def make_flow(kind: str, config: SystemConfig, checkpoint: str | Path | None = None) -> FlowModel:
+    """``network`` (the trained checkpoint, default) or ``exact`` (the true closed loop)."""
+    if kind == "network":
+        return NetworkFlow.from_checkpoint(config, checkpoint)
+    if kind == "exact":
+        return ExactFlow(config)
+    raise ConfigError(f"unknown flow model {kind!r}; expected 'network' or 'exact'")

@@ -1,0 +1,93 @@
+"""Ground truth: Monte Carlo of the true closed loop in the world frame.
+
+Rollouts start from the initial distribution, track the reference with the Lyapunov
+controller under their constant disturbance, and are simulated with forward Euler
+in world coordinates -- never through the network or the error-frame model.
+Chunked and accumulated per step, so 10^7 rollouts fit in memory.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from density_planner_ros.core.geometry import obstacle_arrays
+from density_planner_ros.core.scenario import RiskScenario
+from density_planner_ros.core.systems import TrackingSystem
+
+
+@dataclass
+class GroundTruth:
+    """Per-step collision probabilities P_t(O_i) (steps t = 1..T) and the any-collision rate."""
+
+    rollouts: int
+    per_step_obstacle: np.ndarray   # (T, M)
+    collision_probability: float    # fraction of rollouts touching any obstacle at any step
+    steps_per_segment: int
+    threshold: float
+    compute_time_s: float
+
+    @property
+    def per_step(self) -> np.ndarray:
+        return self.per_step_obstacle.sum(axis=1)
+
+    @property
+    def total_risk(self) -> float:
+        return float(self.per_step.sum())
+
+    def segment_risks(self) -> np.ndarray:
+        return self.per_step.reshape(-1, self.steps_per_segment).sum(axis=1)
+
+    def standard_error(self) -> float:
+        """Binomial-style standard error of the total risk (counts are nearly independent)."""
+        return math.sqrt(max(self.total_risk, 0.0) / self.rollouts) if self.rollouts else math.inf
+
+    def to_dict(self) -> dict[str, Any]:
+        L = self.steps_per_segment
+        segs = [{"index": j, "risk": float(r), "per_step": self.per_step[j * L:(j + 1) * L].tolist(),
+                 "safe": bool(r <= self.threshold)} for j, r in enumerate(self.segment_risks())]
+        return {"total_risk": self.total_risk, "safe": self.total_risk <= self.threshold,
+                "valid": True, "reason": "", "threshold": self.threshold,
+                "estimator": "ground_truth", "flow": "true_system", "samples": self.rollouts,
+                "segments": segs, "collision_probability": self.collision_probability,
+                "standard_error": self.standard_error(), "compute_time_s": self.compute_time_s}
+
+
+def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
+                 chunk: int = 250_000, progress: bool = False) -> GroundTruth:
+    """True-system Monte Carlo estimate of every P_t(O_i) of ``scenario``."""
+    if rollouts < 1:
+        raise ValueError("rollouts must be >= 1")
+    t0 = time.perf_counter()
+    system = TrackingSystem(scenario.config)
+    L = scenario.steps_per_segment
+    q_ref = system.reference_rollout(scenario.start, scenario.controls, L)
+    u_ref = np.repeat(scenario.controls, L, axis=0)
+    centers, radii = obstacle_arrays(scenario.obstacles)
+    T, M = q_ref.shape[0] - 1, radii.size
+    counts = np.zeros((T, M), dtype=np.int64)
+    collided = 0
+    rng = np.random.default_rng(seed)
+    pdim = scenario.config.position_dim
+    with tqdm(total=rollouts, desc="ground truth", unit="rollout", disable=not progress) as bar:
+        for start in range(0, rollouts, chunk):
+            n = min(chunk, rollouts - start)
+            e0, d = scenario.uncertainty.sample(n, rng)
+            q = system.state_from_error(e0, q_ref[0])
+            hit = np.zeros(n, dtype=bool)
+            for k in range(T):
+                u = system.controller(q, q_ref[k], u_ref[k], d)
+                q = system.euler_step(q, u)
+                if M:
+                    diff = q[:, None, :pdim] - centers[None]
+                    ins = np.einsum("nmk,nmk->nm", diff, diff) < radii**2
+                    counts[k] += ins.sum(axis=0)
+                    hit |= ins.any(axis=1)
+            collided += int(hit.sum())
+            bar.update(n)
+    return GroundTruth(rollouts, counts / rollouts, collided / rollouts, L, scenario.threshold,
+                       time.perf_counter() - t0)

@@ -1,0 +1,176 @@
+"""The learned flow map and density ratio, and its checkpoint format.
+
+The network of the paper: fully connected ReLU, 3 hidden layers of 128 units, input
+(e0, d, u_ref, t), output (e_t, log rho_t - log rho_0). Inputs are normalised with
+the training boxes. The output is built so that t = 0 gives exactly (e0, 0):
+``e_t = e0 + tau * scale_e * g``, ``log ratio = tau * scale_r * h`` with tau = t / T,
+which puts the initial condition in the architecture instead of asking the
+optimiser to learn it.
+
+A checkpoint is a plain dictionary of tensors and primitive values, loaded with
+``torch.load(weights_only=True)``: a file carrying a pickled object is refused, never run.
+"""
+from __future__ import annotations
+
+import hashlib
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+from density_planner_ros.core.config import SystemConfig
+
+CHECKPOINT_FORMAT = "density_planner_ros/flow-density/1"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, damaged, unsafe or made for another system."""
+
+
+class DensityNet(nn.Module):
+    """MLP (e0, d, u_ref, t) -> (e_t, log-density ratio)."""
+
+    def __init__(self, error_dim: int, disturbance_dim: int, control_dim: int,
+                 hidden: int = 128, layers: int = 3):
+        super().__init__()
+        self.error_dim, self.disturbance_dim, self.control_dim = error_dim, disturbance_dim, control_dim
+        self.hidden, self.layers = hidden, layers
+        in_dim = error_dim + disturbance_dim + control_dim + 1
+        mods: list[nn.Module] = []
+        width = in_dim
+        for _ in range(layers):
+            mods += [nn.Linear(width, hidden), nn.ReLU()]
+            width = hidden
+        mods.append(nn.Linear(width, error_dim + 1))
+        self.mlp = nn.Sequential(*mods)
+        self.register_buffer("in_mean", torch.zeros(in_dim))
+        self.register_buffer("in_std", torch.ones(in_dim))
+        self.register_buffer("out_scale", torch.ones(error_dim + 1))
+        self.register_buffer("t_max", torch.ones(()))
+
+    def set_normalisation(self, in_mean: torch.Tensor, in_std: torch.Tensor,
+                          out_scale: torch.Tensor, t_max: float) -> None:
+        self.in_mean.copy_(in_mean)
+        self.in_std.copy_(in_std)
+        self.out_scale.copy_(out_scale)
+        self.t_max.fill_(t_max)
+
+    def raw(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised network output g, h for inputs x = (e0, d, u, t)."""
+        return self.mlp((x - self.in_mean) / self.in_std)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x = (e0, d, u, t) rows -> (e_t, log ratio) rows."""
+        tau = (x[:, -1:] / self.t_max)
+        y = tau * self.out_scale * self.raw(x)
+        e0 = x[:, : self.error_dim]
+        return torch.cat([e0 + y[:, : self.error_dim], y[:, self.error_dim:]], dim=1)
+
+
+@dataclass
+class LoadedModel:
+    """A network with the metadata of its checkpoint."""
+
+    net: DensityNet
+    system: str
+    config: dict[str, Any]
+    metadata: dict[str, Any]
+    path: Path | None
+    sha256: str
+
+    @property
+    def horizon(self) -> int:
+        return int(self.config["horizon"])
+
+
+def save_checkpoint(path: str | Path, net: DensityNet, config: SystemConfig,
+                    metadata: Mapping[str, Any]) -> Path:
+    """Write weights, normalisation, dimensions, system, config and metrics."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "system": config.system,
+        "dims": {"error": net.error_dim, "disturbance": net.disturbance_dim,
+                 "control": net.control_dim, "hidden": net.hidden, "layers": net.layers},
+        "config": config.to_dict(),
+        "metadata": dict(metadata),
+        "state_dict": state,
+    }
+    torch.save(payload, path)
+    return path
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
+                    system: str | None = None) -> LoadedModel:
+    """Load and check a checkpoint; raise :class:`CheckpointError` with a clear reason.
+
+    ``system``/``config`` state what the caller expects; a checkpoint for another system
+    or with other dimensions is refused.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"refusing checkpoint {path}: it holds pickled objects beyond tensors and plain "
+            f"data (a file that could run code is never loaded): {str(exc).splitlines()[0]}"
+        ) from exc
+    except Exception as exc:  # truncated zip, not a torch file, ...
+        raise CheckpointError(f"checkpoint {path} is damaged or not a checkpoint: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"checkpoint {path} is not a {CHECKPOINT_FORMAT} file")
+    want = system or (config.system if config is not None else None)
+    got = payload.get("system")
+    if want is not None and got != want:
+        raise CheckpointError(
+            f"checkpoint {path} was trained for system {got!r}, not {want!r}")
+    try:
+        dims = payload["dims"]
+        net = DensityNet(int(dims["error"]), int(dims["disturbance"]), int(dims["control"]),
+                         int(dims["hidden"]), int(dims["layers"]))
+        if config is not None and (net.error_dim, net.disturbance_dim, net.control_dim) != (
+                config.error_dim, config.disturbance_dim, config.control_dim):
+            raise CheckpointError(
+                f"checkpoint {path} has dimensions (error, disturbance, control) = "
+                f"{(net.error_dim, net.disturbance_dim, net.control_dim)}, the {config.system} "
+                f"config needs {(config.error_dim, config.disturbance_dim, config.control_dim)}")
+        net.load_state_dict(payload["state_dict"], strict=True)
+    except CheckpointError:
+        raise
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"checkpoint {path} has missing or mismatched weights: {exc}") from exc
+    for name, tensor in net.state_dict().items():
+        if not torch.all(torch.isfinite(tensor)):
+            raise CheckpointError(f"checkpoint {path} has non-finite values in {name}")
+    if config is not None and abs(float(payload["config"]["dt"]) - config.dt) > 1e-12:
+        raise CheckpointError(f"checkpoint {path} was trained with dt={payload['config']['dt']}, "
+                              f"config has dt={config.dt}")
+    net.eval()
+    return LoadedModel(net, got, dict(payload["config"]), dict(payload.get("metadata", {})),
+                       path, _file_sha256(path))
+
+
+def predict(net: DensityNet, x: np.ndarray, batch: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluate the network on rows x = (e0, d, u, t) (float32, no grad): (e_t, log ratio)."""
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    out = np.empty((x.shape[0], net.error_dim + 1), dtype=np.float32)
+    with torch.inference_mode():
+        for s in range(0, x.shape[0], batch):
+            out[s:s + batch] = net(torch.from_numpy(x[s:s + batch])).numpy()
+    return out[:, :-1], out[:, -1]

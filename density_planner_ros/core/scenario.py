@@ -1,0 +1,151 @@
+"""Risk scenarios: a reference plan, its uncertainty and the obstacles (YAML contract).
+
+```yaml
+system: car                        # car | hovercraft
+start: [0.0, 0.0, 0.0]             # reference start state
+controls: [[1.0, 0.0], [1.0, 0.3]] # reference controls per segment
+steps_per_segment: 50
+initial_std: [0.1, 0.1, 0.05]      # optional (default from config)
+disturbance_bounds: [0.05, 0.05]   # optional (default from config)
+obstacles:
+  - {center: [1.0, -0.4], radius: 0.1}
+threshold: 1.0e-4                  # optional
+```
+Optional informational keys: ``description``, ``ground_truth`` (recorded reference
+values), ``goal``/``goal_tolerance`` (used by the planning tools).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from density_planner_ros.core.config import (SYSTEMS, ConfigError, SystemConfig,
+                                             load_system_config, validated_vector)
+from density_planner_ros.core.geometry import Obstacle, check_obstacles
+from density_planner_ros.core.uncertainty import InitialUncertainty
+
+DEFAULT_THRESHOLD = 1e-4
+#: Documented size limits: larger inputs are refused before anything that size is allocated.
+MAX_SEGMENTS = 1000
+MAX_OBSTACLES = 10_000
+
+_KNOWN_KEYS = {"system", "start", "controls", "steps_per_segment", "initial_std",
+               "disturbance_bounds", "obstacles", "threshold", "description", "ground_truth",
+               "goal", "goal_tolerance"}
+
+
+@dataclass(frozen=True)
+class RiskScenario:
+    """A validated risk-check problem: everything an estimator needs."""
+
+    config: SystemConfig
+    start: np.ndarray
+    controls: np.ndarray
+    steps_per_segment: int
+    obstacles: tuple[Obstacle, ...]
+    uncertainty: InitialUncertainty
+    threshold: float = DEFAULT_THRESHOLD
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def system(self) -> str:
+        return self.config.system
+
+    @property
+    def segments(self) -> int:
+        return self.controls.shape[0]
+
+    @property
+    def total_steps(self) -> int:
+        return self.segments * self.steps_per_segment
+
+
+def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_segment: Any,
+                   obstacles: Any, *, initial_std: Any = None, disturbance_bounds: Any = None,
+                   initial_mean: Any = None, threshold: Any = DEFAULT_THRESHOLD,
+                   horizon: int | None = None, extra: Mapping[str, Any] | None = None
+                   ) -> RiskScenario:
+    """Validate raw values into a :class:`RiskScenario` (one-line :class:`ConfigError` otherwise).
+
+    ``horizon`` is the flow model's longest segment (the network's training horizon).
+    """
+    n, m = config.state_dim, config.control_dim
+    start_v = np.array(validated_vector("start", _as_list(start, "start"), n))
+    ctrl = _as_list(controls, "controls")
+    if len(ctrl) == 0:
+        raise ConfigError("controls must hold at least one segment")
+    if len(ctrl) > MAX_SEGMENTS:
+        raise ConfigError(f"{len(ctrl)} segments exceed the limit of {MAX_SEGMENTS}")
+    ctrl_v = np.array([validated_vector(f"controls[{i}]", _as_list(c, f"controls[{i}]"), m)
+                       for i, c in enumerate(ctrl)])
+    if isinstance(steps_per_segment, bool) or not isinstance(steps_per_segment, (int, np.integer)):
+        raise ConfigError(f"steps_per_segment must be an integer, got {steps_per_segment!r}")
+    L = int(steps_per_segment)
+    limit = horizon if horizon is not None else config.horizon
+    if not 1 <= L <= limit:
+        raise ConfigError(f"steps_per_segment must be in 1..{limit} (the network horizon), got {L}")
+    obs_raw = _as_list(obstacles if obstacles is not None else [], "obstacles")
+    if len(obs_raw) > MAX_OBSTACLES:
+        raise ConfigError(f"{len(obs_raw)} obstacles exceed the limit of {MAX_OBSTACLES}")
+    obs = check_obstacles([o if isinstance(o, Obstacle) else Obstacle.from_dict(o)
+                           for o in obs_raw], config.position_dim)
+    std = tuple(config.initial_std) if initial_std is None else validated_vector(
+        "initial_std", _as_list(initial_std, "initial_std"), config.error_dim, positive=True)
+    bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
+        "disturbance_bounds", _as_list(disturbance_bounds, "disturbance_bounds"),
+        config.disturbance_dim, nonnegative=True)
+    mean = () if initial_mean is None else validated_vector(
+        "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not (
+            math.isfinite(threshold) and 0 <= threshold <= 1):
+        raise ConfigError(f"threshold must be a probability in [0, 1], got {threshold!r}")
+    return RiskScenario(config, start_v, ctrl_v, L, obs, InitialUncertainty(std, bounds, mean),
+                        float(threshold), dict(extra or {}))
+
+
+def _as_list(value: Any, name: str) -> list:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{name} must be a list, got {value!r}")
+    return list(value)
+
+
+def scenario_from_dict(data: Any, horizon: int | None = None) -> RiskScenario:
+    if not isinstance(data, Mapping):
+        raise ConfigError("scenario must be a YAML mapping")
+    unknown = set(data) - _KNOWN_KEYS
+    if unknown:
+        raise ConfigError(f"unknown scenario keys: {sorted(unknown)}")
+    system = data.get("system")
+    if system not in SYSTEMS:
+        raise ConfigError(f"unknown system {system!r}; expected one of {list(SYSTEMS)}")
+    for key in ("start", "controls", "steps_per_segment"):
+        if key not in data:
+            raise ConfigError(f"scenario is missing {key!r}")
+    config = load_system_config(system)
+    extra = {k: data[k] for k in ("description", "ground_truth", "goal", "goal_tolerance")
+             if k in data}
+    return build_scenario(config, data["start"], data["controls"], data["steps_per_segment"],
+                          data.get("obstacles", []), initial_std=data.get("initial_std"),
+                          disturbance_bounds=data.get("disturbance_bounds"),
+                          threshold=data.get("threshold", DEFAULT_THRESHOLD), horizon=horizon,
+                          extra=extra)
+
+
+def load_scenario(path: str | Path, horizon: int | None = None) -> RiskScenario:
+    """Read and validate a scenario YAML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"scenario file {path} does not exist")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"scenario {path} is not valid YAML: {str(exc).splitlines()[0]}") from exc
+    return scenario_from_dict(data, horizon)

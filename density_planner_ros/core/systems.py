@@ -1,0 +1,185 @@
+"""The two robots of the paper with their Lyapunov tracking controllers.
+
+Kinematic car (Appendix A): state (x, y, theta), controls (v, w).
+Hovercraft (Appendix B): state (x, y, z, theta), controls (v, v_z, w).
+
+The tracking error follows Kanayama's convention (DESIGN.md):
+``e_xy = R(theta) (p_ref - p)``, ``e_z = z_ref - z``, ``e_theta = theta_ref - theta``
+with ``R(theta) = [[cos, sin], [-sin, cos]]``. The appendix writes ``p - p_ref``; with
+that sign its own controller diverges. Constant additive disturbances ``d`` enter the
+controls. The tracking controller is not saturated: the control limits of the config
+bound the *reference* controls the planner may choose, which keeps the closed loop
+smooth and the Liouville divergence exact.
+
+Everything is vectorised over a leading sample axis. Simulation is forward Euler in
+the world frame, the ground truth of the whole project. Because an Euler step
+commutes with rigid motions of the plane, the error after k steps depends only on
+(e0, d, u_ref), which is what makes a single learned flow map valid for any
+reference pose.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from density_planner_ros.core.config import SystemConfig
+
+Array = np.ndarray
+
+
+def wrap_angle(a: Array) -> Array:
+    """Wrap angles to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class TrackingSystem:
+    """Dynamics, tracking controller and closed-loop error flow of one robot model.
+
+    Layouts (last axis): state q = (x, y[, z], theta); error e = (e_x, e_y[, e_z], e_theta);
+    control u = (v[, v_z], w); disturbance d in the order of u.
+    """
+
+    def __init__(self, config: SystemConfig):
+        self.config = config
+        self.name = config.system
+        self.has_z = config.system == "hovercraft"
+        self.dt = float(config.dt)
+        self.n = config.state_dim
+        self.m = config.control_dim
+        g = config.gains
+        self.k1, self.k2, self.k3 = float(g["k1"]), float(g["k2"]), float(g["k3"])
+        self.k4 = float(g["k4"]) if self.has_z else 0.0
+
+    # ------------------------------------------------------------------ world frame
+    def dynamics(self, q: Array, u: Array) -> Array:
+        """World-frame vector field q' = f(q, u)."""
+        th = q[..., -1]
+        out = np.empty(np.broadcast_shapes(q.shape, u.shape[:-1] + (self.n,)))
+        out[..., 0] = u[..., 0] * np.cos(th)
+        out[..., 1] = u[..., 0] * np.sin(th)
+        if self.has_z:
+            out[..., 2] = u[..., 1]
+        out[..., -1] = u[..., -1]
+        return out
+
+    def error(self, q: Array, q_ref: Array) -> Array:
+        """Kanayama tracking error of state q with respect to reference q_ref."""
+        th = q[..., -1]
+        c, s = np.cos(th), np.sin(th)
+        dx = q_ref[..., 0] - q[..., 0]
+        dy = q_ref[..., 1] - q[..., 1]
+        e = np.empty(np.broadcast_shapes(q.shape, q_ref.shape))
+        e[..., 0] = c * dx + s * dy
+        e[..., 1] = -s * dx + c * dy
+        if self.has_z:
+            e[..., 2] = q_ref[..., 2] - q[..., 2]
+        e[..., -1] = wrap_angle(q_ref[..., -1] - th)
+        return e
+
+    def state_from_error(self, e: Array, q_ref: Array) -> Array:
+        """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta."""
+        th = q_ref[..., -1] - e[..., -1]
+        c, s = np.cos(th), np.sin(th)
+        q = np.empty(np.broadcast_shapes(e.shape, q_ref.shape))
+        q[..., 0] = q_ref[..., 0] - (c * e[..., 0] - s * e[..., 1])
+        q[..., 1] = q_ref[..., 1] - (s * e[..., 0] + c * e[..., 1])
+        if self.has_z:
+            q[..., 2] = q_ref[..., 2] - e[..., 2]
+        q[..., -1] = th
+        return q
+
+    def position_from_error(self, e: Array, q_ref: Array) -> Array:
+        """World position (x, y[, z]) of the robot whose error to q_ref is e."""
+        return self.state_from_error(e, q_ref)[..., :-1]
+
+    def controller_from_error(self, e: Array, u_ref: Array, d: Array) -> Array:
+        """Lyapunov tracking control (with its additive disturbance) given the error."""
+        u = np.empty(np.broadcast_shapes(e.shape[:-1] + (self.m,), u_ref.shape, d.shape))
+        v_r, w_r = u_ref[..., 0], u_ref[..., -1]
+        u[..., 0] = v_r * np.cos(e[..., -1]) + self.k1 * e[..., 0] + d[..., 0]
+        if self.has_z:
+            u[..., 1] = u_ref[..., 1] + self.k4 * e[..., 2] + d[..., 1]
+        u[..., -1] = (w_r + v_r * (self.k2 * e[..., 1] + self.k3 * np.sin(e[..., -1]))
+                      + d[..., -1])
+        return u
+
+    def controller(self, q: Array, q_ref: Array, u_ref: Array, d: Array) -> Array:
+        """Tracking control of state q towards q_ref (appendix controller, DESIGN sign)."""
+        return self.controller_from_error(self.error(q, q_ref), u_ref, d)
+
+    def euler_step(self, q: Array, u: Array) -> Array:
+        return q + self.dt * self.dynamics(q, u)
+
+    def reference_rollout(self, start: Array, controls: Array, steps_per_segment: int) -> Array:
+        """Reference states for piecewise-constant controls: shape (N*L+1, n)."""
+        controls = np.atleast_2d(np.asarray(controls, dtype=float))
+        q = np.asarray(start, dtype=float).copy()
+        out = [q]
+        for u in controls:
+            for _ in range(steps_per_segment):
+                q = self.euler_step(q, u)
+                out.append(q)
+        return np.asarray(out)
+
+    def simulate_world(self, q0: Array, q_ref0: Array, u_ref: Array, d: Array,
+                       steps: int) -> tuple[Array, Array]:
+        """Closed-loop world-frame Euler rollouts for one constant reference control.
+
+        q0: (n_samples, n); q_ref0: (n,); u_ref: (m,) or (n_samples, m); d: (n_samples, m).
+        Returns (states (steps+1, n_samples, n), reference states (steps+1, n)).
+        """
+        q = np.array(q0, dtype=float)
+        q_ref = np.array(q_ref0, dtype=float)
+        qs, refs = [q], [q_ref]
+        for _ in range(steps):
+            u = self.controller(q, q_ref, u_ref, d)
+            q = self.euler_step(q, u)
+            q_ref = self.euler_step(q_ref, u_ref)
+            qs.append(q)
+            refs.append(q_ref)
+        return np.asarray(qs), np.asarray(refs)
+
+    # ------------------------------------------------------------------ error frame
+    def error_dynamics(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """Closed-form closed-loop error dynamics e' = F(e; d, u_ref) (constant u_ref)."""
+        v_r = u_ref[..., 0]
+        w = self.controller_from_error(e, u_ref, d)[..., -1]
+        out = np.empty(np.broadcast_shapes(e.shape, d.shape[:-1] + (e.shape[-1],)))
+        out[..., 0] = w * e[..., 1] - self.k1 * e[..., 0] - d[..., 0]
+        out[..., 1] = -w * e[..., 0] + v_r * np.sin(e[..., -1])
+        if self.has_z:
+            out[..., 2] = -self.k4 * e[..., 2] - d[..., 1]
+        out[..., -1] = -v_r * (self.k2 * e[..., 1] + self.k3 * np.sin(e[..., -1])) - d[..., -1]
+        return out
+
+    def divergence(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """div_e F in closed form: -k1 - v_r k2 e_x - v_r k3 cos(e_theta) [- k4]."""
+        v_r = u_ref[..., 0]
+        return (-self.k1 - v_r * self.k2 * e[..., 0] - v_r * self.k3 * np.cos(e[..., -1])
+                - self.k4)
+
+    def error_flow(self, e0: Array, d: Array, u_ref: Array, steps: int) -> tuple[Array, Array]:
+        """Exact (Euler) error flow and Liouville log-density ratio for constant u_ref.
+
+        The states come from world-frame rollouts against a reference that starts at the
+        origin (the true discrete system); the density follows the augmented ODE (Eq. 6),
+        d/dt log rho = -div_e F, integrated with the same Euler step.
+        Returns (e (steps+1, n_samples, n), log rho_t - log rho_0 (steps+1, n_samples)).
+        """
+        e0 = np.asarray(e0, dtype=float)
+        u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e0.shape[:-1] + (self.m,))
+        d = np.asarray(d, dtype=float)
+        q_ref0 = np.zeros(e0.shape[:-1] + (self.n,))
+        q0 = self.state_from_error(e0, q_ref0)
+        q = q0
+        q_ref = q_ref0
+        es = np.empty((steps + 1,) + e0.shape)
+        logr = np.zeros((steps + 1,) + e0.shape[:-1])
+        es[0] = e0
+        for k in range(steps):
+            e = es[k]
+            logr[k + 1] = logr[k] - self.dt * self.divergence(e, d, u_ref)
+            u = self.controller_from_error(e, u_ref, d)
+            q = self.euler_step(q, u)
+            q_ref = self.euler_step(q_ref, u_ref)
+            es[k + 1] = self.error(q, q_ref)
+        return es, logr

@@ -1,0 +1,138 @@
+"""Training and evaluation of the flow/density network on CPU.
+
+Rows are (trajectory, t) pairs for t = 1..T. The loss is the mean squared error of
+e_t and of the log-density ratio, each divided by its spread in the data so both
+targets weigh alike. Adam with a one-cycle learning-rate schedule reaches the
+accuracy floors of the issue in a few minutes on two cores.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from density_planner_ros.core.config import ERROR_NAMES, SystemConfig
+from density_planner_ros.core.dataset import TrajectoryData
+from density_planner_ros.core.network import DensityNet, predict
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Optimiser settings (validated); defaults are what the shipped checkpoints used."""
+
+    epochs: int = 60
+    batch_size: int = 2048
+    max_lr: float = 3e-3
+    weight_decay: float = 0.0
+    hidden: int = 128
+    layers: int = 3
+    seed: int = 0
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.hidden < 1 or self.layers < 1:
+            raise ValueError("epochs, batch_size, hidden and layers must be >= 1")
+        if not (self.max_lr > 0 and math.isfinite(self.max_lr)):
+            raise ValueError("max_lr must be a positive number")
+
+
+def rows(data: TrajectoryData) -> tuple[np.ndarray, np.ndarray]:
+    """Flatten trajectories into network rows X = (e0, d, u, t), Y = (e_t, log ratio)."""
+    n, T1, de = data.e.shape
+    k = np.arange(1, T1)
+    t = np.broadcast_to(k * data.dt, (n, T1 - 1)).reshape(-1)
+    rep = lambda a: np.repeat(a, T1 - 1, axis=0)  # noqa: E731 - local shorthand
+    X = np.concatenate([rep(data.e0), rep(data.d), rep(data.u), t[:, None]], axis=1)
+    Y = np.concatenate([data.e[:, 1:].reshape(-1, de), data.logr[:, 1:].reshape(-1, 1)], axis=1)
+    return X.astype(np.float32), Y.astype(np.float32)
+
+
+def build_network(config: SystemConfig, settings: TrainSettings, train: TrajectoryData
+                  ) -> DensityNet:
+    """A fresh network whose normalisation comes from the config boxes and the data."""
+    net = DensityNet(config.error_dim, config.disturbance_dim, config.control_dim,
+                     settings.hidden, settings.layers)
+    lo, hi = np.asarray(config.control_low), np.asarray(config.control_high)
+    t_max = config.horizon * config.dt
+    box = np.asarray(config.training.error_box)
+    dbox = np.maximum(np.asarray(config.training.disturbance_box), 1e-9)
+    in_mean = np.concatenate([np.zeros_like(box), np.zeros_like(dbox), (lo + hi) / 2, [t_max / 2]])
+    # std of a uniform variable on [-a, a] is a / sqrt(3)
+    in_std = np.concatenate([box, dbox, (hi - lo) / 2, [t_max / 2]]) / math.sqrt(3)
+    spread_e = np.std(train.e[:, -1] - train.e0, axis=0)
+    spread_r = np.std(train.logr[:, -1])
+    out_scale = np.concatenate([np.maximum(spread_e, 1e-6), [max(spread_r, 1e-6)]])
+    net.set_normalisation(torch.tensor(in_mean, dtype=torch.float32),
+                          torch.tensor(in_std, dtype=torch.float32),
+                          torch.tensor(out_scale, dtype=torch.float32), t_max)
+    return net
+
+
+def evaluate(net: DensityNet, data: TrajectoryData, system: str) -> dict[str, Any]:
+    """Held-out accuracy: per-coordinate state RMSE (absolute and % of range), log-ratio RMSE."""
+    X, Y = rows(data)
+    e_hat, r_hat = predict(net, X)
+    err = e_hat - Y[:, :-1]
+    rmse = np.sqrt(np.mean(err.astype(np.float64) ** 2, axis=0))
+    rng = Y[:, :-1].max(axis=0) - Y[:, :-1].min(axis=0)
+    r_rmse = float(np.sqrt(np.mean((r_hat - Y[:, -1]).astype(np.float64) ** 2)))
+    names = ERROR_NAMES[system]
+    return {
+        "trajectories": len(data),
+        "rows": int(X.shape[0]),
+        "state_rmse": {n: float(v) for n, v in zip(names, rmse)},
+        "state_range": {n: float(v) for n, v in zip(names, rng)},
+        "state_rmse_percent_of_range": {n: float(100 * v / r) for n, v, r in zip(names, rmse, rng)},
+        "log_ratio_rmse": r_rmse,
+    }
+
+
+def train(config: SystemConfig, train_data: TrajectoryData, val_data: TrajectoryData,
+          settings: TrainSettings, *, progress: bool = True) -> tuple[DensityNet, dict[str, Any]]:
+    """Train the paper's network; returns it with validation metrics and timing."""
+    torch.manual_seed(settings.seed)
+    torch.set_num_threads(settings.threads)
+    rng = np.random.default_rng(settings.seed)
+    net = build_network(config, settings, train_data)
+    X, Y = rows(train_data)
+    Xt, Yt = torch.from_numpy(X), torch.from_numpy(Y)
+    target_scale = torch.tensor(np.concatenate([np.std(Y[:, :-1] - X[:, :net.error_dim], axis=0),
+                                                [np.std(Y[:, -1])]]), dtype=torch.float32)
+    target_scale = torch.clamp(target_scale, min=1e-6)
+    opt = torch.optim.Adam(net.parameters(), lr=settings.max_lr,
+                           weight_decay=settings.weight_decay)
+    steps_per_epoch = math.ceil(X.shape[0] / settings.batch_size)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=settings.max_lr,
+                                                total_steps=settings.epochs * steps_per_epoch,
+                                                pct_start=0.1)
+    t0 = time.perf_counter()
+    net.train()
+    bar = tqdm(total=settings.epochs * steps_per_epoch, desc=f"training {config.system}",
+               unit="batch", disable=not progress)
+    loss_value = float("nan")
+    for _ in range(settings.epochs):
+        perm = torch.from_numpy(rng.permutation(X.shape[0]))
+        for b in range(steps_per_epoch):
+            idx = perm[b * settings.batch_size:(b + 1) * settings.batch_size]
+            pred = net(Xt[idx])
+            loss = torch.mean(((pred - Yt[idx]) / target_scale) ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            if b % 50 == 0:
+                loss_value = float(loss.detach())
+                bar.set_postfix(loss=f"{loss_value:.2e}")
+            bar.update(1)
+    bar.close()
+    net.eval()
+    train_time = time.perf_counter() - t0
+    metrics = evaluate(net, val_data, config.system)
+    metrics.update({"train_time_s": train_time, "final_batch_loss": loss_value,
+                    "train_trajectories": len(train_data)})
+    return net, metrics

@@ -1,0 +1,38 @@
+"""ament_python / pip build of density_planner_ros.
+
+The same data files land in ``share/density_planner_ros`` under colcon and under a pip
+install (relative to the environment prefix), so one lookup finds them
+(:mod:`density_planner_ros.resources`).
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "density_planner_ros"
+
+
+def share(subdir: str, pattern: str) -> tuple[str, list[str]]:
+    return (f"share/{PACKAGE}/{subdir}".rstrip("/"), sorted(glob(pattern)))
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        share("", "package.xml"),
+        share("config", "config/*.yaml"),
+        share("config/scenarios", "config/scenarios/*.yaml"),
+        share("models", "models/*.pt"),
+    ],
+    install_requires=["numpy", "scipy", "pyyaml", "torch", "tqdm", "matplotlib"],
+    zip_safe=False,
+    description="Online collision-risk checking and replanning from a learned reachable-state density",
+    license="MIT",
+    entry_points={
+        "console_scripts": [
+            "density-planner = density_planner_ros.cli:main",
+        ],
+    },
+)

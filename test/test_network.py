@@ -1,0 +1,118 @@
+"""The shipped flow/density checkpoints: accuracy on fresh data and safe loading."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from density_planner_ros.cli import main as cli_main
+from density_planner_ros.core import dataset, training
+from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.network import CheckpointError, load_checkpoint
+from density_planner_ros.resources import share_path
+
+HELD_OUT_SEED = 20261213  # never a training seed (those are recorded in the checkpoint)
+
+
+@pytest.fixture(scope="module")
+def shipped(request):
+    return {s: load_checkpoint(share_path("models", f"{s}.pt"), load_system_config(s))
+            for s in ("car", "hovercraft")}
+
+
+def test_shipped_network_predicts_held_out_trajectories(system_name, shipped):
+    model = shipped[system_name]
+    cfg = load_system_config(system_name)
+    assert model.metadata["data_seed"] != HELD_OUT_SEED
+    data = dataset.generate(cfg, 400, HELD_OUT_SEED, progress=False)
+    metrics = training.evaluate(model.net, data, system_name)
+    for name, pct in metrics["state_rmse_percent_of_range"].items():
+        assert pct <= 1.0, f"{name}: {pct:.3f}% of range"
+    assert metrics["log_ratio_rmse"] <= 0.03
+
+
+def test_initial_condition_is_exact(shipped):
+    """t = 0 returns (e0, 0) by construction of the output layer."""
+    net = shipped["car"].net
+    x = torch.tensor([[0.1, -0.2, 0.05, 0.01, -0.02, 1.0, 0.3, 0.0]])
+    out = net(x).detach().numpy()[0]
+    np.testing.assert_allclose(out, [0.1, -0.2, 0.05, 0.0], atol=1e-7)
+
+
+def test_other_system_checkpoint_is_refused():
+    with pytest.raises(CheckpointError, match="trained for system 'car', not 'hovercraft'"):
+        load_checkpoint(share_path("models", "car.pt"), load_system_config("hovercraft"))
+
+
+class _Exploit:
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_pickle_payload_is_refused_and_never_runs(tmp_path):
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "evil.pt"
+    torch.save({"format": "x", "payload": _Exploit(marker)}, bad)
+    with pytest.raises(CheckpointError, match="pickled objects"):
+        load_checkpoint(bad, load_system_config("car"))
+    assert not marker.exists()
+
+
+def test_damaged_and_foreign_files_are_refused(tmp_path):
+    good = share_path("models", "car.pt").read_bytes()
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good[: len(good) // 2])
+    with pytest.raises(CheckpointError, match="damaged"):
+        load_checkpoint(truncated, load_system_config("car"))
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(CheckpointError, match="not a"):
+        load_checkpoint(foreign, load_system_config("car"))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt", load_system_config("car"))
+
+
+def test_tampered_weights_are_refused(tmp_path):
+    payload = torch.load(share_path("models", "car.pt"), weights_only=True)
+    key = next(k for k in payload["state_dict"] if k.endswith("weight"))
+    payload["state_dict"][key] = torch.zeros(3, 3)
+    bad = tmp_path / "tampered.pt"
+    torch.save(payload, bad)
+    with pytest.raises(CheckpointError, match="mismatched weights"):
+        load_checkpoint(bad, load_system_config("car"))
+
+
+def test_training_learns(tmp_path, car_config):
+    """One short epoch on a little data beats the untrained network by far (a real fit)."""
+    data = dataset.generate(car_config, 2500, 5, progress=False)
+    train_d, val_d = data.subset(slice(0, 2000)), data.subset(slice(2000, None))
+    settings = training.TrainSettings(epochs=3, batch_size=512, threads=1)
+    untrained = training.build_network(car_config, settings, train_d)
+    before = training.evaluate(untrained, val_d, "car")
+    net, after = training.train(car_config, train_d, val_d, settings, progress=False)
+    assert after["log_ratio_rmse"] < 0.2 * before["log_ratio_rmse"]
+    for k in before["state_rmse"]:
+        assert after["state_rmse"][k] < 0.5 * before["state_rmse"][k]
+
+
+def test_model_info_cli(capsys):
+    assert cli_main(["model-info", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    for s in ("car", "hovercraft"):
+        v = info[s]["metadata"]["validation"]
+        assert info[s]["system"] == s
+        assert set(v["state_rmse_percent_of_range"]) and v["log_ratio_rmse"] < 0.03
+        assert info[s]["metadata"]["architecture"].startswith("MLP 3x128")
+
+
+def test_cli_rejects_mismatched_checkpoint(capsys):
+    code = cli_main(["model-info", "--system", "hovercraft", "--checkpoint",
+                     str(share_path("models", "car.pt"))])
+    assert code == 2
+    assert "trained for system 'car'" in capsys.readouterr().err

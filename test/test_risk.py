@@ -1,0 +1,157 @@
+"""Collision-risk estimators against true-system Monte Carlo, and the `risk` CLI contract."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from density_planner_ros.core.flow import ExactFlow, NetworkFlow
+from density_planner_ros.core.ground_truth import ground_truth
+from density_planner_ros.core.risk import ESTIMATORS, make_estimator
+from density_planner_ros.core.scenario import scenario_from_dict
+
+BASE = {"system": "car", "start": [0.0, 0.0, 0.0], "controls": [[1.0, 0.0], [1.0, 0.3]],
+        "steps_per_segment": 50}
+
+
+def car_scenario(center, radius, **kw):
+    return scenario_from_dict({**BASE, "obstacles": [{"center": center, "radius": radius}], **kw})
+
+
+@pytest.fixture(scope="module")
+def mid_scenario():
+    """An obstacle 2 sigma beside a straight-then-curved car reference: truth about 1e-3."""
+    return car_scenario([0.6, -0.32], 0.1)
+
+
+@pytest.fixture(scope="module")
+def mid_truth(mid_scenario):
+    return ground_truth(mid_scenario, 400_000, seed=99)
+
+
+def test_ground_truth_is_in_the_intended_range(mid_truth):
+    assert 3e-4 < mid_truth.total_risk < 3e-3
+    assert mid_truth.standard_error() < 0.1 * mid_truth.total_risk
+
+
+def test_barycentric_with_exact_flow_within_factor_two(mid_scenario, mid_truth):
+    est = make_estimator("barycentric", samples=1000, seed=3).estimate(mid_scenario,
+                                                                      ExactFlow(mid_scenario.config))
+    assert est.valid, est.reason
+    ratio = est.total_risk / mid_truth.total_risk
+    assert 0.5 <= ratio <= 2.0, ratio
+
+
+def test_default_estimator_with_network_within_factor_two(mid_scenario, mid_truth):
+    flow = NetworkFlow.from_checkpoint(mid_scenario.config)
+    est = make_estimator("barycentric", samples=1000, seed=4).estimate(mid_scenario, flow)
+    assert est.valid, est.reason
+    assert 0.5 <= est.total_risk / mid_truth.total_risk <= 2.0
+
+
+@pytest.mark.parametrize("name", sorted(ESTIMATORS))
+def test_unreachable_obstacle_has_exactly_zero_risk(name):
+    """3 sigma of 0.1 m plus a 0.1 m radius: an obstacle 0.45 m beside the path is unreachable."""
+    sc = car_scenario([1.0, -0.45], 0.1)
+    truth = ground_truth(sc, 100_000, seed=1)
+    assert truth.total_risk == 0.0
+    est = make_estimator(name, samples=500, seed=0).estimate(sc, ExactFlow(sc.config))
+    assert est.valid and est.total_risk == 0.0 and est.safe
+
+
+def test_risk_grows_with_radius():
+    flow = None
+    risks = []
+    for r in (0.06, 0.1, 0.14):
+        sc = car_scenario([0.6, -0.32], r)
+        flow = flow or NetworkFlow.from_checkpoint(sc.config)
+        risks.append(make_estimator("barycentric", samples=1000, seed=0).estimate(sc, flow).total_risk)
+    assert risks[0] < risks[1] < risks[2]
+
+
+def test_per_step_and_segment_sums(mid_scenario):
+    est = make_estimator("nearest", samples=800, seed=0).estimate(mid_scenario,
+                                                                  ExactFlow(mid_scenario.config))
+    assert len(est.segments) == 2
+    for seg in est.segments:
+        assert seg.per_step.shape == (50,)
+        assert seg.risk == pytest.approx(seg.per_step.sum())
+        assert seg.safe == (seg.risk <= est.threshold)
+    assert est.total_risk == pytest.approx(sum(s.risk for s in est.segments))
+
+
+def test_out_of_domain_uncertainty_is_invalid_never_safe():
+    """Errors beyond the network's training box cannot be estimated: invalid and unsafe."""
+    sc = car_scenario([5.0, 5.0], 0.1, initial_std=[0.5, 0.5, 0.2])
+    est = make_estimator("barycentric", samples=200).estimate(sc, NetworkFlow.from_checkpoint(sc.config))
+    assert not est.valid and not est.safe
+    assert "training box" in est.reason
+    assert math.isinf(est.total_risk)
+
+
+# ------------------------------------------------------------------ CLI contract
+def _run(args, tmp_path=None):
+    return subprocess.run([sys.executable, "-m", "density_planner_ros.cli", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def _write(tmp_path, data, name="s.yaml"):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data))
+    return str(p)
+
+
+def test_risk_cli_contract(tmp_path):
+    f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}],
+                          "initial_std": [0.1, 0.1, 0.05], "disturbance_bounds": [0.05, 0.05]})
+    res = _run(["risk", "--scenario", f, "--estimator", "nearest", "--samples", "500",
+                "--seed", "1", "--repeat", "3", "--json"])
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    for key, typ in [("total_risk", float), ("safe", bool), ("threshold", float),
+                     ("estimator", str), ("samples", int), ("segments", list),
+                     ("compute_time_s", float), ("system_params", dict)]:
+        assert isinstance(out[key], typ), key
+    assert out["estimator"] == "nearest" and out["samples"] == 500
+    assert len(out["compute_times_s"]) == 3
+    assert out["compute_time_s"] == pytest.approx(float(np.median(out["compute_times_s"])))
+    seg = out["segments"][0]
+    assert set(seg) >= {"index", "risk", "per_step", "safe"} and len(seg["per_step"]) == 50
+    sp = out["system_params"]
+    assert sp["dt"] == 0.02 and set(sp["gains"]) == {"k1", "k2", "k3"}
+    assert sp["initial_std"] == [0.1, 0.1, 0.05] and sp["disturbance_bounds"] == [0.05, 0.05]
+    assert out["safe"] == (out["total_risk"] <= out["threshold"])
+
+
+def test_ground_truth_cli_same_shape(tmp_path):
+    f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}]})
+    res = _run(["ground-truth", "--scenario", f, "-n", "20000", "--json", "--quiet"])
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["estimator"] == "ground_truth" and out["samples"] == 20000
+    assert {"total_risk", "safe", "threshold", "segments", "system_params"} <= set(out)
+
+
+@pytest.mark.parametrize("patch, needle", [
+    ({"system": "boat"}, "unknown system"),
+    ({"start": [0.0, 0.0]}, "start must have 3"),
+    ({"controls": [[1.0, 0.0, 0.0]]}, "controls[0] must have 2"),
+    ({"start": [0.0, float("nan"), 0.0]}, "finite"),
+    ({"obstacles": [{"center": [1.0, 0.0], "radius": -0.1}]}, "radius"),
+    ({"obstacles": [{"center": [1.0, 0.0, 0.0], "radius": 0.1}]}, "needs 2"),
+    ({"steps_per_segment": 80}, "horizon"),
+    ({"steps_per_segment": 0}, "steps_per_segment"),
+    ({"controls": []}, "at least one segment"),
+    ({"colour": "red"}, "unknown scenario keys"),
+])
+def test_risk_cli_rejects_bad_scenarios(tmp_path, patch, needle):
+    res = _run(["risk", "--scenario", _write(tmp_path, {**BASE, **patch}), "--json"])
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], res.stderr
+    assert res.stdout == ""
