@@ -32,7 +32,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
@@ -134,10 +134,9 @@ class Estimator(ABC):
         return SampleSet(e0, d, unc.log_density(e0, d))
 
     @abstractmethod
-    def step_probability(self, e: np.ndarray, log_rho: np.ndarray, q_ref: np.ndarray,
-                         obstacles: Sequence[Obstacle], system: TrackingSystem,
-                         rng: np.random.Generator) -> np.ndarray:
-        """P_t(O_i) for one step: e (n, de), log_rho (n,), q_ref (n_state,) -> (M,)."""
+    def hull_points(self, e: np.ndarray, log_rho: np.ndarray, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Points q_s of one step's reachable set (error space) with their density weights."""
 
     # -- shared loop -------------------------------------------------------
     def estimate(self, scenario: RiskScenario, flow: FlowModel) -> RiskResult:
@@ -155,40 +154,59 @@ class Estimator(ABC):
     def _run(self, scenario: RiskScenario, flow: FlowModel, result: RiskResult) -> None:
         rng = np.random.default_rng(self.seed)
         system = TrackingSystem(scenario.config)
-        L = scenario.steps_per_segment
-        if L > flow.horizon:
-            raise EstimateInvalid(f"steps_per_segment {L} exceeds the flow horizon {flow.horizon}")
-        q_ref_all = system.reference_rollout(scenario.start, scenario.controls, L)
         centers, radii = obstacle_arrays(scenario.obstacles)
-        samples = self.initial(scenario.uncertainty, rng)
         pdim = scenario.config.position_dim
-        for j, u in enumerate(scenario.controls):
-            t0 = time.perf_counter()
-            why = flow.domain_violation(samples.e, samples.d, u)
-            if why:
-                raise EstimateInvalid(f"segment {j}: {why}")
-            push = flow.push(samples.e, samples.d, u, L)
-            log_rho = samples.log_rho[None] + push.log_ratio
-            if not (np.all(np.isfinite(push.e)) and np.all(np.isfinite(push.log_ratio))):
-                raise EstimateInvalid(f"segment {j}: the flow model produced non-finite values")
-            q_ref = q_ref_all[j * L:(j + 1) * L + 1]
+        t0 = time.perf_counter()
+        for seg in propagate(scenario, flow, self.initial(scenario.uncertainty, rng)):
+            L = scenario.steps_per_segment
             per_step = np.zeros(L)
             if radii.size:
-                mask = relevant_obstacles(push.e[1:, :, :pdim], q_ref[1:, :pdim], centers, radii)
+                mask = relevant_obstacles(seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim], centers, radii)
                 for k in np.flatnonzero(mask.any(axis=1)):
                     obs = [scenario.obstacles[i] for i in np.flatnonzero(mask[k])]
-                    p = self.step_probability(push.e[k + 1], log_rho[k + 1], q_ref[k + 1], obs,
-                                              system, rng)
-                    per_step[k] = float(np.sum(p))
+                    x, w = self.hull_points(seg.e[k + 1], seg.log_rho[k + 1], rng)
+                    per_step[k] = float(np.sum(weighted_ratio(x, w, seg.q_ref[k + 1], obs, system)))
             if not np.all(np.isfinite(per_step)):
-                raise EstimateInvalid(f"segment {j}: non-finite probability")
+                raise EstimateInvalid(f"segment {seg.index}: non-finite probability")
             risk = float(per_step.sum())
-            result.segments.append(SegmentRisk(j, risk, per_step, risk <= scenario.threshold,
-                                               time.perf_counter() - t0))
-            samples = SampleSet(push.e[-1], samples.d, log_rho[-1])
+            now = time.perf_counter()
+            result.segments.append(SegmentRisk(seg.index, risk, per_step,
+                                               risk <= scenario.threshold, now - t0))
+            t0 = now
 
 
-def _weighted_ratio(x: np.ndarray, weights: np.ndarray, q_ref: np.ndarray,
+@dataclass
+class SegmentPush:
+    """Samples pushed through one segment: e (L+1, n, de), log_rho (L+1, n), q_ref (L+1, n_state)."""
+
+    index: int
+    e: np.ndarray
+    d: np.ndarray
+    log_rho: np.ndarray
+    q_ref: np.ndarray
+
+
+def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet
+              ) -> Iterator[SegmentPush]:
+    """Chain the segments: the pushed samples at the end of segment j start segment j+1."""
+    system = TrackingSystem(scenario.config)
+    L = scenario.steps_per_segment
+    if L > flow.horizon:
+        raise EstimateInvalid(f"steps_per_segment {L} exceeds the flow horizon {flow.horizon}")
+    q_ref_all = system.reference_rollout(scenario.start, scenario.controls, L)
+    for j, u in enumerate(scenario.controls):
+        why = flow.domain_violation(samples.e, samples.d, u)
+        if why:
+            raise EstimateInvalid(f"segment {j}: {why}")
+        push = flow.push(samples.e, samples.d, u, L)
+        if not (np.all(np.isfinite(push.e)) and np.all(np.isfinite(push.log_ratio))):
+            raise EstimateInvalid(f"segment {j}: the flow model produced non-finite values")
+        log_rho = samples.log_rho[None] + push.log_ratio
+        yield SegmentPush(j, push.e, samples.d, log_rho, q_ref_all[j * L:(j + 1) * L + 1])
+        samples = SampleSet(push.e[-1], samples.d, log_rho[-1])
+
+
+def weighted_ratio(x: np.ndarray, weights: np.ndarray, q_ref: np.ndarray,
                     obstacles: Sequence[Obstacle], system: TrackingSystem) -> np.ndarray:
     """Eq. 4: sum 1{q_s in O} rho(q_s) / sum rho(q_s) for hull points x (error space)."""
     pos = system.position_from_error(x, q_ref)
@@ -213,7 +231,7 @@ class BarycentricEstimator(Estimator):
 
     name = "barycentric"
 
-    def step_probability(self, e, log_rho, q_ref, obstacles, system, rng):
+    def hull_points(self, e, log_rho, rng):
         rho = _relative_density(log_rho)
         tri = Delaunay(e)
         simplices = tri.simplices
@@ -225,8 +243,7 @@ class BarycentricEstimator(Estimator):
         pick = rng.choice(simplices.shape[0], size=self.hull_samples, p=vol / vol.sum())
         lam = rng.dirichlet(np.ones(k + 1), size=self.hull_samples)
         x = np.einsum("nj,njk->nk", lam, verts[pick])
-        w = np.einsum("nj,nj->n", lam, rho[simplices[pick]])
-        return _weighted_ratio(x, w, q_ref, obstacles, system)
+        return x, np.einsum("nj,nj->n", lam, rho[simplices[pick]])
 
 
 class NearestEstimator(Estimator):
@@ -234,7 +251,7 @@ class NearestEstimator(Estimator):
 
     name = "nearest"
 
-    def step_probability(self, e, log_rho, q_ref, obstacles, system, rng):
+    def hull_points(self, e, log_rho, rng):
         rho = _relative_density(log_rho)
         # Rejection sampling in a box aligned with the principal axes of the samples: the
         # contracted reachable set is thin and tilted, so an axis-aligned box wastes most draws.
@@ -256,7 +273,7 @@ class NearestEstimator(Estimator):
             raise EstimateInvalid("could not sample the hull (degenerate reachable set)")
         x = np.concatenate(chunks)[: self.hull_samples]
         _, idx = cKDTree(local).query(x)
-        return _weighted_ratio(x @ axes + mean, rho[idx], q_ref, obstacles, system)
+        return x @ axes + mean, rho[idx]
 
 
 class MonteCarloEstimator(Estimator):
@@ -268,8 +285,8 @@ class MonteCarloEstimator(Estimator):
         e0, d = unc.sample(self.samples, rng)
         return SampleSet(e0, d, np.zeros(self.samples))
 
-    def step_probability(self, e, log_rho, q_ref, obstacles, system, rng):
-        return _weighted_ratio(e, np.ones(e.shape[0]), q_ref, obstacles, system)
+    def hull_points(self, e, log_rho, rng):
+        return e, np.ones(e.shape[0])
 
 
 ESTIMATORS: dict[str, type[Estimator]] = {

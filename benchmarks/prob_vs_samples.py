@@ -1,0 +1,94 @@
+"""The paper's Fig. 5 for the car: estimated collision probability versus sample count.
+
+    python benchmarks/prob_vs_samples.py [--scenario config/scenarios/car_rare.yaml]
+        [--max-samples 512000] [--truth-rollouts 10000000] [--out benchmarks/results]
+
+Barycentric (the paper's), nearest-neighbour and Monte Carlo through the learned
+network, for 500 ... 512,000 initial samples, against ground truth from >= 10^7
+true-system rollouts on a scenario whose truth is about 5e-5. Prints a table with
+the estimates and compute times and writes a PNG like Fig. 5. The claim checked:
+a non-trivial estimate from 500 samples where Monte Carlo needs about 64,000.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from density_planner_ros.core.flow import NetworkFlow  # noqa: E402
+from density_planner_ros.core.ground_truth import ground_truth  # noqa: E402
+from density_planner_ros.core.risk import make_estimator  # noqa: E402
+from density_planner_ros.core.scenario import load_scenario  # noqa: E402
+from density_planner_ros.resources import share_path  # noqa: E402
+
+ESTIMATORS = ("barycentric", "nearest", "monte_carlo")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(share_path("config", "scenarios", "car_rare.yaml")))
+    ap.add_argument("--max-samples", type=int, default=512_000)
+    ap.add_argument("--truth-rollouts", type=int, default=10_000_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = load_scenario(args.scenario)
+    t0 = time.perf_counter()
+    gt = ground_truth(sc, args.truth_rollouts, seed=777, progress=sys.stderr.isatty())
+    print(f"ground truth {gt.total_risk:.3e} +- {gt.standard_error():.1e} from {gt.rollouts:.0e} "
+          f"true-system rollouts ({time.perf_counter() - t0:.0f} s)")
+    flow = NetworkFlow.from_checkpoint(sc.config)
+    counts = [500 * 2**k for k in range(11) if 500 * 2**k <= args.max_samples]
+    results: dict[str, list[dict]] = {e: [] for e in ESTIMATORS}
+    for n in tqdm(counts, desc="sample counts"):
+        for name in ESTIMATORS:
+            r = make_estimator(name, samples=n, seed=args.seed).estimate(sc, flow)
+            results[name].append({"samples": n, "estimate": r.total_risk, "valid": r.valid,
+                                  "time_s": r.compute_time_s})
+    print(f"\n| samples | " + " | ".join(f"{e} (time)" for e in ESTIMATORS) + " |")
+    print("|---|" + "---|" * len(ESTIMATORS))
+    for i, n in enumerate(counts):
+        cells = [f"{results[e][i]['estimate']:.2e} ({results[e][i]['time_s']:.2f} s)"
+                 for e in ESTIMATORS]
+        print(f"| {n} | " + " | ".join(cells) + " |")
+    print(f"| truth | {gt.total_risk:.2e} ({gt.rollouts:.0e} rollouts) |")
+    first_mc = next((r["samples"] for r in results["monte_carlo"] if r["estimate"] > 0), None)
+    print(f"\nbarycentric at 500 samples: {results['barycentric'][0]['estimate']:.2e} "
+          f"({results['barycentric'][0]['estimate'] / gt.total_risk:.2f}x truth); "
+          f"Monte Carlo first non-zero at {first_mc} samples")
+    (out / "prob_vs_samples.json").write_text(json.dumps(
+        {"scenario": args.scenario, "truth": gt.total_risk, "truth_rollouts": gt.rollouts,
+         "truth_se": gt.standard_error(), "results": results}, indent=2))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, marker in zip(ESTIMATORS, "osd"):
+        ys = [max(r["estimate"], 1e-7) for r in results[name]]
+        ax.plot(counts, ys, marker=marker, label=name)
+    ax.axhline(gt.total_risk, color="k", ls="--", label=f"truth ({gt.rollouts:.0e} rollouts)")
+    ax.axvline(40_000, color="grey", ls=":", label="training set size")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_ylim(1e-7 * 0.8, None)
+    ax.set_xlabel("initial samples")
+    ax.set_ylabel("collision risk (sum of P_t), 1e-7 = zero")
+    ax.set_title("Car: estimate vs sample count (cf. paper Fig. 5)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "prob_vs_samples.png", dpi=120)
+    print(f"wrote {out / 'prob_vs_samples.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
