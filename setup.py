@@ -24,6 +24,8 @@ setup(
         share("", "package.xml"),
         share("config", "config/*.yaml"),
         share("config/scenarios", "config/scenarios/*.yaml"),
+        share("config/nodes", "config/nodes/*.yaml"),
+        share("config/worlds", "config/worlds/*.yaml"),
         share("models", "models/*.pt"),
     ],
     install_requires=["numpy", "scipy", "pyyaml", "torch", "tqdm", "matplotlib"],
@@ -33,6 +35,10 @@ setup(
     entry_points={
         "console_scripts": [
             "density-planner = density_planner_ros.cli:main",
+            "simulator = density_planner_ros.nodes.simulator:main",
+            "reference_planner = density_planner_ros.nodes.reference_planner:main",
+            "risk_estimator = density_planner_ros.nodes.risk_estimator:main",
+            "replanner = density_planner_ros.nodes.replanner:main",
         ],
     },
 )

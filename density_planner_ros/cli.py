@@ -53,13 +53,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg, data = _load_or_generate(args.system, args.data, args.data_seed, None, args.quiet)
     n_val = cfg.training.validation if len(data) == cfg.training.trajectories else max(1, len(data) // 5)
     train_data, val_data = data.subset(slice(0, len(data) - n_val)), data.subset(slice(len(data) - n_val, None))
-    settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads)
+    settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads,
+                                      arch=args.arch, batch_size=args.batch_size,
+                                      max_lr=args.max_lr)
     net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
-    out = Path(args.out) if args.out else share_path("models").joinpath(f"{args.system}.pt")
+    out = Path(args.out) if args.out else share_path("models").joinpath(
+        checkpoint_name(args.system, args.arch))
     import torch
     meta = {"data_seed": data.seed, "train_seed": settings.seed, "epochs": settings.epochs,
             "batch_size": settings.batch_size, "max_lr": settings.max_lr,
-            "architecture": f"MLP {settings.layers}x{settings.hidden} ReLU, input (e0, d, u_ref, t)",
+            "architecture": f"MLP {settings.layers}x{settings.hidden} ReLU, " + (
+                "input (e0, d, u_ref, t)" if args.arch == "time"
+                else f"input (e0, d, u_ref), all {cfg.horizon} steps out"),
             "torch": str(torch.__version__), "validation": metrics}
     network.save_checkpoint(out, net, cfg, meta)
     network.load_checkpoint(out, cfg)  # what we ship must pass the loader that guards it
@@ -67,9 +72,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def default_checkpoint(system: str) -> Path:
+def checkpoint_name(system: str, arch: str = "time") -> str:
+    """models/<system>.pt is the paper's network, models/<system>_trajectory.pt the all-steps one."""
+    return f"{system}.pt" if arch == "time" else f"{system}_{arch}.pt"
+
+
+def default_checkpoint(system: str, arch: str = "time") -> Path:
     from density_planner_ros.resources import share_path
-    return share_path("models", f"{system}.pt")
+    return share_path("models", checkpoint_name(system, arch))
 
 
 def cmd_model_info(args: argparse.Namespace) -> int:
@@ -186,6 +196,35 @@ def cmd_ground_truth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_heatmap(args: argparse.Namespace) -> int:
+    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.heatmap import render
+    from density_planner_ros.core.risk import EstimateInvalid
+    from density_planner_ros.core.scenario import load_scenario
+    scenario = load_scenario(args.scenario)
+    flow = make_flow(args.flow, scenario.config, args.checkpoint)
+    try:
+        paths = render(scenario, flow, args.out, samples=args.samples, seed=args.seed)
+    except EstimateInvalid as exc:
+        raise UsageError(f"cannot draw the density: {exc}") from exc
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+# ----------------------------------------------------------------- ROS demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The closed loop: all four nodes as processes over DDS (density_planner_ros.bringup)."""
+    from density_planner_ros.bringup import run_demo
+    if args.timeout <= 0:
+        raise UsageError("--timeout must be > 0")
+    code, _ = run_demo(system=args.system, scenario=args.scenario, timeout=args.timeout,
+                       domain_id=args.domain_id, png=args.png, estimator=args.estimator,
+                       seed=args.seed, execute_segments=args.execute_segments,
+                       rate=args.rate, log_dir=args.log_dir, as_json=args.json)
+    return code
+
+
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="density-planner", description=__doc__.splitlines()[0])
@@ -203,7 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--system", choices=SYSTEMS, required=True)
     t.add_argument("--data", default=None, help="an npz from generate-data (default: generate)")
     t.add_argument("--data-seed", type=int, default=0)
+    t.add_argument("--arch", choices=("time", "trajectory"), default="time",
+                   help="time: the paper's (e0, d, u, t) network; trajectory: all steps at once")
     t.add_argument("--epochs", type=int, default=60)
+    t.add_argument("--batch-size", type=int, default=2048)
+    t.add_argument("--max-lr", type=float, default=3e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1,
                    help="torch threads; 1 is robust when other work shares the 2 cores")
@@ -245,6 +288,32 @@ def build_parser() -> argparse.ArgumentParser:
     gt.add_argument("--json", action="store_true")
     gt.add_argument("--quiet", action="store_true")
     gt.set_defaults(func=cmd_ground_truth)
+
+    h = sub.add_parser("heatmap", help="PNGs of the estimated density (paper Fig. 3)")
+    h.add_argument("--scenario", required=True)
+    h.add_argument("--out", required=True)
+    h.add_argument("--samples", type=int, default=2000)
+    h.add_argument("--seed", type=int, default=0)
+    h.add_argument("--flow", choices=("network", "exact"), default="network")
+    h.add_argument("--checkpoint", default=None)
+    h.set_defaults(func=cmd_heatmap)
+
+    d = sub.add_parser("demo", help="run the four ROS nodes in closed loop to the goal")
+    d.add_argument("--system", choices=SYSTEMS, default="car")
+    d.add_argument("--scenario", default=None,
+                   help="world file or shipped name (default: config/worlds/<system>_default.yaml)")
+    d.add_argument("--timeout", type=float, default=120.0, help="wall-clock seconds")
+    d.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID or one from the pid)")
+    d.add_argument("--png", default=None, help="picture of the run (default: demo_<system>.png)")
+    d.add_argument("--estimator", default=None, help="risk estimator (default: node YAML)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the true robot's draws")
+    d.add_argument("--execute-segments", type=int, default=None,
+                   help="segments per verified plan before re-planning (0: whole plan)")
+    d.add_argument("--rate", type=float, default=None, help="simulated s per wall s")
+    d.add_argument("--log-dir", default=None, help="node logs (default: a temporary directory)")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_demo)
     return p
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from density_planner_ros.core.config import ConfigError, SystemConfig
-from density_planner_ros.core.network import LoadedModel, load_checkpoint, predict
+from density_planner_ros.core.network import LoadedModel, load_checkpoint, predict_trajectories
 from density_planner_ros.core.systems import TrackingSystem
 
 
@@ -101,16 +101,10 @@ class NetworkFlow:
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         if steps > self.horizon:
             raise ConfigError(f"{steps} steps exceed the network horizon of {self.horizon}")
-        n, de = e0.shape
-        k = np.arange(1, steps + 1)
-        x = np.empty((steps, n, de + d.shape[1] + u_ref.shape[-1] + 1), dtype=np.float32)
-        x[..., :de] = e0
-        x[..., de:de + d.shape[1]] = d
-        x[..., de + d.shape[1]:-1] = u_ref
-        x[..., -1] = (k * self.config.dt)[:, None]
-        e, r = predict(self.model.net, x.reshape(-1, x.shape[-1]))
-        es = np.concatenate([e0[None].astype(np.float64), e.reshape(steps, n, de)], axis=0)
-        lr = np.concatenate([np.zeros((1, n)), r.reshape(steps, n)], axis=0)
+        e, r = predict_trajectories(self.model.net, e0, d, u_ref, steps, self.config.dt)
+        n = e0.shape[0]
+        es = np.concatenate([e0[None].astype(np.float64), np.swapaxes(e, 0, 1)], axis=0)
+        lr = np.concatenate([np.zeros((1, n)), r.T], axis=0)
         return Push(es, lr)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 from tqdm import tqdm
@@ -57,18 +57,35 @@ class GroundTruth:
                 "standard_error": self.standard_error(), "compute_time_s": self.compute_time_s}
 
 
+def closed_loop_states(scenario: RiskScenario, n: int, rng: np.random.Generator
+                       ) -> Iterator[np.ndarray]:
+    """World states (n, state_dim) of ``n`` true-system rollouts at steps t = 0..T."""
+    system = TrackingSystem(scenario.config)
+    L = scenario.steps_per_segment
+    q_ref = system.reference_rollout(scenario.start, scenario.controls, L)
+    u_ref = np.repeat(scenario.controls, L, axis=0)
+    e0, d = scenario.uncertainty.sample(n, rng)
+    q = system.state_from_error(e0, q_ref[0])
+    yield q
+    for k in range(q_ref.shape[0] - 1):
+        u = system.controller(q, q_ref[k], u_ref[k], d)
+        q = system.euler_step(q, u)
+        yield q
+
+
+def sample_trajectories(scenario: RiskScenario, n: int, seed: int = 0) -> np.ndarray:
+    """(T+1, n, state_dim) true-system rollouts, for plots."""
+    return np.asarray(list(closed_loop_states(scenario, n, np.random.default_rng(seed))))
+
+
 def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
                  chunk: int = 250_000, progress: bool = False) -> GroundTruth:
     """True-system Monte Carlo estimate of every P_t(O_i) of ``scenario``."""
     if rollouts < 1:
         raise ValueError("rollouts must be >= 1")
     t0 = time.perf_counter()
-    system = TrackingSystem(scenario.config)
-    L = scenario.steps_per_segment
-    q_ref = system.reference_rollout(scenario.start, scenario.controls, L)
-    u_ref = np.repeat(scenario.controls, L, axis=0)
     centers, radii = obstacle_arrays(scenario.obstacles)
-    T, M = q_ref.shape[0] - 1, radii.size
+    T, M = scenario.total_steps, radii.size
     counts = np.zeros((T, M), dtype=np.int64)
     collided = 0
     rng = np.random.default_rng(seed)
@@ -76,12 +93,10 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
     with tqdm(total=rollouts, desc="ground truth", unit="rollout", disable=not progress) as bar:
         for start in range(0, rollouts, chunk):
             n = min(chunk, rollouts - start)
-            e0, d = scenario.uncertainty.sample(n, rng)
-            q = system.state_from_error(e0, q_ref[0])
             hit = np.zeros(n, dtype=bool)
-            for k in range(T):
-                u = system.controller(q, q_ref[k], u_ref[k], d)
-                q = system.euler_step(q, u)
+            states = closed_loop_states(scenario, n, rng)
+            next(states)  # t = 0 is not counted
+            for k, q in enumerate(states):
                 if M:
                     diff = q[:, None, :pdim] - centers[None]
                     ins = np.einsum("nmk,nmk->nm", diff, diff) < radii**2
@@ -89,5 +104,5 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
                     hit |= ins.any(axis=1)
             collided += int(hit.sum())
             bar.update(n)
-    return GroundTruth(rollouts, counts / rollouts, collided / rollouts, L, scenario.threshold,
-                       time.perf_counter() - t0)
+    return GroundTruth(rollouts, counts / rollouts, collided / rollouts, scenario.steps_per_segment,
+                       scenario.threshold, time.perf_counter() - t0)

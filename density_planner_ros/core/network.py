@@ -1,11 +1,18 @@
 """The learned flow map and density ratio, and its checkpoint format.
 
-The network of the paper: fully connected ReLU, 3 hidden layers of 128 units, input
-(e0, d, u_ref, t), output (e_t, log rho_t - log rho_0). Inputs are normalised with
-the training boxes. The output is built so that t = 0 gives exactly (e0, 0):
-``e_t = e0 + tau * scale_e * g``, ``log ratio = tau * scale_r * h`` with tau = t / T,
-which puts the initial condition in the architecture instead of asking the
-optimiser to learn it.
+Two architectures share one checkpoint format:
+
+* ``time`` -- the network of the paper: fully connected ReLU, 3 hidden layers of 128
+  units, input (e0, d, u_ref, t), output (e_t, log rho_t - log rho_0). Pushing n
+  samples through T steps costs n*T rows.
+* ``trajectory`` -- the same MLP body with input (e0, d, u_ref) and all T steps of
+  (e_t, log ratio) as output: one row per sample, about 20x cheaper per segment,
+  which is what online checking needs (issue 8).
+
+Inputs are normalised with the training boxes. Outputs are built so that t = 0 gives
+exactly (e0, 0): ``e_t = e0 + tau * scale_e * g``, ``log ratio = tau * scale_r * h``
+with tau = t / T, which puts the initial condition in the architecture instead of
+asking the optimiser to learn it.
 
 A checkpoint is a plain dictionary of tensors and primitive values, loaded with
 ``torch.load(weights_only=True)``: a file carrying a pickled object is refused, never run.
@@ -31,21 +38,27 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, damaged, unsafe or made for another system."""
 
 
+ARCHITECTURES = ("time", "trajectory")
+
+
 class DensityNet(nn.Module):
-    """MLP (e0, d, u_ref, t) -> (e_t, log-density ratio)."""
+    """MLP (e0, d, u_ref[, t]) -> (e_t, log-density ratio) for one step or all steps."""
 
     def __init__(self, error_dim: int, disturbance_dim: int, control_dim: int,
-                 hidden: int = 128, layers: int = 3):
+                 hidden: int = 128, layers: int = 3, arch: str = "time", horizon: int = 50):
         super().__init__()
+        if arch not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {arch!r}")
         self.error_dim, self.disturbance_dim, self.control_dim = error_dim, disturbance_dim, control_dim
-        self.hidden, self.layers = hidden, layers
-        in_dim = error_dim + disturbance_dim + control_dim + 1
+        self.hidden, self.layers, self.arch, self.horizon = hidden, layers, arch, horizon
+        in_dim = error_dim + disturbance_dim + control_dim + (1 if arch == "time" else 0)
+        out_dim = (error_dim + 1) * (1 if arch == "time" else horizon)
         mods: list[nn.Module] = []
         width = in_dim
         for _ in range(layers):
             mods += [nn.Linear(width, hidden), nn.ReLU()]
             width = hidden
-        mods.append(nn.Linear(width, error_dim + 1))
+        mods.append(nn.Linear(width, out_dim))
         self.mlp = nn.Sequential(*mods)
         self.register_buffer("in_mean", torch.zeros(in_dim))
         self.register_buffer("in_std", torch.ones(in_dim))
@@ -59,16 +72,21 @@ class DensityNet(nn.Module):
         self.out_scale.copy_(out_scale)
         self.t_max.fill_(t_max)
 
-    def raw(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised network output g, h for inputs x = (e0, d, u, t)."""
-        return self.mlp((x - self.in_mean) / self.in_std)
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x = (e0, d, u, t) rows -> (e_t, log ratio) rows."""
-        tau = (x[:, -1:] / self.t_max)
-        y = tau * self.out_scale * self.raw(x)
-        e0 = x[:, : self.error_dim]
-        return torch.cat([e0 + y[:, : self.error_dim], y[:, self.error_dim:]], dim=1)
+        """``time``: rows (e0, d, u, t) -> (n, de+1); ``trajectory``: rows (e0, d, u) ->
+        (n, horizon, de+1), step k+1 at index k."""
+        raw = self.mlp((x - self.in_mean) / self.in_std)
+        de = self.error_dim
+        e0 = x[:, None, :de]
+        if self.arch == "time":
+            tau = (x[:, -1:] / self.t_max)[:, None]
+            raw = raw[:, None]
+        else:
+            tau = torch.arange(1, self.horizon + 1, dtype=x.dtype)[None, :, None] / self.horizon
+            raw = raw.reshape(x.shape[0], self.horizon, de + 1)
+        y = tau * self.out_scale * raw
+        out = torch.cat([e0 + y[..., :de], y[..., de:]], dim=-1)
+        return out[:, 0] if self.arch == "time" else out
 
 
 @dataclass
@@ -97,7 +115,8 @@ def save_checkpoint(path: str | Path, net: DensityNet, config: SystemConfig,
         "format": CHECKPOINT_FORMAT,
         "system": config.system,
         "dims": {"error": net.error_dim, "disturbance": net.disturbance_dim,
-                 "control": net.control_dim, "hidden": net.hidden, "layers": net.layers},
+                 "control": net.control_dim, "hidden": net.hidden, "layers": net.layers,
+                 "arch": net.arch, "horizon": net.horizon},
         "config": config.to_dict(),
         "metadata": dict(metadata),
         "state_dict": state,
@@ -143,7 +162,8 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
     try:
         dims = payload["dims"]
         net = DensityNet(int(dims["error"]), int(dims["disturbance"]), int(dims["control"]),
-                         int(dims["hidden"]), int(dims["layers"]))
+                         int(dims["hidden"]), int(dims["layers"]), str(dims.get("arch", "time")),
+                         int(dims.get("horizon", payload["config"]["horizon"])))
         if config is not None and (net.error_dim, net.disturbance_dim, net.control_dim) != (
                 config.error_dim, config.disturbance_dim, config.control_dim):
             raise CheckpointError(
@@ -154,7 +174,8 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
     except CheckpointError:
         raise
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"checkpoint {path} has missing or mismatched weights: {exc}") from exc
+        raise CheckpointError(f"checkpoint {path} has missing or mismatched weights: "
+                              f"{str(exc).splitlines()[0]}") from exc
     for name, tensor in net.state_dict().items():
         if not torch.all(torch.isfinite(tensor)):
             raise CheckpointError(f"checkpoint {path} has non-finite values in {name}")
@@ -166,11 +187,30 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
                        path, _file_sha256(path))
 
 
-def predict(net: DensityNet, x: np.ndarray, batch: int = 65536) -> tuple[np.ndarray, np.ndarray]:
-    """Evaluate the network on rows x = (e0, d, u, t) (float32, no grad): (e_t, log ratio)."""
-    x = np.ascontiguousarray(x, dtype=np.float32)
-    out = np.empty((x.shape[0], net.error_dim + 1), dtype=np.float32)
+def predict_trajectories(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndarray,
+                         steps: int, dt: float, batch: int = 65536
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Errors (n, steps, de) and log ratios (n, steps) at steps 1..steps (float32, no grad).
+
+    ``u`` is (m,) for one control shared by all samples or (n, m).
+    """
+    n, de = e0.shape
+    u = np.broadcast_to(u, (n, net.control_dim))
+    base = np.concatenate([e0, d, u], axis=1).astype(np.float32)
     with torch.inference_mode():
-        for s in range(0, x.shape[0], batch):
-            out[s:s + batch] = net(torch.from_numpy(x[s:s + batch])).numpy()
-    return out[:, :-1], out[:, -1]
+        if net.arch == "trajectory":
+            if steps > net.horizon:
+                raise ValueError(f"{steps} steps exceed the network horizon {net.horizon}")
+            out = np.empty((n, steps, de + 1), dtype=np.float32)
+            for s in range(0, n, batch):
+                out[s:s + batch] = net(torch.from_numpy(base[s:s + batch])).numpy()[:, :steps]
+        else:
+            x = np.empty((n, steps, base.shape[1] + 1), dtype=np.float32)
+            x[..., :-1] = base[:, None]
+            x[..., -1] = np.arange(1, steps + 1) * dt
+            rows = x.reshape(-1, x.shape[-1])
+            flat = np.empty((rows.shape[0], de + 1), dtype=np.float32)
+            for s in range(0, rows.shape[0], batch):
+                flat[s:s + batch] = net(torch.from_numpy(rows[s:s + batch])).numpy()
+            out = flat.reshape(n, steps, de + 1)
+    return out[..., :de], out[..., de]

@@ -32,6 +32,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from itertools import product
 from typing import Any, Iterator, Sequence
 
 import numpy as np
@@ -289,8 +290,146 @@ class MonteCarloEstimator(Estimator):
         return e, np.ones(e.shape[0])
 
 
+class ImportanceEstimator(Estimator):
+    """Adaptive importance sampling over the bounded initial support (the fast default).
+
+    P_t(O) = integral over the initial support of 1{Phi_t(z) in O} rho_0(z) dz: the
+    collision probability is an integral in the *initial* coordinates, carried there
+    by the learned flow map (Liouville's mass conservation makes the learned density
+    of the pushed states and rho_0 of their origins agree). Rare collisions come from
+    a small corner of the support, which uniform or plain Monte Carlo samples rarely
+    visit, so the samples are sent there (cross-entropy style):
+
+    1. pilot: uniform samples of the support plus its 2^D corners (the hull of random
+       samples misses the support's faces, where rare-event mass sits), pushed through
+       the whole plan;
+    2. refinement rounds: for each (segment, obstacle) pair the hits (or, while there
+       are too few, the samples that came closest) span a box, widened by a margin, from
+       which the next round draws;
+    3. estimate: fresh samples from a mixture of a defensive uniform share and those
+       boxes, weighted by rho_0 / q. The proposal depends only on earlier rounds, so the
+       estimate is unbiased for the flow model; the uniform share bounds every weight.
+       An obstacle no sample can reach gets exactly zero.
+
+    Cost: a few batched pushes of ``samples`` rows in all through the all-steps network
+    and vectorised collision tests; no triangulation, so any dimension works.
+    """
+
+    name = "importance"
+    #: budget shares: pilot (uniform), refinement rounds; the rest is the estimate
+    PILOT, ROUNDS = 0.2, (0.15, 0.15)
+    #: uniform share of the final proposal (bounds every weight by 1 / DEFENSIVE)
+    DEFENSIVE = 0.2
+    #: widening of the elite boxes, in units of the pilot spacing N^(-1/D)
+    MARGIN = 0.25
+
+    def __init__(self, samples: int = 1000, seed: int = 0, hull_samples: int = 20_000,
+                 elite: int = 10):
+        super().__init__(samples, seed, hull_samples)
+        if not (isinstance(elite, int) and elite >= 1):
+            raise ValueError("elite must be a positive integer")
+        self.elite = elite
+
+    def hull_points(self, e, log_rho, rng):  # not used: the estimate lives in z-space
+        raise NotImplementedError
+
+    def _run(self, scenario: RiskScenario, flow: FlowModel, result: RiskResult) -> None:
+        rng = np.random.default_rng(self.seed)
+        unc = scenario.uncertainty
+        lo, hi = unc.support_box()
+        D = lo.size
+        width = hi - lo
+        L, N = scenario.steps_per_segment, scenario.segments
+        centers, radii = obstacle_arrays(scenario.obstacles)
+        pdim = scenario.config.position_dim
+        system = TrackingSystem(scenario.config)
+        t0 = time.perf_counter()
+
+        reach = np.zeros((N, radii.size), dtype=bool)  # (segment, obstacle) pairs to refine
+
+        def clearances(u: np.ndarray, pilot: bool = False) -> np.ndarray:
+            """(n, N, L, M) signed distance of each sample to each obstacle surface per step."""
+            e0, d = unc.split(lo + width * u)
+            out = np.full((u.shape[0], N, L, radii.size), np.inf)
+            if radii.size == 0 or u.shape[0] == 0:
+                return out
+            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0]))):
+                pos = system.position_from_error(seg.e[1:], seg.q_ref[1:, None, :])[..., :pdim]
+                diff = pos[:, :, None, :] - centers                       # (L, n, M, p)
+                dist = np.sqrt(np.einsum("tnmk,tnmk->tnm", diff, diff)) - radii
+                out[:, seg.index] = np.swapaxes(dist, 0, 1)
+                if pilot:  # the prefilter of the other estimators, with a 20% margin
+                    mask = relevant_obstacles(1.2 * seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim],
+                                              centers, radii)
+                    reach[seg.index] = mask.any(axis=0)
+            return out
+
+        n_pilot = int(round(self.PILOT * self.samples))
+        n_rounds = [int(round(f * self.samples)) for f in self.ROUNDS]
+        n_final = self.samples - n_pilot - sum(n_rounds)
+        margin = self.MARGIN * max(n_pilot, 1) ** (-1.0 / D)
+        corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
+        seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
+        seen_c = clearances(seen_u, pilot=True).min(axis=2)                    # (n, N, M)
+        seen_c[:, ~reach] = np.inf
+        for n_r in n_rounds:
+            blo, bhi = self._elite_boxes(seen_u, seen_c, margin)
+            u = self._draw(blo, bhi, n_r, rng)
+            seen_u = np.concatenate([seen_u, u])
+            c = clearances(u).min(axis=2)
+            c[:, ~reach] = np.inf
+            seen_c = np.concatenate([seen_c, c])
+        blo, bhi = self._elite_boxes(seen_u, seen_c, margin)
+        share = self.DEFENSIVE if blo.shape[0] else 1.0
+        from_box = rng.uniform(size=n_final) >= share
+        u_all = rng.uniform(size=(n_final, D))
+        u_all[from_box] = self._draw(blo, bhi, int(from_box.sum()), rng)
+        q = np.full(n_final, share)
+        if blo.shape[0]:
+            vol = np.prod(bhi - blo, axis=1)
+            inb = np.all((u_all[:, None, :] >= blo) & (u_all[:, None, :] <= bhi), axis=2)
+            q += (1 - share) * (inb / vol).mean(axis=1)
+        e0, d = unc.split(lo + width * u_all)
+        w = np.exp(unc.log_density(e0, d)) * np.prod(width) / q
+        hits = clearances(u_all) < 0                                         # (n, N, L, M)
+        per_step = np.einsum("n,ntlm->tl", w, hits.astype(float)) / n_final  # (N, L)
+        now = time.perf_counter()
+        for j in range(N):
+            risk = float(per_step[j].sum())
+            if not np.isfinite(risk):
+                raise EstimateInvalid(f"segment {j}: non-finite probability")
+            result.segments.append(SegmentRisk(j, risk, per_step[j].copy(),
+                                               risk <= scenario.threshold, (now - t0) / N))
+
+    @staticmethod
+    def _draw(blo: np.ndarray, bhi: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n points from the equal-weight mixture of boxes (uniform when there are none)."""
+        if blo.shape[0] == 0:
+            return rng.uniform(size=(n, blo.shape[1]))
+        which = rng.integers(0, blo.shape[0], size=n)
+        return rng.uniform(blo[which], bhi[which])
+
+    def _elite_boxes(self, u: np.ndarray, clear: np.ndarray, margin: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """One box per (segment, obstacle) the samples may reach: the bounding box of its
+        hits, or of the ``elite`` closest samples while there are fewer hits, widened."""
+        los, his = [], []
+        for j in range(clear.shape[1]):
+            for i in range(clear.shape[2]):
+                c = clear[:, j, i]
+                if not np.isfinite(c).any():
+                    continue
+                hit = c < 0
+                elite = u[hit] if hit.sum() >= self.elite else u[np.argsort(c)[:self.elite]]
+                los.append(np.clip(elite.min(axis=0) - margin, 0, 1))
+                his.append(np.clip(elite.max(axis=0) + margin, 0, 1))
+        if not los:
+            return np.zeros((0, u.shape[1])), np.zeros((0, u.shape[1]))
+        return np.array(los), np.array(his)
+
 ESTIMATORS: dict[str, type[Estimator]] = {
-    cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator)}
+    cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator,
+                                ImportanceEstimator)}
 DEFAULT_ESTIMATOR = "barycentric"
 
 

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from density_planner_ros.core.config import ERROR_NAMES, SystemConfig
 from density_planner_ros.core.dataset import TrajectoryData
-from density_planner_ros.core.network import DensityNet, predict
+from density_planner_ros.core.network import ARCHITECTURES, DensityNet, predict_trajectories
 
 
 @dataclass(frozen=True)
@@ -33,37 +33,46 @@ class TrainSettings:
     layers: int = 3
     seed: int = 0
     threads: int = 1
+    arch: str = "time"
 
     def __post_init__(self) -> None:
+        if self.arch not in ARCHITECTURES:
+            raise ValueError(f"arch must be one of {ARCHITECTURES}, got {self.arch!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.hidden < 1 or self.layers < 1:
             raise ValueError("epochs, batch_size, hidden and layers must be >= 1")
         if not (self.max_lr > 0 and math.isfinite(self.max_lr)):
             raise ValueError("max_lr must be a positive number")
 
 
-def rows(data: TrajectoryData) -> tuple[np.ndarray, np.ndarray]:
-    """Flatten trajectories into network rows X = (e0, d, u, t), Y = (e_t, log ratio)."""
+def training_arrays(data: TrajectoryData, arch: str) -> tuple[np.ndarray, np.ndarray]:
+    """Network inputs X and targets Y.
+
+    ``time``: one row per (trajectory, t), X = (e0, d, u, t), Y = (e_t, log ratio).
+    ``trajectory``: one row per trajectory, X = (e0, d, u), Y = (n, T, de+1).
+    """
     n, T1, de = data.e.shape
-    k = np.arange(1, T1)
-    t = np.broadcast_to(k * data.dt, (n, T1 - 1)).reshape(-1)
-    rep = lambda a: np.repeat(a, T1 - 1, axis=0)  # noqa: E731 - local shorthand
-    X = np.concatenate([rep(data.e0), rep(data.d), rep(data.u), t[:, None]], axis=1)
-    Y = np.concatenate([data.e[:, 1:].reshape(-1, de), data.logr[:, 1:].reshape(-1, 1)], axis=1)
-    return X.astype(np.float32), Y.astype(np.float32)
+    Y = np.concatenate([data.e[:, 1:], data.logr[:, 1:, None]], axis=2)
+    base = np.concatenate([data.e0, data.d, data.u], axis=1)
+    if arch == "trajectory":
+        return base.astype(np.float32), Y.astype(np.float32)
+    t = np.broadcast_to(np.arange(1, T1) * data.dt, (n, T1 - 1)).reshape(-1, 1)
+    X = np.concatenate([np.repeat(base, T1 - 1, axis=0), t], axis=1)
+    return X.astype(np.float32), Y.reshape(-1, de + 1).astype(np.float32)
 
 
 def build_network(config: SystemConfig, settings: TrainSettings, train: TrajectoryData
                   ) -> DensityNet:
     """A fresh network whose normalisation comes from the config boxes and the data."""
     net = DensityNet(config.error_dim, config.disturbance_dim, config.control_dim,
-                     settings.hidden, settings.layers)
+                     settings.hidden, settings.layers, settings.arch, config.horizon)
     lo, hi = np.asarray(config.control_low), np.asarray(config.control_high)
     t_max = config.horizon * config.dt
     box = np.asarray(config.training.error_box)
     dbox = np.maximum(np.asarray(config.training.disturbance_box), 1e-9)
-    in_mean = np.concatenate([np.zeros_like(box), np.zeros_like(dbox), (lo + hi) / 2, [t_max / 2]])
+    t_col = [t_max / 2] if settings.arch == "time" else []
+    in_mean = np.concatenate([np.zeros_like(box), np.zeros_like(dbox), (lo + hi) / 2, t_col])
     # std of a uniform variable on [-a, a] is a / sqrt(3)
-    in_std = np.concatenate([box, dbox, (hi - lo) / 2, [t_max / 2]]) / math.sqrt(3)
+    in_std = np.concatenate([box, dbox, (hi - lo) / 2, t_col]) / math.sqrt(3)
     spread_e = np.std(train.e[:, -1] - train.e0, axis=0)
     spread_r = np.std(train.logr[:, -1])
     out_scale = np.concatenate([np.maximum(spread_e, 1e-6), [max(spread_r, 1e-6)]])
@@ -75,16 +84,17 @@ def build_network(config: SystemConfig, settings: TrainSettings, train: Trajecto
 
 def evaluate(net: DensityNet, data: TrajectoryData, system: str) -> dict[str, Any]:
     """Held-out accuracy: per-coordinate state RMSE (absolute and % of range), log-ratio RMSE."""
-    X, Y = rows(data)
-    e_hat, r_hat = predict(net, X)
-    err = e_hat - Y[:, :-1]
+    steps = data.e.shape[1] - 1
+    e_hat, r_hat = predict_trajectories(net, data.e0, data.d, data.u, steps, data.dt)
+    e_true = data.e[:, 1:].reshape(-1, net.error_dim)
+    err = e_hat.reshape(-1, net.error_dim) - e_true
     rmse = np.sqrt(np.mean(err.astype(np.float64) ** 2, axis=0))
-    rng = Y[:, :-1].max(axis=0) - Y[:, :-1].min(axis=0)
-    r_rmse = float(np.sqrt(np.mean((r_hat - Y[:, -1]).astype(np.float64) ** 2)))
+    rng = e_true.max(axis=0) - e_true.min(axis=0)
+    r_rmse = float(np.sqrt(np.mean((r_hat - data.logr[:, 1:]).astype(np.float64) ** 2)))
     names = ERROR_NAMES[system]
     return {
         "trajectories": len(data),
-        "rows": int(X.shape[0]),
+        "rows": int(e_true.shape[0]),
         "state_rmse": {n: float(v) for n, v in zip(names, rmse)},
         "state_range": {n: float(v) for n, v in zip(names, rng)},
         "state_rmse_percent_of_range": {n: float(100 * v / r) for n, v, r in zip(names, rmse, rng)},
@@ -99,10 +109,12 @@ def train(config: SystemConfig, train_data: TrajectoryData, val_data: Trajectory
     torch.set_num_threads(settings.threads)
     rng = np.random.default_rng(settings.seed)
     net = build_network(config, settings, train_data)
-    X, Y = rows(train_data)
+    X, Y = training_arrays(train_data, settings.arch)
     Xt, Yt = torch.from_numpy(X), torch.from_numpy(Y)
-    target_scale = torch.tensor(np.concatenate([np.std(Y[:, :-1] - X[:, :net.error_dim], axis=0),
-                                                [np.std(Y[:, -1])]]), dtype=torch.float32)
+    de = net.error_dim
+    resid = (Y[..., :de] - (X[:, None, :de] if settings.arch == "trajectory" else X[:, :de]))
+    target_scale = torch.tensor(np.concatenate([np.std(resid.reshape(-1, de), axis=0),
+                                                [np.std(Y[..., -1])]]), dtype=torch.float32)
     target_scale = torch.clamp(target_scale, min=1e-6)
     opt = torch.optim.Adam(net.parameters(), lr=settings.max_lr,
                            weight_decay=settings.weight_decay)

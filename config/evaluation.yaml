@@ -1,0 +1,52 @@
+# Random environments and settings of `density-planner evaluate` (paper Sec. 5.2, Fig. 8).
+#
+# An environment is drawn from numpy's default_rng([seed, attempt]) per system:
+#   1. the goal position uniformly in the `goal` box;
+#   2. the obstacle count uniformly in `obstacles.count` (inclusive);
+#   3. per obstacle: radius uniform in `obstacles.radius`; centre at a fraction
+#      `along` (uniform) of the straight start->goal segment, shifted by `lateral`
+#      (uniform, metres) perpendicular to it in the xy-plane (and, for the
+#      hovercraft, by `vertical` in z); an obstacle whose surface comes within
+#      `min_start_gap` of the start position or `min_goal_gap` of the goal position
+#      is redrawn (up to 100 times, then the environment is discarded).
+# The environment is kept only if the `original` NLP plan is feasible (converged,
+# goal region reached, no slack: collision-free with respect to the real obstacles),
+# as in the paper; attempts continue until `envs` environments are kept or
+# `max_attempts` draws are used. The same environments serve every method.
+car:
+  start: [0.0, 0.0, 0.0]            # x, y, theta (facing the goal region)
+  goal: {x: [8.0, 10.0], y: [-1.0, 1.0]}
+  segments: 10                      # N segments of L steps (dt 0.02 s): a 10 s plan
+  steps_per_segment: 50
+  goal_tolerance: 0.3               # m, goal region radius
+  obstacles:
+    count: [3, 8]
+    radius: [0.2, 0.6]              # m
+    along: [0.08, 0.9]              # fraction of the start->goal segment
+    lateral: [-0.8, 0.8]            # m, centre offset perpendicular to the route
+    min_start_gap: 0.6              # m, surface to start position
+    min_goal_gap: 0.6               # m, surface to goal position
+hovercraft:
+  start: [0.0, 0.0, 0.0, 0.0]       # x, y, z, theta
+  goal: {x: [8.0, 10.0], y: [-1.0, 1.0], z: [0.5, 1.5]}
+  segments: 10
+  steps_per_segment: 50
+  goal_tolerance: 0.3
+  obstacles:
+    count: [3, 8]
+    radius: [0.2, 0.6]
+    along: [0.08, 0.9]
+    lateral: [-0.8, 0.8]
+    vertical: [-0.5, 0.5]           # m, centre offset in z from the straight route
+    min_start_gap: 0.6
+    min_goal_gap: 0.6
+evaluation:
+  envs: 20
+  max_attempts: 200
+  rollouts: 100000                  # true-system Monte Carlo rollouts per feasible plan
+  methods: [original, d=0.1, d=0.2, d=1.0, reach, ours]
+  threshold: 1.0e-4                 # gamma of `ours` (`reach` uses 0)
+  budget: total                     # prefix risk <= gamma (see replanner.py)
+  estimator: barycentric
+  samples: 1000
+  flow: network

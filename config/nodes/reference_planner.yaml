@@ -1,0 +1,16 @@
+# density_planner_ros reference_planner: the Appendix C NLP behind /plan_reference.
+reference_planner:
+  ros__parameters:
+    system: car
+    segments: 8                  # default plan length (requests with segments = 0)
+    steps_per_segment: 50
+    goal_tolerance_scale: 0.5    # NLP goal radius = 0.5 x the scenario's goal_tolerance
+    goal_tolerance: 0.15         # m, NLP goal radius before any scenario is known
+    inflate: 0.4                 # m added to every obstacle radius in the NLP
+    effort_weight: 0.001
+    max_iter: 300
+    max_cpu_time: 10.0           # s per solve
+    plan_on_scenario: true       # publish /reference_trajectory for each new /scenario
+    replan_period: 0.0           # s; 0 = no periodic re-planning
+    publish_service_plans: false # also publish /plan_reference results
+    frame_id: map

@@ -1,0 +1,15 @@
+# density_planner_ros simulator: world, true robot, state estimate, events.
+simulator:
+  ros__parameters:
+    system: car                  # car | hovercraft
+    world: ""                    # path or shipped name; "" = config/worlds/<system>_default.yaml
+    seed: 0                      # true initial error, disturbance and estimate noise
+    rate: 1.0                    # simulated seconds per wall second
+    publish_rate: 25.0           # Hz of /odom and /state_estimate (simulated time)
+    execute_segments: 1          # segments per verified plan before holding (0 = whole plan)
+    require_safe_report: true    # execute only plans certified on /safe_risk_report
+    estimate_noise: true         # estimate = true state + a draw of the initial uncertainty
+    hold_event_period: 2.0       # s: repeat the holding event while holding
+    start_delay: 0.0             # s: hold at least this long after start-up
+    frame_id: map
+    child_frame_id: base_link

@@ -1,0 +1,477 @@
+"""Bring-up without ros2 launch: start the nodes as processes, watch the run, stop them.
+
+``ros2 launch`` is not installable from PyPI on these machines (DESIGN.md), so this module
+starts every node as its own process (``python -m density_planner_ros.nodes.<name>``,
+own process group, own ``ROS_DOMAIN_ID``, discovery on localhost), with its parameter file
+``config/nodes/<name>.yaml`` and ``-p`` overrides, and stops them with SIGINT, then
+SIGTERM, then SIGKILL. :func:`run_demo` is ``density-planner demo``: it runs the closed
+loop, waits for goal, collision or timeout, prints a summary and writes a PNG.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from density_planner_ros.resources import share_path
+
+NODES = ("risk_estimator", "reference_planner", "replanner", "simulator")
+
+
+def ros_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment of a node process: own domain, localhost discovery, one BLAS thread."""
+    env = dict(os.environ if base is None else base)
+    env.update({"ROS_DOMAIN_ID": str(int(domain_id)), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                "PYTHONUNBUFFERED": "1"})
+    return env
+
+
+def _param_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return value if value else "''"
+    return str(value)
+
+
+def node_command(name: str, overrides: Mapping[str, Any] | None = None,
+                 params_file: str | Path | None = None) -> list[str]:
+    """The command line of one node: its YAML, then ``-p name:=value`` overrides."""
+    file = Path(params_file) if params_file else share_path("config", "nodes", f"{name}.yaml")
+    cmd = [sys.executable, "-m", f"density_planner_ros.nodes.{name}", "--ros-args",
+           "--params-file", str(file)]
+    for key, value in (overrides or {}).items():
+        cmd += ["-p", f"{key}:={_param_value(value)}"]
+    return cmd
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+class ProcessGroup:
+    """Node processes, each in its own session; stop() is safe to call twice."""
+
+    def __init__(self, domain_id: int, log_dir: str | Path):
+        self.domain_id = int(domain_id)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: list[NodeProcess] = []
+
+    def start(self, name: str, cmd: Sequence[str]) -> NodeProcess:
+        log = self.log_dir / f"{name}.log"
+        fh = open(log, "wb")
+        try:
+            p = subprocess.Popen(list(cmd), stdout=fh, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, env=ros_env(self.domain_id),
+                                 start_new_session=True)
+        finally:
+            fh.close()
+        proc = NodeProcess(name, p, log)
+        self.procs.append(proc)
+        return proc
+
+    def dead(self) -> list[NodeProcess]:
+        return [p for p in self.procs if not p.alive()]
+
+    def stop(self, grace: float = 5.0, term_grace: float = 3.0) -> dict[str, int | None]:
+        """SIGINT every group, then SIGTERM, then SIGKILL; returns the exit codes."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, term_grace),
+                          (signal.SIGKILL, 2.0)):
+            alive = [p for p in self.procs if p.alive()]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    os.killpg(p.popen.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.alive() for p in alive):
+                time.sleep(0.05)
+        for p in self.procs:  # reap the whole group even if the leader is gone
+            try:
+                os.killpg(p.popen.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        return {p.name: p.popen.poll() for p in self.procs}
+
+    def __enter__(self) -> "ProcessGroup":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def default_domain_id() -> int:
+    env = os.environ.get("ROS_DOMAIN_ID", "")
+    if env.isdigit() and 0 <= int(env) <= 101:
+        return int(env)
+    return 1 + os.getpid() % 100
+
+
+# ----------------------------------------------------------------- the demo
+@dataclass
+class RunRecord:
+    """What the demo monitor saw on the ROS graph."""
+
+    system: str
+    events: list[dict] = field(default_factory=list)
+    path: list[np.ndarray] = field(default_factory=list)        # true positions (/odom)
+    plans: dict[int, np.ndarray] = field(default_factory=dict)  # /safe_trajectory states
+    plan_order: list[int] = field(default_factory=list)
+    reports: dict[int, dict] = field(default_factory=dict)      # /safe_risk_report
+    statuses: list[dict] = field(default_factory=list)          # /replanner/status
+    references: dict[int, np.ndarray] = field(default_factory=dict)
+    topic_reports: list[dict] = field(default_factory=list)     # /risk_report
+    first_plan_wall: float | None = None
+    t0: float = field(default_factory=time.monotonic)
+
+    def outcome(self) -> str | None:
+        for ev in self.events:
+            if ev.get("event") in ("goal_reached", "collision"):
+                return ev["event"]
+        return None
+
+
+def _monitor(system: str, world, record: RunRecord, timeout: float, group: ProcessGroup,
+             domain_id: int) -> str:
+    """Spin a monitor node in this process until goal, collision, timeout or a crash."""
+    os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
+    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.nodes import conversions as cv
+    from density_planner_ros.nodes.common import EVENTS, LATCHED, REPORT, STREAM
+    from nav_msgs.msg import Odometry
+
+    config = load_system_config(system)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node("demo_monitor", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+
+    def on_event(msg: String) -> None:
+        try:
+            ev = json.loads(msg.data)
+        except ValueError:
+            return
+        ev["wall"] = time.monotonic() - record.t0
+        record.events.append(ev)
+
+    def on_odom(msg: Odometry) -> None:
+        record.path.append(cv.state_from_odometry(msg, config))
+
+    def on_plan(msg: ReferenceTrajectory) -> None:
+        try:
+            states, _, _ = cv.trajectory_from_msg(msg, config)
+        except Exception:
+            return
+        if msg.plan_id not in record.plans:
+            record.plans[msg.plan_id] = states
+            record.plan_order.append(msg.plan_id)
+            if record.first_plan_wall is None:
+                record.first_plan_wall = time.monotonic() - record.t0
+
+    def on_report(msg: RiskReport) -> None:
+        record.reports[msg.plan_id] = {"safe": msg.safe, "valid": msg.valid,
+                                       "total_risk": msg.total_risk, "threshold": msg.threshold,
+                                       "segments": len(msg.segments), "reason": msg.reason,
+                                       "compute_time": msg.compute_time,
+                                       "wall": time.monotonic() - record.t0}
+
+    def on_topic_report(msg: RiskReport) -> None:
+        record.topic_reports.append({"plan_id": msg.plan_id, "safe": msg.safe,
+                                     "valid": msg.valid, "total_risk": msg.total_risk})
+
+    def on_reference(msg: ReferenceTrajectory) -> None:
+        try:
+            record.references[msg.plan_id] = cv.trajectory_from_msg(msg, config)[0]
+        except Exception:
+            pass
+
+    def on_status(msg: String) -> None:
+        try:
+            record.statuses.append(json.loads(msg.data))
+        except ValueError:
+            pass
+
+    node.create_subscription(String, "/sim_events", on_event, EVENTS)
+    node.create_subscription(Odometry, "/odom", on_odom, STREAM)
+    node.create_subscription(ReferenceTrajectory, "/safe_trajectory", on_plan, LATCHED)
+    node.create_subscription(RiskReport, "/safe_risk_report", on_report, LATCHED)
+    node.create_subscription(RiskReport, "/risk_report", on_topic_report, REPORT)
+    node.create_subscription(ReferenceTrajectory, "/reference_trajectory", on_reference, LATCHED)
+    node.create_subscription(String, "/replanner/status", on_status, REPORT)
+    reason = "timeout"
+    deadline = record.t0 + timeout
+    try:
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            out = record.outcome()
+            if out:
+                reason = out
+                break
+            dead = group.dead()
+            if dead:
+                reason = "crash: " + ", ".join(f"{p.name} exited with {p.popen.returncode}"
+                                               for p in dead)
+                break
+        # drain what is in flight (final odometry, last reports)
+        t_end = time.monotonic() + 0.3
+        while time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.05)
+    except KeyboardInterrupt:
+        reason = "interrupted"
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        context.try_shutdown()
+    return reason
+
+
+def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str, Any]:
+    from density_planner_ros.core.geometry import clearance
+    p = world.config.position_dim
+    path = np.asarray([q[:p] for q in record.path]) if record.path else np.zeros((0, p))
+    final = next((e for e in record.events if e.get("event") in ("goal_reached", "collision")),
+                 None)
+    length = float(final["path_length"]) if final and final.get("path_length") is not None else (
+        float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))) if len(path) > 1 else 0.0)
+    min_clear = (float(np.min(clearance(path, world.obstacles))) if len(path) and world.obstacles
+                 else math.inf)
+    if final and final.get("min_clearance") is not None:
+        min_clear = min(min_clear, float(final["min_clearance"]))
+    executing = [e for e in record.events if e.get("event") == "executing"]
+    unverified = [e["plan_id"] for e in executing
+                  if not (record.reports.get(e["plan_id"], {}).get("safe")
+                          and record.reports[e["plan_id"]]["total_risk"]
+                          <= record.reports[e["plan_id"]]["threshold"])]
+    plans = []
+    for pid in record.plan_order:
+        rep = record.reports.get(pid, {})
+        st = next((s for s in record.statuses if s.get("plan_id") == pid), {})
+        plans.append({"plan_id": pid, "segments": int((len(record.plans[pid]) - 1)
+                                                      // world.steps_per_segment),
+                      "total_risk": rep.get("total_risk"), "safe": rep.get("safe"),
+                      "perturbed": st.get("perturbed", []), "nlp_calls": st.get("nlp_calls"),
+                      "risk_calls": st.get("risk_calls"), "time_s": st.get("time_s"),
+                      "executed": any(e["plan_id"] == pid for e in executing)})
+    repairs = sum(len(p["perturbed"] or []) for p in plans)
+    infeasible = sum(1 for s in record.statuses if s.get("event") == "infeasible")
+    sim_time = final.get("sim_time") if final else (
+        record.events[-1].get("sim_time") if record.events else None)
+    holds = [e for e in record.events if e.get("event") == "holding"]
+    return {
+        "system": world.system, "outcome": reason,
+        "goal_reached": reason == "goal_reached", "collision": reason == "collision",
+        "wall_time_s": wall_s, "sim_time_s": sim_time,
+        "time_to_first_plan_s": record.first_plan_wall,
+        "plans": len(plans), "replans": max(len(executing) - 1, 0),
+        "executed_plans": len(executing), "perturbation_repairs": repairs,
+        "infeasible_runs": infeasible, "holds": len({e.get("hold_id") for e in holds}),
+        "every_executed_plan_verified": not unverified, "unverified_executed": unverified,
+        "per_plan": plans, "path_length_m": length,
+        "min_clearance_m": min_clear if math.isfinite(min_clear) else None,
+        "final_position": path[-1].tolist() if len(path) else None,
+        "goal": world.goal.tolist(), "goal_tolerance": world.goal_tolerance,
+        "final_goal_distance_m": (float(np.linalg.norm(path[-1] - world.goal))
+                                  if len(path) else None),
+        "nominal_reference_reports": record.topic_reports,
+    }
+
+
+def summary_text(s: dict[str, Any]) -> str:
+    def f(v, fmt=".3g"):
+        return "n/a" if v is None else format(v, fmt)
+    lines = [
+        f"density-planner demo ({s['system']}): {s['outcome'].upper()}",
+        f"  wall time {f(s['wall_time_s'], '.1f')} s (first verified plan after "
+        f"{f(s['time_to_first_plan_s'], '.1f')} s), simulated time {f(s['sim_time_s'], '.1f')} s",
+        f"  plans {s['plans']} verified, {s['executed_plans']} executed, replans {s['replans']} "
+        f"(receding horizon), perturbation repairs {s['perturbation_repairs']}, "
+        f"infeasible runs {s['infeasible_runs']}",
+        f"  every executed plan verified before execution: "
+        f"{'yes' if s['every_executed_plan_verified'] else 'NO ' + str(s['unverified_executed'])}",
+    ]
+    for i, p in enumerate(s["per_plan"]):
+        lines.append(f"    plan {i + 1}: {p['segments']} segments, risk {f(p['total_risk'])}"
+                     f"{'' if p['safe'] else ' (NOT SAFE)'}, perturbed {p['perturbed']}, "
+                     f"{p['nlp_calls']} NLP + {p['risk_calls']} risk calls in "
+                     f"{f(p['time_s'], '.2f')} s{'' if p['executed'] else ', not executed'}")
+    lines += [
+        f"  executed path length {s['path_length_m']:.2f} m, minimum clearance "
+        f"{f(s['min_clearance_m'], '.3f')} m",
+        f"  final position {np.round(s['final_position'], 3).tolist() if s['final_position'] else 'n/a'}"
+        f", {f(s['final_goal_distance_m'])} m from the goal (tolerance {s['goal_tolerance']:g} m)",
+        f"  goal reached: {'yes' if s['goal_reached'] else 'no'}; collision: "
+        f"{'YES' if s['collision'] else 'no'}",
+    ]
+    return "\n".join(lines)
+
+
+def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    hover = world.config.position_dim == 3
+    views = [(0, 1, "x [m]", "y [m]")] + ([(0, 2, "x [m]", "z [m]")] if hover else [])
+    fig, axes = plt.subplots(1, len(views), figsize=(7 * len(views), 5), squeeze=False)
+    path = np.asarray(record.path) if record.path else np.zeros((0, world.config.state_dim))
+    cmap = plt.get_cmap("viridis")
+    for ax, (a, b, la, lb) in zip(axes[0], views):
+        for o in world.obstacles:
+            ax.add_patch(Circle((o.center[a], o.center[b]), o.radius, color="0.35", alpha=0.6,
+                                lw=0))
+        ax.add_patch(Circle((world.goal[a], world.goal[b]), world.goal_tolerance, fill=False,
+                            ls="--", color="tab:green", lw=1.5, label="goal region"))
+        for ref in list(record.references.values())[:1]:
+            ax.plot(ref[:, a], ref[:, b], color="tab:red", lw=1, ls=":",
+                    label="nominal NLP reference")
+        n = max(len(record.plan_order), 1)
+        for i, pid in enumerate(record.plan_order):
+            st = record.plans[pid]
+            ax.plot(st[:, a], st[:, b], color=cmap(i / n), lw=0.9, alpha=0.8,
+                    label="verified plans" if i == 0 else None)
+        if len(path):
+            ax.plot(path[:, a], path[:, b], color="k", lw=2, label="executed (true robot)")
+            ax.plot(path[0, a], path[0, b], "ko", ms=5)
+        ax.plot(world.start[a], world.start[b], "b^", ms=8, label="start")
+        ax.set_xlabel(la)
+        ax.set_ylabel(lb)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.suptitle(f"{world.system}: {summary['outcome']}, {summary['plans']} verified plans, "
+                 f"min clearance {summary['min_clearance_m'] or math.inf:.2f} m, path "
+                 f"{summary['path_length_m']:.2f} m")
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def demo_overrides(world, world_file: str | Path, *, estimator: str | None = None,
+                   seed: int = 0, execute_segments: int | None = None, rate: float | None = None,
+                   extra: Mapping[str, Mapping[str, Any]] | None = None
+                   ) -> dict[str, dict[str, Any]]:
+    """Per-node ``-p`` overrides that make all nodes agree on the world."""
+    common = {"system": world.system}
+    out = {
+        "risk_estimator": {**common, "threshold": world.threshold},
+        "reference_planner": {**common, "segments": world.segments,
+                              "steps_per_segment": world.steps_per_segment},
+        "replanner": {**common, "segments": world.segments, "threshold": world.threshold,
+                      "steps_per_segment": world.steps_per_segment},
+        "simulator": {**common, "world": str(world_file), "seed": int(seed)},
+    }
+    if estimator:
+        out["risk_estimator"]["estimator"] = estimator
+    if execute_segments is not None:
+        out["simulator"]["execute_segments"] = int(execute_segments)
+    if rate is not None:
+        out["simulator"]["rate"] = float(rate)
+    for name, values in (extra or {}).items():
+        out.setdefault(name, {}).update(values)
+    return out
+
+
+def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 120.0,
+             domain_id: int | None = None, png: str | Path | None = None,
+             estimator: str | None = None, seed: int = 0, execute_segments: int | None = None,
+             rate: float | None = None, log_dir: str | Path | None = None,
+             as_json: bool = False, extra: Mapping[str, Mapping[str, Any]] | None = None,
+             quiet: bool = False) -> tuple[int, dict[str, Any]]:
+    """The closed loop in separate processes; returns (exit code, summary)."""
+    from density_planner_ros.core.config import ConfigError, load_system_config
+    from density_planner_ros.core.world import default_world_path, load_world, world_path
+    config = load_system_config(system)
+    wfile = world_path(scenario) if scenario else default_world_path(system)
+    world = load_world(wfile, config)
+    domain = default_domain_id() if domain_id is None else int(domain_id)
+    if not 0 <= domain <= 232:
+        raise ConfigError(f"ROS domain id must be in 0..232, got {domain}")
+    logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="density_demo_"))
+    overrides = demo_overrides(world, wfile.resolve(), estimator=estimator, seed=seed,
+                               execute_segments=execute_segments, rate=rate, extra=extra)
+    record = RunRecord(system)
+    t0 = time.monotonic()
+    record.t0 = t0
+    group = ProcessGroup(domain, logs)
+    try:
+        for name in NODES:
+            group.start(name, node_command(name, overrides[name]))
+        reason = _monitor(system, world, record, timeout, group, domain)
+    finally:
+        t_stop = time.monotonic()
+        codes = group.stop()
+        t_stopped = time.monotonic()
+    wall = t_stop - t0
+    summary = summarize(record, world, reason, wall)
+    summary.update({"domain_id": domain, "log_dir": str(logs), "world": str(wfile),
+                    "exit_codes": codes, "shutdown_s": t_stopped - t_stop})
+    out_png = Path(png) if png else Path(f"demo_{system}.png")
+    try:
+        summary["png"] = str(plot_run(record, world, summary, out_png))
+    except Exception as exc:  # a plotting problem must not hide the result
+        summary["png"] = None
+        summary["png_error"] = f"{type(exc).__name__}: {exc}"
+    ok = summary["goal_reached"] and not summary["collision"] and \
+        summary["every_executed_plan_verified"]
+    if not quiet:
+        if as_json:
+            print(json.dumps(summary, default=_json_default))
+        else:
+            print(summary_text(summary))
+            print(f"  nodes stopped in {summary['shutdown_s']:.1f} s, exit codes {codes}")
+            print(f"  picture: {summary['png']}; node logs: {logs} (ROS_DOMAIN_ID {domain})")
+            if reason.startswith("crash") or reason == "timeout":
+                for p in group.procs:
+                    print(f"--- {p.name} (exit {p.popen.returncode}) ---\n{p.tail()}",
+                          file=sys.stderr)
+    return (0 if ok else 1), summary
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+

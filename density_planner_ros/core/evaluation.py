@@ -1,0 +1,535 @@
+"""The 20-environment planning evaluation of the paper's Sec. 5.2 (its Fig. 8), ROS-free.
+
+Seeded random environments (``config/evaluation.yaml``), every method on every
+environment, and per method:
+
+* feasibility -- the fraction of environments where the method returns a plan that
+  reaches the goal region (and satisfies the method's own acceptance rule, below);
+* safety -- the mean true-system collision probability of its feasible plans, each
+  measured by ``rollouts`` (>= 10^5 by default) world-frame Monte Carlo rollouts
+  (:func:`ground_truth.ground_truth`): a rollout collides if it touches any obstacle
+  at any step;
+* the median planning time, and for the Algorithm 1 methods the median time from
+  detecting an unsafe segment to having it verified safe.
+
+Methods (the same NLP, :class:`ReferencePlanner`, on the same environments):
+
+* ``original`` -- the NLP plan as it is. An environment is kept only if this plan
+  is feasible (converged, in the goal region, zero slack w.r.t. the real obstacles),
+  so its feasibility is 1 by construction, as in the paper.
+* ``d=<m>`` -- the NLP with every obstacle inflated by ``d``. Decision: the plan is
+  feasible only if it converges into the goal region *and* keeps the safety distance,
+  i.e. has no slack w.r.t. the inflated obstacles; a distance-based planner that has
+  to cut into its own margin has failed its specification (its slack-relaxed plan
+  would often still be collision-free w.r.t. the real obstacles, but it is not the
+  plan the method promises).
+* ``reach`` -- Algorithm 1 (:class:`replanner.Replanner`) with threshold 0: a segment
+  is unsafe if the sampled reachable set touches an obstacle at all, i.e. if the
+  estimator finds any probability mass inside an obstacle (the paper: "the
+  traditional reachability-based planning is just a special case when we set this
+  threshold to 0").
+* ``ours`` -- Algorithm 1 with the density risk and threshold gamma (1e-4).
+
+Both Algorithm 1 methods start from the environment's ``original`` plan (so they pay
+its NLP time once, counted in their planning time) and use the same estimator.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+from density_planner_ros.core.config import (ConfigError, SystemConfig, load_system_config,
+                                             validated_vector)
+from density_planner_ros.core.geometry import Obstacle
+from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
+from density_planner_ros.core.replanner import (BUDGETS, PerturbationSearch, Replanner,
+                                                ReplannerSettings, direct_replanner)
+from density_planner_ros.core.scenario import build_scenario
+from density_planner_ros.core.uncertainty import InitialUncertainty
+
+#: The six methods of the paper's Fig. 8, in its order.
+METHODS = ("original", "d=0.1", "d=0.2", "d=1.0", "reach", "ours")
+_INFLATE = re.compile(r"^d=(\d+(\.\d*)?|\.\d+)$")
+#: A collision probability at or below this counts as "safe" in the summary.
+SAFE_COLLISION = 1e-4
+
+
+def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
+    """Validated method names (``original``, ``d=<metres>``, ``reach``, ``ours``)."""
+    out: list[str] = []
+    for raw in names:
+        for name in str(raw).split(","):
+            name = name.strip()
+            if not name:
+                continue
+            if name not in ("original", "reach", "ours") and not _INFLATE.match(name):
+                raise ConfigError(f"unknown method {name!r}; expected original, d=<metres>, "
+                                  f"reach or ours")
+            if name not in out:
+                out.append(name)
+    if not out:
+        raise ConfigError("no methods given")
+    return tuple(out)
+
+
+# ----------------------------------------------------------------- configuration
+def _range(data: Mapping[str, Any], key: str, *, lo: float = -math.inf) -> tuple[float, float]:
+    if key not in data:
+        raise ConfigError(f"evaluation config: missing {key!r}")
+    a, b = validated_vector(key, data[key], 2)
+    if not (lo <= a <= b):
+        raise ConfigError(f"evaluation config: {key} must be [low, high] with {lo} <= low <= "
+                          f"high, got {[a, b]}")
+    return a, b
+
+
+@dataclass(frozen=True)
+class EnvironmentSpec:
+    """How environments of one system are drawn (documented in config/evaluation.yaml)."""
+
+    system: str
+    start: tuple[float, ...]
+    goal_box: tuple[tuple[float, float], ...]   #: per position coordinate
+    segments: int
+    steps_per_segment: int
+    goal_tolerance: float
+    count: tuple[int, int]
+    radius: tuple[float, float]
+    along: tuple[float, float]
+    lateral: tuple[float, float]
+    vertical: tuple[float, float]
+    min_start_gap: float
+    min_goal_gap: float
+
+    @classmethod
+    def from_dict(cls, system: str, config: SystemConfig, data: Mapping[str, Any]
+                  ) -> "EnvironmentSpec":
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"evaluation config: {system} must be a mapping")
+        start = validated_vector(f"{system}.start", data.get("start"), config.state_dim)
+        goal = data.get("goal")
+        axes = ("x", "y", "z")[:config.position_dim]
+        if not isinstance(goal, Mapping) or set(goal) != set(axes):
+            raise ConfigError(f"evaluation config: {system}.goal must give ranges for {axes}")
+        goal_box = tuple(_range(goal, a) for a in axes)
+        obs = data.get("obstacles")
+        if not isinstance(obs, Mapping):
+            raise ConfigError(f"evaluation config: {system}.obstacles must be a mapping")
+        c = obs.get("count")
+        if not (isinstance(c, list) and len(c) == 2 and all(isinstance(v, int) for v in c)
+                and 0 <= c[0] <= c[1]):
+            raise ConfigError(f"evaluation config: obstacles.count must be [min, max] "
+                              f"integers, got {c!r}")
+        seg, L = data.get("segments"), data.get("steps_per_segment")
+        if not (isinstance(seg, int) and seg >= 1 and isinstance(L, int)
+                and 1 <= L <= config.horizon):
+            raise ConfigError(f"evaluation config: segments >= 1 and steps_per_segment in "
+                              f"1..{config.horizon} required")
+        tol = data.get("goal_tolerance", 0.3)
+        vertical = _range(obs, "vertical") if config.position_dim == 3 else (0.0, 0.0)
+        gaps = validated_vector("min gaps", [obs.get("min_start_gap", 0.0),
+                                             obs.get("min_goal_gap", 0.0)], 2, nonnegative=True)
+        return cls(system, start, goal_box, seg, L,
+                   validated_vector("goal_tolerance", [tol], 1, positive=True)[0],
+                   (int(c[0]), int(c[1])), _range(obs, "radius", lo=1e-6),
+                   _range(obs, "along"), _range(obs, "lateral"), vertical, gaps[0], gaps[1])
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """What is run: number of environments, methods, ground truth, estimator."""
+
+    envs: int = 20
+    max_attempts: int = 200
+    rollouts: int = 100_000
+    methods: tuple[str, ...] = METHODS
+    threshold: float = 1e-4
+    budget: str = "total"
+    estimator: str = "barycentric"
+    samples: int = 1000
+    flow: str = "network"
+    search: PerturbationSearch = field(default_factory=PerturbationSearch)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.envs, int) and self.envs >= 1):
+            raise ConfigError(f"envs must be an integer >= 1, got {self.envs!r}")
+        if not (isinstance(self.max_attempts, int) and self.max_attempts >= self.envs):
+            raise ConfigError(f"max_attempts must be an integer >= envs, got {self.max_attempts!r}")
+        if not (isinstance(self.rollouts, int) and self.rollouts >= 1):
+            raise ConfigError(f"rollouts must be an integer >= 1, got {self.rollouts!r}")
+        object.__setattr__(self, "methods", parse_methods(self.methods))
+        if not (isinstance(self.threshold, (int, float)) and 0 < self.threshold <= 1):
+            raise ConfigError(f"threshold must be in (0, 1], got {self.threshold!r}")
+        if self.budget not in BUDGETS:
+            raise ConfigError(f"budget must be one of {BUDGETS}, got {self.budget!r}")
+        if not (isinstance(self.samples, int) and self.samples >= 10):
+            raise ConfigError(f"samples must be an integer >= 10, got {self.samples!r}")
+        if self.flow not in ("network", "exact"):
+            raise ConfigError(f"flow must be 'network' or 'exact', got {self.flow!r}")
+
+
+def load_evaluation_config(system: str, path: str | Path | None = None,
+                           **overrides: Any) -> tuple[SystemConfig, EnvironmentSpec,
+                                                      EvaluationSettings]:
+    """The system config, its environment spec and the evaluation settings.
+
+    ``overrides`` (not None) replace fields of :class:`EvaluationSettings`.
+    """
+    from density_planner_ros.resources import share_path
+    file = Path(path) if path is not None else share_path("config", "evaluation.yaml")
+    try:
+        with open(file, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{file} is not valid YAML: {str(exc).splitlines()[0]}") from exc
+    if not isinstance(data, Mapping) or system not in data:
+        raise ConfigError(f"{file} has no section for the {system}")
+    config = load_system_config(system)
+    spec = EnvironmentSpec.from_dict(system, config, data[system])
+    ev = dict(data.get("evaluation") or {})
+    known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
+             "samples", "flow", "search"}
+    unknown = set(ev) - known
+    if unknown:
+        raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
+    if "search" in ev:
+        ev["search"] = PerturbationSearch(**dict(ev["search"]))
+    if "methods" in ev:
+        ev["methods"] = tuple(ev["methods"])
+    ev.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        settings = EvaluationSettings(**ev)
+    except TypeError as exc:
+        raise ConfigError(f"{file}: {exc}") from exc
+    return config, spec, settings
+
+
+# ----------------------------------------------------------------- environments
+@dataclass
+class Environment:
+    """One kept environment: where the robot starts, where it goes, what is in the way."""
+
+    index: int
+    attempt: int
+    start: np.ndarray
+    goal: np.ndarray
+    obstacles: tuple[Obstacle, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "attempt": self.attempt, "start": self.start.tolist(),
+                "goal": self.goal.tolist(), "obstacles": [o.to_dict() for o in self.obstacles]}
+
+
+def sample_environment(spec: EnvironmentSpec, rng: np.random.Generator
+                       ) -> tuple[np.ndarray, tuple[Obstacle, ...]] | None:
+    """Draw a goal and obstacles (None if the gaps cannot be kept); see the YAML."""
+    start = np.asarray(spec.start)
+    p = len(spec.goal_box)
+    goal = np.array([rng.uniform(lo, hi) for lo, hi in spec.goal_box])
+    s0 = start[:p]
+    route = goal - s0
+    length = float(np.linalg.norm(route[:2]))
+    ux = route[:2] / length
+    normal = np.array([-ux[1], ux[0]])
+    count = int(rng.integers(spec.count[0], spec.count[1] + 1))
+    obstacles = []
+    for _ in range(count):
+        for _try in range(100):
+            r = rng.uniform(*spec.radius)
+            f = rng.uniform(*spec.along)
+            c = s0 + f * route
+            c[:2] = c[:2] + rng.uniform(*spec.lateral) * normal
+            if p == 3:
+                c[2] = c[2] + rng.uniform(*spec.vertical)
+            if (np.linalg.norm(c - s0) - r >= spec.min_start_gap
+                    and np.linalg.norm(c - goal) - r >= spec.min_goal_gap):
+                obstacles.append(Obstacle(tuple(float(v) for v in c), float(r)))
+                break
+        else:
+            return None
+    return goal, tuple(obstacles)
+
+
+def environments(spec: EnvironmentSpec, planner: ReferencePlanner, settings: EvaluationSettings,
+                 seed: int) -> Iterator[tuple[Environment, PlanResult]]:
+    """Kept environments with their ``original`` NLP plan, in order, until ``envs`` or
+    ``max_attempts`` is reached. Attempt ``a`` draws from ``default_rng([seed, a])``."""
+    start = np.asarray(spec.start, dtype=float)
+    kept = 0
+    for attempt in range(settings.max_attempts):
+        if kept >= settings.envs:
+            return
+        drawn = sample_environment(spec, np.random.default_rng([seed, attempt]))
+        if drawn is None:
+            continue
+        goal, obstacles = drawn
+        plan = planner.plan(start, goal, obstacles, segments=spec.segments)
+        if plan.success and plan.collision_free:
+            yield Environment(kept, attempt, start, goal, obstacles), plan
+            kept += 1
+
+
+# ----------------------------------------------------------------- outcomes
+@dataclass
+class MethodOutcome:
+    """One method on one environment."""
+
+    method: str
+    feasible: bool
+    reason: str
+    plan_time_s: float
+    controls: np.ndarray | None = None
+    collision_probability: float | None = None
+    estimated_risk: float | None = None
+    time_to_first_safe_s: float | None = None
+    perturbed: list[int] = field(default_factory=list)
+    nlp_calls: int = 0
+    risk_calls: int = 0
+    ground_truth_time_s: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"method": self.method, "feasible": self.feasible, "reason": self.reason,
+                "plan_time_s": self.plan_time_s,
+                "controls": None if self.controls is None else self.controls.tolist(),
+                "collision_probability": self.collision_probability,
+                "estimated_risk": self.estimated_risk,
+                "time_to_first_safe_s": self.time_to_first_safe_s,
+                "perturbed": list(self.perturbed), "nlp_calls": self.nlp_calls,
+                "risk_calls": self.risk_calls, "ground_truth_time_s": self.ground_truth_time_s}
+
+
+def _median(values: Sequence[float]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(statistics.median(vals)) if vals else None
+
+
+@dataclass
+class EvaluationReport:
+    """All outcomes of one evaluation run and their per-method summary."""
+
+    system: str
+    seed: int
+    settings: EvaluationSettings
+    spec: EnvironmentSpec
+    environments: list[Environment]
+    outcomes: list[dict[str, MethodOutcome]]
+    attempts: int
+    wall_time_s: float
+
+    def summary(self, method: str) -> dict[str, Any]:
+        rows = [o[method] for o in self.outcomes]
+        feas = [r for r in rows if r.feasible]
+        probs = [r.collision_probability for r in feas if r.collision_probability is not None]
+        n = len(rows)
+        out: dict[str, Any] = {
+            "feasibility": (len(feas) / n) if n else 0.0,
+            "collision_probability": float(np.mean(probs)) if probs else None,
+            "median_plan_time_s": _median([r.plan_time_s for r in rows]),
+            "feasible_envs": len(feas),
+            "max_collision_probability": float(np.max(probs)) if probs else None,
+            "safe_plans": int(sum(p <= SAFE_COLLISION for p in probs)),
+        }
+        if method in ("reach", "ours"):
+            out["median_time_to_first_safe_s"] = _median(
+                [r.time_to_first_safe_s for r in rows])
+            out["replanned_envs"] = int(sum(r.time_to_first_safe_s is not None or
+                                            (not r.feasible and r.risk_calls > 1) for r in rows))
+            out["median_risk_calls"] = _median([float(r.risk_calls) for r in rows])
+        return out
+
+    def to_dict(self, details: bool = True) -> dict[str, Any]:
+        s = self.settings
+        out: dict[str, Any] = {
+            "system": self.system, "envs": len(self.environments), "seed": self.seed,
+            "methods": {m: self.summary(m) for m in s.methods},
+            "rollouts": s.rollouts, "threshold": s.threshold, "budget": s.budget,
+            "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
+            "search": s.search.to_dict(), "attempts": self.attempts,
+            "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
+        }
+        if details:
+            out["environments"] = [
+                {**env.to_dict(), "outcomes": {m: o.to_dict() for m, o in outs.items()}}
+                for env, outs in zip(self.environments, self.outcomes)]
+        return out
+
+    def table(self) -> str:
+        """The per-method table (Markdown)."""
+        lines = [f"{self.system}: {len(self.environments)} environments (seed {self.seed}), "
+                 f"{self.settings.rollouts} true-system rollouts per feasible plan",
+                 "",
+                 "| method | feasibility | mean collision probability | max | median plan time [s] |",
+                 "|---|---|---|---|---|"]
+        for m in self.settings.methods:
+            s = self.summary(m)
+            cp = s["collision_probability"]
+            mx = s["max_collision_probability"]
+            lines.append(f"| {m} | {s['feasibility']:.2f} | "
+                         f"{'n/a' if cp is None else f'{cp:.2e}'} | "
+                         f"{'n/a' if mx is None else f'{mx:.2e}'} | "
+                         f"{s['median_plan_time_s']:.2f} |")
+        for m in ("ours", "reach"):
+            if m in self.settings.methods:
+                t = self.summary(m).get("median_time_to_first_safe_s")
+                if t is not None:
+                    lines.append(f"\n{m}: median time from an unsafe plan to a verified "
+                                 f"segment {t:.2f} s")
+        return "\n".join(lines)
+
+    def plot(self, path: str | Path) -> Path:
+        """Fig. 8 style: feasibility and collision probability per method (PNG)."""
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        methods = list(self.settings.methods)
+        sums = [self.summary(m) for m in methods]
+        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+        x = np.arange(len(methods))
+        feas = [s["feasibility"] for s in sums]
+        a.bar(x, feas, color="tab:blue")
+        for xi, v in zip(x, feas):
+            a.text(xi, v + 0.01, f"{v:.2f}", ha="center", va="bottom", fontsize=8)
+        a.set_xticks(x, methods)
+        a.set_ylim(0, 1.12)
+        a.set_ylabel("feasibility")
+        a.set_title(f"{self.system}: feasibility")
+        cps = [s["collision_probability"] for s in sums]
+        floor = 0.5 / self.settings.rollouts
+        shown = [max(c, floor) if c is not None else 0.0 for c in cps]
+        b.bar(x, shown, color="tab:red")
+        b.set_yscale("log")
+        b.set_ylim(floor / 2, 2.0)
+        b.axhline(self.settings.threshold, color="k", ls="--", lw=0.8)
+        for xi, c in zip(x, cps):
+            label = "n/a" if c is None else ("0" if c == 0 else f"{c:.1e}")
+            b.text(xi, max(c or floor, floor) * 1.3, label, ha="center", va="bottom", fontsize=8)
+        b.set_xticks(x, methods)
+        b.set_ylabel("mean collision probability")
+        b.set_title(f"{self.system}: safety ({self.settings.rollouts} rollouts per plan)")
+        fig.tight_layout()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return path
+
+
+# ----------------------------------------------------------------- the evaluation
+class Evaluator:
+    """Runs every method on every environment of one system."""
+
+    def __init__(self, system: str, spec: EnvironmentSpec, settings: EvaluationSettings,
+                 config: SystemConfig | None = None):
+        self.system = system
+        self.config = config or load_system_config(system)
+        self.spec = spec
+        self.settings = settings
+        self.planner = ReferencePlanner(self.config, PlannerSettings(
+            segments=spec.segments, steps_per_segment=spec.steps_per_segment,
+            goal_tolerance=spec.goal_tolerance))
+        self.uncertainty = InitialUncertainty.from_config(self.config)
+        self._replanners: dict[str, Replanner] = {}
+        self._flow = None
+        self._gt_cache: dict[str, tuple[float, float]] = {}
+
+    def replanner(self, method: str, seed: int) -> Replanner:
+        if method not in self._replanners:
+            from density_planner_ros.core.flow import make_flow
+            if self._flow is None:
+                self._flow = make_flow(self.settings.flow, self.config)
+            st = ReplannerSettings(
+                threshold=0.0 if method == "reach" else float(self.settings.threshold),
+                budget=self.settings.budget, search=self.settings.search,
+                goal_tolerance=self.spec.goal_tolerance)
+            rp = direct_replanner(self.config, st, estimator=self.settings.estimator,
+                                  samples=self.settings.samples, seed=seed, flow=self._flow,
+                                  planner_settings=self.planner.settings)
+            # one NLP (and its cache of built problems) for every method
+            rp.plan = lambda s, g, o, n, w: self.planner.plan(s, g, o, segments=n, warm_start=w)
+            self._replanners[method] = rp
+        return self._replanners[method]
+
+    def run_method(self, method: str, env: Environment, original: PlanResult,
+                   seed: int) -> MethodOutcome:
+        spec = self.spec
+        if method == "original":
+            return MethodOutcome(method, True, "NLP plan", original.solve_time_s,
+                                 original.controls.copy())
+        m = _INFLATE.match(method)
+        if m:
+            d = float(method[2:])
+            plan = self.planner.plan(env.start, env.goal, env.obstacles, segments=spec.segments,
+                                     inflate=d, warm_start=original)
+            ok = plan.success and plan.collision_free
+            reason = "NLP plan keeps the safety distance" if ok else plan.message
+            return MethodOutcome(method, ok, reason, plan.solve_time_s,
+                                 plan.controls.copy() if ok else None)
+        rp = self.replanner(method, seed)
+        res = rp.run(env.start, env.goal, env.obstacles, self.uncertainty, spec.segments,
+                     spec.steps_per_segment, initial_plan=original)
+        return MethodOutcome(method, res.feasible, res.reason,
+                             original.solve_time_s + res.time_s,
+                             res.controls.copy() if res.feasible else None,
+                             estimated_risk=res.total_risk if res.feasible else None,
+                             time_to_first_safe_s=res.time_to_first_safe_s,
+                             perturbed=list(res.perturbed), nlp_calls=res.nlp_calls,
+                             risk_calls=res.risk_calls)
+
+    def collision_probability(self, env: Environment, controls: np.ndarray, seed: int
+                              ) -> tuple[float, float]:
+        """True-system MC collision probability of a plan (cached per plan)."""
+        from density_planner_ros.core.ground_truth import ground_truth
+        key = hashlib.sha1(np.ascontiguousarray(controls).tobytes()
+                           + env.goal.tobytes() + str(env.index).encode()).hexdigest()
+        if key not in self._gt_cache:
+            sc = build_scenario(self.config, env.start, controls, self.spec.steps_per_segment,
+                                list(env.obstacles), horizon=10**6)
+            gt = ground_truth(sc, self.settings.rollouts, seed)
+            self._gt_cache[key] = (gt.collision_probability, gt.compute_time_s)
+        return self._gt_cache[key]
+
+    def run(self, seed: int = 0, progress: bool = False,
+            on_env: Callable[[Environment, dict[str, MethodOutcome]], None] | None = None
+            ) -> EvaluationReport:
+        from tqdm import tqdm
+        t0 = time.perf_counter()
+        envs: list[Environment] = []
+        outcomes: list[dict[str, MethodOutcome]] = []
+        last_attempt = -1
+        with tqdm(total=self.settings.envs, desc=f"evaluate {self.system}", unit="env",
+                  disable=not progress) as bar:
+            for env, original in environments(self.spec, self.planner, self.settings, seed):
+                outs: dict[str, MethodOutcome] = {}
+                gt_seed = int(np.random.default_rng([seed, env.attempt, 1]).integers(2**31))
+                for method in self.settings.methods:
+                    o = self.run_method(method, env, original, seed)
+                    if o.feasible and o.controls is not None:
+                        o.collision_probability, o.ground_truth_time_s = \
+                            self.collision_probability(env, o.controls, gt_seed)
+                    outs[method] = o
+                envs.append(env)
+                outcomes.append(outs)
+                last_attempt = env.attempt
+                if on_env is not None:
+                    on_env(env, outs)
+                bar.update(1)
+        attempts = last_attempt + 1 if len(envs) >= self.settings.envs else \
+            self.settings.max_attempts
+        return EvaluationReport(self.system, seed, self.settings, self.spec, envs, outcomes,
+                                attempts, time.perf_counter() - t0)
+
+
+def evaluate(system: str, *, seed: int = 0, config_path: str | Path | None = None,
+             progress: bool = False, **overrides: Any) -> EvaluationReport:
+    """Load the configuration, apply ``overrides`` and run the evaluation."""
+    config, spec, settings = load_evaluation_config(system, config_path, **overrides)
+    return Evaluator(system, spec, settings, config).run(seed, progress=progress)

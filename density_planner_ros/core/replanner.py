@@ -1,0 +1,744 @@
+"""Reachability-based replanning by perturbation (the paper's Algorithm 1, Sec. 3.3).
+
+A plan of ``N`` segments is planned with the NLP (:mod:`nlp_planner`) from the start
+to the goal region and checked segment by segment with a risk estimator. The first
+unsafe segment ``j`` is repaired by perturbing its constant reference control
+(``u_j + du`` on a documented grid, :class:`PerturbationSearch`); the first candidate
+that verifies safe, in order of increasing distance from ``u_j``, is kept and the NLP
+is re-solved from the candidate's end state to the goal with the ``N - j - 1``
+remaining segments (warm-started from the old remainder). Checking continues from
+there until every segment is verified, so the plan keeps its ``N`` segments.
+
+What "safe" means (:attr:`ReplannerSettings.budget`):
+
+* ``"total"`` (default): segment ``j`` is accepted when the risk of the plan prefix
+  ``0..j`` (Eq. 3 summed over its segments) is ``<= threshold``. A plan whose every
+  segment is accepted therefore has a whole-plan Eq. 3 risk ``<= threshold``, the
+  paper's definition of a "safe" trajectory (Sec. 3.3).
+* ``"per_segment"``: the paper's literal Algorithm 1, each segment's own risk
+  ``<= threshold`` (the whole plan may then carry up to ``N * threshold``).
+
+Soundness: the result is ``"safe"`` only when one final check of the *whole*
+returned plan is valid and every prefix passes, and the plan ends in the goal
+region. Anything else -- an invalid risk result (which counts as unsafe), no safe
+candidate, an NLP that cannot continue from any safe candidate, an exhausted budget
+-- ends as ``"infeasible"`` with the reason, the verified prefix and the lowest risk
+any candidate reached. The checker and the planner are plain callables, so the same
+algorithm runs on the core estimator and NLP directly (:func:`direct_replanner`) or
+on ROS services.
+
+Risk checks always start from the plan's initial uncertainty at its first state:
+the checker sees the prefix ``0..j`` as one :class:`RiskScenario`, and chained
+estimators (DESIGN.md) carry the density through the earlier segments.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+from itertools import product
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from density_planner_ros.core.config import ConfigError, SystemConfig
+from density_planner_ros.core.geometry import Obstacle, check_obstacles, clearance, inside
+from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
+from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.scenario import RiskScenario, build_scenario
+from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.uncertainty import InitialUncertainty
+
+#: Risk of a whole plan prefix (segments 0..j): ``segments[k].risk`` for k = 0..j.
+Checker = Callable[[RiskScenario], RiskResult]
+#: ``(start_state, goal, obstacles, segments, warm_start) -> PlanResult``.
+PlanFn = Callable[[np.ndarray, Sequence[float], Sequence[Obstacle], int, "PlanResult | None"],
+                  PlanResult]
+
+BUDGETS = ("total", "per_segment")
+ORDERS = ("rays", "nearest")
+#: Slack on the goal-region test of the returned plan (floating-point rounding only).
+_GOAL_EPS = 1e-9
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return (isinstance(value, (int, float, np.integer, np.floating))
+            and not isinstance(value, bool) and not math.isnan(float(value)))
+
+
+def _check(cond: bool, message: str) -> None:
+    if not cond:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class PerturbationSearch:
+    """The candidates ``u + du`` tried for an unsafe segment ``j``.
+
+    Grid: per control coordinate ``k``, ``du_k = i * ranges_k / steps`` for
+    ``i = -steps..steps`` (resolution ``ranges_k / steps``). ``ranges`` is absolute per
+    control (v[, v_z], w); left empty it is ``range_fraction`` of each control's span
+    ``control_high - control_low``. The distance of a candidate from the original is
+    the normalised ``||du / ranges||``.
+
+    Window: the same ``du`` is added to the controls of the ``w`` segments
+    ``j-w+1..j`` (their verified predecessors are kept), for ``w = 1`` (the paper's
+    perturbation of the unsafe segment alone) and then, only if no single-segment
+    candidate is safe, ``w = 2..max_window``: a segment whose risk comes from an
+    obstacle met early in it cannot be repaired by itself, because a constant control
+    change moves the path by ``~ du t^2 / 2`` after ``t`` seconds.
+
+    Order:
+
+    * ``"rays"`` (default): the candidates on the ``3^m - 1`` rays of the grid through
+      the original (axes and diagonals, ``du = dir * i / steps * ranges``). Each ray is
+      probed at its largest admissible step and, if that is safe, bisected inward for
+      its smallest safe step (this assumes the risk falls monotonically along a ray);
+      rays whose remaining steps are not closer than the closest safe candidate found
+      are skipped. About ``3^m - 1 + log2(steps)`` checks per safe ray instead of up to
+      ``(2 steps + 1)^m``.
+    * ``"nearest"``: every grid point in increasing distance; the first safe one wins
+      (the exact closest safe grid candidate, at up to ``max_candidates`` checks).
+
+    The safe candidates are tried in increasing distance (ties: larger minimum
+    clearance of the candidate's reference to the obstacles, then grid order), and the
+    first from which the NLP reaches the goal is kept.
+
+    Skipped without a risk check (not counted): candidates outside the control limits,
+    and -- with ``prescreen`` -- candidates whose reference enters an obstacle (its
+    density is centred inside it, far above any threshold). At most
+    ``max_candidates`` candidates are risk-checked per window.
+    """
+
+    range_fraction: float = 0.4
+    steps: int = 4
+    ranges: tuple[float, ...] = ()
+    order: str = "rays"
+    max_candidates: int = 40
+    max_window: int = 2
+    prescreen: bool = True
+
+    def __post_init__(self) -> None:
+        _check(_is_real(self.range_fraction) and 0 < float(self.range_fraction) <= 1,
+               f"search.range_fraction must be in (0, 1], got {self.range_fraction!r}")
+        _check(_is_int(self.steps) and 1 <= self.steps <= 50,
+               f"search.steps must be an integer in 1..50, got {self.steps!r}")
+        _check(isinstance(self.ranges, (tuple, list)),
+               f"search.ranges must be a list of numbers, got {self.ranges!r}")
+        r = tuple(self.ranges)
+        _check(all(_is_real(v) and math.isfinite(float(v)) and float(v) > 0 for v in r),
+               f"search.ranges entries must be finite numbers > 0, got {list(r)}")
+        object.__setattr__(self, "ranges", tuple(float(v) for v in r))
+        _check(self.order in ORDERS, f"search.order must be one of {ORDERS}, got {self.order!r}")
+        _check(_is_int(self.max_candidates) and self.max_candidates >= 1,
+               f"search.max_candidates must be an integer >= 1, got {self.max_candidates!r}")
+        _check(_is_int(self.max_window) and 1 <= self.max_window <= 10,
+               f"search.max_window must be an integer in 1..10, got {self.max_window!r}")
+        _check(isinstance(self.prescreen, bool), "search.prescreen must be true or false")
+
+    def ranges_for(self, config: SystemConfig) -> np.ndarray:
+        """Absolute perturbation range per control coordinate for ``config``."""
+        m = config.control_dim
+        if self.ranges:
+            _check(len(self.ranges) == m, f"search.ranges needs {m} entries for the "
+                                          f"{config.system}, got {len(self.ranges)}")
+            return np.asarray(self.ranges)
+        span = np.asarray(config.control_high) - np.asarray(config.control_low)
+        return self.range_fraction * span
+
+    def grid(self, config: SystemConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate offsets of the chosen order: ``du`` (K, m), distance (K,), ray id (K,).
+
+        ``"nearest"``: the whole grid without zero (ray id -1). ``"rays"``: the points
+        on the rays, ray by ray in ascending step (ray id = index of the direction).
+        """
+        ranges = self.ranges_for(config)
+        m = config.control_dim
+        if self.order == "nearest":
+            idx = np.array([i for i in product(range(-self.steps, self.steps + 1), repeat=m)
+                            if any(i)], dtype=float)
+            ray = np.full(len(idx), -1)
+        else:
+            dirs = [d for d in product((-1, 0, 1), repeat=m) if any(d)]
+            idx = np.array([np.asarray(d) * i for d in dirs
+                            for i in range(1, self.steps + 1)], dtype=float)
+            ray = np.repeat(np.arange(len(dirs)), self.steps)
+        return idx / self.steps * ranges, np.linalg.norm(idx / self.steps, axis=1), ray
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"range_fraction": self.range_fraction, "steps": self.steps,
+                "ranges": list(self.ranges), "order": self.order,
+                "max_candidates": self.max_candidates, "max_window": self.max_window,
+                "prescreen": self.prescreen}
+
+
+@dataclass(frozen=True)
+class ReplannerSettings:
+    """Threshold, safety budget, perturbation search and work limits of Algorithm 1."""
+
+    threshold: float = 1e-4
+    #: ``"total"``: accept segment j if the risk of the plan prefix 0..j is <= threshold
+    #: (so the whole plan's Eq. 3 risk is <= threshold); ``"per_segment"``: the paper's
+    #: literal per-segment check.
+    budget: str = "total"
+    search: PerturbationSearch = field(default_factory=PerturbationSearch)
+    max_nlp_calls: int = 20       #: NLP solves per run, the initial one included
+    max_risk_calls: int = 400     #: risk checks per run
+    max_time_s: float = 600.0     #: wall-time budget of one run (checked between calls)
+    #: m, radius of the goal region the returned plan must end in (the NLP's own
+    #: tolerance must not be larger).
+    goal_tolerance: float = 0.3
+
+    def __post_init__(self) -> None:
+        _check(_is_real(self.threshold) and 0 <= float(self.threshold) <= 1,
+               f"threshold must be a probability in [0, 1], got {self.threshold!r}")
+        _check(self.budget in BUDGETS, f"budget must be one of {BUDGETS}, got {self.budget!r}")
+        _check(isinstance(self.search, PerturbationSearch),
+               f"search must be a PerturbationSearch, got {type(self.search).__name__}")
+        _check(_is_int(self.max_nlp_calls) and self.max_nlp_calls >= 1,
+               f"max_nlp_calls must be an integer >= 1, got {self.max_nlp_calls!r}")
+        _check(_is_int(self.max_risk_calls) and self.max_risk_calls >= 1,
+               f"max_risk_calls must be an integer >= 1, got {self.max_risk_calls!r}")
+        _check(_is_real(self.max_time_s) and float(self.max_time_s) > 0,
+               f"max_time_s must be a number > 0, got {self.max_time_s!r}")
+        _check(_is_real(self.goal_tolerance) and math.isfinite(float(self.goal_tolerance))
+               and float(self.goal_tolerance) > 0,
+               f"goal_tolerance must be a finite number > 0, got {self.goal_tolerance!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"threshold": self.threshold, "budget": self.budget,
+                "search": self.search.to_dict(), "max_nlp_calls": self.max_nlp_calls,
+                "max_risk_calls": self.max_risk_calls, "max_time_s": self.max_time_s,
+                "goal_tolerance": self.goal_tolerance}
+
+
+@dataclass
+class ReplanResult:
+    """Outcome of :meth:`Replanner.run`."""
+
+    feasible: bool             #: a plan reaching the goal region whose every segment is verified
+    status: str                #: "safe" | "infeasible"
+    reason: str
+    states: np.ndarray         #: (N*L+1, n) reference states (the verified prefix when infeasible)
+    controls: np.ndarray       #: (N, m) (the verified prefix when infeasible)
+    segment_risks: list[float]
+    total_risk: float
+    perturbed: list[int]       #: indices of segments replaced by a perturbation
+    nlp_calls: int
+    risk_calls: int
+    time_s: float
+    best_candidate_risk: float | None   #: when infeasible: the lowest risk any candidate reached
+    #: time from detecting the first unsafe segment to having it verified safe
+    time_to_first_safe_s: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"feasible": self.feasible, "status": self.status, "reason": self.reason,
+                "controls": self.controls.tolist(), "segment_risks": list(self.segment_risks),
+                "total_risk": self.total_risk, "perturbed": list(self.perturbed),
+                "nlp_calls": self.nlp_calls, "risk_calls": self.risk_calls,
+                "time_s": self.time_s, "best_candidate_risk": self.best_candidate_risk,
+                "time_to_first_safe_s": self.time_to_first_safe_s}
+
+
+class _Budget(Exception):
+    """A work limit of the settings was reached."""
+
+
+@dataclass
+class _Repair:
+    """Outcome of the search for one unsafe segment."""
+
+    controls: np.ndarray | None    #: the new whole plan (None: no repair)
+    plan: PlanResult | None        #: the NLP result of the re-planned remainder
+    window: int                    #: segments j-window+1..j were perturbed
+    reason: str = ""
+
+
+class _Run:
+    """State of one :meth:`Replanner.run` call: budgets, counters, the verified prefix."""
+
+    def __init__(self, owner: "Replanner", goal_pos: np.ndarray,
+                 obstacles: tuple[Obstacle, ...], unc: InitialUncertainty, n_seg: int, L: int):
+        self.o = owner
+        self.goal = goal_pos
+        self.obstacles = obstacles
+        self.unc = unc
+        self.N = n_seg
+        self.L = L
+        self.t0 = time.perf_counter()
+        self.nlp_calls = 0
+        self.risk_calls = 0
+        self.best: float | None = None
+        self.perturbed: list[int] = []
+        self.verified_controls = np.zeros((0, owner.config.control_dim))
+        self.verified_risks: list[float] = []
+        self.t_unsafe: float | None = None
+        self.t_first_safe: float | None = None
+        # per-segment search counters (reset by each search)
+        self.checked = self.skipped_limits = self.skipped_geometry = self.safe_found = 0
+        self.search_best: float | None = None
+
+    # -- budgets -----------------------------------------------------------
+    def _time_left(self) -> None:
+        if time.perf_counter() - self.t0 > self.o.settings.max_time_s:
+            raise _Budget(f"time budget of {self.o.settings.max_time_s:g} s exhausted")
+
+    def plan(self, start: np.ndarray, segments: int, warm: PlanResult | None) -> PlanResult:
+        self._time_left()
+        if self.nlp_calls >= self.o.settings.max_nlp_calls:
+            raise _Budget(f"NLP budget of {self.o.settings.max_nlp_calls} solves exhausted")
+        self.nlp_calls += 1
+        result = self.o.plan(np.array(start, dtype=float), self.goal.tolist(), self.obstacles,
+                             segments, warm)
+        if not isinstance(result, PlanResult):
+            raise ConfigError(f"plan callable returned {type(result).__name__}, not PlanResult")
+        return result
+
+    def check(self, start: np.ndarray, controls: np.ndarray) -> list[float] | None:
+        """Per-segment risks of the plan ``controls`` from ``start``, or None: unsafe.
+
+        None when the checker raises, returns an invalid result, fewer segments than
+        asked, or a risk that is not a finite probability mass >= 0.
+        """
+        self._time_left()
+        if self.risk_calls >= self.o.settings.max_risk_calls:
+            raise _Budget(f"risk-check budget of {self.o.settings.max_risk_calls} calls exhausted")
+        self.risk_calls += 1
+        sc = build_scenario(self.o.config, start, controls, self.L, list(self.obstacles),
+                            initial_std=list(self.unc.std),
+                            disturbance_bounds=list(self.unc.disturbance_bounds),
+                            initial_mean=list(self.unc.mean),
+                            threshold=float(self.o.settings.threshold), horizon=self.L)
+        try:
+            res = self.o.check(sc)
+        except (ConfigError, ValueError, RuntimeError, FloatingPointError):
+            return None
+        if not isinstance(res, RiskResult) or not res.valid:
+            return None
+        try:
+            risks = [float(s.risk) for s in res.segments]
+        except (TypeError, ValueError, AttributeError):
+            return None
+        if len(risks) != len(controls) or not all(math.isfinite(r) and r >= 0 for r in risks):
+            return None
+        return risks
+
+    def decision_risk(self, risks: Sequence[float], j: int) -> float:
+        """The number compared with the threshold to accept segment j."""
+        if self.o.settings.budget == "total":
+            return float(sum(risks[:j + 1]))
+        return float(risks[j])
+
+    def first_unsafe(self, risks: Sequence[float]) -> int | None:
+        thr = self.o.settings.threshold
+        for j in range(len(risks)):
+            if not self.decision_risk(risks, j) <= thr:
+                return j
+        return None
+
+
+class Replanner:
+    """Algorithm 1 over a risk checker and an NLP planner given as callables."""
+
+    def __init__(self, config: SystemConfig, check: Checker, plan: PlanFn,
+                 settings: ReplannerSettings = ReplannerSettings()):
+        if not isinstance(settings, ReplannerSettings):
+            raise ConfigError(f"settings must be a ReplannerSettings, got {type(settings).__name__}")
+        _check(callable(check) and callable(plan), "check and plan must be callables")
+        self.config = config
+        self.check = check
+        self.plan = plan
+        self.settings = settings
+        self.system = TrackingSystem(config)
+        self._low = np.asarray(config.control_low, dtype=float)
+        self._high = np.asarray(config.control_high, dtype=float)
+        self._du, self._dist, self._ray = settings.search.grid(config)
+
+    # ------------------------------------------------------------------ public
+    def run(self, start: Sequence[float] | np.ndarray, goal: Sequence[float] | np.ndarray,
+            obstacles: Sequence[Obstacle], uncertainty: InitialUncertainty, segments: int,
+            steps_per_segment: int = 50, initial_plan: PlanResult | None = None) -> ReplanResult:
+        """Plan ``segments`` segments from ``start`` into the goal region, every one verified.
+
+        ``initial_plan`` (a plan from ``start`` with ``segments`` segments of
+        ``steps_per_segment`` steps) replaces the first NLP solve, e.g. a reference
+        received from elsewhere. Raises :class:`ConfigError` for malformed inputs,
+        never for a plan that cannot be made safe.
+        """
+        cfg = self.config
+        n, p = cfg.state_dim, cfg.position_dim
+        q0 = np.asarray(start, dtype=float).ravel()
+        _check(q0.size == n and bool(np.all(np.isfinite(q0))),
+               f"start must be {n} finite numbers (a full {cfg.system} state)")
+        g = np.asarray(goal, dtype=float).ravel()
+        _check(g.size in (p, n) and bool(np.all(np.isfinite(g))),
+               f"goal must be {p} (position) or {n} (state) finite numbers")
+        _check(_is_int(segments) and segments >= 1,
+               f"segments must be an integer >= 1, got {segments!r}")
+        _check(_is_int(steps_per_segment) and 1 <= steps_per_segment <= cfg.horizon,
+               f"steps_per_segment must be in 1..{cfg.horizon}, got {steps_per_segment!r}")
+        _check(isinstance(uncertainty, InitialUncertainty)
+               and uncertainty.error_dim == cfg.error_dim
+               and uncertainty.disturbance_dim == cfg.disturbance_dim,
+               f"uncertainty must be an InitialUncertainty of the {cfg.system}")
+        obs = tuple(obstacles)
+        _check(all(isinstance(o, Obstacle) for o in obs), "obstacles must be Obstacle instances")
+        obs = check_obstacles(obs, p)
+        if initial_plan is not None:
+            self._check_plan(initial_plan, q0, int(segments), int(steps_per_segment))
+        run = _Run(self, g[:p], obs, uncertainty, int(segments), int(steps_per_segment))
+        try:
+            return self._run(run, q0, initial_plan)
+        except _Budget as exc:
+            return self._infeasible(run, q0, str(exc))
+
+    # ------------------------------------------------------------------ algorithm
+    def _check_plan(self, plan: PlanResult, q0: np.ndarray, N: int, L: int) -> None:
+        m, n = self.config.control_dim, self.config.state_dim
+        _check(isinstance(plan, PlanResult), "a plan must be a PlanResult")
+        _check(np.shape(plan.controls) == (N, m),
+               f"the plan has controls of shape {np.shape(plan.controls)}, expected ({N}, {m})")
+        _check(np.shape(plan.states) == (N * L + 1, n),
+               f"the plan has states of shape {np.shape(plan.states)}, expected "
+               f"({N * L + 1}, {n}) for {N} segments of {L} steps")
+        _check(bool(np.allclose(np.asarray(plan.states)[0], q0, atol=1e-6)),
+               "the plan does not start at the start state")
+
+    def _run(self, run: _Run, q0: np.ndarray, initial: PlanResult | None) -> ReplanResult:
+        N, L = run.N, run.L
+        plan = initial if initial is not None else run.plan(q0, N, None)
+        if not plan.success:
+            return self._infeasible(run, q0, f"initial NLP plan failed: {plan.message}")
+        if initial is None:
+            self._check_plan(plan, q0, N, L)
+        controls = np.array(plan.controls, dtype=float)
+        while True:
+            risks = run.check(q0, controls)
+            if risks is None:      # invalid whole-plan check: find the culprit prefix by prefix
+                j, risks = self._first_unsafe_incremental(run, q0, controls)
+            else:
+                j = run.first_unsafe(risks)
+            if j is None:
+                break
+            run.verified_controls, run.verified_risks = controls[:j].copy(), list(risks[:j])
+            if run.t_unsafe is None:
+                run.t_unsafe = time.perf_counter()
+            rep = self._repair(run, q0, controls, j)
+            if rep.controls is None:
+                return self._infeasible(run, q0, f"segment {j}: {rep.reason}")
+            controls = rep.controls
+            for k in range(j - rep.window + 1, j + 1):
+                if k not in run.perturbed:
+                    run.perturbed.append(k)
+        states = self.system.reference_rollout(q0, controls, L)
+        miss = float(np.linalg.norm(states[-1, :self.config.position_dim] - run.goal))
+        if miss > self.settings.goal_tolerance + _GOAL_EPS:
+            run.verified_controls, run.verified_risks = controls, list(risks)
+            return self._infeasible(run, q0, f"the verified plan ends {miss:.3g} m from the "
+                                             f"goal (tolerance {self.settings.goal_tolerance:g} m)")
+        reason = ("plan verified safe" if not run.perturbed else
+                  f"plan verified safe after perturbing segment(s) {sorted(run.perturbed)}")
+        return ReplanResult(True, "safe", reason, states, controls, [float(r) for r in risks],
+                            float(sum(risks)), sorted(run.perturbed), run.nlp_calls,
+                            run.risk_calls, time.perf_counter() - run.t0, run.best,
+                            run.t_first_safe)
+
+    def _first_unsafe_incremental(self, run: _Run, q0: np.ndarray, controls: np.ndarray
+                                  ) -> tuple[int | None, list[float]]:
+        """After an invalid whole-plan check: verify prefix by prefix (invalid = unsafe)."""
+        risks: list[float] = []
+        for j in range(run.N):
+            r = run.check(q0, controls[:j + 1])
+            if r is None:
+                return j, risks
+            risks = r
+            if not run.decision_risk(risks, j) <= self.settings.threshold:
+                return j, risks
+        return None, risks
+
+    def _window_candidates(self, run: _Run, states: np.ndarray, controls: np.ndarray,
+                           j: int, w: int) -> list[tuple[np.ndarray, float, float, int]]:
+        """Admissible candidates (window controls (w, m), distance, clearance, ray) of window
+        ``j-w+1..j`` in grid order; counts the skipped ones."""
+        L, p = run.L, self.config.position_dim
+        first = j - w + 1
+        q_s = states[first * L]
+        base = controls[first:j + 1]
+        out = []
+        for du, dist, ray in zip(self._du, self._dist, self._ray):
+            window = base + du
+            if np.any(window < self._low - 1e-12) or np.any(window > self._high + 1e-12):
+                run.skipped_limits += 1
+                continue
+            clear = math.inf
+            if run.obstacles:
+                pos = self.system.reference_rollout(q_s, window, L)[1:, :p]
+                if self.settings.search.prescreen and bool(inside(pos, run.obstacles).any()):
+                    run.skipped_geometry += 1
+                    continue
+                clear = float(clearance(pos, run.obstacles).min())
+            out.append((window, float(dist), clear, int(ray)))
+        return out
+
+    def _verify(self, run: _Run, q0: np.ndarray, controls: np.ndarray, j: int, w: int,
+                window: np.ndarray) -> bool:
+        """Risk-check the prefix 0..j with the window replaced; records the best risk."""
+        prefix = np.vstack([controls[:j - w + 1], window])
+        run.checked += 1
+        risks = run.check(q0, prefix)
+        if risks is None:
+            return False
+        if self.settings.budget == "total":
+            r = run.decision_risk(risks, j)
+        else:
+            r = max(risks[j - w + 1:j + 1])
+        run.search_best = r if run.search_best is None else min(run.search_best, r)
+        run.best = r if run.best is None else min(run.best, r)
+        ok = r <= self.settings.threshold
+        if ok and run.t_first_safe is None and run.t_unsafe is not None:
+            run.t_first_safe = time.perf_counter() - run.t_unsafe
+        return ok
+
+    def _safe_candidates(self, run: _Run, q0: np.ndarray, states: np.ndarray,
+                         controls: np.ndarray, j: int, w: int) -> Iterator[np.ndarray]:
+        """Safe window controls for segment j, closest first (see PerturbationSearch)."""
+        cands = self._window_candidates(run, states, controls, j, w)
+        limit = self.settings.search.max_candidates
+        run.checked = 0
+        if self.settings.search.order == "nearest":
+            order = sorted(range(len(cands)), key=lambda i: (round(cands[i][1], 9),
+                                                             -cands[i][2], i))
+            for i in order:
+                if run.checked >= limit:
+                    return
+                if self._verify(run, q0, controls, j, w, cands[i][0]):
+                    yield cands[i][0]
+            return
+        rays: dict[int, list[int]] = {}
+        for i, c in enumerate(cands):
+            rays.setdefault(c[3], []).append(i)          # ascending step along each ray
+        # probe the rays whose outermost admissible candidate is clearest first
+        ray_order = sorted(rays, key=lambda r: (-cands[rays[r][-1]][2], r))
+        safe: list[int] = []
+        best = math.inf
+        for r in ray_order:
+            members = [i for i in rays[r] if cands[i][1] < best - 1e-12]
+            if not members or run.checked >= limit:
+                continue
+            if not self._verify(run, q0, controls, j, w, cands[members[-1]][0]):
+                continue
+            lo, hi = 0, len(members) - 1                  # members[hi] is safe
+            safe.append(members[hi])
+            while lo < hi and run.checked < limit:
+                mid = (lo + hi) // 2
+                if self._verify(run, q0, controls, j, w, cands[members[mid]][0]):
+                    hi = mid
+                    safe.append(members[mid])
+                else:
+                    lo = mid + 1
+            best = min(best, cands[members[hi]][1])
+        for i in sorted(set(safe), key=lambda i: (round(cands[i][1], 9), -cands[i][2], i)):
+            yield cands[i][0]
+
+    def _repair(self, run: _Run, q0: np.ndarray, controls: np.ndarray, j: int) -> _Repair:
+        """Search a safe perturbation for unsafe segment j and re-plan the rest from its end."""
+        N, L, p = run.N, run.L, self.config.position_dim
+        states = self.system.reference_rollout(q0, controls, L)
+        run.search_best = None
+        run.skipped_limits = run.skipped_geometry = run.safe_found = 0
+        failure, notes = "", []
+        for w in range(1, min(self.settings.search.max_window, j + 1) + 1):
+            for window in self._safe_candidates(run, q0, states, controls, j, w):
+                run.safe_found += 1
+                prefix = np.vstack([controls[:j - w + 1], window])
+                end = self.system.reference_rollout(states[(j - w + 1) * L], window, L)[-1]
+                if j == N - 1:
+                    if np.linalg.norm(end[:p] - run.goal) <= self.settings.goal_tolerance:
+                        return _Repair(prefix, None, w)
+                    failure = "the safe candidates of the last segment end outside the goal"
+                    continue
+                warm = PlanResult(True, "solved", "current plan", states, controls.copy(),
+                                  0.0, 0.0, 0, True)
+                rest = run.plan(end, N - j - 1, warm)
+                if rest.success and np.shape(rest.controls) == (N - j - 1, controls.shape[1]):
+                    return _Repair(np.vstack([prefix, np.asarray(rest.controls, dtype=float)]),
+                                   rest, w)
+                failure = f"the NLP from a safe candidate failed ({rest.message})"
+            notes.append(f"window {w}: {run.checked} risk-checked")
+        summary = (", ".join(notes) + f"; {run.skipped_limits} outside the control limits, "
+                   f"{run.skipped_geometry} entering an obstacle")
+        if run.safe_found:
+            return _Repair(None, None, 0, f"{run.safe_found} safe candidate(s), none continues "
+                                          f"to the goal: {failure}; {summary}")
+        reason = f"no safe perturbation ({summary})"
+        if run.search_best is not None:
+            reason += (f"; lowest candidate risk {run.search_best:.3g} > threshold "
+                       f"{self.settings.threshold:g}")
+        return _Repair(None, None, 0, reason)
+
+    def _infeasible(self, run: _Run, q0: np.ndarray, reason: str) -> ReplanResult:
+        controls = np.asarray(run.verified_controls, dtype=float).reshape(
+            -1, self.config.control_dim)
+        k = controls.shape[0]
+        states = self.system.reference_rollout(q0, controls, run.L) if k else q0[None].copy()
+        seg = [float(r) for r in list(run.verified_risks)[:k]]
+        best = run.search_best if run.search_best is not None else run.best
+        return ReplanResult(False, "infeasible", reason, states, controls, seg,
+                            float(sum(seg)), sorted(run.perturbed), run.nlp_calls,
+                            run.risk_calls, time.perf_counter() - run.t0, best,
+                            run.t_first_safe)
+
+
+class PrefixCachedChecker:
+    """A :data:`Checker` over a chained core estimator that resumes from known prefixes.
+
+    Algorithm 1 checks many plans that share a prefix (every candidate for segment j
+    shares segments 0..j-1 with the plan it repairs). A chained estimator (DESIGN.md)
+    computes segment k from the samples pushed through segments 0..k-1, so after each
+    segment this checker stores those samples and the estimator's random state, keyed
+    by the scenario and the controls so far, and a later check with the same prefix
+    starts from there. The result is bit-identical to ``estimator.estimate`` (the same
+    loop, the same random draws); ``test_replanner`` holds it to that.
+
+    Estimators that do not use the shared chaining loop (they override ``estimate`` or
+    ``_run``, e.g. whole-plan importance sampling) are called directly, uncached.
+    """
+
+    def __init__(self, estimator: Any, flow: Any, max_entries: int = 256):
+        from density_planner_ros.core.risk import Estimator
+        self.estimator = estimator
+        self.flow = flow
+        self.max_entries = int(max_entries)
+        cls = type(estimator)
+        self.resumable = (isinstance(estimator, Estimator) and cls.estimate is Estimator.estimate
+                          and cls._run is Estimator._run)
+        self._cache: OrderedDict[bytes, tuple[Any, dict, list]] = OrderedDict()
+        self.segments_computed = 0
+        self.segments_reused = 0
+
+    def __call__(self, scenario: RiskScenario) -> RiskResult:
+        if not self.resumable:
+            return self.estimator.estimate(scenario, self.flow)
+        from scipy.spatial import QhullError
+
+        from density_planner_ros.core.risk import EstimateInvalid
+        est = self.estimator
+        t0 = time.perf_counter()
+        result = RiskResult(est.name, self.flow.name, est.samples, scenario.threshold)
+        try:
+            self._run(scenario, result)
+        except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
+            result.valid = False
+            result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        result.compute_time_s = time.perf_counter() - t0
+        return result
+
+    def _key(self, base: bytes, controls: np.ndarray, k: int) -> bytes:
+        return hashlib.sha1(base + np.ascontiguousarray(controls[:k], dtype=float).tobytes()
+                            ).digest()
+
+    def _base(self, sc: RiskScenario) -> bytes:
+        est, unc = self.estimator, sc.uncertainty
+        head = repr((sc.config.system, sc.steps_per_segment, est.name, est.samples, est.seed,
+                     getattr(est, "hull_samples", None), self.flow.name, id(self.flow),
+                     unc.std, unc.disturbance_bounds, unc.mean, unc.cut,
+                     tuple((o.center, o.radius) for o in sc.obstacles)))
+        return head.encode() + np.ascontiguousarray(sc.start, dtype=float).tobytes()
+
+    def _run(self, sc: RiskScenario, result: RiskResult) -> None:
+        """The loop of ``Estimator._run``, started after the longest cached prefix."""
+        from density_planner_ros.core.geometry import obstacle_arrays
+        from density_planner_ros.core.risk import (EstimateInvalid, SampleSet, SegmentRisk,
+                                                   propagate, relevant_obstacles,
+                                                   weighted_ratio)
+        est, flow = self.estimator, self.flow
+        base = self._base(sc)
+        N, L = sc.segments, sc.steps_per_segment
+        k, hit = N, None
+        while k > 0:
+            hit = self._cache.get(self._key(base, sc.controls, k))
+            if hit is not None:
+                self._cache.move_to_end(self._key(base, sc.controls, k))
+                break
+            k -= 1
+        if hit is not None:
+            samples, rng_state, done = hit
+            rng = np.random.default_rng()
+            rng.bit_generator.state = rng_state
+        else:
+            rng = np.random.default_rng(est.seed)
+            samples, done = est.initial(sc.uncertainty, rng), []
+        thr = sc.threshold
+        result.segments = [SegmentRisk(s.index, s.risk, s.per_step, s.risk <= thr,
+                                       s.compute_time_s) for s in done]
+        self.segments_reused += k
+        if k == N:
+            return
+        system = TrackingSystem(sc.config)
+        q_ref = system.reference_rollout(sc.start, sc.controls, L)
+        rest = replace(sc, start=q_ref[k * L].copy(), controls=sc.controls[k:])
+        centers, radii = obstacle_arrays(sc.obstacles)
+        pdim = sc.config.position_dim
+        t0 = time.perf_counter()
+        for seg in propagate(rest, flow, samples):
+            idx = k + seg.index
+            per_step = np.zeros(L)
+            if radii.size:
+                mask = relevant_obstacles(seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim], centers,
+                                          radii)
+                for s in np.flatnonzero(mask.any(axis=1)):
+                    obs = [sc.obstacles[i] for i in np.flatnonzero(mask[s])]
+                    x, w = est.hull_points(seg.e[s + 1], seg.log_rho[s + 1], rng)
+                    per_step[s] = float(np.sum(weighted_ratio(x, w, seg.q_ref[s + 1], obs,
+                                                              system)))
+            if not np.all(np.isfinite(per_step)):
+                raise EstimateInvalid(f"segment {idx}: non-finite probability")
+            risk = float(per_step.sum())
+            now = time.perf_counter()
+            result.segments.append(SegmentRisk(idx, risk, per_step, risk <= thr, now - t0))
+            t0 = now
+            self.segments_computed += 1
+            key = self._key(base, sc.controls, idx + 1)
+            self._cache[key] = (SampleSet(seg.e[-1], seg.d, seg.log_rho[-1]),
+                                rng.bit_generator.state, list(result.segments))
+            if len(self._cache) > self.max_entries:
+                self._cache.popitem(last=False)
+
+
+def direct_replanner(config: SystemConfig, settings: ReplannerSettings = ReplannerSettings(),
+                     *, estimator: str = "barycentric", samples: int = 1000, seed: int = 0,
+                     flow: Any = "network", planner_settings: PlannerSettings | None = None
+                     ) -> Replanner:
+    """Algorithm 1 wired to the core estimator and :class:`ReferencePlanner` (no ROS).
+
+    ``flow`` is ``"network"`` / ``"exact"`` or an already built flow model (to share one
+    loaded network between replanners). The checker is a :class:`PrefixCachedChecker`
+    (identical numbers, fewer segments computed). The NLP's goal tolerance must not
+    exceed ``settings.goal_tolerance`` (the replanner checks the goal region itself);
+    by default it is the same.
+    """
+    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.risk import make_estimator
+    planner_settings = planner_settings or PlannerSettings(goal_tolerance=settings.goal_tolerance)
+    _check(planner_settings.goal_tolerance <= settings.goal_tolerance,
+           f"the NLP's goal_tolerance ({planner_settings.goal_tolerance:g}) exceeds the "
+           f"replanner's ({settings.goal_tolerance:g})")
+    model = make_flow(flow, config) if isinstance(flow, str) else flow
+    try:
+        est = make_estimator(estimator, samples=samples, seed=seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    planner = ReferencePlanner(config, planner_settings)
+
+    def plan(start, goal, obstacles, segments, warm_start):
+        return planner.plan(start, goal, obstacles, segments=segments, warm_start=warm_start)
+
+    rp = Replanner(config, PrefixCachedChecker(est, model), plan, settings)
+    rp.planner = planner          # the NLP behind ``plan`` (for callers that reuse it)
+    return rp

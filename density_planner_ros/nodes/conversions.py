@@ -1,0 +1,416 @@
+"""Message <-> core conversions, testable without spinning ROS (messages are plain objects).
+
+Conventions (documented in the README):
+
+* ``ReferenceTrajectory.states`` is row-major ``(segments*steps_per_segment + 1) x state_dim``,
+  ``controls`` row-major ``segments x control_dim``; ``states[0]`` is the plan's start.
+* A state estimate is a ``nav_msgs/Odometry``: pose = (x, y[, z]) and yaw. Its pose
+  covariance (6x6 row-major over x, y, z, roll, pitch, yaw, world frame) is the initial
+  uncertainty: the tracking-error std of :class:`InitialUncertainty` squared, rotated
+  from the robot's body frame (where the error e_x, e_y lives) into the world frame.
+  Its twist covariance carries the disturbance bounds as the variance of the uniform
+  distribution, b^2/3, at (vx, vx) for d_v, (vz, vz) for d_vz and (wz, wz) for d_w.
+  All-zero covariances mean "unknown": the receiver's default uncertainty is used.
+* The initial error mean of a risk request is the tracking error of the estimate's pose
+  with respect to the trajectory's first state (zero when the plan starts at the estimate).
+
+Every ``*_from_msg`` raises :class:`ConfigError` with a one-line reason for malformed input.
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+
+from density_planner_ros.core.config import ConfigError, SystemConfig
+from density_planner_ros.core.geometry import Obstacle, clearance, obstacle_arrays
+from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.world import World, build_world
+
+if TYPE_CHECKING:  # imported where used: core.risk pulls in torch, nlp_planner casadi
+    from density_planner_ros.core.nlp_planner import PlanResult
+    from density_planner_ros.core.risk import RiskResult
+
+# ROS messages are plain Python classes: building them needs no running ROS context.
+from builtin_interfaces.msg import Time  # noqa: E402
+from density_planner_msgs.msg import Obstacle as ObstacleMsg  # noqa: E402
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
+from density_planner_msgs.msg import SegmentRisk as SegmentRiskMsg  # noqa: E402
+from geometry_msgs.msg import Point, Quaternion  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+
+#: Indices into the 6x6 pose/twist covariance (x, y, z, roll/rx, pitch/ry, yaw/rz).
+_X, _Y, _Z, _YAW = 0, 1, 2, 5
+
+
+# ----------------------------------------------------------------- time
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+# ----------------------------------------------------------------- orientation
+def yaw_to_quaternion(yaw: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def quaternion_to_yaw(q: Quaternion) -> float:
+    n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if not (math.isfinite(n) and n > 1e-9):
+        raise ConfigError("orientation quaternion must be finite and non-zero")
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+# ----------------------------------------------------------------- obstacles
+def obstacle_to_msg(obstacle: Obstacle) -> ObstacleMsg:
+    c = list(obstacle.center) + [0.0] * (3 - obstacle.dim)
+    return ObstacleMsg(center=Point(x=float(c[0]), y=float(c[1]), z=float(c[2])),
+                       radius=float(obstacle.radius))
+
+
+def obstacle_from_msg(msg: ObstacleMsg, position_dim: int) -> Obstacle:
+    """An Obstacle in the robot's position space (z dropped for 2-D systems)."""
+    c = (msg.center.x, msg.center.y, msg.center.z)[:position_dim]
+    return Obstacle(tuple(c), msg.radius)  # validates finiteness and radius > 0
+
+
+def obstacles_to_msg(obstacles: Sequence[Obstacle]) -> list[ObstacleMsg]:
+    return [obstacle_to_msg(o) for o in obstacles]
+
+
+def obstacles_from_msg(msgs: Sequence[ObstacleMsg], position_dim: int) -> tuple[Obstacle, ...]:
+    return tuple(obstacle_from_msg(m, position_dim) for m in msgs)
+
+
+# ----------------------------------------------------------------- scenario
+def world_to_msg(world: World, stamp: Time | None = None, frame_id: str = "map") -> Scenario:
+    msg = Scenario()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.system = world.system
+    msg.start = [float(v) for v in world.start]
+    msg.goal = [float(v) for v in world.goal]
+    msg.goal_tolerance = float(world.goal_tolerance)
+    msg.obstacles = obstacles_to_msg(world.obstacles)
+    return msg
+
+
+def world_from_msg(msg: Scenario, config: SystemConfig) -> World:
+    """A World from a Scenario message (planning horizon and uncertainty: defaults)."""
+    if msg.system != config.system:
+        raise ConfigError(f"scenario is for system {msg.system!r}, this node runs {config.system!r}")
+    return build_world(config, list(msg.start), list(msg.goal), msg.goal_tolerance,
+                       list(obstacles_from_msg(msg.obstacles, config.position_dim)))
+
+
+# ----------------------------------------------------------------- trajectories
+def trajectory_to_msg(config: SystemConfig, states: np.ndarray, controls: np.ndarray,
+                      steps_per_segment: int, plan_id: int = 0, stamp: Time | None = None,
+                      frame_id: str = "map") -> ReferenceTrajectory:
+    states = np.asarray(states, dtype=float)
+    controls = np.atleast_2d(np.asarray(controls, dtype=float))
+    _check_shapes(config, states, controls, steps_per_segment)
+    msg = ReferenceTrajectory()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.plan_id = int(plan_id)
+    msg.system = config.system
+    msg.dt = float(config.dt)
+    msg.steps_per_segment = int(steps_per_segment)
+    msg.state_dim = config.state_dim
+    msg.control_dim = config.control_dim
+    msg.states = states.ravel().tolist()
+    msg.controls = controls.ravel().tolist()
+    return msg
+
+
+def trajectory_from_msg(msg: ReferenceTrajectory, config: SystemConfig
+                        ) -> tuple[np.ndarray, np.ndarray, int]:
+    """(states (N*L+1, n), controls (N, m), L) of a message, validated against ``config``."""
+    if msg.system != config.system:
+        raise ConfigError(f"trajectory is for system {msg.system!r}, this node runs "
+                          f"{config.system!r}")
+    if msg.state_dim != config.state_dim or msg.control_dim != config.control_dim:
+        raise ConfigError(f"trajectory dims ({msg.state_dim}, {msg.control_dim}) do not match "
+                          f"{config.system} ({config.state_dim}, {config.control_dim})")
+    if not (math.isfinite(msg.dt) and abs(msg.dt - config.dt) <= 1e-9):
+        raise ConfigError(f"trajectory dt {msg.dt} differs from the {config.system} dt {config.dt}")
+    L = int(msg.steps_per_segment)
+    if L < 1:
+        raise ConfigError("steps_per_segment must be >= 1")
+    m, n = config.control_dim, config.state_dim
+    controls = np.asarray(msg.controls, dtype=float)
+    if controls.size == 0 or controls.size % m:
+        raise ConfigError(f"controls must hold a positive multiple of {m} numbers, got "
+                          f"{controls.size}")
+    controls = controls.reshape(-1, m)
+    states = np.asarray(msg.states, dtype=float)
+    expected = (controls.shape[0] * L + 1) * n
+    if states.size != expected:
+        raise ConfigError(f"states must hold ({controls.shape[0]}*{L}+1)*{n} = {expected} numbers, "
+                          f"got {states.size}")
+    states = states.reshape(-1, n)
+    if not (np.all(np.isfinite(states)) and np.all(np.isfinite(controls))):
+        raise ConfigError("trajectory contains non-finite numbers")
+    return states, controls, L
+
+
+def _check_shapes(config: SystemConfig, states: np.ndarray, controls: np.ndarray, L: int) -> None:
+    if controls.ndim != 2 or controls.shape[1] != config.control_dim:
+        raise ConfigError(f"controls must have shape (N, {config.control_dim}), got {controls.shape}")
+    want = (controls.shape[0] * int(L) + 1, config.state_dim)
+    if states.shape != want:
+        raise ConfigError(f"states must have shape {want}, got {states.shape}")
+
+
+# ----------------------------------------------------------------- state estimate
+def state_to_odometry(config: SystemConfig, state: Sequence[float],
+                      uncertainty: InitialUncertainty | None = None,
+                      velocity: Sequence[float] | None = None, stamp: Time | None = None,
+                      frame_id: str = "map", child_frame_id: str = "base_link") -> Odometry:
+    """Odometry of a state (x, y[, z], theta); covariance from ``uncertainty`` (see module doc).
+
+    ``velocity`` is the applied control (v[, v_z], w) in the body frame.
+    """
+    q = np.asarray(state, dtype=float)
+    if q.shape != (config.state_dim,):
+        raise ConfigError(f"state must have {config.state_dim} entries, got {q.shape}")
+    msg = Odometry()
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.pose.pose.position.x = float(q[0])
+    msg.pose.pose.position.y = float(q[1])
+    msg.pose.pose.position.z = float(q[2]) if config.state_dim == 4 else 0.0
+    msg.pose.pose.orientation = yaw_to_quaternion(float(q[-1]))
+    if velocity is not None:
+        u = np.asarray(velocity, dtype=float)
+        msg.twist.twist.linear.x = float(u[0])
+        if config.control_dim == 3:
+            msg.twist.twist.linear.z = float(u[1])
+        msg.twist.twist.angular.z = float(u[-1])
+    if uncertainty is not None:
+        msg.pose.covariance = pose_covariance(config, uncertainty.std, float(q[-1])).ravel().tolist()
+        msg.twist.covariance = twist_covariance(config, uncertainty.disturbance_bounds).ravel().tolist()
+    return msg
+
+
+def state_from_odometry(msg: Odometry, config: SystemConfig) -> np.ndarray:
+    p = msg.pose.pose.position
+    yaw = quaternion_to_yaw(msg.pose.pose.orientation)
+    vals = [p.x, p.y] + ([p.z] if config.state_dim == 4 else []) + [yaw]
+    q = np.asarray(vals, dtype=float)
+    if not np.all(np.isfinite(q)):
+        raise ConfigError("state estimate pose is not finite")
+    return q
+
+
+def _rotation(theta: float) -> np.ndarray:
+    """R(theta) of DESIGN.md: body error e_xy = R (p_ref - p), world = R^T body."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, s], [-s, c]])
+
+
+def pose_covariance(config: SystemConfig, std: Sequence[float], yaw: float) -> np.ndarray:
+    """6x6 world-frame pose covariance of the body-frame error std (x, y[, z], theta)."""
+    std = np.asarray(std, dtype=float)
+    if std.shape != (config.error_dim,):
+        raise ConfigError(f"initial_std must have {config.error_dim} entries")
+    cov = np.zeros((6, 6))
+    R = _rotation(yaw)
+    cov[:2, :2] = R.T @ np.diag(std[:2] ** 2) @ R
+    if config.error_dim == 4:
+        cov[_Z, _Z] = std[2] ** 2
+    cov[_YAW, _YAW] = std[-1] ** 2
+    return cov
+
+
+def twist_covariance(config: SystemConfig, bounds: Sequence[float]) -> np.ndarray:
+    b = np.asarray(bounds, dtype=float)
+    if b.shape != (config.disturbance_dim,):
+        raise ConfigError(f"disturbance_bounds must have {config.disturbance_dim} entries")
+    cov = np.zeros((6, 6))
+    cov[_X, _X] = b[0] ** 2 / 3.0
+    if config.disturbance_dim == 3:
+        cov[_Z, _Z] = b[1] ** 2 / 3.0
+    cov[_YAW, _YAW] = b[-1] ** 2 / 3.0
+    return cov
+
+
+def uncertainty_from_odometry(msg: Odometry, config: SystemConfig,
+                              mean: Sequence[float] | None = None) -> InitialUncertainty:
+    """The InitialUncertainty an Odometry's covariances describe (defaults where all zero)."""
+    yaw = quaternion_to_yaw(msg.pose.pose.orientation)
+    pose = np.asarray(msg.pose.covariance, dtype=float)
+    twist = np.asarray(msg.twist.covariance, dtype=float)
+    if pose.size != 36 or twist.size != 36:
+        raise ConfigError("covariances must have 36 entries")
+    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(twist))):
+        raise ConfigError("state estimate covariance is not finite")
+    pose, twist = pose.reshape(6, 6), twist.reshape(6, 6)
+    if np.all(pose == 0):
+        std = np.asarray(config.initial_std, dtype=float)
+    else:
+        R = _rotation(yaw)
+        body = R @ pose[:2, :2] @ R.T
+        var = [body[0, 0], body[1, 1]]
+        if config.error_dim == 4:
+            var.append(pose[_Z, _Z])
+        var.append(pose[_YAW, _YAW])
+        var = np.asarray(var)
+        if np.any(var <= 0):
+            raise ConfigError("pose covariance must be positive on x, y"
+                              + (", z" if config.error_dim == 4 else "") + " and yaw")
+        std = np.sqrt(var)
+    if np.all(twist == 0):
+        bounds = np.asarray(config.disturbance_bounds, dtype=float)
+    else:
+        var = [twist[_X, _X]] + ([twist[_Z, _Z]] if config.disturbance_dim == 3 else []) \
+            + [twist[_YAW, _YAW]]
+        var = np.asarray(var)
+        if np.any(var < 0):
+            raise ConfigError("twist covariance must be >= 0 on its diagonal")
+        bounds = np.sqrt(3.0 * var)
+    return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds),
+                              tuple(mean) if mean is not None else ())
+
+
+def estimate_mean_error(config: SystemConfig, estimate: np.ndarray, reference_start: np.ndarray
+                        ) -> np.ndarray:
+    """Tracking error of the estimated state with respect to the plan's first state."""
+    return TrackingSystem(config).error(np.asarray(estimate, float), np.asarray(reference_start, float))
+
+
+def estimate_pose_for_mean(config: SystemConfig, mean: Sequence[float],
+                           reference_start: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`estimate_mean_error`: the estimate whose error to the start is ``mean``."""
+    if len(mean) == 0:
+        return np.asarray(reference_start, dtype=float).copy()
+    return TrackingSystem(config).state_from_error(np.asarray(mean, float),
+                                                   np.asarray(reference_start, float))
+
+
+def noisy_estimate(config: SystemConfig, true_state: np.ndarray, uncertainty: InitialUncertainty,
+                   rng: np.random.Generator) -> np.ndarray:
+    """An estimate x_hat of ``true_state`` whose tracking error error(true, x_hat) is a draw of
+    ``uncertainty``'s error distribution: planning from x_hat with that uncertainty is exact."""
+    e, _ = uncertainty.sample(1, rng)
+    q = np.asarray(true_state, dtype=float)
+    th = q[-1]
+    c, s = math.cos(th), math.sin(th)
+    est = q.copy()
+    est[0] = q[0] + c * e[0, 0] - s * e[0, 1]
+    est[1] = q[1] + s * e[0, 0] + c * e[0, 1]
+    if config.state_dim == 4:
+        est[2] = q[2] + e[0, 2]
+    est[-1] = wrap_angle(th + e[0, -1])
+    return est
+
+
+# ----------------------------------------------------------------- risk
+def risk_result_to_msg(result: RiskResult, plan_id: int = 0, stamp: Time | None = None,
+                       frame_id: str = "map") -> RiskReport:
+    msg = RiskReport()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.plan_id = int(plan_id)
+    msg.valid = bool(result.valid)
+    msg.reason = str(result.reason)
+    msg.safe = bool(result.safe)
+    msg.threshold = float(result.threshold)
+    total = result.total_risk
+    msg.total_risk = float(total) if math.isfinite(total) else 1.0
+    msg.estimator = f"{result.estimator}/{result.flow}" if result.flow else str(result.estimator)
+    msg.samples = int(result.samples)
+    msg.compute_time = float(result.compute_time_s)
+    msg.segments = [SegmentRiskMsg(index=int(s.index), risk=float(s.risk),
+                                   per_step=np.asarray(s.per_step, dtype=float).tolist(),
+                                   safe=bool(s.safe), compute_time=float(s.compute_time_s))
+                    for s in result.segments]
+    return msg
+
+
+def risk_result_from_msg(msg: RiskReport, threshold: float | None = None) -> RiskResult:
+    """A RiskResult from a report; with ``threshold`` the safety flags are re-judged against it."""
+    from density_planner_ros.core.risk import RiskResult, SegmentRisk
+    thr = float(msg.threshold) if threshold is None else float(threshold)
+    est, _, flow = msg.estimator.partition("/")
+    result = RiskResult(est, flow, int(msg.samples), thr, valid=bool(msg.valid),
+                        reason=str(msg.reason), compute_time_s=float(msg.compute_time))
+    for s in msg.segments:
+        risk = float(s.risk)
+        ok = math.isfinite(risk) and 0.0 <= risk
+        result.segments.append(SegmentRisk(int(s.index), risk if ok else math.inf,
+                                           np.asarray(s.per_step, dtype=float),
+                                           bool(ok and (s.safe if threshold is None else risk <= thr)),
+                                           float(s.compute_time)))
+        if not ok:
+            result.valid = False
+            result.reason = result.reason or f"segment {s.index}: risk {s.risk} is not a probability"
+    return result
+
+
+def invalid_result(reason: str, threshold: float, estimator: str = "", samples: int = 0
+                   ) -> RiskResult:
+    from density_planner_ros.core.risk import RiskResult
+    return RiskResult(estimator, "", samples, threshold, valid=False, reason=reason)
+
+
+def verified_prefix(report: RiskReport) -> int:
+    """Number of leading segments a report certifies (0 for an invalid report)."""
+    if not report.valid:
+        return 0
+    n = 0
+    for i, s in enumerate(report.segments):
+        if s.index != i or not s.safe:
+            break
+        n += 1
+    return n
+
+
+# ----------------------------------------------------------------- planning
+def plan_result_from_response(success: bool, message: str, trajectory: ReferenceTrajectory,
+                              config: SystemConfig, obstacles: Sequence[Obstacle],
+                              solve_time_s: float = 0.0) -> PlanResult:
+    """A PlanResult from a PlanReference response. Slack and collision-freedom are
+    recomputed from the states and ``obstacles`` (no inflation)."""
+    from density_planner_ros.core.nlp_planner import PlanResult
+    try:
+        states, controls, _ = trajectory_from_msg(trajectory, config)
+    except ConfigError as exc:
+        if success:
+            message = f"{message}; malformed trajectory: {exc}"
+        return PlanResult(False, "failed", message, np.zeros((1, config.state_dim)),
+                          np.zeros((1, config.control_dim)), math.inf, solve_time_s, 0, False)
+    slack = plan_slack(states, obstacles, config.position_dim)
+    status = "solved" if success else ("infeasible" if "infeasible" in message.lower()
+                                        or "unreachable" in message.lower() else "failed")
+    return PlanResult(bool(success), status, message, states, controls, slack, solve_time_s, 0,
+                      bool(slack <= 1e-6))
+
+
+def plan_slack(states: np.ndarray, obstacles: Sequence[Obstacle], position_dim: int) -> float:
+    if not obstacles:
+        return 0.0
+    centers, radii = obstacle_arrays(obstacles)
+    d2 = ((states[:, None, :position_dim] - centers[None]) ** 2).sum(-1)
+    return float(np.maximum(radii[None] ** 2 - d2, 0.0).sum())
+
+
+def min_clearance(states: np.ndarray, obstacles: Sequence[Obstacle], position_dim: int) -> float:
+    if len(states) == 0:
+        return math.inf
+    return float(np.min(clearance(np.asarray(states)[:, :position_dim], obstacles)))
+
+
+def as_float_list(values: Any) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=float).ravel()]

@@ -1,0 +1,175 @@
+"""reference_planner: the Appendix C NLP (CasADi + ipopt) as a ROS service and topic.
+
+Serves ``/plan_reference`` (density_planner_msgs/srv/PlanReference). With
+``plan_on_scenario`` it also plans from the latest state estimate (or the scenario's
+start before any estimate) to the scenario's goal whenever a new ``/scenario`` arrives,
+and with ``replan_period`` > 0 periodically from the latest estimate, and publishes the
+plan on ``/reference_trajectory`` (latched). The plan is a nominal reference: collision
+avoidance uses the obstacle radii plus ``inflate``, the risk of the uncertain robot is
+judged by the risk estimator.
+
+Goal region: a request's ``goal_tolerance`` > 0 is used as is; 0 means
+``goal_tolerance_scale`` times the scenario's tolerance (so that the tracked robot, not only
+the reference, ends inside the scenario's goal region).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+
+from density_planner_msgs.msg import ReferenceTrajectory, Scenario
+from density_planner_msgs.srv import PlanReference
+from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
+from density_planner_ros.core.world import World
+from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.nodes.common import LATCHED, STREAM, declare, declare_system, run_node
+from nav_msgs.msg import Odometry
+
+
+class ReferencePlannerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("reference_planner")
+        self.system_name = declare_system(self)
+        self.segments = declare(self, "segments", 8, "Segments of a plan when a request "
+                                "asks for 0", low=1, high=1000)
+        self.steps = declare(self, "steps_per_segment", 50, "Euler steps per segment (at most "
+                             "the network horizon)", low=1, high=50, read_only=True)
+        self.goal_tolerance_scale = declare(self, "goal_tolerance_scale", 0.5, "NLP goal "
+                                            "radius = this x the scenario's goal_tolerance "
+                                            "(requests with goal_tolerance 0)", low=0.01,
+                                            high=1.0)
+        self.default_tolerance = declare(self, "goal_tolerance", 0.15, "NLP goal radius [m] "
+                                         "before any scenario is known", low=1e-3, high=100.0)
+        self.inflate = declare(self, "inflate", 0.4, "Safety margin added to every obstacle "
+                               "radius in the NLP [m]", low=0.0, high=10.0)
+        self.effort_weight = declare(self, "effort_weight", 1e-3, "Weight of sum ||u_j||^2 in "
+                                     "the NLP objective", low=0.0, high=1e6)
+        self.max_iter = declare(self, "max_iter", 300, "ipopt iteration limit", low=1,
+                                high=100000)
+        self.max_cpu_time = declare(self, "max_cpu_time", 10.0, "ipopt CPU time limit per "
+                                    "solve [s]", low=0.01, high=3600.0)
+        self.plan_on_scenario = declare(self, "plan_on_scenario", True, "Plan and publish "
+                                        "/reference_trajectory when a new /scenario arrives")
+        self.replan_period = declare(self, "replan_period", 0.0, "Plan from the latest "
+                                     "estimate and publish this often [s]; 0 = off", low=0.0,
+                                     high=3600.0)
+        self.publish_service_plans = declare(self, "publish_service_plans", False, "Also "
+                                             "publish every /plan_reference result on "
+                                             "/reference_trajectory")
+        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans")
+
+        self.config = load_system_config(self.system_name)
+        self._planners: dict[float, ReferencePlanner] = {}
+        self.world: World | None = None
+        self.estimate: np.ndarray | None = None
+        self.plan_id = 0
+        self.pub = self.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
+        self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
+        self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
+        self.create_service(PlanReference, "/plan_reference", self._on_request)
+        if self.replan_period > 0:
+            self.create_timer(self.replan_period, self._plan_and_publish)
+        self.get_logger().info(f"{self.system_name} reference planner ready "
+                               f"({self.segments} x {self.steps} steps)")
+
+    # ------------------------------------------------------------------ core
+    def _planner(self, tolerance: float) -> ReferencePlanner:
+        key = round(float(tolerance), 9)
+        if key not in self._planners:
+            if len(self._planners) >= 4:
+                self._planners.pop(next(iter(self._planners)))
+            self._planners[key] = ReferencePlanner(self.config, PlannerSettings(
+                segments=self.segments, steps_per_segment=self.steps, goal_tolerance=key,
+                effort_weight=self.effort_weight, max_iter=self.max_iter,
+                max_cpu_time=self.max_cpu_time))
+        return self._planners[key]
+
+    def _tolerance(self, requested: float) -> float:
+        if requested > 0:
+            return float(requested)
+        if self.world is not None:
+            return self.goal_tolerance_scale * self.world.goal_tolerance
+        return self.default_tolerance
+
+    def _plan(self, start, goal, obstacles, segments: int, tolerance: float) -> PlanResult:
+        return self._planner(self._tolerance(tolerance)).plan(
+            start, goal, obstacles, segments=segments or self.segments, inflate=self.inflate)
+
+    def _message(self, result: PlanResult) -> ReferenceTrajectory:
+        self.plan_id += 1
+        return cv.trajectory_to_msg(self.config, result.states, result.controls, self.steps,
+                                    self._next_id(), self.get_clock().now().to_msg(),
+                                    self.frame_id)
+
+    def _next_id(self) -> int:
+        # unique across planner restarts: wall-clock milliseconds plus a counter
+        return int(time.time() * 1000) * 1000 + self.plan_id % 1000
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_scenario(self, msg: Scenario) -> None:
+        try:
+            self.world = cv.world_from_msg(msg, self.config)
+        except ConfigError as exc:
+            self.get_logger().error(f"ignoring scenario: {exc}")
+            return
+        if self.plan_on_scenario:
+            self._plan_and_publish()
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        try:
+            self.estimate = cv.state_from_odometry(msg, self.config)
+        except ConfigError as exc:
+            self.get_logger().warning(f"ignoring state estimate: {exc}", throttle_duration_sec=5)
+
+    def _plan_and_publish(self) -> None:
+        if self.world is None:
+            return
+        start = self.estimate if self.estimate is not None else self.world.start
+        try:
+            result = self._plan(start, self.world.goal, self.world.obstacles, 0, 0.0)
+        except ConfigError as exc:
+            self.get_logger().error(f"cannot plan: {exc}")
+            return
+        if not result.success:
+            self.get_logger().warning(f"no reference: {result.message}")
+            return
+        msg = self._message(result)
+        self.pub.publish(msg)
+        self.get_logger().info(f"published reference {msg.plan_id}: {result.controls.shape[0]} "
+                               f"segments, {result.solve_time_s:.2f} s, {result.message}")
+
+    def _on_request(self, request: PlanReference.Request, response: PlanReference.Response
+                    ) -> PlanReference.Response:
+        try:
+            obstacles = cv.obstacles_from_msg(request.obstacles, self.config.position_dim)
+            result = self._plan(np.asarray(request.start, dtype=float),
+                                np.asarray(request.goal, dtype=float), obstacles,
+                                int(request.segments), float(request.goal_tolerance))
+        except ConfigError as exc:
+            response.success = False
+            response.message = f"invalid request: {exc}"
+            return response
+        except Exception as exc:  # a solver crash must not take the node down
+            response.success = False
+            response.message = f"planner error: {type(exc).__name__}: {exc}"
+            self.get_logger().error(response.message)
+            return response
+        response.success = bool(result.success)
+        response.message = f"{result.status}: {result.message} ({result.solve_time_s:.3f} s)"
+        if not result.success:
+            return response                 # the interface: no trajectory on failure
+        response.trajectory = self._message(result)
+        if self.publish_service_plans:
+            self.pub.publish(response.trajectory)
+        return response
+
+
+def main(args=None) -> int:
+    return run_node(ReferencePlannerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,444 @@
+"""replanner: Algorithm 1 (perturb, re-verify, re-plan) over the ROS services.
+
+Runs :class:`density_planner_ros.core.replanner.Replanner` with a risk checker that calls
+``/estimate_risk`` and a planner that calls ``/plan_reference``. Both are asynchronous
+calls awaited from a worker thread with a bounded timeout (never from a callback); a
+timeout or failure counts as an unsafe candidate or a failed plan.
+
+Receding horizon: whenever the simulator holds the robot (``/sim_events`` ``holding``,
+after start-up and after each executed segment), the loop plans again from that hold's
+state estimate, with the estimate's covariance as the initial uncertainty. A reference on
+``/reference_trajectory`` that starts at that estimate and has the planned number of
+segments is used as the first plan (``use_reference``). Only verified plans are published:
+``/safe_trajectory`` (latched) and its RiskReport on ``/safe_risk_report`` (latched, same
+plan_id; ``reason`` carries Algorithm 1's summary). ``/replanner/status`` (std_msgs/String,
+JSON) reports every run, feasible or not.
+"""
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
+from density_planner_msgs.srv import EstimateRisk, PlanReference
+from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.nlp_planner import PlanResult
+from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.scenario import RiskScenario
+from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.world import World
+from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.nodes.common import (EVENTS, LATCHED, REPORT, STREAM, declare,
+                                              declare_system, event_json, run_node)
+from nav_msgs.msg import Odometry
+
+
+class ReplannerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("replanner")
+        self.system_name = declare_system(self)
+        self.threshold = declare(self, "threshold", 1e-4, "Risk threshold gamma a verified "
+                                 "plan must meet", low=0.0, high=1.0)
+        self.budget = declare(self, "budget", "total", "total: the prefix 0..j must have risk "
+                              "<= gamma; per_segment: each segment (paper's literal rule)",
+                              choices=("total", "per_segment"))
+        self.segments = declare(self, "segments", 8, "Horizon of the first plan [segments]; "
+                                "later plans use segments - executed segments (at least "
+                                "what the distance needs at nominal_speed); 0: by distance "
+                                "only", low=0, high=1000)
+        self.min_segments = declare(self, "min_segments", 1, "Shortest plan [segments]",
+                                    low=1, high=1000)
+        self.max_segments = declare(self, "max_segments", 20, "Longest plan [segments]",
+                                    low=1, high=1000)
+        self.nominal_speed = declare(self, "nominal_speed", 0.75, "Speed used to size the "
+                                     "horizon from the distance to the goal when segments = 0 [m/s]", low=0.01,
+                                     high=100.0)
+        self.steps = declare(self, "steps_per_segment", 50, "Euler steps per segment",
+                             low=1, high=50, read_only=True)
+        self.goal_tolerance_scale = declare(self, "goal_tolerance_scale", 0.5, "Plans must end "
+                                            "within this x the scenario's goal_tolerance "
+                                            "(also sent to the NLP)", low=0.01, high=1.0)
+        self.search_range_fraction = declare(self, "search_range_fraction", 0.3, "Perturbation "
+                                             "range per control as a fraction of its span",
+                                             low=1e-3, high=1.0)
+        self.search_steps = declare(self, "search_steps", 4, "Perturbation grid steps per "
+                                    "side and control", low=1, high=50)
+        self.search_max_candidates = declare(self, "search_max_candidates", 40, "Candidates "
+                                             "risk-checked per unsafe segment", low=1,
+                                             high=100000)
+        self.max_nlp_calls = declare(self, "max_nlp_calls", 20, "NLP solves per run", low=1,
+                                     high=100000)
+        self.max_risk_calls = declare(self, "max_risk_calls", 400, "Risk checks per run",
+                                      low=1, high=1000000)
+        self.max_time = declare(self, "max_time", 120.0, "Wall-time budget of one run [s]",
+                                low=0.1, high=86400.0)
+        self.risk_timeout = declare(self, "risk_timeout", 30.0, "Timeout of one "
+                                    "/estimate_risk call [s] (timeout = unsafe)", low=0.1,
+                                    high=3600.0)
+        self.plan_timeout = declare(self, "plan_timeout", 30.0, "Timeout of one "
+                                    "/plan_reference call [s] (timeout = plan failed)",
+                                    low=0.1, high=3600.0)
+        self.use_reference = declare(self, "use_reference", True, "Start Algorithm 1 from a "
+                                     "/reference_trajectory that starts at the hold's estimate")
+        self.reference_wait = declare(self, "reference_wait", 2.0, "Wait this long for such a "
+                                      "reference before planning one [s]", low=0.0, high=60.0)
+        self.max_attempts = declare(self, "max_attempts", 3, "Runs per hold (each with one "
+                                    "segment more) before giving up", low=1, high=100)
+        self.resend_after = declare(self, "resend_after", 5.0, "Re-publish the last verified "
+                                    "plan if the robot still holds for it after this long [s]",
+                                    low=0.1, high=3600.0)
+        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans")
+
+        from density_planner_ros.core.replanner import (PerturbationSearch, Replanner,
+                                                        ReplannerSettings)
+        self.config = load_system_config(self.system_name)
+        self.tracker = TrackingSystem(self.config)
+        self._settings_cls, self._search_cls, self._replanner_cls = (
+            ReplannerSettings, PerturbationSearch, Replanner)
+        self._settings_for(0.3)  # validate the parameters now, not at the first hold
+
+        self.lock = threading.Lock()
+        self.wake = threading.Event()
+        self.stop = threading.Event()
+        self.world: World | None = None
+        self.estimate_msg: Odometry | None = None
+        self.reference: ReferenceTrajectory | None = None
+        self.hold: dict | None = None           # latest holding event while the robot holds
+        self.finished: str | None = None
+        self.done_hold = 0                      # last hold id a run finished for
+        self.last_published: tuple[int, float, ReferenceTrajectory, RiskReport] | None = None
+        self.plan_counter = 0
+        self.checks: dict[bytes, RiskResult] = {}
+
+        self.pub_traj = self.create_publisher(ReferenceTrajectory, "/safe_trajectory", LATCHED)
+        self.pub_report = self.create_publisher(RiskReport, "/safe_risk_report", LATCHED)
+        self.pub_status = self.create_publisher(String, "/replanner/status", REPORT)
+        self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
+        self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
+        self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
+                                 self._on_reference, LATCHED)
+        self.create_subscription(String, "/sim_events", self._on_event, EVENTS)
+        self.risk_client = self.create_client(EstimateRisk, "/estimate_risk")
+        self.plan_client = self.create_client(PlanReference, "/plan_reference")
+        self.worker = threading.Thread(target=self._work, name="algorithm1", daemon=True)
+        self.worker.start()
+        self.get_logger().info(f"{self.system_name} replanner ready (threshold "
+                               f"{self.threshold:g}, budget {self.budget})")
+
+    def close(self) -> None:
+        """Stop the worker (pending service waits end within 0.1 s) and join it."""
+        self.stop.set()
+        self.wake.set()
+        self.worker.join(timeout=10.0)
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_scenario(self, msg: Scenario) -> None:
+        try:
+            world = cv.world_from_msg(msg, self.config)
+        except ConfigError as exc:
+            self.get_logger().error(f"ignoring scenario: {exc}")
+            return
+        with self.lock:
+            self.world = world
+        self.wake.set()
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        with self.lock:
+            self.estimate_msg = msg
+
+    def _on_reference(self, msg: ReferenceTrajectory) -> None:
+        with self.lock:
+            self.reference = msg
+        self.wake.set()
+
+    def _on_event(self, msg: String) -> None:
+        try:
+            ev = json.loads(msg.data)
+            kind = ev["event"]
+        except (ValueError, KeyError, TypeError):
+            return
+        with self.lock:
+            if kind == "holding":
+                self.hold = ev
+            elif kind == "executing":
+                self.hold = None
+            elif kind in ("goal_reached", "collision"):
+                self.hold = None
+                self.finished = kind
+        self.wake.set()
+
+    # ------------------------------------------------------------------ worker
+    def _work(self) -> None:
+        while not self._stopping():
+            self.wake.wait(timeout=0.5)
+            self.wake.clear()
+            if self._stopping():
+                break
+            with self.lock:
+                hold, world, finished = self.hold, self.world, self.finished
+            if finished or hold is None or world is None:
+                continue
+            hid = int(hold.get("hold_id", 0))
+            if hid <= self.done_hold:
+                self._maybe_resend(hid)
+                continue
+            try:
+                self._plan_for_hold(hold, world)
+            except Exception as exc:  # never let the worker die silently
+                if self._stopping():
+                    break
+                why = str(exc) if isinstance(exc, ConfigError) else f"{type(exc).__name__}: {exc}"
+                self._status("error", hold_id=hid, reason=why)
+                self.get_logger().error(f"hold {hid}: {why}")
+            self.done_hold = max(self.done_hold, hid)
+
+    def _maybe_resend(self, hid: int) -> None:
+        last = self.last_published
+        if last is None or last[0] != hid or time.monotonic() - last[1] < self.resend_after:
+            return
+        if not (self._publish_safely(self.pub_report, last[3])
+                and self._publish_safely(self.pub_traj, last[2])):
+            return
+        self.last_published = (hid, time.monotonic(), last[2], last[3])
+        self.get_logger().info(f"re-published plan {last[2].plan_id} for hold {hid}")
+
+    def _plan_for_hold(self, hold: dict, world: World) -> None:
+        hid = int(hold["hold_id"])
+        start = np.asarray(hold["estimate"], dtype=float)
+        if start.shape != (self.config.state_dim,) or not np.all(np.isfinite(start)):
+            raise ConfigError(f"hold {hid} carries a malformed estimate")
+        est = self._estimate_at(start, timeout=3.0)
+        if est is None:
+            raise ConfigError(f"no /state_estimate at the hold's state for hold {hid}")
+        uncertainty = cv.uncertainty_from_odometry(est, self.config)
+        executed = int(hold.get("executed_segments", 0))
+        n = self._horizon(start, world, executed)
+        tol = self.goal_tolerance_scale * world.goal_tolerance
+        for attempt in range(self.max_attempts):
+            if self._stopping() or self._hold_changed(hid):
+                return
+            segs = min(n + attempt, self.max_segments)
+            initial = self._initial_plan(start, segs) if attempt == 0 else None
+            replanner = self._replanner_cls(self.config, self._check, self._planner(tol, world),
+                                            self._settings_for(tol))
+            self.checks.clear()
+            t0 = time.perf_counter()
+            result = replanner.run(start, world.goal, world.obstacles, uncertainty, segs,
+                                   self.steps, initial_plan=initial)
+            summary = dict(hold_id=hid, attempt=attempt + 1, segments=segs,
+                           feasible=result.feasible, reason=result.reason,
+                           total_risk=result.total_risk, segment_risks=result.segment_risks,
+                           perturbed=result.perturbed, nlp_calls=result.nlp_calls,
+                           risk_calls=result.risk_calls, time_s=time.perf_counter() - t0,
+                           used_reference=initial is not None,
+                           best_candidate_risk=result.best_candidate_risk)
+            if result.feasible:
+                report = self._final_report(result, uncertainty)
+                if report is not None and report.safe:
+                    self._publish(hid, result, report, summary)
+                    return
+                summary["feasible"] = False
+                summary["reason"] = "final whole-plan check did not confirm the plan"
+            self._status("infeasible", **summary)
+            self.get_logger().warning(f"hold {hid} attempt {attempt + 1}: {summary['reason']}")
+        if not self._stopping():
+            self.get_logger().error(f"hold {hid}: no verified plan; the robot keeps holding")
+
+    def _horizon(self, start: np.ndarray, world: World, executed: int) -> int:
+        """Segments of the next plan.
+
+        ``segments`` > 0: a shrinking horizon, ``segments - executed`` but never fewer than
+        the goal needs at 75 % of the top speed; ``segments`` = 0: the distance to the goal
+        at ``nominal_speed``. Always within ``min_segments..max_segments``.
+        """
+        dist = float(np.linalg.norm(start[:self.config.position_dim] - world.goal))
+        seg_time = self.steps * self.config.dt
+        if self.segments > 0:
+            floor = math.ceil(dist / (0.75 * self.config.control_high[0] * seg_time) - 1e-9)
+            n = max(self.segments - executed, floor)
+        else:
+            n = math.ceil(dist / (self.nominal_speed * seg_time) - 1e-9)
+        return int(min(max(n, self.min_segments), self.max_segments))
+
+    def _hold_changed(self, hid: int) -> bool:
+        with self.lock:
+            return self.finished is not None or self.hold is None or \
+                int(self.hold.get("hold_id", 0)) != hid
+
+    def _estimate_at(self, state: np.ndarray, timeout: float) -> Odometry | None:
+        deadline = time.monotonic() + timeout
+        while not self._stopping():
+            with self.lock:
+                msg = self.estimate_msg
+            if msg is not None:
+                try:
+                    q = cv.state_from_odometry(msg, self.config)
+                    d = q - state
+                    d[-1] = wrap_angle(d[-1])
+                    if float(np.max(np.abs(d))) <= 1e-6:
+                        return msg
+                except ConfigError:
+                    pass
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.02)
+        return None
+
+    def _initial_plan(self, start: np.ndarray, segments: int) -> PlanResult | None:
+        if not self.use_reference:
+            return None
+        deadline = time.monotonic() + self.reference_wait
+        while not self._stopping():
+            with self.lock:
+                msg = self.reference
+            if msg is not None:
+                try:
+                    states, controls, L = cv.trajectory_from_msg(msg, self.config)
+                    d = states[0] - start
+                    d[-1] = wrap_angle(d[-1])
+                    if (L == self.steps and controls.shape[0] == segments
+                            and float(np.max(np.abs(d))) <= 1e-6):
+                        return PlanResult(True, "solved", f"reference {msg.plan_id}",
+                                          states, controls, 0.0, 0.0, 0, True)
+                except ConfigError:
+                    pass
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.05)
+        return None
+
+    def _settings_for(self, tol: float):
+        search = self._search_cls(range_fraction=self.search_range_fraction,
+                                  steps=self.search_steps,
+                                  max_candidates=self.search_max_candidates)
+        return self._settings_cls(threshold=self.threshold, budget=self.budget, search=search,
+                                  max_nlp_calls=self.max_nlp_calls,
+                                  max_risk_calls=self.max_risk_calls,
+                                  max_time_s=self.max_time, goal_tolerance=tol)
+
+    # ------------------------------------------------------------------ service adapters
+    def _call(self, client, request, timeout: float):
+        """call_async + wait from this worker thread; None on timeout, failure or stop."""
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if self._stopping() or time.monotonic() > deadline:
+                return None
+            time.sleep(0.05)
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        while not done.wait(0.1):
+            if self._stopping() or time.monotonic() > deadline:
+                try:
+                    client.remove_pending_request(future)
+                except Exception:
+                    pass
+                return None
+        try:
+            return future.result()
+        except Exception:  # the service raised or was cancelled
+            return None
+
+    def _check(self, scenario: RiskScenario) -> RiskResult:
+        thr = scenario.threshold
+        if self._stopping():
+            return cv.invalid_result("replanner shutting down", thr)
+        L = scenario.steps_per_segment
+        states = self.tracker.reference_rollout(scenario.start, scenario.controls, L)
+        req = EstimateRisk.Request()
+        req.trajectory = cv.trajectory_to_msg(self.config, states, scenario.controls, L, 0,
+                                              self.get_clock().now().to_msg(), self.frame_id)
+        pose = cv.estimate_pose_for_mean(self.config, scenario.uncertainty.mean, scenario.start)
+        req.initial_state = cv.state_to_odometry(self.config, pose, scenario.uncertainty,
+                                                 frame_id=self.frame_id)
+        req.use_initial_state = True
+        req.obstacles = cv.obstacles_to_msg(scenario.obstacles)
+        req.use_obstacles = True
+        resp = self._call(self.risk_client, req, self.risk_timeout)
+        if resp is None:
+            return cv.invalid_result("/estimate_risk timed out or failed", thr)
+        result = cv.risk_result_from_msg(resp.report, threshold=thr)
+        self.checks[np.ascontiguousarray(scenario.controls, dtype=float).tobytes()] = result
+        return result
+
+    def _planner(self, tol: float, world: World):
+        def plan(start, goal, obstacles, segments, warm_start):
+            req = PlanReference.Request()
+            req.start = cv.as_float_list(start)
+            req.goal = cv.as_float_list(goal)
+            req.goal_tolerance = float(tol)
+            req.obstacles = cv.obstacles_to_msg(obstacles)
+            req.segments = int(segments)
+            t0 = time.perf_counter()
+            resp = self._call(self.plan_client, req, self.plan_timeout)
+            if resp is None:
+                return PlanResult(False, "failed", "/plan_reference timed out or failed",
+                                  np.zeros((1, self.config.state_dim)),
+                                  np.zeros((1, self.config.control_dim)), math.inf,
+                                  time.perf_counter() - t0, 0, False)
+            return cv.plan_result_from_response(resp.success, resp.message, resp.trajectory,
+                                                self.config, obstacles,
+                                                time.perf_counter() - t0)
+        return plan
+
+    # ------------------------------------------------------------------ output
+    def _final_report(self, result, uncertainty) -> RiskReport | None:
+        key = np.ascontiguousarray(result.controls, dtype=float).tobytes()
+        risk = self.checks.get(key)
+        if risk is None:
+            return None
+        if not risk.safe:
+            return None
+        return cv.risk_result_to_msg(risk, 0, self.get_clock().now().to_msg(), self.frame_id)
+
+    def _publish(self, hid: int, result, report: RiskReport, summary: dict) -> None:
+        self.plan_counter += 1
+        plan_id = int(time.time() * 1000) * 1000 + self.plan_counter % 1000
+        stamp = self.get_clock().now().to_msg()
+        traj = cv.trajectory_to_msg(self.config, result.states, result.controls, self.steps,
+                                    plan_id, stamp, self.frame_id)
+        report.plan_id = plan_id
+        report.header.stamp = stamp
+        report.reason = (f"algorithm1: {result.reason}; nlp_calls={result.nlp_calls} "
+                         f"risk_calls={result.risk_calls} perturbed={result.perturbed} "
+                         f"time={summary['time_s']:.2f}s hold={hid}")
+        # the certificate first, then the plan
+        if not (self._publish_safely(self.pub_report, report)
+                and self._publish_safely(self.pub_traj, traj)):
+            return
+        self.last_published = (hid, time.monotonic(), traj, report)
+        self._status("plan", plan_id=plan_id, **summary)
+        self.get_logger().info(
+            f"hold {hid}: verified plan {plan_id} ({result.controls.shape[0]} segments, risk "
+            f"{result.total_risk:.3g}, perturbed {result.perturbed}, {result.nlp_calls} NLP + "
+            f"{result.risk_calls} risk calls, {summary['time_s']:.2f} s)")
+
+    def _status(self, kind: str, **fields) -> None:
+        self._publish_safely(self.pub_status, String(data=event_json(kind, **fields)))
+
+    def _stopping(self) -> bool:
+        return self.stop.is_set() or not self.context.ok()
+
+    def _publish_safely(self, publisher, msg) -> bool:
+        """Publish from the worker; False once the context is shut down (SIGINT/SIGTERM)."""
+        if self._stopping():
+            return False
+        try:
+            publisher.publish(msg)
+            return True
+        except Exception:  # context invalidated between the test and the call
+            return False
+
+
+def main(args=None) -> int:
+    return run_node(ReplannerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,317 @@
+"""risk_estimator: collision risk of reference trajectories from the learned density.
+
+Loads the flow model (the shipped checkpoint by default) once and warms it up before
+anything is advertised: ``/estimate_risk`` appearing means the node is ready.
+
+* ``/estimate_risk`` (EstimateRisk): the risk of the request's trajectory, from the
+  request's initial state and covariance (or the default uncertainty) and the request's
+  obstacles (or those of the latest ``/scenario``).
+* ``/reference_trajectory`` -> ``/risk_report`` (RiskReport) and ``/risk_markers``
+  (MarkerArray: obstacles, the reference coloured by segment safety, the reachable set
+  coloured by density) against the latest ``/scenario`` and the uncertainty of the latest
+  ``/state_estimate`` (the reference is assumed to start at the estimate).
+
+Bad input gives a report with valid = false, safe = false and a reason; the node keeps
+running. All model work runs on the executor's single thread (the main thread that also
+loaded and warmed the model).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
+from density_planner_msgs.srv import EstimateRisk
+from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.flow import make_flow
+from density_planner_ros.core.geometry import Obstacle
+from density_planner_ros.core.risk import (ESTIMATORS, RiskResult, SampleSet, make_estimator,
+                                           propagate)
+from density_planner_ros.core.scenario import RiskScenario, build_scenario
+from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.nodes.common import (LATCHED, REPORT, STREAM, declare, declare_system,
+                                              run_node)
+from nav_msgs.msg import Odometry
+
+
+class RiskEstimatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("risk_estimator")
+        self.system_name = declare_system(self)
+        self.checkpoint = declare(self, "checkpoint", "", "Flow checkpoint (.pt); empty: the "
+                                  "shipped models/<system>.pt", read_only=True)
+        self.flow_kind = declare(self, "flow", "network", "Flow model: the trained network or "
+                                 "the exact closed loop (for validation)",
+                                 choices=("network", "exact"), read_only=True)
+        self.estimator_name = declare(self, "estimator", "barycentric", "Risk estimator",
+                                      choices=tuple(sorted(ESTIMATORS)), read_only=True)
+        self.samples = declare(self, "samples", 1000, "Initial samples pushed through the "
+                               "flow per estimate", low=10, high=10_000_000, read_only=True)
+        self.hull_samples = declare(self, "hull_samples", 20000, "Points drawn inside the "
+                                    "reachable hull per step (interpolating estimators)",
+                                    low=100, high=10_000_000, read_only=True)
+        self.seed = declare(self, "seed", 0, "Seed of the estimator's sampling", low=0,
+                            high=2**31 - 1, read_only=True)
+        self.threshold = declare(self, "threshold", 1e-4, "Plan risk threshold gamma: safe "
+                                 "when total risk <= gamma", low=0.0, high=1.0)
+        self.report_on_topic = declare(self, "report_on_topic", True, "Check every "
+                                       "/reference_trajectory and publish /risk_report")
+        self.marker_samples = declare(self, "marker_samples", 300, "Samples drawn in "
+                                      "/risk_markers' reachable set; 0 = no reachable set",
+                                      low=0, high=100000)
+        self.marker_stride = declare(self, "marker_stride", 10, "Draw the reachable set every "
+                                     "this many steps", low=1, high=1000)
+        self.markers_on_service = declare(self, "markers_on_service", False, "Also publish "
+                                          "/risk_markers for /estimate_risk requests")
+        self.max_segments = declare(self, "max_segments", 200, "Longest trajectory accepted "
+                                    "[segments]", low=1, high=1000)
+        self.frame_id = declare(self, "frame_id", "map", "Frame of reports and markers")
+
+        self.config = load_system_config(self.system_name)
+        self.system = TrackingSystem(self.config)
+        t0 = time.perf_counter()
+        self.flow = make_flow(self.flow_kind, self.config, self.checkpoint or None)
+        kwargs = {"samples": self.samples, "seed": self.seed}
+        if self.estimator_name in ("barycentric", "nearest"):
+            kwargs["hull_samples"] = self.hull_samples
+        try:
+            self.estimator = make_estimator(self.estimator_name, **kwargs)
+        except TypeError:  # an estimator without hull samples
+            kwargs.pop("hull_samples", None)
+            self.estimator = make_estimator(self.estimator_name, **kwargs)
+        self._warm_up()
+        self.get_logger().info(f"{self.estimator_name} estimator on the {self.flow_kind} flow "
+                               f"({self.samples} samples) warm in "
+                               f"{time.perf_counter() - t0:.2f} s")
+
+        self.obstacles: tuple[Obstacle, ...] | None = None
+        self.estimate: Odometry | None = None
+        self.pub_report = self.create_publisher(RiskReport, "/risk_report", REPORT)
+        self.pub_markers = self.create_publisher(MarkerArray, "/risk_markers", REPORT)
+        self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
+        self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
+        self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
+                                 self._on_reference, LATCHED)
+        # advertised last: the service's presence is the readiness signal
+        self.create_service(EstimateRisk, "/estimate_risk", self._on_request)
+        self.get_logger().info("ready: /estimate_risk")
+
+    # ------------------------------------------------------------------ core
+    def _warm_up(self) -> None:
+        """One estimate of a short plan beside an obstacle: loads, traces and caches it all."""
+        cfg = self.config
+        start = np.zeros(cfg.state_dim)
+        u = np.asarray(cfg.control_low) + 0.5 * (np.asarray(cfg.control_high)
+                                                 - np.asarray(cfg.control_low))
+        ref = self.system.reference_rollout(start, u[None], 10)
+        p = cfg.position_dim
+        center = ref[-1, :p].copy()
+        center[1] += 0.25
+        scenario = build_scenario(cfg, start, u[None], 10, [Obstacle(tuple(center), 0.1)],
+                                  threshold=self.threshold)
+        result = self.estimator.estimate(scenario, self.flow)
+        if not result.valid:
+            self.get_logger().warning(f"warm-up estimate invalid: {result.reason}")
+
+    def _estimate(self, msg: ReferenceTrajectory, uncertainty: InitialUncertainty | None,
+                  estimate_pose: np.ndarray | None, obstacles) -> RiskResult:
+        try:
+            states, controls, L = cv.trajectory_from_msg(msg, self.config)
+            if controls.shape[0] > self.max_segments:
+                raise ConfigError(f"{controls.shape[0]} segments exceed max_segments "
+                                  f"{self.max_segments}")
+            if L > self.flow.horizon:
+                raise ConfigError(f"steps_per_segment {L} exceeds the flow horizon "
+                                  f"{self.flow.horizon}")
+            rollout = self.system.reference_rollout(states[0], controls, L)
+            gap = float(np.max(np.abs(rollout[:, :-1] - states[:, :-1])))
+            if gap > 1e-3:
+                raise ConfigError(f"states are not the Euler rollout of the controls (off by "
+                                  f"{gap:.3g} m)")
+            if obstacles is None:
+                raise ConfigError("no obstacles: no /scenario received and the request "
+                                  "does not carry obstacles")
+            unc = uncertainty or InitialUncertainty.from_config(self.config)
+            mean = None
+            if estimate_pose is not None:
+                mean = cv.estimate_mean_error(self.config, estimate_pose, states[0])
+            scenario = build_scenario(self.config, states[0], controls, L, list(obstacles),
+                                      initial_std=list(unc.std),
+                                      disturbance_bounds=list(unc.disturbance_bounds),
+                                      initial_mean=None if mean is None else list(mean),
+                                      threshold=self.threshold, horizon=self.flow.horizon)
+        except ConfigError as exc:
+            return cv.invalid_result(str(exc), self.threshold, self.estimator_name,
+                                     self.samples)
+        try:
+            result = self.estimator.estimate(scenario, self.flow)
+        except Exception as exc:  # the node keeps running whatever the estimator does
+            result = cv.invalid_result(f"estimator error: {type(exc).__name__}: {exc}",
+                                       self.threshold, self.estimator_name, self.samples)
+        self._last_scenario = scenario
+        return result
+
+    def _report(self, result: RiskResult, plan_id: int) -> RiskReport:
+        return cv.risk_result_to_msg(result, plan_id, self.get_clock().now().to_msg(),
+                                     self.frame_id)
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_scenario(self, msg: Scenario) -> None:
+        if msg.system != self.system_name:
+            self.get_logger().error(f"ignoring scenario for system {msg.system!r}")
+            return
+        try:
+            self.obstacles = cv.obstacles_from_msg(msg.obstacles, self.config.position_dim)
+        except ConfigError as exc:
+            self.get_logger().error(f"ignoring scenario: {exc}")
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        self.estimate = msg
+
+    def _on_reference(self, msg: ReferenceTrajectory) -> None:
+        if not self.report_on_topic:
+            return
+        unc = None
+        if self.estimate is not None:
+            try:
+                unc = cv.uncertainty_from_odometry(self.estimate, self.config)
+            except ConfigError as exc:
+                result = cv.invalid_result(f"state estimate: {exc}", self.threshold,
+                                           self.estimator_name, self.samples)
+                self.pub_report.publish(self._report(result, msg.plan_id))
+                return
+        self._last_scenario = None
+        result = self._estimate(msg, unc, None, self.obstacles)
+        report = self._report(result, msg.plan_id)
+        self.pub_report.publish(report)
+        self._log(report, "topic")
+        self._markers(msg, result)
+
+    def _on_request(self, request: EstimateRisk.Request, response: EstimateRisk.Response
+                    ) -> EstimateRisk.Response:
+        unc, pose = None, None
+        try:
+            if request.use_obstacles:
+                obstacles = cv.obstacles_from_msg(request.obstacles, self.config.position_dim)
+            else:
+                obstacles = self.obstacles
+            if request.use_initial_state:
+                pose = cv.state_from_odometry(request.initial_state, self.config)
+                unc = cv.uncertainty_from_odometry(request.initial_state, self.config)
+        except ConfigError as exc:
+            result = cv.invalid_result(f"invalid request: {exc}", self.threshold,
+                                       self.estimator_name, self.samples)
+            response.report = self._report(result, request.trajectory.plan_id)
+            return response
+        self._last_scenario = None
+        result = self._estimate(request.trajectory, unc, pose, obstacles)
+        response.report = self._report(result, request.trajectory.plan_id)
+        self._log(response.report, "service")
+        if self.markers_on_service:
+            self._markers(request.trajectory, result)
+        return response
+
+    def _log(self, report: RiskReport, via: str) -> None:
+        if report.valid:
+            self.get_logger().info(
+                f"[{via}] plan {report.plan_id}: risk {report.total_risk:.3g} "
+                f"{'SAFE' if report.safe else 'UNSAFE'} ({len(report.segments)} segments, "
+                f"{report.compute_time:.2f} s)")
+        else:
+            self.get_logger().warning(f"[{via}] plan {report.plan_id}: invalid: {report.reason}")
+
+    # ------------------------------------------------------------------ markers
+    def _markers(self, msg: ReferenceTrajectory, result: RiskResult) -> None:
+        stamp = self.get_clock().now().to_msg()
+        out = MarkerArray()
+        clear = Marker(action=Marker.DELETEALL)
+        clear.header.frame_id = self.frame_id
+        out.markers.append(clear)
+        hover = self.config.state_dim == 4
+        for i, o in enumerate(self.obstacles or ()):
+            m = self._marker("obstacles", i, Marker.SPHERE if hover else Marker.CYLINDER, stamp)
+            m.pose.position.x, m.pose.position.y = o.center[0], o.center[1]
+            m.pose.position.z = o.center[2] if hover else 0.25
+            m.scale.x = m.scale.y = 2 * o.radius
+            m.scale.z = 2 * o.radius if hover else 0.5
+            m.color = ColorRGBA(r=0.4, g=0.4, b=0.4, a=0.8)
+            out.markers.append(m)
+        try:
+            states, controls, L = cv.trajectory_from_msg(msg, self.config)
+        except ConfigError:
+            self.pub_markers.publish(out)
+            return
+        seg_safe = {s.index: s.safe for s in result.segments}
+        for j in range(controls.shape[0]):
+            m = self._marker("reference", j, Marker.LINE_STRIP, stamp)
+            m.scale.x = 0.03
+            safe = seg_safe.get(j)
+            m.color = (ColorRGBA(r=0.1, g=0.8, b=0.1, a=1.0) if safe else
+                       ColorRGBA(r=0.9, g=0.1, b=0.1, a=1.0) if safe is False else
+                       ColorRGBA(r=0.2, g=0.3, b=0.9, a=1.0))
+            for q in states[j * L:(j + 1) * L + 1]:
+                m.points.append(_point(q, hover))
+            out.markers.append(m)
+        scenario = getattr(self, "_last_scenario", None)
+        if self.marker_samples > 0 and scenario is not None and result.valid:
+            try:
+                out.markers.append(self._reachable(scenario, stamp))
+            except Exception as exc:  # markers are best effort
+                self.get_logger().debug(f"no reachable-set markers: {exc}")
+        self.pub_markers.publish(out)
+
+    def _reachable(self, scenario: RiskScenario, stamp) -> Marker:
+        rng = np.random.default_rng(self.seed)
+        unc = scenario.uncertainty
+        z = unc.sample_support(self.marker_samples, rng)
+        e0, d = unc.split(z)
+        samples = SampleSet(e0, d, unc.log_density(e0, d))
+        m = self._marker("reachable", 0, Marker.POINTS, stamp)
+        m.scale.x = m.scale.y = 0.02
+        hover = self.config.state_dim == 4
+        for seg in propagate(scenario, self.flow, samples):
+            for k in range(0, seg.e.shape[0], self.marker_stride):
+                pos = self.system.position_from_error(seg.e[k], seg.q_ref[k])
+                lr = seg.log_rho[k]
+                finite = np.isfinite(lr)
+                if not finite.any():
+                    continue
+                rel = np.exp(np.where(finite, lr - lr[finite].max(), -np.inf))
+                for p, w in zip(pos, rel):
+                    m.points.append(_point(np.append(p, 0.0), hover))
+                    m.colors.append(_viridis(float(w)))
+        return m
+
+    def _marker(self, ns: str, i: int, kind: int, stamp) -> Marker:
+        m = Marker(ns=ns, id=i, type=kind, action=Marker.ADD)
+        m.header.frame_id = self.frame_id
+        m.header.stamp = stamp
+        m.pose.orientation.w = 1.0
+        return m
+
+
+def _point(q: np.ndarray, hover: bool):
+    from geometry_msgs.msg import Point
+    return Point(x=float(q[0]), y=float(q[1]), z=float(q[2]) if hover else 0.0)
+
+
+def _viridis(w: float) -> ColorRGBA:
+    """Cheap density colour map: low = dark blue, high = yellow."""
+    w = min(max(w, 0.0), 1.0) if math.isfinite(w) else 0.0
+    return ColorRGBA(r=float(0.27 + 0.72 * w ** 1.5), g=float(0.0 + 0.9 * w ** 0.7),
+                     b=float(0.33 + 0.3 * math.sin(math.pi * w) - 0.2 * w), a=0.8)
+
+
+def main(args=None) -> int:
+    return run_node(RiskEstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

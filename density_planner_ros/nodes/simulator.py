@@ -1,0 +1,291 @@
+"""simulator: owns the world and the true robot.
+
+Publishes the world as ``/scenario`` (latched), simulates the true robot (an initial
+tracking error drawn from the truncated-Gaussian initial uncertainty and one constant
+disturbance drawn uniformly within its bounds, both from ``seed``) tracking the latest
+verified ``/safe_trajectory`` with the core tracking controller at dt = 0.02 s in real
+time (scaled by ``rate``), and publishes ``/odom`` (true state), ``/state_estimate``
+(Odometry: the true state seen through the initial uncertainty, covariance = that
+uncertainty) and ``/sim_events`` (std_msgs/String, one JSON object each).
+
+The robot HOLDS (zero velocity, stays where it is) when it has no verified plan, and when
+it reaches the end of the segments it may execute (``execute_segments`` of each plan; all
+if 0). A plan is executed only when (a) it starts at the estimate published for the
+current hold (it was made for this hold, not an older one) and (b) with
+``require_safe_report`` a RiskReport on ``/safe_risk_report`` with its plan_id certifies
+its segments (only the certified prefix is executed). While holding the estimate stays
+fixed, so the planner and the estimator see one consistent start.
+
+Events (``event`` key): ``holding`` {hold_id, reason, estimate, executed_segments},
+``executing`` {plan_id, segments}, ``segment_done`` {plan_id, index, executed_segments},
+``goal_reached`` {position, distance}, ``collision`` {obstacle, position}, ``plan_rejected``
+{plan_id, reason}.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
+from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.geometry import clearance, inside
+from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.world import default_world_path, load_world
+from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
+                                              declare_system, event_json, run_node)
+from nav_msgs.msg import Odometry
+
+
+class Simulator(Node):
+    def __init__(self) -> None:
+        super().__init__("simulator")
+        self.system_name = declare_system(self)
+        world_file = declare(self, "world", "", "World file (path or shipped name such as "
+                             "car_default); empty: config/worlds/<system>_default.yaml",
+                             read_only=True)
+        self.seed = declare(self, "seed", 0, "Seed of the true initial error, the disturbance "
+                            "and the estimate noise", low=0, high=2**31 - 1, read_only=True)
+        self.rate = declare(self, "rate", 1.0, "Simulated seconds per wall-clock second "
+                            "(1 = real time)", low=0.05, high=100.0)
+        self.publish_rate = declare(self, "publish_rate", 25.0, "Rate of /odom and "
+                                    "/state_estimate [Hz of simulated time]", low=0.1, high=500.0)
+        self.execute_segments = declare(self, "execute_segments", 1, "Segments of each "
+                                        "verified plan executed before holding for the next "
+                                        "plan (receding horizon); 0 = the whole plan",
+                                        low=0, high=1000)
+        self.require_safe_report = declare(self, "require_safe_report", True, "Execute a "
+                                           "plan only after a safe RiskReport with its plan_id "
+                                           "arrives on /safe_risk_report")
+        self.estimate_noise = declare(self, "estimate_noise", True, "Estimate = true state + "
+                                      "a draw of the initial uncertainty (false: exact)")
+        self.hold_period = declare(self, "hold_event_period", 2.0, "Re-publish the holding "
+                                   "event this often while holding [s wall]", low=0.1, high=3600.0)
+        self.start_delay = declare(self, "start_delay", 0.0, "Hold at least this long after "
+                                   "start-up before executing any plan [s wall]", low=0.0,
+                                   high=3600.0)
+        self.frame_id = declare(self, "frame_id", "map", "Frame of all published poses")
+        self.child_frame_id = declare(self, "child_frame_id", "base_link",
+                                      "child_frame_id of the Odometry messages")
+
+        self.config = load_system_config(self.system_name)
+        path = world_file or default_world_path(self.system_name)
+        self.world = load_world(path, self.config)
+        self.tracker = TrackingSystem(self.config)
+        self.uncertainty = self.world.uncertainty
+        self.rng = np.random.default_rng(self.seed)          # world draws and hold estimates
+        self.rng_stream = np.random.default_rng([self.seed, 1])  # estimates while moving
+        e0, d = self.uncertainty.sample(1, self.rng)
+        self.disturbance = d[0]
+        self.estimate = self.world.start.copy()              # what everyone believes at t=0
+        self.true_state = self.tracker.state_from_error(e0[0], self.estimate)
+        self.velocity = np.zeros(self.config.control_dim)
+        self.path: list[np.ndarray] = [self.true_state.copy()]
+        self.min_clearance = float(clearance(self.true_state[:self.config.position_dim],
+                                             self.world.obstacles))
+
+        self.pub_scenario = self.create_publisher(Scenario, "/scenario", LATCHED)
+        self.pub_odom = self.create_publisher(Odometry, "/odom", STREAM)
+        self.pub_estimate = self.create_publisher(Odometry, "/state_estimate", STREAM)
+        self.pub_events = self.create_publisher(String, "/sim_events", EVENTS)
+        self.create_subscription(ReferenceTrajectory, "/safe_trajectory", self._on_plan, LATCHED)
+        self.create_subscription(RiskReport, "/safe_risk_report", self._on_report, LATCHED)
+
+        # state machine: "holding" | "executing" | "finished"
+        self.mode = "holding"
+        self.hold_id = 0
+        self.hold_reason = "no plan"
+        self.executed_segments = 0
+        self.plan_states: np.ndarray | None = None
+        self.plan_controls: np.ndarray | None = None
+        self.plan_L = 0
+        self.plan_id = 0
+        self.step = 0
+        self.end_step = 0
+        self.pending: ReferenceTrajectory | None = None
+        self.reports: dict[int, RiskReport] = {}
+        self.sim_time = 0.0
+        self.t_wall0 = time.monotonic()
+        self.last_wall = self.t_wall0
+        self.step_budget = 0.0
+        self.next_publish = 0.0
+        self.last_hold_event = -math.inf
+
+        self.pub_scenario.publish(cv.world_to_msg(self.world, self.get_clock().now().to_msg(),
+                                                  self.frame_id))
+        self._publish_state()
+        self._enter_hold("no plan")
+        self.create_timer(self.config.dt / max(self.rate, 1.0), self._tick)
+        self.get_logger().info(
+            f"{self.system_name} world {path}: start {self.world.start.tolist()}, goal "
+            f"{self.world.goal.tolist()} (tol {self.world.goal_tolerance}), "
+            f"{len(self.world.obstacles)} obstacles; true initial error {e0[0].round(4).tolist()}, "
+            f"disturbance {self.disturbance.round(4).tolist()}")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_plan(self, msg: ReferenceTrajectory) -> None:
+        self.pending = msg
+        self._try_accept()
+
+    def _on_report(self, msg: RiskReport) -> None:
+        self.reports[int(msg.plan_id)] = msg
+        while len(self.reports) > 10:
+            self.reports.pop(next(iter(self.reports)))
+        self._try_accept()
+
+    def _try_accept(self) -> None:
+        msg = self.pending
+        if msg is None or self.mode != "holding":
+            return
+        if time.monotonic() - self.t_wall0 < self.start_delay:
+            return
+        try:
+            states, controls, L = cv.trajectory_from_msg(msg, self.config)
+        except ConfigError as exc:
+            return self._reject(msg, str(exc))
+        diff = states[0] - self.estimate
+        diff[-1] = wrap_angle(diff[-1])
+        if float(np.max(np.abs(diff))) > 1e-6:
+            # made for another hold (an older estimate): ignore quietly, keep holding
+            self.pending = None
+            self.get_logger().debug(f"plan {msg.plan_id} does not start at the current estimate")
+            return
+        allowed = controls.shape[0]
+        if self.require_safe_report:
+            report = self.reports.get(int(msg.plan_id))
+            if report is None:
+                return                      # wait for its certificate
+            allowed = cv.verified_prefix(report)
+            if allowed == 0:
+                return self._reject(msg, f"report invalid or unsafe: {report.reason}")
+        if self.execute_segments > 0:
+            allowed = min(allowed, self.execute_segments)
+        self.pending = None
+        self.plan_states, self.plan_controls, self.plan_L = states, controls, L
+        self.plan_id = int(msg.plan_id)
+        self.step = 0
+        self.end_step = allowed * L
+        self.mode = "executing"
+        self._event("executing", plan_id=self.plan_id, segments=allowed,
+                    plan_segments=int(controls.shape[0]))
+
+    def _reject(self, msg: ReferenceTrajectory, reason: str) -> None:
+        self.pending = None
+        self.get_logger().warning(f"plan {msg.plan_id} rejected: {reason}")
+        self._event("plan_rejected", plan_id=int(msg.plan_id), reason=reason)
+
+    # ------------------------------------------------------------------ simulation
+    def _tick(self) -> None:
+        now = time.monotonic()
+        self.step_budget += (now - self.last_wall) * self.rate / self.config.dt
+        self.last_wall = now
+        steps = int(self.step_budget)
+        self.step_budget -= steps
+        steps = min(steps, 50)      # after a stall, do not jump more than 1 s at once
+        for _ in range(steps):
+            self.sim_time += self.config.dt
+            if self.mode == "executing":
+                self._advance()
+        if self.sim_time >= self.next_publish:
+            self.next_publish = self.sim_time + 1.0 / self.publish_rate
+            self._publish_state()
+        if self.mode == "holding":
+            if now - self.last_hold_event >= self.hold_period:
+                self._hold_event()
+            if self.pending is not None:
+                self._try_accept()
+
+    def _advance(self) -> None:
+        k, L = self.step, self.plan_L
+        seg = min(k // L, self.plan_controls.shape[0] - 1)
+        u = self.tracker.controller(self.true_state, self.plan_states[k],
+                                    self.plan_controls[seg], self.disturbance)
+        self.true_state = self.tracker.euler_step(self.true_state, u)
+        self.true_state[-1] = wrap_angle(self.true_state[-1])
+        self.velocity = u
+        self.step += 1
+        self.path.append(self.true_state.copy())
+        p = self.config.position_dim
+        pos = self.true_state[:p]
+        if self.world.obstacles:
+            self.min_clearance = min(self.min_clearance,
+                                     float(clearance(pos, self.world.obstacles)))
+            hit = inside(pos, self.world.obstacles)
+            if np.any(hit):
+                i = int(np.flatnonzero(hit)[0])
+                return self._finish("collision", obstacle=i, position=pos)
+        dist = float(np.linalg.norm(pos - self.world.goal))
+        if dist <= self.world.goal_tolerance:
+            return self._finish("goal_reached", position=pos, distance=dist)
+        if self.step % L == 0:
+            self.executed_segments += 1
+            self._event("segment_done", plan_id=self.plan_id, index=self.step // L - 1,
+                        executed_segments=self.executed_segments,
+                        min_clearance=self.min_clearance)
+        if self.step >= self.end_step:
+            reason = ("end of plan" if self.step >= self.plan_controls.shape[0] * L
+                      else "end of verified segments")
+            self._enter_hold(reason)
+
+    def _enter_hold(self, reason: str) -> None:
+        self.mode = "holding"
+        self.velocity = np.zeros(self.config.control_dim)
+        self.hold_id += 1
+        self.hold_reason = reason
+        if self.hold_id > 1 and self.estimate_noise:
+            self.estimate = cv.noisy_estimate(self.config, self.true_state, self.uncertainty,
+                                              self.rng)
+        elif self.hold_id > 1:
+            self.estimate = self.true_state.copy()
+        self._publish_state()
+        self._hold_event()
+
+    def _hold_event(self) -> None:
+        self.last_hold_event = time.monotonic()
+        self._event("holding", hold_id=self.hold_id, reason=self.hold_reason,
+                    estimate=self.estimate, executed_segments=self.executed_segments,
+                    sim_time=self.sim_time)
+
+    def _finish(self, kind: str, **fields) -> None:
+        self.mode = "finished"
+        self.velocity = np.zeros(self.config.control_dim)
+        self.estimate = self.true_state.copy() if not self.estimate_noise else \
+            cv.noisy_estimate(self.config, self.true_state, self.uncertainty, self.rng)
+        self._publish_state()
+        self._event(kind, sim_time=self.sim_time, executed_segments=self.executed_segments,
+                    min_clearance=self.min_clearance,
+                    path_length=float(np.sum(np.linalg.norm(
+                        np.diff(np.asarray(self.path)[:, :self.config.position_dim], axis=0),
+                        axis=1))), **fields)
+        self.get_logger().info(f"{kind} at t = {self.sim_time:.2f} s: {fields}")
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_state(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.pub_odom.publish(cv.state_to_odometry(
+            self.config, self.true_state, None, self.velocity, stamp, self.frame_id,
+            self.child_frame_id))
+        if self.mode == "executing":
+            est = (cv.noisy_estimate(self.config, self.true_state, self.uncertainty,
+                                     self.rng_stream)
+                   if self.estimate_noise else self.true_state)
+        else:
+            est = self.estimate
+        self.pub_estimate.publish(cv.state_to_odometry(
+            self.config, est, self.uncertainty, self.velocity, stamp, self.frame_id,
+            self.child_frame_id))
+
+    def _event(self, kind: str, **fields) -> None:
+        self.pub_events.publish(String(data=event_json(kind, **fields)))
+
+
+def main(args=None) -> int:
+    return run_node(Simulator, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
