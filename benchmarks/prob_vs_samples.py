@@ -25,13 +25,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from density_planner_ros.core.flow import NetworkFlow  # noqa: E402
+from density_planner_ros.core.flow import make_flow  # noqa: E402
 from density_planner_ros.core.ground_truth import ground_truth  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
 from density_planner_ros.core.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
-ESTIMATORS = ("barycentric", "nearest", "monte_carlo")
+#: the paper's three through the paper's network, and the fast default through the all-steps one
+ESTIMATORS = {"barycentric": "paper-network", "nearest": "paper-network",
+              "monte_carlo": "paper-network", "importance": "network"}
 
 
 def main() -> int:
@@ -49,12 +51,12 @@ def main() -> int:
     gt = ground_truth(sc, args.truth_rollouts, seed=777, progress=sys.stderr.isatty())
     print(f"ground truth {gt.total_risk:.3e} +- {gt.standard_error():.1e} from {gt.rollouts:.0e} "
           f"true-system rollouts ({time.perf_counter() - t0:.0f} s)")
-    flow = NetworkFlow.from_checkpoint(sc.config)
+    flows = {f: make_flow(f, sc.config) for f in set(ESTIMATORS.values())}
     counts = [500 * 2**k for k in range(11) if 500 * 2**k <= args.max_samples]
     results: dict[str, list[dict]] = {e: [] for e in ESTIMATORS}
     for n in tqdm(counts, desc="sample counts"):
         for name in ESTIMATORS:
-            r = make_estimator(name, samples=n, seed=args.seed).estimate(sc, flow)
+            r = make_estimator(name, samples=n, seed=args.seed).estimate(sc, flows[ESTIMATORS[name]])
             results[name].append({"samples": n, "estimate": r.total_risk, "valid": r.valid,
                                   "time_s": r.compute_time_s})
     print(f"\n| samples | " + " | ".join(f"{e} (time)" for e in ESTIMATORS) + " |")
@@ -72,7 +74,7 @@ def main() -> int:
         {"scenario": args.scenario, "truth": gt.total_risk, "truth_rollouts": gt.rollouts,
          "truth_se": gt.standard_error(), "results": results}, indent=2))
     fig, ax = plt.subplots(figsize=(7, 4))
-    for name, marker in zip(ESTIMATORS, "osd"):
+    for name, marker in zip(ESTIMATORS, "osd^"):
         ys = [max(r["estimate"], 1e-7) for r in results[name]]
         ax.plot(counts, ys, marker=marker, label=name)
     ax.axhline(gt.total_risk, color="k", ls="--", label=f"truth ({gt.rollouts:.0e} rollouts)")

@@ -3,7 +3,10 @@
     python benchmarks/scenario_table.py [--seeds 5] [--out benchmarks/results]
 
 Ground truth: true-system Monte Carlo with >= 200 / p rollouts (at least 10^6).
-Each estimator runs with 1,000 initial samples and several seeds; the table shows the
+Each estimator runs with 1,000 initial samples and several seeds: the fast default
+(importance sampling, all-steps network), the paper's barycentric and nearest-neighbour
+estimators (the paper's network), Monte Carlo through the network, and barycentric on
+the exact closed loop (its own error without the network's). The table shows the
 median estimate, its ratio to truth and the range over seeds. Writes a JSON file and
 a PNG of the ratios next to the printed markdown table.
 """
@@ -24,13 +27,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 from _common import sized_ground_truth  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from density_planner_ros.core.flow import ExactFlow, NetworkFlow  # noqa: E402
+from density_planner_ros.core.flow import make_flow  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
 from density_planner_ros.core.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
-METHODS = [("barycentric", "network"), ("nearest", "network"), ("monte_carlo", "network"),
-           ("barycentric", "exact")]
+METHODS = [("importance", "network"), ("barycentric", "paper-network"),
+           ("nearest", "paper-network"), ("monte_carlo", "network"), ("barycentric", "exact")]
 
 
 def main() -> int:
@@ -47,8 +50,9 @@ def main() -> int:
     for f in tqdm(files, desc="scenarios", unit="scenario"):
         sc = load_scenario(f)
         gt = sized_ground_truth(sc, seed=2026)
-        flows.setdefault((sc.system, "network"), NetworkFlow.from_checkpoint(sc.config))
-        flows.setdefault((sc.system, "exact"), ExactFlow(sc.config))
+        for flow in {f for _, f in METHODS}:
+            if (sc.system, flow) not in flows:
+                flows[(sc.system, flow)] = make_flow(flow, sc.config)
         row = {"scenario": f.stem, "system": sc.system, "segments": sc.segments,
                "obstacles": len(sc.obstacles), "truth": gt.total_risk,
                "truth_rollouts": gt.rollouts, "truth_se": gt.standard_error(), "methods": {}}

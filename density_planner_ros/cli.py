@@ -12,6 +12,9 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from density_planner_ros.core.config import SYSTEMS, ConfigError, load_system_config
+from density_planner_ros.core.flow import FLOWS
+from density_planner_ros.core.network import ARCHITECTURES as ARCHES
+from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS
 
 DATA_DIR = Path("data")
 
@@ -57,8 +60,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                                       arch=args.arch, batch_size=args.batch_size,
                                       max_lr=args.max_lr)
     net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
+    from density_planner_ros.core.flow import checkpoint_file
     out = Path(args.out) if args.out else share_path("models").joinpath(
-        checkpoint_name(args.system, args.arch))
+        checkpoint_file(args.system, args.arch))
     import torch
     meta = {"data_seed": data.seed, "train_seed": settings.seed, "epochs": settings.epochs,
             "batch_size": settings.batch_size, "max_lr": settings.max_lr,
@@ -72,24 +76,23 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def checkpoint_name(system: str, arch: str = "time") -> str:
-    """models/<system>.pt is the paper's network, models/<system>_trajectory.pt the all-steps one."""
-    return f"{system}.pt" if arch == "time" else f"{system}_{arch}.pt"
-
-
 def default_checkpoint(system: str, arch: str = "time") -> Path:
+    from density_planner_ros.core.flow import checkpoint_file
     from density_planner_ros.resources import share_path
-    return share_path("models", checkpoint_name(system, arch))
+    return share_path("models", checkpoint_file(system, arch))
 
 
 def cmd_model_info(args: argparse.Namespace) -> int:
     from density_planner_ros.core.network import load_checkpoint
     systems = [args.system] if args.system else list(SYSTEMS)
     out: dict[str, Any] = {}
-    for system in systems:
-        path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(system)
+    jobs = ([(s, "given") for s in systems] if args.checkpoint
+            else [(s, a) for s in systems for a in ARCHES])
+    for system, arch in jobs:
+        path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(system, arch)
         model = load_checkpoint(path, load_system_config(system))
-        out[system] = {"path": str(path), "sha256": model.sha256, "system": model.system,
+        out[f"{system}/{model.net.arch}"] = {"path": str(path), "sha256": model.sha256,
+                       "system": model.system, "arch": model.net.arch,
                        "dims": {"error": model.net.error_dim,
                                 "disturbance": model.net.disturbance_dim,
                                 "control": model.net.control_dim},
@@ -118,17 +121,19 @@ def cmd_model_eval(args: argparse.Namespace) -> int:
     from density_planner_ros.core import dataset, training
     from density_planner_ros.core.network import load_checkpoint
     cfg = load_system_config(args.system)
-    path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system)
+    path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system, args.arch)
     model = load_checkpoint(path, cfg)
     if args.seed == model.metadata.get("data_seed"):
         raise UsageError(f"seed {args.seed} is the training data seed; pick another for a held-out set")
     data = dataset.generate(cfg, args.trajectories, args.seed, progress=not args.quiet)
     metrics = training.evaluate(model.net, data, args.system)
-    metrics.update({"system": args.system, "seed": args.seed, "checkpoint": str(path)})
+    metrics.update({"system": args.system, "arch": model.net.arch, "seed": args.seed,
+                    "checkpoint": str(path)})
 
     def text(o: dict[str, Any]) -> str:
         pct = ", ".join(f"{k} {v:.3f}%" for k, v in o["state_rmse_percent_of_range"].items())
-        return (f"{o['system']}: held-out seed {o['seed']}, {o['trajectories']} trajectories\n"
+        return (f"{o['system']} ({o['arch']} network): held-out seed {o['seed']}, "
+                f"{o['trajectories']} trajectories\n"
                 f"  state RMSE (% of range): {pct}\n"
                 f"  log-density-ratio RMSE: {o['log_ratio_rmse']:.4f}")
 
@@ -225,6 +230,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
+# ----------------------------------------------------------------- planning evaluation
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """The paper's Fig. 8: every method on seeded random environments (core.evaluation)."""
+    from density_planner_ros.core.evaluation import evaluate, write_outputs
+    if args.envs is not None and args.envs < 1:
+        raise UsageError("--envs must be >= 1")
+    if args.rollouts is not None and args.rollouts < 1:
+        raise UsageError("--rollouts must be >= 1")
+    report = evaluate(args.system, seed=args.seed, config_path=args.config,
+                      progress=not args.quiet, envs=args.envs, rollouts=args.rollouts,
+                      methods=tuple(args.methods) if args.methods else None,
+                      estimator=args.estimator, samples=args.samples, flow=args.flow)
+    files = write_outputs(report, args.out)
+    out = report.to_dict(details=False)
+    out["files"] = files
+    if out["envs"] < out["requested_envs"]:
+        print(f"density-planner evaluate: warning: only {out['envs']} of "
+              f"{out['requested_envs']} environments had a feasible original plan in "
+              f"{out['attempts']} draws", file=sys.stderr)
+    _emit(out, args.json, lambda o: "\n".join(
+        [report.table(), "", f"wall time {o['wall_time_s']:.0f} s; wrote "
+         + ", ".join(o["files"].values())]))
+    return 0
+
+
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="density-planner", description=__doc__.splitlines()[0])
@@ -242,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--system", choices=SYSTEMS, required=True)
     t.add_argument("--data", default=None, help="an npz from generate-data (default: generate)")
     t.add_argument("--data-seed", type=int, default=0)
-    t.add_argument("--arch", choices=("time", "trajectory"), default="time",
+    t.add_argument("--arch", choices=ARCHES, default="time",
                    help="time: the paper's (e0, d, u, t) network; trajectory: all steps at once")
     t.add_argument("--epochs", type=int, default=60)
     t.add_argument("--batch-size", type=int, default=2048)
@@ -263,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("model-eval", help="accuracy of a checkpoint on fresh held-out data")
     e.add_argument("--system", choices=SYSTEMS, required=True)
     e.add_argument("--checkpoint", default=None)
+    e.add_argument("--arch", choices=ARCHES, default="time",
+                   help="which shipped checkpoint (ignored with --checkpoint)")
     e.add_argument("--seed", type=int, default=12345)
     e.add_argument("--trajectories", type=int, default=10000)
     e.add_argument("--json", action="store_true")
@@ -271,12 +303,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("risk", help="collision risk of a scenario's reference plan")
     r.add_argument("--scenario", required=True)
-    r.add_argument("--estimator", default="barycentric")
+    r.add_argument("--estimator", default=DEFAULT_ESTIMATOR,
+                   help=f"one of {', '.join(ESTIMATORS)} (default {DEFAULT_ESTIMATOR})")
     r.add_argument("--samples", type=int, default=1000)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--repeat", type=int, default=1, help="runs; compute_time_s is their median")
-    r.add_argument("--flow", choices=("network", "exact"), default="network",
-                   help="learned network (default) or the exact closed loop")
+    r.add_argument("--flow", choices=FLOWS, default="network",
+                   help="network: all-steps net (default); paper-network: (e0, d, u, t) net; "
+                        "exact: the true closed loop")
     r.add_argument("--checkpoint", default=None)
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_risk)
@@ -294,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--out", required=True)
     h.add_argument("--samples", type=int, default=2000)
     h.add_argument("--seed", type=int, default=0)
-    h.add_argument("--flow", choices=("network", "exact"), default="network")
+    h.add_argument("--flow", choices=FLOWS, default="network")
     h.add_argument("--checkpoint", default=None)
     h.set_defaults(func=cmd_heatmap)
 
@@ -314,6 +348,26 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--log-dir", default=None, help="node logs (default: a temporary directory)")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_demo)
+    ev = sub.add_parser("evaluate", help="planning evaluation on random environments "
+                                         "(paper Fig. 8)")
+    ev.add_argument("--system", choices=SYSTEMS, required=True)
+    ev.add_argument("--envs", type=int, default=None, help="environments (default: "
+                    "config/evaluation.yaml, 20)")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--methods", nargs="+", default=None,
+                    help="subset of: original d=0.1 d=0.2 d=1.0 reach ours (any d=<m>)")
+    ev.add_argument("--rollouts", type=int, default=None,
+                    help="true-system Monte Carlo rollouts per feasible plan (default 100000)")
+    ev.add_argument("--estimator", default=None, help="risk estimator of reach/ours "
+                    "(default: config/evaluation.yaml)")
+    ev.add_argument("--samples", type=int, default=None, help="estimator samples (default 1000)")
+    ev.add_argument("--flow", choices=("network", "exact"), default=None)
+    ev.add_argument("--config", default=None, help="default: config/evaluation.yaml")
+    ev.add_argument("--out", default=str(DATA_DIR / "evaluation"),
+                    help="directory for <system>_evaluation.json, _table.md, _fig8.png")
+    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(func=cmd_evaluate)
     return p
 
 

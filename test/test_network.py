@@ -11,7 +11,9 @@ import torch
 from density_planner_ros.cli import main as cli_main
 from density_planner_ros.core import dataset, training
 from density_planner_ros.core.config import load_system_config
-from density_planner_ros.core.network import CheckpointError, load_checkpoint
+from density_planner_ros.core.flow import checkpoint_file
+from density_planner_ros.core.network import (ARCHITECTURES, CheckpointError, load_checkpoint,
+                                              predict_trajectories)
 from density_planner_ros.resources import share_path
 
 HELD_OUT_SEED = 20261213  # never a training seed (those are recorded in the checkpoint)
@@ -19,12 +21,14 @@ HELD_OUT_SEED = 20261213  # never a training seed (those are recorded in the che
 
 @pytest.fixture(scope="module")
 def shipped(request):
-    return {s: load_checkpoint(share_path("models", f"{s}.pt"), load_system_config(s))
-            for s in ("car", "hovercraft")}
+    return {(s, a): load_checkpoint(share_path("models", checkpoint_file(s, a)), load_system_config(s))
+            for s in ("car", "hovercraft") for a in ARCHITECTURES}
 
 
-def test_shipped_network_predicts_held_out_trajectories(system_name, shipped):
-    model = shipped[system_name]
+@pytest.mark.parametrize("arch", ARCHITECTURES)
+def test_shipped_network_predicts_held_out_trajectories(system_name, arch, shipped):
+    model = shipped[(system_name, arch)]
+    assert model.net.arch == arch
     cfg = load_system_config(system_name)
     assert model.metadata["data_seed"] != HELD_OUT_SEED
     data = dataset.generate(cfg, 400, HELD_OUT_SEED, progress=False)
@@ -36,10 +40,21 @@ def test_shipped_network_predicts_held_out_trajectories(system_name, shipped):
 
 def test_initial_condition_is_exact(shipped):
     """t = 0 returns (e0, 0) by construction of the output layer."""
-    net = shipped["car"].net
+    net = shipped[("car", "time")].net
     x = torch.tensor([[0.1, -0.2, 0.05, 0.01, -0.02, 1.0, 0.3, 0.0]])
     out = net(x).detach().numpy()[0]
     np.testing.assert_allclose(out, [0.1, -0.2, 0.05, 0.0], atol=1e-7)
+
+
+def test_both_architectures_agree(shipped, car_config, rng):
+    """The all-steps network and the paper's network predict the same flow and density."""
+    e0 = rng.uniform(-0.3, 0.3, size=(200, 3))
+    d = rng.uniform(-0.05, 0.05, size=(200, 2))
+    u = np.array([1.2, -0.4])
+    a = predict_trajectories(shipped[("car", "time")].net, e0, d, u, 50, car_config.dt)
+    b = predict_trajectories(shipped[("car", "trajectory")].net, e0, d, u, 50, car_config.dt)
+    assert np.sqrt(np.mean((a[0] - b[0]) ** 2)) < 0.005
+    assert np.sqrt(np.mean((a[1] - b[1]) ** 2)) < 0.03
 
 
 def test_other_system_checkpoint_is_refused():
@@ -105,10 +120,13 @@ def test_model_info_cli(capsys):
     assert cli_main(["model-info", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     for s in ("car", "hovercraft"):
-        v = info[s]["metadata"]["validation"]
-        assert info[s]["system"] == s
-        assert set(v["state_rmse_percent_of_range"]) and v["log_ratio_rmse"] < 0.03
-        assert info[s]["metadata"]["architecture"].startswith("MLP 3x128")
+        for a in ARCHITECTURES:
+            m = info[f"{s}/{a}"]
+            v = m["metadata"]["validation"]
+            assert m["system"] == s and m["arch"] == a
+            assert max(v["state_rmse_percent_of_range"].values()) < 1.0
+            assert v["log_ratio_rmse"] < 0.03
+            assert m["metadata"]["architecture"].startswith("MLP 3x128")
 
 
 def test_cli_rejects_mismatched_checkpoint(capsys):

@@ -12,7 +12,7 @@ import yaml
 
 from density_planner_ros.core.flow import ExactFlow, NetworkFlow
 from density_planner_ros.core.ground_truth import ground_truth
-from density_planner_ros.core.risk import ESTIMATORS, make_estimator
+from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from density_planner_ros.core.scenario import scenario_from_dict
 
 BASE = {"system": "car", "start": [0.0, 0.0, 0.0], "controls": [[1.0, 0.0], [1.0, 0.3]],
@@ -25,8 +25,8 @@ def car_scenario(center, radius, **kw):
 
 @pytest.fixture(scope="module")
 def mid_scenario():
-    """An obstacle 2 sigma beside a straight-then-curved car reference: truth about 1e-3."""
-    return car_scenario([0.6, -0.32], 0.1)
+    """An obstacle about 2 sigma beside a straight-then-curved car reference: truth about 1e-3."""
+    return car_scenario([0.6, -0.31], 0.1)
 
 
 @pytest.fixture(scope="module")
@@ -47,11 +47,21 @@ def test_barycentric_with_exact_flow_within_factor_two(mid_scenario, mid_truth):
     assert 0.5 <= ratio <= 2.0, ratio
 
 
-def test_default_estimator_with_network_within_factor_two(mid_scenario, mid_truth):
-    flow = NetworkFlow.from_checkpoint(mid_scenario.config)
-    est = make_estimator("barycentric", samples=1000, seed=4).estimate(mid_scenario, flow)
+@pytest.mark.parametrize("name, arch", [("barycentric", "time"), (DEFAULT_ESTIMATOR, "trajectory")])
+def test_estimators_with_network_within_factor_two(mid_scenario, mid_truth, name, arch):
+    flow = NetworkFlow.from_checkpoint(mid_scenario.config, arch=arch)
+    est = make_estimator(name, samples=1000, seed=4).estimate(mid_scenario, flow)
     assert est.valid, est.reason
     assert 0.5 <= est.total_risk / mid_truth.total_risk <= 2.0
+
+
+def test_importance_sampling_is_unbiased(mid_scenario, mid_truth):
+    """Averaged over seeds, the adaptive importance sampler matches truth (exact flow)."""
+    flow = ExactFlow(mid_scenario.config)
+    vals = [make_estimator("importance", samples=1000, seed=s).estimate(mid_scenario, flow).total_risk
+            for s in range(12)]
+    assert np.mean(vals) == pytest.approx(mid_truth.total_risk, rel=0.25)
+    assert max(vals) / min(vals) < 4
 
 
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
@@ -70,7 +80,7 @@ def test_risk_grows_with_radius():
     for r in (0.06, 0.1, 0.14):
         sc = car_scenario([0.6, -0.32], r)
         flow = flow or NetworkFlow.from_checkpoint(sc.config)
-        risks.append(make_estimator("barycentric", samples=1000, seed=0).estimate(sc, flow).total_risk)
+        risks.append(make_estimator(DEFAULT_ESTIMATOR, samples=1000, seed=0).estimate(sc, flow).total_risk)
     assert risks[0] < risks[1] < risks[2]
 
 
@@ -155,3 +165,14 @@ def test_risk_cli_rejects_bad_scenarios(tmp_path, patch, needle):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], res.stderr
     assert res.stdout == ""
+
+
+def test_heatmap_cli_writes_the_figures(tmp_path):
+    import matplotlib.image as mpimg
+    f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.31], "radius": 0.1}]})
+    res = _run(["heatmap", "--scenario", f, "--out", str(tmp_path / "fig"), "--samples", "400"])
+    assert res.returncode == 0, res.stderr
+    for name in ("density_xy.png", "density_trajectory.png"):
+        img = mpimg.imread(tmp_path / "fig" / name)
+        assert img.shape[0] > 200 and img.shape[1] > 600
+        assert float(img[..., :3].std()) > 0.05  # not a blank canvas

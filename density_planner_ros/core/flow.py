@@ -73,9 +73,11 @@ class NetworkFlow:
         torch.set_num_threads(1)  # estimators run beside numpy/qhull on 2 cores
 
     @classmethod
-    def from_checkpoint(cls, config: SystemConfig, path: str | Path | None = None) -> "NetworkFlow":
+    def from_checkpoint(cls, config: SystemConfig, path: str | Path | None = None,
+                        arch: str = "trajectory") -> "NetworkFlow":
+        """The given checkpoint, or the shipped one of architecture ``arch``."""
         from density_planner_ros.resources import share_path
-        file = Path(path) if path is not None else share_path("models", f"{config.system}.pt")
+        file = Path(path) if path is not None else share_path("models", checkpoint_file(config.system, arch))
         return cls(load_checkpoint(file, config), config)
 
     @property
@@ -108,10 +110,23 @@ class NetworkFlow:
         return Push(es, lr)
 
 
+#: Flow models by name: the all-steps network (default, fast), the paper's network
+#: with time as an input, and the exact closed loop.
+FLOWS = ("network", "paper-network", "exact")
+
+
+def checkpoint_file(system: str, arch: str = "trajectory") -> str:
+    """Shipped checkpoint names: models/<system>.pt is the paper's (e0, d, u, t) network,
+    models/<system>_trajectory.pt the all-steps network."""
+    return f"{system}.pt" if arch == "time" else f"{system}_{arch}.pt"
+
+
 def make_flow(kind: str, config: SystemConfig, checkpoint: str | Path | None = None) -> FlowModel:
-    """``network`` (the trained checkpoint, default) or ``exact`` (the true closed loop)."""
+    """A flow model by name (see :data:`FLOWS`); ``checkpoint`` overrides the shipped file."""
     if kind == "network":
-        return NetworkFlow.from_checkpoint(config, checkpoint)
+        return NetworkFlow.from_checkpoint(config, checkpoint, arch="trajectory")
+    if kind == "paper-network":
+        return NetworkFlow.from_checkpoint(config, checkpoint, arch="time")
     if kind == "exact":
         return ExactFlow(config)
-    raise ConfigError(f"unknown flow model {kind!r}; expected 'network' or 'exact'")
+    raise ConfigError(f"unknown flow model {kind!r}; expected one of {FLOWS}")

@@ -114,32 +114,16 @@ def relevant_obstacles(e_pos: np.ndarray, p_ref: np.ndarray, centers: np.ndarray
 
 
 class Estimator(ABC):
-    """Shared chaining loop; subclasses turn one step's pushed samples into P_t(O_i)."""
+    """One risk estimator: ``samples`` initial samples, seeded, selected by ``name``."""
 
     name: str = ""
 
-    def __init__(self, samples: int = 1000, seed: int = 0, hull_samples: int = 20_000):
+    def __init__(self, samples: int = 1000, seed: int = 0):
         if not (isinstance(samples, int) and samples >= 10):
             raise ValueError(f"samples must be an integer >= 10, got {samples!r}")
-        if not (isinstance(hull_samples, int) and hull_samples >= 100):
-            raise ValueError(f"hull_samples must be an integer >= 100, got {hull_samples!r}")
         self.samples = samples
         self.seed = seed
-        self.hull_samples = hull_samples
 
-    # -- hooks -------------------------------------------------------------
-    def initial(self, unc: InitialUncertainty, rng: np.random.Generator) -> SampleSet:
-        """Uniform samples of the bounded initial support with their densities."""
-        z = unc.sample_support(self.samples, rng)
-        e0, d = unc.split(z)
-        return SampleSet(e0, d, unc.log_density(e0, d))
-
-    @abstractmethod
-    def hull_points(self, e: np.ndarray, log_rho: np.ndarray, rng: np.random.Generator
-                    ) -> tuple[np.ndarray, np.ndarray]:
-        """Points q_s of one step's reachable set (error space) with their density weights."""
-
-    # -- shared loop -------------------------------------------------------
     def estimate(self, scenario: RiskScenario, flow: FlowModel) -> RiskResult:
         """Risk of every segment of ``scenario`` (never raises for numerical trouble)."""
         t_start = time.perf_counter()
@@ -151,6 +135,31 @@ class Estimator(ABC):
             result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         result.compute_time_s = time.perf_counter() - t_start
         return result
+
+    @abstractmethod
+    def _run(self, scenario: RiskScenario, flow: FlowModel, result: RiskResult) -> None:
+        """Append one :class:`SegmentRisk` per segment to ``result``; raise on trouble."""
+
+
+class StepwiseEstimator(Estimator):
+    """Shared chaining loop; subclasses turn one step's pushed samples into hull points."""
+
+    def __init__(self, samples: int = 1000, seed: int = 0, hull_samples: int = 20_000):
+        super().__init__(samples, seed)
+        if not (isinstance(hull_samples, int) and hull_samples >= 100):
+            raise ValueError(f"hull_samples must be an integer >= 100, got {hull_samples!r}")
+        self.hull_samples = hull_samples
+
+    def initial(self, unc: InitialUncertainty, rng: np.random.Generator) -> SampleSet:
+        """Uniform samples of the bounded initial support with their densities."""
+        z = unc.sample_support(self.samples, rng)
+        e0, d = unc.split(z)
+        return SampleSet(e0, d, unc.log_density(e0, d))
+
+    @abstractmethod
+    def hull_points(self, e: np.ndarray, log_rho: np.ndarray, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Points q_s of one step's reachable set (error space) with their density weights."""
 
     def _run(self, scenario: RiskScenario, flow: FlowModel, result: RiskResult) -> None:
         rng = np.random.default_rng(self.seed)
@@ -227,7 +236,7 @@ def _relative_density(log_rho: np.ndarray) -> np.ndarray:
     return np.where(finite, np.exp(log_rho - np.max(log_rho[finite])), 0.0)
 
 
-class BarycentricEstimator(Estimator):
+class BarycentricEstimator(StepwiseEstimator):
     """The paper's estimator: Delaunay + barycentric interpolation + uniform hull samples."""
 
     name = "barycentric"
@@ -247,7 +256,7 @@ class BarycentricEstimator(Estimator):
         return x, np.einsum("nj,nj->n", lam, rho[simplices[pick]])
 
 
-class NearestEstimator(Estimator):
+class NearestEstimator(StepwiseEstimator):
     """Nearest-neighbour density interpolation, uniform hull points by rejection."""
 
     name = "nearest"
@@ -277,7 +286,7 @@ class NearestEstimator(Estimator):
         return x @ axes + mean, rho[idx]
 
 
-class MonteCarloEstimator(Estimator):
+class MonteCarloEstimator(StepwiseEstimator):
     """Samples from the initial distribution, pushed through the same flow model."""
 
     name = "monte_carlo"
@@ -319,19 +328,17 @@ class ImportanceEstimator(Estimator):
     #: budget shares: pilot (uniform), refinement rounds; the rest is the estimate
     PILOT, ROUNDS = 0.2, (0.15, 0.15)
     #: uniform share of the final proposal (bounds every weight by 1 / DEFENSIVE)
-    DEFENSIVE = 0.2
-    #: widening of the elite boxes, in units of the pilot spacing N^(-1/D)
-    MARGIN = 0.25
+    DEFENSIVE = 0.1
+    #: widenings of the elite boxes, in units of the pilot spacing N^(-1/D): the refinement
+    #: rounds use the first; the final proposal mixes all (a wider box catches the hits
+    #: just outside the tight one, which would otherwise carry the large uniform weights)
+    MARGINS = (0.25, 0.75)
 
-    def __init__(self, samples: int = 1000, seed: int = 0, hull_samples: int = 20_000,
-                 elite: int = 10):
-        super().__init__(samples, seed, hull_samples)
+    def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10):
+        super().__init__(samples, seed)
         if not (isinstance(elite, int) and elite >= 1):
             raise ValueError("elite must be a positive integer")
         self.elite = elite
-
-    def hull_points(self, e, log_rho, rng):  # not used: the estimate lives in z-space
-        raise NotImplementedError
 
     def _run(self, scenario: RiskScenario, flow: FlowModel, result: RiskResult) -> None:
         rng = np.random.default_rng(self.seed)
@@ -367,7 +374,8 @@ class ImportanceEstimator(Estimator):
         n_pilot = int(round(self.PILOT * self.samples))
         n_rounds = [int(round(f * self.samples)) for f in self.ROUNDS]
         n_final = self.samples - n_pilot - sum(n_rounds)
-        margin = self.MARGIN * max(n_pilot, 1) ** (-1.0 / D)
+        spacing = max(n_pilot, 1) ** (-1.0 / D)
+        margin = self.MARGINS[0] * spacing
         corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
         seen_c = clearances(seen_u, pilot=True).min(axis=2)                    # (n, N, M)
@@ -379,16 +387,20 @@ class ImportanceEstimator(Estimator):
             c = clearances(u).min(axis=2)
             c[:, ~reach] = np.inf
             seen_c = np.concatenate([seen_c, c])
-        blo, bhi = self._elite_boxes(seen_u, seen_c, margin)
-        share = self.DEFENSIVE if blo.shape[0] else 1.0
-        from_box = rng.uniform(size=n_final) >= share
+        # final proposal: defensive uniform share + the elite boxes at each widening
+        mixture = [self._elite_boxes(seen_u, seen_c, f * spacing) for f in self.MARGINS]
+        share = self.DEFENSIVE if mixture[0][0].shape[0] else 1.0
+        shares = [share] + [(1 - share) / len(mixture)] * len(mixture)
+        which = rng.choice(len(shares), size=n_final, p=shares)
         u_all = rng.uniform(size=(n_final, D))
-        u_all[from_box] = self._draw(blo, bhi, int(from_box.sum()), rng)
+        for k, (blo, bhi) in enumerate(mixture, start=1):
+            sel = which == k
+            u_all[sel] = self._draw(blo, bhi, int(sel.sum()), rng)
         q = np.full(n_final, share)
-        if blo.shape[0]:
-            vol = np.prod(bhi - blo, axis=1)
-            inb = np.all((u_all[:, None, :] >= blo) & (u_all[:, None, :] <= bhi), axis=2)
-            q += (1 - share) * (inb / vol).mean(axis=1)
+        for sh, (blo, bhi) in zip(shares[1:], mixture):
+            if blo.shape[0]:
+                inb = np.all((u_all[:, None, :] >= blo) & (u_all[:, None, :] <= bhi), axis=2)
+                q += sh * (inb / np.prod(bhi - blo, axis=1)).mean(axis=1)
         e0, d = unc.split(lo + width * u_all)
         w = np.exp(unc.log_density(e0, d)) * np.prod(width) / q
         hits = clearances(u_all) < 0                                         # (n, N, L, M)
@@ -430,7 +442,7 @@ class ImportanceEstimator(Estimator):
 ESTIMATORS: dict[str, type[Estimator]] = {
     cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator,
                                 ImportanceEstimator)}
-DEFAULT_ESTIMATOR = "barycentric"
+DEFAULT_ESTIMATOR = "importance"
 
 
 def make_estimator(name: str, **kwargs: Any) -> Estimator:

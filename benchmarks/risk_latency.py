@@ -1,0 +1,133 @@
+"""Latency and accuracy of the risk estimators, side by side in one process (issue 8).
+
+    python benchmarks/risk_latency.py [--repeats 20] [--samples 1000] [--out benchmarks/results]
+
+For the car and the hovercraft, one 50-step segment (the first segment of
+config/scenarios/car_rare.yaml and hovercraft_straight_one.yaml), 1,000 samples:
+the faithful barycentric estimator (paper's network, Delaunay per step), the fast
+default (importance sampling through the all-steps network) and Monte Carlo through
+the same network, ``--repeats`` seeds each. Prints median time per segment, the
+speed-up over barycentric, and the error against true-system ground truth
+(median |estimate / truth - 1| and the range of estimate / truth). Then a sweep over
+sample counts (time and error against samples, PNG) and the fast default at
+512,000 samples.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from _common import sized_ground_truth  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from density_planner_ros.core.flow import make_flow  # noqa: E402
+from density_planner_ros.core.risk import make_estimator  # noqa: E402
+from density_planner_ros.core.scenario import load_scenario  # noqa: E402
+from density_planner_ros.resources import share_path  # noqa: E402
+
+CASES = {"car": "car_rare.yaml", "hovercraft": "hovercraft_straight_one.yaml"}
+#: (label, estimator, flow)
+METHODS = [("barycentric (faithful)", "barycentric", "paper-network"),
+           ("importance (fast default)", "importance", "network"),
+           ("monte_carlo", "monte_carlo", "network")]
+
+
+def one_segment(system: str):
+    sc = load_scenario(share_path("config", "scenarios", CASES[system]))
+    return replace(sc, controls=sc.controls[:1])
+
+
+def run(sc, flows, estimator: str, flow: str, samples: int, seeds) -> list:
+    return [make_estimator(estimator, samples=samples, seed=s).estimate(sc, flows[flow])
+            for s in seeds]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--samples", type=int, default=1000)
+    ap.add_argument("--sweep-repeats", type=int, default=5)
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict = {}
+    print(f"| system | estimator | median time per segment | speed-up vs barycentric | "
+          f"median abs error | estimate / truth (min..max) |\n|---|---|---|---|---|---|")
+    for system in CASES:
+        sc = one_segment(system)
+        gt = sized_ground_truth(sc, seed=4242)
+        flows = {f: make_flow(f, sc.config) for f in ("network", "paper-network")}
+        for f in flows.values():  # warm-up: first calls pay for allocation and imports
+            make_estimator("monte_carlo", samples=100).estimate(sc, f)
+        rows = {}
+        for label, est, flow in METHODS:
+            res = run(sc, flows, est, flow, args.samples,
+                      tqdm(range(args.repeats), desc=f"{system} {est}", leave=False))
+            ratio = np.array([r.total_risk / gt.total_risk for r in res])
+            rows[label] = {"median_time_s": statistics.median(r.compute_time_s for r in res),
+                           "median_abs_error": float(np.median(np.abs(ratio - 1))),
+                           "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max()),
+                           "ratios": ratio.tolist()}
+        base = rows[METHODS[0][0]]["median_time_s"]
+        for label, r in rows.items():
+            print(f"| {system} | {label} | {1000 * r['median_time_s']:.1f} ms | "
+                  f"{base / r['median_time_s']:.0f}x | {r['median_abs_error']:.2f} | "
+                  f"{r['ratio_min']:.2f}..{r['ratio_max']:.2f} |")
+        big = run(sc, flows, "importance", "network", 512_000, range(3))
+        rows["importance@512000"] = {"median_time_s": statistics.median(r.compute_time_s for r in big),
+                                     "ratios": [r.total_risk / gt.total_risk for r in big]}
+        print(f"| {system} | importance, 512,000 samples | "
+              f"{rows['importance@512000']['median_time_s']:.2f} s | | | "
+              + "..".join(f"{x:.2f}" for x in sorted(rows['importance@512000']['ratios'])[::2]) + " |")
+        report[system] = {"truth": gt.total_risk, "truth_rollouts": gt.rollouts, "methods": rows}
+    print("(truth: " + ", ".join(f"{s} {r['truth']:.2e} from {r['truth_rollouts']:.0e} rollouts"
+                                  for s, r in report.items()) + ")")
+
+    # sweep: time and error against sample count
+    counts = [500, 1000, 2000, 4000, 8000, 16000]
+    fig, axes = plt.subplots(2, len(CASES), figsize=(11, 7), sharex=True)
+    for col, system in enumerate(CASES):
+        sc = one_segment(system)
+        flows = {f: make_flow(f, sc.config) for f in ("network", "paper-network")}
+        truth = report[system]["truth"]
+        sweep = {}
+        for label, est, flow in METHODS:
+            t_med, e_med = [], []
+            for n in tqdm(counts, desc=f"sweep {system} {est}", leave=False):
+                res = run(sc, flows, est, flow, n, range(args.sweep_repeats))
+                t_med.append(statistics.median(r.compute_time_s for r in res))
+                e_med.append(float(np.median([abs(r.total_risk / truth - 1) for r in res])))
+            sweep[label] = {"samples": counts, "time_s": t_med, "abs_error": e_med}
+            axes[0, col].plot(counts, t_med, marker="o", label=label)
+            axes[1, col].plot(counts, e_med, marker="o", label=label)
+        report[system]["sweep"] = sweep
+        axes[0, col].set_title(f"{system}: one 50-step segment, truth {truth:.1e}")
+        axes[0, col].set_ylabel("median time per segment [s]")
+        axes[1, col].set_ylabel("median |estimate / truth - 1|")
+        axes[1, col].set_xlabel("samples")
+        for ax in axes[:, col]:
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "risk_latency.png", dpi=120)
+    (out / "risk_latency.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out / 'risk_latency.png'} and {out / 'risk_latency.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
