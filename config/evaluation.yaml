@@ -22,9 +22,9 @@ car:
   obstacles:
     count: [3, 8]
     radius: [0.2, 0.6]              # m
-    along: [0.08, 0.9]              # fraction of the start->goal segment
+    along: [0.04, 0.9]              # fraction of the start->goal segment
     lateral: [-0.8, 0.8]            # m, centre offset perpendicular to the route
-    min_start_gap: 0.6              # m, surface to start position
+    min_start_gap: 0.4              # m, surface to start position
     min_goal_gap: 0.6               # m, surface to goal position
 hovercraft:
   start: [0.0, 0.0, 0.0, 0.0]       # x, y, z, theta
@@ -47,6 +47,6 @@ evaluation:
   methods: [original, d=0.1, d=0.2, d=1.0, reach, ours]
   threshold: 1.0e-4                 # gamma of `ours` (`reach` uses 0)
   budget: total                     # prefix risk <= gamma (see replanner.py)
-  estimator: barycentric
+  estimator: default               # risk estimator of `ours` (default: the package default)
   samples: 1000
   flow: network

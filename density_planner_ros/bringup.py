@@ -231,7 +231,7 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     node.create_subscription(RiskReport, "/safe_risk_report", on_report, LATCHED)
     node.create_subscription(RiskReport, "/risk_report", on_topic_report, REPORT)
     node.create_subscription(ReferenceTrajectory, "/reference_trajectory", on_reference, LATCHED)
-    node.create_subscription(String, "/replanner/status", on_status, REPORT)
+    node.create_subscription(String, "/replanner/status", on_status, EVENTS)
     reason = "timeout"
     deadline = record.t0 + timeout
     try:

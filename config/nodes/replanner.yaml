@@ -7,19 +7,22 @@ replanner:
     segments: 8                  # first plan; then segments - executed (receding horizon)
     min_segments: 1
     max_segments: 20
-    nominal_speed: 0.75          # m/s, sizes the horizon from the distance to the goal
+    nominal_speed: 0.75          # m/s, sizes the horizon from the goal distance when segments = 0
     steps_per_segment: 50
     goal_tolerance_scale: 0.5    # plans end within 0.5 x the scenario's goal_tolerance
-    search_range_fraction: 0.3   # perturbation range per control / its span
-    search_steps: 4
-    search_max_candidates: 40
+    # perturbation search (core PerturbationSearch); 0 / "" = the core's default
+    search_range_fraction: 0.0   # range per control / its span
+    search_steps: 0              # grid steps per side
+    search_order: ""             # rays | nearest
+    search_max_candidates: 0     # risk checks per unsafe segment and window
+    search_max_window: 0         # consecutive segments perturbed together
     max_nlp_calls: 20
     max_risk_calls: 400
     max_time: 120.0              # s per run
     risk_timeout: 30.0           # s per /estimate_risk call (timeout = unsafe)
     plan_timeout: 30.0           # s per /plan_reference call (timeout = failed)
     use_reference: true          # start from /reference_trajectory when it fits the hold
-    reference_wait: 2.0          # s
+    reference_wait: 2.0          # s, at the first hold only
     max_attempts: 3
     resend_after: 5.0            # s
     frame_id: map

@@ -2,11 +2,11 @@
 risk_estimator:
   ros__parameters:
     system: car
-    checkpoint: ""               # "" = shipped models/<system>.pt
-    flow: network                # network | exact
-    estimator: barycentric       # barycentric | nearest | monte_carlo (| any registered one)
+    checkpoint: ""               # "" = the shipped checkpoint of the flow (models/<system>_trajectory.pt)
+    flow: network                # network (all-steps checkpoint) | paper-network | exact
+    estimator: ""                # "" = core default (importance) | barycentric (the paper's) | nearest | monte_carlo
     samples: 1000
-    hull_samples: 20000
+    hull_samples: 20000          # barycentric / nearest only
     seed: 0
     threshold: 0.0001            # gamma
     report_on_topic: true        # check /reference_trajectory -> /risk_report, /risk_markers

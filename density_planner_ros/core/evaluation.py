@@ -23,11 +23,12 @@ Methods (the same NLP, :class:`ReferencePlanner`, on the same environments):
   to cut into its own margin has failed its specification (its slack-relaxed plan
   would often still be collision-free w.r.t. the real obstacles, but it is not the
   plan the method promises).
-* ``reach`` -- Algorithm 1 (:class:`replanner.Replanner`) with threshold 0: a segment
-  is unsafe if the sampled reachable set touches an obstacle at all, i.e. if the
-  estimator finds any probability mass inside an obstacle (the paper: "the
-  traditional reachability-based planning is just a special case when we set this
-  threshold to 0").
+* ``reach`` -- Algorithm 1 (:class:`replanner.Replanner`) with threshold 0 and
+  :class:`ReachabilityChecker`: a segment is unsafe if the sampled reachable set (the
+  convex hull of the pushed samples, through the same learned flow map) touches an
+  obstacle at all -- the paper's "traditional reachability-based planning is just a
+  special case when we set this threshold to 0", decided on the hull itself rather
+  than on a density estimate.
 * ``ours`` -- Algorithm 1 with the density risk and threshold gamma (1e-4).
 
 Both Algorithm 1 methods start from the environment's ``original`` plan (so they pay
@@ -53,7 +54,9 @@ from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.replanner import (BUDGETS, PerturbationSearch, Replanner,
                                                 ReplannerSettings, direct_replanner)
-from density_planner_ros.core.scenario import build_scenario
+from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.scenario import RiskScenario, build_scenario
+from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 #: The six methods of the paper's Fig. 8, in its order.
@@ -154,7 +157,7 @@ class EvaluationSettings:
     methods: tuple[str, ...] = METHODS
     threshold: float = 1e-4
     budget: str = "total"
-    estimator: str = "barycentric"
+    estimator: str = "default"    #: a risk.ESTIMATORS name; "default": risk.DEFAULT_ESTIMATOR
     samples: int = 1000
     flow: str = "network"
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
@@ -175,6 +178,14 @@ class EvaluationSettings:
             raise ConfigError(f"samples must be an integer >= 10, got {self.samples!r}")
         if self.flow not in ("network", "exact"):
             raise ConfigError(f"flow must be 'network' or 'exact', got {self.flow!r}")
+        from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS
+        if self.estimator == "default":
+            object.__setattr__(self, "estimator", DEFAULT_ESTIMATOR)
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"unknown estimator {self.estimator!r}; expected one of "
+                              f"{sorted(ESTIMATORS)}")
+        if not isinstance(self.search, PerturbationSearch):
+            raise ConfigError("search must be a PerturbationSearch")
 
 
 def load_evaluation_config(system: str, path: str | Path | None = None,
@@ -276,6 +287,118 @@ def environments(spec: EnvironmentSpec, planner: ReferencePlanner, settings: Eva
         if plan.success and plan.collision_free:
             yield Environment(kept, attempt, start, goal, obstacles), plan
             kept += 1
+
+
+# ----------------------------------------------------------------- the reach baseline
+class ReachabilityChecker:
+    """The ``reach`` baseline's :data:`replanner.Checker`: worst-case, density-free.
+
+    A step is unsafe if the sampled reachable set -- the convex hull of the world
+    positions of the pushed samples (uniform samples of the bounded initial support
+    plus its corners, pushed through the same learned flow map as ``ours``) -- touches
+    an obstacle. Touching is decided exactly for that hull: a sample inside the
+    obstacle, the centre inside the hull, or the distance from the centre to the hull
+    (its projection, by non-negative least squares over the hull's vertices) below the
+    radius. A segment's "risk" is the number of its steps that touch, so with
+    threshold 0 any contact is unsafe. Results are cached per plan prefix like
+    :class:`replanner.PrefixCachedChecker` (the samples are fixed by ``seed``).
+    """
+
+    name = "reach_hull"
+
+    def __init__(self, flow: Any, samples: int = 1000, seed: int = 0, max_entries: int = 256):
+        self.flow = flow
+        self.samples = int(samples)
+        self.seed = seed
+        self.max_entries = max_entries
+        self._cache: dict[bytes, Any] = {}
+
+    def __call__(self, scenario: RiskScenario) -> RiskResult:
+        from scipy.spatial import QhullError
+
+        from density_planner_ros.core.risk import EstimateInvalid
+        t0 = time.perf_counter()
+        result = RiskResult(self.name, self.flow.name, self.samples, scenario.threshold)
+        try:
+            self._run(scenario, result)
+        except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
+            result.valid = False
+            result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        result.compute_time_s = time.perf_counter() - t0
+        return result
+
+    @staticmethod
+    def touches(points: np.ndarray, center: np.ndarray, radius: float) -> bool:
+        """Whether conv(points) comes closer than ``radius`` to ``center``."""
+        from scipy.optimize import nnls
+        from scipy.spatial import ConvexHull
+        if np.min(np.einsum("nk,nk->n", points - center, points - center)) < radius ** 2:
+            return True
+        hull = ConvexHull(points)
+        if np.all(hull.equations[:, :-1] @ center + hull.equations[:, -1] <= 1e-12):
+            return True
+        v = points[hull.vertices]
+        w = 1e3   # weight of the sum-to-one row: the projection is exact to ~1e-6
+        lam, _ = nnls(np.vstack([v.T, np.full(len(v), w)]), np.concatenate([center, [w]]))
+        return float(np.linalg.norm(v.T @ lam - center)) < radius
+
+    def _key(self, sc: RiskScenario, k: int) -> bytes:
+        unc = sc.uncertainty
+        head = repr((sc.config.system, sc.steps_per_segment, self.samples, self.seed,
+                     id(self.flow), unc.std, unc.disturbance_bounds, unc.mean, unc.cut,
+                     tuple((o.center, o.radius) for o in sc.obstacles)))
+        return hashlib.sha1(head.encode() + np.ascontiguousarray(sc.start, float).tobytes()
+                            + np.ascontiguousarray(sc.controls[:k], float).tobytes()).digest()
+
+    def _run(self, sc: RiskScenario, result: RiskResult) -> None:
+        from dataclasses import replace
+
+        from density_planner_ros.core.geometry import obstacle_arrays
+        from density_planner_ros.core.risk import (SampleSet, SegmentRisk, propagate,
+                                                   relevant_obstacles)
+        N, L = sc.segments, sc.steps_per_segment
+        k, hit = N, None
+        while k > 0 and hit is None:
+            hit = self._cache.get(self._key(sc, k))
+            if hit is None:
+                k -= 1
+        if hit is None:
+            rng = np.random.default_rng(self.seed)
+            z = sc.uncertainty.sample_support(self.samples, rng, corners=True)
+            e0, d = sc.uncertainty.split(z)
+            samples, done = SampleSet(e0, d, np.zeros(len(e0))), []
+        else:
+            samples, done = hit
+        thr = sc.threshold
+        result.segments = [SegmentRisk(s.index, s.risk, s.per_step, s.risk <= thr,
+                                       s.compute_time_s) for s in done]
+        if k == N:
+            return
+        system = TrackingSystem(sc.config)
+        q_ref = system.reference_rollout(sc.start, sc.controls, L)
+        rest = replace(sc, start=q_ref[k * L].copy(), controls=sc.controls[k:])
+        centers, radii = obstacle_arrays(sc.obstacles)
+        pdim = sc.config.position_dim
+        t0 = time.perf_counter()
+        for seg in propagate(rest, self.flow, samples):
+            per_step = np.zeros(L)
+            if radii.size:
+                mask = relevant_obstacles(seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim], centers,
+                                          radii)
+                for s in np.flatnonzero(mask.any(axis=1)):
+                    pos = system.position_from_error(seg.e[s + 1], seg.q_ref[s + 1])[:, :pdim]
+                    if any(self.touches(pos, centers[i], radii[i])
+                           for i in np.flatnonzero(mask[s])):
+                        per_step[s] = 1.0
+            risk = float(per_step.sum())
+            now = time.perf_counter()
+            result.segments.append(SegmentRisk(k + seg.index, risk, per_step, risk <= thr,
+                                               now - t0))
+            t0 = now
+            if len(self._cache) >= self.max_entries:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[self._key(sc, k + seg.index + 1)] = (
+                SampleSet(seg.e[-1], seg.d, seg.log_rho[-1]), list(result.segments))
 
 
 # ----------------------------------------------------------------- outcomes
@@ -450,11 +573,17 @@ class Evaluator:
                 threshold=0.0 if method == "reach" else float(self.settings.threshold),
                 budget=self.settings.budget, search=self.settings.search,
                 goal_tolerance=self.spec.goal_tolerance)
-            rp = direct_replanner(self.config, st, estimator=self.settings.estimator,
-                                  samples=self.settings.samples, seed=seed, flow=self._flow,
-                                  planner_settings=self.planner.settings)
-            # one NLP (and its cache of built problems) for every method
-            rp.plan = lambda s, g, o, n, w: self.planner.plan(s, g, o, segments=n, warm_start=w)
+            def plan(s, g, o, n, w):  # one NLP (and its cache of built problems) for all
+                return self.planner.plan(s, g, o, segments=n, warm_start=w)
+
+            if method == "reach":
+                rp = Replanner(self.config, ReachabilityChecker(
+                    self._flow, samples=self.settings.samples, seed=seed), plan, st)
+            else:
+                rp = direct_replanner(self.config, st, estimator=self.settings.estimator,
+                                      samples=self.settings.samples, seed=seed,
+                                      flow=self._flow, planner_settings=self.planner.settings)
+                rp.plan = plan
             self._replanners[method] = rp
         return self._replanners[method]
 
@@ -467,8 +596,9 @@ class Evaluator:
         m = _INFLATE.match(method)
         if m:
             d = float(method[2:])
+            # the same NLP call as ``original`` (cold start), only the obstacles inflated
             plan = self.planner.plan(env.start, env.goal, env.obstacles, segments=spec.segments,
-                                     inflate=d, warm_start=original)
+                                     inflate=d)
             ok = plan.success and plan.collision_free
             reason = "NLP plan keeps the safety distance" if ok else plan.message
             return MethodOutcome(method, ok, reason, plan.solve_time_s,
@@ -533,3 +663,19 @@ def evaluate(system: str, *, seed: int = 0, config_path: str | Path | None = Non
     """Load the configuration, apply ``overrides`` and run the evaluation."""
     config, spec, settings = load_evaluation_config(system, config_path, **overrides)
     return Evaluator(system, spec, settings, config).run(seed, progress=progress)
+
+
+def write_outputs(report: EvaluationReport, out_dir: str | Path) -> dict[str, str]:
+    """``<system>_evaluation.json`` (every environment and outcome), ``<system>_table.md``
+    and ``<system>_fig8.png`` in ``out_dir``; returns their paths."""
+    import json
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"json": out / f"{report.system}_evaluation.json",
+             "table": out / f"{report.system}_table.md",
+             "plot": out / f"{report.system}_fig8.png"}
+    files["json"].write_text(json.dumps(report.to_dict(details=True), indent=1) + "\n",
+                             encoding="utf-8")
+    files["table"].write_text(report.table() + "\n", encoding="utf-8")
+    report.plot(files["plot"])
+    return {k: str(v) for k, v in files.items()}

@@ -283,22 +283,34 @@ class _Run:
         # per-segment search counters (reset by each search)
         self.checked = self.skipped_limits = self.skipped_geometry = self.safe_found = 0
         self.search_best: float | None = None
+        self.last_invalid = ""            # why the last unusable risk result was unusable
 
     # -- budgets -----------------------------------------------------------
     def _time_left(self) -> None:
         if time.perf_counter() - self.t0 > self.o.settings.max_time_s:
             raise _Budget(f"time budget of {self.o.settings.max_time_s:g} s exhausted")
 
-    def plan(self, start: np.ndarray, segments: int, warm: PlanResult | None) -> PlanResult:
+    def plan(self, start: np.ndarray, segments: int, warm: PlanResult | None
+             ) -> tuple[PlanResult | None, str]:
+        """A successful plan of ``segments`` segments from ``start``, or (None, why not)."""
         self._time_left()
         if self.nlp_calls >= self.o.settings.max_nlp_calls:
             raise _Budget(f"NLP budget of {self.o.settings.max_nlp_calls} solves exhausted")
         self.nlp_calls += 1
-        result = self.o.plan(np.array(start, dtype=float), self.goal.tolist(), self.obstacles,
-                             segments, warm)
+        try:
+            result = self.o.plan(np.array(start, dtype=float), self.goal.tolist(),
+                                 self.obstacles, segments, warm)
+        except Exception as exc:  # noqa: BLE001 - a failing planner (service) = failed plan
+            return None, f"the planner raised {type(exc).__name__}: {exc}"
         if not isinstance(result, PlanResult):
-            raise ConfigError(f"plan callable returned {type(result).__name__}, not PlanResult")
-        return result
+            return None, f"the planner returned {type(result).__name__}, not a PlanResult"
+        m = self.o.config.control_dim
+        if result.success and np.shape(result.controls) != (segments, m):
+            return None, (f"the planner returned controls of shape {np.shape(result.controls)}, "
+                          f"expected ({segments}, {m})")
+        if not result.success:
+            return None, result.message
+        return result, ""
 
     def check(self, start: np.ndarray, controls: np.ndarray) -> list[float] | None:
         """Per-segment risks of the plan ``controls`` from ``start``, or None: unsafe.
@@ -317,15 +329,25 @@ class _Run:
                             threshold=float(self.o.settings.threshold), horizon=self.L)
         try:
             res = self.o.check(sc)
-        except (ConfigError, ValueError, RuntimeError, FloatingPointError):
+        except Exception as exc:  # noqa: BLE001 - a failing checker (service) = unsafe
+            self.last_invalid = f"the checker raised {type(exc).__name__}: {exc}"
             return None
-        if not isinstance(res, RiskResult) or not res.valid:
+        if not isinstance(res, RiskResult):
+            self.last_invalid = f"the checker returned {type(res).__name__}"
+            return None
+        if not res.valid:
+            self.last_invalid = f"invalid risk result: {res.reason or 'no reason given'}"
             return None
         try:
             risks = [float(s.risk) for s in res.segments]
         except (TypeError, ValueError, AttributeError):
+            self.last_invalid = "malformed segment risks"
             return None
-        if len(risks) != len(controls) or not all(math.isfinite(r) and r >= 0 for r in risks):
+        if len(risks) != len(controls):
+            self.last_invalid = f"{len(risks)} segment risks for {len(controls)} segments"
+            return None
+        if not all(math.isfinite(r) and r >= 0 for r in risks):
+            self.last_invalid = "a segment risk is not a finite number >= 0"
             return None
         return risks
 
@@ -412,11 +434,12 @@ class Replanner:
 
     def _run(self, run: _Run, q0: np.ndarray, initial: PlanResult | None) -> ReplanResult:
         N, L = run.N, run.L
-        plan = initial if initial is not None else run.plan(q0, N, None)
-        if not plan.success:
-            return self._infeasible(run, q0, f"initial NLP plan failed: {plan.message}")
-        if initial is None:
-            self._check_plan(plan, q0, N, L)
+        if initial is not None:
+            plan, why = (initial, "") if initial.success else (None, initial.message)
+        else:
+            plan, why = run.plan(q0, N, None)
+        if plan is None:
+            return self._infeasible(run, q0, f"initial NLP plan failed: {why}")
         controls = np.array(plan.controls, dtype=float)
         while True:
             risks = run.check(q0, controls)
@@ -565,11 +588,11 @@ class Replanner:
                     continue
                 warm = PlanResult(True, "solved", "current plan", states, controls.copy(),
                                   0.0, 0.0, 0, True)
-                rest = run.plan(end, N - j - 1, warm)
-                if rest.success and np.shape(rest.controls) == (N - j - 1, controls.shape[1]):
+                rest, why = run.plan(end, N - j - 1, warm)
+                if rest is not None:
                     return _Repair(np.vstack([prefix, np.asarray(rest.controls, dtype=float)]),
                                    rest, w)
-                failure = f"the NLP from a safe candidate failed ({rest.message})"
+                failure = f"the NLP from a safe candidate failed ({why})"
             notes.append(f"window {w}: {run.checked} risk-checked")
         summary = (", ".join(notes) + f"; {run.skipped_limits} outside the control limits, "
                    f"{run.skipped_geometry} entering an obstacle")
@@ -577,6 +600,8 @@ class Replanner:
             return _Repair(None, None, 0, f"{run.safe_found} safe candidate(s), none continues "
                                           f"to the goal: {failure}; {summary}")
         reason = f"no safe perturbation ({summary})"
+        if run.last_invalid:
+            reason += f"; unusable risk results, last: {run.last_invalid}"
         if run.search_best is not None:
             reason += (f"; lowest candidate risk {run.search_best:.3g} > threshold "
                        f"{self.settings.threshold:g}")
@@ -606,18 +631,20 @@ class PrefixCachedChecker:
     starts from there. The result is bit-identical to ``estimator.estimate`` (the same
     loop, the same random draws); ``test_replanner`` holds it to that.
 
-    Estimators that do not use the shared chaining loop (they override ``estimate`` or
-    ``_run``, e.g. whole-plan importance sampling) are called directly, uncached.
+    Estimators that do not use the shared chaining loop of ``StepwiseEstimator`` (they
+    override ``estimate`` or ``_run``, e.g. whole-plan importance sampling) are called
+    directly, uncached.
     """
 
     def __init__(self, estimator: Any, flow: Any, max_entries: int = 256):
-        from density_planner_ros.core.risk import Estimator
+        from density_planner_ros.core.risk import Estimator, StepwiseEstimator
         self.estimator = estimator
         self.flow = flow
         self.max_entries = int(max_entries)
         cls = type(estimator)
-        self.resumable = (isinstance(estimator, Estimator) and cls.estimate is Estimator.estimate
-                          and cls._run is Estimator._run)
+        self.resumable = (isinstance(estimator, StepwiseEstimator)
+                          and cls.estimate is Estimator.estimate
+                          and cls._run is StepwiseEstimator._run)
         self._cache: OrderedDict[bytes, tuple[Any, dict, list]] = OrderedDict()
         self.segments_computed = 0
         self.segments_reused = 0
@@ -652,7 +679,7 @@ class PrefixCachedChecker:
         return head.encode() + np.ascontiguousarray(sc.start, dtype=float).tobytes()
 
     def _run(self, sc: RiskScenario, result: RiskResult) -> None:
-        """The loop of ``Estimator._run``, started after the longest cached prefix."""
+        """The loop of ``StepwiseEstimator._run``, started after the longest cached prefix."""
         from density_planner_ros.core.geometry import obstacle_arrays
         from density_planner_ros.core.risk import (EstimateInvalid, SampleSet, SegmentRisk,
                                                    propagate, relevant_obstacles,

@@ -333,6 +333,9 @@ class ImportanceEstimator(Estimator):
     #: rounds use the first; the final proposal mixes all (a wider box catches the hits
     #: just outside the tight one, which would otherwise carry the large uniform weights)
     MARGINS = (0.25, 0.75)
+    #: the pilot and each refinement round use at most this many samples; a larger
+    #: budget goes to the estimate itself
+    MAX_PROPOSAL_SAMPLES = 20_000
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10):
         super().__init__(samples, seed)
@@ -352,41 +355,48 @@ class ImportanceEstimator(Estimator):
         system = TrackingSystem(scenario.config)
         t0 = time.perf_counter()
 
-        reach = np.zeros((N, radii.size), dtype=bool)  # (segment, obstacle) pairs to refine
+        # (segment, step, obstacle) triples the samples may reach; set by the pilot with the
+        # prefilter of the other estimators widened by 20%, then only these are evaluated
+        active = np.ones((N, L, radii.size), dtype=bool)
+
+        def segment_pushes(u: np.ndarray):
+            e0, d = unc.split(lo + width * u)
+            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0]))):
+                steps = np.flatnonzero(active[seg.index].any(axis=1))
+                pos = system.position_from_error(
+                    seg.e[1 + steps].astype(np.float32),
+                    seg.q_ref[1 + steps, None, :].astype(np.float32))[..., :pdim]
+                yield seg, steps, pos
 
         def clearances(u: np.ndarray, pilot: bool = False) -> np.ndarray:
-            """(n, N, L, M) signed distance of each sample to each obstacle surface per step."""
-            e0, d = unc.split(lo + width * u)
-            out = np.full((u.shape[0], N, L, radii.size), np.inf)
+            """(n, N, M) least signed distance of each sample to each obstacle per segment."""
+            out = np.full((u.shape[0], N, radii.size), np.inf)
             if radii.size == 0 or u.shape[0] == 0:
                 return out
-            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0]))):
-                pos = system.position_from_error(seg.e[1:], seg.q_ref[1:, None, :])[..., :pdim]
-                diff = pos[:, :, None, :] - centers                       # (L, n, M, p)
+            for seg, steps, pos in segment_pushes(u):
+                diff = pos[:, :, None, :] - centers                       # (S, n, M, p)
                 dist = np.sqrt(np.einsum("tnmk,tnmk->tnm", diff, diff)) - radii
-                out[:, seg.index] = np.swapaxes(dist, 0, 1)
-                if pilot:  # the prefilter of the other estimators, with a 20% margin
-                    mask = relevant_obstacles(1.2 * seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim],
-                                              centers, radii)
-                    reach[seg.index] = mask.any(axis=0)
+                dist = np.where(active[seg.index, steps][:, None, :], dist, np.inf)
+                out[:, seg.index] = dist.min(axis=0, initial=np.inf)
+                if pilot:
+                    active[seg.index] = relevant_obstacles(
+                        1.2 * seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim], centers, radii)
             return out
 
-        n_pilot = int(round(self.PILOT * self.samples))
-        n_rounds = [int(round(f * self.samples)) for f in self.ROUNDS]
+        n_pilot = min(int(round(self.PILOT * self.samples)), self.MAX_PROPOSAL_SAMPLES)
+        n_rounds = [min(int(round(f * self.samples)), self.MAX_PROPOSAL_SAMPLES)
+                    for f in self.ROUNDS]
         n_final = self.samples - n_pilot - sum(n_rounds)
         spacing = max(n_pilot, 1) ** (-1.0 / D)
         margin = self.MARGINS[0] * spacing
         corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
-        seen_c = clearances(seen_u, pilot=True).min(axis=2)                    # (n, N, M)
-        seen_c[:, ~reach] = np.inf
+        seen_c = clearances(seen_u, pilot=True)                                # (n, N, M)
         for n_r in n_rounds:
             blo, bhi = self._elite_boxes(seen_u, seen_c, margin)
             u = self._draw(blo, bhi, n_r, rng)
             seen_u = np.concatenate([seen_u, u])
-            c = clearances(u).min(axis=2)
-            c[:, ~reach] = np.inf
-            seen_c = np.concatenate([seen_c, c])
+            seen_c = np.concatenate([seen_c, clearances(u)])
         # final proposal: defensive uniform share + the elite boxes at each widening
         mixture = [self._elite_boxes(seen_u, seen_c, f * spacing) for f in self.MARGINS]
         share = self.DEFENSIVE if mixture[0][0].shape[0] else 1.0
@@ -403,8 +413,14 @@ class ImportanceEstimator(Estimator):
                 q += sh * (inb / np.prod(bhi - blo, axis=1)).mean(axis=1)
         e0, d = unc.split(lo + width * u_all)
         w = np.exp(unc.log_density(e0, d)) * np.prod(width) / q
-        hits = clearances(u_all) < 0                                         # (n, N, L, M)
-        per_step = np.einsum("n,ntlm->tl", w, hits.astype(float)) / n_final  # (N, L)
+        per_step = np.zeros((N, L))
+        if radii.size:
+            r2 = (radii**2).astype(np.float32)
+            w32 = w.astype(np.float32)
+            for seg, steps, pos in segment_pushes(u_all):
+                diff = pos[:, :, None, :] - centers.astype(np.float32)   # (S, n, M, p)
+                hit = (np.einsum("tnmk,tnmk->tnm", diff, diff) < r2) & active[seg.index, steps][:, None, :]
+                per_step[seg.index, steps] = np.einsum("n,tnm->t", w32, hit.astype(np.float32)) / n_final
         now = time.perf_counter()
         for j in range(N):
             risk = float(per_step[j].sum())

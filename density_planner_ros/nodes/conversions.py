@@ -384,16 +384,16 @@ def plan_result_from_response(success: bool, message: str, trajectory: Reference
     """A PlanResult from a PlanReference response. Slack and collision-freedom are
     recomputed from the states and ``obstacles`` (no inflation)."""
     from density_planner_ros.core.nlp_planner import PlanResult
+    status = "solved" if success else ("infeasible" if "infeasible" in message.lower()
+                                        or "unreachable" in message.lower() else "failed")
     try:
         states, controls, _ = trajectory_from_msg(trajectory, config)
     except ConfigError as exc:
         if success:
-            message = f"{message}; malformed trajectory: {exc}"
-        return PlanResult(False, "failed", message, np.zeros((1, config.state_dim)),
+            message, status = f"{message}; malformed trajectory: {exc}", "failed"
+        return PlanResult(False, status, message, np.zeros((1, config.state_dim)),
                           np.zeros((1, config.control_dim)), math.inf, solve_time_s, 0, False)
     slack = plan_slack(states, obstacles, config.position_dim)
-    status = "solved" if success else ("infeasible" if "infeasible" in message.lower()
-                                        or "unreachable" in message.lower() else "failed")
     return PlanResult(bool(success), status, message, states, controls, slack, solve_time_s, 0,
                       bool(slack <= 1e-6))
 

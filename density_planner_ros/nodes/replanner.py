@@ -11,8 +11,8 @@ state estimate, with the estimate's covariance as the initial uncertainty. A ref
 ``/reference_trajectory`` that starts at that estimate and has the planned number of
 segments is used as the first plan (``use_reference``). Only verified plans are published:
 ``/safe_trajectory`` (latched) and its RiskReport on ``/safe_risk_report`` (latched, same
-plan_id; ``reason`` carries Algorithm 1's summary). ``/replanner/status`` (std_msgs/String,
-JSON) reports every run, feasible or not.
+plan_id; ``reason`` carries Algorithm 1's summary). ``/replanner/status`` (std_msgs/String
+with one JSON object, reliable + transient local, depth 20) reports every run, feasible or not.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from density_planner_ros.core.scenario import RiskScenario
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (EVENTS, LATCHED, REPORT, STREAM, declare,
+from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
                                               declare_system, event_json, run_node)
 from nav_msgs.msg import Odometry
 
@@ -50,28 +50,34 @@ class ReplannerNode(Node):
                               choices=("total", "per_segment"))
         self.segments = declare(self, "segments", 8, "Horizon of the first plan [segments]; "
                                 "later plans use segments - executed segments (at least "
-                                "what the distance needs at nominal_speed); 0: by distance "
-                                "only", low=0, high=1000)
+                                "what the goal distance needs at 75% of the top speed); "
+                                "0: from the distance at nominal_speed", low=0, high=1000)
         self.min_segments = declare(self, "min_segments", 1, "Shortest plan [segments]",
                                     low=1, high=1000)
         self.max_segments = declare(self, "max_segments", 20, "Longest plan [segments]",
                                     low=1, high=1000)
-        self.nominal_speed = declare(self, "nominal_speed", 0.75, "Speed used to size the "
-                                     "horizon from the distance to the goal when segments = 0 [m/s]", low=0.01,
-                                     high=100.0)
+        self.nominal_speed = declare(self, "nominal_speed", 0.75, "Speed that sizes the "
+                                     "horizon from the distance to the goal when segments = 0 "
+                                     "[m/s]", low=0.01, high=100.0)
         self.steps = declare(self, "steps_per_segment", 50, "Euler steps per segment",
                              low=1, high=50, read_only=True)
         self.goal_tolerance_scale = declare(self, "goal_tolerance_scale", 0.5, "Plans must end "
                                             "within this x the scenario's goal_tolerance "
                                             "(also sent to the NLP)", low=0.01, high=1.0)
-        self.search_range_fraction = declare(self, "search_range_fraction", 0.3, "Perturbation "
-                                             "range per control as a fraction of its span",
-                                             low=1e-3, high=1.0)
-        self.search_steps = declare(self, "search_steps", 4, "Perturbation grid steps per "
-                                    "side and control", low=1, high=50)
-        self.search_max_candidates = declare(self, "search_max_candidates", 40, "Candidates "
-                                             "risk-checked per unsafe segment", low=1,
-                                             high=100000)
+        # perturbation search: 0 / "" = the core's default (PerturbationSearch)
+        self.search_range_fraction = declare(self, "search_range_fraction", 0.0, "Perturbation "
+                                             "range per control as a fraction of its span; "
+                                             "0 = core default", low=0.0, high=1.0)
+        self.search_steps = declare(self, "search_steps", 0, "Perturbation grid steps per "
+                                    "side and control; 0 = core default", low=0, high=50)
+        self.search_order = declare(self, "search_order", "", "Candidate order (rays | "
+                                    "nearest); empty = core default")
+        self.search_max_candidates = declare(self, "search_max_candidates", 0, "Candidates "
+                                             "risk-checked per unsafe segment and window; "
+                                             "0 = core default", low=0, high=100000)
+        self.search_max_window = declare(self, "search_max_window", 0, "Most consecutive "
+                                         "segments perturbed together; 0 = core default",
+                                         low=0, high=10)
         self.max_nlp_calls = declare(self, "max_nlp_calls", 20, "NLP solves per run", low=1,
                                      high=100000)
         self.max_risk_calls = declare(self, "max_risk_calls", 400, "Risk checks per run",
@@ -86,8 +92,8 @@ class ReplannerNode(Node):
                                     low=0.1, high=3600.0)
         self.use_reference = declare(self, "use_reference", True, "Start Algorithm 1 from a "
                                      "/reference_trajectory that starts at the hold's estimate")
-        self.reference_wait = declare(self, "reference_wait", 2.0, "Wait this long for such a "
-                                      "reference before planning one [s]", low=0.0, high=60.0)
+        self.reference_wait = declare(self, "reference_wait", 2.0, "At the first hold, wait this "
+                                      "long for such a reference before planning one [s]", low=0.0, high=60.0)
         self.max_attempts = declare(self, "max_attempts", 3, "Runs per hold (each with one "
                                     "segment more) before giving up", low=1, high=100)
         self.resend_after = declare(self, "resend_after", 5.0, "Re-publish the last verified "
@@ -118,7 +124,7 @@ class ReplannerNode(Node):
 
         self.pub_traj = self.create_publisher(ReferenceTrajectory, "/safe_trajectory", LATCHED)
         self.pub_report = self.create_publisher(RiskReport, "/safe_risk_report", LATCHED)
-        self.pub_status = self.create_publisher(String, "/replanner/status", REPORT)
+        self.pub_status = self.create_publisher(String, "/replanner/status", EVENTS)
         self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
         self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
         self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
@@ -224,7 +230,9 @@ class ReplannerNode(Node):
             if self._stopping() or self._hold_changed(hid):
                 return
             segs = min(n + attempt, self.max_segments)
-            initial = self._initial_plan(start, segs) if attempt == 0 else None
+            # a reference is published for a new scenario: wait for it only at the start
+            initial = (self._initial_plan(start, segs, wait=executed == 0) if attempt == 0
+                       else None)
             replanner = self._replanner_cls(self.config, self._check, self._planner(tol, world),
                                             self._settings_for(tol))
             self.checks.clear()
@@ -239,7 +247,7 @@ class ReplannerNode(Node):
                            used_reference=initial is not None,
                            best_candidate_risk=result.best_candidate_risk)
             if result.feasible:
-                report = self._final_report(result, uncertainty)
+                report = self._final_report(result)
                 if report is not None and report.safe:
                     self._publish(hid, result, report, summary)
                     return
@@ -290,10 +298,10 @@ class ReplannerNode(Node):
             time.sleep(0.02)
         return None
 
-    def _initial_plan(self, start: np.ndarray, segments: int) -> PlanResult | None:
+    def _initial_plan(self, start: np.ndarray, segments: int, wait: bool) -> PlanResult | None:
         if not self.use_reference:
             return None
-        deadline = time.monotonic() + self.reference_wait
+        deadline = time.monotonic() + (self.reference_wait if wait else 0.0)
         while not self._stopping():
             with self.lock:
                 msg = self.reference
@@ -314,9 +322,11 @@ class ReplannerNode(Node):
         return None
 
     def _settings_for(self, tol: float):
-        search = self._search_cls(range_fraction=self.search_range_fraction,
-                                  steps=self.search_steps,
-                                  max_candidates=self.search_max_candidates)
+        given = {"range_fraction": self.search_range_fraction, "steps": self.search_steps,
+                 "order": self.search_order, "max_candidates": self.search_max_candidates,
+                 "max_window": self.search_max_window}
+        fields = getattr(self._search_cls, "__dataclass_fields__", {})
+        search = self._search_cls(**{k: v for k, v in given.items() if v and k in fields})
         return self._settings_cls(threshold=self.threshold, budget=self.budget, search=search,
                                   max_nlp_calls=self.max_nlp_calls,
                                   max_risk_calls=self.max_risk_calls,
@@ -388,7 +398,7 @@ class ReplannerNode(Node):
         return plan
 
     # ------------------------------------------------------------------ output
-    def _final_report(self, result, uncertainty) -> RiskReport | None:
+    def _final_report(self, result) -> RiskReport | None:
         key = np.ascontiguousarray(result.controls, dtype=float).tobytes()
         risk = self.checks.get(key)
         if risk is None:
@@ -408,12 +418,12 @@ class ReplannerNode(Node):
         report.reason = (f"algorithm1: {result.reason}; nlp_calls={result.nlp_calls} "
                          f"risk_calls={result.risk_calls} perturbed={result.perturbed} "
                          f"time={summary['time_s']:.2f}s hold={hid}")
-        # the certificate first, then the plan
+        # the run's summary, the certificate, then the plan
+        self._status("plan", plan_id=plan_id, **summary)
         if not (self._publish_safely(self.pub_report, report)
                 and self._publish_safely(self.pub_traj, traj)):
             return
         self.last_published = (hid, time.monotonic(), traj, report)
-        self._status("plan", plan_id=plan_id, **summary)
         self.get_logger().info(
             f"hold {hid}: verified plan {plan_id} ({result.controls.shape[0]} segments, risk "
             f"{result.total_risk:.3g}, perturbed {result.perturbed}, {result.nlp_calls} NLP + "

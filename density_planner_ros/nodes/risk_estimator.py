@@ -28,10 +28,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
 from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.flow import make_flow
+from density_planner_ros.core.flow import FLOWS, make_flow
 from density_planner_ros.core.geometry import Obstacle
-from density_planner_ros.core.risk import (ESTIMATORS, RiskResult, SampleSet, make_estimator,
-                                           propagate)
+from density_planner_ros.core.risk import (DEFAULT_ESTIMATOR, ESTIMATORS, RiskResult, SampleSet,
+                                           make_estimator, propagate)
 from density_planner_ros.core.scenario import RiskScenario, build_scenario
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
@@ -46,16 +46,19 @@ class RiskEstimatorNode(Node):
         super().__init__("risk_estimator")
         self.system_name = declare_system(self)
         self.checkpoint = declare(self, "checkpoint", "", "Flow checkpoint (.pt); empty: the "
-                                  "shipped models/<system>.pt", read_only=True)
-        self.flow_kind = declare(self, "flow", "network", "Flow model: the trained network or "
-                                 "the exact closed loop (for validation)",
-                                 choices=("network", "exact"), read_only=True)
-        self.estimator_name = declare(self, "estimator", "barycentric", "Risk estimator",
-                                      choices=tuple(sorted(ESTIMATORS)), read_only=True)
+                                  "shipped checkpoint of the chosen flow", read_only=True)
+        self.flow_kind = declare(self, "flow", "network", "Flow model: network (shipped "
+                                 "all-steps checkpoint), paper-network (the paper's time-input "
+                                 "network) or exact (the true closed loop, for validation)",
+                                 choices=FLOWS, read_only=True)
+        self.estimator_name = declare(self, "estimator", "", "Risk estimator; empty = the "
+                                      f"core default ({DEFAULT_ESTIMATOR})",
+                                      choices=("",) + tuple(sorted(ESTIMATORS)),
+                                      read_only=True) or DEFAULT_ESTIMATOR
         self.samples = declare(self, "samples", 1000, "Initial samples pushed through the "
                                "flow per estimate", low=10, high=10_000_000, read_only=True)
         self.hull_samples = declare(self, "hull_samples", 20000, "Points drawn inside the "
-                                    "reachable hull per step (interpolating estimators)",
+                                    "reachable hull per step (barycentric, nearest)",
                                     low=100, high=10_000_000, read_only=True)
         self.seed = declare(self, "seed", 0, "Seed of the estimator's sampling", low=0,
                             high=2**31 - 1, read_only=True)
@@ -78,13 +81,11 @@ class RiskEstimatorNode(Node):
         self.system = TrackingSystem(self.config)
         t0 = time.perf_counter()
         self.flow = make_flow(self.flow_kind, self.config, self.checkpoint or None)
-        kwargs = {"samples": self.samples, "seed": self.seed}
-        if self.estimator_name in ("barycentric", "nearest"):
-            kwargs["hull_samples"] = self.hull_samples
+        kwargs = {"samples": self.samples, "seed": self.seed, "hull_samples": self.hull_samples}
         try:
             self.estimator = make_estimator(self.estimator_name, **kwargs)
         except TypeError:  # an estimator without hull samples
-            kwargs.pop("hull_samples", None)
+            kwargs.pop("hull_samples")
             self.estimator = make_estimator(self.estimator_name, **kwargs)
         self._warm_up()
         self.get_logger().info(f"{self.estimator_name} estimator on the {self.flow_kind} flow "
@@ -93,6 +94,8 @@ class RiskEstimatorNode(Node):
 
         self.obstacles: tuple[Obstacle, ...] | None = None
         self.estimate: Odometry | None = None
+        self.reference: ReferenceTrajectory | None = None
+        self._last_scenario: RiskScenario | None = None
         self.pub_report = self.create_publisher(RiskReport, "/risk_report", REPORT)
         self.pub_markers = self.create_publisher(MarkerArray, "/risk_markers", REPORT)
         self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
@@ -171,11 +174,15 @@ class RiskEstimatorNode(Node):
             self.obstacles = cv.obstacles_from_msg(msg.obstacles, self.config.position_dim)
         except ConfigError as exc:
             self.get_logger().error(f"ignoring scenario: {exc}")
+            return
+        if self.reference is not None:      # the world changed: judge the reference again
+            self._on_reference(self.reference)
 
     def _on_estimate(self, msg: Odometry) -> None:
         self.estimate = msg
 
     def _on_reference(self, msg: ReferenceTrajectory) -> None:
+        self.reference = msg
         if not self.report_on_topic:
             return
         unc = None
@@ -259,7 +266,7 @@ class RiskEstimatorNode(Node):
             for q in states[j * L:(j + 1) * L + 1]:
                 m.points.append(_point(q, hover))
             out.markers.append(m)
-        scenario = getattr(self, "_last_scenario", None)
+        scenario = self._last_scenario
         if self.marker_samples > 0 and scenario is not None and result.valid:
             try:
                 out.markers.append(self._reachable(scenario, stamp))

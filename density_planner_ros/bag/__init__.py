@@ -1,0 +1,25 @@
+"""ROS 2 MCAP bags without the ROS runtime: schemas, QoS metadata, writer, reader, repair.
+
+Files follow rosbag2's MCAP layout (profile ``ros2``, ``ros2msg`` schemas with every
+nested dependency, ``cdr`` messages, ``offered_qos_profiles`` channel metadata), so
+``ros2 bag``, rosbags, Foxglove and the ``mcap`` CLI read them, and bags recorded by
+rosbag2 read here. Nothing in this package imports rclpy except the helpers that convert
+to and from rclpy types (imported lazily where used).
+
+* :mod:`.schema` -- ``message_definition("pkg/msg/Type")``: full schema text from ``.msg`` files
+* :mod:`.qos` -- ``offered_qos_profiles`` YAML <-> profile dicts <-> ``rclpy`` QoS
+* :mod:`.writer` -- :class:`BagWriter`: chunked, zstd/lz4, message indexes, statistics
+* :mod:`.reader` -- :class:`BagReader`: indexed or scanned (truncated files), decoding
+  from the file's own schema text with ``mcap_ros2``
+* :mod:`.repair` -- :func:`repair`: rewrite a cut-short file into a complete one
+* :mod:`.recorder_process` -- :func:`start_recorder`: the recorder node as a subprocess
+"""
+from density_planner_ros.bag.reader import (BagError, BagReader, RawMessage, TopicInfo,
+                                            export_rosbag2_dir, scan)
+from density_planner_ros.bag.repair import RepairReport, repair
+from density_planner_ros.bag.schema import SchemaNotFound, message_definition, normalize_type
+from density_planner_ros.bag.writer import BagWriter
+
+__all__ = ["BagError", "BagReader", "BagWriter", "RawMessage", "RepairReport", "SchemaNotFound",
+           "TopicInfo", "export_rosbag2_dir", "message_definition", "normalize_type", "repair",
+           "scan"]

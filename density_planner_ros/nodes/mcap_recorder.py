@@ -1,0 +1,158 @@
+"""mcap_recorder: record topics into one ``.mcap`` file in rosbag2's layout.
+
+``mcap_recorder [-o FILE] [--all] [TOPIC ...]`` (or ``--ros-args -p output:=... -p
+topics:=[...]``). Without topics it records this package's graph (:data:`DEFAULT_TOPICS`);
+``--all`` records every topic it discovers. Topics are subscribed as they appear (the
+graph is polled every ``discovery_period`` s), with the type the graph reports and a QoS
+that matches every publisher's offer (reliable / transient local only when all offers
+are, as rosbag2 does): latched messages published before the recorder started are
+recorded too.
+
+Each message is written as the raw CDR bytes the subscription delivers (``raw=True``, no
+decode), ``log_time`` = receive time and ``publish_time`` = source time of the message
+info. Schemas carry the full ``.msg`` text with every dependency, channels the offers as
+``offered_qos_profiles`` (:mod:`density_planner_ros.bag`). Chunks (zstd by default) are
+closed at ``chunk_size`` bytes or ``flush_interval`` s and handed to the OS at once, so a
+SIGKILL loses at most the last ``flush_interval`` seconds; SIGINT/SIGTERM close the file
+cleanly (summary, indexes, statistics).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from rclpy.node import Node
+
+from density_planner_ros.bag import qos as qosmod
+from density_planner_ros.bag.schema import SchemaNotFound, message_definition
+from density_planner_ros.bag.writer import BagWriter
+from density_planner_ros.nodes.common import declare, run_node
+
+#: Every topic of this package's graph (simulator, planners, estimator, replanner).
+DEFAULT_TOPICS = ("/scenario", "/state_estimate", "/odom", "/reference_trajectory",
+                  "/risk_report", "/risk_markers", "/safe_trajectory", "/safe_risk_report",
+                  "/sim_events", "/replanner/status", "/diagnostics")
+
+
+def message_class(type_name: str) -> Any:
+    """The installed Python class of ``pkg/msg/Type`` (rclpy needs it to subscribe)."""
+    pkg, ns, typ = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{ns}"), typ)
+
+
+def default_output() -> str:
+    return time.strftime("recording_%Y%m%d_%H%M%S.mcap")
+
+
+class McapRecorder(Node):
+    def __init__(self, output: str = "", topics: Sequence[str] = (), all_topics: bool = False,
+                 compression: str = "zstd", chunk_size: int = 1 << 20,
+                 flush_interval: float = 1.0, discovery_period: float = 0.2) -> None:
+        super().__init__("mcap_recorder")
+        self.output = declare(self, "output", output or default_output(), "The .mcap file to "
+                              "write (must not exist)", read_only=True)
+        topic_default = list(topics) if topics else list(DEFAULT_TOPICS)
+        self.topics = list(self.declare_parameter("topics", topic_default).value or [])
+        self.all_topics = declare(self, "all", bool(all_topics), "Record every discovered "
+                                  "topic (topics is ignored)", read_only=True)
+        self.compression = declare(self, "compression", compression, "Chunk compression",
+                                   choices=("zstd", "lz4", "none"), read_only=True)
+        self.chunk_size = declare(self, "chunk_size", int(chunk_size), "Uncompressed chunk "
+                                  "size [bytes]", low=1024, high=1 << 30, read_only=True)
+        self.flush_interval = declare(self, "flush_interval", float(flush_interval), "Close "
+                                      "and write the open chunk at least this often [s]",
+                                      low=0.01, high=3600.0, read_only=True)
+        period = declare(self, "discovery_period", float(discovery_period), "Poll the graph "
+                         "for new topics this often [s]", low=0.01, high=60.0, read_only=True)
+        self.writer = BagWriter(self.output, compression=self.compression,
+                                chunk_size=self.chunk_size, flush_interval=self.flush_interval)
+        self.subs: dict[str, Any] = {}
+        self.skipped: set[str] = set()
+        self._discover()
+        self.create_timer(period, self._discover)
+        self.create_timer(min(self.flush_interval, 0.25), self.writer.maybe_flush)
+        what = "every topic" if self.all_topics else f"{len(self.topics)} topics"
+        self.get_logger().info(f"recording {what} to {self.output} ({self.compression}, "
+                               f"chunks of {self.chunk_size} B or {self.flush_interval:g} s)")
+
+    def _wanted(self, name: str, types: Sequence[str]) -> bool:
+        if name in self.subs or name in self.skipped or not types:
+            return False
+        if self.all_topics:
+            return not any(part.startswith("_") for part in name.split("/"))  # hidden topics
+        return name in self.topics
+
+    def _discover(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if not self._wanted(name, types):
+                continue
+            pubs = [p for p in self.get_publishers_info_by_topic(name) if p.topic_type == types[0]]
+            if not pubs:
+                continue  # only subscribers so far: wait for a publisher and its QoS offer
+            type_name = types[0]
+            try:
+                cls = message_class(type_name)
+                definition = message_definition(type_name)
+            except (ImportError, AttributeError, ValueError, SchemaNotFound) as exc:
+                self.skipped.add(name)
+                self.get_logger().warning(f"not recording {name} ({type_name}): {exc}")
+                continue
+            offers = [qosmod.from_rclpy(p.qos_profile) for p in pubs]
+            type_hash = str(pubs[0].topic_type_hash) if pubs[0].topic_type_hash else ""
+            cid = self.writer.add_topic(name, type_name, qos=offers, definition=definition,
+                                        type_hash=type_hash)
+            request = qosmod.request_for_offers(offers)
+
+            def on_message(data: bytes, info: dict, cid: int = cid) -> None:
+                self.writer.write(cid, data, info.get("received_timestamp") or time.time_ns(),
+                                  info.get("source_timestamp"),
+                                  info.get("publication_sequence_number") or 0)
+
+            self.subs[name] = self.create_subscription(cls, name, on_message,
+                                                       qosmod.to_rclpy(request), raw=True)
+            self.get_logger().info(f"subscribed {name} ({type_name}, "
+                                   f"{request['reliability']}, {request['durability']})")
+
+    def close(self) -> None:
+        """Finish the file (run_node calls this after spinning ends: SIGINT, SIGTERM)."""
+        if self.writer.closed:
+            return
+        self.writer.close()
+        counts = ", ".join(f"{c.topic} {c.count}" for c in self.writer.channels.values())
+        # the context is already shut down here (SIGINT/SIGTERM): no /rosout, plain stderr
+        print(f"[mcap_recorder] closed {self.output}: {self.writer.message_count} messages "
+              f"({counts})", file=sys.stderr, flush=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mcap_recorder", description=__doc__.splitlines()[0])
+    p.add_argument("topics", nargs="*", help="topics to record (default: this package's graph)")
+    p.add_argument("-o", "--output", default="", help="the .mcap file (default: "
+                   "recording_<date>_<time>.mcap)")
+    p.add_argument("-a", "--all", action="store_true", help="record every discovered topic")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    p.add_argument("--chunk-size", type=int, default=1 << 20, help="bytes (default 1 MiB)")
+    p.add_argument("--flush-interval", type=float, default=1.0,
+                   help="close the open chunk at least this often [s]")
+    p.add_argument("--discovery-period", type=float, default=0.2, help="[s]")
+    return p
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    from rclpy.utilities import remove_ros_args
+    argv = list(sys.argv if args is None else args)
+    opts = build_parser().parse_args(remove_ros_args(argv)[1:])
+    if opts.output and Path(opts.output).exists():
+        print(f"mcap_recorder: {opts.output} exists; not overwriting", file=sys.stderr)
+        return 2
+    return run_node(lambda: McapRecorder(opts.output, opts.topics, opts.all, opts.compression,
+                                         opts.chunk_size, opts.flush_interval,
+                                         opts.discovery_period), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,39 @@
+"""The closed loop reaches the goal on the default car world: `density-planner demo` itself,
+four node processes over DDS on localhost, bounded in time."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+
+import pytest
+
+
+def test_demo_reaches_the_goal_safely_on_the_default_car_world(domain_id, tmp_path):
+    png = tmp_path / "demo.png"
+    cmd = [sys.executable, "-m", "density_planner_ros.cli", "demo", "--system", "car",
+           "--timeout", "110", "--domain-id", str(domain_id), "--png", str(png),
+           "--log-dir", str(tmp_path / "logs"), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=160)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)          # the demo stops its nodes on SIGINT
+        out, err = proc.communicate(timeout=30)
+        pytest.fail(f"demo did not finish in time:\n{err[-3000:]}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    assert lines, f"no JSON summary (exit {proc.returncode}):\n{out[-2000:]}\n{err[-3000:]}"
+    s = json.loads(lines[-1])
+    assert proc.returncode == 0, (s["outcome"], err[-3000:])
+    assert s["goal_reached"] and not s["collision"]
+    assert s["final_goal_distance_m"] <= s["goal_tolerance"] + 1e-9
+    assert s["every_executed_plan_verified"] and s["executed_plans"] >= 2   # receding horizon
+    for plan in s["per_plan"]:
+        assert plan["safe"] and plan["total_risk"] <= 1e-4, plan
+    assert s["min_clearance_m"] > 0 and s["path_length_m"] > 5.0
+    assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]  # clean SIGINT
+    assert png.is_file() and png.stat().st_size > 10_000

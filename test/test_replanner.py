@@ -1,0 +1,278 @@
+"""Algorithm 1 (core.replanner) and the planning evaluation, with real ipopt and the
+shipped network.
+
+Every claim is made on the returned plan, re-checked independently: with a fresh
+estimator seed and 4x the samples, and (for the evaluation contract) through the CLI.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.flow import make_flow
+from density_planner_ros.core.geometry import Obstacle
+from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
+from density_planner_ros.core.replanner import (PerturbationSearch, PrefixCachedChecker,
+                                                Replanner, ReplannerSettings,
+                                                direct_replanner)
+from density_planner_ros.core.risk import RiskResult, SegmentRisk, make_estimator
+from density_planner_ros.core.scenario import build_scenario
+from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.uncertainty import InitialUncertainty
+
+GAMMA = 1e-4
+START = np.array([0.0, 0.0, 0.0])
+#: 4 one-second segments to (4, 0): the NLP grazes a disc whose lower edge is 5 cm above
+#: the straight route late in segment 2 (t ~ 2.8 s), so segments 0 and 1 are safe and
+#: segment 2 is not.
+GOAL = np.array([4.0, 0.0])
+SEGMENTS = 4
+GRAZED = [Obstacle((2.8, 0.35), 0.3)]
+
+
+@pytest.fixture(scope="module")
+def car():
+    return load_system_config("car")
+
+
+@pytest.fixture(scope="module")
+def flow(car):
+    return make_flow("network", car)
+
+
+@pytest.fixture(scope="module")
+def planner(car):
+    return ReferencePlanner(car, PlannerSettings(segments=SEGMENTS))
+
+
+@pytest.fixture(scope="module")
+def unc(car):
+    return InitialUncertainty.from_config(car)
+
+
+@pytest.fixture(scope="module")
+def original(planner):
+    plan = planner.plan(START, GOAL, GRAZED)
+    assert plan.success and plan.collision_free, plan.message
+    return plan
+
+
+@pytest.fixture(scope="module")
+def replanned(car, flow, planner, unc, original):
+    rp = direct_replanner(car, ReplannerSettings(threshold=GAMMA), seed=0, flow=flow,
+                          planner_settings=planner.settings)
+    return rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, initial_plan=original)
+
+
+def risk_of(car, flow, controls, obstacles, *, samples, seed):
+    sc = build_scenario(car, START, controls, 50, obstacles, threshold=GAMMA)
+    return make_estimator("barycentric", samples=samples, seed=seed).estimate(sc, flow)
+
+
+def test_original_plan_is_unsafe_first_in_segment_2(car, flow, original):
+    res = risk_of(car, flow, original.controls, GRAZED, samples=1000, seed=0)
+    assert res.valid, res.reason
+    cum = np.cumsum([s.risk for s in res.segments])
+    assert cum[1] <= GAMMA < cum[2]      # the scene is what the next tests assume
+
+
+def test_replanned_plan_is_safe_when_rechecked_with_fresh_seed_and_4x_samples(
+        car, flow, replanned):
+    assert replanned.feasible and replanned.status == "safe", replanned.reason
+    assert replanned.controls.shape == (SEGMENTS, 2)
+    assert replanned.total_risk <= GAMMA
+    again = risk_of(car, flow, replanned.controls, GRAZED, samples=4000, seed=12345)
+    assert again.valid, again.reason
+    assert again.total_risk <= GAMMA, [s.risk for s in again.segments]
+
+
+def test_replanned_plan_is_executable_and_ends_in_goal_region(car, replanned):
+    cfg = car
+    rollout = TrackingSystem(cfg).reference_rollout(START, replanned.controls, 50)
+    np.testing.assert_allclose(replanned.states, rollout, atol=1e-9)
+    assert np.linalg.norm(replanned.states[-1, :2] - GOAL) <= 0.3
+    assert np.all(replanned.controls >= np.asarray(cfg.control_low) - 1e-9)
+    assert np.all(replanned.controls <= np.asarray(cfg.control_high) + 1e-9)
+
+
+def test_replanner_changes_the_first_unsafe_segment_and_not_the_safe_ones_before(
+        original, replanned):
+    assert replanned.perturbed and replanned.perturbed[0] == 2, replanned.perturbed
+    np.testing.assert_array_equal(replanned.controls[:2], original.controls[:2])
+    assert np.abs(replanned.controls[2] - original.controls[2]).max() > 1e-3
+    assert replanned.nlp_calls >= 1 and replanned.risk_calls >= 2
+    assert replanned.time_to_first_safe_s is not None and replanned.time_to_first_safe_s > 0
+
+
+def test_impossible_scene_is_infeasible_never_safe(car, flow, planner, unc):
+    # An obstacle 0.12 m beside the start: the initial uncertainty (3 sigma = 0.3 m)
+    # overlaps it before any control can act, so no candidate for segment 0 is safe.
+    obstacles = [Obstacle((0.3, 0.3), 0.18)]
+    plan = planner.plan(START, GOAL, obstacles)
+    assert plan.success, plan.message
+    settings = ReplannerSettings(threshold=GAMMA, search=PerturbationSearch(max_candidates=12))
+    rp = direct_replanner(car, settings, samples=300, flow=flow,
+                          planner_settings=planner.settings)
+    res = rp.run(START, GOAL, obstacles, unc, SEGMENTS, 50, initial_plan=plan)
+    assert not res.feasible and res.status == "infeasible"
+    assert "segment 0" in res.reason and "no safe perturbation" in res.reason
+    assert res.best_candidate_risk is not None and res.best_candidate_risk > GAMMA
+    assert res.controls.shape == (0, 2) and res.segment_risks == []
+
+
+def test_start_inside_an_obstacle_is_infeasible(car, planner, unc):
+    obstacles = [Obstacle((0.1, 0.0), 0.3)]
+    plan = planner.plan(START, GOAL, obstacles)
+
+    def never_called(scenario):
+        raise AssertionError("every candidate enters the obstacle: no risk check needed")
+
+    calls = []
+
+    def check(scenario):
+        calls.append(scenario.segments)
+        if len(calls) > 1:
+            never_called(scenario)
+        return RiskResult("fake", "fake", 10, GAMMA,
+                          [SegmentRisk(j, 1.0, np.zeros(50), False, 0.0)
+                           for j in range(scenario.segments)])
+
+    rp = Replanner(car, check, lambda *a: planner.plan(a[0], a[1], a[2], segments=a[3]),
+                   ReplannerSettings())
+    res = rp.run(START, GOAL, obstacles, unc, SEGMENTS, 50, initial_plan=plan)
+    assert res.status == "infeasible" and "entering an obstacle" in res.reason
+
+
+def _fake_result(scenario, risk=0.0, valid=True):
+    res = RiskResult("fake", "fake", 10, scenario.threshold,
+                     [SegmentRisk(j, risk, np.zeros(scenario.steps_per_segment), True, 0.0)
+                      for j in range(scenario.segments)])
+    res.valid = valid
+    if not valid:
+        res.reason = "fake failure"
+    return res
+
+
+@pytest.mark.parametrize("failure", ["invalid", "raises", "nan", "short"])
+def test_invalid_risk_result_counts_as_unsafe(car, planner, unc, original, failure):
+    """A checker that fails in any way (here: always, with risk 0 reported) never
+    yields a safe plan, however harmless its numbers look."""
+    def check(scenario):
+        if failure == "raises":
+            raise RuntimeError("service timed out")
+        res = _fake_result(scenario, risk=0.0, valid=failure != "invalid")
+        if failure == "nan":
+            res.segments[-1].risk = float("nan")
+        if failure == "short":
+            res.segments = res.segments[:-1]
+        return res
+
+    rp = Replanner(car, check, lambda s, g, o, n, w: planner.plan(s, g, o, segments=n,
+                                                                   warm_start=w),
+                   ReplannerSettings(search=PerturbationSearch(max_candidates=5, max_window=1)))
+    res = rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, initial_plan=original)
+    assert not res.feasible and res.status == "infeasible"
+    assert res.reason.startswith("segment 0")
+    assert res.best_candidate_risk is None      # no candidate produced a usable number
+
+
+def test_invalid_result_for_a_late_segment_only_repairs_from_there(car, planner, unc,
+                                                                   original):
+    """Valid and zero for prefixes that do not reach segment 3, invalid once they do:
+    segments 0..2 are verified, segment 3 can never be, and the plan is infeasible
+    with the verified prefix returned."""
+    def check(scenario):
+        return _fake_result(scenario, 0.0, valid=scenario.segments < 4)
+
+    rp = Replanner(car, check, lambda s, g, o, n, w: planner.plan(s, g, o, segments=n,
+                                                                   warm_start=w),
+                   ReplannerSettings(search=PerturbationSearch(max_candidates=3, max_window=1)))
+    res = rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, initial_plan=original)
+    assert res.status == "infeasible" and res.reason.startswith("segment 3")
+    np.testing.assert_array_equal(res.controls, original.controls[:3])
+    assert res.states.shape == (151, 3) and res.segment_risks == [0.0, 0.0, 0.0]
+
+
+def test_a_safe_plan_is_returned_unchanged(car, planner, unc, original):
+    rp = Replanner(car, lambda sc: _fake_result(sc, 0.0), lambda *a: None, ReplannerSettings())
+    res = rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, initial_plan=original)
+    assert res.feasible and res.status == "safe" and res.perturbed == []
+    np.testing.assert_array_equal(res.controls, original.controls)
+    assert res.nlp_calls == 0 and res.risk_calls == 1 and res.time_to_first_safe_s is None
+
+
+def test_prefix_cache_is_bit_identical_to_the_estimator(car, flow):
+    est = make_estimator("barycentric", samples=200, seed=3)
+    checker = PrefixCachedChecker(est, flow)
+    obstacles = [Obstacle((1.0, 0.3), 0.2), Obstacle((2.2, -0.2), 0.15)]
+    plans = [[[1.0, 0.0], [1.0, 0.2]], [[1.0, 0.0], [1.0, 0.2], [1.1, -0.2]],
+             [[1.0, 0.0], [1.0, 0.2], [0.9, 0.3]], [[1.0, 0.0]]]
+    for controls in plans:
+        sc = build_scenario(car, START, controls, 50, obstacles)
+        cached, fresh = checker(sc), est.estimate(sc, flow)
+        assert [s.risk for s in cached.segments] == [s.risk for s in fresh.segments]
+        assert cached.segments[0].risk > 0
+    assert checker.resumable and checker.segments_reused >= 4
+
+
+def test_settings_are_validated(car):
+    with pytest.raises(ConfigError, match="budget"):
+        ReplannerSettings(budget="sometimes")
+    with pytest.raises(ConfigError, match="threshold"):
+        ReplannerSettings(threshold=1.5)
+    with pytest.raises(ConfigError, match="max_candidates"):
+        PerturbationSearch(max_candidates=0)
+    with pytest.raises(ConfigError, match="order"):
+        PerturbationSearch(order="random")
+    with pytest.raises(ConfigError, match="ranges needs 2"):
+        Replanner(car, lambda s: None, lambda *a: None,
+                  ReplannerSettings(search=PerturbationSearch(ranges=(0.1, 0.1, 0.1))))
+
+
+def test_search_grid_is_documented_shape(car):
+    du, dist, ray = PerturbationSearch(steps=4, order="rays").grid(car)
+    assert du.shape == (8 * 4, 2) and len(set(ray.tolist())) == 8
+    np.testing.assert_allclose(np.abs(du).max(axis=0), [0.8, 0.8])   # 0.4 of the spans
+    du, dist, _ = PerturbationSearch(steps=2, order="nearest").grid(car)
+    assert du.shape == (24, 2) and dist.min() == pytest.approx(0.5)
+
+
+# ------------------------------------------------------------------ evaluation CLI
+def test_evaluate_cli_json_contract(tmp_path):
+    out_dir = tmp_path / "eval"
+    res = subprocess.run(
+        [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
+         "--envs", "2", "--rollouts", "2000", "--methods", "original", "ours",
+         "--samples", "200", "--json", "--quiet", "--out", str(out_dir)],
+        capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["system"] == "car" and out["envs"] == 2 and out["seed"] == 0
+    assert set(out["methods"]) == {"original", "ours"}
+    for name, m in out["methods"].items():
+        assert 0.0 <= m["feasibility"] <= 1.0
+        assert isinstance(m["median_plan_time_s"], float) and m["median_plan_time_s"] > 0
+        cp = m["collision_probability"]
+        assert cp is None or (isinstance(cp, float) and 0.0 <= cp <= 1.0)
+    assert out["methods"]["original"]["feasibility"] == 1.0   # kept only if feasible
+    assert out["rollouts"] == 2000
+    for key in ("json", "table", "plot"):
+        assert (tmp_path / "eval").joinpath(out["files"][key].split("/")[-1]).is_file()
+    details = json.loads((out_dir / "car_evaluation.json").read_text())
+    assert len(details["environments"]) == 2
+    assert math.isclose(details["methods"]["ours"]["feasibility"],
+                        out["methods"]["ours"]["feasibility"])
+
+
+def test_evaluate_cli_rejects_unknown_method(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
+         "--methods", "original", "magic", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "unknown method" in res.stderr
