@@ -255,6 +255,51 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------- MCAP bags
+def cmd_bag_repair(args: argparse.Namespace) -> int:
+    """Rewrite a cut-short .mcap (recorder killed) into a complete file (bag.repair)."""
+    from density_planner_ros.bag.reader import BagError
+    from density_planner_ros.bag.repair import repair
+    try:
+        report = repair(args.input, args.output, compression=args.compression)
+    except (BagError, ValueError) as exc:
+        raise UsageError(str(exc)) from exc
+    _emit(report.to_dict(), args.json, lambda _o: report.text())
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Publish a bag's messages with their recorded spacing (nodes.mcap_replay)."""
+    from density_planner_ros.nodes.mcap_replay import options_from_args, replay, stats_text
+    opts = options_from_args(args)
+    try:
+        opts.validate()
+        stats = replay(opts)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    _emit(stats.to_dict(), args.json, lambda _o: stats_text(stats))
+    return 0
+
+
+def cmd_bag_eval(args: argparse.Namespace) -> int:
+    """Recompute every recorded plan's risk and compare with the online report and the run."""
+    from density_planner_ros.bag.reader import BagError
+    from density_planner_ros.core.bag_eval import evaluate_bag, write_outputs
+    if args.samples is not None and args.samples < 10:
+        raise UsageError("--samples must be >= 10")
+    try:
+        ev = evaluate_bag(args.file, estimator=args.estimator, samples=args.samples,
+                          seed=args.seed, flow=args.flow, kinds=args.kinds, rtol=args.rtol,
+                          atol=args.atol, progress=not (args.quiet or args.json))
+    except BagError as exc:
+        raise UsageError(str(exc)) from exc
+    files = write_outputs(ev, args.out)
+    out = ev.to_dict()
+    out["files"] = files
+    _emit(out, args.json, lambda o: ev.table() + "\nwrote " + ", ".join(o["files"].values()))
+    return 0 if ev.all_agree else 3
+
+
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="density-planner", description=__doc__.splitlines()[0])
@@ -368,6 +413,37 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=cmd_evaluate)
+
+    br = sub.add_parser("bag-repair", help="make a cut-short .mcap (recorder killed) whole")
+    br.add_argument("input", help="the .mcap file")
+    br.add_argument("output", nargs="?", default=None, help="default: rewrite INPUT in place")
+    br.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    br.add_argument("--json", action="store_true")
+    br.set_defaults(func=cmd_bag_repair)
+
+    from density_planner_ros.nodes.mcap_replay import add_arguments as _replay_arguments
+    rp = sub.add_parser("replay", help="publish a recorded .mcap (or rosbag2 MCAP bag) on ROS")
+    _replay_arguments(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    be = sub.add_parser("bag-eval", help="recompute the risks of a recorded run and compare "
+                                         "with the online reports and the outcome")
+    be.add_argument("file", help="the .mcap of a run (e.g. bags/car_demo.mcap)")
+    be.add_argument("--estimator", default=None, help=f"one of {', '.join(ESTIMATORS)} "
+                    "(default: each report's own estimator)")
+    be.add_argument("--samples", type=int, default=None, help="default: each report's own")
+    be.add_argument("--seed", type=int, default=0, help="estimator seed (the node's default 0)")
+    be.add_argument("--flow", choices=FLOWS, default=None, help="default: each report's own")
+    be.add_argument("--kinds", nargs="+", choices=("safe", "reference"),
+                    default=["safe", "reference"], help="which plans: /safe_trajectory, "
+                    "/reference_trajectory")
+    be.add_argument("--rtol", type=float, default=1e-3, help="relative tolerance of 'agree'")
+    be.add_argument("--atol", type=float, default=1e-9, help="absolute tolerance of 'agree'")
+    be.add_argument("--out", default=str(DATA_DIR / "bag_eval"),
+                    help="directory for <bag>_eval.json and <bag>_eval.png")
+    be.add_argument("--json", action="store_true")
+    be.add_argument("--quiet", action="store_true")
+    be.set_defaults(func=cmd_bag_eval)
     return p
 
 

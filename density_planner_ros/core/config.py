@@ -51,6 +51,31 @@ def validated_vector(name: str, value: Any, length: int, *, positive: bool = Fal
     return tuple(out)
 
 
+def validated_probability(name: str, value: Any) -> float:
+    """A finite number in [0, 1] (thresholds, risk budgets)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            math.isfinite(value) and 0 <= value <= 1):
+        raise ConfigError(f"{name} must be a probability in [0, 1], got {value!r}")
+    return float(value)
+
+
+def check_document(data: Any, kind: str, known: set[str], required: Sequence[str]) -> str:
+    """Common checks of a YAML document (scenario, world): a mapping with only known keys,
+    the required ones present and a known ``system``; returns the system name."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{kind} must be a YAML mapping")
+    unknown = set(data) - known
+    if unknown:
+        raise ConfigError(f"unknown {kind} keys: {sorted(unknown)}")
+    system = data.get("system")
+    if system not in SYSTEMS:
+        raise ConfigError(f"unknown system {system!r}; expected one of {list(SYSTEMS)}")
+    for key in required:
+        if key not in data:
+            raise ConfigError(f"{kind} is missing {key!r}")
+    return system
+
+
 @dataclass(frozen=True)
 class TrainingConfig:
     """Where the training data is sampled: boxes wider than the default uncertainty."""

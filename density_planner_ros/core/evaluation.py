@@ -112,6 +112,11 @@ class EnvironmentSpec:
     vertical: tuple[float, float]
     min_start_gap: float
     min_goal_gap: float
+    #: extra obstacles beside the route near the start: count range, distance along the
+    #: route (m), gap between the obstacle surface and the straight route line (m)
+    near_count: tuple[int, int] = (0, 0)
+    near_along: tuple[float, float] = (0.0, 0.0)
+    near_gap: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
     def from_dict(cls, system: str, config: SystemConfig, data: Mapping[str, Any]
@@ -141,10 +146,21 @@ class EnvironmentSpec:
         vertical = _range(obs, "vertical") if config.position_dim == 3 else (0.0, 0.0)
         gaps = validated_vector("min gaps", [obs.get("min_start_gap", 0.0),
                                              obs.get("min_goal_gap", 0.0)], 2, nonnegative=True)
+        near = data.get("near_start") or {}
+        if not isinstance(near, Mapping):
+            raise ConfigError(f"evaluation config: {system}.near_start must be a mapping")
+        nc = near.get("count", [0, 0])
+        if not (isinstance(nc, list) and len(nc) == 2 and all(isinstance(v, int) for v in nc)
+                and 0 <= nc[0] <= nc[1]):
+            raise ConfigError(f"evaluation config: near_start.count must be [min, max] "
+                              f"integers, got {nc!r}")
+        near_along = _range(near, "along", lo=0.0) if nc[1] else (0.0, 0.0)
+        near_gap = _range(near, "gap") if nc[1] else (0.0, 0.0)
         return cls(system, start, goal_box, seg, L,
                    validated_vector("goal_tolerance", [tol], 1, positive=True)[0],
                    (int(c[0]), int(c[1])), _range(obs, "radius", lo=1e-6),
-                   _range(obs, "along"), _range(obs, "lateral"), vertical, gaps[0], gaps[1])
+                   _range(obs, "along"), _range(obs, "lateral"), vertical, gaps[0], gaps[1],
+                   (int(nc[0]), int(nc[1])), near_along, near_gap)
 
 
 @dataclass(frozen=True)
@@ -253,6 +269,17 @@ def sample_environment(spec: EnvironmentSpec, rng: np.random.Generator
     normal = np.array([-ux[1], ux[0]])
     count = int(rng.integers(spec.count[0], spec.count[1] + 1))
     obstacles = []
+    n_near = int(rng.integers(spec.near_count[0], spec.near_count[1] + 1))
+    for _ in range(n_near):
+        r = rng.uniform(*spec.radius)
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        c = s0 + rng.uniform(*spec.near_along) / length * route
+        c[:2] = c[:2] + side * (r + rng.uniform(*spec.near_gap)) * normal
+        if p == 3:
+            c[2] = c[2] + rng.uniform(*spec.vertical)
+        if np.linalg.norm(c - s0) - r < spec.min_start_gap:
+            return None
+        obstacles.append(Obstacle(tuple(float(v) for v in c), float(r)))
     for _ in range(count):
         for _try in range(100):
             r = rng.uniform(*spec.radius)

@@ -104,9 +104,12 @@ class NetworkFlow:
         if steps > self.horizon:
             raise ConfigError(f"{steps} steps exceed the network horizon of {self.horizon}")
         e, r = predict_trajectories(self.model.net, e0, d, u_ref, steps, self.config.dt)
-        n = e0.shape[0]
-        es = np.concatenate([e0[None].astype(np.float64), np.swapaxes(e, 0, 1)], axis=0)
-        lr = np.concatenate([np.zeros((1, n)), r.T], axis=0)
+        n, de = e0.shape
+        es = np.empty((steps + 1, n, de), dtype=np.float32)  # float32: what the net computes
+        es[0] = e0
+        es[1:] = e.transpose(1, 0, 2)
+        lr = np.zeros((steps + 1, n), dtype=np.float32)
+        lr[1:] = r.T
         return Push(es, lr)
 
 

@@ -56,7 +56,7 @@ class DensityNet(nn.Module):
         mods: list[nn.Module] = []
         width = in_dim
         for _ in range(layers):
-            mods += [nn.Linear(width, hidden), nn.ReLU()]
+            mods += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
             width = hidden
         mods.append(nn.Linear(width, out_dim))
         self.mlp = nn.Sequential(*mods)
@@ -77,16 +77,14 @@ class DensityNet(nn.Module):
         (n, horizon, de+1), step k+1 at index k."""
         raw = self.mlp((x - self.in_mean) / self.in_std)
         de = self.error_dim
-        e0 = x[:, None, :de]
         if self.arch == "time":
-            tau = (x[:, -1:] / self.t_max)[:, None]
-            raw = raw[:, None]
-        else:
-            tau = torch.arange(1, self.horizon + 1, dtype=x.dtype)[None, :, None] / self.horizon
-            raw = raw.reshape(x.shape[0], self.horizon, de + 1)
-        y = tau * self.out_scale * raw
-        out = torch.cat([e0 + y[..., :de], y[..., de:]], dim=-1)
-        return out[:, 0] if self.arch == "time" else out
+            y = raw * ((x[:, -1:] / self.t_max) * self.out_scale)
+            y[:, :de] += x[:, :de]
+            return y
+        tau = torch.arange(1, self.horizon + 1, dtype=x.dtype)[None, :, None] / self.horizon
+        y = raw.view(x.shape[0], self.horizon, de + 1) * (tau * self.out_scale)
+        y[..., :de] += x[:, None, :de]
+        return y
 
 
 @dataclass

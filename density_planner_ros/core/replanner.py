@@ -110,6 +110,12 @@ class PerturbationSearch:
     clearance of the candidate's reference to the obstacles, then grid order), and the
     first from which the NLP reaches the goal is kept.
 
+    Backtrack (``backtrack``, last resort, after every window failed): the unsafe
+    segment's predecessor ``k = j-1`` is perturbed instead (candidates in increasing
+    distance), the NLP re-plans ``k+1..N-1`` from the candidate's end, and the first
+    candidate whose new plan is safe through segment ``j`` is kept. This is what repairs
+    an unsafe *last* segment, whose own perturbations leave the goal region.
+
     Skipped without a risk check (not counted): candidates outside the control limits,
     and -- with ``prescreen`` -- candidates whose reference enters an obstacle (its
     density is centred inside it, far above any threshold). At most
@@ -123,6 +129,7 @@ class PerturbationSearch:
     max_candidates: int = 40
     max_window: int = 2
     prescreen: bool = True
+    backtrack: bool = True
 
     def __post_init__(self) -> None:
         _check(_is_real(self.range_fraction) and 0 < float(self.range_fraction) <= 1,
@@ -141,6 +148,7 @@ class PerturbationSearch:
         _check(_is_int(self.max_window) and 1 <= self.max_window <= 10,
                f"search.max_window must be an integer in 1..10, got {self.max_window!r}")
         _check(isinstance(self.prescreen, bool), "search.prescreen must be true or false")
+        _check(isinstance(self.backtrack, bool), "search.backtrack must be true or false")
 
     def ranges_for(self, config: SystemConfig) -> np.ndarray:
         """Absolute perturbation range per control coordinate for ``config``."""
@@ -175,7 +183,7 @@ class PerturbationSearch:
         return {"range_fraction": self.range_fraction, "steps": self.steps,
                 "ranges": list(self.ranges), "order": self.order,
                 "max_candidates": self.max_candidates, "max_window": self.max_window,
-                "prescreen": self.prescreen}
+                "prescreen": self.prescreen, "backtrack": self.backtrack}
 
 
 @dataclass(frozen=True)
@@ -188,7 +196,7 @@ class ReplannerSettings:
     #: literal per-segment check.
     budget: str = "total"
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
-    max_nlp_calls: int = 20       #: NLP solves per run, the initial one included
+    max_nlp_calls: int = 40       #: NLP solves per run, the initial one included
     max_risk_calls: int = 400     #: risk checks per run
     max_time_s: float = 600.0     #: wall-time budget of one run (checked between calls)
     #: m, radius of the goal region the returned plan must end in (the NLP's own
@@ -256,7 +264,7 @@ class _Repair:
 
     controls: np.ndarray | None    #: the new whole plan (None: no repair)
     plan: PlanResult | None        #: the NLP result of the re-planned remainder
-    window: int                    #: segments j-window+1..j were perturbed
+    perturbed: tuple[int, ...]     #: segments whose controls were perturbed
     reason: str = ""
 
 
@@ -456,7 +464,7 @@ class Replanner:
             if rep.controls is None:
                 return self._infeasible(run, q0, f"segment {j}: {rep.reason}")
             controls = rep.controls
-            for k in range(j - rep.window + 1, j + 1):
+            for k in rep.perturbed:
                 if k not in run.perturbed:
                     run.perturbed.append(k)
         states = self.system.reference_rollout(q0, controls, L)
@@ -583,7 +591,7 @@ class Replanner:
                 end = self.system.reference_rollout(states[(j - w + 1) * L], window, L)[-1]
                 if j == N - 1:
                     if np.linalg.norm(end[:p] - run.goal) <= self.settings.goal_tolerance:
-                        return _Repair(prefix, None, w)
+                        return _Repair(prefix, None, tuple(range(j - w + 1, j + 1)))
                     failure = "the safe candidates of the last segment end outside the goal"
                     continue
                 warm = PlanResult(True, "solved", "current plan", states, controls.copy(),
@@ -591,13 +599,19 @@ class Replanner:
                 rest, why = run.plan(end, N - j - 1, warm)
                 if rest is not None:
                     return _Repair(np.vstack([prefix, np.asarray(rest.controls, dtype=float)]),
-                                   rest, w)
+                                   rest, tuple(range(j - w + 1, j + 1)))
                 failure = f"the NLP from a safe candidate failed ({why})"
             notes.append(f"window {w}: {run.checked} risk-checked")
+        if self.settings.search.backtrack and j >= 1:
+            rep, why = self._backtrack(run, q0, states, controls, j)
+            if rep is not None:
+                return rep
+            notes.append(f"backtrack to segment {j - 1}: {run.checked} risk-checked"
+                         + (f" ({why})" if why else ""))
         summary = (", ".join(notes) + f"; {run.skipped_limits} outside the control limits, "
                    f"{run.skipped_geometry} entering an obstacle")
         if run.safe_found:
-            return _Repair(None, None, 0, f"{run.safe_found} safe candidate(s), none continues "
+            return _Repair(None, None, (), f"{run.safe_found} safe candidate(s), none continues "
                                           f"to the goal: {failure}; {summary}")
         reason = f"no safe perturbation ({summary})"
         if run.last_invalid:
@@ -605,7 +619,46 @@ class Replanner:
         if run.search_best is not None:
             reason += (f"; lowest candidate risk {run.search_best:.3g} > threshold "
                        f"{self.settings.threshold:g}")
-        return _Repair(None, None, 0, reason)
+        return _Repair(None, None, (), reason)
+
+    def _backtrack(self, run: _Run, q0: np.ndarray, states: np.ndarray, controls: np.ndarray,
+                   j: int) -> tuple[_Repair | None, str]:
+        """Last resort for segment j: perturb segment k = j-1 and let the NLP re-plan j..N-1.
+
+        Candidates for k in increasing distance (the "nearest" order); for each, the NLP
+        from its end state, then one risk check of the new prefix 0..j. The first that
+        makes the plan safe through segment j is kept (its segments 0..k-1 unchanged).
+        """
+        N, L, k = run.N, run.L, j - 1
+        cands = self._window_candidates(run, states, controls, k, 1)
+        order = sorted(range(len(cands)), key=lambda i: (round(cands[i][1], 9), -cands[i][2], i))
+        warm = PlanResult(True, "solved", "current plan", states, controls.copy(), 0.0, 0.0, 0,
+                          True)
+        run.checked = 0
+        why = ""
+        for i in order:
+            if run.checked >= self.settings.search.max_candidates:
+                break
+            u = cands[i][0]
+            end = self.system.reference_rollout(states[k * L], u, L)[-1]
+            rest, why_not = run.plan(end, N - k - 1, warm)
+            if rest is None:
+                why = f"last NLP failure: {why_not}"
+                continue
+            new = np.vstack([controls[:k], u, np.asarray(rest.controls, dtype=float)])
+            run.checked += 1
+            risks = run.check(q0, new[:j + 1])
+            if risks is None:
+                continue
+            r = (run.decision_risk(risks, j) if self.settings.budget == "total"
+                 else max(risks[k:j + 1]))
+            run.search_best = r if run.search_best is None else min(run.search_best, r)
+            run.best = r if run.best is None else min(run.best, r)
+            if r <= self.settings.threshold:
+                if run.t_first_safe is None and run.t_unsafe is not None:
+                    run.t_first_safe = time.perf_counter() - run.t_unsafe
+                return _Repair(new, rest, (k,)), ""
+        return None, why
 
     def _infeasible(self, run: _Run, q0: np.ndarray, reason: str) -> ReplanResult:
         controls = np.asarray(run.verified_controls, dtype=float).reshape(

@@ -33,16 +33,18 @@ import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from itertools import product
-from typing import Any, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
-from density_planner_ros.core.flow import FlowModel
 from density_planner_ros.core.geometry import Obstacle, obstacle_arrays
 from density_planner_ros.core.scenario import RiskScenario
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
+
+if TYPE_CHECKING:  # flow.py loads torch; the replanner and nodes import this module without it
+    from density_planner_ros.core.flow import FlowModel
 
 
 class EstimateInvalid(RuntimeError):

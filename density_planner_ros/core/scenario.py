@@ -16,7 +16,6 @@ values), ``goal``/``goal_tolerance`` (used by the planning tools).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -24,8 +23,9 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from density_planner_ros.core.config import (SYSTEMS, ConfigError, SystemConfig,
-                                             load_system_config, validated_vector)
+from density_planner_ros.core.config import (ConfigError, SystemConfig, check_document,
+                                             load_system_config, validated_probability,
+                                             validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
@@ -101,11 +101,8 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         config.disturbance_dim, nonnegative=True)
     mean = () if initial_mean is None else validated_vector(
         "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not (
-            math.isfinite(threshold) and 0 <= threshold <= 1):
-        raise ConfigError(f"threshold must be a probability in [0, 1], got {threshold!r}")
     return RiskScenario(config, start_v, ctrl_v, L, obs, InitialUncertainty(std, bounds, mean),
-                        float(threshold), dict(extra or {}))
+                        validated_probability("threshold", threshold), dict(extra or {}))
 
 
 def _as_list(value: Any, name: str) -> list:
@@ -117,17 +114,8 @@ def _as_list(value: Any, name: str) -> list:
 
 
 def scenario_from_dict(data: Any, horizon: int | None = None) -> RiskScenario:
-    if not isinstance(data, Mapping):
-        raise ConfigError("scenario must be a YAML mapping")
-    unknown = set(data) - _KNOWN_KEYS
-    if unknown:
-        raise ConfigError(f"unknown scenario keys: {sorted(unknown)}")
-    system = data.get("system")
-    if system not in SYSTEMS:
-        raise ConfigError(f"unknown system {system!r}; expected one of {list(SYSTEMS)}")
-    for key in ("start", "controls", "steps_per_segment"):
-        if key not in data:
-            raise ConfigError(f"scenario is missing {key!r}")
+    system = check_document(data, "scenario", _KNOWN_KEYS,
+                            ("start", "controls", "steps_per_segment"))
     config = load_system_config(system)
     extra = {k: data[k] for k in ("description", "ground_truth", "goal", "goal_tolerance")
              if k in data}

@@ -29,7 +29,8 @@ import numpy as np
 import yaml
 
 from density_planner_ros.core.config import (SYSTEMS, ConfigError, SystemConfig,
-                                             load_system_config, validated_vector)
+                                             check_document, load_system_config,
+                                             validated_probability, validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, MAX_OBSTACLES, MAX_SEGMENTS
 from density_planner_ros.core.uncertainty import InitialUncertainty
@@ -99,25 +100,12 @@ def build_world(config: SystemConfig, start: Any, goal: Any, goal_tolerance: Any
     bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
         "disturbance_bounds", _as_list(disturbance_bounds, "disturbance_bounds"),
         config.disturbance_dim, nonnegative=True)
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not (
-            math.isfinite(threshold) and 0 <= threshold <= 1):
-        raise ConfigError(f"threshold must be a probability in [0, 1], got {threshold!r}")
-    return World(config, start_v, goal_v, tol, obs, seg, L, std, bounds, float(threshold),
-                 str(description or ""))
+    return World(config, start_v, goal_v, tol, obs, seg, L, std, bounds,
+                 validated_probability("threshold", threshold), str(description or ""))
 
 
 def world_from_dict(data: Any, config: SystemConfig | None = None) -> World:
-    if not isinstance(data, Mapping):
-        raise ConfigError("world must be a YAML mapping")
-    unknown = set(data) - _KNOWN_KEYS
-    if unknown:
-        raise ConfigError(f"unknown world keys: {sorted(unknown)}")
-    system = data.get("system")
-    if system not in SYSTEMS:
-        raise ConfigError(f"unknown system {system!r}; expected one of {list(SYSTEMS)}")
-    for key in ("start", "goal", "goal_tolerance"):
-        if key not in data:
-            raise ConfigError(f"world is missing {key!r}")
+    system = check_document(data, "world", _KNOWN_KEYS, ("start", "goal", "goal_tolerance"))
     if config is None:
         config = load_system_config(system)
     elif config.system != system:

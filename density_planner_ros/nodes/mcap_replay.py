@@ -249,10 +249,15 @@ class Replayer:
 
 def replay(options: ReplayOptions, args: Sequence[str] | None = None,
            domain_id: int | None = None) -> ReplayStats:
-    """Run a replay in this process (own rclpy context; executor on a joined thread)."""
+    """Run a replay in this process; the executor spins on a thread joined before shutdown.
+
+    Uses rclpy's default context (its SIGINT/SIGTERM handlers end the replay) unless that
+    is already initialized in this process, then a private context (stop via Ctrl-C is then
+    up to the caller)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    context = rclpy.Context()
+    from rclpy.utilities import get_default_context
+    context = get_default_context() if not rclpy.ok() else rclpy.Context()
     kwargs = {"domain_id": domain_id} if domain_id is not None else {}
     rclpy.init(args=list(args) if args is not None else None, context=context, **kwargs)
     node = None

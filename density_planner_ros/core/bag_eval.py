@@ -1,0 +1,526 @@
+"""Offline evaluation of a recorded run (``density-planner bag-eval``).
+
+For every plan in a bag -- ``/safe_trajectory`` with its ``/safe_risk_report`` (the
+replanner's verified plans) and ``/reference_trajectory`` with its ``/risk_report`` (the
+NLP's nominal plans) -- the risk is recomputed with the core (``build_scenario``,
+``make_flow``, ``make_estimator``) from what the bag holds:
+
+* the plan's start, controls and steps per segment (the message);
+* the obstacles of the latest ``/scenario`` received before the plan;
+* the initial uncertainty of the ``/state_estimate`` the plan was made from: the latest
+  estimate before the plan's stamp whose pose is the plan's start (what the replanner and
+  the risk estimator used), else the latest before the stamp, else the config defaults;
+  zero mean error, as online (the plan starts at the estimate);
+* the threshold of the online report; by default the online report's estimator, flow and
+  sample count (``RiskReport.estimator`` = "name/flow"), seed 0 (the node's default).
+
+The recomputed total risk is compared with the online one (``rtol``/``atol``; with the
+online estimator settings the two are the same computation), and both with what happened:
+the executed path (``/odom``, the true robot), its minimum clearance to the obstacles,
+collision, goal, time (``/sim_events``). Outputs: a table, a JSON report and a PNG (the
+run with the obstacles, the plans coloured by risk, and the risk over time).
+
+Messages are decoded with ``mcap_ros2`` from the schema text in the file only: this
+module needs no ROS installation and no installed message packages.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
+from density_planner_ros.core.geometry import Obstacle, clearance, inside
+from density_planner_ros.core.uncertainty import InitialUncertainty
+
+PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
+               "reference": ("/reference_trajectory", "/risk_report")}
+_X, _Y, _Z, _YAW = 0, 1, 2, 5
+
+
+# ----------------------------------------------------------------- message helpers
+# The same conventions as density_planner_ros.nodes.conversions, on duck-typed messages
+# (mcap_ros2's dynamic objects), without importing any ROS package.
+def stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def quaternion_yaw(q: Any) -> float:
+    n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if not (math.isfinite(n) and n > 1e-9):
+        raise ConfigError("orientation quaternion must be finite and non-zero")
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def odometry_state(msg: Any, config: SystemConfig) -> np.ndarray:
+    p = msg.pose.pose.position
+    vals = [p.x, p.y] + ([p.z] if config.state_dim == 4 else []) + \
+        [quaternion_yaw(msg.pose.pose.orientation)]
+    return np.asarray(vals, dtype=float)
+
+
+def odometry_uncertainty(msg: Any, config: SystemConfig) -> InitialUncertainty:
+    """Body-frame error std from the world-frame pose covariance, disturbance bounds from
+    the twist covariance (variance b^2/3); all-zero covariances mean the config defaults."""
+    yaw = quaternion_yaw(msg.pose.pose.orientation)
+    pose = np.asarray(msg.pose.covariance, dtype=float)
+    twist = np.asarray(msg.twist.covariance, dtype=float)
+    if pose.size != 36 or twist.size != 36:
+        raise ConfigError("covariances must have 36 entries")
+    pose, twist = pose.reshape(6, 6), twist.reshape(6, 6)
+    if np.all(pose == 0):
+        std = np.asarray(config.initial_std, dtype=float)
+    else:
+        c, s = math.cos(yaw), math.sin(yaw)
+        R = np.array([[c, s], [-s, c]])
+        body = R @ pose[:2, :2] @ R.T
+        var = [body[0, 0], body[1, 1]] + ([pose[_Z, _Z]] if config.error_dim == 4 else []) \
+            + [pose[_YAW, _YAW]]
+        if np.any(np.asarray(var) <= 0):
+            raise ConfigError("pose covariance must be positive on the error coordinates")
+        std = np.sqrt(var)
+    if np.all(twist == 0):
+        bounds = np.asarray(config.disturbance_bounds, dtype=float)
+    else:
+        var = [twist[_X, _X]] + ([twist[_Z, _Z]] if config.disturbance_dim == 3 else []) \
+            + [twist[_YAW, _YAW]]
+        bounds = np.sqrt(3.0 * np.maximum(np.asarray(var), 0.0))
+    return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds), ())
+
+
+def trajectory_arrays(msg: Any, config: SystemConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    if msg.system != config.system:
+        raise ConfigError(f"trajectory is for {msg.system!r}, the run is {config.system!r}")
+    m, n, L = config.control_dim, config.state_dim, int(msg.steps_per_segment)
+    controls = np.asarray(msg.controls, dtype=float)
+    states = np.asarray(msg.states, dtype=float)
+    if L < 1 or controls.size == 0 or controls.size % m:
+        raise ConfigError("malformed trajectory controls")
+    controls = controls.reshape(-1, m)
+    if states.size != (controls.shape[0] * L + 1) * n:
+        raise ConfigError("malformed trajectory states")
+    return states.reshape(-1, n), controls, L
+
+
+def scenario_obstacles(msg: Any, config: SystemConfig) -> tuple[Obstacle, ...]:
+    p = config.position_dim
+    return tuple(Obstacle(tuple((o.center.x, o.center.y, o.center.z)[:p]), o.radius)
+                 for o in msg.obstacles)
+
+
+# ----------------------------------------------------------------- data
+@dataclass
+class PlanEval:
+    kind: str                       # "safe" | "reference"
+    plan_id: int
+    t_s: float                      # receive time of the plan, from the bag start
+    segments: int
+    online_valid: bool | None
+    online_risk: float | None
+    online_safe: bool | None
+    online_estimator: str
+    online_samples: int
+    threshold: float
+    risk: float | None              # recomputed
+    valid: bool
+    safe: bool
+    reason: str
+    estimator: str
+    flow: str
+    samples: int
+    seed: int
+    compute_time_s: float
+    uncertainty_source: str
+    initial_std: list[float]
+    disturbance_bounds: list[float]
+    abs_diff: float | None
+    rel_diff: float | None
+    agree: bool | None
+    same_decision: bool | None
+    executed: bool
+    executed_segments: int
+    executed_min_clearance_m: float | None
+    executed_collision: bool
+    plan_min_clearance_m: float | None
+    segment_risks: list[float] = field(default_factory=list)
+    online_segment_risks: list[float] = field(default_factory=list)
+    states: list[list[float]] = field(default_factory=list, repr=False)
+
+
+@dataclass
+class BagEvaluation:
+    bag: str
+    system: str
+    plans: list[PlanEval]
+    run: dict[str, Any]
+    settings: dict[str, Any]
+    wall_time_s: float
+    path: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+    path_t: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    obstacles: tuple[Obstacle, ...] = ()
+    goal: list[float] | None = None
+    goal_tolerance: float | None = None
+
+    @property
+    def all_agree(self) -> bool:
+        return all(p.agree for p in self.plans if p.agree is not None)
+
+    def summary(self) -> dict[str, Any]:
+        compared = [p for p in self.plans if p.agree is not None]
+        diffs = [p.abs_diff for p in compared if p.abs_diff is not None]
+        rels = [p.rel_diff for p in compared if p.rel_diff is not None]
+        return {"plans": len(self.plans), "compared": len(compared),
+                "agree": sum(1 for p in compared if p.agree),
+                "same_decision": sum(1 for p in compared if p.same_decision),
+                "all_agree": self.all_agree,
+                "max_abs_diff": max(diffs) if diffs else None,
+                "max_rel_diff": max(rels) if rels else None,
+                "executed_plans": sum(1 for p in self.plans if p.executed),
+                "max_executed_online_risk": max((p.online_risk for p in self.plans
+                                                 if p.executed and p.online_risk is not None),
+                                                default=None)}
+
+    def to_dict(self, states: bool = False) -> dict[str, Any]:
+        plans = []
+        for p in self.plans:
+            d = asdict(p)
+            if not states:
+                d.pop("states")
+            plans.append(d)
+        return {"bag": self.bag, "system": self.system, "settings": self.settings,
+                "run": self.run, "summary": self.summary(), "plans": plans,
+                "wall_time_s": self.wall_time_s}
+
+    def table(self) -> str:
+        def f(v: Any, fmt: str = ".3e") -> str:
+            return "n/a" if v is None else format(v, fmt)
+        head = (f"{'#':>3} {'kind':<9} {'plan_id':>16} {'t [s]':>7} {'seg':>3} {'exec':>4} "
+                f"{'online risk':>11} {'recomputed':>11} {'rel diff':>9} {'agree':>5} "
+                f"{'clearance':>9}")
+        lines = [head, "-" * len(head)]
+        for i, p in enumerate(self.plans):
+            lines.append(
+                f"{i + 1:>3} {p.kind:<9} {p.plan_id:>16} {p.t_s:>7.2f} {p.segments:>3} "
+                f"{(str(p.executed_segments) if p.executed else '-'):>4} "
+                f"{f(p.online_risk):>11} {f(p.risk if p.valid else None):>11} "
+                f"{f(p.rel_diff, '.1e'):>9} "
+                f"{('-' if p.agree is None else 'yes' if p.agree else 'NO'):>5} "
+                f"{f(p.executed_min_clearance_m if p.executed else p.plan_min_clearance_m, '.3f'):>9}")
+        r, s = self.run, self.summary()
+        lines += ["", f"run: {r['outcome']}; simulated time {f(r['sim_time_s'], '.1f')} s, bag "
+                      f"{r['bag_duration_s']:.1f} s; executed path {r['path_length_m']:.2f} m, "
+                      f"min clearance {f(r['min_clearance_m'], '.3f')} m, collision "
+                      f"{'YES' if r['collision'] else 'no'}, goal "
+                      f"{'reached' if r['goal_reached'] else 'not reached'} (final distance "
+                      f"{f(r['final_goal_distance_m'], '.3f')} m)",
+                  f"recomputed with {self.settings['estimator'] or 'the online estimator'} "
+                  f"({self.settings['samples'] or 'online'} samples, seed "
+                  f"{self.settings['seed']}): {s['agree']}/{s['compared']} plans agree with the "
+                  f"online risk (rtol {self.settings['rtol']:g}, atol {self.settings['atol']:g}),"
+                  f" {s['same_decision']}/{s['compared']} the same safe/unsafe decision; "
+                  f"max relative difference {f(s['max_rel_diff'], '.2e')}"]
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------- evaluation
+def _latest_before(items: Sequence[tuple[int, Any]], t: int) -> Any:
+    best = None
+    for ti, v in items:
+        if ti <= t:
+            best = v
+        else:
+            break
+    return best
+
+
+def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int | None = None,
+                 seed: int = 0, flow: str | None = None, kinds: Iterable[str] = ("safe",
+                                                                                 "reference"),
+                 rtol: float = 1e-3, atol: float = 1e-9, max_plans: int | None = None,
+                 progress: bool = False) -> BagEvaluation:
+    """Recompute and compare every plan's risk (see the module docstring)."""
+    from density_planner_ros.bag.reader import BagReader
+    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.risk import make_estimator
+    from density_planner_ros.core.scenario import build_scenario
+
+    t_wall = time.perf_counter()
+    kinds = tuple(kinds)
+    for k in kinds:
+        if k not in PLAN_TOPICS:
+            raise ConfigError(f"unknown plan kind {k!r}; expected one of {list(PLAN_TOPICS)}")
+    reader = BagReader(path)
+    t0 = reader.start_time or 0
+    wanted = {"/scenario", "/state_estimate", "/odom", "/sim_events"} | {
+        t for k in kinds for t in PLAN_TOPICS[k]}
+    scenarios: list[tuple[int, Any]] = []
+    estimates: list[tuple[int, Any]] = []
+    odom: list[tuple[int, Any]] = []
+    events: list[tuple[int, dict]] = []
+    plans: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
+    reports: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
+    topic_kind = {PLAN_TOPICS[k][0]: ("plan", k) for k in kinds}
+    topic_kind.update({PLAN_TOPICS[k][1]: ("report", k) for k in kinds})
+    for raw, msg in reader.decoded([t for t in wanted if t in reader.topics]):
+        t = raw.log_time
+        if raw.topic == "/scenario":
+            scenarios.append((t, msg))
+        elif raw.topic == "/state_estimate":
+            estimates.append((stamp_ns(msg.header), msg))
+        elif raw.topic == "/odom":
+            odom.append((t, msg))
+        elif raw.topic == "/sim_events":
+            try:
+                ev = json.loads(msg.data)
+            except ValueError:
+                continue
+            ev["_t"] = t
+            events.append((t, ev))
+        elif raw.topic in topic_kind:
+            role, kind = topic_kind[raw.topic]
+            table = plans[kind] if role == "plan" else reports[kind]
+            table.setdefault(int(msg.plan_id), (t, msg))   # first copy (re-sends repeat it)
+    if not scenarios:
+        raise ConfigError(f"{path}: no /scenario message: cannot know the obstacles")
+    estimates.sort(key=lambda x: x[0])
+    system = scenarios[-1][1].system
+    config = load_system_config(system)
+    p = config.position_dim
+
+    # ---- what happened
+    path_arr = np.asarray([odometry_state(m, config) for _, m in odom]) if odom else \
+        np.zeros((0, config.state_dim))
+    path_t = np.asarray([(t - t0) * 1e-9 for t, _ in odom])
+    obstacles = scenario_obstacles(scenarios[-1][1], config)
+    goal = np.asarray(scenarios[-1][1].goal, dtype=float)[:p]
+    tol = float(scenarios[-1][1].goal_tolerance)
+    final = next((e for _, e in events if e.get("event") in ("goal_reached", "collision")), None)
+    pos = path_arr[:, :p] if len(path_arr) else np.zeros((0, p))
+    clear = clearance(pos, obstacles) if len(pos) and obstacles else np.zeros((len(pos), 0))
+    min_clear = float(np.min(clear)) if clear.size else None
+    collided = bool(np.any(inside(pos, obstacles))) if len(pos) and obstacles else False
+    final_dist = float(np.linalg.norm(pos[-1] - goal)) if len(pos) else None
+    executing = [e for _, e in events if e.get("event") == "executing"]
+    run = {"outcome": final["event"] if final else "unfinished",
+           "goal_reached": bool((final and final["event"] == "goal_reached")
+                                or (final_dist is not None and final_dist <= tol)),
+           "collision": bool(collided or (final and final["event"] == "collision")),
+           "sim_time_s": final.get("sim_time") if final else None,
+           "bag_duration_s": reader.duration_s,
+           "time_to_outcome_s": (final["_t"] - t0) * 1e-9 if final else None,
+           "path_length_m": float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
+           if len(pos) > 1 else 0.0,
+           "min_clearance_m": min_clear, "final_goal_distance_m": final_dist,
+           "goal": goal.tolist(), "goal_tolerance": tol,
+           "executed_plans": len(executing), "odom_messages": len(odom),
+           "obstacles": [o.to_dict() for o in obstacles]}
+
+    # executed windows of each plan: from its 'executing' event to the next holding/finish
+    windows: dict[int, list[tuple[int, int, int]]] = {}
+    ev_list = [(t, e) for t, e in events]
+    for i, (t, e) in enumerate(ev_list):
+        if e.get("event") != "executing":
+            continue
+        end = next((t2 for t2, e2 in ev_list[i + 1:]
+                    if e2.get("event") in ("holding", "goal_reached", "collision")), None)
+        windows.setdefault(int(e["plan_id"]), []).append(
+            (t, end if end is not None else 2**63, int(e.get("segments", 0))))
+
+    # ---- recompute
+    flows: dict[str, Any] = {}
+    estimators: dict[tuple[str, int], Any] = {}
+    out: list[PlanEval] = []
+    todo = sorted(((t, kind, pid, msg) for kind in kinds
+                   for pid, (t, msg) in plans[kind].items()), key=lambda x: x[0])
+    if max_plans is not None:
+        todo = todo[:max_plans]
+    for n, (t, kind, pid, msg) in enumerate(todo):
+        rep_t, rep = reports[kind].get(pid, (None, None))
+        on_est, _, on_flow = (rep.estimator.partition("/") if rep is not None else ("", "", ""))
+        est_name = estimator or on_est or "importance"
+        flow_name = flow or on_flow or "network"
+        n_samples = int(samples or (rep.samples if rep is not None and rep.samples else 1000))
+        threshold = float(rep.threshold) if rep is not None and rep.threshold > 0 else 1e-4
+        reason, risk_val, valid, seg_risks, ctime = "", None, False, [], 0.0
+        unc_src, unc = "config default", InitialUncertainty.from_config(config)
+        states = np.zeros((0, config.state_dim))
+        try:
+            states, controls, L = trajectory_arrays(msg, config)
+            plan_stamp = stamp_ns(msg.header)
+            before = [(ts, m) for ts, m in estimates if ts <= plan_stamp]
+            match = None
+            for ts, m in reversed(before):
+                q = odometry_state(m, config)
+                d = q - states[0]
+                d[-1] = (d[-1] + math.pi) % (2 * math.pi) - math.pi
+                if float(np.max(np.abs(d))) <= 1e-6:
+                    match = m
+                    break
+            if match is not None:
+                unc, unc_src = odometry_uncertainty(match, config), "estimate at plan start"
+            elif before:
+                unc, unc_src = odometry_uncertainty(before[-1][1], config), "latest estimate"
+            scen_msg = _latest_before(scenarios, t) or scenarios[0][1]
+            obs = scenario_obstacles(scen_msg, config)
+            if flow_name not in flows:
+                flows[flow_name] = make_flow(flow_name, config)
+            fl = flows[flow_name]
+            scenario = build_scenario(config, states[0], controls, L, list(obs),
+                                      initial_std=list(unc.std),
+                                      disturbance_bounds=list(unc.disturbance_bounds),
+                                      threshold=threshold, horizon=fl.horizon)
+            key = (est_name, n_samples)
+            if key not in estimators:
+                estimators[key] = make_estimator(est_name, samples=n_samples, seed=seed)
+            res = estimators[key].estimate(scenario, fl)
+            valid, reason, ctime = res.valid, res.reason, res.compute_time_s
+            risk_val = res.total_risk if res.valid else None
+            seg_risks = [float(s.risk) for s in res.segments]
+        except (ConfigError, ValueError) as exc:
+            reason = str(exc)
+        online = float(rep.total_risk) if rep is not None else None
+        online_valid = bool(rep.valid) if rep is not None else None
+        abs_diff = rel_diff = agree = same = None
+        if rep is not None and rep.valid and valid and risk_val is not None:
+            abs_diff = abs(risk_val - online)
+            rel_diff = abs_diff / max(abs(online), abs(risk_val), 1e-300) if abs_diff else 0.0
+            agree = bool(abs_diff <= atol + rtol * max(abs(online), abs(risk_val)))
+            same = bool((risk_val <= threshold) == bool(rep.safe))
+        elif rep is not None and not rep.valid:
+            agree = not valid            # both say "cannot estimate"
+            same = agree
+        wins = windows.get(pid, []) if kind == "safe" else []
+        exec_clear, exec_hit, exec_segs = None, False, 0
+        for (ta, tb, segs) in wins:
+            exec_segs += segs
+            sel = [i for i, (to, _) in enumerate(odom) if ta <= to <= tb]
+            if sel and obstacles:
+                exec_clear = min(exec_clear if exec_clear is not None else math.inf,
+                                 float(np.min(clear[sel])))
+                exec_hit = exec_hit or bool(np.any(inside(pos[sel], obstacles)))
+        plan_clear = float(np.min(clearance(states[:, :p], obstacles))) \
+            if len(states) and obstacles else None
+        out.append(PlanEval(
+            kind, pid, (t - t0) * 1e-9, int(len(np.asarray(msg.controls)) // config.control_dim),
+            online_valid, online, bool(rep.safe) if rep is not None else None,
+            rep.estimator if rep is not None else "", int(rep.samples) if rep is not None else 0,
+            threshold, risk_val, valid, bool(valid and risk_val is not None
+                                             and risk_val <= threshold),
+            reason, est_name, flow_name, n_samples, seed, ctime, unc_src, list(unc.std),
+            list(unc.disturbance_bounds), abs_diff, rel_diff, agree, same, bool(wins), exec_segs,
+            exec_clear, exec_hit, plan_clear, seg_risks,
+            [float(s.risk) for s in rep.segments] if rep is not None else [],
+            states.tolist()))
+        if progress:
+            print(f"  plan {n + 1}/{len(todo)} ({kind} {pid}): online "
+                  f"{online if online is not None else 'n/a'}, recomputed "
+                  f"{risk_val if risk_val is not None else reason}", flush=True)
+    settings = {"estimator": estimator, "samples": samples, "seed": seed, "flow": flow,
+                "kinds": list(kinds), "rtol": rtol, "atol": atol}
+    return BagEvaluation(str(path), system, out, run, settings, time.perf_counter() - t_wall,
+                         path_arr, path_t, obstacles, goal.tolist(), tol)
+
+
+# ----------------------------------------------------------------- outputs
+def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Circle
+
+    hover = len(ev.goal or []) == 3
+    views = [(0, 1, "x [m]", "y [m]")] + ([(0, 2, "x [m]", "z [m]")] if hover else [])
+    fig, axes = plt.subplots(1, len(views) + 1, figsize=(6.5 * (len(views) + 1), 5),
+                             squeeze=False)
+    axes = axes[0]
+    risks = [p.risk for p in ev.plans if p.valid and p.risk is not None]
+    pos_r = [r for r in risks if r > 0]
+    lo = min(pos_r) if pos_r else 1e-8
+    hi = max(max(pos_r) if pos_r else 1e-4, max(p.threshold for p in ev.plans) if ev.plans else 1e-4)
+    norm = LogNorm(vmin=min(lo, hi / 10), vmax=hi)
+    cmap = plt.get_cmap("plasma")
+    for ax, (a, b, la, lb) in zip(axes[:len(views)], views):
+        for o in ev.obstacles:
+            ax.add_patch(Circle((o.center[a], o.center[b]), o.radius, color="0.4", alpha=0.6, lw=0))
+        if ev.goal is not None:
+            ax.add_patch(Circle((ev.goal[a], ev.goal[b]), ev.goal_tolerance or 0.0, fill=False,
+                                ls="--", color="tab:green", lw=1.5, label="goal region"))
+        for p in ev.plans:
+            st = np.asarray(p.states)
+            if not len(st):
+                continue
+            r = p.risk if (p.valid and p.risk is not None) else None
+            color = "k" if r is None else cmap(norm(max(r, norm.vmin)))
+            ax.plot(st[:, a], st[:, b], color=color, lw=1.6 if p.executed else 0.8,
+                    ls="-" if p.kind == "safe" else ":", alpha=0.9)
+        if len(ev.path):
+            ax.plot(ev.path[:, a], ev.path[:, b], color="tab:blue", lw=2.2,
+                    label="executed (true robot, /odom)")
+        ax.set_xlabel(la)
+        ax.set_ylabel(lb)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    axes[0].plot([], [], color="0.3", ls="-", label="verified plans (/safe_trajectory)")
+    axes[0].plot([], [], color="0.3", ls=":", label="nominal NLP plans (/reference_trajectory)")
+    axes[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2,
+                   frameon=False)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=axes[len(views) - 1], label="recomputed plan risk")
+    ax = axes[-1]
+    for kind, marker in (("safe", "o"), ("reference", "s")):
+        ps = [p for p in ev.plans if p.kind == kind]
+        if not ps:
+            continue
+        t = [p.t_s for p in ps]
+        floor = norm.vmin / 10
+
+        def clip(v):
+            return max(v, floor) if v is not None else np.nan
+        ax.plot(t, [clip(p.online_risk) for p in ps], marker, mfc="none", ms=8,
+                label=f"{kind}: online report")
+        ax.plot(t, [clip(p.risk if p.valid else None) for p in ps], marker, ms=3.5,
+                label=f"{kind}: recomputed")
+    if ev.plans:
+        ax.axhline(ev.plans[0].threshold, color="tab:red", ls="--", lw=1, label="threshold")
+    if ev.run.get("time_to_outcome_s") is not None:
+        ax.axvline(ev.run["time_to_outcome_s"], color="tab:green" if ev.run["goal_reached"]
+                   else "tab:red", lw=1, label=ev.run["outcome"])
+    ax.set_yscale("log")
+    ax.set_xlabel("time since the start of the bag [s]")
+    ax.set_ylabel(f"plan collision risk (0 drawn at {norm.vmin / 10:.0e})")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    s = ev.summary()
+    fig.suptitle(f"{Path(ev.bag).name} ({ev.system}): {ev.run['outcome']}, {s['plans']} plans, "
+                 f"{s['agree']}/{s['compared']} recomputed risks agree; min clearance "
+                 f"{ev.run['min_clearance_m'] if ev.run['min_clearance_m'] is not None else float('nan'):.3f} m")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def write_outputs(ev: BagEvaluation, out_dir: str | Path) -> dict[str, str]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = Path(ev.bag).stem
+    js = out / f"{stem}_eval.json"
+    js.write_text(json.dumps(ev.to_dict(), indent=1, default=_json_default) + "\n")
+    png = plot_evaluation(ev, out / f"{stem}_eval.png")
+    return {"json": str(js), "png": str(png)}
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    return str(o)
