@@ -96,7 +96,7 @@ def main() -> int:
                                   for s, r in report.items()) + ")")
 
     # sweep: time and error against sample count
-    counts = [500, 1000, 2000, 4000, 8000, 16000]
+    counts = [500, 1000, 2000, 4000, 8000]
     fig, axes = plt.subplots(2, len(CASES), figsize=(11, 7), sharex=True)
     for col, system in enumerate(CASES):
         sc = one_segment(system)

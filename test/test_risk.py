@@ -36,7 +36,7 @@ def mid_truth(mid_scenario):
 
 def test_ground_truth_is_in_the_intended_range(mid_truth):
     assert 3e-4 < mid_truth.total_risk < 3e-3
-    assert mid_truth.standard_error() < 0.1 * mid_truth.total_risk
+    assert mid_truth.standard_error() < 0.15 * mid_truth.total_risk
 
 
 def test_barycentric_with_exact_flow_within_factor_two(mid_scenario, mid_truth):

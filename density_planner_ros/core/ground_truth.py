@@ -27,6 +27,7 @@ class GroundTruth:
     rollouts: int
     per_step_obstacle: np.ndarray   # (T, M)
     collision_probability: float    # fraction of rollouts touching any obstacle at any step
+    count_sq_mean: float            # mean over rollouts of (steps x obstacles inside)^2
     steps_per_segment: int
     threshold: float
     compute_time_s: float
@@ -43,8 +44,11 @@ class GroundTruth:
         return self.per_step.reshape(-1, self.steps_per_segment).sum(axis=1)
 
     def standard_error(self) -> float:
-        """Binomial-style standard error of the total risk (counts are nearly independent)."""
-        return math.sqrt(max(self.total_risk, 0.0) / self.rollouts) if self.rollouts else math.inf
+        """Standard error of the total risk: the total is the mean over rollouts of how many
+        (step, obstacle) pairs each one spends inside, so a colliding rollout counts many
+        times and the error is larger than a binomial one."""
+        var = max(self.count_sq_mean - self.total_risk**2, 0.0)
+        return math.sqrt(var / self.rollouts) if self.rollouts else math.inf
 
     def to_dict(self) -> dict[str, Any]:
         L = self.steps_per_segment
@@ -88,12 +92,14 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
     T, M = scenario.total_steps, radii.size
     counts = np.zeros((T, M), dtype=np.int64)
     collided = 0
+    count_sq = 0.0
     rng = np.random.default_rng(seed)
     pdim = scenario.config.position_dim
     with tqdm(total=rollouts, desc="ground truth", unit="rollout", disable=not progress) as bar:
         for start in range(0, rollouts, chunk):
             n = min(chunk, rollouts - start)
             hit = np.zeros(n, dtype=bool)
+            per_rollout = np.zeros(n)
             states = closed_loop_states(scenario, n, rng)
             next(states)  # t = 0 is not counted
             for k, q in enumerate(states):
@@ -101,8 +107,10 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
                     diff = q[:, None, :pdim] - centers[None]
                     ins = np.einsum("nmk,nmk->nm", diff, diff) < radii**2
                     counts[k] += ins.sum(axis=0)
+                    per_rollout += ins.sum(axis=1)
                     hit |= ins.any(axis=1)
             collided += int(hit.sum())
+            count_sq += float(np.sum(per_rollout**2))
             bar.update(n)
-    return GroundTruth(rollouts, counts / rollouts, collided / rollouts, scenario.steps_per_segment,
-                       scenario.threshold, time.perf_counter() - t0)
+    return GroundTruth(rollouts, counts / rollouts, collided / rollouts, count_sq / rollouts,
+                       scenario.steps_per_segment, scenario.threshold, time.perf_counter() - t0)

@@ -36,6 +36,7 @@ from itertools import product
 from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
+from scipy.stats import qmc
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
 from density_planner_ros.core.geometry import Obstacle, obstacle_arrays
@@ -403,11 +404,17 @@ class ImportanceEstimator(Estimator):
         mixture = [self._elite_boxes(seen_u, seen_c, f * spacing) for f in self.MARGINS]
         share = self.DEFENSIVE if mixture[0][0].shape[0] else 1.0
         shares = [share] + [(1 - share) / len(mixture)] * len(mixture)
-        which = rng.choice(len(shares), size=n_final, p=shares)
-        u_all = rng.uniform(size=(n_final, D))
+        # randomised quasi-Monte Carlo: a scrambled Sobol point picks the component (first
+        # coordinate, stratified by share) and the position inside it (the others)
+        m = max(int(np.ceil(np.log2(max(n_final, 2)))), 1)
+        sob = qmc.Sobol(D + 2, scramble=True, seed=rng).random_base2(m)[:n_final]
+        which = np.searchsorted(np.cumsum(shares)[:-1], sob[:, 0], side="right")
+        u_all = sob[:, 2:].copy()
         for k, (blo, bhi) in enumerate(mixture, start=1):
             sel = which == k
-            u_all[sel] = self._draw(blo, bhi, int(sel.sum()), rng)
+            if blo.shape[0]:
+                box = np.minimum((sob[sel, 1] * blo.shape[0]).astype(int), blo.shape[0] - 1)
+                u_all[sel] = blo[box] + (bhi[box] - blo[box]) * sob[sel, 2:]
         q = np.full(n_final, share)
         for sh, (blo, bhi) in zip(shares[1:], mixture):
             if blo.shape[0]:
