@@ -199,14 +199,24 @@ class SegmentPush:
     q_ref: np.ndarray
 
 
-def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet
-              ) -> Iterator[SegmentPush]:
-    """Chain the segments: the pushed samples at the end of segment j start segment j+1."""
-    system = TrackingSystem(scenario.config)
+def reference_states(scenario: RiskScenario) -> np.ndarray:
+    """The plan's reference states, (N*L+1, n)."""
+    return TrackingSystem(scenario.config).reference_rollout(
+        scenario.start, scenario.controls, scenario.steps_per_segment)
+
+
+def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
+              q_ref_all: np.ndarray | None = None) -> Iterator[SegmentPush]:
+    """Chain the segments: the pushed samples at the end of segment j start segment j+1.
+
+    ``q_ref_all`` (from :func:`reference_states`) saves recomputing the reference when the
+    same plan is pushed several times.
+    """
     L = scenario.steps_per_segment
     if L > flow.horizon:
         raise EstimateInvalid(f"steps_per_segment {L} exceeds the flow horizon {flow.horizon}")
-    q_ref_all = system.reference_rollout(scenario.start, scenario.controls, L)
+    if q_ref_all is None:
+        q_ref_all = reference_states(scenario)
     for j, u in enumerate(scenario.controls):
         why = flow.domain_violation(samples.e, samples.d, u)
         if why:
@@ -357,6 +367,7 @@ class ImportanceEstimator(Estimator):
         pdim = scenario.config.position_dim
         system = TrackingSystem(scenario.config)
         t0 = time.perf_counter()
+        q_ref_all = reference_states(scenario)
 
         # (segment, step, obstacle) triples the samples may reach; set by the pilot with the
         # prefilter of the other estimators widened by 20%, then only these are evaluated
@@ -364,7 +375,7 @@ class ImportanceEstimator(Estimator):
 
         def segment_pushes(u: np.ndarray):
             e0, d = unc.split(lo + width * u)
-            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0]))):
+            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0])), q_ref_all):
                 steps = np.flatnonzero(active[seg.index].any(axis=1))
                 pos = system.position_from_error(
                     seg.e[1 + steps].astype(np.float32),
