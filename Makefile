@@ -10,7 +10,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 37
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo test benchmarks clean
+.PHONY: setup demo test benchmarks colcon-check clean
 
 $(VENV)/.deps-stamp: requirements.lock
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,11 @@ test: setup
 
 benchmarks: setup
 	$(PY) benchmarks/prob_vs_samples.py
+
+# Both packages in a temporary colcon workspace (as a user's clone in ws/src/), built
+# against the wheels in .venv; checks the install tree and runs every node from it.
+colcon-check: setup
+	$(PY) tools/colcon_check.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -8,7 +8,13 @@
 #      (uniform, metres) perpendicular to it in the xy-plane (and, for the
 #      hovercraft, by `vertical` in z); an obstacle whose surface comes within
 #      `min_start_gap` of the start position or `min_goal_gap` of the goal position
-#      is redrawn (up to 100 times, then the environment is discarded).
+#      is redrawn (up to 100 times, then the environment is discarded);
+#   4. `near_start.count` (uniform, inclusive) further obstacles beside the route near
+#      the start, where the initial uncertainty is still large (it contracts from
+#      3 sigma = 0.3 m to about 0.1 m in 1.4 s): centre `along` metres along the route,
+#      on a random side, at the route's height, its surface `gap` metres from the
+#      straight route line. The distance-based baselines meet them with too little
+#      clearance, the reachability baseline with too much.
 # The environment is kept only if the `original` NLP plan is feasible (converged,
 # goal region reached, no slack: collision-free with respect to the real obstacles),
 # as in the paper; attempts continue until `envs` environments are kept or
@@ -20,12 +26,16 @@ car:
   steps_per_segment: 50
   goal_tolerance: 0.3               # m, goal region radius
   obstacles:
-    count: [3, 8]
+    count: [3, 6]
     radius: [0.2, 0.6]              # m
-    along: [0.04, 0.9]              # fraction of the start->goal segment
+    along: [0.2, 0.9]               # fraction of the start->goal segment
     lateral: [-0.8, 0.8]            # m, centre offset perpendicular to the route
     min_start_gap: 0.4              # m, surface to start position
     min_goal_gap: 0.6               # m, surface to goal position
+  near_start:                       # 3..8 obstacles in all
+    count: [0, 2]
+    along: [0.7, 1.4]               # m: passed after ~0.8-1.6 s
+    gap: [0.1, 0.3]                 # m: passable, but not with a fixed 0.1 m margin
 hovercraft:
   start: [0.0, 0.0, 0.0, 0.0]       # x, y, z, theta
   goal: {x: [8.0, 10.0], y: [-1.0, 1.0], z: [0.5, 1.5]}
@@ -33,13 +43,17 @@ hovercraft:
   steps_per_segment: 50
   goal_tolerance: 0.3
   obstacles:
-    count: [3, 8]
+    count: [3, 6]
     radius: [0.2, 0.6]
-    along: [0.08, 0.9]
+    along: [0.2, 0.9]
     lateral: [-0.8, 0.8]
     vertical: [-0.5, 0.5]           # m, centre offset in z from the straight route
-    min_start_gap: 0.6
+    min_start_gap: 0.4
     min_goal_gap: 0.6
+  near_start:
+    count: [0, 2]
+    along: [0.7, 1.4]
+    gap: [0.1, 0.3]
 evaluation:
   envs: 20
   max_attempts: 200
@@ -50,3 +64,9 @@ evaluation:
   estimator: default               # risk estimator of `ours` (default: the package default)
   samples: 1000
   flow: network
+  # m, obstacles inflated in the risk checks of reach and ours (not in the NLP): the
+  # learned flow's position error is up to 0.5 cm against the exact closed loop over
+  # 10 chained segments (measured on these plans), and the bounded support puts the
+  # rare-event mass on a sharp rim, so an unmargined check can read 0 where the truth
+  # is 1e-3.
+  check_margin: 0.01

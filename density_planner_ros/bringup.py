@@ -415,8 +415,12 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
              estimator: str | None = None, seed: int = 0, execute_segments: int | None = None,
              rate: float | None = None, log_dir: str | Path | None = None,
              as_json: bool = False, extra: Mapping[str, Mapping[str, Any]] | None = None,
-             quiet: bool = False) -> tuple[int, dict[str, Any]]:
-    """The closed loop in separate processes; returns (exit code, summary)."""
+             quiet: bool = False, bag: str | Path | None = None) -> tuple[int, dict[str, Any]]:
+    """The closed loop in separate processes; returns (exit code, summary).
+
+    With ``bag`` the run is recorded (the mcap_recorder node, started first so it sees the
+    latched scenario) into that MCAP file.
+    """
     from density_planner_ros.core.config import ConfigError, load_system_config
     from density_planner_ros.core.world import default_world_path, load_world, world_path
     config = load_system_config(system)
@@ -433,6 +437,11 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
     record.t0 = t0
     group = ProcessGroup(domain, logs)
     try:
+        if bag:
+            from density_planner_ros.bag.recorder_process import recorder_command
+            Path(bag).unlink(missing_ok=True)
+            Path(bag).parent.mkdir(parents=True, exist_ok=True)
+            group.start("mcap_recorder", recorder_command(bag))
         for name in NODES:
             group.start(name, node_command(name, overrides[name]))
         reason = _monitor(system, world, record, timeout, group, domain)
@@ -443,7 +452,8 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
     wall = t_stop - t0
     summary = summarize(record, world, reason, wall)
     summary.update({"domain_id": domain, "log_dir": str(logs), "world": str(wfile),
-                    "exit_codes": codes, "shutdown_s": t_stopped - t_stop})
+                    "exit_codes": codes, "shutdown_s": t_stopped - t_stop,
+                    "bag": str(bag) if bag else None})
     out_png = Path(png) if png else Path(f"demo_{system}.png")
     try:
         summary["png"] = str(plot_run(record, world, summary, out_png))
@@ -459,6 +469,8 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
             print(summary_text(summary))
             print(f"  nodes stopped in {summary['shutdown_s']:.1f} s, exit codes {codes}")
             print(f"  picture: {summary['png']}; node logs: {logs} (ROS_DOMAIN_ID {domain})")
+            if bag:
+                print(f"  recorded: {bag} (density-planner bag-eval {bag})")
             if reason.startswith("crash") or reason == "timeout":
                 for p in group.procs:
                     print(f"--- {p.name} (exit {p.popen.returncode}) ---\n{p.tail()}",

@@ -226,7 +226,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     code, _ = run_demo(system=args.system, scenario=args.scenario, timeout=args.timeout,
                        domain_id=args.domain_id, png=args.png, estimator=args.estimator,
                        seed=args.seed, execute_segments=args.execute_segments,
-                       rate=args.rate, log_dir=args.log_dir, as_json=args.json)
+                       rate=args.rate, log_dir=args.log_dir, as_json=args.json,
+                       bag=None if args.bag in ("", "none") else
+                       (args.bag or f"bags/{args.system}_last_run.mcap"))
     return code
 
 
@@ -391,6 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="segments per verified plan before re-planning (0: whole plan)")
     d.add_argument("--rate", type=float, default=None, help="simulated s per wall s")
     d.add_argument("--log-dir", default=None, help="node logs (default: a temporary directory)")
+    d.add_argument("--bag", default=None,
+                   help="record the run into this .mcap (default bags/<system>_last_run.mcap; "
+                        "'none': do not record)")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_demo)
     ev = sub.add_parser("evaluate", help="planning evaluation on random environments "

@@ -7,7 +7,8 @@ installed ``.msg`` files, found as ``<prefix>/share/<pkg>/msg/<Type>.msg`` under
 
 1. the prefixes of ``AMENT_PREFIX_PATH`` (a sourced ROS install or colcon workspace),
 2. the prefix of this Python environment (``sys.prefix``, where the ROS wheels install),
-3. the prefix a package's Python module was installed into (``<prefix>/lib/pythonX.Y/site-packages``),
+3. the prefix a package's Python module was installed into
+   (``<prefix>/lib/pythonX.Y/site-packages``),
 4. this repository's ``msg_defs/`` for ``density_planner_msgs`` (a source checkout).
 
 The result is byte-for-byte what rosbag2 (``MessageDefinitionCache::get_full_text``) writes

@@ -6,7 +6,8 @@ NLP's nominal plans) -- the risk is recomputed with the core (``build_scenario``
 ``make_flow``, ``make_estimator``) from what the bag holds:
 
 * the plan's start, controls and steps per segment (the message);
-* the obstacles of the latest ``/scenario`` received before the plan;
+* the obstacles of the latest ``/scenario`` received before the plan's (last) report --
+  the risk estimator reports a plan again when the world changes, the last report counts;
 * the initial uncertainty of the ``/state_estimate`` the plan was made from: the latest
   estimate before the plan's stamp whose pose is the plan's start (what the replanner and
   the risk estimator used), else the latest before the stamp, else the config defaults;
@@ -147,6 +148,7 @@ class PlanEval:
     executed_min_clearance_m: float | None
     executed_collision: bool
     plan_min_clearance_m: float | None
+    online_reports: int = 0
     segment_risks: list[float] = field(default_factory=list)
     online_segment_risks: list[float] = field(default_factory=list)
     states: list[list[float]] = field(default_factory=list, repr=False)
@@ -204,13 +206,14 @@ class BagEvaluation:
                 f"{'clearance':>9}")
         lines = [head, "-" * len(head)]
         for i, p in enumerate(self.plans):
+            clear = p.executed_min_clearance_m if p.executed else p.plan_min_clearance_m
             lines.append(
                 f"{i + 1:>3} {p.kind:<9} {p.plan_id:>16} {p.t_s:>7.2f} {p.segments:>3} "
                 f"{(str(p.executed_segments) if p.executed else '-'):>4} "
                 f"{f(p.online_risk):>11} {f(p.risk if p.valid else None):>11} "
                 f"{f(p.rel_diff, '.1e'):>9} "
                 f"{('-' if p.agree is None else 'yes' if p.agree else 'NO'):>5} "
-                f"{f(p.executed_min_clearance_m if p.executed else p.plan_min_clearance_m, '.3f'):>9}")
+                f"{f(clear, '.3f'):>9}")
         r, s = self.run, self.summary()
         lines += ["", f"run: {r['outcome']}; simulated time {f(r['sim_time_s'], '.1f')} s, bag "
                       f"{r['bag_duration_s']:.1f} s; executed path {r['path_length_m']:.2f} m, "
@@ -264,6 +267,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     events: list[tuple[int, dict]] = []
     plans: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
     reports: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
+    n_reports: dict[int, int] = {}
     topic_kind = {PLAN_TOPICS[k][0]: ("plan", k) for k in kinds}
     topic_kind.update({PLAN_TOPICS[k][1]: ("report", k) for k in kinds})
     for raw, msg in reader.decoded([t for t in wanted if t in reader.topics]):
@@ -283,8 +287,11 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             events.append((t, ev))
         elif raw.topic in topic_kind:
             role, kind = topic_kind[raw.topic]
-            table = plans[kind] if role == "plan" else reports[kind]
-            table.setdefault(int(msg.plan_id), (t, msg))   # first copy (re-sends repeat it)
+            if role == "plan":    # the first copy (the replanner's re-sends repeat it)
+                plans[kind].setdefault(int(msg.plan_id), (t, msg))
+            else:                 # the last report: the estimator re-judges a plan when the
+                reports[kind][int(msg.plan_id)] = (t, msg)   # world (/scenario) changes
+                n_reports[int(msg.plan_id)] = n_reports.get(int(msg.plan_id), 0) + 1
     if not scenarios:
         raise ConfigError(f"{path}: no /scenario message: cannot know the obstacles")
     estimates.sort(key=lambda x: x[0])
@@ -365,7 +372,9 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
                 unc, unc_src = odometry_uncertainty(match, config), "estimate at plan start"
             elif before:
                 unc, unc_src = odometry_uncertainty(before[-1][1], config), "latest estimate"
-            scen_msg = _latest_before(scenarios, t) or scenarios[0][1]
+            # the world the online report was computed against: the latest before the report
+            scen_msg = _latest_before(scenarios, rep_t if rep_t is not None else t) or \
+                scenarios[0][1]
             obs = scenario_obstacles(scen_msg, config)
             if flow_name not in flows:
                 flows[flow_name] = make_flow(flow_name, config)
@@ -413,7 +422,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
                                              and risk_val <= threshold),
             reason, est_name, flow_name, n_samples, seed, ctime, unc_src, list(unc.std),
             list(unc.disturbance_bounds), abs_diff, rel_diff, agree, same, bool(wins), exec_segs,
-            exec_clear, exec_hit, plan_clear, seg_risks,
+            exec_clear, exec_hit, plan_clear, n_reports.get(pid, 0), seg_risks,
             [float(s.risk) for s in rep.segments] if rep is not None else [],
             states.tolist()))
         if progress:
@@ -442,7 +451,7 @@ def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
     risks = [p.risk for p in ev.plans if p.valid and p.risk is not None]
     pos_r = [r for r in risks if r > 0]
     lo = min(pos_r) if pos_r else 1e-8
-    hi = max(max(pos_r) if pos_r else 1e-4, max(p.threshold for p in ev.plans) if ev.plans else 1e-4)
+    hi = max(max(pos_r, default=1e-4), max((p.threshold for p in ev.plans), default=1e-4))
     norm = LogNorm(vmin=min(lo, hi / 10), vmax=hi)
     cmap = plt.get_cmap("plasma")
     for ax, (a, b, la, lb) in zip(axes[:len(views)], views):
@@ -468,7 +477,7 @@ def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].plot([], [], color="0.3", ls="-", label="verified plans (/safe_trajectory)")
     axes[0].plot([], [], color="0.3", ls=":", label="nominal NLP plans (/reference_trajectory)")
-    axes[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2,
+    axes[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2,
                    frameon=False)
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=axes[len(views) - 1], label="recomputed plan risk")
@@ -497,9 +506,10 @@ def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     s = ev.summary()
+    mc = ev.run["min_clearance_m"]
     fig.suptitle(f"{Path(ev.bag).name} ({ev.system}): {ev.run['outcome']}, {s['plans']} plans, "
                  f"{s['agree']}/{s['compared']} recomputed risks agree; min clearance "
-                 f"{ev.run['min_clearance_m'] if ev.run['min_clearance_m'] is not None else float('nan'):.3f} m")
+                 f"{mc if mc is not None else float('nan'):.3f} m")
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -177,6 +177,7 @@ class EvaluationSettings:
     samples: int = 1000
     flow: str = "network"
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
+    check_margin: float = 0.0     #: m, see ReplannerSettings.check_margin (reach and ours)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.envs, int) and self.envs >= 1):
@@ -202,6 +203,8 @@ class EvaluationSettings:
                               f"{sorted(ESTIMATORS)}")
         if not isinstance(self.search, PerturbationSearch):
             raise ConfigError("search must be a PerturbationSearch")
+        if not (isinstance(self.check_margin, (int, float)) and 0 <= self.check_margin < 1):
+            raise ConfigError(f"check_margin must be in [0, 1) m, got {self.check_margin!r}")
 
 
 def load_evaluation_config(system: str, path: str | Path | None = None,
@@ -224,7 +227,7 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     spec = EnvironmentSpec.from_dict(system, config, data[system])
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
-             "samples", "flow", "search"}
+             "samples", "flow", "search", "check_margin"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
@@ -273,10 +276,8 @@ def sample_environment(spec: EnvironmentSpec, rng: np.random.Generator
     for _ in range(n_near):
         r = rng.uniform(*spec.radius)
         side = 1.0 if rng.uniform() < 0.5 else -1.0
-        c = s0 + rng.uniform(*spec.near_along) / length * route
+        c = s0 + rng.uniform(*spec.near_along) / length * route   # at the route's height
         c[:2] = c[:2] + side * (r + rng.uniform(*spec.near_gap)) * normal
-        if p == 3:
-            c[2] = c[2] + rng.uniform(*spec.vertical)
         if np.linalg.norm(c - s0) - r < spec.min_start_gap:
             return None
         obstacles.append(Obstacle(tuple(float(v) for v in c), float(r)))
@@ -491,9 +492,9 @@ class EvaluationReport:
         if method in ("reach", "ours"):
             out["median_time_to_first_safe_s"] = _median(
                 [r.time_to_first_safe_s for r in rows])
-            out["replanned_envs"] = int(sum(r.time_to_first_safe_s is not None or
-                                            (not r.feasible and r.risk_calls > 1) for r in rows))
+            out["repaired_envs"] = int(sum(r.feasible and bool(r.perturbed) for r in rows))
             out["median_risk_calls"] = _median([float(r.risk_calls) for r in rows])
+            out["median_nlp_calls"] = _median([float(r.nlp_calls) for r in rows])
         return out
 
     def to_dict(self, details: bool = True) -> dict[str, Any]:
@@ -503,7 +504,8 @@ class EvaluationReport:
             "methods": {m: self.summary(m) for m in s.methods},
             "rollouts": s.rollouts, "threshold": s.threshold, "budget": s.budget,
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
-            "search": s.search.to_dict(), "attempts": self.attempts,
+            "search": s.search.to_dict(), "check_margin": s.check_margin,
+            "attempts": self.attempts,
             "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
         }
         if details:
@@ -599,7 +601,8 @@ class Evaluator:
             st = ReplannerSettings(
                 threshold=0.0 if method == "reach" else float(self.settings.threshold),
                 budget=self.settings.budget, search=self.settings.search,
-                goal_tolerance=self.spec.goal_tolerance)
+                goal_tolerance=self.spec.goal_tolerance,
+                check_margin=float(self.settings.check_margin))
             def plan(s, g, o, n, w):  # one NLP (and its cache of built problems) for all
                 return self.planner.plan(s, g, o, segments=n, warm_start=w)
 

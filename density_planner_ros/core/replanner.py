@@ -202,6 +202,11 @@ class ReplannerSettings:
     #: m, radius of the goal region the returned plan must end in (the NLP's own
     #: tolerance must not be larger).
     goal_tolerance: float = 0.3
+    #: m, obstacles are inflated by this much in every risk check (never in the NLP):
+    #: a margin for the flow model's own position error. A bounded support puts the
+    #: rare-event mass on a sharp rim, so millimetres of model error can turn a true
+    #: risk of 1e-3 into an estimate of 0; 0 is the paper's check.
+    check_margin: float = 0.0
 
     def __post_init__(self) -> None:
         _check(_is_real(self.threshold) and 0 <= float(self.threshold) <= 1,
@@ -218,12 +223,15 @@ class ReplannerSettings:
         _check(_is_real(self.goal_tolerance) and math.isfinite(float(self.goal_tolerance))
                and float(self.goal_tolerance) > 0,
                f"goal_tolerance must be a finite number > 0, got {self.goal_tolerance!r}")
+        _check(_is_real(self.check_margin) and math.isfinite(float(self.check_margin))
+               and float(self.check_margin) >= 0,
+               f"check_margin must be a finite number >= 0, got {self.check_margin!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return {"threshold": self.threshold, "budget": self.budget,
                 "search": self.search.to_dict(), "max_nlp_calls": self.max_nlp_calls,
                 "max_risk_calls": self.max_risk_calls, "max_time_s": self.max_time_s,
-                "goal_tolerance": self.goal_tolerance}
+                "goal_tolerance": self.goal_tolerance, "check_margin": self.check_margin}
 
 
 @dataclass
@@ -276,6 +284,8 @@ class _Run:
         self.o = owner
         self.goal = goal_pos
         self.obstacles = obstacles
+        margin = float(owner.settings.check_margin)
+        self.checked_obstacles = [o.inflated(margin) if margin else o for o in obstacles]
         self.unc = unc
         self.N = n_seg
         self.L = L
@@ -330,7 +340,7 @@ class _Run:
         if self.risk_calls >= self.o.settings.max_risk_calls:
             raise _Budget(f"risk-check budget of {self.o.settings.max_risk_calls} calls exhausted")
         self.risk_calls += 1
-        sc = build_scenario(self.o.config, start, controls, self.L, list(self.obstacles),
+        sc = build_scenario(self.o.config, start, controls, self.L, self.checked_obstacles,
                             initial_std=list(self.unc.std),
                             disturbance_bounds=list(self.unc.disturbance_bounds),
                             initial_mean=list(self.unc.mean),
@@ -518,13 +528,14 @@ class Replanner:
         return out
 
     def _verify(self, run: _Run, q0: np.ndarray, controls: np.ndarray, j: int, w: int,
-                window: np.ndarray) -> bool:
-        """Risk-check the prefix 0..j with the window replaced; records the best risk."""
+                window: np.ndarray) -> bool | None:
+        """Risk-check the prefix 0..j with the window replaced (None: no usable result,
+        e.g. outside the flow model's domain, which counts as unsafe)."""
         prefix = np.vstack([controls[:j - w + 1], window])
         run.checked += 1
         risks = run.check(q0, prefix)
         if risks is None:
-            return False
+            return None
         if self.settings.budget == "total":
             r = run.decision_risk(risks, j)
         else:
@@ -548,7 +559,7 @@ class Replanner:
             for i in order:
                 if run.checked >= limit:
                     return
-                if self._verify(run, q0, controls, j, w, cands[i][0]):
+                if self._verify(run, q0, controls, j, w, cands[i][0]) is True:
                     yield cands[i][0]
             return
         rays: dict[int, list[int]] = {}
@@ -560,15 +571,20 @@ class Replanner:
         best = math.inf
         for r in ray_order:
             members = [i for i in rays[r] if cands[i][1] < best - 1e-12]
-            if not members or run.checked >= limit:
-                continue
-            if not self._verify(run, q0, controls, j, w, cands[members[-1]][0]):
+            # the outermost probe; an unusable result (e.g. errors leaving the flow
+            # model's domain on a hard turn) says nothing about the inner steps: go inward
+            ok = None
+            while members and ok is None and run.checked < limit:
+                ok = self._verify(run, q0, controls, j, w, cands[members[-1]][0])
+                if ok is None:
+                    members = members[:-1]
+            if not ok:
                 continue
             lo, hi = 0, len(members) - 1                  # members[hi] is safe
             safe.append(members[hi])
             while lo < hi and run.checked < limit:
                 mid = (lo + hi) // 2
-                if self._verify(run, q0, controls, j, w, cands[members[mid]][0]):
+                if self._verify(run, q0, controls, j, w, cands[members[mid]][0]) is True:
                     hi = mid
                     safe.append(members[mid])
                 else:

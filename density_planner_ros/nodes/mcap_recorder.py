@@ -6,7 +6,10 @@ topics:=[...]``). Without topics it records this package's graph (:data:`DEFAULT
 graph is polled every ``discovery_period`` s), with the type the graph reports and a QoS
 that matches every publisher's offer (reliable / transient local only when all offers
 are, as rosbag2 does): latched messages published before the recorder started are
-recorded too.
+recorded too. The package's own topics (:data:`KNOWN_TOPICS`, types known) are subscribed
+at start-up already, before their publishers exist, so that a volatile topic's first
+message is not lost to discovery latency; their QoS is re-adapted if an offer turns out
+incompatible. A channel is written with its first message, carrying the offers seen then.
 
 Each message is written as the raw CDR bytes the subscription delivers (``raw=True``, no
 decode), ``log_time`` = receive time and ``publish_time`` = source time of the message
@@ -32,10 +35,26 @@ from density_planner_ros.bag.schema import SchemaNotFound, message_definition
 from density_planner_ros.bag.writer import BagWriter
 from density_planner_ros.nodes.common import declare, run_node
 
-#: Every topic of this package's graph (simulator, planners, estimator, replanner).
-DEFAULT_TOPICS = ("/scenario", "/state_estimate", "/odom", "/reference_trajectory",
-                  "/risk_report", "/risk_markers", "/safe_trajectory", "/safe_risk_report",
-                  "/sim_events", "/replanner/status", "/diagnostics")
+#: Every topic of this package's graph (simulator, planners, estimator, replanner) and its
+#: type: these are subscribed at start-up, before their publishers appear, so that even the
+#: first message of a volatile topic (the one /risk_report of a plan) is recorded.
+KNOWN_TOPICS = {
+    "/scenario": "density_planner_msgs/msg/Scenario",
+    "/state_estimate": "nav_msgs/msg/Odometry",
+    "/odom": "nav_msgs/msg/Odometry",
+    "/reference_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
+    "/risk_report": "density_planner_msgs/msg/RiskReport",
+    "/risk_markers": "visualization_msgs/msg/MarkerArray",
+    "/safe_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
+    "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
+    "/sim_events": "std_msgs/msg/String",
+    "/replanner/status": "std_msgs/msg/String",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+#: The latched ones (transient local publishers in nodes/common.py).
+KNOWN_LATCHED = frozenset({"/scenario", "/reference_trajectory", "/safe_trajectory",
+                           "/safe_risk_report", "/sim_events", "/replanner/status"})
+DEFAULT_TOPICS = tuple(KNOWN_TOPICS)
 
 
 def message_class(type_name: str) -> Any:
@@ -46,6 +65,17 @@ def message_class(type_name: str) -> Any:
 
 def default_output() -> str:
     return time.strftime("recording_%Y%m%d_%H%M%S.mcap")
+
+
+class _Topic:
+    """One recorded topic: its subscription, requested QoS and (once known) channel."""
+
+    def __init__(self, name: str, type_name: str, cls: Any, definition: str):
+        self.name, self.type_name, self.cls, self.definition = name, type_name, cls, definition
+        self.sub: Any = None
+        self.request: dict[str, Any] = {}
+        self.channel: int | None = None
+        self.adapted = False          # QoS checked against the publishers' offers
 
 
 class McapRecorder(Node):
@@ -70,8 +100,14 @@ class McapRecorder(Node):
                          "for new topics this often [s]", low=0.01, high=60.0, read_only=True)
         self.writer = BagWriter(self.output, compression=self.compression,
                                 chunk_size=self.chunk_size, flush_interval=self.flush_interval)
-        self.subs: dict[str, Any] = {}
+        self.state: dict[str, _Topic] = {}
         self.skipped: set[str] = set()
+        for name in (KNOWN_TOPICS if self.all_topics else self.topics):
+            if name in KNOWN_TOPICS:      # known type: subscribe before any publisher exists
+                latched = name in KNOWN_LATCHED
+                self._subscribe(name, KNOWN_TOPICS[name], qosmod.profile(
+                    "keep_last", 100, "reliable", "transient_local" if latched else "volatile"),
+                    note="before its publisher")
         self._discover()
         self.create_timer(period, self._discover)
         self.create_timer(min(self.flush_interval, 0.25), self.writer.maybe_flush)
@@ -79,8 +115,51 @@ class McapRecorder(Node):
         self.get_logger().info(f"recording {what} to {self.output} ({self.compression}, "
                                f"chunks of {self.chunk_size} B or {self.flush_interval:g} s)")
 
-    def _wanted(self, name: str, types: Sequence[str]) -> bool:
-        if name in self.subs or name in self.skipped or not types:
+    # ------------------------------------------------------------------ subscriptions
+    def _subscribe(self, name: str, type_name: str, request: dict[str, Any],
+                   note: str = "") -> _Topic | None:
+        st = self.state.get(name)
+        if st is None or st.type_name != type_name:
+            try:
+                cls = message_class(type_name)
+                definition = message_definition(type_name)
+            except (ImportError, AttributeError, ValueError, SchemaNotFound) as exc:
+                self.skipped.add(name)
+                self.get_logger().warning(f"not recording {name} ({type_name}): {exc}")
+                return None
+            if st is not None and st.sub is not None:
+                self.destroy_subscription(st.sub)
+            st = _Topic(name, type_name, cls, definition)
+            self.state[name] = st
+        elif st.sub is not None:
+            self.destroy_subscription(st.sub)
+        st.request = request
+        st.sub = self.create_subscription(st.cls, name, lambda data, info, st=st:
+                                          self._on_message(st, data, info),
+                                          qosmod.to_rclpy(request), raw=True)
+        self.get_logger().info(f"subscribed {name} ({type_name}, {request['reliability']}, "
+                               f"{request['durability']}{'; ' + note if note else ''})")
+        return st
+
+    def _offers(self, st: _Topic) -> tuple[list[dict[str, Any]], str]:
+        pubs = [p for p in self.get_publishers_info_by_topic(st.name)
+                if p.topic_type == st.type_name]
+        offers = [qosmod.from_rclpy(p.qos_profile) for p in pubs]
+        type_hash = str(pubs[0].topic_type_hash) if pubs and pubs[0].topic_type_hash else ""
+        return offers, type_hash
+
+    def _on_message(self, st: _Topic, data: bytes, info: dict) -> None:
+        if st.channel is None:          # the channel is written with the offers seen now
+            offers, type_hash = self._offers(st)
+            st.channel = self.writer.add_topic(st.name, st.type_name,
+                                               qos=offers or [st.request],
+                                               definition=st.definition, type_hash=type_hash)
+        self.writer.write(st.channel, data, info.get("received_timestamp") or time.time_ns(),
+                          info.get("source_timestamp"),
+                          info.get("publication_sequence_number") or 0)
+
+    def _wanted(self, name: str) -> bool:
+        if name in self.skipped:
             return False
         if self.all_topics:
             return not any(part.startswith("_") for part in name.split("/"))  # hidden topics
@@ -88,34 +167,26 @@ class McapRecorder(Node):
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
-            if not self._wanted(name, types):
+            if not types or not self._wanted(name):
                 continue
-            pubs = [p for p in self.get_publishers_info_by_topic(name) if p.topic_type == types[0]]
-            if not pubs:
+            st = self.state.get(name)
+            if st is not None and st.adapted:
+                continue
+            endpoints = self.get_publishers_info_by_topic(name)
+            published = [t for t in types if any(p.topic_type == t for p in endpoints)]
+            if not published:
                 continue  # only subscribers so far: wait for a publisher and its QoS offer
-            type_name = types[0]
-            try:
-                cls = message_class(type_name)
-                definition = message_definition(type_name)
-            except (ImportError, AttributeError, ValueError, SchemaNotFound) as exc:
-                self.skipped.add(name)
-                self.get_logger().warning(f"not recording {name} ({type_name}): {exc}")
-                continue
+            type_name = st.type_name if st is not None and st.type_name in published \
+                else published[0]
+            pubs = [p for p in endpoints if p.topic_type == type_name]
             offers = [qosmod.from_rclpy(p.qos_profile) for p in pubs]
-            type_hash = str(pubs[0].topic_type_hash) if pubs[0].topic_type_hash else ""
-            cid = self.writer.add_topic(name, type_name, qos=offers, definition=definition,
-                                        type_hash=type_hash)
             request = qosmod.request_for_offers(offers)
-
-            def on_message(data: bytes, info: dict, cid: int = cid) -> None:
-                self.writer.write(cid, data, info.get("received_timestamp") or time.time_ns(),
-                                  info.get("source_timestamp"),
-                                  info.get("publication_sequence_number") or 0)
-
-            self.subs[name] = self.create_subscription(cls, name, on_message,
-                                                       qosmod.to_rclpy(request), raw=True)
-            self.get_logger().info(f"subscribed {name} ({type_name}, "
-                                   f"{request['reliability']}, {request['durability']})")
+            if st is None or st.type_name != type_name or any(
+                    st.request[k] != request[k] for k in ("reliability", "durability")):
+                st = self._subscribe(name, type_name, request,
+                                     note="adapted to the offers" if st is not None else "")
+            if st is not None:
+                st.adapted = True
 
     def close(self) -> None:
         """Finish the file (run_node calls this after spinning ends: SIGINT, SIGTERM)."""

@@ -14,11 +14,12 @@
   latched topic is published first, so the state the stack saw at S (the scenario, the
   current plan) is there. ``--duration D`` stops D seconds of bag time after the start.
 * ``--loop`` repeats until SIGINT; ``--delay`` waits before the first message (publishers
-  need discovery before subscribers match); ``--linger`` keeps the publishers alive after the
-  last message (latched topics stay available; negative: until SIGINT).
+  need discovery before subscribers match); ``--wait-for-subscribers T`` waits up to T s
+  until every replayed topic has a subscriber; ``--linger`` keeps the publishers alive after
+  the last message (latched topics stay available; negative: until SIGINT).
 
 Topics whose message type is not installed are skipped with a warning (rclpy needs the
-type support to publish). Exit status 0 when every selected message was published.
+type support to publish). Exit status 0 (also after Ctrl-C / SIGTERM), 2 for bad input.
 """
 from __future__ import annotations
 
@@ -134,8 +135,11 @@ class Replayer:
     def _log(self, text: str, warn: bool = False) -> None:
         if self.opts.quiet and not warn:
             return
-        log = self.node.get_logger()
-        (log.warning if warn else log.info)(text)
+        # rclpy ties a severity to each call site: one call per severity
+        if warn:
+            self.node.get_logger().warning(text)
+        else:
+            self.node.get_logger().info(text)
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -239,8 +243,8 @@ class Replayer:
         self.stats.wall_s = time.monotonic() - t_begin
         self.stats.acked_s = self.stats.wall_s - t_acks
         if self.opts.linger and self._ok():
-            self._log(f"done; keeping the publishers for "
-                      f"{'ever (Ctrl-C ends)' if self.opts.linger < 0 else f'{self.opts.linger:g} s'}")
+            how_long = "ever (Ctrl-C ends)" if self.opts.linger < 0 else f"{self.opts.linger:g} s"
+            self._log(f"done; keeping the publishers for {how_long}")
             end = float("inf") if self.opts.linger < 0 else time.monotonic() + self.opts.linger
             while self._ok() and time.monotonic() < end:
                 self.stop_event.wait(0.1)
