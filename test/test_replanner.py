@@ -28,12 +28,12 @@ from density_planner_ros.core.uncertainty import InitialUncertainty
 
 GAMMA = 1e-4
 START = np.array([0.0, 0.0, 0.0])
-#: 4 one-second segments to (4, 0): the NLP grazes a disc whose lower edge is 5 cm above
-#: the straight route late in segment 2 (t ~ 2.8 s), so segments 0 and 1 are safe and
+#: 4 one-second segments to (4, 0): the disc reaches 10 cm below the straight route, the
+#: NLP plan grazes it late in segment 2 (t ~ 2.9 s), so segments 0 and 1 are safe and
 #: segment 2 is not.
 GOAL = np.array([4.0, 0.0])
 SEGMENTS = 4
-GRAZED = [Obstacle((2.8, 0.35), 0.3)]
+GRAZED = [Obstacle((2.7, 0.2), 0.3)]
 
 
 @pytest.fixture(scope="module")
@@ -244,12 +244,29 @@ def test_search_grid_is_documented_shape(car):
 
 
 # ------------------------------------------------------------------ evaluation CLI
+#: A small world for the CLI contract: 3-segment plans past one or two discs.
+SMALL_EVAL = """
+car:
+  start: [0.0, 0.0, 0.0]
+  goal: {x: [2.6, 3.0], y: [-0.2, 0.2]}
+  segments: 3
+  steps_per_segment: 50
+  goal_tolerance: 0.3
+  obstacles: {count: [1, 2], radius: [0.2, 0.3], along: [0.4, 0.7], lateral: [-0.3, 0.3],
+              min_start_gap: 0.5, min_goal_gap: 0.5}
+evaluation: {envs: 5, max_attempts: 50, rollouts: 100000, threshold: 1.0e-4,
+             check_margin: 0.01}
+"""
+
+
 def test_evaluate_cli_json_contract(tmp_path):
     out_dir = tmp_path / "eval"
+    cfg = tmp_path / "evaluation.yaml"
+    cfg.write_text(SMALL_EVAL)
     res = subprocess.run(
         [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
-         "--envs", "2", "--rollouts", "2000", "--methods", "original", "ours",
-         "--samples", "200", "--json", "--quiet", "--out", str(out_dir)],
+         "--config", str(cfg), "--envs", "2", "--rollouts", "2000", "--methods", "original",
+         "ours", "--samples", "500", "--json", "--quiet", "--out", str(out_dir)],
         capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)

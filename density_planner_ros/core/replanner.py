@@ -267,6 +267,36 @@ class _Budget(Exception):
 
 
 @dataclass
+class _Search:
+    """Statistics of the search for one unsafe segment (for the infeasible reason)."""
+
+    j: int
+    checked: int = 0
+    skipped_limits: int = 0
+    skipped_geometry: int = 0
+    safe_found: int = 0
+    best: float | None = None     #: lowest decision risk of its candidates
+    failure: str = ""             #: why the last safe candidate could not be continued
+    unusable: int = 0             #: risk results that were invalid (counted as unsafe)
+    last_invalid: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    def reason(self, settings: "ReplannerSettings") -> str:
+        summary = ((", ".join(self.notes) + "; ") if self.notes else "") + (
+            f"{self.skipped_limits} outside the control limits, {self.skipped_geometry} "
+            f"entering an obstacle")
+        if self.safe_found:
+            return (f"{self.safe_found} safe candidate(s), none continues to the goal: "
+                    f"{self.failure}; {summary}")
+        out = f"no safe perturbation ({summary})"
+        if self.unusable:
+            out += f"; {self.unusable} unusable risk result(s), last: {self.last_invalid}"
+        if self.best is not None:
+            out += f"; lowest candidate risk {self.best:.3g} > threshold {settings.threshold:g}"
+        return out
+
+
+@dataclass
 class _Repair:
     """Outcome of the search for one unsafe segment."""
 
@@ -298,9 +328,8 @@ class _Run:
         self.verified_risks: list[float] = []
         self.t_unsafe: float | None = None
         self.t_first_safe: float | None = None
-        # per-segment search counters (reset by each search)
-        self.checked = self.skipped_limits = self.skipped_geometry = self.safe_found = 0
-        self.search_best: float | None = None
+        self.search_best: float | None = None   # best candidate risk of the failed search
+        self.dead_ends: list[_Search] = []       # exhausted searches that were backed out of
         self.last_invalid = ""            # why the last unusable risk result was unusable
 
     # -- budgets -----------------------------------------------------------
@@ -459,6 +488,11 @@ class Replanner:
         if plan is None:
             return self._infeasible(run, q0, f"initial NLP plan failed: {why}")
         controls = np.array(plan.controls, dtype=float)
+        # Depth-first over repairs: each frame is an unsafe segment with the generator of
+        # its repaired plans (closest first). A dead end later on resumes the latest
+        # frame with its next repair; an exhausted first frame means infeasible.
+        stack: list[tuple[int, Iterator[_Repair], _Search, _Repair | None]] = []
+        root: tuple[int, _Search] | None = None
         while True:
             risks = run.check(q0, controls)
             if risks is None:      # invalid whole-plan check: find the culprit prefix by prefix
@@ -467,16 +501,33 @@ class Replanner:
                 j = run.first_unsafe(risks)
             if j is None:
                 break
-            run.verified_controls, run.verified_risks = controls[:j].copy(), list(risks[:j])
             if run.t_unsafe is None:
                 run.t_unsafe = time.perf_counter()
-            rep = self._repair(run, q0, controls, j)
-            if rep.controls is None:
-                return self._infeasible(run, q0, f"segment {j}: {rep.reason}")
-            controls = rep.controls
-            for k in rep.perturbed:
-                if k not in run.perturbed:
-                    run.perturbed.append(k)
+            run.verified_controls, run.verified_risks = controls[:j].copy(), list(risks[:j])
+            fr = _Search(j)
+            if root is None:
+                root = (j, fr)
+            stack.append((j, self._repairs(run, fr, q0, controls, j), fr, None))
+            while stack:
+                jj, gen, frame, _ = stack[-1]
+                rep = next(gen, None)
+                if rep is not None:
+                    stack[-1] = (jj, gen, frame, rep)
+                    controls = rep.controls
+                    break
+                stack.pop()           # dead end: resume the previous repair
+                if stack:
+                    run.dead_ends.append(frame)
+            if not stack:
+                jr, fr = root
+                reason = f"segment {jr}: {fr.reason(self.settings)}"
+                if run.dead_ends:
+                    far = max(run.dead_ends, key=lambda f: f.j)
+                    reason += (f" (after {len(run.dead_ends)} dead end(s) further on, the "
+                               f"furthest at segment {far.j}: {far.reason(self.settings)})")
+                run.search_best = fr.best
+                return self._infeasible(run, q0, reason)
+            run.perturbed = sorted({k for *_, r in stack if r is not None for k in r.perturbed})
         states = self.system.reference_rollout(q0, controls, L)
         miss = float(np.linalg.norm(states[-1, :self.config.position_dim] - run.goal))
         if miss > self.settings.goal_tolerance + _GOAL_EPS:
@@ -503,8 +554,10 @@ class Replanner:
                 return j, risks
         return None, risks
 
-    def _window_candidates(self, run: _Run, states: np.ndarray, controls: np.ndarray,
-                           j: int, w: int) -> list[tuple[np.ndarray, float, float, int]]:
+    # ------------------------------------------------------------------ the search
+    def _window_candidates(self, run: _Run, fr: "_Search", states: np.ndarray,
+                           controls: np.ndarray, j: int, w: int
+                           ) -> list[tuple[np.ndarray, float, float, int]]:
         """Admissible candidates (window controls (w, m), distance, clearance, ray) of window
         ``j-w+1..j`` in grid order; counts the skipped ones."""
         L, p = run.L, self.config.position_dim
@@ -515,51 +568,55 @@ class Replanner:
         for du, dist, ray in zip(self._du, self._dist, self._ray):
             window = base + du
             if np.any(window < self._low - 1e-12) or np.any(window > self._high + 1e-12):
-                run.skipped_limits += 1
+                fr.skipped_limits += 1
                 continue
             clear = math.inf
             if run.obstacles:
                 pos = self.system.reference_rollout(q_s, window, L)[1:, :p]
                 if self.settings.search.prescreen and bool(inside(pos, run.obstacles).any()):
-                    run.skipped_geometry += 1
+                    fr.skipped_geometry += 1
                     continue
                 clear = float(clearance(pos, run.obstacles).min())
             out.append((window, float(dist), clear, int(ray)))
         return out
 
-    def _verify(self, run: _Run, q0: np.ndarray, controls: np.ndarray, j: int, w: int,
-                window: np.ndarray) -> bool | None:
-        """Risk-check the prefix 0..j with the window replaced (None: no usable result,
-        e.g. outside the flow model's domain, which counts as unsafe)."""
-        prefix = np.vstack([controls[:j - w + 1], window])
-        run.checked += 1
-        risks = run.check(q0, prefix)
+    def _decide(self, run: _Run, fr: "_Search", risks: list[float] | None, first: int,
+                j: int) -> bool | None:
+        """Accept segments first..j of a checked prefix? None: no usable result (unsafe)."""
         if risks is None:
+            fr.unusable += 1
+            fr.last_invalid = run.last_invalid
             return None
         if self.settings.budget == "total":
             r = run.decision_risk(risks, j)
         else:
-            r = max(risks[j - w + 1:j + 1])
-        run.search_best = r if run.search_best is None else min(run.search_best, r)
+            r = max(risks[first:j + 1])
+        fr.best = r if fr.best is None else min(fr.best, r)
         run.best = r if run.best is None else min(run.best, r)
         ok = r <= self.settings.threshold
         if ok and run.t_first_safe is None and run.t_unsafe is not None:
             run.t_first_safe = time.perf_counter() - run.t_unsafe
         return ok
 
-    def _safe_candidates(self, run: _Run, q0: np.ndarray, states: np.ndarray,
+    def _verify(self, run: _Run, fr: "_Search", q0: np.ndarray, controls: np.ndarray, j: int,
+                w: int, window: np.ndarray) -> bool | None:
+        """Risk-check the prefix 0..j with the window replaced (None: no usable result,
+        e.g. outside the flow model's domain, which counts as unsafe)."""
+        prefix = np.vstack([controls[:j - w + 1], window])
+        fr.checked += 1
+        return self._decide(run, fr, run.check(q0, prefix), j - w + 1, j)
+
+    def _safe_candidates(self, run: _Run, fr: "_Search", q0: np.ndarray, states: np.ndarray,
                          controls: np.ndarray, j: int, w: int) -> Iterator[np.ndarray]:
         """Safe window controls for segment j, closest first (see PerturbationSearch)."""
-        cands = self._window_candidates(run, states, controls, j, w)
-        limit = self.settings.search.max_candidates
-        run.checked = 0
+        cands = self._window_candidates(run, fr, states, controls, j, w)
+        limit = fr.checked + self.settings.search.max_candidates
+        key = (lambda i: (round(cands[i][1], 9), -cands[i][2], i))
         if self.settings.search.order == "nearest":
-            order = sorted(range(len(cands)), key=lambda i: (round(cands[i][1], 9),
-                                                             -cands[i][2], i))
-            for i in order:
-                if run.checked >= limit:
+            for i in sorted(range(len(cands)), key=key):
+                if fr.checked >= limit:
                     return
-                if self._verify(run, q0, controls, j, w, cands[i][0]) is True:
+                if self._verify(run, fr, q0, controls, j, w, cands[i][0]) is True:
                     yield cands[i][0]
             return
         rays: dict[int, list[int]] = {}
@@ -574,107 +631,84 @@ class Replanner:
             # the outermost probe; an unusable result (e.g. errors leaving the flow
             # model's domain on a hard turn) says nothing about the inner steps: go inward
             ok = None
-            while members and ok is None and run.checked < limit:
-                ok = self._verify(run, q0, controls, j, w, cands[members[-1]][0])
+            while members and ok is None and fr.checked < limit:
+                ok = self._verify(run, fr, q0, controls, j, w, cands[members[-1]][0])
                 if ok is None:
                     members = members[:-1]
             if not ok:
                 continue
             lo, hi = 0, len(members) - 1                  # members[hi] is safe
             safe.append(members[hi])
-            while lo < hi and run.checked < limit:
+            while lo < hi and fr.checked < limit:
                 mid = (lo + hi) // 2
-                if self._verify(run, q0, controls, j, w, cands[members[mid]][0]) is True:
+                if self._verify(run, fr, q0, controls, j, w, cands[members[mid]][0]) is True:
                     hi = mid
                     safe.append(members[mid])
                 else:
                     lo = mid + 1
             best = min(best, cands[members[hi]][1])
-        for i in sorted(set(safe), key=lambda i: (round(cands[i][1], 9), -cands[i][2], i)):
+        for i in sorted(set(safe), key=key):
             yield cands[i][0]
 
-    def _repair(self, run: _Run, q0: np.ndarray, controls: np.ndarray, j: int) -> _Repair:
-        """Search a safe perturbation for unsafe segment j and re-plan the rest from its end."""
+    def _repairs(self, run: _Run, fr: "_Search", q0: np.ndarray, controls: np.ndarray,
+                 j: int) -> Iterator[_Repair]:
+        """Repaired whole plans for unsafe segment j, each verified safe through j, in the
+        order of preference: window 1 (closest first), window 2, ..., then backtrack."""
         N, L, p = run.N, run.L, self.config.position_dim
         states = self.system.reference_rollout(q0, controls, L)
-        run.search_best = None
-        run.skipped_limits = run.skipped_geometry = run.safe_found = 0
-        failure, notes = "", []
+        warm = PlanResult(True, "solved", "current plan", states, controls.copy(), 0.0, 0.0, 0,
+                          True)
         for w in range(1, min(self.settings.search.max_window, j + 1) + 1):
-            for window in self._safe_candidates(run, q0, states, controls, j, w):
-                run.safe_found += 1
+            before = fr.checked
+            for window in self._safe_candidates(run, fr, q0, states, controls, j, w):
+                fr.safe_found += 1
                 prefix = np.vstack([controls[:j - w + 1], window])
                 end = self.system.reference_rollout(states[(j - w + 1) * L], window, L)[-1]
+                touched = tuple(range(j - w + 1, j + 1))
                 if j == N - 1:
                     if np.linalg.norm(end[:p] - run.goal) <= self.settings.goal_tolerance:
-                        return _Repair(prefix, None, tuple(range(j - w + 1, j + 1)))
-                    failure = "the safe candidates of the last segment end outside the goal"
+                        yield _Repair(prefix, None, touched)
+                    else:
+                        fr.failure = "safe candidates of the last segment end outside the goal"
                     continue
-                warm = PlanResult(True, "solved", "current plan", states, controls.copy(),
-                                  0.0, 0.0, 0, True)
                 rest, why = run.plan(end, N - j - 1, warm)
                 if rest is not None:
-                    return _Repair(np.vstack([prefix, np.asarray(rest.controls, dtype=float)]),
-                                   rest, tuple(range(j - w + 1, j + 1)))
-                failure = f"the NLP from a safe candidate failed ({why})"
-            notes.append(f"window {w}: {run.checked} risk-checked")
+                    yield _Repair(np.vstack([prefix, np.asarray(rest.controls, dtype=float)]),
+                                  rest, touched)
+                else:
+                    fr.failure = f"the NLP from a safe candidate failed ({why})"
+            fr.notes.append(f"window {w}: {fr.checked - before} risk-checked")
         if self.settings.search.backtrack and j >= 1:
-            rep, why = self._backtrack(run, q0, states, controls, j)
-            if rep is not None:
-                return rep
-            notes.append(f"backtrack to segment {j - 1}: {run.checked} risk-checked"
-                         + (f" ({why})" if why else ""))
-        summary = (", ".join(notes) + f"; {run.skipped_limits} outside the control limits, "
-                   f"{run.skipped_geometry} entering an obstacle")
-        if run.safe_found:
-            return _Repair(None, None, (), f"{run.safe_found} safe candidate(s), none continues "
-                                          f"to the goal: {failure}; {summary}")
-        reason = f"no safe perturbation ({summary})"
-        if run.last_invalid:
-            reason += f"; unusable risk results, last: {run.last_invalid}"
-        if run.search_best is not None:
-            reason += (f"; lowest candidate risk {run.search_best:.3g} > threshold "
-                       f"{self.settings.threshold:g}")
-        return _Repair(None, None, (), reason)
+            before = fr.checked
+            yield from self._backtrack(run, fr, q0, states, controls, j, warm)
+            fr.notes.append(f"backtrack to segment {j - 1}: {fr.checked - before} risk-checked")
 
-    def _backtrack(self, run: _Run, q0: np.ndarray, states: np.ndarray, controls: np.ndarray,
-                   j: int) -> tuple[_Repair | None, str]:
+    def _backtrack(self, run: _Run, fr: "_Search", q0: np.ndarray, states: np.ndarray,
+                   controls: np.ndarray, j: int, warm: PlanResult) -> Iterator[_Repair]:
         """Last resort for segment j: perturb segment k = j-1 and let the NLP re-plan j..N-1.
 
         Candidates for k in increasing distance (the "nearest" order); for each, the NLP
-        from its end state, then one risk check of the new prefix 0..j. The first that
-        makes the plan safe through segment j is kept (its segments 0..k-1 unchanged).
+        from its end state, then one risk check of the new prefix 0..j. Those that make
+        the plan safe through segment j are yielded (segments 0..k-1 unchanged).
         """
         N, L, k = run.N, run.L, j - 1
-        cands = self._window_candidates(run, states, controls, k, 1)
+        cands = self._window_candidates(run, fr, states, controls, k, 1)
         order = sorted(range(len(cands)), key=lambda i: (round(cands[i][1], 9), -cands[i][2], i))
-        warm = PlanResult(True, "solved", "current plan", states, controls.copy(), 0.0, 0.0, 0,
-                          True)
-        run.checked = 0
-        why = ""
+        limit = fr.checked + self.settings.search.max_candidates
         for i in order:
-            if run.checked >= self.settings.search.max_candidates:
-                break
+            if fr.checked >= limit:
+                return
             u = cands[i][0]
             end = self.system.reference_rollout(states[k * L], u, L)[-1]
-            rest, why_not = run.plan(end, N - k - 1, warm)
+            rest, why = run.plan(end, N - k - 1, warm)
             if rest is None:
-                why = f"last NLP failure: {why_not}"
+                fr.failure = f"the NLP from a backtrack candidate failed ({why})"
                 continue
             new = np.vstack([controls[:k], u, np.asarray(rest.controls, dtype=float)])
-            run.checked += 1
-            risks = run.check(q0, new[:j + 1])
-            if risks is None:
-                continue
-            r = (run.decision_risk(risks, j) if self.settings.budget == "total"
-                 else max(risks[k:j + 1]))
-            run.search_best = r if run.search_best is None else min(run.search_best, r)
-            run.best = r if run.best is None else min(run.best, r)
-            if r <= self.settings.threshold:
-                if run.t_first_safe is None and run.t_unsafe is not None:
-                    run.t_first_safe = time.perf_counter() - run.t_unsafe
-                return _Repair(new, rest, (k,)), ""
-        return None, why
+            fr.checked += 1
+            if self._decide(run, fr, run.check(q0, new[:j + 1]), k, j) is True:
+                fr.safe_found += 1
+                yield _Repair(new, rest, (k,))
 
     def _infeasible(self, run: _Run, q0: np.ndarray, reason: str) -> ReplanResult:
         controls = np.asarray(run.verified_controls, dtype=float).reshape(
