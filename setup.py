@@ -28,7 +28,7 @@ setup(
         share("config/worlds", "config/worlds/*.yaml"),
         share("models", "models/*.pt"),
         share("launch", "launch/*.launch.py"),
-        share("bags", "bags/*.mcap"),
+        share("bags", "bags/*_demo.mcap"),  # the shipped runs, not bags/<system>_last_run.mcap
     ],
     install_requires=["numpy", "scipy", "pyyaml", "torch", "tqdm", "matplotlib", "casadi", "mcap",
                       "mcap-ros2-support"],

@@ -31,7 +31,7 @@ def mid_scenario():
 
 @pytest.fixture(scope="module")
 def mid_truth(mid_scenario):
-    return ground_truth(mid_scenario, 400_000, seed=99)
+    return ground_truth(mid_scenario, 1_200_000, seed=5)  # standard error about 6%
 
 
 def test_ground_truth_is_in_the_intended_range(mid_truth):

@@ -239,7 +239,7 @@ def check_layout(ws: Path, env: dict[str, str], root: Path = ROOT,
     expected_share = ([Path(p) for p in ("package.xml",)]
                       + [p for p in source_files(root) if p.parts[0] == "config"]
                       + sorted(Path("models") / p.name for p in (root / "models").glob("*.pt"))
-                      + sorted(Path("bags") / p.name for p in (root / "bags").glob("*.mcap"))
+                      + sorted(Path("bags") / p.name for p in (root / "bags").glob("*_demo.mcap"))
                       + [Path("launch") / f for f in LAUNCH_FILES])
     missing = [str(p) for p in expected_share if not (share / p).is_file()]
     if missing:

@@ -14,7 +14,7 @@ def test_demo_reaches_the_goal_safely_on_the_default_car_world(domain_id, tmp_pa
     png = tmp_path / "demo.png"
     cmd = [sys.executable, "-m", "density_planner_ros.cli", "demo", "--system", "car",
            "--timeout", "110", "--domain-id", str(domain_id), "--png", str(png),
-           "--log-dir", str(tmp_path / "logs"), "--json"]
+           "--log-dir", str(tmp_path / "logs"), "--bag", str(tmp_path / "run.mcap"), "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         out, err = proc.communicate(timeout=160)
@@ -37,3 +37,8 @@ def test_demo_reaches_the_goal_safely_on_the_default_car_world(domain_id, tmp_pa
     assert s["min_clearance_m"] > 0 and s["path_length_m"] > 5.0
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]  # clean SIGINT
     assert png.is_file() and png.stat().st_size > 10_000
+    # the run was recorded: a complete MCAP holding the verified plans the simulator executed
+    from density_planner_ros.bag.reader import BagReader
+    info = BagReader(tmp_path / "run.mcap").info()
+    assert info["complete"] and info["profile"] == "ros2"
+    assert info["topics"]["/safe_trajectory"]["count"] >= s["executed_plans"]
