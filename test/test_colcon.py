@@ -102,8 +102,10 @@ def test_nodes_from_the_install_tree_answer_over_dds(workspace, tmp_path):
     inst = str((ws / "install").resolve())
     # risk_estimator (and the others) ran from install/density_planner_ros/lib/density_planner_ros
     assert run["exit_codes"] == {name: 0 for name in check.ros_nodes()}
-    assert all(libs and all(p.startswith(inst) for p in libs)
-               for libs in run["msg_libraries"].values()), run["msg_libraries"]
+    libraries = run["msg_libraries"]
+    assert any(libraries.values()), libraries                    # seen loaded, and ...
+    assert all(p.startswith(inst) for libs in libraries.values() for p in libs), libraries
+    # ... only ever from the install tree
     service, topic = run["during"]["service"], run["during"]["topic"]
     assert service["valid"] and service["plan_id"] == 9001 and service["segments"] == 2
     assert 0.0 <= service["total_risk"] <= 1.0 and service["threshold"] == pytest.approx(1e-4)

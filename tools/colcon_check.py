@@ -435,8 +435,9 @@ def run_nodes(ws: Path, env: dict[str, str], domain_id: int, log_dir: Path,
                  f"{probe.node.get_node_names()}\n" + "\n".join(
                      f"--- {p.name}\n{p.tail()}" for p in group.procs))
         result["startup_s"] = time.monotonic() - t0
-        result["msg_libraries"] = _loaded_msg_libraries(group.procs)
         result["during"] = (during or risk_report_exchange)(probe, group)
+        # read after the exchange: by then every node has loaded its interface libraries
+        result["msg_libraries"] = _loaded_msg_libraries(group.procs)
     finally:
         probe.close()
         codes = group.stop()
