@@ -555,15 +555,18 @@ class EvaluationReport:
         a.set_ylabel("feasibility")
         a.set_title(f"{self.system}: feasibility")
         cps = [s["collision_probability"] for s in sums]
-        floor = 0.5 / self.settings.rollouts
-        shown = [max(c, floor) if c is not None else 0.0 for c in cps]
-        b.bar(x, shown, color="tab:red")
+        positive = [c for c in cps if c]
+        # a mean of zero has no bar on the log axis; it is labelled "0" at the bottom
+        floor = min([0.3 / self.settings.rollouts] + [c / 3 for c in positive])
+        b.bar(x, [c or 0.0 for c in cps], color="tab:red")
         b.set_yscale("log")
-        b.set_ylim(floor / 2, 2.0)
+        b.set_ylim(floor, 2.0)
         b.axhline(self.settings.threshold, color="k", ls="--", lw=0.8)
+        b.text(len(methods) - 0.5, self.settings.threshold * 1.15,
+               f"gamma {self.settings.threshold:g}", ha="right", va="bottom", fontsize=7)
         for xi, c in zip(x, cps):
             label = "n/a" if c is None else ("0" if c == 0 else f"{c:.1e}")
-            b.text(xi, max(c or floor, floor) * 1.3, label, ha="center", va="bottom", fontsize=8)
+            b.text(xi, (c if c else floor) * 1.3, label, ha="center", va="bottom", fontsize=8)
         b.set_xticks(x, methods)
         b.set_ylabel("mean collision probability")
         b.set_title(f"{self.system}: safety ({self.settings.rollouts} rollouts per plan)")

@@ -3,11 +3,17 @@
 A plan of ``N`` segments is planned with the NLP (:mod:`nlp_planner`) from the start
 to the goal region and checked segment by segment with a risk estimator. The first
 unsafe segment ``j`` is repaired by perturbing its constant reference control
-(``u_j + du`` on a documented grid, :class:`PerturbationSearch`); the first candidate
-that verifies safe, in order of increasing distance from ``u_j``, is kept and the NLP
-is re-solved from the candidate's end state to the goal with the ``N - j - 1``
-remaining segments (warm-started from the old remainder). Checking continues from
-there until every segment is verified, so the plan keeps its ``N`` segments.
+(``u_j + du`` on a documented grid, :class:`PerturbationSearch`); the safe candidate
+closest to ``u_j`` is kept and the NLP is re-solved from the candidate's end state to
+the goal with the ``N - j - 1`` remaining segments (warm-started from the old
+remainder, retried cold if that fails). Checking continues from there until every
+segment is verified, so the plan keeps its ``N`` segments.
+
+Beyond the paper (each documented in :class:`PerturbationSearch`, none can make a plan
+less safe, all only find plans the paper's search misses): a window of the unsafe
+segment and its predecessor perturbed together, a backtrack that perturbs the
+predecessor and re-plans the unsafe segment with the NLP, and a depth-first return to
+the previous repair's next candidate when a later segment turns out to be a dead end.
 
 What "safe" means (:attr:`ReplannerSettings.budget`):
 
@@ -126,7 +132,7 @@ class PerturbationSearch:
     steps: int = 4
     ranges: tuple[float, ...] = ()
     order: str = "rays"
-    max_candidates: int = 40
+    max_candidates: int = 64
     max_window: int = 2
     prescreen: bool = True
     backtrack: bool = True
@@ -339,7 +345,20 @@ class _Run:
 
     def plan(self, start: np.ndarray, segments: int, warm: PlanResult | None
              ) -> tuple[PlanResult | None, str]:
-        """A successful plan of ``segments`` segments from ``start``, or (None, why not)."""
+        """A successful plan of ``segments`` segments from ``start``, or (None, why not).
+
+        A warm-started solve that fails is retried once cold: from a perturbed state the
+        old remainder can be a poor guess (ipopt then wanders until its CPU limit while a
+        cold start converges in a second).
+        """
+        result, why = self._plan_once(start, segments, warm)
+        if result is None and warm is not None:
+            result, why_cold = self._plan_once(start, segments, None)
+            why = f"{why}; cold retry: {why_cold}"
+        return result, why
+
+    def _plan_once(self, start: np.ndarray, segments: int, warm: PlanResult | None
+                   ) -> tuple[PlanResult | None, str]:
         self._time_left()
         if self.nlp_calls >= self.o.settings.max_nlp_calls:
             raise _Budget(f"NLP budget of {self.o.settings.max_nlp_calls} solves exhausted")
@@ -623,32 +642,44 @@ class Replanner:
         for i, c in enumerate(cands):
             rays.setdefault(c[3], []).append(i)          # ascending step along each ray
         # probe the rays whose outermost admissible candidate is clearest first
-        ray_order = sorted(rays, key=lambda r: (-cands[rays[r][-1]][2], r))
-        safe: list[int] = []
-        best = math.inf
-        for r in ray_order:
-            members = [i for i in rays[r] if cands[i][1] < best - 1e-12]
-            # the outermost probe; an unusable result (e.g. errors leaving the flow
-            # model's domain on a hard turn) says nothing about the inner steps: go inward
-            ok = None
-            while members and ok is None and fr.checked < limit:
-                ok = self._verify(run, fr, q0, controls, j, w, cands[members[-1]][0])
-                if ok is None:
-                    members = members[:-1]
-            if not ok:
-                continue
-            lo, hi = 0, len(members) - 1                  # members[hi] is safe
-            safe.append(members[hi])
-            while lo < hi and fr.checked < limit:
-                mid = (lo + hi) // 2
-                if self._verify(run, fr, q0, controls, j, w, cands[members[mid]][0]) is True:
-                    hi = mid
-                    safe.append(members[mid])
-                else:
-                    lo = mid + 1
-            best = min(best, cands[members[hi]][1])
-        for i in sorted(set(safe), key=key):
-            yield cands[i][0]
+        pending = sorted(rays, key=lambda r: (-cands[rays[r][-1]][2], r))
+        done: set[int] = set()
+        while pending and fr.checked < limit:
+            # one pass: rays that cannot beat the closest safe candidate found so far are
+            # put off; the next pass (only reached if the caller wants more candidates,
+            # e.g. because the NLP failed from all of these) searches them
+            safe: list[int] = []
+            best = math.inf
+            later: list[int] = []
+            for r in pending:
+                members = [i for i in rays[r] if cands[i][1] < best - 1e-12]
+                if not members:
+                    later.append(r)
+                    continue
+                # the outermost probe; an unusable result (e.g. errors leaving the flow
+                # model's domain on a hard turn) says nothing about the inner steps
+                ok = None
+                while members and ok is None and fr.checked < limit:
+                    ok = self._verify(run, fr, q0, controls, j, w, cands[members[-1]][0])
+                    if ok is None:
+                        members = members[:-1]
+                if not ok:
+                    continue
+                lo, hi = 0, len(members) - 1              # members[hi] is safe
+                safe.append(members[hi])
+                while lo < hi and fr.checked < limit:
+                    mid = (lo + hi) // 2
+                    if self._verify(run, fr, q0, controls, j, w,
+                                    cands[members[mid]][0]) is True:
+                        hi = mid
+                        safe.append(members[mid])
+                    else:
+                        lo = mid + 1
+                best = min(best, cands[members[hi]][1])
+            for i in sorted(set(safe) - done, key=key):
+                done.add(i)
+                yield cands[i][0]
+            pending = later
 
     def _repairs(self, run: _Run, fr: "_Search", q0: np.ndarray, controls: np.ndarray,
                  j: int) -> Iterator[_Repair]:
