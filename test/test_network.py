@@ -13,7 +13,7 @@ from density_planner_ros.core import dataset, training
 from density_planner_ros.core.config import load_system_config
 from density_planner_ros.core.flow import checkpoint_file
 from density_planner_ros.core.network import (ARCHITECTURES, CheckpointError, load_checkpoint,
-                                              predict_trajectories)
+                                              predict_errors_at, predict_trajectories)
 from density_planner_ros.resources import share_path
 
 HELD_OUT_SEED = 20261213  # never a training seed (those are recorded in the checkpoint)
@@ -55,6 +55,22 @@ def test_both_architectures_agree(shipped, car_config, rng):
     b = predict_trajectories(shipped[("car", "trajectory")].net, e0, d, u, 50, car_config.dt)
     assert np.sqrt(np.mean((a[0] - b[0]) ** 2)) < 0.005
     assert np.sqrt(np.mean((a[1] - b[1]) ** 2)) < 0.03
+
+
+@pytest.mark.parametrize("arch", ARCHITECTURES)
+def test_errors_at_selected_steps_match_the_full_pass(shipped, hover_config, rng, arch):
+    """The cheap path (only the requested steps' outputs) computes the same errors."""
+    net = shipped[("hovercraft", arch)].net
+    e0 = rng.uniform(-0.3, 0.3, size=(300, 4))
+    d = rng.uniform(-0.05, 0.05, size=(300, 3))
+    u = np.array([1.0, 0.2, -0.3])
+    at = np.array([1, 7, 8, 30, 50])
+    full, _ = predict_trajectories(net, e0, d, u, 50, hover_config.dt)
+    part = predict_errors_at(net, e0, d, u, at, hover_config.dt, batch=128)
+    assert part.shape == (300, 5, 4)
+    np.testing.assert_allclose(part, full[:, at - 1], atol=2e-6)
+    with pytest.raises(ValueError):
+        predict_errors_at(net, e0, d, u, np.array([0, 3]), hover_config.dt)
 
 
 def test_other_system_checkpoint_is_refused():

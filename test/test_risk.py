@@ -12,7 +12,8 @@ import yaml
 
 from density_planner_ros.core.flow import ExactFlow, NetworkFlow
 from density_planner_ros.core.ground_truth import ground_truth
-from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from density_planner_ros.core.risk import (DEFAULT_ESTIMATOR, ESTIMATORS, SampleSet, make_estimator,
+                                           propagate)
 from density_planner_ros.core.scenario import scenario_from_dict
 
 BASE = {"system": "car", "start": [0.0, 0.0, 0.0], "controls": [[1.0, 0.0], [1.0, 0.3]],
@@ -93,6 +94,23 @@ def test_per_step_and_segment_sums(mid_scenario):
         assert seg.risk == pytest.approx(seg.per_step.sum())
         assert seg.safe == (seg.risk <= est.threshold)
     assert est.total_risk == pytest.approx(sum(s.risk for s in est.segments))
+
+
+@pytest.mark.parametrize("flow", ["network", "exact"])
+def test_propagate_at_selected_steps_matches_the_full_push(mid_scenario, flow):
+    """The cheap chained path (a few steps per segment, for the importance estimator)
+    gives the same errors as the full push, including across the segment boundary."""
+    cfg = mid_scenario.config
+    fl = NetworkFlow.from_checkpoint(cfg) if flow == "network" else ExactFlow(cfg)
+    rng = np.random.default_rng(3)
+    e0, d = mid_scenario.uncertainty.sample(500, rng)
+    start = SampleSet(e0, d, np.zeros(500))
+    full = list(propagate(mid_scenario, fl, start))
+    part = list(propagate(mid_scenario, fl, start, at=[np.array([3, 20]), np.array([1, 49])]))
+    for f, p, want in zip(full, part, ([3, 20, 50], [1, 49, 50])):
+        assert p.steps.tolist() == want and p.log_rho is None
+        np.testing.assert_allclose(p.e, f.e[want], atol=1e-5)
+        np.testing.assert_allclose(p.q_ref, f.q_ref[want])
 
 
 def test_out_of_domain_uncertainty_is_invalid_never_safe():

@@ -14,7 +14,8 @@ import numpy as np
 import torch
 
 from density_planner_ros.core.config import ConfigError, SystemConfig
-from density_planner_ros.core.network import LoadedModel, load_checkpoint, predict_trajectories
+from density_planner_ros.core.network import (LoadedModel, load_checkpoint, predict_errors_at,
+                                              predict_trajectories)
 from density_planner_ros.core.systems import TrackingSystem
 
 
@@ -40,6 +41,10 @@ class FlowModel(Protocol):
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push: ...
 
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        """Errors (len(at), n, de) at the 1-based steps ``at`` only, no log ratios."""
+
 
 class ExactFlow:
     """The true closed-loop error flow (world-frame Euler) with the Liouville quadrature."""
@@ -60,6 +65,10 @@ class ExactFlow:
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         es, lr = self.system.error_flow(e0, d, u_ref, steps)
         return Push(es, lr)
+
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        return self.push(e0, d, u_ref, int(at.max())).e[at]
 
 
 class NetworkFlow:
@@ -111,6 +120,12 @@ class NetworkFlow:
         lr = np.zeros((steps + 1, n), dtype=np.float32)
         lr[1:] = r.T
         return Push(es, lr)
+
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        if at.max() > self.horizon:
+            raise ConfigError(f"{at.max()} steps exceed the network horizon of {self.horizon}")
+        return predict_errors_at(self.model.net, e0, d, u_ref, at, self.config.dt).transpose(1, 0, 2)
 
 
 #: Flow models by name: the all-steps network (default, fast), the paper's network

@@ -86,6 +86,24 @@ class DensityNet(nn.Module):
         y[..., :de] += x[:, None, :de]
         return y
 
+    def errors_at(self, x: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
+        """``trajectory`` only: rows (e0, d, u) -> errors (n, len(at), de) at steps ``at``
+        (1-based), without the log ratios.
+
+        Only the output rows of those steps are computed: where a caller needs a few steps
+        of a segment (the ones that can reach an obstacle, and the end for chaining) this
+        skips most of the output layer and all of the reshaping of the full forward pass.
+        """
+        if self.arch != "trajectory":
+            raise ValueError("errors_at needs the all-steps architecture")
+        de = self.error_dim
+        hidden = self.mlp[:-1]((x - self.in_mean) / self.in_std)
+        out = self.mlp[-1]
+        rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
+        raw = nn.functional.linear(hidden, out.weight[rows], out.bias[rows])
+        scale = (at.to(x.dtype)[:, None] / self.horizon) * self.out_scale[:de]
+        return raw.view(x.shape[0], at.numel(), de) * scale + x[:, None, :de]
+
 
 @dataclass
 class LoadedModel:
@@ -212,3 +230,28 @@ def predict_trajectories(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.n
                 flat[s:s + batch] = net(torch.from_numpy(rows[s:s + batch])).numpy()
             out = flat.reshape(n, steps, de + 1)
     return out[..., :de], out[..., de]
+
+
+def predict_errors_at(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndarray,
+                      at: np.ndarray, dt: float, batch: int = 65536) -> np.ndarray:
+    """Errors (n, len(at), de) at the 1-based steps ``at`` only (float32, no grad)."""
+    n, de = e0.shape
+    if at.size and (at.min() < 1 or at.max() > net.horizon):
+        raise ValueError(f"steps {at.min()}..{at.max()} outside 1..{net.horizon}")
+    u = np.broadcast_to(u, (n, net.control_dim))
+    base = np.concatenate([e0, d, u], axis=1).astype(np.float32)
+    out = np.empty((n, at.size, de), dtype=np.float32)
+    with torch.inference_mode():
+        if net.arch == "trajectory":
+            steps = torch.from_numpy(np.asarray(at, dtype=np.int64))
+            for s in range(0, n, batch):
+                out[s:s + batch] = net.errors_at(torch.from_numpy(base[s:s + batch]), steps).numpy()
+        else:   # the (e0, d, u, t) network: one row per sample and requested time
+            x = np.empty((n, at.size, base.shape[1] + 1), dtype=np.float32)
+            x[..., :-1] = base[:, None]
+            x[..., -1] = np.asarray(at) * dt
+            rows = x.reshape(-1, x.shape[-1])
+            flat = out.reshape(-1, de)
+            for s in range(0, rows.shape[0], batch):
+                flat[s:s + batch] = net(torch.from_numpy(rows[s:s + batch])).numpy()[:, :de]
+    return out

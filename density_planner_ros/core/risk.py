@@ -190,13 +190,15 @@ class StepwiseEstimator(Estimator):
 
 @dataclass
 class SegmentPush:
-    """Samples pushed through one segment: e (L+1, n, de), log_rho (L+1, n), q_ref (L+1, n_state)."""
+    """Samples pushed through one segment: e (K, n, de), log_rho (K, n), q_ref (K, n_state)
+    at the steps ``steps`` (K = L+1 rows for steps 0..L unless fewer were asked for)."""
 
     index: int
     e: np.ndarray
     d: np.ndarray
-    log_rho: np.ndarray
+    log_rho: np.ndarray | None
     q_ref: np.ndarray
+    steps: np.ndarray
 
 
 def reference_states(scenario: RiskScenario) -> np.ndarray:
@@ -206,11 +208,15 @@ def reference_states(scenario: RiskScenario) -> np.ndarray:
 
 
 def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
-              q_ref_all: np.ndarray | None = None) -> Iterator[SegmentPush]:
+              q_ref_all: np.ndarray | None = None,
+              at: Sequence[np.ndarray] | None = None) -> Iterator[SegmentPush]:
     """Chain the segments: the pushed samples at the end of segment j start segment j+1.
 
     ``q_ref_all`` (from :func:`reference_states`) saves recomputing the reference when the
-    same plan is pushed several times.
+    same plan is pushed several times. ``at`` (one array of steps in 1..L per segment)
+    asks only for the errors at those steps (and the segment end, for chaining), without
+    densities: for a caller that needs a few steps of many samples this is the cheap path
+    (:meth:`FlowModel.push_at`); the pushes then carry ``log_rho=None``.
     """
     L = scenario.steps_per_segment
     if L > flow.horizon:
@@ -221,12 +227,20 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
         why = flow.domain_violation(samples.e, samples.d, u)
         if why:
             raise EstimateInvalid(f"segment {j}: {why}")
-        push = flow.push(samples.e, samples.d, u, L)
-        if not (np.all(np.isfinite(push.e)) and np.all(np.isfinite(push.log_ratio))):
+        if at is None:
+            steps = np.arange(L + 1)
+            push = flow.push(samples.e, samples.d, u, L)
+            e, log_rho = push.e, samples.log_rho[None] + push.log_ratio
+            finite = np.all(np.isfinite(e)) and np.all(np.isfinite(log_rho))
+        else:
+            steps = np.union1d(np.asarray(at[j], dtype=np.int64), [L])
+            e, log_rho = flow.push_at(samples.e, samples.d, u, steps), None
+            finite = np.all(np.isfinite(e))
+        if not finite:
             raise EstimateInvalid(f"segment {j}: the flow model produced non-finite values")
-        log_rho = samples.log_rho[None] + push.log_ratio
-        yield SegmentPush(j, push.e, samples.d, log_rho, q_ref_all[j * L:(j + 1) * L + 1])
-        samples = SampleSet(push.e[-1], samples.d, log_rho[-1])
+        yield SegmentPush(j, e, samples.d, log_rho, q_ref_all[j * L + steps], steps)
+        samples = SampleSet(e[-1], samples.d,
+                            samples.log_rho if log_rho is None else log_rho[-1])
 
 
 def weighted_ratio(x: np.ndarray, weights: np.ndarray, q_ref: np.ndarray,
@@ -349,6 +363,8 @@ class ImportanceEstimator(Estimator):
     #: the pilot and each refinement round use at most this many samples; a larger
     #: budget goes to the estimate itself
     MAX_PROPOSAL_SAMPLES = 20_000
+    #: samples per batch of the final estimate
+    CHUNK = 16_384
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10):
         super().__init__(samples, seed)
@@ -373,21 +389,31 @@ class ImportanceEstimator(Estimator):
         # prefilter of the other estimators widened by 20%, then only these are evaluated
         active = np.ones((N, L, radii.size), dtype=bool)
 
-        def segment_pushes(u: np.ndarray):
+        def segment_pushes(u: np.ndarray, pilot: bool = False):
+            """(push, active steps k (step k+1), positions (K, n, p) there) per segment."""
             e0, d = unc.split(lo + width * u)
-            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0])), q_ref_all):
+            wanted = None if pilot else [1 + np.flatnonzero(a.any(axis=1)) for a in active]
+            # after the pilot, segments past the last reachable obstacle are not pushed
+            last = N - 1 if pilot else max((j for j in range(N) if active[j].any()), default=-1)
+            if last < 0:
+                return
+            for seg in propagate(scenario, flow, SampleSet(e0, d, np.zeros(u.shape[0])),
+                                 q_ref_all, at=wanted):
                 steps = np.flatnonzero(active[seg.index].any(axis=1))
+                rows = np.searchsorted(seg.steps, 1 + steps)
                 pos = system.position_from_error(
-                    seg.e[1 + steps].astype(np.float32),
-                    seg.q_ref[1 + steps, None, :].astype(np.float32))[..., :pdim]
+                    seg.e[rows].astype(np.float32),
+                    seg.q_ref[rows, None, :].astype(np.float32))[..., :pdim]
                 yield seg, steps, pos
+                if seg.index == last:
+                    return
 
         def clearances(u: np.ndarray, pilot: bool = False) -> np.ndarray:
             """(n, N, M) least signed distance of each sample to each obstacle per segment."""
             out = np.full((u.shape[0], N, radii.size), np.inf)
             if radii.size == 0 or u.shape[0] == 0:
                 return out
-            for seg, steps, pos in segment_pushes(u):
+            for seg, steps, pos in segment_pushes(u, pilot):
                 diff = pos[:, :, None, :] - centers                       # (S, n, M, p)
                 dist = np.sqrt(np.einsum("tnmk,tnmk->tnm", diff, diff)) - radii
                 dist = np.where(active[seg.index, steps][:, None, :], dist, np.inf)
@@ -437,10 +463,17 @@ class ImportanceEstimator(Estimator):
         if radii.size:
             r2 = (radii**2).astype(np.float32)
             w32 = w.astype(np.float32)
-            for seg, steps, pos in segment_pushes(u_all):
-                diff = pos[:, :, None, :] - centers.astype(np.float32)   # (S, n, M, p)
-                hit = (np.einsum("tnmk,tnmk->tnm", diff, diff) < r2) & active[seg.index, steps][:, None, :]
-                per_step[seg.index, steps] = np.einsum("n,tnm->t", w32, hit.astype(np.float32)) / n_final
+            c32 = centers.astype(np.float32)
+            # in chunks: a chunk's pushed states stay in cache instead of streaming
+            # (n, L, de) arrays of 10^5+ samples through memory several times
+            for s in range(0, n_final, self.CHUNK):
+                for seg, steps, pos in segment_pushes(u_all[s:s + self.CHUNK]):
+                    diff = pos[:, :, None, :] - c32                        # (S, n, M, p)
+                    hit = ((np.einsum("tnmk,tnmk->tnm", diff, diff) < r2)
+                           & active[seg.index, steps][:, None, :])
+                    per_step[seg.index, steps] += np.einsum(
+                        "n,tnm->t", w32[s:s + self.CHUNK], hit.astype(np.float32))
+            per_step /= n_final
         now = time.perf_counter()
         for j in range(N):
             risk = float(per_step[j].sum())

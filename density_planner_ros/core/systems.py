@@ -79,7 +79,7 @@ class TrackingSystem:
         """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta."""
         th = q_ref[..., -1] - e[..., -1]
         c, s = np.cos(th), np.sin(th)
-        q = np.empty(np.broadcast_shapes(e.shape, q_ref.shape))
+        q = np.empty(np.broadcast_shapes(e.shape, q_ref.shape), dtype=np.result_type(e, q_ref))
         q[..., 0] = q_ref[..., 0] - (c * e[..., 0] - s * e[..., 1])
         q[..., 1] = q_ref[..., 1] - (s * e[..., 0] + c * e[..., 1])
         if self.has_z:
