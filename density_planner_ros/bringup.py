@@ -271,7 +271,9 @@ def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str,
                  else math.inf)
     if final and final.get("min_clearance") is not None:
         min_clear = min(min_clear, float(final["min_clearance"]))
-    executing = [e for e in record.events if e.get("event") == "executing"]
+    # plans the robot ran: accepted at a hold ("executing") or on the move ("continued")
+    executing = [e for e in record.events if e.get("event") in ("executing", "continued")]
+    continued = [e for e in executing if e.get("event") == "continued"]
     unverified = [e["plan_id"] for e in executing
                   if not (record.reports.get(e["plan_id"], {}).get("safe")
                           and record.reports[e["plan_id"]]["total_risk"]
@@ -291,6 +293,9 @@ def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str,
     sim_time = final.get("sim_time") if final else (
         record.events[-1].get("sim_time") if record.events else None)
     holds = [e for e in record.events if e.get("event") == "holding"]
+    stops = sorted({e.get("hold_id") for e in holds if int(e.get("hold_id", 0)) > 1})
+    boundaries = [e for e in record.events if e.get("event") == "segment_done"]
+    leads = [float(e["lead_time_s"]) for e in continued if e.get("lead_time_s") is not None]
     return {
         "system": world.system, "outcome": reason,
         "goal_reached": reason == "goal_reached", "collision": reason == "collision",
@@ -299,6 +304,10 @@ def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str,
         "plans": len(plans), "replans": max(len(executing) - 1, 0),
         "executed_plans": len(executing), "perturbation_repairs": repairs,
         "infeasible_runs": infeasible, "holds": len({e.get("hold_id") for e in holds}),
+        "segment_boundaries": len(boundaries), "continued_on_move": len(continued),
+        "stops_after_start": len(stops),
+        "median_lead_time_s": float(np.median(leads)) if leads else None,
+        "min_lead_time_s": min(leads) if leads else None,
         "every_executed_plan_verified": not unverified, "unverified_executed": unverified,
         "per_plan": plans, "path_length_m": length,
         "min_clearance_m": min_clear if math.isfinite(min_clear) else None,
@@ -320,6 +329,10 @@ def summary_text(s: dict[str, Any]) -> str:
         f"  plans {s['plans']} verified, {s['executed_plans']} executed, replans {s['replans']} "
         f"(receding horizon), perturbation repairs {s['perturbation_repairs']}, "
         f"infeasible runs {s['infeasible_runs']}",
+        f"  real time: {s['segment_boundaries']} segment boundaries, next plan verified "
+        f"before {s['continued_on_move']} of them (lead time median "
+        f"{f(s['median_lead_time_s'], '.2f')} s, min {f(s['min_lead_time_s'], '.2f')} s), "
+        f"{s['stops_after_start']} stop(s) after the start",
         f"  every executed plan verified before execution: "
         f"{'yes' if s['every_executed_plan_verified'] else 'NO ' + str(s['unverified_executed'])}",
     ]

@@ -220,13 +220,24 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------- ROS demo
 def cmd_demo(args: argparse.Namespace) -> int:
     """The closed loop: all four nodes as processes over DDS (density_planner_ros.bringup)."""
-    from density_planner_ros.bringup import run_demo
+    import yaml
+
+    from density_planner_ros.bringup import NODES as NODE_NAMES, run_demo
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
+    extra: dict[str, dict[str, object]] = {}
+    for item in args.param or []:
+        node, sep, rest = item.partition(":")
+        name, eq, value = rest.partition("=")
+        if not (sep and eq and node and name):
+            raise UsageError(f"--param {item!r}: expected NODE:NAME=VALUE")
+        if node not in NODE_NAMES:
+            raise UsageError(f"--param {item!r}: unknown node {node!r}; one of {NODE_NAMES}")
+        extra.setdefault(node, {})[name] = yaml.safe_load(value)
     code, _ = run_demo(system=args.system, scenario=args.scenario, timeout=args.timeout,
                        domain_id=args.domain_id, png=args.png, estimator=args.estimator,
                        seed=args.seed, execute_segments=args.execute_segments,
-                       rate=args.rate, log_dir=args.log_dir, as_json=args.json,
+                       rate=args.rate, log_dir=args.log_dir, as_json=args.json, extra=extra,
                        bag=None if args.bag in ("", "none") else
                        (args.bag or f"bags/{args.system}_last_run.mcap"))
     return code
@@ -396,6 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--bag", default=None,
                    help="record the run into this .mcap (default bags/<system>_last_run.mcap; "
                         "'none': do not record)")
+    d.add_argument("--param", "-p", action="append", metavar="NODE:NAME=VALUE",
+                   help="a node parameter, e.g. reference_planner:inflate=0.1 (repeatable)")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_demo)
     ev = sub.add_parser("evaluate", help="planning evaluation on random environments "

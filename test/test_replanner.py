@@ -110,6 +110,23 @@ def test_replanner_changes_the_first_unsafe_segment_and_not_the_safe_ones_before
     assert replanned.time_to_first_safe_s is not None and replanned.time_to_first_safe_s > 0
 
 
+def test_frozen_segments_are_kept_and_an_unsafe_frozen_one_is_infeasible(
+        car, flow, planner, unc, original):
+    """On the move the executing segment is frozen: the repair may change what follows it,
+    never it; if the frozen prefix itself is unsafe the run is infeasible, not "safe"."""
+    rp = direct_replanner(car, ReplannerSettings(threshold=GAMMA), seed=0, flow=flow,
+                          planner_settings=planner.settings)
+    res = rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, initial_plan=original, frozen=2)
+    assert res.feasible, res.reason
+    np.testing.assert_array_equal(res.controls[:2], original.controls[:2])
+    assert min(res.perturbed) >= 2
+    stuck = rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, initial_plan=original, frozen=3)
+    assert not stuck.feasible and "segment 2 is frozen" in stuck.reason
+    assert stuck.controls.shape == (2, 2)          # the verified prefix before it
+    with pytest.raises(ConfigError):
+        rp.run(START, GOAL, GRAZED, unc, SEGMENTS, 50, frozen=1)   # nothing to freeze
+
+
 def test_impossible_scene_is_infeasible_never_safe(car, flow, planner, unc):
     # An obstacle 0.12 m beside the start: the initial uncertainty (3 sigma = 0.3 m)
     # overlaps it before any control can act, so no candidate for segment 0 is safe.

@@ -24,5 +24,7 @@ replanner:
     use_reference: true          # start from /reference_trajectory when it fits the hold
     reference_wait: 2.0          # s, at the first hold only
     max_attempts: 3
+    continue_on_move: true       # prepare the next plan at each segment start, while moving
+    continuation_time: 0.6       # s, budget of one on-the-move run (< segment duration)
     resend_after: 5.0            # s
     frame_id: map

@@ -37,6 +37,7 @@ import numpy as np
 
 from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
 from density_planner_ros.core.geometry import Obstacle, clearance, inside
+from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
@@ -312,7 +313,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     min_clear = float(np.min(clear)) if clear.size else None
     collided = bool(np.any(inside(pos, obstacles))) if len(pos) and obstacles else False
     final_dist = float(np.linalg.norm(pos[-1] - goal)) if len(pos) else None
-    executing = [e for _, e in events if e.get("event") == "executing"]
+    executing = [e for _, e in events if e.get("event") in ("executing", "continued")]
     run = {"outcome": final["event"] if final else "unfinished",
            "goal_reached": bool((final and final["event"] == "goal_reached")
                                 or (final_dist is not None and final_dist <= tol)),
@@ -327,14 +328,16 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
            "executed_plans": len(executing), "odom_messages": len(odom),
            "obstacles": [o.to_dict() for o in obstacles]}
 
-    # executed windows of each plan: from its 'executing' event to the next holding/finish
+    # executed windows of each plan: from its 'executing' (accepted at a hold) or 'continued'
+    # (accepted on the move) event to the next plan, hold or finish
     windows: dict[int, list[tuple[int, int, int]]] = {}
     ev_list = [(t, e) for t, e in events]
+    starts = ("executing", "continued")
     for i, (t, e) in enumerate(ev_list):
-        if e.get("event") != "executing":
+        if e.get("event") not in starts:
             continue
-        end = next((t2 for t2, e2 in ev_list[i + 1:]
-                    if e2.get("event") in ("holding", "goal_reached", "collision")), None)
+        end = next((t2 for t2, e2 in ev_list[i + 1:] if e2.get("event") in
+                    starts + ("holding", "goal_reached", "collision")), None)
         windows.setdefault(int(e["plan_id"]), []).append(
             (t, end if end is not None else 2**63, int(e.get("segments", 0))))
 
@@ -355,6 +358,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
         threshold = float(rep.threshold) if rep is not None and rep.threshold > 0 else 1e-4
         reason, risk_val, valid, seg_risks, ctime = "", None, False, [], 0.0
         unc_src, unc = "config default", InitialUncertainty.from_config(config)
+        mean: list[float] = []
         states = np.zeros((0, config.state_dim))
         try:
             states, controls, L = trajectory_arrays(msg, config)
@@ -368,8 +372,20 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
                 if float(np.max(np.abs(d))) <= 1e-6:
                     match = m
                     break
+            # a plan prepared on the move starts at the reference of the segment being
+            # executed; its uncertainty is the segment-start estimate's, around that estimate
+            moving = next((e for te, e in reversed(events) if te <= plan_stamp
+                           and e.get("event") == "segment_start"), None)
+            if match is None and moving is not None:
+                est = np.asarray(moving.get("estimate", ()), dtype=float)
+                match = next((m for _, m in reversed(before) if est.shape == (config.state_dim,)
+                              and np.allclose(odometry_state(m, config), est, atol=1e-6)), None)
+                if match is not None:
+                    mean = TrackingSystem(config).error(est, states[0]).tolist()
+                    unc_src = "segment-start estimate"
             if match is not None:
-                unc, unc_src = odometry_uncertainty(match, config), "estimate at plan start"
+                unc = odometry_uncertainty(match, config)
+                unc_src = "estimate at plan start" if not mean else unc_src
             elif before:
                 unc, unc_src = odometry_uncertainty(before[-1][1], config), "latest estimate"
             # the world the online report was computed against: the latest before the report
@@ -382,6 +398,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             scenario = build_scenario(config, states[0], controls, L, list(obs),
                                       initial_std=list(unc.std),
                                       disturbance_bounds=list(unc.disturbance_bounds),
+                                      initial_mean=mean or None,
                                       threshold=threshold, horizon=fl.horizon)
             key = (est_name, n_samples)
             if key not in estimators:

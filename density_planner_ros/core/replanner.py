@@ -325,6 +325,7 @@ class _Run:
         self.unc = unc
         self.N = n_seg
         self.L = L
+        self.frozen = 0                   # leading segments that must not change
         self.t0 = time.perf_counter()
         self.nlp_calls = 0
         self.risk_calls = 0
@@ -451,13 +452,17 @@ class Replanner:
     # ------------------------------------------------------------------ public
     def run(self, start: Sequence[float] | np.ndarray, goal: Sequence[float] | np.ndarray,
             obstacles: Sequence[Obstacle], uncertainty: InitialUncertainty, segments: int,
-            steps_per_segment: int = 50, initial_plan: PlanResult | None = None) -> ReplanResult:
+            steps_per_segment: int = 50, initial_plan: PlanResult | None = None,
+            frozen: int = 0) -> ReplanResult:
         """Plan ``segments`` segments from ``start`` into the goal region, every one verified.
 
         ``initial_plan`` (a plan from ``start`` with ``segments`` segments of
         ``steps_per_segment`` steps) replaces the first NLP solve, e.g. a reference
-        received from elsewhere. Raises :class:`ConfigError` for malformed inputs,
-        never for a plan that cannot be made safe.
+        received from elsewhere. ``frozen`` segments at its front are never changed (the
+        segment a robot is already executing, when the next plan is prepared on the move):
+        they are checked like the others, and the run is infeasible if one is unsafe.
+        Raises :class:`ConfigError` for malformed inputs, never for a plan that cannot be
+        made safe.
         """
         cfg = self.config
         n, p = cfg.state_dim, cfg.position_dim
@@ -478,9 +483,13 @@ class Replanner:
         obs = tuple(obstacles)
         _check(all(isinstance(o, Obstacle) for o in obs), "obstacles must be Obstacle instances")
         obs = check_obstacles(obs, p)
+        _check(_is_int(frozen) and 0 <= frozen <= segments,
+               f"frozen must be an integer in 0..segments, got {frozen!r}")
+        _check(frozen == 0 or initial_plan is not None, "frozen segments need an initial_plan")
         if initial_plan is not None:
             self._check_plan(initial_plan, q0, int(segments), int(steps_per_segment))
         run = _Run(self, g[:p], obs, uncertainty, int(segments), int(steps_per_segment))
+        run.frozen = int(frozen)
         try:
             return self._run(run, q0, initial_plan)
         except _Budget as exc:
@@ -520,6 +529,10 @@ class Replanner:
                 j = run.first_unsafe(risks)
             if j is None:
                 break
+            if j < run.frozen:
+                run.verified_controls, run.verified_risks = controls[:j].copy(), list(risks[:j])
+                return self._infeasible(run, q0, f"segment {j} is frozen (being executed) "
+                                                 f"and not safe")
             if run.t_unsafe is None:
                 run.t_unsafe = time.perf_counter()
             run.verified_controls, run.verified_risks = controls[:j].copy(), list(risks[:j])
@@ -689,7 +702,7 @@ class Replanner:
         states = self.system.reference_rollout(q0, controls, L)
         warm = PlanResult(True, "solved", "current plan", states, controls.copy(), 0.0, 0.0, 0,
                           True)
-        for w in range(1, min(self.settings.search.max_window, j + 1) + 1):
+        for w in range(1, min(self.settings.search.max_window, j + 1 - run.frozen) + 1):
             before = fr.checked
             for window in self._safe_candidates(run, fr, q0, states, controls, j, w):
                 fr.safe_found += 1
@@ -709,7 +722,7 @@ class Replanner:
                 else:
                     fr.failure = f"the NLP from a safe candidate failed ({why})"
             fr.notes.append(f"window {w}: {fr.checked - before} risk-checked")
-        if self.settings.search.backtrack and j >= 1:
+        if self.settings.search.backtrack and j - 1 >= run.frozen:
             before = fr.checked
             yield from self._backtrack(run, fr, q0, states, controls, j, warm)
             fr.notes.append(f"backtrack to segment {j - 1}: {fr.checked - before} risk-checked")

@@ -5,11 +5,18 @@ Runs :class:`density_planner_ros.core.replanner.Replanner` with a risk checker t
 calls awaited from a worker thread with a bounded timeout (never from a callback); a
 timeout or failure counts as an unsafe candidate or a failed plan.
 
-Receding horizon: whenever the simulator holds the robot (``/sim_events`` ``holding``,
-after start-up and after each executed segment), the loop plans again from that hold's
-state estimate, with the estimate's covariance as the initial uncertainty. A reference on
-``/reference_trajectory`` that starts at that estimate and has the planned number of
-segments is used as the first plan (``use_reference``). Only verified plans are published:
+Receding horizon, on the move: when a segment starts (``/sim_events`` ``segment_start``,
+with the estimate at that instant) the plan is prepared again from that estimate, with the
+estimate's covariance as the initial uncertainty (its mean: the estimate's tracking error
+to the segment's reference start): Algorithm 1 over the segment being executed (frozen:
+it can no longer change, it is re-checked) followed by the rest of the current plan, which
+is perturbed and re-planned where the new estimate makes it unsafe. The result arrives
+while the segment runs (``continuation_time`` bounds the work), so the robot moves on
+without stopping; if it does not, the robot holds at the end of its verified segments.
+Whenever the simulator holds the robot (``holding``: after start-up, or when a
+continuation came too late or was infeasible), the loop plans from that hold's estimate. A
+reference on ``/reference_trajectory`` that starts at that estimate and has the planned
+number of segments is used as the first plan (``use_reference``). Only verified plans are published:
 ``/safe_trajectory`` (latched) and its RiskReport on ``/safe_risk_report`` (latched, same
 plan_id; ``reason`` carries Algorithm 1's summary). ``/replanner/status`` (std_msgs/String
 with one JSON object, reliable + transient local, depth 20) reports every run, feasible or not.
@@ -20,6 +27,7 @@ import json
 import math
 import threading
 import time
+from collections import deque
 
 import numpy as np
 from rclpy.node import Node
@@ -96,6 +104,12 @@ class ReplannerNode(Node):
                                       "long for such a reference before planning one [s]", low=0.0, high=60.0)
         self.max_attempts = declare(self, "max_attempts", 3, "Runs per hold (each with one "
                                     "segment more) before giving up", low=1, high=100)
+        self.continue_on_move = declare(self, "continue_on_move", True, "At each segment start, "
+                                        "prepare the next plan from the new estimate while "
+                                        "the segment runs (false: plan only at holds)")
+        self.continuation_time = declare(self, "continuation_time", 0.6, "Wall-time budget of "
+                                         "one on-the-move run [s]; keep it below the segment "
+                                         "duration", low=0.05, high=3600.0)
         self.resend_after = declare(self, "resend_after", 5.0, "Re-publish the last verified "
                                     "plan if the robot still holds for it after this long [s]",
                                     low=0.1, high=3600.0)
@@ -113,9 +127,12 @@ class ReplannerNode(Node):
         self.wake = threading.Event()
         self.stop = threading.Event()
         self.world: World | None = None
-        self.estimate_msg: Odometry | None = None
+        self.estimates: deque[Odometry] = deque(maxlen=100)    # the latest ~4 s
         self.reference: ReferenceTrajectory | None = None
         self.hold: dict | None = None           # latest holding event while the robot holds
+        self.moving: dict | None = None         # latest segment_start event while it moves
+        self.done_segment: tuple[int, int] = (0, -1)   # last (plan_id, index) continued
+        self.plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # published, by plan_id
         self.finished: str | None = None
         self.done_hold = 0                      # last hold id a run finished for
         self.last_published: tuple[int, float, ReferenceTrajectory, RiskReport] | None = None
@@ -156,7 +173,7 @@ class ReplannerNode(Node):
 
     def _on_estimate(self, msg: Odometry) -> None:
         with self.lock:
-            self.estimate_msg = msg
+            self.estimates.append(msg)
 
     def _on_reference(self, msg: ReferenceTrajectory) -> None:
         with self.lock:
@@ -171,11 +188,13 @@ class ReplannerNode(Node):
             return
         with self.lock:
             if kind == "holding":
-                self.hold = ev
+                self.hold, self.moving = ev, None
             elif kind == "executing":
                 self.hold = None
+            elif kind == "segment_start":
+                self.moving = ev
             elif kind in ("goal_reached", "collision"):
-                self.hold = None
+                self.hold = self.moving = None
                 self.finished = kind
         self.wake.set()
 
@@ -187,22 +206,30 @@ class ReplannerNode(Node):
             if self._stopping():
                 break
             with self.lock:
-                hold, world, finished = self.hold, self.world, self.finished
-            if finished or hold is None or world is None:
+                hold, moving, world, finished = self.hold, self.moving, self.world, self.finished
+            if finished or world is None:
+                continue
+            if hold is None:
+                if moving is not None and self.continue_on_move:
+                    self._guarded(lambda: self._continue(moving, world), "continuation")
                 continue
             hid = int(hold.get("hold_id", 0))
             if hid <= self.done_hold:
                 self._maybe_resend(hid)
                 continue
-            try:
-                self._plan_for_hold(hold, world)
-            except Exception as exc:  # never let the worker die silently
-                if self._stopping():
-                    break
-                why = str(exc) if isinstance(exc, ConfigError) else f"{type(exc).__name__}: {exc}"
-                self._status("error", hold_id=hid, reason=why)
-                self.get_logger().error(f"hold {hid}: {why}")
+            self._guarded(lambda: self._plan_for_hold(hold, world), f"hold {hid}", hold_id=hid)
             self.done_hold = max(self.done_hold, hid)
+
+    def _guarded(self, job, what: str, **fields) -> None:
+        """Run one job of the worker; an exception is reported, never fatal."""
+        try:
+            job()
+        except Exception as exc:  # never let the worker die silently
+            if self._stopping():
+                return
+            why = str(exc) if isinstance(exc, ConfigError) else f"{type(exc).__name__}: {exc}"
+            self._status("error", reason=f"{what}: {why}", **fields)
+            self.get_logger().error(f"{what}: {why}")
 
     def _maybe_resend(self, hid: int) -> None:
         last = self.last_published
@@ -258,6 +285,56 @@ class ReplannerNode(Node):
         if not self._stopping():
             self.get_logger().error(f"hold {hid}: no verified plan; the robot keeps holding")
 
+    def _continue(self, ev: dict, world: World) -> None:
+        """The plan that continues the segment just started (see the module doc)."""
+        key = (int(ev.get("plan_id", 0)), int(ev.get("index", -1)))
+        if key <= self.done_segment:      # plan ids grow: (plan_id, index) orders the events
+            return
+        self.done_segment = key
+        pid, idx = key
+        plan = self.plans.get(pid)
+        if plan is None:
+            return                  # not ours (e.g. published before a restart)
+        states, controls = plan
+        N, L = controls.shape[0], self.steps
+        if not 0 <= idx < N - 1:
+            return                  # the last segment: nothing follows it
+        start = states[idx * L]
+        est_state = np.asarray(ev.get("estimate", ()), dtype=float)
+        if est_state.shape != (self.config.state_dim,) or not np.all(np.isfinite(est_state)):
+            raise ConfigError(f"segment_start of plan {pid} carries a malformed estimate")
+        est = self._estimate_at(est_state, timeout=0.2)
+        if est is None:
+            raise ConfigError(f"no /state_estimate at the start of segment {idx} of plan {pid}")
+        mean = cv.estimate_mean_error(self.config, est_state, start)
+        uncertainty = cv.uncertainty_from_odometry(est, self.config, mean=mean)
+        initial = PlanResult(True, "solved", f"plan {pid} from segment {idx}",
+                             states[idx * L:], controls[idx:], 0.0, 0.0, 0, True)
+        tol = self.goal_tolerance_scale * world.goal_tolerance
+        settings = self._settings_for(tol, max_time=self.continuation_time)
+        replanner = self._replanner_cls(self.config, self._check, self._planner(tol, world),
+                                        settings)
+        self.checks.clear()
+        t0 = time.perf_counter()
+        result = replanner.run(start, world.goal, world.obstacles, uncertainty, N - idx, L,
+                               initial_plan=initial, frozen=1)
+        summary = dict(continues=pid, segment=idx, segments=N - idx, feasible=result.feasible,
+                       reason=result.reason, total_risk=result.total_risk,
+                       segment_risks=result.segment_risks, perturbed=result.perturbed,
+                       nlp_calls=result.nlp_calls, risk_calls=result.risk_calls,
+                       time_s=time.perf_counter() - t0, mean_error=mean.tolist(),
+                       best_candidate_risk=result.best_candidate_risk)
+        if result.feasible:
+            report = self._final_report(result)
+            if report is not None and report.safe:
+                self._publish(None, result, report, summary)
+                return
+            summary["feasible"] = False
+            summary["reason"] = "final whole-plan check did not confirm the plan"
+        self._status("infeasible", **summary)
+        self.get_logger().warning(f"plan {pid} segment {idx}: no continuation "
+                                  f"({summary['reason']}); the robot will hold at its end")
+
     def _horizon(self, start: np.ndarray, world: World, executed: int) -> int:
         """Segments of the next plan.
 
@@ -280,19 +357,20 @@ class ReplannerNode(Node):
                 int(self.hold.get("hold_id", 0)) != hid
 
     def _estimate_at(self, state: np.ndarray, timeout: float) -> Odometry | None:
+        """The recent /state_estimate at exactly ``state`` (its covariance is what counts)."""
         deadline = time.monotonic() + timeout
         while not self._stopping():
             with self.lock:
-                msg = self.estimate_msg
-            if msg is not None:
+                recent = list(self.estimates)
+            for msg in reversed(recent):
                 try:
                     q = cv.state_from_odometry(msg, self.config)
-                    d = q - state
-                    d[-1] = wrap_angle(d[-1])
-                    if float(np.max(np.abs(d))) <= 1e-6:
-                        return msg
                 except ConfigError:
-                    pass
+                    continue
+                d = q - state
+                d[-1] = wrap_angle(d[-1])
+                if float(np.max(np.abs(d))) <= 1e-6:
+                    return msg
             if time.monotonic() > deadline:
                 return None
             time.sleep(0.02)
@@ -321,7 +399,7 @@ class ReplannerNode(Node):
             time.sleep(0.05)
         return None
 
-    def _settings_for(self, tol: float):
+    def _settings_for(self, tol: float, max_time: float | None = None):
         given = {"range_fraction": self.search_range_fraction, "steps": self.search_steps,
                  "order": self.search_order, "max_candidates": self.search_max_candidates,
                  "max_window": self.search_max_window}
@@ -330,7 +408,8 @@ class ReplannerNode(Node):
         return self._settings_cls(threshold=self.threshold, budget=self.budget, search=search,
                                   max_nlp_calls=self.max_nlp_calls,
                                   max_risk_calls=self.max_risk_calls,
-                                  max_time_s=self.max_time, goal_tolerance=tol)
+                                  max_time_s=self.max_time if max_time is None else max_time,
+                                  goal_tolerance=tol)
 
     # ------------------------------------------------------------------ service adapters
     def _call(self, client, request, timeout: float):
@@ -407,7 +486,8 @@ class ReplannerNode(Node):
             return None
         return cv.risk_result_to_msg(risk, 0, self.get_clock().now().to_msg(), self.frame_id)
 
-    def _publish(self, hid: int, result, report: RiskReport, summary: dict) -> None:
+    def _publish(self, hid: int | None, result, report: RiskReport, summary: dict) -> None:
+        """Report, then plan; ``hid`` None: a continuation prepared on the move."""
         self.plan_counter += 1
         plan_id = int(time.time() * 1000) * 1000 + self.plan_counter % 1000
         stamp = self.get_clock().now().to_msg()
@@ -417,15 +497,23 @@ class ReplannerNode(Node):
         report.header.stamp = stamp
         report.reason = (f"algorithm1: {result.reason}; nlp_calls={result.nlp_calls} "
                          f"risk_calls={result.risk_calls} perturbed={result.perturbed} "
-                         f"time={summary['time_s']:.2f}s hold={hid}")
+                         f"time={summary['time_s']:.2f}s "
+                         + (f"hold={hid}" if hid is not None else
+                            f"continues={summary['continues']}:{summary['segment']}"))
         # the run's summary, the certificate, then the plan
         self._status("plan", plan_id=plan_id, **summary)
         if not (self._publish_safely(self.pub_report, report)
                 and self._publish_safely(self.pub_traj, traj)):
             return
-        self.last_published = (hid, time.monotonic(), traj, report)
+        self.plans[plan_id] = (np.asarray(result.states, float), np.asarray(result.controls, float))
+        while len(self.plans) > 20:
+            self.plans.pop(next(iter(self.plans)))
+        if hid is not None:
+            self.last_published = (hid, time.monotonic(), traj, report)
+        what = (f"hold {hid}" if hid is not None else
+                f"segment {summary['segment']} of plan {summary['continues']}")
         self.get_logger().info(
-            f"hold {hid}: verified plan {plan_id} ({result.controls.shape[0]} segments, risk "
+            f"{what}: verified plan {plan_id} ({result.controls.shape[0]} segments, risk "
             f"{result.total_risk:.3g}, perturbed {result.perturbed}, {result.nlp_calls} NLP + "
             f"{result.risk_calls} risk calls, {summary['time_s']:.2f} s)")
 

@@ -8,18 +8,29 @@ time (scaled by ``rate``), and publishes ``/odom`` (true state), ``/state_estima
 (Odometry: the true state seen through the initial uncertainty, covariance = that
 uncertainty) and ``/sim_events`` (std_msgs/String, one JSON object each).
 
-The robot HOLDS (zero velocity, stays where it is) when it has no verified plan, and when
-it reaches the end of the segments it may execute (``execute_segments`` of each plan; all
-if 0). A plan is executed only when (a) it starts at the estimate published for the
-current hold (it was made for this hold, not an older one) and (b) with
-``require_safe_report`` a RiskReport on ``/safe_risk_report`` with its plan_id certifies
-its segments (only the certified prefix is executed). While holding the estimate stays
-fixed, so the planner and the estimator see one consistent start.
+Receding horizon on the move: at the start of every segment the simulator publishes a
+fresh estimate (``segment_start`` event). A plan whose first segment *is* the segment being
+executed (same reference states and control: a continuation prepared from that estimate,
+see the replanner) and whose report certifies it replaces the current plan without a stop;
+it may then be executed ``execute_segments`` segments beyond the current one. The robot
+HOLDS (zero velocity, stays where it is) when it has no verified plan, and when it reaches
+the end of the segments it may execute (``execute_segments`` of a plan accepted at a hold;
+all if 0) before a continuation arrived. A plan is accepted at a hold only when (a) it
+starts at the estimate published for the current hold (it was made for this hold, not an
+older one) and (b) with ``require_safe_report`` a RiskReport on ``/safe_risk_report`` with
+its plan_id certifies its segments (only the certified prefix is executed). While holding
+the estimate stays fixed, so the planner and the estimator see one consistent start.
+
+State estimate: at start-up the robot's true state is drawn around the world's start with
+the world's initial uncertainty (the estimate is the start). Afterwards the estimate is the
+true state seen through ``estimate_std_scale`` x that error std (a localisation that has
+converged), and the covariance of ``/state_estimate`` says exactly that.
 
 Events (``event`` key): ``holding`` {hold_id, reason, estimate, executed_segments},
-``executing`` {plan_id, segments}, ``segment_done`` {plan_id, index, executed_segments},
-``goal_reached`` {position, distance}, ``collision`` {obstacle, position}, ``plan_rejected``
-{plan_id, reason}.
+``executing`` {plan_id, segments}, ``segment_start`` {plan_id, index, estimate,
+verified_segments}, ``continued`` {plan_id, from_plan, segment, segments, lead_time_s},
+``segment_done`` {plan_id, index, executed_segments}, ``goal_reached`` {position,
+distance}, ``collision`` {obstacle, position}, ``plan_rejected`` {plan_id, reason}.
 """
 from __future__ import annotations
 
@@ -34,6 +45,7 @@ from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.geometry import clearance, inside
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
@@ -54,15 +66,19 @@ class Simulator(Node):
                             "(1 = real time)", low=0.05, high=100.0)
         self.publish_rate = declare(self, "publish_rate", 25.0, "Rate of /odom and "
                                     "/state_estimate [Hz of simulated time]", low=0.1, high=500.0)
-        self.execute_segments = declare(self, "execute_segments", 1, "Segments of each "
-                                        "verified plan executed before holding for the next "
-                                        "plan (receding horizon); 0 = the whole plan",
-                                        low=0, high=1000)
+        self.execute_segments = declare(self, "execute_segments", 1, "Segments of a verified "
+                                        "plan executed beyond the current one before the next "
+                                        "plan must have arrived (receding horizon); 0 = the "
+                                        "whole plan", low=0, high=1000)
         self.require_safe_report = declare(self, "require_safe_report", True, "Execute a "
                                            "plan only after a safe RiskReport with its plan_id "
                                            "arrives on /safe_risk_report")
         self.estimate_noise = declare(self, "estimate_noise", True, "Estimate = true state + "
-                                      "a draw of the initial uncertainty (false: exact)")
+                                      "a draw of the estimate uncertainty (false: exact)")
+        self.estimate_std_scale = declare(self, "estimate_std_scale", 0.5, "Error std of the "
+                                          "state estimate after start-up, as a fraction of "
+                                          "the world's initial error std (also its published "
+                                          "covariance)", low=0.01, high=1.0, read_only=True)
         self.hold_period = declare(self, "hold_event_period", 2.0, "Re-publish the holding "
                                    "event this often while holding [s wall]", low=0.1, high=3600.0)
         self.start_delay = declare(self, "start_delay", 0.0, "Hold at least this long after "
@@ -76,7 +92,11 @@ class Simulator(Node):
         path = world_file or default_world_path(self.system_name)
         self.world = load_world(path, self.config)
         self.tracker = TrackingSystem(self.config)
-        self.uncertainty = self.world.uncertainty
+        self.uncertainty = self.world.uncertainty           # at start-up
+        self.estimate_uncertainty = InitialUncertainty(
+            tuple(self.estimate_std_scale * v for v in self.uncertainty.std),
+            self.uncertainty.disturbance_bounds)
+        self.published_uncertainty = self.uncertainty
         self.rng = np.random.default_rng(self.seed)          # world draws and hold estimates
         self.rng_stream = np.random.default_rng([self.seed, 1])  # estimates while moving
         e0, d = self.uncertainty.sample(1, self.rng)
@@ -139,8 +159,10 @@ class Simulator(Node):
 
     def _try_accept(self) -> None:
         msg = self.pending
-        if msg is None or self.mode != "holding":
+        if msg is None or self.mode == "finished":
             return
+        if self.mode == "executing":
+            return self._try_continue(msg)
         if time.monotonic() - self.t_wall0 < self.start_delay:
             return
         try:
@@ -172,6 +194,55 @@ class Simulator(Node):
         self.mode = "executing"
         self._event("executing", plan_id=self.plan_id, segments=allowed,
                     plan_segments=int(controls.shape[0]))
+        self._segment_start()
+
+    def _try_continue(self, msg: ReferenceTrajectory) -> None:
+        """Accept a plan that continues the segment being executed (see module doc)."""
+        try:
+            states, controls, L = cv.trajectory_from_msg(msg, self.config)
+        except ConfigError as exc:
+            return self._reject(msg, str(exc))
+        seg = self.step // self.plan_L
+        k0 = seg * self.plan_L
+        same = (L == self.plan_L and seg < self.plan_controls.shape[0]
+                and np.allclose(states[:L + 1], self.plan_states[k0:k0 + L + 1], atol=1e-6)
+                and np.allclose(controls[0], self.plan_controls[seg], atol=1e-9))
+        if not same:
+            # made for another segment (it arrived too late) or a hold: not this one
+            self.pending = None
+            self.get_logger().debug(f"plan {msg.plan_id} does not continue segment {seg}")
+            return
+        allowed = controls.shape[0]
+        if self.require_safe_report:
+            report = self.reports.get(int(msg.plan_id))
+            if report is None:
+                return                      # wait for its certificate
+            allowed = cv.verified_prefix(report)
+            if allowed == 0:
+                return self._reject(msg, f"report invalid or unsafe: {report.reason}")
+        if self.execute_segments > 0:
+            allowed = min(allowed, 1 + self.execute_segments)
+        self.pending = None
+        from_plan = self.plan_id
+        lead = (self.plan_L - (self.step - k0)) * self.config.dt
+        self.plan_states, self.plan_controls = states, controls
+        self.plan_id = int(msg.plan_id)
+        self.step -= k0
+        self.end_step = allowed * L
+        self._event("continued", plan_id=self.plan_id, from_plan=from_plan, segment=seg,
+                    segments=allowed, plan_segments=int(controls.shape[0]), lead_time_s=lead)
+
+    def _segment_start(self) -> None:
+        """A segment begins: a fresh estimate for the plan that continues it."""
+        if self.step > 0:
+            self.published_uncertainty = self.estimate_uncertainty
+            self.estimate = (cv.noisy_estimate(self.config, self.true_state,
+                                               self.estimate_uncertainty, self.rng_stream)
+                             if self.estimate_noise else self.true_state.copy())
+        self._publish_state(self.estimate)
+        self._event("segment_start", plan_id=self.plan_id, index=self.step // self.plan_L,
+                    estimate=self.estimate, verified_segments=self.end_step // self.plan_L,
+                    executed_segments=self.executed_segments, sim_time=self.sim_time)
 
     def _reject(self, msg: ReferenceTrajectory, reason: str) -> None:
         self.pending = None
@@ -193,11 +264,10 @@ class Simulator(Node):
         if self.sim_time >= self.next_publish:
             self.next_publish = self.sim_time + 1.0 / self.publish_rate
             self._publish_state()
-        if self.mode == "holding":
-            if now - self.last_hold_event >= self.hold_period:
-                self._hold_event()
-            if self.pending is not None:
-                self._try_accept()
+        if self.mode == "holding" and now - self.last_hold_event >= self.hold_period:
+            self._hold_event()
+        if self.pending is not None:
+            self._try_accept()
 
     def _advance(self) -> None:
         k, L = self.step, self.plan_L
@@ -230,15 +300,19 @@ class Simulator(Node):
             reason = ("end of plan" if self.step >= self.plan_controls.shape[0] * L
                       else "end of verified segments")
             self._enter_hold(reason)
+        elif self.step % L == 0:
+            self._segment_start()
 
     def _enter_hold(self, reason: str) -> None:
         self.mode = "holding"
         self.velocity = np.zeros(self.config.control_dim)
         self.hold_id += 1
         self.hold_reason = reason
+        if self.hold_id > 1:
+            self.published_uncertainty = self.estimate_uncertainty
         if self.hold_id > 1 and self.estimate_noise:
-            self.estimate = cv.noisy_estimate(self.config, self.true_state, self.uncertainty,
-                                              self.rng)
+            self.estimate = cv.noisy_estimate(self.config, self.true_state,
+                                              self.estimate_uncertainty, self.rng)
         elif self.hold_id > 1:
             self.estimate = self.true_state.copy()
         self._publish_state()
@@ -254,7 +328,7 @@ class Simulator(Node):
         self.mode = "finished"
         self.velocity = np.zeros(self.config.control_dim)
         self.estimate = self.true_state.copy() if not self.estimate_noise else \
-            cv.noisy_estimate(self.config, self.true_state, self.uncertainty, self.rng)
+            cv.noisy_estimate(self.config, self.true_state, self.estimate_uncertainty, self.rng)
         self._publish_state()
         self._event(kind, sim_time=self.sim_time, executed_segments=self.executed_segments,
                     min_clearance=self.min_clearance,
@@ -264,19 +338,22 @@ class Simulator(Node):
         self.get_logger().info(f"{kind} at t = {self.sim_time:.2f} s: {fields}")
 
     # ------------------------------------------------------------------ outputs
-    def _publish_state(self) -> None:
+    def _publish_state(self, estimate: np.ndarray | None = None) -> None:
+        """/odom and /state_estimate: ``estimate``, the hold's fixed one, or a fresh draw."""
         stamp = self.get_clock().now().to_msg()
         self.pub_odom.publish(cv.state_to_odometry(
             self.config, self.true_state, None, self.velocity, stamp, self.frame_id,
             self.child_frame_id))
-        if self.mode == "executing":
-            est = (cv.noisy_estimate(self.config, self.true_state, self.uncertainty,
+        if estimate is not None:
+            est = estimate
+        elif self.mode == "executing":
+            est = (cv.noisy_estimate(self.config, self.true_state, self.estimate_uncertainty,
                                      self.rng_stream)
                    if self.estimate_noise else self.true_state)
         else:
             est = self.estimate
         self.pub_estimate.publish(cv.state_to_odometry(
-            self.config, est, self.uncertainty, self.velocity, stamp, self.frame_id,
+            self.config, est, self.published_uncertainty, self.velocity, stamp, self.frame_id,
             self.child_frame_id))
 
     def _event(self, kind: str, **fields) -> None:

@@ -32,6 +32,11 @@ def test_demo_reaches_the_goal_safely_on_the_default_car_world(domain_id, tmp_pa
     assert s["goal_reached"] and not s["collision"]
     assert s["final_goal_distance_m"] <= s["goal_tolerance"] + 1e-9
     assert s["every_executed_plan_verified"] and s["executed_plans"] >= 2   # receding horizon
+    # real time: every segment boundary was crossed with the next plan already verified
+    # (prepared on the move from the segment-start estimate), never a stop after the start
+    assert s["segment_boundaries"] >= 5
+    assert s["continued_on_move"] >= s["segment_boundaries"] and s["stops_after_start"] == 0, s
+    assert s["min_lead_time_s"] > 0.2
     for plan in s["per_plan"]:
         assert plan["safe"] and plan["total_risk"] <= 1e-4, plan
     assert s["min_clearance_m"] > 0 and s["path_length_m"] > 5.0
