@@ -19,11 +19,12 @@ replanner:
     max_nlp_calls: 20
     max_risk_calls: 400
     max_time: 120.0              # s per run
-    risk_timeout: 30.0           # s per /estimate_risk call (timeout = unsafe)
-    plan_timeout: 30.0           # s per /plan_reference call (timeout = failed)
+    risk_timeout: 5.0            # s per /estimate_risk call (timeout = unsafe)
+    plan_timeout: 15.0           # s per /plan_reference call (timeout = failed)
     use_reference: true          # start from /reference_trajectory when it fits the hold
     reference_wait: 2.0          # s, at the first hold only
-    max_attempts: 3
+    max_attempts: 3              # runs per hold before pausing
+    retry_after: 3.0             # s, then the hold is tried again
     continue_on_move: true       # prepare the next plan at each segment start, while moving
     continuation_time: 0.6       # s, budget of one on-the-move run (< segment duration)
     resend_after: 5.0            # s

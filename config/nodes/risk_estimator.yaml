@@ -15,3 +15,4 @@ risk_estimator:
     markers_on_service: false
     max_segments: 200
     frame_id: map
+    diagnostics_period: 1.0      # s between /diagnostics messages (0 = never)

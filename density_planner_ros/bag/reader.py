@@ -4,6 +4,9 @@
 ``mcap`` library's seeking reader). A file without a valid footer/summary -- a recorder
 killed with SIGKILL, a full disk -- is scanned record by record from the start up to the
 last complete, CRC-valid record (:func:`scan`): everything in complete chunks reads back.
+The chunks of a complete file are CRC-checked when it is opened; a file with a corrupt
+chunk (flipped bytes) is scanned too, and a chunk whose CRC does not match is skipped (its
+messages are lost, the others read back) and named in ``info()["problem"]``.
 
 Messages come as :class:`RawMessage` (topic, type, times, CDR bytes) in log-time order;
 :meth:`BagReader.decoded` decodes them with ``mcap_ros2``'s decoder from the schema text
@@ -32,8 +35,8 @@ MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
 
 
-class BagError(Exception):
-    """The file is not a readable MCAP file."""
+class BagError(ValueError):
+    """The file is not a readable MCAP file (bad input: a ValueError)."""
 
 
 @dataclass(frozen=True)
@@ -82,10 +85,15 @@ class ScanResult:
     good_bytes: int = 0          # file prefix made of complete, valid records
     file_bytes: int = 0
     problem: str = ""            # why the scan stopped early ("" if it reached the footer)
+    skipped: list[str] = field(default_factory=list)   # corrupt chunks skipped on the way
 
     @property
     def complete(self) -> bool:
-        return self.footer and not self.problem
+        return self.footer and not self.problem and not self.skipped
+
+    def describe(self) -> str:
+        """Everything wrong with the file, one line ("" for a complete, valid file)."""
+        return "; ".join(self.skipped + ([self.problem] if self.problem else []))
 
     @property
     def dropped_bytes(self) -> int:
@@ -134,11 +142,17 @@ def iter_records(path: str | Path, result: ScanResult | None = None,
                     return
                 try:
                     record = _parse_record(mm[pos:end])
-                    inner = breakup_chunk(record, validate_crc=validate_crcs) \
-                        if isinstance(record, Chunk) else None
                 except Exception as exc:  # corrupt record: stop, keep what came before
                     res.problem = f"corrupt record at byte {pos}: {type(exc).__name__}: {exc}"
                     return
+                try:
+                    inner = breakup_chunk(record, validate_crc=validate_crcs) \
+                        if isinstance(record, Chunk) else None
+                except Exception as exc:  # its framing is intact: skip it, read on
+                    res.skipped.append(f"corrupt chunk at byte {pos} skipped "
+                                       f"({type(exc).__name__}: {exc})")
+                    pos = end
+                    continue
                 records = inner if inner is not None else [record]
                 if inner is not None:
                     res.chunks += 1
@@ -191,6 +205,21 @@ def _has_valid_footer(fh) -> bool:
     return head[0] == Opcode.FOOTER and struct.unpack("<Q", head[1:])[0] == _FOOTER_LEN - 9
 
 
+def _corrupt_chunk(fh, summary) -> bool:
+    """Whether any chunk of a complete file fails its CRC (or does not parse)."""
+    for idx in summary.chunk_indexes:
+        fh.seek(idx.chunk_start_offset)
+        blob = fh.read(idx.chunk_length)
+        try:
+            record = _parse_record(blob)
+            if not isinstance(record, Chunk):
+                return True
+            breakup_chunk(record, validate_crc=True)
+        except Exception:
+            return True
+    return False
+
+
 class BagReader:
     """A ROS 2 MCAP bag. ``complete`` tells whether it has a summary (else it was scanned)."""
 
@@ -202,16 +231,21 @@ class BagReader:
         self._statistics: Statistics | None = None
         self._meta: list[Metadata] | None = None
         with open(self.path, "rb") as fh:
-            if fh.read(len(MAGIC)) != MAGIC:
-                raise BagError(f"{self.path}: not an MCAP file (bad magic)")
+            magic = fh.read(len(MAGIC))
+            if magic != MAGIC:
+                raise BagError(f"{self.path}: not an MCAP file (" + (
+                    f"{len(magic)} bytes, shorter than the magic)" if len(magic) < len(MAGIC)
+                    else "bad magic)"))
             complete = _has_valid_footer(fh)
         summary = None
         if complete:
             try:
                 with open(self.path, "rb") as fh:
-                    r = SeekingReader(fh)
+                    r = SeekingReader(fh, validate_crcs=True)
                     summary = r.get_summary()
                     self.header = r.get_header()
+                    if summary is not None and _corrupt_chunk(fh, summary):
+                        summary = None   # scanned below: the valid chunks still read back
             except (McapError, struct.error, ValueError, EOFError) as exc:
                 summary = None
                 complete = False
@@ -365,7 +399,7 @@ class BagReader:
                "topics": {t.topic: {"type": t.msgtype, "count": t.message_count,
                                     "latched": t.latched} for t in self.topics.values()}}
         if self.scan_result is not None:
-            out["problem"] = self.scan_result.problem
+            out["problem"] = self.scan_result.describe()
             out["dropped_bytes"] = self.scan_result.dropped_bytes
         return out
 

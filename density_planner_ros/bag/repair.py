@@ -1,6 +1,7 @@
 """Rewrite a cut-short MCAP file (recorder killed, disk full) into a complete one.
 
-Every record up to the last complete, CRC-valid one is kept (:func:`.reader.iter_records`):
+Every record up to the last complete, CRC-valid one is kept (:func:`.reader.iter_records`;
+a chunk whose CRC fails on the way is dropped and named in the report's ``problem``):
 schemas, channels (with their metadata), messages in file order, metadata records and
 attachments. The output is written by :class:`.writer.BagWriter` with the same profile
 and library string: chunked, compressed, with message indexes, statistics, summary and a
@@ -113,5 +114,5 @@ def repair(src: str | Path, dst: str | Path | None = None, *, compression: str =
                 pass
         tmp.unlink(missing_ok=True)
         raise
-    return RepairReport(str(src), str(out), res.complete, res.problem, count, len(topics),
+    return RepairReport(str(src), str(out), res.complete, res.describe(), count, len(topics),
                         res.chunks, res.file_bytes, res.dropped_bytes, out.stat().st_size)

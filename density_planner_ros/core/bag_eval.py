@@ -23,6 +23,11 @@ run with the obstacles, the plans coloured by risk, and the risk over time).
 
 Messages are decoded with ``mcap_ros2`` from the schema text in the file only: this
 module needs no ROS installation and no installed message packages.
+
+A cut-short or corrupted bag is evaluated from what is readable (its complete chunks whose
+CRC holds; see :mod:`density_planner_ros.bag.reader`); a message that does not decode and a
+topic of another type than expected are skipped. The report's ``bag`` entry (and the
+table's first line) says what was wrong and how many messages were read.
 """
 from __future__ import annotations
 
@@ -38,10 +43,18 @@ import numpy as np
 from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
 from density_planner_ros.core.geometry import Obstacle, clearance, inside
 from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.uncertainty import InitialUncertainty, check_covariance
 
 PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
                "reference": ("/reference_trajectory", "/risk_report")}
+#: The type each topic must have; a topic recorded with another type is skipped.
+TOPIC_TYPES = {"/scenario": "density_planner_msgs/msg/Scenario",
+               "/state_estimate": "nav_msgs/msg/Odometry", "/odom": "nav_msgs/msg/Odometry",
+               "/sim_events": "std_msgs/msg/String",
+               "/safe_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
+               "/reference_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
+               "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
+               "/risk_report": "density_planner_msgs/msg/RiskReport"}
 _X, _Y, _Z, _YAW = 0, 1, 2, 5
 
 
@@ -74,7 +87,11 @@ def odometry_uncertainty(msg: Any, config: SystemConfig) -> InitialUncertainty:
     twist = np.asarray(msg.twist.covariance, dtype=float)
     if pose.size != 36 or twist.size != 36:
         raise ConfigError("covariances must have 36 entries")
+    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(twist))):
+        raise ConfigError("state estimate covariance is not finite")
     pose, twist = pose.reshape(6, 6), twist.reshape(6, 6)
+    check_covariance("pose", pose)      # what the node refuses, bag-eval refuses too
+    check_covariance("twist", twist)
     if np.all(pose == 0):
         std = np.asarray(config.initial_std, dtype=float)
     else:
@@ -168,6 +185,9 @@ class BagEvaluation:
     obstacles: tuple[Obstacle, ...] = ()
     goal: list[float] | None = None
     goal_tolerance: float | None = None
+    #: the file: complete, problem (what is wrong with it), messages read, undecodable,
+    #: skipped topics (foreign types)
+    bag_info: dict[str, Any] = field(default_factory=dict)
 
     @property
     def all_agree(self) -> bool:
@@ -196,8 +216,8 @@ class BagEvaluation:
                 d.pop("states")
             plans.append(d)
         return {"bag": self.bag, "system": self.system, "settings": self.settings,
-                "run": self.run, "summary": self.summary(), "plans": plans,
-                "wall_time_s": self.wall_time_s}
+                "bag_info": self.bag_info, "run": self.run, "summary": self.summary(),
+                "plans": plans, "wall_time_s": self.wall_time_s}
 
     def table(self) -> str:
         def f(v: Any, fmt: str = ".3e") -> str:
@@ -206,6 +226,16 @@ class BagEvaluation:
                 f"{'online risk':>11} {'recomputed':>11} {'rel diff':>9} {'agree':>5} "
                 f"{'clearance':>9}")
         lines = [head, "-" * len(head)]
+        b = self.bag_info
+        if b and (not b.get("complete", True) or b.get("undecodable") or b.get("skipped_topics")):
+            lines.insert(0, f"bag {self.bag}: "
+                         + ("complete" if b.get("complete", True) else
+                            f"cut short or damaged ({b.get('problem') or 'no valid summary'})")
+                         + f"; {b.get('messages_read', 0)} messages read"
+                         + (f", {b['undecodable']} undecodable skipped"
+                            if b.get("undecodable") else "")
+                         + "".join(f"; skipped {t}: {why}"
+                                   for t, why in b.get("skipped_topics", {}).items()))
         for i, p in enumerate(self.plans):
             clear = p.executed_min_clearance_m if p.executed else p.plan_min_clearance_m
             lines.append(
@@ -271,7 +301,26 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     n_reports: dict[int, int] = {}
     topic_kind = {PLAN_TOPICS[k][0]: ("plan", k) for k in kinds}
     topic_kind.update({PLAN_TOPICS[k][1]: ("report", k) for k in kinds})
-    for raw, msg in reader.decoded([t for t in wanted if t in reader.topics]):
+    skipped_topics = {t: f"type {reader.topics[t].msgtype!r}, expected {TOPIC_TYPES[t]!r}"
+                      for t in wanted if t in reader.topics
+                      and reader.topics[t].msgtype != TOPIC_TYPES.get(t, reader.topics[t].msgtype)}
+    read = undecodable = 0
+    first_error = ""
+
+    def decoded():
+        nonlocal read, undecodable, first_error
+        for raw in reader.messages([t for t in wanted if t in reader.topics
+                                    and t not in skipped_topics]):
+            try:
+                msg = reader.decoder(raw.channel_id)(raw.data)
+            except Exception as exc:  # a corrupt or foreign message: skip it, read on
+                undecodable += 1
+                first_error = first_error or f"{raw.topic}: {type(exc).__name__}: {exc}"
+                continue
+            read += 1
+            yield raw, msg
+
+    for raw, msg in decoded():
         t = raw.log_time
         if raw.topic == "/scenario":
             scenarios.append((t, msg))
@@ -293,8 +342,19 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             else:                 # the last report: the estimator re-judges a plan when the
                 reports[kind][int(msg.plan_id)] = (t, msg)   # world (/scenario) changes
                 n_reports[int(msg.plan_id)] = n_reports.get(int(msg.plan_id), 0) + 1
+    scan = reader.scan_result
+    bag_info = {"complete": reader.complete,
+                "problem": (scan.describe() if scan is not None else "") or
+                ("" if reader.complete else "no valid summary"),
+                "messages_in_file": reader.message_count, "messages_read": read,
+                "undecodable": undecodable, "first_decode_error": first_error,
+                "skipped_topics": skipped_topics}
     if not scenarios:
-        raise ConfigError(f"{path}: no /scenario message: cannot know the obstacles")
+        what = "" if reader.complete else f" (the bag is cut short or damaged: " \
+            f"{bag_info['problem']}; {read} messages read)"
+        if "/scenario" in skipped_topics:
+            what += f" (/scenario has {skipped_topics['/scenario']})"
+        raise ConfigError(f"{path}: no /scenario message: cannot know the obstacles{what}")
     estimates.sort(key=lambda x: x[0])
     system = scenarios[-1][1].system
     config = load_system_config(system)
@@ -409,6 +469,8 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             seg_risks = [float(s.risk) for s in res.segments]
         except (ConfigError, ValueError) as exc:
             reason = str(exc)
+        except Exception as exc:  # a malformed recorded message: this plan only
+            reason = f"malformed plan: {type(exc).__name__}: {exc}"
         online = float(rep.total_risk) if rep is not None else None
         online_valid = bool(rep.valid) if rep is not None else None
         abs_diff = rel_diff = agree = same = None
@@ -449,7 +511,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     settings = {"estimator": estimator, "samples": samples, "seed": seed, "flow": flow,
                 "kinds": list(kinds), "rtol": rtol, "atol": atol}
     return BagEvaluation(str(path), system, out, run, settings, time.perf_counter() - t_wall,
-                         path_arr, path_t, obstacles, goal.tolist(), tol)
+                         path_arr, path_t, obstacles, goal.tolist(), tol, bag_info)
 
 
 # ----------------------------------------------------------------- outputs

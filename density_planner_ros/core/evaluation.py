@@ -178,6 +178,7 @@ class EvaluationSettings:
     flow: str = "network"
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
     check_margin: float = 0.0     #: m, see ReplannerSettings.check_margin (reach and ours)
+    replan_inflate: float = 0.0   #: m, see ReplannerSettings.replan_inflate (reach and ours)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.envs, int) and self.envs >= 1):
@@ -205,6 +206,8 @@ class EvaluationSettings:
             raise ConfigError("search must be a PerturbationSearch")
         if not (isinstance(self.check_margin, (int, float)) and 0 <= self.check_margin < 1):
             raise ConfigError(f"check_margin must be in [0, 1) m, got {self.check_margin!r}")
+        if not (isinstance(self.replan_inflate, (int, float)) and 0 <= self.replan_inflate < 2):
+            raise ConfigError(f"replan_inflate must be in [0, 2) m, got {self.replan_inflate!r}")
 
 
 def load_evaluation_config(system: str, path: str | Path | None = None,
@@ -227,7 +230,7 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     spec = EnvironmentSpec.from_dict(system, config, data[system])
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
-             "samples", "flow", "search", "check_margin"}
+             "samples", "flow", "search", "check_margin", "replan_inflate"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
@@ -342,18 +345,10 @@ class ReachabilityChecker:
         self._cache: dict[bytes, Any] = {}
 
     def __call__(self, scenario: RiskScenario) -> RiskResult:
-        from scipy.spatial import QhullError
-
-        from density_planner_ros.core.risk import EstimateInvalid
-        t0 = time.perf_counter()
-        result = RiskResult(self.name, self.flow.name, self.samples, scenario.threshold)
-        try:
-            self._run(scenario, result)
-        except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
-            result.valid = False
-            result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        result.compute_time_s = time.perf_counter() - t0
-        return result
+        from density_planner_ros.core.risk import guarded_estimate
+        return guarded_estimate(RiskResult(self.name, self.flow.name, self.samples,
+                                           scenario.threshold),
+                                lambda result: self._run(scenario, result))
 
     @staticmethod
     def touches(points: np.ndarray, center: np.ndarray, radius: float) -> bool:
@@ -505,6 +500,7 @@ class EvaluationReport:
             "rollouts": s.rollouts, "threshold": s.threshold, "budget": s.budget,
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
             "search": s.search.to_dict(), "check_margin": s.check_margin,
+            "replan_inflate": s.replan_inflate,
             "attempts": self.attempts,
             "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
         }
@@ -605,7 +601,8 @@ class Evaluator:
                 threshold=0.0 if method == "reach" else float(self.settings.threshold),
                 budget=self.settings.budget, search=self.settings.search,
                 goal_tolerance=self.spec.goal_tolerance,
-                check_margin=float(self.settings.check_margin))
+                check_margin=float(self.settings.check_margin),
+                replan_inflate=float(self.settings.replan_inflate))
             def plan(s, g, o, n, w):  # one NLP (and its cache of built problems) for all
                 return self.planner.plan(s, g, o, segments=n, warm_start=w)
 

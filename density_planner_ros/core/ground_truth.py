@@ -95,21 +95,28 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
     count_sq = 0.0
     rng = np.random.default_rng(seed)
     pdim = scenario.config.position_dim
+    r2 = radii**2
     with tqdm(total=rollouts, desc="ground truth", unit="rollout", disable=not progress) as bar:
         for start in range(0, rollouts, chunk):
             n = min(chunk, rollouts - start)
-            hit = np.zeros(n, dtype=bool)
-            per_rollout = np.zeros(n)
+            inside_steps = np.zeros((n, M), dtype=np.int32)    # steps inside, per obstacle
             states = closed_loop_states(scenario, n, rng)
             next(states)  # t = 0 is not counted
             for k, q in enumerate(states):
-                if M:
-                    diff = q[:, None, :pdim] - centers[None]
-                    ins = np.einsum("nmk,nmk->nm", diff, diff) < radii**2
-                    counts[k] += ins.sum(axis=0)
-                    per_rollout += ins.sum(axis=1)
-                    hit |= ins.any(axis=1)
-            collided += int(hit.sum())
+                if not M:
+                    continue
+                pos = q[:, :pdim]
+                # exact pre-filter: only obstacles the box around this step's states reaches
+                lo, hi = pos.min(axis=0), pos.max(axis=0)
+                gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0)
+                near = np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2)
+                for i in near:
+                    diff = pos - centers[i]
+                    ins = np.einsum("nk,nk->n", diff, diff) < r2[i]
+                    counts[k, i] += np.count_nonzero(ins)
+                    inside_steps[:, i] += ins
+            per_rollout = inside_steps.sum(axis=1, dtype=np.float64)
+            collided += int(np.count_nonzero(per_rollout))
             count_sq += float(np.sum(per_rollout**2))
             bar.update(n)
     return GroundTruth(rollouts, counts / rollouts, collided / rollouts, count_sq / rollouts,

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import hashlib
 import pickle
+import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -29,13 +31,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from density_planner_ros.core.config import SystemConfig
+from density_planner_ros.core.config import ConfigError, SystemConfig
 
 CHECKPOINT_FORMAT = "density_planner_ros/flow-density/1"
 
 
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, damaged, unsafe or made for another system."""
+class CheckpointError(ConfigError, RuntimeError):
+    """A checkpoint is missing, damaged, unsafe or made for another system.
+
+    A :class:`ConfigError`: a node given such a checkpoint exits with this one-line reason
+    (``run_node``, exit code 2) instead of a traceback, before it advertises anything.
+    """
 
 
 ARCHITECTURES = ("time", "trajectory")
@@ -149,6 +155,12 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _one_line(exc: BaseException, limit: int = 300) -> str:
+    """An exception's text on one line (torch's are multi-line and carry ANSI codes)."""
+    text = " ".join(re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
                     system: str | None = None) -> LoadedModel:
     """Load and check a checkpoint; raise :class:`CheckpointError` with a clear reason.
@@ -159,15 +171,27 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
+    # torch.save writes a zip archive with a CRC-32 per record: a cut, corrupted or edited
+    # file is refused here, before torch reads any of it
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path} is damaged or not a checkpoint: "
+                              f"{_one_line(exc)}") from exc
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {path} is damaged or was modified: the CRC-32 of "
+                              f"record {bad} does not match its contents")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise CheckpointError(
             f"refusing checkpoint {path}: it holds pickled objects beyond tensors and plain "
-            f"data (a file that could run code is never loaded): {str(exc).splitlines()[0]}"
+            f"data (a file that could run code is never loaded): {_one_line(exc)}"
         ) from exc
     except Exception as exc:  # truncated zip, not a torch file, ...
-        raise CheckpointError(f"checkpoint {path} is damaged or not a checkpoint: {exc}") from exc
+        raise CheckpointError(f"checkpoint {path} is damaged or not a checkpoint: "
+                              f"{_one_line(exc)}") from exc
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a {CHECKPOINT_FORMAT} file")
     want = system or (config.system if config is not None else None)
@@ -191,7 +215,7 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
         raise
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"checkpoint {path} has missing or mismatched weights: "
-                              f"{str(exc).splitlines()[0]}") from exc
+                              f"{_one_line(exc)}") from exc
     for name, tensor in net.state_dict().items():
         if not torch.all(torch.isfinite(tensor)):
             raise CheckpointError(f"checkpoint {path} has non-finite values in {name}")

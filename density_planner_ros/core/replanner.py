@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
@@ -126,6 +127,12 @@ class PerturbationSearch:
     and -- with ``prescreen`` -- candidates whose reference enters an obstacle (its
     density is centred inside it, far above any threshold). At most
     ``max_candidates`` candidates are risk-checked per window.
+
+    NLP failures: after ``max_nlp_failures`` safe candidates in a row from which the NLP
+    cannot reach the goal, the window (or the backtrack) is given up and the search moves
+    on. The closest safe candidates of one window are close to each other, so when the
+    remaining segments cannot get around the next obstacles from the first few, the rest
+    rarely can; a larger window or the backtrack gives the NLP more room.
     """
 
     range_fraction: float = 0.4
@@ -136,6 +143,7 @@ class PerturbationSearch:
     max_window: int = 2
     prescreen: bool = True
     backtrack: bool = True
+    max_nlp_failures: int = 3
 
     def __post_init__(self) -> None:
         _check(_is_real(self.range_fraction) and 0 < float(self.range_fraction) <= 1,
@@ -155,6 +163,8 @@ class PerturbationSearch:
                f"search.max_window must be an integer in 1..10, got {self.max_window!r}")
         _check(isinstance(self.prescreen, bool), "search.prescreen must be true or false")
         _check(isinstance(self.backtrack, bool), "search.backtrack must be true or false")
+        _check(_is_int(self.max_nlp_failures) and self.max_nlp_failures >= 1,
+               f"search.max_nlp_failures must be an integer >= 1, got {self.max_nlp_failures!r}")
 
     def ranges_for(self, config: SystemConfig) -> np.ndarray:
         """Absolute perturbation range per control coordinate for ``config``."""
@@ -189,7 +199,8 @@ class PerturbationSearch:
         return {"range_fraction": self.range_fraction, "steps": self.steps,
                 "ranges": list(self.ranges), "order": self.order,
                 "max_candidates": self.max_candidates, "max_window": self.max_window,
-                "prescreen": self.prescreen, "backtrack": self.backtrack}
+                "prescreen": self.prescreen, "backtrack": self.backtrack,
+                "max_nlp_failures": self.max_nlp_failures}
 
 
 @dataclass(frozen=True)
@@ -213,6 +224,11 @@ class ReplannerSettings:
     #: rare-event mass on a sharp rim, so millimetres of model error can turn a true
     #: risk of 1e-3 into an estimate of 0; 0 is the paper's check.
     check_margin: float = 0.0
+    #: m, obstacles are inflated by this much in the NLP re-plans of the remainder after
+    #: a repair (first try, warm-started; if that fails, one cold solve with the real
+    #: obstacles). A remainder planned to touch the obstacles is unsafe again at the next
+    #: check, and each further repair leaves the NLP less room; 0 is the paper's re-plan.
+    replan_inflate: float = 0.0
 
     def __post_init__(self) -> None:
         _check(_is_real(self.threshold) and 0 <= float(self.threshold) <= 1,
@@ -232,12 +248,16 @@ class ReplannerSettings:
         _check(_is_real(self.check_margin) and math.isfinite(float(self.check_margin))
                and float(self.check_margin) >= 0,
                f"check_margin must be a finite number >= 0, got {self.check_margin!r}")
+        _check(_is_real(self.replan_inflate) and math.isfinite(float(self.replan_inflate))
+               and float(self.replan_inflate) >= 0,
+               f"replan_inflate must be a finite number >= 0, got {self.replan_inflate!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return {"threshold": self.threshold, "budget": self.budget,
                 "search": self.search.to_dict(), "max_nlp_calls": self.max_nlp_calls,
                 "max_risk_calls": self.max_risk_calls, "max_time_s": self.max_time_s,
-                "goal_tolerance": self.goal_tolerance, "check_margin": self.check_margin}
+                "goal_tolerance": self.goal_tolerance, "check_margin": self.check_margin,
+                "replan_inflate": self.replan_inflate}
 
 
 @dataclass
@@ -266,6 +286,10 @@ class ReplanResult:
                 "nlp_calls": self.nlp_calls, "risk_calls": self.risk_calls,
                 "time_s": self.time_s, "best_candidate_risk": self.best_candidate_risk,
                 "time_to_first_safe_s": self.time_to_first_safe_s}
+
+
+#: an estimator's reason that names the segment where the estimate broke down
+_SEGMENT_REASON = re.compile(r"segment (\d+):")
 
 
 class _Budget(Exception):
@@ -338,6 +362,10 @@ class _Run:
         self.search_best: float | None = None   # best candidate risk of the failed search
         self.dead_ends: list[_Search] = []       # exhausted searches that were backed out of
         self.last_invalid = ""            # why the last unusable risk result was unusable
+        #: the check broke down because of segments before this one (None: unknown); a
+        #: reason "segment k: ... initial errors ..." means segment k's start is already
+        #: outside the flow model's domain, any other "segment k: ..." points at k itself
+        self.invalid_before: int | None = None
 
     # -- budgets -----------------------------------------------------------
     def _time_left(self) -> None:
@@ -352,21 +380,24 @@ class _Run:
         old remainder can be a poor guess (ipopt then wanders until its CPU limit while a
         cold start converges in a second).
         """
-        result, why = self._plan_once(start, segments, warm)
-        if result is None and warm is not None:
-            result, why_cold = self._plan_once(start, segments, None)
-            why = f"{why}; cold retry: {why_cold}"
+        inflate = float(self.o.settings.replan_inflate)
+        result, why = self._plan_once(start, segments, warm, inflate)
+        if result is None and (warm is not None or inflate > 0):
+            result, why_cold = self._plan_once(start, segments, None, 0.0)
+            why = f"{why}; cold retry with the real obstacles: {why_cold}"
         return result, why
 
-    def _plan_once(self, start: np.ndarray, segments: int, warm: PlanResult | None
-                   ) -> tuple[PlanResult | None, str]:
+    def _plan_once(self, start: np.ndarray, segments: int, warm: PlanResult | None,
+                   inflate: float = 0.0) -> tuple[PlanResult | None, str]:
         self._time_left()
         if self.nlp_calls >= self.o.settings.max_nlp_calls:
             raise _Budget(f"NLP budget of {self.o.settings.max_nlp_calls} solves exhausted")
         self.nlp_calls += 1
         try:
+            obstacles = [o.inflated(inflate) for o in self.obstacles] if inflate else \
+                self.obstacles
             result = self.o.plan(np.array(start, dtype=float), self.goal.tolist(),
-                                 self.obstacles, segments, warm)
+                                 obstacles, segments, warm)
         except Exception as exc:  # noqa: BLE001 - a failing planner (service) = failed plan
             return None, f"the planner raised {type(exc).__name__}: {exc}"
         if not isinstance(result, PlanResult):
@@ -404,6 +435,9 @@ class _Run:
             return None
         if not res.valid:
             self.last_invalid = f"invalid risk result: {res.reason or 'no reason given'}"
+            named = _SEGMENT_REASON.match(res.reason or "")
+            self.invalid_before = None if not named else (
+                int(named.group(1)) + (0 if "initial errors" in res.reason else 1))
             return None
         try:
             risks = [float(s.risk) for s in res.segments]
@@ -673,7 +707,15 @@ class Replanner:
                 # model's domain on a hard turn) says nothing about the inner steps
                 ok = None
                 while members and ok is None and fr.checked < limit:
+                    run.invalid_before = None
                     ok = self._verify(run, fr, q0, controls, j, w, cands[members[-1]][0])
+                    if ok is None and run.invalid_before is not None \
+                            and run.invalid_before <= j - w + 1:
+                        # broken before the window (its start errors leave the flow
+                        # model's domain): no candidate of this window can help
+                        fr.notes.append(f"window {w}: checks break down before it "
+                                        f"({run.last_invalid})")
+                        return
                     if ok is None:
                         members = members[:-1]
                 if not ok:
@@ -702,9 +744,14 @@ class Replanner:
         states = self.system.reference_rollout(q0, controls, L)
         warm = PlanResult(True, "solved", "current plan", states, controls.copy(), 0.0, 0.0, 0,
                           True)
+        give_up = self.settings.search.max_nlp_failures
         for w in range(1, min(self.settings.search.max_window, j + 1 - run.frozen) + 1):
             before = fr.checked
+            failures = 0
             for window in self._safe_candidates(run, fr, q0, states, controls, j, w):
+                if failures >= give_up:
+                    fr.notes.append(f"window {w}: given up after {failures} NLP failures")
+                    break
                 fr.safe_found += 1
                 prefix = np.vstack([controls[:j - w + 1], window])
                 end = self.system.reference_rollout(states[(j - w + 1) * L], window, L)[-1]
@@ -717,9 +764,11 @@ class Replanner:
                     continue
                 rest, why = run.plan(end, N - j - 1, warm)
                 if rest is not None:
+                    failures = 0
                     yield _Repair(np.vstack([prefix, np.asarray(rest.controls, dtype=float)]),
                                   rest, touched)
                 else:
+                    failures += 1
                     fr.failure = f"the NLP from a safe candidate failed ({why})"
             fr.notes.append(f"window {w}: {fr.checked - before} risk-checked")
         if self.settings.search.backtrack and j - 1 >= run.frozen:
@@ -739,15 +788,21 @@ class Replanner:
         cands = self._window_candidates(run, fr, states, controls, k, 1)
         order = sorted(range(len(cands)), key=lambda i: (round(cands[i][1], 9), -cands[i][2], i))
         limit = fr.checked + self.settings.search.max_candidates
+        failures = 0
         for i in order:
             if fr.checked >= limit:
+                return
+            if failures >= self.settings.search.max_nlp_failures:
+                fr.notes.append(f"backtrack given up after {failures} NLP failures")
                 return
             u = cands[i][0]
             end = self.system.reference_rollout(states[k * L], u, L)[-1]
             rest, why = run.plan(end, N - k - 1, warm)
             if rest is None:
+                failures += 1
                 fr.failure = f"the NLP from a backtrack candidate failed ({why})"
                 continue
+            failures = 0
             new = np.vstack([controls[:k], u, np.asarray(rest.controls, dtype=float)])
             fr.checked += 1
             if self._decide(run, fr, run.check(q0, new[:j + 1]), k, j) is True:
@@ -799,19 +854,11 @@ class PrefixCachedChecker:
     def __call__(self, scenario: RiskScenario) -> RiskResult:
         if not self.resumable:
             return self.estimator.estimate(scenario, self.flow)
-        from scipy.spatial import QhullError
-
-        from density_planner_ros.core.risk import EstimateInvalid
+        from density_planner_ros.core.risk import guarded_estimate
         est = self.estimator
-        t0 = time.perf_counter()
-        result = RiskResult(est.name, self.flow.name, est.samples, scenario.threshold)
-        try:
-            self._run(scenario, result)
-        except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
-            result.valid = False
-            result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        result.compute_time_s = time.perf_counter() - t0
-        return result
+        return guarded_estimate(RiskResult(est.name, self.flow.name, est.samples,
+                                           scenario.threshold),
+                                lambda result: self._run(scenario, result))
 
     def _key(self, base: bytes, controls: np.ndarray, k: int) -> bytes:
         return hashlib.sha1(base + np.ascontiguousarray(controls[:k], dtype=float).tobytes()

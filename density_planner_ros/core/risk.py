@@ -33,7 +33,7 @@ import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from itertools import product
-from typing import TYPE_CHECKING, Any, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 import numpy as np
 from scipy.stats import qmc
@@ -129,19 +129,26 @@ class Estimator(ABC):
 
     def estimate(self, scenario: RiskScenario, flow: FlowModel) -> RiskResult:
         """Risk of every segment of ``scenario`` (never raises for numerical trouble)."""
-        t_start = time.perf_counter()
-        result = RiskResult(self.name, flow.name, self.samples, scenario.threshold)
-        try:
-            self._run(scenario, flow, result)
-        except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
-            result.valid = False
-            result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        result.compute_time_s = time.perf_counter() - t_start
-        return result
+        return guarded_estimate(RiskResult(self.name, flow.name, self.samples,
+                                           scenario.threshold),
+                                lambda result: self._run(scenario, flow, result))
 
     @abstractmethod
     def _run(self, scenario: RiskScenario, flow: FlowModel, result: RiskResult) -> None:
         """Append one :class:`SegmentRisk` per segment to ``result``; raise on trouble."""
+
+
+def guarded_estimate(result: RiskResult, run: Callable[[RiskResult], None]) -> RiskResult:
+    """Fill ``result`` with ``run`` and time it; numerical trouble (an invalid estimate, a
+    degenerate hull, overflow) makes it invalid with a one-line reason instead of raising."""
+    t_start = time.perf_counter()
+    try:
+        run(result)
+    except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
+        result.valid = False
+        result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    result.compute_time_s = time.perf_counter() - t_start
+    return result
 
 
 class StepwiseEstimator(Estimator):

@@ -30,9 +30,22 @@ from density_planner_ros.core.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 DEFAULT_THRESHOLD = 1e-4
-#: Documented size limits: larger inputs are refused before anything that size is allocated.
+#: Documented size limits (README, "Limits of the inputs"): larger inputs are refused with a
+#: one-line reason before anything that size is allocated.
+#: Segments of one plan.
 MAX_SEGMENTS = 1000
-MAX_OBSTACLES = 10_000
+#: Obstacles of one scenario or request (1 segment x 1000 obstacles: about 2.5 s, 0.7 GB
+#: with the default 1000 samples; 10^4 obstacles would take 25 s and 4 GB).
+MAX_OBSTACLES = 1000
+#: Segments x obstacles of one risk check (the estimators' work grows with the product:
+#: 10 segments x 1000 obstacles or 200 x 50 take 10-20 s with 1000 samples).
+MAX_SEGMENT_OBSTACLES = 10_000
+#: State rows of one reference trajectory message: MAX_SEGMENTS x the 50-step horizon + 1.
+MAX_STATES = MAX_SEGMENTS * 50 + 1
+#: Largest |value| of a start coordinate or angle, an obstacle centre or radius [m, rad]
+#: and a reference control: the estimators compute positions in float32, whose resolution
+#: at 10^4 m is 1 mm (farther out collisions would be missed, at 10^38 they overflow).
+MAX_ABS_COORDINATE = 1e4
 
 _KNOWN_KEYS = {"system", "start", "controls", "steps_per_segment", "initial_std",
                "disturbance_bounds", "obstacles", "threshold", "description", "ground_truth",
@@ -73,9 +86,13 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
     """Validate raw values into a :class:`RiskScenario` (one-line :class:`ConfigError` otherwise).
 
     ``horizon`` is the flow model's longest segment (the network's training horizon).
+    Refused before anything that size is built: more than :data:`MAX_SEGMENTS` segments,
+    :data:`MAX_OBSTACLES` obstacles or :data:`MAX_SEGMENT_OBSTACLES` segment-obstacle pairs,
+    and start values, controls, obstacle centres or radii beyond :data:`MAX_ABS_COORDINATE`.
     """
     n, m = config.state_dim, config.control_dim
     start_v = np.array(validated_vector("start", _as_list(start, "start"), n))
+    _check_magnitude("start", start_v)
     ctrl = _as_list(controls, "controls")
     if len(ctrl) == 0:
         raise ConfigError("controls must hold at least one segment")
@@ -83,6 +100,7 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         raise ConfigError(f"{len(ctrl)} segments exceed the limit of {MAX_SEGMENTS}")
     ctrl_v = np.array([validated_vector(f"controls[{i}]", _as_list(c, f"controls[{i}]"), m)
                        for i, c in enumerate(ctrl)])
+    _check_magnitude("controls", ctrl_v)
     if isinstance(steps_per_segment, bool) or not isinstance(steps_per_segment, (int, np.integer)):
         raise ConfigError(f"steps_per_segment must be an integer, got {steps_per_segment!r}")
     L = int(steps_per_segment)
@@ -92,8 +110,13 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
     obs_raw = _as_list(obstacles if obstacles is not None else [], "obstacles")
     if len(obs_raw) > MAX_OBSTACLES:
         raise ConfigError(f"{len(obs_raw)} obstacles exceed the limit of {MAX_OBSTACLES}")
+    if len(ctrl) * len(obs_raw) > MAX_SEGMENT_OBSTACLES:
+        raise ConfigError(f"{len(ctrl)} segments x {len(obs_raw)} obstacles exceed the limit of "
+                          f"{MAX_SEGMENT_OBSTACLES} segment-obstacle pairs")
     obs = check_obstacles([o if isinstance(o, Obstacle) else Obstacle.from_dict(o)
                            for o in obs_raw], config.position_dim)
+    for i, o in enumerate(obs):
+        _check_magnitude(f"obstacle {i}", np.append(o.center, o.radius))
     std = tuple(config.initial_std) if initial_std is None else validated_vector(
         "initial_std", _as_list(initial_std, "initial_std"), config.error_dim, positive=True)
     bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
@@ -103,6 +126,13 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
     return RiskScenario(config, start_v, ctrl_v, L, obs, InitialUncertainty(std, bounds, mean),
                         validated_probability("threshold", threshold), dict(extra or {}))
+
+
+def _check_magnitude(name: str, values: np.ndarray) -> None:
+    big = float(np.max(np.abs(values), initial=0.0))
+    if not big <= MAX_ABS_COORDINATE:
+        raise ConfigError(f"{name} has a value of magnitude {big:.3g}, beyond the limit of "
+                          f"{MAX_ABS_COORDINATE:g}")
 
 
 def _as_list(value: Any, name: str) -> list:

@@ -19,6 +19,20 @@ from scipy.special import ndtr, ndtri
 from density_planner_ros.core.config import ConfigError, SystemConfig
 
 
+def check_covariance(name: str, cov: np.ndarray) -> None:
+    """A finite covariance matrix must be symmetric positive semi-definite (tolerances
+    relative to its largest entry); raise a one-line :class:`ConfigError` otherwise."""
+    cov = np.asarray(cov, dtype=float)
+    scale = float(np.max(np.abs(cov), initial=0.0))
+    if scale == 0.0:
+        return
+    c = cov / scale                     # no overflow in the eigenvalues of huge entries
+    if not np.max(np.abs(c - c.T)) <= 1e-6:
+        raise ConfigError(f"{name} covariance is not symmetric")
+    if not float(np.min(np.linalg.eigvalsh(0.5 * (c + c.T)))) >= -1e-9:
+        raise ConfigError(f"{name} covariance is not positive semi-definite")
+
+
 @dataclass(frozen=True)
 class InitialUncertainty:
     """Truncated-Gaussian error around ``mean`` and uniform disturbances."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import rclpy
@@ -65,6 +66,21 @@ def declare(node: Node, name: str, default: Any, description: str, *,
     return value
 
 
+def follow_parameters(node: Node, aliases: dict[str, str] | None = None) -> None:
+    """Apply accepted parameter changes at run time: a set parameter updates the node's
+    attribute of the same name (or ``aliases[name]``). Ranges and read-only flags are
+    enforced by the descriptors before this runs, so only valid values arrive here."""
+    aliases = aliases or {}
+
+    def apply(params) -> None:
+        for p in params:
+            attr = aliases.get(p.name, p.name)
+            if hasattr(node, attr):
+                setattr(node, attr, p.value)
+                node.get_logger().info(f"parameter {p.name} = {p.value!r}")
+    node.add_post_set_parameters_callback(apply)
+
+
 def declare_system(node: Node) -> str:
     return declare(node, "system", "car", "Robot model: selects config/<system>.yaml, the "
                    "checkpoint and the state/control layout", choices=SYSTEMS, read_only=True)
@@ -101,8 +117,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
-        print(f"[{getattr(node, 'get_name', lambda: 'node')()}] configuration error: {exc}",
-              file=sys.stderr)
+        name = node.get_name() if node is not None else Path(sys.argv[0]).stem or "node"
+        print(f"[{name}] configuration error: {exc}", file=sys.stderr)
         code = 2
     finally:
         if node is not None:

@@ -15,6 +15,9 @@ Conventions (documented in the README):
   with respect to the trajectory's first state (zero when the plan starts at the estimate).
 
 Every ``*_from_msg`` raises :class:`ConfigError` with a one-line reason for malformed input.
+Array lengths are checked against the documented limits of :mod:`core.scenario`
+(``MAX_SEGMENTS`` segments, ``MAX_STATES`` state rows, ``MAX_OBSTACLES`` obstacles) before
+any array of that size is built, and covariances must be symmetric positive semi-definite.
 """
 from __future__ import annotations
 
@@ -25,8 +28,9 @@ import numpy as np
 
 from density_planner_ros.core.config import ConfigError, SystemConfig
 from density_planner_ros.core.geometry import Obstacle, clearance, obstacle_arrays
+from density_planner_ros.core.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
-from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.uncertainty import InitialUncertainty, check_covariance
 from density_planner_ros.core.world import World, build_world
 
 if TYPE_CHECKING:  # imported where used: core.risk pulls in torch, nlp_planner casadi
@@ -84,6 +88,8 @@ def obstacles_to_msg(obstacles: Sequence[Obstacle]) -> list[ObstacleMsg]:
 
 
 def obstacles_from_msg(msgs: Sequence[ObstacleMsg], position_dim: int) -> tuple[Obstacle, ...]:
+    if len(msgs) > MAX_OBSTACLES:
+        raise ConfigError(f"{len(msgs)} obstacles exceed the limit of {MAX_OBSTACLES}")
     return tuple(obstacle_from_msg(m, position_dim) for m in msgs)
 
 
@@ -140,23 +146,31 @@ def trajectory_from_msg(msg: ReferenceTrajectory, config: SystemConfig
     if msg.state_dim != config.state_dim or msg.control_dim != config.control_dim:
         raise ConfigError(f"trajectory dims ({msg.state_dim}, {msg.control_dim}) do not match "
                           f"{config.system} ({config.state_dim}, {config.control_dim})")
-    if not (math.isfinite(msg.dt) and abs(msg.dt - config.dt) <= 1e-9):
+    if not (math.isfinite(msg.dt) and msg.dt > 0):
+        raise ConfigError(f"trajectory dt {msg.dt} is not a positive number")
+    if not abs(msg.dt - config.dt) <= 1e-9:
         raise ConfigError(f"trajectory dt {msg.dt} differs from the {config.system} dt {config.dt}")
     L = int(msg.steps_per_segment)
     if L < 1:
         raise ConfigError("steps_per_segment must be >= 1")
     m, n = config.control_dim, config.state_dim
-    controls = np.asarray(msg.controls, dtype=float)
-    if controls.size == 0 or controls.size % m:
-        raise ConfigError(f"controls must hold a positive multiple of {m} numbers, got "
-                          f"{controls.size}")
-    controls = controls.reshape(-1, m)
-    states = np.asarray(msg.states, dtype=float)
-    expected = (controls.shape[0] * L + 1) * n
-    if states.size != expected:
-        raise ConfigError(f"states must hold ({controls.shape[0]}*{L}+1)*{n} = {expected} numbers, "
-                          f"got {states.size}")
-    states = states.reshape(-1, n)
+    # lengths first: nothing of an absurd message's size is allocated
+    n_ctrl, n_states = len(msg.controls), len(msg.states)
+    if n_ctrl == 0:
+        raise ConfigError("empty plan: the trajectory has no segments (no controls)")
+    if n_ctrl > MAX_SEGMENTS * m:
+        raise ConfigError(f"{n_ctrl // m} segments exceed the limit of {MAX_SEGMENTS}")
+    if n_states > MAX_STATES * n:
+        raise ConfigError(f"{n_states // n} states exceed the limit of {MAX_STATES}")
+    if n_ctrl % m:
+        raise ConfigError(f"controls must hold a positive multiple of {m} numbers, got {n_ctrl}")
+    segments = n_ctrl // m
+    expected = (segments * L + 1) * n
+    if n_states != expected:
+        raise ConfigError(f"states must hold ({segments}*{L}+1)*{n} = {expected} numbers, "
+                          f"got {n_states}")
+    controls = np.asarray(msg.controls, dtype=float).reshape(-1, m)
+    states = np.asarray(msg.states, dtype=float).reshape(-1, n)
     if not (np.all(np.isfinite(states)) and np.all(np.isfinite(controls))):
         raise ConfigError("trajectory contains non-finite numbers")
     return states, controls, L
@@ -256,6 +270,8 @@ def uncertainty_from_odometry(msg: Odometry, config: SystemConfig,
     if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(twist))):
         raise ConfigError("state estimate covariance is not finite")
     pose, twist = pose.reshape(6, 6), twist.reshape(6, 6)
+    check_covariance("pose", pose)
+    check_covariance("twist", twist)
     if np.all(pose == 0):
         std = np.asarray(config.initial_std, dtype=float)
     else:

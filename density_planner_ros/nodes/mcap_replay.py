@@ -19,7 +19,10 @@
   the last message (latched topics stay available; negative: until SIGINT).
 
 Topics whose message type is not installed are skipped with a warning (rclpy needs the
-type support to publish). Exit status 0 (also after Ctrl-C / SIGTERM), 2 for bad input.
+type support to publish). A cut-short or corrupted file is replayed as far as it is
+readable (complete chunks whose CRC holds), with a warning saying what is wrong; a file
+that is not MCAP at all is refused. Exit status 0 (also after Ctrl-C / SIGTERM), 2 for bad
+input.
 """
 from __future__ import annotations
 
@@ -72,6 +75,8 @@ class ReplayStats:
     max_lateness_ms: float = 0.0
     acked_s: float = 0.0
     interrupted: bool = False
+    bag_complete: bool = True
+    bag_problem: str = ""          # what is wrong with a cut-short or corrupted file
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -103,6 +108,13 @@ class Replayer:
         self.reader = BagReader(resolve_bag(options.path))
         self.stop_event = threading.Event()
         self.stats = ReplayStats()
+        if not self.reader.complete:
+            scan = self.reader.scan_result
+            self.stats.bag_complete = False
+            self.stats.bag_problem = (scan.describe() if scan is not None else "") or \
+                "no valid summary"
+            self._log(f"{self.reader.path} is cut short or damaged ({self.stats.bag_problem}): "
+                      f"replaying its {self.reader.message_count} readable messages", warn=True)
         wanted = set(options.topics) if options.topics else None
         if wanted is not None:
             unknown = wanted - set(self.reader.topics)
@@ -337,7 +349,8 @@ def stats_text(s: ReplayStats) -> str:
     topics = ", ".join(f"{t} {n}" for t, n in s.per_topic.items())
     return (f"published {s.published} messages ({topics}) in {s.wall_s:.2f} s wall, "
             f"{s.bag_s:.2f} s of bag, {s.loops} pass(es), max lateness "
-            f"{s.max_lateness_ms:.1f} ms" + (" (interrupted)" if s.interrupted else ""))
+            f"{s.max_lateness_ms:.1f} ms" + (" (interrupted)" if s.interrupted else "")
+            + ("" if s.bag_complete else f"; the bag is cut short or damaged: {s.bag_problem}"))
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -25,7 +25,8 @@ from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import LATCHED, STREAM, declare, declare_system, run_node
+from density_planner_ros.nodes.common import (LATCHED, STREAM, declare, declare_system,
+                                              follow_parameters, run_node)
 from nav_msgs.msg import Odometry
 
 
@@ -46,20 +47,21 @@ class ReferencePlannerNode(Node):
         self.inflate = declare(self, "inflate", 0.4, "Safety margin added to every obstacle "
                                "radius in the NLP [m]", low=0.0, high=10.0)
         self.effort_weight = declare(self, "effort_weight", 1e-3, "Weight of sum ||u_j||^2 in "
-                                     "the NLP objective", low=0.0, high=1e6)
+                                     "the NLP objective", low=0.0, high=1e6, read_only=True)
         self.max_iter = declare(self, "max_iter", 300, "ipopt iteration limit", low=1,
-                                high=100000)
+                                high=100000, read_only=True)
         self.max_cpu_time = declare(self, "max_cpu_time", 10.0, "ipopt CPU time limit per "
-                                    "solve [s]", low=0.01, high=3600.0)
+                                    "solve [s]", low=0.01, high=3600.0, read_only=True)
         self.plan_on_scenario = declare(self, "plan_on_scenario", True, "Plan and publish "
                                         "/reference_trajectory when a new /scenario arrives")
         self.replan_period = declare(self, "replan_period", 0.0, "Plan from the latest "
                                      "estimate and publish this often [s]; 0 = off", low=0.0,
-                                     high=3600.0)
+                                     high=3600.0, read_only=True)
         self.publish_service_plans = declare(self, "publish_service_plans", False, "Also "
                                              "publish every /plan_reference result on "
                                              "/reference_trajectory")
         self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans")
+        follow_parameters(self, {"goal_tolerance": "default_tolerance"})
 
         self.config = load_system_config(self.system_name)
         self._planners: dict[float, ReferencePlanner] = {}

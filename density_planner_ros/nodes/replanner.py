@@ -43,7 +43,8 @@ from density_planner_ros.core.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
-                                              declare_system, event_json, run_node)
+                                              declare_system, event_json, follow_parameters,
+                                              run_node)
 from nav_msgs.msg import Odometry
 
 
@@ -92,10 +93,10 @@ class ReplannerNode(Node):
                                       low=1, high=1000000)
         self.max_time = declare(self, "max_time", 120.0, "Wall-time budget of one run [s]",
                                 low=0.1, high=86400.0)
-        self.risk_timeout = declare(self, "risk_timeout", 30.0, "Timeout of one "
+        self.risk_timeout = declare(self, "risk_timeout", 5.0, "Timeout of one "
                                     "/estimate_risk call [s] (timeout = unsafe)", low=0.1,
                                     high=3600.0)
-        self.plan_timeout = declare(self, "plan_timeout", 30.0, "Timeout of one "
+        self.plan_timeout = declare(self, "plan_timeout", 15.0, "Timeout of one "
                                     "/plan_reference call [s] (timeout = plan failed)",
                                     low=0.1, high=3600.0)
         self.use_reference = declare(self, "use_reference", True, "Start Algorithm 1 from a "
@@ -103,7 +104,10 @@ class ReplannerNode(Node):
         self.reference_wait = declare(self, "reference_wait", 2.0, "At the first hold, wait this "
                                       "long for such a reference before planning one [s]", low=0.0, high=60.0)
         self.max_attempts = declare(self, "max_attempts", 3, "Runs per hold (each with one "
-                                    "segment more) before giving up", low=1, high=100)
+                                    "segment more) before pausing", low=1, high=100)
+        self.retry_after = declare(self, "retry_after", 3.0, "After a hold's runs found no "
+                                   "verified plan (e.g. a service was down), try that hold "
+                                   "again after this long [s]", low=0.1, high=3600.0)
         self.continue_on_move = declare(self, "continue_on_move", True, "At each segment start, "
                                         "prepare the next plan from the new estimate while "
                                         "the segment runs (false: plan only at holds)")
@@ -114,6 +118,7 @@ class ReplannerNode(Node):
                                     "plan if the robot still holds for it after this long [s]",
                                     low=0.1, high=3600.0)
         self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans")
+        follow_parameters(self)
 
         from density_planner_ros.core.replanner import (PerturbationSearch, Replanner,
                                                         ReplannerSettings)
@@ -134,7 +139,9 @@ class ReplannerNode(Node):
         self.done_segment: tuple[int, int] = (0, -1)   # last (plan_id, index) continued
         self.plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # published, by plan_id
         self.finished: str | None = None
-        self.done_hold = 0                      # last hold id a run finished for
+        self.done_hold = 0                      # last hold id a plan was published for
+        self.retry_at: dict[int, float] = {}    # hold id -> when to try it again
+        self.deadline = math.inf                # of the current run's service calls
         self.last_published: tuple[int, float, ReferenceTrajectory, RiskReport] | None = None
         self.plan_counter = 0
         self.checks: dict[bytes, RiskResult] = {}
@@ -217,8 +224,11 @@ class ReplannerNode(Node):
             if hid <= self.done_hold:
                 self._maybe_resend(hid)
                 continue
+            if time.monotonic() < self.retry_at.get(hid, 0.0):
+                continue
             self._guarded(lambda: self._plan_for_hold(hold, world), f"hold {hid}", hold_id=hid)
-            self.done_hold = max(self.done_hold, hid)
+            if hid > self.done_hold:           # no plan: the hold is tried again later
+                self.retry_at = {hid: time.monotonic() + self.retry_after}
 
     def _guarded(self, job, what: str, **fields) -> None:
         """Run one job of the worker; an exception is reported, never fatal."""
@@ -277,13 +287,15 @@ class ReplannerNode(Node):
                 report = self._final_report(result)
                 if report is not None and report.safe:
                     self._publish(hid, result, report, summary)
+                    self.done_hold = max(self.done_hold, hid)
                     return
                 summary["feasible"] = False
                 summary["reason"] = "final whole-plan check did not confirm the plan"
             self._status("infeasible", **summary)
             self.get_logger().warning(f"hold {hid} attempt {attempt + 1}: {summary['reason']}")
         if not self._stopping():
-            self.get_logger().error(f"hold {hid}: no verified plan; the robot keeps holding")
+            self.get_logger().error(f"hold {hid}: no verified plan; the robot keeps holding "
+                                    f"(trying again in {self.retry_after:g} s)")
 
     def _continue(self, ev: dict, world: World) -> None:
         """The plan that continues the segment just started (see the module doc)."""
@@ -316,8 +328,12 @@ class ReplannerNode(Node):
                                         settings)
         self.checks.clear()
         t0 = time.perf_counter()
-        result = replanner.run(start, world.goal, world.obstacles, uncertainty, N - idx, L,
-                               initial_plan=initial, frozen=1)
+        self.deadline = time.monotonic() + self.continuation_time   # bounds each call too
+        try:
+            result = replanner.run(start, world.goal, world.obstacles, uncertainty, N - idx, L,
+                                   initial_plan=initial, frozen=1)
+        finally:
+            self.deadline = math.inf
         summary = dict(continues=pid, segment=idx, segments=N - idx, feasible=result.feasible,
                        reason=result.reason, total_risk=result.total_risk,
                        segment_risks=result.segment_risks, perturbed=result.perturbed,
@@ -414,7 +430,7 @@ class ReplannerNode(Node):
     # ------------------------------------------------------------------ service adapters
     def _call(self, client, request, timeout: float):
         """call_async + wait from this worker thread; None on timeout, failure or stop."""
-        deadline = time.monotonic() + timeout
+        deadline = min(time.monotonic() + timeout, self.deadline)
         while not client.service_is_ready():
             if self._stopping() or time.monotonic() > deadline:
                 return None

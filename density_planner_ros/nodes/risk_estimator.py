@@ -11,6 +11,11 @@ anything is advertised: ``/estimate_risk`` appearing means the node is ready.
   coloured by density) against the latest ``/scenario`` and the uncertainty of the latest
   ``/state_estimate`` (the reference is assumed to start at the estimate).
 
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every ``diagnostics_period``): model
+  status, processing latency, how many references were processed and how many were
+  skipped (keep-last 1: under load only the newest reference is checked; the gaps in the
+  publisher's sequence numbers are counted), the age of the plan last reported on, RSS.
+
 Bad input gives a report with valid = false, safe = false and a reason; the node keeps
 running. All model work runs on the executor's single thread (the main thread that also
 loaded and warmed the model).
@@ -18,9 +23,12 @@ loaded and warmed the model).
 from __future__ import annotations
 
 import math
+import os
 import time
+from collections import deque
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -37,7 +45,7 @@ from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import (LATCHED, REPORT, STREAM, declare, declare_system,
-                                              run_node)
+                                              follow_parameters, run_node)
 from nav_msgs.msg import Odometry
 
 
@@ -76,6 +84,10 @@ class RiskEstimatorNode(Node):
         self.max_segments = declare(self, "max_segments", 200, "Longest trajectory accepted "
                                     "[segments]", low=1, high=1000)
         self.frame_id = declare(self, "frame_id", "map", "Frame of reports and markers")
+        self.diagnostics_period = declare(self, "diagnostics_period", 1.0, "Publish "
+                                          "/diagnostics this often [s]; 0 = never", low=0.0,
+                                          high=3600.0, read_only=True)
+        follow_parameters(self)
 
         self.config = load_system_config(self.system_name)
         self.system = TrackingSystem(self.config)
@@ -100,8 +112,12 @@ class RiskEstimatorNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, "/risk_markers", REPORT)
         self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
         self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
+        self.stats = _Stats()
         self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
-                                 self._on_reference, LATCHED)
+                                 self._on_reference_message, LATCHED)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", REPORT)
+        if self.diagnostics_period > 0:
+            self.create_timer(self.diagnostics_period, self._publish_diagnostics)
         # advertised last: the service's presence is the readiness signal
         self.create_service(EstimateRisk, "/estimate_risk", self._on_request)
         self.get_logger().info("ready: /estimate_risk")
@@ -135,7 +151,7 @@ class RiskEstimatorNode(Node):
                                   f"{self.flow.horizon}")
             rollout = self.system.reference_rollout(states[0], controls, L)
             gap = float(np.max(np.abs(rollout[:, :-1] - states[:, :-1])))
-            if gap > 1e-3:
+            if not gap <= 1e-3:  # also a NaN gap (an overflowing rollout)
                 raise ConfigError(f"states are not the Euler rollout of the controls (off by "
                                   f"{gap:.3g} m)")
             if obstacles is None:
@@ -188,11 +204,14 @@ class RiskEstimatorNode(Node):
         unc = None
         if self.estimate is not None:
             try:
+                cv.state_from_odometry(self.estimate, self.config)  # a finite pose too
                 unc = cv.uncertainty_from_odometry(self.estimate, self.config)
             except ConfigError as exc:
                 result = cv.invalid_result(f"state estimate: {exc}", self.threshold,
                                            self.estimator_name, self.samples)
-                self.pub_report.publish(self._report(result, msg.plan_id))
+                report = self._report(result, msg.plan_id)
+                self.pub_report.publish(report)
+                self._log(report, "topic")
                 return
         self._last_scenario = None
         result = self._estimate(msg, unc, None, self.obstacles)
@@ -200,6 +219,44 @@ class RiskEstimatorNode(Node):
         self.pub_report.publish(report)
         self._log(report, "topic")
         self._markers(msg, result)
+
+    def _on_reference_message(self, msg: ReferenceTrajectory, info: dict) -> None:
+        """Topic entry: count the references DDS dropped (keep-last 1), then check this one."""
+        self.stats.received(info.get("publication_sequence_number"))
+        t0 = time.perf_counter()
+        self._on_reference(msg)
+        self.stats.processed(time.perf_counter() - t0, self._age(msg.header.stamp))
+
+    def _age(self, stamp) -> float | None:
+        """Seconds since a header stamp (None for an unset stamp)."""
+        ns = int(stamp.sec) * 10**9 + int(stamp.nanosec)
+        return None if ns == 0 else (self.get_clock().now().nanoseconds - ns) * 1e-9
+
+    def _publish_diagnostics(self) -> None:
+        st = self.stats
+        lat = sorted(st.latencies)
+        median = lat[len(lat) // 2] if lat else None
+        level, message = DiagnosticStatus.OK, "ready"
+        if median is not None and median > 1.0:
+            level, message = DiagnosticStatus.WARN, f"slow: median check {median:.2f} s"
+        model = getattr(getattr(self.flow, "model", None), "sha256", "") or self.flow_kind
+        values = {"system": self.system_name, "flow": self.flow_kind,
+                  "estimator": self.estimator_name, "samples": self.samples,
+                  "model": model, "references_received": st.n_received,
+                  "references_processed": st.n_processed, "references_skipped": st.n_skipped,
+                  "service_requests": st.n_service, "invalid_reports": st.n_invalid,
+                  "latency_last_s": st.last_latency, "latency_median_s": median,
+                  "latency_max_s": lat[-1] if lat else None,
+                  "plan_age_last_s": st.last_age, "plan_age_max_s": st.max_age,
+                  "rss_mb": _rss_mb()}
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: risk check",
+                                  message=message, hardware_id=self.system_name)
+        status.values = [KeyValue(key=k, value="" if v is None else
+                                  (f"{v:.6g}" if isinstance(v, float) else str(v)))
+                         for k, v in values.items()]
+        out = DiagnosticArray(status=[status])
+        out.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(out)
 
     def _on_request(self, request: EstimateRisk.Request, response: EstimateRisk.Response
                     ) -> EstimateRisk.Response:
@@ -216,6 +273,7 @@ class RiskEstimatorNode(Node):
             result = cv.invalid_result(f"invalid request: {exc}", self.threshold,
                                        self.estimator_name, self.samples)
             response.report = self._report(result, request.trajectory.plan_id)
+            self._log(response.report, "service")
             return response
         self._last_scenario = None
         result = self._estimate(request.trajectory, unc, pose, obstacles)
@@ -226,6 +284,10 @@ class RiskEstimatorNode(Node):
         return response
 
     def _log(self, report: RiskReport, via: str) -> None:
+        if via == "service":
+            self.stats.n_service += 1
+        if not report.valid:
+            self.stats.n_invalid += 1
         if report.valid:
             self.get_logger().info(
                 f"[{via}] plan {report.plan_id}: risk {report.total_risk:.3g} "
@@ -302,6 +364,42 @@ class RiskEstimatorNode(Node):
         m.header.stamp = stamp
         m.pose.orientation.w = 1.0
         return m
+
+
+class _Stats:
+    """Counters behind /diagnostics."""
+
+    def __init__(self) -> None:
+        self.n_received = self.n_processed = self.n_skipped = 0
+        self.n_service = self.n_invalid = 0
+        self.last_seq: int | None = None
+        self.latencies: deque[float] = deque(maxlen=200)
+        self.last_latency: float | None = None
+        self.last_age: float | None = None
+        self.max_age: float | None = None
+
+    def received(self, seq: int | None) -> None:
+        self.n_received += 1
+        if seq is not None and self.last_seq is not None and seq > self.last_seq:
+            self.n_skipped += seq - self.last_seq - 1    # a new publisher restarts at 1
+        self.last_seq = seq
+
+    def processed(self, latency: float, age: float | None) -> None:
+        self.n_processed += 1
+        self.last_latency = latency
+        self.latencies.append(latency)
+        if age is not None:
+            self.last_age = age
+            self.max_age = age if self.max_age is None else max(self.max_age, age)
+
+
+def _rss_mb() -> float | None:
+    """Resident memory of this process [MB] (Linux /proc; None elsewhere)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _point(q: np.ndarray, hover: bool):

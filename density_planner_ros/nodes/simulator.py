@@ -49,7 +49,8 @@ from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
-                                              declare_system, event_json, run_node)
+                                              declare_system, event_json, follow_parameters,
+                                              run_node)
 from nav_msgs.msg import Odometry
 
 
@@ -87,6 +88,7 @@ class Simulator(Node):
         self.frame_id = declare(self, "frame_id", "map", "Frame of all published poses")
         self.child_frame_id = declare(self, "child_frame_id", "base_link",
                                       "child_frame_id of the Odometry messages")
+        follow_parameters(self, {"hold_event_period": "hold_period"})
 
         self.config = load_system_config(self.system_name)
         path = world_file or default_world_path(self.system_name)
@@ -176,17 +178,9 @@ class Simulator(Node):
             self.pending = None
             self.get_logger().debug(f"plan {msg.plan_id} does not start at the current estimate")
             return
-        allowed = controls.shape[0]
-        if self.require_safe_report:
-            report = self.reports.get(int(msg.plan_id))
-            if report is None:
-                return                      # wait for its certificate
-            allowed = cv.verified_prefix(report)
-            if allowed == 0:
-                return self._reject(msg, f"report invalid or unsafe: {report.reason}")
-        if self.execute_segments > 0:
-            allowed = min(allowed, self.execute_segments)
-        self.pending = None
+        allowed = self._certified(msg, controls.shape[0], self.execute_segments)
+        if allowed is None:
+            return
         self.plan_states, self.plan_controls, self.plan_L = states, controls, L
         self.plan_id = int(msg.plan_id)
         self.step = 0
@@ -212,17 +206,9 @@ class Simulator(Node):
             self.pending = None
             self.get_logger().debug(f"plan {msg.plan_id} does not continue segment {seg}")
             return
-        allowed = controls.shape[0]
-        if self.require_safe_report:
-            report = self.reports.get(int(msg.plan_id))
-            if report is None:
-                return                      # wait for its certificate
-            allowed = cv.verified_prefix(report)
-            if allowed == 0:
-                return self._reject(msg, f"report invalid or unsafe: {report.reason}")
-        if self.execute_segments > 0:
-            allowed = min(allowed, 1 + self.execute_segments)
-        self.pending = None
+        allowed = self._certified(msg, controls.shape[0], 1 + self.execute_segments)
+        if allowed is None:
+            return
         from_plan = self.plan_id
         lead = (self.plan_L - (self.step - k0)) * self.config.dt
         self.plan_states, self.plan_controls = states, controls
@@ -231,6 +217,21 @@ class Simulator(Node):
         self.end_step = allowed * L
         self._event("continued", plan_id=self.plan_id, from_plan=from_plan, segment=seg,
                     segments=allowed, plan_segments=int(controls.shape[0]), lead_time_s=lead)
+
+    def _certified(self, msg: ReferenceTrajectory, segments: int, limit: int) -> int | None:
+        """Segments of ``msg`` that may run (its certified prefix, at most ``limit`` when
+        ``execute_segments`` > 0), taking it off ``pending``; None: not (yet) executable."""
+        allowed = segments
+        if self.require_safe_report:
+            report = self.reports.get(int(msg.plan_id))
+            if report is None:
+                return None                 # wait for its certificate
+            allowed = cv.verified_prefix(report)
+            if allowed == 0:
+                self._reject(msg, f"report invalid or unsafe: {report.reason}")
+                return None
+        self.pending = None
+        return min(allowed, limit) if self.execute_segments > 0 else allowed
 
     def _segment_start(self) -> None:
         """A segment begins: a fresh estimate for the plan that continues it."""

@@ -1,0 +1,64 @@
+"""Test-side rclpy node for the reliability tests: events, verified plans, reports, poses."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import String
+
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
+from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM
+from nav_msgs.msg import Odometry
+
+
+class Watch:
+    """Test-side node: every event, verified plan, its report and the true pose, timed."""
+
+    def __init__(self, domain_id: int):
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("fault_watch", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.events: list[tuple[float, dict]] = []
+        self.plans: dict[int, float] = {}          # plan_id -> first seen
+        self.reports: dict[int, RiskReport] = {}
+        self.odom: list[tuple[float, np.ndarray]] = []
+        n = self.node
+        n.create_subscription(String, "/sim_events", self._event, EVENTS)
+        n.create_subscription(ReferenceTrajectory, "/safe_trajectory",
+                              lambda m: self.plans.setdefault(m.plan_id, time.monotonic()), LATCHED)
+        n.create_subscription(RiskReport, "/safe_risk_report",
+                              lambda m: self.reports.__setitem__(m.plan_id, m), LATCHED)
+        n.create_subscription(Odometry, "/odom", self._odom, STREAM)
+
+    def _event(self, msg: String) -> None:
+        self.events.append((time.monotonic(), json.loads(msg.data)))
+
+    def _odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        self.odom.append((time.monotonic(), np.array([p.x, p.y])))
+
+    def named(self, kind: str) -> list[tuple[float, dict]]:
+        return [(t, e) for t, e in self.events if e.get("event") == kind]
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+            if predicate():
+                return True
+        return predicate()
+
+    def spin_for(self, seconds: float) -> None:
+        self.spin_until(lambda: False, seconds)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()

@@ -1,0 +1,94 @@
+"""Faults: a node of the closed loop is killed mid-run with a real SIGKILL.
+
+The loop must fail towards "do not move": nothing unverified is published as safe, the
+simulator holds the robot at the end of its last verified segment, and when the node is
+started again the loop resumes and reaches the goal. Killing the recorder must not
+disturb the loop at all. Each run is the default car world in real time on its own ROS
+domain, bounded in time.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("density_planner_msgs")
+
+from density_planner_ros.bag.recorder_process import recorder_command  # noqa: E402
+from density_planner_ros.bringup import NODES, ProcessGroup, demo_overrides, node_command  # noqa: E402
+from density_planner_ros.core.config import load_system_config  # noqa: E402
+from density_planner_ros.core.world import default_world_path, load_world  # noqa: E402
+from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
+
+DOMAINS = {"risk_estimator": 65, "replanner": 66, "reference_planner": 67, "mcap_recorder": 68}
+
+
+def _finished(watch: Watch) -> str | None:
+    for _, e in watch.events:
+        if e.get("event") in ("goal_reached", "collision"):
+            return e["event"]
+    return None
+
+
+@pytest.mark.parametrize("victim", ["risk_estimator", "replanner", "reference_planner",
+                                    "mcap_recorder"])
+def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
+    config = load_system_config("car")
+    wfile = default_world_path("car")
+    world = load_world(wfile, config)
+    extra = {}
+    if victim == "reference_planner":
+        # on the move a plan only needs the NLP when it must be repaired: plan at holds
+        # (every segment), so that each next plan needs /plan_reference
+        extra = {"replanner": {"continue_on_move": False}}
+    overrides = demo_overrides(world, wfile, extra=extra)
+    group = ProcessGroup(DOMAINS[victim], tmp_path / "logs")
+    commands = {name: node_command(name, overrides[name]) for name in NODES}
+    commands["mcap_recorder"] = recorder_command(tmp_path / "run.mcap")
+    watch = Watch(DOMAINS[victim])
+    try:
+        for name in ("mcap_recorder",) + NODES:
+            group.start(name, commands[name])
+        assert watch.spin_until(lambda: len(watch.named("segment_done")) >= 1, 60), \
+            "the loop never started moving"
+        proc = next(p for p in group.procs if p.name == victim)
+        os.killpg(proc.popen.pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        proc.popen.wait(timeout=5)
+
+        if victim == "mcap_recorder":
+            assert watch.spin_until(lambda: _finished(watch) is not None, 60)
+            assert _finished(watch) == "goal_reached"
+            assert not [e for t, e in watch.named("holding") if t > t_kill]   # not disturbed
+            assert all(p.alive() for p in group.procs if p.name != victim)
+            return
+
+        # the robot stops at the end of what was verified before the kill ...
+        assert watch.spin_until(lambda: any(t > t_kill for t, _ in watch.named("holding")), 15), \
+            "the robot did not stop"
+        t_hold = min(t for t, _ in watch.named("holding") if t > t_kill)
+        watch.spin_for(6.0)
+        held = np.array([p for t, p in watch.odom if t > t_hold + 0.2])
+        assert len(held) > 20 and np.ptp(held, axis=0).max() < 1e-9, "the robot moved while held"
+        # ... and nothing new was verified or executed while the node was down
+        late = [pid for pid, t in watch.plans.items() if t > t_kill + 1.0]
+        assert not late, f"plans published during the outage: {late}"
+        assert not [e for t, e in watch.events if t > t_hold
+                    and e.get("event") in ("executing", "continued")]
+
+        group.start(victim, commands[victim])            # the node comes back
+        assert watch.spin_until(lambda: _finished(watch) is not None, 90), \
+            "the loop did not resume after the restart"
+        assert _finished(watch) == "goal_reached"
+        ran = [e["plan_id"] for _, e in watch.events if e.get("event") in ("executing", "continued")]
+        assert any(t > t_hold for t, e in watch.events if e.get("event") == "executing")
+        for pid in ran:                                  # every executed plan was verified
+            rep = watch.reports.get(pid)
+            assert rep is not None and rep.valid and rep.safe and rep.total_risk <= 1e-4, pid
+    finally:
+        watch.close()
+        group.stop()

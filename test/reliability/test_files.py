@@ -1,0 +1,285 @@
+"""Model and files: bad checkpoints and damaged or foreign MCAP files (issue 7).
+
+* A risk_estimator process given a missing, truncated, tampered (wrong weights or a
+  flipped byte), foreign or other-system checkpoint exits with code 2 and one line saying
+  why, never advertising /estimate_risk (its readiness signal); a checkpoint carrying a
+  pickle payload is refused without running it. Domain 63.
+* ``density-planner bag-eval`` and ``density-planner replay`` on truncated (several cut
+  points), corrupted (flipped bytes inside a chunk) and foreign files (not MCAP, empty,
+  another profile and encoding, a wrong message type, an undecodable message) finish
+  within a timeout, say what is wrong, and use what is readable. Replay on domain 64.
+
+test/test_network.py and test/test_bag_io.py cover the same loaders in process; these
+tests go through the node processes and the command line.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("density_planner_msgs")
+torch = pytest.importorskip("torch")
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bad_input_support import DOMAIN_CHECKPOINT, DOMAIN_REPLAY, Probe  # noqa: E402
+
+from density_planner_ros.bringup import ProcessGroup, node_command, ros_env  # noqa: E402
+from density_planner_ros.resources import share_path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+BAG = ROOT / "bags" / "car_demo.mcap"
+CLI = [sys.executable, "-m", "density_planner_ros.cli"]
+TIMEOUT = 120.0
+
+
+# ======================================================================= checkpoints
+class _Exploit:
+    """Unpickling this would create the marker file."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _checkpoint(kind: str, tmp: Path) -> tuple[Path, str]:
+    """(file, system of the node) of each bad checkpoint."""
+    good_path = share_path("models", "car_trajectory.pt")
+    good = good_path.read_bytes()
+    path = tmp / f"{kind}.pt"
+    if kind == "missing":
+        return path, "car"
+    if kind == "truncated":
+        path.write_bytes(good[: len(good) // 2])
+    elif kind == "tampered weights":
+        payload = torch.load(good_path, weights_only=True)
+        key = next(k for k in payload["state_dict"] if k.endswith("weight"))
+        payload["state_dict"][key] = torch.zeros(3, 3)
+        torch.save(payload, path)
+    elif kind == "flipped byte":
+        import zipfile
+        with zipfile.ZipFile(good_path) as zf:
+            big = max(zf.infolist(), key=lambda i: i.file_size)
+        data = bytearray(good)
+        data[big.header_offset + 200 + big.file_size // 2] ^= 0x40   # inside its weights
+        path.write_bytes(bytes(data))
+    elif kind == "foreign file":
+        path.write_bytes(b"this is not a checkpoint\n" * 40)
+    elif kind == "other system":
+        return good_path, "hovercraft"
+    elif kind == "pickle payload":
+        torch.save({"format": "density_planner_ros/checkpoint", "payload":
+                    _Exploit(tmp / "pwned")}, path)
+    return path, "car"
+
+
+CHECKPOINTS = [("missing", "does not exist"), ("truncated", "damaged"),
+               ("tampered weights", "mismatched weights"), ("flipped byte", "CRC-32"),
+               ("foreign file", "not a checkpoint"),
+               ("other system", "trained for system 'car', not 'hovercraft'"),
+               ("pickle payload", "pickled objects")]
+
+
+@pytest.mark.parametrize("kind,keyword", CHECKPOINTS, ids=[c[0] for c in CHECKPOINTS])
+def test_bad_checkpoint_keeps_the_node_from_becoming_ready(tmp_path, kind, keyword):
+    path, system = _checkpoint(kind, tmp_path)
+    probe = Probe(DOMAIN_CHECKPOINT)
+    try:
+        with ProcessGroup(DOMAIN_CHECKPOINT, tmp_path / "logs") as group:
+            proc = group.start("risk_estimator", node_command(
+                "risk_estimator", {"system": system, "checkpoint": str(path)}))
+            advertised = False
+            deadline = time.monotonic() + 60.0
+            while proc.alive() and time.monotonic() < deadline:
+                probe.executor.spin_once(timeout_sec=0.1)
+                advertised = advertised or probe.has_service("/estimate_risk")
+            assert not proc.alive(), "the node did not exit within 60 s"
+            code = proc.popen.returncode
+        probe.spin_until(lambda: False, 0.5)
+        advertised = advertised or probe.has_service("/estimate_risk")
+    finally:
+        probe.close()
+    log = proc.log.read_text(errors="replace")
+    lines = [ln for ln in log.splitlines() if "configuration error" in ln]
+    assert code == 2, log
+    assert len(lines) == 1 and keyword in lines[0], log
+    assert lines[0].startswith("[risk_estimator] configuration error: ")
+    assert "Traceback" not in log, log
+    assert not advertised, "/estimate_risk appeared"
+    assert not (tmp_path / "pwned").exists(), "the pickle payload ran"
+
+
+# ======================================================================= MCAP files
+def _run(args: list[str], *, domain: int = DOMAIN_REPLAY) -> subprocess.CompletedProcess:
+    env = ros_env(domain)       # own domain, localhost discovery, one BLAS thread
+    t0 = time.monotonic()
+    out = subprocess.run(CLI + args, capture_output=True, text=True, timeout=TIMEOUT,
+                         env=env, cwd=ROOT)
+    out.elapsed = time.monotonic() - t0
+    return out
+
+
+def _bag_eval(path: Path, tmp: Path) -> subprocess.CompletedProcess:
+    return _run(["bag-eval", str(path), "--json", "--quiet", "--out", str(tmp / "eval")])
+
+
+def _replay(path: Path) -> subprocess.CompletedProcess:
+    return _run(["replay", str(path), "--rate", "50", "--delay", "0", "--json"])
+
+
+def _json(out: subprocess.CompletedProcess) -> dict:
+    start = out.stdout.index("{")
+    return json.loads(out.stdout[start:])
+
+
+@pytest.fixture(scope="module")
+def full_bag():
+    from density_planner_ros.bag.reader import BagReader
+    r = BagReader(BAG)
+    assert r.complete
+    return {"bytes": BAG.read_bytes(), "messages": r.message_count}
+
+
+@pytest.mark.parametrize("fraction", [0.05, 0.5, 0.95])
+def test_truncated_bag_is_evaluated_and_replayed_as_far_as_it_is_readable(tmp_path, full_bag,
+                                                                          fraction):
+    data = full_bag["bytes"]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    ev = _bag_eval(cut, tmp_path)
+    assert ev.returncode in (0, 3), ev.stderr          # 3: some plan disagrees
+    info = _json(ev)["bag_info"]
+    assert not info["complete"] and "truncated" in info["problem"]
+    assert 0 < info["messages_read"] < full_bag["messages"]
+    assert len(_json(ev)["plans"]) >= 1                # what was readable was used
+    rp = _replay(cut)
+    assert rp.returncode == 0, rp.stderr
+    stats = _json(rp)
+    assert not stats["bag_complete"] and "truncated" in stats["bag_problem"]
+    assert 0 < stats["published"] <= full_bag["messages"]
+    if fraction < 0.9:         # (cut at 95% only the summary at the end of the file is lost)
+        assert stats["published"] < full_bag["messages"]
+    assert "cut short or damaged" in rp.stderr        # the warning in the log
+
+
+def test_bag_cut_inside_its_header_is_refused_with_one_line(tmp_path, full_bag):
+    cut = tmp_path / "header.mcap"
+    cut.write_bytes(full_bag["bytes"][:20])
+    for out in (_bag_eval(cut, tmp_path), _replay(cut)):
+        assert out.returncode == 2
+        err = out.stderr.strip().splitlines()
+        assert "no MCAP header" in err[-1] and "Traceback" not in out.stderr, out.stderr
+
+
+def test_corrupted_chunk_is_reported_and_skipped(tmp_path, full_bag):
+    data = bytearray(full_bag["bytes"])
+    mid = len(data) // 2
+    for i in range(mid, mid + 64):
+        data[i] ^= 0xA5
+    bad = tmp_path / "corrupt.mcap"
+    bad.write_bytes(bytes(data))
+    ev = _bag_eval(bad, tmp_path)
+    assert ev.returncode in (0, 3), ev.stderr
+    report = _json(ev)
+    info = report["bag_info"]
+    assert not info["complete"] and "CRC" in info["problem"], info
+    assert 0 < info["messages_read"] < full_bag["messages"]
+    assert len(report["plans"]) >= 1 and report["run"]["odom_messages"] > 0
+    rp = _replay(bad)
+    assert rp.returncode == 0, rp.stderr
+    stats = _json(rp)
+    assert not stats["bag_complete"] and "corrupt chunk" in stats["bag_problem"]
+    assert 0 < stats["published"] < full_bag["messages"]
+
+
+@pytest.mark.parametrize("content,keyword", [
+    (b"hello, this is a text file\n" * 100, "not an MCAP file (bad magic)"),
+    (b"", "shorter than the magic"),
+    (b"PK\x03\x04" + bytes(200), "not an MCAP file"),
+], ids=["text file", "empty file", "zip file"])
+def test_non_mcap_file_is_refused_with_one_line(tmp_path, content, keyword):
+    path = tmp_path / "foreign.mcap"
+    path.write_bytes(content)
+    for out in (_bag_eval(path, tmp_path), _replay(path)):
+        assert out.returncode == 2, (out.returncode, out.stderr)
+        assert out.stderr.strip().count("\n") == 0 and keyword in out.stderr, out.stderr
+        assert out.elapsed < TIMEOUT
+
+
+def test_mcap_of_another_profile_and_encoding_is_refused_or_skipped(tmp_path):
+    from mcap.writer import Writer
+    path = tmp_path / "json.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="some other tool")
+        sid = w.register_schema(name="Foo", encoding="jsonschema", data=b'{"type": "object"}')
+        cids = [w.register_channel(topic=t, message_encoding="json", schema_id=sid)
+                for t in ("/scenario", "/odom")]
+        for i in range(20):
+            w.add_message(channel_id=cids[min(i, 1)], log_time=i * 10**8, publish_time=i * 10**8,
+                          data=json.dumps({"i": i}).encode())
+        w.finish()
+    ev = _bag_eval(path, tmp_path)
+    assert ev.returncode == 2
+    assert "no /scenario message" in ev.stderr and "'Foo'" in ev.stderr, ev.stderr
+    rp = _replay(path)
+    assert rp.returncode == 0, rp.stderr
+    stats = _json(rp)
+    assert stats["published"] == 0
+    assert all("encoding 'json'" in why for why in stats["skipped_topics"].values())
+    assert set(stats["skipped_topics"]) == {"/scenario", "/odom"}
+
+
+def _world_bag(path: Path, odom_payloads: list[bytes | None]) -> None:
+    """A ROS 2 bag with the default car world on /scenario and /odom messages (None: a
+    well-formed Odometry, bytes: those bytes as the CDR payload)."""
+    from rclpy.serialization import serialize_message
+
+    from density_planner_ros.bag.writer import BagWriter
+    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.core.world import default_world_path, load_world
+    from density_planner_ros.nodes import conversions as cv
+    cfg = load_system_config("car")
+    w = BagWriter(path, overwrite=True)
+    t = 1_700_000_000 * 10**9
+    w.write_message("/scenario", cv.world_to_msg(load_world(default_world_path("car"))), t)
+    w.add_topic("/odom", "nav_msgs/msg/Odometry")
+    for i, payload in enumerate(odom_payloads):
+        data = payload if payload is not None else serialize_message(
+            cv.state_to_odometry(cfg, [0.01 * i, 0.0, 0.0]))
+        w.write("/odom", data, t + (i + 1) * 20_000_000)
+    w.close()
+
+
+def test_wrong_message_type_on_a_topic_is_named(tmp_path):
+    from std_msgs.msg import String
+
+    from density_planner_ros.bag.writer import BagWriter
+    path = tmp_path / "wrongtype.mcap"
+    w = BagWriter(path, overwrite=True)
+    for i in range(10):
+        w.write_message("/scenario" if i == 0 else "/odom", String(data=f"x{i}"),
+                        10**18 + i * 10**8)
+    w.close()
+    ev = _bag_eval(path, tmp_path)
+    assert ev.returncode == 2
+    assert "/scenario has type 'std_msgs/msg/String'" in ev.stderr, ev.stderr
+
+
+def test_undecodable_message_is_skipped_and_counted(tmp_path):
+    path = tmp_path / "garbage.mcap"
+    _world_bag(path, [None, None, b"\x00\x01\x00\x00\xff", None, None])
+    ev = _bag_eval(path, tmp_path)
+    assert ev.returncode == 0, ev.stderr
+    report = _json(ev)
+    info = report["bag_info"]
+    assert info["undecodable"] == 1 and info["messages_read"] == 5, info
+    assert info["first_decode_error"].startswith("/odom: ")
+    assert report["run"]["odom_messages"] == 4
