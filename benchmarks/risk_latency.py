@@ -53,13 +53,31 @@ def run(sc, flows, estimator: str, flow: str, samples: int, seeds) -> list:
             for s in seeds]
 
 
+def large_only() -> int:
+    """Median time of the fast default at 512,000 samples, 3 seeds per system."""
+    print("| system | importance, 512,000 samples: median time | estimates |\n|---|---|---|")
+    for system in CASES:
+        sc = one_segment(system)
+        flows = {"network": make_flow("network", sc.config)}
+        run(sc, flows, "importance", "network", 1000, range(1))      # warm-up
+        big = run(sc, flows, "importance", "network", 512_000, range(3))
+        print(f"| {system} | {statistics.median(r.compute_time_s for r in big):.2f} s | "
+              + ", ".join(f"{r.total_risk:.3e}" for r in big) + " |")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--sweep-repeats", type=int, default=5)
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--large-only", action="store_true",
+                    help="only time the fast default at 512,000 samples (no ground truth, "
+                         "nothing written): a quick check of the large-sample target")
     args = ap.parse_args()
+    if args.large_only:
+        return large_only()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {}

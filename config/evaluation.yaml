@@ -70,3 +70,7 @@ evaluation:
   # rare-event mass on a sharp rim, so an unmargined check can read 0 where the truth
   # is 1e-3.
   check_margin: 0.01
+  # m, obstacles inflated in the NLP re-plans of reach and ours after a repair (first try;
+  # then the real obstacles): a remainder planned to touch an obstacle is unsafe again at
+  # the next check, and every further repair leaves the NLP less room.
+  replan_inflate: 0.1

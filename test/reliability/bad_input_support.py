@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 import os
-import time
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from ros_probe import Probe  # noqa: F401  (test/ros_probe.py, re-exported for the tests)
 
 DOMAIN_BAD_INPUT, DOMAIN_DDS, DOMAIN_PROPERTY, DOMAIN_CHECKPOINT, DOMAIN_REPLAY = 60, 61, 62, 63, 64
 
@@ -278,39 +278,3 @@ def report_ok(report, why_invalid: str | None) -> str | None:
         return "safe with risk above the threshold"
     return None
 
-
-# ----------------------------------------------------------------- DDS probe
-class Probe:
-    """A test-side rclpy node in its own context on a domain."""
-
-    def __init__(self, domain_id: int, name: str = "reliability_probe"):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-            if predicate():
-                return True
-        return predicate()
-
-    def has_service(self, name: str) -> bool:
-        return any(n == name for n, _ in self.node.get_service_names_and_types())
-
-    def call(self, client, request, timeout: float):
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout)
-        assert future.done(), f"{client.srv_name} did not answer within {timeout} s"
-        return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()

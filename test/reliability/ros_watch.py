@@ -2,29 +2,22 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM
 from nav_msgs.msg import Odometry
+from ros_probe import Probe
 
 
-class Watch:
+class Watch(Probe):
     """Test-side node: every event, verified plan, its report and the true pose, timed."""
 
     def __init__(self, domain_id: int):
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("fault_watch", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(domain_id, "fault_watch")
         self.events: list[tuple[float, dict]] = []
         self.plans: dict[int, float] = {}          # plan_id -> first seen
         self.reports: dict[int, RiskReport] = {}
@@ -46,19 +39,3 @@ class Watch:
 
     def named(self, kind: str) -> list[tuple[float, dict]]:
         return [(t, e) for t, e in self.events if e.get("event") == kind]
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-            if predicate():
-                return True
-        return predicate()
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
