@@ -74,3 +74,6 @@ evaluation:
   # then the real obstacles): a remainder planned to touch an obstacle is unsafe again at
   # the next check, and every further repair leaves the NLP less room.
   replan_inflate: 0.1
+  # NLP solves per Algorithm 1 run of reach and ours (the depth-first search over repairs
+  # needs up to ~60 on the hardest car environments; the core default is 40)
+  max_nlp_calls: 100

@@ -179,6 +179,7 @@ class EvaluationSettings:
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
     check_margin: float = 0.0     #: m, see ReplannerSettings.check_margin (reach and ours)
     replan_inflate: float = 0.0   #: m, see ReplannerSettings.replan_inflate (reach and ours)
+    max_nlp_calls: int = 40       #: NLP solves per Algorithm 1 run (reach and ours)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.envs, int) and self.envs >= 1):
@@ -206,6 +207,8 @@ class EvaluationSettings:
             raise ConfigError("search must be a PerturbationSearch")
         if not (isinstance(self.check_margin, (int, float)) and 0 <= self.check_margin < 1):
             raise ConfigError(f"check_margin must be in [0, 1) m, got {self.check_margin!r}")
+        if not (isinstance(self.max_nlp_calls, int) and self.max_nlp_calls >= 1):
+            raise ConfigError(f"max_nlp_calls must be an integer >= 1, got {self.max_nlp_calls!r}")
         if not (isinstance(self.replan_inflate, (int, float)) and 0 <= self.replan_inflate < 2):
             raise ConfigError(f"replan_inflate must be in [0, 2) m, got {self.replan_inflate!r}")
 
@@ -230,7 +233,7 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     spec = EnvironmentSpec.from_dict(system, config, data[system])
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
-             "samples", "flow", "search", "check_margin", "replan_inflate"}
+             "samples", "flow", "search", "check_margin", "replan_inflate", "max_nlp_calls"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
@@ -500,7 +503,7 @@ class EvaluationReport:
             "rollouts": s.rollouts, "threshold": s.threshold, "budget": s.budget,
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
             "search": s.search.to_dict(), "check_margin": s.check_margin,
-            "replan_inflate": s.replan_inflate,
+            "replan_inflate": s.replan_inflate, "max_nlp_calls": s.max_nlp_calls,
             "attempts": self.attempts,
             "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
         }
@@ -602,7 +605,8 @@ class Evaluator:
                 budget=self.settings.budget, search=self.settings.search,
                 goal_tolerance=self.spec.goal_tolerance,
                 check_margin=float(self.settings.check_margin),
-                replan_inflate=float(self.settings.replan_inflate))
+                replan_inflate=float(self.settings.replan_inflate),
+                max_nlp_calls=int(self.settings.max_nlp_calls))
             def plan(s, g, o, n, w):  # one NLP (and its cache of built problems) for all
                 return self.planner.plan(s, g, o, segments=n, warm_start=w)
 
