@@ -42,8 +42,9 @@ import numpy as np
 
 from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
 from density_planner_ros.core.geometry import Obstacle, clearance, inside
+from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw  # noqa: F401
 from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.uncertainty import InitialUncertainty, check_covariance
+from density_planner_ros.core.uncertainty import InitialUncertainty
 
 PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
                "reference": ("/reference_trajectory", "/risk_report")}
@@ -55,7 +56,6 @@ TOPIC_TYPES = {"/scenario": "density_planner_msgs/msg/Scenario",
                "/reference_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
                "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
                "/risk_report": "density_planner_msgs/msg/RiskReport"}
-_X, _Y, _Z, _YAW = 0, 1, 2, 5
 
 
 # ----------------------------------------------------------------- message helpers
@@ -65,51 +65,11 @@ def stamp_ns(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def quaternion_yaw(q: Any) -> float:
-    n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
-    if not (math.isfinite(n) and n > 1e-9):
-        raise ConfigError("orientation quaternion must be finite and non-zero")
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def odometry_state(msg: Any, config: SystemConfig) -> np.ndarray:
     p = msg.pose.pose.position
     vals = [p.x, p.y] + ([p.z] if config.state_dim == 4 else []) + \
         [quaternion_yaw(msg.pose.pose.orientation)]
     return np.asarray(vals, dtype=float)
-
-
-def odometry_uncertainty(msg: Any, config: SystemConfig) -> InitialUncertainty:
-    """Body-frame error std from the world-frame pose covariance, disturbance bounds from
-    the twist covariance (variance b^2/3); all-zero covariances mean the config defaults."""
-    yaw = quaternion_yaw(msg.pose.pose.orientation)
-    pose = np.asarray(msg.pose.covariance, dtype=float)
-    twist = np.asarray(msg.twist.covariance, dtype=float)
-    if pose.size != 36 or twist.size != 36:
-        raise ConfigError("covariances must have 36 entries")
-    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(twist))):
-        raise ConfigError("state estimate covariance is not finite")
-    pose, twist = pose.reshape(6, 6), twist.reshape(6, 6)
-    check_covariance("pose", pose)      # what the node refuses, bag-eval refuses too
-    check_covariance("twist", twist)
-    if np.all(pose == 0):
-        std = np.asarray(config.initial_std, dtype=float)
-    else:
-        c, s = math.cos(yaw), math.sin(yaw)
-        R = np.array([[c, s], [-s, c]])
-        body = R @ pose[:2, :2] @ R.T
-        var = [body[0, 0], body[1, 1]] + ([pose[_Z, _Z]] if config.error_dim == 4 else []) \
-            + [pose[_YAW, _YAW]]
-        if np.any(np.asarray(var) <= 0):
-            raise ConfigError("pose covariance must be positive on the error coordinates")
-        std = np.sqrt(var)
-    if np.all(twist == 0):
-        bounds = np.asarray(config.disturbance_bounds, dtype=float)
-    else:
-        var = [twist[_X, _X]] + ([twist[_Z, _Z]] if config.disturbance_dim == 3 else []) \
-            + [twist[_YAW, _YAW]]
-        bounds = np.sqrt(3.0 * np.maximum(np.asarray(var), 0.0))
-    return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds), ())
 
 
 def trajectory_arrays(msg: Any, config: SystemConfig) -> tuple[np.ndarray, np.ndarray, int]:

@@ -28,9 +28,13 @@ import numpy as np
 
 from density_planner_ros.core.config import ConfigError, SystemConfig
 from density_planner_ros.core.geometry import Obstacle, clearance, obstacle_arrays
+# heading and uncertainty of an Odometry: shared with the ROS-free bag evaluation
+from density_planner_ros.core.odometry import YAW as _YAW, X as _X, Z as _Z
+from density_planner_ros.core.odometry import body_rotation, quaternion_yaw
+from density_planner_ros.core.odometry import odometry_uncertainty as uncertainty_from_odometry  # noqa: F401
 from density_planner_ros.core.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
-from density_planner_ros.core.uncertainty import InitialUncertainty, check_covariance
+from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import World, build_world
 
 if TYPE_CHECKING:  # imported where used: core.risk pulls in torch, nlp_planner casadi
@@ -45,9 +49,6 @@ from density_planner_msgs.msg import SegmentRisk as SegmentRiskMsg  # noqa: E402
 from geometry_msgs.msg import Point, Quaternion  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 
-#: Indices into the 6x6 pose/twist covariance (x, y, z, roll/rx, pitch/ry, yaw/rz).
-_X, _Y, _Z, _YAW = 0, 1, 2, 5
-
 
 # ----------------------------------------------------------------- time
 def stamp_to_ns(stamp: Time) -> int:
@@ -61,13 +62,6 @@ def ns_to_stamp(ns: int) -> Time:
 # ----------------------------------------------------------------- orientation
 def yaw_to_quaternion(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
-
-
-def quaternion_to_yaw(q: Quaternion) -> float:
-    n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
-    if not (math.isfinite(n) and n > 1e-9):
-        raise ConfigError("orientation quaternion must be finite and non-zero")
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 # ----------------------------------------------------------------- obstacles
@@ -219,18 +213,12 @@ def state_to_odometry(config: SystemConfig, state: Sequence[float],
 
 def state_from_odometry(msg: Odometry, config: SystemConfig) -> np.ndarray:
     p = msg.pose.pose.position
-    yaw = quaternion_to_yaw(msg.pose.pose.orientation)
+    yaw = quaternion_yaw(msg.pose.pose.orientation)
     vals = [p.x, p.y] + ([p.z] if config.state_dim == 4 else []) + [yaw]
     q = np.asarray(vals, dtype=float)
     if not np.all(np.isfinite(q)):
         raise ConfigError("state estimate pose is not finite")
     return q
-
-
-def _rotation(theta: float) -> np.ndarray:
-    """R(theta) of DESIGN.md: body error e_xy = R (p_ref - p), world = R^T body."""
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, s], [-s, c]])
 
 
 def pose_covariance(config: SystemConfig, std: Sequence[float], yaw: float) -> np.ndarray:
@@ -239,7 +227,7 @@ def pose_covariance(config: SystemConfig, std: Sequence[float], yaw: float) -> n
     if std.shape != (config.error_dim,):
         raise ConfigError(f"initial_std must have {config.error_dim} entries")
     cov = np.zeros((6, 6))
-    R = _rotation(yaw)
+    R = body_rotation(yaw)
     cov[:2, :2] = R.T @ np.diag(std[:2] ** 2) @ R
     if config.error_dim == 4:
         cov[_Z, _Z] = std[2] ** 2
@@ -257,46 +245,6 @@ def twist_covariance(config: SystemConfig, bounds: Sequence[float]) -> np.ndarra
         cov[_Z, _Z] = b[1] ** 2 / 3.0
     cov[_YAW, _YAW] = b[-1] ** 2 / 3.0
     return cov
-
-
-def uncertainty_from_odometry(msg: Odometry, config: SystemConfig,
-                              mean: Sequence[float] | None = None) -> InitialUncertainty:
-    """The InitialUncertainty an Odometry's covariances describe (defaults where all zero)."""
-    yaw = quaternion_to_yaw(msg.pose.pose.orientation)
-    pose = np.asarray(msg.pose.covariance, dtype=float)
-    twist = np.asarray(msg.twist.covariance, dtype=float)
-    if pose.size != 36 or twist.size != 36:
-        raise ConfigError("covariances must have 36 entries")
-    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(twist))):
-        raise ConfigError("state estimate covariance is not finite")
-    pose, twist = pose.reshape(6, 6), twist.reshape(6, 6)
-    check_covariance("pose", pose)
-    check_covariance("twist", twist)
-    if np.all(pose == 0):
-        std = np.asarray(config.initial_std, dtype=float)
-    else:
-        R = _rotation(yaw)
-        body = R @ pose[:2, :2] @ R.T
-        var = [body[0, 0], body[1, 1]]
-        if config.error_dim == 4:
-            var.append(pose[_Z, _Z])
-        var.append(pose[_YAW, _YAW])
-        var = np.asarray(var)
-        if np.any(var <= 0):
-            raise ConfigError("pose covariance must be positive on x, y"
-                              + (", z" if config.error_dim == 4 else "") + " and yaw")
-        std = np.sqrt(var)
-    if np.all(twist == 0):
-        bounds = np.asarray(config.disturbance_bounds, dtype=float)
-    else:
-        var = [twist[_X, _X]] + ([twist[_Z, _Z]] if config.disturbance_dim == 3 else []) \
-            + [twist[_YAW, _YAW]]
-        var = np.asarray(var)
-        if np.any(var < 0):
-            raise ConfigError("twist covariance must be >= 0 on its diagonal")
-        bounds = np.sqrt(3.0 * var)
-    return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds),
-                              tuple(mean) if mean is not None else ())
 
 
 def estimate_mean_error(config: SystemConfig, estimate: np.ndarray, reference_start: np.ndarray
