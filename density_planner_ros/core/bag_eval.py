@@ -43,7 +43,7 @@ import numpy as np
 from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
 from density_planner_ros.core.geometry import Obstacle, clearance, inside
 from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw  # noqa: F401
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.systems import TrackingSystem, same_state
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
@@ -386,10 +386,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             before = [(ts, m) for ts, m in estimates if ts <= plan_stamp]
             match = None
             for ts, m in reversed(before):
-                q = odometry_state(m, config)
-                d = q - states[0]
-                d[-1] = (d[-1] + math.pi) % (2 * math.pi) - math.pi
-                if float(np.max(np.abs(d))) <= 1e-6:
+                if same_state(odometry_state(m, config), states[0]):
                     match = m
                     break
             # a plan prepared on the move starts at the reference of the segment being
@@ -399,7 +396,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             if match is None and moving is not None:
                 est = np.asarray(moving.get("estimate", ()), dtype=float)
                 match = next((m for _, m in reversed(before) if est.shape == (config.state_dim,)
-                              and np.allclose(odometry_state(m, config), est, atol=1e-6)), None)
+                              and same_state(odometry_state(m, config), est)), None)
                 if match is not None:
                     mean = TrackingSystem(config).error(est, states[0]).tolist()
                     unc_src = "segment-start estimate"

@@ -362,7 +362,7 @@ class _Run:
         self.search_best: float | None = None   # best candidate risk of the failed search
         self.dead_ends: list[_Search] = []       # exhausted searches that were backed out of
         self.last_invalid = ""            # why the last unusable risk result was unusable
-        #: the check broke down because of segments before this one (None: unknown); a
+        #: the last check broke down because of segments before this one (None: unknown); a
         #: reason "segment k: ... initial errors ..." means segment k's start is already
         #: outside the flow model's domain, any other "segment k: ..." points at k itself
         self.invalid_before: int | None = None
@@ -420,6 +420,7 @@ class _Run:
         if self.risk_calls >= self.o.settings.max_risk_calls:
             raise _Budget(f"risk-check budget of {self.o.settings.max_risk_calls} calls exhausted")
         self.risk_calls += 1
+        self.invalid_before = None
         sc = build_scenario(self.o.config, start, controls, self.L, self.checked_obstacles,
                             initial_std=list(self.unc.std),
                             disturbance_bounds=list(self.unc.disturbance_bounds),
@@ -672,6 +673,15 @@ class Replanner:
         fr.checked += 1
         return self._decide(run, fr, run.check(q0, prefix), j - w + 1, j)
 
+    @staticmethod
+    def _broken_before(run: _Run, fr: "_Search", j: int, w: int) -> bool:
+        """Whether the last (unusable) check broke down before window j-w+1..j (its start
+        errors leave the flow model's domain): then no candidate of the window can help."""
+        if run.invalid_before is None or run.invalid_before > j - w + 1:
+            return False
+        fr.notes.append(f"window {w}: checks break down before it ({run.last_invalid})")
+        return True
+
     def _safe_candidates(self, run: _Run, fr: "_Search", q0: np.ndarray, states: np.ndarray,
                          controls: np.ndarray, j: int, w: int) -> Iterator[np.ndarray]:
         """Safe window controls for segment j, closest first (see PerturbationSearch)."""
@@ -682,7 +692,10 @@ class Replanner:
             for i in sorted(range(len(cands)), key=key):
                 if fr.checked >= limit:
                     return
-                if self._verify(run, fr, q0, controls, j, w, cands[i][0]) is True:
+                ok = self._verify(run, fr, q0, controls, j, w, cands[i][0])
+                if ok is None and self._broken_before(run, fr, j, w):
+                    return
+                if ok is True:
                     yield cands[i][0]
             return
         rays: dict[int, list[int]] = {}
@@ -707,14 +720,8 @@ class Replanner:
                 # model's domain on a hard turn) says nothing about the inner steps
                 ok = None
                 while members and ok is None and fr.checked < limit:
-                    run.invalid_before = None
                     ok = self._verify(run, fr, q0, controls, j, w, cands[members[-1]][0])
-                    if ok is None and run.invalid_before is not None \
-                            and run.invalid_before <= j - w + 1:
-                        # broken before the window (its start errors leave the flow
-                        # model's domain): no candidate of this window can help
-                        fr.notes.append(f"window {w}: checks break down before it "
-                                        f"({run.last_invalid})")
+                    if ok is None and self._broken_before(run, fr, j, w):
                         return
                     if ok is None:
                         members = members[:-1]

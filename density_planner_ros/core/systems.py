@@ -31,6 +31,14 @@ def wrap_angle(a: Array) -> Array:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def same_state(a: Array, b: Array, atol: float = 1e-6) -> bool:
+    """Whether two states (heading last) are the same one: every coordinate within ``atol``,
+    the heading compared modulo 2 pi. How a plan is matched to the estimate it starts at."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    d[..., -1] = wrap_angle(d[..., -1])
+    return bool(np.max(np.abs(d)) <= atol)
+
+
 class TrackingSystem:
     """Dynamics, tracking controller and closed-loop error flow of one robot model.
 

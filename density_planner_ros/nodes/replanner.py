@@ -28,6 +28,7 @@ import math
 import threading
 import time
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rclpy.node import Node
@@ -39,13 +40,16 @@ from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.nlp_planner import PlanResult
 from density_planner_ros.core.risk import RiskResult
 from density_planner_ros.core.scenario import RiskScenario
-from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.systems import TrackingSystem, same_state
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
                                               declare_system, event_json, follow_parameters,
                                               run_node)
 from nav_msgs.msg import Odometry
+
+if TYPE_CHECKING:
+    from density_planner_ros.core.replanner import ReplanResult
 
 
 class ReplannerNode(Node):
@@ -270,28 +274,11 @@ class ReplannerNode(Node):
             # a reference is published for a new scenario: wait for it only at the start
             initial = (self._initial_plan(start, segs, wait=executed == 0) if attempt == 0
                        else None)
-            replanner = self._replanner_cls(self.config, self._check, self._planner(tol, world),
-                                            self._settings_for(tol))
-            self.checks.clear()
-            t0 = time.perf_counter()
-            result = replanner.run(start, world.goal, world.obstacles, uncertainty, segs,
-                                   self.steps, initial_plan=initial)
-            summary = dict(hold_id=hid, attempt=attempt + 1, segments=segs,
-                           feasible=result.feasible, reason=result.reason,
-                           total_risk=result.total_risk, segment_risks=result.segment_risks,
-                           perturbed=result.perturbed, nlp_calls=result.nlp_calls,
-                           risk_calls=result.risk_calls, time_s=time.perf_counter() - t0,
-                           used_reference=initial is not None,
-                           best_candidate_risk=result.best_candidate_risk)
-            if result.feasible:
-                report = self._final_report(result)
-                if report is not None and report.safe:
-                    self._publish(hid, result, report, summary)
-                    self.done_hold = max(self.done_hold, hid)
-                    return
-                summary["feasible"] = False
-                summary["reason"] = "final whole-plan check did not confirm the plan"
-            self._status("infeasible", **summary)
+            result, summary = self._algorithm1(start, world, uncertainty, segs, tol, initial)
+            summary.update(hold_id=hid, attempt=attempt + 1, used_reference=initial is not None)
+            if self._deliver(hid, result, summary):
+                self.done_hold = max(self.done_hold, hid)
+                return
             self.get_logger().warning(f"hold {hid} attempt {attempt + 1}: {summary['reason']}")
         if not self._stopping():
             self.get_logger().error(f"hold {hid}: no verified plan; the robot keeps holding "
@@ -323,33 +310,48 @@ class ReplannerNode(Node):
         initial = PlanResult(True, "solved", f"plan {pid} from segment {idx}",
                              states[idx * L:], controls[idx:], 0.0, 0.0, 0, True)
         tol = self.goal_tolerance_scale * world.goal_tolerance
-        settings = self._settings_for(tol, max_time=self.continuation_time)
+        result, summary = self._algorithm1(start, world, uncertainty, N - idx, tol, initial,
+                                           max_time=self.continuation_time, frozen=1)
+        summary.update(continues=pid, segment=idx, mean_error=mean.tolist())
+        if self._deliver(None, result, summary):
+            return
+        self.get_logger().warning(f"plan {pid} segment {idx}: no continuation "
+                                  f"({summary['reason']}); the robot will hold at its end")
+
+    def _algorithm1(self, start: np.ndarray, world: World, uncertainty, segments: int,
+                    tol: float, initial: PlanResult | None, *, max_time: float | None = None,
+                    frozen: int = 0) -> tuple["ReplanResult", dict]:
+        """One Algorithm 1 run through the services: its result and the fields every status
+        of it carries. ``max_time`` also bounds each service call of the run."""
         replanner = self._replanner_cls(self.config, self._check, self._planner(tol, world),
-                                        settings)
+                                        self._settings_for(tol, max_time))
         self.checks.clear()
         t0 = time.perf_counter()
-        self.deadline = time.monotonic() + self.continuation_time   # bounds each call too
+        if max_time is not None:
+            self.deadline = time.monotonic() + max_time
         try:
-            result = replanner.run(start, world.goal, world.obstacles, uncertainty, N - idx, L,
-                                   initial_plan=initial, frozen=1)
+            result = replanner.run(start, world.goal, world.obstacles, uncertainty, segments,
+                                   self.steps, initial_plan=initial, frozen=frozen)
         finally:
             self.deadline = math.inf
-        summary = dict(continues=pid, segment=idx, segments=N - idx, feasible=result.feasible,
-                       reason=result.reason, total_risk=result.total_risk,
-                       segment_risks=result.segment_risks, perturbed=result.perturbed,
-                       nlp_calls=result.nlp_calls, risk_calls=result.risk_calls,
-                       time_s=time.perf_counter() - t0, mean_error=mean.tolist(),
-                       best_candidate_risk=result.best_candidate_risk)
+        return result, dict(segments=segments, feasible=result.feasible, reason=result.reason,
+                            total_risk=result.total_risk, segment_risks=result.segment_risks,
+                            perturbed=result.perturbed, nlp_calls=result.nlp_calls,
+                            risk_calls=result.risk_calls, time_s=time.perf_counter() - t0,
+                            best_candidate_risk=result.best_candidate_risk)
+
+    def _deliver(self, hid: int | None, result: "ReplanResult", summary: dict) -> bool:
+        """Publish a feasible result whose final whole-plan check confirms it (True);
+        otherwise report the run as infeasible, with the reason in ``summary``."""
         if result.feasible:
             report = self._final_report(result)
             if report is not None and report.safe:
-                self._publish(None, result, report, summary)
-                return
-            summary["feasible"] = False
-            summary["reason"] = "final whole-plan check did not confirm the plan"
+                self._publish(hid, result, report, summary)
+                return True
+            summary.update(feasible=False,
+                           reason="final whole-plan check did not confirm the plan")
         self._status("infeasible", **summary)
-        self.get_logger().warning(f"plan {pid} segment {idx}: no continuation "
-                                  f"({summary['reason']}); the robot will hold at its end")
+        return False
 
     def _horizon(self, start: np.ndarray, world: World, executed: int) -> int:
         """Segments of the next plan.
@@ -383,9 +385,7 @@ class ReplannerNode(Node):
                     q = cv.state_from_odometry(msg, self.config)
                 except ConfigError:
                     continue
-                d = q - state
-                d[-1] = wrap_angle(d[-1])
-                if float(np.max(np.abs(d))) <= 1e-6:
+                if same_state(q, state):
                     return msg
             if time.monotonic() > deadline:
                 return None
@@ -402,10 +402,8 @@ class ReplannerNode(Node):
             if msg is not None:
                 try:
                     states, controls, L = cv.trajectory_from_msg(msg, self.config)
-                    d = states[0] - start
-                    d[-1] = wrap_angle(d[-1])
                     if (L == self.steps and controls.shape[0] == segments
-                            and float(np.max(np.abs(d))) <= 1e-6):
+                            and same_state(states[0], start)):
                         return PlanResult(True, "solved", f"reference {msg.plan_id}",
                                           states, controls, 0.0, 0.0, 0, True)
                 except ConfigError:

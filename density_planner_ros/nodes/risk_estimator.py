@@ -229,7 +229,7 @@ class RiskEstimatorNode(Node):
 
     def _age(self, stamp) -> float | None:
         """Seconds since a header stamp (None for an unset stamp)."""
-        ns = int(stamp.sec) * 10**9 + int(stamp.nanosec)
+        ns = cv.stamp_to_ns(stamp)
         return None if ns == 0 else (self.get_clock().now().nanoseconds - ns) * 1e-9
 
     def _publish_diagnostics(self) -> None:

@@ -44,7 +44,7 @@ from std_msgs.msg import String
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.geometry import clearance, inside
-from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.systems import TrackingSystem, same_state, wrap_angle
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
@@ -171,9 +171,7 @@ class Simulator(Node):
             states, controls, L = cv.trajectory_from_msg(msg, self.config)
         except ConfigError as exc:
             return self._reject(msg, str(exc))
-        diff = states[0] - self.estimate
-        diff[-1] = wrap_angle(diff[-1])
-        if float(np.max(np.abs(diff))) > 1e-6:
+        if not same_state(states[0], self.estimate):
             # made for another hold (an older estimate): ignore quietly, keep holding
             self.pending = None
             self.get_logger().debug(f"plan {msg.plan_id} does not start at the current estimate")
@@ -237,9 +235,7 @@ class Simulator(Node):
         """A segment begins: a fresh estimate for the plan that continues it."""
         if self.step > 0:
             self.published_uncertainty = self.estimate_uncertainty
-            self.estimate = (cv.noisy_estimate(self.config, self.true_state,
-                                               self.estimate_uncertainty, self.rng_stream)
-                             if self.estimate_noise else self.true_state.copy())
+            self.estimate = self._draw_estimate(self.rng_stream)
         self._publish_state(self.estimate)
         self._event("segment_start", plan_id=self.plan_id, index=self.step // self.plan_L,
                     estimate=self.estimate, verified_segments=self.end_step // self.plan_L,
@@ -311,11 +307,7 @@ class Simulator(Node):
         self.hold_reason = reason
         if self.hold_id > 1:
             self.published_uncertainty = self.estimate_uncertainty
-        if self.hold_id > 1 and self.estimate_noise:
-            self.estimate = cv.noisy_estimate(self.config, self.true_state,
-                                              self.estimate_uncertainty, self.rng)
-        elif self.hold_id > 1:
-            self.estimate = self.true_state.copy()
+            self.estimate = self._draw_estimate(self.rng)
         self._publish_state()
         self._hold_event()
 
@@ -328,8 +320,7 @@ class Simulator(Node):
     def _finish(self, kind: str, **fields) -> None:
         self.mode = "finished"
         self.velocity = np.zeros(self.config.control_dim)
-        self.estimate = self.true_state.copy() if not self.estimate_noise else \
-            cv.noisy_estimate(self.config, self.true_state, self.estimate_uncertainty, self.rng)
+        self.estimate = self._draw_estimate(self.rng)
         self._publish_state()
         self._event(kind, sim_time=self.sim_time, executed_segments=self.executed_segments,
                     min_clearance=self.min_clearance,
@@ -348,14 +339,18 @@ class Simulator(Node):
         if estimate is not None:
             est = estimate
         elif self.mode == "executing":
-            est = (cv.noisy_estimate(self.config, self.true_state, self.estimate_uncertainty,
-                                     self.rng_stream)
-                   if self.estimate_noise else self.true_state)
+            est = self._draw_estimate(self.rng_stream)
         else:
             est = self.estimate
         self.pub_estimate.publish(cv.state_to_odometry(
             self.config, est, self.published_uncertainty, self.velocity, stamp, self.frame_id,
             self.child_frame_id))
+
+    def _draw_estimate(self, rng: np.random.Generator) -> np.ndarray:
+        """The true state seen through the estimate uncertainty (exact without noise)."""
+        if not self.estimate_noise:
+            return self.true_state.copy()
+        return cv.noisy_estimate(self.config, self.true_state, self.estimate_uncertainty, rng)
 
     def _event(self, kind: str, **fields) -> None:
         self.pub_events.publish(String(data=event_json(kind, **fields)))
