@@ -2,12 +2,16 @@
 
     python benchmarks/prob_vs_samples.py [--scenario config/scenarios/car_rare.yaml]
         [--max-samples 512000] [--truth-rollouts 10000000] [--out benchmarks/results]
+        [--only importance]
 
 Barycentric (the paper's), nearest-neighbour and Monte Carlo through the learned
 network, for 500 ... 512,000 initial samples, against ground truth from >= 10^7
 true-system rollouts on a scenario whose truth is about 5e-5. Prints a table with
 the estimates and compute times and writes a PNG like Fig. 5. The claim checked:
 a non-trivial estimate from 500 samples where Monte Carlo needs about 64,000.
+``--only`` re-runs the named estimators and keeps the others' rows from the JSON of an
+earlier run with the same scenario, sample counts and ground truth (the barycentric
+column alone takes over 20 minutes); the table says which columns were kept.
 """
 from __future__ import annotations
 
@@ -43,6 +47,8 @@ def main() -> int:
     ap.add_argument("--truth-rollouts", type=int, default=10_000_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--only", nargs="+", choices=sorted(ESTIMATORS), default=None,
+                    help="re-run only these; the rest come from the earlier JSON in --out")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -54,8 +60,19 @@ def main() -> int:
     flows = {f: make_flow(f, sc.config) for f in set(ESTIMATORS.values())}
     counts = [500 * 2**k for k in range(11) if 500 * 2**k <= args.max_samples]
     results: dict[str, list[dict]] = {e: [] for e in ESTIMATORS}
+    kept: list[str] = []
+    if args.only:
+        earlier = json.loads((out / "prob_vs_samples.json").read_text())
+        if (earlier["truth"], earlier["truth_rollouts"]) != (gt.total_risk, gt.rollouts) or \
+                Path(earlier["scenario"]).name != Path(args.scenario).name:
+            raise SystemExit("the earlier run used another scenario or ground truth; run all")
+        kept = [e for e in ESTIMATORS if e not in args.only]
+        for e in kept:
+            results[e] = earlier["results"][e]
+            if [r["samples"] for r in results[e]] != counts:
+                raise SystemExit(f"the earlier {e} rows have other sample counts; run all")
     for n in tqdm(counts, desc="sample counts"):
-        for name in ESTIMATORS:
+        for name in (e for e in ESTIMATORS if e not in kept):
             r = make_estimator(name, samples=n, seed=args.seed).estimate(sc, flows[ESTIMATORS[name]])
             results[name].append({"samples": n, "estimate": r.total_risk, "valid": r.valid,
                                   "time_s": r.compute_time_s})
@@ -66,6 +83,8 @@ def main() -> int:
                  for e in ESTIMATORS]
         print(f"| {n} | " + " | ".join(cells) + " |")
     print(f"| truth | {gt.total_risk:.2e} ({gt.rollouts:.0e} rollouts) |")
+    if kept:
+        print(f"(kept from the earlier run: {', '.join(kept)})")
     first_mc = next((r["samples"] for r in results["monte_carlo"] if r["estimate"] > 0), None)
     print(f"\nbarycentric at 500 samples: {results['barycentric'][0]['estimate']:.2e} "
           f"({results['barycentric'][0]['estimate'] / gt.total_risk:.2f}x truth); "

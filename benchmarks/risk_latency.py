@@ -8,7 +8,8 @@ the faithful barycentric estimator (paper's network, Delaunay per step), the fas
 default (importance sampling through the all-steps network) and Monte Carlo through
 the same network, ``--repeats`` seeds each. Prints median time per segment, the
 speed-up over barycentric, and the error against true-system ground truth
-(median |estimate / truth - 1| and the range of estimate / truth). Then a sweep over
+(median |estimate / truth - 1| and the range of estimate / truth; the truth is sized for a
+standard error of at most 1.5 %, 2 * 10^7 rollouts at most). Then a sweep over
 sample counts (time and error against samples, PNG) and the fast default at
 512,000 samples.
 """
@@ -85,7 +86,7 @@ def main() -> int:
           f"median abs error | estimate / truth (min..max) |\n|---|---|---|---|---|---|")
     for system in CASES:
         sc = one_segment(system)
-        gt = sized_ground_truth(sc, seed=4242)
+        gt = sized_ground_truth(sc, seed=4242, rel_se=0.015)
         flows = {f: make_flow(f, sc.config) for f in ("network", "paper-network")}
         for f in flows.values():  # warm-up: first calls pay for allocation and imports
             make_estimator("monte_carlo", samples=100).estimate(sc, f)
@@ -109,9 +110,11 @@ def main() -> int:
         print(f"| {system} | importance, 512,000 samples | "
               f"{rows['importance@512000']['median_time_s']:.2f} s | | | "
               + "..".join(f"{x:.2f}" for x in sorted(rows['importance@512000']['ratios'])[::2]) + " |")
-        report[system] = {"truth": gt.total_risk, "truth_rollouts": gt.rollouts, "methods": rows}
-    print("(truth: " + ", ".join(f"{s} {r['truth']:.2e} from {r['truth_rollouts']:.0e} rollouts"
-                                  for s, r in report.items()) + ")")
+        report[system] = {"truth": gt.total_risk, "truth_se": gt.standard_error(),
+                          "truth_rollouts": gt.rollouts, "methods": rows}
+    print("(truth: " + ", ".join(f"{s} {r['truth']:.3e} +- {r['truth_se']:.1e} from "
+                                  f"{r['truth_rollouts']:.0e} rollouts" for s, r in report.items())
+          + ")")
 
     # sweep: time and error against sample count
     counts = [500, 1000, 2000, 4000, 8000]

@@ -65,6 +65,25 @@ def test_importance_sampling_is_unbiased(mid_scenario, mid_truth):
     assert max(vals) / min(vals) < 4
 
 
+def test_importance_proposal_components_sample_their_density():
+    """The importance weights divide by the proposal density: each component's sampler and
+    density must agree (integral 1 over the unit cube, the same cell probabilities)."""
+    from density_planner_ros.core.risk import _BoxMixture, _TruncatedNormal
+    rng = np.random.default_rng(7)
+    comps = [_TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3])),
+             _BoxMixture(np.array([[0.1, 0.0, 0.5], [0.6, 0.2, 0.0]]),
+                         np.array([[0.5, 0.3, 1.0], [1.0, 0.9, 0.4]]))]
+    for comp in comps:
+        uniform = rng.uniform(size=(400_000, 3))
+        assert comp.pdf(uniform).mean() == pytest.approx(1.0, abs=0.01)   # integral over cube
+        pts = comp.place(rng.uniform(size=200_000), rng.uniform(size=(200_000, 3)))
+        assert np.all((pts >= 0) & (pts <= 1))
+        cell = np.all((pts >= [0.7, 0.2, 0.0]) & (pts <= [1.0, 0.6, 0.3]), axis=1).mean()
+        inside = np.all((uniform >= [0.7, 0.2, 0.0]) & (uniform <= [1.0, 0.6, 0.3]), axis=1)
+        expected = (comp.pdf(uniform) * inside).mean()   # = integral of pdf over the cell
+        assert cell == pytest.approx(expected, rel=0.03, abs=2e-3)
+
+
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
 def test_unreachable_obstacle_has_exactly_zero_risk(name):
     """3 sigma of 0.1 m plus a 0.1 m radius: an obstacle 0.45 m beside the path is unreachable."""

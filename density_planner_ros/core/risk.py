@@ -36,6 +36,7 @@ from itertools import product
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 import numpy as np
+from scipy.special import ndtr, ndtri
 from scipy.stats import qmc
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
@@ -349,8 +350,13 @@ class ImportanceEstimator(Estimator):
     2. refinement rounds: for each (segment, obstacle) pair the hits (or, while there
        are too few, the samples that came closest) span a box, widened by a margin, from
        which the next round draws;
-    3. estimate: fresh samples from a mixture of a defensive uniform share and those
-       boxes, weighted by rho_0 / q. The proposal depends only on earlier rounds, so the
+    3. estimate: fresh samples from a mixture of a defensive uniform share and, per
+       pair, a product of truncated normals fitted to its hits weighted by rho_0 / q (a
+       cross-entropy step towards the zero-variance proposal rho_0 1{hit} / P; pairs with
+       too few hits keep boxes around their closest samples), weighted by rho_0 / q. The
+       hit region of a rare collision sits in a corner of the support, where a box of the
+       hits is mostly empty and rho_0 varies by orders of magnitude inside it; the fitted
+       product follows rho_0 there, so the hits' weights vary little. The proposal depends only on earlier rounds, so the
        estimate is unbiased for the flow model; the uniform share bounds every weight.
        An obstacle no sample can reach gets exactly zero.
 
@@ -372,6 +378,8 @@ class ImportanceEstimator(Estimator):
     MAX_PROPOSAL_SAMPLES = 20_000
     #: samples per batch of the final estimate
     CHUNK = 16_384
+    #: standard deviations of a fitted Gaussian component, in units of its hits' spread
+    INFLATE = 1.5
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10):
         super().__init__(samples, seed)
@@ -439,33 +447,44 @@ class ImportanceEstimator(Estimator):
         corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
         seen_c = clearances(seen_u, pilot=True)                                # (n, N, M)
+        stages: list[tuple[int, _BoxMixture | None]] = [(seen_u.shape[0], None)]
         for n_r in n_rounds:
-            blo, bhi = self._elite_boxes(seen_u, seen_c, margin)
-            u = self._draw(blo, bhi, n_r, rng)
+            boxes = _BoxMixture(*self._elite_boxes(seen_u, seen_c, margin))
+            u = boxes.draw(n_r, rng)
+            stages.append((n_r, boxes))
             seen_u = np.concatenate([seen_u, u])
             seen_c = np.concatenate([seen_c, clearances(u)])
-        # final proposal: defensive uniform share + the elite boxes at each widening
-        mixture = [self._elite_boxes(seen_u, seen_c, f * spacing) for f in self.MARGINS]
-        share = self.DEFENSIVE if mixture[0][0].shape[0] else 1.0
-        shares = [share] + [(1 - share) / len(mixture)] * len(mixture)
+
+        def p_unit(u: np.ndarray) -> np.ndarray:
+            """rho_0 in the unit-cube coordinates u of the support."""
+            e0, d = unc.split(lo + width * u)
+            return np.exp(unc.log_density(e0, d)) * np.prod(width)
+
+        # the seen samples as draws of the deterministic mixture of all stages' proposals
+        q_seen = sum(n * (np.ones(seen_u.shape[0]) if b is None else b.pdf(seen_u))
+                     for n, b in stages) / sum(n for n, _ in stages)
+        seen_w = p_unit(seen_u) / q_seen
+        components = self._final_components(seen_u, seen_c, seen_w, spacing)
+        share = self.DEFENSIVE if components else 1.0
+        shares = np.array([share] + [(1 - share) / max(len(components), 1)] * len(components))
         # randomised quasi-Monte Carlo: a scrambled Sobol point picks the component (first
-        # coordinate, stratified by share) and the position inside it (the others)
+        # coordinate, stratified by share), a box of a box mixture (second) and the position
+        # inside it (the others)
         m = max(int(np.ceil(np.log2(max(n_final, 2)))), 1)
         sob = qmc.Sobol(D + 2, scramble=True, seed=rng).random_base2(m)[:n_final]
         which = np.searchsorted(np.cumsum(shares)[:-1], sob[:, 0], side="right")
         u_all = sob[:, 2:].copy()
-        for k, (blo, bhi) in enumerate(mixture, start=1):
+        for k, comp in enumerate(components, start=1):
             sel = which == k
-            if blo.shape[0]:
-                box = np.minimum((sob[sel, 1] * blo.shape[0]).astype(int), blo.shape[0] - 1)
-                u_all[sel] = blo[box] + (bhi[box] - blo[box]) * sob[sel, 2:]
+            u_all[sel] = comp.place(sob[sel, 1], sob[sel, 2:])
+        inside = np.all((u_all >= 0) & (u_all <= 1), axis=1)
         q = np.full(n_final, share)
-        for sh, (blo, bhi) in zip(shares[1:], mixture):
-            if blo.shape[0]:
-                inb = np.all((u_all[:, None, :] >= blo) & (u_all[:, None, :] <= bhi), axis=2)
-                q += sh * (inb / np.prod(bhi - blo, axis=1)).mean(axis=1)
-        e0, d = unc.split(lo + width * u_all)
-        w = np.exp(unc.log_density(e0, d)) * np.prod(width) / q
+        for sh, comp in zip(shares[1:], components):
+            q += sh * comp.pdf(u_all)
+        # points a Gaussian component puts outside the support have weight 0: not pushed
+        w = np.zeros(n_final)
+        w[inside] = p_unit(u_all[inside]) / q[inside]
+        u_all, w = u_all[inside], w[inside]
         per_step = np.zeros((N, L))
         if radii.size:
             r2 = (radii**2).astype(np.float32)
@@ -473,7 +492,7 @@ class ImportanceEstimator(Estimator):
             c32 = centers.astype(np.float32)
             # in chunks: a chunk's pushed states stay in cache instead of streaming
             # (n, L, de) arrays of 10^5+ samples through memory several times
-            for s in range(0, n_final, self.CHUNK):
+            for s in range(0, u_all.shape[0], self.CHUNK):
                 for seg, steps, pos in segment_pushes(u_all[s:s + self.CHUNK]):
                     diff = pos[:, :, None, :] - c32                        # (S, n, M, p)
                     hit = ((np.einsum("tnmk,tnmk->tnm", diff, diff) < r2)
@@ -489,13 +508,37 @@ class ImportanceEstimator(Estimator):
             result.segments.append(SegmentRisk(j, risk, per_step[j].copy(),
                                                risk <= scenario.threshold, (now - t0) / N))
 
-    @staticmethod
-    def _draw(blo: np.ndarray, bhi: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n points from the equal-weight mixture of boxes (uniform when there are none)."""
-        if blo.shape[0] == 0:
-            return rng.uniform(size=(n, blo.shape[1]))
-        which = rng.integers(0, blo.shape[0], size=n)
-        return rng.uniform(blo[which], bhi[which])
+    def _final_components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
+                          spacing: float) -> list["_BoxMixture | _TruncatedNormal"]:
+        """The final proposal's components besides the defensive uniform share.
+
+        A (segment, obstacle) pair with at least ``elite`` hits gets a Gaussian fitted to its
+        hits weighted by rho_0 / q (a cross-entropy step towards the zero-variance proposal
+        rho_0 1{hit} / P: it puts the samples where the density is, inside the hit region,
+        so the weights of the hits vary little); the pairs with fewer hits share the box
+        mixtures around their closest samples at each widening of ``MARGINS``.
+        """
+        gauss, weak = [], np.zeros(clear.shape[1:], dtype=bool)
+        for j in range(clear.shape[1]):
+            for i in range(clear.shape[2]):
+                c = clear[:, j, i]
+                if not np.isfinite(c).any():
+                    continue
+                hit = c < 0
+                if hit.sum() < self.elite:
+                    weak[j, i] = True
+                    continue
+                wts = weight[hit] / weight[hit].sum()
+                mean = wts @ u[hit]
+                dev = u[hit] - mean
+                sd = np.sqrt(wts @ dev**2)
+                gauss.append(_TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
+                                                               self.MARGINS[0] * spacing)))
+        boxes = []
+        if weak.any():
+            masked = np.where(weak[None], clear, np.inf)
+            boxes = [_BoxMixture(*self._elite_boxes(u, masked, f * spacing)) for f in self.MARGINS]
+        return gauss + boxes
 
     def _elite_boxes(self, u: np.ndarray, clear: np.ndarray, margin: float
                      ) -> tuple[np.ndarray, np.ndarray]:
@@ -514,6 +557,54 @@ class ImportanceEstimator(Estimator):
         if not los:
             return np.zeros((0, u.shape[1])), np.zeros((0, u.shape[1]))
         return np.array(los), np.array(his)
+
+@dataclass(frozen=True)
+class _BoxMixture:
+    """Equal-weight mixture of uniform boxes [lo_k, hi_k] in the unit cube."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n random points (uniform over the cube when there are no boxes)."""
+        if self.lo.shape[0] == 0:
+            return rng.uniform(size=(n, self.lo.shape[1]))
+        k = rng.integers(0, self.lo.shape[0], size=n)
+        return rng.uniform(self.lo[k], self.hi[k])
+
+    def place(self, pick: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Points from unit-cube points: ``pick`` in [0, 1) chooses the box, ``s`` the spot."""
+        k = np.minimum((pick * self.lo.shape[0]).astype(int), self.lo.shape[0] - 1)
+        return self.lo[k] + (self.hi[k] - self.lo[k]) * s
+
+    def pdf(self, u: np.ndarray) -> np.ndarray:
+        if self.lo.shape[0] == 0:
+            return np.ones(u.shape[0])
+        inb = np.all((u[:, None, :] >= self.lo) & (u[:, None, :] <= self.hi), axis=2)
+        return (inb / np.prod(self.hi - self.lo, axis=1)).mean(axis=1)
+
+
+@dataclass(frozen=True)
+class _TruncatedNormal:
+    """Product of normals N(mean_k, sd_k^2) truncated to [0, 1], one per coordinate."""
+
+    mean: np.ndarray
+    sd: np.ndarray
+
+    def _cdf_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return ndtr(-self.mean / self.sd), ndtr((1 - self.mean) / self.sd)
+
+    def place(self, pick: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Points from unit-cube points ``s`` by the inverse CDF (``pick`` unused)."""
+        a, b = self._cdf_bounds()
+        return np.clip(self.mean + self.sd * ndtri(a + (b - a) * s), 0.0, 1.0)
+
+    def pdf(self, u: np.ndarray) -> np.ndarray:
+        a, b = self._cdf_bounds()
+        z = (u - self.mean) / self.sd
+        return np.exp(np.sum(-0.5 * z**2 - np.log(self.sd * (b - a)), axis=1)
+                      - 0.5 * self.mean.size * math.log(2 * math.pi))
+
 
 ESTIMATORS: dict[str, type[Estimator]] = {
     cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator,
