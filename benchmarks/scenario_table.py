@@ -2,7 +2,8 @@
 
     python benchmarks/scenario_table.py [--seeds 5] [--out benchmarks/results]
 
-Ground truth: true-system Monte Carlo with >= 200 / p rollouts (at least 10^6).
+Ground truth: true-system Monte Carlo with >= 200 / p rollouts (at least 10^6) and a
+standard error of at most 5 % (at most 2 * 10^7 rollouts).
 Each estimator runs with 1,000 initial samples and several seeds: the fast default
 (importance sampling, all-steps network), the paper's barycentric and nearest-neighbour
 estimators (the paper's network), Monte Carlo through the network, and barycentric on
@@ -49,7 +50,7 @@ def main() -> int:
     rows = []
     for f in tqdm(files, desc="scenarios", unit="scenario"):
         sc = load_scenario(f)
-        gt = sized_ground_truth(sc, seed=2026)
+        gt = sized_ground_truth(sc, seed=2026, rel_se=0.05)
         for flow in {f for _, f in METHODS}:
             if (sc.system, flow) not in flows:
                 flows[(sc.system, flow)] = make_flow(flow, sc.config)

@@ -378,7 +378,7 @@ class ImportanceEstimator(Estimator):
     MAX_PROPOSAL_SAMPLES = 20_000
     #: samples per batch of the final estimate
     CHUNK = 16_384
-    #: standard deviations of a fitted Gaussian component, in units of its hits' spread
+    #: spread of a fitted component, in units of its weighted hits' standard deviation
     INFLATE = 1.5
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10):
@@ -477,14 +477,10 @@ class ImportanceEstimator(Estimator):
         for k, comp in enumerate(components, start=1):
             sel = which == k
             u_all[sel] = comp.place(sob[sel, 1], sob[sel, 2:])
-        inside = np.all((u_all >= 0) & (u_all <= 1), axis=1)
         q = np.full(n_final, share)
         for sh, comp in zip(shares[1:], components):
             q += sh * comp.pdf(u_all)
-        # points a Gaussian component puts outside the support have weight 0: not pushed
-        w = np.zeros(n_final)
-        w[inside] = p_unit(u_all[inside]) / q[inside]
-        u_all, w = u_all[inside], w[inside]
+        w = p_unit(u_all) / q
         per_step = np.zeros((N, L))
         if radii.size:
             r2 = (radii**2).astype(np.float32)
@@ -512,33 +508,34 @@ class ImportanceEstimator(Estimator):
                           spacing: float) -> list["_BoxMixture | _TruncatedNormal"]:
         """The final proposal's components besides the defensive uniform share.
 
-        A (segment, obstacle) pair with at least ``elite`` hits gets a Gaussian fitted to its
-        hits weighted by rho_0 / q (a cross-entropy step towards the zero-variance proposal
-        rho_0 1{hit} / P: it puts the samples where the density is, inside the hit region,
-        so the weights of the hits vary little); the pairs with fewer hits share the box
-        mixtures around their closest samples at each widening of ``MARGINS``.
+        A (segment, obstacle) pair with at least ``elite`` hits gets a product of truncated
+        normals with the mean and ``INFLATE`` x the spread of its hits weighted by rho_0 / q
+        (a cross-entropy step towards the zero-variance proposal rho_0 1{hit} / P: it puts
+        the samples where the density is, inside the hit region, so the weights of the hits
+        vary little); the pairs with fewer hits share the box mixtures around their closest
+        samples at each widening of ``MARGINS``.
         """
-        gauss, weak = [], np.zeros(clear.shape[1:], dtype=bool)
+        fitted, weak = [], np.zeros(clear.shape[1:], dtype=bool)
         for j in range(clear.shape[1]):
             for i in range(clear.shape[2]):
                 c = clear[:, j, i]
                 if not np.isfinite(c).any():
                     continue
                 hit = c < 0
-                if hit.sum() < self.elite:
+                if hit.sum() < self.elite or not weight[hit].sum() > 0:
                     weak[j, i] = True
                     continue
                 wts = weight[hit] / weight[hit].sum()
                 mean = wts @ u[hit]
                 dev = u[hit] - mean
                 sd = np.sqrt(wts @ dev**2)
-                gauss.append(_TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
-                                                               self.MARGINS[0] * spacing)))
+                fitted.append(_TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
+                                                                self.MARGINS[0] * spacing)))
         boxes = []
         if weak.any():
             masked = np.where(weak[None], clear, np.inf)
             boxes = [_BoxMixture(*self._elite_boxes(u, masked, f * spacing)) for f in self.MARGINS]
-        return gauss + boxes
+        return fitted + boxes
 
     def _elite_boxes(self, u: np.ndarray, clear: np.ndarray, margin: float
                      ) -> tuple[np.ndarray, np.ndarray]:
