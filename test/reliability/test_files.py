@@ -141,18 +141,32 @@ def _json(out: subprocess.CompletedProcess) -> dict:
 
 @pytest.fixture(scope="module")
 def full_bag():
+    """The shipped car run, and where the chunk holding its /scenario ends: cuts and damage
+    after it leave the obstacles readable (however the recording laid out its chunks)."""
+    from mcap.reader import make_reader
+
     from density_planner_ros.bag.reader import BagReader
     r = BagReader(BAG)
     assert r.complete
-    return {"bytes": BAG.read_bytes(), "messages": r.message_count}
+    with BAG.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        scenario = next(m.log_time for _, ch, m in reader.iter_messages(topics=["/scenario"]))
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    first = next(i for i, c in enumerate(chunks) if c.message_end_time >= scenario)
+    later = max(chunks[first + 1:], key=lambda c: c.chunk_length)   # the biggest one after it
+    return {"bytes": BAG.read_bytes(), "messages": r.message_count,
+            "scenario_end": chunks[first].chunk_start_offset + chunks[first].chunk_length,
+            "later_chunk_middle": later.chunk_start_offset + later.chunk_length // 2}
 
 
 @pytest.mark.parametrize("fraction", [0.05, 0.5, 0.95])
 def test_truncated_bag_is_evaluated_and_replayed_as_far_as_it_is_readable(tmp_path, full_bag,
                                                                           fraction):
-    data = full_bag["bytes"]
+    """Cut at a fraction of what follows the /scenario chunk."""
+    data, start = full_bag["bytes"], full_bag["scenario_end"]
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * fraction)])
+    cut.write_bytes(data[: start + int((len(data) - start) * fraction)])
     ev = _bag_eval(cut, tmp_path)
     assert ev.returncode in (0, 3), ev.stderr          # 3: some plan disagrees
     info = _json(ev)["bag_info"]
@@ -169,6 +183,16 @@ def test_truncated_bag_is_evaluated_and_replayed_as_far_as_it_is_readable(tmp_pa
     assert "cut short or damaged" in rp.stderr        # the warning in the log
 
 
+def test_bag_cut_before_its_scenario_is_refused_with_one_line(tmp_path, full_bag):
+    """Without /scenario the obstacles are unknown: bag-eval says so and why, exit 2."""
+    cut = tmp_path / "early.mcap"
+    cut.write_bytes(full_bag["bytes"][: full_bag["scenario_end"] // 2])
+    ev = _bag_eval(cut, tmp_path)
+    assert ev.returncode == 2 and "Traceback" not in ev.stderr, ev.stderr
+    line = ev.stderr.strip().splitlines()[-1]
+    assert "no /scenario message" in line and "cut short or damaged" in line, line
+
+
 def test_bag_cut_inside_its_header_is_refused_with_one_line(tmp_path, full_bag):
     cut = tmp_path / "header.mcap"
     cut.write_bytes(full_bag["bytes"][:20])
@@ -180,7 +204,7 @@ def test_bag_cut_inside_its_header_is_refused_with_one_line(tmp_path, full_bag):
 
 def test_corrupted_chunk_is_reported_and_skipped(tmp_path, full_bag):
     data = bytearray(full_bag["bytes"])
-    mid = len(data) // 2
+    mid = full_bag["later_chunk_middle"]                 # inside a chunk after /scenario
     for i in range(mid, mid + 64):
         data[i] ^= 0xA5
     bad = tmp_path / "corrupt.mcap"
