@@ -10,7 +10,13 @@ from std_msgs.msg import String
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM
 from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile
 from ros_probe import Probe
+
+#: the latched topics with a deep history on this side: the watch must see every plan and
+#: report, also when two arrive while the test process is not scheduled (2 loaded cores)
+EVERY = QoSProfile(depth=100, history=LATCHED.history, reliability=LATCHED.reliability,
+                   durability=LATCHED.durability)
 
 
 class Watch(Probe):
@@ -25,9 +31,9 @@ class Watch(Probe):
         n = self.node
         n.create_subscription(String, "/sim_events", self._event, EVENTS)
         n.create_subscription(ReferenceTrajectory, "/safe_trajectory",
-                              lambda m: self.plans.setdefault(m.plan_id, time.monotonic()), LATCHED)
+                              lambda m: self.plans.setdefault(m.plan_id, time.monotonic()), EVERY)
         n.create_subscription(RiskReport, "/safe_risk_report",
-                              lambda m: self.reports.__setitem__(m.plan_id, m), LATCHED)
+                              lambda m: self.reports.__setitem__(m.plan_id, m), EVERY)
         n.create_subscription(Odometry, "/odom", self._odom, STREAM)
 
     def _event(self, msg: String) -> None:
