@@ -335,7 +335,8 @@ def test_replay_same_messages_same_order_spacing_scaled_by_rate(tmp_path, peer, 
     assert scen == recorded                   # the recorded bytes, not a re-encoding
     want = (np.asarray(times) - times[0]) * 1e-9 / rate
     have = np.asarray([g[1] for g in got]) - got[0][1]
-    err = np.abs(have - want)
+    # spacing, not the first message's own delivery latency (which shifts all the others)
+    err = np.abs(have - want - np.median(have - want))
     print(f"{kind}: replay spacing error median {np.median(err) * 1e3:.1f} ms, "
           f"max {err.max() * 1e3:.1f} ms over {want[-1]:.2f} s")
     assert np.median(err) < 0.010 and err.max() < 0.050
