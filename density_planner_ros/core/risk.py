@@ -516,21 +516,17 @@ class ImportanceEstimator(Estimator):
         samples at each widening of ``MARGINS``.
         """
         fitted, weak = [], np.zeros(clear.shape[1:], dtype=bool)
-        for j in range(clear.shape[1]):
-            for i in range(clear.shape[2]):
-                c = clear[:, j, i]
-                if not np.isfinite(c).any():
-                    continue
-                hit = c < 0
-                if hit.sum() < self.elite or not weight[hit].sum() > 0:
-                    weak[j, i] = True
-                    continue
-                wts = weight[hit] / weight[hit].sum()
-                mean = wts @ u[hit]
-                dev = u[hit] - mean
-                sd = np.sqrt(wts @ dev**2)
-                fitted.append(_TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
-                                                                self.MARGINS[0] * spacing)))
+        for j, i, c in _reached_pairs(clear):
+            hit = c < 0
+            if hit.sum() < self.elite or not weight[hit].sum() > 0:
+                weak[j, i] = True
+                continue
+            wts = weight[hit] / weight[hit].sum()
+            mean = wts @ u[hit]
+            dev = u[hit] - mean
+            sd = np.sqrt(wts @ dev**2)
+            fitted.append(_TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
+                                                            self.MARGINS[0] * spacing)))
         boxes = []
         if weak.any():
             masked = np.where(weak[None], clear, np.inf)
@@ -542,18 +538,25 @@ class ImportanceEstimator(Estimator):
         """One box per (segment, obstacle) the samples may reach: the bounding box of its
         hits, or of the ``elite`` closest samples while there are fewer hits, widened."""
         los, his = [], []
-        for j in range(clear.shape[1]):
-            for i in range(clear.shape[2]):
-                c = clear[:, j, i]
-                if not np.isfinite(c).any():
-                    continue
-                hit = c < 0
-                elite = u[hit] if hit.sum() >= self.elite else u[np.argsort(c)[:self.elite]]
-                los.append(np.clip(elite.min(axis=0) - margin, 0, 1))
-                his.append(np.clip(elite.max(axis=0) + margin, 0, 1))
+        for _, _, c in _reached_pairs(clear):
+            hit = c < 0
+            elite = u[hit] if hit.sum() >= self.elite else u[np.argsort(c)[:self.elite]]
+            los.append(np.clip(elite.min(axis=0) - margin, 0, 1))
+            his.append(np.clip(elite.max(axis=0) + margin, 0, 1))
         if not los:
             return np.zeros((0, u.shape[1])), np.zeros((0, u.shape[1]))
         return np.array(los), np.array(his)
+
+
+def _reached_pairs(clear: np.ndarray) -> Iterator[tuple[int, int, np.ndarray]]:
+    """(segment j, obstacle i, clearances of every sample) of the pairs some sample may
+    reach: ``clear`` (n, N, M) is +inf where the pair was filtered out as unreachable."""
+    for j in range(clear.shape[1]):
+        for i in range(clear.shape[2]):
+            c = clear[:, j, i]
+            if np.isfinite(c).any():
+                yield j, i, c
+
 
 @dataclass(frozen=True)
 class _BoxMixture:
