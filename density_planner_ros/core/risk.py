@@ -447,7 +447,8 @@ class ImportanceEstimator(Estimator):
         corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
         seen_c = clearances(seen_u, pilot=True)                                # (n, N, M)
-        stages: list[tuple[int, _BoxMixture | None]] = [(seen_u.shape[0], None)]
+        no_boxes = np.zeros((0, D))                      # a box mixture without boxes: uniform
+        stages = [(seen_u.shape[0], _BoxMixture(no_boxes, no_boxes))]
         for n_r in n_rounds:
             boxes = _BoxMixture(*self._elite_boxes(seen_u, seen_c, margin))
             u = boxes.draw(n_r, rng)
@@ -461,8 +462,7 @@ class ImportanceEstimator(Estimator):
             return np.exp(unc.log_density(e0, d)) * np.prod(width)
 
         # the seen samples as draws of the deterministic mixture of all stages' proposals
-        q_seen = sum(n * (np.ones(seen_u.shape[0]) if b is None else b.pdf(seen_u))
-                     for n, b in stages) / sum(n for n, _ in stages)
+        q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
         seen_w = p_unit(seen_u) / q_seen
         components = self._final_components(seen_u, seen_c, seen_w, spacing)
         share = self.DEFENSIVE if components else 1.0
