@@ -14,7 +14,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # numpy/qhull and torch share 2 c
 def sized_ground_truth(scenario: RiskScenario, seed: int, minimum: int = 1_000_000,
                        maximum: int = 20_000_000, per_event: float = 200.0,
                        rel_se: float | None = None) -> GroundTruth:
-    """Monte Carlo with at least ``per_event / p`` rollouts (DESIGN: >= 100 / p) and, with
+    """Monte Carlo with at least ``per_event / p`` rollouts (docs/design.md: >= 100 / p) and, with
     ``rel_se``, enough for a standard error of at most ``rel_se * p``.
 
     The per-event rule alone undersizes the truth of a long contact: the total risk sums

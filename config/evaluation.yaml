@@ -64,12 +64,6 @@ evaluation:
   estimator: default               # risk estimator of `ours` (default: the package default)
   samples: 1000
   flow: network
-  # m, obstacles inflated in the risk checks of reach and ours (not in the NLP): the
-  # learned flow's position error is up to 0.5 cm against the exact closed loop over
-  # 10 chained segments (measured on these plans), and the bounded support puts the
-  # rare-event mass on a sharp rim, so an unmargined check can read 0 where the truth
-  # is 1e-3.
-  check_margin: 0.01
   # m, obstacles inflated in the NLP re-plans of reach and ours after a repair (first try;
   # then the real obstacles): a remainder planned to touch an obstacle is unsafe again at
   # the next check, and every further repair leaves the NLP less room.

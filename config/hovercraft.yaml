@@ -1,5 +1,5 @@
 # Hovercraft (paper, Appendix B): state (x, y, z, theta), controls (v, v_z, w).
-# Tracking error (Kanayama in xy, see DESIGN.md): (e_x, e_y, e_z, e_theta).
+# Tracking error (Kanayama in xy, see docs/design.md): (e_x, e_y, e_z, e_theta).
 system: hovercraft
 dt: 0.02
 horizon: 50
@@ -8,8 +8,12 @@ control_low: [0.0, -1.0, -1.0]     # v [m/s], v_z [m/s], w [rad/s]
 control_high: [2.0, 1.0, 1.0]
 initial_std: [0.1, 0.1, 0.1, 0.05]
 disturbance_bounds: [0.05, 0.05, 0.05]   # |d_v|, |d_vz|, |d_w|
+# the Gaussian error is truncated at this many std per coordinate; the excluded tail
+# mass (1.7e-6 car, 2.3e-6 hovercraft: below a tenth of the default threshold 1e-4)
+# is reported and added to every upper bound
+truncation_sigma: 5.0
 training:
-  error_box: [0.5, 0.5, 0.5, 0.3]
+  error_box: [0.6, 0.6, 0.6, 0.35]
   disturbance_box: [0.1, 0.1, 0.1]
-  trajectories: 50000
+  trajectories: 100000
   validation: 10000

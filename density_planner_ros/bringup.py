@@ -1,6 +1,6 @@
 """Bring-up without ros2 launch: start the nodes as processes, watch the run, stop them.
 
-``ros2 launch`` is not installable from PyPI on these machines (DESIGN.md), so this module
+``ros2 launch`` is not installable from PyPI on these machines (docs/design.md), so this module
 starts every node as its own process (``python -m density_planner_ros.nodes.<name>``,
 own process group, own ``ROS_DOMAIN_ID``, discovery on localhost), with its parameter file
 ``config/nodes/<name>.yaml`` and ``-p`` overrides, and stops them with SIGINT, then

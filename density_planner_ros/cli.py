@@ -70,9 +70,52 @@ def cmd_train(args: argparse.Namespace) -> int:
                 "input (e0, d, u_ref, t)" if args.arch == "time"
                 else f"input (e0, d, u_ref), all {cfg.horizon} steps out"),
             "torch": str(torch.__version__), "validation": metrics}
+    from density_planner_ros.core.calibration import calibrate
+    from density_planner_ros.core.flow import NetworkFlow
+    model = network.LoadedModel(net, cfg.system, cfg.to_dict(), meta, None, "")
+    meta["calibration"] = calibrate(NetworkFlow(model, cfg), cfg, seed=args.data_seed)
     network.save_checkpoint(out, net, cfg, meta)
     network.load_checkpoint(out, cfg)  # what we ship must pass the loader that guards it
-    print(json.dumps({"checkpoint": str(out), **metrics}, indent=2))
+    print(json.dumps({"checkpoint": str(out), **metrics,
+                      "calibration_max_bound_m": meta["calibration"]["max_bound"]}, indent=2))
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Measure a checkpoint's position error against the exact closed loop on the operating
+    distribution and store the per-step bound in its metadata (core.calibration)."""
+    from density_planner_ros.core import network
+    from density_planner_ros.core.calibration import calibrate
+    from density_planner_ros.core.flow import NetworkFlow
+    cfg = load_system_config(args.system)
+    path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system, args.arch)
+    if args.draws < 100 or not 0.5 <= args.coverage < 1:
+        raise UsageError("--draws must be >= 100 and --coverage in [0.5, 1)")
+    model = network.load_checkpoint(path, cfg)
+    record = calibrate(NetworkFlow(model, cfg), cfg, draws=args.draws, coverage=args.coverage,
+                       segments=args.segments, seed=args.seed)
+    out = Path(args.out) if args.out else path
+    if not args.dry_run:
+        meta = dict(model.metadata)
+        meta["calibration"] = record
+        # the checkpoint's own config (its training box) is kept, never today's YAML
+        network.save_checkpoint(out, model.net, model.config, meta)
+        network.load_checkpoint(out, cfg)
+    record = {"checkpoint": str(out), "written": not args.dry_run, **record}
+
+    def text(o: dict[str, Any]) -> str:
+        def row(q: list[float]) -> str:
+            return (f"step 1 {1e3 * q[0]:.2f} mm, step {len(q) // 2} "
+                    f"{1e3 * q[len(q) // 2 - 1]:.2f} mm, step {len(q)} {1e3 * q[-1]:.2f} mm")
+        return (f"{args.system} ({model.net.arch} network): position error bound at "
+                f"{100 * o['coverage']:g}% coverage from {o['draws']} held-out draws x "
+                f"{o['segments']} chained segments\n  first segment: "
+                f"{row(o['first_segment'])}\n  chained segments: {row(o['chained_segments'])}"
+                f"\n  largest {1e3 * o['max_bound']:.2f} mm (median score "
+                f"{1e3 * o['median_score']:.2f} mm)"
+                + ("" if not o["written"] else f"; written to {o['checkpoint']}"))
+
+    _emit(record, args.json, text)
     return 0
 
 
@@ -146,18 +189,32 @@ def _system_params(scenario) -> dict[str, Any]:
     cfg = scenario.config
     return {"dt": cfg.dt, "gains": dict(cfg.gains),
             "initial_std": list(scenario.uncertainty.std),
-            "disturbance_bounds": list(scenario.uncertainty.disturbance_bounds)}
+            "disturbance_bounds": list(scenario.uncertainty.disturbance_bounds),
+            "truncation_sigma": scenario.uncertainty.cut}
+
+
+def _num(v: Any, fmt: str = ".3e") -> str:
+    return "n/a" if v is None else format(v, fmt)
 
 
 def _risk_text(o: dict[str, Any]) -> str:
-    head = (f"{o['estimator']} ({o['flow']} flow, {o['samples']} samples): total risk "
-            f"{o['total_risk'] if o['total_risk'] is not None else 'n/a'} -> "
-            f"{'SAFE' if o['safe'] else 'UNSAFE'} (threshold {o['threshold']:g})")
+    conf = o.get("confidence", 0.95)
+    head = (f"{o['estimator']} ({o['flow']} flow, {o['samples']} samples): Eq. 3 risk "
+            f"{_num(o['total_risk'])} (upper {100 * conf:g}% bound "
+            f"{_num(o.get('total_risk_upper'))}) -> {'SAFE' if o['safe'] else 'UNSAFE'} "
+            f"(threshold {o['threshold']:g})")
+    lines = [head]
     if not o["valid"]:
-        head += f"\n  invalid: {o['reason']}"
-    rows = [f"  segment {s['index']}: risk {s['risk']:.3e} {'safe' if s['safe'] else 'UNSAFE'}"
-            for s in o["segments"]]
-    return "\n".join([head, *rows, f"  compute time {o['compute_time_s']:.3f} s"])
+        lines.append(f"  invalid: {o['reason']}")
+    else:
+        lines.append(f"  P(touch an obstacle) {_num(o.get('collision_probability'))} (upper "
+                     f"{_num(o.get('collision_probability_upper'))}); model margin "
+                     f"{1e3 * o.get('model_margin', 0.0):.1f} mm; excluded tail mass "
+                     f"{_num(o.get('excluded_mass'), '.1e')}")
+    lines += [f"  segment {s['index']}: risk {s['risk']:.3e} (upper {_num(s.get('risk_upper'))}) "
+              f"{'safe' if s['safe'] else 'UNSAFE'}" for s in o["segments"]]
+    lines.append(f"  compute time {o['compute_time_s']:.3f} s")
+    return "\n".join(lines)
 
 
 def cmd_risk(args: argparse.Namespace) -> int:
@@ -174,7 +231,9 @@ def cmd_risk(args: argparse.Namespace) -> int:
         raise UsageError(f"steps_per_segment {scenario.steps_per_segment} exceeds the network "
                          f"horizon of {flow.horizon} steps")
     try:
-        estimator = make_estimator(args.estimator, samples=args.samples, seed=args.seed)
+        estimator = make_estimator(args.estimator, samples=args.samples, seed=args.seed,
+                                   model_margin=_margin_arg(args.model_margin),
+                                   confidence=args.confidence)
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
     results = [estimator.estimate(scenario, flow) for _ in range(args.repeat)]
@@ -185,6 +244,16 @@ def cmd_risk(args: argparse.Namespace) -> int:
                 "system_params": _system_params(scenario)})
     _emit(out, args.json, _risk_text)
     return 0 if results[-1].valid else 3
+
+
+def _margin_arg(text: str) -> float | str:
+    """``auto`` or a number of metres (the estimator validates its range)."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(f"--model-margin must be 'auto' or metres, got {text!r}") from None
 
 
 def cmd_ground_truth(args: argparse.Namespace) -> int:
@@ -348,6 +417,21 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=cmd_model_info)
 
+    c = sub.add_parser("calibrate", help="bound a checkpoint's position error on the operating "
+                       "distribution and store it in the checkpoint (model_margin: auto)")
+    c.add_argument("--system", choices=SYSTEMS, required=True)
+    c.add_argument("--checkpoint", default=None)
+    c.add_argument("--arch", choices=ARCHES, default="trajectory",
+                   help="which shipped checkpoint (ignored with --checkpoint)")
+    c.add_argument("--draws", type=int, default=20_000)
+    c.add_argument("--coverage", type=float, default=0.99)
+    c.add_argument("--segments", type=int, default=3, help="chained segments per draw")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", default=None, help="default: rewrite the checkpoint in place")
+    c.add_argument("--dry-run", action="store_true", help="measure, write nothing")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_calibrate)
+
     e = sub.add_parser("model-eval", help="accuracy of a checkpoint on fresh held-out data")
     e.add_argument("--system", choices=SYSTEMS, required=True)
     e.add_argument("--checkpoint", default=None)
@@ -370,6 +454,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="network: all-steps net (default); paper-network: (e0, d, u, t) net; "
                         "exact: the true closed loop")
     r.add_argument("--checkpoint", default=None)
+    r.add_argument("--model-margin", default="auto",
+                   help="obstacle inflation for the flow model's error: auto (the checkpoint's "
+                        "calibrated per-step bound; 0 for the exact flow) or metres")
+    r.add_argument("--confidence", type=float, default=0.95,
+                   help="confidence of the one-sided upper bounds (default 0.95)")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_risk)
 

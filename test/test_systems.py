@@ -26,7 +26,7 @@ def test_closed_form_divergence_matches_autograd(system_name, rng):
     hz = system.has_z
 
     def error_rate(ev: torch.Tensor, dv: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-        # world frame: reference at origin heading 0, robot from the error (DESIGN.md inverse)
+        # world frame: reference at origin heading 0, robot from the error (docs/design.md inverse)
         th = -ev[-1]
         c, s = torch.cos(th), torch.sin(th)
         px = -(c * ev[0] - s * ev[1])
@@ -76,7 +76,7 @@ def test_errors_contract_without_disturbance(system_name, rng):
 
 
 def test_appendix_sign_would_diverge_but_design_sign_decays(car_config):
-    """DESIGN.md: 0.36 m start error at k = (0.5, 0.5, 1), v_ref = 1, w_ref = 0.2 decays."""
+    """docs/design.md: 0.36 m start error at k = (0.5, 0.5, 1), v_ref = 1, w_ref = 0.2 decays."""
     cfg = SystemConfig.from_dict({**car_config.to_dict(), "gains": {"k1": 0.5, "k2": 0.5, "k3": 1.0}})
     system = TrackingSystem(cfg)
     e0 = np.array([[0.36, 0.0, 0.0]])

@@ -106,6 +106,10 @@ class SystemConfig:
     initial_std: tuple[float, ...]
     disturbance_bounds: tuple[float, ...]
     training: TrainingConfig
+    #: the initial error is a Gaussian truncated at this many standard deviations per
+    #: coordinate (a bounded support: an unreachable region has probability exactly 0);
+    #: the excluded tail mass is reported and added to every upper bound
+    truncation_sigma: float = 5.0
 
     @property
     def state_dim(self) -> int:
@@ -150,6 +154,11 @@ class SystemConfig:
         validated_vector("initial_std", self.initial_std, self.error_dim, positive=True)
         validated_vector("disturbance_bounds", self.disturbance_bounds, self.disturbance_dim,
                 nonnegative=True)
+        if isinstance(self.truncation_sigma, bool) or not (
+                isinstance(self.truncation_sigma, (int, float))
+                and math.isfinite(self.truncation_sigma) and 1.0 <= self.truncation_sigma <= 10.0):
+            raise ConfigError(f"truncation_sigma must be a number in [1, 10], got "
+                              f"{self.truncation_sigma!r}")
         self.training.validate(self.system)
         return self
 
@@ -173,6 +182,7 @@ class SystemConfig:
             "gains": dict(self.gains), "control_low": list(self.control_low),
             "control_high": list(self.control_high), "initial_std": list(self.initial_std),
             "disturbance_bounds": list(self.disturbance_bounds),
+            "truncation_sigma": self.truncation_sigma,
             "training": {"error_box": list(self.training.error_box),
                          "disturbance_box": list(self.training.disturbance_box),
                          "trajectories": self.training.trajectories,
@@ -199,7 +209,8 @@ class SystemConfig:
                       control_high=tuple(data["control_high"]),
                       initial_std=tuple(data["initial_std"]),
                       disturbance_bounds=tuple(data["disturbance_bounds"]),
-                      training=training)
+                      training=training,
+                      truncation_sigma=float(data.get("truncation_sigma", 5.0)))
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"malformed {system} config: {exc!r}") from exc
         return cfg.validate()

@@ -23,12 +23,12 @@ Methods (the same NLP, :class:`ReferencePlanner`, on the same environments):
   to cut into its own margin has failed its specification (its slack-relaxed plan
   would often still be collision-free w.r.t. the real obstacles, but it is not the
   plan the method promises).
-* ``reach`` -- Algorithm 1 (:class:`replanner.Replanner`) with threshold 0 and
-  :class:`ReachabilityChecker`: a segment is unsafe if the sampled reachable set (the
-  convex hull of the pushed samples, through the same learned flow map) touches an
-  obstacle at all -- the paper's "traditional reachability-based planning is just a
-  special case when we set this threshold to 0", decided on the hull itself rather
-  than on a density estimate.
+* ``reach`` -- Algorithm 1 (:class:`replanner.Replanner`) with threshold 0 and the
+  :class:`~density_planner_ros.core.risk.ReachEstimator`: a segment is unsafe if the
+  sampled reachable set (the convex hull of the pushed samples, through the same learned
+  flow map) touches an obstacle at all -- the paper's "traditional reachability-based
+  planning is just a special case when we set this threshold to 0", decided on the hull
+  itself rather than on a density estimate.
 * ``ours`` -- Algorithm 1 with the density risk and threshold gamma (1e-4).
 
 Both Algorithm 1 methods start from the environment's ``original`` plan (so they pay
@@ -52,11 +52,9 @@ from density_planner_ros.core.config import (ConfigError, SystemConfig, load_sys
                                              validated_vector)
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
-from density_planner_ros.core.replanner import (BUDGETS, PerturbationSearch, Replanner,
-                                                ReplannerSettings, direct_replanner)
-from density_planner_ros.core.risk import RiskResult
-from density_planner_ros.core.scenario import RiskScenario, build_scenario
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.replanner import (BUDGETS, CachedChecker, PerturbationSearch,
+                                                Replanner, ReplannerSettings, direct_replanner)
+from density_planner_ros.core.scenario import build_scenario
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 #: The six methods of the paper's Fig. 8, in its order.
@@ -177,7 +175,6 @@ class EvaluationSettings:
     samples: int = 1000
     flow: str = "network"
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
-    check_margin: float = 0.0     #: m, see ReplannerSettings.check_margin (reach and ours)
     replan_inflate: float = 0.0   #: m, see ReplannerSettings.replan_inflate (reach and ours)
     max_nlp_calls: int = 40       #: NLP solves per Algorithm 1 run (reach and ours)
 
@@ -205,8 +202,6 @@ class EvaluationSettings:
                               f"{sorted(ESTIMATORS)}")
         if not isinstance(self.search, PerturbationSearch):
             raise ConfigError("search must be a PerturbationSearch")
-        if not (isinstance(self.check_margin, (int, float)) and 0 <= self.check_margin < 1):
-            raise ConfigError(f"check_margin must be in [0, 1) m, got {self.check_margin!r}")
         if not (isinstance(self.max_nlp_calls, int) and self.max_nlp_calls >= 1):
             raise ConfigError(f"max_nlp_calls must be an integer >= 1, got {self.max_nlp_calls!r}")
         if not (isinstance(self.replan_inflate, (int, float)) and 0 <= self.replan_inflate < 2):
@@ -233,7 +228,7 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     spec = EnvironmentSpec.from_dict(system, config, data[system])
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
-             "samples", "flow", "search", "check_margin", "replan_inflate", "max_nlp_calls"}
+             "samples", "flow", "search", "replan_inflate", "max_nlp_calls"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
@@ -323,110 +318,6 @@ def environments(spec: EnvironmentSpec, planner: ReferencePlanner, settings: Eva
             kept += 1
 
 
-# ----------------------------------------------------------------- the reach baseline
-class ReachabilityChecker:
-    """The ``reach`` baseline's :data:`replanner.Checker`: worst-case, density-free.
-
-    A step is unsafe if the sampled reachable set -- the convex hull of the world
-    positions of the pushed samples (uniform samples of the bounded initial support
-    plus its corners, pushed through the same learned flow map as ``ours``) -- touches
-    an obstacle. Touching is decided exactly for that hull: a sample inside the
-    obstacle, the centre inside the hull, or the distance from the centre to the hull
-    (its projection, by non-negative least squares over the hull's vertices) below the
-    radius. A segment's "risk" is the number of its steps that touch, so with
-    threshold 0 any contact is unsafe. Results are cached per plan prefix like
-    :class:`replanner.PrefixCachedChecker` (the samples are fixed by ``seed``).
-    """
-
-    name = "reach_hull"
-
-    def __init__(self, flow: Any, samples: int = 1000, seed: int = 0, max_entries: int = 256):
-        self.flow = flow
-        self.samples = int(samples)
-        self.seed = seed
-        self.max_entries = max_entries
-        self._cache: dict[bytes, Any] = {}
-
-    def __call__(self, scenario: RiskScenario) -> RiskResult:
-        from density_planner_ros.core.risk import guarded_estimate
-        return guarded_estimate(RiskResult(self.name, self.flow.name, self.samples,
-                                           scenario.threshold),
-                                lambda result: self._run(scenario, result))
-
-    @staticmethod
-    def touches(points: np.ndarray, center: np.ndarray, radius: float) -> bool:
-        """Whether conv(points) comes closer than ``radius`` to ``center``."""
-        from scipy.optimize import nnls
-        from scipy.spatial import ConvexHull
-        if np.min(np.einsum("nk,nk->n", points - center, points - center)) < radius ** 2:
-            return True
-        hull = ConvexHull(points)
-        if np.all(hull.equations[:, :-1] @ center + hull.equations[:, -1] <= 1e-12):
-            return True
-        v = points[hull.vertices]
-        w = 1e3   # weight of the sum-to-one row: the projection is exact to ~1e-6
-        lam, _ = nnls(np.vstack([v.T, np.full(len(v), w)]), np.concatenate([center, [w]]))
-        return float(np.linalg.norm(v.T @ lam - center)) < radius
-
-    def _key(self, sc: RiskScenario, k: int) -> bytes:
-        unc = sc.uncertainty
-        head = repr((sc.config.system, sc.steps_per_segment, self.samples, self.seed,
-                     id(self.flow), unc.std, unc.disturbance_bounds, unc.mean, unc.cut,
-                     tuple((o.center, o.radius) for o in sc.obstacles)))
-        return hashlib.sha1(head.encode() + np.ascontiguousarray(sc.start, float).tobytes()
-                            + np.ascontiguousarray(sc.controls[:k], float).tobytes()).digest()
-
-    def _run(self, sc: RiskScenario, result: RiskResult) -> None:
-        from dataclasses import replace
-
-        from density_planner_ros.core.geometry import obstacle_arrays
-        from density_planner_ros.core.risk import (SampleSet, SegmentRisk, propagate,
-                                                   relevant_obstacles)
-        N, L = sc.segments, sc.steps_per_segment
-        k, hit = N, None
-        while k > 0 and hit is None:
-            hit = self._cache.get(self._key(sc, k))
-            if hit is None:
-                k -= 1
-        if hit is None:
-            rng = np.random.default_rng(self.seed)
-            z = sc.uncertainty.sample_support(self.samples, rng, corners=True)
-            e0, d = sc.uncertainty.split(z)
-            samples, done = SampleSet(e0, d, np.zeros(len(e0))), []
-        else:
-            samples, done = hit
-        thr = sc.threshold
-        result.segments = [SegmentRisk(s.index, s.risk, s.per_step, s.risk <= thr,
-                                       s.compute_time_s) for s in done]
-        if k == N:
-            return
-        system = TrackingSystem(sc.config)
-        q_ref = system.reference_rollout(sc.start, sc.controls, L)
-        rest = replace(sc, start=q_ref[k * L].copy(), controls=sc.controls[k:])
-        centers, radii = obstacle_arrays(sc.obstacles)
-        pdim = sc.config.position_dim
-        t0 = time.perf_counter()
-        for seg in propagate(rest, self.flow, samples):
-            per_step = np.zeros(L)
-            if radii.size:
-                mask = relevant_obstacles(seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim], centers,
-                                          radii)
-                for s in np.flatnonzero(mask.any(axis=1)):
-                    pos = system.position_from_error(seg.e[s + 1], seg.q_ref[s + 1])[:, :pdim]
-                    if any(self.touches(pos, centers[i], radii[i])
-                           for i in np.flatnonzero(mask[s])):
-                        per_step[s] = 1.0
-            risk = float(per_step.sum())
-            now = time.perf_counter()
-            result.segments.append(SegmentRisk(k + seg.index, risk, per_step, risk <= thr,
-                                               now - t0))
-            t0 = now
-            if len(self._cache) >= self.max_entries:
-                self._cache.pop(next(iter(self._cache)))
-            self._cache[self._key(sc, k + seg.index + 1)] = (
-                SampleSet(seg.e[-1], seg.d, seg.log_rho[-1]), list(result.segments))
-
-
 # ----------------------------------------------------------------- outcomes
 @dataclass
 class MethodOutcome:
@@ -502,7 +393,7 @@ class EvaluationReport:
             "methods": {m: self.summary(m) for m in s.methods},
             "rollouts": s.rollouts, "threshold": s.threshold, "budget": s.budget,
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
-            "search": s.search.to_dict(), "check_margin": s.check_margin,
+            "search": s.search.to_dict(),
             "replan_inflate": s.replan_inflate, "max_nlp_calls": s.max_nlp_calls,
             "attempts": self.attempts,
             "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
@@ -604,15 +495,15 @@ class Evaluator:
                 threshold=0.0 if method == "reach" else float(self.settings.threshold),
                 budget=self.settings.budget, search=self.settings.search,
                 goal_tolerance=self.spec.goal_tolerance,
-                check_margin=float(self.settings.check_margin),
                 replan_inflate=float(self.settings.replan_inflate),
                 max_nlp_calls=int(self.settings.max_nlp_calls))
             def plan(s, g, o, n, w):  # one NLP (and its cache of built problems) for all
                 return self.planner.plan(s, g, o, segments=n, warm_start=w)
 
             if method == "reach":
-                rp = Replanner(self.config, ReachabilityChecker(
-                    self._flow, samples=self.settings.samples, seed=seed), plan, st)
+                from density_planner_ros.core.risk import ReachEstimator
+                rp = Replanner(self.config, CachedChecker(ReachEstimator(
+                    samples=self.settings.samples, seed=seed), self._flow), plan, st)
             else:
                 rp = direct_replanner(self.config, st, estimator=self.settings.estimator,
                                       samples=self.settings.samples, seed=seed,

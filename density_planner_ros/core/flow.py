@@ -36,8 +36,15 @@ class FlowModel(Protocol):
     @property
     def horizon(self) -> int: ...
 
-    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> str | None:
-        """Why these inputs are outside what the model is valid for (None when inside)."""
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
+        """(kind, why) when these inputs are outside what the model is valid for, kind one
+        of ``initial_errors``, ``disturbances``, ``controls``; None when inside."""
+
+    def margin(self, steps: int) -> np.ndarray | None:
+        """Calibrated bound [m] on the model's position error at steps 1..steps: (2, steps),
+        row 0 for a plan's first segment, row 1 for the later (chained) ones; None when the
+        model carries no calibration."""
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push: ...
 
@@ -59,8 +66,13 @@ class ExactFlow:
     def horizon(self) -> int:
         return 10**6
 
-    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> str | None:
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
         return None
+
+    def margin(self, steps: int) -> np.ndarray:
+        """The exact flow has no model error."""
+        return np.zeros((2, steps))
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         es, lr = self.system.error_flow(e0, d, u_ref, steps)
@@ -93,21 +105,29 @@ class NetworkFlow:
     def horizon(self) -> int:
         return self.model.horizon
 
-    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> str | None:
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
         tr = self.model.config["training"]
         box, dbox = np.asarray(tr["error_box"]), np.asarray(tr["disturbance_box"])
         lo, hi = np.asarray(self.model.config["control_low"]), np.asarray(self.model.config["control_high"])
         tol = 1e-9
         if e0.size and np.any(np.abs(e0) > box + tol):
             frac = float(np.mean(np.any(np.abs(e0) > box + tol, axis=1)))
-            return (f"{100 * frac:.1f}% of the initial errors lie outside the network's training "
-                    f"box +-{box.tolist()}")
+            return "initial_errors", (f"{100 * frac:.1f}% of the initial errors lie outside the "
+                                      f"network's training box +-{box.tolist()}")
         if d.size and np.any(np.abs(d) > dbox + tol):
-            return f"disturbances outside the network's training box +-{dbox.tolist()}"
+            return "disturbances", f"disturbances outside the network's training box +-{dbox.tolist()}"
         u = np.asarray(u_ref)
         if np.any(u < lo - tol) or np.any(u > hi + tol):
-            return f"reference control {u.tolist()} outside the control limits {lo.tolist()}..{hi.tolist()}"
+            return "controls", (f"reference control {u.tolist()} outside the control limits "
+                                f"{lo.tolist()}..{hi.tolist()}")
         return None
+
+    def margin(self, steps: int) -> np.ndarray | None:
+        """The per-step position-error quantiles of the checkpoint's calibration (None when
+        it has none; see :mod:`density_planner_ros.core.calibration`)."""
+        from density_planner_ros.core.calibration import stored_margin
+        return stored_margin(self.model.metadata, steps)
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         if steps > self.horizon:

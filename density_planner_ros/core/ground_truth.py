@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Iterator
 
 import numpy as np
@@ -22,7 +22,8 @@ from density_planner_ros.core.systems import TrackingSystem
 
 @dataclass
 class GroundTruth:
-    """Per-step collision probabilities P_t(O_i) (steps t = 1..T) and the any-collision rate."""
+    """Per-step collision probabilities P_t(O_i) (steps t = 1..T), the touch rates per
+    segment and for the plan, and what their error bars need."""
 
     rollouts: int
     per_step_obstacle: np.ndarray   # (T, M)
@@ -31,6 +32,24 @@ class GroundTruth:
     steps_per_segment: int
     threshold: float
     compute_time_s: float
+    segment_touches: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) counts
+    segment_count_sq: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) means
+    confidence: float = 0.95
+
+    @property
+    def collisions(self) -> int:
+        """Rollouts that touched an obstacle at some step."""
+        return int(round(self.collision_probability * self.rollouts))
+
+    def collision_interval(self) -> tuple[float, float]:
+        """Clopper-Pearson interval of the touch probability at ``confidence``."""
+        from density_planner_ros.core.risk.result import clopper_pearson
+        return clopper_pearson(self.collisions, self.rollouts, self.confidence)
+
+    def total_risk_upper(self) -> float:
+        """One-sided upper bound of the Eq. 3 risk (normal, with the count's own variance)."""
+        from density_planner_ros.core.risk.result import z_value
+        return self.total_risk + z_value(self.confidence) * self.standard_error()
 
     @property
     def per_step(self) -> np.ndarray:
@@ -51,14 +70,36 @@ class GroundTruth:
         return math.sqrt(var / self.rollouts) if self.rollouts else math.inf
 
     def to_dict(self) -> dict[str, Any]:
-        L = self.steps_per_segment
-        segs = [{"index": j, "risk": float(r), "per_step": self.per_step[j * L:(j + 1) * L].tolist(),
-                 "safe": bool(r <= self.threshold)} for j, r in enumerate(self.segment_risks())]
-        return {"total_risk": self.total_risk, "safe": self.total_risk <= self.threshold,
+        """The keys of a risk result, for the truth: point values, standard errors, upper
+        bounds (normal for the Eq. 3 risk, Clopper-Pearson for the touch probabilities)."""
+        from density_planner_ros.core.risk.result import clopper_pearson, z_value
+        L, n, z = self.steps_per_segment, self.rollouts, z_value(self.confidence)
+        # a two-sided interval at 1 - 2 alpha has the one-sided bound at 1 - alpha on top
+        two_sided = 2 * self.confidence - 1
+        segs = []
+        cum = 0.0
+        for j, r in enumerate(self.segment_risks()):
+            se = math.sqrt(max(self.segment_count_sq[j] - r**2, 0.0) / n) if len(
+                self.segment_count_sq) else math.nan
+            k = int(self.segment_touches[j]) if len(self.segment_touches) else 0
+            cum += float(r)
+            segs.append({"index": j, "risk": float(r), "std_error": se,
+                         "risk_upper": float(r) + z * se,
+                         "per_step": self.per_step[j * L:(j + 1) * L].tolist(),
+                         "collision_probability": k / n,
+                         "collision_probability_upper": clopper_pearson(k, n, two_sided)[1],
+                         "safe": bool(cum <= self.threshold)})
+        up = self.total_risk_upper()
+        return {"total_risk": self.total_risk, "safe": up <= self.threshold,
                 "valid": True, "reason": "", "threshold": self.threshold,
-                "estimator": "ground_truth", "flow": "true_system", "samples": self.rollouts,
+                "estimator": "ground_truth", "flow": "true_system", "samples": n,
                 "segments": segs, "collision_probability": self.collision_probability,
-                "standard_error": self.standard_error(), "compute_time_s": self.compute_time_s}
+                "collision_probability_upper": clopper_pearson(self.collisions, n, two_sided)[1],
+                "collisions": self.collisions,
+                "std_error": self.standard_error(), "standard_error": self.standard_error(),
+                "total_risk_upper": up, "confidence": self.confidence,
+                "model_margin": 0.0, "excluded_mass": 0.0,
+                "compute_time_s": self.compute_time_s}
 
 
 def closed_loop_states(scenario: RiskScenario, n: int, rng: np.random.Generator
@@ -90,9 +131,12 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
     t0 = time.perf_counter()
     centers, radii = obstacle_arrays(scenario.obstacles)
     T, M = scenario.total_steps, radii.size
+    N, L = scenario.segments, scenario.steps_per_segment
     counts = np.zeros((T, M), dtype=np.int64)
     collided = 0
     count_sq = 0.0
+    seg_touch = np.zeros(N, dtype=np.int64)
+    seg_sq = np.zeros(N)
     rng = np.random.default_rng(seed)
     pdim = scenario.config.position_dim
     r2 = radii**2
@@ -100,6 +144,7 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
         for start in range(0, rollouts, chunk):
             n = min(chunk, rollouts - start)
             inside_steps = np.zeros((n, M), dtype=np.int32)    # steps inside, per obstacle
+            seg_steps = np.zeros((n, N), dtype=np.int32)       # (step, obstacle) pairs, per segment
             states = closed_loop_states(scenario, n, rng)
             next(states)  # t = 0 is not counted
             for k, q in enumerate(states):
@@ -115,9 +160,13 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
                     ins = np.einsum("nk,nk->n", diff, diff) < r2[i]
                     counts[k, i] += np.count_nonzero(ins)
                     inside_steps[:, i] += ins
+                    seg_steps[:, k // L] += ins
             per_rollout = inside_steps.sum(axis=1, dtype=np.float64)
             collided += int(np.count_nonzero(per_rollout))
             count_sq += float(np.sum(per_rollout**2))
+            seg_touch += np.count_nonzero(seg_steps, axis=0)
+            seg_sq += np.sum(seg_steps.astype(np.float64) ** 2, axis=0)
             bar.update(n)
     return GroundTruth(rollouts, counts / rollouts, collided / rollouts, count_sq / rollouts,
-                       scenario.steps_per_segment, scenario.threshold, time.perf_counter() - t0)
+                       scenario.steps_per_segment, scenario.threshold, time.perf_counter() - t0,
+                       seg_touch, seg_sq / rollouts)

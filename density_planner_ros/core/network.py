@@ -127,19 +127,23 @@ class LoadedModel:
         return int(self.config["horizon"])
 
 
-def save_checkpoint(path: str | Path, net: DensityNet, config: SystemConfig,
+def save_checkpoint(path: str | Path, net: DensityNet, config: SystemConfig | Mapping[str, Any],
                     metadata: Mapping[str, Any]) -> Path:
-    """Write weights, normalisation, dimensions, system, config and metrics."""
+    """Write weights, normalisation, dimensions, system, config and metrics.
+
+    ``config`` is a SystemConfig or the plain-data config of an existing checkpoint (a
+    re-saved checkpoint keeps the config it was trained with)."""
     path = Path(path)
+    cfg = config.to_dict() if isinstance(config, SystemConfig) else dict(config)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
     payload = {
         "format": CHECKPOINT_FORMAT,
-        "system": config.system,
+        "system": cfg["system"],
         "dims": {"error": net.error_dim, "disturbance": net.disturbance_dim,
                  "control": net.control_dim, "hidden": net.hidden, "layers": net.layers,
                  "arch": net.arch, "horizon": net.horizon},
-        "config": config.to_dict(),
+        "config": cfg,
         "metadata": dict(metadata),
         "state_dict": state,
     }

@@ -29,7 +29,7 @@ def quaternion_yaw(q: Any) -> float:
 
 
 def body_rotation(theta: float) -> np.ndarray:
-    """R(theta) of DESIGN.md: body error e_xy = R (p_ref - p), world = R^T body."""
+    """R(theta) of docs/design.md: body error e_xy = R (p_ref - p), world = R^T body."""
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, s], [-s, c]])
 
@@ -73,4 +73,4 @@ def odometry_uncertainty(msg: Any, config: SystemConfig,
             raise ConfigError("twist covariance must be >= 0 on its diagonal")
         bounds = np.sqrt(3.0 * var)
     return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds),
-                              tuple(mean) if mean is not None else ())
+                              tuple(mean) if mean is not None else (), config.truncation_sigma)

@@ -33,18 +33,21 @@ any candidate reached. The checker and the planner are plain callables, so the s
 algorithm runs on the core estimator and NLP directly (:func:`direct_replanner`) or
 on ROS services.
 
+Decisions use the checker's upper bounds, never its point estimates: with ``"total"``
+segment ``j`` is accepted when the upper bound of the risk of the prefix ``0..j``
+(``SegmentRisk.prefix_upper``) is at most the threshold, with ``"per_segment"`` when the
+bound of its own risk is. The estimators' model margin (the flow model's calibrated
+error, :mod:`calibration`) is part of every check.
+
 Risk checks always start from the plan's initial uncertainty at its first state:
 the checker sees the prefix ``0..j`` as one :class:`RiskScenario`, and chained
-estimators (DESIGN.md) carry the density through the earlier segments.
+estimators (docs/design.md) carry the density through the earlier segments.
 """
 from __future__ import annotations
 
-import hashlib
 import math
-import re
 import time
-from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from itertools import product
 from typing import Any, Callable, Iterator, Sequence
 
@@ -53,7 +56,7 @@ import numpy as np
 from density_planner_ros.core.config import ConfigError, SystemConfig
 from density_planner_ros.core.geometry import Obstacle, check_obstacles, clearance, inside
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
-from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.risk.result import RiskResult, SegmentRisk
 from density_planner_ros.core.scenario import RiskScenario, build_scenario
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
@@ -219,11 +222,6 @@ class ReplannerSettings:
     #: m, radius of the goal region the returned plan must end in (the NLP's own
     #: tolerance must not be larger).
     goal_tolerance: float = 0.3
-    #: m, obstacles are inflated by this much in every risk check (never in the NLP):
-    #: a margin for the flow model's own position error. A bounded support puts the
-    #: rare-event mass on a sharp rim, so millimetres of model error can turn a true
-    #: risk of 1e-3 into an estimate of 0; 0 is the paper's check.
-    check_margin: float = 0.0
     #: m, obstacles are inflated by this much in the NLP re-plans of the remainder after
     #: a repair (first try, warm-started; if that fails, one cold solve with the real
     #: obstacles). A remainder planned to touch the obstacles is unsafe again at the next
@@ -245,9 +243,6 @@ class ReplannerSettings:
         _check(_is_real(self.goal_tolerance) and math.isfinite(float(self.goal_tolerance))
                and float(self.goal_tolerance) > 0,
                f"goal_tolerance must be a finite number > 0, got {self.goal_tolerance!r}")
-        _check(_is_real(self.check_margin) and math.isfinite(float(self.check_margin))
-               and float(self.check_margin) >= 0,
-               f"check_margin must be a finite number >= 0, got {self.check_margin!r}")
         _check(_is_real(self.replan_inflate) and math.isfinite(float(self.replan_inflate))
                and float(self.replan_inflate) >= 0,
                f"replan_inflate must be a finite number >= 0, got {self.replan_inflate!r}")
@@ -256,7 +251,7 @@ class ReplannerSettings:
         return {"threshold": self.threshold, "budget": self.budget,
                 "search": self.search.to_dict(), "max_nlp_calls": self.max_nlp_calls,
                 "max_risk_calls": self.max_risk_calls, "max_time_s": self.max_time_s,
-                "goal_tolerance": self.goal_tolerance, "check_margin": self.check_margin,
+                "goal_tolerance": self.goal_tolerance,
                 "replan_inflate": self.replan_inflate}
 
 
@@ -269,8 +264,8 @@ class ReplanResult:
     reason: str
     states: np.ndarray         #: (N*L+1, n) reference states (the verified prefix when infeasible)
     controls: np.ndarray       #: (N, m) (the verified prefix when infeasible)
-    segment_risks: list[float]
-    total_risk: float
+    segment_risks: list[float]  #: point estimates (Eq. 3 per segment)
+    total_risk: float           #: their sum
     perturbed: list[int]       #: indices of segments replaced by a perturbation
     nlp_calls: int
     risk_calls: int
@@ -278,6 +273,8 @@ class ReplanResult:
     best_candidate_risk: float | None   #: when infeasible: the lowest risk any candidate reached
     #: time from detecting the first unsafe segment to having it verified safe
     time_to_first_safe_s: float | None
+    #: upper bound of the verified plan's (prefix's) risk, what acceptance was decided on
+    total_risk_upper: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"feasible": self.feasible, "status": self.status, "reason": self.reason,
@@ -285,11 +282,8 @@ class ReplanResult:
                 "total_risk": self.total_risk, "perturbed": list(self.perturbed),
                 "nlp_calls": self.nlp_calls, "risk_calls": self.risk_calls,
                 "time_s": self.time_s, "best_candidate_risk": self.best_candidate_risk,
-                "time_to_first_safe_s": self.time_to_first_safe_s}
-
-
-#: an estimator's reason that names the segment where the estimate broke down
-_SEGMENT_REASON = re.compile(r"segment (\d+):")
+                "time_to_first_safe_s": self.time_to_first_safe_s,
+                "total_risk_upper": self.total_risk_upper}
 
 
 class _Budget(Exception):
@@ -344,8 +338,6 @@ class _Run:
         self.o = owner
         self.goal = goal_pos
         self.obstacles = obstacles
-        margin = float(owner.settings.check_margin)
-        self.checked_obstacles = [o.inflated(margin) if margin else o for o in obstacles]
         self.unc = unc
         self.N = n_seg
         self.L = L
@@ -356,15 +348,15 @@ class _Run:
         self.best: float | None = None
         self.perturbed: list[int] = []
         self.verified_controls = np.zeros((0, owner.config.control_dim))
-        self.verified_risks: list[float] = []
+        self.verified_risks: list[SegmentRisk] = []
         self.t_unsafe: float | None = None
         self.t_first_safe: float | None = None
         self.search_best: float | None = None   # best candidate risk of the failed search
         self.dead_ends: list[_Search] = []       # exhausted searches that were backed out of
         self.last_invalid = ""            # why the last unusable risk result was unusable
-        #: the last check broke down because of segments before this one (None: unknown); a
-        #: reason "segment k: ... initial errors ..." means segment k's start is already
-        #: outside the flow model's domain, any other "segment k: ..." points at k itself
+        #: the last check broke down because of segments before this one (None: unknown):
+        #: an invalid result of kind ``domain_start`` at segment k means segment k's start
+        #: is already outside the flow model's domain, another kind at k points at k itself
         self.invalid_before: int | None = None
 
     # -- budgets -----------------------------------------------------------
@@ -410,18 +402,18 @@ class _Run:
             return None, result.message
         return result, ""
 
-    def check(self, start: np.ndarray, controls: np.ndarray) -> list[float] | None:
-        """Per-segment risks of the plan ``controls`` from ``start``, or None: unsafe.
+    def check(self, start: np.ndarray, controls: np.ndarray) -> list[SegmentRisk] | None:
+        """Per-segment results of the plan ``controls`` from ``start``, or None: unsafe.
 
         None when the checker raises, returns an invalid result, fewer segments than
-        asked, or a risk that is not a finite probability mass >= 0.
+        asked, or a risk or bound that is not a finite number >= 0.
         """
         self._time_left()
         if self.risk_calls >= self.o.settings.max_risk_calls:
             raise _Budget(f"risk-check budget of {self.o.settings.max_risk_calls} calls exhausted")
         self.risk_calls += 1
         self.invalid_before = None
-        sc = build_scenario(self.o.config, start, controls, self.L, self.checked_obstacles,
+        sc = build_scenario(self.o.config, start, controls, self.L, self.obstacles,
                             initial_std=list(self.unc.std),
                             disturbance_bounds=list(self.unc.disturbance_bounds),
                             initial_mean=list(self.unc.mean),
@@ -436,30 +428,32 @@ class _Run:
             return None
         if not res.valid:
             self.last_invalid = f"invalid risk result: {res.reason or 'no reason given'}"
-            named = _SEGMENT_REASON.match(res.reason or "")
-            self.invalid_before = None if not named else (
-                int(named.group(1)) + (0 if "initial errors" in res.reason else 1))
+            k = res.invalid_segment
+            self.invalid_before = None if k is None else (
+                k + (0 if res.invalid_kind == "domain_start" else 1))
+            return None
+        segs = list(res.segments)
+        if len(segs) != len(controls):
+            self.last_invalid = f"{len(segs)} segment risks for {len(controls)} segments"
             return None
         try:
-            risks = [float(s.risk) for s in res.segments]
+            values = [(float(x.risk), float(x.risk_upper), float(x.prefix_upper)) for x in segs]
         except (TypeError, ValueError, AttributeError):
             self.last_invalid = "malformed segment risks"
             return None
-        if len(risks) != len(controls):
-            self.last_invalid = f"{len(risks)} segment risks for {len(controls)} segments"
+        if not all(math.isfinite(v) and v >= 0 for row in values for v in row):
+            self.last_invalid = "a segment risk or bound is not a finite number >= 0"
             return None
-        if not all(math.isfinite(r) and r >= 0 for r in risks):
-            self.last_invalid = "a segment risk is not a finite number >= 0"
-            return None
-        return risks
+        return segs
 
-    def decision_risk(self, risks: Sequence[float], j: int) -> float:
-        """The number compared with the threshold to accept segment j."""
+    def decision_risk(self, risks: Sequence[SegmentRisk], j: int) -> float:
+        """The number compared with the threshold to accept segment j: the upper bound of
+        the prefix 0..j (``total``) or of segment j alone (``per_segment``)."""
         if self.o.settings.budget == "total":
-            return float(sum(risks[:j + 1]))
-        return float(risks[j])
+            return float(risks[j].prefix_upper)
+        return float(risks[j].risk_upper)
 
-    def first_unsafe(self, risks: Sequence[float]) -> int | None:
+    def first_unsafe(self, risks: Sequence[SegmentRisk]) -> int | None:
         thr = self.o.settings.threshold
         for j in range(len(risks)):
             if not self.decision_risk(risks, j) <= thr:
@@ -603,15 +597,16 @@ class Replanner:
                                              f"goal (tolerance {self.settings.goal_tolerance:g} m)")
         reason = ("plan verified safe" if not run.perturbed else
                   f"plan verified safe after perturbing segment(s) {sorted(run.perturbed)}")
-        return ReplanResult(True, "safe", reason, states, controls, [float(r) for r in risks],
-                            float(sum(risks)), sorted(run.perturbed), run.nlp_calls,
-                            run.risk_calls, time.perf_counter() - run.t0, run.best,
-                            run.t_first_safe)
+        return ReplanResult(True, "safe", reason, states, controls,
+                            [float(r.risk) for r in risks], float(sum(r.risk for r in risks)),
+                            sorted(run.perturbed), run.nlp_calls, run.risk_calls,
+                            time.perf_counter() - run.t0, run.best, run.t_first_safe,
+                            float(risks[-1].prefix_upper) if risks else 0.0)
 
     def _first_unsafe_incremental(self, run: _Run, q0: np.ndarray, controls: np.ndarray
                                   ) -> tuple[int | None, list[float]]:
         """After an invalid whole-plan check: verify prefix by prefix (invalid = unsafe)."""
-        risks: list[float] = []
+        risks: list[SegmentRisk] = []
         for j in range(run.N):
             r = run.check(q0, controls[:j + 1])
             if r is None:
@@ -647,7 +642,7 @@ class Replanner:
             out.append((window, float(dist), clear, int(ray)))
         return out
 
-    def _decide(self, run: _Run, fr: "_Search", risks: list[float] | None, first: int,
+    def _decide(self, run: _Run, fr: "_Search", risks: list[SegmentRisk] | None, first: int,
                 j: int) -> bool | None:
         """Accept segments first..j of a checked prefix? None: no usable result (unsafe)."""
         if risks is None:
@@ -657,7 +652,7 @@ class Replanner:
         if self.settings.budget == "total":
             r = run.decision_risk(risks, j)
         else:
-            r = max(risks[first:j + 1])
+            r = max(float(x.risk_upper) for x in risks[first:j + 1])
         fr.best = r if fr.best is None else min(fr.best, r)
         run.best = r if run.best is None else min(run.best, r)
         ok = r <= self.settings.threshold
@@ -821,122 +816,34 @@ class Replanner:
             -1, self.config.control_dim)
         k = controls.shape[0]
         states = self.system.reference_rollout(q0, controls, run.L) if k else q0[None].copy()
-        seg = [float(r) for r in list(run.verified_risks)[:k]]
+        verified = list(run.verified_risks)[:k]
+        seg = [float(r.risk) for r in verified]
         best = run.search_best if run.search_best is not None else run.best
         return ReplanResult(False, "infeasible", reason, states, controls, seg,
                             float(sum(seg)), sorted(run.perturbed), run.nlp_calls,
                             run.risk_calls, time.perf_counter() - run.t0, best,
-                            run.t_first_safe)
+                            run.t_first_safe,
+                            float(verified[-1].prefix_upper) if verified else 0.0)
 
 
-class PrefixCachedChecker:
-    """A :data:`Checker` over a chained core estimator that resumes from known prefixes.
+class CachedChecker:
+    """A :data:`Checker` over a core estimator and flow model, with a prefix cache.
 
-    Algorithm 1 checks many plans that share a prefix (every candidate for segment j
-    shares segments 0..j-1 with the plan it repairs). A chained estimator (DESIGN.md)
-    computes segment k from the samples pushed through segments 0..k-1, so after each
-    segment this checker stores those samples and the estimator's random state, keyed
-    by the scenario and the controls so far, and a later check with the same prefix
-    starts from there. The result is bit-identical to ``estimator.estimate`` (the same
-    loop, the same random draws); ``test_replanner`` holds it to that.
-
-    Estimators that do not use the shared chaining loop of ``StepwiseEstimator`` (they
-    override ``estimate`` or ``_run``, e.g. whole-plan importance sampling) are called
-    directly, uncached.
+    Algorithm 1 checks many plans that share a prefix; chained estimators resume from the
+    longest prefix they have seen (:class:`~density_planner_ros.core.risk.PrefixCache`),
+    with results bit-identical to an uncached ``estimator.estimate`` (``test_replanner``
+    holds them to that). Estimators that do not chain (importance sampling over the whole
+    plan) ignore the cache.
     """
 
     def __init__(self, estimator: Any, flow: Any, max_entries: int = 256):
-        from density_planner_ros.core.risk import Estimator, StepwiseEstimator
+        from density_planner_ros.core.risk import PrefixCache
         self.estimator = estimator
         self.flow = flow
-        self.max_entries = int(max_entries)
-        cls = type(estimator)
-        self.resumable = (isinstance(estimator, StepwiseEstimator)
-                          and cls.estimate is Estimator.estimate
-                          and cls._run is StepwiseEstimator._run)
-        self._cache: OrderedDict[bytes, tuple[Any, dict, list]] = OrderedDict()
-        self.segments_computed = 0
-        self.segments_reused = 0
+        self.cache = PrefixCache(max_entries)
 
     def __call__(self, scenario: RiskScenario) -> RiskResult:
-        if not self.resumable:
-            return self.estimator.estimate(scenario, self.flow)
-        from density_planner_ros.core.risk import guarded_estimate
-        est = self.estimator
-        return guarded_estimate(RiskResult(est.name, self.flow.name, est.samples,
-                                           scenario.threshold),
-                                lambda result: self._run(scenario, result))
-
-    def _key(self, base: bytes, controls: np.ndarray, k: int) -> bytes:
-        return hashlib.sha1(base + np.ascontiguousarray(controls[:k], dtype=float).tobytes()
-                            ).digest()
-
-    def _base(self, sc: RiskScenario) -> bytes:
-        est, unc = self.estimator, sc.uncertainty
-        head = repr((sc.config.system, sc.steps_per_segment, est.name, est.samples, est.seed,
-                     getattr(est, "hull_samples", None), self.flow.name, id(self.flow),
-                     unc.std, unc.disturbance_bounds, unc.mean, unc.cut,
-                     tuple((o.center, o.radius) for o in sc.obstacles)))
-        return head.encode() + np.ascontiguousarray(sc.start, dtype=float).tobytes()
-
-    def _run(self, sc: RiskScenario, result: RiskResult) -> None:
-        """The loop of ``StepwiseEstimator._run``, started after the longest cached prefix."""
-        from density_planner_ros.core.geometry import obstacle_arrays
-        from density_planner_ros.core.risk import (EstimateInvalid, SampleSet, SegmentRisk,
-                                                   propagate, relevant_obstacles,
-                                                   weighted_ratio)
-        est, flow = self.estimator, self.flow
-        base = self._base(sc)
-        N, L = sc.segments, sc.steps_per_segment
-        k, hit = N, None
-        while k > 0:
-            hit = self._cache.get(self._key(base, sc.controls, k))
-            if hit is not None:
-                self._cache.move_to_end(self._key(base, sc.controls, k))
-                break
-            k -= 1
-        if hit is not None:
-            samples, rng_state, done = hit
-            rng = np.random.default_rng()
-            rng.bit_generator.state = rng_state
-        else:
-            rng = np.random.default_rng(est.seed)
-            samples, done = est.initial(sc.uncertainty, rng), []
-        thr = sc.threshold
-        result.segments = [SegmentRisk(s.index, s.risk, s.per_step, s.risk <= thr,
-                                       s.compute_time_s) for s in done]
-        self.segments_reused += k
-        if k == N:
-            return
-        system = TrackingSystem(sc.config)
-        q_ref = system.reference_rollout(sc.start, sc.controls, L)
-        rest = replace(sc, start=q_ref[k * L].copy(), controls=sc.controls[k:])
-        centers, radii = obstacle_arrays(sc.obstacles)
-        pdim = sc.config.position_dim
-        t0 = time.perf_counter()
-        for seg in propagate(rest, flow, samples):
-            idx = k + seg.index
-            per_step = np.zeros(L)
-            if radii.size:
-                mask = relevant_obstacles(seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim], centers,
-                                          radii)
-                for s in np.flatnonzero(mask.any(axis=1)):
-                    obs = [sc.obstacles[i] for i in np.flatnonzero(mask[s])]
-                    x, w = est.hull_points(seg.e[s + 1], seg.log_rho[s + 1], rng)
-                    per_step[s] = float(np.sum(weighted_ratio(x, w, seg.q_ref[s + 1], obs,
-                                                              system)))
-            if not np.all(np.isfinite(per_step)):
-                raise EstimateInvalid(f"segment {idx}: non-finite probability")
-            risk = float(per_step.sum())
-            now = time.perf_counter()
-            result.segments.append(SegmentRisk(idx, risk, per_step, risk <= thr, now - t0))
-            t0 = now
-            self.segments_computed += 1
-            key = self._key(base, sc.controls, idx + 1)
-            self._cache[key] = (SampleSet(seg.e[-1], seg.d, seg.log_rho[-1]),
-                                rng.bit_generator.state, list(result.segments))
-            if len(self._cache) > self.max_entries:
-                self._cache.popitem(last=False)
+        return self.estimator.estimate(scenario, self.flow, cache=self.cache)
 
 
 def direct_replanner(config: SystemConfig, settings: ReplannerSettings = ReplannerSettings(),
@@ -946,7 +853,7 @@ def direct_replanner(config: SystemConfig, settings: ReplannerSettings = Replann
     """Algorithm 1 wired to the core estimator and :class:`ReferencePlanner` (no ROS).
 
     ``flow`` is ``"network"`` / ``"exact"`` or an already built flow model (to share one
-    loaded network between replanners). The checker is a :class:`PrefixCachedChecker`
+    loaded network between replanners). The checker is a :class:`CachedChecker`
     (identical numbers, fewer segments computed). The NLP's goal tolerance must not
     exceed ``settings.goal_tolerance`` (the replanner checks the goal region itself);
     by default it is the same.
@@ -967,6 +874,6 @@ def direct_replanner(config: SystemConfig, settings: ReplannerSettings = Replann
     def plan(start, goal, obstacles, segments, warm_start):
         return planner.plan(start, goal, obstacles, segments=segments, warm_start=warm_start)
 
-    rp = Replanner(config, PrefixCachedChecker(est, model), plan, settings)
+    rp = Replanner(config, CachedChecker(est, model), plan, settings)
     rp.planner = planner          # the NLP behind ``plan`` (for callers that reuse it)
     return rp

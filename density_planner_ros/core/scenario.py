@@ -124,7 +124,8 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         config.disturbance_dim, nonnegative=True)
     mean = () if initial_mean is None else validated_vector(
         "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
-    return RiskScenario(config, start_v, ctrl_v, L, obs, InitialUncertainty(std, bounds, mean),
+    return RiskScenario(config, start_v, ctrl_v, L, obs,
+                        InitialUncertainty(std, bounds, mean, config.truncation_sigma),
                         validated_probability("threshold", threshold), dict(extra or {}))
 
 

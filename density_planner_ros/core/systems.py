@@ -3,7 +3,7 @@
 Kinematic car (Appendix A): state (x, y, theta), controls (v, w).
 Hovercraft (Appendix B): state (x, y, z, theta), controls (v, v_z, w).
 
-The tracking error follows Kanayama's convention (DESIGN.md):
+The tracking error follows Kanayama's convention (docs/design.md):
 ``e_xy = R(theta) (p_ref - p)``, ``e_z = z_ref - z``, ``e_theta = theta_ref - theta``
 with ``R(theta) = [[cos, sin], [-sin, cos]]``. The appendix writes ``p - p_ref``; with
 that sign its own controller diverges. Constant additive disturbances ``d`` enter the
@@ -111,7 +111,7 @@ class TrackingSystem:
         return u
 
     def controller(self, q: Array, q_ref: Array, u_ref: Array, d: Array) -> Array:
-        """Tracking control of state q towards q_ref (appendix controller, DESIGN sign)."""
+        """Tracking control of state q towards q_ref (appendix controller, docs/design.md sign)."""
         return self.controller_from_error(self.error(q, q_ref), u_ref, d)
 
     def euler_step(self, q: Array, u: Array) -> Array:

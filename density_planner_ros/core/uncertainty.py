@@ -1,10 +1,18 @@
 """The uncertain initial condition: tracking error and constant disturbance.
 
-Default (DESIGN.md): the initial error is Gaussian with a diagonal covariance,
-truncated at ``cut`` (3) standard deviations per coordinate; the disturbance is
-uniform in +-bounds. The support is a box, so a region the flow cannot reach from
-that box has probability exactly zero. Coordinates with zero disturbance bound are
-deterministic (d = 0) and are left out of the sampled space.
+Default (docs/design.md): the initial error is Gaussian with a diagonal covariance,
+truncated at ``cut`` standard deviations per coordinate (the system config's
+``truncation_sigma``, 5); the disturbance is uniform in +-bounds. The support is a box,
+so a region the flow cannot reach from that box has probability exactly zero. The
+Gaussian mass outside the box, :attr:`InitialUncertainty.excluded_mass`, is what the
+truncation leaves out of every estimate; the estimators add it to their upper bounds.
+Coordinates with zero disturbance bound are deterministic (d = 0) and are left out of
+the sampled space.
+
+The importance estimator works in the unit cube of the support box
+(:meth:`InitialUncertainty.from_unit`): there the density is
+:meth:`InitialUncertainty.unit_density`, and :meth:`InitialUncertainty.sample_unit`
+draws from the distribution itself.
 """
 from __future__ import annotations
 
@@ -33,6 +41,17 @@ def check_covariance(name: str, cov: np.ndarray) -> None:
         raise ConfigError(f"{name} covariance is not positive semi-definite")
 
 
+#: truncation of the Gaussian initial error [std per coordinate] when no config says otherwise
+DEFAULT_TRUNCATION_SIGMA = 5.0
+
+
+def excluded_gaussian_mass(cut: float, dims: int) -> float:
+    """Mass of a standard ``dims``-variate Gaussian outside the box +-cut per coordinate
+    (exact: 1 - (Phi(cut) - Phi(-cut))^dims, computed without cancellation)."""
+    tail = 2.0 * float(ndtr(-cut))                 # one coordinate's excluded mass
+    return float(-np.expm1(dims * np.log1p(-tail)))
+
+
 @dataclass(frozen=True)
 class InitialUncertainty:
     """Truncated-Gaussian error around ``mean`` and uniform disturbances."""
@@ -40,7 +59,7 @@ class InitialUncertainty:
     std: tuple[float, ...]
     disturbance_bounds: tuple[float, ...]
     mean: tuple[float, ...] = field(default=())
-    cut: float = 3.0
+    cut: float = DEFAULT_TRUNCATION_SIGMA
 
     def __post_init__(self) -> None:
         std = np.asarray(self.std, dtype=float)
@@ -55,15 +74,22 @@ class InitialUncertainty:
                 f"disturbance_bounds must be finite and >= 0, got {list(self.disturbance_bounds)}")
         if not np.all(np.isfinite(mean)):
             raise ConfigError("initial mean must be finite")
-        if not (math.isfinite(self.cut) and self.cut > 0):
-            raise ConfigError("truncation cut must be > 0")
+        if isinstance(self.cut, bool) or not (isinstance(self.cut, (int, float))
+                                              and math.isfinite(self.cut) and self.cut > 0):
+            raise ConfigError(f"truncation_sigma must be a number > 0, got {self.cut!r}")
         object.__setattr__(self, "mean", tuple(float(v) for v in mean))
+        object.__setattr__(self, "cut", float(self.cut))
 
     @classmethod
     def from_config(cls, config: SystemConfig, mean: Sequence[float] | None = None
                     ) -> "InitialUncertainty":
         return cls(tuple(config.initial_std), tuple(config.disturbance_bounds),
-                   tuple(mean) if mean is not None else ())
+                   tuple(mean) if mean is not None else (), config.truncation_sigma)
+
+    @property
+    def excluded_mass(self) -> float:
+        """Probability of the untruncated Gaussian error falling outside the support."""
+        return excluded_gaussian_mass(self.cut, self.error_dim)
 
     # --------------------------------------------------------------- geometry
     @property
@@ -115,6 +141,30 @@ class InitialUncertainty:
             corner = np.array(list(product(*zip(lo, hi))))
             z = np.concatenate([corner, z])
         return z
+
+    # ----------------------------------------------------- unit-cube coordinates
+    def from_unit(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points u of the unit cube [0, 1]^D -> (e0, d) in the support box."""
+        lo, hi = self.support_box()
+        return self.split(lo + (hi - lo) * u)
+
+    def unit_density(self, u: np.ndarray) -> np.ndarray:
+        """Density of the distribution in the unit-cube coordinates of the support box."""
+        lo, hi = self.support_box()
+        e0, d = self.split(lo + (hi - lo) * u)
+        return np.exp(self.log_density(e0, d)) * float(np.prod(hi - lo))
+
+    def sample_unit(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n draws of the distribution itself, in unit-cube coordinates."""
+        de = self.error_dim
+        k = de + self.active_disturbances.size
+        p = rng.uniform(size=(n, k))
+        u = p.copy()
+        lo_p, hi_p = ndtr(-self.cut), ndtr(self.cut)
+        # truncated normal per error coordinate: its CDF mapped onto [0, 1]
+        z = ndtri(lo_p + (hi_p - lo_p) * p[:, :de])
+        u[:, :de] = np.clip((z + self.cut) / (2 * self.cut), 0.0, 1.0)
+        return u
 
     def log_density(self, e0: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Normalised log density of (e0, d); -inf outside the support."""

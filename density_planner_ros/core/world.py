@@ -63,7 +63,8 @@ class World:
 
     @property
     def uncertainty(self) -> InitialUncertainty:
-        return InitialUncertainty(self.initial_std, self.disturbance_bounds)
+        return InitialUncertainty(self.initial_std, self.disturbance_bounds,
+                                  cut=self.config.truncation_sigma)
 
     def to_dict(self) -> dict[str, Any]:
         return {"description": self.description, "system": self.system,

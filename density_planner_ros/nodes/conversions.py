@@ -280,8 +280,15 @@ def noisy_estimate(config: SystemConfig, true_state: np.ndarray, uncertainty: In
 
 
 # ----------------------------------------------------------------- risk
+def _finite_or(value: float, fallback: float) -> float:
+    value = float(value)
+    return value if math.isfinite(value) else fallback
+
+
 def risk_result_to_msg(result: RiskResult, plan_id: int = 0, stamp: Time | None = None,
                        frame_id: str = "map") -> RiskReport:
+    """A RiskReport of a result. Infinite figures of an invalid result become their most
+    unsafe finite value (risk and bounds 1, never 0)."""
     msg = RiskReport()
     msg.header.frame_id = frame_id
     if stamp is not None:
@@ -289,53 +296,93 @@ def risk_result_to_msg(result: RiskResult, plan_id: int = 0, stamp: Time | None 
     msg.plan_id = int(plan_id)
     msg.valid = bool(result.valid)
     msg.reason = str(result.reason)
+    msg.invalid_segment = -1 if result.invalid_segment is None else int(result.invalid_segment)
+    msg.invalid_kind = str(result.invalid_kind)
     msg.safe = bool(result.safe)
     msg.threshold = float(result.threshold)
-    total = result.total_risk
-    msg.total_risk = float(total) if math.isfinite(total) else 1.0
+    msg.total_risk = _finite_or(result.total_risk, 1.0)
+    msg.std_error = _finite_or(result.std_error, 1.0) if result.valid else 1.0
+    msg.total_risk_upper = _finite_or(result.total_risk_upper, 1.0)
+    msg.collision_probability = float(result.collision_probability) if result.valid else 1.0
+    msg.collision_probability_upper = _finite_or(result.collision_probability_upper, 1.0)
+    msg.confidence = float(result.confidence)
+    msg.model_margin = float(result.model_margin)
+    msg.excluded_mass = float(result.excluded_mass)
+    msg.bound = str(result.bound)
     msg.estimator = f"{result.estimator}/{result.flow}" if result.flow else str(result.estimator)
     msg.samples = int(result.samples)
+    msg.samples_used = int(min(result.samples_used, 2**32 - 1))
     msg.compute_time = float(result.compute_time_s)
-    msg.segments = [SegmentRiskMsg(index=int(s.index), risk=float(s.risk),
-                                   per_step=np.asarray(s.per_step, dtype=float).tolist(),
-                                   safe=bool(s.safe), compute_time=float(s.compute_time_s))
-                    for s in result.segments]
+    msg.segments = [SegmentRiskMsg(
+        index=int(s.index), risk=float(s.risk), std_error=float(s.std_error),
+        risk_upper=_finite_or(s.risk_upper, 1.0), prefix_upper=_finite_or(s.prefix_upper, 1.0),
+        collision_probability=float(s.collision_probability),
+        collision_probability_upper=_finite_or(s.collision_probability_upper, 1.0),
+        per_step=np.asarray(s.per_step, dtype=float).tolist(), safe=bool(s.safe),
+        compute_time=float(s.compute_time_s)) for s in result.segments]
     return msg
 
 
 def risk_result_from_msg(msg: RiskReport, threshold: float | None = None) -> RiskResult:
-    """A RiskResult from a report; with ``threshold`` the safety flags are re-judged against it."""
+    """A RiskResult from a report, re-checked: a segment whose risk or bounds are not finite
+    numbers >= 0 makes the result invalid. With ``threshold`` the safety flags are re-judged
+    against it (on the bounds, as the estimator does)."""
     from density_planner_ros.core.risk import RiskResult, SegmentRisk
     thr = float(msg.threshold) if threshold is None else float(threshold)
     est, _, flow = msg.estimator.partition("/")
     result = RiskResult(est, flow, int(msg.samples), thr, valid=bool(msg.valid),
-                        reason=str(msg.reason), compute_time_s=float(msg.compute_time))
+                        reason=str(msg.reason), compute_time_s=float(msg.compute_time),
+                        confidence=float(msg.confidence), model_margin=float(msg.model_margin),
+                        excluded_mass=float(msg.excluded_mass), std_error=float(msg.std_error),
+                        total_risk_upper_value=float(msg.total_risk_upper),
+                        collision_probability=float(msg.collision_probability),
+                        collision_probability_upper_value=float(msg.collision_probability_upper),
+                        bound=str(msg.bound), samples_used=int(msg.samples_used),
+                        invalid_segment=None if msg.invalid_segment < 0 else int(msg.invalid_segment),
+                        invalid_kind=str(msg.invalid_kind))
     for s in msg.segments:
-        risk = float(s.risk)
-        ok = math.isfinite(risk) and 0.0 <= risk
-        result.segments.append(SegmentRisk(int(s.index), risk if ok else math.inf,
-                                           np.asarray(s.per_step, dtype=float),
-                                           bool(ok and (s.safe if threshold is None else risk <= thr)),
-                                           float(s.compute_time)))
-        if not ok:
+        values = (float(s.risk), float(s.risk_upper), float(s.prefix_upper))
+        ok = all(math.isfinite(v) and v >= 0.0 for v in values)
+        risk, up, prefix = values if ok else (math.inf, math.inf, math.inf)
+        result.segments.append(SegmentRisk(
+            int(s.index), risk, np.asarray(s.per_step, dtype=float),
+            bool(ok and (s.safe if threshold is None else prefix <= thr)),
+            float(s.compute_time), std_error=float(s.std_error), risk_upper=up,
+            prefix_upper=prefix, collision_probability=float(s.collision_probability),
+            collision_probability_upper=float(s.collision_probability_upper)))
+        if not ok and result.valid:
             result.valid = False
-            result.reason = result.reason or f"segment {s.index}: risk {s.risk} is not a probability"
+            result.reason = f"segment {s.index}: risk {s.risk} or its bounds are not numbers >= 0"
+            result.invalid_segment, result.invalid_kind = int(s.index), "input"
+    if result.valid and not (math.isfinite(result.total_risk_upper_value)
+                             and result.total_risk_upper_value >= 0):
+        result.valid = False
+        result.reason = f"total_risk_upper {msg.total_risk_upper} is not a number >= 0"
+        result.invalid_kind = "input"
     return result
 
 
 def invalid_result(reason: str, threshold: float, estimator: str = "", samples: int = 0
                    ) -> RiskResult:
     from density_planner_ros.core.risk import RiskResult
-    return RiskResult(estimator, "", samples, threshold, valid=False, reason=reason)
+    return RiskResult(estimator, "", samples, threshold, valid=False, reason=reason,
+                      invalid_kind="input")
 
 
 def verified_prefix(report: RiskReport) -> int:
-    """Number of leading segments a report certifies (0 for an invalid report)."""
+    """Number of leading segments a report certifies (0 for an invalid report): in order,
+    flagged safe, and the bound of their running risk, recomputed here from the report's own
+    numbers, at most its threshold (a consumer re-checks the certificate, never trusts the
+    flag alone)."""
     if not report.valid:
+        return 0
+    thr = float(report.threshold)
+    if not (math.isfinite(thr) and 0.0 <= thr <= 1.0):
         return 0
     n = 0
     for i, s in enumerate(report.segments):
-        if s.index != i or not s.safe:
+        up = float(s.prefix_upper)
+        if s.index != i or not s.safe or not (math.isfinite(up) and 0.0 <= up <= thr):
             break
         n += 1
     return n

@@ -38,8 +38,8 @@ from density_planner_msgs.srv import EstimateRisk
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.flow import FLOWS, make_flow
 from density_planner_ros.core.geometry import Obstacle
-from density_planner_ros.core.risk import (DEFAULT_ESTIMATOR, ESTIMATORS, RiskResult, SampleSet,
-                                           make_estimator, propagate)
+from density_planner_ros.core.risk import (AUTO, DEFAULT_ESTIMATOR, ESTIMATORS, RiskResult,
+                                           SampleSet, make_estimator, propagate)
 from density_planner_ros.core.scenario import RiskScenario, build_scenario
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
@@ -71,7 +71,15 @@ class RiskEstimatorNode(Node):
         self.seed = declare(self, "seed", 0, "Seed of the estimator's sampling", low=0,
                             high=2**31 - 1, read_only=True)
         self.threshold = declare(self, "threshold", 1e-4, "Plan risk threshold gamma: safe "
-                                 "when total risk <= gamma", low=0.0, high=1.0)
+                                 "when the upper bound of the Eq. 3 risk <= gamma", low=0.0,
+                                 high=1.0)
+        self.confidence = declare(self, "confidence", 0.95, "Confidence of the one-sided "
+                                  "upper bounds that safety is decided on", low=0.5,
+                                  high=0.999999, read_only=True)
+        self.model_margin = declare(self, "model_margin", "auto", "Obstacle inflation for the "
+                                    "flow model's position error: auto (the checkpoint's "
+                                    "calibrated per-step bound; 0 for the exact flow) or metres "
+                                    "as text, e.g. '0.005'", read_only=True)
         self.report_on_topic = declare(self, "report_on_topic", True, "Check every "
                                        "/reference_trajectory and publish /risk_report")
         self.marker_samples = declare(self, "marker_samples", 300, "Samples drawn in "
@@ -93,12 +101,13 @@ class RiskEstimatorNode(Node):
         self.system = TrackingSystem(self.config)
         t0 = time.perf_counter()
         self.flow = make_flow(self.flow_kind, self.config, self.checkpoint or None)
-        kwargs = {"samples": self.samples, "seed": self.seed, "hull_samples": self.hull_samples}
         try:
-            self.estimator = make_estimator(self.estimator_name, **kwargs)
-        except TypeError:  # an estimator without hull samples
-            kwargs.pop("hull_samples")
-            self.estimator = make_estimator(self.estimator_name, **kwargs)
+            margin = self.model_margin if self.model_margin == AUTO else float(self.model_margin)
+            self.estimator = make_estimator(self.estimator_name, samples=self.samples,
+                                            seed=self.seed, hull_samples=self.hull_samples,
+                                            model_margin=margin, confidence=self.confidence)
+        except ValueError as exc:
+            raise ConfigError(f"parameter model_margin/confidence: {exc}") from exc
         self._warm_up()
         self.get_logger().info(f"{self.estimator_name} estimator on the {self.flow_kind} flow "
                                f"({self.samples} samples) warm in "
@@ -136,8 +145,8 @@ class RiskEstimatorNode(Node):
         scenario = build_scenario(cfg, start, u[None], 10, [Obstacle(tuple(center), 0.1)],
                                   threshold=self.threshold)
         result = self.estimator.estimate(scenario, self.flow)
-        if not result.valid:
-            self.get_logger().warning(f"warm-up estimate invalid: {result.reason}")
+        if not result.valid:   # e.g. no calibrated margin: every report would be invalid
+            raise ConfigError(f"the warm-up estimate is invalid: {result.reason}")
 
     def _estimate(self, msg: ReferenceTrajectory, uncertainty: InitialUncertainty | None,
                   estimate_pose: np.ndarray | None, obstacles) -> RiskResult:

@@ -97,7 +97,7 @@ class Simulator(Node):
         self.uncertainty = self.world.uncertainty           # at start-up
         self.estimate_uncertainty = InitialUncertainty(
             tuple(self.estimate_std_scale * v for v in self.uncertainty.std),
-            self.uncertainty.disturbance_bounds)
+            self.uncertainty.disturbance_bounds, cut=self.uncertainty.cut)
         self.published_uncertainty = self.uncertainty
         self.rng = np.random.default_rng(self.seed)          # world draws and hold estimates
         self.rng_stream = np.random.default_rng([self.seed, 1])  # estimates while moving

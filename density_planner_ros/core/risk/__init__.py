@@ -1,0 +1,54 @@
+"""Per-segment collision risk from the learned density (paper Sec. 3.2, Eq. 3 and 4).
+
+* :mod:`.result` -- what a check says: the Eq. 3 risk and the probability of touching
+  an obstacle, per segment and per plan, with standard errors and upper bounds;
+* :mod:`.base` -- the estimator interface, the chained push, the model margin, the
+  prefix cache;
+* :mod:`.importance` -- importance sampling (the fast default) and Monte Carlo through
+  the flow model: weighted trajectories;
+* :mod:`.stepwise` -- the paper's barycentric estimator, nearest-neighbour
+  interpolation and the worst-case ``reach`` baseline: one term per step.
+
+Estimators are selected by name (:data:`ESTIMATORS`, :func:`make_estimator`).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from density_planner_ros.core.risk.base import (AUTO, Estimator, PrefixCache, SampleSet,
+                                                SegmentPush, propagate, reference_states,
+                                                relevant_obstacles)
+from density_planner_ros.core.risk.importance import ImportanceEstimator, MonteCarloEstimator
+from density_planner_ros.core.risk.result import (DEFAULT_CONFIDENCE, INVALID_KINDS,
+                                                  EstimateInvalid, RiskResult, SegmentRisk,
+                                                  clopper_pearson, guarded_estimate)
+from density_planner_ros.core.risk.stepwise import (BarycentricEstimator, NearestEstimator,
+                                                    ReachEstimator, StepwiseEstimator)
+
+ESTIMATORS: dict[str, type[Estimator]] = {
+    cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator,
+                              ImportanceEstimator, ReachEstimator)}
+DEFAULT_ESTIMATOR = "importance"
+
+
+def make_estimator(name: str, **kwargs: Any) -> Estimator:
+    """Estimator by name (see :data:`ESTIMATORS`); keyword arguments it does not take
+    (``hull_samples`` for the trajectory estimators, say) are dropped."""
+    import inspect
+    try:
+        cls = ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(f"unknown estimator {name!r}; expected one of {sorted(ESTIMATORS)}") from None
+    accepted = set()
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass):
+            accepted |= set(inspect.signature(klass.__init__).parameters)
+    return cls(**{k: v for k, v in kwargs.items() if k in accepted})
+
+
+__all__ = ["AUTO", "BarycentricEstimator", "DEFAULT_CONFIDENCE", "DEFAULT_ESTIMATOR",
+           "ESTIMATORS", "INVALID_KINDS", "EstimateInvalid", "Estimator", "ImportanceEstimator",
+           "MonteCarloEstimator", "NearestEstimator", "PrefixCache", "ReachEstimator",
+           "RiskResult", "SampleSet", "SegmentPush", "SegmentRisk", "StepwiseEstimator",
+           "clopper_pearson", "guarded_estimate", "make_estimator", "propagate",
+           "reference_states", "relevant_obstacles"]

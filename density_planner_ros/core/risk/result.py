@@ -1,0 +1,293 @@
+"""What a risk check says: estimates, error bars, upper bounds and the verdict.
+
+Two quantities per segment and per plan, from the same samples:
+
+* the **risk** of the paper's Eq. 3, ``sum over steps and obstacles of P_t(O_i)``: the
+  expected number of (step, obstacle) pairs the robot spends inside an obstacle. It is a
+  sum of probabilities, not a probability, and can exceed 1; the paper's threshold rule
+  (``risk <= gamma``) is applied to it;
+* the **collision probability**: the probability that the robot touches an obstacle at
+  some step (of the segment, or of the plan). It is at most the risk.
+
+Each comes with a standard error and a one-sided upper confidence bound at level
+``confidence``. The verdict is decided on the bound: a segment is ``safe`` when the upper
+bound of the risk of the plan prefix through it (segments ``0..j``) is at most the
+threshold, the plan when the bound of its whole risk is. How a bound was obtained is
+stated in :attr:`RiskResult.bound`; every bound also carries the Gaussian mass the
+truncated initial support leaves out (``excluded_mass``), counted once.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from scipy.special import ndtri
+from scipy.stats import beta
+
+#: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
+INVALID_KINDS = ("input", "domain_start", "domain", "non_finite", "degenerate", "no_margin",
+                 "numerical")
+
+#: Default confidence of the one-sided upper bounds.
+DEFAULT_CONFIDENCE = 0.95
+
+
+class EstimateInvalid(RuntimeError):
+    """The risk could not be computed; the result is invalid and the plan unsafe.
+
+    ``segment`` is the plan segment where the estimate broke down (None: not segment
+    specific); ``kind`` one of :data:`INVALID_KINDS`. ``domain_start`` means the samples
+    entering ``segment`` already lie outside the flow model's domain, so the cause is in
+    the segments before it (a caller repairing segments uses this, never the text).
+    """
+
+    def __init__(self, message: str, *, segment: int | None = None, kind: str = "numerical"):
+        super().__init__(message if segment is None else f"segment {segment}: {message}")
+        if kind not in INVALID_KINDS:
+            raise ValueError(f"unknown invalid kind {kind!r}")
+        self.segment = segment
+        self.kind = kind
+
+
+@dataclass
+class SegmentRisk:
+    """One segment: its own risk and collision probability, and the bound of its prefix."""
+
+    index: int
+    risk: float                      #: Eq. 3 sum over the segment's steps and obstacles
+    per_step: np.ndarray             #: sum over obstacles of P_t(O_i), t = 1..L
+    safe: bool                       #: prefix_upper <= threshold
+    compute_time_s: float
+    std_error: float = 0.0           #: of ``risk``
+    risk_upper: float = 0.0          #: upper bound of this segment's own risk
+    prefix_upper: float = 0.0        #: upper bound of the risk of segments 0..index
+    #: P(touching an obstacle during this segment); NaN where the estimator has no
+    #: trajectories (interpolation estimators), then only the upper bound is given
+    collision_probability: float = math.nan
+    collision_probability_upper: float = 1.0
+
+    def to_dict(self) -> dict[str, Any]:
+        cp = self.collision_probability
+        return {"index": self.index, "risk": self.risk, "per_step": self.per_step.tolist(),
+                "safe": self.safe, "compute_time_s": self.compute_time_s,
+                "std_error": self.std_error, "risk_upper": self.risk_upper,
+                "prefix_upper": self.prefix_upper,
+                "collision_probability": None if math.isnan(cp) else cp,
+                "collision_probability_upper": self.collision_probability_upper}
+
+
+@dataclass
+class RiskResult:
+    """What an estimator says about a plan. ``safe`` is never true for an invalid result."""
+
+    estimator: str
+    flow: str
+    samples: int
+    threshold: float
+    segments: list[SegmentRisk] = field(default_factory=list)
+    valid: bool = True
+    reason: str = ""
+    compute_time_s: float = 0.0
+    confidence: float = DEFAULT_CONFIDENCE
+    model_margin: float = 0.0        #: m, largest obstacle inflation for the flow's error
+    excluded_mass: float = 0.0       #: Gaussian mass outside the truncated support
+    std_error: float = 0.0           #: of ``total_risk``
+    total_risk_upper_value: float = math.inf
+    collision_probability: float = math.nan
+    collision_probability_upper_value: float = 1.0
+    bound: str = ""                  #: how the upper bounds were obtained
+    invalid_segment: int | None = None
+    invalid_kind: str = ""
+    samples_used: int = 0            #: samples actually drawn (adaptive estimators)
+
+    @property
+    def total_risk(self) -> float:
+        if not self.valid:
+            return math.inf
+        return float(sum(s.risk for s in self.segments))
+
+    @property
+    def total_risk_upper(self) -> float:
+        return self.total_risk_upper_value if self.valid else math.inf
+
+    @property
+    def collision_probability_upper(self) -> float:
+        return self.collision_probability_upper_value if self.valid else 1.0
+
+    @property
+    def safe(self) -> bool:
+        return self.valid and self.total_risk_upper <= self.threshold
+
+    def to_dict(self) -> dict[str, Any]:
+        ok = self.valid
+        cp = self.collision_probability
+        return {"total_risk": self.total_risk if ok else None, "safe": self.safe,
+                "valid": ok, "reason": self.reason, "threshold": self.threshold,
+                "estimator": self.estimator, "flow": self.flow, "samples": self.samples,
+                "samples_used": self.samples_used,
+                "total_risk_upper": self.total_risk_upper if ok else None,
+                "std_error": self.std_error if ok else None,
+                "collision_probability": None if (not ok or math.isnan(cp)) else cp,
+                "collision_probability_upper": self.collision_probability_upper if ok else None,
+                "confidence": self.confidence, "model_margin": self.model_margin,
+                "excluded_mass": self.excluded_mass, "bound": self.bound,
+                "invalid_segment": self.invalid_segment, "invalid_kind": self.invalid_kind,
+                "segments": [s.to_dict() for s in self.segments],
+                "compute_time_s": self.compute_time_s}
+
+
+def guarded_estimate(result: RiskResult, run: Callable[[RiskResult], None]) -> RiskResult:
+    """Fill ``result`` with ``run`` and time it; numerical trouble (an invalid estimate, a
+    degenerate hull, overflow) makes it invalid with a one-line reason instead of raising."""
+    from scipy.spatial import QhullError
+    t_start = time.perf_counter()
+    try:
+        run(result)
+    except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
+        result.valid = False
+        result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        result.invalid_segment = getattr(exc, "segment", None)
+        result.invalid_kind = getattr(exc, "kind", "numerical")
+        if isinstance(exc, QhullError):
+            result.invalid_kind = "degenerate"
+    result.compute_time_s = time.perf_counter() - t_start
+    return result
+
+
+# ----------------------------------------------------------------- bounds
+def z_value(confidence: float) -> float:
+    """Quantile of the standard normal for a one-sided bound at ``confidence``."""
+    return float(ndtri(confidence))
+
+
+def poisson_ratio(count: int, confidence: float) -> float:
+    """Upper confidence bound of a Poisson mean over the observed ``count`` (>= 1).
+
+    Where an estimate rests on a few contributing samples the normal bound is too short;
+    if those samples had equal weights the estimate would scale with their count, whose
+    exact (Garwood) upper bound is ``chi2_{2(k+1)}(confidence) / 2``.
+    """
+    from scipy.stats import chi2
+    return float(chi2.ppf(confidence, 2 * (count + 1)) / 2.0 / count)
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided Clopper-Pearson interval of a binomial rate k / n at ``confidence``."""
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def upper_bound(mean: float, se: float, contributing: int, confidence: float,
+                extra: float) -> float:
+    """One-sided bound: the larger of the normal bound and, on few contributing samples,
+    the Poisson bound of their count; plus ``extra`` (the excluded tail mass)."""
+    up = mean + z_value(confidence) * se
+    if contributing > 0 and mean > 0:
+        up = max(up, mean * poisson_ratio(contributing, confidence))
+    return float(up + extra)
+
+
+@dataclass
+class WeightedTally:
+    """Running sums of weighted per-trajectory counts, for estimators whose samples are
+    whole trajectories (importance sampling, Monte Carlo): estimates, standard errors and
+    bounds of every segment, every prefix and the plan from the same draws.
+
+    Per sample k with weight w_k: h_kj = number of (step, obstacle) pairs of segment j
+    inside an obstacle, H_kj = sum over segments <= j, c_kj = 1{h_kj > 0},
+    a_kj = 1{H_kj > 0}. The estimates are means over the samples of w h, w H, w c, w a.
+    """
+
+    segments: int
+    steps: int
+    n: int = 0
+    per_step: np.ndarray = field(init=False)
+    sums: dict[str, np.ndarray] = field(init=False)
+
+    def __post_init__(self) -> None:
+        N = self.segments
+        self.per_step = np.zeros((N, self.steps))
+        self.sums = {k: np.zeros(N) for k in ("h", "h2", "H", "H2", "c", "c2", "a", "a2",
+                                              "nh", "nH", "nc", "na")}
+
+    def add(self, w: np.ndarray, hits: np.ndarray) -> None:
+        """w (n,), hits (n, N, L): number of obstacles each sample is inside per step."""
+        self.n += w.shape[0]
+        if hits.size == 0:
+            return
+        self.per_step += np.einsum("n,njl->jl", w, hits)
+        h = hits.sum(axis=2)                        # (n, N)
+        H = np.cumsum(h, axis=1)
+        s = self.sums
+        for key, x in (("h", h), ("H", H), ("c", h > 0), ("a", H > 0)):
+            wx = w[:, None] * x
+            s[key] += wx.sum(axis=0)
+            s[key + "2"] += (wx * wx).sum(axis=0)
+            s["n" + key] += (x > 0).sum(axis=0)
+
+    def _stats(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = max(self.n, 1)
+        mean = self.sums[key] / n
+        var = np.maximum(self.sums[key + "2"] / n - mean**2, 0.0) / max(n - 1, 1)
+        return mean, np.sqrt(var), self.sums["n" + key]
+
+    def relative_error(self) -> float:
+        """Standard error of the plan's risk over the risk (0 when nothing was hit)."""
+        mean, se, _ = self._stats("H")
+        return float(se[-1] / mean[-1]) if mean[-1] > 0 else 0.0
+
+    def segments_out(self, threshold: float, confidence: float, excluded: float,
+                     times: list[float]) -> tuple[list[SegmentRisk], dict[str, float]]:
+        """The segments and the plan's figures (total std error, bounds, touch probability)."""
+        h, h_se, h_n = self._stats("h")
+        H, H_se, H_n = self._stats("H")
+        c, c_se, c_n = self._stats("c")
+        a, a_se, a_n = self._stats("a")
+        n = max(self.n, 1)
+        out = []
+        for j in range(self.segments):
+            prefix_up = upper_bound(H[j], H_se[j], int(H_n[j]), confidence, excluded)
+            out.append(SegmentRisk(
+                j, float(h[j]), self.per_step[j] / n, bool(prefix_up <= threshold), times[j],
+                std_error=float(h_se[j]),
+                risk_upper=upper_bound(h[j], h_se[j], int(h_n[j]), confidence, excluded),
+                prefix_upper=prefix_up, collision_probability=float(c[j]),
+                collision_probability_upper=min(1.0, upper_bound(
+                    c[j], c_se[j], int(c_n[j]), confidence, excluded))))
+        last = self.segments - 1
+        plan = {"std_error": float(H_se[last]), "total_risk_upper": out[last].prefix_upper,
+                "collision_probability": float(a[last]),
+                "collision_probability_upper": min(1.0, upper_bound(
+                    a[last], a_se[last], int(a_n[last]), confidence, excluded))}
+        return out, plan
+
+
+def stepwise_segments(per_step: list[np.ndarray], variances: list[np.ndarray],
+                      threshold: float, confidence: float, excluded: float,
+                      times: list[float]) -> tuple[list[SegmentRisk], dict[str, float]]:
+    """Segments of an estimator that estimates each step on its own (interpolation over
+    the reachable set, the reach baseline): the per-step estimates are independent given
+    the pushed samples, so variances add. No trajectories: the collision probability is
+    only bounded, by the risk (a union bound over the steps)."""
+    z = z_value(confidence)
+    out, total, total_var = [], 0.0, 0.0
+    for j, (p, v) in enumerate(zip(per_step, variances)):
+        risk, var = float(p.sum()), float(v.sum())
+        total += risk
+        total_var += var
+        prefix_up = total + z * math.sqrt(total_var) + excluded
+        own_up = risk + z * math.sqrt(var) + excluded
+        out.append(SegmentRisk(j, risk, p, bool(prefix_up <= threshold), times[j],
+                               std_error=math.sqrt(var), risk_upper=own_up,
+                               prefix_upper=prefix_up,
+                               collision_probability_upper=min(1.0, own_up)))
+    plan = {"std_error": math.sqrt(total_var),
+            "total_risk_upper": out[-1].prefix_upper if out else excluded,
+            "collision_probability": math.nan,
+            "collision_probability_upper": min(1.0, out[-1].prefix_upper) if out else excluded}
+    return out, plan
