@@ -188,8 +188,11 @@ def test_noisy_estimate_error_follows_the_initial_uncertainty(config):
     errs = np.array([tracker.error(true, cv.noisy_estimate(config, true, unc, rng))
                      for _ in range(4000)])
     std = np.asarray(unc.std)
-    assert np.all(np.abs(errs) <= 3 * std + 1e-9)                 # truncated at 3 sigma
-    np.testing.assert_allclose(errs.std(axis=0), 0.986 * std, rtol=0.06)
+    assert unc.cut == config.truncation_sigma == 5.0
+    assert np.all(np.abs(errs) <= unc.cut * std + 1e-9)           # truncated at 5 sigma
+    assert np.abs(errs / std).max() > 3.0                         # not at 3 any more
+    # a Gaussian truncated at 5 sigma has std 0.99998 sigma
+    np.testing.assert_allclose(errs.std(axis=0), std, rtol=0.06)
     np.testing.assert_allclose(errs.mean(axis=0), 0.0, atol=0.1 * std.max())
 
 
@@ -203,21 +206,33 @@ def test_mean_error_and_estimate_pose_are_inverse(config):
 
 # ----------------------------------------------------------------- risk
 def _risk_result(threshold=1e-4):
-    segs = [SegmentRisk(0, 0.0, np.zeros(50), True, 0.01),
-            SegmentRisk(1, 2e-5, np.full(50, 4e-7), True, 0.02)]
-    return RiskResult("barycentric", "network", 1000, threshold, segs, True, "", 0.05)
+    segs = [SegmentRisk(0, 0.0, np.zeros(50), True, 0.01, std_error=0.0, risk_upper=2e-6,
+                        prefix_upper=2e-6, collision_probability=0.0,
+                        collision_probability_upper=2e-6),
+            SegmentRisk(1, 2e-5, np.full(50, 4e-7), True, 0.02, std_error=5e-6,
+                        risk_upper=3e-5, prefix_upper=3.1e-5, collision_probability=5e-6,
+                        collision_probability_upper=9e-6)]
+    return RiskResult("importance", "network", 1000, threshold, segs, True, "", 0.05,
+                      confidence=0.95, model_margin=0.004, excluded_mass=1.7e-6,
+                      std_error=5e-6, total_risk_upper_value=3.1e-5,
+                      collision_probability=5e-6, collision_probability_upper_value=1.1e-5,
+                      bound="normal bound", samples_used=1232)
 
 
 def test_risk_report_round_trip():
     res = _risk_result()
     msg = cv.risk_result_to_msg(res, plan_id=42, frame_id="map")
     msg = deserialize_message(serialize_message(msg), RiskReport)
-    assert msg.plan_id == 42 and msg.valid and msg.safe and msg.estimator == "barycentric/network"
+    assert msg.plan_id == 42 and msg.valid and msg.safe and msg.estimator == "importance/network"
     assert msg.total_risk == pytest.approx(2e-5) and len(msg.segments) == 2
+    assert msg.total_risk_upper == pytest.approx(3.1e-5) and msg.samples_used == 1232
+    assert msg.model_margin == 0.004 and msg.excluded_mass == 1.7e-6 and msg.confidence == 0.95
+    assert msg.invalid_segment == -1 and msg.invalid_kind == ""
     assert len(msg.segments[1].per_step) == 50 and cv.verified_prefix(msg) == 2
     back = cv.risk_result_from_msg(msg)
-    assert back.valid and back.safe and back.estimator == "barycentric" and back.flow == "network"
+    assert back.valid and back.safe and back.estimator == "importance" and back.flow == "network"
     assert back.total_risk == pytest.approx(res.total_risk)
+    assert back.to_dict() == {**res.to_dict(), "compute_time_s": back.compute_time_s}
     np.testing.assert_allclose(back.segments[1].per_step, res.segments[1].per_step)
 
 
@@ -225,6 +240,17 @@ def test_risk_report_rejudged_with_the_callers_threshold():
     msg = cv.risk_result_to_msg(_risk_result(threshold=1e-3))
     strict = cv.risk_result_from_msg(msg, threshold=1e-5)
     assert strict.valid and not strict.safe and not strict.segments[1].safe
+
+
+def test_safe_is_decided_on_the_bound_not_the_estimate():
+    """Estimate below the threshold, bound above: unsafe, and the consumer's re-check of
+    a report whose flags claim otherwise certifies nothing past the bound."""
+    res = _risk_result(threshold=2.5e-5)
+    assert res.total_risk < res.threshold < res.total_risk_upper and not res.safe
+    msg = cv.risk_result_to_msg(res)
+    assert not msg.safe and cv.verified_prefix(msg) == 1
+    msg.segments[1].safe = True               # a forged flag
+    assert cv.verified_prefix(msg) == 1
 
 
 def test_invalid_and_non_finite_reports_are_unsafe():
@@ -270,7 +296,10 @@ def _filled_interfaces(car_config):
     plan_req = PlanReference.Request(start=[0.0, 0.0, 0.0], goal=[6.0, 0.0], goal_tolerance=0.3,
                                      obstacles=cv.obstacles_to_msg(world.obstacles), segments=8)
     return [cv.obstacle_to_msg(world.obstacles[0]), cv.world_to_msg(world), traj,
-            SegmentRiskMsg(index=3, risk=1e-6, per_step=[1e-7] * 10, safe=True, compute_time=0.1),
+            SegmentRiskMsg(index=3, risk=1e-6, std_error=1e-7, risk_upper=2e-6,
+                           prefix_upper=3e-6, collision_probability=5e-7,
+                           collision_probability_upper=1e-6, per_step=[1e-7] * 10, safe=True,
+                           compute_time=0.1),
             report, est, EstimateRisk.Response(report=report), plan_req,
             PlanReference.Response(success=True, message="solved", trajectory=traj)]
 

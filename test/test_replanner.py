@@ -18,7 +18,7 @@ from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.flow import make_flow
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
-from density_planner_ros.core.replanner import (PerturbationSearch, PrefixCachedChecker,
+from density_planner_ros.core.replanner import (CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings,
                                                 direct_replanner)
 from density_planner_ros.core.risk import RiskResult, SegmentRisk, make_estimator
@@ -157,7 +157,8 @@ def test_start_inside_an_obstacle_is_infeasible(car, planner, unc):
         if len(calls) > 1:
             never_called(scenario)
         return RiskResult("fake", "fake", 10, GAMMA,
-                          [SegmentRisk(j, 1.0, np.zeros(50), False, 0.0)
+                          [SegmentRisk(j, 1.0, np.zeros(50), False, 0.0, std_error=0.0,
+                                       risk_upper=1.0, prefix_upper=1.0 + j)
                            for j in range(scenario.segments)])
 
     rp = Replanner(car, check, lambda *a: planner.plan(a[0], a[1], a[2], segments=a[3]),
@@ -168,7 +169,8 @@ def test_start_inside_an_obstacle_is_infeasible(car, planner, unc):
 
 def _fake_result(scenario, risk=0.0, valid=True):
     res = RiskResult("fake", "fake", 10, scenario.threshold,
-                     [SegmentRisk(j, risk, np.zeros(scenario.steps_per_segment), True, 0.0)
+                     [SegmentRisk(j, risk, np.zeros(scenario.steps_per_segment), True, 0.0,
+                                  std_error=0.0, risk_upper=risk, prefix_upper=(j + 1) * risk)
                       for j in range(scenario.segments)])
     res.valid = valid
     if not valid:
@@ -226,7 +228,7 @@ def test_a_safe_plan_is_returned_unchanged(car, planner, unc, original):
 
 def test_prefix_cache_is_bit_identical_to_the_estimator(car, flow):
     est = make_estimator("barycentric", samples=200, seed=3)
-    checker = PrefixCachedChecker(est, flow)
+    checker = CachedChecker(est, flow)
     obstacles = [Obstacle((1.0, 0.3), 0.2), Obstacle((2.2, -0.2), 0.15)]
     plans = [[[1.0, 0.0], [1.0, 0.2]], [[1.0, 0.0], [1.0, 0.2], [1.1, -0.2]],
              [[1.0, 0.0], [1.0, 0.2], [0.9, 0.3]], [[1.0, 0.0]]]
@@ -234,8 +236,10 @@ def test_prefix_cache_is_bit_identical_to_the_estimator(car, flow):
         sc = build_scenario(car, START, controls, 50, obstacles)
         cached, fresh = checker(sc), est.estimate(sc, flow)
         assert [s.risk for s in cached.segments] == [s.risk for s in fresh.segments]
+        assert [s.prefix_upper for s in cached.segments] == [s.prefix_upper
+                                                             for s in fresh.segments]
         assert cached.segments[0].risk > 0
-    assert checker.resumable and checker.segments_reused >= 4
+    assert checker.cache.segments_reused >= 4
 
 
 def test_settings_are_validated(car):
@@ -271,8 +275,7 @@ car:
   goal_tolerance: 0.3
   obstacles: {count: [1, 2], radius: [0.2, 0.3], along: [0.4, 0.7], lateral: [-0.3, 0.3],
               min_start_gap: 0.5, min_goal_gap: 0.5}
-evaluation: {envs: 5, max_attempts: 50, rollouts: 100000, threshold: 1.0e-4,
-             check_margin: 0.01}
+evaluation: {envs: 5, max_attempts: 50, rollouts: 100000, threshold: 1.0e-4}
 """
 
 

@@ -61,22 +61,28 @@ class SegmentRisk:
     per_step: np.ndarray             #: sum over obstacles of P_t(O_i), t = 1..L
     safe: bool                       #: prefix_upper <= threshold
     compute_time_s: float
-    std_error: float = 0.0           #: of ``risk``
-    risk_upper: float = 0.0          #: upper bound of this segment's own risk
-    prefix_upper: float = 0.0        #: upper bound of the risk of segments 0..index
+    # bounds default to NaN, "unknown": a consumer treats an unknown bound as unsafe
+    std_error: float = math.nan      #: of ``risk``
+    risk_upper: float = math.nan     #: upper bound of this segment's own risk
+    prefix_upper: float = math.nan   #: upper bound of the risk of segments 0..index
     #: P(touching an obstacle during this segment); NaN where the estimator has no
     #: trajectories (interpolation estimators), then only the upper bound is given
     collision_probability: float = math.nan
     collision_probability_upper: float = 1.0
 
     def to_dict(self) -> dict[str, Any]:
-        cp = self.collision_probability
         return {"index": self.index, "risk": self.risk, "per_step": self.per_step.tolist(),
                 "safe": self.safe, "compute_time_s": self.compute_time_s,
-                "std_error": self.std_error, "risk_upper": self.risk_upper,
-                "prefix_upper": self.prefix_upper,
-                "collision_probability": None if math.isnan(cp) else cp,
-                "collision_probability_upper": self.collision_probability_upper}
+                "std_error": _json_number(self.std_error),
+                "risk_upper": _json_number(self.risk_upper),
+                "prefix_upper": _json_number(self.prefix_upper),
+                "collision_probability": _json_number(self.collision_probability),
+                "collision_probability_upper": _json_number(self.collision_probability_upper)}
+
+
+def _json_number(value: float) -> float | None:
+    """A finite float, or None (JSON has no NaN or infinity)."""
+    return float(value) if math.isfinite(value) else None
 
 
 @dataclass

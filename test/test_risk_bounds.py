@@ -1,0 +1,181 @@
+"""Error bars, upper bounds, the excluded tail and the calibrated margin, against
+independent references (closed forms, brute force, true-system Monte Carlo)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2, norm
+
+from density_planner_ros.core.calibration import conformal_quantile, stored_margin
+from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.flow import ExactFlow
+from density_planner_ros.core.ground_truth import ground_truth
+from density_planner_ros.core.risk import make_estimator
+from density_planner_ros.core.risk.result import (WeightedTally, clopper_pearson,
+                                                  poisson_ratio, upper_bound)
+from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, scenario_from_dict
+from density_planner_ros.core.uncertainty import InitialUncertainty, excluded_gaussian_mass
+
+
+@pytest.mark.parametrize("system", ["car", "hovercraft"])
+def test_default_truncation_excludes_less_than_a_tenth_of_the_threshold(system):
+    cfg = load_system_config(system)
+    unc = InitialUncertainty.from_config(cfg)
+    assert unc.cut == cfg.truncation_sigma
+    # closed form beside the implementation: 1 - (1 - 2 Q(c))^k
+    k = cfg.error_dim
+    expected = 1.0 - (1.0 - 2.0 * norm.sf(unc.cut)) ** k
+    assert unc.excluded_mass == pytest.approx(expected, rel=1e-9)
+    assert unc.excluded_mass < DEFAULT_THRESHOLD / 10
+    # and the 3-sigma cut the issue measured: 0.8 % (3 coordinates) .. 1 % (4)
+    assert excluded_gaussian_mass(3.0, 3) == pytest.approx(0.0081, abs=2e-4)
+    assert excluded_gaussian_mass(3.0, 4) == pytest.approx(0.0108, abs=2e-4)
+
+
+def test_excluded_mass_matches_sampling_of_the_untruncated_gaussian():
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal((2_000_000, 3))
+    frac = np.mean(np.any(np.abs(z) > 2.5, axis=1))
+    assert excluded_gaussian_mass(2.5, 3) == pytest.approx(frac, rel=0.01)
+
+
+def test_unit_cube_sampler_draws_the_distribution_and_its_density_integrates_to_one():
+    cfg = load_system_config("car")
+    unc = InitialUncertainty.from_config(cfg, mean=[0.05, -0.02, 0.01])
+    rng = np.random.default_rng(1)
+    u = unc.sample_unit(400_000, rng)
+    e0, d = unc.from_unit(u)
+    e_ref, d_ref = unc.sample(400_000, rng)
+    np.testing.assert_allclose(e0.mean(axis=0), e_ref.mean(axis=0), atol=2e-3)
+    np.testing.assert_allclose(e0.std(axis=0), e_ref.std(axis=0), rtol=0.01)
+    np.testing.assert_allclose(np.abs(d).mean(axis=0), np.abs(d_ref).mean(axis=0), rtol=0.01)
+    assert unc.unit_density(rng.uniform(size=(400_000, u.shape[1]))).mean() == pytest.approx(
+        1.0, rel=0.02)
+
+
+def test_tally_matches_direct_computation():
+    rng = np.random.default_rng(2)
+    n, N, L = 5000, 3, 4
+    w = rng.exponential(size=n)
+    hits = (rng.uniform(size=(n, N, L)) < 0.05).astype(float) * rng.integers(1, 3, (n, N, L))
+    tally = WeightedTally(N, L)
+    tally.add(w[:1700], hits[:1700])
+    tally.add(w[1700:], hits[1700:])
+    segs, plan = tally.segments_out(1e-4, 0.95, 0.0, [0.0] * N)
+    h = hits.sum(axis=2)
+    H = np.cumsum(h, axis=1)
+    for j in range(N):
+        x = w * h[:, j]
+        assert segs[j].risk == pytest.approx(x.mean())
+        assert segs[j].std_error == pytest.approx(x.std(ddof=1) / math.sqrt(n), rel=1e-6)
+        assert segs[j].collision_probability == pytest.approx(np.mean(w * (h[:, j] > 0)))
+        np.testing.assert_allclose(segs[j].per_step, (w[:, None] * hits[:, j]).mean(axis=0))
+    X = w * H[:, -1]
+    assert plan["std_error"] == pytest.approx(X.std(ddof=1) / math.sqrt(n), rel=1e-6)
+    assert plan["collision_probability"] == pytest.approx(np.mean(w * (H[:, -1] > 0)))
+    assert plan["total_risk_upper"] >= X.mean() + 1.64 * X.std(ddof=1) / math.sqrt(n)
+
+
+def test_poisson_and_clopper_pearson_bounds():
+    # Garwood: P(Poisson(mu_up) <= k) = 1 - confidence
+    for k in (1, 3, 10, 100):
+        mu_up = poisson_ratio(k, 0.95) * k
+        assert chi2.cdf(2 * mu_up, 2 * (k + 1)) == pytest.approx(0.95)
+    assert poisson_ratio(1, 0.95) == pytest.approx(4.744, abs=1e-3)
+    lo, hi = clopper_pearson(0, 100, 0.95)
+    assert lo == 0.0 and hi == pytest.approx(1 - 0.025 ** (1 / 100), rel=1e-9)
+    # few contributing samples: the Poisson bound, not the (too short) normal one
+    assert upper_bound(1e-4, 1e-5, 2, 0.95, 0.0) == pytest.approx(1e-4 * poisson_ratio(2, 0.95))
+    assert upper_bound(1e-4, 1e-5, 10_000, 0.95, 2e-6) == pytest.approx(
+        1e-4 + 1.6449 * 1e-5 + 2e-6, rel=1e-4)
+
+
+def test_conformal_quantile_covers_new_draws():
+    rng = np.random.default_rng(3)
+    scores = rng.lognormal(size=(2000, 5))
+    q = conformal_quantile(scores, 0.99)
+    fresh = rng.lognormal(size=(200_000, 5))
+    np.testing.assert_array_less(0.985, (fresh <= q).mean(axis=0))
+    assert np.all(np.isinf(conformal_quantile(scores[:50], 0.99)))    # too few draws
+    assert stored_margin({"calibration": {"first_segment": [0.001] * 50,
+                                          "chained_segments": [0.002] * 50}}, 10).shape == (2, 10)
+    for bad in ({}, {"calibration": {"first_segment": [0.001] * 5,
+                                     "chained_segments": [0.002] * 5}},
+                {"calibration": {"first_segment": [math.nan] * 50,
+                                 "chained_segments": [0.002] * 50}}):
+        assert stored_margin(bad, 10) is None
+
+
+BASE = {"system": "car", "start": [0.0, 0.0, 0.0], "controls": [[1.0, 0.0], [1.0, 0.3]],
+        "steps_per_segment": 50}
+
+
+@pytest.fixture(scope="module")
+def rare():
+    """A disc 0.22 m beside a straight-then-curved car reference, met at 0.6 s: truth
+    about 4e-3 (touch probability about 7e-4)."""
+    sc = scenario_from_dict({**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}]})
+    return sc, ground_truth(sc, 600_000, seed=11)
+
+
+def test_importance_bounds_cover_the_truth_on_the_exact_flow(rare):
+    """Model error excluded (exact flow, margin 0): over seeds the estimate is unbiased
+    and its upper bound lies above the true risk in (nearly) every seed."""
+    sc, truth = rare
+    assert 1e-3 < truth.total_risk < 1e-2 and truth.standard_error() < 0.1 * truth.total_risk
+    flow = ExactFlow(sc.config)
+    res = [make_estimator("importance", samples=1000, seed=s).estimate(sc, flow)
+           for s in range(12)]
+    assert all(r.valid and r.model_margin == 0.0 for r in res)
+    vals = np.array([r.total_risk for r in res])
+    assert vals.mean() == pytest.approx(truth.total_risk, rel=0.2)
+    assert sum(r.total_risk_upper >= truth.total_risk for r in res) >= 10
+    touch = np.array([r.collision_probability for r in res])
+    assert touch.mean() == pytest.approx(truth.collision_probability, rel=0.25)
+    assert all(r.collision_probability <= r.total_risk for r in res)
+    assert all(r.collision_probability_upper >= r.collision_probability for r in res)
+    assert not any(r.safe for r in res)          # far above the threshold
+
+
+def test_margin_raises_the_estimate_and_a_larger_one_more(rare):
+    sc, _ = rare
+    flow = ExactFlow(sc.config)
+    risks = [make_estimator("importance", samples=2000, seed=1, model_margin=m)
+             .estimate(sc, flow) for m in (0.0, 0.005, 0.02)]
+    assert [r.model_margin for r in risks] == [0.0, 0.005, 0.02]
+    assert risks[0].total_risk < risks[1].total_risk < risks[2].total_risk
+
+
+def test_monte_carlo_error_bar_is_the_binomial_one(rare):
+    sc, truth = rare
+    res = make_estimator("monte_carlo", samples=200_000, seed=4).estimate(sc, ExactFlow(sc.config))
+    p = res.collision_probability
+    assert res.samples_used == 200_000
+    # the touch probability's error bar is a binomial one
+    k = round(p * 200_000)
+    assert k > 50
+    assert res.collision_probability_upper == pytest.approx(
+        upper_bound(p, math.sqrt(p * (1 - p) / (200_000 - 1)), k, 0.95, res.excluded_mass),
+        rel=1e-6)
+    assert abs(res.total_risk - truth.total_risk) < 4 * math.hypot(res.std_error,
+                                                                   truth.standard_error())
+
+
+def test_no_calibration_means_invalid_never_safe():
+    sc = scenario_from_dict({**BASE, "obstacles": [{"center": [5.0, 5.0], "radius": 0.1}]})
+
+    class Uncalibrated(ExactFlow):
+        name = "uncalibrated"
+
+        def margin(self, steps):
+            return None
+
+    res = make_estimator("importance", samples=200).estimate(sc, Uncalibrated(sc.config))
+    assert not res.valid and not res.safe and res.invalid_kind == "no_margin"
+    assert "calibrate" in res.reason
+    fixed = make_estimator("importance", samples=200, model_margin=0.01).estimate(
+        sc, Uncalibrated(sc.config))
+    assert fixed.valid and fixed.safe and fixed.total_risk == 0.0
+    assert fixed.total_risk_upper == pytest.approx(fixed.excluded_mass)
