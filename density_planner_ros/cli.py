@@ -58,7 +58,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     train_data, val_data = data.subset(slice(0, len(data) - n_val)), data.subset(slice(len(data) - n_val, None))
     settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads,
                                       arch=args.arch, batch_size=args.batch_size,
-                                      max_lr=args.max_lr)
+                                      max_lr=args.max_lr, hidden=args.hidden,
+                                      layers=args.layers)
     net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
     from density_planner_ros.core.flow import checkpoint_file
     out = Path(args.out) if args.out else share_path("models").joinpath(
@@ -404,6 +405,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, default=60)
     t.add_argument("--batch-size", type=int, default=2048)
     t.add_argument("--max-lr", type=float, default=3e-3)
+    t.add_argument("--hidden", type=int, default=128, help="units per hidden layer")
+    t.add_argument("--layers", type=int, default=3, help="hidden layers")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1,
                    help="torch threads; 1 is robust when other work shares the 2 cores")

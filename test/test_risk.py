@@ -26,8 +26,9 @@ def car_scenario(center, radius, **kw):
 
 @pytest.fixture(scope="module")
 def mid_scenario():
-    """An obstacle about 2 sigma beside a straight-then-curved car reference: truth about 1e-3."""
-    return car_scenario([0.6, -0.31], 0.1)
+    """A disc 0.24 m beside a straight-then-curved car reference, met at 0.6 s: truth about
+    1.5e-3 (the initial error has contracted to about half by then)."""
+    return car_scenario([0.6, -0.34], 0.1)
 
 
 @pytest.fixture(scope="module")
@@ -86,12 +87,15 @@ def test_importance_proposal_components_sample_their_density():
 
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
 def test_unreachable_obstacle_has_exactly_zero_risk(name):
-    """3 sigma of 0.1 m plus a 0.1 m radius: an obstacle 0.45 m beside the path is unreachable."""
-    sc = car_scenario([1.0, -0.45], 0.1)
+    """5 sigma of 0.1 m at the start, contracted by the time the disc is passed: an
+    obstacle 0.9 m beside the path is unreachable."""
+    sc = car_scenario([1.0, -0.9], 0.1)
     truth = ground_truth(sc, 100_000, seed=1)
     assert truth.total_risk == 0.0
     est = make_estimator(name, samples=500, seed=0).estimate(sc, ExactFlow(sc.config))
     assert est.valid and est.total_risk == 0.0 and est.safe
+    # nothing to add but the tail beyond the support (the reach baseline ignores it)
+    assert est.total_risk_upper == (0.0 if name == "reach" else est.excluded_mass)
 
 
 def test_risk_grows_with_radius():
@@ -162,17 +166,39 @@ def test_risk_cli_contract(tmp_path):
     out = json.loads(res.stdout)
     for key, typ in [("total_risk", float), ("safe", bool), ("threshold", float),
                      ("estimator", str), ("samples", int), ("segments", list),
-                     ("compute_time_s", float), ("system_params", dict)]:
+                     ("compute_time_s", float), ("system_params", dict),
+                     ("total_risk_upper", float), ("std_error", float),
+                     ("collision_probability_upper", float), ("confidence", float),
+                     ("model_margin", float), ("excluded_mass", float)]:
         assert isinstance(out[key], typ), key
+    # an interpolation estimator follows no trajectories: the touch probability is only
+    # bounded (by the Eq. 3 risk)
+    assert out["collision_probability"] is None
+    assert out["collision_probability_upper"] == pytest.approx(min(1.0, out["total_risk_upper"]))
+    assert out["total_risk_upper"] >= out["total_risk"] + out["excluded_mass"]
     assert out["estimator"] == "nearest" and out["samples"] == 500
     assert len(out["compute_times_s"]) == 3
     assert out["compute_time_s"] == pytest.approx(float(np.median(out["compute_times_s"])))
     seg = out["segments"][0]
-    assert set(seg) >= {"index", "risk", "per_step", "safe"} and len(seg["per_step"]) == 50
+    assert set(seg) >= {"index", "risk", "per_step", "safe", "risk_upper",
+                        "collision_probability"} and len(seg["per_step"]) == 50
     sp = out["system_params"]
     assert sp["dt"] == 0.02 and set(sp["gains"]) == {"k1", "k2", "k3"}
     assert sp["initial_std"] == [0.1, 0.1, 0.05] and sp["disturbance_bounds"] == [0.05, 0.05]
-    assert out["safe"] == (out["total_risk"] <= out["threshold"])
+    assert sp["truncation_sigma"] == 5.0
+    assert out["safe"] == (out["total_risk_upper"] <= out["threshold"])
+
+
+def test_risk_cli_default_estimator_reports_touch_probability(tmp_path):
+    f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}]})
+    res = _run(["risk", "--scenario", f, "--flow", "exact", "--json"])
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["estimator"] == "importance" and out["model_margin"] == 0.0
+    assert 0 < out["collision_probability"] <= out["total_risk"]
+    assert out["collision_probability"] <= out["collision_probability_upper"] <= 1.0
+    assert all(0 <= s["collision_probability"] <= s["risk"] for s in out["segments"])
+    assert not out["safe"]
 
 
 def test_ground_truth_cli_same_shape(tmp_path):
@@ -181,7 +207,10 @@ def test_ground_truth_cli_same_shape(tmp_path):
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert out["estimator"] == "ground_truth" and out["samples"] == 20000
-    assert {"total_risk", "safe", "threshold", "segments", "system_params"} <= set(out)
+    assert {"total_risk", "safe", "threshold", "segments", "system_params", "total_risk_upper",
+            "std_error", "collision_probability", "collision_probability_upper"} <= set(out)
+    assert {"risk_upper", "collision_probability"} <= set(out["segments"][0])
+    assert out["collision_probability"] <= out["collision_probability_upper"]
 
 
 @pytest.mark.parametrize("patch, needle", [

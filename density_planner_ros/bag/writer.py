@@ -34,6 +34,15 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
 _MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 
 
+def _parsed_qos(text: str) -> list[dict[str, Any]]:
+    """A channel's QoS profiles for the rosbag2 metadata; [] when its text does not parse
+    (a foreign or damaged channel record copied by bag-repair), as the reader does."""
+    try:
+        return qosmod.parse_qos(text)
+    except (ValueError, TypeError, yaml.YAMLError):
+        return []
+
+
 def library_id() -> str:
     try:
         from importlib.metadata import version
@@ -204,7 +213,7 @@ class BagWriter:
         duration = (self.end_time - start) if self.end_time is not None else 0
         topics = [{"topic_metadata": {"name": c.topic, "type": c.msgtype,
                                       "serialization_format": "cdr",
-                                      "offered_qos_profiles": qosmod.parse_qos(c.qos),
+                                      "offered_qos_profiles": _parsed_qos(c.qos),
                                       "type_description_hash": c.type_hash},
                    "message_count": c.count} for c in self._by_id.values()]
         return {"version": 9, "storage_identifier": "mcap",

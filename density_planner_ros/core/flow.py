@@ -41,6 +41,10 @@ class FlowModel(Protocol):
         """(kind, why) when these inputs are outside what the model is valid for, kind one
         of ``initial_errors``, ``disturbances``, ``controls``; None when inside."""
 
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        """(n,) which samples' errors lie outside what the model is valid for (the network's
+        training box); an estimator may stop following those and bound their mass."""
+
     def margin(self, steps: int) -> np.ndarray | None:
         """Calibrated bound [m] on the model's position error at steps 1..steps: (2, steps),
         row 0 for a plan's first segment, row 1 for the later (chained) ones; None when the
@@ -69,6 +73,9 @@ class ExactFlow:
     def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
                          ) -> tuple[str, str] | None:
         return None
+
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        return np.zeros(e.shape[0], dtype=bool)
 
     def margin(self, steps: int) -> np.ndarray:
         """The exact flow has no model error."""
@@ -105,14 +112,20 @@ class NetworkFlow:
     def horizon(self) -> int:
         return self.model.horizon
 
+    _TOL = 1e-9
+
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        box = np.asarray(self.model.config["training"]["error_box"])
+        return np.any(np.abs(e) > box + self._TOL, axis=-1)
+
     def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
                          ) -> tuple[str, str] | None:
         tr = self.model.config["training"]
         box, dbox = np.asarray(tr["error_box"]), np.asarray(tr["disturbance_box"])
         lo, hi = np.asarray(self.model.config["control_low"]), np.asarray(self.model.config["control_high"])
-        tol = 1e-9
-        if e0.size and np.any(np.abs(e0) > box + tol):
-            frac = float(np.mean(np.any(np.abs(e0) > box + tol, axis=1)))
+        tol = self._TOL
+        if e0.size and np.any(self.outside_errors(e0)):
+            frac = float(np.mean(self.outside_errors(e0)))
             return "initial_errors", (f"{100 * frac:.1f}% of the initial errors lie outside the "
                                       f"network's training box +-{box.tolist()}")
         if d.size and np.any(np.abs(d) > dbox + tol):

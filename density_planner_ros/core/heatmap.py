@@ -40,7 +40,8 @@ def render(scenario: RiskScenario, flow: FlowModel, out_dir: str | Path, *, samp
     rng = np.random.default_rng(seed)
     # steps of the whole plan: (t, world positions of hull points, weights)
     clouds: list[tuple[float, np.ndarray, np.ndarray]] = []
-    for seg in propagate(scenario, flow, est.initial(scenario.uncertainty, rng)):
+    for seg in propagate(scenario, flow, est.initial(scenario.uncertainty, rng),
+                         drop_outside=True):
         first = 0 if seg.index == 0 else 1
         for k in range(first, seg.e.shape[0]):
             x, w = est.hull_points(seg.e[k], seg.log_rho[k], rng)

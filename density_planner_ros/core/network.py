@@ -103,7 +103,9 @@ class DensityNet(nn.Module):
         if self.arch != "trajectory":
             raise ValueError("errors_at needs the all-steps architecture")
         de = self.error_dim
-        hidden = self.mlp[:-1]((x - self.in_mean) / self.in_std)
+        hidden = (x - self.in_mean) / self.in_std
+        for layer in self.mlp[:-1]:      # the body without building a Sequential per call
+            hidden = layer(hidden)
         out = self.mlp[-1]
         rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
         raw = nn.functional.linear(hidden, out.weight[rows], out.bias[rows])

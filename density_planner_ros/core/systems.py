@@ -118,15 +118,28 @@ class TrackingSystem:
         return q + self.dt * self.dynamics(q, u)
 
     def reference_rollout(self, start: Array, controls: Array, steps_per_segment: int) -> Array:
-        """Reference states for piecewise-constant controls: shape (N*L+1, n)."""
+        """Reference states for piecewise-constant controls: shape (N*L+1, n).
+
+        The forward-Euler recursion of :meth:`euler_step`, in closed form per segment: with
+        a constant control the heading is an arithmetic sequence, so each position is the
+        start plus a cumulative sum (the same sums as the step-by-step loop, to rounding).
+        """
         controls = np.atleast_2d(np.asarray(controls, dtype=float))
         q = np.asarray(start, dtype=float).copy()
-        out = [q]
-        for u in controls:
-            for _ in range(steps_per_segment):
-                q = self.euler_step(q, u)
-                out.append(q)
-        return np.asarray(out)
+        L, dt = int(steps_per_segment), self.dt
+        out = np.empty((controls.shape[0] * L + 1, self.n))
+        out[0] = q
+        k = np.arange(L)
+        for j, u in enumerate(controls):
+            th = q[-1] + dt * u[-1] * k                       # heading at steps 0..L-1
+            seg = out[1 + j * L:1 + (j + 1) * L]
+            seg[:, 0] = q[0] + dt * u[0] * np.cumsum(np.cos(th))
+            seg[:, 1] = q[1] + dt * u[0] * np.cumsum(np.sin(th))
+            if self.has_z:
+                seg[:, 2] = q[2] + dt * u[1] * (k + 1)
+            seg[:, -1] = q[-1] + dt * u[-1] * (k + 1)
+            q = seg[-1].copy()
+        return out
 
     def simulate_world(self, q0: Array, q_ref0: Array, u_ref: Array, d: Array,
                        steps: int) -> tuple[Array, Array]:

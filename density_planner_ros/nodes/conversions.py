@@ -308,6 +308,7 @@ def risk_result_to_msg(result: RiskResult, plan_id: int = 0, stamp: Time | None 
     msg.confidence = float(result.confidence)
     msg.model_margin = float(result.model_margin)
     msg.excluded_mass = float(result.excluded_mass)
+    msg.unknown_mass = float(result.unknown_mass)
     msg.bound = str(result.bound)
     msg.estimator = f"{result.estimator}/{result.flow}" if result.flow else str(result.estimator)
     msg.samples = int(result.samples)
@@ -333,7 +334,8 @@ def risk_result_from_msg(msg: RiskReport, threshold: float | None = None) -> Ris
     result = RiskResult(est, flow, int(msg.samples), thr, valid=bool(msg.valid),
                         reason=str(msg.reason), compute_time_s=float(msg.compute_time),
                         confidence=float(msg.confidence), model_margin=float(msg.model_margin),
-                        excluded_mass=float(msg.excluded_mass), std_error=float(msg.std_error),
+                        excluded_mass=float(msg.excluded_mass),
+                        unknown_mass=float(msg.unknown_mass), std_error=float(msg.std_error),
                         total_risk_upper_value=float(msg.total_risk_upper),
                         collision_probability=float(msg.collision_probability),
                         collision_probability_upper_value=float(msg.collision_probability_upper),

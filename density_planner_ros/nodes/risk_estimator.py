@@ -354,7 +354,7 @@ class RiskEstimatorNode(Node):
         m = self._marker("reachable", 0, Marker.POINTS, stamp)
         m.scale.x = m.scale.y = 0.02
         hover = self.config.state_dim == 4
-        for seg in propagate(scenario, self.flow, samples):
+        for seg in propagate(scenario, self.flow, samples, drop_outside=True):
             for k in range(0, seg.e.shape[0], self.marker_stride):
                 pos = self.system.position_from_error(seg.e[k], seg.q_ref[k])
                 lr = seg.log_rho[k]

@@ -39,6 +39,9 @@ float64 confidence
 float64 model_margin
 # Gaussian mass outside the truncated initial support (added to every upper bound).
 float64 excluded_mass
+# Estimated mass of initial states the flow model could not follow (their errors left its
+# domain); bounded and added to the upper bounds.
+float64 unknown_mass
 # How the upper bounds were obtained (one line).
 string bound
 # Name of the estimator and flow model that produced the report (e.g. "importance/network").

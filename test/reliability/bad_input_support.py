@@ -23,9 +23,9 @@ CAR_HORIZON = 50
 CAR_U_LOW, CAR_U_HIGH = (0.0, -1.0), (2.0, 1.0)
 CAR_STD = (0.1, 0.1, 0.05)
 CAR_BOUNDS = (0.05, 0.05)
-CAR_ERROR_BOX = (0.5, 0.5, 0.3)
+CAR_ERROR_BOX = (0.6, 0.6, 0.35)
 CAR_DIST_BOX = (0.1, 0.1)
-CUT = 3.0                      # the initial error is a Gaussian truncated at 3 sigma
+CUT = 5.0                      # the initial error is a Gaussian truncated at 5 sigma
 # the documented limits (README "Limits of the inputs", core/scenario.py)
 LIMIT_OBSTACLES = 1000
 LIMIT_SEGMENTS = 1000

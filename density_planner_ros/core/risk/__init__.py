@@ -13,6 +13,7 @@ Estimators are selected by name (:data:`ESTIMATORS`, :func:`make_estimator`).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 from density_planner_ros.core.risk.base import (AUTO, Estimator, PrefixCache, SampleSet,
@@ -34,16 +35,27 @@ DEFAULT_ESTIMATOR = "importance"
 def make_estimator(name: str, **kwargs: Any) -> Estimator:
     """Estimator by name (see :data:`ESTIMATORS`); keyword arguments it does not take
     (``hull_samples`` for the trajectory estimators, say) are dropped."""
-    import inspect
     try:
         cls = ESTIMATORS[name]
     except KeyError:
         raise ValueError(f"unknown estimator {name!r}; expected one of {sorted(ESTIMATORS)}") from None
-    accepted = set()
+    known = set().union(*(_parameters(c) for c in ESTIMATORS.values()))
+    unknown = set(kwargs) - known
+    if unknown:
+        raise ValueError(f"unknown estimator settings {sorted(unknown)}")
+    accepted = _parameters(cls)
+    return cls(**{k: v for k, v in kwargs.items() if k in accepted})
+
+
+@lru_cache(maxsize=None)
+def _parameters(cls: type) -> frozenset[str]:
+    """Keyword arguments the constructors of ``cls`` (and its bases) accept."""
+    import inspect
+    names: set[str] = set()
     for klass in cls.__mro__:
         if "__init__" in vars(klass):
-            accepted |= set(inspect.signature(klass.__init__).parameters)
-    return cls(**{k: v for k, v in kwargs.items() if k in accepted})
+            names |= set(inspect.signature(klass.__init__).parameters) - {"self", "kwargs"}
+    return frozenset(names)
 
 
 __all__ = ["AUTO", "BarycentricEstimator", "DEFAULT_CONFIDENCE", "DEFAULT_ESTIMATOR",

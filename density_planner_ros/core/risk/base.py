@@ -61,6 +61,9 @@ class SegmentPush:
     log_rho: np.ndarray | None
     q_ref: np.ndarray
     steps: np.ndarray
+    #: with ``drop_outside``: which of the samples entering the segment were dropped
+    #: because their errors left the flow model's domain (None: none were)
+    dropped: np.ndarray | None = None
 
 
 def reference_states(scenario: RiskScenario) -> np.ndarray:
@@ -71,7 +74,8 @@ def reference_states(scenario: RiskScenario) -> np.ndarray:
 
 def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
               q_ref_all: np.ndarray | None = None,
-              at: Sequence[np.ndarray] | None = None, first: int = 0) -> Iterator[SegmentPush]:
+              at: Sequence[np.ndarray] | None = None, first: int = 0,
+              drop_outside: bool = False) -> Iterator[SegmentPush]:
     """Chain the segments: the pushed samples at the end of segment j start segment j+1.
 
     ``q_ref_all`` (from :func:`reference_states`) saves recomputing the reference when the
@@ -79,7 +83,11 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
     asks only for the errors at those steps (and the segment end, for chaining), without
     densities: for a caller that needs a few steps of many samples this is the cheap path
     (:meth:`FlowModel.push_at`); the pushes then carry ``log_rho=None``. ``first`` starts
-    at that segment with ``samples`` at its start (a resumed prefix).
+    at that segment with ``samples`` at its start (a resumed prefix). With
+    ``drop_outside`` the samples whose errors leave the flow model's domain at a later
+    segment's start are dropped there (``SegmentPush.dropped``; the caller bounds their
+    mass) instead of making the whole push invalid; the samples entering the first segment
+    must be inside it either way.
     """
     L = scenario.steps_per_segment
     if L > flow.horizon:
@@ -89,6 +97,15 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
         q_ref_all = reference_states(scenario)
     for j in range(first, scenario.segments):
         u = scenario.controls[j]
+        dropped = None
+        if drop_outside and j > 0:
+            out = flow.outside_errors(samples.e)
+            if out.all():
+                raise EstimateInvalid("every sample left the flow model's domain", segment=j,
+                                      kind="domain_start")
+            if out.any():
+                dropped = out
+                samples = SampleSet(samples.e[~out], samples.d[~out], samples.log_rho[~out])
         why = flow.domain_violation(samples.e, samples.d, u)
         if why:
             kind, text = why
@@ -106,7 +123,7 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
         if not finite:
             raise EstimateInvalid("the flow model produced non-finite values", segment=j,
                                   kind="non_finite")
-        yield SegmentPush(j, e, samples.d, log_rho, q_ref_all[j * L + steps], steps)
+        yield SegmentPush(j, e, samples.d, log_rho, q_ref_all[j * L + steps], steps, dropped)
         samples = SampleSet(e[-1], samples.d,
                             samples.log_rho if log_rho is None else log_rho[-1])
 

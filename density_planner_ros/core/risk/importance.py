@@ -20,17 +20,16 @@ import math
 import time
 from dataclasses import dataclass
 from itertools import product
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 from scipy.special import ndtr, ndtri
 
 from density_planner_ros.core.geometry import obstacle_arrays
-from density_planner_ros.core.risk.base import (Estimator, PrefixCache, SampleSet,
-                                                inflated_radii, propagate, reach_radius,
-                                                reference_states)
+from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
+                                                reach_radius, reference_states)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
-                                                  upper_bound)
+                                                  upper_bound, z_value)
 from density_planner_ros.core.scenario import RiskScenario
 from density_planner_ros.core.systems import TrackingSystem
 
@@ -44,7 +43,12 @@ class PlanGeometry:
 
     ``active`` (N, L, M) marks the (segment, step, obstacle) triples that are evaluated;
     :meth:`set_reach` sets it from samples, and segments past the last active one are not
-    pushed.
+    pushed. Distances are computed for the active triples only, so an obstacle out of
+    reach costs next to nothing.
+
+    A sample whose errors leave the flow model's domain at a segment's start (the network's
+    training box) is not followed from there on: it is *unknown* from that segment, never
+    counted as a hit, and its probability mass is bounded separately (``WeightedTally``).
     """
 
     def __init__(self, scenario: RiskScenario, flow: FlowModel, margins: np.ndarray):
@@ -54,35 +58,58 @@ class PlanGeometry:
         self.centers, radii = obstacle_arrays(scenario.obstacles)
         self.r = inflated_radii(radii, margins, self.N)          # (N, L, M)
         self.r2 = (self.r**2).astype(np.float32)
+        self.c32 = self.centers.astype(np.float32)
         self.M = radii.size
         self.pdim = scenario.config.position_dim
         self.system = TrackingSystem(scenario.config)
         self.q_ref = reference_states(scenario)
         self.active = np.ones((self.N, self.L, self.M), dtype=bool)
+        self._check_plan()
 
-    def _pushes(self, u: np.ndarray, all_steps: bool = False):
-        """(segment index, steps (1-based, sorted), positions (S, n, p) float32) per pushed
-        segment: all steps with ``all_steps``, else the active ones."""
-        e0, d = self.unc.from_unit(u)
+    def _check_plan(self) -> None:
+        """Whole-plan domain: every control and the disturbance support (the samples'
+        errors are checked one by one as they are pushed)."""
+        de = self.unc.error_dim
+        d_edge = np.asarray(self.unc.disturbance_bounds, dtype=float)[None]
+        for j, u in enumerate(self.sc.controls):
+            why = self.flow.domain_violation(np.zeros((0, de)), d_edge, u)
+            if why:
+                raise EstimateInvalid(why[1], segment=j, kind="domain")
+
+    def chain(self, u: np.ndarray, all_steps: bool = False):
+        """Per pushed segment: (index j, steps (1-based), positions (S, n, p) float32, errors
+        at those steps, followed (n,) = not unknown in segment j). All steps with
+        ``all_steps``, else the active ones; ``unknown_from`` (n,) is left in
+        ``self.unknown_from`` (N: followed throughout)."""
+        e, d = self.unc.from_unit(u)
+        n = u.shape[0]
+        self.unknown_from = np.full(n, self.N)
+        any_t = self.active.any(axis=2)                          # (N, L)
         if all_steps:
             wanted = [np.arange(1, self.L + 1)] * self.N
             last = self.N - 1
         else:
-            any_t = self.active.any(axis=2)                      # (N, L)
             wanted = [1 + np.flatnonzero(a) for a in any_t]
             last = max((j for j in range(self.N) if any_t[j].any()), default=-1)
-            if last < 0:
-                return
-        for seg in propagate(self.sc, self.flow, SampleSet(e0, d, np.zeros(u.shape[0])),
-                             self.q_ref, at=wanted):
-            steps = wanted[seg.index]
-            rows = np.searchsorted(seg.steps, steps)
-            pos = self.system.position_from_error(
-                seg.e[rows].astype(np.float32), seg.q_ref[rows, None, :].astype(np.float32)
-            )[..., :self.pdim]
-            yield seg, steps, pos
-            if seg.index == last:
-                return
+        L = self.L
+        followed = np.ones(n, dtype=bool)
+        for j in range(last + 1):
+            out = self.flow.outside_errors(e) & followed
+            if out.any():
+                self.unknown_from[out] = j
+                followed = followed & ~out
+                e = np.where(followed[:, None], e, 0.0)     # keep the network's inputs sane
+            at = np.union1d(wanted[j], [L]).astype(np.int64)
+            E = self.flow.push_at(e, d, self.sc.controls[j], at)       # (K, n, de)
+            finite = np.isfinite(E).all(axis=(0, 2))
+            if not finite[followed].all():
+                raise EstimateInvalid("the flow model produced non-finite values", segment=j,
+                                      kind="non_finite")
+            rows = np.searchsorted(at, wanted[j])
+            q = self.q_ref[j * L + wanted[j]].astype(np.float32)
+            pos = self.system.position_from_error(E[rows], q[:, None, :])[..., :self.pdim]
+            yield j, wanted[j], pos, E[rows], followed
+            e = E[-1]
 
     def set_reach(self, u: np.ndarray, widen: float) -> None:
         """Activate the triples the hull of these samples' pushes, its reach radius widened
@@ -90,49 +117,56 @@ class PlanGeometry:
         self.active[:] = False
         if self.M == 0:
             return
-        for seg, steps, _ in self._pushes(u, all_steps=True):
-            rows = np.searchsorted(seg.steps, steps)
-            reach = widen * reach_radius(seg.e[rows, :, :self.pdim].astype(np.float64))
-            gap = np.linalg.norm(seg.q_ref[rows, None, :self.pdim] - self.centers[None],
-                                 axis=-1) - self.r[seg.index]
-            self.active[seg.index] = gap < reach[:, None]
+        for j, steps, _, E, followed in self.chain(u, all_steps=True):
+            if not followed.any():
+                continue
+            reach = widen * reach_radius(E[:, followed, :self.pdim].astype(np.float64))
+            gap = np.linalg.norm(self.q_ref[j * self.L + steps][:, None, :self.pdim]
+                                 - self.centers[None], axis=-1) - self.r[j]
+            self.active[j] = gap < reach[:, None]
 
-    def _distances(self, seg_index: int, steps: np.ndarray, pos: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """(obstacle indices, squared distances (S, n, m) to them) for the active ones."""
-        act = self.active[seg_index][steps - 1]                   # (S, M)
-        cols = np.flatnonzero(act.any(axis=0))
-        diff = pos[:, :, None, :] - self.centers[cols].astype(np.float32)
-        return cols, np.einsum("tnmk,tnmk->tnm", diff, diff)
+    def _pairs(self, j: int, steps: np.ndarray, pos: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Active (step row, obstacle) pairs of segment j and their squared distances (P, n)."""
+        t_idx, o_idx = np.nonzero(self.active[j][steps - 1])
+        diff = pos[t_idx] - self.c32[o_idx][:, None, :]
+        return t_idx, o_idx, np.einsum("pnk,pnk->pn", diff, diff)
 
     def clearances(self, u: np.ndarray) -> np.ndarray:
         """(n, N, M) least signed distance of each sample to each (inflated) obstacle per
-        segment over the active steps; +inf where no step of the pair is active."""
+        segment over the active steps; +inf where no step of the pair is active or the
+        sample is not followed."""
         out = np.full((u.shape[0], self.N, self.M), np.inf)
         if self.M == 0 or u.shape[0] == 0:
             return out
-        for seg, steps, pos in self._pushes(u):
-            cols, d2 = self._distances(seg.index, steps, pos)
-            if cols.size == 0:
+        for j, steps, pos, _, followed in self.chain(u):
+            t_idx, o_idx, d2 = self._pairs(j, steps, pos)
+            if t_idx.size == 0:
                 continue
-            act = self.active[seg.index][steps - 1][:, cols]      # (S, m)
-            dist = np.sqrt(d2) - self.r[seg.index][steps - 1][:, cols][:, None, :]
-            dist = np.where(act[:, None, :], dist, np.inf)
-            out[:, seg.index, cols] = dist.min(axis=0)
+            dist = np.sqrt(d2) - self.r[j][steps[t_idx] - 1, o_idx][:, None]
+            dist[:, ~followed] = np.inf
+            order = np.argsort(o_idx, kind="stable")           # group the pairs by obstacle
+            cols, starts = np.unique(o_idx[order], return_index=True)
+            out[:, j, cols] = np.minimum.reduceat(dist[order], starts, axis=0).T
         return out
 
     def hits(self, u: np.ndarray) -> np.ndarray:
-        """(n, N, L) number of (inflated) obstacles each sample is inside, per step."""
+        """(n, N, L) number of (inflated) obstacles each sample is inside, per step (0 for
+        samples not followed); ``self.unknown_from`` tells which were not."""
         out = np.zeros((u.shape[0], self.N, self.L), dtype=np.float32)
         if self.M == 0:
+            self.unknown_from = np.full(u.shape[0], self.N)
             return out
-        for seg, steps, pos in self._pushes(u):
-            cols, d2 = self._distances(seg.index, steps, pos)
-            if cols.size == 0:
+        for j, steps, pos, _, followed in self.chain(u):
+            t_idx, o_idx, d2 = self._pairs(j, steps, pos)
+            if t_idx.size == 0:
                 continue
-            act = self.active[seg.index][steps - 1][:, cols]
-            inside = (d2 < self.r2[seg.index][steps - 1][:, cols][:, None, :]) & act[:, None, :]
-            out[:, seg.index, steps - 1] = inside.sum(axis=2).T
+            inside = d2 < self.r2[j][steps[t_idx] - 1, o_idx][:, None]
+            inside[:, ~followed] = False
+            # the pairs come grouped by step (row-major nonzero): one sum per step
+            rows, starts = np.unique(t_idx, return_index=True)
+            count = np.add.reduceat(inside.astype(np.float32), starts, axis=0)
+            out[:, j, steps[rows] - 1] = count.T
         return out
 
 
@@ -146,8 +180,8 @@ class TrajectoryEstimator(Estimator):
                tally: WeightedTally) -> None:
         for u, w in draws:
             for s in range(0, u.shape[0], self.CHUNK):
-                tally.add(w[s:s + self.CHUNK].astype(np.float64),
-                          geo.hits(u[s:s + self.CHUNK]).astype(np.float64))
+                hits = geo.hits(u[s:s + self.CHUNK]).astype(np.float64)
+                tally.add(w[s:s + self.CHUNK].astype(np.float64), hits, geo.unknown_from)
 
     def _fill(self, sc: RiskScenario, result: RiskResult, tally: WeightedTally,
               t0: float) -> None:
@@ -163,6 +197,7 @@ class TrajectoryEstimator(Estimator):
         result.total_risk_upper_value = plan["total_risk_upper"]
         result.collision_probability = plan["collision_probability"]
         result.collision_probability_upper_value = plan["collision_probability_upper"]
+        result.unknown_mass = plan["unknown_mass"]
         result.samples_used = tally.n
 
 
@@ -191,45 +226,54 @@ class ImportanceEstimator(TrajectoryEstimator):
     """Adaptive importance sampling over the bounded initial support (the fast default).
 
     Rare collisions come from a small corner of the support, which uniform or plain Monte
-    Carlo samples rarely visit, so the samples are sent there (cross-entropy style):
+    Carlo samples rarely visit, so the samples are sent there (cross-entropy style). The
+    unit of the search is a (segment, obstacle) *pair*:
 
     1. pilot: uniform samples of the support plus its 2^D corners (the hull of random
        samples misses the support's faces), pushed through the whole plan; it fixes the
        (segment, step, obstacle) triples in reach (the reach radius widened by 20 %);
-    2. refinement rounds: in the first, for each reachable (segment, obstacle) pair the
-       hits (or, while there are too few, the samples that came closest) span a box,
-       widened by a margin, from which the round draws; the second draws from the
-       components fitted to everything seen so far (a cross-entropy step, below), so the
-       final fit rests on more hits where the density is;
-    3. estimate: fresh samples from a mixture of a defensive share (half the initial
-       distribution itself, half uniform over the support) and, per pair, a product of
-       truncated normals fitted to its hits weighted by rho_0 / q (a cross-entropy step
-       towards the zero-variance proposal rho_0 1{hit} / P; pairs with too few hits keep
-       boxes around their closest samples). Each component contributes a fixed share of
-       the draws (a deterministic mixture: unbiased with the mixture density in the
-       weights, and its variance is at most the i.i.d. one the error bar assumes). The
-       defensive share bounds every weight by 2 / DEFENSIVE;
+    2. two refinement rounds. Pairs some sample hit get components (a box around the
+       hits in round 1; from round 2 on a product of truncated normals fitted to the hits
+       weighted by rho_0 / q, a cross-entropy step towards the zero-variance proposal
+       rho_0 1{hit} / P, or boxes while there are fewer than ``elite`` hits), sharing the
+       draws in proportion to their estimated probability (at least a tenth of the
+       largest). Pairs nobody hit yet are near misses: the ``NEAR_MISSES`` closest (by
+       clearance) share ``NEAR_SHARE`` of the draws, boxes around their closest samples;
+       pairs farther off get nothing, so a world of far obstacles does not dilute the
+       search;
+    3. estimate: fresh samples from the same construction over everything seen, mixed
+       with a defensive share (half the initial distribution itself, half uniform over
+       the support), each component contributing a fixed share of the draws (a
+       deterministic mixture: unbiased with the mixture density in the weights, and its
+       variance is at most the i.i.d. one the error bar assumes). The defensive share
+       bounds every weight by 2 / DEFENSIVE;
     4. adaptive size: while the plan's relative standard error exceeds
        ``target_rel_error`` and the verdict is open (the upper bound above a tenth of the
        threshold, the lower bound below the threshold), the estimate draws as many samples
        again from the same proposal, up to ``max_samples`` in all.
 
-    The proposal depends only on earlier rounds, so the estimate is unbiased for the flow
-    model. An obstacle no sample can reach gets exactly zero.
+    Every proposal depends only on earlier rounds, so the estimate is unbiased for the
+    flow model. A pair no sample can reach gets exactly zero.
     """
 
     name = "importance"
     bound_method = ("one-sided normal bound on the importance-weighted mean (at least the "
-                    "Poisson bound of the colliding samples) + the excluded tail mass; "
-                    "obstacles inflated by the flow model's calibrated error")
+                    "Poisson bound of the colliding samples) + the excluded tail mass + the "
+                    "bounded mass of states the flow model could not follow; obstacles "
+                    "inflated by the flow model's calibrated error")
     #: budget shares: pilot (uniform), refinement rounds; the rest is the estimate
     PILOT, ROUNDS = 0.2, (0.15, 0.15)
     #: defensive share of the final proposal, half the distribution, half uniform
     DEFENSIVE = 0.1
-    #: widenings of the elite boxes, in units of the pilot spacing N^(-1/D): the refinement
-    #: rounds use the first; the final proposal mixes all (a wider box catches the hits
+    #: widenings of the boxes, in units of the pilot spacing N^(-1/D): the refinement
+    #: rounds use the first; the later proposals mix all (a wider box catches the hits
     #: just outside the tight one, which would otherwise carry large weights)
     MARGINS = (0.25, 0.75)
+    #: near-miss pairs searched per round and their share of its draws (round 1, later)
+    NEAR_MISSES = 4
+    NEAR_SHARE = (0.2, 0.1)
+    #: a hit pair's share is at least this fraction of the largest one's
+    FLOOR = 0.1
     #: the pilot and each refinement round use at most this many samples; a larger
     #: budget goes to the estimate itself
     MAX_PROPOSAL_SAMPLES = 20_000
@@ -277,27 +321,21 @@ class ImportanceEstimator(TrajectoryEstimator):
             self._fill(sc, result, tally, t0)
             return
         seen_c = geo.clearances(seen_u)                                    # (n, N, M)
-        no_boxes = np.zeros((0, D))                      # a box mixture without boxes: uniform
-        stages = [(seen_u.shape[0], _BoxMixture(no_boxes, no_boxes))]
+        stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
         for r, n_r in enumerate(n_rounds):
-            if r == 0:
-                stage = _BoxMixture(*self._elite_boxes(seen_u, seen_c, self.MARGINS[0] * spacing))
-            else:   # a cross-entropy step: the components fitted to what was seen so far
-                q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
-                comps = self._final_components(seen_u, seen_c, unc.unit_density(seen_u) / q_seen,
-                                               spacing)
-                stage = _Proposal(unc, comps, self.DEFENSIVE)
-            u = stage.draw(n_r, rng)
-            if isinstance(u, tuple):
-                u = u[0]
+            q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
+            comps = self._components(seen_u, seen_c, unc.unit_density(seen_u) / q_seen,
+                                     spacing, fitted=r > 0, near_share=self.NEAR_SHARE[min(r, 1)])
+            stage = _Proposal(unc, comps, self.DEFENSIVE)
+            u, _ = stage.draw(n_r, rng)
             stages.append((n_r, stage))
             seen_u = np.concatenate([seen_u, u])
             seen_c = np.concatenate([seen_c, geo.clearances(u)])
         # the seen samples as draws of the deterministic mixture of all stages' proposals
         q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
-        seen_w = unc.unit_density(seen_u) / q_seen
-        fitted = self._final_components(seen_u, seen_c, seen_w, spacing)
-        proposal = _Proposal(unc, fitted, self.DEFENSIVE)
+        comps = self._components(seen_u, seen_c, unc.unit_density(seen_u) / q_seen, spacing,
+                                 fitted=True, near_share=self.NEAR_SHARE[1])
+        proposal = _Proposal(unc, comps, self.DEFENSIVE)
         drawn = 0
         batch = max(n_final, 1)
         while True:
@@ -320,73 +358,86 @@ class ImportanceEstimator(TrajectoryEstimator):
             return False
         mean, se, count = tally._stats("H")
         up = upper_bound(mean[-1], se[-1], int(count[-1]), self.confidence, excluded)
-        from density_planner_ros.core.risk.result import z_value
         low = mean[-1] - z_value(self.confidence) * se[-1]
         return up > 0.1 * threshold and low < threshold
 
-    def _final_components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
-                          spacing: float) -> list["_BoxMixture | _TruncatedNormal"]:
-        """The final proposal's components besides the defensive share.
-
-        A (segment, obstacle) pair with at least ``elite`` hits gets a product of truncated
-        normals with the mean and ``INFLATE`` x the spread of its hits weighted by rho_0 / q
-        (it puts the samples where the density is, inside the hit region, so the weights
-        of the hits vary little); the pairs with fewer hits share the box mixtures around
-        their closest samples at each widening of ``MARGINS``.
-        """
-        fitted, weak = [], np.zeros(clear.shape[1:], dtype=bool)
-        for j, i, c in _reached_pairs(clear):
-            hit = c < 0
-            if hit.sum() < self.elite or not weight[hit].sum() > 0:
-                weak[j, i] = True
-                continue
-            wts = weight[hit] / weight[hit].sum()
-            mean = wts @ u[hit]
-            dev = u[hit] - mean
-            sd = np.sqrt(wts @ dev**2)
-            fitted.append(_TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
-                                                            self.MARGINS[0] * spacing)))
-        boxes = []
-        if weak.any():
-            masked = np.where(weak[None], clear, np.inf)
-            boxes = [_BoxMixture(*self._elite_boxes(u, masked, f * spacing)) for f in self.MARGINS]
-        return fitted + [b for b in boxes if b.lo.shape[0]]
-
-    def _elite_boxes(self, u: np.ndarray, clear: np.ndarray, margin: float
-                     ) -> tuple[np.ndarray, np.ndarray]:
-        """One box per (segment, obstacle) the samples may reach: the bounding box of its
-        hits, or of the ``elite`` closest samples while there are fewer hits, widened."""
-        los, his = [], []
+    def _components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
+                    spacing: float, *, fitted: bool, near_share: float
+                    ) -> list[tuple[float, Any]]:
+        """(share, component) of a proposal built from the samples seen so far (see the
+        class docstring); shares sum to 1 over the returned components."""
+        hit_comps: list[tuple[float, Any]] = []
+        near: list[tuple[float, np.ndarray]] = []          # (closest clearance, clearances)
+        n = u.shape[0]
         for _, _, c in _reached_pairs(clear):
             hit = c < 0
-            elite = u[hit] if hit.sum() >= self.elite else u[np.argsort(c)[:self.elite]]
-            los.append(np.clip(elite.min(axis=0) - margin, 0, 1))
-            his.append(np.clip(elite.max(axis=0) + margin, 0, 1))
-        if not los:
-            return np.zeros((0, u.shape[1])), np.zeros((0, u.shape[1]))
-        return np.array(los), np.array(his)
+            k = int(hit.sum())
+            if k == 0:
+                near.append((float(c.min()), c))
+                continue
+            value = float(weight[hit].sum()) / n          # estimated hit probability
+            if fitted and k >= self.elite and weight[hit].sum() > 0:
+                wts = weight[hit] / weight[hit].sum()
+                mean = wts @ u[hit]
+                sd = np.sqrt(wts @ (u[hit] - mean) ** 2)
+                comp: Any = _TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
+                                                              self.MARGINS[0] * spacing))
+            else:
+                margins = self.MARGINS if fitted else self.MARGINS[:1]
+                comp = _BoxMixture(*_boxes(u[hit], [f * spacing for f in margins]))
+            hit_comps.append((value, comp))
+        near.sort(key=lambda x: x[0])
+        near_comps = []
+        for _, c in near[:self.NEAR_MISSES]:
+            closest = u[np.argsort(c)[:self.elite]]
+            near_comps.append(_BoxMixture(*_boxes(closest, [f * spacing for f in self.MARGINS])))
+        out: list[tuple[float, Any]] = []
+        hit_total = 1.0 - (near_share if near_comps else 0.0)
+        if hit_comps:
+            top = max(v for v, _ in hit_comps)
+            vals = np.array([max(v, self.FLOOR * top) for v, _ in hit_comps])
+            if not vals.sum() > 0:
+                vals = np.ones(len(hit_comps))
+            out += [(hit_total * v / vals.sum(), comp) for v, (_, comp) in zip(vals, hit_comps)]
+        else:
+            hit_total = 0.0
+        out += [((1.0 - hit_total) / len(near_comps), comp) for comp in near_comps]
+        return out
+
+
+def _boxes(points: np.ndarray, margins: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The bounding box of ``points`` widened by each margin, clipped to the unit cube."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return (np.array([np.clip(lo - m, 0, 1) for m in margins]),
+            np.array([np.clip(hi + m, 0, 1) for m in margins]))
 
 
 def _reached_pairs(clear: np.ndarray) -> Iterator[tuple[int, int, np.ndarray]]:
     """(segment j, obstacle i, clearances of every sample) of the pairs some sample may
     reach: ``clear`` (n, N, M) is +inf where the pair was filtered out as unreachable."""
-    for j in range(clear.shape[1]):
-        for i in range(clear.shape[2]):
-            c = clear[:, j, i]
-            if np.isfinite(c).any():
-                yield j, i, c
+    for j, i in np.argwhere(np.isfinite(clear).any(axis=0)):
+        yield int(j), int(i), clear[:, j, i]
+
+
+class _Uniform:
+    """The pilot's proposal: uniform over the unit cube."""
+
+    @staticmethod
+    def pdf(u: np.ndarray) -> np.ndarray:
+        return np.ones(u.shape[0])
 
 
 class _Proposal:
-    """The final proposal: the defensive share (the distribution itself and uniform, half
-    each) and equal shares of the fitted components; draws with their weights rho_0 / q."""
+    """A mixture proposal: the defensive share (the distribution itself and uniform, half
+    each) and the given (share, component) pairs scaled to the rest; draws with their
+    weights rho_0 / q."""
 
-    def __init__(self, unc, components: list, defensive: float):
+    def __init__(self, unc, components: list[tuple[float, Any]], defensive: float):
         self.unc = unc
-        self.components = components
+        self.components = [c for _, c in components]
         share = defensive if components else 1.0
         self.shares = np.array([share / 2, share / 2]
-                               + [(1 - share) / max(len(components), 1)] * len(components))
+                               + [(1 - share) * f for f, _ in components])
 
     def pdf(self, u: np.ndarray) -> np.ndarray:
         q = self.shares[0] * self.unc.unit_density(u) + self.shares[1]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.special import ndtri
@@ -108,6 +108,9 @@ class RiskResult:
     invalid_segment: int | None = None
     invalid_kind: str = ""
     samples_used: int = 0            #: samples actually drawn (adaptive estimators)
+    #: estimated mass of initial states the flow model could not follow (their errors left
+    #: its domain); already in the bounds
+    unknown_mass: float = 0.0
 
     @property
     def total_risk(self) -> float:
@@ -139,7 +142,8 @@ class RiskResult:
                 "collision_probability": None if (not ok or math.isnan(cp)) else cp,
                 "collision_probability_upper": self.collision_probability_upper if ok else None,
                 "confidence": self.confidence, "model_margin": self.model_margin,
-                "excluded_mass": self.excluded_mass, "bound": self.bound,
+                "excluded_mass": self.excluded_mass, "unknown_mass": self.unknown_mass,
+                "bound": self.bound,
                 "invalid_segment": self.invalid_segment, "invalid_kind": self.invalid_kind,
                 "segments": [s.to_dict() for s in self.segments],
                 "compute_time_s": self.compute_time_s}
@@ -207,6 +211,11 @@ class WeightedTally:
     Per sample k with weight w_k: h_kj = number of (step, obstacle) pairs of segment j
     inside an obstacle, H_kj = sum over segments <= j, c_kj = 1{h_kj > 0},
     a_kj = 1{H_kj > 0}. The estimates are means over the samples of w h, w H, w c, w a.
+
+    A sample the flow model could not follow from segment f on (its errors left the
+    model's domain) counts no hits from f on; o_kj = 1{f <= j} marks it, and the mean of
+    w o (the mass of such initial states) is added, with its own bound, to every bound
+    from segment f on: each such state counted as touching once.
     """
 
     segments: int
@@ -219,18 +228,23 @@ class WeightedTally:
         N = self.segments
         self.per_step = np.zeros((N, self.steps))
         self.sums = {k: np.zeros(N) for k in ("h", "h2", "H", "H2", "c", "c2", "a", "a2",
-                                              "nh", "nH", "nc", "na")}
+                                              "o", "o2", "nh", "nH", "nc", "na", "no")}
 
-    def add(self, w: np.ndarray, hits: np.ndarray) -> None:
-        """w (n,), hits (n, N, L): number of obstacles each sample is inside per step."""
+    def add(self, w: np.ndarray, hits: np.ndarray, unknown_from: np.ndarray | None = None
+            ) -> None:
+        """w (n,), hits (n, N, L): number of obstacles each sample is inside per step;
+        unknown_from (n,): the segment from which a sample was not followed (N: never)."""
         self.n += w.shape[0]
         if hits.size == 0:
             return
         self.per_step += np.einsum("n,njl->jl", w, hits)
         h = hits.sum(axis=2)                        # (n, N)
         H = np.cumsum(h, axis=1)
+        if unknown_from is None:
+            unknown_from = np.full(w.shape[0], self.segments)
+        o = unknown_from[:, None] <= np.arange(self.segments)[None, :]
         s = self.sums
-        for key, x in (("h", h), ("H", H), ("c", h > 0), ("a", H > 0)):
+        for key, x in (("h", h), ("H", H), ("c", h > 0), ("a", H > 0), ("o", o)):
             wx = w[:, None] * x
             s[key] += wx.sum(axis=0)
             s[key + "2"] += (wx * wx).sum(axis=0)
@@ -247,6 +261,10 @@ class WeightedTally:
         mean, se, _ = self._stats("H")
         return float(se[-1] / mean[-1]) if mean[-1] > 0 else 0.0
 
+    def unknown_mass(self) -> float:
+        """Estimated probability of the initial states the flow model could not follow."""
+        return float(self._stats("o")[0][-1])
+
     def segments_out(self, threshold: float, confidence: float, excluded: float,
                      times: list[float]) -> tuple[list[SegmentRisk], dict[str, float]]:
         """The segments and the plan's figures (total std error, bounds, touch probability)."""
@@ -254,40 +272,48 @@ class WeightedTally:
         H, H_se, H_n = self._stats("H")
         c, c_se, c_n = self._stats("c")
         a, a_se, a_n = self._stats("a")
+        o, o_se, o_n = self._stats("o")
         n = max(self.n, 1)
+        # the unknown mass of states not followed by segment j, bounded like the rest
+        extra = [excluded + (upper_bound(o[j], o_se[j], int(o_n[j]), confidence, 0.0)
+                             if o_n[j] else 0.0) for j in range(self.segments)]
         out = []
         for j in range(self.segments):
-            prefix_up = upper_bound(H[j], H_se[j], int(H_n[j]), confidence, excluded)
+            prefix_up = upper_bound(H[j], H_se[j], int(H_n[j]), confidence, extra[j])
             out.append(SegmentRisk(
                 j, float(h[j]), self.per_step[j] / n, bool(prefix_up <= threshold), times[j],
                 std_error=float(h_se[j]),
-                risk_upper=upper_bound(h[j], h_se[j], int(h_n[j]), confidence, excluded),
+                risk_upper=upper_bound(h[j], h_se[j], int(h_n[j]), confidence, extra[j]),
                 prefix_upper=prefix_up, collision_probability=float(c[j]),
                 collision_probability_upper=min(1.0, upper_bound(
-                    c[j], c_se[j], int(c_n[j]), confidence, excluded))))
+                    c[j], c_se[j], int(c_n[j]), confidence, extra[j]))))
         last = self.segments - 1
         plan = {"std_error": float(H_se[last]), "total_risk_upper": out[last].prefix_upper,
                 "collision_probability": float(a[last]),
                 "collision_probability_upper": min(1.0, upper_bound(
-                    a[last], a_se[last], int(a_n[last]), confidence, excluded))}
+                    a[last], a_se[last], int(a_n[last]), confidence, extra[last])),
+                "unknown_mass": float(o[last])}
         return out, plan
 
 
 def stepwise_segments(per_step: list[np.ndarray], variances: list[np.ndarray],
                       threshold: float, confidence: float, excluded: float,
-                      times: list[float]) -> tuple[list[SegmentRisk], dict[str, float]]:
+                      times: list[float], lost: Sequence[float] = ()
+                      ) -> tuple[list[SegmentRisk], dict[str, float]]:
     """Segments of an estimator that estimates each step on its own (interpolation over
     the reachable set, the reach baseline): the per-step estimates are independent given
     the pushed samples, so variances add. No trajectories: the collision probability is
-    only bounded, by the risk (a union bound over the steps)."""
+    only bounded, by the risk (a union bound over the steps). ``lost[j]``: the initial
+    mass of the samples no longer followed by segment j, added to the bounds from there."""
     z = z_value(confidence)
     out, total, total_var = [], 0.0, 0.0
     for j, (p, v) in enumerate(zip(per_step, variances)):
         risk, var = float(p.sum()), float(v.sum())
         total += risk
         total_var += var
-        prefix_up = total + z * math.sqrt(total_var) + excluded
-        own_up = risk + z * math.sqrt(var) + excluded
+        extra = excluded + (float(lost[j]) if len(lost) else 0.0)
+        prefix_up = total + z * math.sqrt(total_var) + extra
+        own_up = risk + z * math.sqrt(var) + extra
         out.append(SegmentRisk(j, risk, p, bool(prefix_up <= threshold), times[j],
                                std_error=math.sqrt(var), risk_upper=own_up,
                                prefix_upper=prefix_up,

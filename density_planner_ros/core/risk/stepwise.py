@@ -22,6 +22,10 @@ interior of the reachable set and errs high (towards "unsafe") at its rim.
 Their error bars cover the sampling of hull points only (the ratio estimator's delta-method
 variance); the interpolation's own bias is not covered, and they follow no trajectories,
 so the collision probability is bounded by the risk (a union bound over the steps).
+Samples whose errors leave the flow model's domain at a segment's start are dropped
+there; the estimated initial mass of the dropped ones (their share of the samples'
+initial density) is added to the bounds from that segment on (``reach``, a worst case
+over what it can follow, only reports it).
 """
 from __future__ import annotations
 
@@ -81,7 +85,7 @@ class StepwiseEstimator(Estimator):
         base = scenario_key(sc, flow, self) + margins.tobytes() if cache is not None else b""
         k, entry = cache.longest(base, sc.controls) if cache is not None else (0, None)
         if entry is not None:
-            samples, rng_state, done = entry
+            samples, w0, rng_state, done = entry
             rng = np.random.default_rng()
             rng.bit_generator.state = rng_state
             done = list(done)
@@ -89,13 +93,20 @@ class StepwiseEstimator(Estimator):
         else:
             rng = np.random.default_rng(self.seed)
             samples, done = self.initial(sc.uncertainty, rng), []
+            # initial density of each sample (normalised), for the mass of dropped ones
+            w0 = _relative_density(sc.uncertainty.log_density(samples.e, samples.d))
+            w0 = w0 / w0.sum()
         system = TrackingSystem(sc.config)
         centers, radii = obstacle_arrays(sc.obstacles)
         radii_all = inflated_radii(radii, margins, N)
         pdim = sc.config.position_dim
         t0 = time.perf_counter()
         if k < N:
-            for seg in propagate(sc, flow, samples, reference_states(sc), first=k):
+            for seg in propagate(sc, flow, samples, reference_states(sc), first=k,
+                                 drop_outside=True):
+                lost = 0.0
+                if seg.dropped is not None:
+                    lost, w0 = float(w0[seg.dropped].sum()), w0[~seg.dropped]
                 per_step, var = np.zeros(L), np.zeros(L)
                 radii_t = radii_all[seg.index]
                 if radii.size:
@@ -110,22 +121,25 @@ class StepwiseEstimator(Estimator):
                     raise EstimateInvalid("non-finite probability", segment=seg.index,
                                           kind="non_finite")
                 now = time.perf_counter()
-                done.append((per_step, var, now - t0))
+                done.append((per_step, var, now - t0, lost))
                 t0 = now
                 if cache is not None:
                     cache.segments_computed += 1
                     cache.store(base, sc.controls, seg.index + 1,
-                                (SampleSet(seg.e[-1], seg.d, seg.log_rho[-1]),
+                                (SampleSet(seg.e[-1], seg.d, seg.log_rho[-1]), w0,
                                  rng.bit_generator.state, tuple(done)))
         excluded = result.excluded_mass if self.counts_tail else 0.0
-        segments, plan = stepwise_segments([p for p, _, _ in done], [v for _, v, _ in done],
+        lost = np.cumsum([x[3] for x in done])
+        segments, plan = stepwise_segments([x[0] for x in done], [x[1] for x in done],
                                            sc.threshold, self.confidence, excluded,
-                                           [t for _, _, t in done])
+                                           [x[2] for x in done],
+                                           lost if self.counts_tail else ())
         result.segments = segments
         result.std_error = plan["std_error"]
         result.total_risk_upper_value = plan["total_risk_upper"]
         result.collision_probability = plan["collision_probability"]
         result.collision_probability_upper_value = plan["collision_probability_upper"]
+        result.unknown_mass = float(lost[-1]) if len(lost) else 0.0
         result.samples_used = self.samples
 
 

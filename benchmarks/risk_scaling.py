@@ -1,0 +1,101 @@
+"""Cost of the default risk check against plan length and world size (issue 14).
+
+    OMP_NUM_THREADS=1 python benchmarks/risk_scaling.py [--repeats 7] [--out benchmarks/results]
+
+A straight car plan of N one-second segments at 1 m/s, M discs (radius 0.1-0.2 m) spread
+along it with their surfaces 0.55-1.0 m beside the route: out of reach of the truncated
+initial support once it has contracted, so their risk is exactly zero and a check
+should cost next to nothing per (segment, obstacle) pair. One reachable disc 0.25 m
+beside the route in the first second is added to every world (``+1``), so the estimator
+has real work too. The default estimator (importance sampling, all-steps network, 1,000
+samples), median of ``--repeats`` seeds. Prints a table of time against N and M and writes
+risk_scaling.json / risk_scaling.png.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from density_planner_ros.core.config import load_system_config  # noqa: E402
+from density_planner_ros.core.flow import make_flow  # noqa: E402
+from density_planner_ros.core.geometry import Obstacle  # noqa: E402
+from density_planner_ros.core.risk import make_estimator  # noqa: E402
+from density_planner_ros.core.scenario import build_scenario  # noqa: E402
+
+SEGMENTS = (1, 4, 16)
+OBSTACLES = (0, 10, 100)
+
+
+def world(config, segments: int, obstacles: int, seed: int = 0):
+    """The plan and its discs (seeded): the far ones out of reach, one reachable."""
+    rng = np.random.default_rng(seed)
+    length = float(segments)                       # 1 m/s for N seconds
+    obs = [Obstacle((0.6, -0.35), 0.1)]            # reachable: surface 0.25 m from the route
+    for _ in range(obstacles):
+        r = rng.uniform(0.1, 0.2)
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        obs.append(Obstacle((rng.uniform(0.0, length + 0.5), side * (r + rng.uniform(0.55, 1.0))),
+                            r))
+    controls = [[1.0, 0.0]] * segments
+    return build_scenario(config, [0.0, 0.0, 0.0], controls, 50, obs)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    config = load_system_config("car")
+    flow = make_flow("network", config)
+    make_estimator("importance").estimate(world(config, 1, 1), flow)        # warm-up
+    rows = []
+    for n in SEGMENTS:
+        for m in OBSTACLES:
+            sc = world(config, n, m)
+            res = [make_estimator("importance", seed=s).estimate(sc, flow)
+                   for s in range(args.repeats)]
+            if not all(r.valid for r in res):
+                raise SystemExit(f"invalid estimate: {res[0].reason}")
+            rows.append({"segments": n, "far_obstacles": m,
+                         "median_time_s": statistics.median(r.compute_time_s for r in res),
+                         "median_risk": statistics.median(r.total_risk for r in res)})
+    print("| segments | far obstacles (+1 reachable) | median time [ms] | median risk |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['segments']} | {r['far_obstacles']} | {1e3 * r['median_time_s']:.1f} | "
+              f"{r['median_risk']:.2e} |")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "risk_scaling.json").write_text(json.dumps(rows, indent=2) + "\n")
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for m in OBSTACLES:
+        sel = [r for r in rows if r["far_obstacles"] == m]
+        ax.plot([r["segments"] for r in sel], [1e3 * r["median_time_s"] for r in sel], "o-",
+                label=f"{m} far obstacles")
+    ax.axhline(50, color="k", ls="--", lw=0.8)
+    ax.text(1, 52, "target 50 ms (16 segments x 100)", fontsize=7)
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("segments")
+    ax.set_ylabel("median check time [ms]")
+    ax.set_title("default risk check: cost vs plan length and world size")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "risk_scaling.png", dpi=120)
+    print(f"wrote {out / 'risk_scaling.json'} and {out / 'risk_scaling.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
