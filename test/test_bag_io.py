@@ -285,3 +285,172 @@ def test_reads_a_rosbag2_mcap_bag_written_by_rosbags(tmp_path, cdr):
     msgs = list(r.decoded())
     assert msgs[0][1].obstacles[0].center.x == 2.5
     assert [m.log_time for m, _ in msgs] == sorted(m.log_time for m, _ in msgs)
+
+
+# ----------------------------------------------------------------- damaged in the middle
+# Issue 15 (12): bag-repair stopped at the first bad record (one flipped message-index length
+# left 73 of 553 messages, one bad chunk length dropped every later chunk). Byte edits on the
+# shipped bag, repaired by the CLI in a subprocess, read back with independent readers.
+SHIPPED_BAG = ROOT / "bags" / "car_demo.mcap"
+
+
+def _top_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, opcode, length) of every top-level record of an intact file."""
+    import struct
+    out, pos = [], 8
+    while True:
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        out.append((pos, op, ln))
+        if op == 0x02:           # footer
+            return out
+        pos += 9 + ln
+
+
+def _chunk_messages(data: bytes, offset: int) -> set[tuple[int, int, bytes]]:
+    """(channel, log time, payload) of the messages in the chunk at ``offset`` (mcap lib)."""
+    import io
+    import struct
+
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    (ln,) = struct.unpack_from("<Q", data, offset + 1)
+    rec = next(iter(StreamReader(io.BytesIO(data[offset:offset + 9 + ln]), skip_magic=True,
+                                 emit_chunks=True).records))
+    return {(m.channel_id, m.log_time, bytes(m.data)) for m in breakup_chunk(rec)
+            if isinstance(m, Message)}
+
+
+def _independent_messages(path: Path) -> set[tuple[str, int, bytes]]:
+    """(topic, log time, payload) read by the mcap library (seeking reader, summary), after
+    checking that mcap_ros2 decodes every one from the file's schemas and that rosbags
+    counts the same number."""
+    with open(path, "rb") as fh:
+        got = {(ch.topic, m.log_time, bytes(m.data))
+               for _, ch, m in make_reader(fh).iter_messages()}
+    with open(path, "rb") as fh:
+        decoded = make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+        assert sum(1 for *_, msg in decoded if msg is not None) == len(got)
+    mr = McapReader(path)
+    mr.open()
+    try:
+        assert mr.metadata.message_count == len(got)
+    finally:
+        mr.close()
+    return got
+
+
+def _cli_repair(src: Path, dst: Path) -> dict:
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "density_planner_ros.cli", "bag-repair",
+                          str(src), str(dst), "--json"], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
+    return json.loads(out.stdout)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    data = SHIPPED_BAG.read_bytes()
+    recs = _top_records(data)
+    chunks = [p for p, op, _ in recs if op == 0x06]
+    data_end = next(p + 9 + ln for p, op, ln in recs if op == 0x0F)
+    with open(SHIPPED_BAG, "rb") as fh:
+        reader = make_reader(fh)
+        topics = {c.id: c.topic for c in reader.get_summary().channels.values()}
+        msgs = {(ch.topic, m.log_time, bytes(m.data)) for _, ch, m in reader.iter_messages()}
+    assert len(msgs) == 553 and len(chunks) >= 5
+    return {"data": data, "records": recs, "chunks": chunks, "data_end": data_end,
+            "messages": msgs, "topics": topics}
+
+
+def _damaged(shipped, tmp_path: Path, at: int, new_length: int, summary: bool,
+             flip: tuple[int, int] | None = None) -> Path:
+    """The shipped bag with the length field of the record at ``at`` replaced (and bytes
+    ``flip`` = [start, stop) inverted); without its summary section (cut after the data end,
+    as a recorder killed there leaves it) unless ``summary``."""
+    import struct
+    data = bytearray(shipped["data"])
+    struct.pack_into("<Q", data, at + 1, new_length)
+    if flip:
+        for i in range(*flip):
+            data[i] ^= 0xA5
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(bytes(data if summary else data[:shipped["data_end"]]))
+    return path
+
+
+@pytest.mark.parametrize("summary", [True, False], ids=["with summary", "without summary"])
+def test_bag_repair_reads_past_a_damaged_message_index_length(tmp_path, shipped, summary):
+    """One bit flipped high in the first message index's length (the record then reaches
+    beyond the end of the file): every message comes back, the damage is named."""
+    at, _, ln = next(r for r in shipped["records"] if r[1] == 0x07)
+    bad = _damaged(shipped, tmp_path, at, ln ^ (1 << 40), summary)
+    rep = _cli_repair(bad, tmp_path / "fixed.mcap")
+    assert rep["messages"] == 553 and rep["skipped_chunks"] == 0, rep
+    assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"]
+    lines = rep["skipped"] + rep["recovered"]
+    assert len(lines) == 1 and f"MESSAGE_INDEX record at byte {at}" in lines[0], lines
+    assert rep["used_chunk_index"] == summary and not rep["was_complete"]
+
+
+@pytest.mark.parametrize("summary", [True, False], ids=["with summary", "without summary"])
+@pytest.mark.parametrize("change", [1 << 40, -8, 4096], ids=["beyond the file", "shorter",
+                                                              "longer"])
+def test_bag_repair_reads_past_a_damaged_chunk_length(tmp_path, shipped, summary, change):
+    """A later chunk's length field damaged: its own fields (and with a summary the chunk
+    index) say where it ends and its CRC proves the content, so nothing is lost; no later
+    chunk is dropped."""
+    at = shipped["chunks"][3]
+    ln = next(r[2] for r in shipped["records"] if r[0] == at)
+    bad = _damaged(shipped, tmp_path, at, ln ^ change if change > 4096 else ln + change,
+                   summary)
+    rep = _cli_repair(bad, tmp_path / "fixed.mcap")
+    assert rep["messages"] == 553 and rep["chunks_read"] == len(shipped["chunks"]), rep
+    assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"]
+    assert rep["skipped"] == [] and len(rep["recovered"]) == 1, rep
+    assert f"at byte {at}" in rep["recovered"][0] and "damaged" in rep["recovered"][0]
+
+
+@pytest.mark.parametrize("summary", [True, False], ids=["with summary", "without summary"])
+def test_bag_repair_loses_only_the_damaged_chunk(tmp_path, shipped, summary):
+    """A later chunk with a damaged length and flipped bytes inside (its CRC fails): exactly
+    that chunk's messages are lost, every later chunk comes back, one line says why."""
+    at = shipped["chunks"][3]
+    ln = next(r[2] for r in shipped["records"] if r[0] == at)
+    lost = {(shipped["topics"][c], t, d) for c, t, d in _chunk_messages(shipped["data"], at)}
+    assert 0 < len(lost) < 553
+    bad = _damaged(shipped, tmp_path, at, ln ^ (1 << 40), summary,
+                   flip=(at + ln // 2, at + ln // 2 + 16))
+    rep = _cli_repair(bad, tmp_path / "fixed.mcap")
+    assert rep["messages"] == 553 - len(lost), rep
+    assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"] - lost
+    assert rep["skipped_chunks"] == 1 and len(rep["skipped"]) == 1, rep
+    assert rep["skipped"][0].startswith(f"corrupt chunk at byte {at} skipped") and \
+        "CRC" in rep["skipped"][0]
+    assert rep["chunks_read"] == len(shipped["chunks"]) - 1
+    text = _repair_text(bad, tmp_path / "fixed2.mcap")
+    assert "skipped 1 damaged chunks" in text[0] and text[1].startswith("  skipped: corrupt "
+                                                                       f"chunk at byte {at}")
+
+
+def _repair_text(src: Path, dst: Path) -> list[str]:
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "density_planner_ros.cli", "bag-repair",
+                          str(src), str(dst)], capture_output=True, text=True, timeout=120,
+                         cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.splitlines()
+
+
+def test_bag_reader_reads_every_chunk_around_a_damaged_one(tmp_path, shipped):
+    """The project's reader (bag-info, bag-eval, replay): with a damaged chunk length and no
+    summary it used to stop there (154 of 553); now it reads on."""
+    at = shipped["chunks"][3]
+    ln = next(r[2] for r in shipped["records"] if r[0] == at)
+    bad = _damaged(shipped, tmp_path, at, ln ^ (1 << 40), summary=False)
+    r = BagReader(bad)
+    assert not r.complete and r.message_count == 553, r.info()
+    assert {(m.topic, m.log_time, m.data) for m in r.messages()} == shipped["messages"]
+    assert "damaged length" in r.info()["problem"]
