@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -21,6 +23,32 @@ DATA_DIR = Path("data")
 
 class UsageError(Exception):
     """Bad user input: reported as one line, exit status 2."""
+
+
+#: Largest ``--samples`` of the estimators (risk, heatmap, bag-eval, evaluate): the range of
+#: the risk_estimator node's ``samples`` parameter (10..10_000_000, nodes/risk_estimator.py).
+MAX_SAMPLES = 10_000_000
+
+
+def _check_samples(n: int, flag: str = "--samples") -> None:
+    if not 10 <= n <= MAX_SAMPLES:
+        raise UsageError(f"{flag} must be in 10..{MAX_SAMPLES:_}, got {n}")
+
+
+def _check_out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """An output directory that can be made and written, checked before any work is done:
+    not an existing file, not under a file, in a writable directory."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} {path} is a file, not a directory")
+    parent = p
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path}: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: {parent} is not writable")
+    return p
 
 
 def _emit(obj: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], str]) -> None:
@@ -224,8 +252,9 @@ def cmd_risk(args: argparse.Namespace) -> int:
     from density_planner_ros.core.flow import make_flow
     from density_planner_ros.core.risk import make_estimator
     from density_planner_ros.core.scenario import load_scenario
-    if args.samples < 10 or args.repeat < 1:
-        raise UsageError("--samples must be >= 10 and --repeat >= 1")
+    _check_samples(args.samples)
+    if args.repeat < 1:
+        raise UsageError("--repeat must be >= 1")
     scenario = load_scenario(args.scenario)
     flow = make_flow(args.flow, scenario.config, args.checkpoint)
     if scenario.steps_per_segment > flow.horizon:
@@ -276,6 +305,8 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
     from density_planner_ros.core.heatmap import render
     from density_planner_ros.core.risk import EstimateInvalid
     from density_planner_ros.core.scenario import load_scenario
+    _check_samples(args.samples)
+    _check_out_dir(args.out)
     scenario = load_scenario(args.scenario)
     flow = make_flow(args.flow, scenario.config, args.checkpoint)
     try:
@@ -321,6 +352,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise UsageError("--envs must be >= 1")
     if args.rollouts is not None and args.rollouts < 1:
         raise UsageError("--rollouts must be >= 1")
+    if args.samples is not None:
+        _check_samples(args.samples)
+    _check_out_dir(args.out)          # before the evaluation (minutes), not after it
     report = evaluate(args.system, seed=args.seed, config_path=args.config,
                       progress=not args.quiet, envs=args.envs, rollouts=args.rollouts,
                       methods=tuple(args.methods) if args.methods else None,
@@ -347,6 +381,10 @@ def cmd_bag_repair(args: argparse.Namespace) -> int:
         report = repair(args.input, args.output, compression=args.compression)
     except (BagError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    except FileNotFoundError:
+        raise
+    except OSError as exc:            # unreadable input, output under a file, disk full
+        raise UsageError(f"{exc.filename or args.input}: {exc.strerror or exc}") from exc
     _emit(report.to_dict(), args.json, lambda _o: report.text())
     return 0
 
@@ -367,15 +405,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_bag_eval(args: argparse.Namespace) -> int:
     """Recompute every recorded plan's risk and compare with the online report and the run."""
     from density_planner_ros.bag.reader import BagError
-    from density_planner_ros.core.bag_eval import evaluate_bag, write_outputs
-    if args.samples is not None and args.samples < 10:
-        raise UsageError("--samples must be >= 10")
+    from density_planner_ros.core.bag_eval import bad_events_text, evaluate_bag, write_outputs
+    if args.samples is not None:
+        _check_samples(args.samples)
+    for flag, v in (("--rtol", args.rtol), ("--atol", args.atol)):
+        if not (math.isfinite(v) and v >= 0):
+            raise UsageError(f"{flag} must be a finite number >= 0, got {v:g}")
+    _check_out_dir(args.out)          # before the evaluation, not after it
     try:
         ev = evaluate_bag(args.file, estimator=args.estimator, samples=args.samples,
                           seed=args.seed, flow=args.flow, kinds=args.kinds, rtol=args.rtol,
                           atol=args.atol, progress=not (args.quiet or args.json))
     except BagError as exc:
         raise UsageError(str(exc)) from exc
+    if ev.bag_info.get("bad_events"):
+        print(f"density-planner bag-eval: warning: {bad_events_text(ev.bag_info)}",
+              file=sys.stderr)
     files = write_outputs(ev, args.out)
     out = ev.to_dict()
     out["files"] = files

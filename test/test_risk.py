@@ -224,10 +224,44 @@ def test_ground_truth_cli_same_shape(tmp_path):
     ({"steps_per_segment": 0}, "steps_per_segment"),
     ({"controls": []}, "at least one segment"),
     ({"colour": "red"}, "unknown scenario keys"),
+    # issue 15: a boolean is not a number (radius: true was a radius of 1 m)
+    ({"obstacles": [{"center": [1.0, 0.0], "radius": True}]}, "obstacle radius must be a number"),
+    ({"obstacles": [{"center": [True, 0.0], "radius": 0.1}]}, "obstacle centre must be a list"),
+    ({"goal_tolerance": True}, "goal_tolerance"),
+    ({"goal": [True, 0.0]}, "goal entries must be numbers"),
+    ({"obstacles": [{"center": [1.0, 0.0], "radius": 10**400}]}, "finite"),
 ])
 def test_risk_cli_rejects_bad_scenarios(tmp_path, patch, needle):
     res = _run(["risk", "--scenario", _write(tmp_path, {**BASE, **patch}), "--json"])
     assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], res.stderr
+    assert res.stdout == ""
+
+
+_GOOD_TEXT = yaml.safe_dump({**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}]})
+
+
+@pytest.mark.parametrize("content, args, needle", [
+    (_GOOD_TEXT.encode() + b"description: caf\xe9\n", [], "is not UTF-8 text"),
+    ((_GOOD_TEXT + "description: " + "[" * 20_000 + "]" * 20_000 + "\n").encode(), [],
+     "nested too deeply"),
+    ((_GOOD_TEXT + "1: a\nb: c\n").encode(), [], "unknown scenario keys: ['b', 1]"),
+    ((_GOOD_TEXT + "description: [\n").encode(), [], "is not valid YAML"),
+    (_GOOD_TEXT.replace("steps_per_segment: 50", "steps_per_segment: " + "9" * 5000).encode(),
+     [], "holds a value YAML cannot read"),
+    (b"- 1\n- 2\n", [], "must be a YAML mapping"),
+    (_GOOD_TEXT.encode(), ["--samples", "10000000000"], "--samples must be in 10..10_000_000"),
+], ids=["not UTF-8", "nested 20000 deep", "int and str unknown keys", "broken YAML",
+        "5000-digit integer", "a list", "10^10 samples"])
+def test_risk_cli_refuses_unreadable_scenario_files_with_one_line(tmp_path, content, args,
+                                                                   needle):
+    """Issue 15: each of these was a traceback (UnicodeDecodeError, RecursionError,
+    TypeError from sorting the unknown keys, ValueError) or ran 10^10 samples."""
+    path = tmp_path / "s.yaml"
+    path.write_bytes(content)
+    res = _run(["risk", "--scenario", str(path), "--json", *args])
+    assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], res.stderr
     assert res.stdout == ""

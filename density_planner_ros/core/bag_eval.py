@@ -86,6 +86,52 @@ def trajectory_arrays(msg: Any, config: SystemConfig) -> tuple[np.ndarray, np.nd
     return states.reshape(-1, n), controls, L
 
 
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def parse_event(text: str) -> tuple[dict[str, Any] | None, str]:
+    """A ``/sim_events`` message (JSON text) as the simulator publishes it, or (None, why)
+    for one the evaluation cannot use: not JSON, not a JSON object, no event name, or an
+    event the evaluation reads whose fields it cannot use (executing/continued: ``plan_id``
+    missing or not an integer, ``segments`` not an integer >= 0; goal_reached/collision:
+    ``sim_time`` not a number; segment_start: ``estimate`` not a list of numbers)."""
+    try:
+        ev = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        return None, f"not JSON ({type(exc).__name__})"
+    if not isinstance(ev, dict):
+        shown = text if len(text) <= 40 else text[:37] + "..."
+        return None, f"a JSON {type(ev).__name__}, not an object: {shown!r}"
+    kind = ev.get("event")
+    if not isinstance(kind, str):
+        return None, f"no event name (event={kind!r})"
+    if kind in ("executing", "continued"):
+        if not _is_int(ev.get("plan_id")):
+            return None, f"{kind!r} event without an integer plan_id ({ev.get('plan_id')!r})"
+    if kind in ("executing", "continued") and "segments" in ev and not (
+            _is_int(ev["segments"]) and ev["segments"] >= 0):
+        return None, f"{kind!r} event with segments {ev['segments']!r}"
+    if kind in ("goal_reached", "collision") and ev.get("sim_time") is not None and \
+            not _is_real(ev["sim_time"]):
+        return None, f"{kind!r} event with sim_time {ev['sim_time']!r}"
+    if kind == "segment_start" and "estimate" in ev and not (
+            isinstance(ev["estimate"], list) and all(_is_real(v) for v in ev["estimate"])):
+        return None, f"{kind!r} event with a malformed estimate"
+    return ev, ""
+
+
+def bad_events_text(bag_info: dict[str, Any]) -> str:
+    """One line: how many /sim_events were skipped and the first one's reason."""
+    n = bag_info.get("bad_events", 0)
+    return (f"skipped {n} malformed /sim_events message{'s' if n != 1 else ''} (first "
+            f"{bag_info.get('first_bad_event', '')})")
+
+
 def scenario_obstacles(msg: Any, config: SystemConfig) -> tuple[Obstacle, ...]:
     p = config.position_dim
     return tuple(Obstacle(tuple((o.center.x, o.center.y, o.center.z)[:p]), o.radius)
@@ -187,7 +233,8 @@ class BagEvaluation:
                 f"{'clearance':>9}")
         lines = [head, "-" * len(head)]
         b = self.bag_info
-        if b and (not b.get("complete", True) or b.get("undecodable") or b.get("skipped_topics")):
+        if b and (not b.get("complete", True) or b.get("undecodable") or b.get("skipped_topics")
+                  or b.get("bad_events")):
             lines.insert(0, f"bag {self.bag}: "
                          + ("complete" if b.get("complete", True) else
                             f"cut short or damaged ({b.get('problem') or 'no valid summary'})")
@@ -195,7 +242,8 @@ class BagEvaluation:
                          + (f", {b['undecodable']} undecodable skipped"
                             if b.get("undecodable") else "")
                          + "".join(f"; skipped {t}: {why}"
-                                   for t, why in b.get("skipped_topics", {}).items()))
+                                   for t, why in b.get("skipped_topics", {}).items())
+                         + (f"; {bad_events_text(b)}" if b.get("bad_events") else ""))
         for i, p in enumerate(self.plans):
             clear = p.executed_min_clearance_m if p.executed else p.plan_min_clearance_m
             lines.append(
@@ -264,8 +312,8 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     skipped_topics = {t: f"type {reader.topics[t].msgtype!r}, expected {TOPIC_TYPES[t]!r}"
                       for t in wanted if t in reader.topics
                       and reader.topics[t].msgtype != TOPIC_TYPES.get(t, reader.topics[t].msgtype)}
-    read = undecodable = 0
-    first_error = ""
+    read = undecodable = bad_events = 0
+    first_error = first_bad_event = ""
 
     def decoded():
         nonlocal read, undecodable, first_error
@@ -289,9 +337,10 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
         elif raw.topic == "/odom":
             odom.append((t, msg))
         elif raw.topic == "/sim_events":
-            try:
-                ev = json.loads(msg.data)
-            except ValueError:
+            ev, why = parse_event(msg.data)
+            if ev is None:       # skipped, counted, the first reason kept (bag_info)
+                bad_events += 1
+                first_bad_event = first_bad_event or f"at {(t - t0) * 1e-9:.3f} s: {why}"
                 continue
             ev["_t"] = t
             events.append((t, ev))
@@ -308,7 +357,8 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
                 ("" if reader.complete else "no valid summary"),
                 "messages_in_file": reader.message_count, "messages_read": read,
                 "undecodable": undecodable, "first_decode_error": first_error,
-                "skipped_topics": skipped_topics}
+                "skipped_topics": skipped_topics, "bad_events": bad_events,
+                "first_bad_event": first_bad_event}
     if not scenarios:
         what = "" if reader.complete else f" (the bag is cut short or damaged: " \
             f"{bag_info['problem']}; {read} messages read)"

@@ -7,6 +7,7 @@ gains, limits and the default uncertainty.
 from __future__ import annotations
 
 import math
+import reprlib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -33,16 +34,19 @@ def validated_vector(name: str, value: Any, length: int, *, positive: bool = Fal
             nonnegative: bool = False) -> tuple[float, ...]:
     """Validate a fixed-length finite float vector and return it as a tuple."""
     if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
-        raise ConfigError(f"{name} must be a list of {length} numbers, got {value!r}")
+        raise ConfigError(f"{name} must be a list of {length} numbers, got {short_repr(value)}")
     if len(value) != length:
         raise ConfigError(f"{name} must have {length} entries, got {len(value)}")
     out = []
     for v in value:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(f"{name} entries must be numbers, got {v!r}")
-        f = float(v)
+            raise ConfigError(f"{name} entries must be numbers, got {short_repr(v)}")
+        try:
+            f = float(v)
+        except OverflowError:         # an integer beyond the float range
+            f = math.inf
         if not math.isfinite(f):
-            raise ConfigError(f"{name} entries must be finite, got {v!r}")
+            raise ConfigError(f"{name} entries must be finite, got {short_repr(v)}")
         if positive and f <= 0:
             raise ConfigError(f"{name} entries must be > 0, got {v!r}")
         if nonnegative and f < 0:
@@ -54,22 +58,74 @@ def validated_vector(name: str, value: Any, length: int, *, positive: bool = Fal
 def validated_probability(name: str, value: Any) -> float:
     """A finite number in [0, 1] (thresholds, risk budgets)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and 0 <= value <= 1):
-        raise ConfigError(f"{name} must be a probability in [0, 1], got {value!r}")
+            0 <= value <= 1 and math.isfinite(value)):
+        raise ConfigError(f"{name} must be a probability in [0, 1], got {short_repr(value)}")
     return float(value)
+
+
+def short_repr(value: Any) -> str:
+    """``repr`` for a one-line error message, bounded in length and nesting (a small YAML
+    file can hold a huge structure through aliases, or an integer too long to print)."""
+    r = reprlib.Repr()
+    r.maxlevel, r.maxstring, r.maxother, r.maxlong = 3, 60, 60, 40
+    r.maxlist = r.maxtuple = r.maxdict = r.maxset = r.maxfrozenset = 6
+    try:
+        return r.repr(value)
+    except Exception:                 # e.g. an int beyond Python's digit limit
+        return f"<{type(value).__name__}>"
+
+
+#: Largest YAML document read from a file (scenario, world, config) [bytes]: 1000
+#: obstacles take about 50 kB.
+MAX_YAML_BYTES = 16 * 1024 * 1024
+
+
+def read_yaml_file(path: str | Path, kind: str) -> Any:
+    """Read a YAML file a user gives (scenario, world, system config), in one place: the
+    bytes (at most :data:`MAX_YAML_BYTES`), decoded as UTF-8, ``yaml.safe_load`` -- every
+    failure (missing or unreadable file, not UTF-8, not YAML, nested too deeply, a number
+    YAML cannot construct) a :class:`ConfigError` with one line. Returns the document
+    (check it is a mapping with :func:`check_document`)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_YAML_BYTES + 1)
+    except FileNotFoundError:
+        raise ConfigError(f"{kind} file {path} does not exist") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read {kind} file {path}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise ConfigError(f"{kind} file {path} is larger than the limit of {MAX_YAML_BYTES} "
+                          "bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{kind} file {path} is not UTF-8 text (byte {raw[exc.start]:#04x} "
+                          f"at offset {exc.start})") from None
+    try:
+        return yaml.safe_load(text)
+    except RecursionError:
+        raise ConfigError(f"{kind} file {path} is nested too deeply to read") from None
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"{kind} file {path} is not valid YAML: {first}") from None
+    except (ValueError, OverflowError) as exc:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"{kind} file {path} holds a value YAML cannot read: "
+                          f"{str(exc).splitlines()[0]}") from None
 
 
 def check_document(data: Any, kind: str, known: set[str], required: Sequence[str]) -> str:
     """Common checks of a YAML document (scenario, world): a mapping with only known keys,
     the required ones present and a known ``system``; returns the system name."""
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{kind} must be a YAML mapping")
+        raise ConfigError(f"{kind} must be a YAML mapping, got {type(data).__name__}")
     unknown = set(data) - known
-    if unknown:
-        raise ConfigError(f"unknown {kind} keys: {sorted(unknown)}")
+    if unknown:   # keys of any types (1, "b", None): sorted by their text
+        raise ConfigError(f"unknown {kind} keys: [{', '.join(sorted(map(short_repr, unknown)))}]")
     system = data.get("system")
     if system not in SYSTEMS:
-        raise ConfigError(f"unknown system {system!r}; expected one of {list(SYSTEMS)}")
+        raise ConfigError(f"unknown system {short_repr(system)}; expected one of "
+                          f"{list(SYSTEMS)}")
     for key in required:
         if key not in data:
             raise ConfigError(f"{kind} is missing {key!r}")
@@ -201,19 +257,32 @@ class SystemConfig:
             training = TrainingConfig(
                 error_box=tuple(tr["error_box"]),
                 disturbance_box=tuple(tr["disturbance_box"]),
-                trajectories=int(tr.get("trajectories", 50_000)),
-                validation=int(tr.get("validation", 10_000)))
-            gains = {str(k): float(v) for k, v in dict(data["gains"]).items()}
-            cfg = cls(system=system, dt=float(data["dt"]), horizon=int(data["horizon"]),
+                trajectories=_int(tr.get("trajectories", 50_000)),
+                validation=_int(tr.get("validation", 10_000)))
+            gains = {str(k): _num(v) for k, v in dict(data["gains"]).items()}
+            cfg = cls(system=system, dt=_num(data["dt"]), horizon=_int(data["horizon"]),
                       gains=gains, control_low=tuple(data["control_low"]),
                       control_high=tuple(data["control_high"]),
                       initial_std=tuple(data["initial_std"]),
                       disturbance_bounds=tuple(data["disturbance_bounds"]),
                       training=training,
-                      truncation_sigma=float(data.get("truncation_sigma", 5.0)))
-        except (KeyError, TypeError, ValueError) as exc:
+                      truncation_sigma=_num(data.get("truncation_sigma", 5.0)))
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise ConfigError(f"malformed {system} config: {exc!r}") from exc
         return cfg.validate()
+
+
+def _num(v: Any) -> float:
+    """A config number (a boolean is not one: ``float(True)`` would be 1.0)."""
+    if isinstance(v, bool):
+        raise TypeError(f"a boolean ({v}) where a number is expected")
+    return float(v)
+
+
+def _int(v: Any) -> int:
+    if isinstance(v, bool):
+        raise TypeError(f"a boolean ({v}) where an integer is expected")
+    return int(v)
 
 
 def load_system_config(system: str, path: str | Path | None = None) -> SystemConfig:
@@ -221,9 +290,7 @@ def load_system_config(system: str, path: str | Path | None = None) -> SystemCon
     if system not in SYSTEMS:
         raise ConfigError(f"unknown system {system!r}; expected one of {SYSTEMS}")
     file = Path(path) if path is not None else share_path("config", f"{system}.yaml")
-    with open(file, encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
-    cfg = SystemConfig.from_dict(data)
+    cfg = SystemConfig.from_dict(read_yaml_file(file, f"{system} config"))
     if cfg.system != system:
         raise ConfigError(f"{file} describes system {cfg.system!r}, not {system!r}")
     return cfg

@@ -6,12 +6,25 @@ takes the position (x, y) or (x, y, z).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.config import ConfigError
+from density_planner_ros.core.config import ConfigError, short_repr
+
+
+def _is_number(v: Any) -> bool:
+    """A real number (numpy scalars too), not a boolean (``float(True)`` is 1.0) nor text."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _float(v: Any) -> float:
+    try:
+        return float(v)
+    except OverflowError:             # an integer beyond the float range
+        return math.inf
 
 
 @dataclass(frozen=True)
@@ -22,12 +35,20 @@ class Obstacle:
     radius: float
 
     def __post_init__(self) -> None:
-        c = tuple(float(v) for v in self.center)
+        if any(isinstance(v, (bool, np.bool_)) for v in self.center):
+            raise ConfigError(f"obstacle centre must be numbers, not booleans, got "
+                              f"{short_repr(self.center)}")
+        if isinstance(self.radius, (bool, np.bool_)):
+            raise ConfigError(f"obstacle radius must be a number, not a boolean, got "
+                              f"{self.radius!r}")
+        c = tuple(_float(v) for v in self.center)
+        r = _float(self.radius)
         if len(c) not in (2, 3) or not all(math.isfinite(v) for v in c):
-            raise ConfigError(f"obstacle centre must be 2 or 3 finite numbers, got {self.center!r}")
-        r = float(self.radius)
+            raise ConfigError(f"obstacle centre must be 2 or 3 finite numbers, got "
+                              f"{short_repr(self.center)}")
         if not (math.isfinite(r) and r > 0):
-            raise ConfigError(f"obstacle radius must be a finite number > 0, got {self.radius!r}")
+            raise ConfigError(f"obstacle radius must be a finite number > 0, got "
+                              f"{short_repr(self.radius)}")
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "radius", r)
 
@@ -41,14 +62,19 @@ class Obstacle:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "Obstacle":
         if not isinstance(data, Mapping) or "center" not in data or "radius" not in data:
-            raise ConfigError(f"obstacle must be a mapping with center and radius, got {data!r}")
-        center = data["center"]
+            raise ConfigError(f"obstacle must be a mapping with center and radius, got "
+                              f"{short_repr(data)}")
+        center, radius = data["center"], data["radius"]
         if not isinstance(center, Sequence) or isinstance(center, (str, bytes)):
-            raise ConfigError(f"obstacle centre must be a list of numbers, got {center!r}")
-        try:
-            return cls(tuple(float(v) for v in center), float(data["radius"]))
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"obstacle values must be numbers: {data!r}") from exc
+            raise ConfigError(f"obstacle centre must be a list of numbers, got "
+                              f"{short_repr(center)}")
+        # a boolean is not a number here (float(True) would be 1.0); nor is text
+        if not all(_is_number(v) for v in center):
+            raise ConfigError(f"obstacle centre must be a list of numbers, got "
+                              f"{short_repr(center)}")
+        if not _is_number(radius):
+            raise ConfigError(f"obstacle radius must be a number, got {short_repr(radius)}")
+        return cls(tuple(center), radius)
 
     def to_dict(self) -> dict[str, Any]:
         return {"center": list(self.center), "radius": self.radius}

@@ -21,11 +21,10 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
 from density_planner_ros.core.config import (ConfigError, SystemConfig, check_document,
-                                             load_system_config, validated_probability,
-                                             validated_vector)
+                                             load_system_config, read_yaml_file, short_repr,
+                                             validated_probability, validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
@@ -102,7 +101,8 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
                        for i, c in enumerate(ctrl)])
     _check_magnitude("controls", ctrl_v)
     if isinstance(steps_per_segment, bool) or not isinstance(steps_per_segment, (int, np.integer)):
-        raise ConfigError(f"steps_per_segment must be an integer, got {steps_per_segment!r}")
+        raise ConfigError(f"steps_per_segment must be an integer, got "
+                          f"{short_repr(steps_per_segment)}")
     L = int(steps_per_segment)
     limit = horizon if horizon is not None else config.horizon
     if not 1 <= L <= limit:
@@ -140,7 +140,7 @@ def _as_list(value: Any, name: str) -> list:
     if isinstance(value, np.ndarray):
         return value.tolist()
     if not isinstance(value, (list, tuple)):
-        raise ConfigError(f"{name} must be a list, got {value!r}")
+        raise ConfigError(f"{name} must be a list, got {short_repr(value)}")
     return list(value)
 
 
@@ -150,6 +150,20 @@ def scenario_from_dict(data: Any, horizon: int | None = None) -> RiskScenario:
     config = load_system_config(system)
     extra = {k: data[k] for k in ("description", "ground_truth", "goal", "goal_tolerance")
              if k in data}
+    # the optional goal is numbers like the rest (a boolean is not one)
+    if "goal" in extra:
+        goal = _as_list(extra["goal"], "goal")
+        if len(goal) not in (config.position_dim, config.state_dim):
+            raise ConfigError(f"goal must have {config.position_dim} (position) or "
+                              f"{config.state_dim} (state) numbers, got {len(goal)}")
+        extra["goal"] = list(validated_vector("goal", goal, len(goal)))
+    if "goal_tolerance" in extra:
+        tol = extra["goal_tolerance"]
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (
+                0 < tol <= MAX_ABS_COORDINATE):
+            raise ConfigError(f"goal_tolerance must be a number in (0, "
+                              f"{MAX_ABS_COORDINATE:g}], got {short_repr(tol)}")
+        extra["goal_tolerance"] = float(tol)
     return build_scenario(config, data["start"], data["controls"], data["steps_per_segment"],
                           data.get("obstacles", []), initial_std=data.get("initial_std"),
                           disturbance_bounds=data.get("disturbance_bounds"),
@@ -162,9 +176,4 @@ def load_scenario(path: str | Path, horizon: int | None = None) -> RiskScenario:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"scenario file {path} does not exist")
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"scenario {path} is not valid YAML: {str(exc).splitlines()[0]}") from exc
-    return scenario_from_dict(data, horizon)
+    return scenario_from_dict(read_yaml_file(path, "scenario"), horizon)

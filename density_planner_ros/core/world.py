@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
 from density_planner_ros.core.config import (SYSTEMS, ConfigError, SystemConfig,
                                              check_document, load_system_config,
+                                             read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, MAX_OBSTACLES, MAX_SEGMENTS
@@ -143,34 +143,32 @@ def default_world_path(system: str) -> Path:
 def load_world(name_or_path: str | Path, config: SystemConfig | None = None) -> World:
     """Read and validate a world file (path or shipped name)."""
     path = world_path(name_or_path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"world {path} is not valid YAML: {str(exc).splitlines()[0]}") from exc
-    return world_from_dict(data, config)
+    return world_from_dict(read_yaml_file(path, "world"), config)
 
 
 def _as_list(value: Any, name: str) -> list:
     if isinstance(value, np.ndarray):
         return value.tolist()
     if not isinstance(value, (list, tuple)):
-        raise ConfigError(f"{name} must be a list, got {value!r}")
+        raise ConfigError(f"{name} must be a list, got {short_repr(value)}")
     return list(value)
 
 
 def _positive_real(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    v = float(value)
+        raise ConfigError(f"{name} must be a number, got {short_repr(value)}")
+    try:
+        v = float(value)
+    except OverflowError:          # an integer beyond the float range
+        v = math.inf
     if not (math.isfinite(v) and v > 0):
-        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        raise ConfigError(f"{name} must be a finite number > 0, got {short_repr(value)}")
     return v
 
 
 def _int_in(name: str, value: Any, lo: int, hi: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ConfigError(f"{name} must be an integer, got {value!r}")
+        raise ConfigError(f"{name} must be an integer, got {short_repr(value)}")
     if not lo <= int(value) <= hi:
         raise ConfigError(f"{name} must be in {lo}..{hi}, got {value}")
     return int(value)

@@ -12,7 +12,10 @@
   latched, so a subscriber that joins later still gets its last message(s).
 * ``--start S`` skips the first S seconds of the bag; the last message before S of every
   latched topic is published first, so the state the stack saw at S (the scenario, the
-  current plan) is there. ``--duration D`` stops D seconds of bag time after the start.
+  current plan) is there. ``--duration D`` stops D seconds of bag time after the start
+  (past the bag's end: plays to the end). Every time flag must be a finite number of at
+  most :data:`MAX_SECONDS` (int64 nanoseconds), ``--start`` at most the bag's length, and
+  ``--rate`` in [:data:`MIN_RATE`, :data:`MAX_RATE`]; anything else exits 2 with one line.
 * ``--loop`` repeats until SIGINT; ``--delay`` waits before the first message (publishers
   need discovery before subscribers match); ``--wait-for-subscribers T`` waits up to T s
   until every replayed topic has a subscriber; ``--linger`` keeps the publishers alive after
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import threading
 import time
@@ -37,6 +41,12 @@ from typing import Any, Sequence
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo
+
+
+#: Longest time a flag may give [s]: what int64 nanoseconds hold (about 292 years).
+MAX_SECONDS = (2**63 - 1) // 1_000_000_000
+#: Playback speed factors accepted by ``--rate``.
+MIN_RATE, MAX_RATE = 1e-6, 1e6
 
 
 @dataclass
@@ -54,14 +64,32 @@ class ReplayOptions:
     wait_for_subscribers: float = 0.0
 
     def validate(self) -> None:
-        if not (self.rate > 0):
-            raise ValueError("--rate must be > 0")
+        """Refuse (ValueError, one line) what cannot be replayed: non-finite numbers, a rate
+        outside [MIN_RATE, MAX_RATE], negative times, and times beyond :data:`MAX_SECONDS`
+        (int64 nanoseconds). ``--start`` beyond the bag's end is refused when the bag is
+        opened (:class:`Replayer`)."""
+        for flag, v in (("--rate", self.rate), ("--start", self.start),
+                        ("--duration", self.duration), ("--delay", self.delay),
+                        ("--linger", self.linger),
+                        ("--wait-for-subscribers", self.wait_for_subscribers)):
+            if v is not None and (isinstance(v, bool) or not math.isfinite(v)):
+                raise ValueError(f"{flag} must be a finite number, got {v}")
+        if not MIN_RATE <= self.rate <= MAX_RATE:
+            raise ValueError(f"--rate must be in [{MIN_RATE:g}, {MAX_RATE:g}], got {self.rate:g}")
         if self.start < 0:
             raise ValueError("--start must be >= 0")
         if self.duration is not None and self.duration <= 0:
             raise ValueError("--duration must be > 0")
         if self.delay < 0:
             raise ValueError("--delay must be >= 0")
+        if self.wait_for_subscribers < 0:
+            raise ValueError("--wait-for-subscribers must be >= 0")
+        for flag, v in (("--start", self.start), ("--duration", self.duration),
+                        ("--delay", self.delay), ("--linger", self.linger),
+                        ("--wait-for-subscribers", self.wait_for_subscribers)):
+            if v is not None and abs(v) > MAX_SECONDS:
+                raise ValueError(f"{flag} {v:g} s is beyond the limit of {MAX_SECONDS:.4g} s "
+                                 "(int64 nanoseconds)")
 
 
 @dataclass
@@ -140,9 +168,16 @@ class Replayer:
         for name, why in self.stats.skipped_topics.items():
             self._log(f"skipping {name}: {why}", warn=True)
         self.bag_start = self.reader.start_time or 0
+        if options.start > self.reader.duration_s:
+            raise ValueError(f"--start {options.start:g} s is beyond the end of the bag "
+                             f"({self.reader.duration_s:.3f} s long)")
         self.window_start = self.bag_start + int(round(options.start * 1e9))
+        # a duration past the bag's end plays to the end
         self.window_end = None if options.duration is None else \
             self.window_start + int(round(options.duration * 1e9))
+        if self.window_end is not None and self.reader.end_time is not None and \
+                self.window_end > self.reader.end_time:
+            self.window_end = None
 
     def _log(self, text: str, warn: bool = False) -> None:
         if self.opts.quiet and not warn:

@@ -342,13 +342,49 @@ def _scenario_file(tmp_path, **changes):
     ({"obstacles": [{"center": [0.5, 0.0], "radius": -1.0}]}, "radius"),
     ({"obstacles": [{"center": [0.5, 0.0], "radius": 0.1}] * 1001}, "limit of 1000"),
     ({"initial_std": [0.1, -0.1, 0.05]}, "> 0"),
+    ({"obstacles": [{"center": [0.5, 0.0], "radius": True}]}, "radius must be a number"),
+    ({"obstacles": [{"center": [0.5, False], "radius": 0.1}]}, "centre must be a list"),
+    ({"start": [10**400, 0.0, 0.0]}, "finite"),
 ], ids=["nan start", "unknown system", "zero steps", "no segments", "negative radius",
-        "1001 obstacles", "negative std"])
+        "1001 obstacles", "negative std", "boolean radius", "boolean centre", "huge integer"])
 def test_cli_refuses_bad_scenarios_with_one_line(tmp_path, capsys, changes, keyword):
     from density_planner_ros.cli import main as cli_main
     code = cli_main(["risk", "--scenario", str(_scenario_file(tmp_path, **changes))])
     err = capsys.readouterr().err.strip()
     assert code == 2 and keyword in err and "\n" not in err, err
+
+
+_WORLD = ("system: car\nstart: [0.0, 0.0, 0.0]\ngoal: [3.0, 0.0]\ngoal_tolerance: 0.3\n"
+          "obstacles:\n  - {center: [1.5, 0.1], radius: 0.3}\n")
+
+
+@pytest.mark.parametrize("content,keyword", [
+    (_WORLD.encode() + b"description: \xff\xfe\n", "is not UTF-8 text"),
+    ((_WORLD + "description: " + "{a: " * 20_000 + "1" + "}" * 20_000 + "\n").encode(),
+     "nested too deeply"),
+    ((_WORLD + "7: x\nzz: y\n").encode(), "unknown world keys: ['zz', 7]"),
+    (_WORLD.replace("radius: 0.3", "radius: yes").encode(), "radius must be a number"),
+    (_WORLD.replace("goal_tolerance: 0.3", "goal_tolerance: true").encode(),
+     "goal_tolerance must be a number"),
+    (_WORLD.replace("goal: [3.0, 0.0]", "goal: [3.0, on]").encode(), "goal entries must be"),
+], ids=["not UTF-8", "nested 20000 deep", "int and str unknown keys", "radius yes",
+        "boolean goal_tolerance", "boolean goal"])
+def test_world_loader_refuses_bad_files_with_one_line(tmp_path, content, keyword):
+    """The world files (demo --scenario, the simulator) go through the same YAML reader."""
+    from density_planner_ros.core.config import ConfigError
+    from density_planner_ros.core.world import load_world
+    path = tmp_path / "world.yaml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError) as exc:
+        load_world(path)
+    msg = str(exc.value)
+    assert keyword in msg and "\n" not in msg, msg
+    assert load_world(_write(tmp_path / "ok.yaml", _WORLD)).goal_tolerance == 0.3
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
 
 
 # ----------------------------------------------------------------- a real process over DDS

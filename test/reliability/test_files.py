@@ -307,3 +307,115 @@ def test_undecodable_message_is_skipped_and_counted(tmp_path):
     assert info["undecodable"] == 1 and info["messages_read"] == 5, info
     assert info["first_decode_error"].startswith("/odom: ")
     assert report["run"]["odom_messages"] == 4
+
+
+# ======================================================================= issue 15 (tools)
+MALFORMED_EVENTS = ["[1, 2]", '"x"', "3", "null", '{"event": "executing", "segments": 2}',
+                    '{"event": "executing", "plan_id": "seven"}',
+                    '{"event": "continued", "plan_id": 3, "segments": true}',
+                    '{"event": "goal_reached", "sim_time": "soon"}',
+                    '{"event": "segment_start", "plan_id": 1, "estimate": ["a", 0, 0]}',
+                    '{"plan_id": 4}', '{"event": ', "[" * 100_000]
+
+
+def _events_bag(path: Path, extra_events: list[str]) -> dict:
+    """The shipped run's /scenario, /odom and /sim_events rewritten with the project's
+    writer, plus ``extra_events`` on /sim_events; returns what its good events say."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from density_planner_ros.bag.reader import BagReader
+    from density_planner_ros.bag.writer import BagWriter
+    src = BagReader(BAG)
+    keep = ("/scenario", "/odom", "/sim_events")
+    good = [json.loads(msg.data) for _, msg in src.decoded(["/sim_events"])]
+    with BagWriter(path, overwrite=True) as w:
+        for t in keep:
+            info = src.topics[t]
+            w.add_topic(t, info.msgtype, qos=info.qos_text, definition=info.definition)
+        for m in src.messages(keep):
+            w.write(m.topic, m.data, m.log_time, m.publish_time, m.sequence)
+        for i, text in enumerate(extra_events):
+            w.write("/sim_events", serialize_message(String(data=text)),
+                    src.start_time + 1000 + i)
+    return {"executed": sum(e["event"] in ("executing", "continued") for e in good),
+            "outcome": next((e["event"] for e in good
+                             if e["event"] in ("goal_reached", "collision")), "unfinished")}
+
+
+def test_bag_eval_skips_malformed_sim_events_with_one_warning(tmp_path):
+    """A valid bag whose /sim_events hold non-object JSON ([1, 2], "x", 3), an executing
+    event without plan_id and other unusable events: each is skipped and counted, one
+    warning line says so, the good events are used; no traceback (it was a TypeError)."""
+    path = tmp_path / "events.mcap"
+    good = _events_bag(path, MALFORMED_EVENTS)
+    ev = _bag_eval(path, tmp_path)
+    assert ev.returncode == 0 and "Traceback" not in ev.stderr, ev.stderr
+    warnings = [ln for ln in ev.stderr.splitlines() if "warning" in ln]
+    assert len(warnings) == 1 and ev.stderr.strip() == warnings[0], ev.stderr
+    assert f"skipped {len(MALFORMED_EVENTS)} malformed /sim_events messages" in warnings[0]
+    report = _json(ev)
+    assert report["bag_info"]["bad_events"] == len(MALFORMED_EVENTS)
+    assert "not an object" in report["bag_info"]["first_bad_event"]
+    assert report["run"]["outcome"] == good["outcome"] != "unfinished"
+    assert report["run"]["executed_plans"] == good["executed"] > 0
+    text = _run(["bag-eval", str(path), "--quiet", "--out", str(tmp_path / "eval2")])
+    assert text.returncode == 0, text.stderr
+    assert f"skipped {len(MALFORMED_EVENTS)} malformed /sim_events" in text.stdout.splitlines()[0]
+
+
+def test_bag_eval_refuses_an_output_file_before_evaluating(tmp_path):
+    """--out naming an existing file (or a path under one) is refused at once with one line,
+    exit 2: no plan is evaluated first (it failed only after the whole evaluation)."""
+    out_file = tmp_path / "not_a_dir"
+    out_file.write_text("keep me\n")
+    for out in (out_file, out_file / "sub"):
+        res = _run(["bag-eval", str(BAG), "--out", str(out)])   # not quiet: progress lines
+        assert res.returncode == 2 and res.stdout == "", (res.stdout, res.stderr)
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and "is a file, not a directory" in lines[0], res.stderr
+    assert out_file.read_text() == "keep me\n"
+
+
+@pytest.mark.parametrize("flag,value,keyword", [
+    ("--rtol", "nan", "--rtol must be a finite number"),
+    ("--atol", "-1", "--atol must be a finite number >= 0"),
+    ("--samples", "10000000000", "--samples must be in 10..10_000_000"),
+])
+def test_bag_eval_refuses_bad_numeric_flags_with_one_line(tmp_path, flag, value, keyword):
+    res = _run(["bag-eval", str(BAG), flag, value, "--out", str(tmp_path / "eval")])
+    assert res.returncode == 2 and res.stdout == "", res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and keyword in lines[0], res.stderr
+
+
+@pytest.mark.parametrize("args,keyword", [
+    (["--start", "inf"], "--start must be a finite number"),
+    (["--duration", "inf"], "--duration must be a finite number"),
+    (["--start", "1e300"], "beyond the limit"),
+    (["--start", "nan"], "--start must be a finite number"),
+    (["--start", "11"], "beyond the end of the bag"),
+    (["--duration", "1e10"], "beyond the limit"),
+    (["--rate", "inf"], "--rate must be a finite number"),
+    (["--rate", "1e-300"], "--rate must be in"),
+    (["--delay", "inf"], "--delay must be a finite number"),
+    (["--linger", "nan"], "--linger must be a finite number"),
+    (["--wait-for-subscribers", "inf"], "--wait-for-subscribers must be a finite number"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_replay_refuses_non_finite_and_absurd_times_with_one_line(args, keyword):
+    """replay --start inf (and --duration inf, --start 1e300) was an OverflowError
+    traceback; --start past the bag's end (10.4 s) a run with nothing to play; --delay inf
+    a hang. Each is exit 2, one line on stderr, nothing on stdout."""
+    res = _run(["replay", str(BAG), "--delay", "0", "--json", *args])
+    assert res.returncode == 2 and res.stdout == "", (res.stdout, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and keyword in lines[0] and "Traceback" not in res.stderr, \
+        res.stderr
+
+
+def test_replay_duration_past_the_end_plays_to_the_end():
+    res = _run(["replay", str(BAG), "--rate", "50", "--delay", "0", "--json", "--start", "10",
+                "--duration", "1000"])
+    assert res.returncode == 0, res.stderr
+    stats = _json(res)
+    assert stats["published"] > 0 and stats["bag_s"] <= 0.5
