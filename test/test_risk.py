@@ -69,12 +69,25 @@ def test_importance_sampling_is_unbiased(mid_scenario, mid_truth):
 def test_importance_proposal_components_sample_their_density():
     """The importance weights divide by the proposal density: each component's sampler and
     density must agree (integral 1 over the unit cube, the same cell probabilities)."""
-    from density_planner_ros.core.risk import _BoxMixture, _TruncatedNormal
+    from density_planner_ros.core.risk.importance import _BoxMixture, _Proposal, _TruncatedNormal
+    from density_planner_ros.core.uncertainty import InitialUncertainty
     rng = np.random.default_rng(7)
-    comps = [_TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3])),
-             _BoxMixture(np.array([[0.1, 0.0, 0.5], [0.6, 0.2, 0.0]]),
-                         np.array([[0.5, 0.3, 1.0], [1.0, 0.9, 0.4]]))]
-    for comp in comps:
+    tn = _TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3]))
+    boxes = _BoxMixture(np.array([[0.1, 0.0, 0.5], [0.6, 0.2, 0.0]]),
+                        np.array([[0.5, 0.3, 1.0], [1.0, 0.9, 0.4]]))
+    # the whole mixture, with its defensive share of the initial distribution itself (a
+    # 2-D error and one disturbance: a 3-D unit cube)
+    unc = InitialUncertainty((0.1, 0.05), (0.0, 0.05))
+    mix = _Proposal(unc, [(0.7, tn), (0.3, boxes)], 0.1)
+
+    class Drawn:                      # the mixture's sampler in the components' interface
+        @staticmethod
+        def place(pick, s):
+            return mix.draw(s.shape[0], np.random.default_rng(11))[0]
+
+        pdf = staticmethod(mix.pdf)
+
+    for comp in (tn, boxes, Drawn()):
         uniform = rng.uniform(size=(400_000, 3))
         assert comp.pdf(uniform).mean() == pytest.approx(1.0, abs=0.01)   # integral over cube
         pts = comp.place(rng.uniform(size=200_000), rng.uniform(size=(200_000, 3)))
@@ -115,8 +128,12 @@ def test_per_step_and_segment_sums(mid_scenario):
     for seg in est.segments:
         assert seg.per_step.shape == (50,)
         assert seg.risk == pytest.approx(seg.per_step.sum())
-        assert seg.safe == (seg.risk <= est.threshold)
+        # a segment is certified when the bound of its prefix is below the threshold
+        assert seg.safe == (seg.prefix_upper <= est.threshold)
+        assert seg.risk_upper >= seg.risk and seg.std_error >= 0
+    assert est.segments[1].prefix_upper >= est.segments[0].prefix_upper
     assert est.total_risk == pytest.approx(sum(s.risk for s in est.segments))
+    assert est.total_risk_upper == est.segments[-1].prefix_upper
 
 
 @pytest.mark.parametrize("flow", ["network", "exact"])

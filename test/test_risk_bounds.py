@@ -179,3 +179,53 @@ def test_no_calibration_means_invalid_never_safe():
         sc, Uncalibrated(sc.config))
     assert fixed.valid and fixed.safe and fixed.total_risk == 0.0
     assert fixed.total_risk_upper == pytest.approx(fixed.excluded_mass)
+
+
+# ------------------------------------------------------------------ checkpoint identity
+def test_shipped_checkpoints_match_their_manifest_and_calibration():
+    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.network import read_manifest
+    manifest = read_manifest()
+    for system in ("car", "hovercraft"):
+        cfg = load_system_config(system)
+        for kind, name in (("network", f"{system}_trajectory.pt"), ("paper-network", f"{system}.pt")):
+            flow = make_flow(kind, cfg)
+            assert flow.model.provenance == "shipped" and name in manifest
+            assert manifest[name]["sha256"] == flow.model.sha256
+            m = flow.margin(50)
+            assert m is not None and m.shape == (2, 50) and 0 < m.max() < 0.02
+
+
+def test_a_checkpoint_resaved_with_a_wider_box_loses_its_calibration(tmp_path):
+    """Same weights, training box widened and re-saved: the stored calibration no longer
+    matches the model, so an 'auto' check is invalid (never safe) instead of certifying an
+    extrapolating network with the old margin."""
+    from density_planner_ros.core.flow import NetworkFlow
+    from density_planner_ros.core.network import load_checkpoint, save_checkpoint
+    cfg = load_system_config("car")
+    shipped = NetworkFlow.from_checkpoint(cfg)
+    wide = dict(shipped.model.config)
+    wide["training"] = {**wide["training"], "error_box": [2.0, 2.0, 1.0]}
+    path = save_checkpoint(tmp_path / "wide.pt", shipped.model.net, wide, shipped.model.metadata)
+    forged = NetworkFlow(load_checkpoint(path, cfg), cfg)
+    assert forged.model.provenance == "foreign" and forged.margin(50) is None
+    sc = scenario_from_dict({**BASE, "initial_std": [0.3, 0.3, 0.15],
+                             "obstacles": [{"center": [0.6, -1.2], "radius": 0.1}]})
+    res = make_estimator("importance", samples=300).estimate(sc, forged)
+    assert not res.valid and not res.safe and res.invalid_kind == "no_margin"
+
+
+def test_an_edited_shipped_checkpoint_is_refused(tmp_path):
+    """A models directory with its manifest (a copy of the shipped one): a file changed
+    after the manifest was written is refused with one line; an untouched one loads."""
+    import shutil
+
+    from density_planner_ros.core.network import CheckpointError, load_checkpoint, shipped_models_dir
+    models = tmp_path / "models"
+    shutil.copytree(shipped_models_dir(), models)
+    cfg = load_system_config("car")
+    assert load_checkpoint(models / "car.pt", cfg).provenance == "foreign"  # not the package's
+    data = bytearray((models / "car_trajectory.pt").read_bytes())
+    (models / "car_trajectory.pt").write_bytes(bytes(data) + b"\0")          # still a valid zip
+    with pytest.raises(CheckpointError, match="does not match the manifest.json"):
+        load_checkpoint(models / "car_trajectory.pt", cfg)

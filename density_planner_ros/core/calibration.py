@@ -114,7 +114,7 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
     q_first = conformal_quantile(scores[0], coverage)
     q_chained = conformal_quantile(scores[1], coverage) if segments > 1 else q_first
     return {"coverage": float(coverage), "draws": int(draws), "segments": int(segments),
-            "seed": int(seed),
+            "seed": int(seed), "fingerprint": flow.model.fingerprint,
             "first_segment": [float(v) for v in q_first],
             "chained_segments": [float(v) for v in q_chained],
             "max_bound": float(max(q_first.max(), q_chained.max())),
@@ -129,12 +129,16 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
             "compute_time_s": time.perf_counter() - t0}
 
 
-def stored_margin(metadata: Mapping[str, Any], steps: int) -> np.ndarray | None:
+def stored_margin(metadata: Mapping[str, Any], steps: int, fingerprint: str | None = None
+                  ) -> np.ndarray | None:
     """(2, steps) bounds of a checkpoint's calibration for steps 1..steps of a plan's first
     segment (row 0) and of its later segments (row 1), or None when the metadata has none
-    (a malformed record counts as none)."""
+    (a malformed record counts as none) or, given the model's ``fingerprint``, when the
+    record was made for another model (other weights, another training box or config)."""
     cal = metadata.get("calibration") if isinstance(metadata, Mapping) else None
     if not isinstance(cal, Mapping):
+        return None
+    if fingerprint is not None and cal.get("fingerprint") != fingerprint:
         return None
     try:
         arr = np.asarray([cal.get("first_segment"), cal.get("chained_segments")], dtype=float)

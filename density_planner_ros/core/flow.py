@@ -98,6 +98,7 @@ class NetworkFlow:
     def __init__(self, model: LoadedModel, config: SystemConfig):
         self.model = model
         self.config = config
+        self._fingerprint: str | None = None
         torch.set_num_threads(1)  # estimators run beside numpy/qhull on 2 cores
 
     @classmethod
@@ -140,7 +141,9 @@ class NetworkFlow:
         """The per-step position-error quantiles of the checkpoint's calibration (None when
         it has none; see :mod:`density_planner_ros.core.calibration`)."""
         from density_planner_ros.core.calibration import stored_margin
-        return stored_margin(self.model.metadata, steps)
+        if self._fingerprint is None:
+            self._fingerprint = self.model.fingerprint
+        return stored_margin(self.model.metadata, steps, self._fingerprint)
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         if steps > self.horizon:

@@ -20,6 +20,7 @@ A checkpoint is a plain dictionary of tensors and primitive values, loaded with
 from __future__ import annotations
 
 import hashlib
+import json
 import pickle
 import re
 import zipfile
@@ -115,7 +116,11 @@ class DensityNet(nn.Module):
 
 @dataclass
 class LoadedModel:
-    """A network with the metadata of its checkpoint."""
+    """A network with the metadata of its checkpoint.
+
+    ``provenance``: ``shipped`` (a file of the package's models/ directory whose sha256
+    matches models/manifest.json), ``foreign`` (any other file) or ``memory`` (not loaded
+    from a file)."""
 
     net: DensityNet
     system: str
@@ -123,10 +128,67 @@ class LoadedModel:
     metadata: dict[str, Any]
     path: Path | None
     sha256: str
+    provenance: str = "memory"
 
     @property
     def horizon(self) -> int:
         return int(self.config["horizon"])
+
+    @property
+    def fingerprint(self) -> str:
+        return model_fingerprint(self.net, self.config)
+
+
+def model_fingerprint(net: DensityNet, config: Mapping[str, Any]) -> str:
+    """sha256 of what a calibration is valid for: the weights, the normalisation and the
+    config the network was trained with (its training box, dt, gains, control limits).
+    A calibration record carries it; a checkpoint re-saved with another box, other weights
+    or another config no longer matches, and its calibration is not used."""
+    h = hashlib.sha256()
+    for name, tensor in sorted(net.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    keys = ("system", "dt", "horizon", "gains", "control_low", "control_high", "training")
+    h.update(json.dumps({k: config.get(k) for k in keys}, sort_keys=True).encode())
+    h.update(json.dumps([net.error_dim, net.disturbance_dim, net.control_dim, net.hidden,
+                         net.layers, net.arch, net.horizon]).encode())
+    return h.hexdigest()
+
+
+#: The shipped checkpoints' identities: models/manifest.json.
+MANIFEST = "manifest.json"
+
+
+def shipped_models_dir() -> Path:
+    from density_planner_ros.resources import share_path
+    return share_path("models")
+
+
+def read_manifest(models_dir: Path | None = None) -> dict[str, Any]:
+    """The manifest of a models directory ({} when there is none or it is unreadable)."""
+    path = (models_dir or shipped_models_dir()) / MANIFEST
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def write_manifest(models_dir: Path | None = None) -> Path:
+    """Record sha256, system, architecture, training box and calibration bound of every
+    checkpoint in ``models_dir`` (run by ``train`` and ``calibrate`` when they write there)."""
+    models_dir = models_dir or shipped_models_dir()
+    entries = {}
+    for file in sorted(models_dir.glob("*.pt")):
+        model = load_checkpoint(file, check_manifest=False)
+        cal = model.metadata.get("calibration") or {}
+        entries[file.name] = {
+            "sha256": model.sha256, "system": model.system, "arch": model.net.arch,
+            "training": model.config.get("training"), "fingerprint": model.fingerprint,
+            "calibration_max_bound_m": cal.get("max_bound")}
+    path = models_dir / MANIFEST
+    path.write_text(json.dumps(entries, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    return path
 
 
 def save_checkpoint(path: str | Path, net: DensityNet, config: SystemConfig | Mapping[str, Any],
@@ -168,15 +230,32 @@ def _one_line(exc: BaseException, limit: int = 300) -> str:
 
 
 def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
-                    system: str | None = None) -> LoadedModel:
+                    system: str | None = None, *, check_manifest: bool = True) -> LoadedModel:
     """Load and check a checkpoint; raise :class:`CheckpointError` with a clear reason.
 
     ``system``/``config`` state what the caller expects; a checkpoint for another system
-    or with other dimensions is refused.
+    or with other dimensions is refused. A file listed in the manifest.json beside it must
+    have the sha256 recorded there (a shipped checkpoint that was edited, re-saved or
+    replaced is refused). Provenance ``shipped``: listed, matching, and in the package's
+    models/ directory; anything else loads as ``foreign``.
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
+    provenance = "foreign"
+    sha = _file_sha256(path)
+    entry = read_manifest(path.parent).get(path.name) if check_manifest else None
+    if isinstance(entry, dict):
+        if entry.get("sha256") != sha:
+            raise CheckpointError(
+                f"checkpoint {path} does not match the {MANIFEST} beside it (sha256 "
+                f"{sha[:12]}, listed {str(entry.get('sha256'))[:12]}): it was modified or "
+                f"replaced; restore it or re-run density-planner train / calibrate")
+        try:
+            if path.resolve().parent == shipped_models_dir().resolve():
+                provenance = "shipped"
+        except FileNotFoundError:
+            pass
     # torch.save writes a zip archive with a CRC-32 per record: a cut, corrupted or edited
     # file is refused here, before torch reads any of it
     try:
@@ -230,7 +309,7 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
                               f"config has dt={config.dt}")
     net.eval()
     return LoadedModel(net, got, dict(payload["config"]), dict(payload.get("metadata", {})),
-                       path, _file_sha256(path))
+                       path, sha, provenance)
 
 
 def predict_trajectories(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndarray,

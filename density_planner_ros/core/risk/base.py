@@ -221,7 +221,8 @@ class Estimator(ABC):
         if m is None:
             raise EstimateInvalid(
                 f"model_margin is 'auto' but the {flow.name} flow model carries no calibrated "
-                f"error margin (run density-planner calibrate, or give a margin in metres)",
+                f"error margin valid for its weights and training box (run density-planner "
+                f"calibrate, or give a margin in metres)",
                 kind="no_margin")
         return np.asarray(m, dtype=float)
 
