@@ -104,10 +104,22 @@ def cmd_train(args: argparse.Namespace) -> int:
     model = network.LoadedModel(net, cfg.system, cfg.to_dict(), meta, None, "")
     meta["calibration"] = calibrate(NetworkFlow(model, cfg), cfg, seed=args.data_seed)
     network.save_checkpoint(out, net, cfg, meta)
+    _update_manifest(out)
     network.load_checkpoint(out, cfg)  # what we ship must pass the loader that guards it
     print(json.dumps({"checkpoint": str(out), **metrics,
                       "calibration_max_bound_m": meta["calibration"]["max_bound"]}, indent=2))
     return 0
+
+
+def _update_manifest(path: Path) -> None:
+    """A checkpoint written into the shipped models/ directory is recorded in its manifest."""
+    from density_planner_ros.core import network
+    try:
+        shipped = network.shipped_models_dir().resolve()
+    except FileNotFoundError:
+        return
+    if path.resolve().parent == shipped:
+        network.write_manifest(shipped)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -129,6 +141,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         meta["calibration"] = record
         # the checkpoint's own config (its training box) is kept, never today's YAML
         network.save_checkpoint(out, model.net, model.config, meta)
+        _update_manifest(out)
         network.load_checkpoint(out, cfg)
     record = {"checkpoint": str(out), "written": not args.dry_run, **record}
 
@@ -163,7 +176,12 @@ def cmd_model_info(args: argparse.Namespace) -> int:
     for system, arch in jobs:
         path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(system, arch)
         model = load_checkpoint(path, load_system_config(system))
+        cal = model.metadata.get("calibration") or {}
+        valid_cal = bool(cal) and cal.get("fingerprint") == model.fingerprint
         out[f"{system}/{model.net.arch}"] = {"path": str(path), "sha256": model.sha256,
+                       "provenance": model.provenance,
+                       "calibration_valid": valid_cal,
+                       "calibration_max_bound_m": cal.get("max_bound") if valid_cal else None,
                        "system": model.system, "arch": model.net.arch,
                        "dims": {"error": model.net.error_dim,
                                 "disturbance": model.net.disturbance_dim,
@@ -174,7 +192,11 @@ def cmd_model_info(args: argparse.Namespace) -> int:
         lines = []
         for s, m in o.items():
             v = m["metadata"].get("validation", {})
-            lines.append(f"{s}: {m['path']} (sha256 {m['sha256'][:12]})")
+            lines.append(f"{s}: {m['path']} (sha256 {m['sha256'][:12]}, {m['provenance']})")
+            bound = m["calibration_max_bound_m"]
+            lines.append("  calibrated position-error bound: " + (
+                f"{1e3 * bound:.2f} mm" if bound is not None else
+                "none valid for this model (run density-planner calibrate)"))
             lines.append(f"  architecture: {m['metadata'].get('architecture')}")
             lines.append(f"  data seed {m['metadata'].get('data_seed')}, epochs "
                          f"{m['metadata'].get('epochs')}, train time "

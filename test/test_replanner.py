@@ -128,7 +128,7 @@ def test_frozen_segments_are_kept_and_an_unsafe_frozen_one_is_infeasible(
 
 
 def test_impossible_scene_is_infeasible_never_safe(car, flow, planner, unc):
-    # An obstacle 0.12 m beside the start: the initial uncertainty (3 sigma = 0.3 m)
+    # An obstacle 0.12 m beside the start: the initial uncertainty (5 sigma = 0.5 m)
     # overlaps it before any control can act, so no candidate for segment 0 is safe.
     obstacles = [Obstacle((0.3, 0.3), 0.18)]
     plan = planner.plan(START, GOAL, obstacles)
