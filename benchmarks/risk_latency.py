@@ -83,7 +83,8 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {}
     print(f"| system | estimator | median time per segment | speed-up vs barycentric | "
-          f"median abs error | estimate / truth (min..max) |\n|---|---|---|---|---|---|")
+          f"median abs error | estimate / truth (min..max) | upper bound >= truth |\n"
+          f"|---|---|---|---|---|---|---|")
     for system in CASES:
         sc = one_segment(system)
         gt = sized_ground_truth(sc, seed=4242, rel_se=0.015)
@@ -98,12 +99,15 @@ def main() -> int:
             rows[label] = {"median_time_s": statistics.median(r.compute_time_s for r in res),
                            "median_abs_error": float(np.median(np.abs(ratio - 1))),
                            "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max()),
-                           "ratios": ratio.tolist()}
+                           "ratios": ratio.tolist(),
+                           "upper_covers": int(sum(r.total_risk_upper >= gt.total_risk
+                                                   for r in res)), "seeds": len(res)}
         base = rows[METHODS[0][0]]["median_time_s"]
         for label, r in rows.items():
             print(f"| {system} | {label} | {1000 * r['median_time_s']:.1f} ms | "
                   f"{base / r['median_time_s']:.0f}x | {r['median_abs_error']:.2f} | "
-                  f"{r['ratio_min']:.2f}..{r['ratio_max']:.2f} |")
+                  f"{r['ratio_min']:.2f}..{r['ratio_max']:.2f} | "
+                  f"{r['upper_covers']}/{r['seeds']} |")
         big = run(sc, flows, "importance", "network", 512_000, range(3))
         rows["importance@512000"] = {"median_time_s": statistics.median(r.compute_time_s for r in big),
                                      "ratios": [r.total_risk / gt.total_risk for r in big]}
