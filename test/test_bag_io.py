@@ -66,11 +66,20 @@ def cdr():
                             states=np.arange(9, dtype=float) + i, controls=np.ones(2))
         if topic == "/risk_report":
             Seg = ts.types["density_planner_msgs/msg/SegmentRisk"]
-            return M[topic](header=header(i), plan_id=1000 + i, valid=True, reason="", safe=True,
-                            threshold=1e-4, total_risk=1e-6 * i, estimator="importance/network",
-                            samples=1000, compute_time=0.01,
-                            segments=[Seg(index=0, risk=1e-6 * i, per_step=np.full(2, 1e-7),
-                                          safe=True, compute_time=0.01)])
+            return M[topic](header=header(i), plan_id=1000 + i, valid=True, reason="",
+                            invalid_segment=-1, invalid_kind="", safe=True, threshold=1e-4,
+                            total_risk=1e-6 * i, std_error=1e-7, total_risk_upper=2e-6 * i,
+                            collision_probability=5e-7 * i,
+                            collision_probability_upper=1e-6 * i, confidence=0.95,
+                            model_margin=0.005, excluded_mass=1.7e-6, unknown_mass=0.0,
+                            bound="normal", estimator="importance/network", samples=1000,
+                            samples_used=1232, compute_time=0.01,
+                            segments=[Seg(index=0, risk=1e-6 * i, std_error=1e-7,
+                                          risk_upper=2e-6 * i, prefix_upper=2e-6 * i,
+                                          collision_probability=5e-7 * i,
+                                          collision_probability_upper=1e-6 * i,
+                                          per_step=np.full(2, 1e-7), safe=True,
+                                          compute_time=0.01)])
         if topic == "/odom":
             return ts.types["nav_msgs/msg/Odometry"](
                 header=header(i), child_frame_id="base_link",
