@@ -19,6 +19,8 @@ from density_planner_ros.core.network import ARCHITECTURES as ARCHES
 from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS
 
 DATA_DIR = Path("data")
+#: Largest true-system Monte Carlo run (ground-truth -n, evaluate --rollouts)
+MAX_ROLLOUTS = 100_000_000
 
 
 class UsageError(Exception):
@@ -311,8 +313,8 @@ def _margin_arg(text: str) -> float | str:
 def cmd_ground_truth(args: argparse.Namespace) -> int:
     from density_planner_ros.core.ground_truth import ground_truth
     from density_planner_ros.core.scenario import load_scenario
-    if args.rollouts < 1:
-        raise UsageError("-n must be >= 1")
+    if not 1 <= args.rollouts <= MAX_ROLLOUTS:
+        raise UsageError(f"-n must be in 1..{MAX_ROLLOUTS:_} (10^8 rollouts take hours)")
     scenario = load_scenario(args.scenario, horizon=10**6)
     gt = ground_truth(scenario, args.rollouts, args.seed, progress=not args.quiet)
     out = gt.to_dict()
@@ -372,8 +374,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from density_planner_ros.core.evaluation import evaluate, write_outputs
     if args.envs is not None and args.envs < 1:
         raise UsageError("--envs must be >= 1")
-    if args.rollouts is not None and args.rollouts < 1:
-        raise UsageError("--rollouts must be >= 1")
+    if args.rollouts is not None and not 1 <= args.rollouts <= MAX_ROLLOUTS:
+        raise UsageError(f"--rollouts must be in 1..{MAX_ROLLOUTS:_}")
     if args.samples is not None:
         _check_samples(args.samples)
     _check_out_dir(args.out)          # before the evaluation (minutes), not after it

@@ -46,10 +46,9 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
-import yaml
 
 from density_planner_ros.core.config import (ConfigError, SystemConfig, load_system_config,
-                                             validated_vector)
+                                             read_yaml_file, validated_vector)
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.replanner import (BUDGETS, CachedChecker, PerturbationSearch,
@@ -217,11 +216,7 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     """
     from density_planner_ros.resources import share_path
     file = Path(path) if path is not None else share_path("config", "evaluation.yaml")
-    try:
-        with open(file, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{file} is not valid YAML: {str(exc).splitlines()[0]}") from exc
+    data = read_yaml_file(file, "evaluation config")
     if not isinstance(data, Mapping) or system not in data:
         raise ConfigError(f"{file} has no section for the {system}")
     config = load_system_config(system)
