@@ -410,7 +410,8 @@ def demo_overrides(world, world_file: str | Path, *, estimator: str | None = Non
                               "steps_per_segment": world.steps_per_segment},
         "replanner": {**common, "segments": world.segments, "threshold": world.threshold,
                       "steps_per_segment": world.steps_per_segment},
-        "simulator": {**common, "world": str(world_file), "seed": int(seed)},
+        "simulator": {**common, "world": str(world_file), "seed": int(seed),
+                      "threshold": world.threshold},
     }
     if estimator:
         out["risk_estimator"]["estimator"] = estimator

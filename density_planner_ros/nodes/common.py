@@ -1,13 +1,19 @@
-"""Shared node plumbing: QoS profiles, typed parameter declaration, a clean main()."""
+"""Shared node plumbing: QoS profiles, typed parameter declaration, the freshness and
+diagnostics parameters, /diagnostics (:class:`Health`), a clean main()."""
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+import threading
+import time
+from collections import Counter
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -84,6 +90,135 @@ def follow_parameters(node: Node, aliases: dict[str, str] | None = None) -> None
 def declare_system(node: Node) -> str:
     return declare(node, "system", "car", "Robot model: selects config/<system>.yaml, the "
                    "checkpoint and the state/control layout", choices=SYSTEMS, read_only=True)
+
+
+def declare_diagnostics_period(node: Node) -> float:
+    return declare(node, "diagnostics_period", 1.0, "Publish /diagnostics this often [s]; "
+                   "0 = never", low=0.0, high=3600.0, read_only=True)
+
+
+def declare_freshness(node: Node) -> None:
+    """``max_age`` and ``future_tolerance``: the freshness rule of state estimates, plans and
+    reports (see :func:`density_planner_ros.nodes.conversions.stamp_problem`)."""
+    node.max_age = declare(node, "max_age", 5.0, "A state estimate, plan or report stamped "
+                           "more than this before now is stale and refused [s]; an unstamped "
+                           "one (stamp 0) counts from its arrival", low=0.001, high=1e6)
+    node.future_tolerance = declare(node, "future_tolerance", 0.5, "Allowance for clock "
+                                    "skew: stamps up to this far after now are accepted, "
+                                    "later ones refused [s]", low=0.0, high=3600.0)
+
+
+#: refusal kinds counted on /diagnostics as ``refused_<kind>``
+REFUSAL_KINDS = ("input", "scenario", "frame", "stale", "start", "size", "busy", "event",
+                 "certificate")
+
+
+class Health:
+    """What a node says on /diagnostics (diagnostic_msgs/DiagnosticArray, one status named
+    ``"<node>: <title>"``, every ``period`` s; 0 = never).
+
+    Keys every node publishes: ``worker_alive`` (the node's worker thread, or the executor
+    that publishes this), ``successes``, ``last_success_time`` (s since the epoch),
+    ``last_success_age_s``, ``queue_depth`` (work waiting), ``refused_total``,
+    ``refused_<kind>`` for every kind of :data:`REFUSAL_KINDS`, ``last_refusal`` (its
+    one-line reason), ``stale_inputs`` (refused as stale or from the future),
+    ``invalid_inputs`` (refused as malformed, unusable, in another frame, off the estimate,
+    uncertified), ``rss_mb``; then the node's own ``values()``. Level ERROR when the worker
+    is dead, WARN when something was refused since the last message (or ``warn()`` says
+    why), else OK. Thread safe: the replanner's worker counts from its own thread.
+    """
+
+    def __init__(self, node: Node, title: str, period: float, *,
+                 values: Callable[[], Mapping[str, Any]] | None = None,
+                 worker: Callable[[], bool] | None = None,
+                 queue: Callable[[], int] | None = None,
+                 warn: Callable[[], str | None] | None = None) -> None:
+        self.node = node
+        self.name = f"{node.get_name()}: {title}"
+        self.values = values
+        self.worker = worker
+        self.queue = queue
+        self.warn = warn
+        self.lock = threading.Lock()
+        self.refusals: Counter[str] = Counter()
+        self.last_refusal = ""
+        self.successes = 0
+        self.last_success: float | None = None       # time.time()
+        self._reported_refusals = 0
+        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", REPORT)
+        if period > 0:
+            node.create_timer(period, self.publish)
+
+    def success(self) -> None:
+        with self.lock:
+            self.successes += 1
+            self.last_success = time.time()
+
+    def refused(self, kind: str, reason: str) -> None:
+        """Count one refusal (``kind`` of :data:`REFUSAL_KINDS`) and keep its reason."""
+        with self.lock:
+            self.refusals[kind if kind in REFUSAL_KINDS else "input"] += 1
+            self.last_refusal = " ".join(str(reason).split())[:300]
+
+    def status(self) -> DiagnosticStatus:
+        with self.lock:
+            refusals, last = dict(self.refusals), self.last_refusal
+            successes, last_ok = self.successes, self.last_success
+            new = sum(refusals.values()) - self._reported_refusals
+            self._reported_refusals += new
+        alive = self.worker() if self.worker is not None else True
+        level, message = DiagnosticStatus.OK, "ok"
+        note = self.warn() if self.warn is not None else None
+        if not alive:
+            level, message = DiagnosticStatus.ERROR, "worker thread is not running"
+        elif new > 0:
+            level, message = DiagnosticStatus.WARN, f"{new} refused since the last report: {last}"
+        elif note:
+            level, message = DiagnosticStatus.WARN, note
+        values: dict[str, Any] = {
+            "worker_alive": alive, "successes": successes,
+            "last_success_time": None if last_ok is None else f"{last_ok:.3f}",
+            "last_success_age_s": None if last_ok is None else time.time() - last_ok,
+            "queue_depth": self.queue() if self.queue is not None else 0,
+            "refused_total": sum(refusals.values()), "last_refusal": last,
+            "stale_inputs": refusals.get("stale", 0),
+            "invalid_inputs": sum(v for k, v in refusals.items()
+                                  if k not in ("stale", "busy", "size"))}
+        values.update({f"refused_{k}": refusals.get(k, 0) for k in REFUSAL_KINDS})
+        values["rss_mb"] = rss_mb()
+        if self.values is not None:
+            values.update(self.values())
+        status = DiagnosticStatus(level=level, name=self.name, message=message,
+                                  hardware_id=getattr(self.node, "system_name", ""))
+        status.values = [KeyValue(key=k, value=_diag_text(v)) for k, v in values.items()]
+        return status
+
+    def publish(self) -> None:
+        out = DiagnosticArray(status=[self.status()])
+        out.header.stamp = self.node.get_clock().now().to_msg()
+        try:
+            self.pub.publish(out)
+        except Exception:  # the context is shutting down
+            pass
+
+
+def _diag_text(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def rss_mb() -> float | None:
+    """Resident memory of this process [MB] (Linux /proc; None elsewhere)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def event_json(kind: str, **fields: Any) -> str:

@@ -59,6 +59,41 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
+def stamp_problem(what: str, stamp: Time, now_ns: int, max_age: float,
+                  future_tolerance: float, received_ns: int | None = None) -> str | None:
+    """The freshness rule (README "Fail-safe behaviour"): a message stamped more than
+    ``max_age`` s before ``now_ns`` is stale (a clock that was never set, 1970, is 1.7e9 s
+    old), one stamped more than ``future_tolerance`` s after it is from the future (the
+    allowance is for clock skew between machines). A zero stamp means "unstamped" (the ROS
+    convention): such a message is as old as its arrival ``received_ns`` (None: it arrived
+    now). None when fresh, else a one-line reason."""
+    ns = stamp_to_ns(stamp)
+    if ns == 0:
+        if received_ns is None:
+            return None
+        age = (now_ns - int(received_ns)) * 1e-9
+        if age > max_age:
+            return (f"{what} is unstamped and arrived {age:.3g} s ago (max_age {max_age:g} s)")
+        return None
+    age = (now_ns - ns) * 1e-9
+    if age > max_age:
+        return f"{what} is stale: stamped {age:.3g} s ago (max_age {max_age:g} s)"
+    if -age > future_tolerance:
+        return (f"{what} is stamped {-age:.3g} s in the future (future_tolerance "
+                f"{future_tolerance:g} s)")
+    return None
+
+
+def frame_problem(frames: dict[str, str], frame_id: str) -> str | None:
+    """Every input of one check must be in the node's ``frame_id``; an empty frame_id is
+    taken to be ``frame_id``. None when they agree, else a one-line reason."""
+    wrong = [f"{name} in {frame!r}" for name, frame in frames.items()
+             if (frame or frame_id) != frame_id]
+    if not wrong:
+        return None
+    return f"frame mismatch: {', '.join(wrong)}, this node works in {frame_id!r} (frame_id)"
+
+
 # ----------------------------------------------------------------- orientation
 def yaw_to_quaternion(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
@@ -371,16 +406,19 @@ def invalid_result(reason: str, threshold: float, estimator: str = "", samples: 
                       invalid_kind="input")
 
 
-def verified_prefix(report: RiskReport) -> int:
+def verified_prefix(report: RiskReport, threshold: float | None = None) -> int:
     """Number of leading segments a report certifies (0 for an invalid report): in order,
     flagged safe, and the bound of their running risk, recomputed here from the report's own
     numbers, at most its threshold (a consumer re-checks the certificate, never trusts the
-    flag alone)."""
+    flag alone). With ``threshold`` (the consumer's own) the bound must meet the smaller of
+    the two."""
     if not report.valid:
         return 0
     thr = float(report.threshold)
     if not (math.isfinite(thr) and 0.0 <= thr <= 1.0):
         return 0
+    if threshold is not None:
+        thr = min(thr, float(threshold))
     n = 0
     for i, s in enumerate(report.segments):
         up = float(s.prefix_upper)
@@ -388,6 +426,44 @@ def verified_prefix(report: RiskReport) -> int:
             break
         n += 1
     return n
+
+
+def certificate_problem(report: RiskReport, *, plan_id: int, segments: int,
+                        threshold: float, frame_id: str | None = None) -> str | None:
+    """What a consumer checks before it moves (or publishes) a plan on a report: the report
+    is for this plan (``plan_id``) and lists exactly its ``segments``, is valid and safe, its
+    total bound and every running total (``prefix_upper``, in order) are at most the smaller
+    of its threshold and the consumer's ``threshold``, and it is in ``frame_id`` (empty =
+    that frame). None when the report certifies the whole plan, else a one-line reason;
+    never raises on a malformed report."""
+    try:
+        if int(report.plan_id) != int(plan_id):
+            return f"the report is for plan {report.plan_id}, not plan {plan_id}"
+        n = len(report.segments)
+        if n != int(segments):
+            return f"the report lists {n} segments, the plan has {segments}"
+        if not report.valid:
+            return f"the report is invalid: {' '.join(str(report.reason).split())[:200]}"
+        if not report.safe:
+            return "the report is not safe"
+        if frame_id is not None:
+            why = frame_problem({"report": report.header.frame_id}, frame_id)
+            if why:
+                return why
+        thr = min(float(report.threshold), float(threshold))
+        total = float(report.total_risk_upper)
+        if not (math.isfinite(thr) and 0.0 <= thr <= 1.0):
+            return f"the report's threshold {report.threshold} is not in [0, 1]"
+        if not (math.isfinite(total) and 0.0 <= total <= thr):
+            return f"total_risk_upper {total:.3g} exceeds the threshold {thr:g}"
+        k = verified_prefix(report, threshold)
+        if k != n:
+            s = report.segments[k]
+            return (f"segment {k} is not certified (index {s.index}, safe {bool(s.safe)}, "
+                    f"prefix_upper {float(s.prefix_upper):.3g}, threshold {thr:g})")
+    except (TypeError, ValueError, AttributeError, IndexError) as exc:
+        return f"malformed report: {type(exc).__name__}: {exc}"
+    return None
 
 
 # ----------------------------------------------------------------- planning

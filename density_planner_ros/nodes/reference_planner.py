@@ -11,6 +11,12 @@ judged by the risk estimator.
 Goal region: a request's ``goal_tolerance`` > 0 is used as is; 0 means
 ``goal_tolerance_scale`` times the scenario's tolerance (so that the tracked robot, not only
 the reference, ends inside the scenario's goal region).
+
+Refused (issue 15): a request for more than ``max_segments`` segments (one line, at once);
+an unusable /scenario (another system or frame, a bad obstacle, too many) drops the world,
+so nothing is planned on the topic until a usable one arrives; state estimates in another
+frame than ``frame_id`` (empty = ``frame_id``) or stale / from the future (``max_age``,
+``future_tolerance``) are not planned from. ``/diagnostics`` every ``diagnostics_period``.
 """
 from __future__ import annotations
 
@@ -25,8 +31,9 @@ from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (LATCHED, STREAM, declare, declare_system,
-                                              follow_parameters, run_node)
+from density_planner_ros.nodes.common import (LATCHED, STREAM, Health, declare,
+                                              declare_diagnostics_period, declare_freshness,
+                                              declare_system, follow_parameters, run_node)
 from nav_msgs.msg import Odometry
 
 
@@ -36,6 +43,9 @@ class ReferencePlannerNode(Node):
         self.system_name = declare_system(self)
         self.segments = declare(self, "segments", 8, "Segments of a plan when a request "
                                 "asks for 0", low=1, high=1000)
+        self.max_segments = declare(self, "max_segments", 100, "Longest plan a request may ask "
+                                    "for [segments]; more are refused at once", low=1,
+                                    high=1000)
         self.steps = declare(self, "steps_per_segment", 50, "Euler steps per segment (at most "
                              "the network horizon)", low=1, high=50, read_only=True)
         self.goal_tolerance_scale = declare(self, "goal_tolerance_scale", 0.5, "NLP goal "
@@ -60,14 +70,22 @@ class ReferencePlannerNode(Node):
         self.publish_service_plans = declare(self, "publish_service_plans", False, "Also "
                                              "publish every /plan_reference result on "
                                              "/reference_trajectory")
-        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans")
+        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans; the "
+                                "scenario and the estimates must be in it (an empty frame_id "
+                                "counts as this one)")
+        declare_freshness(self)
+        self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self, {"goal_tolerance": "default_tolerance"})
 
         self.config = load_system_config(self.system_name)
         self._planners: dict[float, ReferencePlanner] = {}
         self.world: World | None = None
+        self.world_problem: str | None = None    # why the latest /scenario is unusable
         self.estimate: np.ndarray | None = None
+        self.estimate_received_ns = 0
         self.plan_id = 0
+        self.health = Health(self, "planning", self.diagnostics_period,
+                             values=self._diagnostic_values)
         self.pub = self.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
         self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
         self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
@@ -97,8 +115,14 @@ class ReferencePlannerNode(Node):
         return self.default_tolerance
 
     def _plan(self, start, goal, obstacles, segments: int, tolerance: float) -> PlanResult:
-        return self._planner(self._tolerance(tolerance)).plan(
-            start, goal, obstacles, segments=segments or self.segments, inflate=self.inflate)
+        n = int(segments) or self.segments
+        if n > self.max_segments:
+            raise _TooLarge(f"{n} segments exceed max_segments {self.max_segments}")
+        result = self._planner(self._tolerance(tolerance)).plan(
+            start, goal, obstacles, segments=n, inflate=self.inflate)
+        if result.success:
+            self.health.success()
+        return result
 
     def _message(self, result: PlanResult) -> ReferenceTrajectory:
         self.plan_id += 1
@@ -112,28 +136,65 @@ class ReferencePlannerNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _on_scenario(self, msg: Scenario) -> None:
+        """A usable world replaces the current one; an unusable one drops it."""
         try:
-            self.world = cv.world_from_msg(msg, self.config)
+            why = cv.frame_problem({"scenario": msg.header.frame_id}, self.frame_id)
+            if why:
+                raise ConfigError(why)
+            self.world, self.world_problem = cv.world_from_msg(msg, self.config), None
         except ConfigError as exc:
-            self.get_logger().error(f"ignoring scenario: {exc}")
+            self.world, self.world_problem = None, " ".join(str(exc).split())
+            self.health.refused("scenario", f"unusable /scenario: {exc}")
+            self.get_logger().error(f"unusable scenario, nothing is planned on the topic until "
+                                    f"a usable one arrives: {exc}")
             return
         if self.plan_on_scenario:
             self._plan_and_publish()
 
     def _on_estimate(self, msg: Odometry) -> None:
         try:
+            why = cv.frame_problem({"state estimate": msg.header.frame_id}, self.frame_id)
+            if why:
+                raise _Refused("frame", why)
+            why = cv.stamp_problem("state estimate", msg.header.stamp,
+                                   self.get_clock().now().nanoseconds, self.max_age,
+                                   self.future_tolerance)
+            if why:
+                raise _Refused("stale", why)
             self.estimate = cv.state_from_odometry(msg, self.config)
+            self.estimate_received_ns = self.get_clock().now().nanoseconds
         except ConfigError as exc:
+            self.health.refused(getattr(exc, "kind", "input"), f"state estimate: {exc}")
             self.get_logger().warning(f"ignoring state estimate: {exc}", throttle_duration_sec=5)
+
+    def _diagnostic_values(self) -> dict:
+        return {"world": ("unusable" if self.world_problem else
+                          "none" if self.world is None else "ok"),
+                "world_problem": self.world_problem or "", "plans_published": self.plan_id,
+                "max_segments": self.max_segments,
+                "estimate_age_s": (None if self.estimate is None else
+                                   (self.get_clock().now().nanoseconds
+                                    - self.estimate_received_ns) * 1e-9)}
 
     def _plan_and_publish(self) -> None:
         if self.world is None:
             return
-        start = self.estimate if self.estimate is not None else self.world.start
+        start = self.world.start
+        if self.estimate is not None:
+            age = (self.get_clock().now().nanoseconds - self.estimate_received_ns) * 1e-9
+            if age > self.max_age:
+                why = (f"the latest state estimate arrived {age:.3g} s ago (max_age "
+                       f"{self.max_age:g} s): not planned from")
+                self.health.refused("stale", why)
+                self.get_logger().warning(why, throttle_duration_sec=5)
+                return
+            start = self.estimate
         try:
             result = self._plan(start, self.world.goal, self.world.obstacles, 0, 0.0)
-        except ConfigError as exc:
-            self.get_logger().error(f"cannot plan: {exc}")
+        except Exception as exc:  # a bad world or a solver crash: no plan, the node goes on
+            why = str(exc) if isinstance(exc, ConfigError) else f"{type(exc).__name__}: {exc}"
+            self.health.refused(getattr(exc, "kind", "input"), f"cannot plan: {why}")
+            self.get_logger().error(f"cannot plan: {why}")
             return
         if not result.success:
             self.get_logger().warning(f"no reference: {result.message}")
@@ -152,11 +213,14 @@ class ReferencePlannerNode(Node):
                                 int(request.segments), float(request.goal_tolerance))
         except ConfigError as exc:
             response.success = False
-            response.message = f"invalid request: {exc}"
+            response.message = " ".join(f"invalid request: {exc}".split())
+            self.health.refused("size" if isinstance(exc, _TooLarge) else "input",
+                                response.message)
             return response
         except Exception as exc:  # a solver crash must not take the node down
             response.success = False
-            response.message = f"planner error: {type(exc).__name__}: {exc}"
+            response.message = " ".join(f"planner error: {type(exc).__name__}: {exc}".split())
+            self.health.refused("input", response.message)
             self.get_logger().error(response.message)
             return response
         response.success = bool(result.success)
@@ -167,6 +231,16 @@ class ReferencePlannerNode(Node):
         if self.publish_service_plans:
             self.pub.publish(response.trajectory)
         return response
+
+
+class _Refused(ConfigError):
+    def __init__(self, kind: str, reason: str) -> None:
+        super().__init__(reason)
+        self.kind = kind
+
+
+class _TooLarge(ConfigError):
+    """A request beyond ``max_segments``."""
 
 
 def main(args=None) -> int:

@@ -20,6 +20,18 @@ number of segments is used as the first plan (``use_reference``). Only verified 
 ``/safe_trajectory`` (latched) and its RiskReport on ``/safe_risk_report`` (latched, same
 plan_id; ``reason`` carries Algorithm 1's summary). ``/replanner/status`` (std_msgs/String
 with one JSON object, reliable + transient local, depth 20) reports every run, feasible or not.
+
+What it refuses (issue 15): an unusable /scenario (another system or frame, a bad
+obstacle, too many) drops the world: nothing is planned, and a run that was under way is
+not published, until a usable one arrives. State estimates and references in another frame
+than ``frame_id`` (empty = ``frame_id``), and stale or future estimates (``max_age``,
+``future_tolerance``), are not used. A /sim_events message that is not a JSON object with
+the fields its event needs (an integer ``hold_id``, a finite ``estimate`` of the state's
+length, ...) is ignored with a warning and counted. Every /estimate_risk reply is
+re-checked before a plan is published (``conversions.certificate_problem``: its plan id,
+segment count, valid, safe, total and running totals against ``threshold``, frame). The
+worker runs each loop under a guard, and ``/diagnostics`` (every ``diagnostics_period``)
+says whether it is alive, what it is doing and what was refused.
 """
 from __future__ import annotations
 
@@ -43,7 +55,8 @@ from density_planner_ros.core.scenario import RiskScenario
 from density_planner_ros.core.systems import TrackingSystem, same_state
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
+from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, Health, declare,
+                                              declare_diagnostics_period, declare_freshness,
                                               declare_system, event_json, follow_parameters,
                                               run_node)
 from nav_msgs.msg import Odometry
@@ -121,7 +134,11 @@ class ReplannerNode(Node):
         self.resend_after = declare(self, "resend_after", 5.0, "Re-publish the last verified "
                                     "plan if the robot still holds for it after this long [s]",
                                     low=0.1, high=3600.0)
-        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans")
+        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans; the "
+                                "scenario, estimates, references and risk reports must be in "
+                                "it (an empty frame_id counts as this one)")
+        declare_freshness(self)
+        self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self)
 
         from density_planner_ros.core.replanner import (PerturbationSearch, Replanner,
@@ -146,9 +163,21 @@ class ReplannerNode(Node):
         self.done_hold = 0                      # last hold id a plan was published for
         self.retry_at: dict[int, float] = {}    # hold id -> when to try it again
         self.deadline = math.inf                # of the current run's service calls
-        self.last_published: tuple[int, float, ReferenceTrajectory, RiskReport] | None = None
+        #: (hold id, when, plan, report, the world it was verified for)
+        self.last_published: tuple[int, float, ReferenceTrajectory, RiskReport, World] | None \
+            = None
         self.plan_counter = 0
-        self.checks: dict[bytes, RiskResult] = {}
+        self.checks: dict[bytes, tuple[RiskResult, RiskReport, int]] = {}
+        self.request_counter = 0                # plan ids of /estimate_risk requests
+        self.world_problem: str | None = None   # why the latest /scenario is unusable
+        self.run_world: World | None = None     # the world of the run under way
+        self.heartbeat = time.monotonic()       # the worker's last loop
+        self.job = ""                           # what the worker is doing
+        self.job_since = time.monotonic()
+        self.runs = 0
+        self.health = Health(self, "algorithm 1", self.diagnostics_period,
+                             values=self._diagnostic_values,
+                             worker=lambda: self.worker.is_alive(), queue=self._pending_jobs)
 
         self.pub_traj = self.create_publisher(ReferenceTrajectory, "/safe_trajectory", LATCHED)
         self.pub_report = self.create_publisher(RiskReport, "/safe_risk_report", LATCHED)
@@ -173,30 +202,57 @@ class ReplannerNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _on_scenario(self, msg: Scenario) -> None:
+        """A usable world replaces the current one; an unusable one drops it (nothing is
+        planned against the previous world)."""
         try:
+            why = cv.frame_problem({"scenario": msg.header.frame_id}, self.frame_id)
+            if why:
+                raise ConfigError(why)
             world = cv.world_from_msg(msg, self.config)
         except ConfigError as exc:
-            self.get_logger().error(f"ignoring scenario: {exc}")
+            with self.lock:
+                self.world, self.world_problem = None, " ".join(str(exc).split())
+            self.health.refused("scenario", f"unusable /scenario: {exc}")
+            self.get_logger().error(f"unusable scenario, nothing is planned until a usable "
+                                    f"one arrives: {exc}")
             return
         with self.lock:
-            self.world = world
+            self.world, self.world_problem = world, None
         self.wake.set()
 
     def _on_estimate(self, msg: Odometry) -> None:
+        why = cv.frame_problem({"state estimate": msg.header.frame_id}, self.frame_id)
+        kind = "frame"
+        if why is None:
+            kind, why = "stale", cv.stamp_problem(
+                "state estimate", msg.header.stamp, self.get_clock().now().nanoseconds,
+                self.max_age, self.future_tolerance)
+        if why:
+            self.health.refused(kind, why)
+            self.get_logger().warning(f"ignoring /state_estimate: {why}",
+                                      throttle_duration_sec=5.0)
+            return
         with self.lock:
             self.estimates.append(msg)
 
     def _on_reference(self, msg: ReferenceTrajectory) -> None:
+        why = cv.frame_problem({"reference": msg.header.frame_id}, self.frame_id)
+        if why:
+            self.health.refused("frame", why)
+            self.get_logger().warning(f"ignoring /reference_trajectory: {why}")
+            return
         with self.lock:
             self.reference = msg
         self.wake.set()
 
     def _on_event(self, msg: String) -> None:
-        try:
-            ev = json.loads(msg.data)
-            kind = ev["event"]
-        except (ValueError, KeyError, TypeError):
+        ev, why = self._parse_event(msg.data)
+        if ev is None:
+            self.health.refused("event", f"/sim_events: {why}")
+            self.get_logger().warning(f"ignoring /sim_events message: {why}",
+                                      throttle_duration_sec=1.0)
             return
+        kind = ev["event"]
         with self.lock:
             if kind == "holding":
                 self.hold, self.moving = ev, None
@@ -209,30 +265,101 @@ class ReplannerNode(Node):
                 self.finished = kind
         self.wake.set()
 
+    def _parse_event(self, data: str) -> tuple[dict | None, str]:
+        """A /sim_events payload as a dict with the fields its event needs, or (None, why)."""
+        try:
+            ev = json.loads(data)
+        except Exception as exc:  # not JSON, too deep, ...
+            return None, f"not JSON ({type(exc).__name__})"
+        if not isinstance(ev, dict):
+            return None, f"not a JSON object but a {type(ev).__name__}"
+        kind = ev.get("event")
+        if not isinstance(kind, str):
+            return None, "no string 'event' field"
+        need = {"holding": ("hold_id",), "segment_start": ("plan_id", "index")}.get(kind, ())
+        for name in need:
+            v = ev.get(name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                return None, f"{kind} event: {name} must be an integer >= 0, got {v!r:.40}"
+        v = ev.get("executed_segments", 0)
+        if kind == "holding" and not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+            return None, f"holding event: executed_segments must be an integer >= 0, got {v!r:.40}"
+        if need:
+            est = ev.get("estimate")
+            ok = (isinstance(est, list) and len(est) == self.config.state_dim
+                  and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                          and math.isfinite(x) for x in est))
+            if not ok:
+                return None, (f"{kind} event: estimate must be {self.config.state_dim} finite "
+                              f"numbers, got {est!r:.60}")
+        return ev, ""
+
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
+        """The worker loop; one loop never ends it (an error is reported and counted)."""
         while not self._stopping():
-            self.wake.wait(timeout=0.5)
-            self.wake.clear()
-            if self._stopping():
-                break
-            with self.lock:
-                hold, moving, world, finished = self.hold, self.moving, self.world, self.finished
-            if finished or world is None:
-                continue
-            if hold is None:
-                if moving is not None and self.continue_on_move:
-                    self._guarded(lambda: self._continue(moving, world), "continuation")
-                continue
-            hid = int(hold.get("hold_id", 0))
-            if hid <= self.done_hold:
-                self._maybe_resend(hid)
-                continue
-            if time.monotonic() < self.retry_at.get(hid, 0.0):
-                continue
-            self._guarded(lambda: self._plan_for_hold(hold, world), f"hold {hid}", hold_id=hid)
-            if hid > self.done_hold:           # no plan: the hold is tried again later
-                self.retry_at = {hid: time.monotonic() + self.retry_after}
+            self.heartbeat = time.monotonic()
+            try:
+                self._work_once()
+            except Exception as exc:  # never let the worker die silently
+                if self._stopping():
+                    break
+                why = f"worker loop: {type(exc).__name__}: {exc}"
+                self.health.refused("input", why)
+                self.get_logger().error(why)
+                self._status("error", reason=why)
+                time.sleep(0.1)
+            finally:
+                self.job = ""
+
+    def _work_once(self) -> None:
+        self.wake.wait(timeout=0.5)
+        self.wake.clear()
+        if self._stopping():
+            return
+        with self.lock:
+            hold, moving, world, finished = self.hold, self.moving, self.world, self.finished
+        if finished or world is None:
+            return
+        if hold is None:
+            if moving is not None and self.continue_on_move:
+                self._job("continuation")
+                self._guarded(lambda: self._continue(moving, world), "continuation")
+            return
+        hid = int(hold["hold_id"])
+        if hid <= self.done_hold:
+            self._maybe_resend(hid, world)
+            return
+        if time.monotonic() < self.retry_at.get(hid, 0.0):
+            return
+        self._job(f"hold {hid}")
+        self._guarded(lambda: self._plan_for_hold(hold, world), f"hold {hid}", hold_id=hid)
+        with self.lock:
+            same_world = self.world is world
+        if hid > self.done_hold and same_world:   # no plan: the hold is tried again later
+            self.retry_at = {hid: time.monotonic() + self.retry_after}
+
+    def _job(self, what: str) -> None:
+        self.job, self.job_since = what, time.monotonic()
+
+    def _pending_jobs(self) -> int:
+        with self.lock:
+            hold, moving = self.hold, self.moving
+        if hold is not None:
+            return int(int(hold["hold_id"]) > self.done_hold)
+        return int(moving is not None and self.continue_on_move
+                   and (int(moving["plan_id"]), int(moving["index"])) > self.done_segment)
+
+    def _diagnostic_values(self) -> dict:
+        with self.lock:
+            world, problem, hold = self.world, self.world_problem, self.hold
+        now = time.monotonic()
+        return {"world": "unusable" if problem else "none" if world is None else "ok",
+                "world_problem": problem or "", "job": self.job,
+                "job_running_s": now - self.job_since if self.job else None,
+                "worker_loop_age_s": now - self.heartbeat, "runs": self.runs,
+                "hold_id": "" if hold is None else hold["hold_id"],
+                "done_hold": self.done_hold, "finished": self.finished or ""}
 
     def _guarded(self, job, what: str, **fields) -> None:
         """Run one job of the worker; an exception is reported, never fatal."""
@@ -245,14 +372,20 @@ class ReplannerNode(Node):
             self._status("error", reason=f"{what}: {why}", **fields)
             self.get_logger().error(f"{what}: {why}")
 
-    def _maybe_resend(self, hid: int) -> None:
+    def _maybe_resend(self, hid: int, world: World) -> None:
+        """Re-publish the last plan for this hold (and world), stamped now: the hold's
+        estimate and the world it was verified for are unchanged, so is its certificate."""
         last = self.last_published
         if last is None or last[0] != hid or time.monotonic() - last[1] < self.resend_after:
             return
+        if last[4] is not world:
+            return
+        stamp = self.get_clock().now().to_msg()
+        last[2].header.stamp = last[3].header.stamp = stamp
         if not (self._publish_safely(self.pub_report, last[3])
                 and self._publish_safely(self.pub_traj, last[2])):
             return
-        self.last_published = (hid, time.monotonic(), last[2], last[3])
+        self.last_published = (hid, time.monotonic(), last[2], last[3], world)
         self.get_logger().info(f"re-published plan {last[2].plan_id} for hold {hid}")
 
     def _plan_for_hold(self, hold: dict, world: World) -> None:
@@ -326,6 +459,8 @@ class ReplannerNode(Node):
         replanner = self._replanner_cls(self.config, self._check, self._planner(tol, world),
                                         self._settings_for(tol, max_time))
         self.checks.clear()
+        self.run_world = world
+        self.runs += 1
         t0 = time.perf_counter()
         if max_time is not None:
             self.deadline = time.monotonic() + max_time
@@ -344,12 +479,17 @@ class ReplannerNode(Node):
         """Publish a feasible result whose final whole-plan check confirms it (True);
         otherwise report the run as infeasible, with the reason in ``summary``."""
         if result.feasible:
-            report = self._final_report(result)
+            report, why = self._final_report(result)
+            with self.lock:
+                if self.world is not self.run_world:
+                    report, why = None, ("the world changed during the run (" + (
+                        f"unusable /scenario: {self.world_problem}" if self.world_problem
+                        else "a new /scenario") + ")")
             if report is not None and report.safe:
                 self._publish(hid, result, report, summary)
                 return True
             summary.update(feasible=False,
-                           reason="final whole-plan check did not confirm the plan")
+                           reason=f"final whole-plan check did not confirm the plan: {why}")
         self._status("infeasible", **summary)
         return False
 
@@ -372,7 +512,7 @@ class ReplannerNode(Node):
     def _hold_changed(self, hid: int) -> bool:
         with self.lock:
             return self.finished is not None or self.hold is None or \
-                int(self.hold.get("hold_id", 0)) != hid
+                int(self.hold["hold_id"]) != hid
 
     def _estimate_at(self, state: np.ndarray, timeout: float) -> Odometry | None:
         """The recent /state_estimate at exactly ``state`` (its covariance is what counts)."""
@@ -453,21 +593,36 @@ class ReplannerNode(Node):
         if self._stopping():
             return cv.invalid_result("replanner shutting down", thr)
         L = scenario.steps_per_segment
+        N = scenario.controls.shape[0]
         states = self.tracker.reference_rollout(scenario.start, scenario.controls, L)
+        self.request_counter += 1
+        rid = self.request_counter
+        stamp = self.get_clock().now().to_msg()
         req = EstimateRisk.Request()
-        req.trajectory = cv.trajectory_to_msg(self.config, states, scenario.controls, L, 0,
-                                              self.get_clock().now().to_msg(), self.frame_id)
+        req.trajectory = cv.trajectory_to_msg(self.config, states, scenario.controls, L, rid,
+                                              stamp, self.frame_id)
         pose = cv.estimate_pose_for_mean(self.config, scenario.uncertainty.mean, scenario.start)
         req.initial_state = cv.state_to_odometry(self.config, pose, scenario.uncertainty,
-                                                 frame_id=self.frame_id)
+                                                 stamp=stamp, frame_id=self.frame_id)
         req.use_initial_state = True
         req.obstacles = cv.obstacles_to_msg(scenario.obstacles)
         req.use_obstacles = True
         resp = self._call(self.risk_client, req, self.risk_timeout)
         if resp is None:
             return cv.invalid_result("/estimate_risk timed out or failed", thr)
-        result = cv.risk_result_from_msg(resp.report, threshold=thr)
-        self.checks[np.ascontiguousarray(scenario.controls, dtype=float).tobytes()] = result
+        report = resp.report
+        # a reply for another request, another plan length or frame is no answer at all
+        why = (f"the reply is for plan {report.plan_id}, the request was {rid}"
+               if int(report.plan_id) != rid else
+               f"the reply lists {len(report.segments)} segments for {N}"
+               if len(report.segments) != N else
+               cv.frame_problem({"reply": report.header.frame_id}, self.frame_id))
+        if why:
+            self.health.refused("certificate", f"/estimate_risk: {why}")
+            return cv.invalid_result(f"/estimate_risk reply refused: {why}", thr)
+        result = cv.risk_result_from_msg(report, threshold=thr)
+        self.checks[np.ascontiguousarray(scenario.controls, dtype=float).tobytes()] = (
+            result, report, rid)
         return result
 
     def _planner(self, tol: float, world: World):
@@ -491,14 +646,24 @@ class ReplannerNode(Node):
         return plan
 
     # ------------------------------------------------------------------ output
-    def _final_report(self, result) -> RiskReport | None:
+    def _final_report(self, result) -> tuple[RiskReport | None, str]:
+        """The report to publish with ``result``'s plan (None, why: not certified). The
+        /estimate_risk reply for exactly these controls is re-checked as the simulator
+        will check it (``cv.certificate_problem``), then re-judged on ``threshold``."""
         key = np.ascontiguousarray(result.controls, dtype=float).tobytes()
-        risk = self.checks.get(key)
-        if risk is None:
-            return None
+        got = self.checks.get(key)
+        if got is None:
+            return None, "no risk check of these controls"
+        risk, reply, rid = got
+        why = cv.certificate_problem(reply, plan_id=rid, segments=result.controls.shape[0],
+                                     threshold=self.threshold, frame_id=self.frame_id)
+        if why:
+            self.health.refused("certificate", f"/estimate_risk reply: {why}")
+            return None, why
         if not risk.safe:
-            return None
-        return cv.risk_result_to_msg(risk, 0, self.get_clock().now().to_msg(), self.frame_id)
+            return None, "the re-judged risk is not safe"
+        return cv.risk_result_to_msg(risk, 0, self.get_clock().now().to_msg(),
+                                     self.frame_id), ""
 
     def _publish(self, hid: int | None, result, report: RiskReport, summary: dict) -> None:
         """Report, then plan; ``hid`` None: a continuation prepared on the move."""
@@ -522,8 +687,9 @@ class ReplannerNode(Node):
         self.plans[plan_id] = (np.asarray(result.states, float), np.asarray(result.controls, float))
         while len(self.plans) > 20:
             self.plans.pop(next(iter(self.plans)))
+        self.health.success()
         if hid is not None:
-            self.last_published = (hid, time.monotonic(), traj, report)
+            self.last_published = (hid, time.monotonic(), traj, report, self.run_world)
         what = (f"hold {hid}" if hid is not None else
                 f"segment {summary['segment']} of plan {summary['continues']}")
         self.get_logger().info(

@@ -8,28 +8,41 @@ anything is advertised: ``/estimate_risk`` appearing means the node is ready.
   obstacles (or those of the latest ``/scenario``).
 * ``/reference_trajectory`` -> ``/risk_report`` (RiskReport) and ``/risk_markers``
   (MarkerArray: obstacles, the reference coloured by segment safety, the reachable set
-  coloured by density) against the latest ``/scenario`` and the uncertainty of the latest
-  ``/state_estimate`` (the reference is assumed to start at the estimate).
+  coloured by density) against the latest ``/scenario`` and the latest ``/state_estimate``:
+  the reference must start within ``start_tolerance`` / ``start_heading_tolerance`` of the
+  estimate (the same rule as a request's ``initial_state``), and the offset is the mean of
+  the initial error, the estimate's covariance its spread.
 
-* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every ``diagnostics_period``): model
-  status, processing latency, how many references were processed and how many were
-  skipped (keep-last 1: under load only the newest reference is checked; the gaps in the
-  publisher's sequence numbers are counted), the age of the plan last reported on, RSS.
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every ``diagnostics_period``, see
+  :class:`~density_planner_ros.nodes.common.Health`): model status, processing latency, how
+  many references were processed and how many were skipped (keep-last 1: under load only
+  the newest reference is checked; the gaps in the publisher's sequence numbers are
+  counted), the age of the plan last reported on, the service's queue, refusals by reason,
+  RSS.
 
-Bad input gives a report with valid = false, safe = false and a reason; the node keeps
-running. All model work runs on the executor's single thread (the main thread that also
-loaded and warmed the model).
+What every check refuses (valid = false, safe = false, a one-line reason; the node keeps
+running): malformed input; states that are not the Euler rollout of the controls (every
+coordinate, the heading modulo 2 pi); a check that needs the node's world while the latest
+/scenario was unusable (NaN, too many obstacles, another system or frame: the previous
+obstacles are dropped, not kept); inputs whose frame_id is not ``frame_id`` (empty =
+``frame_id``); a plan that starts off its estimate; more than ``max_pairs`` segments x
+obstacles; stale or future stamps (``max_age``, ``future_tolerance``). ``/estimate_risk``
+keeps ``service_queue_depth`` requests: the node takes every waiting request off the DDS
+queue between two checks and answers them in turn (roughly in arrival order), answering a
+request at once as busy when that many already wait.
+
+All model work runs on the executor's single thread (the main thread that also loaded and
+warmed the model).
 """
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import deque
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -40,12 +53,14 @@ from density_planner_ros.core.flow import FLOWS, make_flow
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.risk import (AUTO, DEFAULT_ESTIMATOR, ESTIMATORS, RiskResult,
                                            SampleSet, make_estimator, propagate)
-from density_planner_ros.core.scenario import RiskScenario, build_scenario
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenario,
+                                               build_scenario)
+from density_planner_ros.core.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (LATCHED, REPORT, STREAM, declare, declare_system,
-                                              follow_parameters, run_node)
+from density_planner_ros.nodes.common import (LATCHED, REPORT, STREAM, Health, declare,
+                                              declare_diagnostics_period, declare_freshness,
+                                              declare_system, follow_parameters, run_node)
 from nav_msgs.msg import Odometry
 
 
@@ -91,10 +106,27 @@ class RiskEstimatorNode(Node):
                                           "/risk_markers for /estimate_risk requests")
         self.max_segments = declare(self, "max_segments", 200, "Longest trajectory accepted "
                                     "[segments]", low=1, high=1000)
-        self.frame_id = declare(self, "frame_id", "map", "Frame of reports and markers")
-        self.diagnostics_period = declare(self, "diagnostics_period", 1.0, "Publish "
-                                          "/diagnostics this often [s]; 0 = never", low=0.0,
-                                          high=3600.0, read_only=True)
+        self.frame_id = declare(self, "frame_id", "map", "Frame of reports and markers; every "
+                                "input (plan, scenario, state estimate, initial state) must "
+                                "be in it (an empty frame_id counts as this one)")
+        self.max_pairs = declare(self, "max_pairs", 2000, "Most segments x obstacles of one "
+                                 "check (service and topic); more are refused at once with "
+                                 "one line: it bounds the time one check holds the node",
+                                 low=1, high=MAX_SEGMENT_OBSTACLES)
+        self.start_tolerance = declare(self, "start_tolerance", 0.5, "A plan must start within "
+                                       "this distance of the state it is judged from (the "
+                                       "latest /state_estimate; a request's initial_state) [m]",
+                                       low=0.0, high=1e4)
+        self.start_heading_tolerance = declare(self, "start_heading_tolerance", 0.5, "... and "
+                                               "within this heading of it [rad]", low=0.0,
+                                               high=math.pi)
+        self.service_queue_depth = declare(self, "service_queue_depth", 200, "/estimate_risk "
+                                           "requests that may wait (DDS history depth of the "
+                                           "service and the node's own backlog); beyond it a "
+                                           "request is answered at once as busy", low=1,
+                                           high=10000, read_only=True)
+        declare_freshness(self)
+        self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self)
 
         self.config = load_system_config(self.system_name)
@@ -114,8 +146,12 @@ class RiskEstimatorNode(Node):
                                f"{time.perf_counter() - t0:.2f} s")
 
         self.obstacles: tuple[Obstacle, ...] | None = None
+        self.scenario_frame = ""
+        self.scenario_problem: str | None = None    # why the latest /scenario is unusable
         self.estimate: Odometry | None = None
+        self.estimate_received_ns: int | None = None
         self.reference: ReferenceTrajectory | None = None
+        self.reference_received_ns: int | None = None
         self._last_scenario: RiskScenario | None = None
         self.pub_report = self.create_publisher(RiskReport, "/risk_report", REPORT)
         self.pub_markers = self.create_publisher(MarkerArray, "/risk_markers", REPORT)
@@ -124,11 +160,18 @@ class RiskEstimatorNode(Node):
         self.stats = _Stats()
         self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
                                  self._on_reference_message, LATCHED)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", REPORT)
-        if self.diagnostics_period > 0:
-            self.create_timer(self.diagnostics_period, self._publish_diagnostics)
+        self.health = Health(self, "risk check", self.diagnostics_period,
+                             values=self._diagnostic_values, queue=lambda: len(self._backlog),
+                             warn=self._slow)
+        # /estimate_risk: a deep queue, drained into the node's own backlog between checks
+        self._backlog: deque = deque()
+        self._backlog_gc = self.create_guard_condition(self._serve_backlog)
+        qos = QoSProfile(depth=self.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
         # advertised last: the service's presence is the readiness signal
-        self.create_service(EstimateRisk, "/estimate_risk", self._on_request)
+        self.service = self.create_service(EstimateRisk, "/estimate_risk", self._on_service,
+                                           qos_profile=qos)
         self.get_logger().info("ready: /estimate_risk")
 
     # ------------------------------------------------------------------ core
@@ -149,7 +192,13 @@ class RiskEstimatorNode(Node):
             raise ConfigError(f"the warm-up estimate is invalid: {result.reason}")
 
     def _estimate(self, msg: ReferenceTrajectory, uncertainty: InitialUncertainty | None,
-                  estimate_pose: np.ndarray | None, obstacles) -> RiskResult:
+                  estimate_pose: np.ndarray | None, obstacles, *,
+                  frames: dict[str, str] | None = None, late=(),
+                  received_ns: int | None = None, pose_name: str = "state estimate"
+                  ) -> RiskResult:
+        """The checks in the order a reason names the first problem: the plan's content,
+        then the world, the size, the frames, the start, the stamps (``late``: (kind,
+        problem) pairs of the caller's inputs), then the estimate itself."""
         try:
             states, controls, L = cv.trajectory_from_msg(msg, self.config)
             if controls.shape[0] > self.max_segments:
@@ -159,23 +208,58 @@ class RiskEstimatorNode(Node):
                 raise ConfigError(f"steps_per_segment {L} exceeds the flow horizon "
                                   f"{self.flow.horizon}")
             rollout = self.system.reference_rollout(states[0], controls, L)
-            gap = float(np.max(np.abs(rollout[:, :-1] - states[:, :-1])))
+            diff = rollout - states
+            diff[:, -1] = wrap_angle(diff[:, -1])           # the heading modulo 2 pi
+            gap = float(np.max(np.abs(diff)))
             if not gap <= 1e-3:  # also a NaN gap (an overflowing rollout)
-                raise ConfigError(f"states are not the Euler rollout of the controls (off by "
-                                  f"{gap:.3g} m)")
+                k, c = np.unravel_index(int(np.nanargmax(np.abs(diff))) if np.any(
+                    np.isfinite(diff)) else 0, diff.shape)
+                what = "heading" if c == diff.shape[1] - 1 else f"coordinate {c}"
+                unit = "rad" if c == diff.shape[1] - 1 else "m"
+                raise ConfigError(f"states are not the Euler rollout of the controls (state "
+                                  f"{k}: {what} off by {gap:.3g} {unit})")
             if obstacles is None:
-                raise ConfigError("no obstacles: no /scenario received and the request "
-                                  "does not carry obstacles")
-            unc = uncertainty or InitialUncertainty.from_config(self.config)
+                raise _Refusal("scenario", f"the latest /scenario is unusable: "
+                               f"{self.scenario_problem}" if self.scenario_problem else
+                               "no obstacles: no /scenario received and the request does not "
+                               "carry obstacles")
+            pairs = controls.shape[0] * len(obstacles)
+            if pairs > self.max_pairs:
+                raise _Refusal("size", f"too large a check: {controls.shape[0]} segments x "
+                               f"{len(obstacles)} obstacles = {pairs} segment-obstacle pairs "
+                               f"exceed max_pairs {self.max_pairs}")
+            why = cv.frame_problem({"plan": msg.header.frame_id, **(frames or {})},
+                                   self.frame_id)
+            if why:
+                raise _Refusal("frame", why)
             mean = None
             if estimate_pose is not None:
+                d = estimate_pose - states[0]
+                dist = float(np.linalg.norm(d[:self.config.position_dim]))
+                turn = abs(float(wrap_angle(d[-1])))
+                if not (dist <= self.start_tolerance and turn <= self.start_heading_tolerance):
+                    raise _Refusal("start", f"the plan starts {dist:.3g} m and {turn:.3g} rad "
+                                   f"from the {pose_name} (start_tolerance "
+                                   f"{self.start_tolerance:g} m, start_heading_tolerance "
+                                   f"{self.start_heading_tolerance:g} rad)")
                 mean = cv.estimate_mean_error(self.config, estimate_pose, states[0])
+            now = self.get_clock().now().nanoseconds
+            late = list(late) + [("stale", cv.stamp_problem(
+                "plan", msg.header.stamp, now, self.max_age, self.future_tolerance,
+                received_ns))]
+            for kind, why in late:
+                if why:
+                    raise _Refusal(kind, why)
+            unc = uncertainty or InitialUncertainty.from_config(self.config)
             scenario = build_scenario(self.config, states[0], controls, L, list(obstacles),
                                       initial_std=list(unc.std),
                                       disturbance_bounds=list(unc.disturbance_bounds),
                                       initial_mean=None if mean is None else list(mean),
                                       threshold=self.threshold, horizon=self.flow.horizon)
+            if obstacles:
+                self._check_initial_domain(scenario)
         except ConfigError as exc:
+            self.health.refused(getattr(exc, "kind", "input"), str(exc))
             return cv.invalid_result(str(exc), self.threshold, self.estimator_name,
                                      self.samples)
         try:
@@ -186,44 +270,84 @@ class RiskEstimatorNode(Node):
         self._last_scenario = scenario
         return result
 
+    def _check_initial_domain(self, scenario: RiskScenario) -> None:
+        """The whole initial support (mean +- cut x std, the disturbance bounds) must lie in
+        the flow model's domain: samples entering the first segment must be inside it
+        (core.risk.base.propagate). Checked here too, so that no estimator can skip them as
+        unknown and call the plan safe (with an obstacle in the world)."""
+        lo, hi = scenario.uncertainty.error_box()
+        why = self.flow.domain_violation(np.stack([lo, hi]), np.asarray(
+            scenario.uncertainty.disturbance_bounds, dtype=float)[None], scenario.controls[0])
+        if why:
+            kind, text = why
+            if kind == "initial_errors":
+                text = (f"the initial uncertainty (mean +- {scenario.uncertainty.cut:g} sigma: "
+                        f"{np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()}) leaves the "
+                        f"flow model's domain (the network's training box)")
+            raise ConfigError(text)
+
     def _report(self, result: RiskResult, plan_id: int) -> RiskReport:
         return cv.risk_result_to_msg(result, plan_id, self.get_clock().now().to_msg(),
                                      self.frame_id)
 
     # ------------------------------------------------------------------ callbacks
     def _on_scenario(self, msg: Scenario) -> None:
-        if msg.system != self.system_name:
-            self.get_logger().error(f"ignoring scenario for system {msg.system!r}")
-            return
+        """A usable world replaces the obstacles; an unusable one (another system or frame,
+        a bad obstacle, too many) drops them: until a usable one arrives every check that
+        needs the node's world is refused with the reason (never judged on the old world)."""
         try:
-            self.obstacles = cv.obstacles_from_msg(msg.obstacles, self.config.position_dim)
+            if msg.system != self.system_name:
+                raise ConfigError(f"scenario is for system {msg.system!r}, this node runs "
+                                  f"{self.system_name!r}")
+            why = cv.frame_problem({"scenario": msg.header.frame_id}, self.frame_id)
+            if why:
+                raise ConfigError(why)
+            obstacles = cv.obstacles_from_msg(msg.obstacles, self.config.position_dim)
         except ConfigError as exc:
-            self.get_logger().error(f"ignoring scenario: {exc}")
-            return
+            self.obstacles, self.scenario_problem = None, " ".join(str(exc).split())
+            self.health.refused("scenario", f"unusable /scenario: {exc}")
+            self.get_logger().error(f"unusable scenario, every check on the node's world is "
+                                    f"refused until a usable one arrives: {exc}")
+        else:
+            self.obstacles, self.scenario_problem = obstacles, None
+            self.scenario_frame = msg.header.frame_id
         if self.reference is not None:      # the world changed: judge the reference again
-            self._on_reference(self.reference)
+            self._on_reference(self.reference, self.reference_received_ns)
 
     def _on_estimate(self, msg: Odometry) -> None:
         self.estimate = msg
+        self.estimate_received_ns = self.get_clock().now().nanoseconds
 
-    def _on_reference(self, msg: ReferenceTrajectory) -> None:
+    def _on_reference(self, msg: ReferenceTrajectory, received_ns: int | None = None) -> None:
+        """Judge a reference (``received_ns``: when it arrived; None: now)."""
         self.reference = msg
+        self.reference_received_ns = (self.get_clock().now().nanoseconds if received_ns is None
+                                      else received_ns)
         if not self.report_on_topic:
             return
-        unc = None
+        unc, pose, frames, late = None, None, {}, []
         if self.estimate is not None:
             try:
-                cv.state_from_odometry(self.estimate, self.config)  # a finite pose too
+                pose = cv.state_from_odometry(self.estimate, self.config)  # a finite pose too
                 unc = cv.uncertainty_from_odometry(self.estimate, self.config)
             except ConfigError as exc:
+                self.health.refused("input", f"state estimate: {exc}")
                 result = cv.invalid_result(f"state estimate: {exc}", self.threshold,
                                            self.estimator_name, self.samples)
                 report = self._report(result, msg.plan_id)
                 self.pub_report.publish(report)
                 self._log(report, "topic")
                 return
+            frames["state estimate"] = self.estimate.header.frame_id
+            late.append(("stale", cv.stamp_problem(
+                "state estimate", self.estimate.header.stamp,
+                self.get_clock().now().nanoseconds, self.max_age, self.future_tolerance,
+                self.estimate_received_ns)))
+        if self.obstacles is not None:
+            frames["scenario"] = self.scenario_frame
         self._last_scenario = None
-        result = self._estimate(msg, unc, None, self.obstacles)
+        result = self._estimate(msg, unc, pose, self.obstacles, frames=frames, late=late,
+                                received_ns=self.reference_received_ns)
         report = self._report(result, msg.plan_id)
         self.pub_report.publish(report)
         self._log(report, "topic")
@@ -241,51 +365,114 @@ class RiskEstimatorNode(Node):
         ns = cv.stamp_to_ns(stamp)
         return None if ns == 0 else (self.get_clock().now().nanoseconds - ns) * 1e-9
 
-    def _publish_diagnostics(self) -> None:
+    def _slow(self) -> str | None:
+        lat = sorted(self.stats.latencies)
+        median = lat[len(lat) // 2] if lat else None
+        return f"slow: median check {median:.2f} s" if median is not None and median > 1.0 \
+            else None
+
+    def _diagnostic_values(self) -> dict:
         st = self.stats
         lat = sorted(st.latencies)
         median = lat[len(lat) // 2] if lat else None
-        level, message = DiagnosticStatus.OK, "ready"
-        if median is not None and median > 1.0:
-            level, message = DiagnosticStatus.WARN, f"slow: median check {median:.2f} s"
         model = getattr(getattr(self.flow, "model", None), "sha256", "") or self.flow_kind
-        values = {"system": self.system_name, "flow": self.flow_kind,
-                  "estimator": self.estimator_name, "samples": self.samples,
-                  "model": model, "references_received": st.n_received,
-                  "references_processed": st.n_processed, "references_skipped": st.n_skipped,
-                  "service_requests": st.n_service, "invalid_reports": st.n_invalid,
-                  "latency_last_s": st.last_latency, "latency_median_s": median,
-                  "latency_max_s": lat[-1] if lat else None,
-                  "plan_age_last_s": st.last_age, "plan_age_max_s": st.max_age,
-                  "rss_mb": _rss_mb()}
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: risk check",
-                                  message=message, hardware_id=self.system_name)
-        status.values = [KeyValue(key=k, value="" if v is None else
-                                  (f"{v:.6g}" if isinstance(v, float) else str(v)))
-                         for k, v in values.items()]
-        out = DiagnosticArray(status=[status])
-        out.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(out)
+        return {"system": self.system_name, "flow": self.flow_kind,
+                "estimator": self.estimator_name, "samples": self.samples,
+                "model": model, "references_received": st.n_received,
+                "references_processed": st.n_processed, "references_skipped": st.n_skipped,
+                "service_requests": st.n_service, "invalid_reports": st.n_invalid,
+                "service_queue_depth": self.service_queue_depth,
+                "service_backlog": len(self._backlog), "service_backlog_max": st.backlog_max,
+                "max_pairs": self.max_pairs,
+                "world": ("unusable" if self.scenario_problem else
+                          "none" if self.obstacles is None else "ok"),
+                "world_problem": self.scenario_problem or "",
+                "latency_last_s": st.last_latency, "latency_median_s": median,
+                "latency_max_s": lat[-1] if lat else None,
+                "plan_age_last_s": st.last_age, "plan_age_max_s": st.max_age}
+
+    # ------------------------------------------------------------------ /estimate_risk
+    def _on_service(self, request: EstimateRisk.Request, response: EstimateRisk.Response
+                    ) -> EstimateRisk.Response:
+        """The service callback: take the waiting requests into the backlog, answer this
+        one, and let the backlog be served one request per executor turn."""
+        self._drain()
+        response = self._on_request(request, response)
+        if self._backlog:
+            self._backlog_gc.trigger()
+        return response
+
+    def _drain(self) -> None:
+        """Move every request waiting in the DDS queue to the backlog (at most
+        ``service_queue_depth``; beyond it a request is answered at once as busy)."""
+        while True:
+            try:
+                with self.service.handle:
+                    taken = self.service.handle.service_take_request(EstimateRisk.Request)
+            except Exception:  # the service is being destroyed (shutdown)
+                return
+            request, header = taken if taken is not None else (None, None)
+            if header is None or request is None:
+                break
+            if len(self._backlog) >= self.service_queue_depth:
+                reason = (f"busy: {len(self._backlog)} requests are waiting "
+                          f"(service_queue_depth {self.service_queue_depth}); try again")
+                self.health.refused("busy", reason)
+                response = EstimateRisk.Response()
+                response.report = self._report(cv.invalid_result(
+                    reason, self.threshold, self.estimator_name, self.samples),
+                    request.trajectory.plan_id)
+                self._log(response.report, "service")
+                self._send(response, header)
+                continue
+            self._backlog.append((request, header))
+        self.stats.backlog_max = max(self.stats.backlog_max, len(self._backlog))
+
+    def _serve_backlog(self) -> None:
+        self._drain()
+        if not self._backlog:
+            return
+        request, header = self._backlog.popleft()
+        self._send(self._on_request(request, EstimateRisk.Response()), header)
+        if self._backlog:
+            self._backlog_gc.trigger()
+
+    def _send(self, response: EstimateRisk.Response, header) -> None:
+        try:
+            self.service.send_response(response, header)
+        except Exception as exc:  # the client is gone or the context is shutting down
+            self.get_logger().warning(f"/estimate_risk answer not sent: {exc}")
 
     def _on_request(self, request: EstimateRisk.Request, response: EstimateRisk.Response
                     ) -> EstimateRisk.Response:
-        unc, pose = None, None
+        """One request: its obstacles or the node's world, its initial state or the
+        default uncertainty (``initial_state`` must be fresh, in ``frame_id``, at the
+        plan's start within the tolerances)."""
+        unc, pose, frames, late = None, None, {}, []
         try:
             if request.use_obstacles:
                 obstacles = cv.obstacles_from_msg(request.obstacles, self.config.position_dim)
             else:
                 obstacles = self.obstacles
+                if obstacles is not None:
+                    frames["scenario"] = self.scenario_frame
             if request.use_initial_state:
                 pose = cv.state_from_odometry(request.initial_state, self.config)
                 unc = cv.uncertainty_from_odometry(request.initial_state, self.config)
+                frames["initial state"] = request.initial_state.header.frame_id
+                late.append(("stale", cv.stamp_problem(
+                    "initial state", request.initial_state.header.stamp,
+                    self.get_clock().now().nanoseconds, self.max_age, self.future_tolerance)))
         except ConfigError as exc:
+            self.health.refused("input", f"invalid request: {exc}")
             result = cv.invalid_result(f"invalid request: {exc}", self.threshold,
                                        self.estimator_name, self.samples)
             response.report = self._report(result, request.trajectory.plan_id)
             self._log(response.report, "service")
             return response
         self._last_scenario = None
-        result = self._estimate(request.trajectory, unc, pose, obstacles)
+        result = self._estimate(request.trajectory, unc, pose, obstacles, frames=frames,
+                                late=late, pose_name="request's initial state")
         response.report = self._report(result, request.trajectory.plan_id)
         self._log(response.report, "service")
         if self.markers_on_service:
@@ -298,6 +485,7 @@ class RiskEstimatorNode(Node):
         if not report.valid:
             self.stats.n_invalid += 1
         if report.valid:
+            self.health.success()
             self.get_logger().info(
                 f"[{via}] plan {report.plan_id}: risk {report.total_risk:.3g} "
                 f"{'SAFE' if report.safe else 'UNSAFE'} ({len(report.segments)} segments, "
@@ -375,12 +563,21 @@ class RiskEstimatorNode(Node):
         return m
 
 
+class _Refusal(ConfigError):
+    """A refused check, with its /diagnostics kind (common.REFUSAL_KINDS)."""
+
+    def __init__(self, kind: str, reason: str) -> None:
+        super().__init__(reason)
+        self.kind = kind
+
+
 class _Stats:
     """Counters behind /diagnostics."""
 
     def __init__(self) -> None:
         self.n_received = self.n_processed = self.n_skipped = 0
         self.n_service = self.n_invalid = 0
+        self.backlog_max = 0
         self.last_seq: int | None = None
         self.latencies: deque[float] = deque(maxlen=200)
         self.last_latency: float | None = None
@@ -400,15 +597,6 @@ class _Stats:
         if age is not None:
             self.last_age = age
             self.max_age = age if self.max_age is None else max(self.max_age, age)
-
-
-def _rss_mb() -> float | None:
-    """Resident memory of this process [MB] (Linux /proc; None elsewhere)."""
-    try:
-        with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-    except (OSError, ValueError, IndexError):
-        return None
 
 
 def _point(q: np.ndarray, hover: bool):

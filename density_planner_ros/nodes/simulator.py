@@ -18,8 +18,17 @@ the end of the segments it may execute (``execute_segments`` of a plan accepted 
 all if 0) before a continuation arrived. A plan is accepted at a hold only when (a) it
 starts at the estimate published for the current hold (it was made for this hold, not an
 older one) and (b) with ``require_safe_report`` a RiskReport on ``/safe_risk_report`` with
-its plan_id certifies its segments (only the certified prefix is executed). While holding
-the estimate stays fixed, so the planner and the estimator see one consistent start.
+its plan_id certifies the whole plan, re-checked here (``conversions.certificate_problem``:
+the same plan id, exactly the plan's segments, valid, safe, the total and every running
+total ``prefix_upper`` at most the smaller of the report's and this node's ``threshold``).
+Plan and report must be in ``frame_id`` (empty = ``frame_id``) and fresh (``max_age``,
+``future_tolerance``); anything else is rejected with a one-line reason
+(``plan_rejected``) and the robot keeps holding. A malformed input never stops the node:
+an error while accepting or executing a plan holds the robot. While holding the estimate
+stays fixed, so the planner and the estimator see one consistent start.
+
+``/diagnostics`` (every ``diagnostics_period``): mode, plans accepted (successes) and
+rejected by reason, the pending plan.
 
 State estimate: at start-up the robot's true state is drawn around the world's start with
 the world's initial uncertainty (the estimate is the start). Afterwards the estimate is the
@@ -48,7 +57,8 @@ from density_planner_ros.core.systems import TrackingSystem, same_state, wrap_an
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, declare,
+from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, Health, declare,
+                                              declare_diagnostics_period, declare_freshness,
                                               declare_system, event_json, follow_parameters,
                                               run_node)
 from nav_msgs.msg import Odometry
@@ -74,6 +84,9 @@ class Simulator(Node):
         self.require_safe_report = declare(self, "require_safe_report", True, "Execute a "
                                            "plan only after a safe RiskReport with its plan_id "
                                            "arrives on /safe_risk_report")
+        self.threshold = declare(self, "threshold", 1e-4, "Risk threshold gamma a report must "
+                                 "certify the plan for (every running total prefix_upper <= "
+                                 "min(the report's threshold, this))", low=0.0, high=1.0)
         self.estimate_noise = declare(self, "estimate_noise", True, "Estimate = true state + "
                                       "a draw of the estimate uncertainty (false: exact)")
         self.estimate_std_scale = declare(self, "estimate_std_scale", 0.5, "Error std of the "
@@ -88,6 +101,8 @@ class Simulator(Node):
         self.frame_id = declare(self, "frame_id", "map", "Frame of all published poses")
         self.child_frame_id = declare(self, "child_frame_id", "base_link",
                                       "child_frame_id of the Odometry messages")
+        declare_freshness(self)
+        self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self, {"hold_event_period": "hold_period"})
 
         self.config = load_system_config(self.system_name)
@@ -129,7 +144,9 @@ class Simulator(Node):
         self.step = 0
         self.end_step = 0
         self.pending: ReferenceTrajectory | None = None
+        self.pending_received_ns = 0
         self.reports: dict[int, RiskReport] = {}
+        self.report_received_ns: dict[int, int] = {}
         self.sim_time = 0.0
         self.t_wall0 = time.monotonic()
         self.last_wall = self.t_wall0
@@ -137,6 +154,9 @@ class Simulator(Node):
         self.next_publish = 0.0
         self.last_hold_event = -math.inf
 
+        self.health = Health(self, "execution", self.diagnostics_period,
+                             values=self._diagnostic_values,
+                             queue=lambda: 0 if self.pending is None else 1)
         self.pub_scenario.publish(cv.world_to_msg(self.world, self.get_clock().now().to_msg(),
                                                   self.frame_id))
         self._publish_state()
@@ -151,13 +171,30 @@ class Simulator(Node):
     # ------------------------------------------------------------------ inputs
     def _on_plan(self, msg: ReferenceTrajectory) -> None:
         self.pending = msg
-        self._try_accept()
+        self.pending_received_ns = self.get_clock().now().nanoseconds
+        self._accept_safely()
 
     def _on_report(self, msg: RiskReport) -> None:
-        self.reports[int(msg.plan_id)] = msg
+        pid = int(msg.plan_id)
+        self.reports[pid] = msg
+        self.report_received_ns[pid] = self.get_clock().now().nanoseconds
         while len(self.reports) > 10:
-            self.reports.pop(next(iter(self.reports)))
-        self._try_accept()
+            old = next(iter(self.reports))
+            self.reports.pop(old)
+            self.report_received_ns.pop(old, None)
+        self._accept_safely()
+
+    def _accept_safely(self) -> None:
+        """Accept the pending plan if it may run; an error rejects it (the robot holds)."""
+        try:
+            self._try_accept()
+        except Exception as exc:  # never let a malformed input stop the simulator
+            msg = self.pending
+            why = f"internal error while accepting it: {type(exc).__name__}: {exc}"
+            if msg is not None:
+                self._reject(msg, why)
+            else:
+                self.get_logger().error(why)
 
     def _try_accept(self) -> None:
         msg = self.pending
@@ -217,19 +254,34 @@ class Simulator(Node):
                     segments=allowed, plan_segments=int(controls.shape[0]), lead_time_s=lead)
 
     def _certified(self, msg: ReferenceTrajectory, segments: int, limit: int) -> int | None:
-        """Segments of ``msg`` that may run (its certified prefix, at most ``limit`` when
-        ``execute_segments`` > 0), taking it off ``pending``; None: not (yet) executable."""
-        allowed = segments
+        """Segments of ``msg`` that may run (all of them, at most ``limit`` when
+        ``execute_segments`` > 0), taking it off ``pending``; None: not (yet) executable.
+        The plan's frame and age, and with ``require_safe_report`` its report, re-checked
+        (module doc); a failed check rejects the plan."""
+        why = cv.frame_problem({"plan": msg.header.frame_id}, self.frame_id)
+        if why:
+            return self._reject(msg, why, "frame")
+        now = self.get_clock().now().nanoseconds
+        why = cv.stamp_problem("plan", msg.header.stamp, now, self.max_age,
+                               self.future_tolerance, self.pending_received_ns)
+        if why:
+            return self._reject(msg, why, "stale")
         if self.require_safe_report:
-            report = self.reports.get(int(msg.plan_id))
+            pid = int(msg.plan_id)
+            report = self.reports.get(pid)
             if report is None:
                 return None                 # wait for its certificate
-            allowed = cv.verified_prefix(report)
-            if allowed == 0:
-                self._reject(msg, f"report invalid or unsafe: {report.reason}")
-                return None
+            why = cv.certificate_problem(report, plan_id=pid, segments=segments,
+                                         threshold=self.threshold, frame_id=self.frame_id)
+            if why:
+                return self._reject(msg, f"report does not certify it: {why}", "certificate")
+            why = cv.stamp_problem("its report", report.header.stamp, now, self.max_age,
+                                   self.future_tolerance, self.report_received_ns.get(pid))
+            if why:
+                return self._reject(msg, why, "stale")
         self.pending = None
-        return min(allowed, limit) if self.execute_segments > 0 else allowed
+        self.health.success()
+        return min(segments, limit) if self.execute_segments > 0 else segments
 
     def _segment_start(self) -> None:
         """A segment begins: a fresh estimate for the plan that continues it."""
@@ -241,10 +293,18 @@ class Simulator(Node):
                     estimate=self.estimate, verified_segments=self.end_step // self.plan_L,
                     executed_segments=self.executed_segments, sim_time=self.sim_time)
 
-    def _reject(self, msg: ReferenceTrajectory, reason: str) -> None:
+    def _reject(self, msg: ReferenceTrajectory, reason: str, kind: str = "input") -> None:
         self.pending = None
+        reason = " ".join(str(reason).split())
+        self.health.refused(kind, f"plan {msg.plan_id}: {reason}")
         self.get_logger().warning(f"plan {msg.plan_id} rejected: {reason}")
         self._event("plan_rejected", plan_id=int(msg.plan_id), reason=reason)
+
+    def _diagnostic_values(self) -> dict:
+        return {"mode": self.mode, "hold_id": self.hold_id, "plan_id": self.plan_id,
+                "executed_segments": self.executed_segments, "sim_time_s": self.sim_time,
+                "pending_plan": "" if self.pending is None else self.pending.plan_id,
+                "threshold": self.threshold, "min_clearance_m": self.min_clearance}
 
     # ------------------------------------------------------------------ simulation
     def _tick(self) -> None:
@@ -257,14 +317,20 @@ class Simulator(Node):
         for _ in range(steps):
             self.sim_time += self.config.dt
             if self.mode == "executing":
-                self._advance()
+                try:
+                    self._advance()
+                except Exception as exc:  # a plan that cannot be followed: stop, never crash
+                    self.get_logger().error(f"plan {self.plan_id}: {type(exc).__name__}: {exc}")
+                    self.health.refused("input", f"plan {self.plan_id} could not be executed: "
+                                        f"{type(exc).__name__}: {exc}")
+                    self._enter_hold("execution error")
         if self.sim_time >= self.next_publish:
             self.next_publish = self.sim_time + 1.0 / self.publish_rate
             self._publish_state()
         if self.mode == "holding" and now - self.last_hold_event >= self.hold_period:
             self._hold_event()
         if self.pending is not None:
-            self._try_accept()
+            self._accept_safely()
 
     def _advance(self) -> None:
         k, L = self.step, self.plan_L

@@ -26,10 +26,18 @@ def filled_messages():
     controls = np.array([[1.0, 0.2], [0.5, -0.3]])
     states = TrackingSystem(cfg).reference_rollout(np.array([0.1, -0.2, 0.3]), controls, 50)
     traj = cv.trajectory_to_msg(cfg, states, controls, 50, plan_id=2**50 + 11, frame_id="map")
+    # every field finite (a NaN "unknown" bound would not compare equal to itself)
     result = RiskResult("barycentric", "network", 1000, 1e-4,
-                        [CoreSegmentRisk(0, 1e-6, np.linspace(0, 1e-7, 50), True, 0.01),
-                         CoreSegmentRisk(1, 3e-3, np.linspace(0, 1e-4, 50), False, 0.02)],
-                        True, "note", 0.03)
+                        [CoreSegmentRisk(0, 1e-6, np.linspace(0, 1e-7, 50), True, 0.01,
+                                         std_error=1e-7, risk_upper=2e-6, prefix_upper=2e-6,
+                                         collision_probability=5e-7,
+                                         collision_probability_upper=1e-6),
+                         CoreSegmentRisk(1, 3e-3, np.linspace(0, 1e-4, 50), False, 0.02,
+                                         std_error=1e-4, risk_upper=4e-3, prefix_upper=4e-3,
+                                         collision_probability=2e-3,
+                                         collision_probability_upper=3e-3)],
+                        True, "note", 0.03, std_error=1e-4, total_risk_upper_value=4e-3,
+                        collision_probability=2e-3, collision_probability_upper_value=3e-3)
     report = cv.risk_result_to_msg(result, plan_id=traj.plan_id, frame_id="map")
     odom = cv.state_to_odometry(cfg, states[0], InitialUncertainty.from_config(cfg),
                                 velocity=[1.0, 0.2])

@@ -183,9 +183,28 @@ def trajectory_problem(msg, domain: bool = True) -> str | None:
     q = np.asarray(msg.states, dtype=float).reshape(-1, 3)
     if np.max(np.abs(q[0])) > LIMIT_COORD:
         return "coordinates"
-    ref = car_rollout(q[0], u, L)      # positions only: headings may be wrapped
-    if not np.max(np.abs(ref[:, :2] - q[:, :2])) <= 1e-3:
+    ref = car_rollout(q[0], u, L)      # every coordinate, the heading modulo 2 pi
+    d = ref - q
+    d[:, 2] = (d[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    if not np.max(np.abs(d)) <= 1e-3:
         return "states are not the rollout"
+    return None
+
+
+#: README "Fail-safe behaviour": a plan must start this close to its state estimate
+START_TOLERANCE, START_HEADING_TOLERANCE = 0.5, 0.5
+
+
+def start_problem(odom, start) -> str | None:
+    """Why a plan starting at ``start`` may not be judged from the estimate ``odom``."""
+    p = odom.pose.pose.position
+    yaw = _yaw(odom.pose.pose.orientation)
+    if yaw is None or not _finite((p.x, p.y)):
+        return "pose"
+    dist = math.hypot(start[0] - p.x, start[1] - p.y)
+    turn = abs((start[2] - yaw + math.pi) % (2 * math.pi) - math.pi)
+    if not (dist <= START_TOLERANCE and turn <= START_HEADING_TOLERANCE):
+        return "the plan does not start at the estimate"
     return None
 
 

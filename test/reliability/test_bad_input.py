@@ -97,11 +97,16 @@ def _check_trajectory(est, traj, keyword):
 def _check_obstacles(est, obstacles, keyword):
     from density_planner_msgs.msg import Scenario
     _assert_rejected(est.request(request_msg(obstacles=obstacles)), keyword)
-    # a /scenario carrying them is refused (logged) and the previous obstacles stay
-    before = est.node.obstacles = (est.node.obstacles or ())
+    # a /scenario carrying them is unusable: the previous obstacles are dropped (issue 15),
+    # and a report on the node's world says why until a usable one arrives
+    est.node.obstacles = (est.node.obstacles or ())
     est.node.reference = None
     est.node._on_scenario(Scenario(system="car", obstacles=obstacles))
-    assert est.node.obstacles is before
+    assert est.node.obstacles is None
+    est.node.estimate = None
+    est.node._on_reference(trajectory_msg())
+    _assert_rejected(est.reports[-1], keyword)
+    _assert_rejected(est.reports[-1], "scenario is unusable")
     _assert_still_serving(est)
 
 
@@ -199,11 +204,15 @@ def test_unknown_or_other_system_is_rejected(est, case, traj, keyword):
     _check_trajectory(est, traj, keyword)
 
 
-def test_scenario_of_the_other_system_is_ignored(est):
+def test_scenario_of_the_other_system_is_unusable(est):
     from density_planner_msgs.msg import Scenario
-    est.node.obstacles = before = (est.node.obstacles or ())
+    est.node.obstacles = (est.node.obstacles or ())
+    est.node.reference = None
     est.node._on_scenario(Scenario(system="hovercraft", obstacles=[obstacle_msg(1, 0, 0.2)]))
-    assert est.node.obstacles is before
+    assert est.node.obstacles is None
+    est.node.estimate = None
+    est.node._on_reference(trajectory_msg())
+    _assert_rejected(est.reports[-1], "system 'hovercraft'")
     _assert_still_serving(est)
 
 

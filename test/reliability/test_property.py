@@ -459,17 +459,17 @@ def test_node_topic_path_never_raises_and_never_calls_invalid_input_safe(est):
     @given(topic_sequences())
     def check(sequence):
         node = est.node
-        node.obstacles = node.estimate = node.reference = None
+        node.obstacles = node.estimate = node.reference = node.scenario_problem = None
         obstacles = estimate = reference = None     # the test's own model of the node
         for kind, msg in sequence:
             n = len(est.reports)
             if kind == "scenario":
                 node._on_scenario(msg)
                 accepted = msg.system == "car" and obstacles_problem(msg.obstacles) is None
-                if accepted:
-                    obstacles = list(msg.obstacles)
-                if not (accepted and reference is not None):
-                    assert len(est.reports) == n    # refused: nothing re-judged
+                # an unusable world drops the previous one (issue 15): nothing is judged on it
+                obstacles = list(msg.obstacles) if accepted else None
+                if reference is None:
+                    assert len(est.reports) == n    # nothing to judge again
                     continue
                 msg = reference                     # the stored reference is judged again
             elif kind == "estimate":
@@ -494,10 +494,11 @@ def test_node_topic_path_never_raises_and_never_calls_invalid_input_safe(est):
 
 
 def trajectory_problem_or_estimate(traj, estimate, has_obstacles: bool):
-    from bad_input_support import trajectory_problem
-    if estimate is not None:
-        # the topic path takes the reference to start at the estimate: zero mean error
-        why = uncertainty_problem(estimate, None, domain=has_obstacles)
-        if why:
-            return why
-    return trajectory_problem(traj, domain=has_obstacles)
+    from bad_input_support import start_problem, trajectory_problem
+    why = trajectory_problem(traj, domain=has_obstacles)
+    if why or estimate is None:
+        return why
+    # the topic path: the reference must start near the estimate (issue 15), the offset is
+    # the initial error's mean
+    return (start_problem(estimate, traj.states[:3])
+            or uncertainty_problem(estimate, traj.states[:3], domain=has_obstacles))
