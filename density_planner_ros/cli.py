@@ -89,7 +89,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads,
                                       arch=args.arch, batch_size=args.batch_size,
                                       max_lr=args.max_lr, hidden=args.hidden,
-                                      layers=args.layers)
+                                      layers=args.layers, skip=args.skip)
     net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
     from density_planner_ros.core.flow import checkpoint_file
     out = Path(args.out) if args.out else share_path("models").joinpath(
@@ -99,7 +99,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             "batch_size": settings.batch_size, "max_lr": settings.max_lr,
             "architecture": f"MLP {settings.layers}x{settings.hidden} ReLU, " + (
                 "input (e0, d, u_ref, t)" if args.arch == "time"
-                else f"input (e0, d, u_ref), all {cfg.horizon} steps out"),
+                else f"input (e0, d, u_ref), all {cfg.horizon} steps out")
+                + (", bilinear skip" if args.skip == "bilinear" else ""),
             "torch": str(torch.__version__), "validation": metrics}
     from density_planner_ros.core.calibration import calibrate
     from density_planner_ros.core.flow import NetworkFlow
@@ -476,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--max-lr", type=float, default=3e-3)
     t.add_argument("--hidden", type=int, default=128, help="units per hidden layer")
     t.add_argument("--layers", type=int, default=3, help="hidden layers")
+    t.add_argument("--skip", choices=("none", "bilinear"), default="none",
+                   help="bilinear: a linear path from (e0, d) x poly2(u_ref) beside the body "
+                        "(all-steps networks)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1,
                    help="torch threads; 1 is robust when other work shares the 2 cores")

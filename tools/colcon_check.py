@@ -505,7 +505,8 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
     from density_planner_ros.core.systems import TrackingSystem
     from density_planner_ros.core.world import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
-    from density_planner_ros.nodes.common import LATCHED, REPORT
+    from density_planner_ros.nodes.common import LATCHED, REPORT, STREAM
+    from nav_msgs.msg import Odometry
 
     cfg = load_system_config("car")
     world = load_world(default_world_path("car"), cfg)
@@ -532,6 +533,12 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
              "no /scenario from the simulator")
     got: list = []
     probe.node.create_subscription(RiskReport, "/risk_report", got.append, REPORT)
+    # the topic path checks a plan from the latest state estimate (the robot may have moved
+    # since the world's start): start each reference there, stamped now
+    estimates: list = []
+    probe.node.create_subscription(Odometry, "/state_estimate", estimates.append, STREAM)
+    _require(probe.spin_until(lambda: bool(estimates), timeout, group),
+             "no /state_estimate from the simulator")
     pub = probe.node.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
     deadline = time.monotonic() + timeout
     plan_id, topic = 9100, None
@@ -539,7 +546,10 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
     while topic is None and time.monotonic() < deadline:
         plan_id += 1
         sent = time.monotonic()
+        start = cv.state_from_odometry(estimates[-1], cfg)
+        states = TrackingSystem(cfg).reference_rollout(start, controls, 50)
         pub.publish(cv.trajectory_to_msg(cfg, states, controls, 50, plan_id=plan_id,
+                                         stamp=probe.node.get_clock().now().to_msg(),
                                          frame_id="map"))
         probe.spin_until(lambda: any(r.plan_id == plan_id for r in got),
                          min(10.0, max(deadline - time.monotonic(), 0.0)), group)

@@ -10,8 +10,9 @@ NLP's nominal plans) -- the risk is recomputed with the core (``build_scenario``
   the risk estimator reports a plan again when the world changes, the last report counts;
 * the initial uncertainty of the ``/state_estimate`` the plan was made from: the latest
   estimate before the plan's stamp whose pose is the plan's start (what the replanner and
-  the risk estimator used), else the latest before the stamp, else the config defaults;
-  zero mean error, as online (the plan starts at the estimate);
+  the risk estimator used; zero mean error, the plan starts at the estimate), else the
+  latest before the stamp with its offset from the plan's start as the mean error (how
+  risk_estimator judges a /reference_trajectory), else the config defaults;
 * the threshold of the online report; by default the online report's estimator, flow and
   sample count (``RiskReport.estimator`` = "name/flow"), seed 0 (the node's default).
 
@@ -454,7 +455,13 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
                 unc = odometry_uncertainty(match, config)
                 unc_src = "estimate at plan start" if not mean else unc_src
             elif before:
-                unc, unc_src = odometry_uncertainty(before[-1][1], config), "latest estimate"
+                # as risk_estimator judges a /reference_trajectory: from the latest estimate,
+                # its offset from the plan's start the mean of the initial error
+                latest = before[-1][1]
+                unc = odometry_uncertainty(latest, config)
+                mean = TrackingSystem(config).error(odometry_state(latest, config),
+                                                    states[0]).tolist()
+                unc_src = "latest estimate (its offset the mean)"
             # the world the online report was computed against: the latest before the report
             scen_msg = _latest_before(scenarios, rep_t if rep_t is not None else t) or \
                 scenarios[0][1]

@@ -46,16 +46,26 @@ class CheckpointError(ConfigError, RuntimeError):
 
 
 ARCHITECTURES = ("time", "trajectory")
+#: Optional skip paths beside the MLP body: ``bilinear`` adds a linear map of the products
+#: of (e0, d) with a quadratic polynomial in u_ref to the raw outputs (all-steps networks).
+#: The closed loop is nearly linear in (e0, d) for a fixed control, with coefficients that
+#: depend smoothly on the control; a ReLU body approximates such a map only piecewise, the
+#: skip carries it exactly and leaves the body the nonlinear rest.
+SKIPS = ("none", "bilinear")
 
 
 class DensityNet(nn.Module):
     """MLP (e0, d, u_ref[, t]) -> (e_t, log-density ratio) for one step or all steps."""
 
     def __init__(self, error_dim: int, disturbance_dim: int, control_dim: int,
-                 hidden: int = 128, layers: int = 3, arch: str = "time", horizon: int = 50):
+                 hidden: int = 128, layers: int = 3, arch: str = "time", horizon: int = 50,
+                 skip: str = "none"):
         super().__init__()
         if arch not in ARCHITECTURES:
             raise ValueError(f"unknown architecture {arch!r}")
+        if skip not in SKIPS or (skip != "none" and arch != "trajectory"):
+            raise ValueError(f"skip {skip!r} is not available for the {arch} architecture")
+        self.skip = skip
         self.error_dim, self.disturbance_dim, self.control_dim = error_dim, disturbance_dim, control_dim
         self.hidden, self.layers, self.arch, self.horizon = hidden, layers, arch, horizon
         in_dim = error_dim + disturbance_dim + control_dim + (1 if arch == "time" else 0)
@@ -67,6 +77,11 @@ class DensityNet(nn.Module):
             width = hidden
         mods.append(nn.Linear(width, out_dim))
         self.mlp = nn.Sequential(*mods)
+        if skip == "bilinear":
+            m, nz = control_dim, error_dim + disturbance_dim
+            n_poly = 1 + m + m * (m + 1) // 2
+            self.skip_linear = nn.Linear(n_poly * nz, out_dim, bias=False)
+            nn.init.zeros_(self.skip_linear.weight)
         self.register_buffer("in_mean", torch.zeros(in_dim))
         self.register_buffer("in_std", torch.ones(in_dim))
         self.register_buffer("out_scale", torch.ones(error_dim + 1))
@@ -79,10 +94,22 @@ class DensityNet(nn.Module):
         self.out_scale.copy_(out_scale)
         self.t_max.fill_(t_max)
 
+    def _skip_features(self, xn: torch.Tensor) -> torch.Tensor:
+        """(e0, d) (normalised) times [1, u, u_i u_j (i <= j)] (normalised u)."""
+        nz = self.error_dim + self.disturbance_dim
+        z, c = xn[:, :nz], xn[:, nz:nz + self.control_dim]
+        m = self.control_dim
+        iu, ju = torch.triu_indices(m, m)
+        poly = torch.cat([torch.ones_like(c[:, :1]), c, c[:, iu] * c[:, ju]], dim=1)
+        return (poly[:, :, None] * z[:, None, :]).reshape(xn.shape[0], -1)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``time``: rows (e0, d, u, t) -> (n, de+1); ``trajectory``: rows (e0, d, u) ->
         (n, horizon, de+1), step k+1 at index k."""
-        raw = self.mlp((x - self.in_mean) / self.in_std)
+        xn = (x - self.in_mean) / self.in_std
+        raw = self.mlp(xn)
+        if self.skip == "bilinear":
+            raw = raw + self.skip_linear(self._skip_features(xn))
         de = self.error_dim
         if self.arch == "time":
             y = raw * ((x[:, -1:] / self.t_max) * self.out_scale)
@@ -104,12 +131,16 @@ class DensityNet(nn.Module):
         if self.arch != "trajectory":
             raise ValueError("errors_at needs the all-steps architecture")
         de = self.error_dim
-        hidden = (x - self.in_mean) / self.in_std
+        xn = (x - self.in_mean) / self.in_std
+        hidden = xn
         for layer in self.mlp[:-1]:      # the body without building a Sequential per call
             hidden = layer(hidden)
         out = self.mlp[-1]
         rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
         raw = nn.functional.linear(hidden, out.weight[rows], out.bias[rows])
+        if self.skip == "bilinear":
+            raw = raw + nn.functional.linear(self._skip_features(xn),
+                                             self.skip_linear.weight[rows])
         scale = (at.to(x.dtype)[:, None] / self.horizon) * self.out_scale[:de]
         return raw.view(x.shape[0], at.numel(), de) * scale + x[:, None, :de]
 
@@ -151,7 +182,7 @@ def model_fingerprint(net: DensityNet, config: Mapping[str, Any]) -> str:
     keys = ("system", "dt", "horizon", "gains", "control_low", "control_high", "training")
     h.update(json.dumps({k: config.get(k) for k in keys}, sort_keys=True).encode())
     h.update(json.dumps([net.error_dim, net.disturbance_dim, net.control_dim, net.hidden,
-                         net.layers, net.arch, net.horizon]).encode())
+                         net.layers, net.arch, net.horizon, net.skip]).encode())
     return h.hexdigest()
 
 
@@ -206,7 +237,7 @@ def save_checkpoint(path: str | Path, net: DensityNet, config: SystemConfig | Ma
         "system": cfg["system"],
         "dims": {"error": net.error_dim, "disturbance": net.disturbance_dim,
                  "control": net.control_dim, "hidden": net.hidden, "layers": net.layers,
-                 "arch": net.arch, "horizon": net.horizon},
+                 "arch": net.arch, "horizon": net.horizon, "skip": net.skip},
         "config": cfg,
         "metadata": dict(metadata),
         "state_dict": state,
@@ -288,7 +319,8 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
         dims = payload["dims"]
         net = DensityNet(int(dims["error"]), int(dims["disturbance"]), int(dims["control"]),
                          int(dims["hidden"]), int(dims["layers"]), str(dims.get("arch", "time")),
-                         int(dims.get("horizon", payload["config"]["horizon"])))
+                         int(dims.get("horizon", payload["config"]["horizon"])),
+                         str(dims.get("skip", "none")))
         if config is not None and (net.error_dim, net.disturbance_dim, net.control_dim) != (
                 config.error_dim, config.disturbance_dim, config.control_dim):
             raise CheckpointError(

@@ -34,6 +34,7 @@ class TrainSettings:
     seed: int = 0
     threads: int = 1
     arch: str = "time"
+    skip: str = "none"
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
@@ -64,7 +65,8 @@ def build_network(config: SystemConfig, settings: TrainSettings, train: Trajecto
                   ) -> DensityNet:
     """A fresh network whose normalisation comes from the config boxes and the data."""
     net = DensityNet(config.error_dim, config.disturbance_dim, config.control_dim,
-                     settings.hidden, settings.layers, settings.arch, config.horizon)
+                     settings.hidden, settings.layers, settings.arch, config.horizon,
+                     settings.skip)
     lo, hi = np.asarray(config.control_low), np.asarray(config.control_high)
     t_max = config.horizon * config.dt
     box = np.asarray(config.training.error_box)

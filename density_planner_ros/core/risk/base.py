@@ -235,6 +235,7 @@ class Estimator(ABC):
                             bound=self.bound_method)
 
         def run(res: RiskResult) -> None:
+            check_support(scenario, flow)
             margins = self.margins(flow, scenario.steps_per_segment)
             res.model_margin = float(margins.max(initial=0.0))
             self._run(scenario, flow, res, margins, cache)
@@ -249,6 +250,19 @@ class Estimator(ABC):
     def identity(self) -> tuple:
         """Everything of the estimator's own settings its numbers depend on (cache keys)."""
         return (self.name, self.samples, self.seed, self.model_margin, self.confidence)
+
+
+def check_support(scenario: RiskScenario, flow: FlowModel) -> None:
+    """The whole initial support must lie in the flow model's domain (its box, not only
+    the samples drawn from it: a support wider than the training box is refused as
+    invalid, never estimated from the part that fits)."""
+    lo, hi = scenario.uncertainty.error_box()
+    out = flow.outside_errors(np.array([lo, hi]))
+    if np.any(out):
+        raise EstimateInvalid(
+            f"the initial support +-{scenario.uncertainty.cut:g} sigma ({lo.round(3).tolist()} .. "
+            f"{hi.round(3).tolist()}) reaches outside the flow model's domain (the initial "
+            f"errors lie outside the network's training box)", segment=0, kind="domain_start")
 
 
 def inflated_radii(radii: np.ndarray, margins: np.ndarray, segments: int) -> np.ndarray:

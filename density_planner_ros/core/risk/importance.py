@@ -236,8 +236,8 @@ class ImportanceEstimator(TrajectoryEstimator):
        hits in round 1; from round 2 on a product of truncated normals fitted to the hits
        weighted by rho_0 / q, a cross-entropy step towards the zero-variance proposal
        rho_0 1{hit} / P, or boxes while there are fewer than ``elite`` hits), sharing the
-       draws in proportion to their estimated probability (at least a tenth of the
-       largest). Pairs nobody hit yet are near misses: the ``NEAR_MISSES`` closest (by
+       draws in proportion to the square root of their estimated probability (at least a
+       tenth of the largest's). Pairs nobody hit yet are near misses: the ``NEAR_MISSES`` closest (by
        clearance) share ``NEAR_SHARE`` of the draws, boxes around their closest samples;
        pairs farther off get nothing, so a world of far obstacles does not dilute the
        search;
@@ -395,7 +395,10 @@ class ImportanceEstimator(TrajectoryEstimator):
         hit_total = 1.0 - (near_share if near_comps else 0.0)
         if hit_comps:
             top = max(v for v, _ in hit_comps)
-            vals = np.array([max(v, self.FLOOR * top) for v, _ in hit_comps])
+            # shares grow with the square root of the estimated probability: in proportion
+            # it starves a pair whose early estimate came out low (few, light hits), and
+            # that pair's own estimate then rests on too few samples
+            vals = np.sqrt([max(v, self.FLOOR * top) for v, _ in hit_comps])
             if not vals.sum() > 0:
                 vals = np.ones(len(hit_comps))
             out += [(hit_total * v / vals.sum(), comp) for v, (_, comp) in zip(vals, hit_comps)]
@@ -502,3 +505,4 @@ class _TruncatedNormal:
         z = (u - self.mean) / self.sd
         return np.exp(np.sum(-0.5 * z**2 - np.log(self.sd * (b - a)), axis=1)
                       - 0.5 * self.mean.size * math.log(2 * math.pi))
+
