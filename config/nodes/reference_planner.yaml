@@ -14,3 +14,7 @@ reference_planner:
     replan_period: 0.0           # s; 0 = no periodic re-planning
     publish_service_plans: false # also publish /plan_reference results
     frame_id: map
+    max_segments: 100            # longest plan a /plan_reference request may ask for
+    diagnostics_period: 1.0      # s between /diagnostics messages (0 = never)
+    max_age: 5.0                 # s: older state estimates, plans and reports are refused
+    future_tolerance: 0.5        # s: stamps this far in the future are accepted (clock skew)

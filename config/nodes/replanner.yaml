@@ -29,3 +29,6 @@ replanner:
     continuation_time: 0.6       # s, budget of one on-the-move run (< segment duration)
     resend_after: 5.0            # s
     frame_id: map
+    diagnostics_period: 1.0      # s between /diagnostics messages (0 = never)
+    max_age: 5.0                 # s: older state estimates, plans and reports are refused
+    future_tolerance: 0.5        # s: stamps this far in the future are accepted (clock skew)

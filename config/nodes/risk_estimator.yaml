@@ -16,3 +16,11 @@ risk_estimator:
     max_segments: 200
     frame_id: map
     diagnostics_period: 1.0      # s between /diagnostics messages (0 = never)
+    confidence: 0.95             # one-sided upper bounds that safety is decided on
+    model_margin: auto           # obstacle inflation for the flow's error: auto (calibrated) or metres, e.g. '0.005'
+    max_pairs: 2000              # segments x obstacles per check; larger requests are refused
+    start_tolerance: 0.5         # m: a plan must start this close to the state it is judged from
+    start_heading_tolerance: 0.5 # rad
+    service_queue_depth: 200     # /estimate_risk requests that may wait
+    max_age: 5.0                 # s: older state estimates, plans and reports are refused
+    future_tolerance: 0.5        # s: stamps this far in the future are accepted (clock skew)

@@ -14,3 +14,7 @@ simulator:
     start_delay: 0.0             # s: hold at least this long after start-up
     frame_id: map
     child_frame_id: base_link
+    threshold: 0.0001            # gamma: the running bound of a report must not exceed it
+    diagnostics_period: 1.0      # s between /diagnostics messages (0 = never)
+    max_age: 5.0                 # s: older state estimates, plans and reports are refused
+    future_tolerance: 0.5        # s: stamps this far in the future are accepted (clock skew)
