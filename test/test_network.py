@@ -142,7 +142,12 @@ def test_model_info_cli(capsys):
             assert m["system"] == s and m["arch"] == a
             assert max(v["state_rmse_percent_of_range"].values()) < 1.0
             assert v["log_ratio_rmse"] < 0.03
-            assert m["metadata"]["architecture"].startswith("MLP 3x128")
+            # the paper's 3x128 body; the all-steps networks are 3x256 (their calibrated
+            # error bound is what an obstacle is inflated by)
+            assert m["metadata"]["architecture"].startswith(
+                "MLP 3x128" if a == "time" else "MLP 3x256")
+            assert m["provenance"] == "shipped" and m["calibration_valid"]
+            assert 0 < m["calibration_max_bound_m"] < 0.01
 
 
 def test_cli_rejects_mismatched_checkpoint(capsys):
