@@ -120,6 +120,28 @@ class DensityNet(nn.Module):
         y[..., :de] += x[:, None, :de]
         return y
 
+    def _output_rows(self, at: torch.Tensor):
+        """The output layer's (and skip's) rows of the errors at steps ``at``; cached while
+        the network is in eval mode (a check asks for the same few step sets many times)."""
+        key = tuple(at.tolist())
+        cache = self.__dict__.setdefault("_rows_cache", {})
+        if self.training or key not in cache:
+            de = self.error_dim
+            rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
+            out = self.mlp[-1]
+            entry = (out.weight[rows], out.bias[rows],
+                     self.skip_linear.weight[rows] if self.skip == "bilinear" else None)
+            if self.training:
+                return entry
+            if len(cache) > 256:
+                cache.clear()
+            cache[key] = entry
+        return cache[key]
+
+    def train(self, mode: bool = True) -> "DensityNet":
+        self.__dict__.pop("_rows_cache", None)      # weights may change: forget the rows
+        return super().train(mode)
+
     def errors_at(self, x: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
         """``trajectory`` only: rows (e0, d, u) -> errors (n, len(at), de) at steps ``at``
         (1-based), without the log ratios.
@@ -135,12 +157,10 @@ class DensityNet(nn.Module):
         hidden = xn
         for layer in self.mlp[:-1]:      # the body without building a Sequential per call
             hidden = layer(hidden)
-        out = self.mlp[-1]
-        rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
-        raw = nn.functional.linear(hidden, out.weight[rows], out.bias[rows])
-        if self.skip == "bilinear":
-            raw = raw + nn.functional.linear(self._skip_features(xn),
-                                             self.skip_linear.weight[rows])
+        weight, bias, skip = self._output_rows(at)
+        raw = nn.functional.linear(hidden, weight, bias)
+        if skip is not None:
+            raw = raw + nn.functional.linear(self._skip_features(xn), skip)
         scale = (at.to(x.dtype)[:, None] / self.horizon) * self.out_scale[:de]
         return raw.view(x.shape[0], at.numel(), de) * scale + x[:, None, :de]
 
