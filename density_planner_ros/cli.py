@@ -453,6 +453,87 @@ def cmd_bag_eval(args: argparse.Namespace) -> int:
     return 0 if ev.all_agree else 3
 
 
+# ----------------------------------------------------------------- ros2 stand-ins
+def _add_ros_tools(sub: Any) -> None:
+    """``topic echo``, ``bag info``, ``param get|set|list|describe``: the ``ros2`` verbs
+    PyPI lacks, with ros2cli's flag names (implementation: nodes/ros_tools.py). Usage
+    errors are one line (exit 2)."""
+    from density_planner_ros.nodes import ros_tools as rt
+
+    def verbs(parser: argparse.ArgumentParser, dest: str) -> Any:
+        rt.one_line_errors(parser)
+        return parser.add_subparsers(dest=dest, required=True, metavar="verb",
+                                     parser_class=rt.OneLineParser)
+
+    def timeout(parser: argparse.ArgumentParser, what: str) -> None:
+        parser.add_argument("--timeout", type=float, default=None, metavar="S", help=what)
+
+    tp = sub.add_parser("topic", help="ros2 topic stand-in: echo")
+    te = verbs(tp, "topic_verb").add_parser("echo", help="print the messages of a topic "
+                                            "(YAML like ros2 topic echo, or JSON lines)")
+    te.add_argument("topic_name", help="e.g. /scenario")
+    te.add_argument("message_type", nargs="?", default=None,
+                    help="e.g. std_msgs/msg/String (default: the type on the graph)")
+    te.add_argument("--once", action="store_true", help="print the first message and exit")
+    timeout(te, "stop after S s (and wait at most S s for the topic, default "
+            f"{rt.DEFAULT_DISCOVERY_TIMEOUT:g} s); with --once and no message: exit 3")
+    te.add_argument("--json", action="store_true", help="one JSON object per message and line")
+    te.add_argument("--qos-profile", default="sensor_data",
+                    help=f"preset to start from: {', '.join(rt.QOS_PRESETS)} "
+                         "(default sensor_data)")
+    te.add_argument("--qos-depth", type=int, default=None, metavar="N")
+    te.add_argument("--qos-history", choices=rt.HISTORIES, default=None)
+    te.add_argument("--qos-reliability", choices=rt.RELIABILITIES, default=None,
+                    help="default: compatible with the publishers on the graph")
+    te.add_argument("--qos-durability", choices=rt.DURABILITIES, default=None,
+                    help="default: compatible with the publishers on the graph")
+    te.add_argument("--field", default=None, help="print one field, e.g. pose.pose.position")
+    te.add_argument("--full-length", "-f", action="store_true",
+                    help="do not truncate long arrays and strings")
+    te.add_argument("--truncate-length", "-l", type=int, default=rt.DEFAULT_TRUNCATE_LENGTH,
+                    help=f"truncate arrays and strings to this length (default "
+                         f"{rt.DEFAULT_TRUNCATE_LENGTH})")
+    te.add_argument("--no-arr", action="store_true", help="do not print array fields")
+    te.add_argument("--no-str", action="store_true", help="do not print string fields")
+    te.add_argument("--flow-style", action="store_true", help="YAML flow style")
+    te.set_defaults(func=rt.cmd_topic_echo)
+
+    bp = sub.add_parser("bag", help="ros2 bag stand-in: info")
+    bi = verbs(bp, "bag_verb").add_parser("info", help="summary of an MCAP bag (file or "
+                                          "rosbag2 directory) like ros2 bag info")
+    bi.add_argument("bag_path", help="a .mcap file or a rosbag2 bag directory")
+    bi.add_argument("-t", "--topic-name", action="store_true", help="only the topic names")
+    bi.add_argument("--json", action="store_true")
+    bi.set_defaults(func=rt.cmd_bag_info_main)
+
+    pp = sub.add_parser("param", help="ros2 param stand-in: get, set, list, describe")
+    pv = verbs(pp, "param_verb")
+    node_help = "node name, e.g. simulator or /ns/simulator"
+    wait = f"wait up to S s for the node and each answer (default " \
+           f"{rt.DEFAULT_DISCOVERY_TIMEOUT:g})"
+    g = pv.add_parser("get", help="print a parameter's value")
+    g.add_argument("node_name", help=node_help)
+    g.add_argument("parameter_name")
+    g.add_argument("--hide-type", action="store_true", help="print the value only")
+    s = pv.add_parser("set", help="set a parameter (VALUE as YAML, in the parameter's type); "
+                      "a refusal prints the node's reason and exits 3")
+    s.add_argument("node_name", help=node_help)
+    s.add_argument("parameter_name")
+    s.add_argument("value", help="e.g. 2.0, true, '[1, 2]', text")
+    ls = pv.add_parser("list", help="the names of a node's parameters")
+    ls.add_argument("node_name", help=node_help)
+    ls.add_argument("--param-prefixes", nargs="+", default=[], metavar="PREFIX")
+    ls.add_argument("--param-type", action="store_true", help="print each parameter's type")
+    ls.add_argument("--filter", default=None, help="only names matching this regex")
+    de = pv.add_parser("describe", help="type, description and constraints of parameters")
+    de.add_argument("node_name", help=node_help)
+    de.add_argument("parameter_names", nargs="+")
+    for verb in (g, s, ls, de):
+        timeout(verb, wait)
+        verb.add_argument("--json", action="store_true")
+        verb.set_defaults(func=rt.cmd_param_main)
+
+
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="density-planner", description=__doc__.splitlines()[0])
@@ -608,6 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="publish a recorded .mcap (or rosbag2 MCAP bag) on ROS")
     _replay_arguments(rp)
     rp.set_defaults(func=cmd_replay)
+    _add_ros_tools(sub)
 
     be = sub.add_parser("bag-eval", help="recompute the risks of a recorded run and compare "
                                          "with the online reports and the outcome")

@@ -1,25 +1,50 @@
 """mcap_replay: publish the messages of an MCAP bag with their recorded spacing.
 
-``mcap_replay FILE [--rate R] [--topics T ...] [--loop] [--start S] [--duration D]``
-(also ``density-planner replay``). Works for bags of :mod:`.mcap_recorder` and of rosbag2
-(``ros2 bag record -s mcap``: give the ``.mcap`` file or the bag directory).
+``mcap_replay FILE [--rate R] [--topics T ...] [--loop] [--start-offset S]
+[--playback-duration D] [--clock [HZ]] [--remap OLD:=NEW ...] ...`` (also
+``density-planner replay``), with ``ros2 bag play``'s flag names (rosbag2, Jazzy). Works
+for bags of :mod:`.mcap_recorder` and of rosbag2 (``ros2 bag record -s mcap``: give the
+``.mcap`` file or the bag directory).
 
 * Messages go out in log-time (receive-time) order, spaced as recorded divided by
-  ``rate``, as the recorded CDR bytes (no decode / re-encode).
+  ``--rate``/``-r``, as the recorded CDR bytes (no decode / re-encode). A reader thread
+  keeps up to ``--read-ahead-queue-size`` messages decoded from the file ahead of the
+  publisher (rosbag2's read-ahead queue), so opening a chunk does not delay a message.
 * Each topic's publisher gets the QoS the recorded publishers offered (channel metadata
   ``offered_qos_profiles``, rosbag2's adaptation: history keep_last with the recorded depth,
   or 10 when the recording could not know it): a latched (transient local) topic stays
   latched, so a subscriber that joins later still gets its last message(s).
-* ``--start S`` skips the first S seconds of the bag; the last message before S of every
-  latched topic is published first, so the state the stack saw at S (the scenario, the
-  current plan) is there. ``--duration D`` stops D seconds of bag time after the start
-  (past the bag's end: plays to the end). Every time flag must be a finite number of at
-  most :data:`MAX_SECONDS` (int64 nanoseconds), ``--start`` at most the bag's length, and
-  ``--rate`` in [:data:`MIN_RATE`, :data:`MAX_RATE`]; anything else exits 2 with one line.
-* ``--loop`` repeats until SIGINT; ``--delay`` waits before the first message (publishers
-  need discovery before subscribers match); ``--wait-for-subscribers T`` waits up to T s
-  until every replayed topic has a subscriber; ``--linger`` keeps the publishers alive after
-  the last message (latched topics stay available; negative: until SIGINT).
+  ``--qos-profile-overrides-path FILE`` replaces policies per topic (rosbag2's file:
+  ``/topic: {reliability: best_effort, durability: volatile, depth: 5, history: keep_last,
+  deadline: {sec: 1, nsec: 0}, ...}``).
+* ``--topics``, ``--regex``/``-e`` (full match), ``--exclude-topics``,
+  ``--exclude-regex``/``-x`` choose topics as rosbag2 does (in the list or matching the
+  regex, and not excluded); ``--remap``/``-m OLD:=NEW`` renames topics (rcl remapping of
+  the player node, as ``ros2 bag play`` passes them).
+* ``--clock [HZ]`` (40 Hz without a value) publishes rosgraph_msgs/Clock on ``/clock``
+  (best effort, keep last 1: rclcpp's ClockQoS) with the bag's time: the start of the
+  window while waiting, then ``window start + rate x wall time since the pass began`` (a
+  message goes out when the clock reads its log time), stopping at the end of the window
+  (the bag's last message, or the end of ``--playback-duration``) and staying there until
+  the player exits; each loop jumps back. The bag's own ``/clock`` is not replayed then.
+  ``--clock-topics T ...`` / ``--clock-topics-all`` publish a ``/clock`` update with the
+  message's log time just before each message of those topics (of every topic).
+* ``--start-offset S`` skips the first S seconds of the bag; the last message before S of
+  every latched topic is published first, so the state the stack saw at S (the scenario,
+  the current plan) is there. ``--playback-duration D`` stops D seconds of bag time after
+  the start (negative: the whole bag; past the bag's end: plays to the end; the end is
+  exclusive). Every time flag must be a finite number of at most :data:`MAX_SECONDS`
+  (int64 nanoseconds), ``--start-offset`` at most the bag's length, and ``--rate`` in
+  [:data:`MIN_RATE`, :data:`MAX_RATE`]; anything else exits 2 with one line naming the
+  flag as typed.
+* ``--loop``/``-l`` repeats until SIGINT; ``--delay``/``-d`` waits before each pass
+  (publishers need discovery before subscribers match: default 0.5 s here, 0 in rosbag2);
+  ``--wait-for-subscribers T`` waits up to T s until every replayed topic (and
+  ``/clock``) has a subscriber; ``--linger`` keeps the publishers alive after the last
+  message (latched topics stay available; negative: until SIGINT).
+
+The flags of earlier versions stay as aliases: ``--start`` = ``--start-offset``,
+``--duration`` = ``--playback-duration``.
 
 Topics whose message type is not installed are skipped with a warning (rclpy needs the
 type support to publish). A cut-short or corrupted file is replayed as far as it is
@@ -32,12 +57,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import queue
+import re
 import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo
@@ -47,6 +74,18 @@ from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo
 MAX_SECONDS = (2**63 - 1) // 1_000_000_000
 #: Playback speed factors accepted by ``--rate``.
 MIN_RATE, MAX_RATE = 1e-6, 1e6
+#: Highest ``--clock`` frequency [Hz].
+MAX_CLOCK_HZ = 10_000.0
+#: ``--clock`` without a value (rosbag2's default) [Hz].
+DEFAULT_CLOCK_HZ = 40.0
+#: Largest ``--read-ahead-queue-size``.
+MAX_READ_AHEAD = 10_000_000
+#: The flag each option is named by in messages when it was not typed (rosbag2's names).
+FLAG_NAMES = {"rate": "--rate", "start": "--start-offset", "duration": "--playback-duration",
+              "delay": "--delay", "linger": "--linger", "clock": "--clock",
+              "wait_for_subscribers": "--wait-for-subscribers",
+              "read_ahead_queue_size": "--read-ahead-queue-size"}
+_REMAP = re.compile(r"^[^:=\s]+:=[^:=\s]+$")
 
 
 @dataclass
@@ -62,34 +101,132 @@ class ReplayOptions:
     latched_state: bool = True
     quiet: bool = False
     wait_for_subscribers: float = 0.0
+    exclude_topics: list[str] | None = None
+    regex: str = ""
+    exclude_regex: str = ""
+    remap: list[str] = field(default_factory=list)
+    read_ahead_queue_size: int = 1000
+    clock: float | None = None          # Hz; None: no /clock
+    clock_topics: list[str] | None = None
+    clock_topics_all: bool = False
+    #: topic -> partial profile dict (keys of :func:`density_planner_ros.bag.qos.profile`)
+    qos_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: rosbag2's overrides file, read into ``qos_overrides`` by :meth:`validate`
+    qos_profile_overrides_path: str | None = None
+    #: option -> the flag as typed (aliases: ``--start`` / ``--start-offset``, ...)
+    flags: dict[str, str] = field(default_factory=dict)
+
+    def flag(self, name: str) -> str:
+        return self.flags.get(name) or FLAG_NAMES.get(name, "--" + name.replace("_", "-"))
 
     def validate(self) -> None:
         """Refuse (ValueError, one line) what cannot be replayed: non-finite numbers, a rate
         outside [MIN_RATE, MAX_RATE], negative times, and times beyond :data:`MAX_SECONDS`
-        (int64 nanoseconds). ``--start`` beyond the bag's end is refused when the bag is
-        opened (:class:`Replayer`)."""
-        for flag, v in (("--rate", self.rate), ("--start", self.start),
-                        ("--duration", self.duration), ("--delay", self.delay),
-                        ("--linger", self.linger),
-                        ("--wait-for-subscribers", self.wait_for_subscribers)):
+        (int64 nanoseconds), a bad regex or remap rule. ``--start-offset`` beyond the bag's
+        end is refused when the bag is opened (:class:`Replayer`)."""
+        f = self.flag
+        for name in ("rate", "start", "duration", "delay", "linger", "wait_for_subscribers",
+                     "clock"):
+            v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not math.isfinite(v)):
-                raise ValueError(f"{flag} must be a finite number, got {v}")
+                raise ValueError(f"{f(name)} must be a finite number, got {v}")
         if not MIN_RATE <= self.rate <= MAX_RATE:
-            raise ValueError(f"--rate must be in [{MIN_RATE:g}, {MAX_RATE:g}], got {self.rate:g}")
+            raise ValueError(f"{f('rate')} must be in [{MIN_RATE:g}, {MAX_RATE:g}], got "
+                             f"{self.rate:g}")
         if self.start < 0:
-            raise ValueError("--start must be >= 0")
+            raise ValueError(f"{f('start')} must be >= 0")
         if self.duration is not None and self.duration <= 0:
-            raise ValueError("--duration must be > 0")
+            raise ValueError(f"{f('duration')} must be > 0 (negative with "
+                             "--playback-duration: the whole bag)")
         if self.delay < 0:
-            raise ValueError("--delay must be >= 0")
+            raise ValueError(f"{f('delay')} must be >= 0")
         if self.wait_for_subscribers < 0:
-            raise ValueError("--wait-for-subscribers must be >= 0")
-        for flag, v in (("--start", self.start), ("--duration", self.duration),
-                        ("--delay", self.delay), ("--linger", self.linger),
-                        ("--wait-for-subscribers", self.wait_for_subscribers)):
+            raise ValueError(f"{f('wait_for_subscribers')} must be >= 0")
+        for name in ("start", "duration", "delay", "linger", "wait_for_subscribers"):
+            v = getattr(self, name)
             if v is not None and abs(v) > MAX_SECONDS:
-                raise ValueError(f"{flag} {v:g} s is beyond the limit of {MAX_SECONDS:.4g} s "
+                raise ValueError(f"{f(name)} {v:g} s is beyond the limit of {MAX_SECONDS:.4g} s "
                                  "(int64 nanoseconds)")
+        if self.clock is not None and not 0 < self.clock <= MAX_CLOCK_HZ:
+            raise ValueError(f"{f('clock')} must be in (0, {MAX_CLOCK_HZ:g}] Hz, got "
+                             f"{self.clock:g}")
+        if isinstance(self.read_ahead_queue_size, bool) or \
+                not 1 <= self.read_ahead_queue_size <= MAX_READ_AHEAD:
+            raise ValueError(f"{f('read_ahead_queue_size')} must be in 1..{MAX_READ_AHEAD}, "
+                             f"got {self.read_ahead_queue_size}")
+        for flag, rx in (("--regex", self.regex), ("--exclude-regex", self.exclude_regex)):
+            try:
+                re.compile(rx)
+            except re.error as exc:
+                raise ValueError(f"{flag} {rx!r} is not a regular expression: {exc}") from exc
+        for rule in self.remap:
+            if not _REMAP.match(rule):
+                raise ValueError(f"--remap {rule!r} is not a rule of the form OLD:=NEW")
+        if self.qos_profile_overrides_path is not None:
+            self.qos_overrides = {**load_qos_overrides(self.qos_profile_overrides_path),
+                                  **self.qos_overrides}
+            self.qos_profile_overrides_path = None
+
+    @property
+    def clock_enabled(self) -> bool:
+        return self.clock is not None or self.clock_topics_all or bool(self.clock_topics)
+
+
+def load_qos_overrides(path: str | Path) -> dict[str, dict[str, Any]]:
+    """rosbag2's ``--qos-profile-overrides-path`` file: ``{topic: {policy: value}}`` with the
+    policies history, depth, reliability, durability, deadline, lifespan, liveliness,
+    liveliness_lease_duration ({sec, nsec}) and avoid_ros_namespace_conventions."""
+    import yaml
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"--qos-profile-overrides-path {p} does not exist") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ValueError(f"--qos-profile-overrides-path {p}: not readable YAML "
+                         f"({type(exc).__name__})") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"--qos-profile-overrides-path {p}: expected a mapping of topic "
+                         "names to QoS profiles")
+    out: dict[str, dict[str, Any]] = {}
+    choices = {"history": qosmod.HISTORY, "reliability": qosmod.RELIABILITY,
+               "durability": qosmod.DURABILITY, "liveliness": qosmod.LIVELINESS}
+    for topic, prof in data.items():
+        if not isinstance(prof, dict):
+            raise ValueError(f"--qos-profile-overrides-path {p}: the profile of {topic} is "
+                             "not a mapping")
+        entry: dict[str, Any] = {}
+        for key, value in prof.items():
+            where = f"--qos-profile-overrides-path {p}: {topic}: {key}"
+            if key in choices:
+                v = str(value).strip().lower()
+                if v not in choices[key].values() or v == "unknown":
+                    raise ValueError(f"{where} must be one of "
+                                     f"{sorted(set(choices[key].values()) - {'unknown'})}, "
+                                     f"got {value!r}")
+                entry[key] = v
+            elif key in ("deadline", "lifespan", "liveliness_lease_duration"):
+                if not isinstance(value, dict) or set(value) != {"sec", "nsec"} or any(
+                        isinstance(x, bool) or not isinstance(x, int) or x < 0
+                        for x in value.values()):
+                    raise ValueError(f"{where} must be {{sec: S, nsec: N}} with integers "
+                                     ">= 0")
+                entry[key] = {"sec": int(value["sec"]), "nsec": int(value["nsec"])}
+            elif key == "depth":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise ValueError(f"{where} must be an integer >= 0")
+                entry[key] = value
+            elif key == "avoid_ros_namespace_conventions":
+                if not isinstance(value, bool):
+                    raise ValueError(f"{where} must be true or false")
+                entry[key] = value
+            else:
+                raise ValueError(f"--qos-profile-overrides-path {p}: unexpected key {key!r} "
+                                 f"for the QoS profile of {topic}")
+        out[str(topic)] = entry
+    return out
 
 
 @dataclass
@@ -105,6 +242,10 @@ class ReplayStats:
     interrupted: bool = False
     bag_complete: bool = True
     bag_problem: str = ""          # what is wrong with a cut-short or corrupted file
+    clock_published: int = 0       # /clock messages (--clock, --clock-topics)
+    clock_first_ns: int | None = None
+    clock_last_ns: int | None = None
+    remapped: dict[str, str] = field(default_factory=dict)   # bag topic -> published name
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -149,10 +290,17 @@ class Replayer:
             if unknown:
                 raise ValueError(f"topics not in the bag: {sorted(unknown)}; it has "
                                  f"{sorted(self.reader.topics)}")
+        excluded = set(options.exclude_topics or ())
+        if options.clock_enabled:
+            excluded.add("/clock")     # rosbag2: --clock replaces the bag's own /clock
+        unused = set(options.qos_overrides) - set(self.reader.topics)
+        if unused:
+            self._log(f"QoS overrides for topics not in the bag ignored: {sorted(unused)}",
+                      warn=True)
         self.publishers: dict[str, Any] = {}
         self.topic_info: dict[str, TopicInfo] = {}
         for name, info in self.reader.topics.items():
-            if wanted is not None and name not in wanted:
+            if not self._selected(name, wanted, excluded):
                 continue
             if info.message_encoding != "cdr":
                 self.stats.skipped_topics[name] = f"message encoding {info.message_encoding!r}"
@@ -163,14 +311,18 @@ class Replayer:
                 self.stats.skipped_topics[name] = f"type {info.msgtype} not installed ({exc})"
                 continue
             offer = qosmod.offer_for_replay(info.qos)
-            self.publishers[name] = node.create_publisher(cls, name, qosmod.to_rclpy(offer))
+            offer.update(options.qos_overrides.get(name, {}))
+            pub = node.create_publisher(cls, name, qosmod.to_rclpy(offer))
+            self.publishers[name] = pub
             self.topic_info[name] = info
+            if pub.topic_name != name:
+                self.stats.remapped[name] = pub.topic_name
         for name, why in self.stats.skipped_topics.items():
             self._log(f"skipping {name}: {why}", warn=True)
         self.bag_start = self.reader.start_time or 0
         if options.start > self.reader.duration_s:
-            raise ValueError(f"--start {options.start:g} s is beyond the end of the bag "
-                             f"({self.reader.duration_s:.3f} s long)")
+            raise ValueError(f"{options.flag('start')} {options.start:g} s is beyond the end "
+                             f"of the bag ({self.reader.duration_s:.3f} s long)")
         self.window_start = self.bag_start + int(round(options.start * 1e9))
         # a duration past the bag's end plays to the end
         self.window_end = None if options.duration is None else \
@@ -178,7 +330,78 @@ class Replayer:
         if self.window_end is not None and self.reader.end_time is not None and \
                 self.window_end > self.reader.end_time:
             self.window_end = None
+        # /clock: (monotonic anchor, bag ns at the anchor) while a pass plays, else None and
+        # the frozen bag time
+        self._clock_lock = threading.Lock()
+        self._clock_anchor: tuple[float, int] | None = None
+        self._clock_frozen = self.window_start
+        # the clock stops at the end of the window (the bag's last message), never beyond
+        self._clock_cap = self.window_end if self.window_end is not None else \
+            max(self.reader.end_time or self.window_start, self.window_start)
+        self.clock_publisher = None
+        self.clock_timer = None
+        self.clock_topics = set(options.clock_topics or ())
+        if options.clock_enabled:
+            from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+            from rosgraph_msgs.msg import Clock
+            self._clock_cls = Clock
+            self.clock_publisher = node.create_publisher(
+                Clock, "/clock", QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                            reliability=ReliabilityPolicy.BEST_EFFORT))
+            if options.clock is not None:
+                self.clock_timer = node.create_timer(1.0 / options.clock, self._clock_tick)
 
+    def _selected(self, name: str, wanted: set[str] | None, excluded: set[str]) -> bool:
+        """rosbag2's topic filter: in ``--topics`` or matching ``--regex`` (all when both
+        are empty), and neither in ``--exclude-topics`` nor matching ``--exclude-regex``."""
+        o = self.opts
+        if wanted is not None or o.regex:
+            if not ((wanted is not None and name in wanted) or
+                    (o.regex and re.fullmatch(o.regex, name))):
+                return False
+        if name in excluded or (o.exclude_regex and re.fullmatch(o.exclude_regex, name)):
+            return False
+        return True
+
+    # ------------------------------------------------------------------ /clock
+    def bag_now(self) -> int:
+        """The player's clock in bag time [ns] (what ``--clock`` publishes)."""
+        with self._clock_lock:
+            anchor, frozen = self._clock_anchor, self._clock_frozen
+        if anchor is None:
+            return frozen
+        t0, origin = anchor
+        return min(origin + int((time.monotonic() - t0) * self.opts.rate * 1e9),
+                   self._clock_cap)
+
+    def _set_clock(self, anchor: tuple[float, int] | None, frozen: int | None = None) -> None:
+        with self._clock_lock:
+            self._clock_anchor = anchor
+            if frozen is not None:
+                self._clock_frozen = frozen
+
+    def _publish_clock(self, ns: int) -> None:
+        if self.clock_publisher is None:
+            return
+        msg = self._clock_cls()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(ns), 1_000_000_000)
+        try:
+            self.clock_publisher.publish(msg)
+        except Exception:   # context shut down between the check and the call
+            if self._ok():
+                raise
+            return
+        with self._clock_lock:      # the timer (executor thread) and the player publish
+            st = self.stats
+            st.clock_published += 1
+            st.clock_first_ns = ns if st.clock_first_ns is None else st.clock_first_ns
+            st.clock_last_ns = ns
+
+    def _clock_tick(self) -> None:
+        if self._ok():
+            self._publish_clock(self.bag_now())
+
+    # ------------------------------------------------------------------ playback
     def _log(self, text: str, warn: bool = False) -> None:
         if self.opts.quiet and not warn:
             return
@@ -206,6 +429,9 @@ class Replayer:
             # last ~2 ms: spin on the clock (sleep granularity would add jitter)
 
     def _publish(self, msg: RawMessage) -> bool:
+        if self.clock_publisher is not None and (self.opts.clock_topics_all or
+                                                 msg.topic in self.clock_topics):
+            self._publish_clock(msg.log_time)
         try:
             self.publishers[msg.topic].publish(msg.data)
         except Exception:  # context shut down between the check and the call
@@ -231,46 +457,113 @@ class Replayer:
             del buf[:-depth]
         return sorted((m for buf in keep.values() for m in buf), key=lambda m: m.log_time)
 
+    def read_ahead(self, messages: Iterator[RawMessage]) -> Iterator[RawMessage]:
+        """``messages`` read by a thread up to ``read_ahead_queue_size`` ahead (rosbag2's
+        read-ahead queue): chunk decompression happens off the publishing thread."""
+        size = self.opts.read_ahead_queue_size
+        q: queue.Queue = queue.Queue(maxsize=size)
+        end = object()
+        halt = threading.Event()
+        failure: list[BaseException] = []
+
+        def put(item: Any) -> bool:
+            while not halt.is_set() and not self.stop_event.is_set():
+                try:
+                    q.put(item, timeout=0.05)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        def produce() -> None:
+            try:
+                for m in messages:
+                    if not put(m):
+                        return
+            except BaseException as exc:  # handed to the consumer
+                failure.append(exc)
+            put(end)
+
+        reader = threading.Thread(target=produce, name="mcap_replay_read_ahead", daemon=True)
+        reader.start()
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=0.05)
+                except queue.Empty:
+                    if not self._ok():
+                        return
+                    if not reader.is_alive() and q.empty():
+                        break
+                    continue
+                if item is end:
+                    break
+                yield item
+            if failure:
+                raise failure[0]
+        finally:
+            halt.set()
+            reader.join(timeout=2.0)
+
     def run(self) -> ReplayStats:
         topics = list(self.publishers)
         t_begin = time.monotonic()
         if not topics:
             self._log("nothing to replay", warn=True)
             return self.stats
+        o = self.opts
         self._log(f"replaying {self.reader.path} ({len(topics)} topics, rate "
-                  f"{self.opts.rate:g}, start {self.opts.start:g} s"
-                  + (f", duration {self.opts.duration:g} s" if self.opts.duration else "")
-                  + (", loop" if self.opts.loop else "") + ")")
-        if self.opts.wait_for_subscribers > 0:
-            deadline = time.monotonic() + self.opts.wait_for_subscribers
+                  f"{o.rate:g}, start offset {o.start:g} s"
+                  + (f", playback duration {o.duration:g} s" if o.duration else "")
+                  + (", loop" if o.loop else "")
+                  + (f", /clock at {o.clock:g} Hz" if o.clock is not None else "")
+                  + (f", remapped {self.stats.remapped}" if self.stats.remapped else "") + ")")
+        if o.wait_for_subscribers > 0:
+            waited = dict(self.publishers)
+            if self.clock_publisher is not None:
+                waited["/clock"] = self.clock_publisher
+            deadline = time.monotonic() + o.wait_for_subscribers
             while self._ok() and time.monotonic() < deadline and any(
-                    p.get_subscription_count() == 0 for p in self.publishers.values()):
+                    p.get_subscription_count() == 0 for p in waited.values()):
                 self.stop_event.wait(0.02)
-            missing = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
+            missing = [t for t, p in waited.items() if p.get_subscription_count() == 0]
             if missing:
-                self._log(f"no subscriber after {self.opts.wait_for_subscribers:g} s on "
+                self._log(f"no subscriber after {o.wait_for_subscribers:g} s on "
                           f"{missing}; starting anyway", warn=True)
-        if self.opts.delay > 0 and not self._sleep_until(time.monotonic() + self.opts.delay):
-            self.stats.interrupted = True
-            return self._finish(t_begin)
-        for m in self.latched_before_start():
-            if not self._publish(m):
+        first = True
+        while True:
+            # rosbag2: the delay comes before each pass; the clock waits at the start
+            self._set_clock(None, self.window_start)
+            if o.delay > 0 and not self._sleep_until(time.monotonic() + o.delay):
                 self.stats.interrupted = True
                 return self._finish(t_begin)
-        while True:
+            if first:
+                for m in self.latched_before_start():
+                    if not self._publish(m):
+                        self.stats.interrupted = True
+                        return self._finish(t_begin)
+                first = False
             t0 = time.monotonic()
+            self._set_clock((t0, self.window_start))
             last = self.window_start
-            for m in self.reader.messages(topics, self.window_start, self.window_end):
-                target = t0 + (m.log_time - self.window_start) * 1e-9 / self.opts.rate
+            for m in self.read_ahead(self.reader.messages(topics, self.window_start,
+                                                          self.window_end)):
+                target = t0 + (m.log_time - self.window_start) * 1e-9 / o.rate
                 if not self._sleep_until(target) or not self._publish(m):
                     self.stats.interrupted = True
+                    self._set_clock(None, self.bag_now())
                     return self._finish(t_begin)
                 late = (time.monotonic() - target) * 1e3
                 self.stats.max_lateness_ms = max(self.stats.max_lateness_ms, late)
                 last = m.log_time
+            if not self._ok():
+                self.stats.interrupted = True
+                self._set_clock(None, self.bag_now())
+                return self._finish(t_begin)
+            self._set_clock(None, max(last, self.bag_now()))
             self.stats.bag_s += (last - self.window_start) * 1e-9
             self.stats.loops += 1
-            if not self.opts.loop or not self._ok():
+            if not o.loop or not self._ok():
                 break
         return self._finish(t_begin)
 
@@ -295,6 +588,8 @@ class Replayer:
             end = float("inf") if self.opts.linger < 0 else time.monotonic() + self.opts.linger
             while self._ok() and time.monotonic() < end:
                 self.stop_event.wait(0.1)
+        if self.clock_timer is not None:
+            self.clock_timer.cancel()
         return self.stats
 
 
@@ -310,7 +605,10 @@ def replay(options: ReplayOptions, args: Sequence[str] | None = None,
     from rclpy.utilities import get_default_context
     context = get_default_context() if not rclpy.ok() else rclpy.Context()
     kwargs = {"domain_id": domain_id} if domain_id is not None else {}
-    rclpy.init(args=list(args) if args is not None else None, context=context, **kwargs)
+    ros_args = list(args) if args is not None else list(sys.argv[:1])
+    for rule in options.remap:          # as ros2 bag play: rcl remapping of the player node
+        ros_args += ["--ros-args", "--remap", rule]
+    rclpy.init(args=ros_args, context=context, **kwargs)
     node = None
     executor = None
     spinner = None
@@ -355,29 +653,88 @@ def build_parser(prog: str = "mcap_replay") -> argparse.ArgumentParser:
     return p
 
 
+class _Flag(argparse.Action):
+    """Store a value and remember the flag it was given with (aliases: messages name the
+    spelling the user typed)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        flags = dict(getattr(namespace, "flags_given", None) or {})
+        flags[self.dest] = option_string
+        namespace.flags_given = flags
+
+
+def _negative_is_none(value: float | None) -> float | None:
+    return None if value is not None and math.isfinite(value) and value < 0 else value
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", help=".mcap file or rosbag2 bag directory")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
-    p.add_argument("--topics", nargs="+", default=None, help="only these topics")
-    p.add_argument("--loop", action="store_true", help="repeat until Ctrl-C")
-    p.add_argument("--start", type=float, default=0.0, help="skip this many bag seconds")
-    p.add_argument("--duration", type=float, default=None, help="bag seconds to play")
-    p.add_argument("--delay", type=float, default=0.5,
-                   help="wait this long before the first message [s] (discovery)")
-    p.add_argument("--linger", type=float, default=0.0, help="keep publishing latched topics "
-                   "this long after the end [s]; negative: until Ctrl-C")
+    """``ros2 bag play``'s flags (rosbag2, Jazzy) where they mean something here, and the
+    earlier names as aliases (``--start``, ``--duration``)."""
+    p.add_argument("file", metavar="bag_path", help=".mcap file or rosbag2 bag directory")
+    p.add_argument("-r", "--rate", type=float, default=1.0, action=_Flag,
+                   help="playback speed factor (default 1)")
+    p.add_argument("--topics", nargs="+", default=None, metavar="topic",
+                   help="only these topics (with --regex: these and the matching ones)")
+    p.add_argument("-e", "--regex", default="", help="only topics matching this regular "
+                   "expression (full match)")
+    p.add_argument("--exclude-topics", nargs="+", default=None, metavar="topic",
+                   help="not these topics")
+    p.add_argument("-x", "--exclude-regex", default="", help="not the topics matching this "
+                   "regular expression (full match)")
+    p.add_argument("-l", "--loop", action="store_true", help="repeat until Ctrl-C")
+    p.add_argument("--start-offset", "--start", dest="start", type=float, default=0.0,
+                   action=_Flag, metavar="S", help="start this many seconds into the bag")
+    p.add_argument("--playback-duration", "--duration", dest="duration", type=float,
+                   default=None, action=_Flag, metavar="D",
+                   help="play this many bag seconds (negative: the whole bag, the default)")
+    p.add_argument("-d", "--delay", type=float, default=0.5, action=_Flag,
+                   help="sleep this long before each pass [s] (publisher discovery; default "
+                        "0.5)")
+    p.add_argument("-m", "--remap", nargs="+", default=[], metavar="OLD:=NEW",
+                   help="rename topics, e.g. /odom:=/replayed/odom")
+    p.add_argument("--read-ahead-queue-size", type=int, default=1000, action=_Flag,
+                   metavar="N", help="messages read from the file ahead of publishing "
+                   "(default 1000)")
+    p.add_argument("--qos-profile-overrides-path", default=None, metavar="FILE",
+                   help="YAML {topic: {reliability: ..., durability: ..., depth: ...}} "
+                        "replacing the recorded QoS of those topics")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--clock", type=float, nargs="?", const=DEFAULT_CLOCK_HZ, default=None,
+                       action=_Flag, metavar="HZ",
+                       help=f"publish /clock from the bag's time at HZ (default "
+                            f"{DEFAULT_CLOCK_HZ:g}); the bag's own /clock is not replayed")
+    clock.add_argument("--clock-topics", nargs="+", default=None, metavar="topic",
+                       help="publish /clock just before each message of these topics")
+    clock.add_argument("--clock-topics-all", action="store_true",
+                       help="publish /clock just before every message")
+    p.add_argument("--linger", type=float, default=0.0, action=_Flag,
+                   help="keep publishing latched topics this long after the end [s]; "
+                        "negative: until Ctrl-C")
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="TIMEOUT",
-                   help="before starting, wait up to TIMEOUT s until every replayed topic has "
-                        "a subscriber")
-    p.add_argument("--no-latched-state", action="store_true", help="with --start: do not "
-                   "publish the last latched messages before the start")
+                   action=_Flag, help="before starting, wait up to TIMEOUT s until every "
+                   "replayed topic has a subscriber")
+    p.add_argument("--no-latched-state", action="store_true", help="with --start-offset: do "
+                   "not publish the last latched messages before the start")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
 
 
 def options_from_args(a: argparse.Namespace) -> ReplayOptions:
-    return ReplayOptions(a.file, a.rate, a.topics, a.loop, a.start, a.duration, a.delay,
-                         a.linger, not a.no_latched_state, a.quiet, a.wait_for_subscribers)
+    """ReplayOptions of parsed arguments (checked, and the overrides file read, by
+    :meth:`ReplayOptions.validate`)."""
+    flags = dict(getattr(a, "flags_given", None) or {})
+    duration = a.duration
+    if flags.get("duration") == "--playback-duration":
+        duration = _negative_is_none(duration)      # rosbag2: negative = the whole bag
+    return ReplayOptions(a.file, a.rate, a.topics, a.loop, a.start, duration, a.delay,
+                         a.linger, not a.no_latched_state, a.quiet, a.wait_for_subscribers,
+                         exclude_topics=a.exclude_topics, regex=a.regex,
+                         exclude_regex=a.exclude_regex, remap=list(a.remap or []),
+                         read_ahead_queue_size=a.read_ahead_queue_size, clock=a.clock,
+                         clock_topics=a.clock_topics, clock_topics_all=a.clock_topics_all,
+                         qos_profile_overrides_path=a.qos_profile_overrides_path,
+                         flags=flags)
 
 
 def stats_text(s: ReplayStats) -> str:
@@ -385,17 +742,43 @@ def stats_text(s: ReplayStats) -> str:
     return (f"published {s.published} messages ({topics}) in {s.wall_s:.2f} s wall, "
             f"{s.bag_s:.2f} s of bag, {s.loops} pass(es), max lateness "
             f"{s.max_lateness_ms:.1f} ms" + (" (interrupted)" if s.interrupted else "")
+            + (f"; /clock {s.clock_published} messages, bag time "
+               f"{s.clock_first_ns * 1e-9:.3f} .. {s.clock_last_ns * 1e-9:.3f} s"
+               if s.clock_published else "")
+            + (f"; remapped {', '.join(f'{a} -> {b}' for a, b in s.remapped.items())}"
+               if s.remapped else "")
             + ("" if s.bag_complete else f"; the bag is cut short or damaged: {s.bag_problem}"))
 
 
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(the program's own arguments, the program name + its ``--ros-args ... [--]``
+    sections). Unlike rclpy's ``remove_ros_args`` this keeps ``OLD:=NEW`` words outside the
+    sections (``--remap``'s rules; rcl would take them for deprecated remappings)."""
+    own: list[str] = []
+    ros: list[str] = list(argv[:1])
+    inside = False
+    for word in argv[1:]:
+        if inside:
+            if word == "--":
+                inside = False
+            else:
+                ros.append(word)
+        elif word == "--ros-args":
+            inside = True
+            ros.append(word)
+        else:
+            own.append(word)
+    return own, ros
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    from rclpy.utilities import remove_ros_args
     argv = list(sys.argv if args is None else args)
-    a = build_parser().parse_args(remove_ros_args(argv)[1:])
+    own, ros = split_ros_args(argv)
+    a = build_parser().parse_args(own)
     try:
         opts = options_from_args(a)
         opts.validate()
-        stats = replay(opts, argv)
+        stats = replay(opts, ros)
     except (ValueError, FileNotFoundError) as exc:
         print(f"mcap_replay: error: {exc}", file=sys.stderr)
         return 2
