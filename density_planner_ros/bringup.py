@@ -165,10 +165,10 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import String
 
-    from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
+    from density_planner_msgs.msg import ReferenceTrajectory, ReplanStatus, RiskReport, SimEvent
     from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.core.events import status_to_dict
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes.common import EVENTS, LATCHED, REPORT, STREAM
     from nav_msgs.msg import Odometry
@@ -180,10 +180,9 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
 
-    def on_event(msg: String) -> None:
-        try:
-            ev = json.loads(msg.data)
-        except ValueError:
+    def on_event(msg: SimEvent) -> None:
+        ev = cv.sim_event_to_dict(msg, config)
+        if ev is None:
             return
         ev["wall"] = time.monotonic() - record.t0
         record.events.append(ev)
@@ -204,14 +203,18 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
 
     def on_report(msg: RiskReport) -> None:
         record.reports[msg.plan_id] = {"safe": msg.safe, "valid": msg.valid,
-                                       "total_risk": msg.total_risk, "threshold": msg.threshold,
+                                       "total_risk": msg.total_risk,
+                                       "total_risk_upper": msg.total_risk_upper,
+                                       "threshold": msg.threshold,
                                        "segments": len(msg.segments), "reason": msg.reason,
                                        "compute_time": msg.compute_time,
                                        "wall": time.monotonic() - record.t0}
 
     def on_topic_report(msg: RiskReport) -> None:
         record.topic_reports.append({"plan_id": msg.plan_id, "safe": msg.safe,
-                                     "valid": msg.valid, "total_risk": msg.total_risk})
+                                     "valid": msg.valid, "total_risk": msg.total_risk,
+                                     "total_risk_upper": msg.total_risk_upper,
+                                     "prefix_upper": [s.prefix_upper for s in msg.segments]})
 
     def on_reference(msg: ReferenceTrajectory) -> None:
         try:
@@ -219,19 +222,19 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
         except Exception:
             pass
 
-    def on_status(msg: String) -> None:
+    def on_status(msg: ReplanStatus) -> None:
         try:
-            record.statuses.append(json.loads(msg.data))
-        except ValueError:
+            record.statuses.append(status_to_dict(msg, config.state_dim))
+        except Exception:  # a malformed status: not shown
             pass
 
-    node.create_subscription(String, "/sim_events", on_event, EVENTS)
+    node.create_subscription(SimEvent, "/sim_events", on_event, EVENTS)
     node.create_subscription(Odometry, "/odom", on_odom, STREAM)
     node.create_subscription(ReferenceTrajectory, "/safe_trajectory", on_plan, LATCHED)
     node.create_subscription(RiskReport, "/safe_risk_report", on_report, LATCHED)
     node.create_subscription(RiskReport, "/risk_report", on_topic_report, REPORT)
     node.create_subscription(ReferenceTrajectory, "/reference_trajectory", on_reference, LATCHED)
-    node.create_subscription(String, "/replanner/status", on_status, EVENTS)
+    node.create_subscription(ReplanStatus, "/replanner/status", on_status, EVENTS)
     reason = "timeout"
     deadline = record.t0 + timeout
     try:

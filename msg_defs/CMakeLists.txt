@@ -70,6 +70,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ReferenceTrajectory.msg"
   "msg/SegmentRisk.msg"
   "msg/RiskReport.msg"
+  "msg/SimEvent.msg"
+  "msg/ReplanStatus.msg"
   "srv/EstimateRisk.srv"
   "srv/PlanReference.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs nav_msgs

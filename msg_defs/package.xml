@@ -3,7 +3,7 @@
 <package format="3">
   <name>density_planner_msgs</name>
   <version>0.1.0</version>
-  <description>Messages and services of the density_planner ROS 2 nodes: scenarios, reference trajectories and risk reports.</description>
+  <description>Messages and services of the density_planner ROS 2 nodes: scenarios, reference trajectories, risk reports, simulator events and replanner status.</description>
 
   <maintainer email="dev@density-planner.invalid">density_planner developers</maintainer>
   <license>MIT</license>

@@ -40,8 +40,8 @@ def synthetic_bag(tmp_path_factory):
     pytest.importorskip("rclpy")
     pytest.importorskip("density_planner_msgs")
     from rclpy.serialization import serialize_message
-    from std_msgs.msg import String
 
+    from density_planner_msgs.msg import SimEvent
     from density_planner_ros.core.flow import make_flow
     from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, make_estimator
     from density_planner_ros.core.scenario import load_scenario
@@ -69,7 +69,7 @@ def synthetic_bag(tmp_path_factory):
                               ("/safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory",
                                latched),
                               ("/safe_risk_report", "density_planner_msgs/msg/RiskReport", latched),
-                              ("/sim_events", "std_msgs/msg/String", latched)):
+                              ("/sim_events", "density_planner_msgs/msg/SimEvent", latched)):
             w.add_topic(topic, typ, qos=q or [qosmod.profile()])
         w.write("/scenario", serialize_message(cv.world_to_msg(world, cv.ns_to_stamp(t))), t)
         for k, (scale, kind) in enumerate(((1.0, "reference"), (0.9, "safe"), (1.2, "safe"))):
@@ -80,12 +80,18 @@ def synthetic_bag(tmp_path_factory):
             unc = InitialUncertainty(tuple(std), tuple(config.disturbance_bounds))
             estimate = cv.state_to_odometry(config, start, unc, stamp=cv.ns_to_stamp(t))
             w.write("/state_estimate", serialize_message(estimate), t)
+            # the hold the plan is made for: its estimate, identified
+            hold = SimEvent(event=SimEvent.HOLDING, hold_id=k + 1, estimate_id=100 + k,
+                            estimate=estimate, reason="no plan")
+            hold.header = estimate.header
+            w.write("/sim_events", serialize_message(hold), t + 1)
             w.write("/odom", serialize_message(cv.state_to_odometry(config, start,
                                                                     stamp=cv.ns_to_stamp(t))), t)
             # the plan: the scenario's controls from the estimate, rotated with it
             states = tracker.reference_rollout(start, sc.controls, sc.steps_per_segment)
             traj = cv.trajectory_to_msg(config, states, sc.controls, sc.steps_per_segment,
-                                        1000 + k, cv.ns_to_stamp(t + 1000))
+                                        1000 + k, cv.ns_to_stamp(t + 1000),
+                                        planned_from=100 + k)
             rep = _online_report(cv, config, flow, est, traj, estimate, sc.obstacles, 1e-4)
             assert rep.valid and rep.total_risk > 0
             online.append(rep.total_risk)
@@ -94,8 +100,9 @@ def synthetic_bag(tmp_path_factory):
             w.write(plan_topic, serialize_message(traj), t + 2000)
             w.write(rep_topic, serialize_message(rep), t + 3000)
             if kind == "safe":
-                w.write("/sim_events", serialize_message(String(data=json.dumps(
-                    {"event": "executing", "plan_id": 1000 + k, "segments": 1}))), t + 4000)
+                w.write("/sim_events", serialize_message(SimEvent(
+                    event=SimEvent.EXECUTING, hold_id=k + 1, plan_id=1000 + k,
+                    planned_from=100 + k, segments=1, plan_segments=1)), t + 4000)
     return path, online
 
 

@@ -24,7 +24,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from rclpy.serialization import serialize_message  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from density_planner_msgs.msg import Obstacle, RiskReport, Scenario, SegmentRisk  # noqa: E402
+from density_planner_msgs.msg import Obstacle, RiskReport, Scenario, SegmentRisk, SimEvent  # noqa: E402
 from density_planner_ros.bag import BagReader, BagWriter  # noqa: E402
 from density_planner_ros.bag import qos as qosmod  # noqa: E402
 from density_planner_ros.bag.recorder_process import start_recorder  # noqa: E402
@@ -132,11 +132,11 @@ def test_recorder_records_raw_cdr_with_qos_and_closes_on_signal(tmp_path, peer, 
     pubs = {"/scenario": p.node.create_publisher(Scenario, "/scenario", LATCHED),
             "/odom": p.node.create_publisher(Odometry, "/odom", STREAM),
             "/risk_report": p.node.create_publisher(RiskReport, "/risk_report", REPORT),
-            "/sim_events": p.node.create_publisher(String, "/sim_events", EVENTS)}
+            "/sim_events": p.node.create_publisher(SimEvent, "/sim_events", EVENTS)}
     # published before the recorder exists: latched, so it must be in the bag anyway
     t_first = time.time_ns()
     pubs["/scenario"].publish(scenario_msg())
-    pubs["/sim_events"].publish(String(data='{"event": "holding", "hold_id": 1}'))
+    pubs["/sim_events"].publish(SimEvent(event=SimEvent.HOLDING, hold_id=1, estimate_id=7))
     wire: list[bytes] = []     # what DDS delivers: the publisher's serialization, byte for byte
     p.node.create_subscription(Odometry, "/odom", wire.append, 100, raw=True)
     path = tmp_path / "rec.mcap"
@@ -172,7 +172,7 @@ def test_recorder_records_raw_cdr_with_qos_and_closes_on_signal(tmp_path, peer, 
     assert {t: i.msgtype for t, i in r.topics.items()} == {
         "/scenario": "density_planner_msgs/msg/Scenario", "/odom": "nav_msgs/msg/Odometry",
         "/risk_report": "density_planner_msgs/msg/RiskReport",
-        "/sim_events": "std_msgs/msg/String"}
+        "/sim_events": "density_planner_msgs/msg/SimEvent"}
     assert r.topics["/scenario"].message_count == 1 and r.topics["/sim_events"].message_count == 1
     assert r.topics["/scenario"].latched and r.topics["/sim_events"].latched
     assert not r.topics["/odom"].latched

@@ -8,11 +8,16 @@ NLP's nominal plans) -- the risk is recomputed with the core (``build_scenario``
 * the plan's start, controls and steps per segment (the message);
 * the obstacles of the latest ``/scenario`` received before the plan's (last) report --
   the risk estimator reports a plan again when the world changes, the last report counts;
-* the initial uncertainty of the ``/state_estimate`` the plan was made from: the latest
-  estimate before the plan's stamp whose pose is the plan's start (what the replanner and
-  the risk estimator used; zero mean error, the plan starts at the estimate), else the
-  latest before the stamp with its offset from the plan's start as the mean error (how
-  risk_estimator judges a /reference_trajectory), else the config defaults;
+* the initial uncertainty of the estimate the plan was made from: the ``/sim_events``
+  event (``holding`` or ``segment_start``) whose ``estimate_id`` is the plan's
+  ``planned_from`` carries it (what the replanner used: its covariance; for a segment start
+  its tracking error to the plan's first state is the mean, a hold's plan starts at the
+  estimate), else the latest ``/state_estimate`` before the plan's stamp with its offset
+  from the plan's start as the mean error (how risk_estimator judges a
+  /reference_trajectory), else the config defaults. A bag recorded before plans carried
+  ``planned_from`` (``/sim_events`` as JSON in std_msgs/String) is matched as it was then:
+  the latest estimate before the plan's stamp whose pose is the plan's start, or the
+  latest segment-start estimate;
 * the threshold of the online report; by default the online report's estimator, flow and
   sample count (``RiskReport.estimator`` = "name/flow"), seed 0 (the node's default).
 
@@ -42,6 +47,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
+from density_planner_ros.core.events import event_from_msg
 from density_planner_ros.core.geometry import Obstacle, clearance, inside
 from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw  # noqa: F401
 from density_planner_ros.core.systems import TrackingSystem, same_state
@@ -52,11 +58,13 @@ PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
 #: The type each topic must have; a topic recorded with another type is skipped.
 TOPIC_TYPES = {"/scenario": "density_planner_msgs/msg/Scenario",
                "/state_estimate": "nav_msgs/msg/Odometry", "/odom": "nav_msgs/msg/Odometry",
-               "/sim_events": "std_msgs/msg/String",
+               "/sim_events": "density_planner_msgs/msg/SimEvent",
                "/safe_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
                "/reference_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
                "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
                "/risk_report": "density_planner_msgs/msg/RiskReport"}
+#: Types of bags recorded before the typed events, also read (``/sim_events`` as JSON).
+LEGACY_TOPIC_TYPES = {"/sim_events": "std_msgs/msg/String"}
 
 
 # ----------------------------------------------------------------- message helpers
@@ -131,6 +139,25 @@ def bad_events_text(bag_info: dict[str, Any]) -> str:
     n = bag_info.get("bad_events", 0)
     return (f"skipped {n} malformed /sim_events message{'s' if n != 1 else ''} (first "
             f"{bag_info.get('first_bad_event', '')})")
+
+
+def parse_sim_event(msg: Any, config: SystemConfig) -> tuple[dict | None, str, Any]:
+    """A recorded ``/sim_events`` message as the event dict (keys of
+    :meth:`~density_planner_ros.core.events.SimEventData.to_dict`, plus ``estimate_id``),
+    the reason it cannot be used, and the event's estimate (an Odometry-shaped object, or
+    None). A SimEvent is validated as the replanner validates it
+    (:func:`~density_planner_ros.core.events.event_from_msg`); a std_msgs/String of an
+    older bag is read as JSON (:func:`parse_event`)."""
+    if hasattr(msg, "data") and not hasattr(msg, "event"):
+        ev, why = parse_event(msg.data)
+        return ev, why, None
+    try:
+        data = event_from_msg(msg, config)
+    except (ConfigError, TypeError, ValueError, AttributeError) as exc:
+        return None, f"unusable SimEvent: {exc}", None
+    ev = data.to_dict()
+    ev["estimate_id"] = data.estimate_id
+    return ev, "", (msg.estimate if data.estimate is not None else None)
 
 
 def scenario_obstacles(msg: Any, config: SystemConfig) -> tuple[Obstacle, ...]:
@@ -305,6 +332,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     estimates: list[tuple[int, Any]] = []
     odom: list[tuple[int, Any]] = []
     events: list[tuple[int, dict]] = []
+    raw_events: list[tuple[int, Any]] = []
     plans: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
     reports: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
     n_reports: dict[int, int] = {}
@@ -312,7 +340,9 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     topic_kind.update({PLAN_TOPICS[k][1]: ("report", k) for k in kinds})
     skipped_topics = {t: f"type {reader.topics[t].msgtype!r}, expected {TOPIC_TYPES[t]!r}"
                       for t in wanted if t in reader.topics
-                      and reader.topics[t].msgtype != TOPIC_TYPES.get(t, reader.topics[t].msgtype)}
+                      and reader.topics[t].msgtype not in (
+                          TOPIC_TYPES.get(t, reader.topics[t].msgtype),
+                          LEGACY_TOPIC_TYPES.get(t))}
     read = undecodable = bad_events = 0
     first_error = first_bad_event = ""
 
@@ -338,13 +368,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
         elif raw.topic == "/odom":
             odom.append((t, msg))
         elif raw.topic == "/sim_events":
-            ev, why = parse_event(msg.data)
-            if ev is None:       # skipped, counted, the first reason kept (bag_info)
-                bad_events += 1
-                first_bad_event = first_bad_event or f"at {(t - t0) * 1e-9:.3f} s: {why}"
-                continue
-            ev["_t"] = t
-            events.append((t, ev))
+            raw_events.append((t, msg))          # read once the system is known
         elif raw.topic in topic_kind:
             role, kind = topic_kind[raw.topic]
             if role == "plan":    # the first copy (the replanner's re-sends repeat it)
@@ -370,6 +394,20 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     system = scenarios[-1][1].system
     config = load_system_config(system)
     p = config.position_dim
+    # ---- the events: typed (SimEvent) or, in older bags, JSON text
+    #: estimate_id -> (the event, its estimate message): what plans are matched to
+    estimate_events: dict[int, tuple[dict, Any]] = {}
+    for t, msg in raw_events:
+        ev, why, est_msg = parse_sim_event(msg, config)
+        if ev is None:       # skipped, counted, the first reason kept (bag_info)
+            bad_events += 1
+            first_bad_event = first_bad_event or f"at {(t - t0) * 1e-9:.3f} s: {why}"
+            continue
+        ev["_t"] = t
+        events.append((t, ev))
+        if est_msg is not None:
+            estimate_events[int(ev["estimate_id"])] = (ev, est_msg)
+    bag_info.update(bad_events=bad_events, first_bad_event=first_bad_event)
 
     # ---- what happened
     path_arr = np.asarray([odometry_state(m, config) for _, m in odom]) if odom else \
@@ -436,14 +474,27 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             plan_stamp = stamp_ns(msg.header)
             before = [(ts, m) for ts, m in estimates if ts <= plan_stamp]
             match = None
-            for ts, m in reversed(before):
-                if same_state(odometry_state(m, config), states[0]):
-                    match = m
-                    break
-            # a plan prepared on the move starts at the reference of the segment being
-            # executed; its uncertainty is the segment-start estimate's, around that estimate
-            moving = next((e for te, e in reversed(events) if te <= plan_stamp
-                           and e.get("event") == "segment_start"), None)
+            planned_from = getattr(msg, "planned_from", None)
+            moving = None
+            if planned_from is not None:
+                # the estimate the plan was made from, by its id (SimEvent.estimate_id)
+                ev_est = estimate_events.get(int(planned_from)) if planned_from else None
+                if ev_est is not None:
+                    match = ev_est[1]
+                    if ev_est[0]["event"] == "segment_start":
+                        est = np.asarray(ev_est[0]["estimate"], dtype=float)
+                        mean = TrackingSystem(config).error(est, states[0]).tolist()
+                        unc_src = "segment-start estimate"
+            else:
+                # a bag from before planned_from: the estimate whose pose is the plan's start
+                for ts, m in reversed(before):
+                    if same_state(odometry_state(m, config), states[0]):
+                        match = m
+                        break
+                # a plan prepared on the move starts at the reference of the segment being
+                # executed; its uncertainty is the segment-start estimate's, around it
+                moving = next((e for te, e in reversed(events) if te <= plan_stamp
+                               and e.get("event") == "segment_start"), None)
             if match is None and moving is not None:
                 est = np.asarray(moving.get("estimate", ()), dtype=float)
                 match = next((m for _, m in reversed(before) if est.shape == (config.state_dim,)

@@ -58,6 +58,7 @@ from density_planner_ros.core.geometry import Obstacle, check_obstacles, clearan
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.risk.result import RiskResult, SegmentRisk
 from density_planner_ros.core.scenario import RiskScenario, build_scenario
+from density_planner_ros.core.settings import nested, setting
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
@@ -138,15 +139,25 @@ class PerturbationSearch:
     rarely can; a larger window or the backtrack gives the NLP more room.
     """
 
-    range_fraction: float = 0.4
-    steps: int = 4
-    ranges: tuple[float, ...] = ()
-    order: str = "rays"
-    max_candidates: int = 64
-    max_window: int = 2
-    prescreen: bool = True
-    backtrack: bool = True
-    max_nlp_failures: int = 3
+    range_fraction: float = setting(0.4, "Perturbation range per control as a fraction of "
+                                    "its span (control_high - control_low), in (0, 1]",
+                                    range=(1e-6, 1.0))
+    steps: int = setting(4, "Perturbation grid steps per side and control", range=(1, 50))
+    ranges: tuple[float, ...] = setting((), "Absolute perturbation range per control (v[, "
+                                        "v_z], w); empty = range_fraction of each span")
+    order: str = setting("rays", "Candidate order: rays (probe and bisect the grid's rays) "
+                         "or nearest (every grid point by distance)", choices=ORDERS)
+    max_candidates: int = setting(64, "Candidates risk-checked per unsafe segment and "
+                                  "window", range=(1, 100000))
+    max_window: int = setting(2, "Most consecutive segments perturbed together",
+                              range=(1, 10))
+    prescreen: bool = setting(True, "Skip candidates whose reference enters an obstacle "
+                              "without a risk check")
+    backtrack: bool = setting(True, "Last resort: perturb the unsafe segment's predecessor "
+                              "and re-plan the unsafe segment with the NLP")
+    max_nlp_failures: int = setting(3, "Safe candidates in a row from which the NLP cannot "
+                                    "reach the goal before a window is given up",
+                                    range=(1, 1000))
 
     def __post_init__(self) -> None:
         _check(_is_real(self.range_fraction) and 0 < float(self.range_fraction) <= 1,
@@ -210,23 +221,35 @@ class PerturbationSearch:
 class ReplannerSettings:
     """Threshold, safety budget, perturbation search and work limits of Algorithm 1."""
 
-    threshold: float = 1e-4
+    threshold: float = setting(1e-4, "Risk threshold gamma a verified plan must meet (on "
+                               "the upper bounds)", range=(0.0, 1.0))
     #: ``"total"``: accept segment j if the risk of the plan prefix 0..j is <= threshold
     #: (so the whole plan's Eq. 3 risk is <= threshold); ``"per_segment"``: the paper's
     #: literal per-segment check.
-    budget: str = "total"
-    search: PerturbationSearch = field(default_factory=PerturbationSearch)
-    max_nlp_calls: int = 40       #: NLP solves per run, the initial one included
-    max_risk_calls: int = 400     #: risk checks per run
-    max_time_s: float = 600.0     #: wall-time budget of one run (checked between calls)
+    budget: str = setting("total", "total: the prefix 0..j must have risk <= gamma; "
+                          "per_segment: each segment (paper's literal rule)", choices=BUDGETS)
+    search: PerturbationSearch = nested(PerturbationSearch, "perturbation search",
+                                        prefix="search_")
+    #: NLP solves per run, the initial one included
+    max_nlp_calls: int = setting(40, "NLP solves per run, the initial one included",
+                                 range=(1, 100000))
+    #: risk checks per run
+    max_risk_calls: int = setting(400, "Risk checks per run", range=(1, 1000000))
+    #: wall-time budget of one run (checked between calls)
+    max_time_s: float = setting(600.0, "Wall-time budget of one run", unit="s",
+                                range=(0.1, 86400.0), param="max_time")
     #: m, radius of the goal region the returned plan must end in (the NLP's own
-    #: tolerance must not be larger).
+    #: tolerance must not be larger). Not a node parameter: the replanner node sets it
+    #: to goal_tolerance_scale x the scenario's goal_tolerance.
     goal_tolerance: float = 0.3
     #: m, obstacles are inflated by this much in the NLP re-plans of the remainder after
     #: a repair (first try, warm-started; if that fails, one cold solve with the real
     #: obstacles). A remainder planned to touch the obstacles is unsafe again at the next
     #: check, and each further repair leaves the NLP less room; 0 is the paper's re-plan.
-    replan_inflate: float = 0.0
+    replan_inflate: float = setting(0.0, "Obstacles are inflated by this much in the NLP "
+                                    "re-plans of the remainder after a repair (then one "
+                                    "cold retry with the real obstacles); 0 = the paper's "
+                                    "re-plan", unit="m", range=(0.0, 10.0))
 
     def __post_init__(self) -> None:
         _check(_is_real(self.threshold) and 0 <= float(self.threshold) <= 1,

@@ -1,5 +1,6 @@
-"""Shared node plumbing: QoS profiles, typed parameter declaration, the freshness and
-diagnostics parameters, /diagnostics (:class:`Health`), a clean main()."""
+"""Shared node plumbing: QoS profiles, typed parameter declaration (by hand, or generated
+from a core settings dataclass: :func:`declare_settings`, :func:`follow_settings`), the
+freshness and diagnostics parameters, /diagnostics (:class:`Health`), a clean main()."""
 from __future__ import annotations
 
 import json
@@ -15,12 +16,14 @@ from typing import Any, Callable, Mapping, Sequence
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType)
+                                ParameterType, SetParametersResult)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
 from density_planner_ros.core.config import SYSTEMS, ConfigError
+from density_planner_ros.core.settings import (SettingField, settings_fields,
+                                               settings_from_values)
 
 #: /scenario, /reference_trajectory, /safe_trajectory, /safe_risk_report: a late joiner
 #: gets the last message (reliable, transient local, keep last 1).
@@ -87,14 +90,108 @@ def follow_parameters(node: Node, aliases: dict[str, str] | None = None) -> None
     node.add_post_set_parameters_callback(apply)
 
 
+def declare_settings(node: Node, instance: Any, *, exclude: Sequence[str] = ()) -> Any:
+    """Declare one parameter per setting of the core settings dataclass ``instance``
+    (``core/settings.py``: name, default, range or choices, description and read-only
+    flag from the field's metadata; nested settings flattened with their prefix; a tuple
+    setting is a double array) and return the instance built from the values given
+    (parameter files, ``-p``), validated by the dataclass (:class:`ConfigError`)."""
+    values: dict[str, Any] = {}
+    for f in settings_fields(instance):
+        if f.name in exclude:
+            continue
+        if f.kind is tuple:
+            values[f.name] = _declare_array(node, f)
+        else:
+            values[f.name] = declare(node, f.name, f.default, f.description, low=f.low,
+                                     high=f.high, choices=f.choices, read_only=f.read_only)
+    return settings_from_values(instance, values)
+
+
+def _declare_array(node: Node, f: SettingField) -> tuple[float, ...]:
+    desc = ParameterDescriptor(name=f.name, description=f.description,
+                               read_only=f.read_only,
+                               type=ParameterType.PARAMETER_DOUBLE_ARRAY)
+    from rclpy.parameter import Parameter
+    default = [float(v) for v in f.default] if f.default else Parameter.Type.DOUBLE_ARRAY
+    value = node.declare_parameter(f.name, default, desc).value
+    return tuple(float(v) for v in value) if value is not None else ()
+
+
+def follow_settings(node: Node, current: Callable[[], Any], apply: Callable[[Any], None],
+                    *, exclude: Sequence[str] = ()) -> None:
+    """Apply accepted changes of the parameters :func:`declare_settings` declared: a set
+    is refused (with the dataclass's one-line reason) when the new settings do not
+    validate, else ``apply`` gets the new instance. Ranges and read-only flags are
+    enforced by the descriptors first."""
+    names = {f.name: f for f in settings_fields(current()) if f.name not in exclude}
+    pending: dict[str, Any] = {}
+
+    def values(params) -> dict[str, Any]:
+        out = {}
+        for p in params:
+            if p.name in names:
+                v = p.value
+                out[p.name] = tuple(v) if names[p.name].kind is tuple and v is not None else v
+        return out
+
+    def check(params) -> SetParametersResult:
+        got = values(params)
+        if not got:
+            return SetParametersResult(successful=True)
+        try:
+            pending["next"] = settings_from_values(current(), got)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=" ".join(str(exc).split()))
+        return SetParametersResult(successful=True)
+
+    def post(params) -> None:
+        got = values(params)
+        if not got or "next" not in pending:
+            return
+        apply(pending.pop("next"))
+        for name, v in got.items():
+            node.get_logger().info(f"parameter {name} = {v!r}")
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(post)
+
+
+def settings_table(fields: Sequence[SettingField]) -> str:
+    """The README's parameter table of ``fields`` (markdown)."""
+    rows = ["| parameter | default | range / choices | description |",
+            "|---|---|---|---|"]
+    for f in fields:
+        default = list(f.default) if f.kind is tuple else f.default
+        if f.choices:
+            rng = "one of: " + ", ".join(f.choices)
+        elif f.low is not None and f.high is not None:
+            rng = f"{f.low:g} .. {f.high:g}"
+        else:
+            rng = ""
+        text = f.description + (" (read-only)" if f.read_only else "")
+        rows.append(f"| `{f.name}` | `{default!r}` | {rng} | {text} |")
+    return "\n".join(rows)
+
+
+#: the parameters every node declares with :func:`declare_system` /
+#: :func:`declare_diagnostics_period`, as table rows
+SYSTEM_FIELD = SettingField("system", (), str, "car", "Robot model: selects "
+                            "config/<system>.yaml, the checkpoint and the state/control "
+                            "layout", choices=tuple(SYSTEMS), read_only=True)
+DIAGNOSTICS_FIELD = SettingField("diagnostics_period", (), float, 1.0, "Publish /diagnostics "
+                                 "this often [s]; 0 = never", 0.0, 3600.0, read_only=True)
+
+
 def declare_system(node: Node) -> str:
-    return declare(node, "system", "car", "Robot model: selects config/<system>.yaml, the "
-                   "checkpoint and the state/control layout", choices=SYSTEMS, read_only=True)
+    f = SYSTEM_FIELD
+    return declare(node, f.name, f.default, f.description, choices=f.choices,
+                   read_only=f.read_only)
 
 
 def declare_diagnostics_period(node: Node) -> float:
-    return declare(node, "diagnostics_period", 1.0, "Publish /diagnostics this often [s]; "
-                   "0 = never", low=0.0, high=3600.0, read_only=True)
+    f = DIAGNOSTICS_FIELD
+    return declare(node, f.name, f.default, f.description, low=f.low, high=f.high,
+                   read_only=f.read_only)
 
 
 def declare_freshness(node: Node) -> None:

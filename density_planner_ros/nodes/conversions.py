@@ -26,13 +26,19 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
+from density_planner_ros.core import certificate as _cert
+from density_planner_ros.core.certificate import Certificate, SegmentBound
+from density_planner_ros.core.certificate import frame_problem  # noqa: F401  (re-exported)
 from density_planner_ros.core.config import ConfigError, SystemConfig
+from density_planner_ros.core.events import (EVENTS, STATUSES, Estimate, RunStatus,
+                                             SimEventData, event_from_msg)
 from density_planner_ros.core.geometry import Obstacle, clearance, obstacle_arrays
 # heading and uncertainty of an Odometry: shared with the ROS-free bag evaluation
 from density_planner_ros.core.odometry import YAW as _YAW, X as _X, Z as _Z
 from density_planner_ros.core.odometry import body_rotation, quaternion_yaw
 from density_planner_ros.core.odometry import odometry_uncertainty as uncertainty_from_odometry  # noqa: F401
 from density_planner_ros.core.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
+from density_planner_ros.core.sim_session import noisy_estimate  # noqa: F401  (re-exported)
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import World, build_world
@@ -45,6 +51,7 @@ if TYPE_CHECKING:  # imported where used: core.risk pulls in torch, nlp_planner 
 from builtin_interfaces.msg import Time  # noqa: E402
 from density_planner_msgs.msg import Obstacle as ObstacleMsg  # noqa: E402
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
+from density_planner_msgs.msg import ReplanStatus, SimEvent  # noqa: E402
 from density_planner_msgs.msg import SegmentRisk as SegmentRiskMsg  # noqa: E402
 from geometry_msgs.msg import Point, Quaternion  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -61,37 +68,11 @@ def ns_to_stamp(ns: int) -> Time:
 
 def stamp_problem(what: str, stamp: Time, now_ns: int, max_age: float,
                   future_tolerance: float, received_ns: int | None = None) -> str | None:
-    """The freshness rule (README "Fail-safe behaviour"): a message stamped more than
-    ``max_age`` s before ``now_ns`` is stale (a clock that was never set, 1970, is 1.7e9 s
-    old), one stamped more than ``future_tolerance`` s after it is from the future (the
-    allowance is for clock skew between machines). A zero stamp means "unstamped" (the ROS
-    convention): such a message is as old as its arrival ``received_ns`` (None: it arrived
-    now). None when fresh, else a one-line reason."""
-    ns = stamp_to_ns(stamp)
-    if ns == 0:
-        if received_ns is None:
-            return None
-        age = (now_ns - int(received_ns)) * 1e-9
-        if age > max_age:
-            return (f"{what} is unstamped and arrived {age:.3g} s ago (max_age {max_age:g} s)")
-        return None
-    age = (now_ns - ns) * 1e-9
-    if age > max_age:
-        return f"{what} is stale: stamped {age:.3g} s ago (max_age {max_age:g} s)"
-    if -age > future_tolerance:
-        return (f"{what} is stamped {-age:.3g} s in the future (future_tolerance "
-                f"{future_tolerance:g} s)")
-    return None
-
-
-def frame_problem(frames: dict[str, str], frame_id: str) -> str | None:
-    """Every input of one check must be in the node's ``frame_id``; an empty frame_id is
-    taken to be ``frame_id``. None when they agree, else a one-line reason."""
-    wrong = [f"{name} in {frame!r}" for name, frame in frames.items()
-             if (frame or frame_id) != frame_id]
-    if not wrong:
-        return None
-    return f"frame mismatch: {', '.join(wrong)}, this node works in {frame_id!r} (frame_id)"
+    """The freshness rule of a message stamp (README "Fail-safe behaviour";
+    :func:`density_planner_ros.core.certificate.stamp_problem_ns`): None when fresh,
+    else a one-line reason."""
+    return _cert.stamp_problem_ns(what, stamp_to_ns(stamp), now_ns, max_age,
+                                  future_tolerance, received_ns)
 
 
 # ----------------------------------------------------------------- orientation
@@ -147,7 +128,7 @@ def world_from_msg(msg: Scenario, config: SystemConfig) -> World:
 # ----------------------------------------------------------------- trajectories
 def trajectory_to_msg(config: SystemConfig, states: np.ndarray, controls: np.ndarray,
                       steps_per_segment: int, plan_id: int = 0, stamp: Time | None = None,
-                      frame_id: str = "map") -> ReferenceTrajectory:
+                      frame_id: str = "map", planned_from: int = 0) -> ReferenceTrajectory:
     states = np.asarray(states, dtype=float)
     controls = np.atleast_2d(np.asarray(controls, dtype=float))
     _check_shapes(config, states, controls, steps_per_segment)
@@ -156,6 +137,7 @@ def trajectory_to_msg(config: SystemConfig, states: np.ndarray, controls: np.nda
     if stamp is not None:
         msg.header.stamp = stamp
     msg.plan_id = int(plan_id)
+    msg.planned_from = int(planned_from)
     msg.system = config.system
     msg.dt = float(config.dt)
     msg.steps_per_segment = int(steps_per_segment)
@@ -297,23 +279,6 @@ def estimate_pose_for_mean(config: SystemConfig, mean: Sequence[float],
                                                    np.asarray(reference_start, float))
 
 
-def noisy_estimate(config: SystemConfig, true_state: np.ndarray, uncertainty: InitialUncertainty,
-                   rng: np.random.Generator) -> np.ndarray:
-    """An estimate x_hat of ``true_state`` whose tracking error error(true, x_hat) is a draw of
-    ``uncertainty``'s error distribution: planning from x_hat with that uncertainty is exact."""
-    e, _ = uncertainty.sample(1, rng)
-    q = np.asarray(true_state, dtype=float)
-    th = q[-1]
-    c, s = math.cos(th), math.sin(th)
-    est = q.copy()
-    est[0] = q[0] + c * e[0, 0] - s * e[0, 1]
-    est[1] = q[1] + s * e[0, 0] + c * e[0, 1]
-    if config.state_dim == 4:
-        est[2] = q[2] + e[0, 2]
-    est[-1] = wrap_angle(th + e[0, -1])
-    return est
-
-
 # ----------------------------------------------------------------- risk
 def _finite_or(value: float, fallback: float) -> float:
     value = float(value)
@@ -406,64 +371,136 @@ def invalid_result(reason: str, threshold: float, estimator: str = "", samples: 
                       invalid_kind="input")
 
 
+def certificate_from_msg(report: RiskReport) -> Certificate:
+    """The certifying part of a RiskReport (:class:`~density_planner_ros.core.certificate.
+    Certificate`); a report whose fields cannot be read gives a certificate that certifies
+    nothing (``malformed``), never an exception."""
+    try:
+        segs = tuple(SegmentBound(int(s.index), bool(s.safe), float(s.prefix_upper),
+                                  float(s.risk_upper)) for s in report.segments)
+        return Certificate(int(report.plan_id), bool(report.valid), bool(report.safe),
+                           float(report.threshold), float(report.total_risk_upper), segs,
+                           str(report.header.frame_id), stamp_to_ns(report.header.stamp),
+                           str(report.reason), total_risk=float(report.total_risk))
+    except (TypeError, ValueError, AttributeError, OverflowError) as exc:
+        pid = getattr(report, "plan_id", 0)
+        return Certificate(int(pid) if isinstance(pid, int) else 0, False, False, math.nan,
+                           math.nan, (), malformed=f"{type(exc).__name__}: {exc}")
+
+
 def verified_prefix(report: RiskReport, threshold: float | None = None) -> int:
-    """Number of leading segments a report certifies (0 for an invalid report): in order,
-    flagged safe, and the bound of their running risk, recomputed here from the report's own
-    numbers, at most its threshold (a consumer re-checks the certificate, never trusts the
-    flag alone). With ``threshold`` (the consumer's own) the bound must meet the smaller of
-    the two."""
-    if not report.valid:
-        return 0
-    thr = float(report.threshold)
-    if not (math.isfinite(thr) and 0.0 <= thr <= 1.0):
-        return 0
-    if threshold is not None:
-        thr = min(thr, float(threshold))
-    n = 0
-    for i, s in enumerate(report.segments):
-        up = float(s.prefix_upper)
-        if s.index != i or not s.safe or not (math.isfinite(up) and 0.0 <= up <= thr):
-            break
-        n += 1
-    return n
+    """Number of leading segments a report certifies
+    (:func:`density_planner_ros.core.certificate.verified_prefix`)."""
+    return _cert.verified_prefix(certificate_from_msg(report), threshold)
 
 
 def certificate_problem(report: RiskReport, *, plan_id: int, segments: int,
                         threshold: float, frame_id: str | None = None) -> str | None:
-    """What a consumer checks before it moves (or publishes) a plan on a report: the report
-    is for this plan (``plan_id``) and lists exactly its ``segments``, is valid and safe, its
-    total bound and every running total (``prefix_upper``, in order) are at most the smaller
-    of its threshold and the consumer's ``threshold``, and it is in ``frame_id`` (empty =
-    that frame). None when the report certifies the whole plan, else a one-line reason;
-    never raises on a malformed report."""
+    """What a consumer checks before it moves (or publishes) a plan on a report
+    (:func:`density_planner_ros.core.certificate.certificate_problem`): None when the
+    report certifies the whole plan, else a one-line reason; never raises."""
+    return _cert.certificate_problem(certificate_from_msg(report), plan_id=plan_id,
+                                     segments=segments, threshold=threshold,
+                                     frame_id=frame_id)
+
+
+# ----------------------------------------------------------------- events and status
+def sim_event_to_msg(config: SystemConfig, ev: SimEventData, stamp: Time | None = None,
+                     frame_id: str = "map", child_frame_id: str = "base_link") -> SimEvent:
+    """A SimEvent message of an event (its estimate as the Odometry /state_estimate
+    carries it, stamped like the event)."""
+    msg = SimEvent()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.event = EVENTS.index(ev.kind) + 1
+    msg.hold_id = int(ev.hold_id)
+    msg.plan_id = int(ev.plan_id)
+    msg.from_plan = int(ev.from_plan)
+    msg.planned_from = int(ev.planned_from)
+    if ev.estimate is not None:
+        msg.estimate_id = int(ev.estimate.id)
+        msg.estimate = state_to_odometry(config, ev.estimate.state, ev.estimate.uncertainty,
+                                         stamp=stamp, frame_id=frame_id,
+                                         child_frame_id=child_frame_id)
+    msg.segment = int(ev.segment)
+    msg.segments = int(ev.segments)
+    msg.plan_segments = int(ev.plan_segments)
+    msg.verified_segments = int(ev.verified_segments)
+    msg.executed_segments = int(ev.executed_segments)
+    msg.sim_time = float(ev.sim_time)
+    msg.lead_time = float(ev.lead_time)
+    msg.min_clearance = _finite_or(ev.min_clearance, 1e9)
+    msg.path_length = float(ev.path_length)
+    msg.obstacle = int(ev.obstacle)
+    pos = list(ev.position) + [0.0] * (3 - len(ev.position))
+    msg.position = Point(x=float(pos[0]), y=float(pos[1]), z=float(pos[2]))
+    msg.distance = float(ev.distance)
+    msg.reason = " ".join(str(ev.reason).split())
+    return msg
+
+
+def sim_event_from_msg(msg: SimEvent, config: SystemConfig, frame_id: str | None = None
+                       ) -> SimEventData:
+    """The event of a SimEvent message, validated (:func:`density_planner_ros.core.events.
+    event_from_msg`; with ``frame_id`` the event and its estimate must be in it). Raises
+    :class:`ConfigError` with a one-line reason."""
+    ev = event_from_msg(msg, config)
+    if frame_id is not None:
+        frames = {"event": msg.header.frame_id}
+        if ev.estimate is not None:
+            frames["its estimate"] = msg.estimate.header.frame_id
+        why = frame_problem(frames, frame_id)
+        if why:
+            raise ConfigError(why)
+    return ev
+
+
+def sim_event_to_dict(msg: SimEvent, config: SystemConfig) -> dict[str, Any] | None:
+    """An event as a plain dict (:meth:`SimEventData.to_dict`); None when malformed."""
     try:
-        if int(report.plan_id) != int(plan_id):
-            return f"the report is for plan {report.plan_id}, not plan {plan_id}"
-        n = len(report.segments)
-        if n != int(segments):
-            return f"the report lists {n} segments, the plan has {segments}"
-        if not report.valid:
-            return f"the report is invalid: {' '.join(str(report.reason).split())[:200]}"
-        if not report.safe:
-            return "the report is not safe"
-        if frame_id is not None:
-            why = frame_problem({"report": report.header.frame_id}, frame_id)
-            if why:
-                return why
-        thr = min(float(report.threshold), float(threshold))
-        total = float(report.total_risk_upper)
-        if not (math.isfinite(thr) and 0.0 <= thr <= 1.0):
-            return f"the report's threshold {report.threshold} is not in [0, 1]"
-        if not (math.isfinite(total) and 0.0 <= total <= thr):
-            return f"total_risk_upper {total:.3g} exceeds the threshold {thr:g}"
-        k = verified_prefix(report, threshold)
-        if k != n:
-            s = report.segments[k]
-            return (f"segment {k} is not certified (index {s.index}, safe {bool(s.safe)}, "
-                    f"prefix_upper {float(s.prefix_upper):.3g}, threshold {thr:g})")
-    except (TypeError, ValueError, AttributeError, IndexError) as exc:
-        return f"malformed report: {type(exc).__name__}: {exc}"
-    return None
+        return event_from_msg(msg, config).to_dict()
+    except (ConfigError, TypeError, ValueError, AttributeError):
+        return None
+
+
+def run_status_to_msg(status: RunStatus, stamp: Time | None = None, frame_id: str = "map"
+                      ) -> ReplanStatus:
+    """A ReplanStatus message of one Algorithm 1 run (non-finite figures: their most
+    unsafe finite value, as in a RiskReport)."""
+    msg = ReplanStatus()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.event = STATUSES.index(status.kind) + 1
+    msg.plan_id = int(status.plan_id)
+    msg.hold_id = int(status.hold_id)
+    msg.attempt = int(status.attempt)
+    msg.continues = int(status.continues)
+    msg.segment = int(status.segment)
+    msg.planned_from = int(status.planned_from)
+    msg.used_reference = bool(status.used_reference)
+    msg.initial_plan_id = int(status.initial_plan_id)
+    msg.segments = int(status.segments)
+    msg.feasible = bool(status.feasible)
+    msg.reason = " ".join(str(status.reason).split())
+    msg.initial_states = [float(v) for v in np.asarray(status.initial_states, float).ravel()]
+    msg.initial_total_risk = _finite_or(status.initial_total_risk, 1.0)
+    msg.initial_total_risk_upper = _finite_or(status.initial_total_risk_upper, 1.0)
+    msg.initial_prefix_upper = [_finite_or(v, 1.0) for v in status.initial_prefix_upper]
+    msg.first_unsafe_segment = int(status.first_unsafe_segment)
+    msg.total_risk = _finite_or(status.total_risk, 1.0)
+    msg.total_risk_upper = _finite_or(status.total_risk_upper, 1.0)
+    msg.segment_risks = [_finite_or(v, 1.0) for v in status.segment_risks]
+    msg.perturbed = [int(v) for v in status.perturbed]
+    msg.nlp_calls = int(status.nlp_calls)
+    msg.risk_calls = int(status.risk_calls)
+    msg.run_time = float(status.run_time)
+    msg.best_candidate_risk = (-1.0 if status.best_candidate_risk is None else
+                               _finite_or(status.best_candidate_risk, 1.0))
+    msg.mean_error = [float(v) for v in status.mean_error]
+    msg.threshold = float(status.threshold)
+    return msg
 
 
 # ----------------------------------------------------------------- planning

@@ -47,8 +47,8 @@ KNOWN_TOPICS = {
     "/risk_markers": "visualization_msgs/msg/MarkerArray",
     "/safe_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
     "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
-    "/sim_events": "std_msgs/msg/String",
-    "/replanner/status": "std_msgs/msg/String",
+    "/sim_events": "density_planner_msgs/msg/SimEvent",
+    "/replanner/status": "density_planner_msgs/msg/ReplanStatus",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 #: The latched ones (transient local publishers in nodes/common.py).

@@ -1,10 +1,15 @@
 """reference_planner: the Appendix C NLP (CasADi + ipopt) as a ROS service and topic.
 
 Serves ``/plan_reference`` (density_planner_msgs/srv/PlanReference). With
-``plan_on_scenario`` it also plans from the latest state estimate (or the scenario's
-start before any estimate) to the scenario's goal whenever a new ``/scenario`` arrives,
-and with ``replan_period`` > 0 periodically from the latest estimate, and publishes the
-plan on ``/reference_trajectory`` (latched). The plan is a nominal reference: collision
+``plan_on_scenario`` it also plans to the scenario's goal whenever a new ``/scenario``
+arrives, and with ``replan_period`` > 0 periodically, and publishes the plan on
+``/reference_trajectory`` (latched). It plans from the estimate of the simulator's current
+hold (the ``holding`` event on ``/sim_events``) and says so in the plan's
+``planned_from`` (that estimate's ``estimate_id``: the replanner uses such a reference as
+Algorithm 1's first plan for that hold); while the robot moves, or without a simulator,
+from the latest state estimate (or the scenario's start before any), ``planned_from`` 0.
+A new scenario is planned for once the hold is known, at most ``hold_wait`` after it
+arrived. The plan is a nominal reference: collision
 avoidance uses the obstacle radii plus ``inflate``, the risk of the uncertain robot is
 judged by the risk estimator.
 
@@ -25,13 +30,13 @@ import time
 import numpy as np
 from rclpy.node import Node
 
-from density_planner_msgs.msg import ReferenceTrajectory, Scenario
+from density_planner_msgs.msg import ReferenceTrajectory, Scenario, SimEvent
 from density_planner_msgs.srv import PlanReference
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (LATCHED, STREAM, Health, declare,
+from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, Health, declare,
                                               declare_diagnostics_period, declare_freshness,
                                               declare_system, follow_parameters, run_node)
 from nav_msgs.msg import Odometry
@@ -70,9 +75,13 @@ class ReferencePlannerNode(Node):
         self.publish_service_plans = declare(self, "publish_service_plans", False, "Also "
                                              "publish every /plan_reference result on "
                                              "/reference_trajectory")
+        self.hold_wait = declare(self, "hold_wait", 1.0, "With plan_on_scenario: wait at most "
+                                 "this long after a new /scenario for the simulator's hold "
+                                 "(its estimate and estimate_id) before planning from the "
+                                 "latest state estimate [s]", low=0.0, high=60.0)
         self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans; the "
-                                "scenario and the estimates must be in it (an empty frame_id "
-                                "counts as this one)")
+                                "scenario, the estimates and the events must be in it (an "
+                                "empty frame_id counts as this one)")
         declare_freshness(self)
         self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self, {"goal_tolerance": "default_tolerance"})
@@ -83,13 +92,17 @@ class ReferencePlannerNode(Node):
         self.world_problem: str | None = None    # why the latest /scenario is unusable
         self.estimate: np.ndarray | None = None
         self.estimate_received_ns = 0
+        self.hold: tuple[int, np.ndarray] | None = None   # (estimate_id, state) while holding
+        self.want_plan_since: float | None = None          # a new scenario waits for its hold
         self.plan_id = 0
         self.health = Health(self, "planning", self.diagnostics_period,
                              values=self._diagnostic_values)
         self.pub = self.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
         self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
         self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
+        self.create_subscription(SimEvent, "/sim_events", self._on_event, EVENTS)
         self.create_service(PlanReference, "/plan_reference", self._on_request)
+        self.create_timer(0.1, self._plan_pending)
         if self.replan_period > 0:
             self.create_timer(self.replan_period, self._plan_and_publish)
         self.get_logger().info(f"{self.system_name} reference planner ready "
@@ -124,11 +137,11 @@ class ReferencePlannerNode(Node):
             self.health.success()
         return result
 
-    def _message(self, result: PlanResult) -> ReferenceTrajectory:
+    def _message(self, result: PlanResult, planned_from: int = 0) -> ReferenceTrajectory:
         self.plan_id += 1
         return cv.trajectory_to_msg(self.config, result.states, result.controls, self.steps,
                                     self._next_id(), self.get_clock().now().to_msg(),
-                                    self.frame_id)
+                                    self.frame_id, planned_from=planned_from)
 
     def _next_id(self) -> int:
         # unique across planner restarts: wall-clock milliseconds plus a counter
@@ -149,7 +162,32 @@ class ReferencePlannerNode(Node):
                                     f"a usable one arrives: {exc}")
             return
         if self.plan_on_scenario:
-            self._plan_and_publish()
+            self.want_plan_since = time.monotonic()
+            self._plan_pending()
+
+    def _on_event(self, msg: SimEvent) -> None:
+        """Follow the simulator's hold: its estimate is what a reference is planned from."""
+        try:
+            ev = cv.sim_event_from_msg(msg, self.config, self.frame_id)
+        except ConfigError as exc:
+            self.health.refused("event", f"/sim_events: {exc}")
+            self.get_logger().warning(f"ignoring /sim_events message: {exc}",
+                                      throttle_duration_sec=5)
+            return
+        if ev.kind == "holding":
+            self.hold = (ev.estimate.id, np.asarray(ev.estimate.state, dtype=float))
+            self._plan_pending()
+        elif ev.kind in ("executing", "segment_start", "goal_reached", "collision"):
+            self.hold = None
+
+    def _plan_pending(self) -> None:
+        """Plan for a new scenario once the hold is known (or ``hold_wait`` passed)."""
+        if self.want_plan_since is None or self.world is None:
+            return
+        if self.hold is None and time.monotonic() - self.want_plan_since < self.hold_wait:
+            return
+        self.want_plan_since = None
+        self._plan_and_publish()
 
     def _on_estimate(self, msg: Odometry) -> None:
         try:
@@ -179,8 +217,10 @@ class ReferencePlannerNode(Node):
     def _plan_and_publish(self) -> None:
         if self.world is None:
             return
-        start = self.world.start
-        if self.estimate is not None:
+        start, planned_from = self.world.start, 0
+        if self.hold is not None:
+            planned_from, start = self.hold
+        elif self.estimate is not None:
             age = (self.get_clock().now().nanoseconds - self.estimate_received_ns) * 1e-9
             if age > self.max_age:
                 why = (f"the latest state estimate arrived {age:.3g} s ago (max_age "
@@ -199,10 +239,12 @@ class ReferencePlannerNode(Node):
         if not result.success:
             self.get_logger().warning(f"no reference: {result.message}")
             return
-        msg = self._message(result)
+        msg = self._message(result, planned_from)
         self.pub.publish(msg)
         self.get_logger().info(f"published reference {msg.plan_id}: {result.controls.shape[0]} "
-                               f"segments, {result.solve_time_s:.2f} s, {result.message}")
+                               f"segments, {result.solve_time_s:.2f} s, {result.message}"
+                               + (f", planned from estimate {planned_from}" if planned_from
+                                  else ""))
 
     def _on_request(self, request: PlanReference.Request, response: PlanReference.Response
                     ) -> PlanReference.Response:

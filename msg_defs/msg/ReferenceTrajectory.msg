@@ -5,6 +5,10 @@
 std_msgs/Header header
 # Unique id of this plan (echoed back in RiskReport.plan_id).
 uint64 plan_id
+# The SimEvent.estimate_id of the estimate (a hold's or a segment start's) this plan was
+# planned from; the simulator accepts a plan only for its current hold or segment start.
+# 0 = not planned from a simulator estimate.
+uint64 planned_from
 # Name of the dynamical system (e.g. "car"); defines state and control layout.
 string system
 # Integration time step [s].

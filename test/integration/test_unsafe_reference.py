@@ -2,17 +2,16 @@
 then publishes a trajectory whose report is safe (all nodes in separate processes)."""
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import yaml
-from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
+from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskReport, Scenario,
+                                      SimEvent)
 from density_planner_msgs.srv import EstimateRisk
 from density_planner_ros.bringup import node_command
 from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.events import status_to_dict
 from density_planner_ros.core.geometry import clearance
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
@@ -35,25 +34,33 @@ def test_unsafe_reference_is_repaired_into_a_verified_plan(processes, probe, tmp
         "reference_planner", {**common, "plan_on_scenario": False, "segments": 6}))
 
     got: dict[str, list] = {"risk": [], "safe_report": [], "safe_traj": [], "status": [],
-                            "scenario": [], "markers": []}
+                            "scenario": [], "markers": [], "events": []}
     n = probe.node
     n.create_subscription(RiskReport, "/risk_report", got["risk"].append, REPORT)
     n.create_subscription(RiskReport, "/safe_risk_report", got["safe_report"].append, LATCHED)
     n.create_subscription(ReferenceTrajectory, "/safe_trajectory", got["safe_traj"].append, LATCHED)
-    n.create_subscription(String, "/replanner/status", lambda m: got["status"].append(
-        json.loads(m.data)), EVENTS)
+    n.create_subscription(ReplanStatus, "/replanner/status", lambda m: got["status"].append(
+        status_to_dict(m, cfg.state_dim)), EVENTS)
+    n.create_subscription(SimEvent, "/sim_events", lambda m: got["events"].append(
+        cv.sim_event_to_dict(m, cfg)), EVENTS)
     n.create_subscription(Scenario, "/scenario", got["scenario"].append, LATCHED)
     n.create_subscription(MarkerArray, "/risk_markers", got["markers"].append, REPORT)
     risk_client = n.create_client(EstimateRisk, "/estimate_risk")
-    assert probe.spin_until(lambda: risk_client.service_is_ready() and got["scenario"], 60.0,
-                            processes), "risk_estimator or simulator did not come up"
+    def hold():
+        return next((e for e in got["events"] if e and e["event"] == "holding"), None)
+    assert probe.spin_until(lambda: risk_client.service_is_ready() and got["scenario"]
+                            and hold(), 60.0, processes), \
+        "risk_estimator or simulator did not come up"
 
     # the naive reference: straight at constant speed, through the disc
     N, L = 6, 50
     controls = np.tile([5.0 / (N * L * cfg.dt), 0.0], (N, 1))
     states = TrackingSystem(cfg).reference_rollout(np.zeros(3), controls, L)
     assert clearance(states[:, :2], cv.world_from_msg(got["scenario"][0], cfg).obstacles).min() < 0
-    ref = cv.trajectory_to_msg(cfg, states, controls, L, plan_id=123456, frame_id="map")
+    # planned from the hold's estimate (the robot holds at the start): its estimate_id
+    np.testing.assert_allclose(hold()["estimate"], states[0], atol=1e-12)
+    ref = cv.trajectory_to_msg(cfg, states, controls, L, plan_id=123456, frame_id="map",
+                               planned_from=hold()["estimate_id"])
     pub = n.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
     pub.publish(ref)
 
@@ -93,6 +100,10 @@ def test_unsafe_reference_is_repaired_into_a_verified_plan(processes, probe, tmp
     assert len(report.segments) == N and all(s.safe for s in report.segments)
     status = next(s for s in got["status"] if s.get("plan_id") == traj.plan_id)
     assert status["used_reference"] and status["perturbed"], status   # it repaired our plan
+    assert status["initial_plan_id"] == 123456 and traj.planned_from == ref.planned_from
+    # the risk before the repair (our reference) and after
+    assert status["first_unsafe_segment"] == min(unsafe_segments)
+    assert status["initial_total_risk_upper"] > 1e-4 >= status["total_risk_upper"]
     s2, c2, _ = cv.trajectory_from_msg(traj, cfg)
     np.testing.assert_allclose(s2[0], states[0], atol=1e-6)            # from the robot's estimate
     # Algorithm 1 keeps the verified prefix of our reference and repairs from there on

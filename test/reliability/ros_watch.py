@@ -1,13 +1,13 @@
 """Test-side rclpy node for the reliability tests: events, verified plans, reports, poses."""
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
-from std_msgs.msg import String
 
-from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, SimEvent
+from density_planner_ros.core.config import load_system_config
+from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM
 from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile
@@ -22,22 +22,23 @@ EVERY = QoSProfile(depth=100, history=LATCHED.history, reliability=LATCHED.relia
 class Watch(Probe):
     """Test-side node: every event, verified plan, its report and the true pose, timed."""
 
-    def __init__(self, domain_id: int):
+    def __init__(self, domain_id: int, system: str = "car"):
         super().__init__(domain_id, "fault_watch")
+        self.config = load_system_config(system)
         self.events: list[tuple[float, dict]] = []
         self.plans: dict[int, float] = {}          # plan_id -> first seen
         self.reports: dict[int, RiskReport] = {}
         self.odom: list[tuple[float, np.ndarray]] = []
         n = self.node
-        n.create_subscription(String, "/sim_events", self._event, EVENTS)
+        n.create_subscription(SimEvent, "/sim_events", self._event, EVENTS)
         n.create_subscription(ReferenceTrajectory, "/safe_trajectory",
                               lambda m: self.plans.setdefault(m.plan_id, time.monotonic()), EVERY)
         n.create_subscription(RiskReport, "/safe_risk_report",
                               lambda m: self.reports.__setitem__(m.plan_id, m), EVERY)
         n.create_subscription(Odometry, "/odom", self._odom, STREAM)
 
-    def _event(self, msg: String) -> None:
-        self.events.append((time.monotonic(), json.loads(msg.data)))
+    def _event(self, msg: SimEvent) -> None:
+        self.events.append((time.monotonic(), cv.sim_event_to_dict(msg, self.config)))
 
     def _odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position

@@ -319,28 +319,79 @@ MALFORMED_EVENTS = ["[1, 2]", '"x"', "3", "null", '{"event": "executing", "segme
 
 
 def _events_bag(path: Path, extra_events: list[str]) -> dict:
-    """The shipped run's /scenario, /odom and /sim_events rewritten with the project's
-    writer, plus ``extra_events`` on /sim_events; returns what its good events say."""
+    """The shipped run's /scenario and /odom rewritten with the project's writer, its
+    /sim_events as JSON text in std_msgs/String (the format before issue 16: a bag
+    recorded with typed events is converted) plus ``extra_events``; returns what its good
+    events say."""
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
 
     from density_planner_ros.bag.reader import BagReader
     from density_planner_ros.bag.writer import BagWriter
+    from density_planner_ros.core.bag_eval import parse_sim_event
+    from density_planner_ros.core.config import load_system_config
     src = BagReader(BAG)
-    keep = ("/scenario", "/odom", "/sim_events")
-    good = [json.loads(msg.data) for _, msg in src.decoded(["/sim_events"])]
+    config = load_system_config("car")
+    keep = ("/scenario", "/odom")
+    good = []
+    for raw, msg in src.decoded(["/sim_events"]):
+        ev = json.loads(msg.data) if hasattr(msg, "data") else parse_sim_event(msg, config)[0]
+        good.append((raw, ev))
+    with BagWriter(path, overwrite=True) as w:
+        for t in keep:
+            info = src.topics[t]
+            w.add_topic(t, info.msgtype, qos=info.qos_text, definition=info.definition)
+        w.add_topic("/sim_events", "std_msgs/msg/String", qos=src.topics["/sim_events"].qos_text)
+        for m in src.messages(keep):
+            w.write(m.topic, m.data, m.log_time, m.publish_time, m.sequence)
+        for raw, ev in good:
+            w.write("/sim_events", serialize_message(String(data=json.dumps(ev))), raw.log_time)
+        for i, text in enumerate(extra_events):
+            w.write("/sim_events", serialize_message(String(data=text)),
+                    src.start_time + 1000 + i)
+    evs = [e for _, e in good]
+    return {"executed": sum(e["event"] in ("executing", "continued") for e in evs),
+            "outcome": next((e["event"] for e in evs
+                             if e["event"] in ("goal_reached", "collision")), "unfinished")}
+
+
+def _typed_events_bag(path: Path) -> list:
+    """The shipped run's /scenario and /odom with typed /sim_events (density_planner_msgs/
+    SimEvent): an executing event, the goal, and malformed events between them."""
+    import math
+
+    from density_planner_msgs.msg import SimEvent
+    from density_planner_ros.bag.reader import BagReader
+    from density_planner_ros.bag.writer import BagWriter
+    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.core.uncertainty import InitialUncertainty
+    from density_planner_ros.nodes import conversions as cv
+    cfg = load_system_config("car")
+    src = BagReader(BAG)
+
+    def ev(**kw):
+        return SimEvent(**kw)
+    hold_nan = ev(event=SimEvent.HOLDING, hold_id=1, estimate_id=9)
+    hold_nan.estimate = cv.state_to_odometry(cfg, [0.0, 0.0, 0.0],
+                                             InitialUncertainty.from_config(cfg))
+    hold_nan.estimate.pose.pose.position.y = math.nan
+    bad = [ev(), ev(event=99), ev(event=SimEvent.HOLDING, hold_id=1, estimate_id=0),
+           hold_nan, ev(event=SimEvent.EXECUTING, plan_id=0, segments=1),
+           ev(event=SimEvent.GOAL_REACHED, sim_time=math.inf)]
+    good = [ev(event=SimEvent.EXECUTING, hold_id=1, plan_id=5, planned_from=9, segments=1,
+               plan_segments=1),
+            ev(event=SimEvent.GOAL_REACHED, hold_id=1, sim_time=9.5, distance=0.2)]
+    keep = ("/scenario", "/odom")
     with BagWriter(path, overwrite=True) as w:
         for t in keep:
             info = src.topics[t]
             w.add_topic(t, info.msgtype, qos=info.qos_text, definition=info.definition)
         for m in src.messages(keep):
             w.write(m.topic, m.data, m.log_time, m.publish_time, m.sequence)
-        for i, text in enumerate(extra_events):
-            w.write("/sim_events", serialize_message(String(data=text)),
-                    src.start_time + 1000 + i)
-    return {"executed": sum(e["event"] in ("executing", "continued") for e in good),
-            "outcome": next((e["event"] for e in good
-                             if e["event"] in ("goal_reached", "collision")), "unfinished")}
+        t0 = src.start_time
+        for i, msg in enumerate([good[0]] + bad + [good[1]]):
+            w.write_message("/sim_events", msg, t0 + 1000 + i)
+    return bad
 
 
 def test_bag_eval_skips_malformed_sim_events_with_one_warning(tmp_path):
@@ -362,6 +413,23 @@ def test_bag_eval_skips_malformed_sim_events_with_one_warning(tmp_path):
     text = _run(["bag-eval", str(path), "--quiet", "--out", str(tmp_path / "eval2")])
     assert text.returncode == 0, text.stderr
     assert f"skipped {len(MALFORMED_EVENTS)} malformed /sim_events" in text.stdout.splitlines()[0]
+
+
+def test_bag_eval_skips_malformed_typed_sim_events(tmp_path):
+    """The same with typed events: an unknown constant (0, 99), a hold without an
+    estimate_id or with a NaN pose, an executing event without a plan, a goal at an
+    infinite time are skipped and counted with one warning; the good ones are used."""
+    path = tmp_path / "typed.mcap"
+    bad = _typed_events_bag(path)
+    ev = _bag_eval(path, tmp_path)
+    assert ev.returncode == 0 and "Traceback" not in ev.stderr, ev.stderr
+    warnings = [ln for ln in ev.stderr.splitlines() if "warning" in ln]
+    assert len(warnings) == 1 and f"skipped {len(bad)} malformed /sim_events" in warnings[0]
+    report = _json(ev)
+    assert report["bag_info"]["bad_events"] == len(bad)
+    assert "unknown event constant 0" in report["bag_info"]["first_bad_event"]
+    assert report["run"]["outcome"] == "goal_reached" and report["run"]["sim_time_s"] == 9.5
+    assert report["run"]["executed_plans"] == 1
 
 
 def test_bag_eval_refuses_an_output_file_before_evaluating(tmp_path):

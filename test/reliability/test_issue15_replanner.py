@@ -3,9 +3,12 @@ estimates, references and /sim_events come from this test, and whose /estimate_r
 /plan_reference are served by this test (so that a reply can be malformed on purpose and
 every call is counted).
 
-* item 9: malformed /sim_events (``hold_id`` not an integer, non-object JSON, missing
-  fields) are ignored with a warning and counted; the worker stays alive and plans the
-  next hold. Before the fix ``hold_id: "x"`` killed the worker outside its guard.
+* item 9: malformed /sim_events are ignored with a warning and counted; the worker stays
+  alive and plans the next hold. Before the fix (JSON events) ``hold_id: "x"`` killed the
+  worker outside its guard; since issue 16 the events are typed (SimEvent) and what can
+  still be wrong is checked: an unknown event constant, a hold without an estimate_id, a
+  non-finite pose, a zero quaternion, an asymmetric covariance, another frame, a segment
+  start without a plan, an estimate stamped in 1970.
 * item 6: a reply of /estimate_risk is re-checked like the simulator re-checks a report
   (plan id, segment count, valid, safe, running totals, frame) before anything is
   published on /safe_trajectory. Before the fix ``safe: false`` with bounds below the
@@ -17,7 +20,6 @@ One replanner process per test (domain DENSITY_ISSUE15_DOMAIN + 2).
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -30,19 +32,20 @@ pytest.importorskip("density_planner_msgs")
 
 sys.path.insert(0, str(Path(__file__).parent))
 from issue15_support import (DEEP, DOMAIN_REPLANNER, Probe, car_estimate, car_plan,  # noqa: E402
-                             car_scenario, diagnostics_by_node, event, now_stamp)
+                             car_scenario, diagnostics_by_node, epoch_stamp, now_stamp)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
 
-from density_planner_msgs.msg import (ReferenceTrajectory, RiskReport, Scenario,  # noqa: E402
-                                      SegmentRisk)
+from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskReport,  # noqa: E402
+                                      Scenario, SegmentRisk, SimEvent)
+from density_planner_ros.core.events import status_to_dict  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk, PlanReference  # noqa: E402
 from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 
 REFERENCE = [[1.0, 0.0]] * 2          # (0, 0) -> (2, 0): the goal
+ESTIMATE_ID = 5151                     # every hold of this test is at the start
 WORLD = dict(obstacles=[(5.0, 5.0, 0.2)], goal=(2.0, 0.0), goal_tolerance=0.3)
 PARAMS = {"system": "car", "segments": 2, "max_attempts": 1, "reference_wait": 0.5,
           "continue_on_move": False, "retry_after": 600.0, "risk_timeout": 2.0,
@@ -56,6 +59,13 @@ class FakeGraph:
         self.group = ProcessGroup(DOMAIN_REPLANNER, tmp / "logs")
         self.proc = self.group.start("replanner", node_command("replanner", PARAMS))
         self.probe = Probe(DOMAIN_REPLANNER, "issue15_graph")
+        try:
+            self._connect()
+        except BaseException:            # never leave the process behind
+            self.close()
+            raise
+
+    def _connect(self):
         n = self.node = self.probe.node
         self.mode = "ok"
         self.risk_calls = self.plan_calls = 0
@@ -63,21 +73,24 @@ class FakeGraph:
         self.status: list[dict] = []
         self.diags: list = []
         n.create_subscription(ReferenceTrajectory, "/safe_trajectory", self.plans.append, DEEP)
-        n.create_subscription(String, "/replanner/status",
-                              lambda m: self.status.append(json.loads(m.data)), EVENTS)
+        n.create_subscription(ReplanStatus, "/replanner/status",
+                              lambda m: self.status.append(status_to_dict(m)), EVENTS)
         n.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, DEEP)
         self.pub_scenario = n.create_publisher(Scenario, "/scenario", LATCHED)
         self.pub_estimate = n.create_publisher(Odometry, "/state_estimate", STREAM)
         self.pub_ref = n.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
-        self.pub_events = n.create_publisher(String, "/sim_events", EVENTS)
+        self.pub_events = n.create_publisher(SimEvent, "/sim_events", EVENTS)
         n.create_service(EstimateRisk, "/estimate_risk", self._estimate)
         n.create_service(PlanReference, "/plan_reference", self._plan)
         n.create_timer(0.1, lambda: self.pub_estimate.publish(car_estimate(n)))
-        pubs = (self.pub_scenario, self.pub_estimate, self.pub_ref, self.pub_events)
+        # (the replanner takes its estimates from the events, not from /state_estimate)
+        pubs = (self.pub_scenario, self.pub_ref, self.pub_events)
         assert self.probe.spin_until(lambda: all(p.get_subscription_count() for p in pubs),
                                      60, self.group), self.proc.tail()
         self.pub_scenario.publish(car_scenario(n, **WORLD))
-        self.pub_ref.publish(car_plan(n, REFERENCE, plan_id=77))
+        ref = car_plan(n, REFERENCE, plan_id=77)
+        ref.planned_from = ESTIMATE_ID                  # planned from the holds' estimate
+        self.pub_ref.publish(ref)
         self.probe.spin_for(0.5)
 
     # -------------------------------------------------------------- the fake services
@@ -104,14 +117,11 @@ class FakeGraph:
         return resp
 
     # -------------------------------------------------------------- driving
-    def hold(self, hid: int, **over) -> None:
-        fields = dict(hold_id=hid, reason="no plan", estimate=[0.0, 0.0, 0.0],
-                      executed_segments=0, sim_time=0.0)
-        fields.update(over)
-        self.send(event("holding", **fields))
+    def hold(self, hid: int) -> None:
+        self.send(holding(self.node, hid))
 
-    def send(self, data: str) -> None:
-        self.pub_events.publish(String(data=data))
+    def send(self, msg: SimEvent) -> None:
+        self.pub_events.publish(msg)
 
     def run_of(self, hid: int):
         return next((s for s in self.status if s.get("hold_id") == hid
@@ -145,34 +155,60 @@ def graph(tmp_path):
 
 
 # ----------------------------------------------------------------- item 9
-MALFORMED = [
-    "not json at all",
-    "[1, 2, 3]",
-    '"holding"',
-    "42",
-    json.dumps({"event": 5}),
-    json.dumps({"event": "holding"}),
-    json.dumps({"event": "holding", "hold_id": 3, "estimate": "abc"}),
-    json.dumps({"event": "holding", "hold_id": None, "estimate": [0, 0, 0]}),
-    json.dumps({"event": "segment_start", "plan_id": "a", "index": 0, "estimate": [0, 0, 0]}),
-    json.dumps({"event": "holding", "hold_id": "x", "reason": "no plan",
-                "estimate": [0.0, 0.0, 0.0], "executed_segments": 0}),
-]
+def holding(node, hid: int, **over) -> SimEvent:
+    """A holding event at the start, its estimate the car's default uncertainty."""
+    msg = SimEvent(event=SimEvent.HOLDING, hold_id=hid, estimate_id=ESTIMATE_ID,
+                   reason="no plan")
+    msg.header.stamp = now_stamp(node)
+    msg.header.frame_id = "map"
+    msg.estimate = car_estimate(node)
+    for k, v in over.items():
+        setattr(msg, k, v)
+    return msg
+
+
+def _malformed(node) -> list[SimEvent]:
+    out = [SimEvent(), SimEvent(event=200, hold_id=3), holding(node, 3, estimate_id=0)]
+    m = holding(node, 3)
+    m.estimate.pose.pose.position.x = math.nan
+    out.append(m)
+    m = holding(node, 3)
+    m.estimate.pose.pose.orientation.w = 0.0
+    out.append(m)
+    m = holding(node, 3)
+    cov = list(m.estimate.pose.covariance)
+    cov[1] = 0.5                         # (x, y) but not (y, x)
+    m.estimate.pose.covariance = cov
+    out.append(m)
+    m = holding(node, 3)
+    m.header.frame_id = "odom"
+    out.append(m)
+    m = holding(node, 3)
+    m.estimate.header.frame_id = "odom"
+    out.append(m)
+    out.append(holding(node, 3, event=SimEvent.SEGMENT_START, plan_id=0))
+    return out
 
 
 def test_malformed_sim_events_are_ignored_and_the_worker_plans_on(graph):
-    for data in MALFORMED:
-        graph.send(data)
-    graph.probe.spin_for(1.5)                # the worker sees the last one (hold_id "x")
+    malformed = _malformed(graph.node)
+    for msg in malformed:
+        graph.send(msg)
+    stale = holding(graph.node, 4)
+    stale.estimate.header.stamp = epoch_stamp()
+    graph.send(stale)
+    graph.probe.spin_for(1.5)
+    assert graph.run_of(3) is None and graph.run_of(4) is None
     graph.hold(5)
     run = graph.wait_run(5)
-    print(f"{len(MALFORMED)} malformed events; then hold 5: "
+    print(f"{len(malformed)} malformed events, 1 stale; then hold 5: "
           f"{None if run is None else run['event']}; replanner alive {graph.proc.alive()}")
     assert run is not None and run["event"] == "plan", graph.status
     diag = graph.diagnostics()
     print(f"worker_alive {diag.get('worker_alive')}, events ignored {diag.get('refused_event')}")
     assert diag["worker_alive"] == "true"
-    assert int(diag["refused_event"]) == len(MALFORMED), diag
+    assert int(diag["refused_event"]) == len(malformed), diag
+    assert int(diag["stale_inputs"]) >= 1, diag
     assert graph.proc.alive()
     warned = [ln for ln in graph.proc.log.read_text(errors="replace").splitlines()
               if "ignoring /sim_events" in ln]

@@ -11,7 +11,6 @@ the robot holds at the default car world's start.
 """
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -21,14 +20,15 @@ rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
 sys.path.insert(0, str(Path(__file__).parent))
-from issue15_support import (DEEP, DOMAIN_SIMULATOR, Probe, car_plan,  # noqa: E402
+from issue15_support import (DEEP, DOMAIN_SIMULATOR, Probe, car_config, car_plan,  # noqa: E402
                              diagnostics_by_node, epoch_stamp, now_stamp, one_line)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
 
-from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, SegmentRisk  # noqa: E402
+from density_planner_msgs.msg import (ReferenceTrajectory, RiskReport, SegmentRisk,  # noqa: E402
+                                      SimEvent)
 from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.nodes import conversions as cv  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED  # noqa: E402
 
 PLAN = [[0.5, 0.0]] * 2                # 1 m along x from the start; the first disc is at 2.5 m
@@ -57,6 +57,8 @@ CASES = [
     ("plan stamped in 1970", dict(stamp="1970"), dict(n=2), "plan_rejected"),
     ("plan in frame odom", dict(frame_id="odom"), dict(n=2), "plan_rejected"),
     ("a certified plan", {}, dict(n=2), "executing"),
+    # planned from another estimate than the hold's (an older hold): dropped quietly
+    ("a certified plan made from another estimate", dict(planned_from=1), dict(n=2), None),
 ]
 
 
@@ -70,8 +72,9 @@ def test_simulator_moves_only_on_a_rechecked_certificate(tmp_path, case, plan_kw
     n = probe.node
     events: list[dict] = []
     diags: list = []
-    n.create_subscription(String, "/sim_events", lambda m: events.append(json.loads(m.data)),
-                          EVENTS)
+    cfg = car_config()
+    n.create_subscription(SimEvent, "/sim_events",
+                          lambda m: events.append(cv.sim_event_to_dict(m, cfg)), EVENTS)
     n.create_subscription(DiagnosticArray, "/diagnostics", diags.append, DEEP)
     pub_plan = n.create_publisher(ReferenceTrajectory, "/safe_trajectory", LATCHED)
     pub_report = n.create_publisher(RiskReport, "/safe_risk_report", LATCHED)
@@ -83,7 +86,10 @@ def test_simulator_moves_only_on_a_rechecked_certificate(tmp_path, case, plan_kw
         kw = dict(plan_kw)
         if kw.pop("stamp", None) == "1970":
             kw["stamp"] = epoch_stamp()
+        hold = next(e for e in events if e["event"] == "holding")
+        planned_from = kw.pop("planned_from", hold["estimate_id"])
         plan = car_plan(n, PLAN, plan_id=4242, **kw)
+        plan.planned_from = planned_from            # made from the hold's estimate
         rep = report(4242, **report_kw)
         rep.header.stamp = now_stamp(n)
         pub_report.publish(rep)
@@ -98,7 +104,11 @@ def test_simulator_moves_only_on_a_rechecked_certificate(tmp_path, case, plan_kw
         print(f"{case}: {None if got is None else got['event']} "
               f"{'' if got is None else got.get('reason', '')!r}; alive {proc.alive()}")
         assert proc.alive(), proc.tail(30)
-        assert got is not None and got["event"] == expected, got
+        if expected is None:
+            assert got is None and not any(e["event"] in ("executing", "continued")
+                                           for e in events), got
+        else:
+            assert got is not None and got["event"] == expected, got
         if expected == "plan_rejected":
             assert one_line(got["reason"]), got
             assert not any(e["event"] in ("executing", "continued") for e in events)

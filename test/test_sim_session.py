@@ -1,0 +1,273 @@
+"""The simulator's execution state machine (core.sim_session) without ROS or DDS.
+
+A fake clock (nanoseconds) drives freshness, the start delay and the hold re-announcement;
+simulated time passes only through ``advance``. Plans are Euler rollouts of their controls,
+certificates either built field by field (to be wrong on purpose) or computed by the real
+importance estimator on the shipped network for a real NLP plan.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from density_planner_ros.core.certificate import Certificate, SegmentBound
+from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.events import EVENT_FIELDS, SimEventData
+from density_planner_ros.core.sim_session import (PlanInput, SimSession, SimulatorSettings,
+                                                  StateOut)
+from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.world import build_world, default_world_path, load_world
+
+L = 50
+
+
+class FakeClock:
+    def __init__(self, t_ns: int = 1_700_000_000_000_000_000):
+        self.t = t_ns
+
+    def __call__(self) -> int:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += int(s * 1e9)
+
+
+@pytest.fixture(scope="module")
+def car():
+    return load_system_config("car")
+
+
+class Rig:
+    """A session with its outputs collected."""
+
+    def __init__(self, config, world=None, **settings):
+        self.config = config
+        self.world = world or load_world(default_world_path("car"), config)
+        self.clock = FakeClock()
+        self.out: list = []
+        self.refused: list[tuple[str, str]] = []
+        self.settings = SimulatorSettings(**settings)
+        self.s = SimSession(config, self.world, self.settings, self.clock, self.out.append,
+                            on_refused=lambda k, r: self.refused.append((k, r)))
+        self.s.start()
+
+    def events(self, kind: str | None = None) -> list[SimEventData]:
+        return [o for o in self.out if isinstance(o, SimEventData)
+                and (kind is None or o.kind == kind)]
+
+    def last(self, kind: str) -> SimEventData:
+        return self.events(kind)[-1]
+
+    def plan(self, controls, *, planned_from=None, start=None, plan_id=7, stamp_ns=None,
+             frame_id="map", problem="") -> PlanInput:
+        u = np.atleast_2d(np.asarray(controls, dtype=float))
+        q0 = self.s.estimate.state if start is None else np.asarray(start, float)
+        states = TrackingSystem(self.config).reference_rollout(q0, u, L)
+        pf = self.s.estimate.id if planned_from is None else planned_from
+        return PlanInput(plan_id, pf, states, u, L, frame_id,
+                         self.clock() if stamp_ns is None else stamp_ns, problem)
+
+    def certificate(self, plan_id=7, n=2, *, safe=True, prefix=None, threshold=1e-4,
+                    total=0.0, valid=True, frame_id="map") -> Certificate:
+        prefix = prefix or [0.0] * n
+        return Certificate(plan_id, valid, safe, threshold, total,
+                           tuple(SegmentBound(i, True, prefix[i]) for i in range(n)),
+                           frame_id, self.clock())
+
+    def offer(self, plan: PlanInput, cert: Certificate | None = None) -> None:
+        if cert is not None:
+            self.s.offer_report(cert)
+        self.s.offer_plan(plan)
+
+
+def test_start_up_holds_with_an_identified_estimate_at_the_start(car):
+    r = Rig(car)
+    assert isinstance(r.out[0], StateOut)
+    hold = r.last("holding")
+    assert hold.hold_id == 1 and hold.reason == "no plan" and hold.estimate_id > 0
+    np.testing.assert_array_equal(hold.estimate.state, r.world.start)
+    assert hold.estimate.uncertainty.std == r.world.uncertainty.std
+    assert r.s.mode == "holding"
+    # the true robot starts off the estimate by a draw of the initial uncertainty
+    err = TrackingSystem(car).error(r.s.true_state, r.world.start)
+    assert 0 < np.max(np.abs(err)) < 5 * max(r.world.uncertainty.std)
+    # while holding nothing moves, time passes, the estimate stays the hold's
+    for _ in range(100):
+        r.s.advance(1)                                       # the node's timer: one step
+    states = [o for o in r.out if isinstance(o, StateOut)]
+    assert len(states) >= 5
+    assert all(np.array_equal(o.true_state, states[0].true_state) for o in states)
+    assert all(o.estimate.id == hold.estimate_id for o in states)
+    assert r.s.sim_time == pytest.approx(100 * car.dt)
+
+
+def test_a_certified_plan_from_the_hold_runs_its_verified_segments_then_holds(car):
+    r = Rig(car, execute_segments=1)
+    hold1 = r.last("holding")
+    r.offer(r.plan([[0.5, 0.0]] * 2), r.certificate(n=2))
+    ex = r.last("executing")
+    assert (ex.plan_id, ex.planned_from, ex.segments, ex.plan_segments) == \
+        (7, hold1.estimate_id, 1, 2)
+    start = r.last("segment_start")
+    assert start.segment == 0 and start.estimate_id not in (0, hold1.estimate_id)
+    np.testing.assert_array_equal(start.estimate.state, hold1.estimate.state)
+    x0 = r.s.true_state.copy()
+    r.s.advance(L)
+    done = r.last("segment_done")
+    assert done.segment == 0 and done.executed_segments == 1
+    assert r.s.true_state[0] > x0[0] + 0.3                  # it moved along x
+    hold2 = r.last("holding")
+    assert hold2.hold_id == 2 and hold2.reason == "end of verified segments"
+    assert hold2.estimate_id not in (hold1.estimate_id, start.estimate_id)
+    assert r.s.mode == "holding" and np.all(r.s.velocity == 0)
+    # every event carries exactly the fields its kind sets
+    for ev in r.events():
+        assert set(ev.to_dict()) >= {"event", "hold_id", "sim_time"}
+        assert len(ev.to_dict()) <= 3 + len(EVENT_FIELDS[ev.kind]) + 1
+
+
+def test_a_plan_made_from_another_estimate_is_dropped_quietly(car):
+    r = Rig(car)
+    r.offer(r.plan([[0.5, 0.0]] * 2, planned_from=r.s.estimate.id + 1), r.certificate(n=2))
+    r.s.advance(10)
+    assert not r.events("executing") and not r.events("plan_rejected")
+    assert r.s.pending is None and r.s.mode == "holding"
+
+
+def test_the_plan_waits_for_its_certificate(car):
+    r = Rig(car)
+    r.s.offer_plan(r.plan([[0.5, 0.0]] * 2))
+    r.s.advance(5)
+    assert r.s.mode == "holding" and r.s.pending is not None
+    r.s.offer_report(r.certificate(n=2))
+    assert r.s.mode == "executing" and r.last("executing").plan_id == 7
+
+
+@pytest.mark.parametrize("case,cert_kw,plan_kw,why", [
+    ("unsafe report", dict(safe=False), {}, "the report is not safe"),
+    ("5 segments for 2", dict(n=5), {}, "lists 5 segments, the plan has 2"),
+    ("threshold 1", dict(threshold=1.0, prefix=[0.25, 0.5], total=0.5), {}, "exceeds"),
+    ("running total above", dict(prefix=[0.0, 0.5]), {}, "segment 1 is not certified"),
+    ("invalid report", dict(valid=False), {}, "the report is invalid"),
+    ("report in odom", dict(frame_id="odom"), {}, "frame mismatch"),
+    ("plan in odom", {}, dict(frame_id="odom"), "frame mismatch: plan in 'odom'"),
+    ("plan of 1970", {}, dict(stamp_ns=1_000_000_000), "plan is stale"),
+    ("plan from the future", {}, dict(future=3.0), "in the future"),
+    ("unreadable plan", {}, dict(problem="states must hold 303 numbers"), "states must hold"),
+])
+def test_uncertified_or_malformed_plans_are_refused_with_one_line(car, case, cert_kw,
+                                                                  plan_kw, why):
+    r = Rig(car)
+    future = plan_kw.pop("future", None)
+    if future:
+        plan_kw["stamp_ns"] = r.clock() + int(future * 1e9)
+    r.offer(r.plan([[0.5, 0.0]] * 2, **plan_kw), r.certificate(**cert_kw))
+    rej = r.events("plan_rejected")
+    assert len(rej) == 1 and why in rej[0].reason and "\n" not in rej[0].reason, rej
+    assert not r.events("executing") and r.s.mode == "holding"
+    assert r.refused and r.refused[-1][0] in ("certificate", "frame", "stale", "input")
+
+
+def test_start_delay_and_hold_reannouncement_follow_the_clock(car):
+    r = Rig(car, start_delay=1.0, hold_event_period=2.0)
+    r.offer(r.plan([[0.5, 0.0]] * 2), r.certificate(n=2))
+    assert r.s.mode == "holding"
+    r.clock.sleep(0.5)
+    r.s.advance(1)
+    assert r.s.mode == "holding" and len(r.events("holding")) == 1
+    r.clock.sleep(1.6)                                       # 2.1 s: delay over, re-announce
+    r.s.advance(1)
+    holds = r.events("holding")
+    assert len(holds) == 2 and holds[0].estimate_id == holds[1].estimate_id
+    assert r.s.mode == "executing"
+
+
+def test_a_continuation_replaces_the_plan_without_a_stop(car):
+    r = Rig(car, execute_segments=1)
+    r.offer(r.plan([[0.5, 0.0]] * 3, plan_id=1), r.certificate(1, n=3))
+    seg0 = r.last("segment_start")
+    r.s.advance(20)
+    cur = r.s.plan
+    # the continuation of segment 0: the same first segment, then a different rest
+    cont = PlanInput(2, seg0.estimate_id, TrackingSystem(car).reference_rollout(
+        cur.states[0], np.array([[0.5, 0.0], [0.6, 0.1], [0.6, -0.1]]), L),
+        np.array([[0.5, 0.0], [0.6, 0.1], [0.6, -0.1]]), L, "map", r.clock())
+    r.offer(cont, r.certificate(2, n=3))
+    c = r.last("continued")
+    assert (c.plan_id, c.from_plan, c.planned_from, c.segment, c.segments) == \
+        (2, 1, seg0.estimate_id, 0, 2)
+    assert c.lead_time == pytest.approx((L - 20) * car.dt)
+    r.s.advance(L - 20)
+    seg1 = r.last("segment_start")
+    assert seg1.plan_id == 2 and seg1.segment == 1 and seg1.estimate_id != seg0.estimate_id
+    assert r.s.mode == "executing"                           # no stop at the boundary
+    # a plan for the new segment whose first segment is not it is refused; a plan made
+    # from the previous segment's estimate (too late) is dropped quietly
+    bad = dataclasses.replace(cont, plan_id=3, planned_from=seg1.estimate_id)
+    r.offer(bad, r.certificate(3, n=3))
+    assert r.last("plan_rejected").plan_id == 3
+    late = dataclasses.replace(cont, plan_id=4)
+    r.offer(late, r.certificate(4, n=3))
+    assert r.last("plan_rejected").plan_id == 3 and r.s.plan_id == 2
+    r.s.advance(L)
+    assert r.last("holding").reason == "end of verified segments"
+
+
+def test_collision_and_goal_end_the_run(car):
+    world = build_world(car, [0, 0, 0], [2.0, 0.0], 0.3, [{"center": [1.0, 0.0], "radius": 0.2}])
+    r = Rig(car, world, require_safe_report=False, execute_segments=0)
+    r.offer(r.plan([[1.0, 0.0]] * 2))
+    r.s.advance(200)
+    hit = r.last("collision")
+    assert hit.obstacle == 0 and r.s.mode == "finished" and hit.min_clearance < 0
+    assert abs(hit.position[0] - 0.8) < 0.2
+    r.offer(r.plan([[1.0, 0.0]] * 2, plan_id=8))             # a finished run takes no plan
+    assert not any(e.plan_id == 8 for e in r.events())
+
+    world = build_world(car, [0, 0, 0], [2.0, 0.0], 0.3, [])
+    r = Rig(car, world, require_safe_report=False, execute_segments=0)
+    r.offer(r.plan([[1.0, 0.0]] * 2))
+    r.s.advance(200)
+    goal = r.last("goal_reached")
+    assert goal.distance <= 0.3 and r.s.outcome == "goal_reached"
+    assert goal.path_length == pytest.approx(r.s.path_length()) and goal.path_length > 1.4
+
+
+def test_an_execution_error_holds_the_robot(car):
+    r = Rig(car, require_safe_report=False, execute_segments=0)
+    p = r.plan([[0.5, 0.0]] * 2)
+    r.offer(dataclasses.replace(p, states=p.states[:30]))    # too short to follow
+    r.s.advance(60)
+    assert r.last("holding").reason == "execution error" and r.s.mode == "holding"
+    assert r.refused and "could not be executed" in r.refused[-1][1]
+
+
+def test_a_real_nlp_plan_certified_by_the_real_estimator_reaches_the_goal(car):
+    """Core end to end without ROS: the NLP plans from the hold's estimate, the importance
+    estimator on the shipped network certifies it, the session executes it to the goal."""
+    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
+    from density_planner_ros.core.risk import make_estimator
+    from density_planner_ros.core.scenario import build_scenario
+    world = build_world(car, [0, 0, 0], [3.0, 0.5], 0.3,
+                        [{"center": [1.5, 0.0], "radius": 0.3}], segments=4)
+    r = Rig(car, world, execute_segments=0)
+    hold = r.last("holding")
+    nlp = ReferencePlanner(car, PlannerSettings(segments=4, goal_tolerance=0.15))
+    plan = nlp.plan(hold.estimate.state, world.goal, world.obstacles, inflate=0.4)
+    assert plan.success
+    flow = make_flow("network", car)
+    unc = hold.estimate.uncertainty
+    sc = build_scenario(car, plan.states[0], plan.controls, L, list(world.obstacles),
+                        initial_std=list(unc.std), disturbance_bounds=list(unc.disturbance_bounds),
+                        threshold=1e-4, horizon=flow.horizon)
+    res = make_estimator("importance", samples=1000, seed=0).estimate(sc, flow)
+    assert res.valid and res.safe
+    r.offer(PlanInput(11, hold.estimate_id, plan.states, plan.controls, L, "map", r.clock()),
+            Certificate.from_result(res, 11, "map", r.clock()))
+    assert r.last("executing").segments == 4
+    r.s.advance(4 * L + 10)
+    assert r.s.outcome == "goal_reached", [e.kind for e in r.events()]
+    assert r.s.min_clearance > 0.1
