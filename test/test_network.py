@@ -155,3 +155,30 @@ def test_cli_rejects_mismatched_checkpoint(capsys):
                      str(share_path("models", "car.pt"))])
     assert code == 2
     assert "trained for system 'car'" in capsys.readouterr().err
+
+
+def test_calibrate_cli_binds_the_bound_to_the_checkpoint(tmp_path, capsys):
+    """calibrate writes a per-step bound that a later load accepts for that model only; the
+    bound is what the network's position error stays under on fresh held-out draws."""
+    from density_planner_ros.core.calibration import position_error
+    from density_planner_ros.core.flow import ExactFlow, NetworkFlow
+    out = tmp_path / "car_cal.pt"
+    assert cli_main(["calibrate", "--system", "car", "--draws", "600", "--json",
+                     "--out", str(out)]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["written"] and rec["draws"] == 600 and rec["coverage"] == 0.99
+    assert len(rec["first_segment"]) == len(rec["chained_segments"]) == 50
+    cfg = load_system_config("car")
+    flow = NetworkFlow.from_checkpoint(cfg, out)
+    assert flow.model.provenance == "foreign"
+    bound = flow.margin(50)
+    assert bound is not None and np.all(bound > 0)
+    # fresh draws from the operating distribution: at most a few percent above the bound
+    rng = np.random.default_rng(4321)
+    half = 5 * np.asarray(cfg.initial_std)
+    e0 = rng.uniform(-half, half, size=(3000, 3))
+    d = rng.uniform(-1, 1, size=(3000, 2)) * np.asarray(cfg.disturbance_bounds)
+    u = rng.uniform(cfg.control_low, cfg.control_high, size=(3000, 2))
+    err = position_error(cfg, flow.push(e0, d, u, 50).e[1:].astype(float),
+                         ExactFlow(cfg).push(e0, d, u, 50).e[1:])          # (50, n)
+    assert np.mean(np.any(err > bound[0][:, None], axis=0)) < 0.05

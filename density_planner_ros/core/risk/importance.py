@@ -274,9 +274,9 @@ class ImportanceEstimator(TrajectoryEstimator):
     NEAR_SHARE = (0.2, 0.1)
     #: a hit pair's share is at least this fraction of the largest one's
     FLOOR = 0.1
-    #: the pilot and each refinement round use at most this many samples; a larger
-    #: budget goes to the estimate itself
-    MAX_PROPOSAL_SAMPLES = 20_000
+    #: the pilot and each refinement round use at most this many samples (a few thousand
+    #: place the proposal as well as more would); a larger budget goes to the estimate
+    MAX_PROPOSAL_SAMPLES = 5_000
     #: spread of a fitted component, in units of its weighted hits' standard deviation
     INFLATE = 2.0
     #: the pilot's reach radius is widened by this factor for the pre-filter
