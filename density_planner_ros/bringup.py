@@ -165,6 +165,7 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile
 
     from density_planner_msgs.msg import ReferenceTrajectory, ReplanStatus, RiskReport, SimEvent
     from density_planner_ros.core.config import load_system_config
@@ -208,6 +209,7 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
                                        "threshold": msg.threshold,
                                        "segments": len(msg.segments), "reason": msg.reason,
                                        "compute_time": msg.compute_time,
+                                       "prefix_upper": [x.prefix_upper for x in msg.segments],
                                        "wall": time.monotonic() - record.t0}
 
     def on_topic_report(msg: RiskReport) -> None:
@@ -228,13 +230,22 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
         except Exception:  # a malformed status: not shown
             pass
 
-    node.create_subscription(SimEvent, "/sim_events", on_event, EVENTS)
-    node.create_subscription(Odometry, "/odom", on_odom, STREAM)
-    node.create_subscription(ReferenceTrajectory, "/safe_trajectory", on_plan, LATCHED)
-    node.create_subscription(RiskReport, "/safe_risk_report", on_report, LATCHED)
-    node.create_subscription(RiskReport, "/risk_report", on_topic_report, REPORT)
-    node.create_subscription(ReferenceTrajectory, "/reference_trajectory", on_reference, LATCHED)
-    node.create_subscription(ReplanStatus, "/replanner/status", on_status, EVENTS)
+    # The monitor must see every message, not only the newest: the replanner can publish two
+    # plans and reports within milliseconds (a hold's plan, then its first continuation), and
+    # a depth-1 reader queue on a loaded machine keeps only the second, which would leave the
+    # first plan "unverified". Same reliability and durability, deeper reader queues.
+    def deep(qos):
+        return QoSProfile(depth=100, history=qos.history, reliability=qos.reliability,
+                          durability=qos.durability)
+
+    node.create_subscription(SimEvent, "/sim_events", on_event, deep(EVENTS))
+    node.create_subscription(Odometry, "/odom", on_odom, deep(STREAM))
+    node.create_subscription(ReferenceTrajectory, "/safe_trajectory", on_plan, deep(LATCHED))
+    node.create_subscription(RiskReport, "/safe_risk_report", on_report, deep(LATCHED))
+    node.create_subscription(RiskReport, "/risk_report", on_topic_report, deep(REPORT))
+    node.create_subscription(ReferenceTrajectory, "/reference_trajectory", on_reference,
+                             deep(LATCHED))
+    node.create_subscription(ReplanStatus, "/replanner/status", on_status, deep(EVENTS))
     reason = "timeout"
     deadline = record.t0 + timeout
     try:
@@ -282,15 +293,32 @@ def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str,
                           and record.reports[e["plan_id"]]["total_risk"]
                           <= record.reports[e["plan_id"]]["threshold"])]
     plans = []
-    for pid in record.plan_order:
+    repaired = []
+    for i, pid in enumerate(record.plan_order):
         rep = record.reports.get(pid, {})
         st = next((s for s in record.statuses if s.get("plan_id") == pid), {})
-        plans.append({"plan_id": pid, "segments": int((len(record.plans[pid]) - 1)
-                                                      // world.steps_per_segment),
-                      "total_risk": rep.get("total_risk"), "safe": rep.get("safe"),
-                      "perturbed": st.get("perturbed", []), "nlp_calls": st.get("nlp_calls"),
-                      "risk_calls": st.get("risk_calls"), "time_s": st.get("time_s"),
-                      "executed": any(e["plan_id"] == pid for e in executing)})
+        plan = {"plan_id": pid, "segments": int((len(record.plans[pid]) - 1)
+                                                // world.steps_per_segment),
+                "total_risk": rep.get("total_risk"),
+                "total_risk_upper": rep.get("total_risk_upper"), "safe": rep.get("safe"),
+                "perturbed": st.get("perturbed", []), "nlp_calls": st.get("nlp_calls"),
+                "risk_calls": st.get("risk_calls"), "time_s": st.get("time_s"),
+                "hold_id": st.get("hold_id"), "continues": st.get("continues"),
+                "used_reference": st.get("used_reference"),
+                # the plan Algorithm 1 started from, as first checked (before any repair)
+                "risk_before": st.get("initial_total_risk"),
+                "risk_upper_before": st.get("initial_total_risk_upper"),
+                "prefix_upper_before": st.get("initial_prefix_upper", []),
+                "unsafe_segment_before": st.get("first_unsafe_segment", -1),
+                "executed": any(e["plan_id"] == pid for e in executing)}
+        plans.append(plan)
+        if plan["perturbed"]:
+            repaired.append({"plan": i + 1, **{k: plan[k] for k in (
+                "plan_id", "hold_id", "continues", "used_reference", "unsafe_segment_before",
+                "risk_before", "risk_upper_before", "prefix_upper_before", "perturbed",
+                "total_risk", "total_risk_upper", "nlp_calls", "risk_calls", "time_s",
+                "executed")}, "prefix_upper_after": rep.get("prefix_upper", []),
+                "threshold": st.get("threshold") or world.threshold})
     repairs = sum(len(p["perturbed"] or []) for p in plans)
     infeasible = sum(1 for s in record.statuses if s.get("event") == "infeasible")
     sim_time = final.get("sim_time") if final else (
@@ -306,6 +334,7 @@ def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str,
         "time_to_first_plan_s": record.first_plan_wall,
         "plans": len(plans), "replans": max(len(executing) - 1, 0),
         "executed_plans": len(executing), "perturbation_repairs": repairs,
+        "repaired_plans": len(repaired), "repairs": repaired,
         "infeasible_runs": infeasible, "holds": len({e.get("hold_id") for e in holds}),
         "segment_boundaries": len(boundaries), "continued_on_move": len(continued),
         "stops_after_start": len(stops),
@@ -340,10 +369,27 @@ def summary_text(s: dict[str, Any]) -> str:
         f"{'yes' if s['every_executed_plan_verified'] else 'NO ' + str(s['unverified_executed'])}",
     ]
     for i, p in enumerate(s["per_plan"]):
-        lines.append(f"    plan {i + 1}: {p['segments']} segments, risk {f(p['total_risk'])}"
-                     f"{'' if p['safe'] else ' (NOT SAFE)'}, perturbed {p['perturbed']}, "
-                     f"{p['nlp_calls']} NLP + {p['risk_calls']} risk calls in "
-                     f"{f(p['time_s'], '.2f')} s{'' if p['executed'] else ', not executed'}")
+        where = (f"hold {p['hold_id']}" if p.get("hold_id") else
+                 "on the move" if p.get("continues") else "")
+        before = ""
+        if p.get("perturbed") and p.get("risk_upper_before") is not None:
+            before = (f"; before the repair {f(p['risk_upper_before'], '.2e')} "
+                      f"(segment {p['unsafe_segment_before']} unsafe)")
+        lines.append(f"    plan {i + 1} ({where}): {p['segments']} segments, risk "
+                     f"{f(p['total_risk'])} (bound {f(p.get('total_risk_upper'), '.2e')}"
+                     f"{before}){'' if p['safe'] else ' (NOT SAFE)'}, perturbed "
+                     f"{p['perturbed']}, {p['nlp_calls']} NLP + {p['risk_calls']} risk calls "
+                     f"in {f(p['time_s'], '.2f')} s{'' if p['executed'] else ', not executed'}")
+    for r in s.get("repairs", []):
+        src = ("the NLP reference" if r.get("used_reference") else
+               "the continued plan" if r.get("continues") else "the NLP plan")
+        lines.append(
+            f"  repair (plan {r['plan']}): {src} is unsafe from segment "
+            f"{r['unsafe_segment_before']} on (risk bound {f(r['risk_upper_before'], '.2e')} > "
+            f"threshold {r['threshold']:g}); Algorithm 1 perturbed segment(s) {r['perturbed']} "
+            f"and re-planned the rest: bound {f(r['total_risk_upper'], '.2e')} <= "
+            f"{r['threshold']:g} ({r['nlp_calls']} NLP + {r['risk_calls']} risk calls, "
+            f"{f(r['time_s'], '.2f')} s){'' if r['executed'] else ', not executed'}")
     lines += [
         f"  executed path length {s['path_length_m']:.2f} m, minimum clearance "
         f"{f(s['min_clearance_m'], '.3f')} m",
@@ -356,16 +402,25 @@ def summary_text(s: dict[str, Any]) -> str:
 
 
 def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path) -> Path:
+    """The run: obstacles, goal, the nominal reference, the verified plans, the executed
+    path; for each repair the plan Algorithm 1 started from with its unsafe segment and
+    the repaired segments; and, beside it, the running risk bound per segment before and
+    after the first repair against the threshold."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
     hover = world.config.position_dim == 3
+    L = world.steps_per_segment
     views = [(0, 1, "x [m]", "y [m]")] + ([(0, 2, "x [m]", "z [m]")] if hover else [])
-    fig, axes = plt.subplots(1, len(views), figsize=(7 * len(views), 5), squeeze=False)
+    repairs = summary.get("repairs") or []
+    fig, axes = plt.subplots(1, len(views) + (1 if repairs else 0),
+                             figsize=(6.5 * (len(views) + (1 if repairs else 0)), 5),
+                             squeeze=False)
     path = np.asarray(record.path) if record.path else np.zeros((0, world.config.state_dim))
     cmap = plt.get_cmap("viridis")
+    status = {s.get("plan_id"): s for s in record.statuses if s.get("plan_id")}
     for ax, (a, b, la, lb) in zip(axes[0], views):
         for o in world.obstacles:
             ax.add_patch(Circle((o.center[a], o.center[b]), o.radius, color="0.35", alpha=0.6,
@@ -380,6 +435,24 @@ def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path)
             st = record.plans[pid]
             ax.plot(st[:, a], st[:, b], color=cmap(i / n), lw=0.9, alpha=0.8,
                     label="verified plans" if i == 0 else None)
+        for k, r in enumerate(repairs):
+            before = np.asarray(status.get(r["plan_id"], {}).get("initial_states") or [])
+            j = r.get("unsafe_segment_before", -1)
+            if before.ndim == 2 and len(before) > 1:
+                ax.plot(before[:, a], before[:, b], color="tab:red", lw=1.2, ls="--",
+                        label="plan before the repair" if k == 0 else None)
+                if 0 <= j and (j + 1) * L < len(before):
+                    seg = before[j * L:(j + 1) * L + 1]
+                    ax.plot(seg[:, a], seg[:, b], color="tab:red", lw=3.5, alpha=0.8,
+                            label=(f"unsafe segment (bound {r['risk_upper_before']:.1e})"
+                                   if k == 0 else None))
+            after = record.plans.get(r["plan_id"])
+            for m, q in enumerate(r.get("perturbed") or []):
+                if after is not None and (q + 1) * L < len(after):
+                    seg = after[q * L:(q + 1) * L + 1]
+                    ax.plot(seg[:, a], seg[:, b], color="tab:orange", lw=3.5, alpha=0.9,
+                            label=(f"repaired segment(s) (bound {r['total_risk_upper']:.1e})"
+                                   if k == 0 and m == 0 else None))
         if len(path):
             ax.plot(path[:, a], path[:, b], color="k", lw=2, label="executed (true robot)")
             ax.plot(path[0, a], path[0, b], "ko", ms=5)
@@ -388,12 +461,42 @@ def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path)
         ax.set_ylabel(lb)
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
+    if repairs:
+        ax = axes[0][-1]
+        r = repairs[0]
+        thr = float(r.get("threshold") or world.threshold)
+        before = [float(v) for v in r.get("prefix_upper_before") or []]
+        after = [float(v) for v in r.get("prefix_upper_after") or []]
+        floor = thr * 1e-3
+        k = np.arange(max(len(before), len(after)))
+        if before:
+            ax.bar(k[:len(before)] - 0.2, np.maximum(before, floor), 0.4, color="tab:red",
+                   label="before the repair")
+        if after:
+            ax.bar(k[:len(after)] + 0.2, np.maximum(after, floor), 0.4, color="tab:orange",
+                   label="after (verified)")
+        ax.axhline(thr, color="k", ls="--", lw=1, label=f"threshold {thr:g}")
+        ax.set_yscale("log")
+        ax.set_ylim(floor / 2, max(before + after + [thr]) * 3)
+        ax.set_xticks(k)
+        ax.set_xlabel("segment j")
+        ax.set_ylabel("upper bound of the risk of segments 0..j")
+        ax.set_title(f"plan {r['plan']}: segment {r['unsafe_segment_before']} unsafe, "
+                     f"perturbed {r['perturbed']}", fontsize=9)
+        ax.grid(alpha=0.3, which="both", axis="y")
+        ax.legend(fontsize=7)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8,
+               frameon=False)
+    rep_text = ""
+    if repairs:
+        r = repairs[0]
+        rep_text = (f"; repair: risk bound {r['risk_upper_before']:.1e} -> "
+                    f"{r['total_risk_upper']:.1e}")
     fig.suptitle(f"{world.system}: {summary['outcome']}, {summary['plans']} verified plans, "
                  f"min clearance {summary['min_clearance_m'] or math.inf:.2f} m, path "
-                 f"{summary['path_length_m']:.2f} m")
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+                 f"{summary['path_length_m']:.2f} m{rep_text}")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

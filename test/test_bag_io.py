@@ -61,8 +61,8 @@ def cdr():
                             goal=np.array([6.0, 0.0]), goal_tolerance=0.3,
                             obstacles=[Ob(center=Point(x=2.5, y=0.1, z=0.0), radius=0.4)])
         if topic == "/safe_trajectory":
-            return M[topic](header=header(i), plan_id=1000 + i, system="car", dt=0.02,
-                            steps_per_segment=2, state_dim=3, control_dim=2,
+            return M[topic](header=header(i), plan_id=1000 + i, planned_from=i, system="car",
+                            dt=0.02, steps_per_segment=2, state_dim=3, control_dim=2,
                             states=np.arange(9, dtype=float) + i, controls=np.ones(2))
         if topic == "/risk_report":
             Seg = ts.types["density_planner_msgs/msg/SegmentRisk"]

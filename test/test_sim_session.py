@@ -18,7 +18,7 @@ from density_planner_ros.core.events import EVENT_FIELDS, SimEventData
 from density_planner_ros.core.sim_session import (PlanInput, SimSession, SimulatorSettings,
                                                   StateOut)
 from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.world import build_world, default_world_path, load_world
+from density_planner_ros.core.world import build_world
 
 L = 50
 
@@ -44,7 +44,11 @@ class Rig:
 
     def __init__(self, config, world=None, **settings):
         self.config = config
-        self.world = world or load_world(default_world_path("car"), config)
+        # the state machine's tests drive hand-made plans along the x axis: a world of their
+        # own (discs clear of those plans), not the shipped demo world that may change
+        self.world = world or build_world(config, [0, 0, 0], [6.0, 0.0], 0.3,
+                                          [{"center": [2.5, 1.0], "radius": 0.4},
+                                           {"center": [4.5, -0.8], "radius": 0.35}])
         self.clock = FakeClock()
         self.out: list = []
         self.refused: list[tuple[str, str]] = []

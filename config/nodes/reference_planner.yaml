@@ -6,7 +6,7 @@ reference_planner:
     steps_per_segment: 50
     goal_tolerance_scale: 0.5    # NLP goal radius = 0.5 x the scenario's goal_tolerance
     goal_tolerance: 0.15         # m, NLP goal radius before any scenario is known
-    inflate: 0.15                # m added to every obstacle radius in the NLP (the density check decides the rest)
+    inflate: 0.1                 # m added to every obstacle radius in the NLP (the density check decides the rest)
     effort_weight: 0.001
     max_iter: 300
     max_cpu_time: 10.0           # s per solve

@@ -25,7 +25,7 @@ replanner:
     max_nlp_calls: 20
     max_risk_calls: 400
     max_time: 120.0              # s per run
-    replan_inflate: 0.25         # m added to the obstacles in the re-plans after a repair
+    replan_inflate: 0.3          # m added to the obstacles in the re-plans after a repair (0.4 m with the NLP's 0.1)
     # perturbation search (core PerturbationSearch)
     search_range_fraction: 0.4   # range per control / its span
     search_steps: 4              # grid steps per side

@@ -1,4 +1,4 @@
-description: Car, obstacle beyond the reachable support (3 sigma + radius) - probability exactly zero
+description: Car, obstacle beyond the reachable support (the contracted 5-sigma support + radius) - probability exactly zero
 system: car
 start: [0.0, 0.0, 0.0]
 controls: [[1.0, 0.0], [1.0, 0.3]]

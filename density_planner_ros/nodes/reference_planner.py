@@ -59,8 +59,10 @@ class ReferencePlannerNode(Node):
                                             high=1.0)
         self.default_tolerance = declare(self, "goal_tolerance", 0.15, "NLP goal radius [m] "
                                          "before any scenario is known", low=1e-3, high=100.0)
-        self.inflate = declare(self, "inflate", 0.4, "Safety margin added to every obstacle "
-                               "radius in the NLP [m]", low=0.0, high=10.0)
+        self.inflate = declare(self, "inflate", 0.1, "Safety margin added to every obstacle "
+                               "radius in the NLP [m]; the density check decides whether "
+                               "the plan is safe (the replanner's re-plans add its "
+                               "replan_inflate)", low=0.0, high=10.0)
         self.effort_weight = declare(self, "effort_weight", 1e-3, "Weight of sum ||u_j||^2 in "
                                      "the NLP objective", low=0.0, high=1e6, read_only=True)
         self.max_iter = declare(self, "max_iter", 300, "ipopt iteration limit", low=1,
