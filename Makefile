@@ -1,6 +1,7 @@
 # density_planner_ros: the two commands are `make demo` and `make test`.
 # Both create .venv from requirements.lock (exact pins), build the interface package
-# msg_defs/ into it and install this package; a second run reinstalls nothing.
+# msg_defs/ (and vendor/tf2_msgs/) into it and install this package; a second run
+# reinstalls nothing.
 
 PYTHON ?= python3.11
 VENV   := .venv
@@ -17,7 +18,7 @@ $(VENV)/.deps-stamp: requirements.lock
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements.lock
 	@touch $@
 
-$(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(shell find msg_defs -type f 2>/dev/null)
+$(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(shell find msg_defs vendor -type f 2>/dev/null)
 	tools/build_msgs.sh $(VENV)
 	@touch $@
 
