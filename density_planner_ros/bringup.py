@@ -171,7 +171,8 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     from density_planner_ros.core.config import load_system_config
     from density_planner_ros.core.events import status_to_dict
     from density_planner_ros.nodes import conversions as cv
-    from density_planner_ros.nodes.common import EVENTS, LATCHED, REPORT, STREAM
+    from density_planner_ros.nodes import interfaces as ifc
+    from density_planner_ros.nodes.common import qos_of, subscription
     from nav_msgs.msg import Odometry
 
     config = load_system_config(system)
@@ -238,14 +239,12 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
         return QoSProfile(depth=100, history=qos.history, reliability=qos.reliability,
                           durability=qos.durability)
 
-    node.create_subscription(SimEvent, "/sim_events", on_event, deep(EVENTS))
-    node.create_subscription(Odometry, "/odom", on_odom, deep(STREAM))
-    node.create_subscription(ReferenceTrajectory, "/safe_trajectory", on_plan, deep(LATCHED))
-    node.create_subscription(RiskReport, "/safe_risk_report", on_report, deep(LATCHED))
-    node.create_subscription(RiskReport, "/risk_report", on_topic_report, deep(REPORT))
-    node.create_subscription(ReferenceTrajectory, "/reference_trajectory", on_reference,
-                             deep(LATCHED))
-    node.create_subscription(ReplanStatus, "/replanner/status", on_status, deep(EVENTS))
+    for iface, callback in ((ifc.SIM_EVENTS, on_event), (ifc.ODOM, on_odom),
+                            (ifc.SAFE_TRAJECTORY, on_plan), (ifc.SAFE_RISK_REPORT, on_report),
+                            (ifc.RISK_REPORT, on_topic_report),
+                            (ifc.REFERENCE_TRAJECTORY, on_reference),
+                            (ifc.REPLANNER_STATUS, on_status)):
+        subscription(node, iface, callback, deep(qos_of(iface)))
     reason = "timeout"
     deadline = record.t0 + timeout
     try:

@@ -440,7 +440,8 @@ def cmd_bag_eval(args: argparse.Namespace) -> int:
     try:
         ev = evaluate_bag(args.file, estimator=args.estimator, samples=args.samples,
                           seed=args.seed, flow=args.flow, kinds=args.kinds, rtol=args.rtol,
-                          atol=args.atol, progress=not (args.quiet or args.json))
+                          atol=args.atol, progress=not (args.quiet or args.json),
+                          namespace=args.namespace)
     except BagError as exc:
         raise UsageError(str(exc)) from exc
     if ev.bag_info.get("bad_events"):
@@ -704,6 +705,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "/reference_trajectory")
     be.add_argument("--rtol", type=float, default=1e-3, help="relative tolerance of 'agree'")
     be.add_argument("--atol", type=float, default=1e-9, help="absolute tolerance of 'agree'")
+    be.add_argument("--namespace", default=None, help="the robot's namespace in the bag "
+                    "(r1: its topics are /r1/scenario, ...); default: found from the bag's "
+                    ".../scenario topic (needed when a bag holds several robots)")
     be.add_argument("--out", default=str(DATA_DIR / "bag_eval"),
                     help="directory for <bag>_eval.json and <bag>_eval.png")
     be.add_argument("--json", action="store_true")

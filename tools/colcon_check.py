@@ -505,6 +505,7 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
     from density_planner_ros.core.systems import TrackingSystem
     from density_planner_ros.core.world import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
+    from density_planner_ros.nodes import interfaces as ifc
     from density_planner_ros.nodes.common import LATCHED, REPORT, STREAM
     from nav_msgs.msg import Odometry
 
@@ -512,7 +513,7 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
     world = load_world(default_world_path("car"), cfg)
     controls = np.array([[0.8, 0.1], [0.8, -0.1]])
     states = TrackingSystem(cfg).reference_rollout(np.asarray(world.start, float), controls, 50)
-    client = probe.node.create_client(EstimateRisk, "/estimate_risk")
+    client = probe.node.create_client(EstimateRisk, ifc.ESTIMATE_RISK.name)
     _require(probe.spin_until(client.service_is_ready, timeout, group),
              "/estimate_risk not available")
     req = EstimateRisk.Request(
@@ -528,18 +529,20 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
     # the topic path: the simulator's latched /scenario gives the obstacles; publish the
     # reference (again, under a new plan id, until risk_estimator has that scenario too)
     scenarios: list = []
-    probe.node.create_subscription(Scenario, "/scenario", scenarios.append, LATCHED)
+    probe.node.create_subscription(Scenario, ifc.SCENARIO.name, scenarios.append, LATCHED)
     _require(probe.spin_until(lambda: bool(scenarios), timeout, group),
              "no /scenario from the simulator")
     got: list = []
-    probe.node.create_subscription(RiskReport, "/risk_report", got.append, REPORT)
+    probe.node.create_subscription(RiskReport, ifc.RISK_REPORT.name, got.append, REPORT)
     # the topic path checks a plan from the latest state estimate (the robot may have moved
     # since the world's start): start each reference there, stamped now
     estimates: list = []
-    probe.node.create_subscription(Odometry, "/state_estimate", estimates.append, STREAM)
+    probe.node.create_subscription(Odometry, ifc.STATE_ESTIMATE.name, estimates.append,
+                                   STREAM)
     _require(probe.spin_until(lambda: bool(estimates), timeout, group),
              "no /state_estimate from the simulator")
-    pub = probe.node.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
+    pub = probe.node.create_publisher(ReferenceTrajectory, ifc.REFERENCE_TRAJECTORY.name,
+                                      LATCHED)
     deadline = time.monotonic() + timeout
     plan_id, topic = 9100, None
     t0 = time.monotonic()

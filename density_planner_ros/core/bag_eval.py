@@ -52,19 +52,18 @@ from density_planner_ros.core.geometry import Obstacle, clearance, inside
 from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw  # noqa: F401
 from density_planner_ros.core.systems import TrackingSystem, same_state
 from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.nodes import interfaces as ifc   # ROS-free: names only
 
-PLAN_TOPICS = {"safe": ("/safe_trajectory", "/safe_risk_report"),
-               "reference": ("/reference_trajectory", "/risk_report")}
+#: plan kind -> (plan topic, report topic); names relative to the bag's namespace
+#: (nodes/interfaces.py; :func:`~density_planner_ros.nodes.interfaces.bag_namespace`).
+PLAN_TOPICS = {"safe": (ifc.SAFE_TRAJECTORY.name, ifc.SAFE_RISK_REPORT.name),
+               "reference": (ifc.REFERENCE_TRAJECTORY.name, ifc.RISK_REPORT.name)}
 #: The type each topic must have; a topic recorded with another type is skipped.
-TOPIC_TYPES = {"/scenario": "density_planner_msgs/msg/Scenario",
-               "/state_estimate": "nav_msgs/msg/Odometry", "/odom": "nav_msgs/msg/Odometry",
-               "/sim_events": "density_planner_msgs/msg/SimEvent",
-               "/safe_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
-               "/reference_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
-               "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
-               "/risk_report": "density_planner_msgs/msg/RiskReport"}
+TOPIC_TYPES = {i.name: i.type for i in (
+    ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.SIM_EVENTS, ifc.SAFE_TRAJECTORY,
+    ifc.REFERENCE_TRAJECTORY, ifc.SAFE_RISK_REPORT, ifc.RISK_REPORT)}
 #: Types of bags recorded before the typed events, also read (``/sim_events`` as JSON).
-LEGACY_TOPIC_TYPES = {"/sim_events": "std_msgs/msg/String"}
+LEGACY_TOPIC_TYPES = {ifc.SIM_EVENTS.name: "std_msgs/msg/String"}
 
 
 # ----------------------------------------------------------------- message helpers
@@ -312,8 +311,11 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
                  seed: int = 0, flow: str | None = None, kinds: Iterable[str] = ("safe",
                                                                                  "reference"),
                  rtol: float = 1e-3, atol: float = 1e-9, max_plans: int | None = None,
-                 progress: bool = False) -> BagEvaluation:
-    """Recompute and compare every plan's risk (see the module docstring)."""
+                 progress: bool = False, namespace: str | None = None) -> BagEvaluation:
+    """Recompute and compare every plan's risk (see the module docstring).
+
+    ``namespace``: the robot's namespace in the bag (``r1``); None: found from the bag's
+    ``.../scenario`` topic (a bag of several robots needs it)."""
     from density_planner_ros.bag.reader import BagReader
     from density_planner_ros.core.flow import make_flow
     from density_planner_ros.core.risk import make_estimator
@@ -326,8 +328,16 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             raise ConfigError(f"unknown plan kind {k!r}; expected one of {list(PLAN_TOPICS)}")
     reader = BagReader(path)
     t0 = reader.start_time or 0
-    wanted = {"/scenario", "/state_estimate", "/odom", "/sim_events"} | {
-        t for k in kinds for t in PLAN_TOPICS[k]}
+    try:
+        ns = ifc.bag_namespace(reader.topics, namespace)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    full = {rel: ifc.resolve(rel, ns) for rel in TOPIC_TYPES}   # the bag's topic names
+    relative = {v: k for k, v in full.items()}
+    t_scenario, t_estimate, t_odom, t_events = (full[i.name] for i in (
+        ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.SIM_EVENTS))
+    wanted = {t_scenario, t_estimate, t_odom, t_events} | {
+        full[t] for k in kinds for t in PLAN_TOPICS[k]}
     scenarios: list[tuple[int, Any]] = []
     estimates: list[tuple[int, Any]] = []
     odom: list[tuple[int, Any]] = []
@@ -336,13 +346,13 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     plans: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
     reports: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
     n_reports: dict[int, int] = {}
-    topic_kind = {PLAN_TOPICS[k][0]: ("plan", k) for k in kinds}
-    topic_kind.update({PLAN_TOPICS[k][1]: ("report", k) for k in kinds})
-    skipped_topics = {t: f"type {reader.topics[t].msgtype!r}, expected {TOPIC_TYPES[t]!r}"
+    topic_kind = {full[PLAN_TOPICS[k][0]]: ("plan", k) for k in kinds}
+    topic_kind.update({full[PLAN_TOPICS[k][1]]: ("report", k) for k in kinds})
+    skipped_topics = {t: f"type {reader.topics[t].msgtype!r}, "
+                         f"expected {TOPIC_TYPES[relative[t]]!r}"
                       for t in wanted if t in reader.topics
                       and reader.topics[t].msgtype not in (
-                          TOPIC_TYPES.get(t, reader.topics[t].msgtype),
-                          LEGACY_TOPIC_TYPES.get(t))}
+                          TOPIC_TYPES[relative[t]], LEGACY_TOPIC_TYPES.get(relative[t]))}
     read = undecodable = bad_events = 0
     first_error = first_bad_event = ""
 
@@ -361,13 +371,13 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
 
     for raw, msg in decoded():
         t = raw.log_time
-        if raw.topic == "/scenario":
+        if raw.topic == t_scenario:
             scenarios.append((t, msg))
-        elif raw.topic == "/state_estimate":
+        elif raw.topic == t_estimate:
             estimates.append((stamp_ns(msg.header), msg))
-        elif raw.topic == "/odom":
+        elif raw.topic == t_odom:
             odom.append((t, msg))
-        elif raw.topic == "/sim_events":
+        elif raw.topic == t_events:
             raw_events.append((t, msg))          # read once the system is known
         elif raw.topic in topic_kind:
             role, kind = topic_kind[raw.topic]
@@ -387,9 +397,9 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     if not scenarios:
         what = "" if reader.complete else f" (the bag is cut short or damaged: " \
             f"{bag_info['problem']}; {read} messages read)"
-        if "/scenario" in skipped_topics:
-            what += f" (/scenario has {skipped_topics['/scenario']})"
-        raise ConfigError(f"{path}: no /scenario message: cannot know the obstacles{what}")
+        if t_scenario in skipped_topics:
+            what += f" ({t_scenario} has {skipped_topics[t_scenario]})"
+        raise ConfigError(f"{path}: no {t_scenario} message: cannot know the obstacles{what}")
     estimates.sort(key=lambda x: x[0])
     system = scenarios[-1][1].system
     config = load_system_config(system)

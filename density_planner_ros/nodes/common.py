@@ -24,6 +24,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from density_planner_ros.core.config import SYSTEMS, ConfigError
 from density_planner_ros.core.settings import (SettingField, settings_fields,
                                                settings_from_values)
+from density_planner_ros.nodes.interfaces import DIAGNOSTICS, Interface
 
 #: /scenario, /reference_trajectory, /safe_trajectory, /safe_risk_report: a late joiner
 #: gets the last message (reliable, transient local, keep last 1).
@@ -42,6 +43,40 @@ EVENTS = QoSProfile(depth=20, history=HistoryPolicy.KEEP_LAST,
 STREAM = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
+
+#: nodes/interfaces.py's QoS keys as rclpy profiles.
+QOS_PROFILES: dict[str, QoSProfile] = {
+    "latched": LATCHED, "events": EVENTS, "stream": STREAM, "report": REPORT,
+    "service_queue": QoSProfile(depth=200, history=HistoryPolicy.KEEP_LAST,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.VOLATILE),
+    "default": QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE),
+}
+
+
+def qos_of(iface: Interface) -> QoSProfile:
+    """The QoS profile an interface of nodes/interfaces.py is published / served with."""
+    return QOS_PROFILES[iface.qos]
+
+
+def publisher(node: Node, iface: Interface, qos: QoSProfile | None = None) -> Any:
+    """A publisher of ``iface`` (its name, type and QoS from nodes/interfaces.py)."""
+    return node.create_publisher(iface.msg_class(), iface.name, qos or qos_of(iface))
+
+
+def subscription(node: Node, iface: Interface, callback: Callable[..., None],
+                 qos: QoSProfile | None = None, **kwargs: Any) -> Any:
+    """A subscription of ``iface`` (``qos``: a deeper reader queue, e.g. a monitor's)."""
+    return node.create_subscription(iface.msg_class(), iface.name, callback,
+                                    qos or qos_of(iface), **kwargs)
+
+
+def client(node: Node, iface: Interface) -> Any:
+    """A service client of ``iface``."""
+    return node.create_client(iface.msg_class(), iface.name)
+
 
 _BIG = 1e12
 
@@ -212,7 +247,8 @@ REFUSAL_KINDS = ("input", "scenario", "frame", "stale", "start", "size", "busy",
 
 class Health:
     """What a node says on /diagnostics (diagnostic_msgs/DiagnosticArray, one status named
-    ``"<node>: <title>"``, every ``period`` s; 0 = never).
+    ``"<namespace>/<node>: <title>"`` (no namespace: ``"<node>: <title>"``), every
+    ``period`` s; 0 = never).
 
     Keys every node publishes: ``worker_alive`` (the node's worker thread, or the executor
     that publishes this), ``successes``, ``last_success_time`` (s since the epoch),
@@ -231,7 +267,9 @@ class Health:
                  queue: Callable[[], int] | None = None,
                  warn: Callable[[], str | None] | None = None) -> None:
         self.node = node
-        self.name = f"{node.get_name()}: {title}"
+        # the fully qualified node name without its leading slash: two robots' nodes in
+        # namespaces stay apart on the one global /diagnostics
+        self.name = f"{node.get_fully_qualified_name().lstrip('/')}: {title}"
         self.values = values
         self.worker = worker
         self.queue = queue
@@ -242,7 +280,7 @@ class Health:
         self.successes = 0
         self.last_success: float | None = None       # time.time()
         self._reported_refusals = 0
-        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", REPORT)
+        self.pub = publisher(node, DIAGNOSTICS)
         if period > 0:
             node.create_timer(period, self.publish)
 

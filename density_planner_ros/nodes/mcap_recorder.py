@@ -33,27 +33,17 @@ from rclpy.node import Node
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.schema import SchemaNotFound, message_definition
 from density_planner_ros.bag.writer import BagWriter
+from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes.common import declare, run_node
+from rcl_interfaces.msg import ParameterDescriptor
 
-#: Every topic of this package's graph (simulator, planners, estimator, replanner) and its
-#: type: these are subscribed at start-up, before their publishers appear, so that even the
-#: first message of a volatile topic (the one /risk_report of a plan) is recorded.
-KNOWN_TOPICS = {
-    "/scenario": "density_planner_msgs/msg/Scenario",
-    "/state_estimate": "nav_msgs/msg/Odometry",
-    "/odom": "nav_msgs/msg/Odometry",
-    "/reference_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
-    "/risk_report": "density_planner_msgs/msg/RiskReport",
-    "/risk_markers": "visualization_msgs/msg/MarkerArray",
-    "/safe_trajectory": "density_planner_msgs/msg/ReferenceTrajectory",
-    "/safe_risk_report": "density_planner_msgs/msg/RiskReport",
-    "/sim_events": "density_planner_msgs/msg/SimEvent",
-    "/replanner/status": "density_planner_msgs/msg/ReplanStatus",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
-#: The latched ones (transient local publishers in nodes/common.py).
-KNOWN_LATCHED = frozenset({"/scenario", "/reference_trajectory", "/safe_trajectory",
-                           "/safe_risk_report", "/sim_events", "/replanner/status"})
+#: Every topic of this package's graph (nodes/interfaces.py: relative names, resolved in
+#: the recorder's namespace) and its type: these are subscribed at start-up, before their
+#: publishers appear, so that even the first message of a volatile topic (the one
+#: risk_report of a plan) is recorded.
+KNOWN_TOPICS = {i.name: i.type for i in ifc.TOPICS}
+#: The latched ones (transient local publishers).
+KNOWN_LATCHED = frozenset(i.name for i in ifc.TOPICS if i.latched)
 DEFAULT_TOPICS = tuple(KNOWN_TOPICS)
 
 
@@ -61,6 +51,12 @@ def message_class(type_name: str) -> Any:
     """The installed Python class of ``pkg/msg/Type`` (rclpy needs it to subscribe)."""
     pkg, ns, typ = type_name.split("/")
     return getattr(importlib.import_module(f"{pkg}.{ns}"), typ)
+
+
+def known_topics(node: Node) -> dict[str, tuple[str, bool]]:
+    """The package's topics resolved in ``node``'s namespace: name -> (type, latched)."""
+    return {node.resolve_topic_name(name): (typ, name in KNOWN_LATCHED)
+            for name, typ in KNOWN_TOPICS.items()}
 
 
 def default_output() -> str:
@@ -86,7 +82,10 @@ class McapRecorder(Node):
         self.output = declare(self, "output", output or default_output(), "The .mcap file to "
                               "write (must not exist)", read_only=True)
         topic_default = list(topics) if topics else list(DEFAULT_TOPICS)
-        self.topics = list(self.declare_parameter("topics", topic_default).value or [])
+        self.topics = [self.resolve_topic_name(t) for t in self.declare_parameter(
+            "topics", topic_default, ParameterDescriptor(
+                description="Topics to record (relative names resolve in the recorder's "
+                "namespace); default: the package's graph", read_only=True)).value or []]
         self.all_topics = declare(self, "all", bool(all_topics), "Record every discovered "
                                   "topic (topics is ignored)", read_only=True)
         self.compression = declare(self, "compression", compression, "Chunk compression",
@@ -102,10 +101,11 @@ class McapRecorder(Node):
                                 chunk_size=self.chunk_size, flush_interval=self.flush_interval)
         self.state: dict[str, _Topic] = {}
         self.skipped: set[str] = set()
-        for name in (KNOWN_TOPICS if self.all_topics else self.topics):
-            if name in KNOWN_TOPICS:      # known type: subscribe before any publisher exists
-                latched = name in KNOWN_LATCHED
-                self._subscribe(name, KNOWN_TOPICS[name], qosmod.profile(
+        known = known_topics(self)
+        for name in (known if self.all_topics else self.topics):
+            if name in known:      # known type: subscribe before any publisher exists
+                type_name, latched = known[name]
+                self._subscribe(name, type_name, qosmod.profile(
                     "keep_last", 100, "reliable", "transient_local" if latched else "volatile"),
                     note="before its publisher")
         self._discover()

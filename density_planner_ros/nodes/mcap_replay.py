@@ -20,7 +20,9 @@ for bags of :mod:`.mcap_recorder` and of rosbag2 (``ros2 bag record -s mcap``: g
 * ``--topics``, ``--regex``/``-e`` (full match), ``--exclude-topics``,
   ``--exclude-regex``/``-x`` choose topics as rosbag2 does (in the list or matching the
   regex, and not excluded); ``--remap``/``-m OLD:=NEW`` renames topics (rcl remapping of
-  the player node, as ``ros2 bag play`` passes them).
+  the player node, as ``ros2 bag play`` passes them). Topics are published under their
+  recorded names (a bag of a robot in namespace ``/r1`` plays ``/r1/scenario``, ...);
+  ``--namespace NS`` moves that robot's topics to NS (:func:`namespace_mover`).
 * ``--clock [HZ]`` (40 Hz without a value) publishes rosgraph_msgs/Clock on ``/clock``
   (best effort, keep last 1: rclcpp's ClockQoS) with the bag's time: the start of the
   window while waiting, then ``window start + rate x wall time since the pass began`` (a
@@ -64,10 +66,11 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo
+from density_planner_ros.nodes import interfaces as ifc
 
 
 #: Longest time a flag may give [s]: what int64 nanoseconds hold (about 292 years).
@@ -105,6 +108,8 @@ class ReplayOptions:
     regex: str = ""
     exclude_regex: str = ""
     remap: list[str] = field(default_factory=list)
+    #: publish the bag's robot under this namespace (None: the names as recorded)
+    namespace: str | None = None
     read_ahead_queue_size: int = 1000
     clock: float | None = None          # Hz; None: no /clock
     clock_topics: list[str] | None = None
@@ -170,6 +175,28 @@ class ReplayOptions:
     @property
     def clock_enabled(self) -> bool:
         return self.clock is not None or self.clock_topics_all or bool(self.clock_topics)
+
+
+def namespace_mover(topics: Iterable[str], namespace: str | None) -> Callable[[str], str]:
+    """``--namespace NS``: the name a recorded topic is published under. The bag's robot
+    namespace is found from its ``.../scenario`` topic (nodes/interfaces.bag_namespace);
+    the topics under it (a bag recorded at the root: the package's relative topics of
+    nodes/interfaces.py) move to NS, global ones (/diagnostics, /clock, ...) stay. None:
+    every name as recorded, as ``ros2 bag play`` does."""
+    if namespace is None:
+        return lambda name: name
+    topics = list(topics)
+    recorded = ifc.bag_namespace(topics)           # ValueError: several robots in the bag
+    target = ifc.normalize_namespace(namespace)
+    own = {ifc.resolve(i.name) for i in ifc.TOPICS if not i.name.startswith("/")}
+
+    def move(name: str) -> str:
+        if recorded and name.startswith(recorded + "/"):
+            return target + name[len(recorded):]
+        if not recorded and name in own:
+            return target + name
+        return name
+    return move
 
 
 def load_qos_overrides(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -297,6 +324,7 @@ class Replayer:
         if unused:
             self._log(f"QoS overrides for topics not in the bag ignored: {sorted(unused)}",
                       warn=True)
+        renamed = namespace_mover(self.reader.topics, options.namespace)
         self.publishers: dict[str, Any] = {}
         self.topic_info: dict[str, TopicInfo] = {}
         for name, info in self.reader.topics.items():
@@ -312,7 +340,7 @@ class Replayer:
                 continue
             offer = qosmod.offer_for_replay(info.qos)
             offer.update(options.qos_overrides.get(name, {}))
-            pub = node.create_publisher(cls, name, qosmod.to_rclpy(offer))
+            pub = node.create_publisher(cls, renamed(name), qosmod.to_rclpy(offer))
             self.publishers[name] = pub
             self.topic_info[name] = info
             if pub.topic_name != name:
@@ -693,6 +721,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "0.5)")
     p.add_argument("-m", "--remap", nargs="+", default=[], metavar="OLD:=NEW",
                    help="rename topics, e.g. /odom:=/replayed/odom")
+    p.add_argument("--namespace", default=None, metavar="NS",
+                   help="publish the bag's robot (its topics under the namespace of its "
+                        ".../scenario topic) under NS instead, e.g. a /r1 bag as /r2/...; "
+                        "'/' = the root; global topics stay")
     p.add_argument("--read-ahead-queue-size", type=int, default=1000, action=_Flag,
                    metavar="N", help="messages read from the file ahead of publishing "
                    "(default 1000)")
@@ -731,7 +763,7 @@ def options_from_args(a: argparse.Namespace) -> ReplayOptions:
                          a.linger, not a.no_latched_state, a.quiet, a.wait_for_subscribers,
                          exclude_topics=a.exclude_topics, regex=a.regex,
                          exclude_regex=a.exclude_regex, remap=list(a.remap or []),
-                         read_ahead_queue_size=a.read_ahead_queue_size, clock=a.clock,
+                         namespace=a.namespace, read_ahead_queue_size=a.read_ahead_queue_size, clock=a.clock,
                          clock_topics=a.clock_topics, clock_topics_all=a.clock_topics_all,
                          qos_profile_overrides_path=a.qos_profile_overrides_path,
                          flags=flags)

@@ -36,9 +36,11 @@ from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, Health, declare,
-                                              declare_diagnostics_period, declare_freshness,
-                                              declare_system, follow_parameters, run_node)
+from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
+                                              declare_freshness, declare_system,
+                                              follow_parameters, publisher, qos_of, run_node,
+                                              subscription)
 from nav_msgs.msg import Odometry
 
 
@@ -99,11 +101,12 @@ class ReferencePlannerNode(Node):
         self.plan_id = 0
         self.health = Health(self, "planning", self.diagnostics_period,
                              values=self._diagnostic_values)
-        self.pub = self.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
-        self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
-        self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
-        self.create_subscription(SimEvent, "/sim_events", self._on_event, EVENTS)
-        self.create_service(PlanReference, "/plan_reference", self._on_request)
+        self.pub = publisher(self, ifc.REFERENCE_TRAJECTORY)
+        subscription(self, ifc.SCENARIO, self._on_scenario)
+        subscription(self, ifc.STATE_ESTIMATE, self._on_estimate)
+        subscription(self, ifc.SIM_EVENTS, self._on_event)
+        self.create_service(PlanReference, ifc.PLAN_REFERENCE.name, self._on_request,
+                            qos_profile=qos_of(ifc.PLAN_REFERENCE))
         self.create_timer(0.1, self._plan_pending)
         if self.replan_period > 0:
             self.create_timer(self.replan_period, self._plan_and_publish)

@@ -44,8 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 
-from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskReport,
-                                      Scenario, SimEvent)
+from density_planner_msgs.msg import ReferenceTrajectory, Scenario, SimEvent
 from density_planner_msgs.srv import EstimateRisk, PlanReference
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.events import RunStatus
@@ -58,9 +57,11 @@ from density_planner_ros.core.settings import setting
 from density_planner_ros.core.sim_session import FUTURE_TOLERANCE_TEXT, MAX_AGE_TEXT
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (EVENTS, LATCHED, Health,
-                                              declare_diagnostics_period, declare_settings,
-                                              declare_system, follow_settings, run_node)
+from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes.common import (Health, client, declare_diagnostics_period,
+                                              declare_settings, declare_system,
+                                              follow_settings, publisher, run_node,
+                                              subscription)
 
 
 @dataclass(frozen=True)
@@ -105,15 +106,14 @@ class ReplannerNode(Node):
                              worker=lambda: self.worker.is_alive(),
                              queue=self.executive.pending_jobs)
 
-        self.pub_traj = self.create_publisher(ReferenceTrajectory, "/safe_trajectory", LATCHED)
-        self.pub_report = self.create_publisher(RiskReport, "/safe_risk_report", LATCHED)
-        self.pub_status = self.create_publisher(ReplanStatus, "/replanner/status", EVENTS)
-        self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
-        self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
-                                 self._on_reference, LATCHED)
-        self.create_subscription(SimEvent, "/sim_events", self._on_event, EVENTS)
-        self.risk_client = self.create_client(EstimateRisk, "/estimate_risk")
-        self.plan_client = self.create_client(PlanReference, "/plan_reference")
+        self.pub_traj = publisher(self, ifc.SAFE_TRAJECTORY)
+        self.pub_report = publisher(self, ifc.SAFE_RISK_REPORT)
+        self.pub_status = publisher(self, ifc.REPLANNER_STATUS)
+        subscription(self, ifc.SCENARIO, self._on_scenario)
+        subscription(self, ifc.REFERENCE_TRAJECTORY, self._on_reference)
+        subscription(self, ifc.SIM_EVENTS, self._on_event)
+        self.risk_client = client(self, ifc.ESTIMATE_RISK)
+        self.plan_client = client(self, ifc.PLAN_REFERENCE)
         self.worker = threading.Thread(target=self._work, name="algorithm1", daemon=True)
         self.worker.start()
         self.get_logger().info(f"{self.system_name} replanner ready (threshold "

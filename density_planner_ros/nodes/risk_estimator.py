@@ -58,9 +58,11 @@ from density_planner_ros.core.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenar
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (LATCHED, REPORT, STREAM, Health, declare,
-                                              declare_diagnostics_period, declare_freshness,
-                                              declare_system, follow_parameters, run_node)
+from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
+                                              declare_freshness, declare_system,
+                                              follow_parameters, publisher, run_node,
+                                              subscription)
 from nav_msgs.msg import Odometry
 
 
@@ -153,13 +155,12 @@ class RiskEstimatorNode(Node):
         self.reference: ReferenceTrajectory | None = None
         self.reference_received_ns: int | None = None
         self._last_scenario: RiskScenario | None = None
-        self.pub_report = self.create_publisher(RiskReport, "/risk_report", REPORT)
-        self.pub_markers = self.create_publisher(MarkerArray, "/risk_markers", REPORT)
-        self.create_subscription(Scenario, "/scenario", self._on_scenario, LATCHED)
-        self.create_subscription(Odometry, "/state_estimate", self._on_estimate, STREAM)
+        self.pub_report = publisher(self, ifc.RISK_REPORT)
+        self.pub_markers = publisher(self, ifc.RISK_MARKERS)
+        subscription(self, ifc.SCENARIO, self._on_scenario)
+        subscription(self, ifc.STATE_ESTIMATE, self._on_estimate)
         self.stats = _Stats()
-        self.create_subscription(ReferenceTrajectory, "/reference_trajectory",
-                                 self._on_reference_message, LATCHED)
+        subscription(self, ifc.REFERENCE_TRAJECTORY, self._on_reference_message)
         self.health = Health(self, "risk check", self.diagnostics_period,
                              values=self._diagnostic_values, queue=lambda: len(self._backlog),
                              warn=self._slow)
@@ -170,8 +171,8 @@ class RiskEstimatorNode(Node):
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         # advertised last: the service's presence is the readiness signal
-        self.service = self.create_service(EstimateRisk, "/estimate_risk", self._on_service,
-                                           qos_profile=qos)
+        self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
+                                           self._on_service, qos_profile=qos)
         self.get_logger().info("ready: /estimate_risk")
 
     # ------------------------------------------------------------------ core

@@ -32,17 +32,18 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 
-from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario, SimEvent
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.events import SimEventData
 from density_planner_ros.core.settings import setting
 from density_planner_ros.core.sim_session import PlanInput, SimSession, SimulatorSettings, StateOut
 from density_planner_ros.core.world import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import (EVENTS, LATCHED, STREAM, Health,
-                                              declare_diagnostics_period, declare_settings,
-                                              declare_system, follow_settings, run_node)
-from nav_msgs.msg import Odometry
+from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes.common import (Health, declare_diagnostics_period,
+                                              declare_settings, declare_system,
+                                              follow_settings, publisher, run_node,
+                                              subscription)
 
 
 @dataclass(frozen=True)
@@ -69,10 +70,10 @@ class Simulator(Node):
         path = self.node_settings.world or default_world_path(self.system_name)
         self.world = load_world(path, self.config)
 
-        self.pub_scenario = self.create_publisher(Scenario, "/scenario", LATCHED)
-        self.pub_odom = self.create_publisher(Odometry, "/odom", STREAM)
-        self.pub_estimate = self.create_publisher(Odometry, "/state_estimate", STREAM)
-        self.pub_events = self.create_publisher(SimEvent, "/sim_events", EVENTS)
+        self.pub_scenario = publisher(self, ifc.SCENARIO)
+        self.pub_odom = publisher(self, ifc.ODOM)
+        self.pub_estimate = publisher(self, ifc.STATE_ESTIMATE)
+        self.pub_events = publisher(self, ifc.SIM_EVENTS)
         self.health = Health(self, "execution", self.diagnostics_period,
                              values=lambda: self.session.diagnostics(),
                              queue=lambda: 0 if self.session.pending is None else 1)
@@ -80,8 +81,8 @@ class Simulator(Node):
                                   log=self._log, on_refused=self.health.refused)
         follow_settings(self, lambda: self.node_settings, self._set_node_settings)
         follow_settings(self, lambda: self.session.settings, self._set_settings)
-        self.create_subscription(ReferenceTrajectory, "/safe_trajectory", self._on_plan, LATCHED)
-        self.create_subscription(RiskReport, "/safe_risk_report", self._on_report, LATCHED)
+        subscription(self, ifc.SAFE_TRAJECTORY, self._on_plan)
+        subscription(self, ifc.SAFE_RISK_REPORT, self._on_report)
 
         self.pub_scenario.publish(cv.world_to_msg(self.world, self.get_clock().now().to_msg(),
                                                   settings.frame_id))
