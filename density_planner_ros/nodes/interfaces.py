@@ -100,9 +100,10 @@ RISK_REPORT = _topic(
     "risk_report", "density_planner_msgs/msg/RiskReport", "report", ["risk_estimator"],
     ["demo_monitor"], "The risk of the latest reference_trajectory (same `plan_id`)")
 RISK_MARKERS = _topic(
-    "risk_markers", "visualization_msgs/msg/MarkerArray", "report", ["risk_estimator"],
+    "risk_markers", "visualization_msgs/msg/MarkerArray", "latched", ["risk_estimator"],
     ["rviz / foxglove"],
-    "Obstacles, the reference coloured by segment safety, the reachable set by density")
+    "Obstacles, the reference coloured by segment safety, the reachable set by density "
+    "(latched: a viewer opened later sees the last check)")
 SAFE_TRAJECTORY = _topic(
     "safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "latched",
     ["replanner"], ["simulator", "demo_monitor"], "Verified plans only")

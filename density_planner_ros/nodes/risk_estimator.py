@@ -43,8 +43,6 @@ from collections import deque
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import ColorRGBA
-from visualization_msgs.msg import Marker, MarkerArray
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
@@ -59,6 +57,7 @@ from density_planner_ros.core.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               declare_freshness, declare_system,
                                               follow_parameters, publisher, run_node,
@@ -496,72 +495,41 @@ class RiskEstimatorNode(Node):
 
     # ------------------------------------------------------------------ markers
     def _markers(self, msg: ReferenceTrajectory, result: RiskResult) -> None:
-        stamp = self.get_clock().now().to_msg()
-        out = MarkerArray()
-        clear = Marker(action=Marker.DELETEALL)
-        clear.header.frame_id = self.frame_id
-        out.markers.append(clear)
+        """risk_markers (latched) for the plan just checked, serialized by nodes/views.py
+        (its module doc: what is drawn, and why straight to CDR)."""
         hover = self.config.state_dim == 4
-        for i, o in enumerate(self.obstacles or ()):
-            m = self._marker("obstacles", i, Marker.SPHERE if hover else Marker.CYLINDER, stamp)
-            m.pose.position.x, m.pose.position.y = o.center[0], o.center[1]
-            m.pose.position.z = o.center[2] if hover else 0.25
-            m.scale.x = m.scale.y = 2 * o.radius
-            m.scale.z = 2 * o.radius if hover else 0.5
-            m.color = ColorRGBA(r=0.4, g=0.4, b=0.4, a=0.8)
-            out.markers.append(m)
+        markers = [views.clear_marker(), *views.obstacle_markers(self.obstacles or (), hover)]
         try:
-            states, controls, L = cv.trajectory_from_msg(msg, self.config)
+            states, _, L = cv.trajectory_from_msg(msg, self.config)
         except ConfigError:
-            self.pub_markers.publish(out)
-            return
-        seg_safe = {s.index: s.safe for s in result.segments}
-        for j in range(controls.shape[0]):
-            m = self._marker("reference", j, Marker.LINE_STRIP, stamp)
-            m.scale.x = 0.03
-            safe = seg_safe.get(j)
-            m.color = (ColorRGBA(r=0.1, g=0.8, b=0.1, a=1.0) if safe else
-                       ColorRGBA(r=0.9, g=0.1, b=0.1, a=1.0) if safe is False else
-                       ColorRGBA(r=0.2, g=0.3, b=0.9, a=1.0))
-            for q in states[j * L:(j + 1) * L + 1]:
-                m.points.append(_point(q, hover))
-            out.markers.append(m)
-        scenario = self._last_scenario
-        if self.marker_samples > 0 and scenario is not None and result.valid:
-            try:
-                out.markers.append(self._reachable(scenario, stamp))
-            except Exception as exc:  # markers are best effort
-                self.get_logger().debug(f"no reachable-set markers: {exc}")
-        self.pub_markers.publish(out)
+            states = None
+        if states is not None:
+            p = self.config.position_dim
+            markers += views.reference_markers(views.positions_3d(states[:, :p]), L,
+                                               {s.index: s.safe for s in result.segments})
+            scenario = self._last_scenario
+            if self.marker_samples > 0 and scenario is not None and result.valid:
+                try:
+                    markers.append(self._reachable(scenario))
+                except Exception as exc:  # markers are best effort
+                    self.get_logger().debug(f"no reachable-set markers: {exc}")
+        self.pub_markers.publish(views.marker_array_cdr(
+            markers, self.frame_id, self.get_clock().now().nanoseconds))
 
-    def _reachable(self, scenario: RiskScenario, stamp) -> Marker:
+    def _reachable(self, scenario: RiskScenario) -> views.MarkerData:
+        """``marker_samples`` draws of the initial support pushed through the flow (one
+        batched push per segment), every ``marker_stride``-th step."""
         rng = np.random.default_rng(self.seed)
         unc = scenario.uncertainty
         z = unc.sample_support(self.marker_samples, rng)
         e0, d = unc.split(z)
         samples = SampleSet(e0, d, unc.log_density(e0, d))
-        m = self._marker("reachable", 0, Marker.POINTS, stamp)
-        m.scale.x = m.scale.y = 0.02
-        hover = self.config.state_dim == 4
+        chunks = []
         for seg in propagate(scenario, self.flow, samples, drop_outside=True):
-            for k in range(0, seg.e.shape[0], self.marker_stride):
-                pos = self.system.position_from_error(seg.e[k], seg.q_ref[k])
-                lr = seg.log_rho[k]
-                finite = np.isfinite(lr)
-                if not finite.any():
-                    continue
-                rel = np.exp(np.where(finite, lr - lr[finite].max(), -np.inf))
-                for p, w in zip(pos, rel):
-                    m.points.append(_point(np.append(p, 0.0), hover))
-                    m.colors.append(_viridis(float(w)))
-        return m
-
-    def _marker(self, ns: str, i: int, kind: int, stamp) -> Marker:
-        m = Marker(ns=ns, id=i, type=kind, action=Marker.ADD)
-        m.header.frame_id = self.frame_id
-        m.header.stamp = stamp
-        m.pose.orientation.w = 1.0
-        return m
+            k = np.arange(0, seg.e.shape[0], self.marker_stride)
+            pos = self.system.position_from_error(seg.e[k], seg.q_ref[k][:, None, :])
+            chunks.append((views.positions_3d(pos), seg.log_rho[k]))
+        return views.reachable_marker(chunks)
 
 
 class _Refusal(ConfigError):
@@ -598,18 +566,6 @@ class _Stats:
         if age is not None:
             self.last_age = age
             self.max_age = age if self.max_age is None else max(self.max_age, age)
-
-
-def _point(q: np.ndarray, hover: bool):
-    from geometry_msgs.msg import Point
-    return Point(x=float(q[0]), y=float(q[1]), z=float(q[2]) if hover else 0.0)
-
-
-def _viridis(w: float) -> ColorRGBA:
-    """Cheap density colour map: low = dark blue, high = yellow."""
-    w = min(max(w, 0.0), 1.0) if math.isfinite(w) else 0.0
-    return ColorRGBA(r=float(0.27 + 0.72 * w ** 1.5), g=float(0.0 + 0.9 * w ** 0.7),
-                     b=float(0.33 + 0.3 * math.sin(math.pi * w) - 0.2 * w), a=0.8)
 
 
 def main(args=None) -> int:
