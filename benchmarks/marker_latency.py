@@ -1,0 +1,153 @@
+"""Latency of the risk_estimator's check of a whole 8-segment plan, with and without its
+risk_markers (issue 16, item 3: <= 100 ms median with markers).
+
+    OMP_NUM_THREADS=1 python benchmarks/marker_latency.py [--plans 40] [--system car]
+        [--marker-samples 300] [--marker-stride 10] [--out benchmarks/results]
+
+The plans are those of test/reliability/test_load.py (where the README's earlier 291 ms
+came from): 8 segments of 50 steps from the default world's start, speed 0.8-1.0 m/s,
+turn rate +-0.05 rad/s, one fresh random plan per measurement (the estimator caches
+pushed prefixes, so a plan is never checked twice). The node itself runs in this
+process (its rclpy context on a private domain, localhost; nothing subscribes): the
+default flow (all-steps network), importance estimator, 1,000 samples and the node's
+default marker parameters. In one run, alternating plan by plan:
+
+* **estimate only**: the node's check of a plan (``_estimate``: input checks and the
+  estimator) -- what a ``estimate_risk`` call costs;
+* **estimate + markers**: everything the node does for a ``reference_trajectory``
+  (``_on_reference``: the check, the RiskReport, risk_markers with the reachable set),
+  with its parts timed inside it: the check, the report (build + publish), the reachable
+  set (``marker_samples`` draws pushed through the flow) and the rest of the MarkerArray
+  (obstacles, reference, CDR, publish).
+
+Prints the medians (and quartiles) as a table and writes ``marker_latency.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+
+import numpy as np  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--plans", type=int, default=40, help="plans per column")
+    ap.add_argument("--system", default="car", choices=("car", "hovercraft"))
+    ap.add_argument("--marker-samples", type=int, default=300)
+    ap.add_argument("--marker-stride", type=int, default=10)
+    ap.add_argument("--domain-id", type=int, default=133)
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    args = ap.parse_args(argv)
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    import rclpy
+
+    from density_planner_ros.core.systems import TrackingSystem
+    from density_planner_ros.core.world import default_world_path, load_world
+    from density_planner_ros.nodes import conversions as cv
+    from density_planner_ros.nodes.risk_estimator import RiskEstimatorNode
+
+    rclpy.init(args=["--ros-args", "-p", f"system:={args.system}",
+                     "-p", f"marker_samples:={args.marker_samples}",
+                     "-p", f"marker_stride:={args.marker_stride}",
+                     "-p", "diagnostics_period:=0.0"], domain_id=args.domain_id)
+    node = RiskEstimatorNode()
+    try:
+        if hasattr(node, "trigger_configure"):    # a managed node: configure loads the model
+            node.trigger_configure()
+            node.trigger_activate()
+        config = node.config
+        world = load_world(default_world_path(args.system), config)
+        tracker = TrackingSystem(config)
+        node._on_scenario(cv.world_to_msg(world, node.get_clock().now().to_msg(),
+                                          node.frame_id))
+        parts: dict[str, list[float]] = {"check": [], "report": [], "reachable": [],
+                                         "markers": []}
+        estimate = _instrument(node, parts)
+        rng = np.random.default_rng(0)
+        cols: dict[str, list[float]] = {"estimate only": [], "estimate + markers": []}
+        valid = 0
+        for k in range(2 * args.plans + 2):
+            u = np.column_stack([rng.uniform(0.8, 1.0, 8), rng.uniform(-0.05, 0.05, 8)])
+            if config.control_dim == 3:
+                u = np.column_stack([u[:, 0], np.zeros(8), u[:, 1]])
+            states = tracker.reference_rollout(world.start, u, 50)
+            msg = cv.trajectory_to_msg(config, states, u, 50, k + 1,
+                                       node.get_clock().now().to_msg(), node.frame_id)
+            t0 = time.perf_counter()
+            if k % 2 == 0:
+                result = estimate(msg, None, None, node.obstacles)
+                valid += bool(result.valid)
+            else:
+                node._on_reference(msg)
+            dt = time.perf_counter() - t0
+            if k >= 2:                                    # the first two warm both paths
+                cols["estimate only" if k % 2 == 0 else "estimate + markers"].append(dt)
+        # per plan: the report's build + publish; the markers without the reachable set
+        parts["report"] = [a + b for a, b in zip(parts["report"][::2], parts["report"][1::2])]
+        parts["markers"] = [m - r for m, r in zip(parts["markers"], parts["reachable"])]
+        parts = {("marker array (CDR + publish)" if k == "markers" else
+                  "reachable set (push)" if k == "reachable" else
+                  "report (build + publish)" if k == "report" else k): v[1:]
+                 for k, v in parts.items()}               # [1:]: drop the warm-up
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    if valid < args.plans:
+        raise SystemExit(f"only {valid} of {args.plans + 1} estimates were valid")
+
+    def q(values: list[float]) -> tuple[float, float, float]:
+        a = np.asarray(values) * 1e3
+        return tuple(float(v) for v in np.percentile(a, [50, 25, 75]))
+
+    rows = [(name, q(v)) for name, v in cols.items()]
+    rows += [(f"  of which {name}", q(v)) for name, v in parts.items()]
+    print(f"{args.system}, 8-segment plans, {args.plans} plans per column, marker_samples "
+          f"{args.marker_samples}, marker_stride {args.marker_stride}, one process\n")
+    print("| path | median | quartiles |\n|---|---|---|")
+    for name, (med, lo, hi) in rows:
+        print(f"| {name} | {med:.1f} ms | {lo:.1f} .. {hi:.1f} ms |")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "marker_latency.json").write_text(json.dumps({
+        "system": args.system, "plans": args.plans, "marker_samples": args.marker_samples,
+        "marker_stride": args.marker_stride,
+        "median_ms": {name: med for name, (med, _, _) in rows},
+        "samples_ms": {name: [v * 1e3 for v in vals] for name, vals in
+                       {**cols, **parts}.items()}}, indent=1))
+    return 0
+
+
+def _instrument(node, parts: dict[str, list[float]]):
+    """Time the node's own steps inside ``_on_reference`` by wrapping its bound methods;
+    returns the unwrapped ``_estimate`` (the estimate-only column calls it)."""
+    original = node._estimate
+
+    def wrap(owner, name: str, key: str) -> None:
+        fn = getattr(owner, name)
+
+        def run(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                parts[key].append(time.perf_counter() - t0)
+        setattr(owner, name, run)
+    wrap(node, "_estimate", "check")
+    wrap(node, "_report", "report")
+    wrap(node.pub_report, "publish", "report")
+    wrap(node, "_reachable", "reachable")
+    wrap(node, "_markers", "markers")
+    return original
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
