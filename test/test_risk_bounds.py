@@ -139,13 +139,24 @@ def test_importance_bounds_cover_the_truth_on_the_exact_flow(rare):
     assert not any(r.safe for r in res)          # far above the threshold
 
 
-def test_margin_raises_the_estimate_and_a_larger_one_more(rare):
-    sc, _ = rare
+@pytest.mark.parametrize("estimator", ["importance", "nearest"])
+def test_margin_raises_the_bound_not_the_estimate(rare, estimator):
+    """The model margin inflates the obstacles of the bound and the verdict; the point
+    estimate stays the flow model's own (the obstacles as given), within its error bar."""
+    sc, truth = rare
     flow = ExactFlow(sc.config)
-    risks = [make_estimator("importance", samples=2000, seed=1, model_margin=m)
+    risks = [make_estimator(estimator, samples=2000, seed=1, model_margin=m)
              .estimate(sc, flow) for m in (0.0, 0.005, 0.02)]
     assert [r.model_margin for r in risks] == [0.0, 0.005, 0.02]
-    assert risks[0].total_risk < risks[1].total_risk < risks[2].total_risk
+    ups = [r.total_risk_upper for r in risks]
+    assert ups[0] < ups[1] < ups[2]
+    for r in risks:
+        assert r.total_risk <= r.total_risk_upper
+        assert abs(r.total_risk - risks[0].total_risk) <= 4 * (r.std_error + risks[0].std_error)
+    if estimator == "importance":
+        # the inflated bound covers the inflated obstacles: with 2 cm it is far above truth
+        assert ups[2] > 1.5 * truth.total_risk
+        assert all(r.collision_probability <= r.collision_probability_upper for r in risks)
 
 
 def test_monte_carlo_error_bar_is_the_binomial_one(rare):

@@ -16,6 +16,7 @@ radius), so an obstacle out of reach costs next to nothing.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -58,6 +59,9 @@ class PlanGeometry:
         self.centers, radii = obstacle_arrays(scenario.obstacles)
         self.r = inflated_radii(radii, margins, self.N)          # (N, L, M)
         self.r2 = (self.r**2).astype(np.float32)
+        #: the obstacles as given (no model margin), for the point estimate; None when
+        #: the margin is zero and both counts are the same
+        self.r2_nominal = ((radii**2).astype(np.float32) if np.any(margins > 0) else None)
         self.c32 = self.centers.astype(np.float32)
         self.M = radii.size
         self.pdim = scenario.config.position_dim
@@ -150,24 +154,53 @@ class PlanGeometry:
             out[:, j, cols] = np.minimum.reduceat(dist[order], starts, axis=0).T
         return out
 
-    def hits(self, u: np.ndarray) -> np.ndarray:
-        """(n, N, L) number of (inflated) obstacles each sample is inside, per step (0 for
-        samples not followed); ``self.unknown_from`` tells which were not."""
+    def hits(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(inflated, nominal): each (n, N, L), the number of obstacles each sample is
+        inside per step, with the obstacles inflated by the model margin and as given (the
+        same array when the margin is zero); 0 for samples not followed, which
+        ``self.unknown_from`` tells."""
         out = np.zeros((u.shape[0], self.N, self.L), dtype=np.float32)
+        nominal = out if self.r2_nominal is None else np.zeros_like(out)
         if self.M == 0:
             self.unknown_from = np.full(u.shape[0], self.N)
-            return out
+            return out, nominal
         for j, steps, pos, _, followed in self.chain(u):
             t_idx, o_idx, d2 = self._pairs(j, steps, pos)
             if t_idx.size == 0:
                 continue
-            inside = d2 < self.r2[j][steps[t_idx] - 1, o_idx][:, None]
-            inside[:, ~followed] = False
             # the pairs come grouped by step (row-major nonzero): one sum per step
             rows, starts = np.unique(t_idx, return_index=True)
-            count = np.add.reduceat(inside.astype(np.float32), starts, axis=0)
-            out[:, j, steps[rows] - 1] = count.T
-        return out
+
+            def count(r2: np.ndarray) -> np.ndarray:
+                inside = d2 < r2[:, None]
+                inside[:, ~followed] = False
+                return np.add.reduceat(inside.astype(np.float32), starts, axis=0).T
+
+            out[:, j, steps[rows] - 1] = count(self.r2[j][steps[t_idx] - 1, o_idx])
+            if self.r2_nominal is not None:
+                nominal[:, j, steps[rows] - 1] = count(self.r2_nominal[o_idx])
+        return out, nominal
+
+
+class Tallies:
+    """The two tallies of one estimate, over the same weighted samples: ``bound`` counts
+    the obstacles inflated by the flow model's calibrated error (the upper bounds and the
+    verdict), ``nominal`` the obstacles as given (the point estimates: the flow model's own
+    estimate, not biased upwards by the margin). A sample inside an obstacle is inside its
+    inflation, so every nominal estimate is at most its bound."""
+
+    def __init__(self, segments: int, steps: int, margin: bool):
+        self.bound = WeightedTally(segments, steps)
+        self.nominal = WeightedTally(segments, steps) if margin else self.bound
+
+    def add(self, w: np.ndarray, hits: tuple[np.ndarray, np.ndarray],
+            unknown_from: np.ndarray) -> None:
+        self.bound.add(w, hits[0].astype(np.float64), unknown_from)
+        if self.nominal is not self.bound:
+            self.nominal.add(w, hits[1].astype(np.float64), unknown_from)
+
+    def set_count(self, n: int) -> None:
+        self.bound.n = self.nominal.n = n
 
 
 class TrajectoryEstimator(Estimator):
@@ -177,17 +210,25 @@ class TrajectoryEstimator(Estimator):
     CHUNK = 16_384
 
     def _tally(self, geo: PlanGeometry, draws: Iterator[tuple[np.ndarray, np.ndarray]],
-               tally: WeightedTally) -> None:
+               tally: Tallies) -> None:
         for u, w in draws:
             for s in range(0, u.shape[0], self.CHUNK):
-                hits = geo.hits(u[s:s + self.CHUNK]).astype(np.float64)
-                tally.add(w[s:s + self.CHUNK].astype(np.float64), hits, geo.unknown_from)
+                tally.add(w[s:s + self.CHUNK].astype(np.float64), geo.hits(u[s:s + self.CHUNK]),
+                          geo.unknown_from)
 
-    def _fill(self, sc: RiskScenario, result: RiskResult, tally: WeightedTally,
-              t0: float) -> None:
+    def _fill(self, sc: RiskScenario, result: RiskResult, tally: Tallies, t0: float) -> None:
+        """Bounds and verdicts from the inflated tally, estimates from the nominal one."""
         elapsed = (time.perf_counter() - t0) / max(sc.segments, 1)
-        segments, plan = tally.segments_out(sc.threshold, self.confidence,
-                                            result.excluded_mass, [elapsed] * sc.segments)
+        args = (sc.threshold, self.confidence, result.excluded_mass, [elapsed] * sc.segments)
+        segments, plan = tally.bound.segments_out(*args)
+        if tally.nominal is not tally.bound:
+            point, point_plan = tally.nominal.segments_out(*args)
+            segments = [dataclasses.replace(s, risk=p.risk, per_step=p.per_step,
+                                            std_error=p.std_error,
+                                            collision_probability=p.collision_probability)
+                        for s, p in zip(segments, point)]
+            plan = {**plan, "std_error": point_plan["std_error"],
+                    "collision_probability": point_plan["collision_probability"]}
         for s in segments:
             if not (math.isfinite(s.risk) and math.isfinite(s.prefix_upper)):
                 raise EstimateInvalid("non-finite probability", segment=s.index,
@@ -198,7 +239,7 @@ class TrajectoryEstimator(Estimator):
         result.collision_probability = plan["collision_probability"]
         result.collision_probability_upper_value = plan["collision_probability_upper"]
         result.unknown_mass = plan["unknown_mass"]
-        result.samples_used = tally.n
+        result.samples_used = tally.bound.n
 
 
 class MonteCarloEstimator(TrajectoryEstimator):
@@ -217,7 +258,7 @@ class MonteCarloEstimator(TrajectoryEstimator):
         geo = PlanGeometry(sc, flow, margins)
         u = sc.uncertainty.sample_unit(self.samples, rng)
         geo.set_reach(u, 1.0)     # exact for these samples: only they are counted
-        tally = WeightedTally(sc.segments, sc.steps_per_segment)
+        tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         self._tally(geo, iter([(u, np.ones(u.shape[0]))]), tally)
         self._fill(sc, result, tally, t0)
 
@@ -315,9 +356,9 @@ class ImportanceEstimator(TrajectoryEstimator):
         corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
         geo.set_reach(seen_u, self.REACH_WIDEN)
-        tally = WeightedTally(sc.segments, sc.steps_per_segment)
+        tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         if not geo.active.any():              # nothing in reach: exactly zero
-            tally.n = seen_u.shape[0]
+            tally.set_count(seen_u.shape[0])
             self._fill(sc, result, tally, t0)
             return
         seen_c = geo.clearances(seen_u)                                    # (n, N, M)
@@ -342,7 +383,7 @@ class ImportanceEstimator(TrajectoryEstimator):
             u, w = proposal.draw(batch, rng)
             self._tally(geo, iter([(u, w)]), tally)
             drawn += batch
-            if not self._keep_going(tally, sc.threshold, result.excluded_mass,
+            if not self._keep_going(tally.bound, sc.threshold, result.excluded_mass,
                                     seen_u.shape[0] + drawn):
                 break
             batch = min(drawn, self.max_samples - seen_u.shape[0] - drawn)

@@ -29,6 +29,7 @@ over what it can follow, only reports it).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from abc import abstractmethod
@@ -76,8 +77,10 @@ class StepwiseEstimator(Estimator):
     @abstractmethod
     def step_risk(self, e: np.ndarray, log_rho: np.ndarray, q_ref: np.ndarray,
                   centers: np.ndarray, radii: np.ndarray, system: TrackingSystem,
-                  rng: np.random.Generator) -> tuple[float, float]:
-        """(estimate, variance) of sum_i P_t(O_i) over the given obstacles at one step."""
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(estimate, variance) of sum_i P_t(O_i) over the given obstacles at one step, one
+        of each per row of ``radii`` (R, k): the obstacles inflated by the model margin and,
+        when there is a margin, as given; all rows from the same samples."""
 
     def _run(self, sc: RiskScenario, flow: FlowModel, result: RiskResult,
              margins: np.ndarray, cache: PrefixCache | None) -> None:
@@ -99,6 +102,8 @@ class StepwiseEstimator(Estimator):
         system = TrackingSystem(sc.config)
         centers, radii = obstacle_arrays(sc.obstacles)
         radii_all = inflated_radii(radii, margins, N)
+        # the bounds use the inflated obstacles, the estimates the obstacles as given
+        rows = 2 if np.any(margins > 0) else 1
         pdim = sc.config.position_dim
         t0 = time.perf_counter()
         if k < N:
@@ -107,16 +112,16 @@ class StepwiseEstimator(Estimator):
                 lost = 0.0
                 if seg.dropped is not None:
                     lost, w0 = float(w0[seg.dropped].sum()), w0[~seg.dropped]
-                per_step, var = np.zeros(L), np.zeros(L)
+                per_step, var = np.zeros((rows, L)), np.zeros((rows, L))
                 radii_t = radii_all[seg.index]
                 if radii.size:
                     mask = relevant_obstacles(seg.e[1:, :, :pdim], seg.q_ref[1:, :pdim],
                                               centers, radii_t)
                     for t in np.flatnonzero(mask.any(axis=1)):
                         idx = np.flatnonzero(mask[t])
-                        per_step[t], var[t] = self.step_risk(
+                        per_step[:, t], var[:, t] = self.step_risk(
                             seg.e[t + 1], seg.log_rho[t + 1], seg.q_ref[t + 1], centers[idx],
-                            radii_t[t, idx], system, rng)
+                            np.stack([radii_t[t, idx], radii[idx]])[:rows], system, rng)
                 if not (np.all(np.isfinite(per_step)) and np.all(np.isfinite(var))):
                     raise EstimateInvalid("non-finite probability", segment=seg.index,
                                           kind="non_finite")
@@ -130,10 +135,15 @@ class StepwiseEstimator(Estimator):
                                  rng.bit_generator.state, tuple(done)))
         excluded = result.excluded_mass if self.counts_tail else 0.0
         lost = np.cumsum([x[3] for x in done])
-        segments, plan = stepwise_segments([x[0] for x in done], [x[1] for x in done],
+        segments, plan = stepwise_segments([x[0][0] for x in done], [x[1][0] for x in done],
                                            sc.threshold, self.confidence, excluded,
                                            [x[2] for x in done],
                                            lost if self.counts_tail else ())
+        if done and done[0][0].shape[0] > 1:      # point estimates on the nominal obstacles
+            segments = [dataclasses.replace(s, risk=float(x[0][1].sum()), per_step=x[0][1],
+                                            std_error=math.sqrt(float(x[1][1].sum())))
+                        for s, x in zip(segments, done)]
+            plan = {**plan, "std_error": math.sqrt(sum(float(x[1][1].sum()) for x in done))}
         result.segments = segments
         result.std_error = plan["std_error"]
         result.total_risk_upper_value = plan["total_risk_upper"]
@@ -151,16 +161,18 @@ def _relative_density(log_rho: np.ndarray) -> np.ndarray:
 
 
 def ratio_estimate(pos: np.ndarray, weights: np.ndarray, centers: np.ndarray,
-                   radii: np.ndarray) -> tuple[float, float]:
+                   radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 4 summed over obstacles: sum_s w_s k_s / sum_s w_s, with k_s the number of
-    obstacles containing hull point s, and the delta-method variance of that ratio."""
+    obstacles containing hull point s, and the delta-method variance of that ratio; one
+    of each per row of ``radii`` (R, k)."""
     diff = pos[:, None, :] - centers[None]
-    k = (np.einsum("nmk,nmk->nm", diff, diff) < radii**2).sum(axis=1)
+    d2 = np.einsum("nmk,nmk->nm", diff, diff)
+    k = (d2[None] < np.atleast_2d(radii)[:, None, :] ** 2).sum(axis=2)      # (R, n)
     total = float(weights.sum())
     if not total > 0:
         raise EstimateInvalid("interpolated density vanished inside the hull", kind="degenerate")
-    est = float(weights @ k) / total
-    var = float(np.sum((weights * (k - est)) ** 2)) / total**2
+    est = (k @ weights) / total
+    var = np.sum((weights[None] * (k - est[:, None])) ** 2, axis=1) / total**2
     return est, var
 
 
@@ -272,5 +284,5 @@ class ReachEstimator(StepwiseEstimator):
 
     def step_risk(self, e, log_rho, q_ref, centers, radii, system, rng):
         pos = system.position_from_error(e, q_ref)
-        hit = any(self.touches(pos, c, r) for c, r in zip(centers, radii))
-        return (1.0 if hit else 0.0), 0.0
+        hit = [any(self.touches(pos, c, r) for c, r in zip(centers, row)) for row in radii]
+        return np.asarray(hit, dtype=float), np.zeros(len(hit))
