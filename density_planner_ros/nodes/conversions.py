@@ -30,7 +30,7 @@ from density_planner_ros.core import certificate as _cert
 from density_planner_ros.core.certificate import Certificate, SegmentBound
 from density_planner_ros.core.certificate import frame_problem  # noqa: F401  (re-exported)
 from density_planner_ros.core.config import ConfigError, SystemConfig
-from density_planner_ros.core.events import (EVENTS, STATUSES, Estimate, RunStatus,
+from density_planner_ros.core.events import (EVENTS, STATUSES, RunStatus,
                                              SimEventData, event_from_msg)
 from density_planner_ros.core.geometry import Obstacle, clearance, obstacle_arrays
 # heading and uncertainty of an Odometry: shared with the ROS-free bag evaluation
@@ -39,7 +39,7 @@ from density_planner_ros.core.odometry import body_rotation, quaternion_yaw
 from density_planner_ros.core.odometry import odometry_uncertainty as uncertainty_from_odometry  # noqa: F401
 from density_planner_ros.core.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
 from density_planner_ros.core.sim_session import noisy_estimate  # noqa: F401  (re-exported)
-from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.core.world import World, build_world
 
@@ -53,7 +53,7 @@ from density_planner_msgs.msg import Obstacle as ObstacleMsg  # noqa: E402
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
 from density_planner_msgs.msg import ReplanStatus, SimEvent  # noqa: E402
 from density_planner_msgs.msg import SegmentRisk as SegmentRiskMsg  # noqa: E402
-from geometry_msgs.msg import Point, Quaternion  # noqa: E402
+from geometry_msgs.msg import Point, Quaternion, TransformStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 
 
@@ -225,6 +225,24 @@ def state_to_odometry(config: SystemConfig, state: Sequence[float],
     if uncertainty is not None:
         msg.pose.covariance = pose_covariance(config, uncertainty.std, float(q[-1])).ravel().tolist()
         msg.twist.covariance = twist_covariance(config, uncertainty.disturbance_bounds).ravel().tolist()
+    return msg
+
+
+def transform_msg(parent: str, child: str, stamp: Time, config: SystemConfig | None = None,
+                  state: Sequence[float] | None = None) -> TransformStamped:
+    """The TF transform ``parent -> child``: the pose of ``child`` in ``parent`` is the state
+    (x, y[, z], yaw) of ``config``'s system; without a state, the identity."""
+    msg = TransformStamped()
+    msg.header.frame_id = parent
+    msg.header.stamp = stamp
+    msg.child_frame_id = child
+    msg.transform.rotation.w = 1.0
+    if state is not None:
+        q = np.asarray(state, dtype=float)
+        msg.transform.translation.x = float(q[0])
+        msg.transform.translation.y = float(q[1])
+        msg.transform.translation.z = float(q[2]) if config.state_dim == 4 else 0.0
+        msg.transform.rotation = yaw_to_quaternion(float(q[-1]))
     return msg
 
 

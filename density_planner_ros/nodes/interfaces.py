@@ -86,7 +86,21 @@ STATE_ESTIMATE = _topic(
     "start-up)")
 ODOM = _topic(
     "odom", "nav_msgs/msg/Odometry", "stream", ["simulator"], ["demo_monitor"],
-    "The true state of the simulated robot")
+    "The true state of the simulated robot (its ground truth), in frame `odom`, child "
+    "`base_link`")
+TF = _topic(
+    "/tf", "tf2_msgs/msg/TFMessage", "stream", ["simulator"], ["rviz / foxglove"],
+    "`odom -> base_link`: the state estimate (what the robot believes), at `publish_rate`",
+    remap_in_namespace=True)
+TF_STATIC = _topic(
+    "/tf_static", "tf2_msgs/msg/TFMessage", "latched", ["simulator"], ["rviz / foxglove"],
+    "`map -> odom`: identity (the simulated localisation is absolute and does not drift)",
+    remap_in_namespace=True)
+CLOCK = _topic(
+    "/clock", "rosgraph_msgs/msg/Clock", "stream", ["simulator"],
+    ["every node with use_sim_time"],
+    "Simulated time (starts at the wall-clock time of the simulator's start-up, runs at "
+    "`rate` simulated s per wall s); every stamp of the simulator is on it")
 SIM_EVENTS = _topic(
     "sim_events", "density_planner_msgs/msg/SimEvent", "events", ["simulator"],
     ["reference_planner", "replanner", "demo_monitor"],
@@ -96,6 +110,9 @@ REFERENCE_TRAJECTORY = _topic(
     "reference_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "latched",
     ["reference_planner"], ["risk_estimator", "replanner", "demo_monitor"],
     "The NLP's nominal plan (`planned_from`: the estimate it starts from)")
+REFERENCE_PATH = _topic(
+    "reference_path", "nav_msgs/msg/Path", "latched", ["reference_planner"],
+    ["rviz / foxglove"], "reference_trajectory's states as a Path (same stamp and frame)")
 RISK_REPORT = _topic(
     "risk_report", "density_planner_msgs/msg/RiskReport", "report", ["risk_estimator"],
     ["demo_monitor"], "The risk of the latest reference_trajectory (same `plan_id`)")
@@ -107,6 +124,9 @@ RISK_MARKERS = _topic(
 SAFE_TRAJECTORY = _topic(
     "safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "latched",
     ["replanner"], ["simulator", "demo_monitor"], "Verified plans only")
+SAFE_PATH = _topic(
+    "safe_path", "nav_msgs/msg/Path", "latched", ["replanner"], ["rviz / foxglove"],
+    "safe_trajectory's states as a Path (same stamp and frame)")
 SAFE_RISK_REPORT = _topic(
     "safe_risk_report", "density_planner_msgs/msg/RiskReport", "latched", ["replanner"],
     ["simulator", "demo_monitor"],
@@ -130,9 +150,9 @@ PLAN_REFERENCE = _service(
 
 #: Every interface, in the README's order.
 INTERFACES: tuple[Interface, ...] = (
-    SCENARIO, STATE_ESTIMATE, ODOM, SIM_EVENTS, REFERENCE_TRAJECTORY, RISK_REPORT,
-    RISK_MARKERS, SAFE_TRAJECTORY, SAFE_RISK_REPORT, REPLANNER_STATUS, DIAGNOSTICS,
-    ESTIMATE_RISK, PLAN_REFERENCE)
+    SCENARIO, STATE_ESTIMATE, ODOM, TF, TF_STATIC, CLOCK, SIM_EVENTS, REFERENCE_TRAJECTORY,
+    REFERENCE_PATH, RISK_REPORT, RISK_MARKERS, SAFE_TRAJECTORY, SAFE_PATH, SAFE_RISK_REPORT,
+    REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE)
 TOPICS: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "topic")
 SERVICES: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "service")
 

@@ -37,6 +37,7 @@ from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, Re
 from density_planner_ros.core.world import World
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               declare_freshness, declare_system,
                                               follow_parameters, publisher, qos_of, run_node,
@@ -102,6 +103,7 @@ class ReferencePlannerNode(Node):
         self.health = Health(self, "planning", self.diagnostics_period,
                              values=self._diagnostic_values)
         self.pub = publisher(self, ifc.REFERENCE_TRAJECTORY)
+        self.pub_path = publisher(self, ifc.REFERENCE_PATH)
         subscription(self, ifc.SCENARIO, self._on_scenario)
         subscription(self, ifc.STATE_ESTIMATE, self._on_estimate)
         subscription(self, ifc.SIM_EVENTS, self._on_event)
@@ -148,6 +150,10 @@ class ReferencePlannerNode(Node):
                                     self._next_id(), self.get_clock().now().to_msg(),
                                     self.frame_id, planned_from=planned_from)
 
+    def _now_s(self) -> float:
+        """The node's clock [s]: simulated time with use_sim_time (hold_wait runs on it)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _next_id(self) -> int:
         # unique across planner restarts: wall-clock milliseconds plus a counter
         return int(time.time() * 1000) * 1000 + self.plan_id % 1000
@@ -167,7 +173,7 @@ class ReferencePlannerNode(Node):
                                     f"a usable one arrives: {exc}")
             return
         if self.plan_on_scenario:
-            self.want_plan_since = time.monotonic()
+            self.want_plan_since = self._now_s()
             self._plan_pending()
 
     def _on_event(self, msg: SimEvent) -> None:
@@ -189,7 +195,12 @@ class ReferencePlannerNode(Node):
         """Plan for a new scenario once the hold is known (or ``hold_wait`` passed)."""
         if self.want_plan_since is None or self.world is None:
             return
-        if self.hold is None and time.monotonic() - self.want_plan_since < self.hold_wait:
+        now = self._now_s()
+        if now <= 0.0:           # use_sim_time before the first /clock: no time has passed
+            return
+        if self.want_plan_since <= 0.0:     # the scenario came before the first /clock
+            self.want_plan_since = now
+        if self.hold is None and now - self.want_plan_since < self.hold_wait:
             return
         self.want_plan_since = None
         self._plan_and_publish()
@@ -245,7 +256,7 @@ class ReferencePlannerNode(Node):
             self.get_logger().warning(f"no reference: {result.message}")
             return
         msg = self._message(result, planned_from)
-        self.pub.publish(msg)
+        self._publish(msg)
         self.get_logger().info(f"published reference {msg.plan_id}: {result.controls.shape[0]} "
                                f"segments, {result.solve_time_s:.2f} s, {result.message}"
                                + (f", planned from estimate {planned_from}" if planned_from
@@ -276,8 +287,14 @@ class ReferencePlannerNode(Node):
             return response                 # the interface: no trajectory on failure
         response.trajectory = self._message(result)
         if self.publish_service_plans:
-            self.pub.publish(response.trajectory)
+            self._publish(response.trajectory)
         return response
+
+    def _publish(self, msg: ReferenceTrajectory) -> None:
+        """reference_trajectory and, beside it, its nav_msgs/Path (reference_path)."""
+        self.pub.publish(msg)
+        self.pub_path.publish(views.trajectory_path_cdr(msg, self.config.state_dim,
+                                                        self.config.position_dim))
 
 
 class _Refused(ConfigError):

@@ -58,6 +58,7 @@ from density_planner_ros.core.sim_session import FUTURE_TOLERANCE_TEXT, MAX_AGE_
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, client, declare_diagnostics_period,
                                               declare_settings, declare_system,
                                               follow_settings, publisher, run_node,
@@ -95,8 +96,11 @@ class ReplannerNode(Node):
         self.stop = threading.Event()
         self.request_counter = 0                # plan ids of /estimate_risk requests
         self.heartbeat = time.monotonic()       # the worker's last loop
+        # the executive's time (retry_after, reference_wait, resend_after, max_time, the
+        # continuation deadline) and the service timeouts run on the node's clock:
+        # simulated time with use_sim_time, so a segment's budget is in simulated seconds
         self.executive = RecedingHorizon(self.config, settings, self._check, self._plan,
-                                         self._emit, clock=time.monotonic,
+                                         self._emit, clock=self._now_s,
                                          should_stop=self._stopping, log=self._log,
                                          on_refused=self._refused)
         follow_settings(self, lambda: self.node_settings, self._set_node_settings)
@@ -107,6 +111,7 @@ class ReplannerNode(Node):
                              queue=self.executive.pending_jobs)
 
         self.pub_traj = publisher(self, ifc.SAFE_TRAJECTORY)
+        self.pub_path = publisher(self, ifc.SAFE_PATH)
         self.pub_report = publisher(self, ifc.SAFE_RISK_REPORT)
         self.pub_status = publisher(self, ifc.REPLANNER_STATUS)
         subscription(self, ifc.SCENARIO, self._on_scenario)
@@ -229,20 +234,25 @@ class ReplannerNode(Node):
             log.error(text)
 
     # ------------------------------------------------------------------ service adapters
+    def _now_s(self) -> float:
+        """The node's clock [s] (simulated time with use_sim_time)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _call(self, client, request, timeout: float):
-        """call_async + wait from this worker thread; None on timeout, failure or stop."""
-        deadline = time.monotonic() + timeout
+        """call_async + wait from this worker thread; None on timeout, failure or stop. The
+        timeout (and the run's deadline) is on the node's clock, polled every 20 ms wall."""
+        deadline = self._now_s() + timeout
         if self.executive.run_deadline is not None:
             deadline = min(deadline, self.executive.run_deadline)
         while not client.service_is_ready():
-            if self._stopping() or time.monotonic() > deadline:
+            if self._stopping() or self._now_s() > deadline:
                 return None
-            time.sleep(0.05)
+            time.sleep(0.02)
         future = client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
-        while not done.wait(0.1):
-            if self._stopping() or time.monotonic() > deadline:
+        while not done.wait(0.02):
+            if self._stopping() or self._now_s() > deadline:
                 try:
                     client.remove_pending_request(future)
                 except Exception:
@@ -318,9 +328,11 @@ class ReplannerNode(Node):
             traj = cv.trajectory_to_msg(self.config, out.states, out.controls,
                                         out.steps_per_segment, out.plan_id, stamp,
                                         self.frame_id, planned_from=out.planned_from)
-            # the certificate first, then the plan
+            # the certificate first, then the plan (and its nav_msgs/Path beside it)
             ok = (self._publish_safely(self.pub_report, report)
-                  and self._publish_safely(self.pub_traj, traj))
+                  and self._publish_safely(self.pub_traj, traj)
+                  and self._publish_safely(self.pub_path, views.trajectory_path_cdr(
+                      traj, self.config.state_dim, self.config.position_dim)))
             if ok and not out.resend:
                 self.health.success()
             return ok

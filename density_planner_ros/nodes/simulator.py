@@ -14,8 +14,20 @@ the graph:
 * feeds ``/safe_trajectory`` (ReferenceTrajectory; its ``planned_from`` must be the
   current hold's or segment's ``estimate_id``) and ``/safe_risk_report`` (RiskReport,
   re-checked as a certificate: ``conversions.certificate_problem``) into the session;
-* advances it from a timer at ``rate`` simulated seconds per wall second (at most 1 s of
-  simulated time at once after a stall);
+* advances it from a timer on the wall clock (steady time) at ``rate`` simulated seconds
+  per wall second (at most 1 s of simulated time at once after a stall), and owns
+  **simulated time**: it starts at the wall-clock time of the node's start-up and runs
+  only as the session advances. It is published on ``/clock`` (rosgraph_msgs/Clock) after
+  every advance and stamps everything the node publishes and everything the session
+  measures (freshness, start delay, hold re-announcements), whatever ``use_sim_time``
+  says: the other nodes run on it with ``use_sim_time:=true`` (the bringup sets it); this
+  node's own ROS clock (``use_sim_time``, its diagnostics timer) follows ``/clock`` too;
+* publishes TF as REP 105 has it: ``map -> odom`` once on ``/tf_static`` (latched; the
+  identity: the simulated localisation is absolute, ``/state_estimate`` is already in
+  ``map``, so the odom frame does not drift from it) and ``odom -> base_link`` on ``/tf``
+  with every state publication (``publish_rate``): the state estimate, where the robot
+  believes it is. ``/odom`` is the true state (the simulator's ground truth) in frame
+  ``odom`` with child ``base_link``; read it in ``map`` through ``map -> odom``;
 * declares its parameters from :class:`~density_planner_ros.core.sim_session.
   SimulatorSettings` (and :class:`SimulatorNodeSettings` for what only the node uses),
   and publishes ``/diagnostics`` every ``diagnostics_period``: mode, hold, plan, pending
@@ -28,6 +40,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+
+from rclpy.clock import Clock, ClockType
+from rosgraph_msgs.msg import Clock as ClockMsg
+from tf2_msgs.msg import TFMessage
 
 import numpy as np
 from rclpy.node import Node
@@ -55,7 +71,10 @@ class SimulatorNodeSettings:
                          "empty: config/worlds/<system>_default.yaml", read_only=True)
     rate: float = setting(1.0, "Simulated seconds per wall-clock second (1 = real time)",
                           range=(0.05, 100.0))
-    child_frame_id: str = setting("base_link", "child_frame_id of the Odometry messages")
+    child_frame_id: str = setting("base_link", "child_frame_id of the Odometry messages "
+                                  "and the robot's TF frame")
+    odom_frame_id: str = setting("odom", "Frame of /odom and the parent of child_frame_id in "
+                                 "TF (map -> odom is the identity on /tf_static)")
 
 
 class Simulator(Node):
@@ -70,6 +89,12 @@ class Simulator(Node):
         path = self.node_settings.world or default_world_path(self.system_name)
         self.world = load_world(path, self.config)
 
+        # simulated time [ns]: the wall clock at start-up + the session's simulated seconds
+        self.sim_epoch_ns = time.time_ns()
+        self.pub_clock = publisher(self, ifc.CLOCK)
+        self.pub_clock.publish(ClockMsg(clock=cv.ns_to_stamp(self.sim_epoch_ns)))
+        self.pub_tf = publisher(self, ifc.TF)
+        self.pub_tf_static = publisher(self, ifc.TF_STATIC)
         self.pub_scenario = publisher(self, ifc.SCENARIO)
         self.pub_odom = publisher(self, ifc.ODOM)
         self.pub_estimate = publisher(self, ifc.STATE_ESTIMATE)
@@ -84,12 +109,16 @@ class Simulator(Node):
         subscription(self, ifc.SAFE_TRAJECTORY, self._on_plan)
         subscription(self, ifc.SAFE_RISK_REPORT, self._on_report)
 
-        self.pub_scenario.publish(cv.world_to_msg(self.world, self.get_clock().now().to_msg(),
-                                                  settings.frame_id))
+        stamp = cv.ns_to_stamp(self._now_ns())
+        self.pub_tf_static.publish(TFMessage(transforms=[cv.transform_msg(
+            settings.frame_id, self.node_settings.odom_frame_id, stamp)]))
+        self.pub_scenario.publish(cv.world_to_msg(self.world, stamp, settings.frame_id))
         self.session.start()
         self.last_wall = time.monotonic()
         self.step_budget = 0.0
-        self.create_timer(self.config.dt / max(self.node_settings.rate, 1.0), self._tick)
+        # simulated time advances on the wall clock, never on the ROS clock it drives
+        self.create_timer(self.config.dt / max(self.node_settings.rate, 1.0), self._tick,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         s = self.session
         self.get_logger().info(
             f"{self.system_name} world {path}: start {self.world.start.tolist()}, goal "
@@ -126,20 +155,27 @@ class Simulator(Node):
         steps = int(self.step_budget)
         self.step_budget -= steps
         self.session.advance(min(steps, 50))    # after a stall, do not jump more than 1 s
+        self.pub_clock.publish(ClockMsg(clock=cv.ns_to_stamp(self._now_ns())))
 
     # ------------------------------------------------------------------ outputs
     def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
+        """Simulated time [ns] (the session's clock and every stamp of this node)."""
+        session = getattr(self, "session", None)           # None while it is being built
+        sim_s = 0.0 if session is None else session.sim_time
+        return self.sim_epoch_ns + int(round(sim_s * 1e9))
 
     def _emit(self, out: object) -> None:
-        stamp = self.get_clock().now().to_msg()
+        stamp = cv.ns_to_stamp(self._now_ns())
         frame, child = self.session.settings.frame_id, self.node_settings.child_frame_id
+        odom = self.node_settings.odom_frame_id
         if isinstance(out, StateOut):
             self.pub_odom.publish(cv.state_to_odometry(
-                self.config, out.true_state, None, out.velocity, stamp, frame, child))
+                self.config, out.true_state, None, out.velocity, stamp, odom, child))
             self.pub_estimate.publish(cv.state_to_odometry(
                 self.config, out.estimate.state, out.estimate.uncertainty, out.velocity,
                 stamp, frame, child))
+            self.pub_tf.publish(TFMessage(transforms=[cv.transform_msg(
+                odom, child, stamp, self.config, out.estimate.state)]))
         elif isinstance(out, SimEventData):
             if out.kind in ("executing", "continued"):
                 self.health.success()

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -228,3 +228,12 @@ def positions_3d(positions: np.ndarray) -> np.ndarray:
     out = np.zeros(positions.shape[:-1] + (3,))
     out[..., :positions.shape[-1]] = positions
     return out
+
+
+def trajectory_path_cdr(msg: Any, state_dim: int, position_dim: int) -> bytes:
+    """The serialized nav_msgs/Path beside a ReferenceTrajectory message ``msg``: its states
+    (positions and headings), with the trajectory's own stamp and frame."""
+    states = np.asarray(msg.states, dtype=float).reshape(-1, state_dim)
+    stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    return path_cdr(positions_3d(states[:, :position_dim]), states[:, -1],
+                    msg.header.frame_id, stamp_ns)
