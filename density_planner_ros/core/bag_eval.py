@@ -50,6 +50,7 @@ from density_planner_ros.core.config import ConfigError, SystemConfig, load_syst
 from density_planner_ros.core.events import event_from_msg
 from density_planner_ros.core.geometry import Obstacle, clearance, inside
 from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw  # noqa: F401
+from density_planner_ros.core.odometry import frame_pose, states_in_frame, static_frames
 from density_planner_ros.core.systems import TrackingSystem, same_state
 from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import interfaces as ifc   # ROS-free: names only
@@ -60,8 +61,8 @@ PLAN_TOPICS = {"safe": (ifc.SAFE_TRAJECTORY.name, ifc.SAFE_RISK_REPORT.name),
                "reference": (ifc.REFERENCE_TRAJECTORY.name, ifc.RISK_REPORT.name)}
 #: The type each topic must have; a topic recorded with another type is skipped.
 TOPIC_TYPES = {i.name: i.type for i in (
-    ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.SIM_EVENTS, ifc.SAFE_TRAJECTORY,
-    ifc.REFERENCE_TRAJECTORY, ifc.SAFE_RISK_REPORT, ifc.RISK_REPORT)}
+    ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.TF_STATIC, ifc.SIM_EVENTS,
+    ifc.SAFE_TRAJECTORY, ifc.REFERENCE_TRAJECTORY, ifc.SAFE_RISK_REPORT, ifc.RISK_REPORT)}
 #: Types of bags recorded before the typed events, also read (``/sim_events`` as JSON).
 LEGACY_TOPIC_TYPES = {ifc.SIM_EVENTS.name: "std_msgs/msg/String"}
 
@@ -78,6 +79,26 @@ def odometry_state(msg: Any, config: SystemConfig) -> np.ndarray:
     vals = [p.x, p.y] + ([p.z] if config.state_dim == 4 else []) + \
         [quaternion_yaw(msg.pose.pose.orientation)]
     return np.asarray(vals, dtype=float)
+
+
+def odom_in_frame(odom: Sequence[tuple[int, Any]], tf_static: Sequence[Any], frame: str,
+                  config: SystemConfig) -> np.ndarray:
+    """The true states of ``/odom`` in the scenario's ``frame``: a message in another frame
+    (``odom``, REP 105) goes through the bag's ``/tf_static`` (``map -> odom``); bags from
+    before TF have ``/odom`` in ``map`` already. No transform to ``frame``: ConfigError."""
+    frames = static_frames(tf_static)
+    out = []
+    for _, m in odom:
+        q = odometry_state(m, config)
+        source = str(m.header.frame_id) or frame
+        if frame and source != frame:       # an empty frame is the scenario's own
+            pose = frame_pose(frames, frame, source)
+            if pose is None:
+                raise ConfigError(f"/odom is in frame {source!r} but the bag's /tf_static "
+                                  f"has no transform {frame} -> {source}")
+            q = states_in_frame(q, pose, config.state_dim)[0]
+        out.append(q)
+    return np.asarray(out) if out else np.zeros((0, config.state_dim))
 
 
 def trajectory_arrays(msg: Any, config: SystemConfig) -> tuple[np.ndarray, np.ndarray, int]:
@@ -334,13 +355,14 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
         raise ConfigError(f"{path}: {exc}") from exc
     full = {rel: ifc.resolve(rel, ns) for rel in TOPIC_TYPES}   # the bag's topic names
     relative = {v: k for k, v in full.items()}
-    t_scenario, t_estimate, t_odom, t_events = (full[i.name] for i in (
-        ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.SIM_EVENTS))
-    wanted = {t_scenario, t_estimate, t_odom, t_events} | {
+    t_scenario, t_estimate, t_odom, t_events, t_tf_static = (full[i.name] for i in (
+        ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.SIM_EVENTS, ifc.TF_STATIC))
+    wanted = {t_scenario, t_estimate, t_odom, t_events, t_tf_static} | {
         full[t] for k in kinds for t in PLAN_TOPICS[k]}
     scenarios: list[tuple[int, Any]] = []
     estimates: list[tuple[int, Any]] = []
     odom: list[tuple[int, Any]] = []
+    tf_static: list[Any] = []
     events: list[tuple[int, dict]] = []
     raw_events: list[tuple[int, Any]] = []
     plans: dict[str, dict[int, tuple[int, Any]]] = {k: {} for k in kinds}
@@ -377,6 +399,8 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             estimates.append((stamp_ns(msg.header), msg))
         elif raw.topic == t_odom:
             odom.append((t, msg))
+        elif raw.topic == t_tf_static:
+            tf_static.append(msg)
         elif raw.topic == t_events:
             raw_events.append((t, msg))          # read once the system is known
         elif raw.topic in topic_kind:
@@ -420,8 +444,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     bag_info.update(bad_events=bad_events, first_bad_event=first_bad_event)
 
     # ---- what happened
-    path_arr = np.asarray([odometry_state(m, config) for _, m in odom]) if odom else \
-        np.zeros((0, config.state_dim))
+    path_arr = odom_in_frame(odom, tf_static, scenarios[-1][1].header.frame_id, config)
     path_t = np.asarray([(t - t0) * 1e-9 for t, _ in odom])
     obstacles = scenario_obstacles(scenarios[-1][1], config)
     goal = np.asarray(scenarios[-1][1].goal, dtype=float)[:p]

@@ -1,15 +1,16 @@
-"""Reading nav_msgs/Odometry-shaped objects without ROS: heading and uncertainty.
+"""Reading nav_msgs/Odometry-shaped objects without ROS: heading, uncertainty and frames.
 
 The nodes (``nodes/conversions.py``) and the ROS-free bag evaluation
 (``core/bag_eval.py``, messages decoded by mcap-ros2-support) read the same fields, so
 both use these functions: a covariance the node refuses is refused offline too.
 Only attribute access is used (``msg.pose.pose.orientation``, ``msg.pose.covariance``,
-``msg.twist.covariance``), never a ROS type.
+``msg.twist.covariance``), never a ROS type. The frame helpers put ``/odom`` (frame
+``odom``) into ``map`` through a bag's or the graph's ``/tf_static`` (REP 105).
 """
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -74,3 +75,56 @@ def odometry_uncertainty(msg: Any, config: SystemConfig,
         bounds = np.sqrt(3.0 * var)
     return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds),
                               tuple(mean) if mean is not None else (), config.truncation_sigma)
+
+
+# ----------------------------------------------------------------- frames (TF, planar)
+def static_frames(tf_messages: Iterable[Any]) -> dict[str, tuple[str, np.ndarray]]:
+    """child frame -> (parent frame, pose (x, y, z, yaw) of the child in the parent) from
+    tf2_msgs/TFMessage-shaped objects (e.g. a bag's ``/tf_static``); a later message
+    replaces an earlier transform of the same child, as tf2 does."""
+    out: dict[str, tuple[str, np.ndarray]] = {}
+    for msg in tf_messages:
+        for t in msg.transforms:
+            v = t.transform.translation
+            out[str(t.child_frame_id)] = (str(t.header.frame_id), np.array(
+                [v.x, v.y, v.z, quaternion_yaw(t.transform.rotation)], dtype=float))
+    return out
+
+
+def frame_pose(frames: Mapping[str, tuple[str, np.ndarray]], target: str,
+               source: str) -> np.ndarray | None:
+    """Pose (x, y, z, yaw) of frame ``source`` in frame ``target`` by walking ``frames``
+    (:func:`static_frames`) from ``source`` up to ``target``; None when ``target`` is not
+    an ancestor. Planar: every transform a yaw rotation and a translation (this package's
+    frames are; roll and pitch would be dropped)."""
+    pose = np.zeros(4)
+    frame, seen = source, set()
+    while frame != target:
+        if frame in seen or frame not in frames:
+            return None
+        seen.add(frame)
+        parent, p = frames[frame]
+        pose = compose(p, pose)
+        frame = parent
+    return pose
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose ``b`` (x, y, z, yaw) given in frame ``a``, expressed in ``a``'s parent."""
+    c, s = math.cos(a[3]), math.sin(a[3])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2],
+                     a[3] + b[3]])
+
+
+def states_in_frame(states: np.ndarray, pose: np.ndarray, state_dim: int) -> np.ndarray:
+    """States (x, y[, z], yaw) given in a frame whose pose in the target frame is ``pose``
+    (:func:`frame_pose`), expressed in the target frame (yaw wrapped to [-pi, pi))."""
+    q = np.asarray(states, dtype=float).reshape(-1, state_dim)
+    c, s = math.cos(pose[3]), math.sin(pose[3])
+    out = q.copy()
+    out[:, 0] = pose[0] + c * q[:, 0] - s * q[:, 1]
+    out[:, 1] = pose[1] + s * q[:, 0] + c * q[:, 1]
+    if state_dim == 4:
+        out[:, 2] = q[:, 2] + pose[2]
+    out[:, -1] = (q[:, -1] + pose[3] + math.pi) % (2 * math.pi) - math.pi
+    return out
