@@ -44,6 +44,7 @@ setup(
             "replanner = density_planner_ros.nodes.replanner:main",
             "mcap_recorder = density_planner_ros.nodes.mcap_recorder:main",
             "mcap_replay = density_planner_ros.nodes.mcap_replay:main",
+            "lifecycle_manager = density_planner_ros.nodes.lifecycle_manager:main",
         ],
     },
 )

@@ -26,6 +26,10 @@ import numpy as np
 from density_planner_ros.resources import share_path
 
 NODES = ("risk_estimator", "reference_planner", "replanner", "simulator")
+#: the managed (lifecycle) nodes among them, brought up by nodes/lifecycle_manager.py
+MANAGED = ("risk_estimator",)
+#: the node that drives their transitions; every bring-up (demo, launch file) starts it
+LIFECYCLE_MANAGER = "lifecycle_manager"
 
 
 def ros_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
@@ -47,15 +51,36 @@ def _param_value(value: Any) -> str:
     return str(value)
 
 
+def namespace_arguments(namespace: str = "") -> list[str]:
+    """The ``--ros-args`` rules that put a node into ``namespace`` (empty: none): ``__ns``,
+    and the global names that follow the robot into it (nodes/interfaces.py's
+    ``remap_in_namespace``, e.g. /tf as Nav2 remaps it)."""
+    from density_planner_ros.nodes.interfaces import INTERFACES, normalize_namespace
+    ns = normalize_namespace(namespace)
+    if not ns:
+        return []
+    out = ["-r", f"__ns:={ns}"]
+    for i in INTERFACES:
+        if i.remap_in_namespace:
+            out += ["-r", f"{i.name}:={i.name.lstrip('/')}"]
+    return out
+
+
+def manager_command(namespace: str = "", managed: Sequence[str] = MANAGED) -> list[str]:
+    """The lifecycle manager's command line: it configures and activates ``managed``."""
+    return node_command(LIFECYCLE_MANAGER, {"node_names": list(managed)}, namespace=namespace)
+
+
 def node_command(name: str, overrides: Mapping[str, Any] | None = None,
-                 params_file: str | Path | None = None) -> list[str]:
-    """The command line of one node: its YAML, then ``-p name:=value`` overrides."""
+                 params_file: str | Path | None = None, namespace: str = "") -> list[str]:
+    """The command line of one node: its YAML (keys ``/**/<node>``: any namespace), then
+    ``-p name:=value`` overrides, in ``namespace`` (:func:`namespace_arguments`)."""
     file = Path(params_file) if params_file else share_path("config", "nodes", f"{name}.yaml")
     cmd = [sys.executable, "-m", f"density_planner_ros.nodes.{name}", "--ros-args",
            "--params-file", str(file)]
     for key, value in (overrides or {}).items():
         cmd += ["-p", f"{key}:={_param_value(value)}"]
-    return cmd
+    return cmd + namespace_arguments(namespace)
 
 
 @dataclass
@@ -160,8 +185,9 @@ class RunRecord:
 
 
 def _monitor(system: str, world, record: RunRecord, timeout: float, group: ProcessGroup,
-             domain_id: int) -> str:
-    """Spin a monitor node in this process until goal, collision, timeout or a crash."""
+             domain_id: int, namespace: str = "") -> str:
+    """Spin a monitor node in this process until goal, collision, timeout or a crash; it
+    lives in the robot's ``namespace``, so it sees that robot's topics only."""
     os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -178,7 +204,8 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     config = load_system_config(system)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
-    node = rclpy.create_node("demo_monitor", context=context)
+    node = rclpy.create_node("demo_monitor", context=context,
+                             namespace=ifc.normalize_namespace(namespace) or None)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
 
@@ -534,11 +561,13 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
              estimator: str | None = None, seed: int = 0, execute_segments: int | None = None,
              rate: float | None = None, log_dir: str | Path | None = None,
              as_json: bool = False, extra: Mapping[str, Mapping[str, Any]] | None = None,
-             quiet: bool = False, bag: str | Path | None = None) -> tuple[int, dict[str, Any]]:
+             quiet: bool = False, bag: str | Path | None = None,
+             namespace: str = "") -> tuple[int, dict[str, Any]]:
     """The closed loop in separate processes; returns (exit code, summary).
 
     With ``bag`` the run is recorded (the mcap_recorder node, started first so it sees the
-    latched scenario) into that MCAP file.
+    latched scenario) into that MCAP file. ``namespace`` (``r1``): every node, the monitor
+    and the recorder run in it, so several demos share one ROS domain.
     """
     from density_planner_ros.core.config import ConfigError, load_system_config
     from density_planner_ros.core.world import default_world_path, load_world, world_path
@@ -560,17 +589,19 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
             from density_planner_ros.bag.recorder_process import recorder_command
             Path(bag).unlink(missing_ok=True)
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
-            group.start("mcap_recorder", recorder_command(bag))
+            group.start("mcap_recorder", recorder_command(bag, namespace=namespace))
         for name in NODES:
-            group.start(name, node_command(name, overrides[name]))
-        reason = _monitor(system, world, record, timeout, group, domain)
+            group.start(name, node_command(name, overrides[name], namespace=namespace))
+        group.start(LIFECYCLE_MANAGER, manager_command(namespace))
+        reason = _monitor(system, world, record, timeout, group, domain, namespace)
     finally:
         t_stop = time.monotonic()
         codes = group.stop()
         t_stopped = time.monotonic()
     wall = t_stop - t0
     summary = summarize(record, world, reason, wall)
-    summary.update({"domain_id": domain, "log_dir": str(logs), "world": str(wfile),
+    summary.update({"domain_id": domain, "namespace": namespace, "log_dir": str(logs),
+                    "world": str(wfile),
                     "exit_codes": codes, "shutdown_s": t_stopped - t_stop,
                     "bag": str(bag) if bag else None})
     out_png = Path(png) if png else Path(f"demo_{system}.png")

@@ -78,8 +78,9 @@ def console_scripts(setup_py: Path = ROOT / "setup.py") -> list[str]:
 
 
 def ros_nodes() -> tuple[str, ...]:
-    from density_planner_ros.bringup import NODES
-    return tuple(NODES)
+    """The demo's nodes and the lifecycle manager that brings the managed ones up."""
+    from density_planner_ros.bringup import LIFECYCLE_MANAGER, NODES
+    return tuple(NODES) + (LIFECYCLE_MANAGER,)
 
 
 def source_files(root: Path = ROOT) -> list[Path]:

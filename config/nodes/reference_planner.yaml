@@ -1,5 +1,5 @@
 # density_planner_ros reference_planner: the Appendix C NLP behind /plan_reference.
-reference_planner:
+/**/reference_planner:
   ros__parameters:
     system: car
     segments: 8                  # default plan length (requests with segments = 0)

@@ -2,7 +2,7 @@
 # Every parameter is a field of core/receding_horizon.py RecedingHorizonSettings, its
 # Algorithm 1 settings (core/replanner.py ReplannerSettings, PerturbationSearch as
 # search_*) or nodes/replanner.py ReplannerNodeSettings; the defaults are theirs.
-replanner:
+/**/replanner:
   ros__parameters:
     system: car
     # receding horizon

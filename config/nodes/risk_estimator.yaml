@@ -1,5 +1,5 @@
 # density_planner_ros risk_estimator: learned density -> collision risk per segment.
-risk_estimator:
+/**/risk_estimator:
   ros__parameters:
     system: car
     checkpoint: ""               # "" = the shipped checkpoint of the flow (models/<system>_trajectory.pt)

@@ -1,5 +1,5 @@
 # density_planner_ros simulator: world, true robot, state estimate, events.
-simulator:
+/**/simulator:
   ros__parameters:
     system: car                  # car | hovercraft
     world: ""                    # path or shipped name; "" = config/worlds/<system>_default.yaml

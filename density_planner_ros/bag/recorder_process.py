@@ -69,7 +69,11 @@ class RecorderProcess(subprocess.Popen):
 
 def recorder_command(path: str | Path, topics: Sequence[str] | None = None,
                      all_topics: bool = False, compression: str = "zstd",
-                     flush_interval: float = 1.0, chunk_size: int | None = None) -> list[str]:
+                     flush_interval: float = 1.0, chunk_size: int | None = None,
+                     namespace: str = "") -> list[str]:
+    """The recorder's command line; in ``namespace`` it records that robot's topics (the
+    relative names resolve there; the bag holds /r1/scenario, ...)."""
+    from density_planner_ros.bringup import namespace_arguments
     cmd = [sys.executable, "-m", "density_planner_ros.nodes.mcap_recorder", "-o", str(path),
            "--compression", compression, "--flush-interval", repr(float(flush_interval))]
     if chunk_size is not None:
@@ -77,7 +81,8 @@ def recorder_command(path: str | Path, topics: Sequence[str] | None = None,
     if all_topics:
         cmd.append("--all")
     cmd += list(topics or [])
-    return cmd
+    ros_args = namespace_arguments(namespace)
+    return cmd + (["--ros-args", *ros_args] if ros_args else [])
 
 
 def start_recorder(path: str | Path, topics: Sequence[str] | None = None,

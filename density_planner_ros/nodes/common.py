@@ -242,7 +242,7 @@ def declare_freshness(node: Node) -> None:
 
 #: refusal kinds counted on /diagnostics as ``refused_<kind>``
 REFUSAL_KINDS = ("input", "scenario", "frame", "stale", "start", "size", "busy", "event",
-                 "certificate")
+                 "certificate", "inactive")
 
 
 class Health:
@@ -318,7 +318,7 @@ class Health:
             "refused_total": sum(refusals.values()), "last_refusal": last,
             "stale_inputs": refusals.get("stale", 0),
             "invalid_inputs": sum(v for k, v in refusals.items()
-                                  if k not in ("stale", "busy", "size"))}
+                                  if k not in ("stale", "busy", "size", "inactive"))}
         values.update({f"refused_{k}": refusals.get(k, 0) for k in REFUSAL_KINDS})
         values["rss_mb"] = rss_mb()
         if self.values is not None:

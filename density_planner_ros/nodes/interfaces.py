@@ -10,8 +10,10 @@ started in namespace ``/r1`` uses ``/r1/scenario``, so several robots share one 
 by namespace (``density-planner demo --namespace r1``, launch argument ``namespace``).
 Global (absolute) are only the names ROS convention keeps global: ``/diagnostics`` (one
 aggregator for the whole system; a status names its node with its namespace),
-``/clock``, and ``/tf`` / ``/tf_static`` (tf2's default; as Nav2 does, the bringup remaps
-them into the namespace when one is given: :data:`Interface.remap_in_namespace`).
+``/clock``, and ``/tf`` / ``/tf_static`` (tf2's default). The bringup remaps ``/tf``,
+``/tf_static`` and ``/clock`` into the namespace when one is given
+(:data:`Interface.remap_in_namespace`: ``-r /tf:=tf``, as Nav2 does for TF): every
+namespaced robot has its own simulator, so its own frames and its own simulated time.
 
 A bag recorded in a namespace holds the resolved names (``/r1/scenario``); bag-eval and
 replay find the namespace from the bag's ``.../scenario`` topic (:func:`bag_namespace`).
@@ -100,7 +102,8 @@ CLOCK = _topic(
     "/clock", "rosgraph_msgs/msg/Clock", "stream", ["simulator"],
     ["every node with use_sim_time"],
     "Simulated time (starts at the wall-clock time of the simulator's start-up, runs at "
-    "`rate` simulated s per wall s); every stamp of the simulator is on it")
+    "`rate` simulated s per wall s); every stamp of the simulator is on it",
+    remap_in_namespace=True)    # each namespaced robot has its own simulator, so its own time
 SIM_EVENTS = _topic(
     "sim_events", "density_planner_msgs/msg/SimEvent", "events", ["simulator"],
     ["reference_planner", "replanner", "demo_monitor"],

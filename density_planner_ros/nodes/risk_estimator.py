@@ -1,7 +1,18 @@
 """risk_estimator: collision risk of reference trajectories from the learned density.
 
-Loads the flow model (the shipped checkpoint by default) once and warms it up before
-anything is advertised: ``/estimate_risk`` appearing means the node is ready.
+A managed (lifecycle) node, as Nav2's servers are; the bringup's lifecycle_manager
+(nodes/lifecycle_manager.py) drives it:
+
+* **configure** checks the configuration, loads the flow model (the shipped checkpoint by
+  default) and warms it up, then subscribes its inputs. A bad checkpoint, flow or
+  estimator setting fails the transition with one logged line: the node stays
+  unconfigured and keeps running (configure may be tried again).
+* **activate** starts serving: ``/estimate_risk`` is advertised (its appearance means the
+  node is ready) and every reference gets a ``/risk_report`` (the latest one that arrived
+  while inactive is judged at once).
+* **deactivate** stops: no reports are published, and a request is answered at once
+  ``valid: false, safe: false`` with the reason "not active" -- never a false safe.
+* **cleanup** / **shutdown** release the model, the inputs and the interfaces.
 
 * ``/estimate_risk`` (EstimateRisk): the risk of the request's trajectory, from the
   request's initial state and covariance (or the default uncertainty) and the request's
@@ -41,7 +52,11 @@ import time
 from collections import deque
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.guard_condition import GuardCondition
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.publisher import Publisher
+from rclpy.service import Service
+from rclpy.subscription import Subscription
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
@@ -65,7 +80,7 @@ from density_planner_ros.nodes.common import (Health, declare, declare_diagnosti
 from nav_msgs.msg import Odometry
 
 
-class RiskEstimatorNode(Node):
+class RiskEstimatorNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("risk_estimator")
         self.system_name = declare_system(self)
@@ -130,22 +145,116 @@ class RiskEstimatorNode(Node):
         self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self)
 
-        self.config = load_system_config(self.system_name)
-        self.system = TrackingSystem(self.config)
+        self.lifecycle_state = "unconfigured"
+        self.active = False
+        self.config = self.system = self.flow = self.estimator = None
+        self.service = None
+        self._entities: list = []       # what on_configure / on_activate create
+        self._backlog: deque = deque()
+        self._reset_inputs()
+        self.stats = _Stats()
+        self.health = Health(self, "risk check", self.diagnostics_period,
+                             values=self._diagnostic_values, queue=lambda: len(self._backlog),
+                             warn=self._slow)
+        self.get_logger().info("unconfigured: waiting for configure (lifecycle_manager)")
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Check the configuration, load and warm the model, subscribe the inputs; on any
+        failure log one line and stay unconfigured."""
         t0 = time.perf_counter()
-        self.flow = make_flow(self.flow_kind, self.config, self.checkpoint or None)
         try:
-            margin = self.model_margin if self.model_margin == AUTO else float(self.model_margin)
-            self.estimator = make_estimator(self.estimator_name, samples=self.samples,
-                                            seed=self.seed, hull_samples=self.hull_samples,
-                                            model_margin=margin, confidence=self.confidence)
-        except ValueError as exc:
-            raise ConfigError(f"parameter model_margin/confidence: {exc}") from exc
-        self._warm_up()
+            self.config = load_system_config(self.system_name)
+            self.system = TrackingSystem(self.config)
+            self.flow = make_flow(self.flow_kind, self.config, self.checkpoint or None)
+            try:
+                margin = (self.model_margin if self.model_margin == AUTO
+                          else float(self.model_margin))
+                self.estimator = make_estimator(self.estimator_name, samples=self.samples,
+                                                seed=self.seed, hull_samples=self.hull_samples,
+                                                model_margin=margin, confidence=self.confidence)
+            except ValueError as exc:
+                raise ConfigError(f"parameter model_margin/confidence: {exc}") from exc
+            self._warm_up()
+        except Exception as exc:  # a bad checkpoint, flow or setting: stay unconfigured
+            self._release()
+            self.get_logger().error("configure failed, staying unconfigured: " + " ".join(
+                f"{type(exc).__name__}: {exc}".split()))
+            return TransitionCallbackReturn.FAILURE
         self.get_logger().info(f"{self.estimator_name} estimator on the {self.flow_kind} flow "
                                f"({self.samples} samples) warm in "
                                f"{time.perf_counter() - t0:.2f} s")
+        self.pub_report = publisher(self, ifc.RISK_REPORT)
+        self.pub_markers = publisher(self, ifc.RISK_MARKERS)
+        self._entities += [self.pub_report, self.pub_markers,
+                           subscription(self, ifc.SCENARIO, self._on_scenario),
+                           subscription(self, ifc.STATE_ESTIMATE, self._on_estimate),
+                           subscription(self, ifc.REFERENCE_TRAJECTORY,
+                                        self._on_reference_message)]
+        self.lifecycle_state = "inactive"
+        return TransitionCallbackReturn.SUCCESS
 
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Serve: advertise /estimate_risk (once: it stays while inactive, to refuse) and
+        judge the latest reference that arrived while inactive."""
+        self.active = True
+        self.lifecycle_state = "active"
+        if self.service is None:
+            # /estimate_risk: a deep queue, drained into the node's own backlog between checks
+            self._backlog_gc = self.create_guard_condition(self._serve_backlog)
+            qos = QoSProfile(depth=self.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+            self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
+                                               self._on_service, qos_profile=qos)
+            self._entities += [self._backlog_gc, self.service]
+        self.get_logger().info(f"active: {self.resolve_service_name(ifc.ESTIMATE_RISK.name)}")
+        if self.reference is not None:
+            self._on_reference(self.reference, self.reference_received_ns)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self.lifecycle_state = "inactive"
+        self.get_logger().info("inactive: requests are refused, no reports")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().info("cleaned up: unconfigured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.lifecycle_state = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def close(self) -> None:
+        """run_node's end (SIGINT): release as on_shutdown does."""
+        self._release()
+
+    def _release(self) -> None:
+        """Drop the model, the inputs and every interface on_configure / on_activate made."""
+        self.active = False
+        self.lifecycle_state = "unconfigured"
+        destroy = {Publisher: self.destroy_publisher, Subscription: self.destroy_subscription,
+                   Service: self.destroy_service, GuardCondition: self.destroy_guard_condition}
+        for entity in self._entities:
+            try:
+                destroy[next(k for k in destroy if isinstance(entity, k))](entity)
+            except Exception:  # the context is already gone (SIGINT)
+                pass
+        self._entities = []
+        self.service = None
+        self._backlog.clear()
+        self.config = self.system = self.flow = self.estimator = None
+        self._reset_inputs()
+
+    def _reset_inputs(self) -> None:
         self.obstacles: tuple[Obstacle, ...] | None = None
         self.scenario_frame = ""
         self.scenario_problem: str | None = None    # why the latest /scenario is unusable
@@ -154,25 +263,6 @@ class RiskEstimatorNode(Node):
         self.reference: ReferenceTrajectory | None = None
         self.reference_received_ns: int | None = None
         self._last_scenario: RiskScenario | None = None
-        self.pub_report = publisher(self, ifc.RISK_REPORT)
-        self.pub_markers = publisher(self, ifc.RISK_MARKERS)
-        subscription(self, ifc.SCENARIO, self._on_scenario)
-        subscription(self, ifc.STATE_ESTIMATE, self._on_estimate)
-        self.stats = _Stats()
-        subscription(self, ifc.REFERENCE_TRAJECTORY, self._on_reference_message)
-        self.health = Health(self, "risk check", self.diagnostics_period,
-                             values=self._diagnostic_values, queue=lambda: len(self._backlog),
-                             warn=self._slow)
-        # /estimate_risk: a deep queue, drained into the node's own backlog between checks
-        self._backlog: deque = deque()
-        self._backlog_gc = self.create_guard_condition(self._serve_backlog)
-        qos = QoSProfile(depth=self.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-        # advertised last: the service's presence is the readiness signal
-        self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
-                                           self._on_service, qos_profile=qos)
-        self.get_logger().info("ready: /estimate_risk")
 
     # ------------------------------------------------------------------ core
     def _warm_up(self) -> None:
@@ -323,7 +413,7 @@ class RiskEstimatorNode(Node):
         self.reference = msg
         self.reference_received_ns = (self.get_clock().now().nanoseconds if received_ns is None
                                       else received_ns)
-        if not self.report_on_topic:
+        if not self.report_on_topic or not self.active:
             return
         unc, pose, frames, late = None, None, {}, []
         if self.estimate is not None:
@@ -376,7 +466,8 @@ class RiskEstimatorNode(Node):
         lat = sorted(st.latencies)
         median = lat[len(lat) // 2] if lat else None
         model = getattr(getattr(self.flow, "model", None), "sha256", "") or self.flow_kind
-        return {"system": self.system_name, "flow": self.flow_kind,
+        return {"lifecycle_state": self.lifecycle_state, "system": self.system_name,
+                "flow": self.flow_kind,
                 "estimator": self.estimator_name, "samples": self.samples,
                 "model": model, "references_received": st.n_received,
                 "references_processed": st.n_processed, "references_skipped": st.n_skipped,
@@ -447,7 +538,16 @@ class RiskEstimatorNode(Node):
                     ) -> EstimateRisk.Response:
         """One request: its obstacles or the node's world, its initial state or the
         default uncertainty (``initial_state`` must be fresh, in ``frame_id``, at the
-        plan's start within the tolerances)."""
+        plan's start within the tolerances). Refused while the node is not active."""
+        if not self.active:
+            why = (f"{self.get_fully_qualified_name()} is not active (lifecycle state "
+                   f"{self.lifecycle_state}): the plan was not checked")
+            self.health.refused("inactive", why)
+            response.report = self._report(cv.invalid_result(
+                why, self.threshold, self.estimator_name, self.samples),
+                request.trajectory.plan_id)
+            self._log(response.report, "service")
+            return response
         unc, pose, frames, late = None, None, {}, []
         try:
             if request.use_obstacles:

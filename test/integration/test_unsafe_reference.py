@@ -9,7 +9,7 @@ from visualization_msgs.msg import MarkerArray
 from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskReport, Scenario,
                                       SimEvent)
 from density_planner_msgs.srv import EstimateRisk
-from density_planner_ros.bringup import node_command
+from density_planner_ros.bringup import manager_command, node_command
 from density_planner_ros.core.config import load_system_config
 from density_planner_ros.core.events import status_to_dict
 from density_planner_ros.core.geometry import clearance
@@ -30,6 +30,7 @@ def test_unsafe_reference_is_repaired_into_a_verified_plan(processes, probe, tmp
     common = {"system": "car"}
     processes.start("simulator", node_command("simulator", {**common, "world": str(world_file)}))
     processes.start("risk_estimator", node_command("risk_estimator", common))
+    processes.start("lifecycle_manager", manager_command())     # configure, activate
     processes.start("reference_planner", node_command(
         "reference_planner", {**common, "plan_on_scenario": False, "segments": 6}))
 

@@ -399,7 +399,7 @@ def _write(path, text):
 # ----------------------------------------------------------------- a real process over DDS
 def test_risk_estimator_process_answers_malformed_requests_and_stays_up(tmp_path):
     from density_planner_msgs.srv import EstimateRisk
-    from density_planner_ros.bringup import ProcessGroup, node_command
+    from density_planner_ros.bringup import ProcessGroup, manager_command, node_command
     malformed = [
         ("nan state", request_msg(_traj(states=_set(trajectory_msg().states, 4, NAN)),
                                   GOOD_OBSTACLES), "non-finite"),
@@ -417,6 +417,7 @@ def test_risk_estimator_process_answers_malformed_requests_and_stays_up(tmp_path
     ]
     with ProcessGroup(DOMAIN_DDS, tmp_path / "logs") as group:
         proc = group.start("risk_estimator", node_command("risk_estimator"))
+        group.start("lifecycle_manager", manager_command())     # configure, activate
         probe = Probe(DOMAIN_DDS)
         try:
             client = probe.node.create_client(EstimateRisk, "/estimate_risk")

@@ -19,7 +19,8 @@ rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
 from density_planner_ros.bag.recorder_process import recorder_command  # noqa: E402
-from density_planner_ros.bringup import NODES, ProcessGroup, demo_overrides, node_command  # noqa: E402
+from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
+                                         manager_command, node_command)
 from density_planner_ros.core.config import load_system_config  # noqa: E402
 from density_planner_ros.core.world import default_world_path, load_world  # noqa: E402
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
@@ -49,9 +50,11 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
     group = ProcessGroup(DOMAINS[victim], tmp_path / "logs")
     commands = {name: node_command(name, overrides[name]) for name in NODES}
     commands["mcap_recorder"] = recorder_command(tmp_path / "run.mcap")
+    # the manager brings the estimator up, and again after its restart (its watch)
+    commands["lifecycle_manager"] = manager_command()
     watch = Watch(DOMAINS[victim])
     try:
-        for name in ("mcap_recorder",) + NODES:
+        for name in ("mcap_recorder",) + NODES + ("lifecycle_manager",):
             group.start(name, commands[name])
         assert watch.spin_until(lambda: len(watch.named("segment_done")) >= 1, 60), \
             "the loop never started moving"

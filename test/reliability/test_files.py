@@ -1,9 +1,10 @@
 """Model and files: bad checkpoints and damaged or foreign MCAP files (issue 7).
 
 * A risk_estimator process given a missing, truncated, tampered (wrong weights or a
-  flipped byte), foreign or other-system checkpoint exits with code 2 and one line saying
-  why, never advertising /estimate_risk (its readiness signal); a checkpoint carrying a
-  pickle payload is refused without running it. Domain 63.
+  flipped byte), foreign or other-system checkpoint fails its lifecycle configure with one
+  line saying why, stays unconfigured and running, never advertising /estimate_risk (its
+  readiness signal); a checkpoint carrying a pickle payload is refused without running
+  it. Domain 63.
 * ``density-planner bag-eval`` and ``density-planner replay`` on truncated (several cut
   points), corrupted (flipped bytes inside a chunk) and foreign files (not MCAP, empty,
   another profile and encoding, a wrong message type, an undecodable message) finish
@@ -30,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bad_input_support import DOMAIN_CHECKPOINT, DOMAIN_REPLAY, Probe  # noqa: E402
 
 from density_planner_ros.bringup import ProcessGroup, node_command, ros_env  # noqa: E402
+from density_planner_ros.nodes.lifecycle_manager import LifecycleClient  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -88,31 +90,31 @@ CHECKPOINTS = [("missing", "does not exist"), ("truncated", "damaged"),
 
 
 @pytest.mark.parametrize("kind,keyword", CHECKPOINTS, ids=[c[0] for c in CHECKPOINTS])
-def test_bad_checkpoint_keeps_the_node_from_becoming_ready(tmp_path, kind, keyword):
+def test_bad_checkpoint_fails_configure_and_the_node_stays_unconfigured(tmp_path, kind,
+                                                                         keyword):
+    """The lifecycle transition configure loads the checkpoint: it fails with one logged
+    line, the node stays unconfigured and keeps running, /estimate_risk never appears."""
     path, system = _checkpoint(kind, tmp_path)
     probe = Probe(DOMAIN_CHECKPOINT)
+    lc = LifecycleClient(probe.node, wait=lambda f, t: probe.spin_until(f.done, t))
     try:
         with ProcessGroup(DOMAIN_CHECKPOINT, tmp_path / "logs") as group:
             proc = group.start("risk_estimator", node_command(
                 "risk_estimator", {"system": system, "checkpoint": str(path)}))
-            advertised = False
-            deadline = time.monotonic() + 60.0
-            while proc.alive() and time.monotonic() < deadline:
-                probe.executor.spin_once(timeout_sec=0.1)
-                advertised = advertised or probe.has_service("/estimate_risk")
-            assert not proc.alive(), "the node did not exit within 60 s"
-            code = proc.popen.returncode
-        probe.spin_until(lambda: False, 0.5)
-        advertised = advertised or probe.has_service("/estimate_risk")
+            assert lc.state("risk_estimator", 60.0) == "unconfigured", proc.tail()
+            ok, why = lc.change("risk_estimator", "configure", 60.0)
+            assert not ok and "now unconfigured" in why, why
+            assert lc.state("risk_estimator", 10.0) == "unconfigured"
+            probe.spin_until(lambda: False, 0.5)
+            assert proc.alive(), "the node exited instead of staying unconfigured"
+            assert not probe.has_service("/estimate_risk"), "/estimate_risk appeared"
+            log = proc.log.read_text(errors="replace")
     finally:
         probe.close()
-    log = proc.log.read_text(errors="replace")
-    lines = [ln for ln in log.splitlines() if "configuration error" in ln]
-    assert code == 2, log
+    lines = [ln for ln in log.splitlines() if "configure failed" in ln]
     assert len(lines) == 1 and keyword in lines[0], log
-    assert lines[0].startswith("[risk_estimator] configuration error: ")
+    assert "staying unconfigured" in lines[0] and "[risk_estimator]" in lines[0]
     assert "Traceback" not in log, log
-    assert not advertised, "/estimate_risk appeared"
     assert not (tmp_path / "pwned").exists(), "the pickle payload ran"
 
 

@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk  # noqa: E402
-from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.bringup import ProcessGroup, manager_command, node_command  # noqa: E402
 from density_planner_ros.nodes import conversions as cv  # noqa: E402
 from density_planner_ros.nodes.common import LATCHED, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -43,6 +43,7 @@ class Rig:
     def __init__(self, tmp):
         self.group = ProcessGroup(DOMAIN_ESTIMATOR, tmp / "logs")
         self.proc = self.group.start("risk_estimator", node_command("risk_estimator"))
+        self.group.start("lifecycle_manager", manager_command())   # configure, activate
         self.probe = Probe(DOMAIN_ESTIMATOR, "issue15_estimator")
         n = self.node = self.probe.node
         self.reports: list[RiskReport] = []

@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk  # noqa: E402
-from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.bringup import ProcessGroup, manager_command, node_command  # noqa: E402
 from density_planner_ros.core.config import load_system_config  # noqa: E402
 from density_planner_ros.core.systems import TrackingSystem  # noqa: E402
 from density_planner_ros.core.world import default_world_path, load_world  # noqa: E402
@@ -59,6 +59,7 @@ def test_fifty_hertz_references_for_a_minute(tmp_path):
     try:
         proc = group.start("risk_estimator", node_command(
             "risk_estimator", {"system": "car", "marker_samples": 300}))
+        group.start("lifecycle_manager", manager_command())     # configure, activate
         client = n.create_client(EstimateRisk, "/estimate_risk")
         assert watch.spin_until(client.service_is_ready, 60), "estimator never became ready"
         pub_scenario.publish(cv.world_to_msg(world, n.get_clock().now().to_msg()))

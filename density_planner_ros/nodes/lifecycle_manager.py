@@ -1,0 +1,217 @@
+"""lifecycle_manager: brings managed nodes up through their lifecycle, as Nav2's does.
+
+``lifecycle_manager --ros-args --params-file config/nodes/lifecycle_manager.yaml``
+(``density_planner_ros.bringup.manager_command``: the demo's, in its namespace)
+
+With ``autostart`` it configures, then activates, every node of ``node_names`` in order
+(names relative to the manager's namespace: in ``/r1`` it manages ``/r1/risk_estimator``),
+over the standard lifecycle services ``<node>/get_state`` and ``<node>/change_state``
+(lifecycle_msgs), waiting up to ``transition_timeout`` for each node's services and each
+transition. A transition that fails (e.g. configure with a bad checkpoint: the node logs
+why and stays unconfigured) stops the bring-up there with one logged line; the nodes
+already active stay active. ``/diagnostics`` says each node's state and the outcome.
+
+After the bring-up it watches the nodes every ``check_period`` s (``get_state``): a node
+that stopped answering (it died) and answers again is a restarted process, unconfigured,
+and is brought up again (Nav2's respawn reconnection). A node that keeps answering is
+left in whatever state someone else put it in (a deliberate deactivate stays).
+
+:class:`LifecycleClient` is the same logic for any rclpy node (the tests drive
+transitions with it).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Callable, Sequence
+
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.node import Node
+
+from density_planner_ros.bringup import MANAGED
+from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
+                                              run_node)
+
+#: transition name -> (lifecycle_msgs/Transition id, the state it ends in)
+TRANSITIONS = {
+    "configure": (Transition.TRANSITION_CONFIGURE, "inactive"),
+    "activate": (Transition.TRANSITION_ACTIVATE, "active"),
+    "deactivate": (Transition.TRANSITION_DEACTIVATE, "inactive"),
+    "cleanup": (Transition.TRANSITION_CLEANUP, "unconfigured"),
+}
+#: what bring-up does from each state (active: nothing)
+BRING_UP = {"unconfigured": ("configure", "activate"), "inactive": ("activate",),
+            "active": ()}
+
+
+def _wait_thread(future: Any, timeout: float) -> bool:
+    """Wait for a future that another thread's executor completes."""
+    done = threading.Event()
+    future.add_done_callback(lambda _f: done.set())
+    return done.wait(timeout)
+
+
+class LifecycleClient:
+    """``get_state`` / ``change_state`` of managed nodes, from ``node``.
+
+    ``wait(future, timeout) -> bool`` waits for a reply: by default on a thread event (the
+    node is spun by an executor on another thread, as in the manager); a test that spins
+    by hand passes its own (e.g. ``lambda f, t: probe.spin_until(f.done, t)``).
+    """
+
+    def __init__(self, node: Node,
+                 wait: Callable[[Any, float], bool] = _wait_thread) -> None:
+        self.node = node
+        self.wait = wait
+        self._clients: dict[str, tuple[Any, Any]] = {}
+
+    def _pair(self, name: str) -> tuple[Any, Any]:
+        if name not in self._clients:
+            self._clients[name] = (self.node.create_client(GetState, f"{name}/get_state"),
+                                   self.node.create_client(ChangeState, f"{name}/change_state"))
+        return self._clients[name]
+
+    def _call(self, client: Any, request: Any, timeout: float) -> Any | None:
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                return None
+            self.wait(_Never(), min(0.05, max(deadline - time.monotonic(), 0.0)))
+        future = client.call_async(request)
+        if not self.wait(future, max(deadline - time.monotonic(), 0.0)) or not future.done():
+            client.remove_pending_request(future)
+            return None
+        return future.result()
+
+    def state(self, name: str, timeout: float = 10.0) -> str | None:
+        """The node's state label (unconfigured, inactive, active, finalized); None when
+        it does not answer within ``timeout``."""
+        reply = self._call(self._pair(name)[0], GetState.Request(), timeout)
+        return None if reply is None else reply.current_state.label
+
+    def change(self, name: str, transition: str, timeout: float = 60.0) -> tuple[bool, str]:
+        """Run one transition: (succeeded, the state after it or why not)."""
+        tid, goal = TRANSITIONS[transition]
+        request = ChangeState.Request()
+        request.transition.id = tid
+        t0 = time.monotonic()
+        reply = self._call(self._pair(name)[1], request, timeout)
+        if reply is None:
+            return False, f"{name}: no answer to {transition} within {timeout:g} s"
+        state = self.state(name, max(1.0, timeout - (time.monotonic() - t0)))
+        if not reply.success or state != goal:
+            return False, f"{name}: {transition} failed (now {state or 'unknown'}; see its log)"
+        return True, state
+
+    def bring_up(self, names: Sequence[str], timeout: float = 60.0,
+                 log: Callable[[str], None] | None = None) -> tuple[bool, str]:
+        """Configure and activate ``names`` in order; stop at the first failure."""
+        for name in names:
+            state = self.state(name, timeout)
+            if state is None:
+                return False, f"{name}: no lifecycle services within {timeout:g} s"
+            if state not in BRING_UP:
+                return False, f"{name} is {state}: it cannot be brought up"
+            for transition in BRING_UP[state]:
+                ok, what = self.change(name, transition, timeout)
+                if not ok:
+                    return False, what
+                if log is not None:
+                    log(f"{name}: {transition} -> {what}")
+        return True, "active: " + ", ".join(names)
+
+
+class _Never:
+    """A future that never completes: ``wait`` on it is a sleep that keeps spinning."""
+
+    def add_done_callback(self, _cb: Callable[[Any], None]) -> None:
+        pass
+
+    def done(self) -> bool:
+        return False
+
+
+class LifecycleManager(Node):
+    def __init__(self) -> None:
+        super().__init__("lifecycle_manager")
+        self.node_names = list(self.declare_parameter(
+            "node_names", list(MANAGED), ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+                description="Managed nodes, brought up in this order (names relative to "
+                            "the manager's namespace)")).value)
+        self.autostart = declare(self, "autostart", True, "Configure and activate the "
+                                 "managed nodes at start-up", read_only=True)
+        self.transition_timeout = declare(self, "transition_timeout", 120.0, "Longest wait "
+                                          "for a node's lifecycle services and for one "
+                                          "transition (configure loads the model) [s]",
+                                          low=0.1, high=3600.0, read_only=True)
+        self.check_period = declare(self, "check_period", 1.0, "Ask every managed node's "
+                                    "state this often after the bring-up, to bring a "
+                                    "restarted one up again [s]; 0 = never", low=0.0,
+                                    high=3600.0, read_only=True)
+        self.diagnostics_period = declare_diagnostics_period(self)
+        self.stop = threading.Event()
+        self.states: dict[str, str] = {}
+        self.outcome = "waiting" if self.autostart else "autostart off"
+        self.client = LifecycleClient(self)
+        self.health = Health(self, "lifecycle", self.diagnostics_period,
+                             values=lambda: {"managed_nodes": ",".join(self.node_names),
+                                             "bring_up": self.outcome,
+                                             **{f"state_{n}": st
+                                                for n, st in self.states.items()}},
+                             warn=lambda: None if self.outcome.startswith(("active", "waiting",
+                                                                          "autostart"))
+                             else self.outcome)
+        self.worker = None
+        if self.autostart:
+            self.worker = threading.Thread(target=self._bring_up, name="bring_up",
+                                           daemon=True)
+            self.worker.start()
+
+    def close(self) -> None:
+        """Stop the watch (run_node calls this at SIGINT)."""
+        self.stop.set()
+        if self.worker is not None:
+            self.worker.join(timeout=5.0)
+
+    def _bring_up(self) -> None:
+        """The worker: bring every node up, then watch them."""
+        ok, what = self.client.bring_up(self.node_names, self.transition_timeout,
+                                        log=self.get_logger().info)
+        self.outcome = what
+        if ok:
+            self.health.success()
+            self.get_logger().info(f"managed nodes {what}")
+        else:
+            self.get_logger().error(f"bring-up stopped: {what}")
+        self._watch()
+
+    def _watch(self) -> None:
+        """Bring up again a node that went away and came back (a restarted process)."""
+        lost: set[str] = set()
+        while self.check_period > 0 and not self.stop.wait(self.check_period):
+            for name in self.node_names:
+                state = self.client.state(name, timeout=max(self.check_period, 1.0))
+                self.states[name] = state or "no answer"
+                if state is None:
+                    if name not in lost:
+                        self.get_logger().warning(f"{name} does not answer get_state")
+                    lost.add(name)
+                elif name in lost:
+                    lost.discard(name)
+                    self.get_logger().info(f"{name} is back ({state}): bringing it up")
+                    ok, what = self.client.bring_up([name], self.transition_timeout,
+                                                    log=self.get_logger().info)
+                    self.outcome = what
+                    if not ok:
+                        self.get_logger().error(f"bring-up stopped: {what}")
+
+
+def main(args=None) -> int:
+    return run_node(LifecycleManager, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,93 @@
+"""risk_estimator as a managed node, over DDS with a real process: its lifecycle
+transitions driven through the standard services (lifecycle_msgs), as the bringup's
+lifecycle_manager drives them. Unconfigured: nothing advertised; configure -> inactive;
+activate -> serves (service and topic); deactivate -> every request refused as invalid
+with the reason, no topic reports; activate again -> serves, and judges the reference that
+arrived while inactive; cleanup -> unconfigured, the service gone. (A failing configure:
+test/reliability/test_files.py, bad checkpoints.)"""
+from __future__ import annotations
+
+import numpy as np
+
+from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
+from density_planner_msgs.srv import EstimateRisk
+from density_planner_ros.bringup import node_command
+from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.world import default_world_path, load_world
+from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes.common import qos_of
+from density_planner_ros.nodes.lifecycle_manager import LifecycleClient
+
+NODE = "risk_estimator"
+
+
+def test_risk_estimator_lifecycle_transitions(processes, probe):
+    cfg = load_system_config("car")
+    world = load_world(default_world_path("car"), cfg)
+    controls = np.array([[0.8, 0.1], [0.8, -0.1]])
+    states = TrackingSystem(cfg).reference_rollout(np.asarray(world.start, float), controls, 50)
+    n = probe.node
+    reports: list[RiskReport] = []
+    n.create_subscription(RiskReport, ifc.RISK_REPORT.name, reports.append,
+                          qos_of(ifc.RISK_REPORT))
+    pub_ref = n.create_publisher(ReferenceTrajectory, ifc.REFERENCE_TRAJECTORY.name,
+                                 qos_of(ifc.REFERENCE_TRAJECTORY))
+    pub_world = n.create_publisher(Scenario, ifc.SCENARIO.name, qos_of(ifc.SCENARIO))
+    pub_world.publish(cv.world_to_msg(world, n.get_clock().now().to_msg()))
+    client = n.create_client(EstimateRisk, ifc.ESTIMATE_RISK.name)
+    lc = LifecycleClient(n, wait=lambda f, t: probe.spin_until(f.done, t, processes))
+
+    def request(plan_id: int) -> RiskReport:
+        req = EstimateRisk.Request(
+            trajectory=cv.trajectory_to_msg(cfg, states, controls, 50, plan_id=plan_id,
+                                            frame_id="map"),
+            obstacles=cv.obstacles_to_msg(world.obstacles), use_obstacles=True)
+        return probe.call(client, req, 30.0).report
+
+    def reference(plan_id: int) -> None:
+        pub_ref.publish(cv.trajectory_to_msg(cfg, states, controls, 50, plan_id=plan_id,
+                                             stamp=n.get_clock().now().to_msg(),
+                                             frame_id="map"))
+
+    def reported(plan_id: int, timeout: float) -> RiskReport | None:
+        probe.spin_until(lambda: any(r.plan_id == plan_id for r in reports), timeout,
+                         processes)
+        return next((r for r in reports if r.plan_id == plan_id), None)
+
+    proc = processes.start(NODE, node_command(NODE, {"system": "car"}))
+    assert lc.state(NODE, 60.0) == "unconfigured", proc.tail()
+    probe.spin_for(0.5)
+    assert not client.service_is_ready()           # nothing advertised before activate
+
+    assert lc.change(NODE, "configure", 60.0) == (True, "inactive")
+    probe.spin_for(0.5)
+    assert not client.service_is_ready()
+    assert lc.change(NODE, "activate", 10.0) == (True, "active")
+    assert client.wait_for_service(timeout_sec=10.0)
+    served = request(1)
+    assert served.valid and served.plan_id == 1 and len(served.segments) == 2, served.reason
+    reference(2)
+    assert (r := reported(2, 20.0)) is not None and r.valid, r
+
+    assert lc.change(NODE, "deactivate", 10.0) == (True, "inactive")
+    refused = request(3)
+    assert not refused.valid and not refused.safe and refused.plan_id == 3
+    assert "not active" in refused.reason and "inactive" in refused.reason, refused.reason
+    reference(4)                                   # no report while inactive
+    assert reported(4, 2.0) is None, "a report was published while inactive"
+
+    assert lc.change(NODE, "activate", 10.0) == (True, "active")
+    again = request(5)
+    assert again.valid and again.plan_id == 5, again.reason
+    assert again.total_risk == served.total_risk     # the same model, the same answer
+    # the reference that came while inactive is judged on activation
+    assert (r := reported(4, 20.0)) is not None and r.valid, r
+
+    assert lc.change(NODE, "deactivate", 10.0) == (True, "inactive")
+    assert lc.change(NODE, "cleanup", 10.0) == (True, "unconfigured")
+    assert probe.spin_until(lambda: not client.service_is_ready(), 5.0), "service kept"
+    assert proc.alive()
+    log = proc.log.read_text(errors="replace")
+    assert "Traceback" not in log, log
