@@ -51,18 +51,25 @@ def _param_value(value: Any) -> str:
     return str(value)
 
 
-def namespace_arguments(namespace: str = "") -> list[str]:
-    """The ``--ros-args`` rules that put a node into ``namespace`` (empty: none): ``__ns``,
-    and the global names that follow the robot into it (nodes/interfaces.py's
-    ``remap_in_namespace``, e.g. /tf as Nav2 remaps it)."""
+def namespace_remappings(namespace: str = "") -> list[tuple[str, str]]:
+    """The global names that follow a robot into its ``namespace`` (nodes/interfaces.py's
+    ``remap_in_namespace``: /tf, /tf_static, /clock, as Nav2 remaps TF); none at the root."""
     from density_planner_ros.nodes.interfaces import INTERFACES, normalize_namespace
+    if not normalize_namespace(namespace):
+        return []
+    return [(i.name, i.name.lstrip("/")) for i in INTERFACES if i.remap_in_namespace]
+
+
+def namespace_arguments(namespace: str = "") -> list[str]:
+    """The ``--ros-args`` rules that put a node into ``namespace`` (empty: none): ``__ns``
+    and :func:`namespace_remappings`."""
+    from density_planner_ros.nodes.interfaces import normalize_namespace
     ns = normalize_namespace(namespace)
     if not ns:
         return []
     out = ["-r", f"__ns:={ns}"]
-    for i in INTERFACES:
-        if i.remap_in_namespace:
-            out += ["-r", f"{i.name}:={i.name.lstrip('/')}"]
+    for old, new in namespace_remappings(ns):
+        out += ["-r", f"{old}:={new}"]
     return out
 
 

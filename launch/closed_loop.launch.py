@@ -1,10 +1,12 @@
 """The closed loop of ``density-planner demo`` for a ROS 2 install (``ros2 launch``).
 
     ros2 launch density_planner_ros closed_loop.launch.py [system:=car] [world:=car_default] \
-        [estimator:=barycentric] [seed:=0] [execute_segments:=1] [rate:=1.0]
+        [estimator:=barycentric] [seed:=0] [execute_segments:=1] [rate:=1.0] \
+        [namespace:=r1] [use_sim_time:=true] [log_level:=info] [record:=true|FILE.mcap]
 
 Starts the four nodes of the demo (risk_estimator, reference_planner, replanner,
-simulator) from ``lib/density_planner_ros/`` with the same parameter files
+simulator) and the lifecycle_manager that configures and activates the managed
+risk_estimator, from ``lib/density_planner_ros/`` with the same parameter files
 (``share/density_planner_ros/config/nodes/<node>.yaml``) and the same per-node overrides
 that ``density-planner demo`` computes from the world file
 (:func:`density_planner_ros.bringup.demo_overrides`), so both start the same graph.
@@ -23,6 +25,12 @@ Arguments (all optional; an empty value keeps the node's YAML value):
     params_dir        directory holding <node>.yaml for every node; empty: the installed
                       config/nodes
     output            screen | log
+    namespace         ROS namespace of the robot (demo --namespace): every node in it,
+                      /tf, /tf_static and /clock remapped into it; empty: the root
+    use_sim_time      true | false: the nodes run on the simulator's /clock
+    log_level         debug | info | warn | error | fatal: every node's log level
+    record            false | true | FILE.mcap: also run mcap_recorder (in the namespace)
+                      into FILE, or with true into recording_<date>_<time>.mcap
 
 Set ROS_DOMAIN_ID (and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST for a one-machine run) in
 the environment, as for the demo's --domain-id.
@@ -49,13 +57,23 @@ ARGUMENTS = (
     ("params_dir", "", "directory of the node parameter files (default: the installed "
                        "share/density_planner_ros/config/nodes)"),
     ("output", "screen", "screen | log"),
+    ("namespace", "", "ROS namespace of the robot, e.g. r1 (topics /r1/scenario, ...); "
+                      "empty: the root"),
+    ("use_sim_time", "true", "true | false: every node runs on the simulator's /clock"),
+    ("log_level", "info", "debug | info | warn | error | fatal: the nodes' log level"),
+    ("record", "false", "false | true | FILE.mcap: record the robot's topics with "
+                        "mcap_recorder (true: recording_<date>_<time>.mcap)"),
 )
+#: log levels rcl accepts (--log-level)
+LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
 
 
 def _nodes(context, *args, **kwargs):
     # Imported here, at launch time, from the installed package: the overrides are the
     # demo's own, computed from the same world file.
-    from density_planner_ros.bringup import NODES, demo_overrides
+    from density_planner_ros.bringup import (LIFECYCLE_MANAGER, MANAGED, NODES, demo_overrides,
+                                            namespace_remappings)
+    from density_planner_ros.core.config import ConfigError
     from density_planner_ros.core.config import load_system_config
     from density_planner_ros.core.world import default_world_path, load_world, world_path
 
@@ -71,14 +89,32 @@ def _nodes(context, *args, **kwargs):
         seed=int(arg("seed") or 0),
         execute_segments=int(arg("execute_segments")) if arg("execute_segments") else None,
         rate=float(arg("rate")) if arg("rate") else None)
+    overrides[LIFECYCLE_MANAGER] = {"node_names": list(MANAGED)}
     params_dir = arg("params_dir") or os.path.join(
         get_package_share_directory(PACKAGE), "config", "nodes")
-    return [
-        Node(package=PACKAGE, executable=name, name=name, output=arg("output"),
-             emulate_tty=True,
-             parameters=[os.path.join(params_dir, f"{name}.yaml"), overrides[name]])
-        for name in NODES
+    sim_time = arg("use_sim_time").lower()
+    if sim_time not in ("true", "false"):
+        raise ConfigError(f"use_sim_time must be true or false, got {sim_time!r}")
+    level = arg("log_level").lower()
+    if level not in LOG_LEVELS:
+        raise ConfigError(f"log_level must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
+    namespace = arg("namespace").strip("/")
+    common = dict(namespace=namespace, output=arg("output"), emulate_tty=True,
+                  remappings=namespace_remappings(namespace),
+                  ros_arguments=["--log-level", level])
+    nodes = [
+        Node(package=PACKAGE, executable=name, name=name,
+             parameters=[os.path.join(params_dir, f"{name}.yaml"),
+                         {**overrides[name], "use_sim_time": sim_time == "true"}], **common)
+        for name in NODES + (LIFECYCLE_MANAGER,)
     ]
+    record = arg("record")
+    if record.lower() not in ("", "false"):
+        out = [] if record.lower() == "true" else ["-o", record]
+        nodes.append(Node(package=PACKAGE, executable="mcap_recorder", name="mcap_recorder",
+                          arguments=out,
+                          parameters=[{"use_sim_time": sim_time == "true"}], **common))
+    return nodes
 
 
 def generate_launch_description():

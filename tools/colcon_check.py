@@ -333,23 +333,31 @@ _LAUNCH_EVAL = textwrap.dedent(r"""
 """)
 
 
+def evaluate_launch_file(file: Path, env: dict[str, str], python: str = sys.executable,
+                         **arguments: str) -> dict[str, Any]:
+    """What a launch file declares and starts, evaluated against stand-ins of launch and
+    launch_ros (not installable here): ``{"arguments": [{name, default, description}],
+    "nodes": [the keyword arguments of each launch_ros Node]}`` for these ``arguments``."""
+    compile(Path(file).read_text(), str(file), "exec")
+    with tempfile.TemporaryDirectory(prefix="launch_stubs_") as stubs:
+        for rel, text in _LAUNCH_STUBS.items():
+            (Path(stubs) / rel).parent.mkdir(parents=True, exist_ok=True)
+            (Path(stubs) / rel).write_text(textwrap.dedent(text))
+        e = dict(env)
+        e["PYTHONPATH"] = stubs + os.pathsep + e.get("PYTHONPATH", "")
+        return _run_json(_LAUNCH_EVAL, e, python, (str(file), json.dumps(arguments)))
+
+
 def check_launch_file(ws: Path, env: dict[str, str], python: str = sys.executable,
                       **arguments: str) -> dict[str, Any]:
     """Evaluate the installed launch file against stand-ins and check what it names."""
+    from density_planner_ros.bringup import NODES
     share = (ws / "install" / PKG / "share" / PKG).resolve()
     lib = (ws / "install" / PKG / "lib" / PKG).resolve()
     problems = []
     result = None
     for name in LAUNCH_FILES:
-        file = share / "launch" / name
-        compile(file.read_text(), str(file), "exec")
-        with tempfile.TemporaryDirectory(prefix="launch_stubs_") as stubs:
-            for rel, text in _LAUNCH_STUBS.items():
-                (Path(stubs) / rel).parent.mkdir(parents=True, exist_ok=True)
-                (Path(stubs) / rel).write_text(textwrap.dedent(text))
-            e = dict(env)
-            e["PYTHONPATH"] = stubs + os.pathsep + e.get("PYTHONPATH", "")
-            result = _run_json(_LAUNCH_EVAL, e, python, (str(file), json.dumps(arguments)))
+        result = evaluate_launch_file(share / "launch" / name, env, python, **arguments)
         nodes = result["nodes"]
         names = sorted(n["executable"] for n in nodes)
         if names != sorted(ros_nodes()):
@@ -365,7 +373,8 @@ def check_launch_file(ws: Path, env: dict[str, str], python: str = sys.executabl
             for p in files:
                 if not (Path(p).is_file() and Path(p).resolve().is_relative_to(share)):
                     problems.append(f"{name}: parameters file {p} not in {share}")
-            for d in (p for p in n.get("parameters", []) if isinstance(p, dict)):
+            for d in (p for p in n.get("parameters", []) if isinstance(p, dict)
+                      and n["executable"] in NODES):
                 if d.get("system") != arguments.get("system", "car"):
                     problems.append(f"{name}: {n['executable']} system {d.get('system')}")
                 world = d.get("world")
