@@ -223,8 +223,11 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
         ev["wall"] = time.monotonic() - record.t0
         record.events.append(ev)
 
+    odom: list[tuple[str, np.ndarray]] = []         # (frame, true state) as received
+    tf_static: list = []
+
     def on_odom(msg: Odometry) -> None:
-        record.path.append(cv.state_from_odometry(msg, config))
+        odom.append((msg.header.frame_id, cv.state_from_odometry(msg, config)))
 
     def on_plan(msg: ReferenceTrajectory) -> None:
         try:
@@ -274,6 +277,7 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
                           durability=qos.durability)
 
     for iface, callback in ((ifc.SIM_EVENTS, on_event), (ifc.ODOM, on_odom),
+                            (ifc.TF_STATIC, tf_static.append),
                             (ifc.SAFE_TRAJECTORY, on_plan), (ifc.SAFE_RISK_REPORT, on_report),
                             (ifc.RISK_REPORT, on_topic_report),
                             (ifc.REFERENCE_TRAJECTORY, on_reference),
@@ -303,7 +307,26 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         context.try_shutdown()
+    record.path = _odom_in_map(odom, tf_static, config.state_dim)
     return reason
+
+
+def _odom_in_map(odom: Sequence[tuple[str, np.ndarray]], tf_static: Sequence[Any],
+                 state_dim: int) -> list[np.ndarray]:
+    """The true path in the root frame of /tf_static (``map``, REP 105): /odom is in
+    ``odom``; a message whose frame has no transform (e.g. /tf_static not received) is
+    dropped rather than drawn in the wrong frame."""
+    from density_planner_ros.core.odometry import frame_pose, states_in_frame, static_frames
+    frames = static_frames(tf_static)
+    out = []
+    for frame, q in odom:
+        root = frame
+        while root in frames:
+            root = frames[root][0]
+        pose = frame_pose(frames, root, frame)
+        if pose is not None:
+            out.append(states_in_frame(q, pose, state_dim)[0])
+    return out
 
 
 def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str, Any]:
@@ -539,10 +562,11 @@ def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path)
 
 def demo_overrides(world, world_file: str | Path, *, estimator: str | None = None,
                    seed: int = 0, execute_segments: int | None = None, rate: float | None = None,
-                   extra: Mapping[str, Mapping[str, Any]] | None = None
-                   ) -> dict[str, dict[str, Any]]:
-    """Per-node ``-p`` overrides that make all nodes agree on the world."""
-    common = {"system": world.system}
+                   extra: Mapping[str, Mapping[str, Any]] | None = None,
+                   use_sim_time: bool = True) -> dict[str, dict[str, Any]]:
+    """Per-node ``-p`` overrides that make all nodes agree on the world and, with
+    ``use_sim_time`` (the default: the simulator drives time), on the simulator's /clock."""
+    common = {"system": world.system, "use_sim_time": bool(use_sim_time)}
     out = {
         "risk_estimator": {**common, "threshold": world.threshold},
         "reference_planner": {**common, "segments": world.segments,
@@ -569,8 +593,13 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
              rate: float | None = None, log_dir: str | Path | None = None,
              as_json: bool = False, extra: Mapping[str, Mapping[str, Any]] | None = None,
              quiet: bool = False, bag: str | Path | None = None,
-             namespace: str = "") -> tuple[int, dict[str, Any]]:
+             namespace: str = "", use_sim_time: bool = True) -> tuple[int, dict[str, Any]]:
     """The closed loop in separate processes; returns (exit code, summary).
+
+    ``use_sim_time`` (default true): the four nodes run on the simulator's /clock, so every
+    stamp, freshness rule, timer and timeout is in simulated time and ``rate`` speeds all
+    of it up; false: on the wall clock (at ``rate`` 1 the stamps then agree to within the
+    simulator's tick).
 
     With ``bag`` the run is recorded (the mcap_recorder node, started first so it sees the
     latched scenario) into that MCAP file. ``namespace`` (``r1``): every node, the monitor
@@ -586,7 +615,8 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
         raise ConfigError(f"ROS domain id must be in 0..232, got {domain}")
     logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="density_demo_"))
     overrides = demo_overrides(world, wfile.resolve(), estimator=estimator, seed=seed,
-                               execute_segments=execute_segments, rate=rate, extra=extra)
+                               execute_segments=execute_segments, rate=rate, extra=extra,
+                               use_sim_time=use_sim_time)
     record = RunRecord(system)
     t0 = time.monotonic()
     record.t0 = t0

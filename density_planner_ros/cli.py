@@ -364,7 +364,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                        domain_id=args.domain_id, png=args.png, estimator=args.estimator,
                        seed=args.seed, execute_segments=args.execute_segments,
                        rate=args.rate, log_dir=args.log_dir, as_json=args.json, extra=extra,
-                       namespace=args.namespace,
+                       namespace=args.namespace, use_sim_time=args.use_sim_time == "true",
                        bag=None if args.bag in ("", "none") else
                        (args.bag or f"bags/{args.system}_last_run.mcap"))
     return code
@@ -651,6 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--execute-segments", type=int, default=None,
                    help="segments per verified plan before re-planning (0: whole plan)")
     d.add_argument("--rate", type=float, default=None, help="simulated s per wall s")
+    d.add_argument("--use-sim-time", choices=("true", "false"), default="true",
+                   help="the nodes run on the simulator's /clock (default true; false: on "
+                        "the wall clock)")
     d.add_argument("--log-dir", default=None, help="node logs (default: a temporary directory)")
     d.add_argument("--namespace", default="", help="ROS namespace of the robot (r1: its "
                    "topics are /r1/scenario, ...), so several demos share one domain")
