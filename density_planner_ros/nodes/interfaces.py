@@ -150,12 +150,22 @@ ESTIMATE_RISK = _service(
 PLAN_REFERENCE = _service(
     "plan_reference", "density_planner_msgs/srv/PlanReference", "default",
     ["reference_planner"], ["replanner"], "A CasADi NLP plan from a start to a goal")
+#: the standard services of a managed node (rclpy.lifecycle), for every managed node
+#: ``<node>/change_state`` and ``<node>/get_state``; the lifecycle manager calls them
+CHANGE_STATE = _service(
+    "risk_estimator/change_state", "lifecycle_msgs/srv/ChangeState", "default",
+    ["risk_estimator"], ["lifecycle_manager"],
+    "Lifecycle transition (configure, activate, deactivate, cleanup, shutdown)")
+GET_STATE = _service(
+    "risk_estimator/get_state", "lifecycle_msgs/srv/GetState", "default",
+    ["risk_estimator"], ["lifecycle_manager"],
+    "Lifecycle state (unconfigured, inactive, active, finalized)")
 
 #: Every interface, in the README's order.
 INTERFACES: tuple[Interface, ...] = (
     SCENARIO, STATE_ESTIMATE, ODOM, TF, TF_STATIC, CLOCK, SIM_EVENTS, REFERENCE_TRAJECTORY,
     REFERENCE_PATH, RISK_REPORT, RISK_MARKERS, SAFE_TRAJECTORY, SAFE_PATH, SAFE_RISK_REPORT,
-    REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE)
+    REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE, CHANGE_STATE, GET_STATE)
 TOPICS: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "topic")
 SERVICES: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "service")
 
