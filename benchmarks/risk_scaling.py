@@ -38,11 +38,13 @@ SEGMENTS = (1, 4, 16)
 OBSTACLES = (0, 10, 100)
 
 
-def world(config, segments: int, obstacles: int, seed: int = 0):
-    """The plan and its discs (seeded): the far ones out of reach, one reachable."""
+def world(config, segments: int, obstacles: int, seed: int = 0, reachable: bool = True):
+    """The plan and its discs (seeded): the far ones out of reach, and (``reachable``) one
+    reachable disc."""
     rng = np.random.default_rng(seed)
     length = float(segments)                       # 1 m/s for N seconds
-    obs = [Obstacle((0.6, -0.35), 0.1)]            # reachable: surface 0.25 m from the route
+    # reachable: surface 0.25 m from the route
+    obs = [Obstacle((0.6, -0.35), 0.1)] if reachable else []
     for _ in range(obstacles):
         r = rng.uniform(0.1, 0.2)
         side = 1.0 if rng.uniform() < 0.5 else -1.0
@@ -61,29 +63,33 @@ def main() -> int:
     flow = make_flow("network", config)
     make_estimator("importance").estimate(world(config, 1, 1), flow)        # warm-up
     rows = []
-    for n in SEGMENTS:
-        for m in OBSTACLES:
-            sc = world(config, n, m)
-            res = [make_estimator("importance", seed=s).estimate(sc, flow)
-                   for s in range(args.repeats)]
-            if not all(r.valid for r in res):
-                raise SystemExit(f"invalid estimate: {res[0].reason}")
-            rows.append({"segments": n, "far_obstacles": m,
-                         "median_time_s": statistics.median(r.compute_time_s for r in res),
-                         "median_risk": statistics.median(r.total_risk for r in res)})
-    print("| segments | far obstacles (+1 reachable) | median time [ms] | median risk |")
-    print("|---|---|---|---|")
+    # the grid with one reachable disc, then the issue's own case: nothing in reach
+    grid = [(n, m, True) for n in SEGMENTS for m in OBSTACLES] + [(16, 100, False)]
+    for n, m, reachable in grid:
+        sc = world(config, n, m, reachable=reachable)
+        res = [make_estimator("importance", seed=s).estimate(sc, flow)
+               for s in range(args.repeats)]
+        if not all(r.valid for r in res):
+            raise SystemExit(f"invalid estimate: {res[0].reason}")
+        rows.append({"segments": n, "far_obstacles": m, "reachable_obstacles": int(reachable),
+                     "median_time_s": statistics.median(r.compute_time_s for r in res),
+                     "median_risk": statistics.median(r.total_risk for r in res)})
+    print("| segments | far obstacles | reachable obstacles | median time [ms] | median risk |")
+    print("|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['segments']} | {r['far_obstacles']} | {1e3 * r['median_time_s']:.1f} | "
-              f"{r['median_risk']:.2e} |")
+        print(f"| {r['segments']} | {r['far_obstacles']} | {r['reachable_obstacles']} | "
+              f"{1e3 * r['median_time_s']:.1f} | {r['median_risk']:.2e} |")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "risk_scaling.json").write_text(json.dumps(rows, indent=2) + "\n")
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for m in OBSTACLES:
-        sel = [r for r in rows if r["far_obstacles"] == m]
+        sel = [r for r in rows if r["far_obstacles"] == m and r["reachable_obstacles"]]
         ax.plot([r["segments"] for r in sel], [1e3 * r["median_time_s"] for r in sel], "o-",
-                label=f"{m} far obstacles")
+                label=f"{m} far obstacles + 1 reachable")
+    none = [r for r in rows if not r["reachable_obstacles"]]
+    ax.plot([r["segments"] for r in none], [1e3 * r["median_time_s"] for r in none], "k*",
+            ms=10, label="100 far obstacles, none reachable")
     ax.axhline(50, color="k", ls="--", lw=0.8)
     ax.text(1, 52, "target 50 ms (16 segments x 100)", fontsize=7)
     ax.set_xscale("log", base=2)
