@@ -73,9 +73,13 @@ def namespace_arguments(namespace: str = "") -> list[str]:
     return out
 
 
-def manager_command(namespace: str = "", managed: Sequence[str] = MANAGED) -> list[str]:
-    """The lifecycle manager's command line: it configures and activates ``managed``."""
-    return node_command(LIFECYCLE_MANAGER, {"node_names": list(managed)}, namespace=namespace)
+def manager_command(namespace: str = "", managed: Sequence[str] = MANAGED,
+                    use_sim_time: bool = False) -> list[str]:
+    """The lifecycle manager's command line: it configures and activates ``managed``
+    (``use_sim_time``: its stamps and check timer on /clock, like the nodes it manages)."""
+    return node_command(LIFECYCLE_MANAGER, {"node_names": list(managed),
+                                            "use_sim_time": bool(use_sim_time)},
+                        namespace=namespace)
 
 
 def node_command(name: str, overrides: Mapping[str, Any] | None = None,
@@ -629,7 +633,7 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
             group.start("mcap_recorder", recorder_command(bag, namespace=namespace))
         for name in NODES:
             group.start(name, node_command(name, overrides[name], namespace=namespace))
-        group.start(LIFECYCLE_MANAGER, manager_command(namespace))
+        group.start(LIFECYCLE_MANAGER, manager_command(namespace, use_sim_time=use_sim_time))
         reason = _monitor(system, world, record, timeout, group, domain, namespace)
     finally:
         t_stop = time.monotonic()

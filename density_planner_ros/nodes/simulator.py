@@ -92,7 +92,8 @@ class Simulator(Node):
         # simulated time [ns]: the wall clock at start-up + the session's simulated seconds
         self.sim_epoch_ns = time.time_ns()
         self.pub_clock = publisher(self, ifc.CLOCK)
-        self.pub_clock.publish(ClockMsg(clock=cv.ns_to_stamp(self.sim_epoch_ns)))
+        self.clock_published_ns = -1
+        self._publish_clock()
         self.pub_tf = publisher(self, ifc.TF)
         self.pub_tf_static = publisher(self, ifc.TF_STATIC)
         self.pub_scenario = publisher(self, ifc.SCENARIO)
@@ -155,7 +156,7 @@ class Simulator(Node):
         steps = int(self.step_budget)
         self.step_budget -= steps
         self.session.advance(min(steps, 50))    # after a stall, do not jump more than 1 s
-        self.pub_clock.publish(ClockMsg(clock=cv.ns_to_stamp(self._now_ns())))
+        self._publish_clock()
 
     # ------------------------------------------------------------------ outputs
     def _now_ns(self) -> int:
@@ -164,7 +165,16 @@ class Simulator(Node):
         sim_s = 0.0 if session is None else session.sim_time
         return self.sim_epoch_ns + int(round(sim_s * 1e9))
 
+    def _publish_clock(self) -> None:
+        """/clock at the current simulated time, once per value: after every tick and
+        before anything stamped later (so no stamp is ever ahead of /clock)."""
+        now = self._now_ns()
+        if now > self.clock_published_ns:
+            self.clock_published_ns = now
+            self.pub_clock.publish(ClockMsg(clock=cv.ns_to_stamp(now)))
+
     def _emit(self, out: object) -> None:
+        self._publish_clock()
         stamp = cv.ns_to_stamp(self._now_ns())
         frame, child = self.session.settings.frame_id, self.node_settings.child_frame_id
         odom = self.node_settings.odom_frame_id
