@@ -31,6 +31,7 @@ def test_names_are_relative_except_the_ros_globals():
     assert ifc.REPLANNER_STATUS.resolved("/r2/") == "/r2/replanner/status"
     assert ifc.DIAGNOSTICS.resolved("r1") == "/diagnostics"
     assert ifc.SCENARIO.resolved("") == "/scenario"
+    assert ifc.TF.resolved("r1") == "/r1/tf" and ifc.TF.resolved("") == "/tf"
     assert ifc.SCENARIO.latched and not ifc.RISK_REPORT.latched
 
 
@@ -69,8 +70,9 @@ def test_replay_namespace_moves_the_robot_and_keeps_the_globals():
     assert move("/r1/scenario") == "/r2/scenario"
     assert move("/r1/replanner/status") == "/r2/replanner/status"
     assert move("/diagnostics") == "/diagnostics"
-    root = namespace_mover(["/scenario", "/odom", "/other", "/diagnostics"], "/r3")
+    root = namespace_mover(["/scenario", "/odom", "/tf", "/other", "/diagnostics"], "/r3")
     assert root("/odom") == "/r3/odom" and root("/other") == "/other"
+    assert root("/tf") == "/r3/tf"
     assert root("/diagnostics") == "/diagnostics"
     back = namespace_mover(["/r1/scenario"], "/")
     assert back("/r1/scenario") == "/scenario"

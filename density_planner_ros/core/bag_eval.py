@@ -353,7 +353,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
         ns = ifc.bag_namespace(reader.topics, namespace)
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
-    full = {rel: ifc.resolve(rel, ns) for rel in TOPIC_TYPES}   # the bag's topic names
+    full = {rel: ifc.by_name(rel).resolved(ns) for rel in TOPIC_TYPES}  # the bag's names
     relative = {v: k for k, v in full.items()}
     t_scenario, t_estimate, t_odom, t_events, t_tf_static = (full[i.name] for i in (
         ifc.SCENARIO, ifc.STATE_ESTIMATE, ifc.ODOM, ifc.SIM_EVENTS, ifc.TF_STATIC))

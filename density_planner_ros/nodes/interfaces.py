@@ -58,8 +58,13 @@ class Interface:
         return self.qos in ("latched", "events")
 
     def resolved(self, namespace: str = "") -> str:
-        """The fully qualified name in ``namespace`` (``"r1"``, ``"/r1"``; empty: root)."""
-        return resolve(self.name, namespace)
+        """The fully qualified name a robot in ``namespace`` (``"r1"``, ``"/r1"``; empty:
+        the root) uses, with the bringup's remappings: a relative name, or a global one
+        that is :attr:`remap_in_namespace`, resolves into it."""
+        ns = normalize_namespace(namespace)
+        if self.remap_in_namespace and ns:
+            return ns + self.name
+        return resolve(self.name, ns)
 
     def msg_class(self) -> Any:
         """The installed Python class of :attr:`type` (needs the ROS packages)."""

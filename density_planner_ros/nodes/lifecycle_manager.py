@@ -193,7 +193,13 @@ class LifecycleManager(Node):
         lost: set[str] = set()
         while self.check_period > 0 and not self.stop.wait(self.check_period):
             for name in self.node_names:
-                state = self.client.state(name, timeout=max(self.check_period, 1.0))
+                try:
+                    state = self.client.state(name, timeout=max(self.check_period, 1.0))
+                except Exception as exc:  # the context is shutting down (SIGINT)
+                    if self.stop.is_set() or not self.context.ok():
+                        return
+                    self.get_logger().warning(f"get_state of {name}: {exc}")
+                    continue
                 self.states[name] = state or "no answer"
                 if state is None:
                     if name not in lost:

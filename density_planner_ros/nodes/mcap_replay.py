@@ -181,14 +181,16 @@ def namespace_mover(topics: Iterable[str], namespace: str | None) -> Callable[[s
     """``--namespace NS``: the name a recorded topic is published under. The bag's robot
     namespace is found from its ``.../scenario`` topic (nodes/interfaces.bag_namespace);
     the topics under it (a bag recorded at the root: the package's relative topics of
-    nodes/interfaces.py) move to NS, global ones (/diagnostics, /clock, ...) stay. None:
+    nodes/interfaces.py and /tf, /tf_static, /clock, which the bringup remaps into a
+    namespace) move to NS, global ones (/diagnostics, ...) stay. None:
     every name as recorded, as ``ros2 bag play`` does."""
     if namespace is None:
         return lambda name: name
     topics = list(topics)
     recorded = ifc.bag_namespace(topics)           # ValueError: several robots in the bag
     target = ifc.normalize_namespace(namespace)
-    own = {ifc.resolve(i.name) for i in ifc.TOPICS if not i.name.startswith("/")}
+    own = {i.resolved() for i in ifc.TOPICS
+           if not i.name.startswith("/") or i.remap_in_namespace}
 
     def move(name: str) -> str:
         if recorded and name.startswith(recorded + "/"):

@@ -12,6 +12,7 @@ import time
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_ros.bag.reader import BagReader
+from density_planner_ros.core.bag_eval import evaluate_bag
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes.common import qos_of
 from diagnostic_msgs.msg import DiagnosticArray
@@ -92,3 +93,5 @@ def test_two_namespaced_robots_share_a_domain_without_cross_talk(domain_id, prob
     assert ifc.SAFE_TRAJECTORY.resolved("r1") in names
     assert all(n.startswith("/r1/") or n == ifc.DIAGNOSTICS.name for n in names), names
     assert ifc.bag_namespace(names) == "/r1"
+    ev = evaluate_bag(bag, kinds=("safe",), max_plans=2)    # finds /r1 by itself
+    assert ev.run["goal_reached"] and ev.plans and all(p.valid for p in ev.plans)
