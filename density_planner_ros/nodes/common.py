@@ -17,6 +17,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -227,6 +229,26 @@ def declare_diagnostics_period(node: Node) -> float:
     f = DIAGNOSTICS_FIELD
     return declare(node, f.name, f.default, f.description, low=f.low, high=f.high,
                    read_only=f.read_only)
+
+
+def when_clock_starts(node: Node, callback: Callable[[], None]) -> None:
+    """Run ``callback`` once the node's clock reads a time: at once, or (``use_sim_time``
+    before the first /clock has been processed, when the clock reads 0) on the clock's
+    first jump. Work that stamps a message or judges a stamp's freshness waits for it: a
+    zero "now" would stamp "unstamped" and call every stamped input "from the future"."""
+    clock = node.get_clock()
+    if clock.now().nanoseconds > 0:
+        callback()
+        return
+    state = {"done": False}
+
+    def post(_jump: Any) -> None:
+        if not state["done"] and clock.now().nanoseconds > 0:
+            state["done"] = True
+            callback()
+    state["handle"] = clock.create_jump_callback(
+        JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None,
+                      on_clock_change=True), post_callback=post)
 
 
 def declare_freshness(node: Node) -> None:

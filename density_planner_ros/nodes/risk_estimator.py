@@ -76,7 +76,7 @@ from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               declare_freshness, declare_system,
                                               follow_parameters, publisher, run_node,
-                                              subscription)
+                                              subscription, when_clock_starts)
 from nav_msgs.msg import Odometry
 
 
@@ -147,6 +147,7 @@ class RiskEstimatorNode(LifecycleNode):
 
         self.lifecycle_state = "unconfigured"
         self.active = False
+        self._judging_at_clock_start = False
         self.config = self.system = self.flow = self.estimator = None
         self.service = None
         self._entities: list = []       # what on_configure / on_activate create
@@ -408,12 +409,24 @@ class RiskEstimatorNode(LifecycleNode):
         self.estimate = msg
         self.estimate_received_ns = self.get_clock().now().nanoseconds
 
+    def _judge_latest(self) -> None:
+        self._judging_at_clock_start = False
+        if self.reference is not None:
+            self._on_reference(self.reference)
+
     def _on_reference(self, msg: ReferenceTrajectory, received_ns: int | None = None) -> None:
         """Judge a reference (``received_ns``: when it arrived; None: now)."""
         self.reference = msg
         self.reference_received_ns = (self.get_clock().now().nanoseconds if received_ns is None
                                       else received_ns)
         if not self.report_on_topic or not self.active:
+            return
+        if self.get_clock().now().nanoseconds == 0:
+            # use_sim_time and no /clock processed yet (e.g. right after the model load):
+            # judge the latest reference when the clock starts, never with a zero "now"
+            if not self._judging_at_clock_start:
+                self._judging_at_clock_start = True
+                when_clock_starts(self, self._judge_latest)
             return
         unc, pose, frames, late = None, None, {}, []
         if self.estimate is not None:
