@@ -19,9 +19,10 @@
    evaluates (against stand-ins of launch/launch_ros, which are not installable here) to
    the demo's four nodes with executables and parameter files that exist.
 4. Starts every ROS node from ``lib/density_planner_ros/`` with its installed parameter
-   file, waits until all are on the graph, gets a RiskReport from risk_estimator over DDS
-   (service /estimate_risk and topic /risk_report), stops them with SIGINT and expects exit
-   code 0; every other executable must answer ``--help``.
+   file (the demo's four and the lifecycle_manager, which configures and activates the
+   managed risk_estimator), waits until all are on the graph, gets a RiskReport from
+   risk_estimator over DDS (service estimate_risk and topic risk_report), stops them with
+   SIGINT and expects exit code 0; every other executable must answer ``--help``.
 
 The functions are reused by test/test_colcon.py. Exit code 0 when everything holds.
 """
