@@ -49,6 +49,10 @@ class InProcessEstimator:
         rclpy.init(args=args, domain_id=domain_id)
         self.rclpy = rclpy
         self.node = RiskEstimatorNode()
+        # a managed node: configure (loads the model) and activate, as lifecycle_manager does
+        from rclpy.lifecycle import TransitionCallbackReturn
+        for transition in (self.node.trigger_configure, self.node.trigger_activate):
+            assert transition() == TransitionCallbackReturn.SUCCESS, transition.__name__
         self.reports: list[Any] = []
         real = self.node.pub_report
 
