@@ -19,7 +19,8 @@ from issue15_support import DEEP, DOMAIN_ALL, Probe, diagnostics_by_node, finite
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
-from density_planner_ros.bringup import NODES, ProcessGroup, demo_overrides, node_command  # noqa: E402
+from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
+                                         manager_command, node_command)
 from density_planner_ros.core.config import load_system_config  # noqa: E402
 from density_planner_ros.core.world import default_world_path, load_world  # noqa: E402
 
@@ -40,6 +41,7 @@ def test_every_node_publishes_diagnostics(tmp_path):
     try:
         for name in NODES:
             group.start(name, node_command(name, overrides[name]))
+        group.start("lifecycle_manager", manager_command())     # brings risk_estimator up
 
         def every_node_succeeded():
             d = diagnostics_by_node(arrays)
