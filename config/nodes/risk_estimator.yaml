@@ -10,8 +10,8 @@
     seed: 0
     threshold: 0.0001            # gamma
     report_on_topic: true        # check /reference_trajectory -> /risk_report, /risk_markers
-    marker_samples: 300          # 0 = no reachable-set markers
-    marker_stride: 10
+    marker_samples: 150          # 0 = no reachable-set markers
+    marker_stride: 5             # 150 x every 5th step: the points of 300 x every 10th, half the push
     markers_on_service: false
     max_segments: 200
     frame_id: map

@@ -113,10 +113,12 @@ class RiskEstimatorNode(LifecycleNode):
                                     "as text, e.g. '0.005'", read_only=True)
         self.report_on_topic = declare(self, "report_on_topic", True, "Check every "
                                        "/reference_trajectory and publish /risk_report")
-        self.marker_samples = declare(self, "marker_samples", 300, "Samples drawn in "
+        # 150 samples every 5th step: as many points as 300 every 10th, at half the push
+        # (benchmarks/marker_latency.py)
+        self.marker_samples = declare(self, "marker_samples", 150, "Samples drawn in "
                                       "/risk_markers' reachable set; 0 = no reachable set",
                                       low=0, high=100000)
-        self.marker_stride = declare(self, "marker_stride", 10, "Draw the reachable set every "
+        self.marker_stride = declare(self, "marker_stride", 5, "Draw the reachable set every "
                                      "this many steps", low=1, high=1000)
         self.markers_on_service = declare(self, "markers_on_service", False, "Also publish "
                                           "/risk_markers for /estimate_risk requests")
