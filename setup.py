@@ -26,6 +26,7 @@ setup(
         share("config/scenarios", "config/scenarios/*.yaml"),
         share("config/nodes", "config/nodes/*.yaml"),
         share("config/worlds", "config/worlds/*.yaml"),
+        share("config/views", "config/views/*"),    # the RViz config and Foxglove layout
         share("models", "models/*.pt"),
         share("launch", "launch/*.launch.py"),
         share("bags", "bags/*_demo.mcap"),  # the shipped runs, not bags/<system>_last_run.mcap
