@@ -16,7 +16,7 @@ _spec = importlib.util.spec_from_file_location("readme_tables", TOOL)
 tables = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(tables)
 #: the tool constructs the nodes (not spun): keep that off the other tests' domains
-DOMAIN = os.environ.get("DENSITY_README_DOMAIN", "84")
+DOMAIN = os.environ.get("DENSITY_README_DOMAIN", "89")
 
 
 def test_readme_is_generated_from_the_code():

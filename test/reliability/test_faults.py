@@ -4,7 +4,8 @@ The loop must fail towards "do not move": nothing unverified is published as saf
 simulator holds the robot at the end of its last verified segment, and when the node is
 started again the loop resumes and reaches the goal. Killing the recorder must not
 disturb the loop at all. Each run is the default car world in real time on its own ROS
-domain, bounded in time.
+domain, bounded in time. The lifecycle variant: risk_estimator deactivated mid-run (not
+killed) holds the robot the same way, and activate resumes the loop.
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from density_planner_ros.core.world import default_world_path, load_world  # noq
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
 
 DOMAINS = {"risk_estimator": 65, "replanner": 66, "reference_planner": 67, "mcap_recorder": 68}
+DOMAIN_LIFECYCLE = 59
 
 
 def _finished(watch: Watch) -> str | None:
@@ -95,3 +97,47 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
     finally:
         watch.close()
         group.stop()
+
+
+def test_deactivated_estimator_holds_the_robot_and_activate_resumes(tmp_path):
+    """The lifecycle instead of a kill: risk_estimator deactivated mid-run refuses every
+    request as "not active", the replanner has no certificate, so the robot holds and no
+    plan is verified; the lifecycle manager leaves a deliberate deactivation alone (the
+    node still answers); activate again and the loop resumes to the goal."""
+    from density_planner_ros.nodes.lifecycle_manager import LifecycleClient
+    wfile = default_world_path("car")
+    overrides = demo_overrides(load_world(wfile, load_system_config("car")), wfile)
+    group = ProcessGroup(DOMAIN_LIFECYCLE, tmp_path / "logs")
+    watch = Watch(DOMAIN_LIFECYCLE)
+    lc = LifecycleClient(watch.node, wait=lambda f, t: watch.spin_until(f.done, t, group))
+    try:
+        for name in NODES:
+            group.start(name, node_command(name, overrides[name]))
+        group.start("lifecycle_manager", manager_command())
+        assert watch.spin_until(lambda: len(watch.named("segment_done")) >= 1, 60, group), \
+            "the loop never started moving"
+        assert lc.change("risk_estimator", "deactivate", 10.0) == (True, "inactive")
+        t_off = time.monotonic()
+        assert watch.spin_until(lambda: any(t > t_off for t, _ in watch.named("holding")),
+                                15, group), "the robot did not stop"
+        t_hold = min(t for t, _ in watch.named("holding") if t > t_off)
+        watch.spin_for(5.0)
+        held = np.array([p for t, p in watch.odom if t > t_hold + 0.2])
+        assert len(held) > 20 and np.ptp(held, axis=0).max() < 1e-9, "the robot moved"
+        assert not [pid for pid, t in watch.plans.items() if t > t_off + 1.0], \
+            "plans verified while the estimator was inactive"
+        assert lc.state("risk_estimator", 5.0) == "inactive"     # the manager left it so
+        assert lc.change("risk_estimator", "activate", 10.0) == (True, "active")
+        assert watch.spin_until(lambda: _finished(watch) is not None, 90, group), \
+            "the loop did not resume after activate"
+        assert _finished(watch) == "goal_reached"
+        for _, e in watch.events:                        # every executed plan was verified
+            if e.get("event") in ("executing", "continued"):
+                rep = watch.reports.get(e["plan_id"])
+                assert rep is not None and rep.valid and rep.safe, e["plan_id"]
+    finally:
+        watch.close()
+        codes = group.stop()
+    assert all(c == 0 for c in codes.values()), codes
+    log = (tmp_path / "logs" / "risk_estimator.log").read_text(errors="replace")
+    assert "not active" in log          # the refused requests were answered, and said why
