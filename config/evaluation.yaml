@@ -11,7 +11,7 @@
 #      is redrawn (up to 100 times, then the environment is discarded);
 #   4. `near_start.count` (uniform, inclusive) further obstacles beside the route near
 #      the start, where the initial uncertainty is still large (it contracts from
-#      3 sigma = 0.3 m to about 0.1 m in 1.4 s): centre `along` metres along the route,
+#      the 5-sigma support, 0.5 m, to about 0.1 m in 1.5 s): centre `along` metres along the route,
 #      on a random side, at the route's height, its surface `gap` metres from the
 #      straight route line. The distance-based baselines meet them with too little
 #      clearance, the reachability baseline with too much.
