@@ -61,10 +61,11 @@ class LifecycleClient:
     by hand passes its own (e.g. ``lambda f, t: probe.spin_until(f.done, t)``).
     """
 
-    def __init__(self, node: Node,
-                 wait: Callable[[Any, float], bool] = _wait_thread) -> None:
+    def __init__(self, node: Node, wait: Callable[[Any, float], bool] = _wait_thread,
+                 should_stop: Callable[[], bool] = lambda: False) -> None:
         self.node = node
         self.wait = wait
+        self.should_stop = should_stop      # ends every wait early (the manager's SIGINT)
         self._clients: dict[str, tuple[Any, Any]] = {}
 
     def _pair(self, name: str) -> tuple[Any, Any]:
@@ -76,13 +77,16 @@ class LifecycleClient:
     def _call(self, client: Any, request: Any, timeout: float) -> Any | None:
         deadline = time.monotonic() + timeout
         while not client.service_is_ready():
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or self.should_stop():
                 return None
             self.wait(_Never(), min(0.05, max(deadline - time.monotonic(), 0.0)))
         future = client.call_async(request)
-        if not self.wait(future, max(deadline - time.monotonic(), 0.0)) or not future.done():
-            client.remove_pending_request(future)
-            return None
+        while not future.done():
+            left = deadline - time.monotonic()
+            if left <= 0 or self.should_stop():
+                client.remove_pending_request(future)
+                return None
+            self.wait(future, min(left, 0.1))
         return future.result()
 
     def state(self, name: str, timeout: float = 10.0) -> str | None:
@@ -155,7 +159,7 @@ class LifecycleManager(Node):
         self.stop = threading.Event()
         self.states: dict[str, str] = {}
         self.outcome = "waiting" if self.autostart else "autostart off"
-        self.client = LifecycleClient(self)
+        self.client = LifecycleClient(self, should_stop=self.stop.is_set)
         self.health = Health(self, "lifecycle", self.diagnostics_period,
                              values=lambda: {"managed_nodes": ",".join(self.node_names),
                                              "bring_up": self.outcome,
@@ -180,6 +184,8 @@ class LifecycleManager(Node):
         """The worker: bring every node up, then watch them."""
         ok, what = self.client.bring_up(self.node_names, self.transition_timeout,
                                         log=self.get_logger().info)
+        if self.stop.is_set():      # shut down during the bring-up: nothing to report
+            return
         self.outcome = what
         if ok:
             self.health.success()
@@ -194,7 +200,8 @@ class LifecycleManager(Node):
         while self.check_period > 0 and not self.stop.wait(self.check_period):
             for name in self.node_names:
                 try:
-                    state = self.client.state(name, timeout=max(self.check_period, 1.0))
+                    # generous: a busy node (a long risk check) answers late, not never
+                    state = self.client.state(name, timeout=max(self.check_period, 5.0))
                 except Exception as exc:  # the context is shutting down (SIGINT)
                     if self.stop.is_set() or not self.context.ok():
                         return
