@@ -106,9 +106,10 @@ class RecedingHorizonSettings:
     continue_on_move: bool = setting(True, "At each segment start, prepare the next plan "
                                      "from the new estimate while the segment runs (false: "
                                      "plan only at holds)")
-    continuation_time: float = setting(0.6, "Wall-time budget of one on-the-move run; keep "
-                                       "it below the segment duration", unit="s",
-                                       range=(0.05, 3600.0))
+    continuation_time: float = setting(0.6, "Time budget of one on-the-move run on the "
+                                       "executive's clock (the node's: simulated with "
+                                       "use_sim_time); keep it below the segment duration",
+                                       unit="s", range=(0.05, 3600.0))
     resend_after: float = setting(5.0, "Re-publish the last verified plan if the robot "
                                   "still holds for it after this long", unit="s",
                                   range=(0.1, 3600.0))
