@@ -246,9 +246,13 @@ def when_clock_starts(node: Node, callback: Callable[[], None]) -> None:
         if not state["done"] and clock.now().nanoseconds > 0:
             state["done"] = True
             callback()
-    state["handle"] = clock.create_jump_callback(
+    handle = clock.create_jump_callback(
         JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None,
                       on_clock_change=True), post_callback=post)
+    # rcl keeps only a borrowed pointer to the handle: it must live as long as the clock,
+    # or the garbage collector frees it (a cycle through ``post``) and the next /clock
+    # update calls into freed memory (seen as segfaults and take_message errors)
+    node.__dict__.setdefault("_clock_jump_handles", []).append(handle)
 
 
 def declare_freshness(node: Node) -> None:
