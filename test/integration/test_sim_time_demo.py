@@ -6,9 +6,11 @@ on its own domain) with ``use_sim_time`` (the demo's default), recorded to MCAP 
 back with mcap-ros2-support (an independent reader). Over the execution (first
 ``executing`` event to ``goal_reached``): simulated seconds (the events' stamps) per wall
 second (their log times) are the rate. Every header stamp of every recorded topic lies on
-the recorded /clock (never ahead of the clock at the message's arrival, never before the
+the recorded /clock (never ahead of the clock at the message's arrival, give or take the
+recorder's order of taking topics, never before the
 simulator's start), the streams are monotone, and at rate 4 the stamps run away from the
-wall clock.
+wall clock. Every nav_msgs/Path (safe_path, reference_path) is its trajectory's states with its
+stamp and frame.
 """
 from __future__ import annotations
 
@@ -24,8 +26,9 @@ from density_planner_msgs.msg import SimEvent  # noqa: E402
 from density_planner_ros.bringup import run_demo  # noqa: E402
 
 BASE = int(os.environ.get("DENSITY_SIM_TIME_DEMO_DOMAIN", "138"))
-#: the simulator stamps a state and then publishes /clock for that tick
-CLOCK_TOLERANCE_S = 0.1
+#: the recorder takes each topic's messages in its own order: a message may be logged up to
+#: this long (wall) before the /clock message that was current when it was stamped
+ARRIVAL_ORDER_S = 0.1
 
 
 def _ns(stamp) -> int:
@@ -81,14 +84,14 @@ def _check_stamps(topics: dict, rate: float) -> None:
         k = 0
         latest = []
         for log_time, msg in msgs:
-            while k < len(clock) and clock[k][0] <= log_time:
+            while k < len(clock) and clock[k][0] <= log_time + ARRIVAL_ORDER_S * 1e9:
                 k += 1
             now = clock[k - 1][1] if k else first_clock
             for s in _stamps(msg):
                 if s == 0:          # an unset stamp: none should be
                     raise AssertionError(f"{topic}: unstamped message")
                 assert s >= start, f"{topic}: stamped before simulated time began"
-                assert s <= now + CLOCK_TOLERANCE_S * 1e9, \
+                assert s <= now, \
                     f"{topic}: stamp {(s - now) * 1e-9:.3f} s ahead of /clock at its arrival"
                 latest.append(s)
                 checked += 1
@@ -99,6 +102,22 @@ def _check_stamps(topics: dict, rate: float) -> None:
     (t0, m0), (t1, m1) = odom[len(odom) // 3], odom[-1]
     slope = (_ns(m1.header.stamp) - _ns(m0.header.stamp)) / (t1 - t0)
     assert slope == pytest.approx(rate, rel=0.2), slope            # not the wall clock
+
+
+def _check_paths(topics: dict) -> None:
+    """Every nav_msgs/Path is its trajectory's states: same stamp, frame and positions."""
+    for path_topic, traj_topic in (("/safe_path", "/safe_trajectory"),
+                                   ("/reference_path", "/reference_trajectory")):
+        trajs = {_ns(m.header.stamp): m for _, m in topics[traj_topic]}
+        assert len(topics[path_topic]) == len(topics[traj_topic]) > 0
+        for _, path in topics[path_topic]:
+            traj = trajs[_ns(path.header.stamp)]
+            assert path.header.frame_id == traj.header.frame_id == "map"
+            xy = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+            n = traj.state_dim
+            assert xy == [(traj.states[i], traj.states[i + 1])
+                          for i in range(0, len(traj.states), n)]
+            assert all(_ns(p.header.stamp) == _ns(path.header.stamp) for p in path.poses)
 
 
 def test_rate_four_takes_a_quarter_of_the_wall_time_per_simulated_second(tmp_path):
@@ -115,4 +134,5 @@ def test_rate_four_takes_a_quarter_of_the_wall_time_per_simulated_second(tmp_pat
     for topics, rate in ((bag1, 1.0), (bag4, 4.0)):
         assert {"/clock", "/tf", "/tf_static", "/odom", "/safe_path"} <= set(topics)
         _check_stamps(topics, rate)
+        _check_paths(topics)
     assert s4["sim_time_s"] > 0 and s1["sim_time_s"] > 0

@@ -80,6 +80,14 @@ def test_unsafe_reference_is_repaired_into_a_verified_plan(processes, probe, tmp
                    for ma in got["markers"])
     assert probe.spin_until(full_markers, 20.0, processes), \
         f"/risk_markers: {[sorted({m.ns for m in ma.markers}) for ma in got['markers']]}"
+    # latched: a viewer that subscribes only now still gets that check's markers, the
+    # reference red exactly where the report's running total is not certified
+    late: list = []
+    n.create_subscription(MarkerArray, "/risk_markers", late.append, LATCHED)
+    assert probe.spin_until(lambda: bool(late), 10.0, processes), "risk_markers not latched"
+    ref_markers = sorted((m for m in late[-1].markers if m.ns == "reference"),
+                         key=lambda m: m.id)
+    assert [m.color.r > 0.5 for m in ref_markers] == [not s.safe for s in rep.segments]
     # bad input is answered with an invalid report, and the node keeps serving
     bad = cv.trajectory_to_msg(cfg, states, controls, L, plan_id=99)
     bad.states = list(bad.states)[:-1]
