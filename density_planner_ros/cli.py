@@ -381,10 +381,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.samples is not None:
         _check_samples(args.samples)
     _check_out_dir(args.out)          # before the evaluation (minutes), not after it
-    report = evaluate(args.system, seed=args.seed, config_path=args.config,
-                      progress=not args.quiet, envs=args.envs, rollouts=args.rollouts,
-                      methods=tuple(args.methods) if args.methods else None,
-                      estimator=args.estimator, samples=args.samples, flow=args.flow)
+    if args.report:                   # render a saved run again: no planning, no rollouts
+        from density_planner_ros.core.config import ConfigError, read_yaml_file
+        from density_planner_ros.core.evaluation import EvaluationReport
+        try:
+            report = EvaluationReport.from_dict(read_yaml_file(args.report, "evaluation report"),
+                                                args.config)
+        except ConfigError as exc:
+            raise UsageError(f"{args.report}: {exc}") from exc
+        if report.system != args.system:
+            raise UsageError(f"{args.report} is a {report.system} evaluation, not {args.system}")
+    else:
+        report = evaluate(args.system, seed=args.seed, config_path=args.config,
+                          progress=not args.quiet, envs=args.envs, rollouts=args.rollouts,
+                          methods=tuple(args.methods) if args.methods else None,
+                          estimator=args.estimator, samples=args.samples, flow=args.flow)
     files = write_outputs(report, args.out)
     out = report.to_dict(details=False)
     out["files"] = files
@@ -681,6 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--config", default=None, help="default: config/evaluation.yaml")
     ev.add_argument("--out", default=str(DATA_DIR / "evaluation"),
                     help="directory for <system>_evaluation.json, _table.md, _fig8.png")
+    ev.add_argument("--report", default=None, metavar="JSON",
+                    help="render the table and plot of a saved <system>_evaluation.json "
+                         "again (after a change of the report's format) instead of running")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=cmd_evaluate)

@@ -305,6 +305,27 @@ def test_evaluate_cli_json_contract(tmp_path):
     assert len(details["environments"]) == 2
     assert math.isclose(details["methods"]["ours"]["feasibility"],
                         out["methods"]["ours"]["feasibility"])
+    # collision rates come with their pooled count and exact interval
+    for name, m in out["methods"].items():
+        plans = [e["outcomes"][name] for e in details["environments"]
+                 if e["outcomes"][name]["feasible"]]
+        assert m["rollouts_pooled"] == 2000 * len(plans)
+        assert m["collisions"] == sum(round(p["collision_probability"] * 2000) for p in plans)
+        lo, hi = m["collision_interval_95"]
+        assert lo <= m["collision_probability"] <= hi and hi > 0   # 0 collisions: hi > 0
+    # a saved run renders the same table again without planning
+    again = tmp_path / "again"
+    res2 = subprocess.run(
+        [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
+         "--config", str(cfg), "--report", str(out_dir / "car_evaluation.json"), "--quiet",
+         "--out", str(again)], capture_output=True, text=True, timeout=300)
+    assert res2.returncode == 0, res2.stderr
+    assert (again / "car_table.md").read_text() == (out_dir / "car_table.md").read_text()
+    bad = subprocess.run(
+        [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
+         "--report", str(cfg), "--out", str(tmp_path / "bad")],
+        capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "not an evaluation report" in bad.stderr
 
 
 def test_evaluate_cli_rejects_unknown_method(tmp_path):

@@ -53,6 +53,7 @@ from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.replanner import (BUDGETS, CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings, direct_replanner)
+from density_planner_ros.core.risk.result import clopper_pearson
 from density_planner_ros.core.scenario import build_scenario
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
@@ -365,9 +366,17 @@ class EvaluationReport:
         feas = [r for r in rows if r.feasible]
         probs = [r.collision_probability for r in feas if r.collision_probability is not None]
         n = len(rows)
+        # every feasible plan gets the same number of rollouts, so the mean of the plans'
+        # rates is the pooled rate: collisions over all their rollouts, with its exact
+        # (Clopper-Pearson) interval; a handful of collisions gives a wide one
+        collisions = int(sum(round(p * self.settings.rollouts) for p in probs))
+        trials = len(probs) * self.settings.rollouts
         out: dict[str, Any] = {
             "feasibility": (len(feas) / n) if n else 0.0,
             "collision_probability": float(np.mean(probs)) if probs else None,
+            "collisions": collisions, "rollouts_pooled": trials,
+            "collision_interval_95": list(clopper_pearson(collisions, trials)) if trials
+            else None,
             "median_plan_time_s": _median([r.plan_time_s for r in rows]),
             "feasible_envs": len(feas),
             "max_collision_probability": float(np.max(probs)) if probs else None,
@@ -399,19 +408,53 @@ class EvaluationReport:
                 for env, outs in zip(self.environments, self.outcomes)]
         return out
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], config_path: str | Path | None = None
+                  ) -> "EvaluationReport":
+        """A report written by :meth:`to_dict` (``details=True``), to render its table and
+        plot again without re-running it; the settings it was run with come from the file,
+        the environment spec from the evaluation config."""
+        try:
+            system = str(data["system"])
+            _, spec, settings = load_evaluation_config(
+                system, config_path, envs=int(data["requested_envs"]),
+                rollouts=int(data["rollouts"]), methods=tuple(data["methods"]),
+                threshold=float(data["threshold"]), budget=str(data["budget"]),
+                estimator=str(data["estimator"]), samples=int(data["samples"]),
+                flow=str(data["flow"]), search=PerturbationSearch(**data["search"]),
+                replan_inflate=float(data["replan_inflate"]),
+                max_nlp_calls=int(data["max_nlp_calls"]))
+            envs, outcomes = [], []
+            for e in data["environments"]:
+                envs.append(Environment(int(e["index"]), int(e["attempt"]),
+                                        np.asarray(e["start"], float),
+                                        np.asarray(e["goal"], float),
+                                        tuple(Obstacle.from_dict(o) for o in e["obstacles"])))
+                outcomes.append({m: MethodOutcome(**{
+                    **o, "controls": None if o["controls"] is None
+                    else np.asarray(o["controls"], float)}) for m, o in e["outcomes"].items()})
+            return cls(system, int(data["seed"]), settings, spec, envs, outcomes,
+                       int(data["attempts"]), float(data["wall_time_s"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"not an evaluation report written with details: "
+                              f"{type(exc).__name__}: {exc}") from exc
+
     def table(self) -> str:
         """The per-method table (Markdown)."""
         lines = [f"{self.system}: {len(self.environments)} environments (seed {self.seed}), "
                  f"{self.settings.rollouts} true-system rollouts per feasible plan",
                  "",
-                 "| method | feasibility | mean collision probability | max | median plan time [s] |",
-                 "|---|---|---|---|---|"]
+                 "| method | feasibility | mean collision probability [95 % CP] "
+                 "| collisions / rollouts | max | median plan time [s] |",
+                 "|---|---|---|---|---|---|"]
         for m in self.settings.methods:
             s = self.summary(m)
             cp = s["collision_probability"]
             mx = s["max_collision_probability"]
+            ci = s["collision_interval_95"]
             lines.append(f"| {m} | {s['feasibility']:.2f} | "
-                         f"{'n/a' if cp is None else f'{cp:.2e}'} | "
+                         f"{'n/a' if cp is None else f'{cp:.2e} [{ci[0]:.1e}, {ci[1]:.1e}]'} | "
+                         f"{s['collisions']} / {s['rollouts_pooled']:.1e} | "
                          f"{'n/a' if mx is None else f'{mx:.2e}'} | "
                          f"{s['median_plan_time_s']:.2f} |")
         for m in ("ours", "reach"):
@@ -444,6 +487,12 @@ class EvaluationReport:
         # a mean of zero has no bar on the log axis; it is labelled "0" at the bottom
         floor = min([0.3 / self.settings.rollouts] + [c / 3 for c in positive])
         b.bar(x, [c or 0.0 for c in cps], color="tab:red")
+        # the pooled rate's 95 % Clopper-Pearson interval (from the floor when it starts at 0)
+        for xi, s, c in zip(x, sums, cps):
+            if s["collision_interval_95"] is not None:
+                lo, hi = s["collision_interval_95"]
+                b.plot([xi, xi], [max(lo, floor), hi], color="k", lw=1.2)
+                b.plot([xi - 0.12, xi + 0.12], [hi, hi], color="k", lw=1.2)
         b.set_yscale("log")
         b.set_ylim(floor, 2.0)
         b.axhline(self.settings.threshold, color="k", ls="--", lw=0.8)
@@ -453,7 +502,7 @@ class EvaluationReport:
             label = "n/a" if c is None else ("0" if c == 0 else f"{c:.1e}")
             b.text(xi, (c if c else floor) * 1.3, label, ha="center", va="bottom", fontsize=8)
         b.set_xticks(x, methods)
-        b.set_ylabel("mean collision probability")
+        b.set_ylabel("mean collision probability (95 % CP interval)")
         b.set_title(f"{self.system}: safety ({self.settings.rollouts} rollouts per plan)")
         fig.tight_layout()
         path = Path(path)
