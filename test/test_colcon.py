@@ -108,5 +108,9 @@ def test_nodes_from_the_install_tree_answer_over_dds(workspace, tmp_path):
     # ... only ever from the install tree
     service, topic = run["during"]["service"], run["during"]["topic"]
     assert service["valid"] and service["plan_id"] == 9001 and service["segments"] == 2
-    assert 0.0 <= service["total_risk"] <= 1.0 and service["threshold"] == pytest.approx(1e-4)
+    # Eq. 3's total is an expected number of steps inside (the default world's first disc
+    # is on this plan's line: many), the touch probability a probability
+    assert service["total_risk"] >= 0.0 and service["threshold"] == pytest.approx(1e-4)
+    assert 0.0 <= service["collision_probability"] <= service["collision_probability_upper"] <= 1
+    assert service["collision_probability"] <= max(service["total_risk"], 0.0) + 1e-12
     assert topic["valid"] and topic["plan_id"] > 9100 and topic["segments"] == 2

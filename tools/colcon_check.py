@@ -579,7 +579,8 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
 def _report_dict(r) -> dict[str, Any]:
     return {"plan_id": r.plan_id, "valid": r.valid, "safe": r.safe, "total_risk": r.total_risk,
             "threshold": r.threshold, "segments": len(r.segments), "reason": r.reason,
-            "compute_time": r.compute_time}
+            "compute_time": r.compute_time, "collision_probability": r.collision_probability,
+            "collision_probability_upper": r.collision_probability_upper}
 
 
 # ----------------------------------------------------------------- main
