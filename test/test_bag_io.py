@@ -329,6 +329,22 @@ def _chunk_messages(data: bytes, offset: int) -> set[tuple[int, int, bytes]]:
             if isinstance(m, Message)}
 
 
+def _chunk_definitions(data: bytes, offset: int) -> tuple[set[str], set[int]]:
+    """Topics whose Channel record, and ids of the Schema records, written inside the chunk
+    at ``offset`` (mcap lib)."""
+    import io
+    import struct
+
+    from mcap.records import Channel, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    (ln,) = struct.unpack_from("<Q", data, offset + 1)
+    rec = next(iter(StreamReader(io.BytesIO(data[offset:offset + 9 + ln]), skip_magic=True,
+                                 emit_chunks=True).records))
+    recs = list(breakup_chunk(rec))
+    return ({c.topic for c in recs if isinstance(c, Channel)},
+            {c.id for c in recs if isinstance(c, Schema)})
+
+
 def _independent_messages(path: Path) -> set[tuple[str, int, bytes]]:
     """(topic, log time, payload) read by the mcap library (seeking reader, summary), after
     checking that mcap_ros2 decodes every one from the file's schemas and that rosbags
@@ -366,11 +382,14 @@ def shipped():
     data_end = next(p + 9 + ln for p, op, ln in recs if op == 0x0F)
     with open(SHIPPED_BAG, "rb") as fh:
         reader = make_reader(fh)
-        topics = {c.id: c.topic for c in reader.get_summary().channels.values()}
+        summary = reader.get_summary()
+        topics = {c.id: c.topic for c in summary.channels.values()}
         msgs = {(ch.topic, m.log_time, bytes(m.data)) for _, ch, m in reader.iter_messages()}
-    assert len(msgs) == 553 and len(chunks) >= 5
+    # every message distinct, as many as the file's own statistics count
+    assert len(msgs) == summary.statistics.message_count > 100 and len(chunks) >= 5
     return {"data": data, "records": recs, "chunks": chunks, "data_end": data_end,
-            "messages": msgs, "topics": topics}
+            "messages": msgs, "topics": topics, "count": len(msgs),
+            "schema_of": {c.topic: c.schema_id for c in summary.channels.values()}}
 
 
 def _damaged(shipped, tmp_path: Path, at: int, new_length: int, summary: bool,
@@ -396,7 +415,7 @@ def test_bag_repair_reads_past_a_damaged_message_index_length(tmp_path, shipped,
     at, _, ln = next(r for r in shipped["records"] if r[1] == 0x07)
     bad = _damaged(shipped, tmp_path, at, ln ^ (1 << 40), summary)
     rep = _cli_repair(bad, tmp_path / "fixed.mcap")
-    assert rep["messages"] == 553 and rep["skipped_chunks"] == 0, rep
+    assert rep["messages"] == shipped["count"] and rep["skipped_chunks"] == 0, rep
     assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"]
     lines = rep["skipped"] + rep["recovered"]
     assert len(lines) == 1 and f"MESSAGE_INDEX record at byte {at}" in lines[0], lines
@@ -415,7 +434,7 @@ def test_bag_repair_reads_past_a_damaged_chunk_length(tmp_path, shipped, summary
     bad = _damaged(shipped, tmp_path, at, ln ^ change if change > 4096 else ln + change,
                    summary)
     rep = _cli_repair(bad, tmp_path / "fixed.mcap")
-    assert rep["messages"] == 553 and rep["chunks_read"] == len(shipped["chunks"]), rep
+    assert rep["messages"] == shipped["count"] and rep["chunks_read"] == len(shipped["chunks"]), rep
     assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"]
     assert rep["skipped"] == [] and len(rep["recovered"]) == 1, rep
     assert f"at byte {at}" in rep["recovered"][0] and "damaged" in rep["recovered"][0]
@@ -428,12 +447,20 @@ def test_bag_repair_loses_only_the_damaged_chunk(tmp_path, shipped, summary):
     at = shipped["chunks"][3]
     ln = next(r[2] for r in shipped["records"] if r[0] == at)
     lost = {(shipped["topics"][c], t, d) for c, t, d in _chunk_messages(shipped["data"], at)}
-    assert 0 < len(lost) < 553
+    assert 0 < len(lost) < shipped["count"]
     bad = _damaged(shipped, tmp_path, at, ln ^ (1 << 40), summary,
                    flip=(at + ln // 2, at + ln // 2 + 16))
     rep = _cli_repair(bad, tmp_path / "fixed.mcap")
-    assert rep["messages"] == 553 - len(lost), rep
-    assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"] - lost
+    # without a summary, a channel or schema first written inside the lost chunk is known
+    # nowhere else: its later messages cannot be given a topic or a type, and are counted
+    # as orphans (kept, they would make the file undecodable)
+    lost_topics, lost_schemas = _chunk_definitions(shipped["data"], at)
+    gone = set() if summary else {m for m in shipped["messages"] - lost
+                                  if m[0] in lost_topics or shipped["schema_of"][m[0]]
+                                  in lost_schemas}
+    assert rep["orphan_messages"] == len(gone), rep
+    assert rep["messages"] == shipped["count"] - len(lost) - len(gone), rep
+    assert _independent_messages(tmp_path / "fixed.mcap") == shipped["messages"] - lost - gone
     assert rep["skipped_chunks"] == 1 and len(rep["skipped"]) == 1, rep
     assert rep["skipped"][0].startswith(f"corrupt chunk at byte {at} skipped") and \
         "CRC" in rep["skipped"][0]
@@ -455,11 +482,11 @@ def _repair_text(src: Path, dst: Path) -> list[str]:
 
 def test_bag_reader_reads_every_chunk_around_a_damaged_one(tmp_path, shipped):
     """The project's reader (bag-info, bag-eval, replay): with a damaged chunk length and no
-    summary it used to stop there (154 of 553); now it reads on."""
+    summary it used to stop there (154 of 553 in the bag of the time); now it reads on."""
     at = shipped["chunks"][3]
     ln = next(r[2] for r in shipped["records"] if r[0] == at)
     bad = _damaged(shipped, tmp_path, at, ln ^ (1 << 40), summary=False)
     r = BagReader(bad)
-    assert not r.complete and r.message_count == 553, r.info()
+    assert not r.complete and r.message_count == shipped["count"], r.info()
     assert {(m.topic, m.log_time, m.data) for m in r.messages()} == shipped["messages"]
     assert "damaged length" in r.info()["problem"]

@@ -73,8 +73,8 @@ class RepairReport:
         lines += [f"  skipped: {s}" for s in self.skipped]
         lines += [f"  read past: {s}" for s in self.recovered]
         if self.orphan_messages:
-            lines.append(f"  dropped {self.orphan_messages} messages whose channel record "
-                         "was lost")
+            lines.append(f"  dropped {self.orphan_messages} messages whose channel or schema "
+                         "record was lost")
         return "\n".join(lines)
 
 
@@ -120,10 +120,13 @@ def repair(src: str | Path, dst: str | Path | None = None, *, compression: str =
             elif isinstance(rec, Message):
                 cid = channel_map.get(rec.channel_id)
                 if cid is None:
-                    ch = pending_channels.pop(rec.channel_id, None)
-                    if ch is None:
-                        orphans += 1  # a message of a channel whose record was lost
-                        continue      # (undecodable)
+                    ch = pending_channels.get(rec.channel_id)
+                    if ch is None or (ch.schema_id and ch.schema_id not in schema_map):
+                        # a message of a channel whose record, or whose schema, was lost
+                        # (undecodable: a reader could not tell its type)
+                        orphans += 1
+                        continue
+                    del pending_channels[rec.channel_id]
                     sid = schema_map.get(ch.schema_id, 0)
                     cid = writer.add_channel(ch.topic, writer.schema_names.get(sid, ""), sid,
                                              ch.metadata, ch.message_encoding)
@@ -140,6 +143,8 @@ def repair(src: str | Path, dst: str | Path | None = None, *, compression: str =
         if writer is None:
             raise ValueError(f"{src}: no MCAP header ({res.problem or 'empty file'})")
         for ch in pending_channels.values():   # channels without messages keep their place
+            if ch.schema_id and ch.schema_id not in schema_map:
+                continue                       # (unless their schema was lost)
             sid = schema_map.get(ch.schema_id, 0)
             channel_map[ch.id] = writer.add_channel(
                 ch.topic, writer.schema_names.get(sid, ""), sid, ch.metadata, ch.message_encoding)

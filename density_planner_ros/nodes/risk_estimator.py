@@ -199,22 +199,36 @@ class RiskEstimatorNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Serve: advertise /estimate_risk (once: it stays while inactive, to refuse) and
-        judge the latest reference that arrived while inactive."""
+        judge the latest reference that arrived while inactive. With ``use_sim_time`` and
+        no /clock processed yet the service is advertised when the clock starts: until
+        then every stamped request would look "from the future" and be refused, and a
+        caller waits for the service rather than taking refusals for unsafe plans."""
         self.active = True
         self.lifecycle_state = "active"
         if self.service is None:
-            # /estimate_risk: a deep queue, drained into the node's own backlog between checks
-            self._backlog_gc = self.create_guard_condition(self._serve_backlog)
-            qos = QoSProfile(depth=self.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-            self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
-                                               self._on_service, qos_profile=qos)
-            self._entities += [self._backlog_gc, self.service]
-        self.get_logger().info(f"active: {self.resolve_service_name(ifc.ESTIMATE_RISK.name)}")
+            when_clock_starts(self, self._advertise)
+        else:
+            self._advertised()
         if self.reference is not None:
             self._on_reference(self.reference, self.reference_received_ns)
         return TransitionCallbackReturn.SUCCESS
+
+    def _advertise(self) -> None:
+        """Create /estimate_risk: a deep queue, drained into the node's own backlog between
+        checks."""
+        if self.service is not None or self.config is None:   # cleaned up meanwhile
+            return
+        self._backlog_gc = self.create_guard_condition(self._serve_backlog)
+        qos = QoSProfile(depth=self.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
+                                           self._on_service, qos_profile=qos)
+        self._entities += [self._backlog_gc, self.service]
+        self._advertised()
+
+    def _advertised(self) -> None:
+        self.get_logger().info(f"active: {self.resolve_service_name(ifc.ESTIMATE_RISK.name)}")
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
