@@ -382,11 +382,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         _check_samples(args.samples)
     _check_out_dir(args.out)          # before the evaluation (minutes), not after it
     if args.report:                   # render a saved run again: no planning, no rollouts
-        from density_planner_ros.core.config import ConfigError, read_yaml_file
+        from density_planner_ros.core.config import ConfigError
         from density_planner_ros.core.evaluation import EvaluationReport
-        try:
-            report = EvaluationReport.from_dict(read_yaml_file(args.report, "evaluation report"),
-                                                args.config)
+        try:                          # JSON, not YAML: YAML 1.1 reads 1e-05 as a string
+            data = json.loads(Path(args.report).read_text(encoding="utf-8"))
+            report = EvaluationReport.from_dict(data, args.config)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise UsageError(f"{args.report}: not readable as JSON: {exc}") from exc
         except ConfigError as exc:
             raise UsageError(f"{args.report}: {exc}") from exc
         if report.system != args.system:

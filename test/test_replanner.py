@@ -321,9 +321,11 @@ def test_evaluate_cli_json_contract(tmp_path):
          "--out", str(again)], capture_output=True, text=True, timeout=300)
     assert res2.returncode == 0, res2.stderr
     assert (again / "car_table.md").read_text() == (out_dir / "car_table.md").read_text()
+    not_report = tmp_path / "not_report.json"
+    not_report.write_text(json.dumps({"system": "car", "envs": 2}))
     bad = subprocess.run(
         [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
-         "--report", str(cfg), "--out", str(tmp_path / "bad")],
+         "--report", str(not_report), "--out", str(tmp_path / "bad")],
         capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "not an evaluation report" in bad.stderr
 

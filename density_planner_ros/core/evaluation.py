@@ -430,9 +430,16 @@ class EvaluationReport:
                                         np.asarray(e["start"], float),
                                         np.asarray(e["goal"], float),
                                         tuple(Obstacle.from_dict(o) for o in e["obstacles"])))
-                outcomes.append({m: MethodOutcome(**{
+                outs = {m: MethodOutcome(**{
                     **o, "controls": None if o["controls"] is None
-                    else np.asarray(o["controls"], float)}) for m, o in e["outcomes"].items()})
+                    else np.asarray(o["controls"], float)}) for m, o in e["outcomes"].items()}
+                for o in outs.values():
+                    for name in ("plan_time_s", "collision_probability", "time_to_first_safe_s"):
+                        v = getattr(o, name)
+                        if v is not None and (isinstance(v, bool)
+                                              or not isinstance(v, (int, float))):
+                            raise ValueError(f"{o.method}: {name} is not a number: {v!r}")
+                outcomes.append(outs)
             return cls(system, int(data["seed"]), settings, spec, envs, outcomes,
                        int(data["attempts"]), float(data["wall_time_s"]))
         except (KeyError, TypeError, ValueError) as exc:
