@@ -76,7 +76,7 @@ def main() -> int:
             r = make_estimator(name, samples=n, seed=args.seed).estimate(sc, flows[ESTIMATORS[name]])
             results[name].append({"samples": n, "estimate": r.total_risk, "valid": r.valid,
                                   "time_s": r.compute_time_s})
-    print(f"\n| samples | " + " | ".join(f"{e} (time)" for e in ESTIMATORS) + " |")
+    print("\n| samples | " + " | ".join(f"{e} (time)" for e in ESTIMATORS) + " |")
     print("|---|" + "---|" * len(ESTIMATORS))
     for i, n in enumerate(counts):
         cells = [f"{results[e][i]['estimate']:.2e} ({results[e][i]['time_s']:.2f} s)"

@@ -82,9 +82,9 @@ def main() -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {}
-    print(f"| system | estimator | median time per segment | speed-up vs barycentric | "
-          f"median abs error | estimate / truth (min..max) | upper bound >= truth |\n"
-          f"|---|---|---|---|---|---|---|")
+    print("| system | estimator | median time per segment | speed-up vs barycentric | "
+          "median abs error | estimate / truth (min..max) | upper bound >= truth |\n"
+          "|---|---|---|---|---|---|---|")
     for system in CASES:
         sc = one_segment(system)
         gt = sized_ground_truth(sc, seed=4242, rel_se=0.015)

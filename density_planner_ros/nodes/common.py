@@ -231,6 +231,21 @@ def declare_diagnostics_period(node: Node) -> float:
                    read_only=f.read_only)
 
 
+def log_at(node: Node, level: str, text: str) -> None:
+    """Log ``text`` at ``level`` (debug, info, warning, else error) for the executives'
+    ``log`` callbacks; one call site per severity, since rclpy refuses a severity change
+    at a call site."""
+    log = node.get_logger()
+    if level == "debug":
+        log.debug(text)
+    elif level == "info":
+        log.info(text)
+    elif level == "warning":
+        log.warning(text)
+    else:
+        log.error(text)
+
+
 def when_clock_starts(node: Node, callback: Callable[[], None]) -> None:
     """Run ``callback`` once the node's clock reads a time: at once, or (``use_sim_time``
     before the first /clock has been processed, when the clock reads 0) on the clock's

@@ -61,7 +61,7 @@ from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, client, declare_diagnostics_period,
                                               declare_settings, declare_system,
-                                              follow_settings, publisher, run_node,
+                                              follow_settings, log_at, publisher, run_node,
                                               subscription)
 
 
@@ -222,16 +222,7 @@ class ReplannerNode(Node):
         self.health.refused(kind, reason)
 
     def _log(self, level: str, text: str) -> None:
-        # one call site per severity (rclpy refuses a severity change at a call site)
-        log = self.get_logger()
-        if level == "debug":
-            log.debug(text)
-        elif level == "info":
-            log.info(text)
-        elif level == "warning":
-            log.warning(text)
-        else:
-            log.error(text)
+        log_at(self, level, text)
 
     # ------------------------------------------------------------------ service adapters
     def _now_s(self) -> float:

@@ -58,7 +58,7 @@ from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes.common import (Health, declare_diagnostics_period,
                                               declare_settings, declare_system,
-                                              follow_settings, publisher, run_node,
+                                              follow_settings, log_at, publisher, run_node,
                                               subscription)
 
 
@@ -192,16 +192,7 @@ class Simulator(Node):
             self.pub_events.publish(cv.sim_event_to_msg(self.config, out, stamp, frame, child))
 
     def _log(self, level: str, text: str) -> None:
-        # one call site per severity (rclpy refuses a severity change at a call site)
-        log = self.get_logger()
-        if level == "debug":
-            log.debug(text)
-        elif level == "info":
-            log.info(text)
-        elif level == "warning":
-            log.warning(text)
-        else:
-            log.error(text)
+        log_at(self, level, text)
 
 
 def main(args=None) -> int:

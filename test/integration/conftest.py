@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import time
-from typing import Callable
 
 import pytest
 
