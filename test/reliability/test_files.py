@@ -334,7 +334,7 @@ def _events_bag(path: Path, extra_events: list[str]) -> dict:
     from density_planner_ros.core.config import load_system_config
     src = BagReader(BAG)
     config = load_system_config("car")
-    keep = ("/scenario", "/odom")
+    keep = ("/scenario", "/odom", "/tf_static")   # /odom is in odom: map -> odom with it
     good = []
     for raw, msg in src.decoded(["/sim_events"]):
         ev = json.loads(msg.data) if hasattr(msg, "data") else parse_sim_event(msg, config)[0]
@@ -383,7 +383,7 @@ def _typed_events_bag(path: Path) -> list:
     good = [ev(event=SimEvent.EXECUTING, hold_id=1, plan_id=5, planned_from=9, segments=1,
                plan_segments=1),
             ev(event=SimEvent.GOAL_REACHED, hold_id=1, sim_time=9.5, distance=0.2)]
-    keep = ("/scenario", "/odom")
+    keep = ("/scenario", "/odom", "/tf_static")   # /odom is in odom: map -> odom with it
     with BagWriter(path, overwrite=True) as w:
         for t in keep:
             info = src.topics[t]
@@ -464,7 +464,7 @@ def test_bag_eval_refuses_bad_numeric_flags_with_one_line(tmp_path, flag, value,
     (["--duration", "inf"], "--duration must be a finite number"),
     (["--start", "1e300"], "beyond the limit"),
     (["--start", "nan"], "--start must be a finite number"),
-    (["--start", "11"], "beyond the end of the bag"),
+    (["--start", "END+1"], "beyond the end of the bag"),
     (["--duration", "1e10"], "beyond the limit"),
     (["--rate", "inf"], "--rate must be a finite number"),
     (["--rate", "1e-300"], "--rate must be in"),
@@ -476,6 +476,7 @@ def test_replay_refuses_non_finite_and_absurd_times_with_one_line(args, keyword)
     """replay --start inf (and --duration inf, --start 1e300) was an OverflowError
     traceback; --start past the bag's end (10.4 s) a run with nothing to play; --delay inf
     a hang. Each is exit 2, one line on stderr, nothing on stdout."""
+    args = [str(_bag_seconds() + 1) if a == "END+1" else a for a in args]
     res = _run(["replay", str(BAG), "--delay", "0", "--json", *args])
     assert res.returncode == 2 and res.stdout == "", (res.stdout, res.stderr)
     lines = res.stderr.strip().splitlines()
@@ -483,9 +484,17 @@ def test_replay_refuses_non_finite_and_absurd_times_with_one_line(args, keyword)
         res.stderr
 
 
+def _bag_seconds() -> float:
+    """The shipped bag's span [s], from its own statistics (mcap library)."""
+    from mcap.reader import make_reader
+    with open(BAG, "rb") as fh:
+        st = make_reader(fh).get_summary().statistics
+    return (st.message_end_time - st.message_start_time) * 1e-9
+
+
 def test_replay_duration_past_the_end_plays_to_the_end():
-    res = _run(["replay", str(BAG), "--rate", "50", "--delay", "0", "--json", "--start", "10",
-                "--duration", "1000"])
+    res = _run(["replay", str(BAG), "--rate", "50", "--delay", "0", "--json", "--start",
+                f"{_bag_seconds() - 0.4:.3f}", "--duration", "1000"])
     assert res.returncode == 0, res.stderr
     stats = _json(res)
     assert stats["published"] > 0 and stats["bag_s"] <= 0.5
