@@ -49,6 +49,9 @@ STREAM = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
 #: nodes/interfaces.py's QoS keys as rclpy profiles.
 QOS_PROFILES: dict[str, QoSProfile] = {
     "latched": LATCHED, "events": EVENTS, "stream": STREAM, "report": REPORT,
+    "certified": QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL),
     "service_queue": QoSProfile(depth=200, history=HistoryPolicy.KEEP_LAST,
                                 reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.VOLATILE),

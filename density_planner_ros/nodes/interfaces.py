@@ -31,6 +31,8 @@ from typing import Any, Iterable
 QOS_TEXT = {
     "latched": "latched: reliable, transient local, keep last 1",
     "events": "reliable, transient local, keep last 20",
+    "certified": "reliable, transient local, keep last 10 (a viewer or recorder that "
+                 "discovers a restarted replanner late still gets its first plans)",
     "stream": "reliable, volatile, keep last 5",
     "report": "reliable, volatile, keep last 1",
     "service_queue": "reliable, keep last `service_queue_depth` (200)",
@@ -55,7 +57,7 @@ class Interface:
     @property
     def latched(self) -> bool:
         """Transient local: a late joiner (the recorder, a viewer) gets the last messages."""
-        return self.qos in ("latched", "events")
+        return self.qos in ("latched", "events", "certified")
 
     def resolved(self, namespace: str = "") -> str:
         """The fully qualified name a robot in ``namespace`` (``"r1"``, ``"/r1"``; empty:
@@ -130,13 +132,13 @@ RISK_MARKERS = _topic(
     "Obstacles, the reference coloured by segment safety, the reachable set by density "
     "(latched: a viewer opened later sees the last check)")
 SAFE_TRAJECTORY = _topic(
-    "safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "latched",
+    "safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "certified",
     ["replanner"], ["simulator", "demo_monitor"], "Verified plans only")
 SAFE_PATH = _topic(
-    "safe_path", "nav_msgs/msg/Path", "latched", ["replanner"], ["rviz / foxglove"],
+    "safe_path", "nav_msgs/msg/Path", "certified", ["replanner"], ["rviz / foxglove"],
     "safe_trajectory's states as a Path (same stamp and frame)")
 SAFE_RISK_REPORT = _topic(
-    "safe_risk_report", "density_planner_msgs/msg/RiskReport", "latched", ["replanner"],
+    "safe_risk_report", "density_planner_msgs/msg/RiskReport", "certified", ["replanner"],
     ["simulator", "demo_monitor"],
     "The RiskReport of the safe trajectory (same `plan_id`; `reason`: Algorithm 1's summary)")
 REPLANNER_STATUS = _topic(
