@@ -465,7 +465,7 @@ def cmd_bag_eval(args: argparse.Namespace) -> int:
     out = ev.to_dict()
     out["files"] = files
     _emit(out, args.json, lambda o: ev.table() + "\nwrote " + ", ".join(o["files"].values()))
-    return 0 if ev.all_agree else 3
+    return 0 if ev.reproduced else 3
 
 
 # ----------------------------------------------------------------- ros2 stand-ins

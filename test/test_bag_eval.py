@@ -195,5 +195,6 @@ def test_bag_eval_cli_writes_json_and_png(tmp_path, capsys):
     assert main(["bag-eval", str(bag), "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)
     summ = out["summary"]
-    assert summ["same_decision"] == summ["compared"] > 0 and Path(out["files"]["png"]).is_file()
+    assert summ["reproduced"] and summ["same_decision"] == summ["compared"] > 0
+    assert Path(out["files"]["png"]).is_file()
     assert Path(out["files"]["json"]).is_file()

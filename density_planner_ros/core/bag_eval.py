@@ -247,6 +247,16 @@ class BagEvaluation:
     def all_agree(self) -> bool:
         return all(p.agree for p in self.plans if p.agree is not None)
 
+    @property
+    def reproduced(self) -> bool:
+        """Every online verdict reproduced, and every certified (safe) plan's number too: a
+        /reference_trajectory judged on the topic path used whichever estimate the node held
+        when it arrived, which the bag's order pins down only to a message or two, so its
+        number may differ slightly where its verdict does not."""
+        compared = [p for p in self.plans if p.agree is not None]
+        return all(p.same_decision for p in compared) and \
+            all(p.agree for p in compared if p.kind == "safe")
+
     def summary(self) -> dict[str, Any]:
         compared = [p for p in self.plans if p.agree is not None]
         diffs = [p.abs_diff for p in compared if p.abs_diff is not None]
@@ -254,7 +264,7 @@ class BagEvaluation:
         return {"plans": len(self.plans), "compared": len(compared),
                 "agree": sum(1 for p in compared if p.agree),
                 "same_decision": sum(1 for p in compared if p.same_decision),
-                "all_agree": self.all_agree,
+                "all_agree": self.all_agree, "reproduced": self.reproduced,
                 "max_abs_diff": max(diffs) if diffs else None,
                 "max_rel_diff": max(rels) if rels else None,
                 "executed_plans": sum(1 for p in self.plans if p.executed),
