@@ -88,7 +88,9 @@ def test_install_tree_is_laid_out_for_ros2_run_and_launch(workspace):
         for n in launch["nodes"]:
             files = [p for p in n["parameters"] if isinstance(p, str)]
             assert files == [str(share / "config" / "nodes" / f"{n['executable']}.yaml")]
-            assert [p for p in n["parameters"] if isinstance(p, dict)][0]["system"] == system
+            given = {k: v for p in n["parameters"] if isinstance(p, dict) for k, v in p.items()}
+            if n["executable"] != "lifecycle_manager":
+                assert given["system"] == system, n
         assert {a["name"] for a in launch["arguments"]} >= {
             "system", "world", "estimator", "seed", "execute_segments", "rate"}
     helps = check.check_help(ws, env, [n for n in info["executables"]

@@ -284,12 +284,14 @@ class WeightedTally:
                 j, float(h[j]), self.per_step[j] / n, bool(prefix_up <= threshold), times[j],
                 std_error=float(h_se[j]),
                 risk_upper=upper_bound(h[j], h_se[j], int(h_n[j]), confidence, extra[j]),
-                prefix_upper=prefix_up, collision_probability=float(c[j]),
+                # an importance-weighted mean of an indicator can pass 1 when the event is
+                # near certain; a probability is reported clipped to [0, 1]
+                prefix_upper=prefix_up, collision_probability=min(1.0, float(c[j])),
                 collision_probability_upper=min(1.0, upper_bound(
                     c[j], c_se[j], int(c_n[j]), confidence, extra[j]))))
         last = self.segments - 1
         plan = {"std_error": float(H_se[last]), "total_risk_upper": out[last].prefix_upper,
-                "collision_probability": float(a[last]),
+                "collision_probability": min(1.0, float(a[last])),
                 "collision_probability_upper": min(1.0, upper_bound(
                     a[last], a_se[last], int(a_n[last]), confidence, extra[last])),
                 "unknown_mass": float(o[last])}
