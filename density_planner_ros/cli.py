@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from density_planner_ros.core.config import SYSTEMS, ConfigError, load_system_config
-from density_planner_ros.core.flow import FLOWS
-from density_planner_ros.core.network import ARCHITECTURES as ARCHES
-from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS
+from density_planner_ros.core.names import ARCHITECTURES as ARCHES
+from density_planner_ros.core.names import DEFAULT_ESTIMATOR, FLOWS
+from density_planner_ros.core.names import ESTIMATOR_NAMES as ESTIMATORS
 
 DATA_DIR = Path("data")
 #: Largest true-system Monte Carlo run (ground-truth -n, evaluate --rollouts)
@@ -348,7 +348,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """The closed loop: all four nodes as processes over DDS (density_planner_ros.bringup)."""
     import yaml
 
-    from density_planner_ros.bringup import NODES as NODE_NAMES, run_demo
+    from density_planner_ros.bringup import NODES as NODE_NAMES
+    from density_planner_ros.bringup import run_demo
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
     extra: dict[str, dict[str, object]] = {}
@@ -430,7 +431,11 @@ def cmd_bag_repair(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Publish a bag's messages with their recorded spacing (nodes.mcap_replay)."""
-    from density_planner_ros.nodes.mcap_replay import options_from_args, replay, stats_text
+    from density_planner_ros.nodes.mcap_replay import (
+        options_from_args,
+        replay,
+        stats_text,
+    )
     opts = options_from_args(args)
     try:
         opts.validate()
@@ -444,7 +449,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_bag_eval(args: argparse.Namespace) -> int:
     """Recompute every recorded plan's risk and compare with the online report and the run."""
     from density_planner_ros.bag.reader import BagError
-    from density_planner_ros.core.bag_eval import bad_events_text, evaluate_bag, write_outputs
+    from density_planner_ros.core.bag_eval import (
+        bad_events_text,
+        evaluate_bag,
+        write_outputs,
+    )
     if args.samples is not None:
         _check_samples(args.samples)
     for flag, v in (("--rtol", args.rtol), ("--atol", args.atol)):
@@ -741,10 +750,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from density_planner_ros.core.network import CheckpointError
     try:
         return int(args.func(args) or 0)
-    except (UsageError, ConfigError, CheckpointError, FileNotFoundError) as exc:
+    except (UsageError, ConfigError, FileNotFoundError) as exc:   # CheckpointError included
         print(f"density-planner {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

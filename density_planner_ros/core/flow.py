@@ -13,9 +13,14 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from density_planner_ros.core import names
 from density_planner_ros.core.config import ConfigError, SystemConfig
-from density_planner_ros.core.network import (LoadedModel, load_checkpoint, predict_errors_at,
-                                              predict_trajectories)
+from density_planner_ros.core.network import (
+    LoadedModel,
+    load_checkpoint,
+    predict_errors_at,
+    predict_trajectories,
+)
 from density_planner_ros.core.systems import TrackingSystem
 
 
@@ -166,7 +171,7 @@ class NetworkFlow:
 
 #: Flow models by name: the all-steps network (default, fast), the paper's network
 #: with time as an input, and the exact closed loop.
-FLOWS = ("network", "paper-network", "exact")
+FLOWS = names.FLOWS
 
 
 def checkpoint_file(system: str, arch: str = "trajectory") -> str:

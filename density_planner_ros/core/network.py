@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from density_planner_ros.core import names
 from density_planner_ros.core.config import ConfigError, SystemConfig
 
 CHECKPOINT_FORMAT = "density_planner_ros/flow-density/1"
@@ -45,7 +46,7 @@ class CheckpointError(ConfigError, RuntimeError):
     """
 
 
-ARCHITECTURES = ("time", "trajectory")
+ARCHITECTURES = names.ARCHITECTURES
 #: Optional skip paths beside the MLP body: ``bilinear`` adds a linear map of the products
 #: of (e0, d) with a quadratic polynomial in u_ref to the raw outputs (all-steps networks).
 #: The closed loop is nearly linear in (e0, d) for a fixed control, with coefficients that

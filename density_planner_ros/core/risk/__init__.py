@@ -16,20 +16,42 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
-from density_planner_ros.core.risk.base import (AUTO, Estimator, PrefixCache, SampleSet,
-                                                SegmentPush, propagate, reference_states,
-                                                relevant_obstacles)
-from density_planner_ros.core.risk.importance import ImportanceEstimator, MonteCarloEstimator
-from density_planner_ros.core.risk.result import (DEFAULT_CONFIDENCE, INVALID_KINDS,
-                                                  EstimateInvalid, RiskResult, SegmentRisk,
-                                                  clopper_pearson, guarded_estimate)
-from density_planner_ros.core.risk.stepwise import (BarycentricEstimator, NearestEstimator,
-                                                    ReachEstimator, StepwiseEstimator)
+from density_planner_ros.core import names
+from density_planner_ros.core.risk.base import (
+    AUTO,
+    Estimator,
+    PrefixCache,
+    SampleSet,
+    SegmentPush,
+    propagate,
+    reference_states,
+    relevant_obstacles,
+)
+from density_planner_ros.core.risk.importance import (
+    ImportanceEstimator,
+    MonteCarloEstimator,
+)
+from density_planner_ros.core.risk.result import (
+    DEFAULT_CONFIDENCE,
+    INVALID_KINDS,
+    EstimateInvalid,
+    RiskResult,
+    SegmentRisk,
+    clopper_pearson,
+    guarded_estimate,
+)
+from density_planner_ros.core.risk.stepwise import (
+    BarycentricEstimator,
+    NearestEstimator,
+    ReachEstimator,
+    StepwiseEstimator,
+)
 
 ESTIMATORS: dict[str, type[Estimator]] = {
     cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator,
                               ImportanceEstimator, ReachEstimator)}
-DEFAULT_ESTIMATOR = "importance"
+assert tuple(ESTIMATORS) == names.ESTIMATOR_NAMES, "core/names.py is out of date"
+DEFAULT_ESTIMATOR = names.DEFAULT_ESTIMATOR
 
 
 def make_estimator(name: str, **kwargs: Any) -> Estimator:
