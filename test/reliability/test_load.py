@@ -51,9 +51,11 @@ def test_fifty_hertz_references_for_a_minute(tmp_path):
     diags: list[dict[str, str]] = []
     n.create_subscription(RiskReport, "/risk_report",
                           lambda m: reports.append((time.monotonic(), m)), REPORT)
+    # the risk_estimator's statuses only (the lifecycle manager reports on /diagnostics too)
     n.create_subscription(DiagnosticArray, "/diagnostics",
                           lambda m: diags.extend({kv.key: kv.value for kv in s.values}
-                                                 for s in m.status), REPORT)
+                                                 for s in m.status
+                                                 if "risk_estimator" in s.name), REPORT)
     pub_scenario = n.create_publisher(Scenario, "/scenario", LATCHED)
     pub_ref = n.create_publisher(ReferenceTrajectory, "/reference_trajectory", LATCHED)
     try:
