@@ -202,14 +202,13 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile
 
     from density_planner_msgs.msg import ReferenceTrajectory, ReplanStatus, RiskReport, SimEvent
     from density_planner_ros.core.config import load_system_config
     from density_planner_ros.core.events import status_to_dict
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes import interfaces as ifc
-    from density_planner_ros.nodes.common import qos_of, subscription
+    from density_planner_ros.nodes.common import every_message, qos_of, subscription
     from nav_msgs.msg import Odometry
 
     config = load_system_config(system)
@@ -272,21 +271,14 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
         except Exception:  # a malformed status: not shown
             pass
 
-    # The monitor must see every message, not only the newest: the replanner can publish two
-    # plans and reports within milliseconds (a hold's plan, then its first continuation), and
-    # a depth-1 reader queue on a loaded machine keeps only the second, which would leave the
-    # first plan "unverified". Same reliability and durability, deeper reader queues.
-    def deep(qos):
-        return QoSProfile(depth=100, history=qos.history, reliability=qos.reliability,
-                          durability=qos.durability)
-
     for iface, callback in ((ifc.SIM_EVENTS, on_event), (ifc.ODOM, on_odom),
                             (ifc.TF_STATIC, tf_static.append),
                             (ifc.SAFE_TRAJECTORY, on_plan), (ifc.SAFE_RISK_REPORT, on_report),
                             (ifc.RISK_REPORT, on_topic_report),
                             (ifc.REFERENCE_TRAJECTORY, on_reference),
                             (ifc.REPLANNER_STATUS, on_status)):
-        subscription(node, iface, callback, deep(qos_of(iface)))
+        # every message, not only the newest: a missed report leaves its plan "unverified"
+        subscription(node, iface, callback, every_message(qos_of(iface)))
     reason = "timeout"
     deadline = record.t0 + timeout
     try:

@@ -66,6 +66,15 @@ def qos_of(iface: Interface) -> QoSProfile:
     return QOS_PROFILES[iface.qos]
 
 
+def every_message(qos: QoSProfile, depth: int = 100) -> QoSProfile:
+    """``qos`` with a deep reader queue (same history, reliability and durability): for a
+    monitor that must see every message. The replanner can publish two plans and reports
+    within milliseconds (a hold's plan, then its first continuation), and a depth-1 reader
+    on a loaded machine keeps only the second."""
+    return QoSProfile(depth=depth, history=qos.history, reliability=qos.reliability,
+                      durability=qos.durability)
+
+
 def publisher(node: Node, iface: Interface, qos: QoSProfile | None = None) -> Any:
     """A publisher of ``iface`` (its name, type and QoS from nodes/interfaces.py)."""
     return node.create_publisher(iface.msg_class(), iface.name, qos or qos_of(iface))

@@ -8,15 +8,13 @@ import numpy as np
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, SimEvent
 from density_planner_ros.core.config import load_system_config
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM
+from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM, every_message
 from nav_msgs.msg import Odometry
-from rclpy.qos import QoSProfile
 from ros_probe import Probe
 
 #: the latched topics with a deep history on this side: the watch must see every plan and
 #: report, also when two arrive while the test process is not scheduled (2 loaded cores)
-EVERY = QoSProfile(depth=100, history=LATCHED.history, reliability=LATCHED.reliability,
-                   durability=LATCHED.durability)
+EVERY = every_message(LATCHED)
 
 
 class Watch(Probe):
