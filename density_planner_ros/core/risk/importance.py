@@ -16,7 +16,6 @@ radius), so an obstacle out of reach costs next to nothing.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from density_planner_ros.core.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
                                                 reach_radius, reference_states)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
-                                                  upper_bound, z_value)
+                                                  upper_bound, with_point_estimates, z_value)
 from density_planner_ros.core.scenario import RiskScenario
 from density_planner_ros.core.systems import TrackingSystem
 
@@ -222,13 +221,8 @@ class TrajectoryEstimator(Estimator):
         args = (sc.threshold, self.confidence, result.excluded_mass, [elapsed] * sc.segments)
         segments, plan = tally.bound.segments_out(*args)
         if tally.nominal is not tally.bound:
-            point, point_plan = tally.nominal.segments_out(*args)
-            segments = [dataclasses.replace(s, risk=p.risk, per_step=p.per_step,
-                                            std_error=p.std_error,
-                                            collision_probability=p.collision_probability)
-                        for s, p in zip(segments, point)]
-            plan = {**plan, "std_error": point_plan["std_error"],
-                    "collision_probability": point_plan["collision_probability"]}
+            segments, plan = with_point_estimates((segments, plan),
+                                                  tally.nominal.segments_out(*args))
         for s in segments:
             if not (math.isfinite(s.risk) and math.isfinite(s.prefix_upper)):
                 raise EstimateInvalid("non-finite probability", segment=s.index,

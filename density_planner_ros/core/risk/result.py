@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -296,6 +296,21 @@ class WeightedTally:
                     a[last], a_se[last], int(a_n[last]), confidence, extra[last])),
                 "unknown_mass": float(o[last])}
         return out, plan
+
+
+def with_point_estimates(bound: tuple[list[SegmentRisk], dict[str, float]],
+                         point: tuple[list[SegmentRisk], dict[str, float]]
+                         ) -> tuple[list[SegmentRisk], dict[str, float]]:
+    """Segments and plan figures with the bounds and verdicts of ``bound`` (computed on the
+    obstacles inflated by the model margin) and the point estimates of ``point`` (the same
+    samples on the obstacles as given): the margin makes the check careful without biasing
+    the numbers it reports."""
+    segments = [replace(s, risk=p.risk, per_step=p.per_step, std_error=p.std_error,
+                        collision_probability=p.collision_probability)
+                for s, p in zip(bound[0], point[0])]
+    plan = {**bound[1], "std_error": point[1]["std_error"],
+            "collision_probability": point[1]["collision_probability"]}
+    return segments, plan
 
 
 def stepwise_segments(per_step: list[np.ndarray], variances: list[np.ndarray],

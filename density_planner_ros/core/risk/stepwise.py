@@ -29,7 +29,6 @@ over what it can follow, only reports it).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from abc import abstractmethod
@@ -42,7 +41,8 @@ from density_planner_ros.core.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, SampleSet,
                                                 inflated_radii, propagate, reference_states,
                                                 relevant_obstacles, scenario_key)
-from density_planner_ros.core.risk.result import EstimateInvalid, RiskResult, stepwise_segments
+from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, SegmentRisk,
+                                                  stepwise_segments, with_point_estimates)
 from density_planner_ros.core.scenario import RiskScenario
 from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
@@ -135,15 +135,15 @@ class StepwiseEstimator(Estimator):
                                  rng.bit_generator.state, tuple(done)))
         excluded = result.excluded_mass if self.counts_tail else 0.0
         lost = np.cumsum([x[3] for x in done])
-        segments, plan = stepwise_segments([x[0][0] for x in done], [x[1][0] for x in done],
-                                           sc.threshold, self.confidence, excluded,
-                                           [x[2] for x in done],
-                                           lost if self.counts_tail else ())
-        if done and done[0][0].shape[0] > 1:      # point estimates on the nominal obstacles
-            segments = [dataclasses.replace(s, risk=float(x[0][1].sum()), per_step=x[0][1],
-                                            std_error=math.sqrt(float(x[1][1].sum())))
-                        for s, x in zip(segments, done)]
-            plan = {**plan, "std_error": math.sqrt(sum(float(x[1][1].sum()) for x in done))}
+        def figures(row: int) -> tuple[list[SegmentRisk], dict[str, float]]:
+            """Segments and plan from one radius row (0: inflated, 1: as given)."""
+            return stepwise_segments([x[0][row] for x in done], [x[1][row] for x in done],
+                                     sc.threshold, self.confidence, excluded,
+                                     [x[2] for x in done], lost if self.counts_tail else ())
+
+        segments, plan = figures(0)
+        if done and done[0][0].shape[0] > 1:      # point estimates on the obstacles as given
+            segments, plan = with_point_estimates((segments, plan), figures(1))
         result.segments = segments
         result.std_error = plan["std_error"]
         result.total_risk_upper_value = plan["total_risk_upper"]
