@@ -219,6 +219,27 @@ def test_a_continuation_replaces_the_plan_without_a_stop(car):
     assert r.last("holding").reason == "end of verified segments"
 
 
+def test_planning_estimates_do_not_depend_on_the_timing(car):
+    """The same seed and plan give the same segment-start and hold estimates whether the
+    node's timer advances one step at a time or in bursts (a loaded machine), although the
+    streamed /state_estimate draws in between differ in number."""
+    runs = []
+    for chunk in (1, 13):
+        r = Rig(car, execute_segments=0)
+        r.offer(r.plan([[0.5, 0.0]] * 3), r.certificate(n=3))
+        for _ in range(-(-3 * L // chunk)):
+            r.s.advance(chunk)
+        starts = [e.estimate.state for e in r.events("segment_start")]
+        streamed = sum(isinstance(o, StateOut) for o in r.out)
+        runs.append((starts, r.last("holding").estimate.state, streamed, r.s.true_state))
+    (s1, h1, n1, x1), (s2, h2, n2, x2) = runs
+    assert len(s1) == len(s2) == 3 and n1 > n2
+    np.testing.assert_array_equal(x1, x2)
+    for a, b in zip(s1[1:] + [h1], s2[1:] + [h2]):
+        np.testing.assert_array_equal(a, b)
+    assert not np.allclose(s1[1], x1) and not np.array_equal(s1[1], s1[2])  # real noise
+
+
 def test_collision_and_goal_end_the_run(car):
     world = build_world(car, [0, 0, 0], [2.0, 0.0], 0.3, [{"center": [1.0, 0.0], "radius": 0.2}])
     r = Rig(car, world, require_safe_report=False, execute_segments=0)

@@ -18,7 +18,9 @@ from it), ``executing``, ``finished`` (goal or collision).
   hold, the one published when a segment starts -- has a unique ``estimate_id``, published
   with its event (``holding``, ``segment_start``). A plan says which one it was made from
   (``PlanInput.planned_from``): that id, not the plan's first state, decides whether it is
-  for the current hold or segment.
+  for the current hold or segment. Their noise comes from a generator keyed by (``seed``,
+  the estimate's index), so it does not depend on the wall-clock timing of the streamed
+  ``/state_estimate`` draws in between: a seed gives the same run under any load.
 * **At a hold** a plan is accepted when it was planned from the hold's estimate and (with
   ``require_safe_report``) a certificate with its plan_id certifies the whole plan,
   re-checked here (:func:`~density_planner_ros.core.certificate.certificate_problem`: the
@@ -160,8 +162,8 @@ class SimSession:
             tuple(settings.estimate_std_scale * v for v in self.uncertainty.std),
             self.uncertainty.disturbance_bounds, cut=self.uncertainty.cut)
         self.published_uncertainty = self.uncertainty
-        self.rng = np.random.default_rng(settings.seed)            # world draws, holds
-        self.rng_stream = np.random.default_rng([settings.seed, 1])  # estimates on the move
+        self.rng = np.random.default_rng(settings.seed)            # world, final estimate
+        self.rng_stream = np.random.default_rng([settings.seed, 1])  # streamed estimates
         e0, d = self.uncertainty.sample(1, self.rng)
         self.initial_error = e0[0]
         self.disturbance = d[0]
@@ -362,10 +364,10 @@ class SimSession:
         it; at the first segment of a plan accepted at a hold it is the hold's estimate."""
         if self.step > 0:
             self.published_uncertainty = self.estimate_uncertainty
-            state = self._draw_estimate(self.rng_stream)
+            self.estimate = self._planning_estimate()
         else:
-            state = self.estimate.state
-        self.estimate = Estimate(self._new_estimate_id(), state, self.published_uncertainty)
+            self.estimate = Estimate(self._new_estimate_id(), self.estimate.state,
+                                     self.published_uncertainty)
         self.segment_estimate_id = self.estimate.id
         self._publish_state(self.estimate)
         L = self.plan.steps_per_segment
@@ -414,8 +416,7 @@ class SimSession:
         self.segment_estimate_id = 0
         if self.hold_id > 1:
             self.published_uncertainty = self.estimate_uncertainty
-            self.estimate = Estimate(self._new_estimate_id(), self._draw_estimate(self.rng),
-                                     self.published_uncertainty)
+            self.estimate = self._planning_estimate()
         self._publish_state()
         self._hold_event()
 
@@ -455,6 +456,15 @@ class SimSession:
 
     def _event(self, kind: str, **fields) -> None:
         self.emit(SimEventData(kind, hold_id=self.hold_id, sim_time=self.sim_time, **fields))
+
+    def _planning_estimate(self) -> Estimate:
+        """A new estimate that plans are made from (a hold's, a segment start's). Its noise
+        is drawn from a generator of its own, keyed by (seed, its index), so a run's
+        estimates do not depend on how many streamed ones the timing put in between: the
+        same seed and plans give the same estimates under any load."""
+        eid = self._new_estimate_id()
+        rng = np.random.default_rng([self.settings.seed, 2, self._estimates])
+        return Estimate(eid, self._draw_estimate(rng), self.published_uncertainty)
 
     def _new_estimate_id(self) -> int:
         self._estimates += 1

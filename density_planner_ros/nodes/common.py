@@ -443,6 +443,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         name = node.get_name() if node is not None else Path(sys.argv[0]).stem or "node"
         print(f"[{name}] configuration error: {exc}", file=sys.stderr)
         code = 2
+    except Exception:
+        # SIGINT/SIGTERM shut the context down from the signal handler; a callback that was
+        # publishing at that moment raises (the publisher's context is invalid). That is
+        # the shutdown racing the callback, not a failure: exit 0. Any other error propagates.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)

@@ -35,6 +35,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 
 FAR = [(9.0, 9.0, 0.2)]                     # a world whose only obstacle is far away
 STRAIGHT = [[0.8, 0.0]] * 3                 # 2.4 m along the x axis in 3 s
+NAME = "risk_estimator: risk check"         # its status on /diagnostics
 
 
 class Rig:
@@ -95,9 +96,12 @@ class Rig:
         return self.probe.call(self.client, req, timeout).report
 
     def diagnostics(self) -> dict[str, str]:
+        """The risk_estimator's latest status after this call (the lifecycle manager also
+        publishes on /diagnostics, so wait for this node's own status by name)."""
         self.diags.clear()
-        assert self.probe.spin_until(lambda: bool(self.diags), 5.0, self.group)
-        return diagnostics_by_node(self.diags)["risk_estimator: risk check"]
+        assert self.probe.spin_until(lambda: NAME in diagnostics_by_node(self.diags), 10.0,
+                                     self.group), "no risk_estimator status on /diagnostics"
+        return diagnostics_by_node(self.diags)[NAME]
 
     def close(self) -> dict:
         self.probe.close()
