@@ -48,7 +48,7 @@ def test_clock_and_tf_tree_of_a_running_simulator(tmp_path):
     n.create_subscription(Odometry, "/state_estimate", got["est"].append,
                           qos_of(ifc.STATE_ESTIMATE))
     try:
-        group.start("simulator", node_command("simulator", {
+        sim = group.start("simulator", node_command("simulator", {
             "system": "car", "rate": RATE, "use_sim_time": True}))
         assert probe.spin_until(lambda: len(got["clock"]) > 5 and got["tf_static"], 30,
                                 group), "no /clock or /tf_static from the simulator"
@@ -57,7 +57,7 @@ def test_clock_and_tf_tree_of_a_running_simulator(tmp_path):
     finally:
         probe.close()
         codes = group.stop()
-    assert codes["simulator"] == 0
+    assert codes["simulator"] == 0, sim.tail()
 
     # /clock: simulated time at RATE x wall time, ahead of the wall clock, monotone
     (w0, _, c0), (w1, wall1, c1) = got["clock"][0], got["clock"][-1]
