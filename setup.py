@@ -26,6 +26,7 @@ setup(
         share("config/scenarios", "config/scenarios/*.yaml"),
         share("config/nodes", "config/nodes/*.yaml"),
         share("config/worlds", "config/worlds/*.yaml"),
+        share("config/maps", "config/maps/*"),            # office.pgm + .yaml (map_server)
         share("config/views", "config/views/*"),    # the RViz config and Foxglove layout
         share("models", "models/*.pt"),
         share("launch", "launch/*.launch.py"),
@@ -46,6 +47,7 @@ setup(
             "mcap_recorder = density_planner_ros.nodes.mcap_recorder:main",
             "mcap_replay = density_planner_ros.nodes.mcap_replay:main",
             "lifecycle_manager = density_planner_ros.nodes.lifecycle_manager:main",
+            "path_monitor = density_planner_ros.nodes.path_monitor:main",
         ],
     },
 )

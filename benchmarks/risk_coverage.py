@@ -1,9 +1,10 @@
 """Risk you can trust (issue 14): the default estimator against true-system ground truth on
 rare-event cases, with its upper bound's coverage and the safe verdict.
 
-    python benchmarks/risk_coverage.py [--seeds 10] [--samples 1000] [--flow network|exact]
-        [--estimator importance] [--model-margin auto] [--cases '*.yaml']
-        [--out benchmarks/results] [--fresh-truth] [--truth-only] [--record-truth]
+    python benchmarks/risk_coverage.py [--suite rare|grid] [--seeds 10] [--samples 1000]
+        [--flow network|exact] [--estimator importance] [--model-margin auto]
+        [--cases '*.yaml'] [--out benchmarks/results] [--fresh-truth] [--truth-only]
+        [--record-truth]
 
 The cases are benchmarks/cases/*.yaml (scenario files, density_planner_ros/core/scenario.py):
 rare-event plans of both systems with Eq. 3 risks from about 1e-5 to 1e-2 (obstacles met
@@ -11,6 +12,15 @@ early, where the initial error is still large and the colliding initial states l
 rim of the support; obstacles reached only in the second segment, where the spread is set
 by the disturbances and the contracted initial error; two obstacles) and unreachable ones
 (probability exactly 0, obstacles within a metre of the route).
+
+``--suite grid`` (issue 17) takes benchmarks/cases/grid/*.yaml instead: nav_msgs/Path-style
+``path:`` scenarios on the shipped office occupancy map (config/maps/office.yaml), with and
+without pose stamps -- a doorway passed off its centre, a corridor along its wall, a corner
+cut into a doorway, one unreachable route -- checked against the grid with a 0.15 m
+footprint. Its truth is the same true-system Monte Carlo against the same exact grid
+predicate, sized the same way but capped at :data:`GRID_TRUTH_MAXIMUM` rollouts (each
+rollout is checked against the grid at every step: 10^6 take about 100 s); the outputs
+are grid_coverage.json / .png. A case's key includes the bytes of its map and image.
 
 Ground truth: true-system Monte Carlo (``sized_ground_truth``, seed 2026) with at least
 10^6 rollouts, >= 200 / p of them and a standard error of at most 5 % (at most 2 * 10^7).
@@ -67,7 +77,9 @@ from density_planner_ros.core.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-CASES = HERE / "cases"
+SUITES = {"rare": HERE / "cases", "grid": HERE / "cases" / "grid"}
+#: the grid suite's truth is capped lower (a grid check per step and rollout)
+GRID_TRUTH_MAXIMUM = 4_000_000
 TRUTH_CACHE = HERE / "results" / "risk_coverage_truth.json"
 #: ground truth sizing (sized_ground_truth)
 TRUTH_SEED, TRUTH_MINIMUM, TRUTH_REL_SE = 2026, 1_000_000, 0.05
@@ -77,7 +89,8 @@ Z95 = 1.645
 RATIO_BAND = (0.9, 2.5)
 COVERAGE_TARGET = 0.95
 #: the core files the true-system simulation depends on (a change is reported, not acted on)
-TRUTH_CODE = ("core/ground_truth.py", "core/systems.py", "core/uncertainty.py")
+TRUTH_CODE = ("core/ground_truth.py", "core/systems.py", "core/uncertainty.py",
+              "core/occupancy.py", "core/path_reference.py")
 RECORD_KEY = "ground_truth:"
 
 
@@ -86,8 +99,17 @@ def sha256(data: bytes) -> str:
 
 
 def case_key(path: Path) -> str:
-    """sha256 of the case file up to its ``ground_truth:`` record (informational, last)."""
-    return sha256(case_text(path).encode())
+    """sha256 of the case file up to its ``ground_truth:`` record (informational, last),
+    and of its map (the map_server YAML and its image) when it has one."""
+    import yaml
+    text = case_text(path)
+    data = yaml.safe_load(text)
+    extra = b""
+    if isinstance(data, dict) and isinstance(data.get("map"), str):
+        map_file = path.parent / data["map"]
+        image = yaml.safe_load(map_file.read_text(encoding="utf-8"))["image"]
+        extra = map_file.read_bytes() + (map_file.parent / image).read_bytes()
+    return sha256(text.encode() + extra)
 
 
 def case_text(path: Path) -> str:
@@ -115,7 +137,9 @@ def code_key() -> str:
 def compute_truth(sc) -> dict:
     """Ground truth of one case as a JSON-able record."""
     t0 = time.perf_counter()
-    gt = sized_ground_truth(sc, seed=TRUTH_SEED, minimum=TRUTH_MINIMUM, rel_se=TRUTH_REL_SE)
+    cap = {"maximum": GRID_TRUTH_MAXIMUM} if sc.occupancy is not None else {}
+    gt = sized_ground_truth(sc, seed=TRUTH_SEED, minimum=TRUTH_MINIMUM, rel_se=TRUTH_REL_SE,
+                            **cap)
     wall = time.perf_counter() - t0
     d = gt.to_dict()
     lo, hi = gt.collision_interval()
@@ -356,7 +380,9 @@ def main() -> int:
     ap.add_argument("--estimator", default="importance", choices=sorted(ESTIMATORS))
     ap.add_argument("--model-margin", type=margin_arg, default="auto",
                     help="'auto' (the flow's calibrated margin) or metres")
-    ap.add_argument("--cases", default="*.yaml", help="glob of case files in benchmarks/cases")
+    ap.add_argument("--suite", default="rare", choices=sorted(SUITES),
+                    help="rare: benchmarks/cases (issue 14); grid: benchmarks/cases/grid")
+    ap.add_argument("--cases", default="*.yaml", help="glob of case files in the suite")
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--truth-cache", default=str(TRUTH_CACHE))
     ap.add_argument("--fresh-truth", action="store_true", help="recompute the ground truth")
@@ -364,9 +390,10 @@ def main() -> int:
     ap.add_argument("--record-truth", action="store_true",
                     help="write each case's truth into its ground_truth: record")
     args = ap.parse_args()
-    files = sorted(f for f in CASES.glob("*.yaml") if fnmatch.fnmatch(f.name, args.cases))
+    cases = SUITES[args.suite]
+    files = sorted(f for f in cases.glob("*.yaml") if fnmatch.fnmatch(f.name, args.cases))
     if not files:
-        print(f"no case files match {args.cases!r} in {CASES}", file=sys.stderr)
+        print(f"no case files match {args.cases!r} in {cases}", file=sys.stderr)
         return 1
 
     truth, timing = truths(files, Path(args.truth_cache), args.fresh_truth)
@@ -411,8 +438,9 @@ def main() -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = ("risk_coverage" if (args.estimator, args.flow) == ("importance", "network")
-            else f"risk_coverage_{args.estimator}_{args.flow}")
+    stem = {"rare": "risk_coverage", "grid": "grid_coverage"}[args.suite]
+    if (args.estimator, args.flow) != ("importance", "network"):
+        stem += f"_{args.estimator}_{args.flow}"
     (out / f"{stem}.json").write_text(json.dumps(
         {"settings": settings, "summary": s, "cases": rows}, indent=1))
     plot(rows, f"{args.estimator} on the {args.flow} flow, {args.samples} samples, "

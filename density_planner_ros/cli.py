@@ -296,9 +296,24 @@ def cmd_risk(args: argparse.Namespace) -> int:
     times = [r.compute_time_s for r in results]
     out.update({"compute_time_s": statistics.median(times), "compute_times_s": times,
                 "repeat": args.repeat, "seed": args.seed, "system": scenario.system,
-                "system_params": _system_params(scenario)})
+                "system_params": _system_params(scenario), **_reference_used(scenario)})
     _emit(out, args.json, _risk_text)
     return 0 if results[-1].valid else 3
+
+
+def _reference_used(scenario) -> dict:
+    """What a result was computed for beyond the scenario file's own keys: the reference
+    controls and steps per segment (derived from ``path`` when the scenario has one), so
+    a result can be checked against true-system Monte Carlo of that very reference."""
+    out = {"reference_start": scenario.start.tolist(),
+           "reference_controls": scenario.controls.tolist(),
+           "steps_per_segment": scenario.steps_per_segment}
+    if scenario.path is not None:
+        out["path_reference"] = scenario.path.summary()
+    if scenario.occupancy is not None:
+        out["map"] = scenario.occupancy.summary() | {
+            "footprint_radius": scenario.footprint_radius}
+    return out
 
 
 def _margin_arg(text: str) -> float | str:
@@ -320,7 +335,7 @@ def cmd_ground_truth(args: argparse.Namespace) -> int:
     gt = ground_truth(scenario, args.rollouts, args.seed, progress=not args.quiet)
     out = gt.to_dict()
     out.update({"seed": args.seed, "system": scenario.system,
-                "system_params": _system_params(scenario)})
+                "system_params": _system_params(scenario), **_reference_used(scenario)})
     _emit(out, args.json, _risk_text)
     return 0
 

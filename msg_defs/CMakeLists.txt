@@ -41,6 +41,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ReplanStatus.msg"
   "srv/EstimateRisk.srv"
   "srv/PlanReference.srv"
+  "srv/CheckPath.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs nav_msgs
 )
 

@@ -3,7 +3,9 @@
 Rollouts start from the initial distribution, track the reference with the Lyapunov
 controller under their constant disturbance, and are simulated with forward Euler
 in world coordinates -- never through the network or the error-frame model.
-Chunked and accumulated per step, so 10^7 rollouts fit in memory.
+Chunked and accumulated per step, so 10^7 rollouts fit in memory. An occupancy grid is
+checked with the estimators' own exact predicate (:meth:`OccupancyMap.collides` at the
+footprint radius), one more obstacle after the circles.
 """
 from __future__ import annotations
 
@@ -130,7 +132,9 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
         raise ValueError("rollouts must be >= 1")
     t0 = time.perf_counter()
     centers, radii = obstacle_arrays(scenario.obstacles)
-    T, M = scenario.total_steps, radii.size
+    grid = scenario.occupancy               # one more obstacle, the last column
+    Mc = radii.size
+    T, M = scenario.total_steps, Mc + (grid is not None)
     N, L = scenario.segments, scenario.steps_per_segment
     counts = np.zeros((T, M), dtype=np.int64)
     collided = 0
@@ -153,11 +157,13 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
                 pos = q[:, :pdim]
                 # exact pre-filter: only obstacles the box around this step's states reaches
                 lo, hi = pos.min(axis=0), pos.max(axis=0)
-                gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0)
-                near = np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2)
-                for i in near:
-                    diff = pos - centers[i]
-                    ins = np.einsum("nk,nk->n", diff, diff) < r2[i]
+                gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0) if Mc else None
+                near = np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2) if Mc else ()
+                hits = [(i, np.einsum("nk,nk->n", pos - centers[i], pos - centers[i]) < r2[i])
+                        for i in near]
+                if grid is not None:
+                    hits.append((Mc, grid.collides(pos, scenario.footprint_radius)))
+                for i, ins in hits:
                     counts[k, i] += np.count_nonzero(ins)
                     inside_steps[:, i] += ins
                     seg_steps[:, k // L] += ins

@@ -109,6 +109,32 @@ def frame_pose(frames: Mapping[str, tuple[str, np.ndarray]], target: str,
     return pose
 
 
+def relative_pose(frames: Mapping[str, tuple[str, np.ndarray]], target: str,
+                  source: str) -> np.ndarray | None:
+    """Pose (x, y, z, yaw) of frame ``source`` in frame ``target`` when both hang in one
+    tree of ``frames`` (either may be the other's ancestor, or they share one, as a path
+    in ``map`` and a local costmap in ``odom`` do under ``map``); None when they are not
+    connected. Planar, like :func:`frame_pose`."""
+    direct = frame_pose(frames, target, source)
+    if direct is not None:
+        return direct
+    chain, frame = [target], target
+    while frame in frames and len(chain) <= len(frames):
+        frame = frames[frame][0]
+        chain.append(frame)
+    for root in chain[1:]:
+        src = frame_pose(frames, root, source)
+        if src is not None:
+            return compose(invert(frame_pose(frames, root, target)), src)
+    return None
+
+
+def invert(a: np.ndarray) -> np.ndarray:
+    """The planar pose inverse: ``compose(invert(a), a)`` is the identity."""
+    c, s = math.cos(a[3]), math.sin(a[3])
+    return np.array([-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2], -a[3]])
+
+
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Planar pose ``b`` (x, y, z, yaw) given in frame ``a``, expressed in ``a``'s parent."""
     c, s = math.cos(a[3]), math.sin(a[3])

@@ -13,6 +13,22 @@ threshold: 1.0e-4                  # optional
 ```
 Optional informational keys: ``description``, ``ground_truth`` (recorded reference
 values), ``goal``/``goal_tolerance`` (used by the planning tools).
+
+**Grids and paths** (car; issue 17, docs/nav2_monitor.md):
+
+```yaml
+map: maps/office.yaml              # map_server YAML, relative to this file; beside or
+                                   # instead of obstacles
+footprint_radius: 0.15             # m, the robot's radius against the grid (default 0)
+occupied_threshold: 99             # cell value >= this is occupied (Nav2: 99 inscribed)
+unknown: occupied                  # unknown cells (-1): occupied | free
+path: [[0, 0, 0], [1, 0, 0], ...]  # poses [x, y, theta] instead of start/controls
+stamps: [0.0, 1.5, ...]            # optional, s: the path's timing (else the speed profile)
+speed_profile: {nominal_speed: 0.5}  # optional, core.path_reference.SpeedProfile
+```
+With ``path`` the reference is :func:`~density_planner_ros.core.path_reference.
+reference_from_path` of the poses: ``start`` is the first pose, ``controls`` and
+``steps_per_segment`` (the network horizon unless given) are what it derives.
 """
 from __future__ import annotations
 
@@ -26,6 +42,10 @@ from density_planner_ros.core.config import (ConfigError, SystemConfig, check_do
                                              load_system_config, read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
+from density_planner_ros.core.occupancy import OccupancyMap, load_map_yaml
+from density_planner_ros.core.path_reference import (PathReference, SpeedProfile,
+                                                     reference_from_path)
+from density_planner_ros.core.settings import settings_fields, settings_from_values
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 DEFAULT_THRESHOLD = 1e-4
@@ -46,9 +66,13 @@ MAX_STATES = MAX_SEGMENTS * 50 + 1
 #: at 10^4 m is 1 mm (farther out collisions would be missed, at 10^38 they overflow).
 MAX_ABS_COORDINATE = 1e4
 
+#: Largest footprint radius against a grid [m]
+MAX_FOOTPRINT_RADIUS = 5.0
+
 _KNOWN_KEYS = {"system", "start", "controls", "steps_per_segment", "initial_std",
                "disturbance_bounds", "obstacles", "threshold", "description", "ground_truth",
-               "goal", "goal_tolerance"}
+               "goal", "goal_tolerance", "map", "footprint_radius", "occupied_threshold",
+               "unknown", "path", "stamps", "speed_profile"}
 
 
 @dataclass(frozen=True)
@@ -63,6 +87,12 @@ class RiskScenario:
     uncertainty: InitialUncertainty
     threshold: float = DEFAULT_THRESHOLD
     extra: Mapping[str, Any] = field(default_factory=dict)
+    #: an occupancy grid: one more obstacle, touched when the disc of ``footprint_radius``
+    #: around the position touches an occupied cell (the circles' radii are their own)
+    occupancy: OccupancyMap | None = None
+    footprint_radius: float = 0.0
+    #: the path the reference was derived from, when it came from one
+    path: PathReference | None = None
 
     @property
     def system(self) -> str:
@@ -80,8 +110,9 @@ class RiskScenario:
 def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_segment: Any,
                    obstacles: Any, *, initial_std: Any = None, disturbance_bounds: Any = None,
                    initial_mean: Any = None, threshold: Any = DEFAULT_THRESHOLD,
-                   horizon: int | None = None, extra: Mapping[str, Any] | None = None
-                   ) -> RiskScenario:
+                   horizon: int | None = None, extra: Mapping[str, Any] | None = None,
+                   occupancy: OccupancyMap | None = None, footprint_radius: Any = 0.0,
+                   path: PathReference | None = None) -> RiskScenario:
     """Validate raw values into a :class:`RiskScenario` (one-line :class:`ConfigError` otherwise).
 
     ``horizon`` is the flow model's longest segment (the network's training horizon).
@@ -124,9 +155,19 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         config.disturbance_dim, nonnegative=True)
     mean = () if initial_mean is None else validated_vector(
         "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
+    if occupancy is not None and config.system != "car":
+        raise ConfigError(f"occupancy grids are 2-D: the {config.system} is not checked "
+                          f"against one")
+    if occupancy is not None and not isinstance(occupancy, OccupancyMap):
+        raise ConfigError("occupancy must be an OccupancyMap")
+    if isinstance(footprint_radius, bool) or not isinstance(footprint_radius, (int, float)) \
+            or not 0 <= footprint_radius <= MAX_FOOTPRINT_RADIUS:
+        raise ConfigError(f"footprint_radius must be a number of metres in [0, "
+                          f"{MAX_FOOTPRINT_RADIUS:g}], got {short_repr(footprint_radius)}")
     return RiskScenario(config, start_v, ctrl_v, L, obs,
                         InitialUncertainty(std, bounds, mean, config.truncation_sigma),
-                        validated_probability("threshold", threshold), dict(extra or {}))
+                        validated_probability("threshold", threshold), dict(extra or {}),
+                        occupancy, float(footprint_radius), path)
 
 
 def _check_magnitude(name: str, values: np.ndarray) -> None:
@@ -144,9 +185,13 @@ def _as_list(value: Any, name: str) -> list:
     return list(value)
 
 
-def scenario_from_dict(data: Any, horizon: int | None = None) -> RiskScenario:
+def scenario_from_dict(data: Any, horizon: int | None = None,
+                       base_dir: str | Path | None = None) -> RiskScenario:
+    """A scenario from its YAML mapping; ``map`` is resolved relative to ``base_dir`` (the
+    scenario file's directory)."""
+    has_path = isinstance(data, Mapping) and "path" in data
     system = check_document(data, "scenario", _KNOWN_KEYS,
-                            ("start", "controls", "steps_per_segment"))
+                            () if has_path else ("start", "controls", "steps_per_segment"))
     config = load_system_config(system)
     extra = {k: data[k] for k in ("description", "ground_truth", "goal", "goal_tolerance")
              if k in data}
@@ -164,16 +209,71 @@ def scenario_from_dict(data: Any, horizon: int | None = None) -> RiskScenario:
             raise ConfigError(f"goal_tolerance must be a number in (0, "
                               f"{MAX_ABS_COORDINATE:g}], got {short_repr(tol)}")
         extra["goal_tolerance"] = float(tol)
-    return build_scenario(config, data["start"], data["controls"], data["steps_per_segment"],
+    occupancy = _scenario_map(data, base_dir)
+    path_ref = _scenario_path(data, config, horizon) if has_path else None
+    if path_ref is not None:
+        start, controls, L = path_ref.start, path_ref.controls, path_ref.steps_per_segment
+    else:
+        for key in ("stamps", "speed_profile"):
+            if key in data:
+                raise ConfigError(f"{key} needs a path")
+        start, controls, L = data["start"], data["controls"], data["steps_per_segment"]
+    return build_scenario(config, start, controls, L,
                           data.get("obstacles", []), initial_std=data.get("initial_std"),
                           disturbance_bounds=data.get("disturbance_bounds"),
                           threshold=data.get("threshold", DEFAULT_THRESHOLD), horizon=horizon,
-                          extra=extra)
+                          extra=extra, occupancy=occupancy,
+                          footprint_radius=data.get("footprint_radius", 0.0), path=path_ref)
+
+
+def _scenario_map(data: Mapping[str, Any], base_dir: str | Path | None) -> OccupancyMap | None:
+    """The ``map`` of a scenario (map_server YAML) with its thresholds, or None."""
+    if "map" not in data:
+        for key in ("occupied_threshold", "unknown"):
+            if key in data:
+                raise ConfigError(f"{key} needs a map")
+        return None
+    name = data["map"]
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"map must be the path of a map_server YAML file, got "
+                          f"{short_repr(name)}")
+    file = Path(name)
+    if not file.is_absolute() and base_dir is not None:
+        file = Path(base_dir) / file
+    kw = {k: data[k] for k in ("occupied_threshold", "unknown") if k in data}
+    return load_map_yaml(file, **kw)
+
+
+def _scenario_path(data: Mapping[str, Any], config: SystemConfig,
+                   horizon: int | None) -> PathReference:
+    """The reference of a scenario's ``path`` (with its ``stamps``, ``speed_profile``)."""
+    for key in ("start", "controls"):
+        if key in data:
+            raise ConfigError(f"a scenario gives either path or start and controls, not both "
+                              f"({key} beside path)")
+    poses = _as_list(data["path"], "path")
+    stamps = data.get("stamps")
+    if stamps is not None:
+        stamps = _as_list(stamps, "stamps")
+    prof = data.get("speed_profile", {})
+    if not isinstance(prof, Mapping):
+        raise ConfigError(f"speed_profile must be a mapping, got {short_repr(prof)}")
+    known = {f.name for f in settings_fields(SpeedProfile())}
+    if set(prof) - known:
+        raise ConfigError(f"speed_profile has unknown keys {sorted(map(str, set(prof) - known))}"
+                          f" (known: {sorted(known)})")
+    profile = settings_from_values(SpeedProfile(), dict(prof))
+    L = data.get("steps_per_segment", config.horizon)
+    if isinstance(L, bool) or not isinstance(L, int) or not 1 <= L <= (horizon or config.horizon):
+        raise ConfigError(f"steps_per_segment must be an integer in 1..{horizon or config.horizon}"
+                          f", got {short_repr(L)}")
+    return reference_from_path(config, poses, stamps, profile, steps_per_segment=L,
+                               max_segments=MAX_SEGMENTS)
 
 
 def load_scenario(path: str | Path, horizon: int | None = None) -> RiskScenario:
-    """Read and validate a scenario YAML file."""
+    """Read and validate a scenario YAML file (a ``map`` relative to its directory)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"scenario file {path} does not exist")
-    return scenario_from_dict(read_yaml_file(path, "scenario"), horizon)
+    return scenario_from_dict(read_yaml_file(path, "scenario"), horizon, path.parent)

@@ -157,6 +157,37 @@ ESTIMATE_RISK = _service(
 PLAN_REFERENCE = _service(
     "plan_reference", "density_planner_msgs/srv/PlanReference", "default",
     ["reference_planner"], ["replanner"], "A CasADi NLP plan from a start to a goal")
+# the path monitor (nodes/path_monitor.py): Nav2's names by default, each a parameter
+NAV2_PLAN = _topic(
+    "plan", "nav_msgs/msg/Path", "stream", ["nav2 planner_server, any planner"],
+    ["path_monitor"], "Paths to check (parameter `path_topic`); stamps increasing: their "
+    "timing, all equal: the speed profile")
+NAV2_COSTMAP = _topic(
+    "global_costmap/costmap", "nav_msgs/msg/OccupancyGrid", "latched",
+    ["nav2 costmap_2d, map_server"], ["path_monitor"],
+    "The occupancy grid paths are checked against (parameter `costmap_topic`; Nav2's "
+    "values: 100 lethal, 99 inscribed, -1 unknown)")
+NAV2_POSE = _topic(
+    "amcl_pose", "geometry_msgs/msg/PoseWithCovarianceStamped", "stream",
+    ["nav2 amcl, any localisation"], ["path_monitor"],
+    "The localisation estimate; its covariance is the initial uncertainty (parameter "
+    "`pose_topic`; empty: the config's default uncertainty from the path's first pose)")
+PATH_RISK = _topic(
+    "path_risk", "density_planner_msgs/msg/RiskReport", "report", ["path_monitor"],
+    ["a behaviour tree, a controller"],
+    "The risk of every path on `plan` against the grid (`plan_id` numbers the checks)")
+PATH_REFERENCE = _topic(
+    "path_risk/reference", "density_planner_msgs/msg/ReferenceTrajectory", "report",
+    ["path_monitor"], ["rviz / foxglove"],
+    "The reference each checked path was turned into ((v, omega) per segment, its rollout)")
+PATH_RISK_MARKERS = _topic(
+    "path_risk/markers", "visualization_msgs/msg/MarkerArray", "latched", ["path_monitor"],
+    ["rviz / foxglove"], "The checked reference coloured by segment safety, the reachable "
+    "set by density")
+CHECK_PATH = _service(
+    "check_path", "density_planner_msgs/srv/CheckPath", "service_queue", ["path_monitor"],
+    ["a behaviour tree, a controller"],
+    "Is this nav_msgs/Path safe? The same check as a path on `plan`")
 #: the standard services of a managed node (rclpy.lifecycle), for every managed node
 #: ``<node>/change_state`` and ``<node>/get_state``; the lifecycle manager calls them
 CHANGE_STATE = _service(
@@ -172,7 +203,9 @@ GET_STATE = _service(
 INTERFACES: tuple[Interface, ...] = (
     SCENARIO, STATE_ESTIMATE, ODOM, TF, TF_STATIC, CLOCK, SIM_EVENTS, REFERENCE_TRAJECTORY,
     REFERENCE_PATH, RISK_REPORT, RISK_MARKERS, SAFE_TRAJECTORY, SAFE_PATH, SAFE_RISK_REPORT,
-    REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE, CHANGE_STATE, GET_STATE)
+    REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE, CHANGE_STATE, GET_STATE,
+    NAV2_PLAN, NAV2_COSTMAP, NAV2_POSE, PATH_RISK, PATH_REFERENCE, PATH_RISK_MARKERS,
+    CHECK_PATH)
 TOPICS: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "topic")
 SERVICES: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "service")
 

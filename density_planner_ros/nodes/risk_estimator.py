@@ -62,10 +62,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
 from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.flow import FLOWS, make_flow
 from density_planner_ros.core.geometry import Obstacle
-from density_planner_ros.core.risk import (AUTO, DEFAULT_ESTIMATOR, ESTIMATORS, RiskResult,
-                                           SampleSet, make_estimator, propagate)
+from density_planner_ros.core.risk import RiskResult
 from density_planner_ros.core.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenario,
                                                build_scenario)
 from density_planner_ros.core.systems import TrackingSystem, wrap_angle
@@ -73,6 +71,7 @@ from density_planner_ros.core.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views
+from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               declare_freshness, declare_system,
                                               follow_parameters, publisher, run_node,
@@ -84,33 +83,7 @@ class RiskEstimatorNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("risk_estimator")
         self.system_name = declare_system(self)
-        self.checkpoint = declare(self, "checkpoint", "", "Flow checkpoint (.pt); empty: the "
-                                  "shipped checkpoint of the chosen flow", read_only=True)
-        self.flow_kind = declare(self, "flow", "network", "Flow model: network (shipped "
-                                 "all-steps checkpoint), paper-network (the paper's time-input "
-                                 "network) or exact (the true closed loop, for validation)",
-                                 choices=FLOWS, read_only=True)
-        self.estimator_name = declare(self, "estimator", "", "Risk estimator; empty = the "
-                                      f"core default ({DEFAULT_ESTIMATOR})",
-                                      choices=("",) + tuple(sorted(ESTIMATORS)),
-                                      read_only=True) or DEFAULT_ESTIMATOR
-        self.samples = declare(self, "samples", 1000, "Initial samples pushed through the "
-                               "flow per estimate", low=10, high=10_000_000, read_only=True)
-        self.hull_samples = declare(self, "hull_samples", 20000, "Points drawn inside the "
-                                    "reachable hull per step (barycentric, nearest)",
-                                    low=100, high=10_000_000, read_only=True)
-        self.seed = declare(self, "seed", 0, "Seed of the estimator's sampling", low=0,
-                            high=2**31 - 1, read_only=True)
-        self.threshold = declare(self, "threshold", 1e-4, "Plan risk threshold gamma: safe "
-                                 "when the upper bound of the Eq. 3 risk <= gamma", low=0.0,
-                                 high=1.0)
-        self.confidence = declare(self, "confidence", 0.95, "Confidence of the one-sided "
-                                  "upper bounds that safety is decided on", low=0.5,
-                                  high=0.999999, read_only=True)
-        self.model_margin = declare(self, "model_margin", "auto", "Obstacle inflation for the "
-                                    "flow model's position error: auto (the checkpoint's "
-                                    "calibrated per-step bound; 0 for the exact flow) or metres "
-                                    "as text, e.g. '0.005'", read_only=True)
+        declare_risk_model(self)
         self.report_on_topic = declare(self, "report_on_topic", True, "Check every "
                                        "/reference_trajectory and publish /risk_report")
         # 150 samples every 5th step: as many points as 300 every 10th, at half the push
@@ -169,15 +142,7 @@ class RiskEstimatorNode(LifecycleNode):
         try:
             self.config = load_system_config(self.system_name)
             self.system = TrackingSystem(self.config)
-            self.flow = make_flow(self.flow_kind, self.config, self.checkpoint or None)
-            try:
-                margin = (self.model_margin if self.model_margin == AUTO
-                          else float(self.model_margin))
-                self.estimator = make_estimator(self.estimator_name, samples=self.samples,
-                                                seed=self.seed, hull_samples=self.hull_samples,
-                                                model_margin=margin, confidence=self.confidence)
-            except ValueError as exc:
-                raise ConfigError(f"parameter model_margin/confidence: {exc}") from exc
+            self.flow, self.estimator = make_risk_model(self, self.config)
             self._warm_up()
         except Exception as exc:  # a bad checkpoint, flow or setting: stay unconfigured
             self._release()
@@ -639,26 +604,13 @@ class RiskEstimatorNode(LifecycleNode):
             scenario = self._last_scenario
             if self.marker_samples > 0 and scenario is not None and result.valid:
                 try:
-                    markers.append(self._reachable(scenario))
+                    markers.append(views.reachable_set(scenario, self.flow,
+                                                       self.marker_samples,
+                                                       self.marker_stride, self.seed))
                 except Exception as exc:  # markers are best effort
                     self.get_logger().debug(f"no reachable-set markers: {exc}")
         self.pub_markers.publish(views.marker_array_cdr(
             markers, self.frame_id, self.get_clock().now().nanoseconds))
-
-    def _reachable(self, scenario: RiskScenario) -> views.MarkerData:
-        """``marker_samples`` draws of the initial support pushed through the flow (one
-        batched push per segment), every ``marker_stride``-th step."""
-        rng = np.random.default_rng(self.seed)
-        unc = scenario.uncertainty
-        z = unc.sample_support(self.marker_samples, rng)
-        e0, d = unc.split(z)
-        samples = SampleSet(e0, d, unc.log_density(e0, d))
-        chunks = []
-        for seg in propagate(scenario, self.flow, samples, drop_outside=True):
-            k = np.arange(0, seg.e.shape[0], self.marker_stride)
-            pos = self.system.position_from_error(seg.e[k], seg.q_ref[k][:, None, :])
-            chunks.append((views.positions_3d(pos), seg.log_rho[k]))
-        return views.reachable_marker(chunks)
 
 
 class _Refusal(ConfigError):

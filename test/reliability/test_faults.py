@@ -3,8 +3,12 @@
 The loop must fail towards "do not move": nothing unverified is published as safe, the
 simulator holds the robot at the end of its last verified segment, and when the node is
 started again the loop resumes and reaches the goal. Killing the recorder must not
-disturb the loop at all. Each run is the default car world in real time on its own ROS
-domain, bounded in time. The lifecycle variant: risk_estimator deactivated mid-run (not
+disturb the loop at all. Each run is a car world of this module in real time on its own
+ROS domain, bounded in time: the default world's discs moved off the route. (The default
+world's first disc sits beside the line on purpose, to exercise repairs; a hold right
+beside it, where the estimate's own spread reaches the disc, leaves no plan below the
+threshold, and the robot waits there -- visible on /diagnostics, but not what a fault test
+tests.) The lifecycle variant: risk_estimator deactivated mid-run (not
 killed) holds the robot the same way, and activate resumes the loop.
 """
 from __future__ import annotations
@@ -23,11 +27,23 @@ from density_planner_ros.bag.recorder_process import recorder_command  # noqa: E
 from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
                                          manager_command, node_command)
 from density_planner_ros.core.config import load_system_config  # noqa: E402
-from density_planner_ros.core.world import default_world_path, load_world  # noqa: E402
+from density_planner_ros.core.world import load_world  # noqa: E402
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
 
 DOMAINS = {"risk_estimator": 65, "replanner": 66, "reference_planner": 67, "mcap_recorder": 68}
 DOMAIN_LIFECYCLE = 59
+
+
+def _world_file(tmp_path) -> str:
+    """The module's world: 6 m ahead past two discs the route passes with room."""
+    import yaml
+    path = tmp_path / "fault_world.yaml"
+    path.write_text(yaml.safe_dump({
+        "system": "car", "start": [0.0, 0.0, 0.0], "goal": [6.0, 0.0], "goal_tolerance": 0.3,
+        "segments": 8, "steps_per_segment": 50, "threshold": 1.0e-4,
+        "obstacles": [{"center": [1.5, 0.75], "radius": 0.25},
+                      {"center": [4.5, -0.85], "radius": 0.35}]}))
+    return str(path)
 
 
 def _finished(watch: Watch) -> str | None:
@@ -41,7 +57,7 @@ def _finished(watch: Watch) -> str | None:
                                     "mcap_recorder"])
 def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
     config = load_system_config("car")
-    wfile = default_world_path("car")
+    wfile = _world_file(tmp_path)
     world = load_world(wfile, config)
     extra = {}
     if victim == "reference_planner":
@@ -105,7 +121,7 @@ def test_deactivated_estimator_holds_the_robot_and_activate_resumes(tmp_path):
     plan is verified; the lifecycle manager leaves a deliberate deactivation alone (the
     node still answers); activate again and the loop resumes to the goal."""
     from density_planner_ros.nodes.lifecycle_manager import LifecycleClient
-    wfile = default_world_path("car")
+    wfile = _world_file(tmp_path)
     overrides = demo_overrides(load_world(wfile, load_system_config("car")), wfile)
     group = ProcessGroup(DOMAIN_LIFECYCLE, tmp_path / "logs")
     watch = Watch(DOMAIN_LIFECYCLE)

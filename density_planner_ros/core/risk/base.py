@@ -192,6 +192,9 @@ class Estimator(ABC):
     name: str = ""
     #: how the upper bounds of this estimator are obtained (RiskResult.bound)
     bound_method: str = ""
+    #: whether it checks against an occupancy grid (the trajectory estimators do; the
+    #: stepwise ones integrate over discs and refuse a grid as invalid)
+    grid_capable: bool = False
 
     def __init__(self, samples: int = 1000, seed: int = 0,
                  model_margin: float | str = AUTO, confidence: float = DEFAULT_CONFIDENCE):
@@ -235,6 +238,10 @@ class Estimator(ABC):
                             bound=self.bound_method)
 
         def run(res: RiskResult) -> None:
+            if scenario.occupancy is not None and not self.grid_capable:
+                raise EstimateInvalid(f"the {self.name} estimator checks circular obstacles "
+                                      f"only; use importance or monte_carlo with an occupancy "
+                                      f"grid", kind="input")
             check_support(scenario, flow)
             margins = self.margins(flow, scenario.steps_per_segment)
             res.model_margin = float(margins.max(initial=0.0))
@@ -280,6 +287,10 @@ def scenario_key(scenario: RiskScenario, flow: Any, estimator: Estimator) -> byt
     head = repr((scenario.config.system, scenario.steps_per_segment, estimator.identity(),
                  flow.name, id(flow), unc.std, unc.disturbance_bounds, unc.mean, unc.cut,
                  scenario.threshold))
+    grid = scenario.occupancy
+    grid_key = b"" if grid is None else (
+        repr((grid.resolution, grid.origin, grid.outside_occupied, grid.occupied.shape,
+              scenario.footprint_radius)).encode() + np.packbits(grid.occupied).tobytes())
     return (head.encode() + np.ascontiguousarray(centers, float).tobytes()
             + np.ascontiguousarray(radii, float).tobytes()
-            + np.ascontiguousarray(scenario.start, float).tobytes())
+            + np.ascontiguousarray(scenario.start, float).tobytes() + grid_key)

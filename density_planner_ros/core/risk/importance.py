@@ -49,6 +49,13 @@ class PlanGeometry:
     A sample whose errors leave the flow model's domain at a segment's start (the network's
     training box) is not followed from there on: it is *unknown* from that segment, never
     counted as a hit, and its probability mass is bounded separately (``WeightedTally``).
+
+    An occupancy grid (``scenario.occupancy``) is one more obstacle, the last column
+    (index ``Mc``, after the circles): a sample is inside it when the disc of the footprint
+    radius (plus the step's model margin, for the bounds) around its position touches an
+    occupied cell (:meth:`OccupancyMap.collides`: a table lookup for most positions). Its
+    reach pre-filter uses :meth:`OccupancyMap.distance_lower_bound`, never more than the
+    true distance, so no reachable step is filtered out.
     """
 
     def __init__(self, scenario: RiskScenario, flow: FlowModel, margins: np.ndarray):
@@ -62,7 +69,12 @@ class PlanGeometry:
         #: the margin is zero and both counts are the same
         self.r2_nominal = ((radii**2).astype(np.float32) if np.any(margins > 0) else None)
         self.c32 = self.centers.astype(np.float32)
-        self.M = radii.size
+        self.grid = scenario.occupancy
+        self.Mc = radii.size                                     # circles; the grid after
+        self.M = self.Mc + (self.grid is not None)
+        # the grid's inflation per (segment, step) for the bounds, and as given
+        self.r_grid = (inflated_radii(np.array([scenario.footprint_radius]), margins,
+                                      self.N)[:, :, 0] if self.grid is not None else None)
         self.pdim = scenario.config.position_dim
         self.system = TrackingSystem(scenario.config)
         self.q_ref = reference_states(scenario)
@@ -124,14 +136,22 @@ class PlanGeometry:
             if not followed.any():
                 continue
             reach = widen * reach_radius(E[:, followed, :self.pdim].astype(np.float64))
-            gap = np.linalg.norm(self.q_ref[j * self.L + steps][:, None, :self.pdim]
-                                 - self.centers[None], axis=-1) - self.r[j]
-            self.active[j] = gap < reach[:, None]
+            p_ref = self.q_ref[j * self.L + steps][:, :self.pdim]
+            if self.Mc:
+                gap = (np.linalg.norm(p_ref[:, None, :] - self.centers[None], axis=-1)
+                       - self.r[j][:, :self.Mc])
+                self.active[j, :, :self.Mc] = gap < reach[:, None]
+            if self.grid is not None:
+                self.active[j, :, self.Mc] = (self.grid.distance_lower_bound(p_ref)
+                                              - self.r_grid[j] < reach)
 
     def _pairs(self, j: int, steps: np.ndarray, pos: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Active (step row, obstacle) pairs of segment j and their squared distances (P, n)."""
-        t_idx, o_idx = np.nonzero(self.active[j][steps - 1])
+        """Active (step row, circle) pairs of segment j and their squared distances (P, n)."""
+        if self.Mc == 0:
+            none = np.zeros(0, dtype=np.int64)
+            return none, none, np.zeros((0, pos.shape[1]), dtype=np.float32)
+        t_idx, o_idx = np.nonzero(self.active[j][steps - 1, :self.Mc])
         diff = pos[t_idx] - self.c32[o_idx][:, None, :]
         return t_idx, o_idx, np.einsum("pnk,pnk->pn", diff, diff)
 
@@ -143,6 +163,8 @@ class PlanGeometry:
         if self.M == 0 or u.shape[0] == 0:
             return out
         for j, steps, pos, _, followed in self.chain(u):
+            if self.grid is not None:
+                out[:, j, self.Mc] = self._grid_clearance(j, steps, pos, followed)
             t_idx, o_idx, d2 = self._pairs(j, steps, pos)
             if t_idx.size == 0:
                 continue
@@ -164,6 +186,8 @@ class PlanGeometry:
             self.unknown_from = np.full(u.shape[0], self.N)
             return out, nominal
         for j, steps, pos, _, followed in self.chain(u):
+            if self.grid is not None:
+                self._grid_hits(j, steps, pos, followed, out, nominal)
             t_idx, o_idx, d2 = self._pairs(j, steps, pos)
             if t_idx.size == 0:
                 continue
@@ -175,10 +199,43 @@ class PlanGeometry:
                 inside[:, ~followed] = False
                 return np.add.reduceat(inside.astype(np.float32), starts, axis=0).T
 
-            out[:, j, steps[rows] - 1] = count(self.r2[j][steps[t_idx] - 1, o_idx])
+            out[:, j, steps[rows] - 1] += count(self.r2[j][steps[t_idx] - 1, o_idx])
             if self.r2_nominal is not None:
-                nominal[:, j, steps[rows] - 1] = count(self.r2_nominal[o_idx])
+                nominal[:, j, steps[rows] - 1] += count(self.r2_nominal[o_idx])
         return out, nominal
+
+    def _grid_rows(self, j: int, steps: np.ndarray) -> np.ndarray:
+        """Rows of ``steps`` (segment j's pushed steps) at which the grid is active."""
+        return np.flatnonzero(self.active[j, steps - 1, self.Mc])
+
+    def _grid_hits(self, j: int, steps: np.ndarray, pos: np.ndarray, followed: np.ndarray,
+                   out: np.ndarray, nominal: np.ndarray) -> None:
+        """Add the grid's 0/1 to ``out`` (inflated) and ``nominal`` at the active steps."""
+        rows = self._grid_rows(j, steps)
+        if rows.size == 0:
+            return
+        p = pos[rows]                                                  # (S, n, pdim)
+        cols = steps[rows] - 1
+        hit = self.grid.collides(p, self.r_grid[j, cols][:, None]) & followed
+        out[:, j, cols] += hit.T
+        if nominal is not out:
+            nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius)
+                                    & followed).T
+
+    def _grid_clearance(self, j: int, steps: np.ndarray, pos: np.ndarray,
+                        followed: np.ndarray) -> np.ndarray:
+        """(n,) least clearance to the inflated grid over segment j's active steps, negative
+        exactly for the samples :meth:`collides` counts (the proposal's hits); +inf where
+        the grid is not active or the sample not followed."""
+        rows = self._grid_rows(j, steps)
+        if rows.size == 0:
+            return np.full(pos.shape[1], np.inf)
+        p = pos[rows]
+        r = self.r_grid[j, steps[rows] - 1][:, None]
+        c = self.grid.clearance(p) - r
+        hit = self.grid.collides(p, r)
+        c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
+        return np.where(followed, c, np.inf)
 
 
 class Tallies:
@@ -207,6 +264,7 @@ class TrajectoryEstimator(Estimator):
 
     #: samples per batch of the estimate (a chunk's pushed states stay in cache)
     CHUNK = 16_384
+    grid_capable = True
 
     def _tally(self, geo: PlanGeometry, draws: Iterator[tuple[np.ndarray, np.ndarray]],
                tally: Tallies) -> None:

@@ -1,0 +1,242 @@
+"""path_monitor: the collision risk of any nav_msgs/Path on any nav_msgs/OccupancyGrid.
+
+The probabilistic counterpart of Nav2's collision monitor, to run beside a Nav2 stack
+(docs/nav2_monitor.md): instead of "is the footprint in a zone", how likely the robot is to
+touch an occupied cell while it follows the path, given the localisation covariance. The
+checks are :class:`~density_planner_ros.core.path_monitor.PathMonitor`'s (no ROS there);
+this node maps topics and parameters onto it.
+
+* ``path_topic`` (nav_msgs/Path, Nav2's ``plan``) -> ``path_risk`` (RiskReport, per segment
+  with error bars; ``plan_id`` numbers the checks), ``path_risk/reference`` (the
+  ReferenceTrajectory the path was checked as) and ``path_risk/markers`` (latched);
+* ``check_path`` (CheckPath): the same check for one path, for a behaviour tree or a
+  controller;
+* ``costmap_topic`` (nav_msgs/OccupancyGrid, transient local as Nav2 and map_server publish
+  it): the grid; the path and the pose go into its frame through ``/tf`` and
+  ``/tf_static`` (the latest transforms);
+* ``pose_topic`` (``pose_type``: geometry_msgs/PoseWithCovarianceStamped as AMCL publishes,
+  or nav_msgs/Odometry): the localisation estimate; its covariance is the initial
+  uncertainty, its offset from the path's first pose the mean error. Empty: the config's
+  default uncertainty around the path's first pose.
+* ``/diagnostics``: checks, refusals by reason, the grid in force.
+
+A check that cannot be made is reported ``valid: false, safe: false`` with one line
+(core/path_monitor.py lists the cases); the node keeps running. Not a managed node: it
+runs beside Nav2's lifecycle-managed servers and serves as soon as its model is loaded.
+"""
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+
+from density_planner_msgs.msg import ReferenceTrajectory
+from density_planner_msgs.srv import CheckPath
+from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw
+from density_planner_ros.core.path_monitor import (GridInput, PathCheck, PathInput,
+                                                   PathMonitor, PathMonitorSettings)
+from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.nodes import views
+from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
+                                              declare_settings, follow_parameters, publisher,
+                                              qos_of, run_node)
+from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from tf2_msgs.msg import TFMessage
+
+POSE_TYPES = {"pose_with_covariance": PoseWithCovarianceStamped, "odometry": Odometry}
+
+
+class PathMonitorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("path_monitor")
+        declare_risk_model(self)
+        self.settings = declare_settings(self, PathMonitorSettings())
+        self.path_topic = declare(self, "path_topic", ifc.NAV2_PLAN.name, "nav_msgs/Path "
+                                  "topic to check (Nav2's planner_server: plan)", read_only=True)
+        self.costmap_topic = declare(self, "costmap_topic", ifc.NAV2_COSTMAP.name,
+                                     "nav_msgs/OccupancyGrid topic (a Nav2 costmap or a "
+                                     "map_server map; transient local)", read_only=True)
+        self.pose_topic = declare(self, "pose_topic", ifc.NAV2_POSE.name, "Localisation "
+                                  "estimate topic; empty: the config's default uncertainty "
+                                  "around each path's first pose", read_only=True)
+        self.pose_type = declare(self, "pose_type", "pose_with_covariance", "Message type of "
+                                 "pose_topic", choices=tuple(POSE_TYPES), read_only=True)
+        self.marker_samples = declare(self, "marker_samples", 150, "Samples drawn in the "
+                                      "markers' reachable set; 0 = no reachable set", low=0,
+                                      high=100000)
+        self.marker_stride = declare(self, "marker_stride", 5, "Draw the reachable set every "
+                                     "this many steps", low=1, high=1000)
+        self.diagnostics_period = declare_diagnostics_period(self)
+        follow_parameters(self)
+
+        self.config = load_system_config("car")
+        self.flow, self.estimator = make_risk_model(self, self.config)
+        self.monitor = PathMonitor(self.config, self.settings, self.estimator, self.flow,
+                                   self.threshold)
+        self.frames: dict[str, tuple[str, np.ndarray]] = {}
+        self.pose: tuple[np.ndarray, InitialUncertainty, str] | None = None
+        self.pose_problem = ""
+        self.checks = 0
+        self.health = Health(self, "path check", self.diagnostics_period,
+                             values=self._diagnostic_values)
+        self.pub_report = publisher(self, ifc.PATH_RISK)
+        self.pub_reference = publisher(self, ifc.PATH_REFERENCE)
+        self.pub_markers = publisher(self, ifc.PATH_RISK_MARKERS)
+        self.create_subscription(OccupancyGrid, self.costmap_topic, self._on_grid,
+                                 qos_of(ifc.NAV2_COSTMAP))
+        self.create_subscription(TFMessage, ifc.TF.name, self._on_tf, qos_of(ifc.TF))
+        self.create_subscription(TFMessage, ifc.TF_STATIC.name, self._on_tf,
+                                 qos_of(ifc.TF_STATIC))
+        if self.pose_topic:
+            self.create_subscription(POSE_TYPES[self.pose_type], self.pose_topic,
+                                     self._on_pose, qos_of(ifc.NAV2_POSE))
+        self.create_subscription(Path, self.path_topic, self._on_path, qos_of(ifc.NAV2_PLAN))
+        self.create_service(CheckPath, ifc.CHECK_PATH.name, self._on_service,
+                            qos_profile=qos_of(ifc.CHECK_PATH))
+        self.get_logger().info(f"checking {self.path_topic} against {self.costmap_topic} "
+                               f"({self.estimator_name}, {self.samples} samples)")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_grid(self, msg: OccupancyGrid) -> None:
+        info = msg.info
+        try:
+            yaw = quaternion_yaw(info.origin.orientation)
+        except ConfigError as exc:
+            self.monitor.grid, self.monitor.grid_problem = None, (
+                f"the latest occupancy grid is unusable: origin {exc}")
+            problem = self.monitor.grid_problem
+        else:
+            problem = self.monitor.set_grid(GridInput(
+                msg.header.frame_id, int(info.width), int(info.height), float(info.resolution),
+                (float(info.origin.position.x), float(info.origin.position.y), yaw),
+                np.asarray(msg.data, dtype=np.int16)))
+        if problem:
+            self.health.refused("scenario", problem)
+            self.get_logger().warning(problem)
+        else:
+            g = self.monitor.grid
+            self.get_logger().info(f"grid {g.occupied.shape[1]} x {g.occupied.shape[0]} at "
+                                   f"{g.resolution:g} m in {g.frame_id!r}")
+
+    def _on_tf(self, msg: TFMessage) -> None:
+        for t in msg.transforms:
+            try:
+                yaw = quaternion_yaw(t.transform.rotation)
+            except ConfigError:
+                continue                 # a malformed transform is not taken
+            v = t.transform.translation
+            self.frames[str(t.child_frame_id)] = (str(t.header.frame_id),
+                                                  np.array([v.x, v.y, v.z, yaw]))
+
+    def _on_pose(self, msg: Any) -> None:
+        try:
+            p = msg.pose.pose
+            pose = np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation)])
+            if not np.all(np.isfinite(pose)):
+                raise ConfigError("the pose is not finite")
+            twist = getattr(msg, "twist", SimpleNamespace(covariance=[0.0] * 36))
+            unc = odometry_uncertainty(SimpleNamespace(pose=msg.pose, twist=twist),
+                                       self.config)
+        except ConfigError as exc:
+            self.pose, self.pose_problem = None, f"the latest pose is unusable: {exc}"
+            self.health.refused("input", self.pose_problem)
+            return
+        self.pose, self.pose_problem = (pose, unc, str(msg.header.frame_id)), ""
+
+    # ------------------------------------------------------------------ checks
+    def _check(self, msg: Path) -> tuple[int, PathCheck]:
+        self.checks += 1
+        self.monitor.threshold = float(self.threshold)      # may change at run time
+        if self.pose_topic and self.pose is None:
+            why = self.pose_problem or f"no localisation estimate on {self.pose_topic} yet"
+            return self.checks, PathCheck(cv.invalid_result(why, self.threshold,
+                                                            self.estimator_name, self.samples))
+        try:
+            poses = np.array([[p.pose.position.x, p.pose.position.y,
+                               quaternion_yaw(p.pose.orientation)] for p in msg.poses],
+                             dtype=float).reshape(-1, 3)
+        except ConfigError as exc:
+            return self.checks, PathCheck(cv.invalid_result(
+                f"path pose: {exc}", self.threshold, self.estimator_name, self.samples))
+        stamps = np.array([p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec
+                           for p in msg.poses], dtype=float)
+        est, unc, frame = self.pose if self.pose is not None else (None, None, None)
+        check = self.monitor.check(PathInput(self.checks, msg.header.frame_id, poses, stamps),
+                                   self.frames, est, unc, frame)
+        return self.checks, check
+
+    def _outputs(self, plan_id: int, check: PathCheck, via: str):
+        frame = self.monitor.grid.frame_id if self.monitor.grid is not None else ""
+        now = self.get_clock().now().to_msg()
+        report = cv.risk_result_to_msg(check.result, plan_id, now, frame)
+        ref = ReferenceTrajectory()
+        if check.reference is not None:
+            r = check.reference
+            ref = cv.trajectory_to_msg(self.config, r.states, r.controls, r.steps_per_segment,
+                                       plan_id, now, frame)
+        r = check.result
+        if r.valid:
+            self.health.success()
+            self.get_logger().info(f"[{via}] path {plan_id}: risk {r.total_risk:.3g} (upper "
+                                   f"{r.total_risk_upper:.3g}) {'SAFE' if r.safe else 'UNSAFE'}"
+                                   f" ({len(r.segments)} segments, {r.compute_time_s:.3f} s)")
+        else:
+            self.health.refused("input", r.reason)
+            self.get_logger().warning(f"[{via}] path {plan_id}: invalid: {r.reason}")
+        return report, ref
+
+    def _on_path(self, msg: Path) -> None:
+        plan_id, check = self._check(msg)
+        report, ref = self._outputs(plan_id, check, "topic")
+        self.pub_report.publish(report)
+        if check.reference is not None:
+            self.pub_reference.publish(ref)
+        self._markers(check)
+
+    def _on_service(self, request: CheckPath.Request, response: CheckPath.Response
+                    ) -> CheckPath.Response:
+        plan_id, check = self._check(request.path)
+        response.report, response.reference = self._outputs(plan_id, check, "service")
+        return response
+
+    def _markers(self, check: PathCheck) -> None:
+        if check.reference is None or self.monitor.grid is None:
+            return
+        ref, r = check.reference, check.result
+        markers = [views.clear_marker(), *views.reference_markers(
+            views.positions_3d(ref.states[:, :2]), ref.steps_per_segment,
+            {s.index: s.safe for s in r.segments})]
+        if self.marker_samples > 0 and r.valid and check.scenario is not None:
+            try:
+                markers.append(views.reachable_set(check.scenario, self.flow,
+                                                   self.marker_samples, self.marker_stride,
+                                                   self.seed))
+            except Exception as exc:  # markers are best effort
+                self.get_logger().debug(f"no reachable-set markers: {exc}")
+        self.pub_markers.publish(views.marker_array_cdr(
+            markers, self.monitor.grid.frame_id, self.get_clock().now().nanoseconds))
+
+    def _diagnostic_values(self) -> dict:
+        g = self.monitor.grid
+        return {"checks": self.checks,
+                "grid": (f"{g.occupied.shape[1]}x{g.occupied.shape[0]} at {g.resolution:g} m "
+                         f"in {g.frame_id}") if g is not None else self.monitor.grid_problem,
+                "pose": "none" if self.pose is None else "ok",
+                "threshold": self.threshold,
+                "start_tolerance": self.settings.start_tolerance,
+                "transforms": len(self.frames)}
+
+
+def main(args=None) -> int:
+    return run_node(PathMonitorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
