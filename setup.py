@@ -48,6 +48,7 @@ setup(
             "mcap_replay = density_planner_ros.nodes.mcap_replay:main",
             "lifecycle_manager = density_planner_ros.nodes.lifecycle_manager:main",
             "path_monitor = density_planner_ros.nodes.path_monitor:main",
+            "grid_navigator = density_planner_ros.nodes.grid_navigator:main",
         ],
     },
 )

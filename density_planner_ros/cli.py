@@ -367,6 +367,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from density_planner_ros.bringup import run_demo
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
+    if args.map:
+        from density_planner_ros.office_demo import run_office_demo
+        code, _ = run_office_demo(timeout=args.timeout, domain_id=args.domain_id,
+                                  log_dir=args.log_dir, png=args.png, as_json=args.json)
+        return code
     extra: dict[str, dict[str, object]] = {}
     for item in args.param or []:
         node, sep, rest = item.partition(":")
@@ -699,6 +704,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "'none': do not record)")
     d.add_argument("--param", "-p", action="append", metavar="NODE:NAME=VALUE",
                    help="a node parameter, e.g. reference_planner:inflate=0.1 (repeatable)")
+    d.add_argument("--map", choices=("office",), default=None,
+                   help="office: the path monitor's loop on the shipped office occupancy map "
+                        "(simulator, path_monitor, grid_navigator; docs/nav2_monitor.md)")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=cmd_demo)
     ev = sub.add_parser("evaluate", help="planning evaluation on random environments "

@@ -12,7 +12,7 @@ Each section sits between ``<!-- BEGIN readme_tables: NAME -->`` and
 * ``interfaces``: the topic and service table from nodes/interfaces.py (name, type, QoS,
   who publishes / subscribes, description);
 * ``parameters``: one table per node of the bringup (bringup.NODES and the lifecycle
-  manager) from the parameters the node really declares: each node class is constructed
+  manager), the path monitor and the office demo's grid navigator from the parameters the node really declares: each node class is constructed
   (rclpy, no parameter file, nothing spun) and asked for its parameters and descriptors
   (type, default, range or choices, read-only, description);
 * ``launch_arguments``: the launch file's ``ARGUMENTS`` (read with ast: launch is not
@@ -45,8 +45,10 @@ _MARK = re.compile(r"(<!-- BEGIN readme_tables: (?P<name>[a-z_]+) -->\n)(?P<body
 
 # ----------------------------------------------------------------- graph and interfaces
 def _participants() -> tuple[str, ...]:
+    """The bringup's nodes, its lifecycle manager, the path monitor (run beside Nav2) and
+    the office demo's navigator."""
     from density_planner_ros.bringup import LIFECYCLE_MANAGER, NODES
-    return tuple(NODES) + (LIFECYCLE_MANAGER,)
+    return tuple(NODES) + (LIFECYCLE_MANAGER, "path_monitor", "grid_navigator")
 
 
 def graph() -> str:

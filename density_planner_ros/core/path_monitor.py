@@ -11,8 +11,10 @@ monitor (docs/nav2_monitor.md):
 2. they become the car's reference, piecewise-constant (v, omega) per segment within the
    control limits (:func:`~density_planner_ros.core.path_reference.reference_from_path`):
    timed by the poses' stamps when they increase, by the speed profile when they are all
-   equal (Nav2's planners stamp every pose alike); it starts along the path's first
-   0.1 m (:func:`first_heading_along`: the poses' yaws are often unset);
+   equal (Nav2's planners stamp every pose alike); it starts at the path's first pose,
+   heading as the robot's estimate does (without an estimate: along the path's first 0.1 m,
+   :func:`first_heading_along`, since planners often leave the poses' yaws unset), and
+   turns onto the path within ``speed_max_deviation``;
 3. the estimator checks that reference against the grid (and any circles) from the
    localisation estimate: its covariance is the initial uncertainty, its offset from the
    path's first pose the mean of the initial error.
@@ -156,16 +158,18 @@ class PathMonitor:
             grid = self._grid()
             poses = first_heading_along(self._in_frame(path.poses, path.frame_id,
                                                        grid.frame_id, frames, "path"))
+            est = None
+            if estimate is not None and poses.shape[0]:
+                est = self._in_frame(np.asarray(estimate, float)[None], estimate_frame or
+                                     grid.frame_id, grid.frame_id, frames, "estimate")[0]
+                self._check_start(est, poses[0])
+                poses = poses.copy()
+                poses[0, 2] = est[2]          # the reference starts as the robot heads
             stamps = self._timing(path.stamps, poses.shape[0])
             ref = reference_from_path(self.config, poses, stamps, self.settings.speed,
                                       steps_per_segment=self.flow.horizon,
                                       max_segments=self.settings.max_segments)
-            mean = None
-            if estimate is not None:
-                est = self._in_frame(np.asarray(estimate, float)[None], estimate_frame or
-                                     grid.frame_id, grid.frame_id, frames, "estimate")[0]
-                self._check_start(est, ref.start)
-                mean = self.system.error(est, ref.start).tolist()
+            mean = None if est is None else self.system.error(est, ref.start).tolist()
             unc = uncertainty or InitialUncertainty.from_config(self.config)
             scenario = build_scenario(
                 self.config, ref.start, ref.controls, ref.steps_per_segment, list(self.circles),
@@ -209,7 +213,7 @@ class PathMonitor:
             raise ConfigError(f"the path has {k} poses but {t.size} stamps")
         if not np.all(np.isfinite(t)):
             raise ConfigError("the path's stamps are not finite")
-        if not self.settings.use_stamps or np.all(t == t[0]):
+        if t.size == 0 or not self.settings.use_stamps or np.all(t == t[0]):
             return None
         return t - t[0]
 

@@ -387,12 +387,17 @@ class SimSession:
         self.step += 1
         self.path.append(self.true_state.copy())
         pos = self.true_state[:self.config.position_dim]
-        if self.world.obstacles:
+        if self.world.obstacles or self.world.occupancy is not None:
             self.min_clearance = min(self.min_clearance, self._clearance(self.true_state))
             hit = inside(pos, self.world.obstacles)
             if np.any(hit):
                 i = int(np.flatnonzero(hit)[0])
                 return self._finish("collision", obstacle=i, position=tuple(pos.tolist()))
+            grid = self.world.occupancy
+            if grid is not None and grid.collides(pos, self.world.footprint_radius):
+                # the grid is the obstacle after the circles, as in the estimators
+                return self._finish("collision", obstacle=len(self.world.obstacles),
+                                    position=tuple(pos.tolist()))
         dist = float(np.linalg.norm(pos - self.world.goal))
         if dist <= self.world.goal_tolerance:
             return self._finish("goal_reached", position=tuple(pos.tolist()), distance=dist)
@@ -471,9 +476,16 @@ class SimSession:
         return self._id_base + self._estimates
 
     def _clearance(self, state: np.ndarray) -> float:
-        if not self.world.obstacles:
-            return NO_OBSTACLE_CLEARANCE
-        return float(clearance(state[:self.config.position_dim], self.world.obstacles))
+        """Distance to the nearest circle or (with the footprint) grid cell; the grid's is
+        :meth:`OccupancyMap.clearance`, accurate to about a cell."""
+        pos = state[:self.config.position_dim]
+        out = NO_OBSTACLE_CLEARANCE
+        if self.world.obstacles:
+            out = float(clearance(pos, self.world.obstacles))
+        if self.world.occupancy is not None:
+            out = min(out, float(self.world.occupancy.clearance(pos[None])[0])
+                      - self.world.footprint_radius)
+        return out
 
     def path_length(self) -> float:
         p = self.config.position_dim

@@ -15,11 +15,17 @@ plan and check against it. YAML contract (``config/worlds/*.yaml``)::
     initial_std: [0.1, 0.1, 0.05]               # optional, default from config/<system>.yaml
     disturbance_bounds: [0.05, 0.05]            # optional, default from config/<system>.yaml
     threshold: 1.0e-4                           # optional, per-plan risk threshold
+    map: ../maps/office.yaml                    # optional (car): an occupancy grid, map_server
+                                                # YAML relative to the world file
+    footprint_radius: 0.15                      # m, the robot's radius against the grid
 
-Validation raises :class:`ConfigError` with a one-line reason.
+A world with a ``map`` is checked and simulated against the grid as well (the path monitor
+demo, ``density-planner demo --map office``). Validation raises :class:`ConfigError` with
+a one-line reason.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,12 +38,13 @@ from density_planner_ros.core.config import (SYSTEMS, ConfigError, SystemConfig,
                                              read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
+from density_planner_ros.core.occupancy import OccupancyMap, load_map_yaml
 from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, MAX_OBSTACLES, MAX_SEGMENTS
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 _KNOWN_KEYS = {"description", "system", "start", "goal", "goal_tolerance", "segments",
                "steps_per_segment", "obstacles", "initial_std", "disturbance_bounds",
-               "threshold"}
+               "threshold", "map", "footprint_radius"}
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,9 @@ class World:
     threshold: float = DEFAULT_THRESHOLD
     description: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
+    #: an occupancy grid the robot must not touch with its footprint disc (or None)
+    occupancy: OccupancyMap | None = None
+    footprint_radius: float = 0.0
 
     @property
     def system(self) -> str:
@@ -105,12 +115,35 @@ def build_world(config: SystemConfig, start: Any, goal: Any, goal_tolerance: Any
                  validated_probability("threshold", threshold), str(description or ""))
 
 
-def world_from_dict(data: Any, config: SystemConfig | None = None) -> World:
+def world_from_dict(data: Any, config: SystemConfig | None = None,
+                    base_dir: str | Path | None = None) -> World:
+    """A world from its YAML mapping (``map`` relative to ``base_dir``)."""
     system = check_document(data, "world", _KNOWN_KEYS, ("start", "goal", "goal_tolerance"))
     if config is None:
         config = load_system_config(system)
     elif config.system != system:
         raise ConfigError(f"world describes system {system!r}, not {config.system!r}")
+    world = _world_fields(config, data)
+    if "map" not in data:
+        if "footprint_radius" in data:
+            raise ConfigError("footprint_radius needs a map")
+        return world
+    if config.system != "car":
+        raise ConfigError(f"occupancy grids are 2-D: the {config.system} has no map")
+    name = data["map"]
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"map must be the path of a map_server YAML file, got "
+                          f"{short_repr(name)}")
+    file = Path(name) if Path(name).is_absolute() or base_dir is None else Path(base_dir) / name
+    radius = data.get("footprint_radius", 0.0)
+    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not 0 <= radius <= 5:
+        raise ConfigError(f"footprint_radius must be a number of metres in [0, 5], got "
+                          f"{short_repr(radius)}")
+    return dataclasses.replace(world, occupancy=load_map_yaml(file),
+                               footprint_radius=float(radius))
+
+
+def _world_fields(config: SystemConfig, data: Mapping[str, Any]) -> World:
     return build_world(config, data["start"], data["goal"], data["goal_tolerance"],
                        data.get("obstacles", []), segments=data.get("segments", 8),
                        steps_per_segment=data.get("steps_per_segment", 50),
@@ -143,7 +176,7 @@ def default_world_path(system: str) -> Path:
 def load_world(name_or_path: str | Path, config: SystemConfig | None = None) -> World:
     """Read and validate a world file (path or shipped name)."""
     path = world_path(name_or_path)
-    return world_from_dict(read_yaml_file(path, "world"), config)
+    return world_from_dict(read_yaml_file(path, "world"), config, path.parent)
 
 
 def _as_list(value: Any, name: str) -> list:

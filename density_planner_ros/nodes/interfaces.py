@@ -98,11 +98,13 @@ ODOM = _topic(
     "The true state of the simulated robot (its ground truth), in frame `odom`, child "
     "`base_link`")
 TF = _topic(
-    "/tf", "tf2_msgs/msg/TFMessage", "stream", ["simulator"], ["rviz / foxglove"],
+    "/tf", "tf2_msgs/msg/TFMessage", "stream", ["simulator"],
+    ["rviz / foxglove", "path_monitor"],
     "`odom -> base_link`: the state estimate (what the robot believes), at `publish_rate`",
     remap_in_namespace=True)
 TF_STATIC = _topic(
-    "/tf_static", "tf2_msgs/msg/TFMessage", "latched", ["simulator"], ["rviz / foxglove"],
+    "/tf_static", "tf2_msgs/msg/TFMessage", "latched", ["simulator"],
+    ["rviz / foxglove", "path_monitor"],
     "`map -> odom`: identity (the simulated localisation is absolute and does not drift)",
     remap_in_namespace=True)
 CLOCK = _topic(
@@ -113,7 +115,7 @@ CLOCK = _topic(
     remap_in_namespace=True)    # each namespaced robot has its own simulator, so its own time
 SIM_EVENTS = _topic(
     "sim_events", "density_planner_msgs/msg/SimEvent", "events", ["simulator"],
-    ["reference_planner", "replanner", "demo_monitor"],
+    ["reference_planner", "replanner", "grid_navigator", "demo_monitor"],
     "Execution events (holding, executing, segment_start, continued, segment_done, "
     "goal_reached, collision, plan_rejected) with hold / plan ids and the estimate")
 REFERENCE_TRAJECTORY = _topic(
@@ -133,12 +135,13 @@ RISK_MARKERS = _topic(
     "(latched: a viewer opened later sees the last check)")
 SAFE_TRAJECTORY = _topic(
     "safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "certified",
-    ["replanner"], ["simulator", "demo_monitor"], "Verified plans only")
+    ["replanner", "grid_navigator"], ["simulator", "demo_monitor"], "Verified plans only")
 SAFE_PATH = _topic(
-    "safe_path", "nav_msgs/msg/Path", "certified", ["replanner"], ["rviz / foxglove"],
+    "safe_path", "nav_msgs/msg/Path", "certified", ["replanner", "grid_navigator"], ["rviz / foxglove"],
     "safe_trajectory's states as a Path (same stamp and frame)")
 SAFE_RISK_REPORT = _topic(
-    "safe_risk_report", "density_planner_msgs/msg/RiskReport", "certified", ["replanner"],
+    "safe_risk_report", "density_planner_msgs/msg/RiskReport", "certified",
+    ["replanner", "grid_navigator"],
     ["simulator", "demo_monitor"],
     "The RiskReport of the safe trajectory (same `plan_id`; `reason`: Algorithm 1's summary)")
 REPLANNER_STATUS = _topic(
@@ -184,9 +187,17 @@ PATH_RISK_MARKERS = _topic(
     "path_risk/markers", "visualization_msgs/msg/MarkerArray", "latched", ["path_monitor"],
     ["rviz / foxglove"], "The checked reference coloured by segment safety, the reachable "
     "set by density")
+MAP = _topic(
+    "map", "nav_msgs/msg/OccupancyGrid", "latched", ["grid_navigator"],
+    ["path_monitor (costmap_topic)", "rviz / foxglove"],
+    "The office demo's occupancy grid, as map_server publishes a map")
+NAVIGATOR_STATUS = _topic(
+    "grid_navigator/status", "density_planner_msgs/msg/ReplanStatus", "events",
+    ["grid_navigator"], ["demo_monitor"],
+    "One per hold of the office demo: paths tried (the repair), first and executed bounds")
 CHECK_PATH = _service(
     "check_path", "density_planner_msgs/srv/CheckPath", "service_queue", ["path_monitor"],
-    ["a behaviour tree, a controller"],
+    ["a behaviour tree, a controller", "grid_navigator"],
     "Is this nav_msgs/Path safe? The same check as a path on `plan`")
 #: the standard services of a managed node (rclpy.lifecycle), for every managed node
 #: ``<node>/change_state`` and ``<node>/get_state``; the lifecycle manager calls them
@@ -205,7 +216,7 @@ INTERFACES: tuple[Interface, ...] = (
     REFERENCE_PATH, RISK_REPORT, RISK_MARKERS, SAFE_TRAJECTORY, SAFE_PATH, SAFE_RISK_REPORT,
     REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE, CHANGE_STATE, GET_STATE,
     NAV2_PLAN, NAV2_COSTMAP, NAV2_POSE, PATH_RISK, PATH_REFERENCE, PATH_RISK_MARKERS,
-    CHECK_PATH)
+    CHECK_PATH, MAP, NAVIGATOR_STATUS)
 TOPICS: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "topic")
 SERVICES: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "service")
 

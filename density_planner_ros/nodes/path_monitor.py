@@ -152,6 +152,15 @@ class PathMonitorNode(Node):
 
     # ------------------------------------------------------------------ checks
     def _check(self, msg: Path) -> tuple[int, PathCheck]:
+        """One check; whatever goes wrong inside gives an invalid result, never a crash."""
+        try:
+            return self._check_unguarded(msg)
+        except Exception as exc:  # the node keeps running whatever the input does
+            return self.checks, PathCheck(cv.invalid_result(
+                f"internal error: {type(exc).__name__}: {exc}", self.threshold,
+                self.estimator_name, self.samples))
+
+    def _check_unguarded(self, msg: Path) -> tuple[int, PathCheck]:
         self.checks += 1
         self.monitor.threshold = float(self.threshold)      # may change at run time
         if self.pose_topic and self.pose is None:
@@ -195,9 +204,9 @@ class PathMonitorNode(Node):
     def _on_path(self, msg: Path) -> None:
         plan_id, check = self._check(msg)
         report, ref = self._outputs(plan_id, check, "topic")
-        self.pub_report.publish(report)
-        if check.reference is not None:
+        if check.reference is not None:     # before the report: a reader of both has both
             self.pub_reference.publish(ref)
+        self.pub_report.publish(report)
         self._markers(check)
 
     def _on_service(self, request: CheckPath.Request, response: CheckPath.Response

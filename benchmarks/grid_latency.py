@@ -1,0 +1,129 @@
+"""Latency of the path monitor's check of a nav_msgs/Path on an occupancy grid (issue 17:
+a 10 m path on a 0.05 m grid of 400 x 400 cells in <= 50 ms median on one core at the
+default settings).
+
+    OMP_NUM_THREADS=1 python benchmarks/grid_latency.py [--repeats 15] [--out benchmarks/results]
+
+The grid is the shipped office map (config/maps/office.yaml: 400 x 400 cells at 0.05 m)
+with a 0.15 m footprint. The paths come from the project's grid planner
+(core/grid_planner.py, clearance 0.35 m) between rooms, through doorways and along the
+corridor, 9-11 m long; each is checked as the path_monitor node checks it
+(:meth:`PathMonitor.check`: the path into the car's reference by the default speed
+profile, then the default estimator -- importance, 1,000 samples, adaptive up to 8,000 --
+on the shipped network against the grid), timed per call after one warm-up. The
+estimator's prefix cache is not used by the monitor, so every repeat is a full check;
+each repeat uses its own estimator seed. Parts, timed in the same calls: the reference
+(``reference_from_path``) and the estimate. Prints a table (median, quartiles per path)
+and writes grid_latency.json and grid_latency.png (per-path medians with quartiles).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from density_planner_ros.core.config import load_system_config  # noqa: E402
+from density_planner_ros.core.flow import make_flow  # noqa: E402
+from density_planner_ros.core.grid_planner import plan_grid_path  # noqa: E402
+from density_planner_ros.core.occupancy import load_map_yaml  # noqa: E402
+from density_planner_ros.core.path_monitor import (PathInput, PathMonitor,  # noqa: E402
+                                                   PathMonitorSettings)
+from density_planner_ros.core.path_reference import reference_from_path  # noqa: E402
+from density_planner_ros.core.risk import make_estimator  # noqa: E402
+from density_planner_ros.resources import share_path  # noqa: E402
+
+#: (name, start, goal) on the office map
+ROUTES = (("room to corridor", (5.0, 4.5), (11.0, 9.0)),
+          ("along the corridor", (0.5, 9.0), (10.5, 9.2)),
+          ("room to room", (2.5, 5.5), (3.0, 13.0)),
+          ("corridor to room", (8.0, 9.0), (16.5, 3.0)))
+TARGET_S = 0.050
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    config = load_system_config("car")
+    flow = make_flow("network", config)
+    grid = load_map_yaml(share_path("config", "maps", "office.yaml"))
+    settings = PathMonitorSettings(footprint_radius=0.15)
+    rows = []
+    for name, start, goal in ROUTES:
+        poses = plan_grid_path(grid, start, goal, 0.35)
+        length = float(np.sum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)))
+        total, ref_t, est_t, risks = [], [], [], []
+        for k in range(args.repeats + 1):
+            monitor = PathMonitor(config, settings, make_estimator("importance", seed=k), flow,
+                                  1e-4)
+            monitor.grid, monitor.grid_problem = grid, ""
+            t0 = time.perf_counter()
+            check = monitor.check(PathInput(k, "map", poses), {})
+            t1 = time.perf_counter()
+            reference_from_path(config, poses, None, settings.speed,
+                                steps_per_segment=config.horizon)
+            t2 = time.perf_counter()
+            if not check.result.valid:
+                raise SystemExit(f"{name}: invalid check: {check.result.reason}")
+            if k == 0:
+                continue                                     # warm-up
+            total.append(t1 - t0)
+            ref_t.append(t2 - t1)
+            est_t.append(check.result.compute_time_s)
+            risks.append(check.result.total_risk_upper)
+        q = np.percentile(total, [25, 50, 75])
+        rows.append({"route": name, "length_m": length, "poses": int(poses.shape[0]),
+                     "segments": int(check.reference.controls.shape[0]),
+                     "median_s": float(q[1]), "q25_s": float(q[0]), "q75_s": float(q[2]),
+                     "reference_median_s": statistics.median(ref_t),
+                     "estimate_median_s": statistics.median(est_t),
+                     "samples_used_last": int(check.result.samples_used),
+                     "risk_upper_median": statistics.median(risks)})
+    print(f"path monitor check on the office map (400 x 400 cells, 0.05 m), footprint 0.15 m, "
+          f"importance 1000 samples, network flow, {args.repeats} repeats, one core\n")
+    print("| route | length | segments | median | quartiles | reference | estimate | "
+          "risk upper |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['route']} | {r['length_m']:.1f} m | {r['segments']} | "
+              f"{1e3 * r['median_s']:.0f} ms | {1e3 * r['q25_s']:.0f}-{1e3 * r['q75_s']:.0f} | "
+              f"{1e3 * r['reference_median_s']:.0f} ms | {1e3 * r['estimate_median_s']:.0f} ms | "
+              f"{r['risk_upper_median']:.2g} |")
+    overall = statistics.median(r["median_s"] for r in rows)
+    print(f"\nmedian over routes {1e3 * overall:.0f} ms (target {1e3 * TARGET_S:.0f} ms): "
+          f"{'met' if overall <= TARGET_S else 'MISSED'}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "grid_latency.json").write_text(json.dumps(
+        {"repeats": args.repeats, "target_s": TARGET_S, "median_over_routes_s": overall,
+         "routes": rows}, indent=1))
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    y = np.arange(len(rows))
+    med = np.array([r["median_s"] for r in rows]) * 1e3
+    err = np.array([[r["median_s"] - r["q25_s"], r["q75_s"] - r["median_s"]] for r in rows]).T
+    ax.barh(y, med, xerr=err * 1e3, color="tab:blue", alpha=0.8)
+    ax.axvline(1e3 * TARGET_S, color="tab:red", ls="--", label="target 50 ms")
+    ax.set_yticks(y, [f"{r['route']} ({r['length_m']:.0f} m)" for r in rows])
+    ax.set_xlabel("check latency [ms] (median, quartiles)")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out / "grid_latency.png", dpi=110)
+    print(f"wrote {out / 'grid_latency.json'} and {out / 'grid_latency.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
