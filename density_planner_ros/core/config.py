@@ -80,6 +80,22 @@ def short_repr(value: Any) -> str:
 MAX_YAML_BYTES = 16 * 1024 * 1024
 
 
+def read_bounded(path: Path, limit: int, what: str) -> bytes:
+    """The bytes of a file a user gives, at most ``limit`` of them (a larger file is refused
+    before it is read whole); a missing or unreadable one is a one-line :class:`ConfigError`
+    naming it as ``what`` ("scenario file", "map image")."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {path} does not exist") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    if len(raw) > limit:
+        raise ConfigError(f"{what} {path} is larger than the limit of {limit} bytes")
+    return raw
+
+
 def read_yaml_file(path: str | Path, kind: str) -> Any:
     """Read a YAML file a user gives (scenario, world, system config), in one place: the
     bytes (at most :data:`MAX_YAML_BYTES`), decoded as UTF-8, ``yaml.safe_load`` -- every
@@ -87,16 +103,7 @@ def read_yaml_file(path: str | Path, kind: str) -> Any:
     YAML cannot construct) a :class:`ConfigError` with one line. Returns the document
     (check it is a mapping with :func:`check_document`)."""
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_YAML_BYTES + 1)
-    except FileNotFoundError:
-        raise ConfigError(f"{kind} file {path} does not exist") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read {kind} file {path}: {exc.strerror or exc}") from None
-    if len(raw) > MAX_YAML_BYTES:
-        raise ConfigError(f"{kind} file {path} is larger than the limit of {MAX_YAML_BYTES} "
-                          "bytes")
+    raw = read_bounded(path, MAX_YAML_BYTES, f"{kind} file")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

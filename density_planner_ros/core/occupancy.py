@@ -32,8 +32,8 @@ import numpy as np
 import yaml
 from scipy.ndimage import distance_transform_edt
 
-from density_planner_ros.core.config import (ConfigError, read_yaml_file, short_repr,
-                                             validated_probability)
+from density_planner_ros.core.config import (ConfigError, read_bounded, read_yaml_file,
+                                             short_repr, validated_probability)
 
 #: Largest side of a grid [cells] (4096 x 4096: query tables of about 150 MB).
 MAX_CELLS_PER_SIDE = 4096
@@ -419,15 +419,7 @@ def read_pgm(path: str | Path) -> tuple[np.ndarray, int]:
     """A PGM image (binary P5 or plain P2, maxval 1..255; the first image of the file):
     (H, W) uint8 pixels, top row first, and maxval. One-line :class:`ConfigError` otherwise."""
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_IMAGE_BYTES + 1)
-    except FileNotFoundError:
-        raise ConfigError(f"map image {path} does not exist") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read map image {path}: {exc.strerror or exc}") from None
-    if len(raw) > MAX_IMAGE_BYTES:
-        raise ConfigError(f"map image {path} is larger than the limit of {MAX_IMAGE_BYTES} bytes")
+    raw = read_bounded(path, MAX_IMAGE_BYTES, "map image")
     m = _PGM_HEADER.match(raw)
     if m is None:
         what = "a PNG image" if raw.startswith(b"\x89PNG") else short_repr(raw[:16])
