@@ -415,8 +415,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if report.system != args.system:
             raise UsageError(f"{args.report} is a {report.system} evaluation, not {args.system}")
     else:
+        if args.jobs < 1:
+            raise UsageError("--jobs must be >= 1")
         report = evaluate(args.system, seed=args.seed, config_path=args.config,
-                          progress=not args.quiet, envs=args.envs, rollouts=args.rollouts,
+                          progress=not args.quiet, jobs=args.jobs, envs=args.envs,
+                          rollouts=args.rollouts,
                           methods=tuple(args.methods) if args.methods else None,
                           estimator=args.estimator, samples=args.samples, flow=args.flow)
     files = write_outputs(report, args.out)
@@ -729,6 +732,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--report", default=None, metavar="JSON",
                     help="render the table and plot of a saved <system>_evaluation.json "
                          "again (after a change of the report's format) instead of running")
+    ev.add_argument("--jobs", type=int, default=1,
+                    help="worker processes on this machine (the report is the same for any "
+                         "number; each worker loads its own model and NLP)")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=cmd_evaluate)

@@ -603,42 +603,90 @@ class Evaluator:
             self._gt_cache[key] = (gt.collision_probability, gt.compute_time_s)
         return self._gt_cache[key]
 
+    def run_environment(self, env: Environment, original: PlanResult, seed: int
+                        ) -> dict[str, MethodOutcome]:
+        """Every method on one environment. Its numbers depend only on the environment,
+        its original plan and ``seed`` (the estimators reseed per check, the ground truth
+        per environment, the caches return what a fresh computation would), so the
+        environments may run in any order and in any process."""
+        outs: dict[str, MethodOutcome] = {}
+        gt_seed = int(np.random.default_rng([seed, env.attempt, 1]).integers(2**31))
+        for method in self.settings.methods:
+            o = self.run_method(method, env, original, seed)
+            if o.feasible and o.controls is not None:
+                o.collision_probability, o.ground_truth_time_s = \
+                    self.collision_probability(env, o.controls, gt_seed)
+            outs[method] = o
+        return outs
+
     def run(self, seed: int = 0, progress: bool = False,
-            on_env: Callable[[Environment, dict[str, MethodOutcome]], None] | None = None
-            ) -> EvaluationReport:
+            on_env: Callable[[Environment, dict[str, MethodOutcome]], None] | None = None,
+            jobs: int = 1) -> EvaluationReport:
+        """Every method on every environment. ``jobs`` > 1: the environments are drawn
+        here (in order: which attempts are kept depends on the NLP), then evaluated by
+        that many worker processes (:func:`_evaluate_in_worker`); the report is the same
+        as with one job, whatever the number of workers."""
         from tqdm import tqdm
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise ConfigError(f"jobs must be an integer >= 1, got {jobs!r}")
         t0 = time.perf_counter()
         envs: list[Environment] = []
         outcomes: list[dict[str, MethodOutcome]] = []
-        last_attempt = -1
         with tqdm(total=self.settings.envs, desc=f"evaluate {self.system}", unit="env",
                   disable=not progress) as bar:
-            for env, original in environments(self.spec, self.planner, self.settings, seed):
-                outs: dict[str, MethodOutcome] = {}
-                gt_seed = int(np.random.default_rng([seed, env.attempt, 1]).integers(2**31))
-                for method in self.settings.methods:
-                    o = self.run_method(method, env, original, seed)
-                    if o.feasible and o.controls is not None:
-                        o.collision_probability, o.ground_truth_time_s = \
-                            self.collision_probability(env, o.controls, gt_seed)
-                    outs[method] = o
+            drawn = environments(self.spec, self.planner, self.settings, seed)
+            if jobs == 1:
+                results = ((env, self.run_environment(env, original, seed))
+                           for env, original in drawn)
+            else:
+                results = self._in_workers(list(drawn), seed, jobs)
+            for env, outs in results:
                 envs.append(env)
                 outcomes.append(outs)
-                last_attempt = env.attempt
                 if on_env is not None:
                     on_env(env, outs)
                 bar.update(1)
+        last_attempt = envs[-1].attempt if envs else -1
         attempts = last_attempt + 1 if len(envs) >= self.settings.envs else \
             self.settings.max_attempts
         return EvaluationReport(self.system, seed, self.settings, self.spec, envs, outcomes,
                                 attempts, time.perf_counter() - t0)
 
+    def _in_workers(self, drawn: list[tuple[Environment, PlanResult]], seed: int, jobs: int
+                    ) -> Iterator[tuple[Environment, dict[str, MethodOutcome]]]:
+        """(environment, outcomes) in environment order, computed by ``jobs`` spawned
+        processes (spawn, not fork: torch and the NLP are not fork-safe), each with an
+        Evaluator of its own."""
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
+                                 initargs=(self.system, self.spec, self.settings)) as pool:
+            futures = [pool.submit(_evaluate_in_worker, env, original, seed)
+                       for env, original in drawn]
+            for (env, _), fut in zip(drawn, futures):
+                yield env, fut.result()
+
+
+_WORKER: dict[str, Evaluator] = {}
+
+
+def _worker_init(system: str, spec: EnvironmentSpec, settings: EvaluationSettings) -> None:
+    """A worker process's own Evaluator (its NLP, flow model and caches)."""
+    _WORKER["evaluator"] = Evaluator(system, spec, settings)
+
+
+def _evaluate_in_worker(env: Environment, original: PlanResult, seed: int
+                        ) -> dict[str, MethodOutcome]:
+    return _WORKER["evaluator"].run_environment(env, original, seed)
+
 
 def evaluate(system: str, *, seed: int = 0, config_path: str | Path | None = None,
-             progress: bool = False, **overrides: Any) -> EvaluationReport:
-    """Load the configuration, apply ``overrides`` and run the evaluation."""
+             progress: bool = False, jobs: int = 1, **overrides: Any) -> EvaluationReport:
+    """Load the configuration, apply ``overrides`` and run the evaluation (``jobs``
+    worker processes, :meth:`Evaluator.run`)."""
     config, spec, settings = load_evaluation_config(system, config_path, **overrides)
-    return Evaluator(system, spec, settings, config).run(seed, progress=progress)
+    return Evaluator(system, spec, settings, config).run(seed, progress=progress, jobs=jobs)
 
 
 def write_outputs(report: EvaluationReport, out_dir: str | Path) -> dict[str, str]:
