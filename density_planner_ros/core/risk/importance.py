@@ -91,11 +91,12 @@ class PlanGeometry:
             if why:
                 raise EstimateInvalid(why[1], segment=j, kind="domain")
 
-    def chain(self, u: np.ndarray, all_steps: bool = False):
-        """Per pushed segment: (index j, steps (1-based), positions (S, n, p) float32, errors
-        at those steps, followed (n,) = not unknown in segment j). All steps with
-        ``all_steps``, else the active ones; ``unknown_from`` (n,) is left in
-        ``self.unknown_from`` (N: followed throughout)."""
+    def chain(self, u: np.ndarray, all_steps: bool = False, positions: bool = True):
+        """Per pushed segment: (index j, steps (1-based), positions (S, n, p) float32 (None
+        without ``positions``: the caller needs the errors only), errors at those steps,
+        followed (n,) = not unknown in segment j). All steps with ``all_steps``, else the
+        active ones; ``unknown_from`` (n,) is left in ``self.unknown_from`` (N: followed
+        throughout)."""
         e, d = self.unc.from_unit(u)
         n = u.shape[0]
         self.unknown_from = np.full(n, self.N)
@@ -121,8 +122,10 @@ class PlanGeometry:
                 raise EstimateInvalid("the flow model produced non-finite values", segment=j,
                                       kind="non_finite")
             rows = np.searchsorted(at, wanted[j])
-            q = self.q_ref[j * L + wanted[j]].astype(np.float32)
-            pos = self.system.position_from_error(E[rows], q[:, None, :])[..., :self.pdim]
+            pos = None
+            if positions:
+                q = self.q_ref[j * L + wanted[j]].astype(np.float32)
+                pos = self.system.position_from_error(E[rows], q[:, None, :])[..., :self.pdim]
             yield j, wanted[j], pos, E[rows], followed
             e = E[-1]
 
@@ -132,7 +135,7 @@ class PlanGeometry:
         self.active[:] = False
         if self.M == 0:
             return
-        for j, steps, _, E, followed in self.chain(u, all_steps=True):
+        for j, steps, _, E, followed in self.chain(u, all_steps=True, positions=False):
             if not followed.any():
                 continue
             reach = widen * reach_radius(E[:, followed, :self.pdim].astype(np.float64))
