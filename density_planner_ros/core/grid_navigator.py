@@ -85,12 +85,17 @@ class GridNavigator:
         self._hold, self._start, self._next = int(hold_id), tuple(map(float, start_xy)), 0
         return self._attempt()
 
-    def judge(self, safe: bool, risk_upper: float, reason: str = "") -> Step:
-        """The monitor's verdict on the last path: execute it, or the next path, or give up."""
+    def judge(self, safe: bool, risk_upper: float, reason: str = "", valid: bool = True
+              ) -> Step:
+        """The monitor's verdict on the last path: execute it, or the next path, or give up.
+        An invalid check is no verdict on the path (the monitor had no estimate or grid
+        yet, say): this round ends, and the hold is tried again at its next announcement."""
         a = self.attempts[-1]
-        a.safe, a.risk_upper, a.reason = bool(safe), float(risk_upper), reason
+        a.safe, a.risk_upper, a.reason = bool(safe and valid), float(risk_upper), reason
         if a.safe:
             return Step("execute", a.poses)
+        if not valid:
+            return Step("give_up", reason=f"the monitor could not check the path: {reason}")
         return self._attempt()
 
     @property

@@ -125,9 +125,9 @@ class GridNavigatorNode(Node):
         if self.navigator.attempts[-1].hold_id != self.busy_hold:
             return                        # a late reply for a hold that was restarted
         r = reply.report
-        step = self.navigator.judge(bool(r.valid and r.safe), float(r.total_risk_upper),
-                                    r.reason)
-        a = self.navigator.attempts[-1]
+        a = self.navigator.attempts[-1]            # the attempt this reply judges
+        step = self.navigator.judge(bool(r.safe), float(r.total_risk_upper), r.reason,
+                                    valid=bool(r.valid))
         self.get_logger().info(f"hold {a.hold_id}: path at clearance weight {a.weight:g}: "
                                f"{'SAFE' if a.safe else 'UNSAFE'} (risk bound "
                                f"{a.risk_upper:.3g}){': ' + r.reason if r.reason else ''}")

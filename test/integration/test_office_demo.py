@@ -29,8 +29,10 @@ def test_office_demo_repairs_through_the_doorway_and_reaches_the_goal(domain_id,
     # the shortest path cuts the first doorway's jamb while the start-up uncertainty is
     # wide: the monitor says unsafe, the navigator's clearance cost repairs it
     assert s["repaired_holds"] >= 1
-    first = s["per_hold"][0]
-    assert first["feasible"] and first["paths"] >= 2
+    # (a round before the monitor had its first estimate ends without a verdict and is
+    # tried again: the first round that executed is the one that repaired)
+    first = next(h for h in s["per_hold"] if h["feasible"])
+    assert first["paths"] >= 2
     assert first["first_risk_upper"] > 1e-4 >= first["executed_risk_upper"], first
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
     assert png.is_file() and png.stat().st_size > 10_000
