@@ -420,13 +420,29 @@ def event_json(kind: str, **fields: Any) -> str:
     return json.dumps({"event": kind, **{k: clean(v) for k, v in fields.items()}})
 
 
+def node_usage(factory: Callable[[], Node]) -> str:
+    """``--help`` of a node executable: how to run it and its module's description."""
+    module = sys.modules.get(getattr(factory, "__module__", ""), None)
+    name = Path(getattr(module, "__file__", None) or "node").stem
+    doc = (module.__doc__ or "").strip() if module is not None else ""
+    return (f"usage: {name} [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r OLD:=NEW]]\n"
+            f"       (ros2 run density_planner_ros {name} --ros-args ...; parameters: "
+            f"config/nodes/{name}.yaml, README 'Node parameters')\n\n{doc}")
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """rclpy.init, build the node, spin it on this thread until SIGINT/SIGTERM, clean up.
+    """rclpy.init, build the node, spin it on this thread until SIGINT/SIGTERM, clean up
+    (``-h`` / ``--help`` before ``--ros-args``: print :func:`node_usage` and exit 0).
 
     The node may define ``close()`` (stop and join its worker threads); it runs after
     spinning ends and before ``rclpy.shutdown()``. Configuration errors exit with 2.
     """
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    argv = list(args) if args is not None else sys.argv
+    user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if "-h" in user or "--help" in user:
+        print(node_usage(factory))
+        return 0
+    rclpy.init(args=argv)
     node = None
     code = 0
     try:
