@@ -463,6 +463,7 @@ def test_replay_clock_follows_the_bags_time_at_rate_2(tmp_path):
         durability = [p.qos_profile.durability for p in
                       probe.node.get_publishers_info_by_topic("/replayed/chatter")]
         probe.spin_until(lambda: proc.poll() is not None, 30)
+        probe.spin_for(0.5)            # what the player sent before it exited, still queued
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:

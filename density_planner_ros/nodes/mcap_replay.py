@@ -620,6 +620,8 @@ class Replayer:
                 self.stop_event.wait(0.1)
         if self.clock_timer is not None:
             self.clock_timer.cancel()
+            if self._ok():      # the last word: the frozen end, whatever the timer's phase
+                self._publish_clock(self.bag_now())
         return self.stats
 
 
