@@ -28,16 +28,7 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from density_planner_ros.core.evaluation import evaluate  # noqa: E402
-
-
-def without_times(d):
-    """A report dict without its timing fields (the only ones the worker count changes)."""
-    if isinstance(d, dict):
-        return {k: without_times(v) for k, v in d.items() if "time" not in k}
-    if isinstance(d, list):
-        return [without_times(v) for v in d]
-    return d
+from density_planner_ros.core.evaluation import evaluate, without_times  # noqa: E402
 
 
 def main() -> int:

@@ -6,17 +6,9 @@ from __future__ import annotations
 import pytest
 
 from density_planner_ros.core.config import ConfigError
-from density_planner_ros.core.evaluation import evaluate
+from density_planner_ros.core.evaluation import evaluate, without_times
 
 SMALL = dict(envs=2, rollouts=2000, samples=200, methods=("original", "d=0.1", "ours"))
-
-
-def _without_times(d):
-    if isinstance(d, dict):
-        return {k: _without_times(v) for k, v in d.items() if "time" not in k}
-    if isinstance(d, list):
-        return [_without_times(v) for v in d]
-    return d
 
 
 def test_two_workers_give_the_report_of_one():
@@ -25,7 +17,7 @@ def test_two_workers_give_the_report_of_one():
     assert len(one.environments) == 2
     assert any(o.collision_probability is not None for outs in one.outcomes
                for o in outs.values())
-    assert _without_times(one.to_dict()) == _without_times(two.to_dict())
+    assert without_times(one.to_dict()) == without_times(two.to_dict())
 
 
 def test_jobs_must_be_a_positive_integer():

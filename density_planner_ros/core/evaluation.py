@@ -668,6 +668,16 @@ class Evaluator:
                 yield env, fut.result()
 
 
+def without_times(d: Any) -> Any:
+    """A report's ``to_dict()`` without its timing fields: what must not depend on how the
+    evaluation was run (the number of workers, the machine's load)."""
+    if isinstance(d, dict):
+        return {k: without_times(v) for k, v in d.items() if "time" not in k}
+    if isinstance(d, list):
+        return [without_times(v) for v in d]
+    return d
+
+
 _WORKER: dict[str, Evaluator] = {}
 
 
