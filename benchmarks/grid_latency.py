@@ -69,7 +69,7 @@ def main() -> int:
         for k in range(args.repeats + 1):
             monitor = PathMonitor(config, settings, make_estimator("importance", seed=k), flow,
                                   1e-4)
-            monitor.grid, monitor.grid_problem = grid, ""
+            monitor.use_grid(grid)
             t0 = time.perf_counter()
             check = monitor.check(PathInput(k, "map", poses), {})
             t1 = time.perf_counter()

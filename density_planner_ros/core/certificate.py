@@ -14,6 +14,10 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
+from density_planner_ros.core.systems import wrap_angle
+
 
 @dataclass(frozen=True)
 class SegmentBound:
@@ -147,6 +151,22 @@ def stamp_problem_ns(what: str, stamp_ns: int, now_ns: int, max_age: float,
     return None
 
 
+def start_problem(what: str, start, estimate, position_dim: int, tolerance: float,
+                  heading_tolerance: float, source: str) -> str | None:
+    """The start rule of a check: ``what`` (a plan, a path) must start within ``tolerance``
+    m and ``heading_tolerance`` rad (modulo 2 pi) of the state it is judged from
+    (``source``: "state estimate", "localisation estimate"). None when it does, else a
+    one-line reason."""
+    d = np.asarray(estimate, dtype=float) - np.asarray(start, dtype=float)
+    dist = float(np.linalg.norm(d[:position_dim]))
+    turn = abs(float(wrap_angle(d[-1])))
+    if dist <= tolerance and turn <= heading_tolerance:
+        return None
+    return (f"the {what} starts {dist:.3g} m and {turn:.3g} rad from the {source} "
+            f"(start_tolerance {tolerance:g} m, start_heading_tolerance "
+            f"{heading_tolerance:g} rad)")
+
+
 def frame_problem(frames: dict[str, str], frame_id: str) -> str | None:
     """Every input of one check must be in the node's ``frame_id``; an empty frame_id is
     taken to be ``frame_id``. None when they agree, else a one-line reason."""
@@ -162,4 +182,4 @@ def one_line(text: Any) -> str:
 
 
 __all__ = ["Certificate", "SegmentBound", "certificate_problem", "frame_problem",
-           "one_line", "stamp_problem_ns", "verified_prefix"]
+           "one_line", "stamp_problem_ns", "start_problem", "verified_prefix"]

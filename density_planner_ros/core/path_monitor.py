@@ -35,7 +35,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.certificate import one_line
+from density_planner_ros.core.certificate import one_line, start_problem
 from density_planner_ros.core.config import ConfigError, SystemConfig
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.occupancy import OccupancyMap, occupancy_from_message_fields
@@ -45,7 +45,7 @@ from density_planner_ros.core.path_reference import (PathReference, SpeedProfile
 from density_planner_ros.core.risk.result import RiskResult
 from density_planner_ros.core.scenario import MAX_SEGMENTS, RiskScenario, build_scenario
 from density_planner_ros.core.settings import nested, setting, validate_settings
-from density_planner_ros.core.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.systems import TrackingSystem
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 UNKNOWN_CHOICES = ("occupied", "free")
@@ -136,14 +136,24 @@ class PathMonitor:
     def set_grid(self, grid: GridInput) -> str:
         """Take a new grid; returns "" or why it is unusable (then no grid is in force)."""
         try:
-            self.grid = occupancy_from_message_fields(
+            omap = occupancy_from_message_fields(
                 grid.width, grid.height, grid.resolution, grid.origin, grid.data,
                 grid.frame_id or "map", occupied_threshold=self.settings.occupied_threshold,
                 unknown=self.settings.unknown)
-            self.grid_problem = ""
         except ConfigError as exc:
-            self.grid = None
-            self.grid_problem = f"the latest occupancy grid is unusable: {exc}"
+            return self.drop_grid(str(exc))
+        self.use_grid(omap)
+        return ""
+
+    def use_grid(self, omap: OccupancyMap) -> None:
+        """Check against ``omap`` from now on (a grid already built, e.g. from a map file)."""
+        self.grid, self.grid_problem = omap, ""
+
+    def drop_grid(self, why: str) -> str:
+        """The latest grid is unusable (``why``): none is in force until a usable one
+        arrives; returns the reason every check then gives."""
+        self.grid = None
+        self.grid_problem = f"the latest occupancy grid is unusable: {why}"
         return self.grid_problem
 
     # ------------------------------------------------------------------ checks
@@ -162,7 +172,11 @@ class PathMonitor:
             if estimate is not None and poses.shape[0]:
                 est = self._in_frame(np.asarray(estimate, float)[None], estimate_frame or
                                      grid.frame_id, grid.frame_id, frames, "estimate")[0]
-                self._check_start(est, poses[0])
+                s = self.settings
+                why = start_problem("path", poses[0], est, 2, s.start_tolerance,
+                                    s.start_heading_tolerance, "localisation estimate")
+                if why:
+                    raise ConfigError(why)
                 poses = poses.copy()
                 poses[0, 2] = est[2]          # the reference starts as the robot heads
             stamps = self._timing(path.stamps, poses.shape[0])
@@ -216,16 +230,6 @@ class PathMonitor:
         if t.size == 0 or not self.settings.use_stamps or np.all(t == t[0]):
             return None
         return t - t[0]
-
-    def _check_start(self, estimate: np.ndarray, start: np.ndarray) -> None:
-        d = estimate - start
-        dist = float(np.linalg.norm(d[:2]))
-        turn = abs(float(wrap_angle(d[-1])))
-        s = self.settings
-        if not (dist <= s.start_tolerance and turn <= s.start_heading_tolerance):
-            raise ConfigError(f"the path starts {dist:.3g} m and {turn:.3g} rad from the "
-                              f"localisation estimate (start_tolerance {s.start_tolerance:g} "
-                              f"m, start_heading_tolerance {s.start_heading_tolerance:g} rad)")
 
 
 def first_heading_along(poses: np.ndarray, lookahead: float = 0.1) -> np.ndarray:

@@ -109,9 +109,7 @@ class PathMonitorNode(Node):
         try:
             yaw = quaternion_yaw(info.origin.orientation)
         except ConfigError as exc:
-            self.monitor.grid, self.monitor.grid_problem = None, (
-                f"the latest occupancy grid is unusable: origin {exc}")
-            problem = self.monitor.grid_problem
+            problem = self.monitor.drop_grid(f"origin {exc}")
         else:
             problem = self.monitor.set_grid(GridInput(
                 msg.header.frame_id, int(info.width), int(info.height), float(info.resolution),

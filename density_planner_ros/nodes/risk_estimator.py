@@ -61,6 +61,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
+from density_planner_ros.core.certificate import start_problem
 from density_planner_ros.core.config import ConfigError, load_system_config
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.risk import RiskResult
@@ -306,14 +307,11 @@ class RiskEstimatorNode(LifecycleNode):
                 raise _Refusal("frame", why)
             mean = None
             if estimate_pose is not None:
-                d = estimate_pose - states[0]
-                dist = float(np.linalg.norm(d[:self.config.position_dim]))
-                turn = abs(float(wrap_angle(d[-1])))
-                if not (dist <= self.start_tolerance and turn <= self.start_heading_tolerance):
-                    raise _Refusal("start", f"the plan starts {dist:.3g} m and {turn:.3g} rad "
-                                   f"from the {pose_name} (start_tolerance "
-                                   f"{self.start_tolerance:g} m, start_heading_tolerance "
-                                   f"{self.start_heading_tolerance:g} rad)")
+                why = start_problem("plan", states[0], estimate_pose, self.config.position_dim,
+                                    self.start_tolerance, self.start_heading_tolerance,
+                                    pose_name)
+                if why:
+                    raise _Refusal("start", why)
                 mean = cv.estimate_mean_error(self.config, estimate_pose, states[0])
             now = self.get_clock().now().nanoseconds
             late = list(late) + [("stale", cv.stamp_problem(
