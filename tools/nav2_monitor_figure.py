@@ -33,24 +33,11 @@ from density_planner_ros.core.grid_planner import plan_grid_path  # noqa: E402
 from density_planner_ros.core.occupancy import load_map_yaml  # noqa: E402
 from density_planner_ros.core.path_monitor import (PathInput, PathMonitor,  # noqa: E402
                                                    PathMonitorSettings)
-from density_planner_ros.core.risk import SampleSet, make_estimator, propagate  # noqa: E402
-from density_planner_ros.core.systems import TrackingSystem  # noqa: E402
+from density_planner_ros.core.risk import make_estimator, reachable_points  # noqa: E402
 
 START, GOAL = (5.4, 7.2), (9.0, 9.0)
 PLANS = (("shortest, 0.2 m clearance", {"clearance": 0.2}),
          ("with the clearance cost (weight 5)", {"clearance": 0.2, "clearance_weight": 5.0}))
-
-
-def reachable(scenario, flow, n: int = 300, stride: int = 10) -> np.ndarray:
-    unc = scenario.uncertainty
-    e0, d = unc.split(unc.sample_support(n, np.random.default_rng(0)))
-    system = TrackingSystem(scenario.config)
-    pts = []
-    for seg in propagate(scenario, flow, SampleSet(e0, d, unc.log_density(e0, d)),
-                         drop_outside=True):
-        k = np.arange(0, seg.e.shape[0], stride)
-        pts.append(system.position_from_error(seg.e[k], seg.q_ref[k][:, None, :]).reshape(-1, 2))
-    return np.concatenate(pts)
 
 
 def main() -> int:
@@ -62,7 +49,7 @@ def main() -> int:
     grid = load_map_yaml(ROOT / "config" / "maps" / "office.yaml")
     monitor = PathMonitor(config, PathMonitorSettings(footprint_radius=0.15),
                           make_estimator("importance"), flow, 1e-4)
-    monitor.grid, monitor.grid_problem = grid, ""
+    monitor.use_grid(grid)
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), sharey=True)
     norm = LogNorm(1e-8, 1e-1)
     extent = [grid.origin[0], grid.origin[0] + grid.width * grid.resolution,
@@ -74,7 +61,8 @@ def main() -> int:
         print(f"{name}: {'SAFE' if r.safe else 'UNSAFE'}, risk {r.total_risk:.3g} (upper "
               f"{r.total_risk_upper:.3g}), {len(r.segments)} segments, {r.compute_time_s:.3f} s")
         ax.imshow(grid.occupied, origin="lower", cmap="Greys", extent=extent, vmin=0, vmax=1.3)
-        pts = reachable(check.scenario, flow)
+        pts = np.concatenate([p.reshape(-1, 2) for p, _ in
+                              reachable_points(check.scenario, flow, 300, 10, 0)])
         ax.scatter(pts[:, 0], pts[:, 1], s=1, color="tab:blue", alpha=0.15, lw=0)
         ax.plot(poses[:, 0], poses[:, 1], "k:", lw=1, label="nav_msgs/Path (grid planner)")
         L = ref.steps_per_segment

@@ -223,18 +223,9 @@ def reachable_set(scenario: Any, flow: Any, samples: int, stride: int, seed: int
     """The reachable-set marker of a checked plan: ``samples`` draws of the initial support
     (seeded) pushed through ``flow`` (one batched push per segment), every ``stride``-th
     step, coloured by their learned density."""
-    from density_planner_ros.core.risk import SampleSet, propagate
-    from density_planner_ros.core.systems import TrackingSystem
-    rng = np.random.default_rng(seed)
-    unc = scenario.uncertainty
-    e0, d = unc.split(unc.sample_support(samples, rng))
-    system = TrackingSystem(scenario.config)
-    chunks = []
-    for seg in propagate(scenario, flow, SampleSet(e0, d, unc.log_density(e0, d)),
-                         drop_outside=True):
-        k = np.arange(0, seg.e.shape[0], stride)
-        pos = system.position_from_error(seg.e[k], seg.q_ref[k][:, None, :])
-        chunks.append((positions_3d(pos), seg.log_rho[k]))
+    from density_planner_ros.core.risk import reachable_points
+    chunks = [(positions_3d(pos), log_rho) for pos, log_rho in
+              reachable_points(scenario, flow, samples, stride, seed)]
     return reachable_marker(chunks)
 
 

@@ -24,6 +24,7 @@ from density_planner_ros.core.risk.base import (
     SampleSet,
     SegmentPush,
     propagate,
+    reachable_points,
     reference_states,
     relevant_obstacles,
 )
@@ -85,4 +86,4 @@ __all__ = ["AUTO", "BarycentricEstimator", "DEFAULT_CONFIDENCE", "DEFAULT_ESTIMA
            "MonteCarloEstimator", "NearestEstimator", "PrefixCache", "ReachEstimator",
            "RiskResult", "SampleSet", "SegmentPush", "SegmentRisk", "StepwiseEstimator",
            "clopper_pearson", "guarded_estimate", "make_estimator", "propagate",
-           "reference_states", "relevant_obstacles"]
+           "reachable_points", "reference_states", "relevant_obstacles"]

@@ -128,6 +128,24 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
                             samples.log_rho if log_rho is None else log_rho[-1])
 
 
+def reachable_points(scenario: RiskScenario, flow: FlowModel, samples: int, stride: int,
+                     seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Samples of the learned reachable set, for pictures: ``samples`` seeded draws of the
+    initial support pushed through ``flow`` (one batched push per segment; draws leaving
+    the model's domain are dropped), every ``stride``-th step. Per segment: world
+    positions (k, n, p) and their log densities (k, n)."""
+    unc = scenario.uncertainty
+    e0, d = unc.split(unc.sample_support(samples, np.random.default_rng(seed)))
+    system = TrackingSystem(scenario.config)
+    out = []
+    for seg in propagate(scenario, flow, SampleSet(e0, d, unc.log_density(e0, d)),
+                         drop_outside=True):
+        k = np.arange(0, seg.e.shape[0], stride)
+        out.append((system.position_from_error(seg.e[k], seg.q_ref[k][:, None, :]),
+                    seg.log_rho[k]))
+    return out
+
+
 def reach_radius(e_pos: np.ndarray) -> np.ndarray:
     """(steps,) largest distance of the pushed samples from the reference position.
 
