@@ -155,6 +155,16 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         config.disturbance_dim, nonnegative=True)
     mean = () if initial_mean is None else validated_vector(
         "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
+    radius = checked_grid(config, occupancy, footprint_radius)
+    return RiskScenario(config, start_v, ctrl_v, L, obs,
+                        InitialUncertainty(std, bounds, mean, config.truncation_sigma),
+                        validated_probability("threshold", threshold), dict(extra or {}),
+                        occupancy, radius, path)
+
+
+def checked_grid(config: SystemConfig, occupancy: Any, footprint_radius: Any) -> float:
+    """The checks of a grid and its footprint radius (scenarios and worlds): an
+    OccupancyMap or None, for the car only, a radius in [0, MAX_FOOTPRINT_RADIUS] m."""
     if occupancy is not None and config.system != "car":
         raise ConfigError(f"occupancy grids are 2-D: the {config.system} is not checked "
                           f"against one")
@@ -164,10 +174,7 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
             or not 0 <= footprint_radius <= MAX_FOOTPRINT_RADIUS:
         raise ConfigError(f"footprint_radius must be a number of metres in [0, "
                           f"{MAX_FOOTPRINT_RADIUS:g}], got {short_repr(footprint_radius)}")
-    return RiskScenario(config, start_v, ctrl_v, L, obs,
-                        InitialUncertainty(std, bounds, mean, config.truncation_sigma),
-                        validated_probability("threshold", threshold), dict(extra or {}),
-                        occupancy, float(footprint_radius), path)
+    return float(footprint_radius)
 
 
 def _check_magnitude(name: str, values: np.ndarray) -> None:
@@ -209,7 +216,7 @@ def scenario_from_dict(data: Any, horizon: int | None = None,
             raise ConfigError(f"goal_tolerance must be a number in (0, "
                               f"{MAX_ABS_COORDINATE:g}], got {short_repr(tol)}")
         extra["goal_tolerance"] = float(tol)
-    occupancy = _scenario_map(data, base_dir)
+    occupancy = document_map(data, base_dir)
     path_ref = _scenario_path(data, config, horizon) if has_path else None
     if path_ref is not None:
         start, controls, L = path_ref.start, path_ref.controls, path_ref.steps_per_segment
@@ -226,8 +233,9 @@ def scenario_from_dict(data: Any, horizon: int | None = None,
                           footprint_radius=data.get("footprint_radius", 0.0), path=path_ref)
 
 
-def _scenario_map(data: Mapping[str, Any], base_dir: str | Path | None) -> OccupancyMap | None:
-    """The ``map`` of a scenario (map_server YAML) with its thresholds, or None."""
+def document_map(data: Mapping[str, Any], base_dir: str | Path | None) -> OccupancyMap | None:
+    """The ``map`` of a scenario or world document (map_server YAML, relative to
+    ``base_dir``) with its ``occupied_threshold`` and ``unknown``, or None without one."""
     if "map" not in data:
         for key in ("occupied_threshold", "unknown"):
             if key in data:

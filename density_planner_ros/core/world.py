@@ -38,8 +38,9 @@ from density_planner_ros.core.config import (SYSTEMS, ConfigError, SystemConfig,
                                              read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
 from density_planner_ros.core.geometry import Obstacle, check_obstacles
-from density_planner_ros.core.occupancy import OccupancyMap, load_map_yaml
-from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, MAX_OBSTACLES, MAX_SEGMENTS
+from density_planner_ros.core.occupancy import OccupancyMap
+from density_planner_ros.core.scenario import (DEFAULT_THRESHOLD, MAX_OBSTACLES, MAX_SEGMENTS,
+                                              checked_grid, document_map)
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 _KNOWN_KEYS = {"description", "system", "start", "goal", "goal_tolerance", "segments",
@@ -124,23 +125,13 @@ def world_from_dict(data: Any, config: SystemConfig | None = None,
     elif config.system != system:
         raise ConfigError(f"world describes system {system!r}, not {config.system!r}")
     world = _world_fields(config, data)
-    if "map" not in data:
+    occupancy = document_map(data, base_dir)
+    if occupancy is None:
         if "footprint_radius" in data:
             raise ConfigError("footprint_radius needs a map")
         return world
-    if config.system != "car":
-        raise ConfigError(f"occupancy grids are 2-D: the {config.system} has no map")
-    name = data["map"]
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"map must be the path of a map_server YAML file, got "
-                          f"{short_repr(name)}")
-    file = Path(name) if Path(name).is_absolute() or base_dir is None else Path(base_dir) / name
-    radius = data.get("footprint_radius", 0.0)
-    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not 0 <= radius <= 5:
-        raise ConfigError(f"footprint_radius must be a number of metres in [0, 5], got "
-                          f"{short_repr(radius)}")
-    return dataclasses.replace(world, occupancy=load_map_yaml(file),
-                               footprint_radius=float(radius))
+    radius = checked_grid(config, occupancy, data.get("footprint_radius", 0.0))
+    return dataclasses.replace(world, occupancy=occupancy, footprint_radius=radius)
 
 
 def _world_fields(config: SystemConfig, data: Mapping[str, Any]) -> World:
