@@ -155,12 +155,14 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
                 if not M:
                     continue
                 pos = q[:, :pdim]
-                # exact pre-filter: only obstacles the box around this step's states reaches
-                lo, hi = pos.min(axis=0), pos.max(axis=0)
-                gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0) if Mc else None
-                near = np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2) if Mc else ()
-                hits = [(i, np.einsum("nk,nk->n", pos - centers[i], pos - centers[i]) < r2[i])
-                        for i in near]
+                hits = []
+                if Mc:
+                    # exact pre-filter: only circles the box around this step's states reaches
+                    lo, hi = pos.min(axis=0), pos.max(axis=0)
+                    gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0)
+                    for i in np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2):
+                        diff = pos - centers[i]
+                        hits.append((i, np.einsum("nk,nk->n", diff, diff) < r2[i]))
                 if grid is not None:
                     hits.append((Mc, grid.collides(pos, scenario.footprint_radius)))
                 for i, ins in hits:
