@@ -168,9 +168,10 @@ def _text(s: dict[str, Any]) -> str:
                      f"{h['first_risk_upper']:.3g}, executed bound {h['executed_risk_upper']:.3g}"
                      f" ({h['reason']})")
     if s["min_clearance_m"] is not None:
+        certified = ("every executed plan certified" if s["every_executed_plan_certified"]
+                     else "AN UNCERTIFIED PLAN RAN")
         lines.append(f"  travelled {s['path_length_m']:.2f} m, closest {s['min_clearance_m']:.3f}"
-                     f" m to the walls (footprint included), "
-                     f"{'every executed plan certified' if s['every_executed_plan_certified'] else 'AN UNCERTIFIED PLAN RAN'}")
+                     f" m to the walls (footprint included), {certified}")
     lines.append(f"  picture: {s.get('png')}; node logs: {s['log_dir']}")
     return "\n".join(lines)
 

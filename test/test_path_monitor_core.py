@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import yaml
 
-from density_planner_ros.core.config import load_system_config
 from density_planner_ros.core.flow import make_flow
 from density_planner_ros.core.ground_truth import ground_truth
 from density_planner_ros.core.occupancy import occupancy_from_values, write_map_yaml
@@ -40,13 +39,8 @@ def door_path(y: float) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def car():
-    return load_system_config("car")
-
-
-@pytest.fixture(scope="module")
-def flow(car):
-    return make_flow("network", car)
+def flow(car_config):
+    return make_flow("network", car_config)
 
 
 @pytest.fixture(scope="module")
@@ -54,17 +48,17 @@ def grid():
     return occupancy_from_values(door_values(), RES, ORIGIN)
 
 
-def door_scenario(car, grid, y: float):
-    ref = reference_from_path(car, door_path(y), None, steps_per_segment=car.horizon)
-    return build_scenario(car, ref.start, ref.controls, ref.steps_per_segment, [],
+def door_scenario(config, grid, y: float):
+    ref = reference_from_path(config, door_path(y), None, steps_per_segment=config.horizon)
+    return build_scenario(config, ref.start, ref.controls, ref.steps_per_segment, [],
                           occupancy=grid, footprint_radius=0.15, path=ref)
 
 
-def test_grid_risk_matches_true_system_monte_carlo(car, flow, grid):
+def test_grid_risk_matches_true_system_monte_carlo(car_config, flow, grid):
     """0.15 m off the doorway's centre (0.1 m from the jamb with the footprint): the
     importance and Monte Carlo estimates on the learned flow against 10^5 true-system
     rollouts checked against the same grid; the bounds cover the truth."""
-    sc = door_scenario(car, grid, 0.15)
+    sc = door_scenario(car_config, grid, 0.15)
     truth = ground_truth(sc, 100_000, seed=7)
     assert 0.05 < truth.total_risk < 0.5 and truth.collisions > 300
     est = [make_estimator("importance", seed=s).estimate(sc, flow) for s in range(3)]
@@ -77,17 +71,18 @@ def test_grid_risk_matches_true_system_monte_carlo(car, flow, grid):
     mc = make_estimator("monte_carlo", samples=20_000, seed=1).estimate(sc, flow)
     assert mc.total_risk == pytest.approx(truth.total_risk, rel=0.35)
     # through the centre: not one of the rollouts touches, and the estimate is safe
-    centre = door_scenario(car, grid, 0.0)
+    centre = door_scenario(car_config, grid, 0.0)
     assert ground_truth(centre, 20_000, seed=7).collisions == 0
     assert make_estimator("importance").estimate(centre, flow).safe
 
 
-def test_stepwise_estimators_refuse_a_grid(car, flow, grid):
-    r = make_estimator("nearest", samples=200).estimate(door_scenario(car, grid, 0.0), flow)
+def test_stepwise_estimators_refuse_a_grid(car_config, flow, grid):
+    sc = door_scenario(car_config, grid, 0.0)
+    r = make_estimator("nearest", samples=200).estimate(sc, flow)
     assert not r.valid and not r.safe and "importance or monte_carlo" in r.reason
 
 
-def test_scenario_file_with_map_and_path(tmp_path, car):
+def test_scenario_file_with_map_and_path(tmp_path, car_config):
     """The `risk --scenario` contract: map (relative to the scenario), path, stamps; the
     JSON holds the reference controls and steps actually used."""
     maps = tmp_path / "maps"
@@ -121,8 +116,8 @@ def test_scenario_file_with_map_and_path(tmp_path, car):
 
 
 @pytest.fixture
-def monitor(car, flow):
-    m = PathMonitor(car, PathMonitorSettings(footprint_radius=0.15),
+def monitor(car_config, flow):
+    m = PathMonitor(car_config, PathMonitorSettings(footprint_radius=0.15),
                     make_estimator("importance"), flow, 1e-4)
     v = door_values()
     assert m.set_grid(GridInput("map", v.shape[1], v.shape[0], RES, ORIGIN, v.ravel())) == ""
@@ -181,7 +176,7 @@ def test_an_unusable_grid_invalidates_every_check(monitor, grid, words):
     assert not r.valid and not r.safe and "unusable" in r.reason and words in r.reason
 
 
-def test_no_grid_yet_is_invalid(car, flow):
-    m = PathMonitor(car, PathMonitorSettings(), make_estimator("importance"), flow, 1e-4)
+def test_no_grid_yet_is_invalid(car_config, flow):
+    m = PathMonitor(car_config, PathMonitorSettings(), make_estimator("importance"), flow, 1e-4)
     r = m.check(PathInput(1, "map", door_path(0.0)), {}).result
     assert not r.valid and not r.safe and "no occupancy grid" in r.reason

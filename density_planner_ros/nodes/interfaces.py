@@ -137,7 +137,8 @@ SAFE_TRAJECTORY = _topic(
     "safe_trajectory", "density_planner_msgs/msg/ReferenceTrajectory", "certified",
     ["replanner", "grid_navigator"], ["simulator", "demo_monitor"], "Verified plans only")
 SAFE_PATH = _topic(
-    "safe_path", "nav_msgs/msg/Path", "certified", ["replanner", "grid_navigator"], ["rviz / foxglove"],
+    "safe_path", "nav_msgs/msg/Path", "certified", ["replanner", "grid_navigator"],
+    ["rviz / foxglove"],
     "safe_trajectory's states as a Path (same stamp and frame)")
 SAFE_RISK_REPORT = _topic(
     "safe_risk_report", "density_planner_msgs/msg/RiskReport", "certified",
