@@ -99,10 +99,17 @@ class DensityNet(nn.Module):
         """(e0, d) (normalised) times [1, u, u_i u_j (i <= j)] (normalised u)."""
         nz = self.error_dim + self.disturbance_dim
         z, c = xn[:, :nz], xn[:, nz:nz + self.control_dim]
-        m = self.control_dim
-        iu, ju = torch.triu_indices(m, m)
+        iu, ju = self._pairs_upper()
         poly = torch.cat([torch.ones_like(c[:, :1]), c, c[:, iu] * c[:, ju]], dim=1)
         return (poly[:, :, None] * z[:, None, :]).reshape(xn.shape[0], -1)
+
+    def _pairs_upper(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Index pairs i <= j of the controls (a constant of the architecture, made once)."""
+        pairs = self.__dict__.get("_triu")
+        if pairs is None:
+            iu, ju = torch.triu_indices(self.control_dim, self.control_dim)
+            pairs = self.__dict__["_triu"] = (iu, ju)
+        return pairs
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``time``: rows (e0, d, u, t) -> (n, de+1); ``trajectory``: rows (e0, d, u) ->
@@ -121,26 +128,50 @@ class DensityNet(nn.Module):
         y[..., :de] += x[:, None, :de]
         return y
 
-    def _output_rows(self, at: torch.Tensor):
-        """The output layer's (and skip's) rows of the errors at steps ``at``; cached while
-        the network is in eval mode (a check asks for the same few step sets many times)."""
+    def _derived(self) -> dict[str, Any]:
+        """Tensors derived from the weights for :meth:`errors_at`: the body's transposed
+        weights and, per requested step set, the output rows. Kept in eval mode while no
+        weight or buffer changes: the key is their ids (a tensor replaced by assignment)
+        and version counters (which every in-place update -- an optimiser step,
+        ``load_state_dict`` -- bumps). A check asks for the same few step sets many times;
+        rebuilding them per call cost a third of a small batch's push."""
+        tensors = [t for layer in self.mlp if isinstance(layer, nn.Linear)
+                   for t in (layer.weight, layer.bias)]
+        if self.skip == "bilinear":
+            tensors.append(self.skip_linear.weight)
+        tensors += [self.in_mean, self.in_std, self.out_scale]
+        key = tuple((id(t), t._version) for t in tensors)
+        cache = self.__dict__.get("_derived_cache")
+        if self.training or cache is None or cache["key"] != key:
+            body = [(layer.weight.t(), layer.bias) for layer in self.mlp[:-1]
+                    if isinstance(layer, nn.Linear)]
+            cache = {"key": key, "body": body, "rows": {}}
+            if not self.training:
+                self.__dict__["_derived_cache"] = cache
+        return cache
+
+    def _output_rows(self, at: torch.Tensor, derived: dict[str, Any]):
+        """(output weights^T, bias, skip weights^T or None, scale) of the errors at steps
+        ``at`` (1-based)."""
         key = tuple(at.tolist())
-        cache = self.__dict__.setdefault("_rows_cache", {})
-        if self.training or key not in cache:
+        rows_cache = derived["rows"]
+        if key not in rows_cache:
             de = self.error_dim
             rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
             out = self.mlp[-1]
-            entry = (out.weight[rows], out.bias[rows],
-                     self.skip_linear.weight[rows] if self.skip == "bilinear" else None)
+            scale = (at.to(out.weight.dtype)[:, None] / self.horizon) * self.out_scale[:de]
+            entry = (out.weight[rows].t(), out.bias[rows],
+                     self.skip_linear.weight[rows].t() if self.skip == "bilinear" else None,
+                     scale)
             if self.training:
                 return entry
-            if len(cache) > 256:
-                cache.clear()
-            cache[key] = entry
-        return cache[key]
+            if len(rows_cache) > 256:
+                rows_cache.clear()
+            rows_cache[key] = entry
+        return rows_cache[key]
 
     def train(self, mode: bool = True) -> "DensityNet":
-        self.__dict__.pop("_rows_cache", None)      # weights may change: forget the rows
+        self.__dict__.pop("_derived_cache", None)
         return super().train(mode)
 
     def errors_at(self, x: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
@@ -154,15 +185,15 @@ class DensityNet(nn.Module):
         if self.arch != "trajectory":
             raise ValueError("errors_at needs the all-steps architecture")
         de = self.error_dim
+        derived = self._derived()
         xn = (x - self.in_mean) / self.in_std
         hidden = xn
-        for layer in self.mlp[:-1]:      # the body without building a Sequential per call
-            hidden = layer(hidden)
-        weight, bias, skip = self._output_rows(at)
-        raw = nn.functional.linear(hidden, weight, bias)
-        if skip is not None:
-            raw = raw + nn.functional.linear(self._skip_features(xn), skip)
-        scale = (at.to(x.dtype)[:, None] / self.horizon) * self.out_scale[:de]
+        for w_t, b in derived["body"]:       # the body's Linear + ReLU, as plain matmuls
+            hidden = torch.addmm(b, hidden, w_t).relu_()
+        w_t, b, skip_t, scale = self._output_rows(at, derived)
+        raw = torch.addmm(b, hidden, w_t)
+        if skip_t is not None:
+            raw = raw + self._skip_features(xn) @ skip_t
         return raw.view(x.shape[0], at.numel(), de) * scale + x[:, None, :de]
 
 

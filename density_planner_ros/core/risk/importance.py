@@ -78,6 +78,7 @@ class PlanGeometry:
         self.pdim = scenario.config.position_dim
         self.system = TrackingSystem(scenario.config)
         self.q_ref = reference_states(scenario)
+        self.q_ref_f32 = self.q_ref.astype(np.float32)
         self.active = np.ones((self.N, self.L, self.M), dtype=bool)
         self._check_plan()
 
@@ -100,14 +101,15 @@ class PlanGeometry:
         e, d = self.unc.from_unit(u)
         n = u.shape[0]
         self.unknown_from = np.full(n, self.N)
-        any_t = self.active.any(axis=2)                          # (N, L)
+        L = self.L
+        every = np.arange(1, L + 1)
         if all_steps:
-            wanted = [np.arange(1, self.L + 1)] * self.N
+            wanted = [every] * self.N
             last = self.N - 1
         else:
+            any_t = self.active.any(axis=2)                      # (N, L)
             wanted = [1 + np.flatnonzero(a) for a in any_t]
             last = max((j for j in range(self.N) if any_t[j].any()), default=-1)
-        L = self.L
         followed = np.ones(n, dtype=bool)
         for j in range(last + 1):
             out = self.flow.outside_errors(e) & followed
@@ -115,18 +117,23 @@ class PlanGeometry:
                 self.unknown_from[out] = j
                 followed = followed & ~out
                 e = np.where(followed[:, None], e, 0.0)     # keep the network's inputs sane
-            at = np.union1d(wanted[j], [L]).astype(np.int64)
+            steps = wanted[j]
+            ends_at_l = steps.size > 0 and steps[-1] == L
+            at = steps if ends_at_l else np.append(steps, L)
             E = self.flow.push_at(e, d, self.sc.controls[j], at)       # (K, n, de)
-            finite = np.isfinite(E).all(axis=(0, 2))
+            # one reduction instead of a boolean array of every value: a sum over a
+            # sample's errors is finite exactly when all of them are
+            with np.errstate(invalid="ignore", over="ignore"):
+                finite = np.isfinite(E.sum(axis=(0, 2)))
             if not finite[followed].all():
                 raise EstimateInvalid("the flow model produced non-finite values", segment=j,
                                       kind="non_finite")
-            rows = np.searchsorted(at, wanted[j])
+            E_steps = E if ends_at_l else E[:-1]
             pos = None
             if positions:
-                q = self.q_ref[j * L + wanted[j]].astype(np.float32)
-                pos = self.system.position_from_error(E[rows], q[:, None, :])[..., :self.pdim]
-            yield j, wanted[j], pos, E[rows], followed
+                q = self.q_ref_f32[j * L + steps]
+                pos = self.system.position_from_error(E_steps, q[:, None, :])[..., :self.pdim]
+            yield j, steps, pos, E_steps, followed
             e = E[-1]
 
     def set_reach(self, u: np.ndarray, widen: float) -> None:
@@ -135,18 +142,26 @@ class PlanGeometry:
         self.active[:] = False
         if self.M == 0:
             return
-        for j, steps, _, E, followed in self.chain(u, all_steps=True, positions=False):
+        gap = self._reference_gaps()                                    # (N, L, M)
+        for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False):
             if not followed.any():
                 continue
-            reach = widen * reach_radius(E[:, followed, :self.pdim].astype(np.float64))
-            p_ref = self.q_ref[j * self.L + steps][:, :self.pdim]
-            if self.Mc:
-                gap = (np.linalg.norm(p_ref[:, None, :] - self.centers[None], axis=-1)
-                       - self.r[j][:, :self.Mc])
-                self.active[j, :, :self.Mc] = gap < reach[:, None]
-            if self.grid is not None:
-                self.active[j, :, self.Mc] = (self.grid.distance_lower_bound(p_ref)
-                                              - self.r_grid[j] < reach)
+            e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
+            reach = widen * reach_radius(e_pos).astype(np.float64)
+            self.active[j] = gap[j] < reach[:, None]
+
+    def _reference_gaps(self) -> np.ndarray:
+        """(N, L, M) distance from the reference position at each step to each inflated
+        obstacle: the circles' surfaces, and a lower bound for the grid (never more than
+        the true distance, so the pre-filter never drops a reachable step)."""
+        p_ref = self.q_ref[1:, :self.pdim].reshape(self.N, self.L, self.pdim)
+        gap = np.empty((self.N, self.L, self.M))
+        if self.Mc:
+            gap[..., :self.Mc] = (np.linalg.norm(p_ref[:, :, None, :] - self.centers, axis=-1)
+                                  - self.r[..., :self.Mc])
+        if self.grid is not None:
+            gap[..., self.Mc] = self.grid.distance_lower_bound(p_ref) - self.r_grid
+        return gap
 
     def _pairs(self, j: int, steps: np.ndarray, pos: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
