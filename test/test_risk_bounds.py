@@ -3,19 +3,22 @@ independent references (closed forms, brute force, true-system Monte Carlo)."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from scipy.stats import chi2, norm
 
 from density_planner_ros.core.calibration import conformal_quantile, stored_margin
 from density_planner_ros.core.config import load_system_config
-from density_planner_ros.core.flow import ExactFlow
+from density_planner_ros.core.flow import ExactFlow, make_flow
 from density_planner_ros.core.ground_truth import ground_truth
 from density_planner_ros.core.risk import make_estimator
+from density_planner_ros.core.risk.importance import PlanGeometry
 from density_planner_ros.core.risk.result import (WeightedTally, clopper_pearson,
                                                   poisson_ratio, upper_bound)
-from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, scenario_from_dict
+from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, load_scenario, scenario_from_dict
 from density_planner_ros.core.uncertainty import InitialUncertainty, excluded_gaussian_mass
 
 
@@ -157,6 +160,51 @@ def test_margin_raises_the_bound_not_the_estimate(rare, estimator):
         # the inflated bound covers the inflated obstacles: with 2 cm it is far above truth
         assert ups[2] > 1.5 * truth.total_risk
         assert all(r.collision_probability <= r.collision_probability_upper for r in risks)
+
+
+def test_resimulation_counts_the_inflated_samples_on_the_true_loop(rare):
+    """The network screens, the true closed loop decides: every sample inside an inflated
+    obstacle gets its nominal counts from the exact flow, every other sample is clear on the
+    exact flow too (what the calibrated margin promises), and no bound count is below its
+    nominal one."""
+    sc, _ = rare
+    flow = make_flow("network", sc.config)
+    margins = np.asarray(flow.margin(sc.steps_per_segment))
+    geo = PlanGeometry(sc, flow, margins, resimulate=True)
+    u = np.random.default_rng(3).uniform(size=(3000, sc.uncertainty.support_box()[0].size))
+    geo.set_reach(u, 1.2)
+    out, nominal = geo.hits(u)
+    exact = PlanGeometry(sc, ExactFlow(sc.config), np.zeros_like(margins))
+    exact.active = geo.active
+    true_counts, _ = exact.hits(u)
+    screened = out.any(axis=(1, 2))
+    assert 50 < screened.sum() < 3000 and geo.resimulated == screened.sum()
+    np.testing.assert_array_equal(nominal[screened], true_counts[screened])
+    assert not nominal[~screened].any() and not true_counts[~screened].any()
+    assert np.all(out >= nominal)
+    plain = PlanGeometry(sc, flow, margins)
+    plain.active = geo.active
+    assert plain.resimulated == 0 and plain.exact is None
+
+
+def test_resimulated_point_estimate_matches_the_true_system_where_the_network_is_off():
+    """A rare event decided late in a hovercraft plan (truth 2.0e-5 from 2e7 true-system
+    rollouts, benchmarks/cases): millimetres of network error move the flow-model estimate
+    by tens of percent; with the screened samples re-simulated the mean over seeds is
+    within the accuracy band, and the bound still covers the truth."""
+    case = Path(__file__).resolve().parents[1] / "benchmarks" / "cases" / "hovercraft_late_rare.yaml"
+    sc = load_scenario(case)
+    truth = float(yaml.safe_load(case.read_text())["ground_truth"]["total_risk"])
+    flow = make_flow("network", sc.config)
+    res = [make_estimator("importance", seed=s).estimate(sc, flow) for s in range(4)]
+    assert all(r.valid and r.resimulated > 0 for r in res)
+    assert 0.8 <= np.mean([r.total_risk for r in res]) / truth <= 1.5
+    assert all(r.total_risk <= r.total_risk_upper for r in res)
+    assert sum(r.total_risk_upper >= truth for r in res) >= 3
+    off = make_estimator("importance", seed=0, resimulate=False).estimate(sc, flow)
+    assert off.resimulated == 0 and off.total_risk != res[0].total_risk
+    with pytest.raises(ValueError, match="resimulate"):
+        make_estimator("importance", resimulate="yes")
 
 
 def test_monte_carlo_error_bar_is_the_binomial_one(rare):

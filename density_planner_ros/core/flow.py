@@ -92,7 +92,8 @@ class ExactFlow:
 
     def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
                 ) -> np.ndarray:
-        return self.push(e0, d, u_ref, int(at.max())).e[at]
+        es, _ = self.system.error_flow(e0, d, u_ref, int(at.max()), density=False)
+        return es[at]
 
 
 class NetworkFlow:

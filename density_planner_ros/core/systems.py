@@ -178,12 +178,14 @@ class TrackingSystem:
         return (-self.k1 - v_r * self.k2 * e[..., 0] - v_r * self.k3 * np.cos(e[..., -1])
                 - self.k4)
 
-    def error_flow(self, e0: Array, d: Array, u_ref: Array, steps: int) -> tuple[Array, Array]:
+    def error_flow(self, e0: Array, d: Array, u_ref: Array, steps: int,
+                   density: bool = True) -> tuple[Array, Array]:
         """Exact (Euler) error flow and Liouville log-density ratio for constant u_ref.
 
         The states come from world-frame rollouts against a reference that starts at the
         origin (the true discrete system); the density follows the augmented ODE (Eq. 6),
-        d/dt log rho = -div_e F, integrated with the same Euler step.
+        d/dt log rho = -div_e F, integrated with the same Euler step (left at 0 without
+        ``density``: a caller that needs the states only skips the divergence).
         Returns (e (steps+1, n_samples, n), log rho_t - log rho_0 (steps+1, n_samples)).
         """
         e0 = np.asarray(e0, dtype=float)
@@ -198,7 +200,8 @@ class TrackingSystem:
         es[0] = e0
         for k in range(steps):
             e = es[k]
-            logr[k + 1] = logr[k] - self.dt * self.divergence(e, d, u_ref)
+            if density:
+                logr[k + 1] = logr[k] - self.dt * self.divergence(e, d, u_ref)
             u = self.controller_from_error(e, u_ref, d)
             q = self.euler_step(q, u)
             q_ref = self.euler_step(q_ref, u_ref)

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 import numpy as np
 from scipy.special import ndtr, ndtri
 
+from density_planner_ros.core.flow import ExactFlow
 from density_planner_ros.core.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
                                                 reach_radius, reference_states)
@@ -58,7 +59,8 @@ class PlanGeometry:
     true distance, so no reachable step is filtered out.
     """
 
-    def __init__(self, scenario: RiskScenario, flow: FlowModel, margins: np.ndarray):
+    def __init__(self, scenario: RiskScenario, flow: FlowModel, margins: np.ndarray,
+                 resimulate: bool = False):
         self.sc, self.flow = scenario, flow
         self.unc = scenario.uncertainty
         self.N, self.L = scenario.segments, scenario.steps_per_segment
@@ -80,7 +82,17 @@ class PlanGeometry:
         self.q_ref = reference_states(scenario)
         self.q_ref_f32 = self.q_ref.astype(np.float32)
         self.active = np.ones((self.N, self.L, self.M), dtype=bool)
+        #: samples re-simulated on the true closed loop so far (:meth:`hits`)
+        self.resimulated = 0
         self._check_plan()
+        #: the true closed loop over the same triples (``active`` is shared), for the point
+        #: estimates of the samples the inflated obstacles count (:meth:`hits`); only where
+        #: a margin stands for the flow model's error
+        self.exact: PlanGeometry | None = None
+        if resimulate and self.r2_nominal is not None and flow.name != ExactFlow.name:
+            self.exact = PlanGeometry(scenario, ExactFlow(scenario.config),
+                                      np.zeros_like(margins))
+            self.exact.active = self.active
 
     def _check_plan(self) -> None:
         """Whole-plan domain: every control and the disturbance support (the samples'
@@ -220,7 +232,30 @@ class PlanGeometry:
             out[:, j, steps[rows] - 1] += count(self.r2[j][steps[t_idx] - 1, o_idx])
             if self.r2_nominal is not None:
                 nominal[:, j, steps[rows] - 1] += count(self.r2_nominal[o_idx])
+        if self.exact is not None:
+            self._resimulate(u, out, nominal)
         return out, nominal
+
+    def _resimulate(self, u: np.ndarray, out: np.ndarray, nominal: np.ndarray) -> None:
+        """Nominal counts from the true closed loop for the samples the inflated obstacles
+        count at some step (multi-fidelity: the network screens, the model decides).
+
+        The margin bounds the flow model's position error (a calibrated quantile), so a
+        sample clear of every inflated obstacle is clear on the true loop too, and only the
+        samples inside an inflation can change their nominal count; near a rare event the
+        network's millimetres move the point estimate by tens of percent, the true loop
+        does not. These samples' bound counts become at least their true counts, so every
+        point estimate stays at most its bound. Segments the flow model could not follow
+        stay unknown (their mass is bounded apart)."""
+        rows = np.flatnonzero(out.any(axis=(1, 2)))
+        if rows.size == 0:
+            return
+        exact, _ = self.exact.hits(u[rows])
+        unknown = np.arange(self.N)[None, :] >= self.unknown_from[rows][:, None]
+        exact[unknown] = 0.0
+        nominal[rows] = exact
+        out[rows] = np.maximum(out[rows], exact)
+        self.resimulated += rows.size
 
     def _grid_rows(self, j: int, steps: np.ndarray) -> np.ndarray:
         """Rows of ``steps`` (segment j's pushed steps) at which the grid is active."""
@@ -284,6 +319,22 @@ class TrajectoryEstimator(Estimator):
     CHUNK = 16_384
     grid_capable = True
 
+    def __init__(self, samples: int = 1000, seed: int = 0, resimulate: bool = True,
+                 **kwargs):
+        super().__init__(samples, seed, **kwargs)
+        if not isinstance(resimulate, bool):
+            raise ValueError(f"resimulate must be true or false, got {resimulate!r}")
+        #: point estimates of the samples inside an inflated obstacle from the true closed
+        #: loop (:meth:`PlanGeometry._resimulate`); the bounds do not depend on it
+        self.resimulate = resimulate
+
+    def identity(self) -> tuple:
+        return super().identity() + (self.resimulate,)
+
+    def _geometry(self, sc: RiskScenario, flow: FlowModel, margins: np.ndarray
+                  ) -> PlanGeometry:
+        return PlanGeometry(sc, flow, margins, resimulate=self.resimulate)
+
     def _tally(self, geo: PlanGeometry, draws: Iterator[tuple[np.ndarray, np.ndarray]],
                tally: Tallies) -> None:
         for u, w in draws:
@@ -291,7 +342,8 @@ class TrajectoryEstimator(Estimator):
                 tally.add(w[s:s + self.CHUNK].astype(np.float64), geo.hits(u[s:s + self.CHUNK]),
                           geo.unknown_from)
 
-    def _fill(self, sc: RiskScenario, result: RiskResult, tally: Tallies, t0: float) -> None:
+    def _fill(self, sc: RiskScenario, geo: PlanGeometry, result: RiskResult, tally: Tallies,
+              t0: float) -> None:
         """Bounds and verdicts from the inflated tally, estimates from the nominal one."""
         elapsed = (time.perf_counter() - t0) / max(sc.segments, 1)
         args = (sc.threshold, self.confidence, result.excluded_mass, [elapsed] * sc.segments)
@@ -310,6 +362,7 @@ class TrajectoryEstimator(Estimator):
         result.collision_probability_upper_value = plan["collision_probability_upper"]
         result.unknown_mass = plan["unknown_mass"]
         result.samples_used = tally.bound.n
+        result.resimulated = geo.resimulated
 
 
 class MonteCarloEstimator(TrajectoryEstimator):
@@ -325,12 +378,12 @@ class MonteCarloEstimator(TrajectoryEstimator):
              margins: np.ndarray, cache: PrefixCache | None) -> None:
         t0 = time.perf_counter()
         rng = np.random.default_rng(self.seed)
-        geo = PlanGeometry(sc, flow, margins)
+        geo = self._geometry(sc, flow, margins)
         u = sc.uncertainty.sample_unit(self.samples, rng)
         geo.set_reach(u, 1.0)     # exact for these samples: only they are counted
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         self._tally(geo, iter([(u, np.ones(u.shape[0]))]), tally)
-        self._fill(sc, result, tally, t0)
+        self._fill(sc, geo, result, tally, t0)
 
 
 class ImportanceEstimator(TrajectoryEstimator):
@@ -416,7 +469,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         t0 = time.perf_counter()
         rng = np.random.default_rng(self.seed)
         unc = sc.uncertainty
-        geo = PlanGeometry(sc, flow, margins)
+        geo = self._geometry(sc, flow, margins)
         D = unc.support_box()[0].size
         n_pilot = min(int(round(self.PILOT * self.samples)), self.MAX_PROPOSAL_SAMPLES)
         n_rounds = [min(int(round(f * self.samples)), self.MAX_PROPOSAL_SAMPLES)
@@ -429,7 +482,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         if not geo.active.any():              # nothing in reach: exactly zero
             tally.set_count(seen_u.shape[0])
-            self._fill(sc, result, tally, t0)
+            self._fill(sc, geo, result, tally, t0)
             return
         seen_c = geo.clearances(seen_u)                                    # (n, N, M)
         stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
@@ -459,7 +512,7 @@ class ImportanceEstimator(TrajectoryEstimator):
             batch = min(drawn, self.max_samples - seen_u.shape[0] - drawn)
             if batch <= 0:
                 break
-        self._fill(sc, result, tally, t0)
+        self._fill(sc, geo, result, tally, t0)
         result.samples_used = seen_u.shape[0] + drawn
 
     def _keep_going(self, tally: WeightedTally, threshold: float, excluded: float,

@@ -111,6 +111,9 @@ class RiskResult:
     #: estimated mass of initial states the flow model could not follow (their errors left
     #: its domain); already in the bounds
     unknown_mass: float = 0.0
+    #: samples whose point-estimate counts came from the true closed loop instead of the
+    #: flow model (the ones inside an inflated obstacle; 0 without re-simulation)
+    resimulated: int = 0
 
     @property
     def total_risk(self) -> float:
@@ -143,6 +146,7 @@ class RiskResult:
                 "collision_probability_upper": self.collision_probability_upper if ok else None,
                 "confidence": self.confidence, "model_margin": self.model_margin,
                 "excluded_mass": self.excluded_mass, "unknown_mass": self.unknown_mass,
+                "resimulated": self.resimulated,
                 "bound": self.bound,
                 "invalid_segment": self.invalid_segment, "invalid_kind": self.invalid_kind,
                 "segments": [s.to_dict() for s in self.segments],
