@@ -288,7 +288,7 @@ def cmd_risk(args: argparse.Namespace) -> int:
     try:
         estimator = make_estimator(args.estimator, samples=args.samples, seed=args.seed,
                                    model_margin=_margin_arg(args.model_margin),
-                                   confidence=args.confidence)
+                                   confidence=args.confidence, resimulate=args.resimulate)
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
     results = [estimator.estimate(scenario, flow) for _ in range(args.repeat)]
@@ -663,6 +663,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "calibrated per-step bound; 0 for the exact flow) or metres")
     r.add_argument("--confidence", type=float, default=0.95,
                    help="confidence of the one-sided upper bounds (default 0.95)")
+    r.add_argument("--no-resimulate", dest="resimulate", action="store_false",
+                   help="point estimates from the flow model alone (default: the samples "
+                        "inside an inflated obstacle are re-simulated on the true closed loop)")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_risk)
 

@@ -218,6 +218,22 @@ def test_risk_cli_default_estimator_reports_touch_probability(tmp_path):
     assert not out["safe"]
 
 
+def test_risk_cli_reports_the_resimulated_samples(tmp_path):
+    """On the network the samples inside an inflated obstacle are re-simulated (counted in
+    ``resimulated``); --no-resimulate keeps the network's own counts and the same draws'
+    bound never falls below the estimate either way."""
+    f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}]})
+    outs = []
+    for extra in ([], ["--no-resimulate"]):
+        res = _run(["risk", "--scenario", f, "--json", *extra])
+        assert res.returncode == 0, res.stderr
+        outs.append(json.loads(res.stdout))
+    on, off = outs
+    assert on["resimulated"] > 0 and off["resimulated"] == 0
+    assert on["total_risk"] != off["total_risk"]
+    assert all(o["total_risk"] <= o["total_risk_upper"] for o in outs)
+
+
 def test_ground_truth_cli_same_shape(tmp_path):
     f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}]})
     res = _run(["ground-truth", "--scenario", f, "-n", "20000", "--json", "--quiet"])

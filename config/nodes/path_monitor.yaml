@@ -28,6 +28,7 @@
     threshold: 0.0001
     confidence: 0.95
     model_margin: auto
+    resimulate: true
     marker_samples: 150
     marker_stride: 5
     diagnostics_period: 1.0

@@ -18,6 +18,7 @@
     diagnostics_period: 1.0      # s between /diagnostics messages (0 = never)
     confidence: 0.95             # one-sided upper bounds that safety is decided on
     model_margin: auto           # obstacle inflation for the flow's error: auto (calibrated) or metres, e.g. '0.005'
+    resimulate: true             # point estimates of the samples inside an inflated obstacle from the true closed loop
     max_pairs: 2000              # segments x obstacles per check; larger requests are refused
     start_tolerance: 0.5         # m: a plan must start this close to the state it is judged from
     start_heading_tolerance: 0.5 # rad

@@ -21,7 +21,7 @@ from density_planner_ros.nodes.common import declare
 
 def declare_risk_model(node: Node) -> None:
     """Declare checkpoint, flow, estimator, samples, hull_samples, seed, threshold,
-    confidence and model_margin on ``node`` and set its attributes from them."""
+    confidence, model_margin and resimulate on ``node`` and set its attributes from them."""
     node.checkpoint = declare(node, "checkpoint", "", "Flow checkpoint (.pt); empty: the "
                               "shipped checkpoint of the chosen flow", read_only=True)
     node.flow_kind = declare(node, "flow", "network", "Flow model: network (shipped "
@@ -48,6 +48,10 @@ def declare_risk_model(node: Node) -> None:
                                 "flow model's position error: auto (the checkpoint's "
                                 "calibrated per-step bound; 0 for the exact flow) or metres "
                                 "as text, e.g. '0.005'", read_only=True)
+    node.resimulate = declare(node, "resimulate", True, "Point estimates of the samples "
+                              "inside an inflated obstacle from the true closed loop "
+                              "(importance, monte_carlo; the network screens, the model "
+                              "decides); the bounds hold either way", read_only=True)
 
 
 def make_risk_model(node: Any, config: SystemConfig) -> tuple[Any, Any]:
@@ -57,7 +61,7 @@ def make_risk_model(node: Any, config: SystemConfig) -> tuple[Any, Any]:
         margin = node.model_margin if node.model_margin == AUTO else float(node.model_margin)
         estimator = make_estimator(node.estimator_name, samples=node.samples, seed=node.seed,
                                    hull_samples=node.hull_samples, model_margin=margin,
-                                   confidence=node.confidence)
+                                   confidence=node.confidence, resimulate=node.resimulate)
     except ValueError as exc:
         raise ConfigError(f"parameter model_margin/confidence: {exc}") from exc
     return flow, estimator
