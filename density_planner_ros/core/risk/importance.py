@@ -12,7 +12,11 @@ touching an obstacle at some step, and their standard errors
 
 Both work in the unit cube of the support box, and both evaluate only the (segment,
 step, obstacle) triples the samples can reach (a pre-filter on each step's reach
-radius), so an obstacle out of reach costs next to nothing.
+radius), so an obstacle out of reach costs next to nothing. The flow model screens and
+the true closed loop decides: the samples inside an obstacle inflated by the model's
+calibrated error are re-simulated exactly for the point estimates
+(:meth:`PlanGeometry._resimulate`), the few hundred whose counts the network's error
+could change.
 """
 from __future__ import annotations
 
@@ -294,9 +298,10 @@ class PlanGeometry:
 class Tallies:
     """The two tallies of one estimate, over the same weighted samples: ``bound`` counts
     the obstacles inflated by the flow model's calibrated error (the upper bounds and the
-    verdict), ``nominal`` the obstacles as given (the point estimates: the flow model's own
-    estimate, not biased upwards by the margin). A sample inside an obstacle is inside its
-    inflation, so every nominal estimate is at most its bound."""
+    verdict), ``nominal`` the obstacles as given (the point estimates, not biased upwards
+    by the margin; with re-simulation the true loop's counts for the screened samples).
+    Every nominal count is at most its bound count, so every estimate is at most its
+    bound."""
 
     def __init__(self, segments: int, steps: int, margin: bool):
         self.bound = WeightedTally(segments, steps)
