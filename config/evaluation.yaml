@@ -58,7 +58,9 @@ evaluation:
   envs: 20
   max_attempts: 200
   rollouts: 100000                  # true-system Monte Carlo rollouts per feasible plan
-  methods: [original, d=0.1, d=0.2, d=1.0, reach, ours]
+  # d=<m>: one NLP with the obstacles inflated by m; dr=<m>: Algorithm 1 with a distance
+  # test (unsafe when the reference comes within m of a surface) in place of the risk
+  methods: [original, d=0.1, d=0.2, d=1.0, dr=0.1, dr=0.2, reach, ours]
   threshold: 1.0e-4                 # gamma of `ours` (`reach` uses 0)
   budget: total                     # prefix risk <= gamma (see replanner.py)
   estimator: default               # risk estimator of `ours` (default: the package default)
@@ -71,3 +73,9 @@ evaluation:
   # NLP solves per Algorithm 1 run of reach and ours (the depth-first search over repairs
   # needs up to ~60 on the hardest car environments; the core default is 40)
   max_nlp_calls: 100
+  # Held-out figures: replan_inflate, max_nlp_calls and the search were chosen on the
+  # environments of the tuning seeds; the README's figures come from report_seed, whose
+  # environments no setting was chosen on. `evaluate` runs report_seed unless --seed is
+  # given; a report on a tuning seed says that it is not held out.
+  tuning_seeds: [0]
+  report_seed: 1

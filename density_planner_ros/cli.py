@@ -418,7 +418,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if args.jobs < 1:
             raise UsageError("--jobs must be >= 1")
         report = evaluate(args.system, seed=args.seed, config_path=args.config,
-                          progress=not args.quiet, jobs=args.jobs, envs=args.envs,
+                          progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler,
+                          envs=args.envs,
                           rollouts=args.rollouts,
                           methods=tuple(args.methods) if args.methods else None,
                           estimator=args.estimator, samples=args.samples, flow=args.flow)
@@ -720,9 +721,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--system", choices=SYSTEMS, required=True)
     ev.add_argument("--envs", type=int, default=None, help="environments (default: "
                     "config/evaluation.yaml, 20)")
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--seed", type=int, default=None,
+                    help="environment seed (default: report_seed of the config, 1; a tuning "
+                         "seed, 0, is marked as not held out)")
     ev.add_argument("--methods", nargs="+", default=None,
-                    help="subset of: original d=0.1 d=0.2 d=1.0 reach ours (any d=<m>)")
+                    help="subset of: original d=0.1 d=0.2 d=1.0 dr=0.1 dr=0.2 reach ours "
+                         "(any d=<m>, dr=<m>)")
     ev.add_argument("--rollouts", type=int, default=None,
                     help="true-system Monte Carlo rollouts per feasible plan (default 100000)")
     ev.add_argument("--estimator", default=None, help="risk estimator of reach/ours "
@@ -738,6 +742,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--jobs", type=int, default=1,
                     help="worker processes on this machine (the report is the same for any "
                          "number; each worker loads its own model and NLP)")
+    ev.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the environments on a Dask cluster: local:N (N workers on "
+                         "this machine) or a scheduler's address, tcp://host:8786 (the same "
+                         "report as --jobs 1)")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=cmd_evaluate)

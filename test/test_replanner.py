@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from density_planner_ros.core.config import ConfigError, load_system_config
+from density_planner_ros.core.evaluation import DistanceTest, load_evaluation_config
 from density_planner_ros.core.flow import make_flow
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
@@ -279,6 +280,51 @@ evaluation: {envs: 5, max_attempts: 50, rollouts: 100000, threshold: 1.0e-4}
 """
 
 
+def test_distance_test_counts_the_steps_within_the_safety_distance(car_config):
+    """Straight reference at 1 m/s along x (dt 0.02 s), a disc of radius 0.2 at (1, 0.5):
+    the surface gap at step t is |(0.02 t - 1, 0.5)| - 0.2, so a step counts for d = 0.35
+    exactly when |0.02 t - 1| < sqrt(0.55^2 - 0.25) = 0.229..; the distance d = 0.25 is
+    never broken (closest gap 0.3)."""
+    sc = build_scenario(car_config, [0.0, 0.0, 0.0], [[1.0, 0.0], [1.0, 0.0]], 50,
+                        [{"center": [1.0, 0.5], "radius": 0.2}], threshold=0.0)
+    flow = make_flow("exact", car_config)
+    t = np.arange(1, 101)
+    expected = (np.abs(0.02 * t - 1.0) < math.sqrt(0.55**2 - 0.25)).astype(float)
+    res = DistanceTest(0.35).estimate(sc, flow)
+    assert res.valid and not res.safe
+    got = np.concatenate([seg.per_step for seg in res.segments])
+    np.testing.assert_array_equal(got, expected)
+    assert [seg.safe for seg in res.segments] == [False, False]
+    assert res.total_risk_upper == expected.sum()
+    ok = DistanceTest(0.25).estimate(sc, flow)
+    assert ok.valid and ok.safe and ok.total_risk == 0.0
+    with pytest.raises(ConfigError, match="distance"):
+        DistanceTest(-0.1)
+
+
+@pytest.mark.parametrize("patch, needle", [
+    ({"report_seed": 0}, "is one of the tuning_seeds"),
+    ({"tuning_seeds": 3}, "tuning_seeds must be a list of integers"),
+    ({"tuning_seeds": [0, "1"]}, "tuning_seeds must be a list of integers"),
+    ({"report_seed": 1.5}, "report_seed must be an integer"),
+])
+def test_evaluation_seed_split_is_validated(tmp_path, patch, needle):
+    cfg = tmp_path / "evaluation.yaml"
+    cfg.write_text(SMALL_EVAL.replace("evaluation: {envs: 5,",
+                                      "evaluation: {" + ", ".join(
+                                          f"{k}: {json.dumps(v)}" for k, v in patch.items())
+                                      + ", envs: 5,"))
+    with pytest.raises(ConfigError, match=needle):
+        load_evaluation_config("car", cfg)
+
+
+def test_shipped_evaluation_config_reports_a_held_out_seed():
+    _, _, settings = load_evaluation_config("car")
+    assert settings.report_seed not in settings.tuning_seeds
+    assert settings.held_out(settings.report_seed)
+    assert not any(settings.held_out(s) for s in settings.tuning_seeds)
+
+
 def test_evaluate_cli_json_contract(tmp_path):
     out_dir = tmp_path / "eval"
     cfg = tmp_path / "evaluation.yaml"
@@ -286,12 +332,14 @@ def test_evaluate_cli_json_contract(tmp_path):
     res = subprocess.run(
         [sys.executable, "-m", "density_planner_ros.cli", "evaluate", "--system", "car",
          "--config", str(cfg), "--envs", "2", "--rollouts", "2000", "--methods", "original",
-         "ours", "--samples", "500", "--json", "--quiet", "--out", str(out_dir)],
+         "ours", "dr=0.2", "--samples", "500", "--json", "--quiet", "--out", str(out_dir)],
         capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
-    assert out["system"] == "car" and out["envs"] == 2 and out["seed"] == 0
-    assert set(out["methods"]) == {"original", "ours"}
+    # without --seed: the report seed, which no setting was tuned on
+    assert out["system"] == "car" and out["envs"] == 2 and out["seed"] == 1
+    assert out["held_out"] is True and out["tuning_seeds"] == [0]
+    assert set(out["methods"]) == {"original", "ours", "dr=0.2"}
     for name, m in out["methods"].items():
         assert 0.0 <= m["feasibility"] <= 1.0
         assert isinstance(m["median_plan_time_s"], float) and m["median_plan_time_s"] > 0
@@ -303,6 +351,16 @@ def test_evaluate_cli_json_contract(tmp_path):
         assert (tmp_path / "eval").joinpath(out["files"][key].split("/")[-1]).is_file()
     details = json.loads((out_dir / "car_evaluation.json").read_text())
     assert len(details["environments"]) == 2
+    # a feasible distance re-plan keeps 0.2 m from every surface at every step
+    system = TrackingSystem(load_system_config("car"))
+    for env in details["environments"]:
+        o = env["outcomes"]["dr=0.2"]
+        if o["feasible"]:
+            ref = system.reference_rollout(np.asarray(env["start"]), np.asarray(o["controls"]),
+                                           50)[:, :2]
+            for ob in env["obstacles"]:
+                gap = np.linalg.norm(ref - np.asarray(ob["center"])[:2], axis=1) - ob["radius"]
+                assert gap.min() >= 0.2 - 1e-9
     assert math.isclose(details["methods"]["ours"]["feasibility"],
                         out["methods"]["ours"]["feasibility"])
     # collision rates come with their pooled count and exact interval

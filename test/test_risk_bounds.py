@@ -192,7 +192,8 @@ def test_resimulated_point_estimate_matches_the_true_system_where_the_network_is
     rollouts, benchmarks/cases): millimetres of network error move the flow-model estimate
     by tens of percent; with the screened samples re-simulated the mean over seeds is
     within the accuracy band, and the bound still covers the truth."""
-    case = Path(__file__).resolve().parents[1] / "benchmarks" / "cases" / "hovercraft_late_rare.yaml"
+    case = (Path(__file__).resolve().parents[1] / "benchmarks" / "cases"
+            / "hovercraft_late_rare.yaml")
     sc = load_scenario(case)
     truth = float(yaml.safe_load(case.read_text())["ground_truth"]["total_risk"])
     flow = make_flow("network", sc.config)

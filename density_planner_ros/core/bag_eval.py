@@ -22,7 +22,8 @@ NLP's nominal plans) -- the risk is recomputed with the core (``build_scenario``
   sample count (``RiskReport.estimator`` = "name/flow"), seed 0 (the node's default).
 
 The recomputed total risk is compared with the online one (``rtol``/``atol``; with the
-online estimator settings the two are the same computation), and both with what happened:
+online estimator settings the two are the same computation; a plan the node refused for
+when it arrived, ``invalid_kind`` ``stale``, is not compared), and both with what happened:
 the executed path (``/odom``, the true robot), its minimum clearance to the obstacles,
 collision, goal, time (``/sim_events``). Outputs: a table, a JSON report and a PNG (the
 run with the obstacles, the plans coloured by risk, and the risk over time).
@@ -587,9 +588,11 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             rel_diff = abs_diff / max(abs(online), abs(risk_val), 1e-300) if abs_diff else 0.0
             agree = bool(abs_diff <= atol + rtol * max(abs(online), abs(risk_val)))
             same = bool((risk_val <= threshold) == bool(rep.safe))
-        elif rep is not None and not rep.valid:
+        elif rep is not None and not rep.valid and str(rep.invalid_kind) != "stale":
             agree = not valid            # both say "cannot estimate"
             same = agree
+        # refused online for when it arrived (``stale``): a recomputation cannot reproduce
+        # the timing, so the plan is not compared (agree and same stay None)
         wins = windows.get(pid, []) if kind == "safe" else []
         exec_clear, exec_hit, exec_segs = None, False, 0
         for (ta, tb, segs) in wins:

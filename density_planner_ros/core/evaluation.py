@@ -29,6 +29,12 @@ Methods (the same NLP, :class:`ReferencePlanner`, on the same environments):
   flow map) touches an obstacle at all -- the paper's "traditional reachability-based
   planning is just a special case when we set this threshold to 0", decided on the hull
   itself rather than on a density estimate.
+* ``dr=<m>`` -- distance-based re-planning: Algorithm 1 with threshold 0 and
+  :class:`DistanceTest` in place of the risk (a segment is unsafe when its reference comes
+  within ``m`` of an obstacle's surface; no uncertainty), its NLP re-plans inflating the
+  obstacles by ``m``. Where ``d=<m>`` asks one NLP for the whole plan with the distance,
+  this repairs the original plan segment by segment as ``reach`` and ``ours`` do, so the
+  three differ only in the test.
 * ``ours`` -- Algorithm 1 with the density risk and threshold gamma (1e-4).
 
 Both Algorithm 1 methods start from the environment's ``original`` plan (so they pay
@@ -49,37 +55,86 @@ import numpy as np
 
 from density_planner_ros.core.config import (ConfigError, SystemConfig, load_system_config,
                                              read_yaml_file, validated_vector)
-from density_planner_ros.core.geometry import Obstacle
+from density_planner_ros.core.geometry import Obstacle, obstacle_arrays
 from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.replanner import (BUDGETS, CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings, direct_replanner)
-from density_planner_ros.core.risk.result import clopper_pearson
-from density_planner_ros.core.scenario import build_scenario
+from density_planner_ros.core.risk.base import Estimator, PrefixCache, reference_states
+from density_planner_ros.core.risk.result import RiskResult, clopper_pearson, stepwise_segments
+from density_planner_ros.core.scenario import RiskScenario, build_scenario
 from density_planner_ros.core.uncertainty import InitialUncertainty
 
 #: The six methods of the paper's Fig. 8, in its order.
 METHODS = ("original", "d=0.1", "d=0.2", "d=1.0", "reach", "ours")
 _INFLATE = re.compile(r"^d=(\d+(\.\d*)?|\.\d+)$")
+_DISTANCE_REPLAN = re.compile(r"^dr=(\d+(\.\d*)?|\.\d+)$")
 #: A collision probability at or below this counts as "safe" in the summary.
 SAFE_COLLISION = 1e-4
 
 
 def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
-    """Validated method names (``original``, ``d=<metres>``, ``reach``, ``ours``)."""
+    """Validated method names (``original``, ``d=<metres>``, ``dr=<metres>``, ``reach``,
+    ``ours``)."""
     out: list[str] = []
     for raw in names:
         for name in str(raw).split(","):
             name = name.strip()
             if not name:
                 continue
-            if name not in ("original", "reach", "ours") and not _INFLATE.match(name):
+            if (name not in ("original", "reach", "ours") and not _INFLATE.match(name)
+                    and not _DISTANCE_REPLAN.match(name)):
                 raise ConfigError(f"unknown method {name!r}; expected original, d=<metres>, "
-                                  f"reach or ours")
+                                  f"dr=<metres>, reach or ours")
             if name not in out:
                 out.append(name)
     if not out:
         raise ConfigError("no methods given")
     return tuple(out)
+
+
+def runs_algorithm_1(method: str) -> bool:
+    """Whether ``method`` repairs the original plan with Algorithm 1 (reach, dr=, ours)."""
+    return method in ("reach", "ours") or bool(_DISTANCE_REPLAN.match(method))
+
+
+class DistanceTest(Estimator):
+    """The test of distance-based re-planning (``dr=<m>``): each step counts the obstacles
+    whose surface the reference itself comes within ``distance`` of -- no uncertainty, no
+    flow. With threshold 0 a segment is unsafe exactly when it breaks the safety distance,
+    so Algorithm 1 repairs the plan until every segment keeps it."""
+
+    name = "distance"
+    bound_method = "deterministic: the reference's own distance to the obstacles"
+
+    def __init__(self, distance: float):
+        super().__init__(samples=10, seed=0, model_margin=0.0)
+        if not (isinstance(distance, (int, float)) and math.isfinite(distance)
+                and distance >= 0):
+            raise ConfigError(f"distance must be a number of metres >= 0, got {distance!r}")
+        self.distance = float(distance)
+
+    def identity(self) -> tuple:
+        return super().identity() + (self.distance,)
+
+    def _run(self, sc: RiskScenario, flow: Any, result: RiskResult, margins: np.ndarray,
+             cache: PrefixCache | None) -> None:
+        t0 = time.perf_counter()
+        N, L, pdim = sc.segments, sc.steps_per_segment, sc.config.position_dim
+        pos = reference_states(sc)[1:, :pdim].reshape(N, L, pdim)
+        centers, radii = obstacle_arrays(sc.obstacles)
+        count = np.zeros((N, L))
+        if radii.size:
+            gap = np.linalg.norm(pos[:, :, None, :] - centers, axis=-1) - radii
+            count = (gap < self.distance).sum(axis=-1).astype(float)
+        per_segment = (time.perf_counter() - t0) / max(N, 1)
+        segments, plan = stepwise_segments(list(count), [np.zeros(L)] * N, sc.threshold,
+                                           self.confidence, 0.0, [per_segment] * N)
+        result.segments = segments
+        result.excluded_mass = 0.0
+        result.std_error = 0.0
+        result.total_risk_upper_value = plan["total_risk_upper"]
+        result.collision_probability_upper_value = plan["collision_probability_upper"]
+        result.samples_used = 0
 
 
 # ----------------------------------------------------------------- configuration
@@ -177,6 +232,10 @@ class EvaluationSettings:
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
     replan_inflate: float = 0.0   #: m, see ReplannerSettings.replan_inflate (reach and ours)
     max_nlp_calls: int = 40       #: NLP solves per Algorithm 1 run (reach and ours)
+    #: seeds whose environments the settings were chosen on: a run on one is not held out
+    tuning_seeds: tuple[int, ...] = (0,)
+    #: the seed of the reported figures (``evaluate`` without ``--seed``); never tuned on
+    report_seed: int = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.envs, int) and self.envs >= 1):
@@ -206,6 +265,21 @@ class EvaluationSettings:
             raise ConfigError(f"max_nlp_calls must be an integer >= 1, got {self.max_nlp_calls!r}")
         if not (isinstance(self.replan_inflate, (int, float)) and 0 <= self.replan_inflate < 2):
             raise ConfigError(f"replan_inflate must be in [0, 2) m, got {self.replan_inflate!r}")
+        if not (isinstance(self.tuning_seeds, (list, tuple)) and all(
+                isinstance(x, int) and not isinstance(x, bool) for x in self.tuning_seeds)):
+            raise ConfigError(f"tuning_seeds must be a list of integers, got {self.tuning_seeds!r}")
+        seeds = tuple(self.tuning_seeds)
+        object.__setattr__(self, "tuning_seeds", seeds)
+        if isinstance(self.report_seed, bool) or not isinstance(self.report_seed, int):
+            raise ConfigError(f"report_seed must be an integer, got {self.report_seed!r}")
+        if self.report_seed in seeds:
+            raise ConfigError(f"report_seed {self.report_seed} is one of the tuning_seeds "
+                              f"{list(seeds)}: the reported figures must come from "
+                              f"environments no setting was chosen on")
+
+    def held_out(self, seed: int) -> bool:
+        """Whether a run on ``seed`` is held out (no setting was chosen on its environments)."""
+        return seed not in self.tuning_seeds
 
 
 def load_evaluation_config(system: str, path: str | Path | None = None,
@@ -224,7 +298,8 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     spec = EnvironmentSpec.from_dict(system, config, data[system])
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
-             "samples", "flow", "search", "replan_inflate", "max_nlp_calls"}
+             "samples", "flow", "search", "replan_inflate", "max_nlp_calls", "tuning_seeds",
+             "report_seed"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
@@ -382,7 +457,7 @@ class EvaluationReport:
             "max_collision_probability": float(np.max(probs)) if probs else None,
             "safe_plans": int(sum(p <= SAFE_COLLISION for p in probs)),
         }
-        if method in ("reach", "ours"):
+        if runs_algorithm_1(method):
             out["median_time_to_first_safe_s"] = _median(
                 [r.time_to_first_safe_s for r in rows])
             out["repaired_envs"] = int(sum(r.feasible and bool(r.perturbed) for r in rows))
@@ -394,6 +469,8 @@ class EvaluationReport:
         s = self.settings
         out: dict[str, Any] = {
             "system": self.system, "envs": len(self.environments), "seed": self.seed,
+            "held_out": s.held_out(self.seed), "tuning_seeds": list(s.tuning_seeds),
+            "report_seed": s.report_seed,
             "methods": {m: self.summary(m) for m in s.methods},
             "rollouts": s.rollouts, "threshold": s.threshold, "budget": s.budget,
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
@@ -423,7 +500,11 @@ class EvaluationReport:
                 estimator=str(data["estimator"]), samples=int(data["samples"]),
                 flow=str(data["flow"]), search=PerturbationSearch(**data["search"]),
                 replan_inflate=float(data["replan_inflate"]),
-                max_nlp_calls=int(data["max_nlp_calls"]))
+                max_nlp_calls=int(data["max_nlp_calls"]),
+                # reports written before the seed split carry neither: the config's apply
+                tuning_seeds=(tuple(int(x) for x in data["tuning_seeds"])
+                              if "tuning_seeds" in data else None),
+                report_seed=int(data["report_seed"]) if "report_seed" in data else None)
             envs, outcomes = [], []
             for e in data["environments"]:
                 envs.append(Environment(int(e["index"]), int(e["attempt"]),
@@ -448,8 +529,11 @@ class EvaluationReport:
 
     def table(self) -> str:
         """The per-method table (Markdown)."""
-        lines = [f"{self.system}: {len(self.environments)} environments (seed {self.seed}), "
-                 f"{self.settings.rollouts} true-system rollouts per feasible plan",
+        held = ("held out: no setting was chosen on these environments"
+                if self.settings.held_out(self.seed) else
+                "a tuning seed: the settings were chosen on these environments, not held out")
+        lines = [f"{self.system}: {len(self.environments)} environments (seed {self.seed}, "
+                 f"{held}), {self.settings.rollouts} true-system rollouts per feasible plan",
                  "",
                  "| method | feasibility | mean collision probability [95 % CP] "
                  "| collisions / rollouts | max | median plan time [s] |",
@@ -542,16 +626,22 @@ class Evaluator:
             from density_planner_ros.core.flow import make_flow
             if self._flow is None:
                 self._flow = make_flow(self.settings.flow, self.config)
+            distance = _DISTANCE_REPLAN.match(method)
+            safety = float(method[3:]) if distance else 0.0
             st = ReplannerSettings(
-                threshold=0.0 if method == "reach" else float(self.settings.threshold),
+                threshold=(0.0 if method == "reach" or distance
+                           else float(self.settings.threshold)),
                 budget=self.settings.budget, search=self.settings.search,
                 goal_tolerance=self.spec.goal_tolerance,
-                replan_inflate=float(self.settings.replan_inflate),
+                replan_inflate=max(float(self.settings.replan_inflate), safety),
                 max_nlp_calls=int(self.settings.max_nlp_calls))
             def plan(s, g, o, n, w):  # one NLP (and its cache of built problems) for all
                 return self.planner.plan(s, g, o, segments=n, warm_start=w)
 
-            if method == "reach":
+            if distance:
+                rp = Replanner(self.config, CachedChecker(DistanceTest(safety), self._flow),
+                               plan, st)
+            elif method == "reach":
                 from density_planner_ros.core.risk import ReachEstimator
                 rp = Replanner(self.config, CachedChecker(ReachEstimator(
                     samples=self.settings.samples, seed=seed), self._flow), plan, st)
@@ -621,21 +711,29 @@ class Evaluator:
 
     def run(self, seed: int = 0, progress: bool = False,
             on_env: Callable[[Environment, dict[str, MethodOutcome]], None] | None = None,
-            jobs: int = 1) -> EvaluationReport:
+            jobs: int = 1, scheduler: str | None = None) -> EvaluationReport:
         """Every method on every environment. ``jobs`` > 1: the environments are drawn
         here (in order: which attempts are kept depends on the NLP), then evaluated by
-        that many worker processes (:func:`_evaluate_in_worker`); the report is the same
-        as with one job, whatever the number of workers."""
+        that many worker processes (:func:`_evaluate_in_worker`); ``scheduler``: the same
+        on a Dask cluster (:meth:`_on_cluster`). The report is the same as with one job,
+        whatever the number of workers or machines."""
         from tqdm import tqdm
         if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
             raise ConfigError(f"jobs must be an integer >= 1, got {jobs!r}")
+        if scheduler is not None and jobs > 1:
+            raise ConfigError("jobs and scheduler exclude each other: the cluster's workers "
+                              "are the jobs")
+        if scheduler is not None:
+            _parse_scheduler(scheduler)          # a bad address fails before any NLP
         t0 = time.perf_counter()
         envs: list[Environment] = []
         outcomes: list[dict[str, MethodOutcome]] = []
         with tqdm(total=self.settings.envs, desc=f"evaluate {self.system}", unit="env",
                   disable=not progress) as bar:
             drawn = environments(self.spec, self.planner, self.settings, seed)
-            if jobs == 1:
+            if scheduler is not None:
+                results = self._on_cluster(list(drawn), seed, scheduler)
+            elif jobs == 1:
                 results = ((env, self.run_environment(env, original, seed))
                            for env, original in drawn)
             else:
@@ -668,6 +766,57 @@ class Evaluator:
                 yield env, fut.result()
 
 
+    def _on_cluster(self, drawn: list[tuple[Environment, PlanResult]], seed: int,
+                    scheduler: str) -> Iterator[tuple[Environment, dict[str, MethodOutcome]]]:
+        """(environment, outcomes) in environment order from a Dask cluster.
+
+        Dask distributed rather than Ray: pure-Python wheels (Ray's runtime is a large
+        binary with its own object store and dashboard), and its futures are those of
+        ``concurrent.futures``, so this is the local pool's loop with another executor.
+        ``scheduler`` is ``local:N`` (N worker processes on this machine, on 127.0.0.1) or
+        the address of a running scheduler (``tcp://host:8786``; its workers need this
+        package, its models and ``OMP_NUM_THREADS=1``). Each worker builds one Evaluator
+        per configuration and keeps it (:func:`_evaluate_on_cluster`)."""
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError as exc:        # pragma: no cover - pinned in requirements.lock
+            raise ConfigError("scheduler needs the 'distributed' package") from exc
+        local = _parse_scheduler(scheduler)
+        cluster = None
+        if local is not None:
+            import logging
+            cluster = LocalCluster(n_workers=local, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+        try:
+            with Client(cluster if cluster is not None else scheduler, timeout=30) as client:
+                futures = [client.submit(_evaluate_on_cluster, self.system, self.spec,
+                                         self.settings, env, original, seed, pure=False)
+                           for env, original in drawn]
+                for (env, _), fut in zip(drawn, futures):
+                    yield env, fut.result()
+        except OSError as exc:
+            raise ConfigError(f"scheduler {scheduler}: {exc}") from exc
+        finally:
+            if cluster is not None:
+                cluster.close()
+
+
+def _parse_scheduler(scheduler: str) -> int | None:
+    """N of ``local:N`` (None for a scheduler address); a one-line error otherwise."""
+    if not isinstance(scheduler, str) or not scheduler:
+        raise ConfigError(f"scheduler must be 'local:N' or an address, got {scheduler!r}")
+    if scheduler.startswith("local:"):
+        n = scheduler[len("local:"):]
+        if not (n.isdigit() and int(n) >= 1):
+            raise ConfigError(f"scheduler {scheduler!r}: local:N needs N >= 1 workers")
+        return int(n)
+    if "://" not in scheduler:
+        raise ConfigError(f"scheduler {scheduler!r}: expected local:N or an address such as "
+                          f"tcp://host:8786")
+    return None
+
+
 def without_times(d: Any) -> Any:
     """A report's ``to_dict()`` without its timing fields: what must not depend on how the
     evaluation was run (the number of workers, the machine's load)."""
@@ -691,12 +840,28 @@ def _evaluate_in_worker(env: Environment, original: PlanResult, seed: int
     return _WORKER["evaluator"].run_environment(env, original, seed)
 
 
-def evaluate(system: str, *, seed: int = 0, config_path: str | Path | None = None,
-             progress: bool = False, jobs: int = 1, **overrides: Any) -> EvaluationReport:
+def _evaluate_on_cluster(system: str, spec: EnvironmentSpec, settings: EvaluationSettings,
+                         env: Environment, original: PlanResult, seed: int
+                         ) -> dict[str, MethodOutcome]:
+    """One environment in a Dask worker, with the worker's Evaluator of this configuration
+    (built on its first task: the NLP, flow model and caches)."""
+    import pickle
+    key = hashlib.sha256(pickle.dumps((system, spec, settings))).hexdigest()
+    if key not in _WORKER:
+        _WORKER[key] = Evaluator(system, spec, settings)
+    return _WORKER[key].run_environment(env, original, seed)
+
+
+def evaluate(system: str, *, seed: int | None = None, config_path: str | Path | None = None,
+             progress: bool = False, jobs: int = 1, scheduler: str | None = None,
+             **overrides: Any) -> EvaluationReport:
     """Load the configuration, apply ``overrides`` and run the evaluation (``jobs``
-    worker processes, :meth:`Evaluator.run`)."""
+    worker processes or a Dask ``scheduler``, :meth:`Evaluator.run`) on ``seed``, by
+    default the configuration's ``report_seed``."""
     config, spec, settings = load_evaluation_config(system, config_path, **overrides)
-    return Evaluator(system, spec, settings, config).run(seed, progress=progress, jobs=jobs)
+    run_seed = settings.report_seed if seed is None else seed
+    return Evaluator(system, spec, settings, config).run(run_seed, progress=progress, jobs=jobs,
+                                                         scheduler=scheduler)
 
 
 def write_outputs(report: EvaluationReport, out_dir: str | Path) -> dict[str, str]:

@@ -382,11 +382,12 @@ def risk_result_from_msg(msg: RiskReport, threshold: float | None = None) -> Ris
     return result
 
 
-def invalid_result(reason: str, threshold: float, estimator: str = "", samples: int = 0
-                   ) -> RiskResult:
+def invalid_result(reason: str, threshold: float, estimator: str = "", samples: int = 0,
+                   kind: str = "input") -> RiskResult:
+    """An invalid result (never safe); ``kind`` one of ``risk.INVALID_KINDS``."""
     from density_planner_ros.core.risk import RiskResult
     return RiskResult(estimator, "", samples, threshold, valid=False, reason=reason,
-                      invalid_kind="input")
+                      invalid_kind=kind)
 
 
 def certificate_from_msg(report: RiskReport) -> Certificate:

@@ -329,9 +329,11 @@ class RiskEstimatorNode(LifecycleNode):
             if obstacles:
                 self._check_initial_domain(scenario)
         except ConfigError as exc:
-            self.health.refused(getattr(exc, "kind", "input"), str(exc))
+            kind = getattr(exc, "kind", "input")
+            self.health.refused(kind, str(exc))
+            # a stamp refused for its age says when the check ran, not what the plan holds
             return cv.invalid_result(str(exc), self.threshold, self.estimator_name,
-                                     self.samples)
+                                     self.samples, kind="stale" if kind == "stale" else "input")
         try:
             result = self.estimator.estimate(scenario, self.flow)
         except Exception as exc:  # the node keeps running whatever the estimator does

@@ -274,6 +274,7 @@ def test_stale_and_future_stamps_are_refused(rig):
         cases.append((name, rep.valid, rep.safe, rep.reason))
         print("stamps:", cases[-1])
         _refused(rep, "estimate")
+        assert rep.invalid_kind == "stale"     # refused for when, not for what
     rig.estimate()
     for name, stamp in (("plan of 1970", epoch_stamp()),
                         ("plan 1 year ahead", stamp_at(rig.node, 3.2e7))):
@@ -283,6 +284,7 @@ def test_stale_and_future_stamps_are_refused(rig):
             cases.append((f"{name} ({via})", rep.valid, rep.safe, rep.reason))
             print("stamps:", cases[-1])
             _refused(rep, "plan")
+            assert rep.invalid_kind == "stale"
     rep = rig.service(car_plan(rig.node, STRAIGHT, plan_id=rig.plan_id()), obstacles=FAR,
                       initial_state=car_estimate(rig.node, stamp=epoch_stamp()))
     cases.append(("initial state of 1970 (service)", rep.valid, rep.safe, rep.reason))

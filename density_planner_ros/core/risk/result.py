@@ -28,8 +28,10 @@ from scipy.special import ndtri
 from scipy.stats import beta
 
 #: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
+#: ``stale``: a node refused the check for when its inputs arrived (a plan or estimate
+#: stamped too long ago or in the future), not for what they hold
 INVALID_KINDS = ("input", "domain_start", "domain", "non_finite", "degenerate", "no_margin",
-                 "numerical")
+                 "numerical", "stale")
 
 #: Default confidence of the one-sided upper bounds.
 DEFAULT_CONFIDENCE = 0.95
