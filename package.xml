@@ -32,6 +32,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>  <!-- dask.distributed, for the evaluation on a cluster -->
   <!-- pip-only keys (no distribution package): rosdep installs them with pip; a package
        depending on them cannot be released into a ROS distribution (README, rosdep). -->
   <exec_depend>casadi-pip</exec_depend>

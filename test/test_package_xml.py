@@ -24,6 +24,7 @@ ROSDEP_KEYS = {
     "mcap_ros2": "mcap-ros2-support",
     "pytest": "python3-pytest", "hypothesis": "python3-hypothesis",
     "rosbags": "python3-rosbags-pip",
+    "dask": "python3-distributed",          # evaluate --scheduler (dask.distributed)
 }
 #: ROS packages: the import name is the package name (and the key)
 ROS_PACKAGES = {
