@@ -330,7 +330,7 @@ class TrajectoryEstimator(Estimator):
         if not isinstance(resimulate, bool):
             raise ValueError(f"resimulate must be true or false, got {resimulate!r}")
         #: point estimates of the samples inside an inflated obstacle from the true closed
-        #: loop (:meth:`PlanGeometry._resimulate`); the bounds do not depend on it
+        #: loop (:meth:`PlanGeometry._resimulate`); the bounds can only rise with it
         self.resimulate = resimulate
 
     def identity(self) -> tuple:
