@@ -54,6 +54,17 @@ hovercraft:
     count: [0, 2]
     along: [0.7, 1.4]
     gap: [0.1, 0.3]
+# Environment families: changes applied to every system section above (which, as written,
+# are the `passages` family). `evaluate --family NAME` draws from one; the report says which.
+#   passages: the default, built so that the worst case matters (docs/evaluation.md): up to
+#     two near_start obstacles leave a passage of 0.1-0.3 m beside the route where the
+#     initial uncertainty (0.5 m wide at 5 sigma) has not yet contracted: inside the
+#     worst-case tube, outside the likely one;
+#   paper: the paper's random environments, the discs/spheres along the route only.
+families:
+  passages: {}
+  paper:
+    near_start: {count: [0, 0]}
 evaluation:
   envs: 20
   max_attempts: 200

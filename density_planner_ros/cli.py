@@ -418,7 +418,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if args.jobs < 1:
             raise UsageError("--jobs must be >= 1")
         report = evaluate(args.system, seed=args.seed, config_path=args.config,
-                          progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler,
+                          family=args.family, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler,
                           envs=args.envs,
                           rollouts=args.rollouts,
                           methods=tuple(args.methods) if args.methods else None,
@@ -724,6 +724,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=None,
                     help="environment seed (default: report_seed of the config, 1; a tuning "
                          "seed, 0, is marked as not held out)")
+    ev.add_argument("--family", default=None,
+                    help="environment family of the config's `families` (default passages: "
+                         "obstacles beside the route near the start; paper: the paper's "
+                         "random discs only)")
     ev.add_argument("--methods", nargs="+", default=None,
                     help="subset of: original d=0.1 d=0.2 d=1.0 dr=0.1 dr=0.2 reach ours "
                          "(any d=<m>, dr=<m>)")

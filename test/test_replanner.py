@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.evaluation import DistanceTest, load_evaluation_config
+from density_planner_ros.core.evaluation import (DistanceTest, load_evaluation_config,
+                                                 sample_environment)
 from density_planner_ros.core.flow import make_flow
 from density_planner_ros.core.geometry import Obstacle
 from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
@@ -325,6 +326,53 @@ def test_shipped_evaluation_config_reports_a_held_out_seed():
     assert not any(settings.held_out(s) for s in settings.tuning_seeds)
 
 
+def _route_gaps(spec, goal, obstacles):
+    """Per obstacle: (distance along the start->goal line, surface gap to that line)."""
+    s0 = np.asarray(spec.start[:2])
+    u = (np.asarray(goal[:2]) - s0) / np.linalg.norm(np.asarray(goal[:2]) - s0)
+    out = []
+    for o in obstacles:
+        rel = np.asarray(o.center[:2]) - s0
+        out.append((float(rel @ u), abs(float(rel @ np.array([-u[1], u[0]]))) - o.radius))
+    return out
+
+
+@pytest.mark.parametrize("system", ["car", "hovercraft"])
+def test_environment_families_differ_as_documented(system):
+    """The default family puts passages of near_start.gap beside the route near the start;
+    the paper family draws the route's obstacles only (config/evaluation.yaml)."""
+    _, passages, _ = load_evaluation_config(system)
+    _, paper, _ = load_evaluation_config(system, family="paper")
+    assert passages.family == "passages" and paper.family == "paper"
+    assert paper.near_count == (0, 0) and passages.near_count[1] >= 1
+    assert {k: v for k, v in vars(paper).items() if not k.startswith("near") and k != "family"} \
+        == {k: v for k, v in vars(passages).items() if not k.startswith("near") and k != "family"}
+    near = 0
+    for attempt in range(40):
+        for spec in (passages, paper):
+            drawn = sample_environment(spec, np.random.default_rng([1, attempt]))
+            if drawn is None:
+                continue
+            goal, obstacles = drawn
+            length = float(np.linalg.norm(np.asarray(goal[:2]) - spec.start[:2]))
+            gaps = _route_gaps(spec, goal, obstacles)
+            assert spec.count[0] + spec.near_count[0] <= len(obstacles) \
+                <= spec.count[1] + spec.near_count[1]
+            if spec is paper:   # every disc is a route obstacle: centre within `lateral`
+                assert all(spec.along[0] * length - 1e-9 <= a <= spec.along[1] * length + 1e-9
+                           and g + o.radius <= spec.lateral[1] + 1e-9
+                           for (a, g), o in zip(gaps, obstacles))
+            # a passage: a surface within near_start.gap of the route, near_start.along in
+            passage = sum(passages.near_along[0] - 1e-9 <= a <= passages.near_along[1] + 1e-9
+                          and 0 <= g <= passages.near_gap[1] + 1e-9 for a, g in gaps)
+            if spec is paper:
+                assert passage == 0
+            near += passage
+    assert near >= 10
+    with pytest.raises(ConfigError, match="unknown environment family 'nope'"):
+        load_evaluation_config(system, family="nope")
+
+
 def test_evaluate_cli_json_contract(tmp_path):
     out_dir = tmp_path / "eval"
     cfg = tmp_path / "evaluation.yaml"
@@ -339,6 +387,7 @@ def test_evaluate_cli_json_contract(tmp_path):
     # without --seed: the report seed, which no setting was tuned on
     assert out["system"] == "car" and out["envs"] == 2 and out["seed"] == 1
     assert out["held_out"] is True and out["tuning_seeds"] == [0]
+    assert out["family"] == "passages"    # the default family (SMALL_EVAL has no families)
     assert set(out["methods"]) == {"original", "ours", "dr=0.2"}
     for name, m in out["methods"].items():
         assert 0.0 <= m["feasibility"] <= 1.0

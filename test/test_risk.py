@@ -49,6 +49,48 @@ def test_barycentric_with_exact_flow_within_factor_two(mid_scenario, mid_truth):
     assert 0.5 <= ratio <= 2.0, ratio
 
 
+def test_joint_barycentric_integrates_the_joint_density_the_error_hull_does_not():
+    """Samples uniform on the polytope {0 <= e_x <= d_0 <= 1} x [0, 1]^3 (e_y, e_theta,
+    d_1): the error marginal of e_x is 2 (1 - e_x), so P(e_x < 0.5) = 0.75 exactly. The
+    joint (error, disturbance) hull is that polytope and its interpolated (constant)
+    density gives 0.75; the error hull is the whole cube, which the per-sample densities
+    fill uniformly, and gives its volume share 0.5: the paper's estimator errs where
+    neighbours carry different disturbances."""
+    import itertools
+
+    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.core.systems import TrackingSystem
+    rng = np.random.default_rng(0)
+    vertices = [[ex, ey, th, d0, d1] for ex, d0 in [(0.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
+                for ey, th, d1 in itertools.product([0.0, 1.0], repeat=3)]
+    inner = rng.uniform(size=(2000, 5))
+    z = np.concatenate([np.array(vertices), inner[inner[:, 0] <= inner[:, 3]][:400]])
+    z[:, 2] *= 1e-3            # a milliradian of heading error: positions barely rotate
+    e, d = z[:, :3], z[:, 3:]
+    system = TrackingSystem(load_system_config("car"))
+    # a disc so large that it is the half-plane x > -0.5 here: position -e_x, so e_x < 0.5
+    centers, radii = np.array([[999.5, 0.0]]), np.array([[1000.0]])
+    got = {}
+    for name in ("barycentric_joint", "barycentric"):
+        est = make_estimator(name, samples=100, hull_samples=100_000)
+        m, v = est.step_risk(e, d, np.zeros(len(z)), np.zeros(3), centers, radii, system,
+                             np.random.default_rng(1))
+        got[name] = (float(m[0]), math.sqrt(float(v[0])))
+    assert abs(got["barycentric_joint"][0] - 0.75) < 5 * got["barycentric_joint"][1] + 2e-3
+    assert abs(got["barycentric"][0] - 0.5) < 5 * got["barycentric"][1] + 2e-3
+
+
+def test_joint_barycentric_on_the_true_loop_bounds_the_truth(mid_scenario, mid_truth):
+    """On the exact closed loop the joint variant errs high at a small sample count (linear
+    interpolation of a peaked density over coarse 5-d simplices), never low: its upper
+    bound is above the truth."""
+    est = make_estimator("barycentric_joint", samples=300, seed=3).estimate(
+        mid_scenario, ExactFlow(mid_scenario.config))
+    assert est.valid, est.reason
+    assert est.total_risk_upper >= mid_truth.total_risk
+    assert est.total_risk >= 0.5 * mid_truth.total_risk
+
+
 @pytest.mark.parametrize("name, arch", [("barycentric", "time"), (DEFAULT_ESTIMATOR, "trajectory")])
 def test_estimators_with_network_within_factor_two(mid_scenario, mid_truth, name, arch):
     flow = NetworkFlow.from_checkpoint(mid_scenario.config, arch=arch)

@@ -66,6 +66,8 @@ from density_planner_ros.core.uncertainty import InitialUncertainty
 
 #: The six methods of the paper's Fig. 8, in its order.
 METHODS = ("original", "d=0.1", "d=0.2", "d=1.0", "reach", "ours")
+#: the environment family of config/evaluation.yaml's system sections as written
+DEFAULT_FAMILY = "passages"
 _INFLATE = re.compile(r"^d=(\d+(\.\d*)?|\.\d+)$")
 _DISTANCE_REPLAN = re.compile(r"^dr=(\d+(\.\d*)?|\.\d+)$")
 #: A collision probability at or below this counts as "safe" in the summary.
@@ -170,10 +172,12 @@ class EnvironmentSpec:
     near_count: tuple[int, int] = (0, 0)
     near_along: tuple[float, float] = (0.0, 0.0)
     near_gap: tuple[float, float] = (0.0, 0.0)
+    #: the environment family (config/evaluation.yaml ``families``) this spec was built for
+    family: str = DEFAULT_FAMILY
 
     @classmethod
-    def from_dict(cls, system: str, config: SystemConfig, data: Mapping[str, Any]
-                  ) -> "EnvironmentSpec":
+    def from_dict(cls, system: str, config: SystemConfig, data: Mapping[str, Any],
+                  family: str = DEFAULT_FAMILY) -> "EnvironmentSpec":
         if not isinstance(data, Mapping):
             raise ConfigError(f"evaluation config: {system} must be a mapping")
         start = validated_vector(f"{system}.start", data.get("start"), config.state_dim)
@@ -213,7 +217,7 @@ class EnvironmentSpec:
                    validated_vector("goal_tolerance", [tol], 1, positive=True)[0],
                    (int(c[0]), int(c[1])), _range(obs, "radius", lo=1e-6),
                    _range(obs, "along"), _range(obs, "lateral"), vertical, gaps[0], gaps[1],
-                   (int(nc[0]), int(nc[1])), near_along, near_gap)
+                   (int(nc[0]), int(nc[1])), near_along, near_gap, family)
 
 
 @dataclass(frozen=True)
@@ -282,10 +286,39 @@ class EvaluationSettings:
         return seed not in self.tuning_seeds
 
 
+def _merged(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``changes`` applied key by key, mappings merged recursively."""
+    out = dict(base)
+    for k, v in changes.items():
+        out[k] = (_merged(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
+                  else v)
+    return out
+
+
+def family_section(data: Mapping[str, Any], system: str, family: str, file: Path
+                   ) -> dict[str, Any]:
+    """The system's section of the evaluation config with the family's changes applied.
+
+    A family is a mapping of changes to every system's section (``families`` in
+    config/evaluation.yaml); the sections themselves are the default family's."""
+    families = data.get("families") or {DEFAULT_FAMILY: {}}
+    if not isinstance(families, Mapping) or not all(
+            isinstance(v, Mapping) or v is None for v in families.values()):
+        raise ConfigError(f"{file}: families must map names to mappings of changes")
+    if family not in families:
+        raise ConfigError(f"{file}: unknown environment family {family!r}; expected one of "
+                          f"{sorted(families)}")
+    section = data[system]
+    if not isinstance(section, Mapping):
+        raise ConfigError(f"evaluation config: {system} must be a mapping")
+    return _merged(section, families[family] or {})
+
+
 def load_evaluation_config(system: str, path: str | Path | None = None,
-                           **overrides: Any) -> tuple[SystemConfig, EnvironmentSpec,
-                                                      EvaluationSettings]:
-    """The system config, its environment spec and the evaluation settings.
+                           family: str | None = None, **overrides: Any
+                           ) -> tuple[SystemConfig, EnvironmentSpec, EvaluationSettings]:
+    """The system config, its environment spec (of ``family``, by default the default
+    family) and the evaluation settings.
 
     ``overrides`` (not None) replace fields of :class:`EvaluationSettings`.
     """
@@ -295,7 +328,9 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     if not isinstance(data, Mapping) or system not in data:
         raise ConfigError(f"{file} has no section for the {system}")
     config = load_system_config(system)
-    spec = EnvironmentSpec.from_dict(system, config, data[system])
+    family = DEFAULT_FAMILY if family is None else family
+    spec = EnvironmentSpec.from_dict(system, config, family_section(data, system, family, file),
+                                     family)
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
              "samples", "flow", "search", "replan_inflate", "max_nlp_calls", "tuning_seeds",
@@ -468,7 +503,8 @@ class EvaluationReport:
     def to_dict(self, details: bool = True) -> dict[str, Any]:
         s = self.settings
         out: dict[str, Any] = {
-            "system": self.system, "envs": len(self.environments), "seed": self.seed,
+            "system": self.system, "family": self.spec.family,
+            "envs": len(self.environments), "seed": self.seed,
             "held_out": s.held_out(self.seed), "tuning_seeds": list(s.tuning_seeds),
             "report_seed": s.report_seed,
             "methods": {m: self.summary(m) for m in s.methods},
@@ -494,7 +530,8 @@ class EvaluationReport:
         try:
             system = str(data["system"])
             _, spec, settings = load_evaluation_config(
-                system, config_path, envs=int(data["requested_envs"]),
+                system, config_path, family=str(data.get("family", DEFAULT_FAMILY)),
+                envs=int(data["requested_envs"]),
                 rollouts=int(data["rollouts"]), methods=tuple(data["methods"]),
                 threshold=float(data["threshold"]), budget=str(data["budget"]),
                 estimator=str(data["estimator"]), samples=int(data["samples"]),
@@ -532,8 +569,9 @@ class EvaluationReport:
         held = ("held out: no setting was chosen on these environments"
                 if self.settings.held_out(self.seed) else
                 "a tuning seed: the settings were chosen on these environments, not held out")
-        lines = [f"{self.system}: {len(self.environments)} environments (seed {self.seed}, "
-                 f"{held}), {self.settings.rollouts} true-system rollouts per feasible plan",
+        lines = [f"{self.system}, {self.spec.family} family: {len(self.environments)} "
+                 f"environments (seed {self.seed}, {held}), {self.settings.rollouts} "
+                 f"true-system rollouts per feasible plan",
                  "",
                  "| method | feasibility | mean collision probability [95 % CP] "
                  "| collisions / rollouts | max | median plan time [s] |",
@@ -572,7 +610,7 @@ class EvaluationReport:
         a.set_xticks(x, methods)
         a.set_ylim(0, 1.12)
         a.set_ylabel("feasibility")
-        a.set_title(f"{self.system}: feasibility")
+        a.set_title(f"{self.system} ({self.spec.family}): feasibility")
         cps = [s["collision_probability"] for s in sums]
         positive = [c for c in cps if c]
         # a mean of zero has no bar on the log axis; it is labelled "0" at the bottom
@@ -853,12 +891,13 @@ def _evaluate_on_cluster(system: str, spec: EnvironmentSpec, settings: Evaluatio
 
 
 def evaluate(system: str, *, seed: int | None = None, config_path: str | Path | None = None,
-             progress: bool = False, jobs: int = 1, scheduler: str | None = None,
-             **overrides: Any) -> EvaluationReport:
+             family: str | None = None, progress: bool = False, jobs: int = 1,
+             scheduler: str | None = None, **overrides: Any) -> EvaluationReport:
     """Load the configuration, apply ``overrides`` and run the evaluation (``jobs``
-    worker processes or a Dask ``scheduler``, :meth:`Evaluator.run`) on ``seed``, by
-    default the configuration's ``report_seed``."""
-    config, spec, settings = load_evaluation_config(system, config_path, **overrides)
+    worker processes or a Dask ``scheduler``, :meth:`Evaluator.run`) on the environments
+    of ``family`` (default: the default family) drawn with ``seed``, by default the
+    configuration's ``report_seed``."""
+    config, spec, settings = load_evaluation_config(system, config_path, family, **overrides)
     run_seed = settings.report_seed if seed is None else seed
     return Evaluator(system, spec, settings, config).run(run_seed, progress=progress, jobs=jobs,
                                                          scheduler=scheduler)

@@ -11,5 +11,5 @@ FLOWS = ("network", "paper-network", "exact")
 #: network architectures (core.network)
 ARCHITECTURES = ("time", "trajectory")
 #: risk estimators (core.risk.ESTIMATORS), in the order the help lists them
-ESTIMATOR_NAMES = ("barycentric", "nearest", "monte_carlo", "importance", "reach")
+ESTIMATOR_NAMES = ("barycentric", "barycentric_joint", "nearest", "monte_carlo", "importance", "reach")
 DEFAULT_ESTIMATOR = "importance"

@@ -6,7 +6,8 @@
   prefix cache;
 * :mod:`.importance` -- importance sampling (the fast default) and Monte Carlo through
   the flow model: weighted trajectories;
-* :mod:`.stepwise` -- the paper's barycentric estimator, nearest-neighbour
+* :mod:`.stepwise` -- the paper's barycentric estimator (over the errors, and over the
+  joint (error, disturbance) samples), nearest-neighbour
   interpolation and the worst-case ``reach`` baseline: one term per step.
 
 Estimators are selected by name (:data:`ESTIMATORS`, :func:`make_estimator`).
@@ -43,14 +44,15 @@ from density_planner_ros.core.risk.result import (
 )
 from density_planner_ros.core.risk.stepwise import (
     BarycentricEstimator,
+    JointBarycentricEstimator,
     NearestEstimator,
     ReachEstimator,
     StepwiseEstimator,
 )
 
 ESTIMATORS: dict[str, type[Estimator]] = {
-    cls.name: cls for cls in (BarycentricEstimator, NearestEstimator, MonteCarloEstimator,
-                              ImportanceEstimator, ReachEstimator)}
+    cls.name: cls for cls in (BarycentricEstimator, JointBarycentricEstimator, NearestEstimator,
+                              MonteCarloEstimator, ImportanceEstimator, ReachEstimator)}
 assert tuple(ESTIMATORS) == names.ESTIMATOR_NAMES, "core/names.py is out of date"
 DEFAULT_ESTIMATOR = names.DEFAULT_ESTIMATOR
 
@@ -83,6 +85,7 @@ def _parameters(cls: type) -> frozenset[str]:
 
 __all__ = ["AUTO", "BarycentricEstimator", "DEFAULT_CONFIDENCE", "DEFAULT_ESTIMATOR",
            "ESTIMATORS", "INVALID_KINDS", "EstimateInvalid", "Estimator", "ImportanceEstimator",
+           "JointBarycentricEstimator",
            "MonteCarloEstimator", "NearestEstimator", "PrefixCache", "ReachEstimator",
            "RiskResult", "SampleSet", "SegmentPush", "SegmentRisk", "StepwiseEstimator",
            "clopper_pearson", "guarded_estimate", "make_estimator", "propagate",

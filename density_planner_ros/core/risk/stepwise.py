@@ -9,15 +9,21 @@ plans that share a prefix). Terms:
 * ``barycentric`` -- the paper's: Delaunay triangulation of the pushed errors, barycentric
   (linear) interpolation of the density, uniform points inside the convex hull,
   density-weighted ratio (Eq. 4);
+* ``barycentric_joint`` -- the same over the joint (error, disturbance) samples: each
+  sample's own disturbance is a coordinate of the triangulation, so no simplex mixes the
+  densities of different disturbances (Delaunay in n + n_d dimensions: 5 for the car, 7 for
+  the hovercraft, whose triangulation costs far more);
 * ``nearest`` -- the same with nearest-neighbour interpolation (KD-tree) and rejection
   sampling inside the hull: no triangulation, usable in more dimensions;
 * ``reach`` -- the worst-case baseline: 1 when the sampled reachable set (the hull of the
   pushed samples of the support and its corners) touches an obstacle at that step, else 0.
 
-Interpolation happens in the error space. The disturbance is uniform and constant,
-so a sample's joint density is proportional to its error density given its own
-disturbance; mixing neighbours with different disturbances is the marginal in the
+``barycentric`` and ``nearest`` interpolate in the error space. The disturbance is uniform
+and constant, so a sample's joint density is proportional to its error density given its
+own disturbance; mixing neighbours with different disturbances is the marginal in the
 interior of the reachable set and errs high (towards "unsafe") at its rim.
+``barycentric_joint`` interpolates in the joint space, where the hull points are uniform
+in (error, disturbance) and Eq. 4's ratio integrates the joint density over both.
 
 Their error bars cover the sampling of hull points only (the ratio estimator's delta-method
 variance); the interpolation's own bias is not covered, and they follow no trajectories,
@@ -75,12 +81,13 @@ class StepwiseEstimator(Estimator):
         return SampleSet(e0, d, unc.log_density(e0, d))
 
     @abstractmethod
-    def step_risk(self, e: np.ndarray, log_rho: np.ndarray, q_ref: np.ndarray,
+    def step_risk(self, e: np.ndarray, d: np.ndarray, log_rho: np.ndarray, q_ref: np.ndarray,
                   centers: np.ndarray, radii: np.ndarray, system: TrackingSystem,
                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(estimate, variance) of sum_i P_t(O_i) over the given obstacles at one step, one
         of each per row of ``radii`` (R, k): the obstacles inflated by the model margin and,
-        when there is a margin, as given; all rows from the same samples."""
+        when there is a margin, as given; all rows from the same samples. ``e`` (n, n_e)
+        are the pushed errors, ``d`` (n, n_d) the samples' (constant) disturbances."""
 
     def _run(self, sc: RiskScenario, flow: FlowModel, result: RiskResult,
              margins: np.ndarray, cache: PrefixCache | None) -> None:
@@ -120,7 +127,8 @@ class StepwiseEstimator(Estimator):
                     for t in np.flatnonzero(mask.any(axis=1)):
                         idx = np.flatnonzero(mask[t])
                         per_step[:, t], var[:, t] = self.step_risk(
-                            seg.e[t + 1], seg.log_rho[t + 1], seg.q_ref[t + 1], centers[idx],
+                            seg.e[t + 1], seg.d, seg.log_rho[t + 1], seg.q_ref[t + 1],
+                            centers[idx],
                             np.stack([radii_t[t, idx], radii[idx]])[:rows], system, rng)
                 if not (np.all(np.isfinite(per_step)) and np.all(np.isfinite(var))):
                     raise EstimateInvalid("non-finite probability", segment=seg.index,
@@ -187,10 +195,25 @@ class InterpolationEstimator(StepwiseEstimator):
     @abstractmethod
     def hull_points(self, e: np.ndarray, log_rho: np.ndarray, rng: np.random.Generator
                     ) -> tuple[np.ndarray, np.ndarray]:
-        """Points q_s of one step's reachable set (error space) with their density weights."""
+        """Points of the hull of ``e`` (uniform in its volume) with their interpolated
+        density weights."""
 
-    def step_risk(self, e, log_rho, q_ref, centers, radii, system, rng):
-        x, w = self.hull_points(e, log_rho, rng)
+    #: whether the hull is taken over (error, disturbance) rather than the errors alone
+    joint = False
+
+    def step_risk(self, e, d, log_rho, q_ref, centers, radii, system, rng):
+        if not self.joint:
+            x, w = self.hull_points(e, log_rho, rng)
+            return ratio_estimate(system.position_from_error(x, q_ref), w, centers, radii)
+        # scale every coordinate to unit spread: Delaunay's empty-sphere rule is metric, and
+        # errors of millimetres beside disturbances of tenths would give slivers
+        # (a disturbance coordinate that does not vary would leave the hull without volume)
+        d = d[:, np.ptp(d, axis=0) > 0]
+        z = np.concatenate([e, d], axis=1)
+        mean, scale = z.mean(axis=0), z.std(axis=0)
+        scale[scale == 0] = 1.0
+        x, w = self.hull_points((z - mean) / scale, log_rho, rng)
+        x = x[:, :e.shape[1]] * scale[:e.shape[1]] + mean[:e.shape[1]]
         return ratio_estimate(system.position_from_error(x, q_ref), w, centers, radii)
 
 
@@ -213,6 +236,19 @@ class BarycentricEstimator(InterpolationEstimator):
         lam = rng.dirichlet(np.ones(k + 1), size=self.hull_samples)
         x = np.einsum("nj,njk->nk", lam, verts[pick])
         return x, np.einsum("nj,nj->n", lam, rho[simplices[pick]])
+
+
+class JointBarycentricEstimator(BarycentricEstimator):
+    """The paper's estimator over the joint (error, disturbance) samples (issue 18).
+
+    The paper triangulates the pushed states; with a constant disturbance per sample the
+    state alone is not Markov, and neighbours of different disturbances carry densities of
+    different conditionals. Triangulating (error, disturbance) interpolates the joint density
+    the samples carry, at the price of a Delaunay triangulation in n + n_d dimensions.
+    """
+
+    name = "barycentric_joint"
+    joint = True
 
 
 class NearestEstimator(InterpolationEstimator):
@@ -282,7 +318,7 @@ class ReachEstimator(StepwiseEstimator):
         lam, _ = nnls(np.vstack([v.T, np.full(len(v), w)]), np.concatenate([center, [w]]))
         return float(np.linalg.norm(v.T @ lam - center)) < radius
 
-    def step_risk(self, e, log_rho, q_ref, centers, radii, system, rng):
+    def step_risk(self, e, d, log_rho, q_ref, centers, radii, system, rng):
         pos = system.position_from_error(e, q_ref)
         hit = [any(self.touches(pos, c, r) for c, r in zip(centers, row)) for row in radii]
         return np.asarray(hit, dtype=float), np.zeros(len(hit))
