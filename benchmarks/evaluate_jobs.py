@@ -7,7 +7,7 @@ and that both give the same report.
 The evaluation of config/evaluation.yaml (every method, its rollouts and samples) on
 ``--envs`` environments of seed ``--seed`` (not a reported seed), once with ``jobs=1`` and
 once with ``jobs=2``, side by side in one run; the environments are drawn in the parent
-process and evaluated in spawned workers (core/evaluation.py, ``Evaluator.run``). Prints
+process and evaluated in spawned workers (analysis/evaluation.py, ``Evaluator.run``). Prints
 the wall times, the speed-up and whether the two reports agree (every figure but the
 times), writes evaluate_jobs.json and evaluate_jobs.png. On a 2-core machine the speed-up
 is bounded by 2 and by the workers' start-up (loading the model and building the NLP).
@@ -28,7 +28,7 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from density_planner_ros.core.evaluation import evaluate, without_times  # noqa: E402
+from density_planner_ros.analysis.evaluation import evaluate, without_times  # noqa: E402
 
 
 def main() -> int:

@@ -6,7 +6,7 @@ default settings).
 
 The grid is the shipped office map (config/maps/office.yaml: 400 x 400 cells at 0.05 m)
 with a 0.15 m footprint. The paths come from the project's grid planner
-(core/grid_planner.py, clearance 0.35 m) between rooms, through doorways and along the
+(core/planning/grid_planner.py, clearance 0.35 m) between rooms, through doorways and along the
 corridor, 9-11 m long; each is checked as the path_monitor node checks it
 (:meth:`PathMonitor.check`: the path into the car's reference by the default speed
 profile, then the default estimator -- importance, 1,000 samples, adaptive up to 8,000 --
@@ -34,13 +34,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from density_planner_ros.core.config import load_system_config  # noqa: E402
-from density_planner_ros.core.flow import make_flow  # noqa: E402
-from density_planner_ros.core.grid_planner import plan_grid_path  # noqa: E402
-from density_planner_ros.core.occupancy import load_map_yaml  # noqa: E402
-from density_planner_ros.core.path_monitor import (PathInput, PathMonitor,  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
+from density_planner_ros.core.density.flow import make_flow  # noqa: E402
+from density_planner_ros.core.planning.grid_planner import plan_grid_path  # noqa: E402
+from density_planner_ros.core.world.occupancy import load_map_yaml  # noqa: E402
+from density_planner_ros.core.executive.path_monitor import (PathInput, PathMonitor,  # noqa: E402
                                                    PathMonitorSettings)
-from density_planner_ros.core.path_reference import reference_from_path  # noqa: E402
+from density_planner_ros.core.planning.path_reference import reference_from_path  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 

@@ -55,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     import rclpy
 
-    from density_planner_ros.core.systems import TrackingSystem
-    from density_planner_ros.core.world import default_world_path, load_world
+    from density_planner_ros.core.model.systems import TrackingSystem
+    from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes.risk_estimator import RiskEstimatorNode
 

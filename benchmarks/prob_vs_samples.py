@@ -32,10 +32,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from density_planner_ros.core.flow import make_flow  # noqa: E402
-from density_planner_ros.core.ground_truth import ground_truth  # noqa: E402
+from density_planner_ros.core.density.flow import make_flow  # noqa: E402
+from density_planner_ros.core.risk.ground_truth import ground_truth  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
-from density_planner_ros.core.scenario import load_scenario  # noqa: E402
+from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
 #: the paper's three through the paper's network, and the fast default through the all-steps one

@@ -6,7 +6,7 @@ rare-event cases, with its upper bound's coverage and the safe verdict.
         [--cases '*.yaml'] [--out benchmarks/results] [--fresh-truth] [--truth-only]
         [--record-truth]
 
-The cases are benchmarks/cases/*.yaml (scenario files, density_planner_ros/core/scenario.py):
+The cases are benchmarks/cases/*.yaml (scenario files, density_planner_ros/core/world/scenario.py):
 rare-event plans of both systems with Eq. 3 risks from about 1e-5 to 1e-2 (obstacles met
 early, where the initial error is still large and the colliding initial states lie on the
 rim of the support; obstacles reached only in the second segment, where the spread is set
@@ -67,13 +67,14 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import sized_ground_truth  # noqa: E402
+import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+from density_planner_ros.analysis.benchmarking import sized_ground_truth  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import density_planner_ros  # noqa: E402
-from density_planner_ros.core.flow import FLOWS, make_flow  # noqa: E402
+from density_planner_ros.core.density.flow import FLOWS, make_flow  # noqa: E402
 from density_planner_ros.core.risk import ESTIMATORS, make_estimator  # noqa: E402
-from density_planner_ros.core.scenario import load_scenario  # noqa: E402
+from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -89,8 +90,8 @@ Z95 = 1.645
 RATIO_BAND = (0.9, 2.5)
 COVERAGE_TARGET = 0.95
 #: the core files the true-system simulation depends on (a change is reported, not acted on)
-TRUTH_CODE = ("core/ground_truth.py", "core/systems.py", "core/uncertainty.py",
-              "core/occupancy.py", "core/path_reference.py")
+TRUTH_CODE = ("core/risk/ground_truth.py", "core/model/systems.py", "core/model/uncertainty.py",
+              "core/world/occupancy.py", "core/planning/path_reference.py")
 RECORD_KEY = "ground_truth:"
 
 

@@ -29,12 +29,13 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import sized_ground_truth  # noqa: E402
+import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+from density_planner_ros.analysis.benchmarking import sized_ground_truth  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from density_planner_ros.core.flow import make_flow  # noqa: E402
+from density_planner_ros.core.density.flow import make_flow  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
-from density_planner_ros.core.scenario import load_scenario  # noqa: E402
+from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
 CASES = {"car": "car_rare.yaml", "hovercraft": "hovercraft_straight_one.yaml"}

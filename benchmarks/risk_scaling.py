@@ -28,11 +28,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from density_planner_ros.core.config import load_system_config  # noqa: E402
-from density_planner_ros.core.flow import make_flow  # noqa: E402
-from density_planner_ros.core.geometry import Obstacle  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
+from density_planner_ros.core.density.flow import make_flow  # noqa: E402
+from density_planner_ros.core.world.geometry import Obstacle  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
-from density_planner_ros.core.scenario import build_scenario  # noqa: E402
+from density_planner_ros.core.world.scenario import build_scenario  # noqa: E402
 
 SEGMENTS = (1, 4, 16)
 OBSTACLES = (0, 10, 100)

@@ -204,8 +204,8 @@ def _monitor(system: str, world, record: RunRecord, timeout: float, group: Proce
     from rclpy.executors import SingleThreadedExecutor
 
     from density_planner_msgs.msg import ReferenceTrajectory, ReplanStatus, RiskReport, SimEvent
-    from density_planner_ros.core.config import load_system_config
-    from density_planner_ros.core.events import status_to_dict
+    from density_planner_ros.core.model.config import load_system_config
+    from density_planner_ros.core.executive.events import status_to_dict
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes import interfaces as ifc
     from density_planner_ros.nodes.common import every_message, qos_of, subscription
@@ -312,7 +312,7 @@ def _odom_in_map(odom: Sequence[tuple[str, np.ndarray]], tf_static: Sequence[Any
     """The true path in the root frame of /tf_static (``map``, REP 105): /odom is in
     ``odom``; a message whose frame has no transform (e.g. /tf_static not received) is
     dropped rather than drawn in the wrong frame."""
-    from density_planner_ros.core.odometry import frame_pose, states_in_frame, static_frames
+    from density_planner_ros.core.executive.odometry import frame_pose, states_in_frame, static_frames
     frames = static_frames(tf_static)
     out = []
     for frame, q in odom:
@@ -326,7 +326,7 @@ def _odom_in_map(odom: Sequence[tuple[str, np.ndarray]], tf_static: Sequence[Any
 
 
 def summarize(record: RunRecord, world, reason: str, wall_s: float) -> dict[str, Any]:
-    from density_planner_ros.core.geometry import clearance
+    from density_planner_ros.core.world.geometry import clearance
     p = world.config.position_dim
     path = np.asarray([q[:p] for q in record.path]) if record.path else np.zeros((0, p))
     final = next((e for e in record.events if e.get("event") in ("goal_reached", "collision")),
@@ -601,8 +601,8 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
     latched scenario) into that MCAP file. ``namespace`` (``r1``): every node, the monitor
     and the recorder run in it, so several demos share one ROS domain.
     """
-    from density_planner_ros.core.config import ConfigError, load_system_config
-    from density_planner_ros.core.world import default_world_path, load_world, world_path
+    from density_planner_ros.core.model.config import ConfigError, load_system_config
+    from density_planner_ros.core.world.demo_worlds import default_world_path, load_world, world_path
     config = load_system_config(system)
     wfile = world_path(scenario) if scenario else default_world_path(system)
     world = load_world(wfile, config)

@@ -13,10 +13,10 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from density_planner_ros.core.config import SYSTEMS, ConfigError, load_system_config
-from density_planner_ros.core.names import ARCHITECTURES as ARCHES
-from density_planner_ros.core.names import DEFAULT_ESTIMATOR, FLOWS
-from density_planner_ros.core.names import ESTIMATOR_NAMES as ESTIMATORS
+from density_planner_ros.core.model.config import SYSTEMS, ConfigError, load_system_config
+from density_planner_ros.core.model.names import ARCHITECTURES as ARCHES
+from density_planner_ros.core.model.names import DEFAULT_ESTIMATOR, FLOWS
+from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 
 DATA_DIR = Path("data")
 #: Largest true-system Monte Carlo run (ground-truth -n, evaluate --rollouts)
@@ -59,7 +59,7 @@ def _emit(obj: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], s
 
 # ----------------------------------------------------------------- learned density
 def cmd_generate_data(args: argparse.Namespace) -> int:
-    from density_planner_ros.core import dataset
+    from density_planner_ros.core.density import dataset
     cfg = load_system_config(args.system)
     n = args.trajectories or cfg.training.trajectories
     out = Path(args.out) if args.out else DATA_DIR / f"{args.system}_seed{args.seed}.npz"
@@ -70,7 +70,7 @@ def cmd_generate_data(args: argparse.Namespace) -> int:
 
 
 def _load_or_generate(system: str, path: str | None, seed: int, n: int | None, quiet: bool):
-    from density_planner_ros.core import dataset
+    from density_planner_ros.core.density import dataset
     cfg = load_system_config(system)
     if path:
         data = dataset.TrajectoryData.load(path)
@@ -81,7 +81,7 @@ def _load_or_generate(system: str, path: str | None, seed: int, n: int | None, q
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from density_planner_ros.core import network, training
+    from density_planner_ros.core.density import network, training
     from density_planner_ros.resources import share_path
     cfg, data = _load_or_generate(args.system, args.data, args.data_seed, None, args.quiet)
     n_val = cfg.training.validation if len(data) == cfg.training.trajectories else max(1, len(data) // 5)
@@ -91,7 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                                       max_lr=args.max_lr, hidden=args.hidden,
                                       layers=args.layers, skip=args.skip)
     net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
-    from density_planner_ros.core.flow import checkpoint_file
+    from density_planner_ros.core.density.flow import checkpoint_file
     out = Path(args.out) if args.out else share_path("models").joinpath(
         checkpoint_file(args.system, args.arch))
     import torch
@@ -102,8 +102,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                 else f"input (e0, d, u_ref), all {cfg.horizon} steps out")
                 + (", bilinear skip" if args.skip == "bilinear" else ""),
             "torch": str(torch.__version__), "validation": metrics}
-    from density_planner_ros.core.calibration import calibrate
-    from density_planner_ros.core.flow import NetworkFlow
+    from density_planner_ros.core.density.calibration import calibrate
+    from density_planner_ros.core.density.flow import NetworkFlow
     model = network.LoadedModel(net, cfg.system, cfg.to_dict(), meta, None, "")
     meta["calibration"] = calibrate(NetworkFlow(model, cfg), cfg, seed=args.data_seed)
     network.save_checkpoint(out, net, cfg, meta)
@@ -116,7 +116,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _update_manifest(path: Path) -> None:
     """A checkpoint written into the shipped models/ directory is recorded in its manifest."""
-    from density_planner_ros.core import network
+    from density_planner_ros.core.density import network
     try:
         shipped = network.shipped_models_dir().resolve()
     except FileNotFoundError:
@@ -127,10 +127,10 @@ def _update_manifest(path: Path) -> None:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Measure a checkpoint's position error against the exact closed loop on the operating
-    distribution and store the per-step bound in its metadata (core.calibration)."""
-    from density_planner_ros.core import network
-    from density_planner_ros.core.calibration import calibrate
-    from density_planner_ros.core.flow import NetworkFlow
+    distribution and store the per-step bound in its metadata (core.density.calibration)."""
+    from density_planner_ros.core.density import network
+    from density_planner_ros.core.density.calibration import calibrate
+    from density_planner_ros.core.density.flow import NetworkFlow
     cfg = load_system_config(args.system)
     path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system, args.arch)
     if args.draws < 100 or not 0.5 <= args.coverage < 1:
@@ -165,13 +165,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def default_checkpoint(system: str, arch: str = "time") -> Path:
-    from density_planner_ros.core.flow import checkpoint_file
+    from density_planner_ros.core.density.flow import checkpoint_file
     from density_planner_ros.resources import share_path
     return share_path("models", checkpoint_file(system, arch))
 
 
 def cmd_model_info(args: argparse.Namespace) -> int:
-    from density_planner_ros.core.network import load_checkpoint
+    from density_planner_ros.core.density.network import load_checkpoint
     systems = [args.system] if args.system else list(SYSTEMS)
     out: dict[str, Any] = {}
     jobs = ([(s, "given") for s in systems] if args.checkpoint
@@ -215,8 +215,8 @@ def cmd_model_info(args: argparse.Namespace) -> int:
 
 
 def cmd_model_eval(args: argparse.Namespace) -> int:
-    from density_planner_ros.core import dataset, training
-    from density_planner_ros.core.network import load_checkpoint
+    from density_planner_ros.core.density import dataset, training
+    from density_planner_ros.core.density.network import load_checkpoint
     cfg = load_system_config(args.system)
     path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system, args.arch)
     model = load_checkpoint(path, cfg)
@@ -274,9 +274,9 @@ def _risk_text(o: dict[str, Any]) -> str:
 def cmd_risk(args: argparse.Namespace) -> int:
     import statistics
 
-    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.density.flow import make_flow
     from density_planner_ros.core.risk import make_estimator
-    from density_planner_ros.core.scenario import load_scenario
+    from density_planner_ros.core.world.scenario import load_scenario
     _check_samples(args.samples)
     if args.repeat < 1:
         raise UsageError("--repeat must be >= 1")
@@ -327,8 +327,8 @@ def _margin_arg(text: str) -> float | str:
 
 
 def cmd_ground_truth(args: argparse.Namespace) -> int:
-    from density_planner_ros.core.ground_truth import ground_truth
-    from density_planner_ros.core.scenario import load_scenario
+    from density_planner_ros.core.risk.ground_truth import ground_truth
+    from density_planner_ros.core.world.scenario import load_scenario
     if not 1 <= args.rollouts <= MAX_ROLLOUTS:
         raise UsageError(f"-n must be in 1..{MAX_ROLLOUTS:_} (10^8 rollouts take hours)")
     scenario = load_scenario(args.scenario, horizon=10**6)
@@ -341,10 +341,10 @@ def cmd_ground_truth(args: argparse.Namespace) -> int:
 
 
 def cmd_heatmap(args: argparse.Namespace) -> int:
-    from density_planner_ros.core.flow import make_flow
-    from density_planner_ros.core.heatmap import render
+    from density_planner_ros.core.density.flow import make_flow
+    from density_planner_ros.analysis.heatmap import render
     from density_planner_ros.core.risk import EstimateInvalid
-    from density_planner_ros.core.scenario import load_scenario
+    from density_planner_ros.core.world.scenario import load_scenario
     _check_samples(args.samples)
     _check_out_dir(args.out)
     scenario = load_scenario(args.scenario)
@@ -393,8 +393,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------- planning evaluation
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    """The paper's Fig. 8: every method on seeded random environments (core.evaluation)."""
-    from density_planner_ros.core.evaluation import evaluate, write_outputs
+    """The paper's Fig. 8: every method on seeded random environments (analysis.evaluation)."""
+    from density_planner_ros.analysis.evaluation import evaluate, write_outputs
     if args.envs is not None and args.envs < 1:
         raise UsageError("--envs must be >= 1")
     if args.rollouts is not None and not 1 <= args.rollouts <= MAX_ROLLOUTS:
@@ -403,8 +403,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         _check_samples(args.samples)
     _check_out_dir(args.out)          # before the evaluation (minutes), not after it
     if args.report:                   # render a saved run again: no planning, no rollouts
-        from density_planner_ros.core.config import ConfigError
-        from density_planner_ros.core.evaluation import EvaluationReport
+        from density_planner_ros.core.model.config import ConfigError
+        from density_planner_ros.analysis.evaluation import EvaluationReport
         try:                          # JSON, not YAML: YAML 1.1 reads 1e-05 as a string
             data = json.loads(Path(args.report).read_text(encoding="utf-8"))
             report = EvaluationReport.from_dict(data, args.config)
@@ -473,7 +473,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_bag_eval(args: argparse.Namespace) -> int:
     """Recompute every recorded plan's risk and compare with the online report and the run."""
     from density_planner_ros.bag.reader import BagError
-    from density_planner_ros.core.bag_eval import (
+    from density_planner_ros.analysis.bag_eval import (
         bad_events_text,
         evaluate_bag,
         write_outputs,

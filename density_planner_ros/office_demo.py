@@ -47,7 +47,7 @@ def run_office_demo(timeout: float = 120.0, domain_id: int | None = None,
                     log_dir: str | Path | None = None, png: str | Path | None = None,
                     as_json: bool = False, quiet: bool = False) -> tuple[int, dict[str, Any]]:
     """Run the office loop (module doc); returns (exit code, summary)."""
-    from density_planner_ros.core.world import load_world, world_path
+    from density_planner_ros.core.world.demo_worlds import load_world, world_path
     wfile = world_path(WORLD).resolve()
     world = load_world(wfile)
     domain = default_domain_id() if domain_id is None else int(domain_id)
@@ -82,7 +82,7 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
     from rclpy.executors import SingleThreadedExecutor
 
     from density_planner_msgs.msg import ReplanStatus, RiskReport, SimEvent
-    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.core.model.config import load_system_config
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes import interfaces as ifc
     from density_planner_ros.nodes.common import every_message, qos_of

@@ -9,7 +9,7 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", "42")
 
-from density_planner_ros.core.config import load_system_config  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
 
 
 @pytest.fixture(scope="session", params=["car", "hovercraft"])

@@ -16,8 +16,9 @@ import pytest
 
 from density_planner_ros.bag import BagReader, BagWriter
 from density_planner_ros.bag import qos as qosmod
-from density_planner_ros.core.bag_eval import evaluate_bag, odometry_uncertainty, write_outputs
-from density_planner_ros.core.config import load_system_config
+from density_planner_ros.analysis.bag_eval import evaluate_bag, write_outputs
+from density_planner_ros.core.executive.odometry import odometry_uncertainty
+from density_planner_ros.core.model.config import load_system_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "bags").glob("*.mcap"))
@@ -25,7 +26,7 @@ SHIPPED = sorted((ROOT / "bags").glob("*.mcap"))
 
 def _online_report(cv, config, flow, estimator, traj, estimate, obstacles, threshold):
     """What risk_estimator publishes on /risk_report for a /reference_trajectory."""
-    from density_planner_ros.core.scenario import build_scenario
+    from density_planner_ros.core.world.scenario import build_scenario
     states, controls, L = cv.trajectory_from_msg(traj, config)
     unc = cv.uncertainty_from_odometry(estimate, config)
     scen = build_scenario(config, states[0], controls, L, list(obstacles),
@@ -42,11 +43,11 @@ def synthetic_bag(tmp_path_factory):
     from rclpy.serialization import serialize_message
 
     from density_planner_msgs.msg import SimEvent
-    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.density.flow import make_flow
     from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, make_estimator
-    from density_planner_ros.core.scenario import load_scenario
-    from density_planner_ros.core.systems import TrackingSystem
-    from density_planner_ros.core.world import build_world
+    from density_planner_ros.core.world.scenario import load_scenario
+    from density_planner_ros.core.model.systems import TrackingSystem
+    from density_planner_ros.core.world.demo_worlds import build_world
     from density_planner_ros.nodes import conversions as cv
 
     sc = load_scenario(ROOT / "config" / "scenarios" / "car_curve_two.yaml")
@@ -76,7 +77,7 @@ def synthetic_bag(tmp_path_factory):
             t += 500_000_000
             start = np.asarray(sc.start, dtype=float)
             std = np.asarray(config.initial_std) * scale
-            from density_planner_ros.core.uncertainty import InitialUncertainty
+            from density_planner_ros.core.model.uncertainty import InitialUncertainty
             unc = InitialUncertainty(tuple(std), tuple(config.disturbance_bounds))
             estimate = cv.state_to_odometry(config, start, unc, stamp=cv.ns_to_stamp(t))
             w.write("/state_estimate", serialize_message(estimate), t)
@@ -133,7 +134,7 @@ def test_bag_eval_reproduces_nonzero_online_risks(synthetic_bag, tmp_path):
 
 def test_duck_typed_uncertainty_matches_the_nodes_conversion():
     pytest.importorskip("density_planner_msgs")
-    from density_planner_ros.core.uncertainty import InitialUncertainty
+    from density_planner_ros.core.model.uncertainty import InitialUncertainty
     from density_planner_ros.nodes import conversions as cv
     rng = np.random.default_rng(0)
     for system in ("car", "hovercraft"):

@@ -39,7 +39,7 @@ from density_planner_msgs.msg import Scenario  # noqa: E402
 from density_planner_ros.bag import BagReader, BagWriter  # noqa: E402
 from density_planner_ros.bag import qos as qosmod  # noqa: E402
 from density_planner_ros.bringup import ProcessGroup, node_command, ros_env  # noqa: E402
-from density_planner_ros.core.world import load_world  # noqa: E402
+from density_planner_ros.core.world.demo_worlds import load_world  # noqa: E402
 from density_planner_ros.nodes.ros_tools import message_to_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,12 +18,12 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from density_planner_msgs.msg import (Obstacle as ObstacleMsg, ReferenceTrajectory,  # noqa: E402
                                       RiskReport, Scenario, SegmentRisk as SegmentRiskMsg)
 from density_planner_msgs.srv import EstimateRisk, PlanReference  # noqa: E402
-from density_planner_ros.core.config import ConfigError  # noqa: E402
-from density_planner_ros.core.geometry import Obstacle  # noqa: E402
+from density_planner_ros.core.model.config import ConfigError  # noqa: E402
+from density_planner_ros.core.world.geometry import Obstacle  # noqa: E402
 from density_planner_ros.core.risk import RiskResult, SegmentRisk  # noqa: E402
-from density_planner_ros.core.systems import TrackingSystem, wrap_angle  # noqa: E402
-from density_planner_ros.core.uncertainty import InitialUncertainty  # noqa: E402
-from density_planner_ros.core.world import (build_world, default_world_path,  # noqa: E402
+from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle  # noqa: E402
+from density_planner_ros.core.model.uncertainty import InitialUncertainty  # noqa: E402
+from density_planner_ros.core.world.demo_worlds import (build_world, default_world_path,  # noqa: E402
                                             load_world, world_from_dict)
 from density_planner_ros.nodes import conversions as cv  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402

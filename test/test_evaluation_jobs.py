@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from density_planner_ros.core.config import ConfigError
-from density_planner_ros.core.evaluation import evaluate, without_times
+from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.analysis.evaluation import evaluate, without_times
 
 SMALL = dict(envs=2, rollouts=2000, samples=200, methods=("original", "d=0.1", "ours"))
 

@@ -1,4 +1,4 @@
-"""core/odometry.py's planar frames and bag-eval's reading of /odom in `odom` (REP 105):
+"""core/executive/odometry.py's planar frames and bag-eval's reading of /odom in `odom` (REP 105):
 the true path goes into the scenario's frame through /tf_static, and a bag whose /odom
 frame has no transform to it is refused with one line."""
 from __future__ import annotations
@@ -9,9 +9,9 @@ from types import SimpleNamespace as NS
 import numpy as np
 import pytest
 
-from density_planner_ros.core.bag_eval import odom_in_frame
-from density_planner_ros.core.config import ConfigError
-from density_planner_ros.core.odometry import frame_pose, states_in_frame, static_frames
+from density_planner_ros.analysis.bag_eval import odom_in_frame
+from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.core.executive.odometry import frame_pose, states_in_frame, static_frames
 
 
 def _tf(parent: str, child: str, x: float, y: float, yaw: float) -> NS:

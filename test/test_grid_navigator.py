@@ -1,12 +1,12 @@
-"""core.grid_navigator without ROS: the office demo's repair loop on the shipped map."""
+"""core.executive.grid_navigator without ROS: the office demo's repair loop on the shipped map."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from density_planner_ros.core.config import ConfigError
-from density_planner_ros.core.grid_navigator import GridNavigator, NavigatorSettings
-from density_planner_ros.core.occupancy import load_map_yaml
+from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.core.executive.grid_navigator import GridNavigator, NavigatorSettings
+from density_planner_ros.core.world.occupancy import load_map_yaml
 from density_planner_ros.resources import share_path
 
 

@@ -1,4 +1,4 @@
-"""The demo grid planner (core.grid_planner): its paths keep the clearance everywhere,
+"""The demo grid planner (core.planning.grid_planner): its paths keep the clearance everywhere,
 checked densely against the exact distance to every occupied square."""
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from density_planner_ros.core.config import ConfigError
-from density_planner_ros.core.grid_planner import plan_grid_path
-from density_planner_ros.core.occupancy import OccupancyMap, load_map_yaml
+from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.core.planning.grid_planner import plan_grid_path
+from density_planner_ros.core.world.occupancy import OccupancyMap, load_map_yaml
 
 OFFICE = Path(__file__).resolve().parents[1] / "config" / "maps" / "office.yaml"
 #: the office's first lower doorway: x 1.0..2.0 in the corridor wall y 7.85..8.0

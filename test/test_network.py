@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from density_planner_ros.cli import main as cli_main
-from density_planner_ros.core import dataset, training
-from density_planner_ros.core.config import load_system_config
-from density_planner_ros.core.flow import checkpoint_file
-from density_planner_ros.core.network import (ARCHITECTURES, CheckpointError, load_checkpoint,
+from density_planner_ros.core.density import dataset, training
+from density_planner_ros.core.model.config import load_system_config
+from density_planner_ros.core.density.flow import checkpoint_file
+from density_planner_ros.core.density.network import (ARCHITECTURES, CheckpointError, load_checkpoint,
                                               predict_errors_at, predict_trajectories)
 from density_planner_ros.resources import share_path
 
@@ -160,8 +160,8 @@ def test_cli_rejects_mismatched_checkpoint(capsys):
 def test_calibrate_cli_binds_the_bound_to_the_checkpoint(tmp_path, capsys):
     """calibrate writes a per-step bound that a later load accepts for that model only; the
     bound is what the network's position error stays under on fresh held-out draws."""
-    from density_planner_ros.core.calibration import position_error
-    from density_planner_ros.core.flow import ExactFlow, NetworkFlow
+    from density_planner_ros.core.density.calibration import position_error
+    from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
     out = tmp_path / "car_cal.pt"
     assert cli_main(["calibrate", "--system", "car", "--draws", "600", "--json",
                      "--out", str(out)]) == 0

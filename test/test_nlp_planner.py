@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.geometry import Obstacle, clearance
-from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.core.world.geometry import Obstacle, clearance
+from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
+from density_planner_ros.core.model.systems import TrackingSystem
 
 CAR_START = np.array([0.0, 0.0, 0.0])
 CAR_GOAL = np.array([8.0, 0.0])

@@ -1,4 +1,4 @@
-"""Occupancy grids (core.occupancy) against an independent brute-force reference: the exact
+"""Occupancy grids (core.world.occupancy) against an independent brute-force reference: the exact
 distance from each point to every occupied square, computed cell by cell."""
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from density_planner_ros.core.config import ConfigError
-from density_planner_ros.core.occupancy import (OccupancyMap, load_map_yaml,
+from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.core.world.occupancy import (OccupancyMap, load_map_yaml,
                                                 occupancy_from_message_fields,
                                                 occupancy_from_values, write_map_yaml)
 

@@ -1,5 +1,5 @@
 """Issue 17 without ROS: occupancy grids in the estimators and the ground truth, path
-scenarios (the `risk --scenario` contract), and core.path_monitor's checks and refusals.
+scenarios (the `risk --scenario` contract), and core.executive.path_monitor's checks and refusals.
 
 The grid: 6 m x 4 m at 0.05 m, a wall across x = 1.0 .. 1.1 with a 0.8 m doorway in
 y = -0.4 .. 0.4; the car (footprint 0.15 m) drives through it from rest (speed profile).
@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 import yaml
 
-from density_planner_ros.core.flow import make_flow
-from density_planner_ros.core.ground_truth import ground_truth
-from density_planner_ros.core.occupancy import occupancy_from_values, write_map_yaml
-from density_planner_ros.core.path_monitor import (GridInput, PathInput, PathMonitor,
+from density_planner_ros.core.density.flow import make_flow
+from density_planner_ros.core.risk.ground_truth import ground_truth
+from density_planner_ros.core.world.occupancy import occupancy_from_values, write_map_yaml
+from density_planner_ros.core.executive.path_monitor import (GridInput, PathInput, PathMonitor,
                                                    PathMonitorSettings)
-from density_planner_ros.core.path_reference import reference_from_path
+from density_planner_ros.core.planning.path_reference import reference_from_path
 from density_planner_ros.core.risk import make_estimator
-from density_planner_ros.core.scenario import build_scenario, load_scenario
+from density_planner_ros.core.world.scenario import build_scenario, load_scenario
 
 RES, ORIGIN = 0.05, (-1.0, -2.0, 0.0)
 

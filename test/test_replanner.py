@@ -1,4 +1,4 @@
-"""Algorithm 1 (core.replanner) and the planning evaluation, with real ipopt and the
+"""Algorithm 1 (core.planning.replanner) and the planning evaluation, with real ipopt and the
 shipped network.
 
 Every claim is made on the returned plan, re-checked independently: with a fresh
@@ -14,19 +14,19 @@ import sys
 import numpy as np
 import pytest
 
-from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.evaluation import (DistanceTest, load_evaluation_config,
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.analysis.evaluation import (DistanceTest, load_evaluation_config,
                                                  sample_environment)
-from density_planner_ros.core.flow import make_flow
-from density_planner_ros.core.geometry import Obstacle
-from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
-from density_planner_ros.core.replanner import (CachedChecker, PerturbationSearch,
+from density_planner_ros.core.density.flow import make_flow
+from density_planner_ros.core.world.geometry import Obstacle
+from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
+from density_planner_ros.core.planning.replanner import (CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings,
                                                 direct_replanner)
 from density_planner_ros.core.risk import RiskResult, SegmentRisk, make_estimator
-from density_planner_ros.core.scenario import build_scenario
-from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.world.scenario import build_scenario
+from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
 GAMMA = 1e-4
 START = np.array([0.0, 0.0, 0.0])

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import yaml
 
-from density_planner_ros.core.flow import ExactFlow, NetworkFlow
-from density_planner_ros.core.ground_truth import ground_truth
+from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
+from density_planner_ros.core.risk.ground_truth import ground_truth
 from density_planner_ros.core.risk import (DEFAULT_ESTIMATOR, ESTIMATORS, SampleSet, make_estimator,
                                            propagate)
-from density_planner_ros.core.scenario import scenario_from_dict
+from density_planner_ros.core.world.scenario import scenario_from_dict
 
 BASE = {"system": "car", "start": [0.0, 0.0, 0.0], "controls": [[1.0, 0.0], [1.0, 0.3]],
         "steps_per_segment": 50}
@@ -58,8 +58,8 @@ def test_joint_barycentric_integrates_the_joint_density_the_error_hull_does_not(
     neighbours carry different disturbances."""
     import itertools
 
-    from density_planner_ros.core.config import load_system_config
-    from density_planner_ros.core.systems import TrackingSystem
+    from density_planner_ros.core.model.config import load_system_config
+    from density_planner_ros.core.model.systems import TrackingSystem
     rng = np.random.default_rng(0)
     vertices = [[ex, ey, th, d0, d1] for ex, d0 in [(0.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
                 for ey, th, d1 in itertools.product([0.0, 1.0], repeat=3)]
@@ -112,7 +112,7 @@ def test_importance_proposal_components_sample_their_density():
     """The importance weights divide by the proposal density: each component's sampler and
     density must agree (integral 1 over the unit cube, the same cell probabilities)."""
     from density_planner_ros.core.risk.importance import _BoxMixture, _Proposal, _TruncatedNormal
-    from density_planner_ros.core.uncertainty import InitialUncertainty
+    from density_planner_ros.core.model.uncertainty import InitialUncertainty
     rng = np.random.default_rng(7)
     tn = _TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3]))
     boxes = _BoxMixture(np.array([[0.1, 0.0, 0.5], [0.6, 0.2, 0.0]]),

@@ -10,16 +10,16 @@ import pytest
 import yaml
 from scipy.stats import chi2, norm
 
-from density_planner_ros.core.calibration import conformal_quantile, stored_margin
-from density_planner_ros.core.config import load_system_config
-from density_planner_ros.core.flow import ExactFlow, make_flow
-from density_planner_ros.core.ground_truth import ground_truth
+from density_planner_ros.core.density.calibration import conformal_quantile, stored_margin
+from density_planner_ros.core.model.config import load_system_config
+from density_planner_ros.core.density.flow import ExactFlow, make_flow
+from density_planner_ros.core.risk.ground_truth import ground_truth
 from density_planner_ros.core.risk import make_estimator
 from density_planner_ros.core.risk.importance import PlanGeometry
 from density_planner_ros.core.risk.result import (WeightedTally, clopper_pearson,
                                                   poisson_ratio, upper_bound)
-from density_planner_ros.core.scenario import DEFAULT_THRESHOLD, load_scenario, scenario_from_dict
-from density_planner_ros.core.uncertainty import InitialUncertainty, excluded_gaussian_mass
+from density_planner_ros.core.world.scenario import DEFAULT_THRESHOLD, load_scenario, scenario_from_dict
+from density_planner_ros.core.model.uncertainty import InitialUncertainty, excluded_gaussian_mass
 
 
 @pytest.mark.parametrize("system", ["car", "hovercraft"])
@@ -243,8 +243,8 @@ def test_no_calibration_means_invalid_never_safe():
 
 # ------------------------------------------------------------------ checkpoint identity
 def test_shipped_checkpoints_match_their_manifest_and_calibration():
-    from density_planner_ros.core.flow import make_flow
-    from density_planner_ros.core.network import read_manifest
+    from density_planner_ros.core.density.flow import make_flow
+    from density_planner_ros.core.density.network import read_manifest
     manifest = read_manifest()
     for system in ("car", "hovercraft"):
         cfg = load_system_config(system)
@@ -260,8 +260,8 @@ def test_a_checkpoint_resaved_with_a_wider_box_loses_its_calibration(tmp_path):
     """Same weights, training box widened and re-saved: the stored calibration no longer
     matches the model, so an 'auto' check is invalid (never safe) instead of certifying an
     extrapolating network with the old margin."""
-    from density_planner_ros.core.flow import NetworkFlow
-    from density_planner_ros.core.network import load_checkpoint, save_checkpoint
+    from density_planner_ros.core.density.flow import NetworkFlow
+    from density_planner_ros.core.density.network import load_checkpoint, save_checkpoint
     cfg = load_system_config("car")
     shipped = NetworkFlow.from_checkpoint(cfg)
     wide = dict(shipped.model.config)
@@ -280,7 +280,7 @@ def test_an_edited_shipped_checkpoint_is_refused(tmp_path):
     after the manifest was written is refused with one line; an untouched one loads."""
     import shutil
 
-    from density_planner_ros.core.network import CheckpointError, load_checkpoint, shipped_models_dir
+    from density_planner_ros.core.density.network import CheckpointError, load_checkpoint, shipped_models_dir
     models = tmp_path / "models"
     shutil.copytree(shipped_models_dir(), models)
     cfg = load_system_config("car")

@@ -1,4 +1,4 @@
-"""The simulator's execution state machine (core.sim_session) without ROS or DDS.
+"""The simulator's execution state machine (core.executive.sim_session) without ROS or DDS.
 
 A fake clock (nanoseconds) drives freshness, the start delay and the hold re-announcement;
 simulated time passes only through ``advance``. Plans are Euler rollouts of their controls,
@@ -12,13 +12,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from density_planner_ros.core.certificate import Certificate, SegmentBound
-from density_planner_ros.core.config import load_system_config
-from density_planner_ros.core.events import EVENT_FIELDS, SimEventData
-from density_planner_ros.core.sim_session import (PlanInput, SimSession, SimulatorSettings,
+from density_planner_ros.core.executive.certificate import Certificate, SegmentBound
+from density_planner_ros.core.model.config import load_system_config
+from density_planner_ros.core.executive.events import EVENT_FIELDS, SimEventData
+from density_planner_ros.core.executive.sim_session import (PlanInput, SimSession, SimulatorSettings,
                                                   StateOut)
-from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.world import build_world
+from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.world.demo_worlds import build_world
 
 L = 50
 
@@ -272,10 +272,10 @@ def test_an_execution_error_holds_the_robot(car):
 def test_a_real_nlp_plan_certified_by_the_real_estimator_reaches_the_goal(car):
     """Core end to end without ROS: the NLP plans from the hold's estimate, the importance
     estimator on the shipped network certifies it, the session executes it to the goal."""
-    from density_planner_ros.core.flow import make_flow
-    from density_planner_ros.core.nlp_planner import PlannerSettings, ReferencePlanner
+    from density_planner_ros.core.density.flow import make_flow
+    from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
     from density_planner_ros.core.risk import make_estimator
-    from density_planner_ros.core.scenario import build_scenario
+    from density_planner_ros.core.world.scenario import build_scenario
     world = build_world(car, [0, 0, 0], [3.0, 0.5], 0.3,
                         [{"center": [1.5, 0.0], "radius": 0.3}], segments=4)
     r = Rig(car, world, execute_segments=0)

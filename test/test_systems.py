@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from density_planner_ros.core.config import ConfigError, SystemConfig, load_system_config
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.model.config import ConfigError, SystemConfig, load_system_config
+from density_planner_ros.core.model.systems import TrackingSystem
 
 
 def _random_inputs(system: TrackingSystem, n: int, rng):
@@ -107,3 +107,22 @@ def test_config_validation(car_config):
         SystemConfig.from_dict(bad)
     with pytest.raises(ConfigError, match="unknown system"):
         load_system_config("boat")
+
+
+@pytest.mark.parametrize("system_name", ["car", "hovercraft"])
+def test_the_nlp_and_the_simulator_share_one_vector_field(system_name, rng):
+    """The CasADi expressions the NLP constrains with are the numpy dynamics the robot is
+    simulated with, and both are the unicycle (with a climb rate) written out here."""
+    import casadi as ca
+    system = TrackingSystem(load_system_config(system_name))
+    n, m = system.n, system.m
+    q = rng.normal(size=(50, n))
+    u = rng.normal(size=(50, m))
+    Q, U = ca.SX.sym("q", n), ca.SX.sym("u", m)
+    f = ca.Function("f", [Q, U], [ca.vertcat(*system.vector_field(
+        Q[n - 1], [U[i] for i in range(m)], cos=ca.cos, sin=ca.sin))])
+    symbolic = np.stack([np.asarray(f(q[k], u[k])).ravel() for k in range(len(q))])
+    by_hand = [u[:, 0] * np.cos(q[:, -1]), u[:, 0] * np.sin(q[:, -1])] + \
+        ([u[:, 1]] if n == 4 else []) + [u[:, -1]]
+    np.testing.assert_allclose(system.dynamics(q, u), np.stack(by_hand, axis=1), atol=1e-12)
+    np.testing.assert_allclose(symbolic, system.dynamics(q, u), atol=1e-12)

@@ -17,7 +17,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from std_msgs.msg import ColorRGBA  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from density_planner_ros.core.geometry import Obstacle  # noqa: E402
+from density_planner_ros.core.world.geometry import Obstacle  # noqa: E402
 from density_planner_ros.nodes import views  # noqa: E402
 
 STAMP_NS = 1_234 * 1_000_000_000 + 567_891

@@ -23,8 +23,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
-from density_planner_ros.core.config import SYSTEMS, ConfigError
-from density_planner_ros.core.settings import (SettingField, settings_fields,
+from density_planner_ros.core.model.config import SYSTEMS, ConfigError
+from density_planner_ros.core.model.settings import (SettingField, settings_fields,
                                                settings_from_values)
 from density_planner_ros.nodes.interfaces import DIAGNOSTICS, Interface
 
@@ -141,7 +141,7 @@ def follow_parameters(node: Node, aliases: dict[str, str] | None = None) -> None
 
 def declare_settings(node: Node, instance: Any, *, exclude: Sequence[str] = ()) -> Any:
     """Declare one parameter per setting of the core settings dataclass ``instance``
-    (``core/settings.py``: name, default, range or choices, description and read-only
+    (``core/model/settings.py``: name, default, range or choices, description and read-only
     flag from the field's metadata; nested settings flattened with their prefix; a tuple
     setting is a double array) and return the instance built from the values given
     (parameter files, ``-p``), validated by the dataclass (:class:`ConfigError`)."""

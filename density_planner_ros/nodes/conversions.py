@@ -15,7 +15,7 @@ Conventions (documented in the README):
   with respect to the trajectory's first state (zero when the plan starts at the estimate).
 
 Every ``*_from_msg`` raises :class:`ConfigError` with a one-line reason for malformed input.
-Array lengths are checked against the documented limits of :mod:`core.scenario`
+Array lengths are checked against the documented limits of :mod:`core.world.scenario`
 (``MAX_SEGMENTS`` segments, ``MAX_STATES`` state rows, ``MAX_OBSTACLES`` obstacles) before
 any array of that size is built, and covariances must be symmetric positive semi-definite.
 """
@@ -26,25 +26,25 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from density_planner_ros.core import certificate as _cert
-from density_planner_ros.core.certificate import Certificate, SegmentBound
-from density_planner_ros.core.certificate import frame_problem  # noqa: F401  (re-exported)
-from density_planner_ros.core.config import ConfigError, SystemConfig
-from density_planner_ros.core.events import (EVENTS, STATUSES, RunStatus,
+from density_planner_ros.core.executive import certificate as _cert
+from density_planner_ros.core.executive.certificate import Certificate, SegmentBound
+from density_planner_ros.core.executive.certificate import frame_problem  # noqa: F401  (re-exported)
+from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.executive.events import (EVENTS, STATUSES, RunStatus,
                                              SimEventData, event_from_msg)
-from density_planner_ros.core.geometry import Obstacle, clearance, obstacle_arrays
+from density_planner_ros.core.world.geometry import Obstacle, clearance, obstacle_arrays
 # heading and uncertainty of an Odometry: shared with the ROS-free bag evaluation
-from density_planner_ros.core.odometry import YAW as _YAW, X as _X, Z as _Z
-from density_planner_ros.core.odometry import body_rotation, quaternion_yaw
-from density_planner_ros.core.odometry import odometry_uncertainty as uncertainty_from_odometry  # noqa: F401
-from density_planner_ros.core.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
-from density_planner_ros.core.sim_session import noisy_estimate  # noqa: F401  (re-exported)
-from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.uncertainty import InitialUncertainty
-from density_planner_ros.core.world import World, build_world
+from density_planner_ros.core.executive.odometry import YAW as _YAW, X as _X, Z as _Z
+from density_planner_ros.core.executive.odometry import body_rotation, quaternion_yaw
+from density_planner_ros.core.executive.odometry import odometry_uncertainty as uncertainty_from_odometry  # noqa: F401
+from density_planner_ros.core.world.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
+from density_planner_ros.core.executive.sim_session import noisy_estimate  # noqa: F401  (re-exported)
+from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.uncertainty import InitialUncertainty
+from density_planner_ros.core.world.demo_worlds import World, build_world
 
 if TYPE_CHECKING:  # imported where used: core.risk pulls in torch, nlp_planner casadi
-    from density_planner_ros.core.nlp_planner import PlanResult
+    from density_planner_ros.core.planning.nlp_planner import PlanResult
     from density_planner_ros.core.risk import RiskResult
 
 # ROS messages are plain Python classes: building them needs no running ROS context.
@@ -69,7 +69,7 @@ def ns_to_stamp(ns: int) -> Time:
 def stamp_problem(what: str, stamp: Time, now_ns: int, max_age: float,
                   future_tolerance: float, received_ns: int | None = None) -> str | None:
     """The freshness rule of a message stamp (README "Fail-safe behaviour";
-    :func:`density_planner_ros.core.certificate.stamp_problem_ns`): None when fresh,
+    :func:`density_planner_ros.core.executive.certificate.stamp_problem_ns`): None when fresh,
     else a one-line reason."""
     return _cert.stamp_problem_ns(what, stamp_to_ns(stamp), now_ns, max_age,
                                   future_tolerance, received_ns)
@@ -391,7 +391,7 @@ def invalid_result(reason: str, threshold: float, estimator: str = "", samples: 
 
 
 def certificate_from_msg(report: RiskReport) -> Certificate:
-    """The certifying part of a RiskReport (:class:`~density_planner_ros.core.certificate.
+    """The certifying part of a RiskReport (:class:`~density_planner_ros.core.executive.certificate.
     Certificate`); a report whose fields cannot be read gives a certificate that certifies
     nothing (``malformed``), never an exception."""
     try:
@@ -409,14 +409,14 @@ def certificate_from_msg(report: RiskReport) -> Certificate:
 
 def verified_prefix(report: RiskReport, threshold: float | None = None) -> int:
     """Number of leading segments a report certifies
-    (:func:`density_planner_ros.core.certificate.verified_prefix`)."""
+    (:func:`density_planner_ros.core.executive.certificate.verified_prefix`)."""
     return _cert.verified_prefix(certificate_from_msg(report), threshold)
 
 
 def certificate_problem(report: RiskReport, *, plan_id: int, segments: int,
                         threshold: float, frame_id: str | None = None) -> str | None:
     """What a consumer checks before it moves (or publishes) a plan on a report
-    (:func:`density_planner_ros.core.certificate.certificate_problem`): None when the
+    (:func:`density_planner_ros.core.executive.certificate.certificate_problem`): None when the
     report certifies the whole plan, else a one-line reason; never raises."""
     return _cert.certificate_problem(certificate_from_msg(report), plan_id=plan_id,
                                      segments=segments, threshold=threshold,
@@ -461,7 +461,7 @@ def sim_event_to_msg(config: SystemConfig, ev: SimEventData, stamp: Time | None 
 
 def sim_event_from_msg(msg: SimEvent, config: SystemConfig, frame_id: str | None = None
                        ) -> SimEventData:
-    """The event of a SimEvent message, validated (:func:`density_planner_ros.core.events.
+    """The event of a SimEvent message, validated (:func:`density_planner_ros.core.executive.events.
     event_from_msg`; with ``frame_id`` the event and its estimate must be in it). Raises
     :class:`ConfigError` with a one-line reason."""
     ev = event_from_msg(msg, config)
@@ -528,7 +528,7 @@ def plan_result_from_response(success: bool, message: str, trajectory: Reference
                               solve_time_s: float = 0.0) -> PlanResult:
     """A PlanResult from a PlanReference response. Slack and collision-freedom are
     recomputed from the states and ``obstacles`` (no inflation)."""
-    from density_planner_ros.core.nlp_planner import PlanResult
+    from density_planner_ros.core.planning.nlp_planner import PlanResult
     status = "solved" if success else ("infeasible" if "infeasible" in message.lower()
                                         or "unreachable" in message.lower() else "failed")
     try:

@@ -1,4 +1,4 @@
-"""grid_navigator: the office demo's stand-in for a Nav2 stack (core/grid_navigator.py).
+"""grid_navigator: the office demo's stand-in for a Nav2 stack (core/executive/grid_navigator.py).
 
 * publishes the world's occupancy grid on ``map`` (nav_msgs/OccupancyGrid, transient local,
   as map_server does) -- the path monitor checks against it;
@@ -23,9 +23,9 @@ from rclpy.node import Node
 
 from density_planner_msgs.msg import ReplanStatus, SimEvent
 from density_planner_msgs.srv import CheckPath
-from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.grid_navigator import GridNavigator, NavigatorSettings, Step
-from density_planner_ros.core.world import load_world
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.core.executive.grid_navigator import GridNavigator, NavigatorSettings, Step
+from density_planner_ros.core.world.demo_worlds import load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views

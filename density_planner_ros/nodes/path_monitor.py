@@ -3,7 +3,7 @@
 The probabilistic counterpart of Nav2's collision monitor, to run beside a Nav2 stack
 (docs/nav2_monitor.md): instead of "is the footprint in a zone", how likely the robot is to
 touch an occupied cell while it follows the path, given the localisation covariance. The
-checks are :class:`~density_planner_ros.core.path_monitor.PathMonitor`'s (no ROS there);
+checks are :class:`~density_planner_ros.core.executive.path_monitor.PathMonitor`'s (no ROS there);
 this node maps topics and parameters onto it.
 
 * ``path_topic`` (nav_msgs/Path, Nav2's ``plan``) -> ``path_risk`` (RiskReport, per segment
@@ -21,7 +21,7 @@ this node maps topics and parameters onto it.
 * ``/diagnostics``: checks, refusals by reason, the grid in force.
 
 A check that cannot be made is reported ``valid: false, safe: false`` with one line
-(core/path_monitor.py lists the cases); the node keeps running. Not a managed node: it
+(core/executive/path_monitor.py lists the cases); the node keeps running. Not a managed node: it
 runs beside Nav2's lifecycle-managed servers and serves as soon as its model is loaded.
 """
 from __future__ import annotations
@@ -34,11 +34,11 @@ from rclpy.node import Node
 
 from density_planner_msgs.msg import ReferenceTrajectory
 from density_planner_msgs.srv import CheckPath
-from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.odometry import odometry_uncertainty, quaternion_yaw
-from density_planner_ros.core.path_monitor import (GridInput, PathCheck, PathInput,
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.core.executive.odometry import odometry_uncertainty, quaternion_yaw
+from density_planner_ros.core.executive.path_monitor import (GridInput, PathCheck, PathInput,
                                                    PathMonitor, PathMonitorSettings)
-from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views

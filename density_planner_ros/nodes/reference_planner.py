@@ -32,9 +32,9 @@ from rclpy.node import Node
 
 from density_planner_msgs.msg import ReferenceTrajectory, Scenario, SimEvent
 from density_planner_msgs.srv import PlanReference
-from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
-from density_planner_ros.core.world import World
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
+from density_planner_ros.core.world.demo_worlds import World
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views

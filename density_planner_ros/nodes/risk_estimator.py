@@ -61,14 +61,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
-from density_planner_ros.core.certificate import start_problem
-from density_planner_ros.core.config import ConfigError, load_system_config
-from density_planner_ros.core.geometry import Obstacle
+from density_planner_ros.core.executive.certificate import start_problem
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.risk import RiskResult
-from density_planner_ros.core.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenario,
+from density_planner_ros.core.world.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenario,
                                                build_scenario)
-from density_planner_ros.core.systems import TrackingSystem, wrap_angle
-from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views

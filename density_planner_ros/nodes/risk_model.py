@@ -13,8 +13,8 @@ from typing import Any
 
 from rclpy.node import Node
 
-from density_planner_ros.core.config import ConfigError, SystemConfig
-from density_planner_ros.core.flow import FLOWS, make_flow
+from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.density.flow import FLOWS, make_flow
 from density_planner_ros.core.risk import AUTO, DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from density_planner_ros.nodes.common import declare
 

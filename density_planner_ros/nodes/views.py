@@ -27,7 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.geometry import Obstacle
+from density_planner_ros.core.world.geometry import Obstacle
 
 #: visualization_msgs/Marker constants used here (the message's own values)
 CYLINDER, SPHERE, LINE_STRIP, POINTS = 3, 2, 4, 8

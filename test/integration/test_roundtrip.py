@@ -10,11 +10,11 @@ from rclpy.serialization import deserialize_message
 from density_planner_msgs.msg import (Obstacle, ReferenceTrajectory, RiskReport, Scenario,
                                       SegmentRisk)
 from density_planner_msgs.srv import EstimateRisk, PlanReference
-from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.risk import RiskResult, SegmentRisk as CoreSegmentRisk
-from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.uncertainty import InitialUncertainty
-from density_planner_ros.core.world import default_world_path, load_world
+from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.uncertainty import InitialUncertainty
+from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
 
 ECHO = Path(__file__).with_name("echo_node.py")

@@ -10,10 +10,10 @@ from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskRep
                                       SimEvent)
 from density_planner_msgs.srv import EstimateRisk
 from density_planner_ros.bringup import manager_command, node_command
-from density_planner_ros.core.config import load_system_config
-from density_planner_ros.core.events import status_to_dict
-from density_planner_ros.core.geometry import clearance
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.model.config import load_system_config
+from density_planner_ros.core.executive.events import status_to_dict
+from density_planner_ros.core.world.geometry import clearance
+from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import EVENTS, LATCHED, REPORT
 

@@ -26,7 +26,7 @@ CAR_BOUNDS = (0.05, 0.05)
 CAR_ERROR_BOX = (0.6, 0.6, 0.35)
 CAR_DIST_BOX = (0.1, 0.1)
 CUT = 5.0                      # the initial error is a Gaussian truncated at 5 sigma
-# the documented limits (README "Limits of the inputs", core/scenario.py)
+# the documented limits (README "Limits of the inputs", core/world/scenario.py)
 LIMIT_OBSTACLES = 1000
 LIMIT_SEGMENTS = 1000
 LIMIT_STATES = 50_001
@@ -74,7 +74,7 @@ class InProcessEstimator:
 
 # ----------------------------------------------------------------- messages
 def car_rollout(start: Sequence[float], controls: np.ndarray, L: int) -> np.ndarray:
-    """Forward-Euler unicycle, written independently of core.systems."""
+    """Forward-Euler unicycle, written independently of core.model.systems."""
     x, y, th = (float(v) for v in start)
     out = [(x, y, th)]
     for v, w in np.asarray(controls, dtype=float).reshape(-1, 2):

@@ -46,14 +46,14 @@ def epoch_stamp(sec: int = 1):
 
 
 def car_config():
-    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.core.model.config import load_system_config
     return load_system_config("car")
 
 
 def car_plan(node, controls, start=(0.0, 0.0, 0.0), L: int = 50, plan_id: int = 1,
              frame_id: str = "map", stamp=None):
     """A car ReferenceTrajectory whose states are the rollout of ``controls``, stamped now."""
-    from density_planner_ros.core.systems import TrackingSystem
+    from density_planner_ros.core.model.systems import TrackingSystem
     from density_planner_ros.nodes import conversions as cv
     cfg = car_config()
     u = np.atleast_2d(np.asarray(controls, dtype=float))
@@ -82,7 +82,7 @@ def car_scenario(node, obstacles: Sequence[tuple[float, float, float]], system: 
 
 def car_estimate(node, pose=(0.0, 0.0, 0.0), frame_id: str = "map", stamp=None):
     """A /state_estimate Odometry at ``pose`` with the car's default uncertainty."""
-    from density_planner_ros.core.uncertainty import InitialUncertainty
+    from density_planner_ros.core.model.uncertainty import InitialUncertainty
     from density_planner_ros.nodes import conversions as cv
     cfg = car_config()
     return cv.state_to_odometry(cfg, pose, InitialUncertainty.from_config(cfg),

@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, SimEvent
-from density_planner_ros.core.config import load_system_config
+from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM, every_message
 from nav_msgs.msg import Odometry

@@ -113,7 +113,7 @@ def _check_obstacles(est, obstacles, keyword):
 def _check_odometry(est, odom, keyword):
     _assert_rejected(est.request(request_msg(obstacles=GOOD_OBSTACLES, odometry=odom)), keyword)
     # the same estimate on /state_estimate: the next /reference_trajectory's report says so
-    from density_planner_ros.core.geometry import Obstacle
+    from density_planner_ros.core.world.geometry import Obstacle
     est.node.obstacles = (Obstacle((1.0, 0.6), 0.1),)
     est.node._on_estimate(odom)
     try:
@@ -380,8 +380,8 @@ _WORLD = ("system: car\nstart: [0.0, 0.0, 0.0]\ngoal: [3.0, 0.0]\ngoal_tolerance
         "boolean goal_tolerance", "boolean goal"])
 def test_world_loader_refuses_bad_files_with_one_line(tmp_path, content, keyword):
     """The world files (demo --scenario, the simulator) go through the same YAML reader."""
-    from density_planner_ros.core.config import ConfigError
-    from density_planner_ros.core.world import load_world
+    from density_planner_ros.core.model.config import ConfigError
+    from density_planner_ros.core.world.demo_worlds import load_world
     path = tmp_path / "world.yaml"
     path.write_bytes(content)
     with pytest.raises(ConfigError) as exc:

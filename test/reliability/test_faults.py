@@ -26,8 +26,8 @@ pytest.importorskip("density_planner_msgs")
 from density_planner_ros.bag.recorder_process import recorder_command  # noqa: E402
 from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
                                          manager_command, node_command)
-from density_planner_ros.core.config import load_system_config  # noqa: E402
-from density_planner_ros.core.world import load_world  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
+from density_planner_ros.core.world.demo_worlds import load_world  # noqa: E402
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
 
 DOMAINS = {"risk_estimator": 65, "replanner": 66, "reference_planner": 67, "mcap_recorder": 68}

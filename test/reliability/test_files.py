@@ -269,8 +269,8 @@ def _world_bag(path: Path, odom_payloads: list[bytes | None]) -> None:
     from rclpy.serialization import serialize_message
 
     from density_planner_ros.bag.writer import BagWriter
-    from density_planner_ros.core.config import load_system_config
-    from density_planner_ros.core.world import default_world_path, load_world
+    from density_planner_ros.core.model.config import load_system_config
+    from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
     cfg = load_system_config("car")
     w = BagWriter(path, overwrite=True)
@@ -330,8 +330,8 @@ def _events_bag(path: Path, extra_events: list[str]) -> dict:
 
     from density_planner_ros.bag.reader import BagReader
     from density_planner_ros.bag.writer import BagWriter
-    from density_planner_ros.core.bag_eval import parse_sim_event
-    from density_planner_ros.core.config import load_system_config
+    from density_planner_ros.analysis.bag_eval import parse_sim_event
+    from density_planner_ros.core.model.config import load_system_config
     src = BagReader(BAG)
     config = load_system_config("car")
     keep = ("/scenario", "/odom", "/tf_static")   # /odom is in odom: map -> odom with it
@@ -365,8 +365,8 @@ def _typed_events_bag(path: Path) -> list:
     from density_planner_msgs.msg import SimEvent
     from density_planner_ros.bag.reader import BagReader
     from density_planner_ros.bag.writer import BagWriter
-    from density_planner_ros.core.config import load_system_config
-    from density_planner_ros.core.uncertainty import InitialUncertainty
+    from density_planner_ros.core.model.config import load_system_config
+    from density_planner_ros.core.model.uncertainty import InitialUncertainty
     from density_planner_ros.nodes import conversions as cv
     cfg = load_system_config("car")
     src = BagReader(BAG)

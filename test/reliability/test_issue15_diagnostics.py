@@ -21,8 +21,8 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
                                          manager_command, node_command)
-from density_planner_ros.core.config import load_system_config  # noqa: E402
-from density_planner_ros.core.world import default_world_path, load_world  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
+from density_planner_ros.core.world.demo_worlds import default_world_path, load_world  # noqa: E402
 
 STATUS = {"risk_estimator": "risk_estimator: risk check",
           "reference_planner": "reference_planner: planning",

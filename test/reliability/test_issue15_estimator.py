@@ -109,7 +109,7 @@ class Rig:
 
 
 def _obstacle(x, y, r):
-    from density_planner_ros.core.geometry import Obstacle
+    from density_planner_ros.core.world.geometry import Obstacle
     return Obstacle((x, y), r)
 
 
@@ -200,7 +200,7 @@ def test_states_whose_headings_are_off_their_rollout_are_refused(rig):
     rig.world(FAR)
     rig.estimate()
     # why it matters: the tracking controller follows the headings too
-    from density_planner_ros.core.systems import TrackingSystem
+    from density_planner_ros.core.model.systems import TrackingSystem
     from issue15_support import car_config
     tracker = TrackingSystem(car_config())
     plan = car_plan(rig.node, STRAIGHT)

@@ -63,7 +63,7 @@ def test_plan_reference_refuses_absurd_segment_counts_at_once(planner):
     client = probe.node.create_client(PlanReference, "/plan_reference")
     assert probe.spin_until(client.service_is_ready, 60, group), proc.tail()
     from density_planner_ros.nodes import conversions as cv
-    from density_planner_ros.core.geometry import Obstacle
+    from density_planner_ros.core.world.geometry import Obstacle
     obstacles = cv.obstacles_to_msg([Obstacle((1.5, 0.6), 0.2)])
     big = PlanReference.Request(start=[0.0, 0.0, 0.0], goal=[3.0, 0.0], goal_tolerance=0.15,
                                 obstacles=obstacles, segments=1_000_000)

@@ -38,7 +38,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskReport,  # noqa: E402
                                       Scenario, SegmentRisk, SimEvent)
-from density_planner_ros.core.events import status_to_dict  # noqa: E402
+from density_planner_ros.core.executive.events import status_to_dict  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk, PlanReference  # noqa: E402
 from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM  # noqa: E402

@@ -39,7 +39,7 @@ from bad_input_support import (CUT, DOMAIN_PROPERTY, LIMIT_COORD, LIMIT_OBSTACLE
                                request_msg, request_problem, trajectory_msg,
                                uncertainty_problem)
 
-from density_planner_ros.core.config import ConfigError, load_system_config  # noqa: E402
+from density_planner_ros.core.model.config import ConfigError, load_system_config  # noqa: E402
 
 CORE_EXAMPLES, NODE_EXAMPLES = 150, 100
 SETTINGS = dict(derandomize=True, deadline=None, database=None, print_blob=True,
@@ -216,13 +216,13 @@ def core_problem(cfg, start, controls, L, obstacles, std, bounds, mean, threshol
 
 @pytest.fixture(scope="module")
 def flows():
-    from density_planner_ros.core.flow import make_flow
+    from density_planner_ros.core.density.flow import make_flow
     return {s: make_flow("network", c) for s, c in CONFIGS.items()}
 
 
 def test_core_never_raises_and_never_calls_invalid_input_safe(flows):
     from density_planner_ros.core.risk import make_estimator
-    from density_planner_ros.core.scenario import build_scenario
+    from density_planner_ros.core.world.scenario import build_scenario
     estimator = make_estimator("importance", samples=200, seed=0)
     seen = Counter()
 

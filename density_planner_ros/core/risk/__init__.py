@@ -17,7 +17,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
-from density_planner_ros.core import names
+from density_planner_ros.core.model import names
 from density_planner_ros.core.risk.base import (
     AUTO,
     Estimator,
@@ -53,7 +53,7 @@ from density_planner_ros.core.risk.stepwise import (
 ESTIMATORS: dict[str, type[Estimator]] = {
     cls.name: cls for cls in (BarycentricEstimator, JointBarycentricEstimator, NearestEstimator,
                               MonteCarloEstimator, ImportanceEstimator, ReachEstimator)}
-assert tuple(ESTIMATORS) == names.ESTIMATOR_NAMES, "core/names.py is out of date"
+assert tuple(ESTIMATORS) == names.ESTIMATOR_NAMES, "core/model/names.py is out of date"
 DEFAULT_ESTIMATOR = names.DEFAULT_ESTIMATOR
 
 

@@ -28,14 +28,14 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.geometry import obstacle_arrays
+from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.risk.result import (DEFAULT_CONFIDENCE, EstimateInvalid,
                                                   RiskResult, guarded_estimate)
-from density_planner_ros.core.scenario import RiskScenario
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.world.scenario import RiskScenario
+from density_planner_ros.core.model.systems import TrackingSystem
 
 if TYPE_CHECKING:  # flow.py loads torch; the replanner and nodes import this module without it
-    from density_planner_ros.core.flow import FlowModel
+    from density_planner_ros.core.density.flow import FlowModel
 
 #: ``model_margin`` value that takes the flow model's own calibrated error
 AUTO = "auto"

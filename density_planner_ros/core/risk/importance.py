@@ -29,17 +29,17 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from density_planner_ros.core.flow import ExactFlow
-from density_planner_ros.core.geometry import obstacle_arrays
+from density_planner_ros.core.density.flow import ExactFlow
+from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
                                                 reach_radius, reference_states)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
                                                   upper_bound, with_point_estimates, z_value)
-from density_planner_ros.core.scenario import RiskScenario
-from density_planner_ros.core.systems import TrackingSystem
+from density_planner_ros.core.world.scenario import RiskScenario
+from density_planner_ros.core.model.systems import TrackingSystem
 
 if TYPE_CHECKING:
-    from density_planner_ros.core.flow import FlowModel
+    from density_planner_ros.core.density.flow import FlowModel
 
 
 class PlanGeometry:

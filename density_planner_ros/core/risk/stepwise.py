@@ -43,18 +43,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
-from density_planner_ros.core.geometry import obstacle_arrays
+from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, SampleSet,
                                                 inflated_radii, propagate, reference_states,
                                                 relevant_obstacles, scenario_key)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, SegmentRisk,
                                                   stepwise_segments, with_point_estimates)
-from density_planner_ros.core.scenario import RiskScenario
-from density_planner_ros.core.systems import TrackingSystem
-from density_planner_ros.core.uncertainty import InitialUncertainty
+from density_planner_ros.core.world.scenario import RiskScenario
+from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
 if TYPE_CHECKING:
-    from density_planner_ros.core.flow import FlowModel
+    from density_planner_ros.core.density.flow import FlowModel
 
 
 class StepwiseEstimator(Estimator):

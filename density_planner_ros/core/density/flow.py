@@ -1,0 +1,192 @@
+"""Flow models behind the estimators: the learned network or the exact closed loop.
+
+Both push augmented samples (e0, d) through one segment of constant reference
+control and return the errors and log-density ratios at every step. With
+:class:`ExactFlow` the estimators' own error can be measured apart from the network's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from density_planner_ros.core.model import names
+from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.density.network import (
+    LoadedModel,
+    load_checkpoint,
+    predict_errors_at,
+    predict_trajectories,
+)
+from density_planner_ros.core.model.systems import TrackingSystem
+
+
+@dataclass(frozen=True)
+class Push:
+    """Result of one segment push: e (steps+1, n, de), log ratio (steps+1, n)."""
+
+    e: np.ndarray
+    log_ratio: np.ndarray
+
+
+class FlowModel(Protocol):
+    """Maps (e0, d, u_ref) to errors and log-density ratios over ``steps`` Euler steps."""
+
+    name: str
+    config: SystemConfig
+
+    @property
+    def horizon(self) -> int: ...
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
+        """(kind, why) when these inputs are outside what the model is valid for, kind one
+        of ``initial_errors``, ``disturbances``, ``controls``; None when inside."""
+
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        """(n,) which samples' errors lie outside what the model is valid for (the network's
+        training box); an estimator may stop following those and bound their mass."""
+
+    def margin(self, steps: int) -> np.ndarray | None:
+        """Calibrated bound [m] on the model's position error at steps 1..steps: (2, steps),
+        row 0 for a plan's first segment, row 1 for the later (chained) ones; None when the
+        model carries no calibration."""
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push: ...
+
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        """Errors (len(at), n, de) at the 1-based steps ``at`` only, no log ratios."""
+
+
+class ExactFlow:
+    """The true closed-loop error flow (world-frame Euler) with the Liouville quadrature."""
+
+    name = "exact"
+
+    def __init__(self, config: SystemConfig):
+        self.config = config
+        self.system = TrackingSystem(config)
+
+    @property
+    def horizon(self) -> int:
+        return 10**6
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
+        return None
+
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        return np.zeros(e.shape[0], dtype=bool)
+
+    def margin(self, steps: int) -> np.ndarray:
+        """The exact flow has no model error."""
+        return np.zeros((2, steps))
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
+        es, lr = self.system.error_flow(e0, d, u_ref, steps)
+        return Push(es, lr)
+
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        es, _ = self.system.error_flow(e0, d, u_ref, int(at.max()), density=False)
+        return es[at]
+
+
+class NetworkFlow:
+    """The trained network: one batched forward pass over all steps of a segment."""
+
+    name = "network"
+
+    def __init__(self, model: LoadedModel, config: SystemConfig):
+        self.model = model
+        self.config = config
+        self._fingerprint: str | None = None
+        torch.set_num_threads(1)  # estimators run beside numpy/qhull on 2 cores
+
+    @classmethod
+    def from_checkpoint(cls, config: SystemConfig, path: str | Path | None = None,
+                        arch: str = "trajectory") -> "NetworkFlow":
+        """The given checkpoint, or the shipped one of architecture ``arch``."""
+        from density_planner_ros.resources import share_path
+        file = Path(path) if path is not None else share_path("models", checkpoint_file(config.system, arch))
+        return cls(load_checkpoint(file, config), config)
+
+    @property
+    def horizon(self) -> int:
+        return self.model.horizon
+
+    _TOL = 1e-9
+
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        box = np.asarray(self.model.config["training"]["error_box"])
+        return np.any(np.abs(e) > box + self._TOL, axis=-1)
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
+        tr = self.model.config["training"]
+        box, dbox = np.asarray(tr["error_box"]), np.asarray(tr["disturbance_box"])
+        lo, hi = np.asarray(self.model.config["control_low"]), np.asarray(self.model.config["control_high"])
+        tol = self._TOL
+        if e0.size and np.any(self.outside_errors(e0)):
+            frac = float(np.mean(self.outside_errors(e0)))
+            return "initial_errors", (f"{100 * frac:.1f}% of the initial errors lie outside the "
+                                      f"network's training box +-{box.tolist()}")
+        if d.size and np.any(np.abs(d) > dbox + tol):
+            return "disturbances", f"disturbances outside the network's training box +-{dbox.tolist()}"
+        u = np.asarray(u_ref)
+        if np.any(u < lo - tol) or np.any(u > hi + tol):
+            return "controls", (f"reference control {u.tolist()} outside the control limits "
+                                f"{lo.tolist()}..{hi.tolist()}")
+        return None
+
+    def margin(self, steps: int) -> np.ndarray | None:
+        """The per-step position-error quantiles of the checkpoint's calibration (None when
+        it has none; see :mod:`density_planner_ros.core.density.calibration`)."""
+        from density_planner_ros.core.density.calibration import stored_margin
+        if self._fingerprint is None:
+            self._fingerprint = self.model.fingerprint
+        return stored_margin(self.model.metadata, steps, self._fingerprint)
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
+        if steps > self.horizon:
+            raise ConfigError(f"{steps} steps exceed the network horizon of {self.horizon}")
+        e, r = predict_trajectories(self.model.net, e0, d, u_ref, steps, self.config.dt)
+        n, de = e0.shape
+        es = np.empty((steps + 1, n, de), dtype=np.float32)  # float32: what the net computes
+        es[0] = e0
+        es[1:] = e.transpose(1, 0, 2)
+        lr = np.zeros((steps + 1, n), dtype=np.float32)
+        lr[1:] = r.T
+        return Push(es, lr)
+
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        if at.max() > self.horizon:
+            raise ConfigError(f"{at.max()} steps exceed the network horizon of {self.horizon}")
+        return predict_errors_at(self.model.net, e0, d, u_ref, at, self.config.dt).transpose(1, 0, 2)
+
+
+#: Flow models by name: the all-steps network (default, fast), the paper's network
+#: with time as an input, and the exact closed loop.
+FLOWS = names.FLOWS
+
+
+def checkpoint_file(system: str, arch: str = "trajectory") -> str:
+    """Shipped checkpoint names: models/<system>.pt is the paper's (e0, d, u, t) network,
+    models/<system>_trajectory.pt the all-steps network."""
+    return f"{system}.pt" if arch == "time" else f"{system}_{arch}.pt"
+
+
+def make_flow(kind: str, config: SystemConfig, checkpoint: str | Path | None = None) -> FlowModel:
+    """A flow model by name (see :data:`FLOWS`); ``checkpoint`` overrides the shipped file."""
+    if kind == "network":
+        return NetworkFlow.from_checkpoint(config, checkpoint, arch="trajectory")
+    if kind == "paper-network":
+        return NetworkFlow.from_checkpoint(config, checkpoint, arch="time")
+    if kind == "exact":
+        return ExactFlow(config)
+    raise ConfigError(f"unknown flow model {kind!r}; expected one of {FLOWS}")

@@ -1,0 +1,222 @@
+"""The two robots of the paper with their Lyapunov tracking controllers.
+
+Kinematic car (Appendix A): state (x, y, theta), controls (v, w).
+Hovercraft (Appendix B): state (x, y, z, theta), controls (v, v_z, w).
+
+The tracking error follows Kanayama's convention (docs/design.md):
+``e_xy = R(theta) (p_ref - p)``, ``e_z = z_ref - z``, ``e_theta = theta_ref - theta``
+with ``R(theta) = [[cos, sin], [-sin, cos]]``. The appendix writes ``p - p_ref``; with
+that sign its own controller diverges. Constant additive disturbances ``d`` enter the
+controls. The tracking controller is not saturated: the control limits of the config
+bound the *reference* controls the planner may choose, which keeps the closed loop
+smooth and the Liouville divergence exact.
+
+Everything is vectorised over a leading sample axis. Simulation is forward Euler in
+the world frame, the ground truth of the whole project. Because an Euler step
+commutes with rigid motions of the plane, the error after k steps depends only on
+(e0, d, u_ref), which is what makes a single learned flow map valid for any
+reference pose.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from density_planner_ros.core.model.config import SystemConfig
+
+Array = np.ndarray
+
+
+def wrap_angle(a: Array) -> Array:
+    """Wrap angles to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def same_state(a: Array, b: Array, atol: float = 1e-6) -> bool:
+    """Whether two states (heading last) are the same one: every coordinate within ``atol``,
+    the heading compared modulo 2 pi. How a plan is matched to the estimate it starts at."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    d[..., -1] = wrap_angle(d[..., -1])
+    return bool(np.max(np.abs(d)) <= atol)
+
+
+class TrackingSystem:
+    """Dynamics, tracking controller and closed-loop error flow of one robot model.
+
+    Layouts (last axis): state q = (x, y[, z], theta); error e = (e_x, e_y[, e_z], e_theta);
+    control u = (v[, v_z], w); disturbance d in the order of u.
+    """
+
+    def __init__(self, config: SystemConfig):
+        self.config = config
+        self.name = config.system
+        self.has_z = config.system == "hovercraft"
+        self.dt = float(config.dt)
+        self.n = config.state_dim
+        self.m = config.control_dim
+        g = config.gains
+        self.k1, self.k2, self.k3 = float(g["k1"]), float(g["k2"]), float(g["k3"])
+        self.k4 = float(g["k4"]) if self.has_z else 0.0
+
+    # ------------------------------------------------------------------ world frame
+    def vector_field(self, theta: Any, u: Sequence[Any], cos: Callable[[Any], Any] = np.cos,
+                     sin: Callable[[Any], Any] = np.sin) -> list[Any]:
+        """The components of q' = f(q, u) -- x', y'[, z'], theta' -- from the heading and the
+        control components ``u`` (speed[, climb rate], turn rate).
+
+        The one definition of the dynamics: numpy arrays here (:meth:`dynamics`), CasADi
+        expressions in the NLP (``cos=ca.cos``, ``sin=ca.sin``), so the planner's model and
+        the simulated robot cannot drift apart."""
+        rows = [u[0] * cos(theta), u[0] * sin(theta)]
+        if self.has_z:
+            rows.append(u[1])
+        rows.append(u[-1])
+        return rows
+
+    def dynamics(self, q: Array, u: Array) -> Array:
+        """World-frame vector field q' = f(q, u)."""
+        rows = self.vector_field(q[..., -1], [u[..., i] for i in range(self.m)])
+        out = np.empty(np.broadcast_shapes(q.shape, u.shape[:-1] + (self.n,)))
+        for i, r in enumerate(rows):
+            out[..., i] = r
+        return out
+
+    def error(self, q: Array, q_ref: Array) -> Array:
+        """Kanayama tracking error of state q with respect to reference q_ref."""
+        th = q[..., -1]
+        c, s = np.cos(th), np.sin(th)
+        dx = q_ref[..., 0] - q[..., 0]
+        dy = q_ref[..., 1] - q[..., 1]
+        e = np.empty(np.broadcast_shapes(q.shape, q_ref.shape))
+        e[..., 0] = c * dx + s * dy
+        e[..., 1] = -s * dx + c * dy
+        if self.has_z:
+            e[..., 2] = q_ref[..., 2] - q[..., 2]
+        e[..., -1] = wrap_angle(q_ref[..., -1] - th)
+        return e
+
+    def state_from_error(self, e: Array, q_ref: Array) -> Array:
+        """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta."""
+        th = q_ref[..., -1] - e[..., -1]
+        c, s = np.cos(th), np.sin(th)
+        q = np.empty(np.broadcast_shapes(e.shape, q_ref.shape), dtype=np.result_type(e, q_ref))
+        q[..., 0] = q_ref[..., 0] - (c * e[..., 0] - s * e[..., 1])
+        q[..., 1] = q_ref[..., 1] - (s * e[..., 0] + c * e[..., 1])
+        if self.has_z:
+            q[..., 2] = q_ref[..., 2] - e[..., 2]
+        q[..., -1] = th
+        return q
+
+    def position_from_error(self, e: Array, q_ref: Array) -> Array:
+        """World position (x, y[, z]) of the robot whose error to q_ref is e."""
+        return self.state_from_error(e, q_ref)[..., :-1]
+
+    def controller_from_error(self, e: Array, u_ref: Array, d: Array) -> Array:
+        """Lyapunov tracking control (with its additive disturbance) given the error."""
+        u = np.empty(np.broadcast_shapes(e.shape[:-1] + (self.m,), u_ref.shape, d.shape))
+        v_r, w_r = u_ref[..., 0], u_ref[..., -1]
+        u[..., 0] = v_r * np.cos(e[..., -1]) + self.k1 * e[..., 0] + d[..., 0]
+        if self.has_z:
+            u[..., 1] = u_ref[..., 1] + self.k4 * e[..., 2] + d[..., 1]
+        u[..., -1] = (w_r + v_r * (self.k2 * e[..., 1] + self.k3 * np.sin(e[..., -1]))
+                      + d[..., -1])
+        return u
+
+    def controller(self, q: Array, q_ref: Array, u_ref: Array, d: Array) -> Array:
+        """Tracking control of state q towards q_ref (appendix controller, docs/design.md sign)."""
+        return self.controller_from_error(self.error(q, q_ref), u_ref, d)
+
+    def euler_step(self, q: Array, u: Array) -> Array:
+        return q + self.dt * self.dynamics(q, u)
+
+    def reference_rollout(self, start: Array, controls: Array, steps_per_segment: int) -> Array:
+        """Reference states for piecewise-constant controls: shape (N*L+1, n).
+
+        The forward-Euler recursion of :meth:`euler_step`, in closed form per segment: with
+        a constant control the heading is an arithmetic sequence, so each position is the
+        start plus a cumulative sum (the same sums as the step-by-step loop, to rounding).
+        """
+        controls = np.atleast_2d(np.asarray(controls, dtype=float))
+        q = np.asarray(start, dtype=float).copy()
+        L, dt = int(steps_per_segment), self.dt
+        out = np.empty((controls.shape[0] * L + 1, self.n))
+        out[0] = q
+        k = np.arange(L)
+        for j, u in enumerate(controls):
+            th = q[-1] + dt * u[-1] * k                       # heading at steps 0..L-1
+            seg = out[1 + j * L:1 + (j + 1) * L]
+            seg[:, 0] = q[0] + dt * u[0] * np.cumsum(np.cos(th))
+            seg[:, 1] = q[1] + dt * u[0] * np.cumsum(np.sin(th))
+            if self.has_z:
+                seg[:, 2] = q[2] + dt * u[1] * (k + 1)
+            seg[:, -1] = q[-1] + dt * u[-1] * (k + 1)
+            q = seg[-1].copy()
+        return out
+
+    def simulate_world(self, q0: Array, q_ref0: Array, u_ref: Array, d: Array,
+                       steps: int) -> tuple[Array, Array]:
+        """Closed-loop world-frame Euler rollouts for one constant reference control.
+
+        q0: (n_samples, n); q_ref0: (n,); u_ref: (m,) or (n_samples, m); d: (n_samples, m).
+        Returns (states (steps+1, n_samples, n), reference states (steps+1, n)).
+        """
+        q = np.array(q0, dtype=float)
+        q_ref = np.array(q_ref0, dtype=float)
+        qs, refs = [q], [q_ref]
+        for _ in range(steps):
+            u = self.controller(q, q_ref, u_ref, d)
+            q = self.euler_step(q, u)
+            q_ref = self.euler_step(q_ref, u_ref)
+            qs.append(q)
+            refs.append(q_ref)
+        return np.asarray(qs), np.asarray(refs)
+
+    # ------------------------------------------------------------------ error frame
+    def error_dynamics(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """Closed-form closed-loop error dynamics e' = F(e; d, u_ref) (constant u_ref)."""
+        v_r = u_ref[..., 0]
+        w = self.controller_from_error(e, u_ref, d)[..., -1]
+        out = np.empty(np.broadcast_shapes(e.shape, d.shape[:-1] + (e.shape[-1],)))
+        out[..., 0] = w * e[..., 1] - self.k1 * e[..., 0] - d[..., 0]
+        out[..., 1] = -w * e[..., 0] + v_r * np.sin(e[..., -1])
+        if self.has_z:
+            out[..., 2] = -self.k4 * e[..., 2] - d[..., 1]
+        out[..., -1] = -v_r * (self.k2 * e[..., 1] + self.k3 * np.sin(e[..., -1])) - d[..., -1]
+        return out
+
+    def divergence(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """div_e F in closed form: -k1 - v_r k2 e_x - v_r k3 cos(e_theta) [- k4]."""
+        v_r = u_ref[..., 0]
+        return (-self.k1 - v_r * self.k2 * e[..., 0] - v_r * self.k3 * np.cos(e[..., -1])
+                - self.k4)
+
+    def error_flow(self, e0: Array, d: Array, u_ref: Array, steps: int,
+                   density: bool = True) -> tuple[Array, Array]:
+        """Exact (Euler) error flow and Liouville log-density ratio for constant u_ref.
+
+        The states come from world-frame rollouts against a reference that starts at the
+        origin (the true discrete system); the density follows the augmented ODE (Eq. 6),
+        d/dt log rho = -div_e F, integrated with the same Euler step (left at 0 without
+        ``density``: a caller that needs the states only skips the divergence).
+        Returns (e (steps+1, n_samples, n), log rho_t - log rho_0 (steps+1, n_samples)).
+        """
+        e0 = np.asarray(e0, dtype=float)
+        u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e0.shape[:-1] + (self.m,))
+        d = np.asarray(d, dtype=float)
+        q_ref0 = np.zeros(e0.shape[:-1] + (self.n,))
+        q0 = self.state_from_error(e0, q_ref0)
+        q = q0
+        q_ref = q_ref0
+        es = np.empty((steps + 1,) + e0.shape)
+        logr = np.zeros((steps + 1,) + e0.shape[:-1])
+        es[0] = e0
+        for k in range(steps):
+            e = es[k]
+            if density:
+                logr[k + 1] = logr[k] - self.dt * self.divergence(e, d, u_ref)
+            u = self.controller_from_error(e, u_ref, d)
+            q = self.euler_step(q, u)
+            q_ref = self.euler_step(q_ref, u_ref)
+            es[k + 1] = self.error(q, q_ref)
+        return es, logr

@@ -1,0 +1,180 @@
+"""Ground truth: Monte Carlo of the true closed loop in the world frame.
+
+Rollouts start from the initial distribution, track the reference with the Lyapunov
+controller under their constant disturbance, and are simulated with forward Euler
+in world coordinates -- never through the network or the error-frame model.
+Chunked and accumulated per step, so 10^7 rollouts fit in memory. An occupancy grid is
+checked with the estimators' own exact predicate (:meth:`OccupancyMap.collides` at the
+footprint radius), one more obstacle after the circles.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterator
+
+import numpy as np
+from tqdm import tqdm
+
+from density_planner_ros.core.world.geometry import obstacle_arrays
+from density_planner_ros.core.world.scenario import RiskScenario
+from density_planner_ros.core.model.systems import TrackingSystem
+
+
+@dataclass
+class GroundTruth:
+    """Per-step collision probabilities P_t(O_i) (steps t = 1..T), the touch rates per
+    segment and for the plan, and what their error bars need."""
+
+    rollouts: int
+    per_step_obstacle: np.ndarray   # (T, M)
+    collision_probability: float    # fraction of rollouts touching any obstacle at any step
+    count_sq_mean: float            # mean over rollouts of (steps x obstacles inside)^2
+    steps_per_segment: int
+    threshold: float
+    compute_time_s: float
+    segment_touches: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) counts
+    segment_count_sq: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) means
+    confidence: float = 0.95
+
+    @property
+    def collisions(self) -> int:
+        """Rollouts that touched an obstacle at some step."""
+        return int(round(self.collision_probability * self.rollouts))
+
+    def collision_interval(self) -> tuple[float, float]:
+        """Clopper-Pearson interval of the touch probability at ``confidence``."""
+        from density_planner_ros.core.risk.result import clopper_pearson
+        return clopper_pearson(self.collisions, self.rollouts, self.confidence)
+
+    def total_risk_upper(self) -> float:
+        """One-sided upper bound of the Eq. 3 risk (normal, with the count's own variance)."""
+        from density_planner_ros.core.risk.result import z_value
+        return self.total_risk + z_value(self.confidence) * self.standard_error()
+
+    @property
+    def per_step(self) -> np.ndarray:
+        return self.per_step_obstacle.sum(axis=1)
+
+    @property
+    def total_risk(self) -> float:
+        return float(self.per_step.sum())
+
+    def segment_risks(self) -> np.ndarray:
+        return self.per_step.reshape(-1, self.steps_per_segment).sum(axis=1)
+
+    def standard_error(self) -> float:
+        """Standard error of the total risk: the total is the mean over rollouts of how many
+        (step, obstacle) pairs each one spends inside, so a colliding rollout counts many
+        times and the error is larger than a binomial one."""
+        var = max(self.count_sq_mean - self.total_risk**2, 0.0)
+        return math.sqrt(var / self.rollouts) if self.rollouts else math.inf
+
+    def to_dict(self) -> dict[str, Any]:
+        """The keys of a risk result, for the truth: point values, standard errors, upper
+        bounds (normal for the Eq. 3 risk, Clopper-Pearson for the touch probabilities)."""
+        from density_planner_ros.core.risk.result import clopper_pearson, z_value
+        L, n, z = self.steps_per_segment, self.rollouts, z_value(self.confidence)
+        # a two-sided interval at 1 - 2 alpha has the one-sided bound at 1 - alpha on top
+        two_sided = 2 * self.confidence - 1
+        segs = []
+        cum = 0.0
+        for j, r in enumerate(self.segment_risks()):
+            se = math.sqrt(max(self.segment_count_sq[j] - r**2, 0.0) / n) if len(
+                self.segment_count_sq) else math.nan
+            k = int(self.segment_touches[j]) if len(self.segment_touches) else 0
+            cum += float(r)
+            segs.append({"index": j, "risk": float(r), "std_error": se,
+                         "risk_upper": float(r) + z * se,
+                         "per_step": self.per_step[j * L:(j + 1) * L].tolist(),
+                         "collision_probability": k / n,
+                         "collision_probability_upper": clopper_pearson(k, n, two_sided)[1],
+                         "safe": bool(cum <= self.threshold)})
+        up = self.total_risk_upper()
+        return {"total_risk": self.total_risk, "safe": up <= self.threshold,
+                "valid": True, "reason": "", "threshold": self.threshold,
+                "estimator": "ground_truth", "flow": "true_system", "samples": n,
+                "segments": segs, "collision_probability": self.collision_probability,
+                "collision_probability_upper": clopper_pearson(self.collisions, n, two_sided)[1],
+                "collisions": self.collisions,
+                "std_error": self.standard_error(), "standard_error": self.standard_error(),
+                "total_risk_upper": up, "confidence": self.confidence,
+                "model_margin": 0.0, "excluded_mass": 0.0,
+                "compute_time_s": self.compute_time_s}
+
+
+def closed_loop_states(scenario: RiskScenario, n: int, rng: np.random.Generator
+                       ) -> Iterator[np.ndarray]:
+    """World states (n, state_dim) of ``n`` true-system rollouts at steps t = 0..T."""
+    system = TrackingSystem(scenario.config)
+    L = scenario.steps_per_segment
+    q_ref = system.reference_rollout(scenario.start, scenario.controls, L)
+    u_ref = np.repeat(scenario.controls, L, axis=0)
+    e0, d = scenario.uncertainty.sample(n, rng)
+    q = system.state_from_error(e0, q_ref[0])
+    yield q
+    for k in range(q_ref.shape[0] - 1):
+        u = system.controller(q, q_ref[k], u_ref[k], d)
+        q = system.euler_step(q, u)
+        yield q
+
+
+def sample_trajectories(scenario: RiskScenario, n: int, seed: int = 0) -> np.ndarray:
+    """(T+1, n, state_dim) true-system rollouts, for plots."""
+    return np.asarray(list(closed_loop_states(scenario, n, np.random.default_rng(seed))))
+
+
+def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
+                 chunk: int = 250_000, progress: bool = False) -> GroundTruth:
+    """True-system Monte Carlo estimate of every P_t(O_i) of ``scenario``."""
+    if rollouts < 1:
+        raise ValueError("rollouts must be >= 1")
+    t0 = time.perf_counter()
+    centers, radii = obstacle_arrays(scenario.obstacles)
+    grid = scenario.occupancy               # one more obstacle, the last column
+    Mc = radii.size
+    T, M = scenario.total_steps, Mc + (grid is not None)
+    N, L = scenario.segments, scenario.steps_per_segment
+    counts = np.zeros((T, M), dtype=np.int64)
+    collided = 0
+    count_sq = 0.0
+    seg_touch = np.zeros(N, dtype=np.int64)
+    seg_sq = np.zeros(N)
+    rng = np.random.default_rng(seed)
+    pdim = scenario.config.position_dim
+    r2 = radii**2
+    with tqdm(total=rollouts, desc="ground truth", unit="rollout", disable=not progress) as bar:
+        for start in range(0, rollouts, chunk):
+            n = min(chunk, rollouts - start)
+            inside_steps = np.zeros((n, M), dtype=np.int32)    # steps inside, per obstacle
+            seg_steps = np.zeros((n, N), dtype=np.int32)       # (step, obstacle) pairs, per segment
+            states = closed_loop_states(scenario, n, rng)
+            next(states)  # t = 0 is not counted
+            for k, q in enumerate(states):
+                if not M:
+                    continue
+                pos = q[:, :pdim]
+                hits = []
+                if Mc:
+                    # exact pre-filter: only circles the box around this step's states reaches
+                    lo, hi = pos.min(axis=0), pos.max(axis=0)
+                    gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0)
+                    for i in np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2):
+                        diff = pos - centers[i]
+                        hits.append((i, np.einsum("nk,nk->n", diff, diff) < r2[i]))
+                if grid is not None:
+                    hits.append((Mc, grid.collides(pos, scenario.footprint_radius)))
+                for i, ins in hits:
+                    counts[k, i] += np.count_nonzero(ins)
+                    inside_steps[:, i] += ins
+                    seg_steps[:, k // L] += ins
+            per_rollout = inside_steps.sum(axis=1, dtype=np.float64)
+            collided += int(np.count_nonzero(per_rollout))
+            count_sq += float(np.sum(per_rollout**2))
+            seg_touch += np.count_nonzero(seg_steps, axis=0)
+            seg_sq += np.sum(seg_steps.astype(np.float64) ** 2, axis=0)
+            bar.update(n)
+    return GroundTruth(rollouts, counts / rollouts, collided / rollouts, count_sq / rollouts,
+                       scenario.steps_per_segment, scenario.threshold, time.perf_counter() - t0,
+                       seg_touch, seg_sq / rollouts)
