@@ -73,9 +73,9 @@ def _nodes(context, *args, **kwargs):
     # demo's own, computed from the same world file.
     from density_planner_ros.bringup import (LIFECYCLE_MANAGER, MANAGED, NODES, demo_overrides,
                                             namespace_remappings)
-    from density_planner_ros.core.config import ConfigError
-    from density_planner_ros.core.config import load_system_config
-    from density_planner_ros.core.world import default_world_path, load_world, world_path
+    from density_planner_ros.core.model.config import ConfigError
+    from density_planner_ros.core.model.config import load_system_config
+    from density_planner_ros.core.world.demo_worlds import default_world_path, load_world, world_path
 
     def arg(name):
         return LaunchConfiguration(name).perform(context).strip()

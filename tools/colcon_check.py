@@ -512,9 +512,9 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
 
     from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
     from density_planner_msgs.srv import EstimateRisk
-    from density_planner_ros.core.config import load_system_config
-    from density_planner_ros.core.systems import TrackingSystem
-    from density_planner_ros.core.world import default_world_path, load_world
+    from density_planner_ros.core.model.config import load_system_config
+    from density_planner_ros.core.model.systems import TrackingSystem
+    from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes import interfaces as ifc
     from density_planner_ros.nodes.common import LATCHED, REPORT, STREAM

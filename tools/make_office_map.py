@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from density_planner_ros.core.occupancy import OccupancyMap, write_map_yaml
+from density_planner_ros.core.world.occupancy import OccupancyMap, write_map_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 RESOLUTION = 0.05

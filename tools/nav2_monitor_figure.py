@@ -27,11 +27,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-from density_planner_ros.core.config import load_system_config  # noqa: E402
-from density_planner_ros.core.flow import make_flow  # noqa: E402
-from density_planner_ros.core.grid_planner import plan_grid_path  # noqa: E402
-from density_planner_ros.core.occupancy import load_map_yaml  # noqa: E402
-from density_planner_ros.core.path_monitor import (PathInput, PathMonitor,  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
+from density_planner_ros.core.density.flow import make_flow  # noqa: E402
+from density_planner_ros.core.planning.grid_planner import plan_grid_path  # noqa: E402
+from density_planner_ros.core.world.occupancy import load_map_yaml  # noqa: E402
+from density_planner_ros.core.executive.path_monitor import (PathInput, PathMonitor,  # noqa: E402
                                                    PathMonitorSettings)
 from density_planner_ros.core.risk import make_estimator, reachable_points  # noqa: E402
 

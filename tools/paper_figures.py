@@ -4,7 +4,7 @@
     OMP_NUM_THREADS=1 .venv/bin/python tools/paper_figures.py [--out docs/figures]
 
 For each system, the shipped two-segment scenario (config/scenarios/car_curve_two.yaml,
-hovercraft_climb_two.yaml) through `density-planner heatmap` (core/heatmap.py): (a)-(d) the
+hovercraft_climb_two.yaml) through `density-planner heatmap` (analysis/heatmap.py): (a)-(d) the
 estimated density marginalised to xy at four times, (e) the density along the whole
 reference with the obstacles, (f) 300 true-system trajectories. Writes
 <out>/<system>/density_xy.png and density_trajectory.png (about 10 s car, 35 s hovercraft).
@@ -18,9 +18,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from density_planner_ros.core.flow import make_flow  # noqa: E402
-from density_planner_ros.core.heatmap import render  # noqa: E402
-from density_planner_ros.core.scenario import load_scenario  # noqa: E402
+from density_planner_ros.core.density.flow import make_flow  # noqa: E402
+from density_planner_ros.analysis.heatmap import render  # noqa: E402
+from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
 
 SCENARIOS = {"car": "car_curve_two.yaml", "hovercraft": "hovercraft_climb_two.yaml"}
 
