@@ -75,6 +75,16 @@ def short_repr(value: Any) -> str:
         return f"<{type(value).__name__}>"
 
 
+def as_list(value: Any, name: str) -> list:
+    """A list or tuple (or numpy array) of a YAML/JSON input as a list; ConfigError naming
+    ``name`` for anything else (numpy is recognised without importing it here)."""
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{name} must be a list, got {short_repr(value)}")
+    return list(value)
+
+
 #: Largest YAML document read from a file (scenario, world, config) [bytes]: 1000
 #: obstacles take about 50 kB.
 MAX_YAML_BYTES = 16 * 1024 * 1024

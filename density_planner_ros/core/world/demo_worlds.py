@@ -33,7 +33,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from density_planner_ros.core.model.config import (SYSTEMS, ConfigError, SystemConfig,
+from density_planner_ros.core.model.config import (SYSTEMS, ConfigError, SystemConfig, as_list,
                                              check_document, load_system_config,
                                              read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
@@ -94,23 +94,23 @@ def build_world(config: SystemConfig, start: Any, goal: Any, goal_tolerance: Any
                 threshold: Any = DEFAULT_THRESHOLD, description: str = "") -> World:
     """Validate raw values into a :class:`World` (one-line :class:`ConfigError` otherwise)."""
     n, p = config.state_dim, config.position_dim
-    start_v = np.array(validated_vector("start", _as_list(start, "start"), n))
-    goal_l = _as_list(goal, "goal")
+    start_v = np.array(validated_vector("start", as_list(start, "start"), n))
+    goal_l = as_list(goal, "goal")
     if len(goal_l) not in (p, n):
         raise ConfigError(f"goal must have {p} (position) or {n} (state) numbers, got {len(goal_l)}")
     goal_v = np.array(validated_vector("goal", goal_l, len(goal_l)))[:p]
     tol = _positive_real("goal_tolerance", goal_tolerance)
     seg = _int_in("segments", segments, 1, MAX_SEGMENTS)
     L = _int_in("steps_per_segment", steps_per_segment, 1, config.horizon)
-    obs_raw = _as_list(obstacles if obstacles is not None else [], "obstacles")
+    obs_raw = as_list(obstacles if obstacles is not None else [], "obstacles")
     if len(obs_raw) > MAX_OBSTACLES:
         raise ConfigError(f"{len(obs_raw)} obstacles exceed the limit of {MAX_OBSTACLES}")
     obs = check_obstacles([o if isinstance(o, Obstacle) else Obstacle.from_dict(o)
                            for o in obs_raw], p)
     std = tuple(config.initial_std) if initial_std is None else validated_vector(
-        "initial_std", _as_list(initial_std, "initial_std"), config.error_dim, positive=True)
+        "initial_std", as_list(initial_std, "initial_std"), config.error_dim, positive=True)
     bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
-        "disturbance_bounds", _as_list(disturbance_bounds, "disturbance_bounds"),
+        "disturbance_bounds", as_list(disturbance_bounds, "disturbance_bounds"),
         config.disturbance_dim, nonnegative=True)
     return World(config, start_v, goal_v, tol, obs, seg, L, std, bounds,
                  validated_probability("threshold", threshold), str(description or ""))
@@ -168,14 +168,6 @@ def load_world(name_or_path: str | Path, config: SystemConfig | None = None) -> 
     """Read and validate a world file (path or shipped name)."""
     path = world_path(name_or_path)
     return world_from_dict(read_yaml_file(path, "world"), config, path.parent)
-
-
-def _as_list(value: Any, name: str) -> list:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if not isinstance(value, (list, tuple)):
-        raise ConfigError(f"{name} must be a list, got {short_repr(value)}")
-    return list(value)
 
 
 def _positive_real(name: str, value: Any) -> float:

@@ -38,7 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from density_planner_ros.core.model.config import (ConfigError, SystemConfig, check_document,
+from density_planner_ros.core.model.config import (ConfigError, SystemConfig, as_list, check_document,
                                              load_system_config, read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
 from density_planner_ros.core.world.geometry import Obstacle, check_obstacles
@@ -121,14 +121,14 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
     and start values, controls, obstacle centres or radii beyond :data:`MAX_ABS_COORDINATE`.
     """
     n, m = config.state_dim, config.control_dim
-    start_v = np.array(validated_vector("start", _as_list(start, "start"), n))
+    start_v = np.array(validated_vector("start", as_list(start, "start"), n))
     _check_magnitude("start", start_v)
-    ctrl = _as_list(controls, "controls")
+    ctrl = as_list(controls, "controls")
     if len(ctrl) == 0:
         raise ConfigError("controls must hold at least one segment")
     if len(ctrl) > MAX_SEGMENTS:
         raise ConfigError(f"{len(ctrl)} segments exceed the limit of {MAX_SEGMENTS}")
-    ctrl_v = np.array([validated_vector(f"controls[{i}]", _as_list(c, f"controls[{i}]"), m)
+    ctrl_v = np.array([validated_vector(f"controls[{i}]", as_list(c, f"controls[{i}]"), m)
                        for i, c in enumerate(ctrl)])
     _check_magnitude("controls", ctrl_v)
     if isinstance(steps_per_segment, bool) or not isinstance(steps_per_segment, (int, np.integer)):
@@ -138,7 +138,7 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
     limit = horizon if horizon is not None else config.horizon
     if not 1 <= L <= limit:
         raise ConfigError(f"steps_per_segment must be in 1..{limit} (the network horizon), got {L}")
-    obs_raw = _as_list(obstacles if obstacles is not None else [], "obstacles")
+    obs_raw = as_list(obstacles if obstacles is not None else [], "obstacles")
     if len(obs_raw) > MAX_OBSTACLES:
         raise ConfigError(f"{len(obs_raw)} obstacles exceed the limit of {MAX_OBSTACLES}")
     if len(ctrl) * len(obs_raw) > MAX_SEGMENT_OBSTACLES:
@@ -149,12 +149,12 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
     for i, o in enumerate(obs):
         _check_magnitude(f"obstacle {i}", np.append(o.center, o.radius))
     std = tuple(config.initial_std) if initial_std is None else validated_vector(
-        "initial_std", _as_list(initial_std, "initial_std"), config.error_dim, positive=True)
+        "initial_std", as_list(initial_std, "initial_std"), config.error_dim, positive=True)
     bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
-        "disturbance_bounds", _as_list(disturbance_bounds, "disturbance_bounds"),
+        "disturbance_bounds", as_list(disturbance_bounds, "disturbance_bounds"),
         config.disturbance_dim, nonnegative=True)
     mean = () if initial_mean is None else validated_vector(
-        "initial_mean", _as_list(initial_mean, "initial_mean"), config.error_dim)
+        "initial_mean", as_list(initial_mean, "initial_mean"), config.error_dim)
     radius = checked_grid(config, occupancy, footprint_radius)
     return RiskScenario(config, start_v, ctrl_v, L, obs,
                         InitialUncertainty(std, bounds, mean, config.truncation_sigma),
@@ -184,14 +184,6 @@ def _check_magnitude(name: str, values: np.ndarray) -> None:
                           f"{MAX_ABS_COORDINATE:g}")
 
 
-def _as_list(value: Any, name: str) -> list:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if not isinstance(value, (list, tuple)):
-        raise ConfigError(f"{name} must be a list, got {short_repr(value)}")
-    return list(value)
-
-
 def scenario_from_dict(data: Any, horizon: int | None = None,
                        base_dir: str | Path | None = None) -> RiskScenario:
     """A scenario from its YAML mapping; ``map`` is resolved relative to ``base_dir`` (the
@@ -204,7 +196,7 @@ def scenario_from_dict(data: Any, horizon: int | None = None,
              if k in data}
     # the optional goal is numbers like the rest (a boolean is not one)
     if "goal" in extra:
-        goal = _as_list(extra["goal"], "goal")
+        goal = as_list(extra["goal"], "goal")
         if len(goal) not in (config.position_dim, config.state_dim):
             raise ConfigError(f"goal must have {config.position_dim} (position) or "
                               f"{config.state_dim} (state) numbers, got {len(goal)}")
@@ -259,10 +251,10 @@ def _scenario_path(data: Mapping[str, Any], config: SystemConfig,
         if key in data:
             raise ConfigError(f"a scenario gives either path or start and controls, not both "
                               f"({key} beside path)")
-    poses = _as_list(data["path"], "path")
+    poses = as_list(data["path"], "path")
     stamps = data.get("stamps")
     if stamps is not None:
-        stamps = _as_list(stamps, "stamps")
+        stamps = as_list(stamps, "stamps")
     prof = data.get("speed_profile", {})
     if not isinstance(prof, Mapping):
         raise ConfigError(f"speed_profile must be a mapping, got {short_repr(prof)}")
