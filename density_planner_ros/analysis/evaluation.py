@@ -1,6 +1,8 @@
 """The 20-environment planning evaluation of the paper's Sec. 5.2 (its Fig. 8), ROS-free.
 
-Seeded random environments (``config/evaluation.yaml``), every method on every
+Seeded random environments (``config/evaluation.yaml``) of one family -- ``passages``, the
+default, with discs beside the route near the start where the worst-case tube is wide and
+the likely one narrow, or ``paper``, the route discs only -- every method on every
 environment, and per method:
 
 * feasibility -- the fraction of environments where the method returns a plan that
@@ -35,7 +37,8 @@ Methods (the same NLP, :class:`ReferencePlanner`, on the same environments):
   obstacles by ``m``. Where ``d=<m>`` asks one NLP for the whole plan with the distance,
   this repairs the original plan segment by segment as ``reach`` and ``ours`` do, so the
   three differ only in the test.
-* ``ours`` -- Algorithm 1 with the density risk and threshold gamma (1e-4).
+* ``ours`` -- Algorithm 1 with the default estimator's risk (initial-density weights
+  through the flow map: the density risk by Liouville) and threshold gamma (1e-4).
 
 Both Algorithm 1 methods start from the environment's ``original`` plan (so they pay
 its NLP time once, counted in their planning time) and use the same estimator.
