@@ -58,7 +58,7 @@ import numpy as np
 
 from density_planner_ros.core.model.config import (ConfigError, SystemConfig, load_system_config,
                                              read_yaml_file, validated_vector)
-from density_planner_ros.core.world.geometry import Obstacle, obstacle_arrays
+from density_planner_ros.core.world.geometry import Obstacle, surface_distances
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.planning.replanner import (BUDGETS, CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings, direct_replanner)
@@ -126,11 +126,8 @@ class DistanceTest(Estimator):
         t0 = time.perf_counter()
         N, L, pdim = sc.segments, sc.steps_per_segment, sc.config.position_dim
         pos = reference_states(sc)[1:, :pdim].reshape(N, L, pdim)
-        centers, radii = obstacle_arrays(sc.obstacles)
-        count = np.zeros((N, L))
-        if radii.size:
-            gap = np.linalg.norm(pos[:, :, None, :] - centers, axis=-1) - radii
-            count = (gap < self.distance).sum(axis=-1).astype(float)
+        count = (surface_distances(pos, sc.obstacles) < self.distance).sum(axis=-1)
+        count = count.astype(float)
         per_segment = (time.perf_counter() - t0) / max(N, 1)
         segments, plan = stepwise_segments(list(count), [np.zeros(L)] * N, sc.threshold,
                                            self.confidence, 0.0, [per_segment] * N)

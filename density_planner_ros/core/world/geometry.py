@@ -107,10 +107,14 @@ def inside(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
     return np.einsum("...k,...k->...", diff, diff) < radii**2
 
 
+def surface_distances(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
+    """Signed distance (..., M) from each position to each obstacle's surface."""
+    centers, radii = obstacle_arrays(obstacles)
+    return np.linalg.norm(positions[..., None, :] - centers, axis=-1) - radii
+
+
 def clearance(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
     """Signed distance (...,) from each position to the nearest obstacle surface."""
-    centers, radii = obstacle_arrays(obstacles)
-    if radii.size == 0:
+    if not len(obstacles):
         return np.full(positions.shape[:-1], np.inf)
-    dist = np.linalg.norm(positions[..., None, :] - centers, axis=-1) - radii
-    return dist.min(axis=-1)
+    return surface_distances(positions, obstacles).min(axis=-1)
