@@ -23,6 +23,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from density_planner_ros.analysis.figures import save_figure
 from density_planner_ros.resources import share_path
 
 NODES = ("risk_estimator", "reference_planner", "replanner", "simulator")
@@ -549,11 +550,7 @@ def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path)
                  f"min clearance {summary['min_clearance_m'] or math.inf:.2f} m, path "
                  f"{summary['path_length_m']:.2f} m{rep_text}")
     fig.tight_layout(rect=(0, 0.1, 1, 1))
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def demo_overrides(world, world_file: str | Path, *, estimator: str | None = None,

@@ -56,6 +56,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from density_planner_ros.analysis.figures import save_figure
 from density_planner_ros.core.model.config import (ConfigError, SystemConfig, load_system_config,
                                              read_yaml_file, validated_vector)
 from density_planner_ros.core.world.geometry import Obstacle, surface_distances
@@ -634,11 +635,7 @@ class EvaluationReport:
         b.set_ylabel("mean collision probability (95 % CP interval)")
         b.set_title(f"{self.system}: safety ({self.settings.rollouts} rollouts per plan)")
         fig.tight_layout()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        return path
+        return save_figure(fig, path, dpi=120)
 
 
 # ----------------------------------------------------------------- the evaluation

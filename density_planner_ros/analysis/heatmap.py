@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
+from density_planner_ros.analysis.figures import save_figure  # noqa: E402
 from density_planner_ros.core.density.flow import FlowModel  # noqa: E402
 from density_planner_ros.core.world.geometry import inside  # noqa: E402
 from density_planner_ros.core.risk.ground_truth import sample_trajectories  # noqa: E402
@@ -64,9 +65,7 @@ def render(scenario: RiskScenario, flow: FlowModel, out_dir: str | Path, *, samp
         ax.set_ylabel("y [m]")
     fig.suptitle("Estimated density of the reachable positions (marginal in xy)")
     fig.tight_layout()
-    paths.append(out / "density_xy.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "density_xy.png"))
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.8), sharex=True, sharey=True)
     for t, pos, w in clouds[::3]:
@@ -89,7 +88,5 @@ def render(scenario: RiskScenario, flow: FlowModel, out_dir: str | Path, *, samp
         ax.set_ylabel("y [m]")
     ax1.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    paths.append(out / "density_trajectory.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "density_trajectory.png"))
     return paths

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from density_planner_ros.analysis.figures import save_figure
 from density_planner_ros.analysis.bag_eval.comparison import BagEvaluation
 
 def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
@@ -85,11 +86,7 @@ def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
                  f"{s['agree']}/{s['compared']} recomputed risks agree; min clearance "
                  f"{mc if mc is not None else float('nan'):.3f} m")
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=100)
 
 
 def write_outputs(ev: BagEvaluation, out_dir: str | Path) -> dict[str, str]:
