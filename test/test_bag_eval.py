@@ -122,7 +122,9 @@ def test_bag_eval_reproduces_nonzero_online_risks(synthetic_bag, tmp_path):
     assert ev.plans[1].initial_std == pytest.approx(list(np.asarray(cfg.initial_std) * 0.9))
     # another estimator: a statistical comparison (plain Monte Carlo through the same flow):
     # the same decisions, and the same magnitude where Monte Carlo can see the risk at all
-    ev2 = evaluate_bag(path, estimator="monte_carlo", samples=20000, rtol=0.5, kinds=["safe"])
+    # (40,000 samples: without a hit Monte Carlo bounds the risk by 3 / n only, under
+    # gamma = 1e-4 from 30,000 on; its verdict is decided on that bound as online)
+    ev2 = evaluate_bag(path, estimator="monte_carlo", samples=40000, rtol=0.5, kinds=["safe"])
     assert all(p.valid and p.same_decision for p in ev2.plans), ev2.table()
     big = max(ev2.plans, key=lambda p: p.online_risk)
     assert big.online_risk > 1e-2 and big.agree, ev2.table()

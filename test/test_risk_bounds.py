@@ -223,6 +223,26 @@ def test_monte_carlo_error_bar_is_the_binomial_one(rare):
                                                                    truth.standard_error())
 
 
+def test_monte_carlo_without_a_hit_is_bounded_by_the_rule_of_three(rare):
+    """Plain Monte Carlo that misses a touch probability of about 7e-4 (200 samples: most
+    seeds see no hit) must not certify the plan: 0 of n bounds the probability by
+    -ln(0.05) / n = 0.015 only, far above gamma = 1e-4."""
+    sc, truth = rare
+    assert truth.collision_probability > 3e-4
+    flow = ExactFlow(sc.config)
+    misses = [r for r in (make_estimator("monte_carlo", samples=200, seed=s).estimate(sc, flow)
+                          for s in range(8)) if r.total_risk == 0.0]
+    assert len(misses) >= 3
+    floor = -math.log(0.05) / 200
+    for r in misses:
+        assert r.valid and not r.safe
+        assert r.total_risk_upper >= floor and r.collision_probability_upper >= floor
+        assert r.segments[0].risk_upper >= floor       # the disc is met in segment 0
+    # with a hit the usual bounds apply, and the estimate is the sample mean
+    hit = make_estimator("monte_carlo", samples=20_000, seed=0).estimate(sc, flow)
+    assert hit.total_risk > 0 and hit.total_risk_upper >= hit.total_risk
+
+
 def test_no_calibration_means_invalid_never_safe():
     sc = scenario_from_dict({**BASE, "obstacles": [{"center": [5.0, 5.0], "radius": 0.1}]})
 

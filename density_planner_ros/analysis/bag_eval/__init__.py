@@ -80,7 +80,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
     for n, (t, kind, pid, msg) in enumerate(todo):
         rep_t, rep = contents.reports[kind].get(pid, (None, None))
         r = recompute(t, msg, (rep_t, rep))
-        abs_diff, rel_diff, agree, same = compare(rep, r.valid, r.risk, r.threshold, rtol, atol)
+        abs_diff, rel_diff, agree, same = compare(rep, r.valid, r.risk, r.safe, rtol, atol)
         executed, segs, exec_clear, exec_hit = (outcome.executed(contents, pid)
                                                 if kind == "safe" else (False, 0, None, False))
         p = config.position_dim
@@ -93,7 +93,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             online_estimator=rep.estimator if rep is not None else "",
             online_samples=int(rep.samples) if rep is not None else 0,
             threshold=r.threshold, risk=r.risk, valid=r.valid,
-            safe=bool(r.valid and r.risk is not None and r.risk <= r.threshold),
+            safe=r.safe,
             reason=r.reason, estimator=r.estimator, flow=r.flow, samples=r.samples, seed=seed,
             compute_time_s=r.compute_time_s, uncertainty_source=r.uncertainty_source,
             initial_std=list(r.uncertainty.std),

@@ -10,10 +10,11 @@ from density_planner_ros.analysis.bag_eval.reading import bad_events_text
 from density_planner_ros.core.world.geometry import Obstacle
 
 
-def compare(online: Any, valid: bool, risk: float | None, threshold: float, rtol: float,
+def compare(online: Any, valid: bool, risk: float | None, safe: bool, rtol: float,
             atol: float) -> tuple[float | None, float | None, bool | None, bool | None]:
     """(absolute difference, relative difference, numbers agree, same safe/unsafe decision)
-    of a recomputed risk and the online report ``online`` (None: no report).
+    of a recomputed risk and its verdict ``safe`` (the estimator's, decided on its upper
+    bound as online) and the online report ``online`` (None: no report).
 
     Two valid numbers agree within ``atol + rtol * max``; an online refusal agrees with a
     recomputation that cannot estimate either; a plan refused online for when it arrived
@@ -24,7 +25,7 @@ def compare(online: Any, valid: bool, risk: float | None, threshold: float, rtol
         abs_diff = abs(risk - value)
         rel_diff = abs_diff / max(abs(value), abs(risk), 1e-300) if abs_diff else 0.0
         return (abs_diff, rel_diff, bool(abs_diff <= atol + rtol * max(abs(value), abs(risk))),
-                bool((risk <= threshold) == bool(online.safe)))
+                bool(safe == bool(online.safe)))
     if online is not None and not online.valid and str(online.invalid_kind) != "stale":
         return None, None, not valid, not valid    # both say "cannot estimate"
     return None, None, None, None

@@ -26,6 +26,7 @@ class Recomputation:
     threshold: float
     risk: float | None = None        #: total risk, None unless valid
     valid: bool = False
+    safe: bool = False               #: the estimator's verdict (on its upper bound)
     reason: str = ""
     compute_time_s: float = 0.0
     uncertainty_source: str = "config default"
@@ -134,6 +135,7 @@ class Recomputer:
                                                        seed=self.seed)
             res = self._estimators[key].estimate(scenario, fl)
             out.valid, out.reason, out.compute_time_s = res.valid, res.reason, res.compute_time_s
+            out.safe = bool(res.valid and res.safe)
             out.risk = res.total_risk if res.valid else None
             out.segment_risks = [float(s.risk) for s in res.segments]
         except (ConfigError, ValueError) as exc:

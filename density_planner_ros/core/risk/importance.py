@@ -34,7 +34,8 @@ from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
                                                 reach_radius, reference_states)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
-                                                  upper_bound, with_point_estimates, z_value)
+                                                  upper_bound, with_point_estimates, z_value,
+                                                  zero_count_bound)
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.systems import TrackingSystem
 
@@ -295,6 +296,12 @@ class PlanGeometry:
         return np.where(followed, c, np.inf)
 
 
+def support_corners(D: int) -> np.ndarray:
+    """The 2^D corners of the unit cube of the support (none beyond 12 dimensions): random
+    samples of the support miss its faces, where the farthest reach is."""
+    return np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
+
+
 class Tallies:
     """The two tallies of one estimate, over the same weighted samples: ``bound`` counts
     the obstacles inflated by the flow model's calibrated error (the upper bounds and the
@@ -348,11 +355,12 @@ class TrajectoryEstimator(Estimator):
                           geo.unknown_from)
 
     def _fill(self, sc: RiskScenario, geo: PlanGeometry, result: RiskResult, tally: Tallies,
-              t0: float) -> None:
-        """Bounds and verdicts from the inflated tally, estimates from the nominal one."""
+              t0: float, floors: np.ndarray | None = None) -> None:
+        """Bounds and verdicts from the inflated tally, estimates from the nominal one;
+        ``floors``: see :meth:`WeightedTally.segments_out`."""
         elapsed = (time.perf_counter() - t0) / max(sc.segments, 1)
         args = (sc.threshold, self.confidence, result.excluded_mass, [elapsed] * sc.segments)
-        segments, plan = tally.bound.segments_out(*args)
+        segments, plan = tally.bound.segments_out(*args, floors=floors)
         if tally.nominal is not tally.bound:
             segments, plan = with_point_estimates((segments, plan),
                                                   tally.nominal.segments_out(*args))
@@ -372,12 +380,22 @@ class TrajectoryEstimator(Estimator):
 
 class MonteCarloEstimator(TrajectoryEstimator):
     """Samples of the initial distribution itself through the flow model: the fraction
-    inside each obstacle (weights 1)."""
+    inside each obstacle (weights 1).
+
+    No sample inside an obstacle the support can reach is not evidence of safety: it bounds
+    the probability by -ln(1 - confidence) / n only (the rule of three: 3e-3 at 1,000
+    samples at 95 %), so a segment with an obstacle in reach and no hit gets that bound, and
+    plain Monte Carlo certifies such a plan against gamma = 1e-4 only from 30,000 samples.
+    In reach: within the reach radius (widened by ``REACH_WIDEN``) of the pushes of the
+    samples and of the support's corners, as the importance estimator's pre-filter."""
 
     name = "monte_carlo"
     bound_method = ("one-sided normal bound on the sample mean (at least the Poisson bound "
-                    "of the colliding samples) + the excluded tail mass; obstacles inflated "
-                    "by the flow model's calibrated error")
+                    "of the colliding samples; -ln(1 - confidence) / n where an obstacle is "
+                    "in reach and no sample hit) + the excluded tail mass; obstacles "
+                    "inflated by the flow model's calibrated error")
+    #: the reach radius of the support's pushes is widened by this factor for the floors
+    REACH_WIDEN = 1.2
 
     def _run(self, sc: RiskScenario, flow: FlowModel, result: RiskResult,
              margins: np.ndarray, cache: PrefixCache | None) -> None:
@@ -385,10 +403,16 @@ class MonteCarloEstimator(TrajectoryEstimator):
         rng = np.random.default_rng(self.seed)
         geo = self._geometry(sc, flow, margins)
         u = sc.uncertainty.sample_unit(self.samples, rng)
-        geo.set_reach(u, 1.0)     # exact for these samples: only they are counted
+        D = u.shape[1]
+        corners = support_corners(D)
+        # a wider pre-filter than the samples need: counting stays exact for them
+        geo.set_reach(np.concatenate([u, corners]), self.REACH_WIDEN)
+        in_reach = geo.active.reshape(sc.segments, -1).any(axis=1)
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         self._tally(geo, iter([(u, np.ones(u.shape[0]))]), tally)
-        self._fill(sc, geo, result, tally, t0)
+        self._fill(sc, geo, result, tally, t0,
+                   floors=np.where(in_reach, zero_count_bound(u.shape[0], self.confidence),
+                                   0.0))
 
 
 class ImportanceEstimator(TrajectoryEstimator):
@@ -481,7 +505,7 @@ class ImportanceEstimator(TrajectoryEstimator):
                     for f in self.ROUNDS]
         n_final = self.samples - n_pilot - sum(n_rounds)
         spacing = max(n_pilot, 1) ** (-1.0 / D)
-        corners = np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
+        corners = support_corners(D)
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
         geo.set_reach(seen_u, self.REACH_WIDEN)
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)

@@ -190,6 +190,14 @@ def poisson_ratio(count: int, confidence: float) -> float:
     return float(chi2.ppf(confidence, 2 * (count + 1)) / 2.0 / count)
 
 
+def zero_count_bound(n: int, confidence: float) -> float:
+    """Upper confidence bound of a probability none of ``n`` plain (unweighted) samples hit:
+    the Poisson (Garwood) bound of 0 events over n, -ln(1 - confidence) / n (the "rule of
+    three" at 95 %)."""
+    from scipy.stats import chi2
+    return float(chi2.ppf(confidence, 2) / 2.0 / max(n, 1))
+
+
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided Clopper-Pearson interval of a binomial rate k / n at ``confidence``."""
     a = 1.0 - confidence
@@ -272,8 +280,14 @@ class WeightedTally:
         return float(self._stats("o")[0][-1])
 
     def segments_out(self, threshold: float, confidence: float, excluded: float,
-                     times: list[float]) -> tuple[list[SegmentRisk], dict[str, float]]:
-        """The segments and the plan's figures (total std error, bounds, touch probability)."""
+                     times: list[float], floors: np.ndarray | None = None
+                     ) -> tuple[list[SegmentRisk], dict[str, float]]:
+        """The segments and the plan's figures (total std error, bounds, touch probability).
+
+        ``floors`` (N,): per segment, the least upper bound a figure that no sample
+        contributed to may claim (:func:`zero_count_bound` where plain samples could reach
+        an obstacle but none did; 0 where nothing is in reach); a prefix and the plan take
+        the largest floor of their segments."""
         h, h_se, h_n = self._stats("h")
         H, H_se, H_n = self._stats("H")
         c, c_se, c_n = self._stats("c")
@@ -283,23 +297,30 @@ class WeightedTally:
         # the unknown mass of states not followed by segment j, bounded like the rest
         extra = [excluded + (upper_bound(o[j], o_se[j], int(o_n[j]), confidence, 0.0)
                              if o_n[j] else 0.0) for j in range(self.segments)]
+        floor = np.zeros(self.segments) if floors is None else np.asarray(floors, float)
+        prefix_floor = np.maximum.accumulate(floor)
+
+        def bound(mean: float, se: float, count: float, j: int, least: float) -> float:
+            up = upper_bound(mean, se, int(count), confidence, extra[j])
+            return max(up, least + extra[j]) if count == 0 else up
+
         out = []
         for j in range(self.segments):
-            prefix_up = upper_bound(H[j], H_se[j], int(H_n[j]), confidence, extra[j])
+            prefix_up = bound(H[j], H_se[j], H_n[j], j, prefix_floor[j])
             out.append(SegmentRisk(
                 j, float(h[j]), self.per_step[j] / n, bool(prefix_up <= threshold), times[j],
                 std_error=float(h_se[j]),
-                risk_upper=upper_bound(h[j], h_se[j], int(h_n[j]), confidence, extra[j]),
+                risk_upper=bound(h[j], h_se[j], h_n[j], j, floor[j]),
                 # an importance-weighted mean of an indicator can pass 1 when the event is
                 # near certain; a probability is reported clipped to [0, 1]
                 prefix_upper=prefix_up, collision_probability=min(1.0, float(c[j])),
-                collision_probability_upper=min(1.0, upper_bound(
-                    c[j], c_se[j], int(c_n[j]), confidence, extra[j]))))
+                collision_probability_upper=min(1.0, bound(c[j], c_se[j], c_n[j], j,
+                                                           floor[j]))))
         last = self.segments - 1
         plan = {"std_error": float(H_se[last]), "total_risk_upper": out[last].prefix_upper,
                 "collision_probability": min(1.0, float(a[last])),
-                "collision_probability_upper": min(1.0, upper_bound(
-                    a[last], a_se[last], int(a_n[last]), confidence, extra[last])),
+                "collision_probability_upper": min(1.0, bound(
+                    a[last], a_se[last], a_n[last], last, prefix_floor[last])),
                 "unknown_mass": float(o[last])}
         return out, plan
 
