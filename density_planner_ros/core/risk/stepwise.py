@@ -21,7 +21,9 @@ plans that share a prefix). Terms:
 ``barycentric`` and ``nearest`` interpolate in the error space. The disturbance is uniform
 and constant, so a sample's joint density is proportional to its error density given its
 own disturbance; mixing neighbours with different disturbances is the marginal in the
-interior of the reachable set and errs high (towards "unsafe") at its rim.
+interior of the reachable set and may err at its rim. (Measured on the car's rare case,
+README Fig. 5: the joint variant errs higher at the sample counts it can afford, so the
+error-space estimator's bias is mostly its linear interpolation's, not the mixing.)
 ``barycentric_joint`` interpolates in the joint space, where the hull points are uniform
 in (error, disturbance) and Eq. 4's ratio integrates the joint density over both.
 
