@@ -418,7 +418,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if args.jobs < 1:
             raise UsageError("--jobs must be >= 1")
         report = evaluate(args.system, seed=args.seed, config_path=args.config,
-                          family=args.family, progress=not args.quiet, jobs=args.jobs, scheduler=args.scheduler,
+                          family=args.family, progress=not args.quiet, jobs=args.jobs,
+                          scheduler=args.scheduler,
                           envs=args.envs,
                           rollouts=args.rollouts,
                           methods=tuple(args.methods) if args.methods else None,

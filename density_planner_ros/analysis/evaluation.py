@@ -296,12 +296,13 @@ def _merged(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, An
     return out
 
 
-def family_section(data: Mapping[str, Any], system: str, family: str, file: Path
-                   ) -> dict[str, Any]:
+def family_section(data: Mapping[str, Any], system: str, family: str, file: Path) -> Any:
     """The system's section of the evaluation config with the family's changes applied.
 
     A family is a mapping of changes to every system's section (``families`` in
-    config/evaluation.yaml); the sections themselves are the default family's."""
+    config/evaluation.yaml); the sections themselves are the default family's. A section
+    that is not a mapping is returned as it is, for :meth:`EnvironmentSpec.from_dict` to
+    refuse."""
     families = data.get("families") or {DEFAULT_FAMILY: {}}
     if not isinstance(families, Mapping) or not all(
             isinstance(v, Mapping) or v is None for v in families.values()):
@@ -310,9 +311,7 @@ def family_section(data: Mapping[str, Any], system: str, family: str, file: Path
         raise ConfigError(f"{file}: unknown environment family {family!r}; expected one of "
                           f"{sorted(families)}")
     section = data[system]
-    if not isinstance(section, Mapping):
-        raise ConfigError(f"evaluation config: {system} must be a mapping")
-    return _merged(section, families[family] or {})
+    return _merged(section, families[family] or {}) if isinstance(section, Mapping) else section
 
 
 def load_evaluation_config(system: str, path: str | Path | None = None,

@@ -70,6 +70,7 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
             raise ConfigError(f"unknown plan kind {k!r}; expected one of {list(PLAN_TOPICS)}")
     contents = read_bag(path, kinds, namespace)
     config, t0 = contents.config, contents.t0
+    p = config.position_dim
     outcome = run_outcome(contents)
     recompute = Recomputer(contents, estimator, samples, flow, seed)
     todo = sorted(((t, kind, pid, msg) for kind in kinds
@@ -83,7 +84,6 @@ def evaluate_bag(path: str | Path, *, estimator: str | None = None, samples: int
         abs_diff, rel_diff, agree, same = compare(rep, r.valid, r.risk, r.safe, rtol, atol)
         executed, segs, exec_clear, exec_hit = (outcome.executed(contents, pid)
                                                 if kind == "safe" else (False, 0, None, False))
-        p = config.position_dim
         out.append(PlanEval(
             kind=kind, plan_id=pid, t_s=(t - t0) * 1e-9,
             segments=int(len(np.asarray(msg.controls)) // config.control_dim),

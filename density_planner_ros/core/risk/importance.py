@@ -329,6 +329,9 @@ class TrajectoryEstimator(Estimator):
 
     #: samples per batch of the estimate (a chunk's pushed states stay in cache)
     CHUNK = 16_384
+    #: the reach radius of the pushed support samples is widened by this factor for the
+    #: pre-filter of the (segment, step, obstacle) triples in reach
+    REACH_WIDEN = 1.2
     grid_capable = True
 
     def __init__(self, samples: int = 1000, seed: int = 0, resimulate: bool = True,
@@ -394,8 +397,6 @@ class MonteCarloEstimator(TrajectoryEstimator):
                     "of the colliding samples; -ln(1 - confidence) / n where an obstacle is "
                     "in reach and no sample hit) + the excluded tail mass; obstacles "
                     "inflated by the flow model's calibrated error")
-    #: the reach radius of the support's pushes is widened by this factor for the floors
-    REACH_WIDEN = 1.2
 
     def _run(self, sc: RiskScenario, flow: FlowModel, result: RiskResult,
              margins: np.ndarray, cache: PrefixCache | None) -> None:
@@ -403,10 +404,8 @@ class MonteCarloEstimator(TrajectoryEstimator):
         rng = np.random.default_rng(self.seed)
         geo = self._geometry(sc, flow, margins)
         u = sc.uncertainty.sample_unit(self.samples, rng)
-        D = u.shape[1]
-        corners = support_corners(D)
         # a wider pre-filter than the samples need: counting stays exact for them
-        geo.set_reach(np.concatenate([u, corners]), self.REACH_WIDEN)
+        geo.set_reach(np.concatenate([u, support_corners(u.shape[1])]), self.REACH_WIDEN)
         in_reach = geo.active.reshape(sc.segments, -1).any(axis=1)
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         self._tally(geo, iter([(u, np.ones(u.shape[0]))]), tally)
@@ -472,8 +471,6 @@ class ImportanceEstimator(TrajectoryEstimator):
     MAX_PROPOSAL_SAMPLES = 5_000
     #: spread of a fitted component, in units of its weighted hits' standard deviation
     INFLATE = 2.0
-    #: the pilot's reach radius is widened by this factor for the pre-filter
-    REACH_WIDEN = 1.2
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10,
                  max_samples: int | None = None, target_rel_error: float = 0.25, **kwargs):

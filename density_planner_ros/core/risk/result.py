@@ -194,8 +194,7 @@ def zero_count_bound(n: int, confidence: float) -> float:
     """Upper confidence bound of a probability none of ``n`` plain (unweighted) samples hit:
     the Poisson (Garwood) bound of 0 events over n, -ln(1 - confidence) / n (the "rule of
     three" at 95 %)."""
-    from scipy.stats import chi2
-    return float(chi2.ppf(confidence, 2) / 2.0 / max(n, 1))
+    return -math.log(1.0 - confidence) / max(n, 1)
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

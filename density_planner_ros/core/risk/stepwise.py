@@ -207,9 +207,9 @@ class InterpolationEstimator(StepwiseEstimator):
         if not self.joint:
             x, w = self.hull_points(e, log_rho, rng)
             return ratio_estimate(system.position_from_error(x, q_ref), w, centers, radii)
-        # scale every coordinate to unit spread: Delaunay's empty-sphere rule is metric, and
+        # a disturbance coordinate that does not vary would leave the hull without volume;
+        # the rest is scaled to unit spread: Delaunay's empty-sphere rule is metric, and
         # errors of millimetres beside disturbances of tenths would give slivers
-        # (a disturbance coordinate that does not vary would leave the hull without volume)
         d = d[:, np.ptp(d, axis=0) > 0]
         z = np.concatenate([e, d], axis=1)
         mean, scale = z.mean(axis=0), z.std(axis=0)
