@@ -1,7 +1,8 @@
 """Risk you can trust (issue 14): the default estimator against true-system ground truth on
 rare-event cases, with its upper bound's coverage and the safe verdict.
 
-    python benchmarks/risk_coverage.py [--suite rare|grid] [--seeds 10] [--samples 1000]
+    python benchmarks/risk_coverage.py [--suite rare|grid] [--seeds 10] [--first-seed 0]
+        [--samples 1000]
         [--flow network|exact] [--estimator importance] [--model-margin auto]
         [--cases '*.yaml'] [--out benchmarks/results] [--fresh-truth] [--truth-only]
         [--record-truth]
@@ -33,7 +34,8 @@ the cases near 1e-5 need 2 * 10^7 each, 6-10 min); the estimates then take secon
 
 Estimates: ``--estimator`` (default importance, 1,000 samples, model_margin 'auto') on the
 ``--flow`` model (default the learned network; ``exact`` is the closed loop without model
-error) over seeds 0..``--seeds``-1. Per case: the truth (standard error, Clopper-Pearson
+error) over seeds ``--first-seed`` (0) .. +``--seeds``-1 (settings are tuned on other
+seeds than the reported 0..9). Per case: the truth (standard error, Clopper-Pearson
 interval of the touch probability), mean estimate / truth and its range over seeds, the
 fraction of seeds whose ``total_risk_upper`` is at least the truth, mean collision
 probability / truth's, median compute time, whether the estimate is exactly 0 where the
@@ -218,8 +220,8 @@ def finite(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def case_row(f: Path, sc, truth: dict, results: list) -> dict:
-    """Per-case figures of the estimates against the truth."""
+def case_row(f: Path, sc, truth: dict, results: list, first_seed: int = 0) -> dict:
+    """Per-case figures of the estimates against the truth (seeds from ``first_seed`` on)."""
     T, T_se, T_cp = truth["total_risk"], truth["standard_error"], truth["collision_probability"]
     T_up = T + Z95 * T_se
     valid = [r for r in results if r.valid]
@@ -243,7 +245,7 @@ def case_row(f: Path, sc, truth: dict, results: list) -> dict:
                           "segment_risks": [float(s_.risk) for s_ in r.segments] if r.valid else None,
                           "safe": r.safe, "model_margin": r.model_margin,
                           "samples_used": r.samples_used, "compute_time_s": r.compute_time_s}
-                         for s, r in enumerate(results)],
+                         for s, r in enumerate(results, start=first_seed)],
            "median_time_s": statistics.median(r.compute_time_s for r in results),
            "safe_count": sum(r.safe for r in results)}
     row["false_safe"] = row["safe_count"] if T_up > sc.threshold else 0
@@ -376,6 +378,8 @@ def margin_arg(text: str) -> float | str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="estimator seeds first..first+seeds-1 (tune on others than 0..9)")
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--flow", default="network", choices=FLOWS)
     ap.add_argument("--estimator", default="importance", choices=sorted(ESTIMATORS))
@@ -420,12 +424,13 @@ def main() -> int:
                            model_margin=args.model_margin).estimate(sc, flows[sc.system])
         results = [make_estimator(args.estimator, samples=args.samples, seed=s,
                                   model_margin=args.model_margin).estimate(sc, flows[sc.system])
-                   for s in tqdm(range(args.seeds), desc=f.stem, unit="seed", leave=False)]
-        rows.append(case_row(f, sc, truth[f.name], results))
+                   for s in tqdm(range(args.first_seed, args.first_seed + args.seeds),
+                                 desc=f.stem, unit="seed", leave=False)]
+        rows.append(case_row(f, sc, truth[f.name], results, args.first_seed))
 
     s = summary(rows)
     settings = {"estimator": args.estimator, "flow": args.flow, "samples": args.samples,
-                "seeds": args.seeds, "model_margin": args.model_margin,
+                "seeds": args.seeds, "first_seed": args.first_seed, "model_margin": args.model_margin,
                 "truth": {"seed": TRUTH_SEED, "minimum": TRUTH_MINIMUM, "rel_se": TRUTH_REL_SE},
                 "truth_wall_time_s": total_wall, "truth_computed_now": timing["computed"]}
     print(f"\n{args.estimator} on the {args.flow} flow, {args.samples} samples, {args.seeds} "

@@ -208,6 +208,73 @@ def test_resimulated_point_estimate_matches_the_true_system_where_the_network_is
         make_estimator("importance", resimulate="yes")
 
 
+def _case(name: str):
+    """A benchmark case's scenario and its recorded true-system truth."""
+    case = Path(__file__).resolve().parents[1] / "benchmarks" / "cases" / f"{name}.yaml"
+    return load_scenario(case), float(yaml.safe_load(case.read_text())["ground_truth"]["total_risk"])
+
+
+def test_a_collision_on_the_rim_of_the_support_is_not_lost_at_the_default_budget():
+    """Hovercraft, a sphere met 0.12 s in: the colliding initial states lie on the rim of
+    the 7-D support (truth 2.5e-5 from 2e7 true-system rollouts, benchmarks/cases). A
+    proposal spanned by the pilot's first few hits kept their chance clustering in the
+    coordinates that do not matter and read 0.07-0.35x the truth on a third of the seeds;
+    following the distribution there it must not collapse on any."""
+    sc, truth = _case("hovercraft_rim_early")
+    flow = make_flow("network", sc.config)
+    res = [make_estimator("importance", seed=s).estimate(sc, flow) for s in range(20, 36)]
+    ratios = np.array([r.total_risk for r in res]) / truth
+    assert all(r.valid for r in res)
+    assert 0.8 <= ratios.mean() <= 1.5, ratios
+    assert np.sum(ratios < 0.35) <= 1, ratios
+    assert sum(r.total_risk_upper >= truth for r in res) >= 14
+
+
+def test_the_search_frees_the_coordinates_a_collision_does_not_depend_on():
+    """Of the rim case's coordinates (4 error, 3 disturbance), its collision depends on
+    the lateral error alone this early: moving the others to the mode keeps the heaviest
+    hits inside, moving the lateral error there does not; the bisection's states collide,
+    lie no farther from the mode and are more likely than the hits they came from."""
+    from density_planner_ros.core.risk.importance import ImportanceEstimator
+    sc, _ = _case("hovercraft_rim_early")
+    flow = make_flow("network", sc.config)
+    est = ImportanceEstimator(samples=1000, seed=0)
+    margins = np.zeros((2, sc.steps_per_segment))        # first segment, chained ones
+    geo = est._geometry(sc, flow, margins)
+    rng = np.random.default_rng(0)
+    u = rng.uniform(size=(20_000, 7))
+    geo.set_reach(u, 1.2)
+    c = geo.clearances(u)
+    w = sc.uncertainty.unit_density(u)
+    free, reach = est._coordinate_search(geo, u, c, w, steps=4)
+    assert list(free) == [(0, 0)]
+    assert not free[(0, 0)][1] and free[(0, 0)][4:].all()
+    pts = reach[(0, 0)]
+    assert np.all(geo.clearances(pts)[:, 0, 0] < 0)
+    hit = np.flatnonzero(c[:, 0, 0] < 0)
+    elite = u[hit[np.argsort(-w[hit])[:est.elite]]]         # where the search starts
+    assert np.abs(pts[:, 1] - 0.5).min() <= np.abs(elite[:, 1] - 0.5).min()
+    assert sc.uncertainty.unit_density(pts).max() > w[hit].max()
+
+
+def test_the_adaptive_size_is_fixed_before_the_estimate_draws():
+    """The estimate's size comes from the pilot's and the rounds' samples: the budget where
+    the verdict is not open (a threshold far above the risk), the cap where the target
+    error cannot be met, in between otherwise."""
+    sc, _ = _case("hovercraft_turn_two")
+    flow = make_flow("network", sc.config)
+    corners = 2 ** 7
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "benchmarks" / "cases"
+                           / "hovercraft_turn_two.yaml").read_text())
+    closed = scenario_from_dict({**data, "threshold": 0.5})
+    assert make_estimator("importance", seed=1).estimate(closed, flow).samples_used == 1000 + corners
+    tight = make_estimator("importance", seed=1, target_rel_error=0.01).estimate(sc, flow)
+    assert tight.samples_used == 8000
+    sizes = {make_estimator("importance", seed=s).estimate(sc, flow).samples_used
+             for s in range(4)}
+    assert sizes <= set(range(1000 + corners, 8001)) and len(sizes) > 1
+
+
 def test_monte_carlo_error_bar_is_the_binomial_one(rare):
     sc, truth = rare
     res = make_estimator("monte_carlo", samples=200_000, seed=4).estimate(sc, ExactFlow(sc.config))

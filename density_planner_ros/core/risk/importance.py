@@ -34,7 +34,7 @@ from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
                                                 reach_radius, reference_states)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
-                                                  upper_bound, with_point_estimates, z_value,
+                                                  with_point_estimates, z_value,
                                                   zero_count_bound)
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.systems import TrackingSystem
@@ -429,20 +429,25 @@ class ImportanceEstimator(TrajectoryEstimator):
        weighted by rho_0 / q, a cross-entropy step towards the zero-variance proposal
        rho_0 1{hit} / P, or boxes while there are fewer than ``elite`` hits), sharing the
        draws in proportion to the square root of their estimated probability (at least a
-       tenth of the largest's). Pairs nobody hit yet are near misses: the ``NEAR_MISSES`` closest (by
-       clearance) share ``NEAR_SHARE`` of the draws, boxes around their closest samples;
-       pairs farther off get nothing, so a world of far obstacles does not dilute the
-       search;
+       tenth of the largest's). In the coordinates a pair's collisions do not depend on
+       (:meth:`_coordinate_search`) its components follow the distribution itself, and
+       its first boxes reach as far towards the mode as its collisions do. Pairs
+       nobody hit yet are near misses: the ``NEAR_MISSES`` closest (by clearance) share
+       ``NEAR_SHARE`` of the draws, boxes around their closest samples; pairs farther off
+       get nothing, so a world of far obstacles does not dilute the search;
     3. estimate: fresh samples from the same construction over everything seen, mixed
        with a defensive share (half the initial distribution itself, half uniform over
        the support), each component contributing a fixed share of the draws (a
        deterministic mixture: unbiased with the mixture density in the weights, and its
        variance is at most the i.i.d. one the error bar assumes). The defensive share
        bounds every weight by 2 / DEFENSIVE;
-    4. adaptive size: while the plan's relative standard error exceeds
-       ``target_rel_error`` and the verdict is open (the upper bound above a tenth of the
-       threshold, the lower bound below the threshold), the estimate draws as many samples
-       again from the same proposal, up to ``max_samples`` in all.
+    4. adaptive size, fixed before the estimate draws: from the pilot's and the rounds'
+       weighted samples, the plan risk's relative standard error is predicted at
+       the budget's estimate size; where it exceeds ``target_rel_error`` and the verdict
+       is open (the upper bound above a tenth of the threshold, the lower bound below the
+       threshold), the estimate draws (predicted / target)^2 times as many, up to
+       ``max_samples`` in all. The estimate's own samples never decide its size, so it
+       stays unbiased (a stopping rule on them would not).
 
     Every proposal depends only on earlier rounds, so the estimate is unbiased for the
     flow model. A pair no sample can reach gets exactly zero.
@@ -471,6 +476,10 @@ class ImportanceEstimator(TrajectoryEstimator):
     MAX_PROPOSAL_SAMPLES = 5_000
     #: spread of a fitted component, in units of its weighted hits' standard deviation
     INFLATE = 2.0
+    #: a free coordinate's proposal is the distribution's own spread times this
+    FREE_INFLATE = 1.5
+    #: bisection steps of the first round's search towards the mode (:meth:`_coordinate_search`)
+    SEARCH_STEPS = 4
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10,
                  max_samples: int | None = None, target_rel_error: float = 0.25, **kwargs):
@@ -514,8 +523,12 @@ class ImportanceEstimator(TrajectoryEstimator):
         stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
         for r, n_r in enumerate(n_rounds):
             q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
-            comps = self._components(seen_u, seen_c, unc.unit_density(seen_u) / q_seen,
-                                     spacing, fitted=r > 0, near_share=self.NEAR_SHARE[min(r, 1)])
+            weight = unc.unit_density(seen_u) / q_seen
+            free, reach = self._coordinate_search(geo, seen_u, seen_c, weight,
+                                                  self.SEARCH_STEPS if r == 0 else 0)
+            comps = self._components(seen_u, seen_c, weight, spacing, fitted=r > 0,
+                                     near_share=self.NEAR_SHARE[min(r, 1)], free=free,
+                                     reach=reach, unc=unc)
             stage = _Proposal(unc, comps, self.DEFENSIVE)
             u, _ = stage.draw(n_r, rng)
             stages.append((n_r, stage))
@@ -523,43 +536,139 @@ class ImportanceEstimator(TrajectoryEstimator):
             seen_c = np.concatenate([seen_c, geo.clearances(u)])
         # the seen samples as draws of the deterministic mixture of all stages' proposals
         q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
-        comps = self._components(seen_u, seen_c, unc.unit_density(seen_u) / q_seen, spacing,
-                                 fitted=True, near_share=self.NEAR_SHARE[1])
+        weight = unc.unit_density(seen_u) / q_seen
+        free, _ = self._coordinate_search(geo, seen_u, seen_c, weight, 0)
+        comps = self._components(seen_u, seen_c, weight, spacing, fitted=True,
+                                 near_share=self.NEAR_SHARE[1], free=free, reach={}, unc=unc)
         proposal = _Proposal(unc, comps, self.DEFENSIVE)
-        drawn = 0
-        batch = max(n_final, 1)
-        while True:
-            u, w = proposal.draw(batch, rng)
-            self._tally(geo, iter([(u, w)]), tally)
-            drawn += batch
-            if not self._keep_going(tally.bound, sc.threshold, result.excluded_mass,
-                                    seen_u.shape[0] + drawn):
-                break
-            batch = min(drawn, self.max_samples - seen_u.shape[0] - drawn)
-            if batch <= 0:
-                break
+        n_final = self._final_size(geo, seen_u, seen_c, unc.unit_density(seen_u) / q_seen,
+                                   max(n_final, 1), sc.threshold)
+        u, w = proposal.draw(n_final, rng)
+        self._tally(geo, iter([(u, w)]), tally)
         self._fill(sc, geo, result, tally, t0)
-        result.samples_used = seen_u.shape[0] + drawn
+        result.samples_used = seen_u.shape[0] + n_final
 
-    def _keep_going(self, tally: WeightedTally, threshold: float, excluded: float,
-                    used: int) -> bool:
-        """Whether the adaptive estimate needs more samples (see the class docstring)."""
-        if used >= self.max_samples or tally.relative_error() <= self.target_rel_error:
-            return False
-        mean, se, count = tally._stats("H")
-        up = upper_bound(mean[-1], se[-1], int(count[-1]), self.confidence, excluded)
-        low = mean[-1] - z_value(self.confidence) * se[-1]
-        return up > 0.1 * threshold and low < threshold
+    def _final_size(self, geo: PlanGeometry, u: np.ndarray, clear: np.ndarray,
+                    weight: np.ndarray, n: int, threshold: float) -> int:
+        """The estimate's sample count, decided before it draws (see the class docstring).
+
+        ``u``, ``clear``, ``weight``: the pilot's and the refinement rounds' samples, their
+        clearances (n, N, M) and weights rho_0 / q; ``n``: the budget's share. The plan's
+        risk (steps inside the inflated obstacles, what the verdict bounds) is counted for
+        the samples that touch one. Deciding from the estimate's own samples instead (draw
+        more while they look uncertain) would stop early on the draws that happen to look
+        precise -- mostly those that missed the heavy weights -- and bias it low."""
+        hit = (clear < 0).any(axis=(1, 2))
+        steps = np.zeros(len(u))
+        if hit.any():
+            steps[hit] = geo.hits(u[hit])[0].sum(axis=(1, 2))
+        f = weight * steps
+        p = float(f.mean())
+        if not p > 0:
+            return n
+        se = float(f.std(ddof=1)) / math.sqrt(len(f))
+        z = z_value(self.confidence)
+        if not (p + z * se > 0.1 * threshold and p - z * se < threshold):
+            return n                                  # the verdict is not open
+        rel = se / p * math.sqrt(len(f) / n)          # predicted at n final samples
+        if rel <= self.target_rel_error:
+            return n
+        cap = self.max_samples - u.shape[0]
+        return int(max(n, min(cap, math.ceil(n * (rel / self.target_rel_error) ** 2))))
+
+    def _coordinate_search(self, geo: PlanGeometry, u: np.ndarray, clear: np.ndarray,
+                           weight: np.ndarray, steps: int
+                           ) -> tuple[dict[tuple[int, int], np.ndarray],
+                                      dict[tuple[int, int], np.ndarray]]:
+        """Per hit pair: the coordinates its collisions do not depend on (a bool mask), and
+        (``steps`` > 0) colliding states nearer the distribution's mode.
+
+        The first hits of a rare collision are few and lie where the pilot happened to
+        land: clustered by chance in the coordinates that do not matter to it (a heading
+        error, a disturbance, for an obstacle beside the route), and far out on the rim in
+        those that do, where the density is orders of magnitude below that of the colliding
+        states nearer the mode, which hold the probability. A proposal spanned or fitted by
+        those hits alone leaves that mass unsampled: its estimate is low on most draws and
+        rarely much too high. So each of the ``elite`` heaviest hits is moved towards the
+        mode one coordinate at a time: a coordinate is free when moving it all the way
+        keeps at least half of them inside (the proposal then follows the distribution
+        there, :meth:`_free`); in the others bisection (``steps`` halvings) finds how far
+        the collision reaches towards the mode, and those colliding states widen the
+        pair's first boxes (structural reliability's design point, searched coordinate by
+        coordinate, without a gradient). One clearance evaluation of elite x D states per
+        step for all pairs together; where the search errs the proposal loses
+        efficiency, never unbiasedness."""
+        pairs = []
+        for j, i, c in _reached_pairs(clear):
+            idx = np.flatnonzero(c < 0)
+            if idx.size:
+                pairs.append((j, i, u[idx[np.argsort(-weight[idx], kind="stable")[:self.elite]]]))
+        if not pairs:
+            return {}, {}
+        D = u.shape[1]
+        diag = np.arange(D)
+
+        def moved(t: list[np.ndarray]) -> list[np.ndarray]:
+            """Each pair's hits (k, D) repeated per coordinate d, coordinate d moved the
+            fraction t[p][d, k] of the way to the mode: (D, k, D)."""
+            out = []
+            for (_, _, base), tp in zip(pairs, t):
+                x = np.repeat(base[None], D, axis=0)
+                x[diag, :, diag] = base.T + tp * (0.5 - base.T)
+                out.append(x)
+            return out
+
+        def collides(t: list[np.ndarray]) -> list[np.ndarray]:
+            xs = moved(t)
+            c = geo.clearances(np.concatenate([x.reshape(-1, D) for x in xs]))
+            ends = np.cumsum([0] + [x.shape[0] * x.shape[1] for x in xs])
+            return [c[a:b, j, i].reshape(D, -1) < 0
+                    for (j, i, _), a, b in zip(pairs, ends[:-1], ends[1:])]
+
+        ones = [np.ones((D, len(base))) for _, _, base in pairs]
+        still = collides(ones)
+        free = {(j, i): s_.mean(axis=1) >= 0.5 for (j, i, _), s_ in zip(pairs, still)}
+        if steps <= 0:
+            return free, {}
+        lo = [np.where(s_, 1.0, 0.0) for s_ in still]         # collides there
+        hi = ones
+        for _ in range(steps):
+            mid = [0.5 * (a + b) for a, b in zip(lo, hi)]
+            hit = collides(mid)
+            lo = [np.where(h, m, a) for h, m, a in zip(hit, mid, lo)]
+            hi = [np.where(h, b, m) for h, m, b in zip(hit, mid, hi)]
+        reach = {(j, i): x.reshape(-1, D) for (j, i, _), x in zip(pairs, moved(lo))}
+        return free, reach
+
+    def _free(self, comp: Any, free: np.ndarray | None, unc: Any) -> Any:
+        """``comp`` following the distribution in the ``free`` coordinates: a box spans
+        them whole; a fitted normal is centred on the mode there with ``FREE_INFLATE``
+        times the distribution's spread (a truncated normal's in unit coordinates, 1 / (2
+        cut); a uniform disturbance's becomes nearly flat), so the weights stay bounded."""
+        if free is None or not free.any():
+            return comp
+        if isinstance(comp, _BoxMixture):
+            lo, hi = comp.lo.copy(), comp.hi.copy()
+            lo[:, free], hi[:, free] = 0.0, 1.0
+            return _BoxMixture(lo, hi)
+        spread = np.full(free.size, 10.0)                   # uniform coordinates
+        spread[:unc.error_dim] = 1.0 / (2.0 * unc.cut)
+        mean, sd = comp.mean.copy(), comp.sd.copy()
+        mean[free] = 0.5
+        sd[free] = np.maximum(sd[free], self.FREE_INFLATE * spread[free])
+        return _TruncatedNormal(mean, sd)
 
     def _components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
-                    spacing: float, *, fitted: bool, near_share: float
+                    spacing: float, *, fitted: bool, near_share: float,
+                    free: dict[tuple[int, int], np.ndarray],
+                    reach: dict[tuple[int, int], np.ndarray], unc: Any
                     ) -> list[tuple[float, Any]]:
         """(share, component) of a proposal built from the samples seen so far (see the
         class docstring); shares sum to 1 over the returned components."""
         hit_comps: list[tuple[float, Any]] = []
         near: list[tuple[float, np.ndarray]] = []          # (closest clearance, clearances)
         n = u.shape[0]
-        for _, _, c in _reached_pairs(clear):
+        for j, i, c in _reached_pairs(clear):
             hit = c < 0
             k = int(hit.sum())
             if k == 0:
@@ -574,7 +683,9 @@ class ImportanceEstimator(TrajectoryEstimator):
                                                               self.MARGINS[0] * spacing))
             else:
                 margins = self.MARGINS if fitted else self.MARGINS[:1]
-                comp = _BoxMixture(*_boxes(u[hit], [f * spacing for f in margins]))
+                pts = np.concatenate([u[hit], reach.get((j, i), u[:0])])
+                comp = _BoxMixture(*_boxes(pts, [f * spacing for f in margins]))
+            comp = self._free(comp, free.get((j, i)), unc)
             hit_comps.append((value, comp))
         near.sort(key=lambda x: x[0])
         near_comps = []
