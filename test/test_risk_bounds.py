@@ -233,7 +233,7 @@ def test_a_collision_on_the_rim_of_the_support_is_not_lost_at_the_default_budget
 def test_the_search_frees_the_coordinates_a_collision_does_not_depend_on():
     """Of the rim case's coordinates (4 error, 3 disturbance), its collision depends on
     the lateral error alone this early: moving the others to the mode keeps the heaviest
-    hits inside, moving the lateral error there does not; the bisection's states collide,
+    hits inside, moving the lateral error there does not; the search's states collide,
     lie no farther from the mode and are more likely than the hits they came from."""
     from density_planner_ros.core.risk.importance import ImportanceEstimator
     sc, _ = _case("hovercraft_rim_early")
@@ -246,10 +246,11 @@ def test_the_search_frees_the_coordinates_a_collision_does_not_depend_on():
     geo.set_reach(u, 1.2)
     c = geo.clearances(u)
     w = sc.uncertainty.unit_density(u)
-    free, reach = est._coordinate_search(geo, u, c, w, steps=4)
-    assert list(free) == [(0, 0)]
-    assert not free[(0, 0)][1] and free[(0, 0)][4:].all()
-    pts = reach[(0, 0)]
+    found: dict = {}
+    est._coordinate_search(geo, u, c, w, found)
+    assert list(found) == [(0, 0)]
+    free, pts = found[(0, 0)]
+    assert not free[1] and free[4:].all()
     assert np.all(geo.clearances(pts)[:, 0, 0] < 0)
     hit = np.flatnonzero(c[:, 0, 0] < 0)
     elite = u[hit[np.argsort(-w[hit])[:est.elite]]]         # where the search starts

@@ -202,12 +202,15 @@ class TrackingSystem:
         Returns (e (steps+1, n_samples, n), log rho_t - log rho_0 (steps+1, n_samples)).
         """
         e0 = np.asarray(e0, dtype=float)
+        rows = np.asarray(u_ref, dtype=float).reshape(-1, self.m)
+        # one reference for all samples when they share its controls (the usual case):
+        # the same arithmetic, broadcast, at half the cost per step
+        ref_u = rows[0] if rows.shape[0] and np.all(rows == rows[:1]) else None
         u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e0.shape[:-1] + (self.m,))
         d = np.asarray(d, dtype=float)
-        q_ref0 = np.zeros(e0.shape[:-1] + (self.n,))
-        q0 = self.state_from_error(e0, q_ref0)
-        q = q0
-        q_ref = q_ref0
+        q = self.state_from_error(e0, np.zeros(e0.shape[:-1] + (self.n,)))
+        q_ref = np.zeros(self.n) if ref_u is not None else np.zeros(e0.shape[:-1] + (self.n,))
+        step_u = ref_u if ref_u is not None else u_ref
         es = np.empty((steps + 1,) + e0.shape)
         logr = np.zeros((steps + 1,) + e0.shape[:-1])
         es[0] = e0
@@ -217,6 +220,6 @@ class TrackingSystem:
                 logr[k + 1] = logr[k] - self.dt * self.divergence(e, d, u_ref)
             u = self.controller_from_error(e, u_ref, d)
             q = self.euler_step(q, u)
-            q_ref = self.euler_step(q_ref, u_ref)
+            q_ref = self.euler_step(q_ref, step_u)
             es[k + 1] = self.error(q, q_ref)
         return es, logr

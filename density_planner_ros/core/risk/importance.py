@@ -210,11 +210,12 @@ class PlanGeometry:
             out[:, j, cols] = np.minimum.reduceat(dist[order], starts, axis=0).T
         return out
 
-    def hits(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def hits(self, u: np.ndarray, resimulate: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(inflated, nominal): each (n, N, L), the number of obstacles each sample is
         inside per step, with the obstacles inflated by the model margin and as given (the
         same array when the margin is zero); 0 for samples not followed, which
-        ``self.unknown_from`` tells."""
+        ``self.unknown_from`` tells. ``resimulate=False``: the flow model's counts only
+        (no re-simulation of the inflated hits, :meth:`_resimulate`)."""
         out = np.zeros((u.shape[0], self.N, self.L), dtype=np.float32)
         nominal = out if self.r2_nominal is None else np.zeros_like(out)
         if self.M == 0:
@@ -237,7 +238,7 @@ class PlanGeometry:
             out[:, j, steps[rows] - 1] += count(self.r2[j][steps[t_idx] - 1, o_idx])
             if self.r2_nominal is not None:
                 nominal[:, j, steps[rows] - 1] += count(self.r2_nominal[o_idx])
-        if self.exact is not None:
+        if self.exact is not None and resimulate:
             self._resimulate(u, out, nominal)
         return out, nominal
 
@@ -478,8 +479,8 @@ class ImportanceEstimator(TrajectoryEstimator):
     INFLATE = 2.0
     #: a free coordinate's proposal is the distribution's own spread times this
     FREE_INFLATE = 1.5
-    #: bisection steps of the first round's search towards the mode (:meth:`_coordinate_search`)
-    SEARCH_STEPS = 4
+    #: fractions of the way to the mode the search tries (:meth:`_coordinate_search`)
+    SEARCH_LEVELS = 4
 
     def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10,
                  max_samples: int | None = None, target_rel_error: float = 0.25, **kwargs):
@@ -521,14 +522,14 @@ class ImportanceEstimator(TrajectoryEstimator):
             return
         seen_c = geo.clearances(seen_u)                                    # (n, N, M)
         stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
+        found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         for r, n_r in enumerate(n_rounds):
             q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
             weight = unc.unit_density(seen_u) / q_seen
-            free, reach = self._coordinate_search(geo, seen_u, seen_c, weight,
-                                                  self.SEARCH_STEPS if r == 0 else 0)
+            self._coordinate_search(geo, seen_u, seen_c, weight, found)
             comps = self._components(seen_u, seen_c, weight, spacing, fitted=r > 0,
-                                     near_share=self.NEAR_SHARE[min(r, 1)], free=free,
-                                     reach=reach, unc=unc)
+                                     near_share=self.NEAR_SHARE[min(r, 1)], found=found,
+                                     unc=unc)
             stage = _Proposal(unc, comps, self.DEFENSIVE)
             u, _ = stage.draw(n_r, rng)
             stages.append((n_r, stage))
@@ -537,12 +538,11 @@ class ImportanceEstimator(TrajectoryEstimator):
         # the seen samples as draws of the deterministic mixture of all stages' proposals
         q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
         weight = unc.unit_density(seen_u) / q_seen
-        free, _ = self._coordinate_search(geo, seen_u, seen_c, weight, 0)
+        self._coordinate_search(geo, seen_u, seen_c, weight, found)
         comps = self._components(seen_u, seen_c, weight, spacing, fitted=True,
-                                 near_share=self.NEAR_SHARE[1], free=free, reach={}, unc=unc)
+                                 near_share=self.NEAR_SHARE[1], found=found, unc=unc)
         proposal = _Proposal(unc, comps, self.DEFENSIVE)
-        n_final = self._final_size(geo, seen_u, seen_c, unc.unit_density(seen_u) / q_seen,
-                                   max(n_final, 1), sc.threshold)
+        n_final = self._final_size(geo, seen_u, seen_c, weight, max(n_final, 1), sc.threshold)
         u, w = proposal.draw(n_final, rng)
         self._tally(geo, iter([(u, w)]), tally)
         self._fill(sc, geo, result, tally, t0)
@@ -561,7 +561,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         hit = (clear < 0).any(axis=(1, 2))
         steps = np.zeros(len(u))
         if hit.any():
-            steps[hit] = geo.hits(u[hit])[0].sum(axis=(1, 2))
+            steps[hit] = geo.hits(u[hit], resimulate=False)[0].sum(axis=(1, 2))
         f = weight * steps
         p = float(f.mean())
         if not p > 0:
@@ -577,11 +577,12 @@ class ImportanceEstimator(TrajectoryEstimator):
         return int(max(n, min(cap, math.ceil(n * (rel / self.target_rel_error) ** 2))))
 
     def _coordinate_search(self, geo: PlanGeometry, u: np.ndarray, clear: np.ndarray,
-                           weight: np.ndarray, steps: int
-                           ) -> tuple[dict[tuple[int, int], np.ndarray],
-                                      dict[tuple[int, int], np.ndarray]]:
-        """Per hit pair: the coordinates its collisions do not depend on (a bool mask), and
-        (``steps`` > 0) colliding states nearer the distribution's mode.
+                           weight: np.ndarray,
+                           found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]
+                           ) -> None:
+        """Add to ``found``, for every pair hit for the first time: the coordinates its
+        collisions do not depend on (a bool mask (D,)) and colliding states nearer the
+        distribution's mode (k, D).
 
         The first hits of a rare collision are few and lie where the pilot happened to
         land: clustered by chance in the coordinates that do not matter to it (a heading
@@ -590,55 +591,39 @@ class ImportanceEstimator(TrajectoryEstimator):
         states nearer the mode, which hold the probability. A proposal spanned or fitted by
         those hits alone leaves that mass unsampled: its estimate is low on most draws and
         rarely much too high. So each of the ``elite`` heaviest hits is moved towards the
-        mode one coordinate at a time: a coordinate is free when moving it all the way
-        keeps at least half of them inside (the proposal then follows the distribution
-        there, :meth:`_free`); in the others bisection (``steps`` halvings) finds how far
-        the collision reaches towards the mode, and those colliding states widen the
-        pair's first boxes (structural reliability's design point, searched coordinate by
-        coordinate, without a gradient). One clearance evaluation of elite x D states per
-        step for all pairs together; where the search errs the proposal loses
-        efficiency, never unbiasedness."""
+        mode one coordinate at a time, to ``SEARCH_LEVELS`` fractions of the way, all in
+        one clearance evaluation for all new pairs: a coordinate is free when moving it
+        all the way keeps at least half of them inside (the proposal then follows the
+        distribution there, :meth:`_free`); in the others the farthest colliding move
+        widens the pair's boxes (structural reliability's design point, searched
+        coordinate by coordinate, without a gradient). Where the search errs the proposal
+        loses efficiency, never unbiasedness."""
         pairs = []
         for j, i, c in _reached_pairs(clear):
             idx = np.flatnonzero(c < 0)
-            if idx.size:
+            if idx.size and (j, i) not in found:
                 pairs.append((j, i, u[idx[np.argsort(-weight[idx], kind="stable")[:self.elite]]]))
         if not pairs:
-            return {}, {}
+            return
         D = u.shape[1]
-        diag = np.arange(D)
-
-        def moved(t: list[np.ndarray]) -> list[np.ndarray]:
-            """Each pair's hits (k, D) repeated per coordinate d, coordinate d moved the
-            fraction t[p][d, k] of the way to the mode: (D, k, D)."""
-            out = []
-            for (_, _, base), tp in zip(pairs, t):
-                x = np.repeat(base[None], D, axis=0)
-                x[diag, :, diag] = base.T + tp * (0.5 - base.T)
-                out.append(x)
-            return out
-
-        def collides(t: list[np.ndarray]) -> list[np.ndarray]:
-            xs = moved(t)
-            c = geo.clearances(np.concatenate([x.reshape(-1, D) for x in xs]))
-            ends = np.cumsum([0] + [x.shape[0] * x.shape[1] for x in xs])
-            return [c[a:b, j, i].reshape(D, -1) < 0
-                    for (j, i, _), a, b in zip(pairs, ends[:-1], ends[1:])]
-
-        ones = [np.ones((D, len(base))) for _, _, base in pairs]
-        still = collides(ones)
-        free = {(j, i): s_.mean(axis=1) >= 0.5 for (j, i, _), s_ in zip(pairs, still)}
-        if steps <= 0:
-            return free, {}
-        lo = [np.where(s_, 1.0, 0.0) for s_ in still]         # collides there
-        hi = ones
-        for _ in range(steps):
-            mid = [0.5 * (a + b) for a, b in zip(lo, hi)]
-            hit = collides(mid)
-            lo = [np.where(h, m, a) for h, m, a in zip(hit, mid, lo)]
-            hi = [np.where(h, b, m) for h, m, b in zip(hit, mid, hi)]
-        reach = {(j, i): x.reshape(-1, D) for (j, i, _), x in zip(pairs, moved(lo))}
-        return free, reach
+        levels = np.arange(1, self.SEARCH_LEVELS + 1) / self.SEARCH_LEVELS     # (T,)
+        T = levels.size
+        xs = []
+        for _, _, base in pairs:              # (T, D, k, D): level, moved coordinate, hit
+            x = np.broadcast_to(base, (T, D) + base.shape).copy()
+            for d in range(D):
+                x[:, d, :, d] = base[:, d] + levels[:, None] * (0.5 - base[:, d])
+            xs.append(x)
+        c = geo.clearances(np.concatenate([x.reshape(-1, D) for x in xs]))
+        ends = np.cumsum([0] + [x.size // D for x in xs])
+        for (j, i, base), x, a, b in zip(pairs, xs, ends[:-1], ends[1:]):
+            inside = c[a:b, j, i].reshape(T, D, -1) < 0
+            free = inside[-1].mean(axis=1) >= 0.5
+            # the farthest colliding level per (coordinate, hit); the hit itself if none
+            far = np.where(inside.any(axis=0), T - 1 - np.argmax(inside[::-1], axis=0), -1)
+            pts = [x[far[d, k], d, k] if far[d, k] >= 0 else base[k]
+                   for d in range(D) for k in range(base.shape[0])]
+            found[(j, i)] = (free, np.array(pts))
 
     def _free(self, comp: Any, free: np.ndarray | None, unc: Any) -> Any:
         """``comp`` following the distribution in the ``free`` coordinates: a box spans
@@ -660,8 +645,7 @@ class ImportanceEstimator(TrajectoryEstimator):
 
     def _components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
                     spacing: float, *, fitted: bool, near_share: float,
-                    free: dict[tuple[int, int], np.ndarray],
-                    reach: dict[tuple[int, int], np.ndarray], unc: Any
+                    found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]], unc: Any
                     ) -> list[tuple[float, Any]]:
         """(share, component) of a proposal built from the samples seen so far (see the
         class docstring); shares sum to 1 over the returned components."""
@@ -683,9 +667,9 @@ class ImportanceEstimator(TrajectoryEstimator):
                                                               self.MARGINS[0] * spacing))
             else:
                 margins = self.MARGINS if fitted else self.MARGINS[:1]
-                pts = np.concatenate([u[hit], reach.get((j, i), u[:0])])
-                comp = _BoxMixture(*_boxes(pts, [f * spacing for f in margins]))
-            comp = self._free(comp, free.get((j, i)), unc)
+                comp = _BoxMixture(*_boxes(np.concatenate([u[hit], found[(j, i)][1]]),
+                                           [f * spacing for f in margins]))
+            comp = self._free(comp, found[(j, i)][0], unc)
             hit_comps.append((value, comp))
         near.sort(key=lambda x: x[0])
         near_comps = []
