@@ -1,7 +1,7 @@
 """Risk you can trust (issue 14): the default estimator against true-system ground truth on
 rare-event cases, with its upper bound's coverage and the safe verdict.
 
-    python benchmarks/risk_coverage.py [--suite rare|grid] [--seeds 10] [--first-seed 0]
+    python benchmarks/risk_coverage.py [--suite rare|grid] [--seeds 30] [--first-seed 0]
         [--samples 1000]
         [--flow network|exact] [--estimator importance] [--model-margin auto]
         [--cases '*.yaml'] [--out benchmarks/results] [--fresh-truth] [--truth-only]
@@ -34,8 +34,10 @@ the cases near 1e-5 need 2 * 10^7 each, 6-10 min); the estimates then take secon
 
 Estimates: ``--estimator`` (default importance, 1,000 samples, model_margin 'auto') on the
 ``--flow`` model (default the learned network; ``exact`` is the closed loop without model
-error) over seeds ``--first-seed`` (0) .. +``--seeds``-1 (settings are tuned on other
-seeds than the reported 0..9). Per case: the truth (standard error, Clopper-Pearson
+error) over seeds ``--first-seed`` (0) .. +``--seeds`` (30) - 1; the settings were tuned on
+seeds 100-109, none of the reported ones. Thirty seeds, not ten: the mean of ten estimates
+whose weights are heavy-tailed moves by 0.05-0.1 between seed sets, the width of the
+accuracy band's margin. Per case: the truth (standard error, Clopper-Pearson
 interval of the touch probability), mean estimate / truth and its range over seeds, the
 fraction of seeds whose ``total_risk_upper`` is at least the truth, mean collision
 probability / truth's, median compute time, whether the estimate is exactly 0 where the
@@ -252,7 +254,10 @@ def case_row(f: Path, sc, truth: dict, results: list, first_seed: int = 0) -> di
     row["covered"] = int(np.sum(up >= T)) if T > 0 else None
     if T > 0 and valid:
         ratio = est / T
-        row.update(mean_ratio=float(est.mean() / T), ratio_min=float(ratio.min()),
+        row.update(mean_ratio=float(est.mean() / T),
+                   mean_ratio_se=float(ratio.std(ddof=1) / math.sqrt(ratio.size))
+                   if ratio.size > 1 else None,
+                   ratio_min=float(ratio.min()),
                    ratio_max=float(ratio.max()), ratios=ratio.tolist(),
                    upper_ratios=(up / T).tolist(), coverage=float(np.mean(up >= T)))
     if T_cp > 0 and valid and np.all(np.isfinite(cp)):
@@ -263,12 +268,16 @@ def case_row(f: Path, sc, truth: dict, results: list, first_seed: int = 0) -> di
 
 
 def fmt_ratio(row: dict, key: str) -> str:
+    """A ratio, with the standard error over the seeds where the row has one."""
     v = row.get(key)
-    return "n/a" if v is None else f"{v:.2f}"
+    if v is None:
+        return "n/a"
+    se = row.get(key + "_se")
+    return f"{v:.2f}" if se is None else f"{v:.2f} ± {se:.2f}"
 
 
 def table(rows: list[dict]) -> list[str]:
-    head = ("| case | sys | seg/obs | truth +- se (rollouts) | touch P [95 % CP] | mean est/truth "
+    head = ("| case | sys | seg/obs | truth +- se (rollouts) | touch P [95 % CP] | mean est/truth ± se "
             "| min..max | upper >= truth | touch ratio | median time | zero | safe |")
     out = [head, "|" + "---|" * 12]
     for r in rows:
@@ -377,7 +386,7 @@ def margin_arg(text: str) -> float | str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=30)
     ap.add_argument("--first-seed", type=int, default=0,
                     help="estimator seeds first..first+seeds-1 (tune on others than 0..9)")
     ap.add_argument("--samples", type=int, default=1000)
