@@ -6,7 +6,8 @@ For the car and the hovercraft, one 50-step segment (the first segment of
 config/scenarios/car_rare.yaml and hovercraft_straight_one.yaml), 1,000 samples:
 the faithful barycentric estimator (paper's network, Delaunay per step), the fast
 default (importance sampling through the all-steps network) and Monte Carlo through
-the same network, ``--repeats`` seeds each. Prints median time per segment, the
+the same network, ``--repeats`` seeds each, taking turns seed by seed (a noisy machine's
+slow spells fall on all three alike). Prints median time per segment, the
 speed-up over barycentric, and the error against true-system ground truth
 (median |estimate / truth - 1| and the range of estimate / truth; the truth is sized for a
 standard error of at most 1.5 %, 2 * 10^7 rollouts at most). Then a sweep over
@@ -93,9 +94,13 @@ def main() -> int:
         for f in flows.values():  # warm-up: first calls pay for allocation and imports
             make_estimator("monte_carlo", samples=100).estimate(sc, f)
         rows = {}
-        for label, est, flow in METHODS:
-            res = run(sc, flows, est, flow, args.samples,
-                      tqdm(range(args.repeats), desc=f"{system} {est}", leave=False))
+        # the estimators take turns seed by seed, so a slow spell of a noisy machine falls
+        # on all of them and the speed-ups compare like with like
+        by_method: dict[str, list] = {label: [] for label, _, _ in METHODS}
+        for s in tqdm(range(args.repeats), desc=system, unit="seed", leave=False):
+            for label, est, flow in METHODS:
+                by_method[label] += run(sc, flows, est, flow, args.samples, [s])
+        for label, res in by_method.items():
             ratio = np.array([r.total_risk / gt.total_risk for r in res])
             rows[label] = {"median_time_s": statistics.median(r.compute_time_s for r in res),
                            "median_abs_error": float(np.median(np.abs(ratio - 1))),

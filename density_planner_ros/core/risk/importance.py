@@ -41,6 +41,7 @@ from density_planner_ros.core.model.systems import TrackingSystem
 
 if TYPE_CHECKING:
     from density_planner_ros.core.density.flow import FlowModel
+    from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
 
 class PlanGeometry:
@@ -625,7 +626,7 @@ class ImportanceEstimator(TrajectoryEstimator):
                    for d in range(D) for k in range(base.shape[0])]
             found[(j, i)] = (free, np.array(pts))
 
-    def _free(self, comp: Any, free: np.ndarray | None, unc: Any) -> Any:
+    def _free(self, comp: Any, free: np.ndarray | None, unc: InitialUncertainty) -> Any:
         """``comp`` following the distribution in the ``free`` coordinates: a box spans
         them whole; a fitted normal is centred on the mode there with ``FREE_INFLATE``
         times the distribution's spread (a truncated normal's in unit coordinates, 1 / (2
@@ -645,8 +646,8 @@ class ImportanceEstimator(TrajectoryEstimator):
 
     def _components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
                     spacing: float, *, fitted: bool, near_share: float,
-                    found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]], unc: Any
-                    ) -> list[tuple[float, Any]]:
+                    found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]],
+                    unc: InitialUncertainty) -> list[tuple[float, Any]]:
         """(share, component) of a proposal built from the samples seen so far (see the
         class docstring); shares sum to 1 over the returned components."""
         hit_comps: list[tuple[float, Any]] = []
