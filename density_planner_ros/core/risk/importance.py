@@ -523,22 +523,25 @@ class ImportanceEstimator(TrajectoryEstimator):
             return
         seen_c = geo.clearances(seen_u)                                    # (n, N, M)
         stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
+        # rho_0 and every stage's density at the seen samples, extended as samples come
+        dens, pdfs = unc.unit_density(seen_u), [np.ones(seen_u.shape[0])]
         found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         for r, n_r in enumerate(n_rounds):
-            q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
-            weight = unc.unit_density(seen_u) / q_seen
+            # the seen samples as draws of the deterministic mixture of all stages so far
+            weight = dens / _mixture(stages, pdfs)
             self._coordinate_search(geo, seen_u, seen_c, weight, found)
             comps = self._components(seen_u, seen_c, weight, spacing, fitted=r > 0,
                                      near_share=self.NEAR_SHARE[min(r, 1)], found=found,
                                      unc=unc)
             stage = _Proposal(unc, comps, self.DEFENSIVE)
             u, _ = stage.draw(n_r, rng)
+            pdfs = [np.concatenate([p, b.pdf(u)]) for p, (_, b) in zip(pdfs, stages)]
             stages.append((n_r, stage))
             seen_u = np.concatenate([seen_u, u])
+            pdfs.append(stage.pdf(seen_u))
+            dens = np.concatenate([dens, unc.unit_density(u)])
             seen_c = np.concatenate([seen_c, geo.clearances(u)])
-        # the seen samples as draws of the deterministic mixture of all stages' proposals
-        q_seen = sum(n * b.pdf(seen_u) for n, b in stages) / sum(n for n, _ in stages)
-        weight = unc.unit_density(seen_u) / q_seen
+        weight = dens / _mixture(stages, pdfs)
         self._coordinate_search(geo, seen_u, seen_c, weight, found)
         comps = self._components(seen_u, seen_c, weight, spacing, fitted=True,
                                  near_share=self.NEAR_SHARE[1], found=found, unc=unc)
@@ -692,6 +695,12 @@ class ImportanceEstimator(TrajectoryEstimator):
             hit_total = 0.0
         out += [((1.0 - hit_total) / len(near_comps), comp) for comp in near_comps]
         return out
+
+
+def _mixture(stages: list[tuple[int, Any]], pdfs: list[np.ndarray]) -> np.ndarray:
+    """Density of the deterministic mixture of the stages (draw counts, proposals) at the
+    samples where ``pdfs`` holds each stage's density."""
+    return sum(n * p for (n, _), p in zip(stages, pdfs)) / sum(n for n, _ in stages)
 
 
 def _boxes(points: np.ndarray, margins: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
