@@ -143,8 +143,9 @@ def _json(out: subprocess.CompletedProcess) -> dict:
 
 @pytest.fixture(scope="module")
 def full_bag():
-    """The shipped car run, and where the chunk holding its /scenario ends: cuts and damage
-    after it leave the obstacles readable (however the recording laid out its chunks)."""
+    """The shipped car run, and where the chunks holding its /scenario and its first plan
+    end: cuts and damage after them leave the obstacles and a plan readable (however the
+    recording laid out its chunks)."""
     from mcap.reader import make_reader
 
     from density_planner_ros.bag.reader import BagReader
@@ -153,20 +154,29 @@ def full_bag():
     with BAG.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        scenario = next(m.log_time for _, ch, m in reader.iter_messages(topics=["/scenario"]))
+        first_at = {topic: next(m.log_time for _, _, m in reader.iter_messages(topics=[topic]))
+                    for topic in ("/scenario", "/reference_trajectory")}
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    first = next(i for i, c in enumerate(chunks) if c.message_end_time >= scenario)
+
+    def holding(t: int) -> int:
+        return next(i for i, c in enumerate(chunks) if c.message_end_time >= t)
+
+    def end(i: int) -> int:
+        return chunks[i].chunk_start_offset + chunks[i].chunk_length
+
+    first = holding(first_at["/scenario"])
+    plan = max(first, holding(first_at["/reference_trajectory"]))
     later = max(chunks[first + 1:], key=lambda c: c.chunk_length)   # the biggest one after it
     return {"bytes": BAG.read_bytes(), "messages": r.message_count,
-            "scenario_end": chunks[first].chunk_start_offset + chunks[first].chunk_length,
+            "scenario_end": end(first), "plan_end": end(plan),
             "later_chunk_middle": later.chunk_start_offset + later.chunk_length // 2}
 
 
 @pytest.mark.parametrize("fraction", [0.05, 0.5, 0.95])
 def test_truncated_bag_is_evaluated_and_replayed_as_far_as_it_is_readable(tmp_path, full_bag,
                                                                           fraction):
-    """Cut at a fraction of what follows the /scenario chunk."""
-    data, start = full_bag["bytes"], full_bag["scenario_end"]
+    """Cut at a fraction of what follows the chunk of the first plan (and the /scenario)."""
+    data, start = full_bag["bytes"], full_bag["plan_end"]
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: start + int((len(data) - start) * fraction)])
     ev = _bag_eval(cut, tmp_path)
