@@ -187,15 +187,19 @@ def test_resimulation_counts_the_inflated_samples_on_the_true_loop(rare):
     assert plain.resimulated == 0 and plain.exact is None
 
 
+def _case(name: str):
+    """A benchmark case's scenario, its recorded true-system truth and its file's mapping."""
+    case = Path(__file__).resolve().parents[1] / "benchmarks" / "cases" / f"{name}.yaml"
+    data = yaml.safe_load(case.read_text())
+    return load_scenario(case), float(data["ground_truth"]["total_risk"]), data
+
+
 def test_resimulated_point_estimate_matches_the_true_system_where_the_network_is_off():
     """A rare event decided late in a hovercraft plan (truth 2.0e-5 from 2e7 true-system
     rollouts, benchmarks/cases): millimetres of network error move the flow-model estimate
     by tens of percent; with the screened samples re-simulated the mean over seeds is
     within the accuracy band, and the bound still covers the truth."""
-    case = (Path(__file__).resolve().parents[1] / "benchmarks" / "cases"
-            / "hovercraft_late_rare.yaml")
-    sc = load_scenario(case)
-    truth = float(yaml.safe_load(case.read_text())["ground_truth"]["total_risk"])
+    sc, truth, _ = _case("hovercraft_late_rare")
     flow = make_flow("network", sc.config)
     res = [make_estimator("importance", seed=s).estimate(sc, flow) for s in range(4)]
     assert all(r.valid and r.resimulated > 0 for r in res)
@@ -208,19 +212,13 @@ def test_resimulated_point_estimate_matches_the_true_system_where_the_network_is
         make_estimator("importance", resimulate="yes")
 
 
-def _case(name: str):
-    """A benchmark case's scenario and its recorded true-system truth."""
-    case = Path(__file__).resolve().parents[1] / "benchmarks" / "cases" / f"{name}.yaml"
-    return load_scenario(case), float(yaml.safe_load(case.read_text())["ground_truth"]["total_risk"])
-
-
 def test_a_collision_on_the_rim_of_the_support_is_not_lost_at_the_default_budget():
     """Hovercraft, a sphere met 0.12 s in: the colliding initial states lie on the rim of
     the 7-D support (truth 2.5e-5 from 2e7 true-system rollouts, benchmarks/cases). A
     proposal spanned by the pilot's first few hits kept their chance clustering in the
     coordinates that do not matter and read 0.07-0.35x the truth on a third of the seeds;
     following the distribution there it must not collapse on any."""
-    sc, truth = _case("hovercraft_rim_early")
+    sc, truth, _ = _case("hovercraft_rim_early")
     flow = make_flow("network", sc.config)
     res = [make_estimator("importance", seed=s).estimate(sc, flow) for s in range(20, 36)]
     ratios = np.array([r.total_risk for r in res]) / truth
@@ -236,7 +234,7 @@ def test_the_search_frees_the_coordinates_a_collision_does_not_depend_on():
     hits inside, moving the lateral error there does not; the search's states collide,
     lie no farther from the mode and are more likely than the hits they came from."""
     from density_planner_ros.core.risk.importance import ImportanceEstimator
-    sc, _ = _case("hovercraft_rim_early")
+    sc, _, _ = _case("hovercraft_rim_early")
     flow = make_flow("network", sc.config)
     est = ImportanceEstimator(samples=1000, seed=0)
     margins = np.zeros((2, sc.steps_per_segment))        # first segment, chained ones
@@ -262,11 +260,9 @@ def test_the_adaptive_size_is_fixed_before_the_estimate_draws():
     """The estimate's size comes from the pilot's and the rounds' samples: the budget where
     the verdict is not open (a threshold far above the risk), the cap where the target
     error cannot be met, in between otherwise."""
-    sc, _ = _case("hovercraft_turn_two")
+    sc, _, data = _case("hovercraft_turn_two")
     flow = make_flow("network", sc.config)
     corners = 2 ** 7
-    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "benchmarks" / "cases"
-                           / "hovercraft_turn_two.yaml").read_text())
     closed = scenario_from_dict({**data, "threshold": 0.5})
     assert make_estimator("importance", seed=1).estimate(closed, flow).samples_used == 1000 + corners
     tight = make_estimator("importance", seed=1, target_rel_error=0.01).estimate(sc, flow)

@@ -270,11 +270,6 @@ class WeightedTally:
         var = np.maximum(self.sums[key + "2"] / n - mean**2, 0.0) / max(n - 1, 1)
         return mean, np.sqrt(var), self.sums["n" + key]
 
-    def relative_error(self) -> float:
-        """Standard error of the plan's risk over the risk (0 when nothing was hit)."""
-        mean, se, _ = self._stats("H")
-        return float(se[-1] / mean[-1]) if mean[-1] > 0 else 0.0
-
     def unknown_mass(self) -> float:
         """Estimated probability of the initial states the flow model could not follow."""
         return float(self._stats("o")[0][-1])
