@@ -430,6 +430,17 @@ def node_usage(factory: Callable[[], Node]) -> str:
             f"config/nodes/{name}.yaml, README 'Node parameters')\n\n{doc}")
 
 
+def _context_goes_down(wait: float = 2.0) -> bool:
+    """Whether the default context is shut down, or is within ``wait`` s (the signal
+    thread that shuts it down may still be running when the executor raises)."""
+    end = time.monotonic() + wait
+    while rclpy.ok():
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """rclpy.init, build the node, spin it on this thread until SIGINT/SIGTERM, clean up
     (``-h`` / ``--help`` before ``--ros-args``: print :func:`node_usage` and exit 0).
@@ -460,10 +471,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         print(f"[{name}] configuration error: {exc}", file=sys.stderr)
         code = 2
     except Exception:
-        # SIGINT/SIGTERM shut the context down from the signal handler; a callback that was
-        # publishing at that moment raises (the publisher's context is invalid). That is
-        # the shutdown racing the callback, not a failure: exit 0. Any other error propagates.
-        if rclpy.ok():
+        # SIGINT/SIGTERM shut the context down from rclpy's signal thread; a callback that
+        # was publishing, or the executor taking a message, at that moment raises (its
+        # handle is already invalid) -- sometimes before the context reads "not ok". That is
+        # the shutdown racing the executor, not a failure: exit 0. Any other error propagates.
+        if not _context_goes_down():
             raise
     finally:
         if node is not None:
