@@ -256,6 +256,38 @@ def test_the_search_frees_the_coordinates_a_collision_does_not_depend_on():
     assert sc.uncertainty.unit_density(pts).max() > w[hit].max()
 
 
+def test_the_search_finds_the_likely_collisions_at_the_disturbance_bounds():
+    """Two spheres decided in the second hovercraft segment; the one below the route is
+    hit where the vertical error is traded against the speed and climb disturbances, most
+    likely with both disturbances at their bounds (uniform: no less likely there) and the
+    errors near the mode. The pilot hits it only on the rim and at support corners; the
+    joint move (disturbances to their bounds, errors towards the mode together) must find
+    colliding states far more likely than any hit, and the boxes must span those, not the
+    corners (a box over every hit spans nearly the whole support)."""
+    from density_planner_ros.core.risk.importance import ImportanceEstimator, support_corners
+    sc, _, _ = _case("hovercraft_second_two")
+    flow = make_flow("network", sc.config)
+    est = ImportanceEstimator(samples=1000, seed=0)
+    geo = est._geometry(sc, flow, np.zeros((2, sc.steps_per_segment)))
+    rng = np.random.default_rng(0)
+    u = np.concatenate([rng.uniform(size=(2000, 7)), support_corners(7)])
+    geo.set_reach(u, 1.2)
+    c = geo.clearances(u)
+    density = sc.uncertainty.unit_density
+    w = density(u)
+    found: dict = {}
+    est._coordinate_search(geo, u, c, w, found)
+    hit = c[:, 1, 1] < 0
+    assert hit[-128:].any()                                 # corners are among the hits
+    _, pts = found[(1, 1)]
+    assert np.all(geo.clearances(pts)[:, 1, 1] < 0)
+    assert density(pts).max() > 1000 * w[hit].max()
+    kept = est._dense(np.concatenate([u[hit], pts]), sc.uncertainty)
+    assert not any(np.isin(k, (0.0, 1.0)).all() for k in kept)
+    assert kept[:, 5].max() <= 0.05 and kept[:, 4].min() >= 0.9   # at the bounds
+    assert density(kept).min() >= density(pts).max() / est.KEEP
+
+
 def test_the_adaptive_size_is_fixed_before_the_estimate_draws():
     """The estimate's size comes from the pilot's and the rounds' samples: the budget where
     the verdict is not open (a threshold far above the risk), the cap where the target

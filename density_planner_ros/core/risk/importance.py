@@ -433,7 +433,11 @@ class ImportanceEstimator(TrajectoryEstimator):
        draws in proportion to the square root of their estimated probability (at least a
        tenth of the largest's). In the coordinates a pair's collisions do not depend on
        (:meth:`_coordinate_search`) its components follow the distribution itself, and
-       its first boxes reach as far towards the mode as its collisions do. Pairs
+       its first boxes reach as far towards the mode as its collisions do (and as far as
+       a joint move takes them: the disturbances to their bounds, the errors towards the
+       mode together). A box spans only the colliding points within ``KEEP`` of the most
+       likely one (:meth:`_dense`); a fitted normal keeps ``WIDE`` of its draws at the
+       distribution's own spread (:meth:`_wide`). Pairs
        nobody hit yet are near misses: the ``NEAR_MISSES`` closest (by clearance) share
        ``NEAR_SHARE`` of the draws, boxes around their closest samples; pairs farther off
        get nothing, so a world of far obstacles does not dilute the search;
@@ -480,6 +484,12 @@ class ImportanceEstimator(TrajectoryEstimator):
     INFLATE = 2.0
     #: a free coordinate's proposal is the distribution's own spread times this
     FREE_INFLATE = 1.5
+    #: a box spans the colliding points at most this many times less likely than the
+    #: most likely one (:meth:`_dense`)
+    KEEP = 1000.0
+    #: share of a fitted component drawn at the distribution's spread (:meth:`_wide`):
+    #: a fit to a few heavy hits can be narrow where the collisions are not
+    WIDE = 0.3
     #: fractions of the way to the mode the search tries (:meth:`_coordinate_search`)
     SEARCH_LEVELS = 4
 
@@ -595,11 +605,14 @@ class ImportanceEstimator(TrajectoryEstimator):
         states nearer the mode, which hold the probability. A proposal spanned or fitted by
         those hits alone leaves that mass unsampled: its estimate is low on most draws and
         rarely much too high. So each of the ``elite`` heaviest hits is moved towards the
-        mode one coordinate at a time, to ``SEARCH_LEVELS`` fractions of the way, all in
-        one clearance evaluation for all new pairs: a coordinate is free when moving it
-        all the way keeps at least half of them inside (the proposal then follows the
-        distribution there, :meth:`_free`); in the others the farthest colliding move
-        widens the pair's boxes (structural reliability's design point, searched
+        mode one coordinate at a time, to ``SEARCH_LEVELS`` fractions of the way, and once
+        jointly (its disturbances to the bound on their side, its errors towards the mode
+        together: where a collision trades an error against a disturbance, the likely
+        collisions have the disturbance at its bound, no less likely there), all in one
+        clearance evaluation for all new pairs: a coordinate is free when moving it all
+        the way keeps at least half of them inside (the proposal then follows the
+        distribution there, :meth:`_free`); the farthest colliding moves widen the pair's
+        boxes (structural reliability's design point, searched
         coordinate by coordinate, without a gradient). Where the search errs the proposal
         loses efficiency, never unbiasedness."""
         pairs = []
@@ -612,21 +625,26 @@ class ImportanceEstimator(TrajectoryEstimator):
         D = u.shape[1]
         levels = np.arange(1, self.SEARCH_LEVELS + 1) / self.SEARCH_LEVELS     # (T,)
         T = levels.size
+        de = geo.unc.error_dim
         xs = []
-        for _, _, base in pairs:              # (T, D, k, D): level, moved coordinate, hit
-            x = np.broadcast_to(base, (T, D) + base.shape).copy()
+        for _, _, base in pairs:          # (T, D + 1, k, D): level, moved coordinate, hit
+            x = np.broadcast_to(base, (T, D + 1) + base.shape).copy()
             for d in range(D):
                 x[:, d, :, d] = base[:, d] + levels[:, None] * (0.5 - base[:, d])
+            # the joint move: the disturbances (uniform: their density is flat) pushed to
+            # the bound on their side, the errors towards the mode together
+            x[:, D, :, de:] = np.round(base[:, de:])
+            x[:, D, :, :de] = base[:, :de] + levels[:, None, None] * (0.5 - base[:, :de])
             xs.append(x)
         c = geo.clearances(np.concatenate([x.reshape(-1, D) for x in xs]))
         ends = np.cumsum([0] + [x.size // D for x in xs])
         for (j, i, base), x, a, b in zip(pairs, xs, ends[:-1], ends[1:]):
-            inside = c[a:b, j, i].reshape(T, D, -1) < 0
-            free = inside[-1].mean(axis=1) >= 0.5
-            # the farthest colliding level per (coordinate, hit); the hit itself if none
+            inside = c[a:b, j, i].reshape(T, D + 1, -1) < 0
+            free = inside[-1, :D].mean(axis=1) >= 0.5
+            # the farthest colliding level per (move, hit); the hit itself if none
             far = np.where(inside.any(axis=0), T - 1 - np.argmax(inside[::-1], axis=0), -1)
             pts = [x[far[d, k], d, k] if far[d, k] >= 0 else base[k]
-                   for d in range(D) for k in range(base.shape[0])]
+                   for d in range(D + 1) for k in range(base.shape[0])]
             found[(j, i)] = (free, np.array(pts))
 
     def _free(self, comp: Any, free: np.ndarray | None, unc: InitialUncertainty) -> Any:
@@ -640,12 +658,27 @@ class ImportanceEstimator(TrajectoryEstimator):
             lo, hi = comp.lo.copy(), comp.hi.copy()
             lo[:, free], hi[:, free] = 0.0, 1.0
             return _BoxMixture(lo, hi)
-        spread = np.full(free.size, 10.0)                   # uniform coordinates
-        spread[:unc.error_dim] = 1.0 / (2.0 * unc.cut)
+        if isinstance(comp, _Blend):
+            return _Blend(*((sh, self._free(c, free, unc)) for sh, c in comp.parts))
+        spread = _unit_spread(unc, free.size)
         mean, sd = comp.mean.copy(), comp.sd.copy()
         mean[free] = 0.5
         sd[free] = np.maximum(sd[free], self.FREE_INFLATE * spread[free])
         return _TruncatedNormal(mean, sd)
+
+    def _dense(self, points: np.ndarray, unc: InitialUncertainty) -> np.ndarray:
+        """The colliding ``points`` whose density is within ``KEEP`` of the densest one's:
+        the boxes span the states that hold the probability, not the support's corners or
+        the rim the pilot happened to hit first (which would spread the box over the whole
+        support and leave the mass near the mode to the defensive share)."""
+        log_d = np.log(np.maximum(unc.unit_density(points), 1e-300))
+        return points[log_d >= log_d.max() - math.log(self.KEEP)]
+
+    def _wide(self, comp: "_TruncatedNormal", unc: InitialUncertainty) -> "_TruncatedNormal":
+        """``comp`` with at least ``FREE_INFLATE`` times the distribution's spread in every
+        coordinate (same centre)."""
+        return _TruncatedNormal(comp.mean, np.maximum(comp.sd, self.FREE_INFLATE
+                                                      * _unit_spread(unc, comp.mean.size)))
 
     def _components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
                     spacing: float, *, fitted: bool, near_share: float,
@@ -669,10 +702,11 @@ class ImportanceEstimator(TrajectoryEstimator):
                 sd = np.sqrt(wts @ (u[hit] - mean) ** 2)
                 comp: Any = _TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
                                                               self.MARGINS[0] * spacing))
+                comp = _Blend(((1.0 - self.WIDE), comp), (self.WIDE, self._wide(comp, unc)))
             else:
                 margins = self.MARGINS if fitted else self.MARGINS[:1]
-                comp = _BoxMixture(*_boxes(np.concatenate([u[hit], found[(j, i)][1]]),
-                                           [f * spacing for f in margins]))
+                comp = _BoxMixture(*_boxes(self._dense(np.concatenate(
+                    [u[hit], found[(j, i)][1]]), unc), [f * spacing for f in margins]))
             comp = self._free(comp, found[(j, i)][0], unc)
             hit_comps.append((value, comp))
         near.sort(key=lambda x: x[0])
@@ -695,6 +729,15 @@ class ImportanceEstimator(TrajectoryEstimator):
             hit_total = 0.0
         out += [((1.0 - hit_total) / len(near_comps), comp) for comp in near_comps]
         return out
+
+
+def _unit_spread(unc: InitialUncertainty, D: int) -> np.ndarray:
+    """(D,) the distribution's spread per unit-cube coordinate: a truncated normal's
+    standard deviation, 1 / (2 cut); a uniform disturbance's is taken as 10 (a normal that
+    wide is nearly flat over [0, 1])."""
+    spread = np.full(D, 10.0)
+    spread[:unc.error_dim] = 1.0 / (2.0 * unc.cut)
+    return spread
 
 
 def _mixture(stages: list[tuple[int, Any]], pdfs: list[np.ndarray]) -> np.ndarray:
@@ -778,6 +821,30 @@ class _BoxMixture:
             return np.ones(u.shape[0])
         inb = np.all((u[:, None, :] >= self.lo) & (u[:, None, :] <= self.hi), axis=2)
         return (inb / np.prod(self.hi - self.lo, axis=1)).mean(axis=1)
+
+
+class _Blend:
+    """A mixture of components with fixed shares: ``pick`` chooses the part and is
+    rescaled to [0, 1) for it (a box mixture picks its box with it)."""
+
+    def __init__(self, *parts: tuple[float, Any]):
+        self.parts = parts
+        self.cum = np.cumsum([sh for sh, _ in parts])
+
+    def place(self, pick: np.ndarray, s: np.ndarray) -> np.ndarray:
+        k = np.minimum(np.searchsorted(self.cum, pick, side="right"), len(self.parts) - 1)
+        lo = np.concatenate([[0.0], self.cum])[k]
+        sub = np.clip((pick - lo) / np.asarray([sh for sh, _ in self.parts])[k], 0.0,
+                      np.nextafter(1.0, 0.0))
+        out = np.empty_like(s)
+        for i, (_, comp) in enumerate(self.parts):
+            m = k == i
+            if m.any():
+                out[m] = comp.place(sub[m], s[m])
+        return out
+
+    def pdf(self, u: np.ndarray) -> np.ndarray:
+        return sum(sh * comp.pdf(u) for sh, comp in self.parts)
 
 
 @dataclass(frozen=True)
