@@ -225,7 +225,11 @@ def test_corrupted_chunk_is_reported_and_skipped(tmp_path, full_bag):
     assert ev.returncode in (0, 3), ev.stderr
     report = _json(ev)
     info = report["bag_info"]
-    assert not info["complete"] and "CRC" in info["problem"], info
+    # zstd's own frame check or the chunk's CRC catches it, whichever sees it first (where
+    # the flipped bytes land in the compressed chunk decides which)
+    problem = info["problem"]
+    assert not info["complete"] and "corrupt chunk" in problem, info
+    assert "CRC" in problem or "decompression" in problem, info
     assert 0 < info["messages_read"] < full_bag["messages"]
     assert len(report["plans"]) >= 1 and report["run"]["odom_messages"] > 0
     rp = _replay(bad)
