@@ -110,8 +110,10 @@ def test_importance_sampling_is_unbiased(mid_scenario, mid_truth):
 
 def test_importance_proposal_components_sample_their_density():
     """The importance weights divide by the proposal density: each component's sampler and
-    density must agree (integral 1 over the unit cube, the same cell probabilities)."""
-    from density_planner_ros.core.risk.importance import _BoxMixture, _Proposal, _TruncatedNormal
+    density must agree (integral 1 over the unit cube, the same cell probabilities), a
+    blend of components too."""
+    from density_planner_ros.core.risk.importance import (_Blend, _BoxMixture, _Proposal,
+                                                          _TruncatedNormal)
     from density_planner_ros.core.model.uncertainty import InitialUncertainty
     rng = np.random.default_rng(7)
     tn = _TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3]))
@@ -129,7 +131,9 @@ def test_importance_proposal_components_sample_their_density():
 
         pdf = staticmethod(mix.pdf)
 
-    for comp in (tn, boxes, Drawn()):
+    # a blend picks its part and hands the rest of ``pick`` on to a box mixture's own pick
+    blend = _Blend((0.25, tn), (0.75, boxes))
+    for comp in (tn, boxes, blend, Drawn()):
         uniform = rng.uniform(size=(400_000, 3))
         assert comp.pdf(uniform).mean() == pytest.approx(1.0, abs=0.01)   # integral over cube
         pts = comp.place(rng.uniform(size=200_000), rng.uniform(size=(200_000, 3)))
