@@ -74,38 +74,71 @@ class LifecycleClient:
                                    self.node.create_client(ChangeState, f"{name}/change_state"))
         return self._clients[name]
 
-    def _call(self, client: Any, request: Any, timeout: float) -> Any | None:
-        deadline = time.monotonic() + timeout
+    #: a request without a reply for this long may have lost it [s] (see :meth:`_send`)
+    RESEND = 2.0
+
+    def _send(self, client: Any, request: Any, deadline: float) -> Any | None:
+        """``request`` sent once the service is there (None if it is not by ``deadline``).
+
+        A reply can be lost: a server that answers before DDS has matched this client's
+        reply reader drops it ("failed to send response (timeout): client will not receive
+        response" in its log), and the future never completes. So no caller waits on one
+        reply for its whole timeout: :meth:`state` asks again every ``RESEND`` s (get_state
+        is idempotent), :meth:`change` asks for the state (a transition must be requested
+        once)."""
         while not client.service_is_ready():
             if time.monotonic() > deadline or self.should_stop():
                 return None
             self.wait(_Never(), min(0.05, max(deadline - time.monotonic(), 0.0)))
-        future = client.call_async(request)
+        return client.call_async(request)
+
+    def _await(self, future: Any, until: float) -> bool:
+        """Wait for ``future`` until ``until`` (monotonic): whether it has its reply."""
         while not future.done():
-            left = deadline - time.monotonic()
+            left = until - time.monotonic()
             if left <= 0 or self.should_stop():
-                client.remove_pending_request(future)
-                return None
+                return False
             self.wait(future, min(left, 0.1))
-        return future.result()
+        return True
 
     def state(self, name: str, timeout: float = 10.0) -> str | None:
         """The node's state label (unconfigured, inactive, active, finalized); None when
         it does not answer within ``timeout``."""
-        reply = self._call(self._pair(name)[0], GetState.Request(), timeout)
-        return None if reply is None else reply.current_state.label
+        client = self._pair(name)[0]
+        deadline = time.monotonic() + timeout
+        while not self.should_stop():
+            future = self._send(client, GetState.Request(), deadline)
+            if future is None:
+                return None
+            if self._await(future, min(deadline, time.monotonic() + self.RESEND)):
+                return future.result().current_state.label
+            client.remove_pending_request(future)
+            if time.monotonic() >= deadline:
+                return None
+        return None
 
     def change(self, name: str, transition: str, timeout: float = 60.0) -> tuple[bool, str]:
         """Run one transition: (succeeded, the state after it or why not)."""
         tid, goal = TRANSITIONS[transition]
         request = ChangeState.Request()
         request.transition.id = tid
-        t0 = time.monotonic()
-        reply = self._call(self._pair(name)[1], request, timeout)
-        if reply is None:
+        client = self._pair(name)[1]
+        deadline = time.monotonic() + timeout
+        future = self._send(client, request, deadline)
+        if future is None:
             return False, f"{name}: no answer to {transition} within {timeout:g} s"
-        state = self.state(name, max(1.0, timeout - (time.monotonic() - t0)))
-        if not reply.success or state != goal:
+        while not self._await(future, min(deadline, time.monotonic() + self.RESEND)):
+            left = deadline - time.monotonic()
+            # the reply may be lost: the node in the goal state is the answer
+            answered = left > 0 and not self.should_stop() and (
+                self.state(name, min(self.RESEND, left)) == goal)
+            if answered or left <= 0 or self.should_stop():
+                client.remove_pending_request(future)
+                if answered:
+                    return True, goal
+                return False, f"{name}: no answer to {transition} within {timeout:g} s"
+        state = self.state(name, max(1.0, deadline - time.monotonic()))
+        if not future.result().success or state != goal:
             return False, f"{name}: {transition} failed (now {state or 'unknown'}; see its log)"
         return True, state
 

@@ -91,3 +91,64 @@ def test_risk_estimator_lifecycle_transitions(processes, probe):
     assert proc.alive()
     log = proc.log.read_text(errors="replace")
     assert "Traceback" not in log, log
+
+
+def test_a_lost_lifecycle_reply_costs_seconds_not_the_timeout(probe, domain_id):
+    """A server can lose a reply: one that answers before DDS has matched the client's
+    reply reader drops it ("failed to send response (timeout)", seen in CI, where the
+    manager then waited its whole 120 s transition timeout and the closed loop never came
+    up). Here a real managed-node stand-in never answers the first get_state and never
+    answers change_state, though it makes the transition: the client asks get_state again
+    and takes the goal state as the transition's answer, within seconds."""
+    import threading
+    import time
+
+    import rclpy
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.executors import MultiThreadedExecutor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node("stand_in", context=ctx)
+    release = threading.Event()                  # set at the end: the lost replies go out late
+    label, asked = ["unconfigured"], {"get_state": 0, "change_state": 0}
+
+    def get_state(_req, resp):
+        asked["get_state"] += 1
+        if asked["get_state"] == 1:
+            release.wait()
+        resp.current_state.label = label[0]
+        return resp
+
+    def change_state(_req, resp):
+        asked["change_state"] += 1
+        label[0] = "inactive"
+        release.wait()
+        resp.success = True
+        return resp
+
+    group = ReentrantCallbackGroup()
+    node.create_service(GetState, "stand_in/get_state", get_state, callback_group=group)
+    node.create_service(ChangeState, "stand_in/change_state", change_state,
+                        callback_group=group)
+    executor = MultiThreadedExecutor(num_threads=4, context=ctx)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        lc = LifecycleClient(probe.node, wait=lambda f, t: probe.spin_until(f.done, t))
+        t0 = time.monotonic()
+        assert lc.state("stand_in", 60.0) == "unconfigured"
+        took = time.monotonic() - t0
+        assert asked["get_state"] == 2 and took < 4 * lc.RESEND, (asked, took)
+        t0 = time.monotonic()
+        assert lc.change("stand_in", "configure", 60.0) == (True, "inactive")
+        took = time.monotonic() - t0
+        assert asked["change_state"] == 1 and took < 4 * lc.RESEND, (asked, took)
+    finally:
+        release.set()                            # the held callbacks return and reply
+        executor.shutdown(timeout_sec=5.0)
+        spinner.join(timeout=5.0)
+        node.destroy_node()
+        ctx.try_shutdown()
