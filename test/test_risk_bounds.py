@@ -249,8 +249,8 @@ def test_the_search_frees_the_coordinates_a_collision_does_not_depend_on():
     assert list(found) == [(0, 0)]
     free, pts = found[(0, 0)]
     assert not free[1] and free[4:].all()
-    assert np.all(geo.clearances(pts)[:, 0, 0] < 0)
-    hit = np.flatnonzero(c[:, 0, 0] < 0)
+    assert np.all(geo.clearances(pts)[:, geo.column(0, 0)] < 0)
+    hit = np.flatnonzero(c[:, geo.column(0, 0)] < 0)
     elite = u[hit[np.argsort(-w[hit])[:est.elite]]]         # where the search starts
     assert np.abs(pts[:, 1] - 0.5).min() <= np.abs(elite[:, 1] - 0.5).min()
     assert sc.uncertainty.unit_density(pts).max() > w[hit].max()
@@ -277,15 +277,59 @@ def test_the_search_finds_the_likely_collisions_at_the_disturbance_bounds():
     w = density(u)
     found: dict = {}
     est._coordinate_search(geo, u, c, w, found)
-    hit = c[:, 1, 1] < 0
+    hit = c[:, geo.column(1, 1)] < 0
     assert hit[-128:].any()                                 # corners are among the hits
     _, pts = found[(1, 1)]
-    assert np.all(geo.clearances(pts)[:, 1, 1] < 0)
+    assert np.all(geo.clearances(pts)[:, geo.column(1, 1)] < 0)
     assert density(pts).max() > 1000 * w[hit].max()
     kept = est._dense(np.concatenate([u[hit], pts]), sc.uncertainty)
     assert not any(np.isin(k, (0.0, 1.0)).all() for k in kept)
     assert kept[:, 5].max() <= 0.05 and kept[:, 4].min() >= 0.9   # at the bounds
     assert density(kept).min() >= density(pts).max() / est.KEEP
+
+
+def test_clearances_have_columns_for_the_pairs_in_reach_only():
+    """The importance estimator's clearances are kept for the (segment, obstacle) pairs in
+    reach only (a world of far obstacles must cost nothing), and the pilot's come from the
+    pushes its reach was decided on: both must equal a fresh push's, and each column must
+    be the least signed distance over the pair's active steps, computed here directly."""
+    from density_planner_ros.core.world.geometry import center_distances
+    rng = np.random.default_rng(4)
+    far = [{"center": [float(x), float(s) * y], "radius": 0.15}
+           for x, y, s in zip(rng.uniform(0.0, 4.0, 30), rng.uniform(0.3, 1.0, 30),
+                              rng.choice([-1, 1], 30))]
+    sc = scenario_from_dict({"system": "car", "start": [0.0, 0.0, 0.0],
+                             "controls": [[1.0, 0.0]] * 4, "steps_per_segment": 50,
+                             "obstacles": [{"center": [0.6, -0.35], "radius": 0.1}] + far})
+    flow = make_flow("network", sc.config)
+    geo = PlanGeometry(sc, flow, np.full((2, 50), 0.01))
+    u = rng.uniform(size=(300, 5))
+    from_reach = geo.set_reach(u, 1.2, clearances=True)
+    pairs = geo.pairs
+    assert 0 < len(pairs) < geo.N * geo.M / 4             # the near disc, a few far ones
+    assert [tuple(p) for p in pairs] == [tuple(p) for p in np.argwhere(geo.active.any(axis=1))]
+    fresh = geo.clearances(u)
+    assert from_reach.shape == fresh.shape == (300, len(pairs))
+    np.testing.assert_array_equal(from_reach, fresh)
+    # brute force: every step of the plan, then the active steps of each pair
+    centers = np.array([o.center for o in sc.obstacles])
+    for j, steps, pos, _, followed in geo.chain(u, all_steps=True):
+        dist = center_distances(pos.astype(np.float64), centers) - geo.r[j][:, None, :]
+        for i in np.flatnonzero(geo.active[j].any(axis=0)):
+            col = geo.column(j, i)
+            rows = geo.active[j][:, i]
+            want = np.where(followed, dist[rows, :, i].min(axis=0), np.inf)
+            np.testing.assert_allclose(fresh[:, col], want, atol=1e-5)
+    print(f"{len(pairs)} of {geo.N * geo.M} pairs in reach")
+
+
+def test_center_distances_are_numpys_norm_bitwise():
+    from density_planner_ros.core.world.geometry import center_distances
+    rng = np.random.default_rng(0)
+    for p in (2, 3):
+        pts, centers = rng.normal(size=(7, 9, p)), rng.normal(size=(11, p))
+        np.testing.assert_array_equal(center_distances(pts, centers),
+                                      np.linalg.norm(pts[..., None, :] - centers, axis=-1))
 
 
 def test_the_adaptive_size_is_fixed_before_the_estimate_draws():

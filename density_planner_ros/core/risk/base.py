@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.world.geometry import obstacle_arrays
+from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
 from density_planner_ros.core.risk.result import (DEFAULT_CONFIDENCE, EstimateInvalid,
                                                   RiskResult, guarded_estimate)
 from density_planner_ros.core.world.scenario import RiskScenario
@@ -162,7 +162,7 @@ def relevant_obstacles(e_pos: np.ndarray, p_ref: np.ndarray, centers: np.ndarray
     (M,) or (steps, M) (inflated per step); ``widen`` scales the reach radius.
     """
     reach = widen * reach_radius(e_pos)
-    gap = np.linalg.norm(p_ref[:, None, :] - centers[None], axis=-1) - radii
+    gap = center_distances(p_ref, centers) - radii
     return gap < reach[:, None]
 
 

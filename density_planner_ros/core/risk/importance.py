@@ -30,7 +30,7 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 
 from density_planner_ros.core.density.flow import ExactFlow
-from density_planner_ros.core.world.geometry import obstacle_arrays
+from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
                                                 reach_radius, reference_states)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
@@ -88,6 +88,7 @@ class PlanGeometry:
         self.q_ref = reference_states(scenario)
         self.q_ref_f32 = self.q_ref.astype(np.float32)
         self.active = np.ones((self.N, self.L, self.M), dtype=bool)
+        self._index_pairs()
         #: samples re-simulated on the true closed loop so far (:meth:`hits`)
         self.resimulated = 0
         self._check_plan()
@@ -99,6 +100,17 @@ class PlanGeometry:
             self.exact = PlanGeometry(scenario, ExactFlow(scenario.config),
                                       np.zeros_like(margins))
             self.exact.active = self.active
+
+    def _index_pairs(self) -> None:
+        """The (segment, obstacle) pairs with an active step, (P, 2) in row-major order,
+        and each pair's column in :meth:`clearances` ((N, M), -1 where inactive)."""
+        self.pairs = np.argwhere(self.active.any(axis=1))
+        self._column = np.full((self.N, self.M), -1)
+        self._column[self.pairs[:, 0], self.pairs[:, 1]] = np.arange(len(self.pairs))
+
+    def column(self, j: int, i: int) -> int:
+        """Column of the pair (segment j, obstacle i) in :meth:`clearances` (-1: inactive)."""
+        return int(self._column[j, i])
 
     def _check_plan(self) -> None:
         """Whole-plan domain: every control and the disturbance support (the samples'
@@ -147,26 +159,47 @@ class PlanGeometry:
                 raise EstimateInvalid("the flow model produced non-finite values", segment=j,
                                       kind="non_finite")
             E_steps = E if ends_at_l else E[:-1]
-            pos = None
-            if positions:
-                q = self.q_ref_f32[j * L + steps]
-                pos = self.system.position_from_error(E_steps, q[:, None, :])[..., :self.pdim]
-            yield j, steps, pos, E_steps, followed
+            yield j, steps, self._positions(j, steps, E_steps) if positions else None, \
+                E_steps, followed
             e = E[-1]
 
-    def set_reach(self, u: np.ndarray, widen: float) -> None:
+    def _positions(self, j: int, steps: np.ndarray, E: np.ndarray) -> np.ndarray:
+        """(S, n, p) float32 world positions of errors E (S, n, de) at segment j's steps."""
+        q = self.q_ref_f32[j * self.L + steps]
+        return self.system.position_from_error(E, q[:, None, :])[..., :self.pdim]
+
+    def set_reach(self, u: np.ndarray, widen: float, clearances: bool = False
+                  ) -> np.ndarray | None:
         """Activate the triples the hull of these samples' pushes, its reach radius widened
-        by ``widen``, may touch (the others have probability 0 for these samples)."""
+        by ``widen``, may touch (the others have probability 0 for these samples). With
+        ``clearances``, also return :meth:`clearances` of ``u``, from the same pushes (the
+        pilot's: pushing it again to the last active segment cost a plan of 20 segments a
+        tenth of its check)."""
         self.active[:] = False
-        if self.M == 0:
-            return
-        gap = self._reference_gaps()                                    # (N, L, M)
-        for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False):
-            if not followed.any():
-                continue
-            e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
-            reach = widen * reach_radius(e_pos).astype(np.float64)
-            self.active[j] = gap[j] < reach[:, None]
+        kept: list[tuple[np.ndarray, np.ndarray]] = []
+        if self.M:
+            gap = self._reference_gaps()                                # (N, L, M)
+            for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False):
+                if clearances:
+                    kept.append((E, followed))
+                if not followed.any():
+                    continue
+                e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
+                reach = widen * reach_radius(e_pos).astype(np.float64)
+                self.active[j] = gap[j] < reach[:, None]
+        self._index_pairs()
+        if not clearances:
+            return None
+        return self._clearances(u.shape[0], self._replay(kept))
+
+    def _replay(self, kept: list[tuple[np.ndarray, np.ndarray]]) -> Iterator[tuple]:
+        """:meth:`chain`'s tuples at the active steps, from all-steps pushes (E, followed)
+        per segment."""
+        any_t = self.active.any(axis=2)                                 # (N, L)
+        for j, (E, followed) in enumerate(kept):
+            if any_t[j].any():
+                steps = 1 + np.flatnonzero(any_t[j])
+                yield j, steps, self._positions(j, steps, E[steps - 1]), E[steps - 1], followed
 
     def _reference_gaps(self) -> np.ndarray:
         """(N, L, M) distance from the reference position at each step to each inflated
@@ -175,7 +208,7 @@ class PlanGeometry:
         p_ref = self.q_ref[1:, :self.pdim].reshape(self.N, self.L, self.pdim)
         gap = np.empty((self.N, self.L, self.M))
         if self.Mc:
-            gap[..., :self.Mc] = (np.linalg.norm(p_ref[:, :, None, :] - self.centers, axis=-1)
+            gap[..., :self.Mc] = (center_distances(p_ref, self.centers)
                                   - self.r[..., :self.Mc])
         if self.grid is not None:
             gap[..., self.Mc] = self.grid.distance_lower_bound(p_ref) - self.r_grid
@@ -192,15 +225,21 @@ class PlanGeometry:
         return t_idx, o_idx, np.einsum("pnk,pnk->pn", diff, diff)
 
     def clearances(self, u: np.ndarray) -> np.ndarray:
-        """(n, N, M) least signed distance of each sample to each (inflated) obstacle per
-        segment over the active steps; +inf where no step of the pair is active or the
-        sample is not followed."""
-        out = np.full((u.shape[0], self.N, self.M), np.inf)
-        if self.M == 0 or u.shape[0] == 0:
-            return out
-        for j, steps, pos, _, followed in self.chain(u):
-            if self.grid is not None:
-                out[:, j, self.Mc] = self._grid_clearance(j, steps, pos, followed)
+        """(n, P) least signed distance of each sample to the (inflated) obstacle of each
+        active (segment, obstacle) pair (``pairs``, :meth:`column`) over the pair's active
+        steps; +inf where the sample is not followed. Only the active pairs have columns:
+        a world of far obstacles costs no memory or time here."""
+        if len(self.pairs) == 0 or u.shape[0] == 0:
+            return np.full((u.shape[0], len(self.pairs)), np.inf)
+        return self._clearances(u.shape[0], self.chain(u))
+
+    def _clearances(self, n: int, pushes: Iterator[tuple]) -> np.ndarray:
+        """:meth:`clearances` of n samples from their pushes (:meth:`chain`'s tuples)."""
+        out = np.full((n, len(self.pairs)), np.inf)
+        for j, steps, pos, _, followed in pushes:
+            if self.grid is not None and self._column[j, self.Mc] >= 0:
+                out[:, self._column[j, self.Mc]] = self._grid_clearance(j, steps, pos,
+                                                                        followed)
             t_idx, o_idx, d2 = self._pairs(j, steps, pos)
             if t_idx.size == 0:
                 continue
@@ -208,7 +247,7 @@ class PlanGeometry:
             dist[:, ~followed] = np.inf
             order = np.argsort(o_idx, kind="stable")           # group the pairs by obstacle
             cols, starts = np.unique(o_idx[order], return_index=True)
-            out[:, j, cols] = np.minimum.reduceat(dist[order], starts, axis=0).T
+            out[:, self._column[j, cols]] = np.minimum.reduceat(dist[order], starts, axis=0).T
         return out
 
     def hits(self, u: np.ndarray, resimulate: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -525,13 +564,12 @@ class ImportanceEstimator(TrajectoryEstimator):
         spacing = max(n_pilot, 1) ** (-1.0 / D)
         corners = support_corners(D)
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
-        geo.set_reach(seen_u, self.REACH_WIDEN)
+        seen_c = geo.set_reach(seen_u, self.REACH_WIDEN, clearances=True)   # (n, P)
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         if not geo.active.any():              # nothing in reach: exactly zero
             tally.set_count(seen_u.shape[0])
             self._fill(sc, geo, result, tally, t0)
             return
-        seen_c = geo.clearances(seen_u)                                    # (n, N, M)
         stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
         # rho_0 and every stage's density at the seen samples, extended as samples come
         dens, pdfs = unc.unit_density(seen_u), [np.ones(seen_u.shape[0])]
@@ -540,7 +578,7 @@ class ImportanceEstimator(TrajectoryEstimator):
             # the seen samples as draws of the deterministic mixture of all stages so far
             weight = dens / _mixture(stages, pdfs)
             self._coordinate_search(geo, seen_u, seen_c, weight, found)
-            comps = self._components(seen_u, seen_c, weight, spacing, fitted=r > 0,
+            comps = self._components(seen_u, seen_c, geo.pairs, weight, spacing, fitted=r > 0,
                                      near_share=self.NEAR_SHARE[min(r, 1)], found=found,
                                      unc=unc)
             stage = _Proposal(unc, comps, self.DEFENSIVE)
@@ -553,7 +591,7 @@ class ImportanceEstimator(TrajectoryEstimator):
             seen_c = np.concatenate([seen_c, geo.clearances(u)])
         weight = dens / _mixture(stages, pdfs)
         self._coordinate_search(geo, seen_u, seen_c, weight, found)
-        comps = self._components(seen_u, seen_c, weight, spacing, fitted=True,
+        comps = self._components(seen_u, seen_c, geo.pairs, weight, spacing, fitted=True,
                                  near_share=self.NEAR_SHARE[1], found=found, unc=unc)
         proposal = _Proposal(unc, comps, self.DEFENSIVE)
         n_final = self._final_size(geo, seen_u, seen_c, weight, max(n_final, 1), sc.threshold)
@@ -567,12 +605,12 @@ class ImportanceEstimator(TrajectoryEstimator):
         """The estimate's sample count, decided before it draws (see the class docstring).
 
         ``u``, ``clear``, ``weight``: the pilot's and the refinement rounds' samples, their
-        clearances (n, N, M) and weights rho_0 / q; ``n``: the budget's share. The plan's
+        clearances (n, P) and weights rho_0 / q; ``n``: the budget's share. The plan's
         risk (steps inside the inflated obstacles, what the verdict bounds) is counted for
         the samples that touch one. Deciding from the estimate's own samples instead (draw
         more while they look uncertain) would stop early on the draws that happen to look
         precise -- mostly those that missed the heavy weights -- and bias it low."""
-        hit = (clear < 0).any(axis=(1, 2))
+        hit = (clear < 0).any(axis=1)
         steps = np.zeros(len(u))
         if hit.any():
             steps[hit] = geo.hits(u[hit], resimulate=False)[0].sum(axis=(1, 2))
@@ -616,10 +654,11 @@ class ImportanceEstimator(TrajectoryEstimator):
         coordinate by coordinate, without a gradient). Where the search errs the proposal
         loses efficiency, never unbiasedness."""
         pairs = []
-        for j, i, c in _reached_pairs(clear):
+        for j, i, col, c in _reached_pairs(geo.pairs, clear):
             idx = np.flatnonzero(c < 0)
             if idx.size and (j, i) not in found:
-                pairs.append((j, i, u[idx[np.argsort(-weight[idx], kind="stable")[:self.elite]]]))
+                pairs.append((j, i, col,
+                              u[idx[np.argsort(-weight[idx], kind="stable")[:self.elite]]]))
         if not pairs:
             return
         D = u.shape[1]
@@ -627,7 +666,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         T = levels.size
         de = geo.unc.error_dim
         xs = []
-        for _, _, base in pairs:          # (T, D + 1, k, D): level, moved coordinate, hit
+        for *_, base in pairs:            # (T, D + 1, k, D): level, moved coordinate, hit
             x = np.broadcast_to(base, (T, D + 1) + base.shape).copy()
             for d in range(D):
                 x[:, d, :, d] = base[:, d] + levels[:, None] * (0.5 - base[:, d])
@@ -638,8 +677,8 @@ class ImportanceEstimator(TrajectoryEstimator):
             xs.append(x)
         c = geo.clearances(np.concatenate([x.reshape(-1, D) for x in xs]))
         ends = np.cumsum([0] + [x.size // D for x in xs])
-        for (j, i, base), x, a, b in zip(pairs, xs, ends[:-1], ends[1:]):
-            inside = c[a:b, j, i].reshape(T, D + 1, -1) < 0
+        for (j, i, col, base), x, a, b in zip(pairs, xs, ends[:-1], ends[1:]):
+            inside = c[a:b, col].reshape(T, D + 1, -1) < 0
             free = inside[-1, :D].mean(axis=1) >= 0.5
             # the farthest colliding level per (move, hit); the hit itself if none
             far = np.where(inside.any(axis=0), T - 1 - np.argmax(inside[::-1], axis=0), -1)
@@ -680,8 +719,8 @@ class ImportanceEstimator(TrajectoryEstimator):
         return _TruncatedNormal(comp.mean, np.maximum(comp.sd, self.FREE_INFLATE
                                                       * _unit_spread(unc, comp.mean.size)))
 
-    def _components(self, u: np.ndarray, clear: np.ndarray, weight: np.ndarray,
-                    spacing: float, *, fitted: bool, near_share: float,
+    def _components(self, u: np.ndarray, clear: np.ndarray, pairs: np.ndarray,
+                    weight: np.ndarray, spacing: float, *, fitted: bool, near_share: float,
                     found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]],
                     unc: InitialUncertainty) -> list[tuple[float, Any]]:
         """(share, component) of a proposal built from the samples seen so far (see the
@@ -689,7 +728,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         hit_comps: list[tuple[float, Any]] = []
         near: list[tuple[float, np.ndarray]] = []          # (closest clearance, clearances)
         n = u.shape[0]
-        for j, i, c in _reached_pairs(clear):
+        for j, i, _, c in _reached_pairs(pairs, clear):
             hit = c < 0
             k = int(hit.sum())
             if k == 0:
@@ -753,11 +792,12 @@ def _boxes(points: np.ndarray, margins: Sequence[float]) -> tuple[np.ndarray, np
             np.array([np.clip(hi + m, 0, 1) for m in margins]))
 
 
-def _reached_pairs(clear: np.ndarray) -> Iterator[tuple[int, int, np.ndarray]]:
-    """(segment j, obstacle i, clearances of every sample) of the pairs some sample may
-    reach: ``clear`` (n, N, M) is +inf where the pair was filtered out as unreachable."""
-    for j, i in np.argwhere(np.isfinite(clear).any(axis=0)):
-        yield int(j), int(i), clear[:, j, i]
+def _reached_pairs(pairs: np.ndarray, clear: np.ndarray
+                   ) -> Iterator[tuple[int, int, int, np.ndarray]]:
+    """(segment j, obstacle i, column, clearances of every sample) of the active pairs
+    (``pairs`` (P, 2), ``clear`` (n, P)) some sample is followed in."""
+    for col in np.flatnonzero(np.isfinite(clear).any(axis=0)):
+        yield int(pairs[col, 0]), int(pairs[col, 1]), int(col), clear[:, col]
 
 
 class _Uniform:

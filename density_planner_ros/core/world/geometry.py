@@ -107,10 +107,25 @@ def inside(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
     return np.einsum("...k,...k->...", diff, diff) < radii**2
 
 
+def center_distances(positions: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Distance (..., M) from each position (..., p) to each centre (M, p).
+
+    One coordinate at a time: the same sums as ``np.linalg.norm(positions[..., None, :] -
+    centers, axis=-1)`` (bitwise), without its (..., M, p) temporary and the reduction
+    over a short axis, which cost a risk check 3 ms on a plan of 800 steps beside 100
+    obstacles."""
+    positions = np.asarray(positions)
+    sq = 0.0
+    for k in range(centers.shape[1]):
+        d = positions[..., k, None] - centers[:, k]
+        sq = sq + d * d
+    return np.sqrt(sq) if centers.shape[1] else np.zeros(positions.shape[:-1] + (0,))
+
+
 def surface_distances(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
     """Signed distance (..., M) from each position to each obstacle's surface."""
     centers, radii = obstacle_arrays(obstacles)
-    return np.linalg.norm(positions[..., None, :] - centers, axis=-1) - radii
+    return center_distances(positions, centers) - radii
 
 
 def clearance(positions: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:
