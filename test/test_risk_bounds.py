@@ -323,6 +323,47 @@ def test_clearances_have_columns_for_the_pairs_in_reach_only():
     print(f"{len(pairs)} of {geo.N * geo.M} pairs in reach")
 
 
+def test_the_lookahead_pushes_the_samples_only_as_far_as_the_corners_reach():
+    """A 16-segment straight car plan beside far discs and one reachable disc in its first
+    second: the support's corners, pushed first, show that only the first segments can
+    reach anything, so the pilot is pushed no further -- and the triples in reach are
+    exactly those a push of the pilot through the whole plan finds."""
+    from density_planner_ros.core.risk.importance import support_corners
+
+    class Counted:                        # the shipped network, counting the rows it pushes
+        def __init__(self, flow):
+            self.flow, self.rows = flow, []
+
+        def __getattr__(self, name):
+            return getattr(self.flow, name)
+
+        def push_at(self, e0, d, u, at):
+            self.rows.append(e0.shape[0])
+            return self.flow.push_at(e0, d, u, at)
+
+    rng = np.random.default_rng(2)
+    obstacles = [{"center": [0.6, -0.35], "radius": 0.1}] + [
+        {"center": [float(x), float(s) * (r + g)], "radius": float(r)}
+        for x, s, r, g in zip(rng.uniform(0, 16.5, 60), rng.choice([-1, 1], 60),
+                              rng.uniform(0.1, 0.2, 60), rng.uniform(0.55, 1.0, 60))]
+    sc = scenario_from_dict({"system": "car", "start": [0.0, 0.0, 0.0],
+                             "controls": [[1.0, 0.0]] * 16, "steps_per_segment": 50,
+                             "obstacles": obstacles})
+    flow = Counted(make_flow("network", sc.config))
+    u = np.concatenate([rng.uniform(size=(200, 5)), support_corners(5)])
+    margins = np.full((2, 50), 0.01)
+    geo = PlanGeometry(sc, flow, margins)
+    geo.set_reach(u, 1.2)
+    pilot_pushes = sum(n == len(u) for n in flow.rows)
+    full = PlanGeometry(sc, flow, margins)
+    full.LOOKAHEAD_WIDEN = 1e9                       # every segment within the look-ahead
+    flow.rows.clear()
+    full.set_reach(u, 1.2)
+    assert sum(n == len(u) for n in flow.rows) == 16
+    assert 1 <= pilot_pushes <= 3, pilot_pushes
+    assert geo.active.any() and np.array_equal(geo.active, full.active)
+
+
 def test_center_distances_are_numpys_norm_bitwise():
     from density_planner_ros.core.world.geometry import center_distances
     rng = np.random.default_rng(0)

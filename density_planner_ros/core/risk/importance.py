@@ -122,12 +122,14 @@ class PlanGeometry:
             if why:
                 raise EstimateInvalid(why[1], segment=j, kind="domain")
 
-    def chain(self, u: np.ndarray, all_steps: bool = False, positions: bool = True):
+    def chain(self, u: np.ndarray, all_steps: bool = False, positions: bool = True,
+              through: int | None = None):
         """Per pushed segment: (index j, steps (1-based), positions (S, n, p) float32 (None
         without ``positions``: the caller needs the errors only), errors at those steps,
-        followed (n,) = not unknown in segment j). All steps with ``all_steps``, else the
-        active ones; ``unknown_from`` (n,) is left in ``self.unknown_from`` (N: followed
-        throughout)."""
+        followed (n,) = not unknown in segment j). All steps of the segments up to
+        ``through`` (default: all) with ``all_steps``, else the active steps up to the last
+        active segment; ``unknown_from`` (n,) is left in ``self.unknown_from`` (N: followed
+        throughout the pushed segments)."""
         e, d = self.unc.from_unit(u)
         n = u.shape[0]
         self.unknown_from = np.full(n, self.N)
@@ -135,7 +137,7 @@ class PlanGeometry:
         every = np.arange(1, L + 1)
         if all_steps:
             wanted = [every] * self.N
-            last = self.N - 1
+            last = self.N - 1 if through is None else through
         else:
             any_t = self.active.any(axis=2)                      # (N, L)
             wanted = [1 + np.flatnonzero(a) for a in any_t]
@@ -179,7 +181,9 @@ class PlanGeometry:
         kept: list[tuple[np.ndarray, np.ndarray]] = []
         if self.M:
             gap = self._reference_gaps()                                # (N, L, M)
-            for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False):
+            through = self._lookahead(gap, widen)
+            for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False,
+                                                   through=through):
                 if clearances:
                     kept.append((E, followed))
                 if not followed.any():
@@ -191,6 +195,37 @@ class PlanGeometry:
         if not clearances:
             return None
         return self._clearances(u.shape[0], self._replay(kept))
+
+    #: the look-ahead's widening of the corners' reach (:meth:`_lookahead`)
+    LOOKAHEAD_WIDEN = 3.0
+
+    def _lookahead(self, gap: np.ndarray, widen: float) -> int:
+        """The last segment :meth:`set_reach` must push its samples through (-1: none).
+
+        The support's 2^D corners, pushed through the whole plan first (32 rows for the
+        car instead of 232), bound where the samples can reach: a segment past the last
+        one whose obstacles come within ``LOOKAHEAD_WIDEN`` x the corners' reach is not
+        pushed. Where every corner is followed the corners are the support's extremes (the
+        samples' reach equals theirs, to the last bit, on every benchmark plan); where some
+        left the flow model's domain (the car's 5-sigma heading corners do after its first
+        second) interior samples reached up to 1.44x as far as the followed corners (27
+        benchmark cases, 4 office routes, 3 pilots each); for a triple of a skipped segment
+        to be active one would have to reach ``LOOKAHEAD_WIDEN / widen`` = 2.5x as far. On
+        a long route beside walls or far obstacles only the first segment or two, before
+        the initial error has contracted, can reach anything: the rest costs the corners'
+        push. Where no corner is followed any more, every segment from there is pushed."""
+        corners = support_corners(self.unc.support_box()[0].size)
+        if corners.shape[0] == 0 or self.N == 1:       # nothing to skip in one segment
+            return self.N - 1
+        last = -1
+        factor = max(self.LOOKAHEAD_WIDEN, widen)
+        for j, _, _, E, followed in self.chain(corners, all_steps=True, positions=False):
+            if not followed.any():
+                return self.N - 1
+            reach = factor * reach_radius(E[:, followed, :self.pdim]).astype(np.float64)
+            if np.any(gap[j] < reach[:, None]):
+                last = j
+        return last
 
     def _replay(self, kept: list[tuple[np.ndarray, np.ndarray]]) -> Iterator[tuple]:
         """:meth:`chain`'s tuples at the active steps, from all-steps pushes (E, followed)
