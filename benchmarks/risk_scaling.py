@@ -91,7 +91,8 @@ def main() -> int:
     ax.plot([r["segments"] for r in none], [1e3 * r["median_time_s"] for r in none], "k*",
             ms=10, label="100 far obstacles, none reachable")
     ax.axhline(50, color="k", ls="--", lw=0.8)
-    ax.text(1, 52, "target 50 ms (16 segments x 100)", fontsize=7)
+    ax.set_ylim(0, max(60.0, 1.15e3 * max(r["median_time_s"] for r in rows)))
+    ax.text(1, 51, "target 50 ms (16 segments x 100)", fontsize=7)
     ax.set_xscale("log", base=2)
     ax.set_xlabel("segments")
     ax.set_ylabel("median check time [ms]")
