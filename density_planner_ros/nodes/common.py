@@ -409,6 +409,35 @@ def rss_mb() -> float | None:
         return None
 
 
+class MemoryRelease:
+    """Hands the heap's free pages back to the OS (glibc ``malloc_trim``) at most once per
+    ``period`` seconds, called after each piece of work.
+
+    A checker that runs for hours allocates and frees numpy temporaries of 0.1-1 MB per
+    check; glibc's dynamic mmap threshold moves such sizes onto the heap after the first
+    frees, where freed pages stay resident, so the process's RSS settles tens of MB above
+    its working set, by an amount that depends on the order of allocations (the 50 Hz load
+    test measured 336 -> 390 MB over a minute with this round's estimator, 305 MB flat
+    with trimming; 1.6 ms a trim). Not a leak, but indistinguishable from one on
+    ``/diagnostics`` (``rss_mb``). A no-op where libc has no ``malloc_trim``."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        import ctypes
+        import ctypes.util
+        self.period = period
+        self._last = -math.inf
+        try:
+            self._trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            self._trim = None
+
+    def after_work(self) -> None:
+        now = time.monotonic()
+        if self._trim is not None and now - self._last >= self.period:
+            self._last = now
+            self._trim(0)
+
+
 def event_json(kind: str, **fields: Any) -> str:
     """One /sim_events or status payload (std_msgs/String holding one JSON object)."""
     def clean(v: Any) -> Any:

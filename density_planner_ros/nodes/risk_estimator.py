@@ -73,7 +73,8 @@ from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
-from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
+from density_planner_ros.nodes.common import (Health, MemoryRelease, declare,
+                                              declare_diagnostics_period,
                                               declare_freshness, declare_system,
                                               follow_parameters, publisher, run_node,
                                               subscription, when_clock_starts)
@@ -130,6 +131,7 @@ class RiskEstimatorNode(LifecycleNode):
         self._backlog: deque = deque()
         self._reset_inputs()
         self.stats = _Stats()
+        self.memory = MemoryRelease()
         self.health = Health(self, "risk check", self.diagnostics_period,
                              values=self._diagnostic_values, queue=lambda: len(self._backlog),
                              warn=self._slow)
@@ -443,6 +445,7 @@ class RiskEstimatorNode(LifecycleNode):
         t0 = time.perf_counter()
         self._on_reference(msg)
         self.stats.processed(time.perf_counter() - t0, self._age(msg.header.stamp))
+        self.memory.after_work()
 
     def _age(self, stamp) -> float | None:
         """Seconds since a header stamp (None for an unset stamp)."""
@@ -571,6 +574,7 @@ class RiskEstimatorNode(LifecycleNode):
         self._log(response.report, "service")
         if self.markers_on_service:
             self._markers(request.trajectory, result)
+        self.memory.after_work()
         return response
 
     def _log(self, report: RiskReport, via: str) -> None:

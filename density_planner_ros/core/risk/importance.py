@@ -178,23 +178,26 @@ class PlanGeometry:
         pilot's: pushing it again to the last active segment cost a plan of 20 segments a
         tenth of its check)."""
         self.active[:] = False
-        kept: list[tuple[np.ndarray, np.ndarray]] = []
+        kept: list[tuple] = []        # chain()'s tuples at the active steps, for clearances
         if self.M:
             gap = self._reference_gaps()                                # (N, L, M)
             through = self._lookahead(gap, widen)
             for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False,
                                                    through=through):
-                if clearances:
-                    kept.append((E, followed))
                 if not followed.any():
                     continue
                 e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
                 reach = widen * reach_radius(e_pos).astype(np.float64)
                 self.active[j] = gap[j] < reach[:, None]
+                steps = 1 + np.flatnonzero(self.active[j].any(axis=1))
+                if clearances and steps.size:  # only these steps: a segment's push is freed
+                    E_steps = E[steps - 1]
+                    kept.append((j, steps, self._positions(j, steps, E_steps), E_steps,
+                                 followed))
         self._index_pairs()
         if not clearances:
             return None
-        return self._clearances(u.shape[0], self._replay(kept))
+        return self._clearances(u.shape[0], iter(kept))
 
     #: the look-ahead's widening of the corners' reach (:meth:`_lookahead`)
     LOOKAHEAD_WIDEN = 3.0
@@ -226,15 +229,6 @@ class PlanGeometry:
             if np.any(gap[j] < reach[:, None]):
                 last = j
         return last
-
-    def _replay(self, kept: list[tuple[np.ndarray, np.ndarray]]) -> Iterator[tuple]:
-        """:meth:`chain`'s tuples at the active steps, from all-steps pushes (E, followed)
-        per segment."""
-        any_t = self.active.any(axis=2)                                 # (N, L)
-        for j, (E, followed) in enumerate(kept):
-            if any_t[j].any():
-                steps = 1 + np.flatnonzero(any_t[j])
-                yield j, steps, self._positions(j, steps, E[steps - 1]), E[steps - 1], followed
 
     def _reference_gaps(self) -> np.ndarray:
         """(N, L, M) distance from the reference position at each step to each inflated
