@@ -417,9 +417,9 @@ class MemoryRelease:
     check; glibc's dynamic mmap threshold moves such sizes onto the heap after the first
     frees, where freed pages stay resident, so the process's RSS settles tens of MB above
     its working set, by an amount that depends on the order of allocations (the 50 Hz load
-    test measured 336 -> 390 MB over a minute with this round's estimator, 305 MB flat
-    with trimming; 1.6 ms a trim). Not a leak, but indistinguishable from one on
-    ``/diagnostics`` (``rss_mb``). A no-op where libc has no ``malloc_trim``."""
+    test measured 336 -> 390 MB over a minute without trimming, 335 -> 362 MB with it;
+    1.6 ms a trim). Not a leak, but indistinguishable from one on ``/diagnostics``
+    (``rss_mb``). A no-op where libc has no ``malloc_trim``."""
 
     def __init__(self, period: float = 1.0) -> None:
         import ctypes
