@@ -3,6 +3,8 @@ from a core settings dataclass: :func:`declare_settings`, :func:`follow_settings
 freshness and diagnostics parameters, /diagnostics (:class:`Health`), a clean main()."""
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import math
 import os
@@ -422,8 +424,6 @@ class MemoryRelease:
     (``rss_mb``). A no-op where libc has no ``malloc_trim``."""
 
     def __init__(self, period: float = 1.0) -> None:
-        import ctypes
-        import ctypes.util
         self.period = period
         self._last = -math.inf
         try:

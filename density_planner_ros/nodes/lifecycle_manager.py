@@ -129,14 +129,12 @@ class LifecycleClient:
             return False, f"{name}: no answer to {transition} within {timeout:g} s"
         while not self._await(future, min(deadline, time.monotonic() + self.RESEND)):
             left = deadline - time.monotonic()
-            # the reply may be lost: the node in the goal state is the answer
-            answered = left > 0 and not self.should_stop() and (
-                self.state(name, min(self.RESEND, left)) == goal)
-            if answered or left <= 0 or self.should_stop():
+            if left <= 0 or self.should_stop():
                 client.remove_pending_request(future)
-                if answered:
-                    return True, goal
                 return False, f"{name}: no answer to {transition} within {timeout:g} s"
+            if self.state(name, min(self.RESEND, left)) == goal:
+                client.remove_pending_request(future)      # the reply was lost: the node
+                return True, goal                          # in the goal state is the answer
         state = self.state(name, max(1.0, deadline - time.monotonic()))
         if not future.result().success or state != goal:
             return False, f"{name}: {transition} failed (now {state or 'unknown'}; see its log)"

@@ -186,9 +186,7 @@ class PlanGeometry:
                                                    through=through):
                 if not followed.any():
                     continue
-                e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
-                reach = widen * reach_radius(e_pos).astype(np.float64)
-                self.active[j] = gap[j] < reach[:, None]
+                self.active[j] = self._in_reach(gap[j], E, followed, widen)
                 steps = 1 + np.flatnonzero(self.active[j].any(axis=1))
                 if clearances and steps.size:  # only these steps: a segment's push is freed
                     E_steps = E[steps - 1]
@@ -225,10 +223,16 @@ class PlanGeometry:
         for j, _, _, E, followed in self.chain(corners, all_steps=True, positions=False):
             if not followed.any():
                 return self.N - 1
-            reach = factor * reach_radius(E[:, followed, :self.pdim]).astype(np.float64)
-            if np.any(gap[j] < reach[:, None]):
+            if self._in_reach(gap[j], E, followed, factor).any():
                 last = j
         return last
+
+    def _in_reach(self, gap: np.ndarray, E: np.ndarray, followed: np.ndarray,
+                  widen: float) -> np.ndarray:
+        """(L, M) whether each obstacle's gap ``gap`` (L, M) at a segment's steps is within
+        the reach radius of the followed samples' errors E (L, n, de), widened by ``widen``."""
+        e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
+        return gap < widen * reach_radius(e_pos).astype(np.float64)[:, None]
 
     def _reference_gaps(self) -> np.ndarray:
         """(N, L, M) distance from the reference position at each step to each inflated
