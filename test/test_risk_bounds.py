@@ -163,10 +163,11 @@ def test_margin_raises_the_bound_not_the_estimate(rare, estimator):
 
 
 def test_resimulation_counts_the_inflated_samples_on_the_true_loop(rare):
-    """The network screens, the true closed loop decides: every sample inside an inflated
-    obstacle gets its nominal counts from the exact flow, every other sample is clear on the
-    exact flow too (what the calibrated margin promises), and no bound count is below its
-    nominal one."""
+    """The network screens, the true closed loop decides: a sample at some step between the
+    obstacle shrunk by the margin and the inflated one gets its nominal counts from the
+    exact flow; every other sample's count, the network's own, is the exact flow's too
+    (what the calibrated margin promises: outside the inflated obstacle is outside, inside
+    the shrunk one inside). No bound count is below its nominal one."""
     sc, _ = rare
     flow = make_flow("network", sc.config)
     margins = np.asarray(flow.margin(sc.steps_per_segment))
@@ -177,14 +178,26 @@ def test_resimulation_counts_the_inflated_samples_on_the_true_loop(rare):
     exact = PlanGeometry(sc, ExactFlow(sc.config), np.zeros_like(margins))
     exact.active = geo.active
     true_counts, _ = exact.hits(u)
-    screened = out.any(axis=(1, 2))
-    assert 50 < screened.sum() < 3000 and geo.resimulated == screened.sum()
-    np.testing.assert_array_equal(nominal[screened], true_counts[screened])
-    assert not nominal[~screened].any() and not true_counts[~screened].any()
+    np.testing.assert_array_equal(nominal, true_counts)
     assert np.all(out >= nominal)
     plain = PlanGeometry(sc, flow, margins)
     plain.active = geo.active
+    network_out, network_nominal = plain.hits(u)
     assert plain.resimulated == 0 and plain.exact is None
+    # the samples between: recomputed here from the network's distances at the active steps
+    centers = np.array([o.center for o in sc.obstacles])
+    r0 = np.array([o.radius for o in sc.obstacles])
+    between = np.zeros(len(u), dtype=bool)
+    for j, _, pos, _, followed in plain.chain(u, all_steps=True):
+        dist = np.linalg.norm(pos[:, :, None, :] - centers, axis=-1)       # (L, n, M)
+        m = geo.r[j][:, None, :] - r0                                       # the margin
+        near = (dist < r0 + m) & (dist >= np.maximum(r0 - m, 0.0)) & geo.active[j][:, None, :]
+        between |= near.any(axis=(0, 2)) & followed
+    screened = network_out.any(axis=(1, 2))
+    assert geo.resimulated == between.sum() and 20 < between.sum() < screened.sum() - 20
+    np.testing.assert_array_equal(network_out, out)
+    np.testing.assert_array_equal(network_nominal[~between], nominal[~between])
+    assert network_nominal[screened & ~between].any()     # decided inside by the network
 
 
 def _case(name: str):
@@ -292,7 +305,8 @@ def test_clearances_have_columns_for_the_pairs_in_reach_only():
     """The importance estimator's clearances are kept for the (segment, obstacle) pairs in
     reach only (a world of far obstacles must cost nothing), and the pilot's come from the
     pushes its reach was decided on: both must equal a fresh push's, and each column must
-    be the least signed distance over the pair's active steps, computed here directly."""
+    be the least signed distance over the pair's active steps, computed here directly. The
+    step counts that come with them (the adaptive size's plan risk) are hits()' counts."""
     from density_planner_ros.core.world.geometry import center_distances
     rng = np.random.default_rng(4)
     far = [{"center": [float(x), float(s) * y], "radius": 0.15}
@@ -304,13 +318,19 @@ def test_clearances_have_columns_for_the_pairs_in_reach_only():
     flow = make_flow("network", sc.config)
     geo = PlanGeometry(sc, flow, np.full((2, 50), 0.01))
     u = rng.uniform(size=(300, 5))
-    from_reach = geo.set_reach(u, 1.2, clearances=True)
+    from_reach, from_reach_steps = geo.set_reach(u, 1.2, clearances=True)
     pairs = geo.pairs
     assert 0 < len(pairs) < geo.N * geo.M / 4             # the near disc, a few far ones
     assert [tuple(p) for p in pairs] == [tuple(p) for p in np.argwhere(geo.active.any(axis=1))]
-    fresh = geo.clearances(u)
+    fresh, fresh_steps = geo.clearances(u, steps=True)
     assert from_reach.shape == fresh.shape == (300, len(pairs))
     np.testing.assert_array_equal(from_reach, fresh)
+    np.testing.assert_array_equal(geo.clearances(u), fresh)
+    # the step counts beside them are the plan risk's counts, as hits() tallies them
+    counts = geo.hits(u)[0].sum(axis=(1, 2))
+    assert counts.max() >= 2 and 0 < np.count_nonzero(counts) < len(u)
+    np.testing.assert_array_equal(from_reach_steps, counts)
+    np.testing.assert_array_equal(fresh_steps, counts)
     # brute force: every step of the plan, then the active steps of each pair
     centers = np.array([o.center for o in sc.obstacles])
     for j, steps, pos, _, followed in geo.chain(u, all_steps=True):

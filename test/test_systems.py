@@ -96,6 +96,28 @@ def test_world_simulation_matches_error_flow(system_name, rng):
     np.testing.assert_allclose(system.error(qs, refs[:, None, :]), es, atol=1e-9)
 
 
+@pytest.mark.parametrize("shared", [True, False])
+def test_error_flow_is_the_array_methods_recursion_bitwise(system_name, shared, rng):
+    """The error flow runs component by component (the heading's cosine and sine once per
+    step); it must be the recursion of the array methods -- controller, Euler step, error,
+    divergence -- to the last bit: it is the true system of every ground truth."""
+    system = TrackingSystem(load_system_config(system_name))
+    e0, d, u = _random_inputs(system, 300, rng)
+    u = np.broadcast_to(u[0], u.shape) if shared else u
+    es, logr = system.error_flow(e0, d, u[0] if shared else u, 60)
+    q = system.state_from_error(e0, np.zeros(e0.shape))
+    q_ref = np.zeros(system.n) if shared else np.zeros(e0.shape)
+    e, lr = e0, np.zeros(len(e0))
+    for k in range(60):
+        lr = lr - system.dt * system.divergence(e, d, u)
+        q = system.euler_step(q, system.controller_from_error(e, u, d))
+        q_ref = system.euler_step(q_ref, u[0] if shared else u)
+        e = system.error(q, q_ref)
+        assert np.array_equal(es[k + 1], e) and np.array_equal(logr[k + 1], lr), k
+    states, _ = system.error_flow(e0, d, u[0] if shared else u, 60, density=False)
+    assert np.array_equal(states, es)
+
+
 def test_config_validation(car_config):
     bad = car_config.to_dict()
     bad["initial_std"] = [0.1, -0.1, 0.05]

@@ -85,16 +85,23 @@ class TrackingSystem:
     def error(self, q: Array, q_ref: Array) -> Array:
         """Kanayama tracking error of state q with respect to reference q_ref."""
         th = q[..., -1]
-        c, s = np.cos(th), np.sin(th)
-        dx = q_ref[..., 0] - q[..., 0]
-        dy = q_ref[..., 1] - q[..., 1]
+        rows = self.error_rows([q[..., i] for i in range(self.n)],
+                               [q_ref[..., i] for i in range(self.n)], np.cos(th), np.sin(th))
         e = np.empty(np.broadcast_shapes(q.shape, q_ref.shape))
-        e[..., 0] = c * dx + s * dy
-        e[..., 1] = -s * dx + c * dy
-        if self.has_z:
-            e[..., 2] = q_ref[..., 2] - q[..., 2]
-        e[..., -1] = wrap_angle(q_ref[..., -1] - th)
+        for i, r in enumerate(rows):
+            e[..., i] = r
         return e
+
+    def error_rows(self, q: Sequence[Any], q_ref: Sequence[Any], c: Any, s: Any) -> list[Any]:
+        """The components of :meth:`error` from those of q and q_ref and the cosine and sine
+        of q's heading (computed once where the dynamics need them too)."""
+        dx = q_ref[0] - q[0]
+        dy = q_ref[1] - q[1]
+        rows = [c * dx + s * dy, -s * dx + c * dy]
+        if self.has_z:
+            rows.append(q_ref[2] - q[2])
+        rows.append(wrap_angle(q_ref[-1] - q[-1]))
+        return rows
 
     def state_from_error(self, e: Array, q_ref: Array) -> Array:
         """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta."""
@@ -115,13 +122,22 @@ class TrackingSystem:
     def controller_from_error(self, e: Array, u_ref: Array, d: Array) -> Array:
         """Lyapunov tracking control (with its additive disturbance) given the error."""
         u = np.empty(np.broadcast_shapes(e.shape[:-1] + (self.m,), u_ref.shape, d.shape))
-        v_r, w_r = u_ref[..., 0], u_ref[..., -1]
-        u[..., 0] = v_r * np.cos(e[..., -1]) + self.k1 * e[..., 0] + d[..., 0]
-        if self.has_z:
-            u[..., 1] = u_ref[..., 1] + self.k4 * e[..., 2] + d[..., 1]
-        u[..., -1] = (w_r + v_r * (self.k2 * e[..., 1] + self.k3 * np.sin(e[..., -1]))
-                      + d[..., -1])
+        rows = self.control_rows([e[..., i] for i in range(self.n)],
+                                 [u_ref[..., i] for i in range(self.m)],
+                                 [d[..., i] for i in range(self.m)])
+        for i, r in enumerate(rows):
+            u[..., i] = r
         return u
+
+    def control_rows(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
+                     ) -> list[Any]:
+        """The components of :meth:`controller_from_error` from those of e, u_ref and d."""
+        v_r, cos_e, sin_e = u_ref[0], np.cos(e[-1]), np.sin(e[-1])
+        rows = [v_r * cos_e + self.k1 * e[0] + d[0]]
+        if self.has_z:
+            rows.append(u_ref[1] + self.k4 * e[2] + d[1])
+        rows.append(u_ref[-1] + v_r * (self.k2 * e[1] + self.k3 * sin_e) + d[-1])
+        return rows
 
     def controller(self, q: Array, q_ref: Array, u_ref: Array, d: Array) -> Array:
         """Tracking control of state q towards q_ref (appendix controller, docs/design.md sign)."""
@@ -204,22 +220,42 @@ class TrackingSystem:
         e0 = np.asarray(e0, dtype=float)
         rows = np.asarray(u_ref, dtype=float).reshape(-1, self.m)
         # one reference for all samples when they share its controls (the usual case):
-        # the same arithmetic, broadcast, at half the cost per step
+        # the same arithmetic on scalars, broadcast
         ref_u = rows[0] if rows.shape[0] and np.all(rows == rows[:1]) else None
         u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e0.shape[:-1] + (self.m,))
         d = np.asarray(d, dtype=float)
-        q = self.state_from_error(e0, np.zeros(e0.shape[:-1] + (self.n,)))
-        q_ref = np.zeros(self.n) if ref_u is not None else np.zeros(e0.shape[:-1] + (self.n,))
-        step_u = ref_u if ref_u is not None else u_ref
+        # component by component, the heading's cosine and sine once per step (the
+        # dynamics of a step use those of the error before it): the same arithmetic as
+        # the array methods, bitwise, at a third of their cost per step for the few
+        # hundred samples a check re-simulates
+        q = list(np.moveaxis(self.state_from_error(e0, np.zeros(e0.shape[:-1] + (self.n,))),
+                             -1, 0))
+        c, s = np.cos(q[-1]), np.sin(q[-1])
+        if ref_u is not None:
+            step_u = list(ref_u)
+            q_ref = [np.float64(0.0)] * self.n
+        else:
+            step_u = list(np.moveaxis(u_ref, -1, 0))
+            q_ref = [np.zeros(e0.shape[:-1]) for _ in range(self.n)]
+        c_ref, s_ref = np.cos(q_ref[-1]), np.sin(q_ref[-1])
+        u_rows = list(np.moveaxis(u_ref, -1, 0))
+        d_rows = list(np.moveaxis(d, -1, 0))
         es = np.empty((steps + 1,) + e0.shape)
         logr = np.zeros((steps + 1,) + e0.shape[:-1])
         es[0] = e0
+        e = list(np.moveaxis(e0, -1, 0))
         for k in range(steps):
-            e = es[k]
             if density:
-                logr[k + 1] = logr[k] - self.dt * self.divergence(e, d, u_ref)
-            u = self.controller_from_error(e, u_ref, d)
-            q = self.euler_step(q, u)
-            q_ref = self.euler_step(q_ref, step_u)
-            es[k + 1] = self.error(q, q_ref)
+                logr[k + 1] = logr[k] - self.dt * self.divergence(es[k], d, u_ref)
+            u = self.control_rows(e, u_rows, d_rows)
+            q = [a + self.dt * f for a, f in
+                 zip(q, self.vector_field(q[-1], u, cos=lambda _: c, sin=lambda _: s))]
+            q_ref = [a + self.dt * f for a, f in
+                     zip(q_ref, self.vector_field(q_ref[-1], step_u, cos=lambda _: c_ref,
+                                                  sin=lambda _: s_ref))]
+            c, s = np.cos(q[-1]), np.sin(q[-1])
+            c_ref, s_ref = np.cos(q_ref[-1]), np.sin(q_ref[-1])
+            e = self.error_rows(q, q_ref, c, s)
+            for i, r in enumerate(e):
+                es[k + 1, ..., i] = r
         return es, logr

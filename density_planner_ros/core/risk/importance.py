@@ -76,6 +76,10 @@ class PlanGeometry:
         #: the obstacles as given (no model margin), for the point estimate; None when
         #: the margin is zero and both counts are the same
         self.r2_nominal = ((radii**2).astype(np.float32) if np.any(margins > 0) else None)
+        #: the obstacles shrunk by the margin (N, L, M): a position inside one is inside the
+        #: obstacle as given on the true loop too, as one outside the inflated obstacle is
+        #: outside it; only a sample at some step between the two needs re-simulating
+        self.r2_deflated = (np.maximum(2.0 * radii - self.r, 0.0)**2).astype(np.float32)
         self.c32 = self.centers.astype(np.float32)
         self.grid = scenario.occupancy
         self.Mc = radii.size                                     # circles; the grid after
@@ -171,12 +175,12 @@ class PlanGeometry:
         return self.system.position_from_error(E, q[:, None, :])[..., :self.pdim]
 
     def set_reach(self, u: np.ndarray, widen: float, clearances: bool = False
-                  ) -> np.ndarray | None:
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
         """Activate the triples the hull of these samples' pushes, its reach radius widened
         by ``widen``, may touch (the others have probability 0 for these samples). With
-        ``clearances``, also return :meth:`clearances` of ``u``, from the same pushes (the
-        pilot's: pushing it again to the last active segment cost a plan of 20 segments a
-        tenth of its check)."""
+        ``clearances``, also return :meth:`clearances` of ``u`` with its step counts, from
+        the same pushes (the pilot's: pushing it again to the last active segment cost a
+        plan of 20 segments a tenth of its check)."""
         self.active[:] = False
         kept: list[tuple] = []        # chain()'s tuples at the active steps, for clearances
         if self.M:
@@ -195,7 +199,7 @@ class PlanGeometry:
         self._index_pairs()
         if not clearances:
             return None
-        return self._clearances(u.shape[0], iter(kept))
+        return self._clearances(u.shape[0], iter(kept), steps=True)
 
     #: the look-ahead's widening of the corners' reach (:meth:`_lookahead`)
     LOOKAHEAD_WIDEN = 3.0
@@ -257,31 +261,40 @@ class PlanGeometry:
         diff = pos[t_idx] - self.c32[o_idx][:, None, :]
         return t_idx, o_idx, np.einsum("pnk,pnk->pn", diff, diff)
 
-    def clearances(self, u: np.ndarray) -> np.ndarray:
+    def clearances(self, u: np.ndarray, steps: bool = False
+                   ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """(n, P) least signed distance of each sample to the (inflated) obstacle of each
         active (segment, obstacle) pair (``pairs``, :meth:`column`) over the pair's active
         steps; +inf where the sample is not followed. Only the active pairs have columns:
-        a world of far obstacles costs no memory or time here."""
+        a world of far obstacles costs no memory or time here. With ``steps``, also the
+        (n,) number of (step, obstacle) pairs each sample is inside the inflated obstacles,
+        the plan risk's count (:meth:`hits`' first array summed), from the same pushes."""
         if len(self.pairs) == 0 or u.shape[0] == 0:
-            return np.full((u.shape[0], len(self.pairs)), np.inf)
-        return self._clearances(u.shape[0], self.chain(u))
+            out = np.full((u.shape[0], len(self.pairs)), np.inf)
+            return (out, np.zeros(u.shape[0])) if steps else out
+        return self._clearances(u.shape[0], self.chain(u), steps)
 
-    def _clearances(self, n: int, pushes: Iterator[tuple]) -> np.ndarray:
+    def _clearances(self, n: int, pushes: Iterator[tuple], steps: bool = False
+                    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """:meth:`clearances` of n samples from their pushes (:meth:`chain`'s tuples)."""
         out = np.full((n, len(self.pairs)), np.inf)
-        for j, steps, pos, _, followed in pushes:
+        inside = np.zeros(n)
+        for j, at, pos, _, followed in pushes:
             if self.grid is not None and self._column[j, self.Mc] >= 0:
-                out[:, self._column[j, self.Mc]] = self._grid_clearance(j, steps, pos,
-                                                                        followed)
-            t_idx, o_idx, d2 = self._pairs(j, steps, pos)
+                out[:, self._column[j, self.Mc]] = self._grid_clearance(j, at, pos, followed,
+                                                                        inside)
+            t_idx, o_idx, d2 = self._pairs(j, at, pos)
             if t_idx.size == 0:
                 continue
-            dist = np.sqrt(d2) - self.r[j][steps[t_idx] - 1, o_idx][:, None]
+            if steps:       # the predicate of hits(), on the same float32 distances
+                hit = d2 < self.r2[j][at[t_idx] - 1, o_idx][:, None]
+                inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
+            dist = np.sqrt(d2) - self.r[j][at[t_idx] - 1, o_idx][:, None]
             dist[:, ~followed] = np.inf
             order = np.argsort(o_idx, kind="stable")           # group the pairs by obstacle
             cols, starts = np.unique(o_idx[order], return_index=True)
             out[:, self._column[j, cols]] = np.minimum.reduceat(dist[order], starts, axis=0).T
-        return out
+        return (out, inside) if steps else out
 
     def hits(self, u: np.ndarray, resimulate: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(inflated, nominal): each (n, N, L), the number of obstacles each sample is
@@ -294,39 +307,49 @@ class PlanGeometry:
         if self.M == 0:
             self.unknown_from = np.full(u.shape[0], self.N)
             return out, nominal
+        # samples at some step between the shrunk and the inflated obstacle (re-simulated)
+        between = np.zeros(u.shape[0], dtype=bool) if self.exact is not None else None
         for j, steps, pos, _, followed in self.chain(u):
             if self.grid is not None:
-                self._grid_hits(j, steps, pos, followed, out, nominal)
+                self._grid_hits(j, steps, pos, followed, out, nominal, between)
             t_idx, o_idx, d2 = self._pairs(j, steps, pos)
             if t_idx.size == 0:
                 continue
             # the pairs come grouped by step (row-major nonzero): one sum per step
             rows, starts = np.unique(t_idx, return_index=True)
+            r2 = self.r2[j][steps[t_idx] - 1, o_idx]
 
-            def count(r2: np.ndarray) -> np.ndarray:
-                inside = d2 < r2[:, None]
+            def count(inside: np.ndarray) -> np.ndarray:
                 inside[:, ~followed] = False
                 return np.add.reduceat(inside.astype(np.float32), starts, axis=0).T
 
-            out[:, j, steps[rows] - 1] += count(self.r2[j][steps[t_idx] - 1, o_idx])
+            inflated = d2 < r2[:, None]
+            if between is not None:
+                between |= (inflated & (d2 >= self.r2_deflated[j][steps[t_idx] - 1, o_idx][
+                    :, None])).any(axis=0) & followed
+            out[:, j, steps[rows] - 1] += count(inflated)
             if self.r2_nominal is not None:
-                nominal[:, j, steps[rows] - 1] += count(self.r2_nominal[o_idx])
-        if self.exact is not None and resimulate:
-            self._resimulate(u, out, nominal)
+                nominal[:, j, steps[rows] - 1] += count(d2 < self.r2_nominal[o_idx][:, None])
+        if between is not None and resimulate:
+            self._resimulate(u, out, nominal, np.flatnonzero(between))
         return out, nominal
 
-    def _resimulate(self, u: np.ndarray, out: np.ndarray, nominal: np.ndarray) -> None:
-        """Nominal counts from the true closed loop for the samples the inflated obstacles
-        count at some step (multi-fidelity: the network screens, the model decides).
+    def _resimulate(self, u: np.ndarray, out: np.ndarray, nominal: np.ndarray,
+                    rows: np.ndarray) -> None:
+        """Nominal counts from the true closed loop for the samples ``rows``, those at some
+        step between an obstacle shrunk by the margin and the inflated one (multi-fidelity:
+        the network screens, the model decides).
 
         The margin bounds the flow model's position error (a calibrated quantile), so a
-        sample clear of every inflated obstacle is clear on the true loop too, and only the
-        samples inside an inflation can change their nominal count; near a rare event the
-        network's millimetres move the point estimate by tens of percent, the true loop
-        does not. These samples' bound counts become at least their true counts, so every
-        point estimate stays at most its bound. Segments the flow model could not follow
-        stay unknown (their mass is bounded apart)."""
-        rows = np.flatnonzero(out.any(axis=(1, 2)))
+        position clear of an inflated obstacle is clear of it on the true loop too, and one
+        inside the shrunk obstacle is inside it there: only a sample between the two at
+        some step can change its nominal count. Near a rare event the network's
+        millimetres move the point estimate by tens of percent; the true loop does not.
+        A trajectory's steps are centimetres apart, so most of the samples that enter an
+        obstacle have no step in the few millimetres between (the same margin the bound
+        already rests on decides them). These samples' bound counts become at least their
+        true counts, so every point estimate stays at most its bound. Segments the flow
+        model could not follow stay unknown (their mass is bounded apart)."""
         if rows.size == 0:
             return
         exact, _ = self.exact.hits(u[rows])
@@ -341,24 +364,31 @@ class PlanGeometry:
         return np.flatnonzero(self.active[j, steps - 1, self.Mc])
 
     def _grid_hits(self, j: int, steps: np.ndarray, pos: np.ndarray, followed: np.ndarray,
-                   out: np.ndarray, nominal: np.ndarray) -> None:
-        """Add the grid's 0/1 to ``out`` (inflated) and ``nominal`` at the active steps."""
+                   out: np.ndarray, nominal: np.ndarray, between: np.ndarray | None) -> None:
+        """Add the grid's 0/1 to ``out`` (inflated) and ``nominal`` at the active steps;
+        mark in ``between`` the samples whose footprint, shrunk by the margin, is clear
+        where the inflated one collides (:meth:`_resimulate`)."""
         rows = self._grid_rows(j, steps)
         if rows.size == 0:
             return
         p = pos[rows]                                                  # (S, n, pdim)
         cols = steps[rows] - 1
-        hit = self.grid.collides(p, self.r_grid[j, cols][:, None]) & followed
+        r = self.r_grid[j, cols][:, None]
+        hit = self.grid.collides(p, r) & followed
         out[:, j, cols] += hit.T
         if nominal is not out:
             nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius)
                                     & followed).T
+        if between is not None and hit.any():
+            shrunk = np.maximum(2.0 * self.sc.footprint_radius - r, 0.0)
+            between |= (hit & ~self.grid.collides(p, shrunk)).any(axis=0)
 
     def _grid_clearance(self, j: int, steps: np.ndarray, pos: np.ndarray,
-                        followed: np.ndarray) -> np.ndarray:
+                        followed: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """(n,) least clearance to the inflated grid over segment j's active steps, negative
         exactly for the samples :meth:`collides` counts (the proposal's hits); +inf where
-        the grid is not active or the sample not followed."""
+        the grid is not active or the sample not followed. Adds the steps each followed
+        sample is inside to ``inside``."""
         rows = self._grid_rows(j, steps)
         if rows.size == 0:
             return np.full(pos.shape[1], np.inf)
@@ -366,6 +396,7 @@ class PlanGeometry:
         r = self.r_grid[j, steps[rows] - 1][:, None]
         c = self.grid.clearance(p) - r
         hit = self.grid.collides(p, r)
+        inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
         c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
         return np.where(followed, c, np.inf)
 
@@ -597,7 +628,8 @@ class ImportanceEstimator(TrajectoryEstimator):
         spacing = max(n_pilot, 1) ** (-1.0 / D)
         corners = support_corners(D)
         seen_u = np.concatenate([rng.uniform(size=(n_pilot, D)), corners])
-        seen_c = geo.set_reach(seen_u, self.REACH_WIDEN, clearances=True)   # (n, P)
+        # clearances (n, P) and the plan risk's step counts (n,) of the samples seen
+        seen_c, seen_k = geo.set_reach(seen_u, self.REACH_WIDEN, clearances=True)
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
         if not geo.active.any():              # nothing in reach: exactly zero
             tally.set_count(seen_u.shape[0])
@@ -621,32 +653,30 @@ class ImportanceEstimator(TrajectoryEstimator):
             seen_u = np.concatenate([seen_u, u])
             pdfs.append(stage.pdf(seen_u))
             dens = np.concatenate([dens, unc.unit_density(u)])
-            seen_c = np.concatenate([seen_c, geo.clearances(u)])
+            c, k = geo.clearances(u, steps=True)
+            seen_c, seen_k = np.concatenate([seen_c, c]), np.concatenate([seen_k, k])
         weight = dens / _mixture(stages, pdfs)
         self._coordinate_search(geo, seen_u, seen_c, weight, found)
         comps = self._components(seen_u, seen_c, geo.pairs, weight, spacing, fitted=True,
                                  near_share=self.NEAR_SHARE[1], found=found, unc=unc)
         proposal = _Proposal(unc, comps, self.DEFENSIVE)
-        n_final = self._final_size(geo, seen_u, seen_c, weight, max(n_final, 1), sc.threshold)
+        n_final = self._final_size(seen_u.shape[0], seen_k, weight, max(n_final, 1),
+                                   sc.threshold)
         u, w = proposal.draw(n_final, rng)
         self._tally(geo, iter([(u, w)]), tally)
         self._fill(sc, geo, result, tally, t0)
         result.samples_used = seen_u.shape[0] + n_final
 
-    def _final_size(self, geo: PlanGeometry, u: np.ndarray, clear: np.ndarray,
-                    weight: np.ndarray, n: int, threshold: float) -> int:
+    def _final_size(self, seen: int, steps: np.ndarray, weight: np.ndarray, n: int,
+                    threshold: float) -> int:
         """The estimate's sample count, decided before it draws (see the class docstring).
 
-        ``u``, ``clear``, ``weight``: the pilot's and the refinement rounds' samples, their
-        clearances (n, P) and weights rho_0 / q; ``n``: the budget's share. The plan's
-        risk (steps inside the inflated obstacles, what the verdict bounds) is counted for
-        the samples that touch one. Deciding from the estimate's own samples instead (draw
-        more while they look uncertain) would stop early on the draws that happen to look
-        precise -- mostly those that missed the heavy weights -- and bias it low."""
-        hit = (clear < 0).any(axis=1)
-        steps = np.zeros(len(u))
-        if hit.any():
-            steps[hit] = geo.hits(u[hit], resimulate=False)[0].sum(axis=(1, 2))
+        ``seen``: the pilot's and the refinement rounds' samples; ``steps``, ``weight``:
+        their plan-risk step counts (inside the inflated obstacles, what the verdict bounds;
+        :meth:`PlanGeometry.clearances`) and weights rho_0 / q; ``n``: the budget's share.
+        Deciding from the estimate's own samples instead (draw more while they look
+        uncertain) would stop early on the draws that happen to look precise -- mostly
+        those that missed the heavy weights -- and bias it low."""
         f = weight * steps
         p = float(f.mean())
         if not p > 0:
@@ -658,7 +688,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         rel = se / p * math.sqrt(len(f) / n)          # predicted at n final samples
         if rel <= self.target_rel_error:
             return n
-        cap = self.max_samples - u.shape[0]
+        cap = self.max_samples - seen
         return int(max(n, min(cap, math.ceil(n * (rel / self.target_rel_error) ** 2))))
 
     def _coordinate_search(self, geo: PlanGeometry, u: np.ndarray, clear: np.ndarray,
