@@ -409,6 +409,40 @@ def test_the_adaptive_size_is_fixed_before_the_estimate_draws():
     assert sizes <= set(range(1000 + corners, 8001)) and len(sizes) > 1
 
 
+@pytest.mark.parametrize("estimator", ["importance", "monte_carlo"])
+def test_a_large_estimate_counted_on_two_threads_is_one_threads_to_the_bit(rare, estimator,
+                                                                          monkeypatch):
+    """Beyond one chunk of samples the counting runs on every core, each thread with its
+    own copy of the plan's per-call state, the chunks added in order: estimate, bounds and
+    re-simulation count must be those of one thread, bitwise."""
+    from density_planner_ros.core.risk import importance
+
+    sc, _ = rare
+    flow = make_flow("network", sc.config)
+    est = make_estimator(estimator, samples=5 * importance.TrajectoryEstimator.CHUNK, seed=3)
+    used = []
+    real = importance.tally_workers
+
+    def workers(n: int, forced: int) -> int:
+        used.append((n, forced))
+        assert real(n) == min(n, len(__import__("os").sched_getaffinity(0)))
+        return min(n, forced)
+
+    runs = {}
+    for forced in (1, 2, 3):
+        monkeypatch.setattr(importance, "tally_workers", lambda n, f=forced: workers(n, f))
+        runs[forced] = est.estimate(sc, flow)
+    assert [f for n, f in used if n > 1] == [1, 2, 3]   # the final draw: several chunks
+    one = runs[1]
+    assert one.valid and one.total_risk > 0 and one.resimulated > 10
+    for r in (runs[2], runs[3]):
+        assert (r.total_risk, r.total_risk_upper, r.collision_probability,
+                r.collision_probability_upper, r.std_error, r.resimulated) == (
+            one.total_risk, one.total_risk_upper, one.collision_probability,
+            one.collision_probability_upper, one.std_error, one.resimulated)
+        assert [x.risk for x in r.segments] == [x.risk for x in one.segments]
+
+
 def test_monte_carlo_error_bar_is_the_binomial_one(rare):
     sc, truth = rare
     res = make_estimator("monte_carlo", samples=200_000, seed=4).estimate(sc, ExactFlow(sc.config))

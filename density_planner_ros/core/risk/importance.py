@@ -20,8 +20,12 @@ could change.
 """
 from __future__ import annotations
 
+import copy
 import math
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import product
 from typing import TYPE_CHECKING, Any, Iterator, Sequence
@@ -359,6 +363,16 @@ class PlanGeometry:
         out[rows] = np.maximum(out[rows], exact)
         self.resimulated += rows.size
 
+    def worker_copy(self) -> "PlanGeometry":
+        """A copy for another thread: the arrays of the plan are shared (read only while
+        samples are counted), the per-call state (``unknown_from``, ``resimulated``, the
+        true loop's) is its own."""
+        out = copy.copy(self)
+        out.resimulated = 0
+        if self.exact is not None:
+            out.exact = copy.copy(self.exact)
+        return out
+
     def _grid_rows(self, j: int, steps: np.ndarray) -> np.ndarray:
         """Rows of ``steps`` (segment j's pushed steps) at which the grid is active."""
         return np.flatnonzero(self.active[j, steps - 1, self.Mc])
@@ -399,6 +413,12 @@ class PlanGeometry:
         inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
         c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
         return np.where(followed, c, np.inf)
+
+
+def tally_workers(chunks: int) -> int:
+    """Threads that count ``chunks`` chunks of samples: the cores this process may run
+    on, at most one per chunk."""
+    return max(1, min(chunks, len(os.sched_getaffinity(0))))
 
 
 def support_corners(D: int) -> np.ndarray:
@@ -457,10 +477,34 @@ class TrajectoryEstimator(Estimator):
 
     def _tally(self, geo: PlanGeometry, draws: Iterator[tuple[np.ndarray, np.ndarray]],
                tally: Tallies) -> None:
+        """Count the draws chunk by chunk; more than one chunk is counted on every core
+        the process may use (:func:`tally_workers`), each thread with its own
+        :meth:`PlanGeometry.worker_copy`, and added in the chunks' order: the same sums,
+        bitwise, as one thread's (the network and numpy release the GIL for a chunk's
+        arrays; a default check of 1,000 samples is one chunk and one thread)."""
         for u, w in draws:
-            for s in range(0, u.shape[0], self.CHUNK):
-                tally.add(w[s:s + self.CHUNK].astype(np.float64), geo.hits(u[s:s + self.CHUNK]),
-                          geo.unknown_from)
+            starts = range(0, u.shape[0], self.CHUNK)
+            workers = tally_workers(len(starts))
+            if workers == 1:
+                for s in starts:
+                    tally.add(w[s:s + self.CHUNK].astype(np.float64),
+                              geo.hits(u[s:s + self.CHUNK]), geo.unknown_from)
+                continue
+            local = threading.local()
+            copies: list[PlanGeometry] = []
+
+            def count(s: int) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+                mine = getattr(local, "geo", None)
+                if mine is None:
+                    mine = local.geo = geo.worker_copy()
+                    copies.append(mine)
+                return mine.hits(u[s:s + self.CHUNK]), mine.unknown_from
+
+            with ThreadPoolExecutor(workers, thread_name_prefix="risk-tally") as pool:
+                for s, done in zip(starts, [pool.submit(count, s) for s in starts]):
+                    hits, unknown_from = done.result()
+                    tally.add(w[s:s + self.CHUNK].astype(np.float64), hits, unknown_from)
+            geo.resimulated += sum(c.resimulated for c in copies)
 
     def _fill(self, sc: RiskScenario, geo: PlanGeometry, result: RiskResult, tally: Tallies,
               t0: float, floors: np.ndarray | None = None) -> None:
