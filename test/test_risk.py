@@ -127,7 +127,7 @@ def test_importance_proposal_components_sample_their_density():
     class Drawn:                      # the mixture's sampler in the components' interface
         @staticmethod
         def place(pick, s):
-            return mix.draw(s.shape[0], np.random.default_rng(11))[0]
+            return mix.draw(s.shape[0], np.random.default_rng(11))
 
         pdf = staticmethod(mix.pdf)
 

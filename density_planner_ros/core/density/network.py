@@ -175,12 +175,16 @@ class DensityNet(nn.Module):
         return super().train(mode)
 
     def errors_at(self, x: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
-        """``trajectory`` only: rows (e0, d, u) -> errors (n, len(at), de) at steps ``at``
-        (1-based), without the log ratios.
+        """``trajectory`` only: rows (e0, d, u) -> errors at steps ``at`` (1-based), without
+        the log ratios, component-major: (len(at), de, n).
 
         Only the output rows of those steps are computed: where a caller needs a few steps
         of a segment (the ones that can reach an obstacle, and the end for chaining) this
         skips most of the output layer and all of the reshaping of the full forward pass.
+        The output layer is computed transposed, so each error coordinate of a step is
+        contiguous over the samples: the positions and distances computed from it next
+        run on contiguous rows (a sample-major layout cost the hovercraft's 512,000-sample
+        check a tenth of its time in strided reads).
         """
         if self.arch != "trajectory":
             raise ValueError("errors_at needs the all-steps architecture")
@@ -191,10 +195,11 @@ class DensityNet(nn.Module):
         for w_t, b in derived["body"]:       # the body's Linear + ReLU, as plain matmuls
             hidden = torch.addmm(b, hidden, w_t).relu_()
         w_t, b, skip_t, scale = self._output_rows(at, derived)
-        raw = torch.addmm(b, hidden, w_t)
+        raw = torch.addmm(b[:, None], w_t.t(), hidden.t())                # (S * de, n)
         if skip_t is not None:
-            raw = raw + self._skip_features(xn) @ skip_t
-        return raw.view(x.shape[0], at.numel(), de) * scale + x[:, None, :de]
+            raw += skip_t.t() @ self._skip_features(xn).t()
+        return raw.view(at.numel(), de, x.shape[0]).mul_(scale[:, :, None]).add_(
+            x[:, :de].t()[None])
 
 
 @dataclass
@@ -426,25 +431,28 @@ def predict_trajectories(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.n
 
 
 def predict_errors_at(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndarray,
-                      at: np.ndarray, dt: float, batch: int = 65536) -> np.ndarray:
+                      at: np.ndarray, dt: float, batch: int = 2048) -> np.ndarray:
     """Errors (n, len(at), de) at the 1-based steps ``at`` only (float32, no grad)."""
     n, de = e0.shape
     if at.size and (at.min() < 1 or at.max() > net.horizon):
         raise ValueError(f"steps {at.min()}..{at.max()} outside 1..{net.horizon}")
     u = np.broadcast_to(u, (n, net.control_dim))
     base = np.concatenate([e0, d, u], axis=1).astype(np.float32)
-    out = np.empty((n, at.size, de), dtype=np.float32)
     with torch.inference_mode():
-        if net.arch == "trajectory":
+        if net.arch == "trajectory":      # component-major in memory (DensityNet.errors_at)
             steps = torch.from_numpy(np.asarray(at, dtype=np.int64))
+            major = np.empty((at.size, de, n), dtype=np.float32)
             for s in range(0, n, batch):
-                out[s:s + batch] = net.errors_at(torch.from_numpy(base[s:s + batch]), steps).numpy()
-        else:   # the (e0, d, u, t) network: one row per sample and requested time
-            x = np.empty((n, at.size, base.shape[1] + 1), dtype=np.float32)
-            x[..., :-1] = base[:, None]
-            x[..., -1] = np.asarray(at) * dt
-            rows = x.reshape(-1, x.shape[-1])
-            flat = out.reshape(-1, de)
-            for s in range(0, rows.shape[0], batch):
-                flat[s:s + batch] = net(torch.from_numpy(rows[s:s + batch])).numpy()[:, :de]
+                major[:, :, s:s + batch] = net.errors_at(torch.from_numpy(base[s:s + batch]),
+                                                         steps).numpy()
+            return major.transpose(2, 0, 1)
+        # the (e0, d, u, t) network: one row per sample and requested time
+        out = np.empty((n, at.size, de), dtype=np.float32)
+        x = np.empty((n, at.size, base.shape[1] + 1), dtype=np.float32)
+        x[..., :-1] = base[:, None]
+        x[..., -1] = np.asarray(at) * dt
+        rows = x.reshape(-1, x.shape[-1])
+        flat = out.reshape(-1, de)
+        for s in range(0, rows.shape[0], batch):
+            flat[s:s + batch] = net(torch.from_numpy(rows[s:s + batch])).numpy()[:, :de]
     return out

@@ -106,18 +106,28 @@ class TrackingSystem:
     def state_from_error(self, e: Array, q_ref: Array) -> Array:
         """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta."""
         th = q_ref[..., -1] - e[..., -1]
-        c, s = np.cos(th), np.sin(th)
         q = np.empty(np.broadcast_shapes(e.shape, q_ref.shape), dtype=np.result_type(e, q_ref))
-        q[..., 0] = q_ref[..., 0] - (c * e[..., 0] - s * e[..., 1])
-        q[..., 1] = q_ref[..., 1] - (s * e[..., 0] + c * e[..., 1])
-        if self.has_z:
-            q[..., 2] = q_ref[..., 2] - e[..., 2]
+        self._fill_position(q, e, q_ref, th)
         q[..., -1] = th
         return q
 
     def position_from_error(self, e: Array, q_ref: Array) -> Array:
-        """World position (x, y[, z]) of the robot whose error to q_ref is e."""
-        return self.state_from_error(e, q_ref)[..., :-1]
+        """World position (x, y[, z]) of the robot whose error to q_ref is e: the position
+        part of :meth:`state_from_error`, bitwise, in a contiguous array of its own (the
+        estimators compute it for every pushed sample and step)."""
+        th = q_ref[..., -1] - e[..., -1]
+        shape = np.broadcast_shapes(e.shape, q_ref.shape)
+        p = np.empty(shape[:-1] + (self.n - 1,), dtype=np.result_type(e, q_ref))
+        self._fill_position(p, e, q_ref, th)
+        return p
+
+    def _fill_position(self, out: Array, e: Array, q_ref: Array, th: Array) -> None:
+        """Write p = p_ref - R(theta)^T e_xy[, z_ref - e_z] into out[..., :n - 1]."""
+        c, s = np.cos(th), np.sin(th)
+        out[..., 0] = q_ref[..., 0] - (c * e[..., 0] - s * e[..., 1])
+        out[..., 1] = q_ref[..., 1] - (s * e[..., 0] + c * e[..., 1])
+        if self.has_z:
+            out[..., 2] = q_ref[..., 2] - e[..., 2]
 
     def controller_from_error(self, e: Array, u_ref: Array, d: Array) -> Array:
         """Lyapunov tracking control (with its additive disturbance) given the error."""

@@ -28,7 +28,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import product
-from typing import TYPE_CHECKING, Any, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 import numpy as np
 from scipy.special import ndtr, ndtri
@@ -323,9 +323,12 @@ class PlanGeometry:
             rows, starts = np.unique(t_idx, return_index=True)
             r2 = self.r2[j][steps[t_idx] - 1, o_idx]
 
+            one_each = rows.size == t_idx.size           # one obstacle per step: no sum
+
             def count(inside: np.ndarray) -> np.ndarray:
                 inside[:, ~followed] = False
-                return np.add.reduceat(inside.astype(np.float32), starts, axis=0).T
+                inside = inside.astype(np.float32)
+                return (inside if one_each else np.add.reduceat(inside, starts, axis=0)).T
 
             inflated = d2 < r2[:, None]
             if between is not None:
@@ -441,9 +444,20 @@ class Tallies:
 
     def add(self, w: np.ndarray, hits: tuple[np.ndarray, np.ndarray],
             unknown_from: np.ndarray) -> None:
-        self.bound.add(w, hits[0].astype(np.float64), unknown_from)
-        if self.nominal is not self.bound:
-            self.nominal.add(w, hits[1].astype(np.float64), unknown_from)
+        self.merge(self.partial(w, hits, unknown_from))
+
+    def partial(self, w: np.ndarray, hits: tuple[np.ndarray, np.ndarray],
+                unknown_from: np.ndarray) -> tuple:
+        """One batch's sums of both tallies (:meth:`WeightedTally.partial`)."""
+        bound = self.bound.partial(w, hits[0].astype(np.float64), unknown_from)
+        if self.nominal is self.bound:
+            return bound, None
+        return bound, self.nominal.partial(w, hits[1].astype(np.float64), unknown_from)
+
+    def merge(self, part: tuple) -> None:
+        self.bound.merge(part[0])
+        if part[1] is not None:
+            self.nominal.merge(part[1])
 
     def set_count(self, n: int) -> None:
         self.bound.n = self.nominal.n = n
@@ -475,35 +489,38 @@ class TrajectoryEstimator(Estimator):
                   ) -> PlanGeometry:
         return PlanGeometry(sc, flow, margins, resimulate=self.resimulate)
 
-    def _tally(self, geo: PlanGeometry, draws: Iterator[tuple[np.ndarray, np.ndarray]],
+    def _tally(self, geo: PlanGeometry,
+               draws: Iterator[tuple[np.ndarray, Callable[[np.ndarray], np.ndarray]]],
                tally: Tallies) -> None:
-        """Count the draws chunk by chunk; more than one chunk is counted on every core
-        the process may use (:func:`tally_workers`), each thread with its own
-        :meth:`PlanGeometry.worker_copy`, and added in the chunks' order: the same sums,
-        bitwise, as one thread's (the network and numpy release the GIL for a chunk's
-        arrays; a default check of 1,000 samples is one chunk and one thread)."""
-        for u, w in draws:
+        """Count the draws (samples, and the function that weighs a chunk of them) chunk
+        by chunk. More than one chunk is counted on every core the process may use
+        (:func:`tally_workers`): each thread weighs, pushes and sums its chunks with its
+        own :meth:`PlanGeometry.worker_copy`, and the sums are added in the chunks' order,
+        the same, bitwise, as one thread's (the network and numpy release the GIL for a
+        chunk's arrays). A default check of 1,000 samples is one chunk and one thread."""
+        for u, weigh in draws:
             starts = range(0, u.shape[0], self.CHUNK)
             workers = tally_workers(len(starts))
-            if workers == 1:
-                for s in starts:
-                    tally.add(w[s:s + self.CHUNK].astype(np.float64),
-                              geo.hits(u[s:s + self.CHUNK]), geo.unknown_from)
-                continue
             local = threading.local()
             copies: list[PlanGeometry] = []
 
-            def count(s: int) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
-                mine = getattr(local, "geo", None)
-                if mine is None:
-                    mine = local.geo = geo.worker_copy()
-                    copies.append(mine)
-                return mine.hits(u[s:s + self.CHUNK]), mine.unknown_from
+            def count(s: int, g: PlanGeometry | None = None) -> tuple:
+                if g is None:                            # a worker thread's own copy
+                    g = getattr(local, "geo", None)
+                    if g is None:
+                        g = local.geo = geo.worker_copy()
+                        copies.append(g)
+                chunk = u[s:s + self.CHUNK]
+                hits = g.hits(chunk)
+                return tally.partial(weigh(chunk).astype(np.float64), hits, g.unknown_from)
 
+            if workers == 1:
+                for s in starts:
+                    tally.merge(count(s, geo))
+                continue
             with ThreadPoolExecutor(workers, thread_name_prefix="risk-tally") as pool:
-                for s, done in zip(starts, [pool.submit(count, s) for s in starts]):
-                    hits, unknown_from = done.result()
-                    tally.add(w[s:s + self.CHUNK].astype(np.float64), hits, unknown_from)
+                for done in [pool.submit(count, s) for s in starts]:
+                    tally.merge(done.result())
             geo.resimulated += sum(c.resimulated for c in copies)
 
     def _fill(self, sc: RiskScenario, geo: PlanGeometry, result: RiskResult, tally: Tallies,
@@ -557,7 +574,7 @@ class MonteCarloEstimator(TrajectoryEstimator):
         geo.set_reach(np.concatenate([u, support_corners(u.shape[1])]), self.REACH_WIDEN)
         in_reach = geo.active.reshape(sc.segments, -1).any(axis=1)
         tally = Tallies(sc.segments, sc.steps_per_segment, geo.r2_nominal is not None)
-        self._tally(geo, iter([(u, np.ones(u.shape[0]))]), tally)
+        self._tally(geo, iter([(u, lambda chunk: np.ones(chunk.shape[0]))]), tally)
         self._fill(sc, geo, result, tally, t0,
                    floors=np.where(in_reach, zero_count_bound(u.shape[0], self.confidence),
                                    0.0))
@@ -596,11 +613,12 @@ class ImportanceEstimator(TrajectoryEstimator):
        bounds every weight by 2 / DEFENSIVE;
     4. adaptive size, fixed before the estimate draws: from the pilot's and the rounds'
        weighted samples, the plan risk's relative standard error is predicted at
-       the budget's estimate size; where it exceeds ``target_rel_error`` and the verdict
-       is open (the upper bound above a tenth of the threshold, the lower bound below the
-       threshold), the estimate draws (predicted / target)^2 times as many, up to
-       ``max_samples`` in all. The estimate's own samples never decide its size, so it
-       stays unbiased (a stopping rule on them would not).
+       the budget's estimate size; where it exceeds ``target_rel_error`` and the risk is
+       neither clearly above the threshold nor clearly negligible (the upper bound above
+       ``OPEN_BELOW`` times the threshold, the lower bound below the threshold), the
+       estimate draws (predicted / target)^2 times as many, up to ``max_samples`` in all.
+       The estimate's own samples never decide its size, so it stays unbiased (a stopping
+       rule on them would not).
 
     Every proposal depends only on earlier rounds, so the estimate is unbiased for the
     flow model. A pair no sample can reach gets exactly zero.
@@ -627,6 +645,12 @@ class ImportanceEstimator(TrajectoryEstimator):
     #: the pilot and each refinement round use at most this many samples (a few thousand
     #: place the proposal as well as more would); a larger budget goes to the estimate
     MAX_PROPOSAL_SAMPLES = 5_000
+    #: the adaptive size holds the relative error for risks whose pre-estimate's upper
+    #: bound reaches this fraction of the threshold. Where the rounds missed part of a
+    #: rare collision their bound is low too: with a tenth (the first choice) the 2e-5
+    #: case hovercraft_late_rare stopped at the budget on the draws that read 0.2-0.4x of
+    #: its truth, 0.94x on average over the tuning seeds 100-129; 0.98x with a hundredth
+    OPEN_BELOW = 0.01
     #: spread of a fitted component, in units of its weighted hits' standard deviation
     INFLATE = 2.0
     #: a free coordinate's proposal is the distribution's own spread times this
@@ -691,7 +715,7 @@ class ImportanceEstimator(TrajectoryEstimator):
                                      near_share=self.NEAR_SHARE[min(r, 1)], found=found,
                                      unc=unc)
             stage = _Proposal(unc, comps, self.DEFENSIVE)
-            u, _ = stage.draw(n_r, rng)
+            u = stage.draw(n_r, rng)
             pdfs = [np.concatenate([p, b.pdf(u)]) for p, (_, b) in zip(pdfs, stages)]
             stages.append((n_r, stage))
             seen_u = np.concatenate([seen_u, u])
@@ -706,8 +730,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         proposal = _Proposal(unc, comps, self.DEFENSIVE)
         n_final = self._final_size(seen_u.shape[0], seen_k, weight, max(n_final, 1),
                                    sc.threshold)
-        u, w = proposal.draw(n_final, rng)
-        self._tally(geo, iter([(u, w)]), tally)
+        self._tally(geo, iter([(proposal.draw(n_final, rng), proposal.weights)]), tally)
         self._fill(sc, geo, result, tally, t0)
         result.samples_used = seen_u.shape[0] + n_final
 
@@ -727,8 +750,8 @@ class ImportanceEstimator(TrajectoryEstimator):
             return n
         se = float(f.std(ddof=1)) / math.sqrt(len(f))
         z = z_value(self.confidence)
-        if not (p + z * se > 0.1 * threshold and p - z * se < threshold):
-            return n                                  # the verdict is not open
+        if not (p + z * se > self.OPEN_BELOW * threshold and p - z * se < threshold):
+            return n                         # clearly unsafe, or clearly negligible
         rel = se / p * math.sqrt(len(f) / n)          # predicted at n final samples
         if rel <= self.target_rel_error:
             return n
@@ -917,8 +940,8 @@ class _Uniform:
 
 class _Proposal:
     """A mixture proposal: the defensive share (the distribution itself and uniform, half
-    each) and the given (share, component) pairs scaled to the rest; draws with their
-    weights rho_0 / q."""
+    each) and the given (share, component) pairs scaled to the rest; draws samples and weighs
+    them (rho_0 / q)."""
 
     def __init__(self, unc, components: list[tuple[float, Any]], defensive: float):
         self.unc = unc
@@ -927,21 +950,28 @@ class _Proposal:
         self.shares = np.array([share / 2, share / 2]
                                + [(1 - share) * f for f, _ in components])
 
-    def pdf(self, u: np.ndarray) -> np.ndarray:
-        q = self.shares[0] * self.unc.unit_density(u) + self.shares[1]
+    def pdf(self, u: np.ndarray, density: np.ndarray | None = None) -> np.ndarray:
+        """The proposal's density at ``u``; ``density``: rho_0 there, if known."""
+        rho = self.unc.unit_density(u) if density is None else density
+        q = self.shares[0] * rho + self.shares[1]
         for sh, comp in zip(self.shares[2:], self.components):
             q = q + sh * comp.pdf(u)
         return q
 
-    def draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def weights(self, u: np.ndarray) -> np.ndarray:
+        """rho_0 / q at samples ``u`` drawn from this proposal."""
+        rho = self.unc.unit_density(u)
+        return rho / self.pdf(u, rho)
+
+    def draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n samples (their :meth:`weights` are computed apart, chunk by chunk)."""
         counts = np.floor(self.shares * n).astype(int)
         counts[np.argmax(self.shares)] += n - counts.sum()        # exactly n in all
         D = self.unc.support_box()[0].size
         parts = [self.unc.sample_unit(counts[0], rng), rng.uniform(size=(counts[1], D))]
         for k, comp in zip(counts[2:], self.components):
             parts.append(comp.place(rng.uniform(size=k), rng.uniform(size=(k, D))))
-        u = np.concatenate(parts)
-        return u, self.unc.unit_density(u) / self.pdf(u)
+        return np.concatenate(parts)
 
 
 @dataclass(frozen=True)

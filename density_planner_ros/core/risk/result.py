@@ -248,21 +248,37 @@ class WeightedTally:
             ) -> None:
         """w (n,), hits (n, N, L): number of obstacles each sample is inside per step;
         unknown_from (n,): the segment from which a sample was not followed (N: never)."""
-        self.n += w.shape[0]
+        self.merge(self.partial(w, hits, unknown_from))
+
+    def partial(self, w: np.ndarray, hits: np.ndarray, unknown_from: np.ndarray | None = None
+                ) -> tuple[int, np.ndarray | None, dict[str, np.ndarray]]:
+        """:meth:`add`'s sums of one batch, without adding them (another thread may compute
+        them; :meth:`merge` adds them, batch by batch in order: the same sums, bitwise)."""
         if hits.size == 0:
-            return
-        self.per_step += np.einsum("n,njl->jl", w, hits)
+            return w.shape[0], None, {}
+        per_step = np.einsum("n,njl->jl", w, hits)
         h = hits.sum(axis=2)                        # (n, N)
         H = np.cumsum(h, axis=1)
         if unknown_from is None:
             unknown_from = np.full(w.shape[0], self.segments)
         o = unknown_from[:, None] <= np.arange(self.segments)[None, :]
-        s = self.sums
+        sums = {}
         for key, x in (("h", h), ("H", H), ("c", h > 0), ("a", H > 0), ("o", o)):
             wx = w[:, None] * x
-            s[key] += wx.sum(axis=0)
-            s[key + "2"] += (wx * wx).sum(axis=0)
-            s["n" + key] += (x > 0).sum(axis=0)
+            sums[key] = wx.sum(axis=0)
+            sums[key + "2"] = (wx * wx).sum(axis=0)
+            sums["n" + key] = (x > 0).sum(axis=0)
+        return w.shape[0], per_step, sums
+
+    def merge(self, part: tuple[int, np.ndarray | None, dict[str, np.ndarray]]) -> None:
+        """Add one batch's :meth:`partial` sums."""
+        n, per_step, sums = part
+        self.n += n
+        if per_step is None:
+            return
+        self.per_step += per_step
+        for key, value in sums.items():
+            self.sums[key] += value
 
     def _stats(self, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = max(self.n, 1)
