@@ -108,6 +108,25 @@ def test_unconverged_solve_returns_last_iterate_as_executable_plan() -> None:
     np.testing.assert_allclose(result.states, rollout, atol=1e-12, rtol=0)
 
 
+@pytest.mark.parametrize("start", [[1.0, 0.0, 0.0], [1.4, 0.0, 0.0], [1.2974, 0.0094, -0.095],
+                                   [1.6019, 0.0495, -0.0246], [1.6298, -0.0054, -0.1206]])
+def test_a_disc_on_the_straight_line_is_passed_from_a_detour_guess(car: ReferencePlanner,
+                                                                   start) -> None:
+    """A cold start 0.1-0.7 m before a disc right on the line to the goal (a re-plan from
+    a state the replanner reached): ipopt, started from the straight pursuit guess, sits on
+    the ridge between passing left and right and runs out of iterations; the planner then
+    starts it from a guess that passes the disc on one side, and the plan is solved and
+    collision-free."""
+    planner = ReferencePlanner(car.config, PlannerSettings(segments=4, goal_tolerance=0.15))
+    disc = Obstacle((2.0, 0.0), 0.3)
+    result = planner.plan(start, [5.0, 0.0], [disc])
+    assert result.success and result.collision_free, result.message
+    assert "from a guess passing the first obstacle" in result.message
+    assert "straight guess gave ipopt: Maximum_Iterations_Exceeded" in result.message
+    assert clearance(result.states[:, :2], [disc]).min() >= -1e-6
+    assert np.linalg.norm(result.states[-1, :2] - [5.0, 0.0]) <= 0.15 + 1e-6
+
+
 def test_goal_inside_obstacle_converges_but_is_not_collision_free(
         car: ReferencePlanner) -> None:
     # Decision: slacks make collision avoidance soft (the paper's Appendix C), so the

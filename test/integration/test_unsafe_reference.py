@@ -95,7 +95,11 @@ def test_unsafe_reference_is_repaired_into_a_verified_plan(processes, probe, tmp
     assert not answer.valid and not answer.safe and answer.plan_id == 99 and answer.reason
 
     # now Algorithm 1 runs over /estimate_risk and /plan_reference, from that reference
-    processes.start("replanner", node_command("replanner", {**common, "segments": 6}))
+    # reference_wait: at its first hold the replanner waits this long for our latched
+    # reference; the default 2 s was once too short for DDS to deliver it to a node started
+    # this late (it then planned from scratch, and there was nothing to repair)
+    processes.start("replanner", node_command("replanner", {**common, "segments": 6,
+                                                            "reference_wait": 10.0}))
     def settled():
         gave_up = sum(s.get("event") == "infeasible" for s in got["status"]) >= 3
         planned = any(s.get("event") == "plan" for s in got["status"])

@@ -29,7 +29,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import casadi as ca
@@ -222,8 +222,18 @@ class ReferencePlanner:
 
         with self._lock:
             prob = self._problem(nseg, len(obs))
-            ret_status, iterations, u_raw = self._solve(prob, q0, goal_pos, obs, u_guess)
-        return self._result(q0, goal_pos, obs, ret_status, iterations, u_raw, t0)
+            result = self._result(q0, goal_pos, obs, *self._solve(prob, q0, goal_pos, obs,
+                                                                 u_guess), t0)
+            if warm_start is not None or (result.success and result.collision_free):
+                return result
+            for side, guess in self._detour_guesses(q0, goal_pos, obs, nseg):
+                alt = self._result(q0, goal_pos, obs, *self._solve(prob, q0, goal_pos, obs,
+                                                                  guess), t0)
+                if alt.success and alt.collision_free:
+                    return replace(alt, message=f"{alt.message} (from a guess passing the "
+                                                f"first obstacle on its {side}: the straight "
+                                                f"guess gave {result.message})")
+        return result
 
     # ------------------------------------------------------------------ inputs
     @staticmethod
@@ -279,6 +289,60 @@ class ReferencePlanner:
             u[j] = np.clip(u[j], lo, hi)
             q = sys_.reference_rollout(q, u[j], L)[-1]
         return u
+
+    #: a detour guess passes the blocking obstacle this far beyond its surface, at least
+    #: (or half its radius, if more)
+    DETOUR_CLEARANCE = 0.2
+
+    def _detour_guesses(self, q0: np.ndarray, goal_pos: np.ndarray,
+                        obs: tuple[Obstacle, ...], nseg: int):
+        """Cold-start guesses (side, controls) that pass the first obstacle on the straight
+        line to the goal on one side: pursuit of a waypoint beside it, then of the goal.
+
+        The pursuit guess ignores obstacles; with a disc right on the line ipopt starts
+        symmetric, on the ridge between going left and going right, and from some starts
+        does not leave it within its iteration limit (0.1-0.4 m before a disc on the line).
+        Per side, the waypoint's place (abeam of the obstacle's centre or up to 1.5 radii
+        before it) and the segments taken to it are the ones whose rollout enters the
+        obstacles least (a few rollouts, no solve); the better side comes first. Tried
+        only when the pursuit guess failed."""
+        if nseg < 2 or not obs:
+            return
+        a, b = q0[:2], goal_pos[:2]
+        length = float(np.hypot(*(b - a)))
+        if length <= 0:
+            return
+        along = (b - a) / length
+        hit = []
+        for o in obs:
+            c = np.asarray(o.center, float)[:2]
+            t = float(np.clip((c - a) @ along, 0.0, length))
+            if np.hypot(*(a + t * along - c)) < o.radius:
+                hit.append((t, c, o.radius))
+        if not hit:
+            return
+        t, c, r = min(hit, key=lambda h: h[0])
+        normal = np.array([-along[1], along[0]])
+        p, L = self.config.position_dim, self.settings.steps_per_segment
+        best = []
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            tried = []
+            for back in (0.0, 0.5, 1.0, 1.5):
+                way = goal_pos.astype(float).copy()
+                way[:2] = c + sign * (r + max(self.DETOUR_CLEARANCE, 0.5 * r)) * normal \
+                    - back * r * along
+                if p > 2:                   # height: on the straight line at that fraction
+                    way[2:] = q0[2:p] + (goal_pos[2:] - q0[2:p]) * (t / length)
+                for k in range(1, nseg):
+                    first = self._pursuit_controls(q0, way, k)
+                    q_way = self.system.reference_rollout(q0, first, L)[-1]
+                    u = np.vstack([first, self._pursuit_controls(q_way, goal_pos, nseg - k)])
+                    slack = self._slack(self.system.reference_rollout(q0, u, L), obs)
+                    tried.append((slack, k, back, u))
+            slack, *_, u = min(tried, key=lambda x: x[:3])
+            best.append((slack, side, u))
+        for _, side, u in sorted(best, key=lambda x: x[0]):
+            yield side, u
 
     def _reach_shortfall(self, q0: np.ndarray, goal_pos: np.ndarray, steps: int) -> float:
         """Distance (m) by which the goal region misses a superset of the reachable set.
