@@ -33,7 +33,9 @@ def declare_risk_model(node: Node) -> None:
                                   choices=("",) + tuple(sorted(ESTIMATORS)),
                                   read_only=True) or DEFAULT_ESTIMATOR
     node.samples = declare(node, "samples", 1000, "Initial samples pushed through the flow "
-                           "per estimate", low=10, high=10_000_000, read_only=True)
+                           "per estimate (importance, monte_carlo: more than 16384 are "
+                           "counted on every core the process may use)", low=10,
+                           high=10_000_000, read_only=True)
     node.hull_samples = declare(node, "hull_samples", 20000, "Points drawn inside the "
                                 "reachable hull per step (barycentric, nearest)", low=100,
                                 high=10_000_000, read_only=True)
