@@ -3,6 +3,7 @@ independent references (closed forms, brute force, true-system Monte Carlo)."""
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -425,7 +426,7 @@ def test_a_large_estimate_counted_on_two_threads_is_one_threads_to_the_bit(rare,
 
     def workers(n: int, forced: int) -> int:
         used.append((n, forced))
-        assert real(n) == min(n, len(__import__("os").sched_getaffinity(0)))
+        assert real(n) == min(n, len(os.sched_getaffinity(0)))
         return min(n, forced)
 
     runs = {}

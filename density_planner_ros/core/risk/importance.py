@@ -420,8 +420,10 @@ class PlanGeometry:
 
 def tally_workers(chunks: int) -> int:
     """Threads that count ``chunks`` chunks of samples: the cores this process may run
-    on, at most one per chunk."""
-    return max(1, min(chunks, len(os.sched_getaffinity(0))))
+    on (its CPU affinity where the platform has one), at most one per chunk."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    cores = len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+    return max(1, min(chunks, cores))
 
 
 def support_corners(D: int) -> np.ndarray:
