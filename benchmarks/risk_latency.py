@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import statistics
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -44,6 +46,15 @@ CASES = {"car": "car_rare.yaml", "hovercraft": "hovercraft_straight_one.yaml"}
 METHODS = [("barycentric (faithful)", "barycentric", "paper-network"),
            ("importance (fast default)", "importance", "network"),
            ("monte_carlo", "monte_carlo", "network")]
+
+
+def truth_apart(sc):
+    """The ground truth, computed in a child process: the 10^7 rollouts' large arrays leave
+    glibc's heap in a state (its dynamic mmap threshold raised) that slowed every later
+    1,000-sample check of the same process by a third (17.5 -> 23.6 ms on the car segment,
+    one core): the timings must not pay for the truth."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(sized_ground_truth, sc, 4242, rel_se=0.015).result()
 
 
 def one_segment(system: str):
@@ -89,7 +100,7 @@ def main() -> int:
           "|---|---|---|---|---|---|---|")
     for system in CASES:
         sc = one_segment(system)
-        gt = sized_ground_truth(sc, seed=4242, rel_se=0.015)
+        gt = truth_apart(sc)
         flows = {f: make_flow(f, sc.config) for f in ("network", "paper-network")}
         for f in flows.values():  # warm-up: first calls pay for allocation and imports
             make_estimator("monte_carlo", samples=100).estimate(sc, f)
