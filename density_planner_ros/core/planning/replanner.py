@@ -387,15 +387,17 @@ class _Run:
         if time.perf_counter() - self.t0 > self.o.settings.max_time_s:
             raise _Budget(f"time budget of {self.o.settings.max_time_s:g} s exhausted")
 
-    def plan(self, start: np.ndarray, segments: int, warm: PlanResult | None
-             ) -> tuple[PlanResult | None, str]:
+    def plan(self, start: np.ndarray, segments: int, warm: PlanResult | None,
+             inflate: float | None = None) -> tuple[PlanResult | None, str]:
         """A successful plan of ``segments`` segments from ``start``, or (None, why not).
 
         A warm-started solve that fails is retried once cold: from a perturbed state the
         old remainder can be a poor guess (ipopt then wanders until its CPU limit while a
-        cold start converges in a second).
+        cold start converges in a second). ``inflate`` (m): the obstacles' inflation of the
+        first try, by default ``replan_inflate`` (a re-plan after a repair); the initial
+        plan uses 0, the real obstacles.
         """
-        inflate = float(self.o.settings.replan_inflate)
+        inflate = float(self.o.settings.replan_inflate if inflate is None else inflate)
         result, why = self._plan_once(start, segments, warm, inflate)
         if result is None and (warm is not None or inflate > 0):
             result, why_cold = self._plan_once(start, segments, None, 0.0)
@@ -564,7 +566,7 @@ class Replanner:
         if initial is not None:
             plan, why = (initial, "") if initial.success else (None, initial.message)
         else:
-            plan, why = run.plan(q0, N, None)
+            plan, why = run.plan(q0, N, None, inflate=0.0)
         if plan is None:
             return self._infeasible(run, q0, f"initial NLP plan failed: {why}")
         controls = np.array(plan.controls, dtype=float)
