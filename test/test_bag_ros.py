@@ -1,4 +1,4 @@
-"""mcap_recorder and mcap_replay over a real ROS graph (DDS on localhost, own domains 80-85).
+"""mcap_recorder and mcap_replay over a real ROS graph (DDS on localhost, own domains 80-86).
 
 The recorder and the replay run as processes; this test process is the other side (an
 rclpy node in its own context). Every process is stopped in a ``finally``.
@@ -379,3 +379,52 @@ def test_replayed_latched_topic_reaches_late_joiner_and_start_duration_window(tm
     assert late_latched == [m.data for m in BagReader(bag).messages(["/scenario"])]
     assert late_volatile == []                 # a volatile topic does not replay history
     assert early == window                     # exactly the --start/--duration window
+
+
+@pytest.mark.parametrize("depth", [100, 1000])
+def test_a_stalled_recorder_keeps_queue_depth_messages_of_a_topic(tmp_path, depth):
+    """The recorder's executor starved (here: not spun at all) while 600 /clock messages
+    arrive: its subscription keeps the newest ``queue_depth`` of them, and every one it
+    kept is written once it runs again. (At the default 1000 a 200 Hz /clock survives a
+    5 s stall; a depth of 100 loses all but the last half second.)"""
+    from rclpy.qos import HistoryPolicy
+    from rosgraph_msgs.msg import Clock
+    from density_planner_ros.nodes.mcap_recorder import McapRecorder
+    domain = DOMAIN_BASE + 6
+    sent = 600
+    peer = Peer(domain)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    rec = None
+    try:
+        # the writer keeps everything it sends: only the recorder's queue can drop
+        pub = peer.node.create_publisher(Clock, "/clock", QoSProfile(
+            depth=sent, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE))
+        rec = McapRecorder(str(tmp_path / "stall.mcap"), ["/clock"], queue_depth=depth,
+                           context=ctx)
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert pub.get_subscription_count() == 1
+        for i in range(sent):
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = 1000, i
+            pub.publish(msg)
+        time.sleep(1.0)                        # delivered to the recorder's reader, not taken
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(rec)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and rec.writer.message_count < min(depth, sent):
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(20):                    # and nothing beyond what it kept
+            executor.spin_once(timeout_sec=0.01)
+        executor.shutdown(timeout_sec=1.0)
+        rec.close()
+    finally:
+        if rec is not None:
+            rec.destroy_node()
+        ctx.try_shutdown()
+        peer.close()
+    r = BagReader(tmp_path / "stall.mcap")
+    stamps = [msg.clock.nanosec for _, msg in r.decoded()]
+    assert stamps == list(range(sent - min(depth, sent), sent))   # the newest, in order

@@ -10,6 +10,9 @@ recorded too. The package's own topics (:data:`KNOWN_TOPICS`, types known) are s
 at start-up already, before their publishers exist, so that a volatile topic's first
 message is not lost to discovery latency; their QoS is re-adapted if an offer turns out
 incompatible. A channel is written with its first message, carrying the offers seen then.
+Each subscription holds up to ``queue_depth`` messages (keep last, 1000 by default) until
+the recorder takes them: a recorder starved of CPU for a while (2 loaded cores) keeps every
+message of a 200 Hz /clock for 5 s instead of dropping the oldest after half a second.
 
 Each message is written as the raw CDR bytes the subscription delivers (``raw=True``, no
 decode), ``log_time`` = receive time and ``publish_time`` = source time of the message
@@ -28,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from rclpy.context import Context
 from rclpy.node import Node
 
 from density_planner_ros.bag import qos as qosmod
@@ -77,8 +81,9 @@ class _Topic:
 class McapRecorder(Node):
     def __init__(self, output: str = "", topics: Sequence[str] = (), all_topics: bool = False,
                  compression: str = "zstd", chunk_size: int = 1 << 20,
-                 flush_interval: float = 1.0, discovery_period: float = 0.2) -> None:
-        super().__init__("mcap_recorder")
+                 flush_interval: float = 1.0, discovery_period: float = 0.2,
+                 queue_depth: int = 1000, context: Context | None = None) -> None:
+        super().__init__("mcap_recorder", context=context)
         self.output = declare(self, "output", output or default_output(), "The .mcap file to "
                               "write (must not exist)", read_only=True)
         topic_default = list(topics) if topics else list(DEFAULT_TOPICS)
@@ -97,6 +102,11 @@ class McapRecorder(Node):
                                       low=0.01, high=3600.0, read_only=True)
         period = declare(self, "discovery_period", float(discovery_period), "Poll the graph "
                          "for new topics this often [s]", low=0.01, high=60.0, read_only=True)
+        self.depth = declare(self, "queue_depth", int(queue_depth), "Messages each "
+                             "subscription holds until the recorder takes them; a topic "
+                             "loses its oldest when the recorder stalls longer than this "
+                             "many messages (the default: 5 s of a 200 Hz /clock)",
+                             low=1, high=100000, read_only=True)
         self.writer = BagWriter(self.output, compression=self.compression,
                                 chunk_size=self.chunk_size, flush_interval=self.flush_interval)
         self.state: dict[str, _Topic] = {}
@@ -106,7 +116,8 @@ class McapRecorder(Node):
             if name in known:      # known type: subscribe before any publisher exists
                 type_name, latched = known[name]
                 self._subscribe(name, type_name, qosmod.profile(
-                    "keep_last", 100, "reliable", "transient_local" if latched else "volatile"),
+                    "keep_last", self.depth, "reliable",
+                    "transient_local" if latched else "volatile"),
                     note="before its publisher")
         self._discover()
         self.create_timer(period, self._discover)
@@ -180,7 +191,7 @@ class McapRecorder(Node):
                 else published[0]
             pubs = [p for p in endpoints if p.topic_type == type_name]
             offers = [qosmod.from_rclpy(p.qos_profile) for p in pubs]
-            request = qosmod.request_for_offers(offers)
+            request = qosmod.request_for_offers(offers, self.depth)
             if st is None or st.type_name != type_name or any(
                     st.request[k] != request[k] for k in ("reliability", "durability")):
                 st = self._subscribe(name, type_name, request,
@@ -210,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flush-interval", type=float, default=1.0,
                    help="close the open chunk at least this often [s]")
     p.add_argument("--discovery-period", type=float, default=0.2, help="[s]")
+    p.add_argument("--queue-depth", type=int, default=1000,
+                   help="messages each subscription holds until taken (default 1000)")
     return p
 
 
@@ -222,7 +235,7 @@ def main(args: Sequence[str] | None = None) -> int:
         return 2
     return run_node(lambda: McapRecorder(opts.output, opts.topics, opts.all, opts.compression,
                                          opts.chunk_size, opts.flush_interval,
-                                         opts.discovery_period), argv)
+                                         opts.discovery_period, opts.queue_depth), argv)
 
 
 if __name__ == "__main__":

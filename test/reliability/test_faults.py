@@ -53,6 +53,11 @@ def _finished(watch: Watch) -> str | None:
     return None
 
 
+def _executed(watch: Watch) -> list[int]:
+    """The plan ids of every executing / continued event so far."""
+    return [e["plan_id"] for _, e in watch.events if e.get("event") in ("executing", "continued")]
+
+
 @pytest.mark.parametrize("victim", ["risk_estimator", "replanner", "reference_planner",
                                     "mcap_recorder"])
 def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
@@ -76,7 +81,14 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
             group.start(name, commands[name])
         assert watch.spin_until(lambda: len(watch.named("segment_done")) >= 1, 60), \
             "the loop never started moving"
+        # the watch's evidence first: every plan executed so far, with its report (a new
+        # publisher's first samples reached this reader up to 1.5 s after the simulator's
+        # executing event in 3 of 3 runs: a reliable repair on the writer's heartbeat);
+        # a victim killed before then takes them with it
+        assert watch.spin_until(lambda: all(p in watch.reports for p in _executed(watch)), 30), \
+            "the watch never received the reports of the plans executed so far"
         proc = next(p for p in group.procs if p.name == victim)
+        wall_kill_ms = int(time.time() * 1000)
         os.killpg(proc.popen.pid, signal.SIGKILL)
         t_kill = time.monotonic()
         proc.popen.wait(timeout=5)
@@ -105,8 +117,17 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
         assert watch.spin_until(lambda: _finished(watch) is not None, 90), \
             "the loop did not resume after the restart"
         assert _finished(watch) == "goal_reached"
-        ran = [e["plan_id"] for _, e in watch.events if e.get("event") in ("executing", "continued")]
+        ran = _executed(watch)
         assert any(t > t_hold for t, e in watch.events if e.get("event") == "executing")
+        unseen = [pid for pid in ran if pid not in watch.reports]
+        if victim == "replanner":
+            # a plan the replanner published between the wait above and the SIGKILL may be
+            # in flight: one reader (the simulator) has it, another (this watch) never
+            # will -- the writer died. Only a plan made before the kill (its id: wall ms x
+            # 1000 + counter) may be such a one; the simulator's own re-check accepted it.
+            assert len(unseen) <= 1 and all(pid // 1000 <= wall_kill_ms for pid in unseen), \
+                (unseen, wall_kill_ms)
+            ran = [pid for pid in ran if pid not in unseen]
         for pid in ran:                                  # every executed plan was verified
             rep = watch.reports.get(pid)
             assert rep is not None and rep.valid and rep.safe and rep.total_risk <= 1e-4, pid
