@@ -7,7 +7,10 @@ config/scenarios/car_rare.yaml and hovercraft_straight_one.yaml), 1,000 samples:
 the faithful barycentric estimator (paper's network, Delaunay per step), the fast
 default (importance sampling through the all-steps network) and Monte Carlo through
 the same network, ``--repeats`` seeds each, taking turns seed by seed (a noisy machine's
-slow spells fall on all three alike). Prints median time per segment, the
+slow spells fall on all three alike). Each estimator runs in a process of its own, as in
+a node: in one shared process the faithful estimator's large arrays left glibc's heap in
+a state that cost the default check 2-3 ms (39x against 43-45x in two runs of the same
+calls in separate processes). Prints median time per segment, the
 speed-up over barycentric, and the error against true-system ground truth
 (median |estimate / truth - 1| and the range of estimate / truth; the truth is sized for a
 standard error of at most 1.5 %, 2 * 10^7 rollouts at most). Then a sweep over
@@ -24,6 +27,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -62,19 +66,55 @@ def one_segment(system: str):
     return replace(sc, controls=sc.controls[:1])
 
 
-def run(sc, flows, estimator: str, flow: str, samples: int, seeds) -> list:
-    return [make_estimator(estimator, samples=samples, seed=s).estimate(sc, flows[flow])
-            for s in seeds]
+class Timed(NamedTuple):
+    """What the tables need of one estimate (sent back from a worker process)."""
+
+    compute_time_s: float
+    total_risk: float
+    total_risk_upper: float
+
+
+_SEGMENT: dict = {}          # a worker process's segment and flow
+
+
+def _worker_setup(system: str, flow: str) -> None:
+    sc = one_segment(system)
+    _SEGMENT.update(sc=sc, flow=make_flow(flow, sc.config))
+
+
+def _worker_run(estimator: str, samples: int, seeds) -> list[Timed]:
+    sc, flow = _SEGMENT["sc"], _SEGMENT["flow"]
+    out = []
+    for s in seeds:
+        r = make_estimator(estimator, samples=samples, seed=s).estimate(sc, flow)
+        out.append(Timed(r.compute_time_s, r.total_risk, r.total_risk_upper))
+    return out
+
+
+class Worker:
+    """One estimator's process for one system's segment (spawned: it imports this module,
+    so _common's OMP_NUM_THREADS=1 holds there too; warmed up)."""
+
+    def __init__(self, system: str, estimator: str, flow: str):
+        self.estimator = estimator
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_worker_setup, initargs=(system, flow))
+        self.run(1000, [10**6])        # warm-up: first calls pay for allocation and imports
+
+    def run(self, samples: int, seeds) -> list[Timed]:
+        return self.pool.submit(_worker_run, self.estimator, samples, list(seeds)).result()
+
+    def close(self) -> None:
+        self.pool.shutdown()
 
 
 def large_only() -> int:
     """Median time of the fast default at 512,000 samples, 3 seeds per system."""
     print("| system | importance, 512,000 samples: median time | estimates |\n|---|---|---|")
     for system in CASES:
-        sc = one_segment(system)
-        flows = {"network": make_flow("network", sc.config)}
-        run(sc, flows, "importance", "network", 1000, range(1))      # warm-up
-        big = run(sc, flows, "importance", "network", 512_000, range(3))
+        w = Worker(system, "importance", "network")
+        big = w.run(512_000, range(3))
+        w.close()
         print(f"| {system} | {statistics.median(r.compute_time_s for r in big):.2f} s | "
               + ", ".join(f"{r.total_risk:.3e}" for r in big) + " |")
     return 0
@@ -95,22 +135,20 @@ def main() -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {}
+    workers: dict[str, dict[str, Worker]] = {}
     print("| system | estimator | median time per segment | speed-up vs barycentric | "
           "median abs error | estimate / truth (min..max) | upper bound >= truth |\n"
           "|---|---|---|---|---|---|---|")
     for system in CASES:
-        sc = one_segment(system)
-        gt = truth_apart(sc)
-        flows = {f: make_flow(f, sc.config) for f in ("network", "paper-network")}
-        for f in flows.values():  # warm-up: first calls pay for allocation and imports
-            make_estimator("monte_carlo", samples=100).estimate(sc, f)
+        gt = truth_apart(one_segment(system))
+        workers[system] = {label: Worker(system, est, flow) for label, est, flow in METHODS}
         rows = {}
         # the estimators take turns seed by seed, so a slow spell of a noisy machine falls
         # on all of them and the speed-ups compare like with like
         by_method: dict[str, list] = {label: [] for label, _, _ in METHODS}
         for s in tqdm(range(args.repeats), desc=system, unit="seed", leave=False):
-            for label, est, flow in METHODS:
-                by_method[label] += run(sc, flows, est, flow, args.samples, [s])
+            for label, _, _ in METHODS:
+                by_method[label] += workers[system][label].run(args.samples, [s])
         for label, res in by_method.items():
             ratio = np.array([r.total_risk / gt.total_risk for r in res])
             rows[label] = {"median_time_s": statistics.median(r.compute_time_s for r in res),
@@ -125,7 +163,7 @@ def main() -> int:
                   f"{base / r['median_time_s']:.0f}x | {r['median_abs_error']:.2f} | "
                   f"{r['ratio_min']:.2f}..{r['ratio_max']:.2f} | "
                   f"{r['upper_covers']}/{r['seeds']} |")
-        big = run(sc, flows, "importance", "network", 512_000, range(3))
+        big = workers[system][METHODS[1][0]].run(512_000, range(3))
         rows["importance@512000"] = {"median_time_s": statistics.median(r.compute_time_s for r in big),
                                      "ratios": [r.total_risk / gt.total_risk for r in big]}
         print(f"| {system} | importance, 512,000 samples | "
@@ -141,14 +179,12 @@ def main() -> int:
     counts = [500, 1000, 2000, 4000, 8000]
     fig, axes = plt.subplots(2, len(CASES), figsize=(11, 7), sharex=True)
     for col, system in enumerate(CASES):
-        sc = one_segment(system)
-        flows = {f: make_flow(f, sc.config) for f in ("network", "paper-network")}
         truth = report[system]["truth"]
         sweep = {}
-        for label, est, flow in METHODS:
+        for label, est, _ in METHODS:
             t_med, e_med = [], []
             for n in tqdm(counts, desc=f"sweep {system} {est}", leave=False):
-                res = run(sc, flows, est, flow, n, range(args.sweep_repeats))
+                res = workers[system][label].run(n, range(args.sweep_repeats))
                 t_med.append(statistics.median(r.compute_time_s for r in res))
                 e_med.append(float(np.median([abs(r.total_risk / truth - 1) for r in res])))
             sweep[label] = {"samples": counts, "time_s": t_med, "abs_error": e_med}
@@ -165,6 +201,9 @@ def main() -> int:
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
+    for ws in workers.values():
+        for w in ws.values():
+            w.close()
     fig.savefig(out / "risk_latency.png", dpi=120)
     (out / "risk_latency.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {out / 'risk_latency.png'} and {out / 'risk_latency.json'}")

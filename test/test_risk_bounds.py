@@ -420,6 +420,9 @@ def test_a_large_estimate_counted_on_two_threads_is_one_threads_to_the_bit(rare,
 
     sc, _ = rare
     flow = make_flow("network", sc.config)
+    # chunks of 1,024 instead of 16,384: the same several-chunk path at a sixteenth of the
+    # cost (the sums' order, not the chunks' size, is what the threads could change)
+    monkeypatch.setattr(importance.TrajectoryEstimator, "CHUNK", 1024)
     est = make_estimator(estimator, samples=5 * importance.TrajectoryEstimator.CHUNK, seed=3)
     used = []
     real = importance.tally_workers
