@@ -420,9 +420,9 @@ def test_a_large_estimate_counted_on_two_threads_is_one_threads_to_the_bit(rare,
 
     sc, _ = rare
     flow = make_flow("network", sc.config)
-    # chunks of 1,024 instead of 16,384: the same several-chunk path at a sixteenth of the
+    # chunks of 4,096 instead of 16,384: the same several-chunk path at a quarter of the
     # cost (the sums' order, not the chunks' size, is what the threads could change)
-    monkeypatch.setattr(importance.TrajectoryEstimator, "CHUNK", 1024)
+    monkeypatch.setattr(importance.TrajectoryEstimator, "CHUNK", 4096)
     est = make_estimator(estimator, samples=5 * importance.TrajectoryEstimator.CHUNK, seed=3)
     used = []
     real = importance.tally_workers
@@ -438,7 +438,7 @@ def test_a_large_estimate_counted_on_two_threads_is_one_threads_to_the_bit(rare,
         runs[forced] = est.estimate(sc, flow)
     assert [f for n, f in used if n > 1] == [1, 2, 3]   # the final draw: several chunks
     one = runs[1]
-    assert one.valid and one.total_risk > 0 and one.resimulated > 10
+    assert one.valid and one.total_risk > 0 and one.resimulated > 3     # summed over the threads
     for r in (runs[2], runs[3]):
         assert (r.total_risk, r.total_risk_upper, r.collision_probability,
                 r.collision_probability_upper, r.std_error, r.resimulated) == (

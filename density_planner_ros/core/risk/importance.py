@@ -290,10 +290,11 @@ class PlanGeometry:
             t_idx, o_idx, d2 = self._pairs(j, at, pos)
             if t_idx.size == 0:
                 continue
+            step_col = at[t_idx] - 1                           # each pair's step column
             if steps:       # the predicate of hits(), on the same float32 distances
-                hit = d2 < self.r2[j][at[t_idx] - 1, o_idx][:, None]
+                hit = d2 < self.r2[j][step_col, o_idx][:, None]
                 inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
-            dist = np.sqrt(d2) - self.r[j][at[t_idx] - 1, o_idx][:, None]
+            dist = np.sqrt(d2) - self.r[j][step_col, o_idx][:, None]
             dist[:, ~followed] = np.inf
             order = np.argsort(o_idx, kind="stable")           # group the pairs by obstacle
             cols, starts = np.unique(o_idx[order], return_index=True)
@@ -321,7 +322,8 @@ class PlanGeometry:
                 continue
             # the pairs come grouped by step (row-major nonzero): one sum per step
             rows, starts = np.unique(t_idx, return_index=True)
-            r2 = self.r2[j][steps[t_idx] - 1, o_idx]
+            step_col = steps[t_idx] - 1                        # each pair's step column
+            r2 = self.r2[j][step_col, o_idx]
 
             one_each = rows.size == t_idx.size           # one obstacle per step: no sum
 
@@ -332,8 +334,8 @@ class PlanGeometry:
 
             inflated = d2 < r2[:, None]
             if between is not None:
-                between |= (inflated & (d2 >= self.r2_deflated[j][steps[t_idx] - 1, o_idx][
-                    :, None])).any(axis=0) & followed
+                between |= (inflated & (d2 >= self.r2_deflated[j][step_col, o_idx][:, None])
+                            ).any(axis=0) & followed
             out[:, j, steps[rows] - 1] += count(inflated)
             if self.r2_nominal is not None:
                 nominal[:, j, steps[rows] - 1] += count(d2 < self.r2_nominal[o_idx][:, None])
