@@ -204,7 +204,7 @@ class ReferencePlanner:
         obs = tuple(o.inflated(float(inflate)) for o in check_obstacles(obstacles, p))
         steps = nseg * self.settings.steps_per_segment
         if warm_start is None:
-            u_guess = self._pursuit_controls(q0, goal_pos, nseg)
+            u_guess, _ = self._pursuit_controls(q0, goal_pos, nseg)
         else:
             u_guess = np.clip(self._warm_controls(warm_start, nseg), self._low, self._high)
 
@@ -266,9 +266,11 @@ class ReferencePlanner:
         idx = (np.arange(nseg) * old) // nseg
         return u[idx] * (old / nseg)
 
-    def _pursuit_controls(self, q0: np.ndarray, goal_pos: np.ndarray, nseg: int) -> np.ndarray:
+    def _pursuit_controls(self, q0: np.ndarray, goal_pos: np.ndarray, nseg: int
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """A cold-start guess: per segment, turn towards the goal and go at the speed
         that reaches it in the remaining time (pure pursuit rolled out with Euler).
+        Returns the controls and the state the rollout ends in.
 
         It ignores obstacles; the slacks start at the values this guess needs, so the
         first iterate is feasible for the collision constraints.
@@ -288,7 +290,7 @@ class ReferencePlanner:
             u[j, -1] = heading / (L * dt)
             u[j] = np.clip(u[j], lo, hi)
             q = sys_.reference_rollout(q, u[j], L)[-1]
-        return u
+        return u, q
 
     #: a detour guess passes the blocking obstacle this far beyond its surface, at least
     #: (or half its radius, if more)
@@ -334,9 +336,8 @@ class ReferencePlanner:
                 if p > 2:                   # height: on the straight line at that fraction
                     way[2:] = q0[2:p] + (goal_pos[2:] - q0[2:p]) * (t / length)
                 for k in range(1, nseg):
-                    first = self._pursuit_controls(q0, way, k)
-                    q_way = self.system.reference_rollout(q0, first, L)[-1]
-                    u = np.vstack([first, self._pursuit_controls(q_way, goal_pos, nseg - k)])
+                    first, q_way = self._pursuit_controls(q0, way, k)
+                    u = np.vstack([first, self._pursuit_controls(q_way, goal_pos, nseg - k)[0]])
                     slack = self._slack(self.system.reference_rollout(q0, u, L), obs)
                     tried.append((slack, k, back, u))
             slack, *_, u = min(tried, key=lambda x: x[:3])
