@@ -82,9 +82,9 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
         assert watch.spin_until(lambda: len(watch.named("segment_done")) >= 1, 60), \
             "the loop never started moving"
         # the watch's evidence first: every plan executed so far, with its report (a new
-        # publisher's first samples reached this reader up to 1.5 s after the simulator's
-        # executing event in 3 of 3 runs: a reliable repair on the writer's heartbeat);
-        # a victim killed before then takes them with it
+        # publisher's first samples reached this reader 0.8-1.5 s after the simulator's
+        # executing event in 3 of 3 instrumented runs, late in DDS delivery, not in this
+        # executor); a victim killed before then takes them with it
         assert watch.spin_until(lambda: all(p in watch.reports for p in _executed(watch)), 30), \
             "the watch never received the reports of the plans executed so far"
         proc = next(p for p in group.procs if p.name == victim)
