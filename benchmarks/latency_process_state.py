@@ -3,8 +3,9 @@
     OMP_NUM_THREADS=1 python benchmarks/latency_process_state.py [--seeds 12]
 
 The car segment of benchmarks/risk_latency.py, importance at 1,000 samples, each
-configuration in a fresh child process: alone; taking turns with barycentric; taking turns
-with barycentric and Monte Carlo (risk_latency.py's order); the same with glibc's dynamic
+configuration in a fresh child process: alone; taking turns with barycentric in the same
+process; taking turns with barycentric and Monte Carlo (risk_latency.py's order, in one
+process as its design before 382d5f2 ran them); the same with glibc's dynamic
 mmap and trim thresholds fixed (``MALLOC_MMAP_THRESHOLD_=33554432
 MALLOC_TRIM_THRESHOLD_=268435456``); and 512,000 samples alone (car and hovercraft, 3 seeds).
 Prints the median times and the speed-up over barycentric where it ran.
@@ -23,9 +24,11 @@ CHILD = r"""
 import json, statistics, sys
 sys.path.insert(0, {here!r})
 import _common
-from risk_latency import one_segment, METHODS, run
+from risk_latency import one_segment, METHODS
 from density_planner_ros.core.density.flow import make_flow
 from density_planner_ros.core.risk import make_estimator
+def run(sc, flows, est, flow, samples, seeds):
+    return [make_estimator(est, samples=samples, seed=s).estimate(sc, flows[flow]) for s in seeds]
 system, methods, seeds, samples = {system!r}, {methods!r}, {seeds}, {samples}
 sc = one_segment(system)
 flows = {{f: make_flow(f, sc.config) for f in ("network", "paper-network")}}

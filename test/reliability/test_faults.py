@@ -119,8 +119,8 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
         assert _finished(watch) == "goal_reached"
         ran = _executed(watch)
         assert any(t > t_hold for t, e in watch.events if e.get("event") == "executing")
-        unseen = [pid for pid in ran if pid not in watch.reports]
         if victim == "replanner":
+            unseen = [pid for pid in ran if pid not in watch.reports]
             # a plan the replanner published between the wait above and the SIGKILL may be
             # in flight: one reader (the simulator) has it, another (this watch) never
             # will -- the writer died. Only a plan made before the kill (its id: wall ms x
