@@ -40,7 +40,7 @@ from density_planner_ros.core.planning.grid_planner import plan_grid_path  # noq
 from density_planner_ros.core.world.occupancy import load_map_yaml  # noqa: E402
 from density_planner_ros.core.executive.path_monitor import (PathInput, PathMonitor,  # noqa: E402
                                                    PathMonitorSettings)
-from density_planner_ros.core.planning.path_reference import reference_from_path  # noqa: E402
+from density_planner_ros.core.world.path_reference import reference_from_path  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 

@@ -95,7 +95,7 @@ RATIO_BAND = (0.9, 2.5)
 COVERAGE_TARGET = 0.95
 #: the core files the true-system simulation depends on (a change is reported, not acted on)
 TRUTH_CODE = ("core/risk/ground_truth.py", "core/model/systems.py", "core/model/uncertainty.py",
-              "core/world/occupancy.py", "core/planning/path_reference.py")
+              "core/world/occupancy.py", "core/world/path_reference.py")
 RECORD_KEY = "ground_truth:"
 
 

@@ -9,7 +9,7 @@ simulator) and the lifecycle_manager that configures and activates the managed
 risk_estimator, from ``lib/density_planner_ros/`` with the same parameter files
 (``share/density_planner_ros/config/nodes/<node>.yaml``) and the same per-node overrides
 that ``density-planner demo`` computes from the world file
-(:func:`density_planner_ros.bringup.demo_overrides`), so both start the same graph.
+(:func:`density_planner_ros.demo.closed_loop.demo_overrides`), so both start the same graph.
 Unlike the demo it does not stop at the goal and prints no summary: stop it with Ctrl-C.
 
 Arguments (all optional; an empty value keeps the node's YAML value):
@@ -71,8 +71,8 @@ LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
 def _nodes(context, *args, **kwargs):
     # Imported here, at launch time, from the installed package: the overrides are the
     # demo's own, computed from the same world file.
-    from density_planner_ros.bringup import (LIFECYCLE_MANAGER, MANAGED, NODES, demo_overrides,
-                                            namespace_remappings)
+    from density_planner_ros.graph.processes import (LIFECYCLE_MANAGER, MANAGED, NODES, namespace_remappings)
+    from density_planner_ros.demo.closed_loop import demo_overrides
     from density_planner_ros.core.model.config import ConfigError
     from density_planner_ros.core.model.config import load_system_config
     from density_planner_ros.core.world.demo_worlds import default_world_path, load_world, world_path

@@ -27,8 +27,8 @@ from std_msgs.msg import String  # noqa: E402
 from density_planner_msgs.msg import Obstacle, RiskReport, Scenario, SegmentRisk, SimEvent  # noqa: E402
 from density_planner_ros.bag import BagReader, BagWriter  # noqa: E402
 from density_planner_ros.bag import qos as qosmod  # noqa: E402
-from density_planner_ros.bag.recorder_process import start_recorder  # noqa: E402
-from density_planner_ros.bringup import ros_env  # noqa: E402
+from density_planner_ros.graph.recorder_process import start_recorder  # noqa: E402
+from density_planner_ros.graph.processes import ros_env  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED, REPORT, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 

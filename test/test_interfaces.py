@@ -1,4 +1,4 @@
-"""nodes/interfaces.py is the one table of names: relative names everywhere except the
+"""graph/interfaces.py is the one table of names: relative names everywhere except the
 globals ROS keeps global, every entry usable (type installed, QoS known), the code names no
 topic or service by a literal, and a bag's namespace is found or refused with one line."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import QOS_PROFILES
 from density_planner_ros.nodes.mcap_replay import namespace_mover
 
@@ -53,7 +53,7 @@ def test_no_topic_or_service_literal_in_the_code():
         ROOT / "tools" / "colcon_check.py"]
     found = {f"{p.relative_to(ROOT)}:{line}: {name}" for p in files
              for line, name in _literal_names(p) if name not in GLOBAL}
-    assert not found, "name these in nodes/interfaces.py: " + ", ".join(sorted(found))
+    assert not found, "name these in graph/interfaces.py: " + ", ".join(sorted(found))
 
 
 def test_bag_namespace_is_found_from_the_scenario_topic():

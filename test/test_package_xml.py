@@ -1,6 +1,6 @@
 """package.xml declares what the code needs (issue 16, item 5), so ``rosdep install``
 gives a stack that runs: every top-level import of the package (and the launch files) and
-every message package of nodes/interfaces.py is an ``exec_depend``, every third-party
+every message package of graph/interfaces.py is an ``exec_depend``, every third-party
 import of the tests an ``exec_depend`` or ``test_depend``, each by its rosdep key."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from density_planner_ros.nodes.interfaces import INTERFACES
+from density_planner_ros.graph.interfaces import INTERFACES
 
 ROOT = Path(__file__).resolve().parents[1]
 #: import name -> rosdep key, where they differ (rosdistro rosdep/python.yaml: a system

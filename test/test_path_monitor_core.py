@@ -19,7 +19,7 @@ from density_planner_ros.core.risk.ground_truth import ground_truth
 from density_planner_ros.core.world.occupancy import occupancy_from_values, write_map_yaml
 from density_planner_ros.core.executive.path_monitor import (GridInput, PathInput, PathMonitor,
                                                    PathMonitorSettings)
-from density_planner_ros.core.planning.path_reference import reference_from_path
+from density_planner_ros.core.world.path_reference import reference_from_path
 from density_planner_ros.core.risk import make_estimator
 from density_planner_ros.core.world.scenario import build_scenario, load_scenario
 

@@ -1,4 +1,4 @@
-"""core.planning.path_reference: a nav_msgs/Path-like list of poses as the car's reference.
+"""core.world.path_reference: a nav_msgs/Path-like list of poses as the car's reference.
 
 Closed forms where they exist (a straight path's trapezoid or triangle speed profile, a
 circle's curvature, stamps at constant speed), distances computed independently of the
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from density_planner_ros.core.model.config import ConfigError
-from density_planner_ros.core.planning.path_reference import (PathReference, SpeedProfile,
+from density_planner_ros.core.world.path_reference import (PathReference, SpeedProfile,
                                                      reference_from_path)
 from density_planner_ros.core.model.settings import settings_fields, settings_from_values
 from density_planner_ros.core.model.systems import TrackingSystem

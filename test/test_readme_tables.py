@@ -27,7 +27,7 @@ def test_readme_is_generated_from_the_code():
 
 
 def test_a_stale_section_is_rewritten_and_markers_are_required():
-    from density_planner_ros.nodes.interfaces import INTERFACES
+    from density_planner_ros.graph.interfaces import INTERFACES
     stale = ("intro\n<!-- BEGIN readme_tables: interfaces -->\n| `old_topic` |\n"
              "<!-- END readme_tables: interfaces -->\ntail\n")
     new = tables.render(stale, {"interfaces": tables.interfaces_table})

@@ -1,4 +1,4 @@
-"""The replanner's receding-horizon logic (core.executive.receding_horizon) without ROS or DDS.
+"""The replanner's receding-horizon logic (core.executive.replanner) without ROS or DDS.
 
 The risk checker is the importance estimator on the shipped network and the planner the
 CasADi NLP (``direct_services``: what /estimate_risk and /plan_reference compute); a fake
@@ -16,10 +16,10 @@ from density_planner_ros.core.executive.certificate import Certificate
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import Estimate, RunStatus, SimEventData
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
-from density_planner_ros.core.executive.receding_horizon import (PlanOut, RecedingHorizon,
+from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
                                                        RecedingHorizonSettings,
                                                        ReferenceInput, direct_services)
-from density_planner_ros.core.planning.replanner import PerturbationSearch, ReplannerSettings
+from density_planner_ros.core.planning.algorithm1 import PerturbationSearch, ReplannerSettings
 from density_planner_ros.core.model.settings import settings_fields, settings_from_values
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.world.demo_worlds import build_world

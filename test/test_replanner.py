@@ -1,4 +1,4 @@
-"""Algorithm 1 (core.planning.replanner) and the planning evaluation, with real ipopt and the
+"""Algorithm 1 (core.planning.algorithm1) and the planning evaluation, with real ipopt and the
 shipped network.
 
 Every claim is made on the returned plan, re-checked independently: with a fresh
@@ -20,7 +20,7 @@ from density_planner_ros.analysis.evaluation import (DistanceTest, load_evaluati
 from density_planner_ros.core.density.flow import make_flow
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
-from density_planner_ros.core.planning.replanner import (CachedChecker, PerturbationSearch,
+from density_planner_ros.core.planning.algorithm1 import (CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings,
                                                 direct_replanner)
 from density_planner_ros.core.risk import RiskResult, SegmentRisk, make_estimator

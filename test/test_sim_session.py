@@ -1,4 +1,4 @@
-"""The simulator's execution state machine (core.executive.sim_session) without ROS or DDS.
+"""The simulator's execution state machine (core.executive.simulator) without ROS or DDS.
 
 A fake clock (nanoseconds) drives freshness, the start delay and the hold re-announcement;
 simulated time passes only through ``advance``. Plans are Euler rollouts of their controls,
@@ -15,7 +15,7 @@ import pytest
 from density_planner_ros.core.executive.certificate import Certificate, SegmentBound
 from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.executive.events import EVENT_FIELDS, SimEventData
-from density_planner_ros.core.executive.sim_session import (PlanInput, SimSession, SimulatorSettings,
+from density_planner_ros.core.executive.simulator import (PlanInput, SimSession, SimulatorSettings,
                                                   StateOut)
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.world.demo_worlds import build_world

@@ -22,7 +22,7 @@ tf2_msg = pytest.importorskip("tf2_msgs.msg")
 typesys = pytest.importorskip("rosbags.typesys")
 
 from density_planner_ros.bag.schema import message_definition, msg_file  # noqa: E402
-from density_planner_ros.bringup import ros_env  # noqa: E402
+from density_planner_ros.graph.processes import ros_env  # noqa: E402
 from ros_probe import Probe  # noqa: E402  (test/ros_probe.py)
 
 ROOT = Path(__file__).resolve().parents[1]

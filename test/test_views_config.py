@@ -1,5 +1,5 @@
 """The shipped views (config/views/): the RViz config and the Foxglove layout name only
-topics of nodes/interfaces.py, subscribe latched ones as transient local (else a viewer
+topics of graph/interfaces.py, subscribe latched ones as transient local (else a viewer
 opened after the check sees nothing) and show the world, the plans, the reachable set and
 the robot; every panel of the Foxglove layout is placed and every placed panel exists."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 
 VIEWS = Path(__file__).resolve().parents[1] / "config" / "views"
 TOPICS = {i.resolved(): i for i in ifc.TOPICS}

@@ -80,7 +80,7 @@ def console_scripts(setup_py: Path = ROOT / "setup.py") -> list[str]:
 
 def ros_nodes() -> tuple[str, ...]:
     """The demo's nodes and the lifecycle manager that brings the managed ones up."""
-    from density_planner_ros.bringup import LIFECYCLE_MANAGER, NODES
+    from density_planner_ros.graph.processes import LIFECYCLE_MANAGER, NODES
     return tuple(NODES) + (LIFECYCLE_MANAGER,)
 
 
@@ -352,7 +352,7 @@ def evaluate_launch_file(file: Path, env: dict[str, str], python: str = sys.exec
 def check_launch_file(ws: Path, env: dict[str, str], python: str = sys.executable,
                       **arguments: str) -> dict[str, Any]:
     """Evaluate the installed launch file against stand-ins and check what it names."""
-    from density_planner_ros.bringup import NODES
+    from density_planner_ros.graph.processes import NODES
     share = (ws / "install" / PKG / "share" / PKG).resolve()
     lib = (ws / "install" / PKG / "lib" / PKG).resolve()
     problems = []
@@ -413,11 +413,11 @@ def run_nodes(ws: Path, env: dict[str, str], domain_id: int, log_dir: Path,
               ) -> dict[str, Any]:
     """Start every ROS node from lib/density_planner_ros/, wait for the graph, run
     ``during(probe, group)`` (default: get a RiskReport), stop with SIGINT: exit 0 expected."""
-    from density_planner_ros.bringup import ProcessGroup, ros_env
+    from density_planner_ros.graph.processes import ProcessGroup, ros_env
 
     class Group(ProcessGroup):
         def start(self, name, cmd):  # the install environment, not this process's
-            from density_planner_ros.bringup import NodeProcess
+            from density_planner_ros.graph.processes import NodeProcess
             log = self.log_dir / f"{name}.log"
             with open(log, "wb") as fh:
                 p = subprocess.Popen(list(cmd), stdout=fh, stderr=subprocess.STDOUT,
@@ -516,7 +516,7 @@ def risk_report_exchange(probe: _Probe, group, timeout: float = 90.0) -> dict[st
     from density_planner_ros.core.model.systems import TrackingSystem
     from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
-    from density_planner_ros.nodes import interfaces as ifc
+    from density_planner_ros.graph import interfaces as ifc
     from density_planner_ros.nodes.common import LATCHED, REPORT, STREAM
     from nav_msgs.msg import Odometry
 

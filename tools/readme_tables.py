@@ -7,9 +7,9 @@
 Each section sits between ``<!-- BEGIN readme_tables: NAME -->`` and
 ``<!-- END readme_tables: NAME -->`` in README.md:
 
-* ``graph``: the node graph (a mermaid flowchart) from nodes/interfaces.py: an edge per
+* ``graph``: the node graph (a mermaid flowchart) from graph/interfaces.py: an edge per
   topic from each publisher to each subscriber, per service from each client to its server;
-* ``interfaces``: the topic and service table from nodes/interfaces.py (name, type, QoS,
+* ``interfaces``: the topic and service table from graph/interfaces.py (name, type, QoS,
   who publishes / subscribes, description);
 * ``parameters``: one table per node of the bringup (bringup.NODES and the lifecycle
   manager), the path monitor and the office demo's grid navigator from the parameters the node really declares: each node class is constructed
@@ -47,13 +47,13 @@ _MARK = re.compile(r"(<!-- BEGIN readme_tables: (?P<name>[a-z_]+) -->\n)(?P<body
 def _participants() -> tuple[str, ...]:
     """The bringup's nodes, its lifecycle manager, the path monitor (run beside Nav2) and
     the office demo's navigator."""
-    from density_planner_ros.bringup import LIFECYCLE_MANAGER, NODES
+    from density_planner_ros.graph.processes import LIFECYCLE_MANAGER, NODES
     return tuple(NODES) + (LIFECYCLE_MANAGER, "path_monitor", "grid_navigator")
 
 
 def graph() -> str:
     """A mermaid flowchart of the bringup's nodes and their topics and services."""
-    from density_planner_ros.nodes.interfaces import INTERFACES
+    from density_planner_ros.graph.interfaces import INTERFACES
     nodes = _participants()
     lines = ["```mermaid", "flowchart LR"]
     for n in nodes:
@@ -72,8 +72,8 @@ def graph() -> str:
 
 
 def interfaces_table() -> str:
-    """The topic and service table of nodes/interfaces.py."""
-    from density_planner_ros.nodes.interfaces import INTERFACES, QOS_TEXT
+    """The topic and service table of graph/interfaces.py."""
+    from density_planner_ros.graph.interfaces import INTERFACES, QOS_TEXT
     rows = ["| name | type | from | to | QoS | what |", "|---|---|---|---|---|---|"]
     for i in INTERFACES:
         name = ("srv " if i.kind == "service" else "") + f"`{i.name}`"

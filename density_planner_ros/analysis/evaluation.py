@@ -61,7 +61,7 @@ from density_planner_ros.core.model.config import (ConfigError, SystemConfig, lo
                                              read_yaml_file, validated_vector)
 from density_planner_ros.core.world.geometry import Obstacle, surface_distances
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
-from density_planner_ros.core.planning.replanner import (BUDGETS, CachedChecker, PerturbationSearch,
+from density_planner_ros.core.planning.algorithm1 import (BUDGETS, CachedChecker, PerturbationSearch,
                                                 Replanner, ReplannerSettings, direct_replanner)
 from density_planner_ros.core.risk.base import Estimator, PrefixCache, reference_states
 from density_planner_ros.core.risk.result import RiskResult, clopper_pearson, stepwise_segments

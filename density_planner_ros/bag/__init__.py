@@ -1,4 +1,5 @@
-"""ROS 2 MCAP bags without the ROS runtime: schemas, QoS metadata, writer, reader, repair.
+"""ROS 2 MCAP bags without the ROS runtime: schemas, QoS metadata, writer, reader, repair
+(the recorder node's process helper is :mod:`density_planner_ros.graph.recorder_process`).
 
 Files follow rosbag2's MCAP layout (profile ``ros2``, ``ros2msg`` schemas with every
 nested dependency, ``cdr`` messages, ``offered_qos_profiles`` channel metadata), so
@@ -12,7 +13,6 @@ to and from rclpy types (imported lazily where used).
 * :mod:`.reader` -- :class:`BagReader`: indexed or scanned (truncated files), decoding
   from the file's own schema text with ``mcap_ros2``
 * :mod:`.repair` -- :func:`repair`: rewrite a cut-short file into a complete one
-* :mod:`.recorder_process` -- :func:`start_recorder`: the recorder node as a subprocess
 """
 from density_planner_ros.bag.reader import (BagError, BagReader, RawMessage, TopicInfo,
                                             export_rosbag2_dir, scan)

@@ -28,7 +28,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from density_planner_ros.core.model.config import SYSTEMS, ConfigError
 from density_planner_ros.core.model.settings import (SettingField, settings_fields,
                                                settings_from_values)
-from density_planner_ros.nodes.interfaces import DIAGNOSTICS, Interface
+from density_planner_ros.graph.interfaces import DIAGNOSTICS, Interface
 
 #: /scenario, /reference_trajectory, /safe_trajectory, /safe_risk_report: a late joiner
 #: gets the last message (reliable, transient local, keep last 1).
@@ -48,7 +48,7 @@ STREAM = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
 
-#: nodes/interfaces.py's QoS keys as rclpy profiles.
+#: graph/interfaces.py's QoS keys as rclpy profiles.
 QOS_PROFILES: dict[str, QoSProfile] = {
     "latched": LATCHED, "events": EVENTS, "stream": STREAM, "report": REPORT,
     "certified": QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
@@ -64,7 +64,7 @@ QOS_PROFILES: dict[str, QoSProfile] = {
 
 
 def qos_of(iface: Interface) -> QoSProfile:
-    """The QoS profile an interface of nodes/interfaces.py is published / served with."""
+    """The QoS profile an interface of graph/interfaces.py is published / served with."""
     return QOS_PROFILES[iface.qos]
 
 
@@ -78,7 +78,7 @@ def every_message(qos: QoSProfile, depth: int = 100) -> QoSProfile:
 
 
 def publisher(node: Node, iface: Interface, qos: QoSProfile | None = None) -> Any:
-    """A publisher of ``iface`` (its name, type and QoS from nodes/interfaces.py)."""
+    """A publisher of ``iface`` (its name, type and QoS from graph/interfaces.py)."""
     return node.create_publisher(iface.msg_class(), iface.name, qos or qos_of(iface))
 
 

@@ -38,7 +38,7 @@ from density_planner_ros.core.executive.odometry import YAW as _YAW, X as _X, Z 
 from density_planner_ros.core.executive.odometry import body_rotation, quaternion_yaw
 from density_planner_ros.core.executive.odometry import odometry_uncertainty as uncertainty_from_odometry  # noqa: F401
 from density_planner_ros.core.world.scenario import MAX_OBSTACLES, MAX_SEGMENTS, MAX_STATES
-from density_planner_ros.core.executive.sim_session import noisy_estimate  # noqa: F401  (re-exported)
+from density_planner_ros.core.executive.simulator import noisy_estimate  # noqa: F401  (re-exported)
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.core.world.demo_worlds import World, build_world

@@ -27,7 +27,7 @@ from density_planner_ros.core.model.config import ConfigError, load_system_confi
 from density_planner_ros.core.executive.grid_navigator import GridNavigator, NavigatorSettings, Step
 from density_planner_ros.core.world.demo_worlds import load_world
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (declare, declare_settings, publisher,
                                               run_node, subscription)

@@ -1,7 +1,7 @@
 """lifecycle_manager: brings managed nodes up through their lifecycle, as Nav2's does.
 
 ``lifecycle_manager --ros-args --params-file config/nodes/lifecycle_manager.yaml``
-(``density_planner_ros.bringup.manager_command``: the demo's, in its namespace)
+(``density_planner_ros.graph.processes.manager_command``: the demo's, in its namespace)
 
 With ``autostart`` it configures, then activates, every node of ``node_names`` in order
 (names relative to the manager's namespace: in ``/r1`` it manages ``/r1/risk_estimator``),
@@ -30,7 +30,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
 
-from density_planner_ros.bringup import MANAGED
+from density_planner_ros.graph.processes import MANAGED
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               run_node)
 

@@ -37,11 +37,11 @@ from rclpy.node import Node
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.schema import SchemaNotFound, message_definition
 from density_planner_ros.bag.writer import BagWriter
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import declare, run_node
 from rcl_interfaces.msg import ParameterDescriptor
 
-#: Every topic of this package's graph (nodes/interfaces.py: relative names, resolved in
+#: Every topic of this package's graph (graph/interfaces.py: relative names, resolved in
 #: the recorder's namespace) and its type: these are subscribed at start-up, before their
 #: publishers appear, so that even the first message of a volatile topic (the one
 #: risk_report of a plan) is recorded.

@@ -70,7 +70,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 
 
 #: Longest time a flag may give [s]: what int64 nanoseconds hold (about 292 years).
@@ -181,7 +181,7 @@ def namespace_mover(topics: Iterable[str], namespace: str | None) -> Callable[[s
     """``--namespace NS``: the name a recorded topic is published under. The bag's robot
     namespace is found from its ``.../scenario`` topic (nodes/interfaces.bag_namespace);
     the topics under it (a bag recorded at the root: the package's relative topics of
-    nodes/interfaces.py and /tf, /tf_static, /clock, which the bringup remaps into a
+    graph/interfaces.py and /tf, /tf_static, /clock, which the bringup remaps into a
     namespace) move to NS, global ones (/diagnostics, ...) stay. None:
     every name as recorded, as ``ros2 bag play`` does."""
     if namespace is None:

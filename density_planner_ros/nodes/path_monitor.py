@@ -40,7 +40,7 @@ from density_planner_ros.core.executive.path_monitor import (GridInput, PathChec
                                                    PathMonitor, PathMonitorSettings)
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               declare_settings, follow_parameters, publisher,

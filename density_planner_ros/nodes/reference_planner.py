@@ -36,7 +36,7 @@ from density_planner_ros.core.model.config import ConfigError, load_system_confi
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.world.demo_worlds import World
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               declare_freshness, declare_system,

@@ -1,8 +1,8 @@
-"""replanner: Algorithm 1 over the ROS services (a ROS adapter of core.executive.receding_horizon).
+"""replanner: Algorithm 1 over the ROS services (a ROS adapter of core.executive.replanner).
 
 What is planned from which hold or segment-start estimate, the attempts, retries, the
 continuation budget, re-sends and the final certificate check are
-:class:`density_planner_ros.core.executive.receding_horizon.RecedingHorizon` (ROS-free, tested
+:class:`density_planner_ros.core.executive.replanner.RecedingHorizon` (ROS-free, tested
 without DDS in ``test/test_receding_horizon.py``); its module doc is the behaviour. This
 node maps it onto the graph:
 
@@ -25,7 +25,7 @@ node maps it onto the graph:
   (density_planner_msgs/ReplanStatus, reliable + transient local, depth 20) for every run,
   feasible or not, with the risk of the plan it started from and after the repair.
 
-Parameters: every field of :class:`~density_planner_ros.core.executive.receding_horizon.
+Parameters: every field of :class:`~density_planner_ros.core.executive.replanner.
 RecedingHorizonSettings` and of its Algorithm 1 settings (``ReplannerSettings``,
 ``PerturbationSearch`` as ``search_*``), generated from the dataclasses, plus
 :class:`ReplannerNodeSettings`. Refused inputs (events that are not a valid SimEvent: an
@@ -49,15 +49,15 @@ from density_planner_msgs.srv import EstimateRisk, PlanReference
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import RunStatus
 from density_planner_ros.core.planning.nlp_planner import PlanResult
-from density_planner_ros.core.executive.receding_horizon import (PlanOut, RecedingHorizon,
+from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
                                                        RecedingHorizonSettings, ReferenceInput)
 from density_planner_ros.core.risk import RiskResult
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.settings import setting
-from density_planner_ros.core.executive.sim_session import FUTURE_TOLERANCE_TEXT, MAX_AGE_TEXT
+from density_planner_ros.core.executive.simulator import FUTURE_TOLERANCE_TEXT, MAX_AGE_TEXT
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, client, declare_diagnostics_period,
                                               declare_settings, declare_system,

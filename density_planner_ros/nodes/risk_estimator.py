@@ -70,7 +70,7 @@ from density_planner_ros.core.world.scenario import (MAX_SEGMENT_OBSTACLES, Risk
 from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
 from density_planner_ros.nodes.common import (Health, MemoryRelease, declare,

@@ -1,8 +1,8 @@
-"""simulator: owns the world and the true robot (a ROS adapter of core.executive.sim_session).
+"""simulator: owns the world and the true robot (a ROS adapter of core.executive.simulator).
 
 The execution state machine -- holding / executing / finished, accepting certified plans,
 segment boundaries, continuations on the move, collisions, the goal -- is
-:class:`density_planner_ros.core.executive.sim_session.SimSession` (ROS-free, tested without DDS in
+:class:`density_planner_ros.core.executive.simulator.SimSession` (ROS-free, tested without DDS in
 ``test/test_sim_session.py``); its module doc is the behaviour. This node maps it onto
 the graph:
 
@@ -28,7 +28,7 @@ the graph:
   with every state publication (``publish_rate``): the state estimate, where the robot
   believes it is. ``/odom`` is the true state (the simulator's ground truth) in frame
   ``odom`` with child ``base_link``; read it in ``map`` through ``map -> odom``;
-* declares its parameters from :class:`~density_planner_ros.core.executive.sim_session.
+* declares its parameters from :class:`~density_planner_ros.core.executive.simulator.
   SimulatorSettings` (and :class:`SimulatorNodeSettings` for what only the node uses),
   and publishes ``/diagnostics`` every ``diagnostics_period``: mode, hold, plan, pending
   plan, plans accepted (successes) and refused by reason.
@@ -52,10 +52,10 @@ from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import SimEventData
 from density_planner_ros.core.model.settings import setting
-from density_planner_ros.core.executive.sim_session import PlanInput, SimSession, SimulatorSettings, StateOut
+from density_planner_ros.core.executive.simulator import PlanInput, SimSession, SimulatorSettings, StateOut
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import (Health, declare_diagnostics_period,
                                               declare_settings, declare_system,
                                               follow_settings, log_at, publisher, run_node,

@@ -13,7 +13,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-from density_planner_ros.bringup import ProcessGroup  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup  # noqa: E402
 from ros_probe import Probe  # noqa: E402,F401  (test/ros_probe.py)
 
 _BASE = int(os.environ.get("DENSITY_TEST_DOMAIN_BASE", "70"))

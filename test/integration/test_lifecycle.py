@@ -11,12 +11,12 @@ import numpy as np
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
-from density_planner_ros.bringup import node_command
+from density_planner_ros.graph.processes import node_command
 from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import qos_of
 from density_planner_ros.nodes.lifecycle_manager import LifecycleClient
 

@@ -13,7 +13,7 @@ import time
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_ros.bag.reader import BagReader
 from density_planner_ros.analysis.bag_eval import evaluate_bag
-from density_planner_ros.nodes import interfaces as ifc
+from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import qos_of
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile

@@ -21,8 +21,8 @@ pytest.importorskip("density_planner_msgs")
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport  # noqa: E402
 from density_planner_msgs.srv import CheckPath  # noqa: E402
-from density_planner_ros.bringup import node_command  # noqa: E402
-from density_planner_ros.nodes import interfaces as ifc  # noqa: E402
+from density_planner_ros.graph.processes import node_command  # noqa: E402
+from density_planner_ros.graph import interfaces as ifc  # noqa: E402
 from density_planner_ros.nodes.common import qos_of  # noqa: E402
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped  # noqa: E402
 from nav_msgs.msg import OccupancyGrid, Path  # noqa: E402

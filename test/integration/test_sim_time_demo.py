@@ -23,7 +23,7 @@ pytest.importorskip("rclpy")
 reader_mod = pytest.importorskip("mcap_ros2.reader")
 
 from density_planner_msgs.msg import SimEvent  # noqa: E402
-from density_planner_ros.bringup import run_demo  # noqa: E402
+from density_planner_ros.demo.closed_loop import run_demo  # noqa: E402
 
 BASE = int(os.environ.get("DENSITY_SIM_TIME_DEMO_DOMAIN", "138"))
 #: the recorder takes each topic's messages in its own order: a message may be logged up to

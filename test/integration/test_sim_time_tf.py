@@ -21,8 +21,8 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 
-from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
-from density_planner_ros.nodes import interfaces as ifc  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.graph import interfaces as ifc  # noqa: E402
 from density_planner_ros.nodes.common import qos_of  # noqa: E402
 from ros_probe import Probe  # noqa: E402
 

@@ -9,7 +9,7 @@ from visualization_msgs.msg import MarkerArray
 from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskReport, Scenario,
                                       SimEvent)
 from density_planner_msgs.srv import EstimateRisk
-from density_planner_ros.bringup import manager_command, node_command
+from density_planner_ros.graph.processes import manager_command, node_command
 from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.executive.events import status_to_dict
 from density_planner_ros.core.world.geometry import clearance

@@ -399,7 +399,7 @@ def _write(path, text):
 # ----------------------------------------------------------------- a real process over DDS
 def test_risk_estimator_process_answers_malformed_requests_and_stays_up(tmp_path):
     from density_planner_msgs.srv import EstimateRisk
-    from density_planner_ros.bringup import ProcessGroup, manager_command, node_command
+    from density_planner_ros.graph.processes import ProcessGroup, manager_command, node_command
     malformed = [
         ("nan state", request_msg(_traj(states=_set(trajectory_msg().states, 4, NAN)),
                                   GOOD_OBSTACLES), "non-finite"),

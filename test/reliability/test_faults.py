@@ -23,9 +23,9 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-from density_planner_ros.bag.recorder_process import recorder_command  # noqa: E402
-from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
-                                         manager_command, node_command)
+from density_planner_ros.graph.recorder_process import recorder_command  # noqa: E402
+from density_planner_ros.graph.processes import NODES, ProcessGroup, manager_command, node_command
+from density_planner_ros.demo.closed_loop import demo_overrides
 from density_planner_ros.core.model.config import load_system_config  # noqa: E402
 from density_planner_ros.core.world.demo_worlds import load_world  # noqa: E402
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)

@@ -30,7 +30,7 @@ torch = pytest.importorskip("torch")
 sys.path.insert(0, str(Path(__file__).parent))
 from bad_input_support import DOMAIN_CHECKPOINT, DOMAIN_REPLAY, Probe  # noqa: E402
 
-from density_planner_ros.bringup import ProcessGroup, node_command, ros_env  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup, node_command, ros_env  # noqa: E402
 from density_planner_ros.nodes.lifecycle_manager import LifecycleClient  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 

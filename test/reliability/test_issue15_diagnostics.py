@@ -19,8 +19,8 @@ from issue15_support import DEEP, DOMAIN_ALL, Probe, diagnostics_by_node, finite
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
-from density_planner_ros.bringup import (NODES, ProcessGroup, demo_overrides,  # noqa: E402
-                                         manager_command, node_command)
+from density_planner_ros.graph.processes import NODES, ProcessGroup, manager_command, node_command
+from density_planner_ros.demo.closed_loop import demo_overrides
 from density_planner_ros.core.model.config import load_system_config  # noqa: E402
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world  # noqa: E402
 

@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk  # noqa: E402
-from density_planner_ros.bringup import ProcessGroup, manager_command, node_command  # noqa: E402
+from density_planner_ros.graph.processes import (ProcessGroup, manager_command, node_command)  # noqa: E402
 from density_planner_ros.nodes import conversions as cv  # noqa: E402
 from density_planner_ros.nodes.common import LATCHED, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402

@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import ReferenceTrajectory, Scenario  # noqa: E402
 from density_planner_msgs.srv import PlanReference  # noqa: E402
-from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.nodes.common import LATCHED, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 

@@ -40,7 +40,7 @@ from density_planner_msgs.msg import (ReferenceTrajectory, ReplanStatus, RiskRep
                                       Scenario, SegmentRisk, SimEvent)
 from density_planner_ros.core.executive.events import status_to_dict  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk, PlanReference  # noqa: E402
-from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 

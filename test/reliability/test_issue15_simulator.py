@@ -27,7 +27,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import (ReferenceTrajectory, RiskReport, SegmentRisk,  # noqa: E402
                                       SimEvent)
-from density_planner_ros.bringup import ProcessGroup, node_command  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.nodes import conversions as cv  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED  # noqa: E402
 

@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  # noqa: E402
 from density_planner_msgs.srv import EstimateRisk  # noqa: E402
-from density_planner_ros.bringup import ProcessGroup, manager_command, node_command  # noqa: E402
+from density_planner_ros.graph.processes import (ProcessGroup, manager_command, node_command)  # noqa: E402
 from density_planner_ros.core.model.config import load_system_config  # noqa: E402
 from density_planner_ros.core.model.systems import TrackingSystem  # noqa: E402
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world  # noqa: E402

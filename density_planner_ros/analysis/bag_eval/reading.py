@@ -21,10 +21,10 @@ from density_planner_ros.core.executive.odometry import (frame_pose, quaternion_
                                                          states_in_frame, static_frames)
 from density_planner_ros.core.model.config import ConfigError, SystemConfig, load_system_config
 from density_planner_ros.core.world.geometry import Obstacle
-from density_planner_ros.nodes import interfaces as ifc   # ROS-free: names only
+from density_planner_ros.graph import interfaces as ifc   # ROS-free: names only
 
 #: plan kind -> (plan topic, report topic); names relative to the bag's namespace
-#: (nodes/interfaces.py; :func:`~density_planner_ros.nodes.interfaces.bag_namespace`).
+#: (graph/interfaces.py; :func:`~density_planner_ros.graph.interfaces.bag_namespace`).
 PLAN_TOPICS = {"safe": (ifc.SAFE_TRAJECTORY.name, ifc.SAFE_RISK_REPORT.name),
                "reference": (ifc.REFERENCE_TRAJECTORY.name, ifc.RISK_REPORT.name)}
 #: The type each topic must have; a topic recorded with another type is skipped.

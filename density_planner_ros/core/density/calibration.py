@@ -29,10 +29,11 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
+from density_planner_ros.core.density.flow import ExactFlow
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.model.systems import TrackingSystem
 
@@ -71,7 +72,6 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
     bound, its coverage, the draws and the operating distribution they came from, and for
     the record the median and maximum scores.
     """
-    from density_planner_ros.core.density.flow import ExactFlow
     if not (isinstance(draws, int) and draws >= 100):
         raise ConfigError(f"calibration draws must be an integer >= 100, got {draws!r}")
     if not (0.5 <= coverage < 1):
@@ -127,24 +127,3 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
                 "disturbance": f"uniform over +-{bounds.tolist()}",
                 "controls": "uniform within the control limits, one per segment"},
             "compute_time_s": time.perf_counter() - t0}
-
-
-def stored_margin(metadata: Mapping[str, Any], steps: int, fingerprint: str | None = None
-                  ) -> np.ndarray | None:
-    """(2, steps) bounds of a checkpoint's calibration for steps 1..steps of a plan's first
-    segment (row 0) and of its later segments (row 1), or None when the metadata has none
-    (a malformed record counts as none) or, given the model's ``fingerprint``, when the
-    record was made for another model (other weights, another training box or config)."""
-    cal = metadata.get("calibration") if isinstance(metadata, Mapping) else None
-    if not isinstance(cal, Mapping):
-        return None
-    if fingerprint is not None and cal.get("fingerprint") != fingerprint:
-        return None
-    try:
-        arr = np.asarray([cal.get("first_segment"), cal.get("chained_segments")], dtype=float)
-    except (TypeError, ValueError):
-        return None
-    if (arr.ndim != 2 or arr.shape[1] < steps or not np.all(np.isfinite(arr))
-            or np.any(arr < 0)):
-        return None
-    return arr[:, :steps].copy()

@@ -20,6 +20,7 @@ from density_planner_ros.core.density.network import (
     load_checkpoint,
     predict_errors_at,
     predict_trajectories,
+    stored_margin,
 )
 from density_planner_ros.core.model.systems import TrackingSystem
 
@@ -145,8 +146,7 @@ class NetworkFlow:
 
     def margin(self, steps: int) -> np.ndarray | None:
         """The per-step position-error quantiles of the checkpoint's calibration (None when
-        it has none; see :mod:`density_planner_ros.core.density.calibration`)."""
-        from density_planner_ros.core.density.calibration import stored_margin
+        it has none; measured by :mod:`density_planner_ros.core.density.calibration`)."""
         if self._fingerprint is None:
             self._fingerprint = self.model.fingerprint
         return stored_margin(self.model.metadata, steps, self._fingerprint)

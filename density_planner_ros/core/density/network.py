@@ -456,3 +456,24 @@ def predict_errors_at(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndar
         for s in range(0, rows.shape[0], batch):
             flat[s:s + batch] = net(torch.from_numpy(rows[s:s + batch])).numpy()[:, :de]
     return out
+
+
+def stored_margin(metadata: Mapping[str, Any], steps: int, fingerprint: str | None = None
+                  ) -> np.ndarray | None:
+    """(2, steps) bounds of a checkpoint's calibration for steps 1..steps of a plan's first
+    segment (row 0) and of its later segments (row 1), or None when the metadata has none
+    (a malformed record counts as none) or, given the model's ``fingerprint``, when the
+    record was made for another model (other weights, another training box or config)."""
+    cal = metadata.get("calibration") if isinstance(metadata, Mapping) else None
+    if not isinstance(cal, Mapping):
+        return None
+    if fingerprint is not None and cal.get("fingerprint") != fingerprint:
+        return None
+    try:
+        arr = np.asarray([cal.get("first_segment"), cal.get("chained_segments")], dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if (arr.ndim != 2 or arr.shape[1] < steps or not np.all(np.isfinite(arr))
+            or np.any(arr < 0)):
+        return None
+    return arr[:, :steps].copy()

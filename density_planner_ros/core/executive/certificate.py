@@ -3,7 +3,7 @@
 A :class:`Certificate` is the part of a risk report that certifies a plan: its plan id,
 validity, safety flag, threshold, the upper bound of the whole plan's risk and, per
 segment, its index, flag and the upper bound of the running total (``prefix_upper``). The
-simulator (:mod:`core.executive.sim_session`) and the replanner (:mod:`core.executive.receding_horizon`)
+simulator (:mod:`core.executive.simulator`) and the replanner (:mod:`core.executive.replanner`)
 decide on it with :func:`certificate_problem`; ``nodes/conversions.py`` builds one from a
 ``RiskReport`` message. Also here: the freshness rule of stamps (:func:`stamp_problem`)
 and the frame rule (:func:`frame_problem`) every node applies.

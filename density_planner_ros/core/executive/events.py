@@ -1,7 +1,7 @@
 """The simulator's events and the replanner's run status as plain data (ROS-free).
 
-:class:`SimEventData` is what the simulator session (:mod:`core.executive.sim_session`) emits and
-what the receding-horizon executive (:mod:`core.executive.receding_horizon`) consumes; on the ROS
+:class:`SimEventData` is what the simulator session (:mod:`core.executive.simulator`) emits and
+what the receding-horizon executive (:mod:`core.executive.replanner`) consumes; on the ROS
 graph it is a ``density_planner_msgs/SimEvent`` on ``/sim_events``
 (``nodes/conversions.py`` maps one onto the other; the constants there are
 :data:`EVENTS` in order, starting at 1). :class:`RunStatus` is one Algorithm 1 run, a

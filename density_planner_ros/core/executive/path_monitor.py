@@ -9,7 +9,7 @@ monitor (docs/nav2_monitor.md):
 1. the path's poses go into the grid's frame through TF (``frames``: child -> (parent,
    planar pose), :func:`~density_planner_ros.core.executive.odometry.relative_pose`);
 2. they become the car's reference, piecewise-constant (v, omega) per segment within the
-   control limits (:func:`~density_planner_ros.core.planning.path_reference.reference_from_path`):
+   control limits (:func:`~density_planner_ros.core.world.path_reference.reference_from_path`):
    timed by the poses' stamps when they increase, by the speed profile when they are all
    equal (Nav2's planners stamp every pose alike); it starts at the path's first pose,
    heading as the robot's estimate does (without an estimate: along the path's first 0.1 m,
@@ -40,7 +40,7 @@ from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.world.occupancy import OccupancyMap, occupancy_from_message_fields
 from density_planner_ros.core.executive.odometry import relative_pose, states_in_frame
-from density_planner_ros.core.planning.path_reference import (PathReference, SpeedProfile,
+from density_planner_ros.core.world.path_reference import (PathReference, SpeedProfile,
                                                      reference_from_path)
 from density_planner_ros.core.risk.result import RiskResult
 from density_planner_ros.core.world.scenario import MAX_SEGMENTS, RiskScenario, build_scenario

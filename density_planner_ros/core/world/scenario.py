@@ -24,9 +24,9 @@ occupied_threshold: 99             # cell value >= this is occupied (Nav2: 99 in
 unknown: occupied                  # unknown cells (-1): occupied | free
 path: [[0, 0, 0], [1, 0, 0], ...]  # poses [x, y, theta] instead of start/controls
 stamps: [0.0, 1.5, ...]            # optional, s: the path's timing (else the speed profile)
-speed_profile: {nominal_speed: 0.5}  # optional, core.planning.path_reference.SpeedProfile
+speed_profile: {nominal_speed: 0.5}  # optional, core.world.path_reference.SpeedProfile
 ```
-With ``path`` the reference is :func:`~density_planner_ros.core.planning.path_reference.
+With ``path`` the reference is :func:`~density_planner_ros.core.world.path_reference.
 reference_from_path` of the poses: ``start`` is the first pose, ``controls`` and
 ``steps_per_segment`` (the network horizon unless given) are what it derives.
 """
@@ -43,7 +43,7 @@ from density_planner_ros.core.model.config import (ConfigError, SystemConfig, as
                                              validated_probability, validated_vector)
 from density_planner_ros.core.world.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.world.occupancy import OccupancyMap, load_map_yaml
-from density_planner_ros.core.planning.path_reference import (PathReference, SpeedProfile,
+from density_planner_ros.core.world.path_reference import (PathReference, SpeedProfile,
                                                      reference_from_path)
 from density_planner_ros.core.model.settings import settings_fields, settings_from_values
 from density_planner_ros.core.model.uncertainty import InitialUncertainty

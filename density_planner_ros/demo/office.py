@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from density_planner_ros.bringup import ProcessGroup, default_domain_id, node_command
+from density_planner_ros.graph.processes import ProcessGroup, default_domain_id, node_command
 
 WORLD = "car_office"
 
@@ -84,7 +84,7 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
     from density_planner_msgs.msg import ReplanStatus, RiskReport, SimEvent
     from density_planner_ros.core.model.config import load_system_config
     from density_planner_ros.nodes import conversions as cv
-    from density_planner_ros.nodes import interfaces as ifc
+    from density_planner_ros.graph import interfaces as ifc
     from density_planner_ros.nodes.common import every_message, qos_of
     from nav_msgs.msg import Odometry
 

@@ -3,7 +3,7 @@
 :class:`RecedingHorizon` decides what Algorithm 1 (:class:`~density_planner_ros.core.
 replanner.Replanner`) plans from which estimate, and what is published:
 
-* **At a hold** (a ``holding`` event of the simulator, :mod:`core.executive.sim_session`): from the
+* **At a hold** (a ``holding`` event of the simulator, :mod:`core.executive.simulator`): from the
   hold's estimate, with its uncertainty. The horizon is ``segments - executed segments``
   (at least what the goal distance needs at 75 % of the top speed; ``segments`` = 0: the
   distance at ``nominal_speed``), within ``min_segments..max_segments``. A reference
@@ -51,7 +51,7 @@ from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.executive.events import RunStatus, SimEventData
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
-from density_planner_ros.core.planning.replanner import ReplanResult, Replanner, ReplannerSettings
+from density_planner_ros.core.planning.algorithm1 import ReplanResult, Replanner, ReplannerSettings
 from density_planner_ros.core.risk.result import RiskResult
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.settings import nested, setting, validate_settings

@@ -360,15 +360,15 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------- ROS demo
 def cmd_demo(args: argparse.Namespace) -> int:
-    """The closed loop: all four nodes as processes over DDS (density_planner_ros.bringup)."""
+    """The closed loop: all four nodes as processes over DDS (density_planner_ros.demo.closed_loop)."""
     import yaml
 
-    from density_planner_ros.bringup import NODES as NODE_NAMES
-    from density_planner_ros.bringup import run_demo
+    from density_planner_ros.graph.processes import NODES as NODE_NAMES
+    from density_planner_ros.demo.closed_loop import run_demo
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
     if args.map:
-        from density_planner_ros.office_demo import run_office_demo
+        from density_planner_ros.demo.office import run_office_demo
         code, _ = run_office_demo(timeout=args.timeout, domain_id=args.domain_id,
                                   log_dir=args.log_dir, png=args.png, as_json=args.json)
         return code
@@ -505,9 +505,9 @@ def cmd_bag_eval(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------- ros2 stand-ins
 def _add_ros_tools(sub: Any) -> None:
     """``topic echo``, ``bag info``, ``param get|set|list|describe``: the ``ros2`` verbs
-    PyPI lacks, with ros2cli's flag names (implementation: nodes/ros_tools.py). Usage
+    PyPI lacks, with ros2cli's flag names (implementation: cli/ros2.py). Usage
     errors are one line (exit 2)."""
-    from density_planner_ros.nodes import ros_tools as rt
+    from density_planner_ros.cli import ros2 as rt
 
     def verbs(parser: argparse.ArgumentParser, dest: str) -> Any:
         rt.one_line_errors(parser)

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import IO, Mapping, Sequence
 
+from density_planner_ros.graph.processes import namespace_arguments
+
 
 class RecorderProcess(subprocess.Popen):
     """A running recorder: ``path`` (the .mcap), ``log`` (its stdout+stderr)."""
@@ -73,7 +75,6 @@ def recorder_command(path: str | Path, topics: Sequence[str] | None = None,
                      namespace: str = "") -> list[str]:
     """The recorder's command line; in ``namespace`` it records that robot's topics (the
     relative names resolve there; the bag holds /r1/scenario, ...)."""
-    from density_planner_ros.bringup import namespace_arguments
     cmd = [sys.executable, "-m", "density_planner_ros.nodes.mcap_recorder", "-o", str(path),
            "--compression", compression, "--flush-interval", repr(float(flush_interval))]
     if chunk_size is not None:

@@ -1,7 +1,7 @@
 """Every topic and service of the graph, in one table: name, type, QoS, who publishes /
 subscribes (serves / calls), what it carries.
 
-The nodes, the demo monitor (``bringup.py``), the mcap recorder, bag-eval, replay and the
+The nodes, the demo monitor (``demo/closed_loop.py``), the mcap recorder, bag-eval, replay and the
 CLI tools take names from here instead of string literals, and ``tools/readme_tables.py``
 writes the README's topic table from it, so a name, a type or a QoS changes in one place.
 

@@ -1,0 +1,164 @@
+"""How a node of the graph is started as a process, without rclpy and without ros2 launch.
+
+``ros2 launch`` is not installable from PyPI on these machines (docs/design.md), so the demo,
+the tests and the tools start every node as its own process (``python -m
+density_planner_ros.nodes.<name>``, own process group, own ``ROS_DOMAIN_ID``, discovery on
+localhost), with its parameter file ``config/nodes/<name>.yaml`` and ``-p`` overrides, in a
+namespace if asked, and stop them with SIGINT, then SIGTERM, then SIGKILL.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from density_planner_ros.graph.interfaces import INTERFACES, normalize_namespace
+from density_planner_ros.resources import share_path
+
+NODES = ("risk_estimator", "reference_planner", "replanner", "simulator")
+#: the managed (lifecycle) nodes among them, brought up by nodes/lifecycle_manager.py
+MANAGED = ("risk_estimator",)
+#: the node that drives their transitions; every bring-up (demo, launch file) starts it
+LIFECYCLE_MANAGER = "lifecycle_manager"
+
+
+def ros_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment of a node process: own domain, localhost discovery, one BLAS thread."""
+    env = dict(os.environ if base is None else base)
+    env.update({"ROS_DOMAIN_ID": str(int(domain_id)), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                "PYTHONUNBUFFERED": "1"})
+    return env
+
+
+def _param_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return value if value else "''"
+    return str(value)
+
+
+def namespace_remappings(namespace: str = "") -> list[tuple[str, str]]:
+    """The global names that follow a robot into its ``namespace`` (graph/interfaces.py's
+    ``remap_in_namespace``: /tf, /tf_static, /clock, as Nav2 remaps TF); none at the root."""
+    if not normalize_namespace(namespace):
+        return []
+    return [(i.name, i.name.lstrip("/")) for i in INTERFACES if i.remap_in_namespace]
+
+
+def namespace_arguments(namespace: str = "") -> list[str]:
+    """The ``--ros-args`` rules that put a node into ``namespace`` (empty: none): ``__ns``
+    and :func:`namespace_remappings`."""
+    ns = normalize_namespace(namespace)
+    if not ns:
+        return []
+    out = ["-r", f"__ns:={ns}"]
+    for old, new in namespace_remappings(ns):
+        out += ["-r", f"{old}:={new}"]
+    return out
+
+
+def manager_command(namespace: str = "", managed: Sequence[str] = MANAGED,
+                    use_sim_time: bool = False) -> list[str]:
+    """The lifecycle manager's command line: it configures and activates ``managed``
+    (``use_sim_time``: its stamps and check timer on /clock, like the nodes it manages)."""
+    return node_command(LIFECYCLE_MANAGER, {"node_names": list(managed),
+                                            "use_sim_time": bool(use_sim_time)},
+                        namespace=namespace)
+
+
+def node_command(name: str, overrides: Mapping[str, Any] | None = None,
+                 params_file: str | Path | None = None, namespace: str = "") -> list[str]:
+    """The command line of one node: its YAML (keys ``/**/<node>``: any namespace), then
+    ``-p name:=value`` overrides, in ``namespace`` (:func:`namespace_arguments`)."""
+    file = Path(params_file) if params_file else share_path("config", "nodes", f"{name}.yaml")
+    cmd = [sys.executable, "-m", f"density_planner_ros.nodes.{name}", "--ros-args",
+           "--params-file", str(file)]
+    for key, value in (overrides or {}).items():
+        cmd += ["-p", f"{key}:={_param_value(value)}"]
+    return cmd + namespace_arguments(namespace)
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+class ProcessGroup:
+    """Node processes, each in its own session; stop() is safe to call twice."""
+
+    def __init__(self, domain_id: int, log_dir: str | Path):
+        self.domain_id = int(domain_id)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: list[NodeProcess] = []
+
+    def start(self, name: str, cmd: Sequence[str]) -> NodeProcess:
+        log = self.log_dir / f"{name}.log"
+        fh = open(log, "wb")
+        try:
+            p = subprocess.Popen(list(cmd), stdout=fh, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, env=ros_env(self.domain_id),
+                                 start_new_session=True)
+        finally:
+            fh.close()
+        proc = NodeProcess(name, p, log)
+        self.procs.append(proc)
+        return proc
+
+    def dead(self) -> list[NodeProcess]:
+        return [p for p in self.procs if not p.alive()]
+
+    def stop(self, grace: float = 5.0, term_grace: float = 3.0) -> dict[str, int | None]:
+        """SIGINT every group, then SIGTERM, then SIGKILL; returns the exit codes."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, term_grace),
+                          (signal.SIGKILL, 2.0)):
+            alive = [p for p in self.procs if p.alive()]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    os.killpg(p.popen.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.alive() for p in alive):
+                time.sleep(0.05)
+        for p in self.procs:  # reap the whole group even if the leader is gone
+            try:
+                os.killpg(p.popen.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        return {p.name: p.popen.poll() for p in self.procs}
+
+    def __enter__(self) -> "ProcessGroup":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def default_domain_id() -> int:
+    env = os.environ.get("ROS_DOMAIN_ID", "")
+    if env.isdigit() and 0 <= int(env) <= 101:
+        return int(env)
+    return 1 + os.getpid() % 100
