@@ -23,6 +23,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         share("", "package.xml"),
         share("config", "config/*.yaml"),
+        share("config/robots", "config/robots/*.yaml"),
         share("config/scenarios", "config/scenarios/*.yaml"),
         share("config/nodes", "config/nodes/*.yaml"),
         share("config/worlds", "config/worlds/*.yaml"),

@@ -36,7 +36,7 @@ def share_roots() -> tuple[Path, ...]:
 
 
 def share_path(*parts: str) -> Path:
-    """Absolute path of a shared file, e.g. ``share_path("config", "car.yaml")``."""
+    """Absolute path of a shared file, e.g. ``share_path("config", "robots", "car.yaml")``."""
     for root in share_roots():
         candidate = root.joinpath(*parts)
         if candidate.exists():

@@ -254,7 +254,7 @@ def check_layout(ws: Path, env: dict[str, str], root: Path = ROOT,
             problems.append(f"executable missing: {exe}")
     _require(not problems, "install tree:\n  " + "\n  ".join(problems))
 
-    wanted = ["config/nodes/risk_estimator.yaml", "config/car.yaml", "models/car.pt"]
+    wanted = ["config/nodes/risk_estimator.yaml", "config/robots/car.yaml", "models/car.pt"]
     info = _run_json(_IMPORT_PROBE, env, python, tuple(wanted))
     for name in (PKG, MSGS):
         if info["packages"].get(name) != str(inst / name):

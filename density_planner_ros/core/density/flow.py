@@ -111,10 +111,25 @@ class NetworkFlow:
     @classmethod
     def from_checkpoint(cls, config: SystemConfig, path: str | Path | None = None,
                         arch: str = "trajectory") -> "NetworkFlow":
-        """The given checkpoint, or the shipped one of architecture ``arch``."""
-        from density_planner_ros.resources import share_path
-        file = Path(path) if path is not None else share_path("models", checkpoint_file(config.system, arch))
-        return cls(load_checkpoint(file, config), config)
+        """The given checkpoint, or the robot's own of architecture ``arch`` (its robot
+        file's ``network``; a checkpoint of another shape is refused)."""
+        if path is not None:
+            return cls(load_checkpoint(Path(path), config), config)
+        file = config.checkpoint_path(arch)
+        if file is None:
+            from density_planner_ros.resources import share_path
+            file = share_path("models", checkpoint_file(config.system, arch))
+        model = load_checkpoint(file, config)
+        shape = config.network.get(arch)
+        if shape is not None:
+            net = model.net
+            for key, want, got in (("hidden", shape.hidden, net.hidden),
+                                   ("layers", shape.layers, net.layers),
+                                   ("skip", shape.skip, net.skip)):
+                if want != got:
+                    raise ConfigError(f"network.{arch}.{key}: the robot file says {want!r}, "
+                                      f"its checkpoint {file} has {got!r}")
+        return cls(model, config)
 
     @property
     def horizon(self) -> int:

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from density_planner_ros.core.model.config import ERROR_NAMES, SystemConfig
+from density_planner_ros.core.model.config import SystemConfig, load_system_config
 from density_planner_ros.core.density.dataset import TrajectoryData
 from density_planner_ros.core.density.network import ARCHITECTURES, DensityNet, predict_trajectories
 
@@ -93,7 +93,7 @@ def evaluate(net: DensityNet, data: TrajectoryData, system: str) -> dict[str, An
     rmse = np.sqrt(np.mean(err.astype(np.float64) ** 2, axis=0))
     rng = e_true.max(axis=0) - e_true.min(axis=0)
     r_rmse = float(np.sqrt(np.mean((r_hat - data.logr[:, 1:]).astype(np.float64) ** 2)))
-    names = ERROR_NAMES[system]
+    names = load_system_config(system).error_names
     return {
         "trajectories": len(data),
         "rows": int(e_true.shape[0]),

@@ -1,7 +1,10 @@
-"""The two robots of the paper with their Lyapunov tracking controllers.
+"""A robot's closed loop: its kinematics and tracking controller (its robot file).
 
-Kinematic car (Appendix A): state (x, y, theta), controls (v, w).
+Unicycle (the paper's car, Appendix A): state (x, y, theta), controls (v, w).
 Hovercraft (Appendix B): state (x, y, z, theta), controls (v, v_z, w).
+Controllers: the paper's Lyapunov controller (``kanayama``, :class:`TrackingSystem`) and a
+regulated pure pursuit with a first-order actuator lag (``pure_pursuit``,
+:class:`PurePursuitSystem`, whose lag state extends the error).
 
 The tracking error follows Kanayama's convention (docs/design.md):
 ``e_xy = R(theta) (p_ref - p)``, ``e_z = z_ref - z``, ``e_theta = theta_ref - theta``
@@ -42,20 +45,30 @@ def same_state(a: Array, b: Array, atol: float = 1e-6) -> bool:
 
 
 class TrackingSystem:
-    """Dynamics, tracking controller and closed-loop error flow of one robot model.
+    """Dynamics, tracking controller and closed-loop error flow of one robot model: the
+    robot's interface. ``TrackingSystem(config)`` builds the class of the robot's
+    controller (:class:`PurePursuitSystem` for ``pure_pursuit``).
 
-    Layouts (last axis): state q = (x, y[, z], theta); error e = (e_x, e_y[, e_z], e_theta);
-    control u = (v[, v_z], w); disturbance d in the order of u.
+    Layouts (last axis): state q = (x, y[, z], theta); error e = (e_x, e_y[, e_z], e_theta)
+    followed by the controller's own state (none for Kanayama); control u = (v[, v_z], w);
+    disturbance d in the order of u.
     """
+
+    def __new__(cls, config: SystemConfig):
+        if cls is TrackingSystem and config.controller == "pure_pursuit":
+            cls = PurePursuitSystem
+        return super().__new__(cls)
 
     def __init__(self, config: SystemConfig):
         self.config = config
         self.name = config.system
-        self.has_z = config.system == "hovercraft"
+        self.has_z = config.kinematics == "hovercraft"
         self.dt = float(config.dt)
         self.n = config.state_dim
         self.m = config.control_dim
-        g = config.gains
+        self._set_gains(config.gains)
+
+    def _set_gains(self, g: Any) -> None:
         self.k1, self.k2, self.k3 = float(g["k1"]), float(g["k2"]), float(g["k3"])
         self.k4 = float(g["k4"]) if self.has_z else 0.0
 
@@ -104,7 +117,9 @@ class TrackingSystem:
         return rows
 
     def state_from_error(self, e: Array, q_ref: Array) -> Array:
-        """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta."""
+        """Inverse of :meth:`error`: p = p_ref - R(theta)^T e_xy, theta = theta_ref - e_theta
+        (from the kinematic part of the error)."""
+        e = e[..., :self.n]
         th = q_ref[..., -1] - e[..., -1]
         q = np.empty(np.broadcast_shapes(e.shape, q_ref.shape), dtype=np.result_type(e, q_ref))
         self._fill_position(q, e, q_ref, th)
@@ -115,6 +130,7 @@ class TrackingSystem:
         """World position (x, y[, z]) of the robot whose error to q_ref is e: the position
         part of :meth:`state_from_error`, bitwise, in a contiguous array of its own (the
         estimators compute it for every pushed sample and step)."""
+        e = e[..., :self.n]
         th = q_ref[..., -1] - e[..., -1]
         shape = np.broadcast_shapes(e.shape, q_ref.shape)
         p = np.empty(shape[:-1] + (self.n - 1,), dtype=np.result_type(e, q_ref))
@@ -155,6 +171,22 @@ class TrackingSystem:
 
     def euler_step(self, q: Array, u: Array) -> Array:
         return q + self.dt * self.dynamics(q, u)
+
+    def controller_state(self, e0: Array, u_ref: Array) -> Array | None:
+        """The controller's own state at a rollout's start from its error (None: the
+        controller has none)."""
+        return None
+
+    def closed_loop_step(self, q: Array, c: Array | None, q_ref: Array, u_ref: Array,
+                         d: Array) -> tuple[Array, Array | None]:
+        """One world-frame Euler step of the closed loop: the state q, the controller's
+        state c (:meth:`controller_state`), towards q_ref under u_ref and disturbance d."""
+        return self.euler_step(q, self.controller(q, q_ref, u_ref, d)), c
+
+    def next_segment_errors(self, e: Array, u_prev: Array, u_next: Array) -> Array:
+        """The errors at a segment's end as the next segment's initial errors (its reference
+        control is ``u_next``): the same for a controller without state of its own."""
+        return e
 
     def reference_rollout(self, start: Array, controls: Array, steps_per_segment: int) -> Array:
         """Reference states for piecewise-constant controls: shape (N*L+1, n).
@@ -268,4 +300,107 @@ class TrackingSystem:
             e = self.error_rows(q, q_ref, c, s)
             for i, r in enumerate(e):
                 es[k + 1, ..., i] = r
+        return es, logr
+
+
+class PurePursuitSystem(TrackingSystem):
+    """A regulated pure pursuit (Nav2-like) on the timed reference, with a first-order
+    actuator lag (docs/robots.md).
+
+    The look-ahead point is the reference pose carried forward along its constant-control
+    arc by ``l = clip(v_r lookahead_time, min_lookahead, max_lookahead)``; ``kappa = 2 P_y /
+    |P|^2`` of that point P in the robot's frame; the commanded speed ``v_r cos e_theta +
+    speed_gain e_x`` is slowed by ``1 / (|kappa| min_turn_radius)`` where the curvature is
+    tighter than ``1 / min_turn_radius``; ``w = v kappa``. The actuators' actual controls a
+    follow the command with ``a' = (u_c - a) / actuator_lag``; the robot moves with a + d.
+    The error is the kinematic one followed by ``a - u_ref`` (e_v, e_w), so the error
+    dynamics are autonomous in (e, d; u_ref); the kinematic error's rates depend on a, not
+    on e, so the divergence is exactly ``-2 / actuator_lag``.
+    """
+
+    def _set_gains(self, g: Any) -> None:
+        self.lookahead_time = float(g["lookahead_time"])
+        self.min_lookahead, self.max_lookahead = float(g["min_lookahead"]), float(g["max_lookahead"])
+        self.speed_gain = float(g["speed_gain"])
+        self.min_turn_radius = float(g["min_turn_radius"])
+        self.lag = float(g["actuator_lag"])
+
+    def command(self, e: Array, u_ref: Array) -> Array:
+        """The pure pursuit's commanded controls (v, w) for kinematic errors e."""
+        v_r, w_r = u_ref[..., 0], u_ref[..., 1]
+        look = np.clip(v_r * self.lookahead_time, self.min_lookahead, self.max_lookahead)
+        kappa_r = np.divide(w_r, v_r, out=np.zeros(np.shape(v_r * w_r)), where=v_r > 0)
+        half = 0.5 * kappa_r * look                       # half the arc's angle
+        sx = look * np.sinc(2.0 * half / np.pi)           # the arc's chord in its frame
+        sy = look * half * np.sinc(half / np.pi) ** 2     # l (1 - cos phi) / phi
+        ce, se = np.cos(e[..., 2]), np.sin(e[..., 2])
+        px = e[..., 0] + ce * sx - se * sy
+        py = e[..., 1] + se * sx + ce * sy
+        kappa = 2.0 * py / np.maximum(px * px + py * py, 1e-12)
+        v = v_r * ce + self.speed_gain * e[..., 0]
+        v = v * np.minimum(1.0, 1.0 / np.maximum(np.abs(kappa) * self.min_turn_radius, 1e-12))
+        u = np.empty(np.broadcast_shapes(e.shape[:-1] + (2,), u_ref.shape))
+        u[..., 0] = v
+        u[..., 1] = v * kappa
+        return u
+
+    def controller_from_error(self, e: Array, u_ref: Array, d: Array) -> Array:
+        """The controls the robot moves with: the actuators' a = u_ref + (e_v, e_w), plus d."""
+        return u_ref + e[..., self.n:] + d
+
+    def controller(self, q: Array, q_ref: Array, u_ref: Array, d: Array) -> Array:
+        raise TypeError("the pure pursuit's controls depend on its actuator state: use "
+                        "closed_loop_step")
+
+    def controller_state(self, e0: Array, u_ref: Array) -> Array:
+        """The actuators' actual controls a = u_ref + (e_v, e_w)."""
+        return np.asarray(u_ref, dtype=float) + np.asarray(e0, dtype=float)[..., self.n:]
+
+    def closed_loop_step(self, q: Array, c: Array | None, q_ref: Array, u_ref: Array,
+                         d: Array) -> tuple[Array, Array]:
+        u_c = self.command(self.error(q, q_ref), u_ref)
+        return self.euler_step(q, c + d), c + self.dt * (u_c - c) / self.lag
+
+    def next_segment_errors(self, e: Array, u_prev: Array, u_next: Array) -> Array:
+        """The actuators keep their controls: (e_v, e_w) shift by u_prev - u_next."""
+        out = np.array(e, copy=True)
+        out[..., self.n:] += np.asarray(u_prev, dtype=out.dtype) - np.asarray(u_next, dtype=out.dtype)
+        return out
+
+    def error_dynamics(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """e' = F(e; d, u_ref): the kinematic error under the actual controls, the lag."""
+        v_r, w_r = u_ref[..., 0], u_ref[..., 1]
+        a = u_ref + e[..., self.n:] + d
+        out = np.empty(np.broadcast_shapes(e.shape, d.shape[:-1] + (e.shape[-1],)))
+        out[..., 0] = a[..., 1] * e[..., 1] - a[..., 0] + v_r * np.cos(e[..., 2])
+        out[..., 1] = -a[..., 1] * e[..., 0] + v_r * np.sin(e[..., 2])
+        out[..., 2] = w_r - a[..., 1]
+        out[..., self.n:] = (self.command(e[..., :self.n], u_ref) - u_ref
+                             - e[..., self.n:]) / self.lag
+        return out
+
+    def divergence(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """div_e F = -2 / actuator_lag (the kinematic rates depend on the lag state only)."""
+        return np.full(np.broadcast_shapes(e.shape[:-1], d.shape[:-1]), -2.0 / self.lag)
+
+    def error_flow(self, e0: Array, d: Array, u_ref: Array, steps: int,
+                   density: bool = True) -> tuple[Array, Array]:
+        """World-frame Euler rollouts of the closed loop (:meth:`closed_loop_step`) against a
+        reference from the origin, their errors, and the Liouville log-density ratio."""
+        e0 = np.asarray(e0, dtype=float)
+        d = np.asarray(d, dtype=float)
+        u = np.broadcast_to(np.asarray(u_ref, dtype=float), e0.shape[:-1] + (self.m,))
+        q_ref = np.zeros(e0.shape[:-1] + (self.n,))
+        q = self.state_from_error(e0, q_ref)
+        c = self.controller_state(e0, u)
+        es = np.empty((steps + 1,) + e0.shape)
+        logr = np.zeros((steps + 1,) + e0.shape[:-1])
+        es[0] = e0
+        for k in range(steps):
+            if density:
+                logr[k + 1] = logr[k] - self.dt * self.divergence(es[k], d, u)
+            q, c = self.closed_loop_step(q, c, q_ref, u, d)
+            q_ref = self.euler_step(q_ref, u)
+            es[k + 1, ..., :self.n] = self.error(q, q_ref)
+            es[k + 1, ..., self.n:] = c - u
         return es, logr

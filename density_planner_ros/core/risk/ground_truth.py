@@ -1,7 +1,7 @@
 """Ground truth: Monte Carlo of the true closed loop in the world frame.
 
-Rollouts start from the initial distribution, track the reference with the Lyapunov
-controller under their constant disturbance, and are simulated with forward Euler
+Rollouts start from the initial distribution, track the reference with the robot's
+tracking controller under their constant disturbance, and are simulated with forward Euler
 in world coordinates -- never through the network or the error-frame model.
 Chunked and accumulated per step, so 10^7 rollouts fit in memory. An occupancy grid is
 checked with the estimators' own exact predicate (:meth:`OccupancyMap.collides` at the
@@ -113,10 +113,10 @@ def closed_loop_states(scenario: RiskScenario, n: int, rng: np.random.Generator
     u_ref = np.repeat(scenario.controls, L, axis=0)
     e0, d = scenario.uncertainty.sample(n, rng)
     q = system.state_from_error(e0, q_ref[0])
+    c = system.controller_state(e0, u_ref[0])
     yield q
     for k in range(q_ref.shape[0] - 1):
-        u = system.controller(q, q_ref[k], u_ref[k], d)
-        q = system.euler_step(q, u)
+        q, c = system.closed_loop_step(q, c, q_ref[k], u_ref[k], d)
         yield q
 
 
