@@ -24,6 +24,7 @@ from typing import IO, Any, Mapping, Sequence
 
 import yaml
 from mcap.writer import CompressionType, IndexType, Writer
+from mcap_ros2._dynamic import serialize_dynamic
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.schema import message_definition, normalize_type
@@ -94,6 +95,7 @@ class BagWriter:
         self.schema_names: dict[int, str] = {}     # schema id -> msgtype
         self.channels: dict[str, ChannelInfo] = {}  # topic -> channel
         self._by_id: dict[int, ChannelInfo] = {}
+        self._encoders: dict[str, Any] = {}        # msgtype -> mcap_ros2 encoder
         self._pending = 0
         self._chunk_opened: float | None = None
         self.message_count = 0
@@ -187,6 +189,21 @@ class BagWriter:
                            qos=[qosmod.profile()])
         now = time.time_ns() if log_time is None else log_time
         self.write(topic, serialize_message(msg), now, publish_time)
+
+    def write_fields(self, topic: str, msgtype: str, fields: Mapping[str, Any], log_time: int,
+                     publish_time: int | None = None) -> None:
+        """Encode a message given as nested plain fields (dicts, lists, numbers; missing
+        fields take their defaults) with ``mcap_ros2`` from the type's schema text and write
+        it: no ROS runtime, for writers in the ROS-free core (registers the topic)."""
+        if topic not in self.channels:
+            self.add_topic(topic, msgtype, qos=[qosmod.profile()])
+        info = self.channels[topic]
+        encoder = self._encoders.get(info.msgtype)
+        if encoder is None:
+            text = message_definition(info.msgtype)
+            encoder = serialize_dynamic(info.msgtype, text)[info.msgtype]
+            self._encoders[info.msgtype] = encoder
+        self.write(topic, encoder(fields), log_time, publish_time)
 
     def maybe_flush(self) -> bool:
         """Close the open chunk if it is older than ``flush_interval``; True if it did."""

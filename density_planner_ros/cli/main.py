@@ -238,6 +238,70 @@ def cmd_model_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------- robots from recordings
+def _robot(arg: str) -> tuple[Any, Any]:
+    """(config, closed loop) of ``--robot``: a shipped robot's name, a system config file,
+    or a robot file written by ``identify``."""
+    from density_planner_ros.core.model.config import read_yaml_file
+    from density_planner_ros.core.model.identified import load_identified_robot
+    from density_planner_ros.core.model.systems import TrackingSystem
+    if arg in SYSTEMS:
+        cfg = load_system_config(arg)
+        return cfg, TrackingSystem(cfg)
+    data = read_yaml_file(arg, "robot")
+    if isinstance(data, dict) and data.get("controller") == "identified":
+        return load_identified_robot(arg)
+    cfg = load_system_config(data.get("system") if isinstance(data, dict) else "", arg)
+    return cfg, TrackingSystem(cfg)
+
+
+def cmd_record_runs(args: argparse.Namespace) -> int:
+    """Simulate a robot along random seeded references and write one MCAP per run."""
+    from density_planner_ros.analysis.recorded_runs import RunSettings, record_runs
+    if args.runs < 1:
+        raise UsageError("--runs must be >= 1")
+    _check_out_dir(args.out)
+    cfg, system = _robot(args.robot)
+    if cfg.system != "car":
+        raise UsageError(f"record-runs drives unicycle robots (a nav_msgs/Path is planar), "
+                         f"not the {cfg.system}")
+    try:
+        settings = RunSettings(duration_s=args.duration, equal_stamps=args.equal_stamps)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    files = record_runs(system, args.runs, args.out, args.seed, settings,
+                        progress=not args.quiet)
+    _emit({"files": [str(f) for f in files], "robot": args.robot, "seed": args.seed,
+           "duration_s": args.duration}, args.json,
+          lambda o: f"wrote {len(o['files'])} runs of {args.duration:g} s to {args.out}")
+    return 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Fit a robot's closed loop from its recorded runs; write a robot file (identified)."""
+    from density_planner_ros.analysis.identification import fitting, recordings, report
+    from density_planner_ros.core.world.path_reference import SpeedProfile
+    base, _ = _robot(args.base)
+    try:
+        settings = fitting.FitSettings(epochs=args.epochs, hidden=args.hidden,
+                                       layers=args.layers, held_out=args.held_out,
+                                       seed=args.seed, threads=args.threads)
+        profile = SpeedProfile(nominal_speed=args.nominal_speed)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from exc
+    if args.min_runs < 2:
+        raise UsageError("--min-runs must be >= 2 (one run to fit, one held out)")
+    topics = recordings.Topics(odom=args.odom_topic, plan=args.plan_topic,
+                               cmd_vel=args.cmd_vel_topic, tf=args.tf_topic,
+                               tf_static=args.tf_static_topic)
+    out = report.identify(args.bags, args.out, base=base, topics=topics, profile=profile,
+                          min_runs=args.min_runs, settings=settings,
+                          progress=not (args.quiet or args.json))
+    _emit(out, args.json, lambda o: report.table(o) + "\nwrote " + ", ".join(
+        o["files"].values()))
+    return 0
+
+
 # ----------------------------------------------------------------- risk
 def _system_params(scenario) -> dict[str, Any]:
     cfg = scenario.config
@@ -789,6 +853,46 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--json", action="store_true")
     be.add_argument("--quiet", action="store_true")
     be.set_defaults(func=cmd_bag_eval)
+
+    rr = sub.add_parser("record-runs", help="simulate a robot along random seeded references "
+                        "and record each run as rosbag2 MCAP (/odom, /plan, /cmd_vel, /tf)")
+    rr.add_argument("--robot", required=True, help="car, a system config file or a robot "
+                    "file written by identify")
+    rr.add_argument("--runs", type=int, required=True)
+    rr.add_argument("--out", required=True, help="directory for run_000.mcap, ...")
+    rr.add_argument("--duration", type=float, default=20.0, help="seconds per run")
+    rr.add_argument("--seed", type=int, default=0)
+    rr.add_argument("--equal-stamps", action="store_true",
+                    help="stamp every /plan pose with the path's time, as Nav2 does")
+    rr.add_argument("--json", action="store_true")
+    rr.add_argument("--quiet", action="store_true")
+    rr.set_defaults(func=cmd_record_runs)
+
+    idf = sub.add_parser("identify", help="fit a robot's closed loop from recorded runs and "
+                         "write a robot file with an identified controller")
+    idf.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 .mcap files")
+    idf.add_argument("--out", required=True, help="the robot file (.yaml); the checkpoint "
+                     "and the plot are written beside it")
+    idf.add_argument("--base", default="car", help="robot whose kinematics, limits, time "
+                     "step and boxes the identified one keeps (default car)")
+    idf.add_argument("--odom-topic", default="/odom", help="nav_msgs/Odometry")
+    idf.add_argument("--plan-topic", default="/plan", help="the reference: nav_msgs/Path "
+                     "(stamped, or timed by the speed profile) or ReferenceTrajectory")
+    idf.add_argument("--cmd-vel-topic", default="/cmd_vel")
+    idf.add_argument("--tf-topic", default="/tf")
+    idf.add_argument("--tf-static-topic", default="/tf_static")
+    idf.add_argument("--nominal-speed", type=float, default=0.5,
+                     help="speed profile of Paths without stamps [m/s]")
+    idf.add_argument("--min-runs", type=int, default=4)
+    idf.add_argument("--held-out", type=float, default=0.25, help="fraction of runs held out")
+    idf.add_argument("--epochs", type=int, default=40)
+    idf.add_argument("--hidden", type=int, default=32)
+    idf.add_argument("--layers", type=int, default=2)
+    idf.add_argument("--seed", type=int, default=0)
+    idf.add_argument("--threads", type=int, default=1)
+    idf.add_argument("--json", action="store_true")
+    idf.add_argument("--quiet", action="store_true")
+    idf.set_defaults(func=cmd_identify)
     return p
 
 

@@ -1,0 +1,298 @@
+"""Fitting an identified controller to recorded runs, its disturbance model, and how well
+both predict held-out runs.
+
+* **Split.** Runs are shuffled with the seed; a fraction is held out (at least one), the
+  rest fits. Nothing of a held-out run is used by the fit.
+* **Controller.** :class:`~density_planner_ros.core.model.identified.ControllerWeights`
+  (a bilinear feedback and a tanh MLP, both started at zero: the fit starts from the
+  feedforward loop)
+  is trained in torch on windows of ``window`` steps cut every ``stride`` steps from the
+  fitting runs: each window is rolled out open loop from its recorded first error with
+  the recorded reference controls (the unicycle's world-frame Euler step, as the package's
+  closed loops are simulated) under its run's constant disturbance, fitted beside the
+  controller (a run's disturbance is not the controller's to explain), and the loss is the mean squared error of the rolled-out
+  errors, each coordinate divided by its spread in the data. A multi-step loss fits what a
+  check uses (an open-loop prediction over a segment), not one-step differences, which
+  odometry noise would dominate.
+* **Disturbance.** The package's disturbance is a constant added to the controls for a
+  whole rollout, uniform in a box. Per window of one horizon (non-overlapping) the constant
+  d that best explains the recorded errors under the fitted controller is found by
+  Gauss-Newton (finite-difference sensitivities, two iterations). The box is the split
+  conformal quantile of |d| per coordinate over the fitting windows, each coordinate at
+  ``1 - (1 - coverage) / 2`` so the box holds a new window's d with probability at least
+  ``coverage``; its coverage on held-out windows is measured and stated.
+* **Quality.** On held-out runs, from every ``stride``-th step: the k-step open-loop
+  prediction error (world-frame position distance and heading difference) for each horizon
+  k, of the identified model and of a naive model (the paper's car with its default
+  gains), both without disturbance.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from density_planner_ros.analysis.identification.recordings import Run
+from density_planner_ros.core.density.calibration import conformal_quantile, position_error
+from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.model.identified import ControllerWeights
+from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Settings of the fit (module doc)."""
+
+    hidden: int = 32
+    layers: int = 2
+    epochs: int = 40
+    window: int = 25
+    stride: int = 5
+    batch_size: int = 64
+    max_lr: float = 3e-3
+    held_out: float = 0.25
+    coverage: float = 0.95
+    horizons: tuple[int, ...] = (1, 5, 10, 25, 50)
+    seed: int = 0
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("hidden", "layers", "epochs", "window", "stride", "batch_size", "threads"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        if not 0 < self.held_out < 1:
+            raise ConfigError(f"held_out must be in (0, 1), got {self.held_out!r}")
+        if not 0.5 <= self.coverage < 1:
+            raise ConfigError(f"coverage must be in [0.5, 1), got {self.coverage!r}")
+        if not (self.max_lr > 0 and math.isfinite(self.max_lr)):
+            raise ConfigError("max_lr must be a positive number")
+        if not self.horizons or any(not isinstance(h, int) or h < 1 for h in self.horizons):
+            raise ConfigError("horizons must be integers >= 1")
+
+
+def split_runs(runs: Sequence[Run], held_out: float, seed: int) -> tuple[list[Run], list[Run]]:
+    """(fitting runs, held-out runs): a seeded shuffle, at least one of each."""
+    order = np.random.default_rng(seed).permutation(len(runs))
+    n_held = min(len(runs) - 1, max(1, round(held_out * len(runs))))
+    held = sorted(order[:n_held])
+    fit = sorted(order[n_held:])
+    return [runs[i] for i in fit], [runs[i] for i in held]
+
+
+def windows(runs: Sequence[Run], length: int, stride: int, with_runs: bool = False
+            ) -> tuple[np.ndarray, ...]:
+    """Windows of ``length`` steps every ``stride`` steps: errors (n, length+1, 3) and
+    reference controls (n, length, 2) (and with ``with_runs`` the index of each window's
+    run)."""
+    es, us, ids = [], [], []
+    for i, r in enumerate(runs):
+        for s in range(0, r.steps - length + 1, stride):
+            es.append(r.errors[s:s + length + 1])
+            us.append(r.u_ref[s:s + length])
+            ids.append(i)
+    if not es:
+        raise ConfigError(f"no run is {length} steps long")
+    out = (np.asarray(es, dtype=float), np.asarray(us, dtype=float))
+    return out + (np.asarray(ids),) if with_runs else out
+
+
+# ------------------------------------------------------------------------ prediction
+def predict(system: TrackingSystem, e0: np.ndarray, u: np.ndarray,
+            d: np.ndarray | None = None) -> np.ndarray:
+    """Open-loop errors (h+1, n, 3) from ``e0`` (n, 3) under per-step reference controls
+    ``u`` (n, h, 2) and constant disturbances ``d`` (n, 2; zero when None), one
+    :meth:`TrackingSystem.error_flow` step at a time (the controls may change every step)."""
+    n, h = u.shape[0], u.shape[1]
+    d = np.zeros((n, 2)) if d is None else d
+    out = np.empty((h + 1, n, 3))
+    out[0] = e0
+    for k in range(h):
+        out[k + 1] = system.error_flow(out[k], d, u[:, k], 1, density=False)[0][1]
+    return out
+
+
+def prediction_errors(system: TrackingSystem, runs: Sequence[Run], horizons: Sequence[int],
+                      stride: int) -> dict[str, dict[str, float]]:
+    """Per horizon k: RMSE, median and 95th percentile of the k-step open-loop position
+    error [m] and the RMSE of the heading error [rad], from every ``stride``-th step of
+    ``runs`` (module doc)."""
+    out = {}
+    for h in horizons:
+        try:
+            e, u = windows(runs, h, stride)
+        except ConfigError:
+            continue
+        pred = predict(system, e[:, 0], u)[-1]
+        pos = position_error(system.config, pred, e[:, -1])
+        head = wrap_angle(pred[:, -1] - e[:, -1, -1])
+        out[str(h)] = {"windows": int(len(pos)), "position_rmse": float(np.sqrt(np.mean(pos ** 2))),
+                       "position_median": float(np.median(pos)),
+                       "position_p95": float(np.percentile(pos, 95)),
+                       "heading_rmse": float(np.sqrt(np.mean(head ** 2)))}
+    return out
+
+
+# ------------------------------------------------------------------------ torch fit
+#: Weight of the runs' disturbances' squared size in the loss [1/(m/s)^2]: a weak pull
+#: to zero that settles their common part (which the controller's bias also explains).
+DISTURBANCE_PRIOR = 1e-2
+#: The bilinear gains' learning rate, in multiples of the MLP's.
+BILINEAR_LR = 10.0
+
+
+def _torch_step(e: Any, u_ref: Any, corr: Any, dt: float) -> Any:
+    """One world-frame Euler step of robot and reference from the reference at the origin,
+    the error after it (the arithmetic of TrackingSystem.error_flow, in torch)."""
+    import torch  # heavy optional dependency: only the fit trains
+    th = -e[:, 2]
+    c, s = torch.cos(th), torch.sin(th)
+    px = -(c * e[:, 0] - s * e[:, 1])
+    py = -(s * e[:, 0] + c * e[:, 1])
+    v = u_ref[:, 0] * torch.cos(e[:, 2]) + corr[:, 0]
+    w = u_ref[:, 1] + corr[:, 1]
+    px = px + dt * v * c
+    py = py + dt * v * s
+    th = th + dt * w
+    dx, dy = dt * u_ref[:, 0] - px, -py
+    c, s = torch.cos(th), torch.sin(th)
+    dth = dt * u_ref[:, 1] - th
+    return torch.stack([c * dx + s * dy, -s * dx + c * dy,
+                        torch.remainder(dth + math.pi, 2 * math.pi) - math.pi], dim=1)
+
+
+def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSettings,
+                   progress: bool = True) -> tuple[ControllerWeights, dict[str, Any]]:
+    """Train the controller MLP on windows of ``runs`` (module doc)."""
+    import torch  # heavy optional dependency: only the fit trains
+    from torch import nn
+    torch.manual_seed(settings.seed)
+    torch.set_num_threads(settings.threads)
+    rng = np.random.default_rng(settings.seed)
+    e_np, u_np, run_of = windows(runs, settings.window, settings.stride, with_runs=True)
+    all_e = np.concatenate([r.errors for r in runs])
+    e_scale = np.maximum(all_e.std(axis=0), 1e-3)
+    lo, hi = np.asarray(config.control_low, float), np.asarray(config.control_high, float)
+    in_mean = np.concatenate([np.zeros(3), (lo + hi) / 2])
+    in_std = np.concatenate([e_scale, (hi - lo) / 2 / math.sqrt(3)])
+    out_scale = np.array([1.0, 1.0])
+    mods: list[nn.Module] = []
+    width = 5
+    for _ in range(settings.layers):
+        mods += [nn.Linear(width, settings.hidden), nn.Tanh()]
+        width = settings.hidden
+    mods.append(nn.Linear(width, 2))
+    net = nn.Sequential(*mods).double()
+    with torch.no_grad():
+        net[-1].weight.zero_()
+        net[-1].bias.zero_()
+    bilinear = nn.Linear(9, 2, bias=False).double()
+    with torch.no_grad():
+        bilinear.weight.zero_()
+    mean_t, std_t = torch.tensor(in_mean), torch.tensor(in_std)
+    scale_t = torch.tensor(out_scale)
+    inv = torch.tensor(1.0 / e_scale)
+    E, U = torch.tensor(e_np), torch.tensor(u_np)
+    # each run's own constant disturbance, fitted beside the controller, so that the
+    # controller does not absorb the disturbances of the few runs it sees
+    D = torch.zeros((len(runs), 2), dtype=torch.float64, requires_grad=True)
+    R = torch.from_numpy(run_of)
+    # the bilinear gains are O(1) and few: a larger step, so the few hundred steps of a
+    # small data set reach them
+    groups = [{"params": [*net.parameters(), D], "lr": settings.max_lr},
+              {"params": list(bilinear.parameters()), "lr": BILINEAR_LR * settings.max_lr}]
+    opt = torch.optim.Adam(groups)
+    batches = math.ceil(len(E) / settings.batch_size)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in groups],
+                                                total_steps=settings.epochs * batches,
+                                                pct_start=0.1)
+    t0 = time.perf_counter()
+    losses = []
+    bar = tqdm(total=settings.epochs, desc="fitting the controller", unit="epoch",
+               disable=not progress)
+    for _ in range(settings.epochs):
+        perm = torch.from_numpy(rng.permutation(len(E)))
+        total = 0.0
+        for b in range(batches):
+            idx = perm[b * settings.batch_size:(b + 1) * settings.batch_size]
+            e, u, target = E[idx, 0], U[idx], E[idx]
+            loss = 0.0
+            for k in range(settings.window):
+                uk = u[:, k]
+                feats = torch.cat([e, uk[:, :1] * e, uk[:, 1:] * e], dim=1)
+                corr = (net((torch.cat([e, uk], dim=1) - mean_t) / std_t) * scale_t
+                        + bilinear(feats) + D[R[idx]])
+                e = _torch_step(e, u[:, k], corr, config.dt)
+                diff = e - target[:, k + 1]
+                diff = torch.cat([diff[:, :2], torch.remainder(diff[:, 2:] + math.pi,
+                                                               2 * math.pi) - math.pi], dim=1)
+                loss = loss + torch.mean((diff * inv) ** 2)
+            loss = loss / settings.window + DISTURBANCE_PRIOR * torch.mean(D[R[idx]] ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss.detach()) * len(idx)
+        losses.append(total / len(E))
+        bar.set_postfix(loss=f"{losses[-1]:.3e}")
+        bar.update(1)
+    bar.close()
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    weights = ControllerWeights(tuple(m.weight.detach().numpy().copy() for m in linears),
+                                tuple(m.bias.detach().numpy().copy() for m in linears),
+                                in_mean, in_std, out_scale,
+                                bilinear.weight.detach().numpy().copy())
+    return weights, {"windows": int(len(E)), "epochs": settings.epochs,
+                     "final_loss": losses[-1], "first_loss": losses[0],
+                     "fit_time_s": time.perf_counter() - t0}
+
+
+# ------------------------------------------------------------------------ disturbance
+def fitted_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int,
+                        iterations: int = 2, delta: float = 1e-3) -> np.ndarray:
+    """Per non-overlapping window of ``length`` steps, the constant disturbance (n, 2) that
+    best explains the recorded errors under ``system`` (module doc)."""
+    e, u = windows(runs, length, length)
+    scale = np.maximum(np.concatenate([r.errors for r in runs]).std(axis=0), 1e-3)
+    target = e[:, 1:].transpose(1, 0, 2)                      # (h, n, 3)
+    d = np.zeros((len(e), 2))
+    for _ in range(iterations):
+        base = predict(system, e[:, 0], u, d)[1:]
+        sens = []
+        for j in range(2):
+            dj = d.copy()
+            dj[:, j] += delta
+            sens.append((predict(system, e[:, 0], u, dj)[1:] - base) / delta)
+        S = np.stack(sens, axis=-1) / scale[:, None]             # (h, n, 3, 2)
+        r = (target - base)
+        r[..., 2] = wrap_angle(r[..., 2])
+        r = r / scale
+        A = np.einsum("hnij,hnik->njk", S, S)
+        b = np.einsum("hnij,hni->nj", S, r)
+        d = d + np.linalg.solve(A + 1e-12 * np.eye(2), b[..., None])[..., 0]
+    return d
+
+
+def disturbance_model(fit_d: np.ndarray, held_d: np.ndarray, coverage: float
+                      ) -> dict[str, Any]:
+    """The uniform box of the disturbance (module doc) and its held-out coverage."""
+    level = 1 - (1 - coverage) / 2
+    q = conformal_quantile(np.abs(fit_d), level)
+    q = np.where(np.isfinite(q), q, np.abs(fit_d).max(axis=0))
+    inside = np.all(np.abs(held_d) <= q, axis=1)
+    return {"bounds": [float(v) for v in q], "coverage_target": float(coverage),
+            "fit_windows": int(len(fit_d)), "held_out_windows": int(len(held_d)),
+            "held_out_coverage": float(inside.mean()) if len(inside) else float("nan"),
+            "fit_mean": [float(v) for v in fit_d.mean(axis=0)],
+            "held_out_max_abs": [float(v) for v in np.abs(held_d).max(axis=0)]
+            if len(held_d) else []}
+
+
+def settings_dict(settings: FitSettings) -> dict[str, Any]:
+    out = asdict(settings)
+    out["horizons"] = list(settings.horizons)
+    return out

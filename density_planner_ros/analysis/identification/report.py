@@ -1,0 +1,165 @@
+"""``density-planner identify``: from bags to a robot file with an identified controller,
+its checkpoint, a table and a plot of the fit's quality on held-out runs.
+
+The robot file is the base robot's (the unicycle of ``config/car.yaml`` unless another is
+given) with the controller replaced: ``controller: identified``, an ``identified`` section
+naming the checkpoint beside the file (with its sha256) and the inputs the fit used, the
+disturbance bounds of the fitted noise model, and an ``identification`` section with the
+provenance (each bag's sha256, topics, time range and runs used; which runs were held out
+and how each reference was timed) and the held-out quality figures.
+"""
+from __future__ import annotations
+
+import datetime
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from density_planner_ros.analysis.identification import fitting, recordings
+from density_planner_ros.core.model.config import SystemConfig, load_system_config
+from density_planner_ros.core.model.identified import IdentifiedSystem, save_controller
+from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.world.path_reference import SpeedProfile
+
+#: What the identified controller reads: the fit's inputs, stated in the robot file.
+INPUTS = ["e_x", "e_y", "e_theta", "v_ref", "omega_ref"]
+
+
+def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig | None = None,
+             topics: recordings.Topics = recordings.Topics(),
+             profile: SpeedProfile = SpeedProfile(), min_runs: int = 4,
+             settings: fitting.FitSettings = fitting.FitSettings(),
+             progress: bool = True) -> dict[str, Any]:
+    """Fit, measure and write ``out`` (the robot file), ``<out>.pt`` (the controller) and
+    ``<out>_fit.png``; returns the report (also stored in the robot file)."""
+    t0 = time.perf_counter()
+    base = base or load_system_config("car")
+    out = Path(out)
+    runs, records = recordings.read_runs(bags, base, topics, profile, min_runs)
+    t_read = time.perf_counter() - t0
+    fit_runs, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
+    weights, log = fitting.fit_controller(base, fit_runs, settings, progress)
+    identified = IdentifiedSystem(base, weights)
+    naive = TrackingSystem(load_system_config("car"))
+    H = base.horizon
+    fit_d = fitting.fitted_disturbances(identified, fit_runs, H)
+    held_d = fitting.fitted_disturbances(identified, held_runs, H)
+    noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
+    quality = {"identified": fitting.prediction_errors(identified, held_runs, settings.horizons,
+                                                       settings.stride),
+               "naive": fitting.prediction_errors(naive, held_runs, settings.horizons,
+                                                  settings.stride)}
+    timings = sorted({r.timing for r in runs})
+    checkpoint = out.with_suffix(".pt")
+    sha = save_controller(checkpoint, weights, {"inputs": INPUTS,
+                                                "settings": fitting.settings_dict(settings)})
+    config = replace(base, disturbance_bounds=tuple(noise["bounds"]))
+    box = np.maximum(np.asarray(base.training.disturbance_box), 2 * np.asarray(noise["bounds"]))
+    config = replace(config, training=replace(base.training,
+                                              disturbance_box=tuple(float(v) for v in box)))
+    config.validate()
+    observed = np.concatenate([r.errors for r in runs])
+    report = {
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "bags": [rec.to_dict() for rec in records],
+        "topics": {"odom": topics.odom, "reference": topics.plan, "cmd_vel": topics.cmd_vel,
+                   "tf": topics.tf, "tf_static": topics.tf_static},
+        "runs": [{"bag": r.bag, "reference": r.index, "start_ns": r.t0_ns,
+                  "end_ns": r.t_end_ns, "steps": r.steps, "timing": r.timing,
+                  "held_out": r in held_runs, "cmd_vel_messages": r.commands} for r in runs],
+        "timing": timings,
+        "timing_note": ("some references were Paths without increasing stamps: they were "
+                        "timed by the path monitor's speed profile (nominal speed "
+                        f"{profile.nominal_speed:g} m/s), not by the robot's planner"
+                        if "speed profile" in timings else "every reference carried its timing"),
+        "inputs_used": INPUTS + ["odometry pose (interpolated at the reference's steps)"],
+        "inputs_not_used": ["odometry twist", "cmd_vel (counted per run, not fitted)",
+                            "pose/twist covariance"],
+        "observed_error_range": {"min": observed.min(axis=0).tolist(),
+                                 "max": observed.max(axis=0).tolist()},
+        "fit": {**log, "settings": fitting.settings_dict(settings),
+                "fit_runs": len(fit_runs), "held_out_runs": len(held_runs)},
+        "noise_model": {"kind": "constant additive (d_v, d_w) per rollout, uniform in a box",
+                        **noise},
+        "held_out_prediction": quality,
+        "naive_model": "the paper's car: Kanayama with gains "
+                       f"{dict(load_system_config('car').gains)}, no disturbance",
+        "compute_time_s": {"read": t_read, "total": time.perf_counter() - t0},
+    }
+    robot = config.to_dict()
+    robot.update({"kinematics": "unicycle", "controller": "identified",
+                  "identified": {"checkpoint": checkpoint.name, "sha256": sha,
+                                 "hidden": settings.hidden, "layers": settings.layers,
+                                 "inputs": INPUTS},
+                  "identification": report})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    header = ("# Robot file written by density-planner identify: the unicycle's kinematics "
+              "with a\n# controller identified from recorded runs (see 'identification').\n"
+              "# 'gains' belong to the base robot and are not used by this controller.\n")
+    out.write_text(header + yaml.safe_dump(robot, sort_keys=False), encoding="utf-8")
+    report["files"] = {"robot": str(out), "checkpoint": str(checkpoint),
+                       "plot": str(plot(report, out.with_name(out.stem + "_fit.png"),
+                                        fit_d, held_d))}
+    return report
+
+
+def table(report: dict[str, Any]) -> str:
+    """The held-out prediction errors per horizon, identified beside naive."""
+    q = report["held_out_prediction"]
+    lines = ["k-step open-loop prediction on held-out runs (position RMSE / p95 [mm], "
+             "heading RMSE [mrad])",
+             "| k | windows | identified RMSE | identified p95 | naive RMSE | naive p95 | "
+             "identified heading | naive heading |",
+             "|---|---|---|---|---|---|---|---|"]
+    for k, a in q["identified"].items():
+        b = q["naive"].get(k, {})
+        lines.append(f"| {k} | {a['windows']} | {1e3 * a['position_rmse']:.2f} | "
+                     f"{1e3 * a['position_p95']:.2f} | {1e3 * b.get('position_rmse', np.nan):.2f} | "
+                     f"{1e3 * b.get('position_p95', np.nan):.2f} | "
+                     f"{1e3 * a['heading_rmse']:.2f} | {1e3 * b.get('heading_rmse', np.nan):.2f} |")
+    n = report["noise_model"]
+    lines.append(f"noise model: |d_v| <= {n['bounds'][0]:.4f} m/s, |d_w| <= {n['bounds'][1]:.4f} "
+                 f"rad/s (target coverage {100 * n['coverage_target']:g}%); held-out coverage "
+                 f"{100 * n['held_out_coverage']:.0f}% of {n['held_out_windows']} windows")
+    lines.append(f"runs: {report['fit']['fit_runs']} fitted, {report['fit']['held_out_runs']} "
+                 f"held out; reference timing: {report['timing_note']}")
+    return "\n".join(lines)
+
+
+def plot(report: dict[str, Any], path: Path, fit_d: np.ndarray, held_d: np.ndarray) -> Path:
+    """Prediction error per horizon (identified vs naive) and the fitted disturbances."""
+    import matplotlib  # heavy optional dependency: only the plot needs it
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    q = report["held_out_prediction"]
+    ks = [int(k) for k in q["identified"]]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for name, style in (("identified", "o-"), ("naive", "s--")):
+        rm = [1e3 * q[name][str(k)]["position_rmse"] for k in ks]
+        p95 = [1e3 * q[name][str(k)]["position_p95"] for k in ks]
+        a.plot(ks, rm, style, label=f"{name} RMSE")
+        a.plot(ks, p95, style, alpha=0.4, label=f"{name} p95")
+    a.set_xscale("log")
+    a.set_yscale("log")
+    a.set_xlabel("prediction horizon k [steps]")
+    a.set_ylabel("position error [mm]")
+    a.set_title("held-out k-step open-loop prediction")
+    a.legend(fontsize=8)
+    bounds = report["noise_model"]["bounds"]
+    b.scatter(fit_d[:, 0], fit_d[:, 1], s=8, label="fitting windows")
+    b.scatter(held_d[:, 0], held_d[:, 1], s=12, marker="x", label="held-out windows")
+    b.add_patch(plt.Rectangle((-bounds[0], -bounds[1]), 2 * bounds[0], 2 * bounds[1],
+                              fill=False, color="k", label="noise model box"))
+    b.set_xlabel("d_v [m/s]")
+    b.set_ylabel("d_w [rad/s]")
+    b.set_title(f"fitted disturbances (held-out coverage "
+                f"{100 * report['noise_model']['held_out_coverage']:.0f}%)")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

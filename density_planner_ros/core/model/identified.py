@@ -1,0 +1,249 @@
+"""An identified closed loop: a unicycle whose tracking controller was learned from its runs.
+
+The kinematics of a differential-drive robot are known (x' = v cos theta, y' = v sin theta,
+theta' = omega); its tracking controller is not. The identification
+(:mod:`density_planner_ros.analysis.identification`) fits the controller as a small MLP
+
+    (v, omega) = (v_ref cos e_theta + dv(e, u_ref), omega_ref + domega(e, u_ref)) + d
+
+of the Kanayama tracking error ``e`` and the reference control ``u_ref``, with ``d`` the
+constant additive disturbance of the rest of the package. The closed-loop error dynamics
+are then the unicycle's (docs/design.md, Kanayama convention)
+
+    e_x' = omega e_y - v + v_ref cos e_theta,   e_y' = -omega e_x + v_ref sin e_theta,
+    e_theta' = omega_ref - omega,
+
+a vector field e' = g(e, d; u_ref) that is smooth (tanh units) and whose divergence
+
+    div_e g = e_y domega/de_x - dv/de_x - e_x domega/de_y - domega/de_theta
+
+is computed exactly from the MLP's Jacobian (forward-mode, in numpy), so Liouville's
+equation holds exactly for the identified model. With the feedforward part alone
+(dv = domega = 0) the loop has no feedback; the paper's Kanayama controller is
+dv = k1 e_x, domega = v_ref (k2 e_y + k3 sin e_theta), which the MLP can represent.
+
+Why the structure and not a black-box e' = MLP(e, u_ref): the kinematics are physics, not
+data; keeping them leaves the MLP only what is unknown (the controller, including the
+average effect of actuator lag), makes the disturbance enter where the car's does (so the
+flow networks, training boxes and estimators apply unchanged) and extrapolates the
+geometry correctly outside the recorded errors.
+
+Inference runs in numpy (:class:`ControllerWeights`), the same weights as the torch module
+of the fit; a checkpoint is a dictionary of tensors and primitive values loaded with
+``torch.load(weights_only=True)``.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from density_planner_ros.core.model.config import ConfigError, SystemConfig, read_yaml_file
+from density_planner_ros.core.model.systems import TrackingSystem
+
+#: Format tag of an identified controller's checkpoint.
+CONTROLLER_FORMAT = "density_planner_ros/identified-controller/1"
+
+
+@dataclass(frozen=True)
+class ControllerWeights:
+    """``(e, u_ref) -> (dv, domega)``: an MLP (tanh hidden layers, a linear output) plus a
+    bilinear part ``linear @ (e, v_ref e, omega_ref e)``, which holds a linear feedback
+    whose gains change with the reference control (Kanayama's is one) and extrapolates it,
+    leaving the MLP the nonlinear rest.
+
+    Inputs are normalised as ``(x - in_mean) / in_std`` with x = (e_x, e_y, e_theta, v_ref,
+    omega_ref); outputs are multiplied by ``out_scale``."""
+
+    weights: tuple[np.ndarray, ...]   #: (out, in) matrices, hidden layers then the output
+    biases: tuple[np.ndarray, ...]
+    in_mean: np.ndarray               #: (5,)
+    in_std: np.ndarray                #: (5,)
+    out_scale: np.ndarray             #: (2,)
+    #: (2, 9) the bilinear part: (dv, domega) += linear @ (e, v_ref e, omega_ref e)
+    linear: np.ndarray = field(default_factory=lambda: np.zeros((2, 9)))
+
+    def __post_init__(self) -> None:
+        if len(self.weights) != len(self.biases) or len(self.weights) < 1:
+            raise ConfigError("an identified controller needs matching weights and biases")
+        if self.weights[0].shape[1] != 5 or self.weights[-1].shape[0] != 2:
+            raise ConfigError(f"an identified controller maps 5 inputs to 2 outputs, got "
+                              f"{self.weights[0].shape[1]} -> {self.weights[-1].shape[0]}")
+        if self.linear.shape != (2, 9):
+            raise ConfigError(f"an identified controller's bilinear part is (2, 9), got "
+                              f"{self.linear.shape}")
+        for a in (*self.weights, *self.biases, self.in_mean, self.in_std, self.out_scale,
+                  self.linear):
+            if not np.all(np.isfinite(a)):
+                raise ConfigError("an identified controller's weights must be finite")
+        if np.any(self.in_std <= 0):
+            raise ConfigError("an identified controller's input scales must be > 0")
+
+    def correction(self, e: np.ndarray, u_ref: np.ndarray, jacobian: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(dv, domega) at errors ``e`` (n, 3) and controls ``u_ref`` (n, 2), and with
+        ``jacobian`` their derivatives with respect to e: (n, 2, 3) (forward mode)."""
+        x = np.concatenate([e, u_ref], axis=-1)
+        h = (x - self.in_mean) / self.in_std
+        tangent = None
+        if jacobian:   # dh/de: (n, 3, width)
+            tangent = np.zeros(h.shape[:-1] + (3, h.shape[-1]))
+            for i in range(3):
+                tangent[..., i, i] = 1.0 / self.in_std[i]
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            z = h @ w.T + b
+            if tangent is not None:
+                tangent = tangent @ w.T
+            if k < last:
+                h = np.tanh(z)
+                if tangent is not None:
+                    tangent = tangent * (1.0 - h * h)[..., None, :]
+            else:
+                h = z
+        out = h * self.out_scale
+        v_r, w_r = u_ref[..., :1], u_ref[..., 1:2]
+        L = self.linear
+        out = out + e @ L[:, :3].T + (v_r * e) @ L[:, 3:6].T + (w_r * e) @ L[:, 6:].T
+        if tangent is None:
+            return out, None
+        jac = np.swapaxes(tangent * self.out_scale, -1, -2)
+        return out, jac + L[:, :3] + v_r[..., None] * L[:, 3:6] + w_r[..., None] * L[:, 6:]
+
+    def to_tensors(self) -> dict[str, Any]:
+        """Plain tensors for a checkpoint (torch: the optional dependency of the fit)."""
+        import torch  # heavy optional dependency: only checkpoint I/O needs it
+        out: dict[str, Any] = {"in_mean": torch.tensor(self.in_mean),
+                               "in_std": torch.tensor(self.in_std),
+                               "out_scale": torch.tensor(self.out_scale),
+                               "linear": torch.tensor(self.linear)}
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            out[f"weight{k}"] = torch.tensor(w)
+            out[f"bias{k}"] = torch.tensor(b)
+        return out
+
+    @classmethod
+    def from_tensors(cls, data: Mapping[str, Any]) -> "ControllerWeights":
+        layers = sum(1 for k in data if k.startswith("weight"))
+        try:
+            return cls(tuple(np.asarray(data[f"weight{k}"], dtype=float) for k in range(layers)),
+                       tuple(np.asarray(data[f"bias{k}"], dtype=float) for k in range(layers)),
+                       np.asarray(data["in_mean"], dtype=float),
+                       np.asarray(data["in_std"], dtype=float),
+                       np.asarray(data["out_scale"], dtype=float),
+                       np.asarray(data["linear"], dtype=float))
+        except KeyError as exc:
+            raise ConfigError(f"identified controller checkpoint lacks {exc.args[0]!r}") from None
+
+
+def save_controller(path: str | Path, weights: ControllerWeights,
+                    metadata: Mapping[str, Any]) -> str:
+    """Write the controller checkpoint; returns its sha256 (recorded in the robot file)."""
+    import torch  # heavy optional dependency: only checkpoint I/O needs it
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": CONTROLLER_FORMAT, "tensors": weights.to_tensors(),
+                "metadata": dict(metadata)}, path)
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_controller(path: str | Path, sha256: str | None = None
+                    ) -> tuple[ControllerWeights, dict[str, Any]]:
+    """Read a controller checkpoint (never running code from it); with ``sha256`` the file
+    must be the one the robot file names."""
+    import pickle
+
+    import torch  # heavy optional dependency: only checkpoint I/O needs it
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"identified controller checkpoint {path} does not exist")
+    raw = path.read_bytes()
+    if sha256 is not None and hashlib.sha256(raw).hexdigest() != sha256:
+        raise ConfigError(f"identified controller checkpoint {path} is not the one the robot "
+                          f"file names (sha256 differs)")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
+        raise ConfigError(f"{path} is not a loadable checkpoint: "
+                          f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                          ) from None
+    if not isinstance(data, Mapping) or data.get("format") != CONTROLLER_FORMAT:
+        raise ConfigError(f"{path} is not an identified controller checkpoint "
+                          f"({CONTROLLER_FORMAT})")
+    tensors = {k: v.numpy() for k, v in data["tensors"].items()}
+    return ControllerWeights.from_tensors(tensors), dict(data.get("metadata", {}))
+
+
+class IdentifiedSystem(TrackingSystem):
+    """The closed loop of an identified unicycle, behind :class:`TrackingSystem`'s interface:
+    world-frame Euler rollouts, the error flow with its exact Liouville divergence, the
+    controller from the error. Everything a check, the data generator and the ground truth
+    use goes through :meth:`control_rows` and :meth:`divergence`."""
+
+    def __init__(self, config: SystemConfig, weights: ControllerWeights):
+        if config.system != "car":
+            raise ConfigError(f"an identified controller drives a unicycle (the car's "
+                              f"kinematics), not the {config.system}")
+        super().__init__(config)
+        self.weights = weights
+
+    def _controls(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        e_arr = np.stack(np.broadcast_arrays(*e), axis=-1)
+        shape = e_arr.shape[:-1]
+        u_arr = np.stack([np.broadcast_to(np.asarray(u, dtype=float), shape) for u in u_ref],
+                         axis=-1)
+        corr, _ = self.weights.correction(e_arr, u_arr)
+        v = u_arr[..., 0] * np.cos(e_arr[..., -1]) + corr[..., 0] + d[0]
+        w = u_arr[..., -1] + corr[..., 1] + d[-1]
+        return v, w
+
+    def control_rows(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
+                     ) -> list[Any]:
+        """(v, omega) of the identified controller with its additive disturbance."""
+        return list(self._controls(e, u_ref, d))
+
+    def error_dynamics(self, e: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        """The unicycle's error dynamics under the identified controller (module doc)."""
+        e = np.asarray(e, dtype=float)
+        shape = np.broadcast_shapes(e.shape[:-1], np.shape(d)[:-1], np.shape(u_ref)[:-1])
+        e = np.broadcast_to(e, shape + (3,))
+        u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
+        d = np.broadcast_to(np.asarray(d, dtype=float), shape + (2,))
+        v, w = self._controls(list(np.moveaxis(e, -1, 0)), list(np.moveaxis(u_ref, -1, 0)),
+                              list(np.moveaxis(d, -1, 0)))
+        out = np.empty(shape + (3,))
+        out[..., 0] = w * e[..., 1] - v + u_ref[..., 0] * np.cos(e[..., 2])
+        out[..., 1] = -w * e[..., 0] + u_ref[..., 0] * np.sin(e[..., 2])
+        out[..., 2] = u_ref[..., 1] - w
+        return out
+
+    def divergence(self, e: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        """div_e g exactly, from the MLP's Jacobian (module doc); d does not enter it."""
+        e = np.asarray(e, dtype=float)
+        shape = np.broadcast_shapes(e.shape[:-1], np.shape(u_ref)[:-1])
+        e = np.broadcast_to(e, shape + (3,))
+        u = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
+        _, jac = self.weights.correction(e, u, jacobian=True)
+        return (e[..., 1] * jac[..., 1, 0] - jac[..., 0, 0] - e[..., 0] * jac[..., 1, 1]
+                - jac[..., 1, 2])
+
+
+def load_identified_robot(path: str | Path) -> tuple[SystemConfig, IdentifiedSystem]:
+    """A robot file written by ``density-planner identify``: its config and closed loop.
+    The checkpoint is resolved beside the file and must have the sha256 the file names."""
+    path = Path(path)
+    data = read_yaml_file(path, "robot")
+    if not isinstance(data, Mapping) or data.get("controller") != "identified":
+        raise ConfigError(f"robot file {path}: controller must be 'identified', got "
+                          f"{data.get('controller') if isinstance(data, Mapping) else data!r}")
+    section = data.get("identified")
+    if not isinstance(section, Mapping) or not isinstance(section.get("checkpoint"), str):
+        raise ConfigError(f"robot file {path}: identified.checkpoint must name the "
+                          f"controller's checkpoint")
+    config = SystemConfig.from_dict(data)
+    weights, _ = load_controller(path.parent / section["checkpoint"], section.get("sha256"))
+    return config, IdentifiedSystem(config, weights)
