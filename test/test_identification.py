@@ -18,10 +18,9 @@ from density_planner_ros.bag.reader import BagReader, export_rosbag2_dir
 from density_planner_ros.bag.writer import BagWriter
 from density_planner_ros.cli.main import main
 from density_planner_ros.core.density.calibration import position_error
-from density_planner_ros.core.model.config import load_system_config
-from density_planner_ros.core.model.identified import (ControllerWeights, IdentifiedSystem,
-                                                       load_identified_robot)
-from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.config import load_robot, load_system_config
+from density_planner_ros.core.model.identified import ControllerWeights
+from density_planner_ros.core.model.systems import IdentifiedSystem, TrackingSystem
 
 CAR = load_system_config("car")
 #: The "unknown" loop: Kanayama with gains other than the paper car's 2/4/4.
@@ -114,7 +113,9 @@ def test_identify_recovers_an_unknown_kanayama_loop_better_than_the_paper_car(so
     prediction is within 60 % of the paper car's distance to the true loop, and its
     prediction of the recorded errors beats the paper car's at every horizon from 5 steps."""
     out, rep = identified
-    config, system = load_identified_robot(out)
+    config = load_robot(out)
+    system = TrackingSystem(config)
+    assert isinstance(system, IdentifiedSystem)
     runs, _ = recordings.read_runs(soft_runs, CAR, REFERENCE)
     _, held = fitting.split_runs(runs, 0.25, 0)
     e, u = fitting.windows(held, CAR.horizon, 10)
@@ -146,7 +147,7 @@ def test_robot_file_names_its_bags_and_checkpoint(soft_runs, identified):
     assert (out.parent / (out.stem + "_fit.png")).stat().st_size > 0
     ckpt.write_bytes(ckpt.read_bytes() + b"\0")
     with pytest.raises(ValueError, match="sha256 differs"):
-        load_identified_robot(out)
+        TrackingSystem(replace(load_robot(out), base_dir=str(out.parent)))
 
 
 # ------------------------------------------------------------------------ refusals

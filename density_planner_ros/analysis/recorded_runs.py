@@ -9,8 +9,8 @@ What a run is (``density-planner record-runs``):
   ``turn_fraction x`` the turn-rate limits, so the runs turn both ways at several speeds
   (what the identification needs to see). The reference starts at a random pose in the
   ``map`` frame.
-* **Robot.** The robot's closed loop (any :class:`TrackingSystem`: the paper's car, an
-  identified loop) in the world frame with forward Euler at the robot's ``dt``, from an
+* **Robot.** The robot's closed loop (any robot file's :class:`TrackingSystem`: the
+  paper's car, the pure pursuit with actuator lag, an identified loop) in the world frame with forward Euler at the robot's ``dt``, from an
   initial error drawn from the robot's truncated Gaussian initial uncertainty and a
   constant disturbance drawn uniformly within its disturbance bounds: the true system of
   the rest of the package.
@@ -18,8 +18,9 @@ What a run is (``density-planner record-runs``):
   with the time the robot should be there; with ``equal_stamps`` all poses carry the
   path's stamp, as Nav2's planners publish), ``/reference_trajectory`` (the package's
   ReferenceTrajectory of the same reference: its exact controls), ``/odom`` (nav_msgs/Odometry in ``odom``,
-  child ``base_link``, pose and body twist at every step), ``/cmd_vel``
-  (geometry_msgs/Twist, the controller's command) and ``/tf`` (``map -> odom``, a fixed
+  child ``base_link``, pose and the body twist it moved with at every step), ``/cmd_vel``
+  (geometry_msgs/Twist, the controller's command: before the actuator lag of a robot
+  with one) and ``/tf`` (``map -> odom``, a fixed
   random offset per run published once a second, and ``odom -> base_link`` at every step).
   The offset makes a reader go through TF to compare odometry with the plan.
 
@@ -109,14 +110,16 @@ def simulate_run(system: TrackingSystem, rng: np.random.Generator, settings: Run
     ref = system.reference_rollout(start, controls, L)
     e0, d = (a[0] for a in InitialUncertainty.from_config(cfg).sample(1, rng))
     q = system.state_from_error(e0, ref[0])
+    c = system.controller_state(e0, controls[0])
     states = np.empty_like(ref)
     commands = np.empty((len(ref) - 1, system.m))
     states[0] = q
     for k in range(len(ref) - 1):
         u_ref = controls[k // L]
-        u = system.controller(q, ref[k], u_ref, d)
-        commands[k] = u
-        q = system.euler_step(q, u)
+        # what the controller commands: a lagged controller's command before its lag
+        commands[k] = (system.controller(q, ref[k], u_ref, d) if c is None
+                       else system.command(system.error(q, ref[k]), u_ref))
+        q, c = system.closed_loop_step(q, c, ref[k], u_ref, d)
         states[k + 1] = q
     states[:, -1] = wrap_angle(states[:, -1])
     off = settings.map_offset_m
@@ -170,8 +173,13 @@ def write_run(path: str | Path, run: SimulatedRun, dt: float, steps_per_segment:
     inv = np.array([-(c * run.map_odom[0] + s * run.map_odom[1]),
                     s * run.map_odom[0] - c * run.map_odom[1], -run.map_odom[2]])
     odom_states = in_frame(run.states, inv)
-    # body-frame twist of each step: the command that moved the robot into the next state
-    twist = np.vstack([run.commands, run.commands[-1:]])
+    # body-frame twist of each step: the motion into the next state (a lagged robot's is
+    # not its command)
+    step = np.diff(run.states, axis=0)
+    heading = run.states[:-1, 2]
+    twist = np.column_stack([(np.cos(heading) * step[:, 0] + np.sin(heading) * step[:, 1]) / dt,
+                             wrap_angle(step[:, 2]) / dt])
+    twist = np.vstack([twist, twist[-1:]])
     path = Path(path)
     with BagWriter(path, overwrite=True) as w:
         stamps = (np.full(len(times), run.t0_ns) if settings.equal_stamps else times)

@@ -240,18 +240,11 @@ def cmd_model_eval(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------- robots from recordings
 def _robot(arg: str) -> tuple[Any, Any]:
-    """(config, closed loop) of ``--robot``: a shipped robot's name, a system config file,
-    or a robot file written by ``identify``."""
-    from density_planner_ros.core.model.config import read_yaml_file
-    from density_planner_ros.core.model.identified import load_identified_robot
+    """(config, closed loop) of ``--robot``: a robot's name or a robot file (one written by
+    ``identify`` included)."""
+    from density_planner_ros.core.model.config import load_robot
     from density_planner_ros.core.model.systems import TrackingSystem
-    if arg in SYSTEMS:
-        cfg = load_system_config(arg)
-        return cfg, TrackingSystem(cfg)
-    data = read_yaml_file(arg, "robot")
-    if isinstance(data, dict) and data.get("controller") == "identified":
-        return load_identified_robot(arg)
-    cfg = load_system_config(data.get("system") if isinstance(data, dict) else "", arg)
+    cfg = load_robot(arg)
     return cfg, TrackingSystem(cfg)
 
 
@@ -262,9 +255,9 @@ def cmd_record_runs(args: argparse.Namespace) -> int:
         raise UsageError("--runs must be >= 1")
     _check_out_dir(args.out)
     cfg, system = _robot(args.robot)
-    if cfg.system != "car":
+    if cfg.kinematics != "unicycle":
         raise UsageError(f"record-runs drives unicycle robots (a nav_msgs/Path is planar), "
-                         f"not the {cfg.system}")
+                         f"not {cfg.kinematics} kinematics")
     try:
         settings = RunSettings(duration_s=args.duration, equal_stamps=args.equal_stamps)
     except ValueError as exc:
@@ -856,8 +849,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     rr = sub.add_parser("record-runs", help="simulate a robot along random seeded references "
                         "and record each run as rosbag2 MCAP (/odom, /plan, /cmd_vel, /tf)")
-    rr.add_argument("--robot", required=True, help="car, a system config file or a robot "
-                    "file written by identify")
+    rr.add_argument("--robot", required=True, help="a robot's name (config/robots/) or "
+                    "robot file, e.g. rpp_diffdrive or one written by identify")
     rr.add_argument("--runs", type=int, required=True)
     rr.add_argument("--out", required=True, help="directory for run_000.mcap, ...")
     rr.add_argument("--duration", type=float, default=20.0, help="seconds per run")

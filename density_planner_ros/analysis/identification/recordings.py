@@ -308,8 +308,9 @@ def read_runs(paths: Sequence[str | Path], config: SystemConfig, topics: Topics 
               ) -> tuple[list[Run], list[BagRecord]]:
     """All runs of the bags, refused (:class:`Refused`) unless there are at least
     ``min_runs`` and they excite the loop."""
-    if config.system != "car":
-        raise Refused(f"identification is for unicycle robots, not the {config.system}")
+    if config.kinematics != "unicycle":
+        raise Refused(f"identification is for unicycle robots, not {config.kinematics} "
+                      f"kinematics")
     runs: list[Run] = []
     records = []
     for p in paths:

@@ -1,8 +1,9 @@
 """``density-planner identify``: from bags to a robot file with an identified controller,
 its checkpoint, a table and a plot of the fit's quality on held-out runs.
 
-The robot file is the base robot's (the unicycle of ``config/car.yaml`` unless another is
-given) with the controller replaced: ``controller: identified``, an ``identified`` section
+The robot file is the base robot's (the paper car's unless another is given: its
+kinematics, limits, dt, horizon, initial uncertainty and training box) named after the file,
+with the controller replaced: ``controller: identified`` (no gains), an ``identified`` section
 naming the checkpoint beside the file (with its sha256) and the inputs the fit used, the
 disturbance bounds of the fitted noise model, and an ``identification`` section with the
 provenance (each bag's sha256, topics, time range and runs used; which runs were held out
@@ -11,6 +12,7 @@ and how each reference was timed) and the held-out quality figures.
 from __future__ import annotations
 
 import datetime
+import re
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,8 +23,8 @@ import yaml
 
 from density_planner_ros.analysis.identification import fitting, recordings
 from density_planner_ros.core.model.config import SystemConfig, load_system_config
-from density_planner_ros.core.model.identified import IdentifiedSystem, save_controller
-from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.identified import save_controller
+from density_planner_ros.core.model.systems import IdentifiedSystem, TrackingSystem
 from density_planner_ros.core.world.path_reference import SpeedProfile
 
 #: What the identified controller reads: the fit's inputs, stated in the robot file.
@@ -57,11 +59,9 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     checkpoint = out.with_suffix(".pt")
     sha = save_controller(checkpoint, weights, {"inputs": INPUTS,
                                                 "settings": fitting.settings_dict(settings)})
-    config = replace(base, disturbance_bounds=tuple(noise["bounds"]))
     box = np.maximum(np.asarray(base.training.disturbance_box), 2 * np.asarray(noise["bounds"]))
-    config = replace(config, training=replace(base.training,
-                                              disturbance_box=tuple(float(v) for v in box)))
-    config.validate()
+    name = re.sub(r"\W", "_", out.stem)
+    name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
     observed = np.concatenate([r.errors for r in runs])
     report = {
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -90,16 +90,20 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                        f"{dict(load_system_config('car').gains)}, no disturbance",
         "compute_time_s": {"read": t_read, "total": time.perf_counter() - t0},
     }
-    robot = config.to_dict()
-    robot.update({"kinematics": "unicycle", "controller": "identified",
-                  "identified": {"checkpoint": checkpoint.name, "sha256": sha,
+    config = replace(base, system=name, controller="identified", gains={},
+                     disturbance_bounds=tuple(noise["bounds"]), network={},
+                     training=replace(base.training,
+                                      disturbance_box=tuple(float(v) for v in box)),
+                     identified={"checkpoint": checkpoint.name, "sha256": sha,
                                  "hidden": settings.hidden, "layers": settings.layers,
                                  "inputs": INPUTS},
-                  "identification": report})
+                     identification=report).validate()
+    robot = config.to_dict()
     out.parent.mkdir(parents=True, exist_ok=True)
-    header = ("# Robot file written by density-planner identify: the unicycle's kinematics "
-              "with a\n# controller identified from recorded runs (see 'identification').\n"
-              "# 'gains' belong to the base robot and are not used by this controller.\n")
+    header = ("# Robot file (docs/robots.md) written by density-planner identify: the "
+              "unicycle's\n# kinematics with a controller identified from recorded runs "
+              "(see 'identification').\n# It names no network until one is trained: "
+              "density-planner train --robot FILE.\n")
     out.write_text(header + yaml.safe_dump(robot, sort_keys=False), encoding="utf-8")
     report["files"] = {"robot": str(out), "checkpoint": str(checkpoint),
                        "plot": str(plot(report, out.with_name(out.stem + "_fit.png"),

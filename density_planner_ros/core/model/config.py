@@ -42,6 +42,7 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
                                              "max_lookahead", "speed_gain", "min_turn_radius",
                                              "actuator_lag")},
                      "extra_error": ("e_v", "e_w")},
+    "identified": {"params": {"unicycle": ()}, "extra_error": ()},
 }
 
 #: Initial-uncertainty and disturbance models the estimators support.
@@ -247,6 +248,11 @@ class SystemConfig:
     #: directory the robot file's relative checkpoint names are resolved in (None: the
     #: package's models/ directory)
     base_dir: str | None = None
+    #: the ``identified`` controller's checkpoint (``checkpoint``, its ``sha256``, the
+    #: ``inputs`` it reads, its shape); None for the other controllers
+    identified: Mapping[str, Any] | None = None
+    #: how an identified robot was identified (provenance, fit quality): carried, not read
+    identification: Mapping[str, Any] | None = None
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -332,8 +338,16 @@ class SystemConfig:
         if self.controller == "kanayama":
             validated_vector("gains", [self.gains[k] for k in names], len(names),
                              positive=True)
-        else:
+        elif self.controller == "pure_pursuit":
             self._validate_pure_pursuit()
+        if (self.identified is not None) != (self.controller == "identified"):
+            raise ConfigError("identified: the section belongs to (and is required by) the "
+                              "identified controller")
+        if self.identified is not None:
+            for key in ("checkpoint", "sha256"):
+                if not isinstance(self.identified.get(key), str) or not self.identified[key]:
+                    raise ConfigError(f"identified.{key} must be a string (written by "
+                                      f"density-planner identify)")
         low = validated_vector("control_low", self.control_low, self.control_dim)
         high = validated_vector("control_high", self.control_high, self.control_dim)
         if any(lo >= hi for lo, hi in zip(low, high)):
@@ -433,6 +447,10 @@ class SystemConfig:
             out["max_initial_std"] = list(self.max_initial_std)
         if self.network:
             out["network"] = {k: v.to_dict() for k, v in self.network.items()}
+        if self.identified is not None:
+            out["identified"] = dict(self.identified)
+        if self.identification is not None:
+            out["identification"] = dict(self.identification)
         return out
 
     @classmethod
@@ -486,7 +504,9 @@ class SystemConfig:
                   max_initial_std=None if top is None else _vector("max_initial_std", top),
                   initial_model=data.get("initial_model", "truncated_gaussian"),
                   disturbance_model=data.get("disturbance_model", "uniform"),
-                  network=network, base_dir=None if base_dir is None else str(base_dir))
+                  network=network, base_dir=None if base_dir is None else str(base_dir),
+                  identified=_mapping("identified", data.get("identified")),
+                  identification=_mapping("identification", data.get("identification")))
         return cfg.validate()
 
     def checkpoint_path(self, arch: str) -> Path | None:
@@ -503,7 +523,7 @@ class SystemConfig:
 ROBOT_KEYS = {"system", "kinematics", "controller", "dt", "horizon", "gains", "control_low",
               "control_high", "footprint_radius", "initial_model", "initial_std",
               "max_initial_std", "disturbance_model", "disturbance_bounds",
-              "truncation_sigma", "training", "network"}
+              "truncation_sigma", "training", "network", "identified", "identification"}
 TRAINING_KEYS = {"error_box", "disturbance_box", "trajectories", "validation"}
 
 
@@ -522,6 +542,15 @@ def _num(name: str, v: Any) -> float:
     if not math.isfinite(f):
         raise ConfigError(f"{name} must be finite, got {short_repr(v)}")
     return f
+
+
+def _mapping(name: str, v: Any) -> dict[str, Any] | None:
+    """An optional mapping of a robot file (None when absent)."""
+    if v is None:
+        return None
+    if not isinstance(v, Mapping):
+        raise ConfigError(f"{name} must be a mapping, got {short_repr(v)}")
+    return dict(v)
 
 
 def _int(name: str, v: Any) -> int:

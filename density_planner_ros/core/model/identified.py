@@ -28,21 +28,24 @@ average effect of actuator lag), makes the disturbance enter where the car's doe
 flow networks, training boxes and estimators apply unchanged) and extrapolates the
 geometry correctly outside the recorded errors.
 
-Inference runs in numpy (:class:`ControllerWeights`), the same weights as the torch module
-of the fit; a checkpoint is a dictionary of tensors and primitive values loaded with
+This module holds the controller (:class:`ControllerWeights`, inference in numpy: the same
+weights as the torch module of the fit) and its checkpoint; the closed loop is
+:class:`~density_planner_ros.core.model.systems.IdentifiedSystem`, which
+``TrackingSystem(config)`` builds for a robot file with ``controller: identified``. A
+checkpoint is a dictionary of tensors and primitive values loaded with
 ``torch.load(weights_only=True)``.
 """
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
-from density_planner_ros.core.model.config import ConfigError, SystemConfig, read_yaml_file
-from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.model.config import ConfigError, SystemConfig
 
 #: Format tag of an identified controller's checkpoint.
 CONTROLLER_FORMAT = "density_planner_ros/identified-controller/1"
@@ -177,73 +180,22 @@ def load_controller(path: str | Path, sha256: str | None = None
     return ControllerWeights.from_tensors(tensors), dict(data.get("metadata", {}))
 
 
-class IdentifiedSystem(TrackingSystem):
-    """The closed loop of an identified unicycle, behind :class:`TrackingSystem`'s interface:
-    world-frame Euler rollouts, the error flow with its exact Liouville divergence, the
-    controller from the error. Everything a check, the data generator and the ground truth
-    use goes through :meth:`control_rows` and :meth:`divergence`."""
-
-    def __init__(self, config: SystemConfig, weights: ControllerWeights):
-        if config.system != "car":
-            raise ConfigError(f"an identified controller drives a unicycle (the car's "
-                              f"kinematics), not the {config.system}")
-        super().__init__(config)
-        self.weights = weights
-
-    def _controls(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
-                  ) -> tuple[np.ndarray, np.ndarray]:
-        e_arr = np.stack(np.broadcast_arrays(*e), axis=-1)
-        shape = e_arr.shape[:-1]
-        u_arr = np.stack([np.broadcast_to(np.asarray(u, dtype=float), shape) for u in u_ref],
-                         axis=-1)
-        corr, _ = self.weights.correction(e_arr, u_arr)
-        v = u_arr[..., 0] * np.cos(e_arr[..., -1]) + corr[..., 0] + d[0]
-        w = u_arr[..., -1] + corr[..., 1] + d[-1]
-        return v, w
-
-    def control_rows(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
-                     ) -> list[Any]:
-        """(v, omega) of the identified controller with its additive disturbance."""
-        return list(self._controls(e, u_ref, d))
-
-    def error_dynamics(self, e: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        """The unicycle's error dynamics under the identified controller (module doc)."""
-        e = np.asarray(e, dtype=float)
-        shape = np.broadcast_shapes(e.shape[:-1], np.shape(d)[:-1], np.shape(u_ref)[:-1])
-        e = np.broadcast_to(e, shape + (3,))
-        u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
-        d = np.broadcast_to(np.asarray(d, dtype=float), shape + (2,))
-        v, w = self._controls(list(np.moveaxis(e, -1, 0)), list(np.moveaxis(u_ref, -1, 0)),
-                              list(np.moveaxis(d, -1, 0)))
-        out = np.empty(shape + (3,))
-        out[..., 0] = w * e[..., 1] - v + u_ref[..., 0] * np.cos(e[..., 2])
-        out[..., 1] = -w * e[..., 0] + u_ref[..., 0] * np.sin(e[..., 2])
-        out[..., 2] = u_ref[..., 1] - w
-        return out
-
-    def divergence(self, e: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        """div_e g exactly, from the MLP's Jacobian (module doc); d does not enter it."""
-        e = np.asarray(e, dtype=float)
-        shape = np.broadcast_shapes(e.shape[:-1], np.shape(u_ref)[:-1])
-        e = np.broadcast_to(e, shape + (3,))
-        u = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
-        _, jac = self.weights.correction(e, u, jacobian=True)
-        return (e[..., 1] * jac[..., 1, 0] - jac[..., 0, 0] - e[..., 0] * jac[..., 1, 1]
-                - jac[..., 1, 2])
+@lru_cache(maxsize=16)
+def _cached(path: str, sha256: str, stat: tuple[int, int]) -> ControllerWeights:
+    """One read per file version (``stat``: its size and mtime, so a changed file is read,
+    and checked, again)."""
+    return load_controller(path, sha256)[0]
 
 
-def load_identified_robot(path: str | Path) -> tuple[SystemConfig, IdentifiedSystem]:
-    """A robot file written by ``density-planner identify``: its config and closed loop.
-    The checkpoint is resolved beside the file and must have the sha256 the file names."""
-    path = Path(path)
-    data = read_yaml_file(path, "robot")
-    if not isinstance(data, Mapping) or data.get("controller") != "identified":
-        raise ConfigError(f"robot file {path}: controller must be 'identified', got "
-                          f"{data.get('controller') if isinstance(data, Mapping) else data!r}")
-    section = data.get("identified")
-    if not isinstance(section, Mapping) or not isinstance(section.get("checkpoint"), str):
-        raise ConfigError(f"robot file {path}: identified.checkpoint must name the "
-                          f"controller's checkpoint")
-    config = SystemConfig.from_dict(data)
-    weights, _ = load_controller(path.parent / section["checkpoint"], section.get("sha256"))
-    return config, IdentifiedSystem(config, weights)
+def robot_controller(config: SystemConfig) -> ControllerWeights:
+    """The identified controller a robot file names (resolved beside the file; read once
+    per process for a path and sha256: every closed loop of the robot is built from it)."""
+    if config.identified is None:
+        raise ConfigError(f"robot {config.system} has no identified controller")
+    base = Path(config.base_dir) if config.base_dir is not None else Path(".")
+    path = base / config.identified["checkpoint"]
+    try:
+        st = path.stat()
+    except OSError:
+        raise ConfigError(f"identified controller checkpoint {path} does not exist") from None
+    return _cached(str(path), config.identified["sha256"], (st.st_size, st.st_mtime_ns))

@@ -4,7 +4,8 @@ Unicycle (the paper's car, Appendix A): state (x, y, theta), controls (v, w).
 Hovercraft (Appendix B): state (x, y, z, theta), controls (v, v_z, w).
 Controllers: the paper's Lyapunov controller (``kanayama``, :class:`TrackingSystem`) and a
 regulated pure pursuit with a first-order actuator lag (``pure_pursuit``,
-:class:`PurePursuitSystem`, whose lag state extends the error).
+:class:`PurePursuitSystem`, whose lag state extends the error) and a controller identified
+from recorded runs (``identified``, :class:`IdentifiedSystem`).
 
 The tracking error follows Kanayama's convention (docs/design.md):
 ``e_xy = R(theta) (p_ref - p)``, ``e_z = z_ref - z``, ``e_theta = theta_ref - theta``
@@ -26,7 +27,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.model.config import SystemConfig
+from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.model.identified import ControllerWeights, robot_controller
 
 Array = np.ndarray
 
@@ -47,16 +49,19 @@ def same_state(a: Array, b: Array, atol: float = 1e-6) -> bool:
 class TrackingSystem:
     """Dynamics, tracking controller and closed-loop error flow of one robot model: the
     robot's interface. ``TrackingSystem(config)`` builds the class of the robot's
-    controller (:class:`PurePursuitSystem` for ``pure_pursuit``).
+    controller (:class:`PurePursuitSystem` for ``pure_pursuit``, :class:`IdentifiedSystem`
+    for ``identified``).
 
     Layouts (last axis): state q = (x, y[, z], theta); error e = (e_x, e_y[, e_z], e_theta)
     followed by the controller's own state (none for Kanayama); control u = (v[, v_z], w);
     disturbance d in the order of u.
     """
 
-    def __new__(cls, config: SystemConfig):
+    def __new__(cls, config: SystemConfig, *args: Any):
         if cls is TrackingSystem and config.controller == "pure_pursuit":
             cls = PurePursuitSystem
+        if cls is TrackingSystem and config.controller == "identified":
+            cls = IdentifiedSystem
         return super().__new__(cls)
 
     def __init__(self, config: SystemConfig):
@@ -404,3 +409,63 @@ class PurePursuitSystem(TrackingSystem):
             es[k + 1, ..., :self.n] = self.error(q, q_ref)
             es[k + 1, ..., self.n:] = c - u
         return es, logr
+
+
+class IdentifiedSystem(TrackingSystem):
+    """The closed loop of a unicycle whose controller was identified from its recorded runs
+    (:mod:`density_planner_ros.core.model.identified`: the MLP, why this structure), behind :class:`TrackingSystem`'s interface:
+    world-frame Euler rollouts, the error flow with its exact Liouville divergence, the
+    controller from the error. Everything a check, the data generator and the ground truth
+    use goes through :meth:`control_rows` and :meth:`divergence`."""
+
+    def __init__(self, config: SystemConfig, weights: ControllerWeights | None = None):
+        """``weights``: the controller's (default: the checkpoint the robot file names)."""
+        if config.kinematics != "unicycle":
+            raise ConfigError(f"an identified controller drives a unicycle, not "
+                              f"{config.kinematics} kinematics")
+        super().__init__(config)
+        self.weights = weights if weights is not None else robot_controller(config)
+
+    def _set_gains(self, g: Any) -> None:
+        """The identified controller has no gains (a base robot's are not used)."""
+
+    def _controls(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        e_arr = np.stack(np.broadcast_arrays(*e), axis=-1)
+        shape = e_arr.shape[:-1]
+        u_arr = np.stack([np.broadcast_to(np.asarray(u, dtype=float), shape) for u in u_ref],
+                         axis=-1)
+        corr, _ = self.weights.correction(e_arr, u_arr)
+        v = u_arr[..., 0] * np.cos(e_arr[..., -1]) + corr[..., 0] + d[0]
+        w = u_arr[..., -1] + corr[..., 1] + d[-1]
+        return v, w
+
+    def control_rows(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
+                     ) -> list[Any]:
+        """(v, omega) of the identified controller with its additive disturbance."""
+        return list(self._controls(e, u_ref, d))
+
+    def error_dynamics(self, e: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        """The unicycle's error dynamics under the identified controller (module doc)."""
+        e = np.asarray(e, dtype=float)
+        shape = np.broadcast_shapes(e.shape[:-1], np.shape(d)[:-1], np.shape(u_ref)[:-1])
+        e = np.broadcast_to(e, shape + (3,))
+        u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
+        d = np.broadcast_to(np.asarray(d, dtype=float), shape + (2,))
+        v, w = self._controls(list(np.moveaxis(e, -1, 0)), list(np.moveaxis(u_ref, -1, 0)),
+                              list(np.moveaxis(d, -1, 0)))
+        out = np.empty(shape + (3,))
+        out[..., 0] = w * e[..., 1] - v + u_ref[..., 0] * np.cos(e[..., 2])
+        out[..., 1] = -w * e[..., 0] + u_ref[..., 0] * np.sin(e[..., 2])
+        out[..., 2] = u_ref[..., 1] - w
+        return out
+
+    def divergence(self, e: np.ndarray, d: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        """div_e g exactly, from the MLP's Jacobian (module doc); d does not enter it."""
+        e = np.asarray(e, dtype=float)
+        shape = np.broadcast_shapes(e.shape[:-1], np.shape(u_ref)[:-1])
+        e = np.broadcast_to(e, shape + (3,))
+        u = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
+        _, jac = self.weights.correction(e, u, jacobian=True)
+        return (e[..., 1] * jac[..., 1, 0] - jac[..., 0, 0] - e[..., 0] * jac[..., 1, 1]
+                - jac[..., 1, 2])
