@@ -32,7 +32,7 @@ def test_shipped_network_predicts_held_out_trajectories(system_name, arch, shipp
     cfg = load_system_config(system_name)
     assert model.metadata["data_seed"] != HELD_OUT_SEED
     data = dataset.generate(cfg, 400, HELD_OUT_SEED, progress=False)
-    metrics = training.evaluate(model.net, data, system_name)
+    metrics = training.evaluate(model.net, data, cfg)
     for name, pct in metrics["state_rmse_percent_of_range"].items():
         assert pct <= 1.0, f"{name}: {pct:.3f}% of range"
     assert metrics["log_ratio_rmse"] <= 0.03
@@ -125,7 +125,7 @@ def test_training_learns(tmp_path, car_config):
     train_d, val_d = data.subset(slice(0, 2000)), data.subset(slice(2000, None))
     settings = training.TrainSettings(epochs=3, batch_size=512, threads=1)
     untrained = training.build_network(car_config, settings, train_d)
-    before = training.evaluate(untrained, val_d, "car")
+    before = training.evaluate(untrained, val_d, car_config)
     net, after = training.train(car_config, train_d, val_d, settings, progress=False)
     assert after["log_ratio_rmse"] < 0.2 * before["log_ratio_rmse"]
     for k in before["state_rmse"]:

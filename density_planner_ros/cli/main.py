@@ -83,7 +83,10 @@ def _load_or_generate(system: str, path: str | None, seed: int, n: int | None, q
 def cmd_train(args: argparse.Namespace) -> int:
     from density_planner_ros.core.density import network, training
     from density_planner_ros.resources import share_path
-    cfg, data = _load_or_generate(args.system, args.data, args.data_seed, None, args.quiet)
+    if (args.system is None) == (args.robot is None):
+        raise UsageError("give one of --system and --robot")
+    robot = args.robot or args.system
+    cfg, data = _load_or_generate(robot, args.data, args.data_seed, None, args.quiet)
     n_val = cfg.training.validation if len(data) == cfg.training.trajectories else max(1, len(data) // 5)
     train_data, val_data = data.subset(slice(0, len(data) - n_val)), data.subset(slice(len(data) - n_val, None))
     settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads,
@@ -92,8 +95,13 @@ def cmd_train(args: argparse.Namespace) -> int:
                                       layers=args.layers, skip=args.skip)
     net, metrics = training.train(cfg, train_data, val_data, settings, progress=not args.quiet)
     from density_planner_ros.core.density.flow import checkpoint_file
-    out = Path(args.out) if args.out else share_path("models").joinpath(
-        checkpoint_file(args.system, args.arch))
+    if args.out:
+        out = Path(args.out)
+    elif args.robot:              # a robot file's network goes beside it
+        out = Path(args.robot).parent / checkpoint_file(cfg.system, args.arch) \
+            if cfg.base_dir is not None else share_path("models", checkpoint_file(cfg.system, args.arch))
+    else:
+        out = share_path("models").joinpath(checkpoint_file(args.system, args.arch))
     import torch
     meta = {"data_seed": data.seed, "train_seed": settings.seed, "epochs": settings.epochs,
             "batch_size": settings.batch_size, "max_lr": settings.max_lr,
@@ -223,7 +231,7 @@ def cmd_model_eval(args: argparse.Namespace) -> int:
     if args.seed == model.metadata.get("data_seed"):
         raise UsageError(f"seed {args.seed} is the training data seed; pick another for a held-out set")
     data = dataset.generate(cfg, args.trajectories, args.seed, progress=not args.quiet)
-    metrics = training.evaluate(model.net, data, args.system)
+    metrics = training.evaluate(model.net, data, cfg)
     metrics.update({"system": args.system, "arch": model.net.arch, "seed": args.seed,
                     "checkpoint": str(path)})
 
@@ -654,7 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_generate_data)
 
     t = sub.add_parser("train", help="train the flow/density network on CPU")
-    t.add_argument("--system", choices=SYSTEMS, required=True)
+    t.add_argument("--system", choices=SYSTEMS, default=None)
+    t.add_argument("--robot", default=None, help="a robot's name or robot file (one written "
+                   "by identify included) instead of --system")
     t.add_argument("--data", default=None, help="an npz from generate-data (default: generate)")
     t.add_argument("--data-seed", type=int, default=0)
     t.add_argument("--arch", choices=ARCHES, default="time",

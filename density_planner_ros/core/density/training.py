@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from density_planner_ros.core.model.config import SystemConfig, load_system_config
+from density_planner_ros.core.model.config import SystemConfig
 from density_planner_ros.core.density.dataset import TrajectoryData
 from density_planner_ros.core.density.network import ARCHITECTURES, DensityNet, predict_trajectories
 
@@ -84,7 +84,7 @@ def build_network(config: SystemConfig, settings: TrainSettings, train: Trajecto
     return net
 
 
-def evaluate(net: DensityNet, data: TrajectoryData, system: str) -> dict[str, Any]:
+def evaluate(net: DensityNet, data: TrajectoryData, config: SystemConfig) -> dict[str, Any]:
     """Held-out accuracy: per-coordinate state RMSE (absolute and % of range), log-ratio RMSE."""
     steps = data.e.shape[1] - 1
     e_hat, r_hat = predict_trajectories(net, data.e0, data.d, data.u, steps, data.dt)
@@ -93,7 +93,7 @@ def evaluate(net: DensityNet, data: TrajectoryData, system: str) -> dict[str, An
     rmse = np.sqrt(np.mean(err.astype(np.float64) ** 2, axis=0))
     rng = e_true.max(axis=0) - e_true.min(axis=0)
     r_rmse = float(np.sqrt(np.mean((r_hat - data.logr[:, 1:]).astype(np.float64) ** 2)))
-    names = load_system_config(system).error_names
+    names = config.error_names
     return {
         "trajectories": len(data),
         "rows": int(e_true.shape[0]),
@@ -146,7 +146,7 @@ def train(config: SystemConfig, train_data: TrajectoryData, val_data: Trajectory
     bar.close()
     net.eval()
     train_time = time.perf_counter() - t0
-    metrics = evaluate(net, val_data, config.system)
+    metrics = evaluate(net, val_data, config)
     metrics.update({"train_time_s": train_time, "final_batch_loss": loss_value,
                     "train_trajectories": len(train_data)})
     return net, metrics
