@@ -199,3 +199,23 @@ def test_identify_refuses_one_speed_only(tmp_path, capsys):
     err = _refusal(capsys, [*files, "--out", tmp_path / "r.yaml", "--plan-topic",
                             "/reference_trajectory"])
     assert "not enough excitation: one speed only" in err
+
+
+def test_record_runs_drives_a_lagged_pure_pursuit(tmp_path):
+    """Any robot file's closed loop records: the pure pursuit's /cmd_vel is its command,
+    which its lagged actuators (the /odom twist) follow a step later and smoothed."""
+    rpp = load_robot("rpp_diffdrive")
+    files = record_runs(TrackingSystem(rpp), 1, tmp_path, seed=2,
+                        settings=RunSettings(duration_s=3.0), progress=False)
+    reader = BagReader(files[0])
+    cmd = np.array([[m.linear.x, m.angular.z] for _, m in reader.decoded(["/cmd_vel"])])
+    odom = np.array([[m.twist.twist.linear.x, m.twist.twist.angular.z]
+                     for _, m in reader.decoded(["/odom"])])[:-1]
+    assert np.max(np.abs(cmd - odom)) > 1e-3
+    # the lag: a' = (u_c - a) / lag, so a_{k+1} - a_k = dt / lag (u_c,k - a_k) (+ d, constant)
+    lag = rpp.gains["actuator_lag"]
+    d = np.asarray(drawn(files[0])["disturbance"])
+    a = odom - d
+    assert np.allclose(a[1:] - a[:-1], rpp.dt / lag * (cmd[:-1] - a[:-1]), atol=1e-9)
+    runs, _ = recordings.read_bag(files[0], CAR)
+    assert np.allclose(runs[0].errors[0], drawn(files[0])["initial_error"][:3], atol=1e-9)
