@@ -7,10 +7,11 @@ and that both give the same report.
 The evaluation of config/evaluation.yaml (every method, its rollouts and samples) on
 ``--envs`` environments of seed ``--seed`` (not a reported seed), once with ``jobs=1`` and
 once with ``jobs=2``, side by side in one run; the environments are drawn in the parent
-process and evaluated in spawned workers (analysis/evaluation.py, ``Evaluator.run``). Prints
-the wall times, the speed-up and whether the two reports agree (every figure but the
-times), writes evaluate_jobs.json and evaluate_jobs.png. On a 2-core machine the speed-up
-is bounded by 2 and by the workers' start-up (loading the model and building the NLP).
+process and evaluated in spawned workers (analysis/evaluation/runner.py,
+``Evaluator.run``). Prints the wall times, the speed-up and whether the two reports agree
+(every figure but the times), writes evaluate_jobs.json and evaluate_jobs.png. On a 2-core
+machine the speed-up is bounded by 2 and by the workers' start-up (loading the model and
+building the NLP).
 """
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ import pytest
 
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import QOS_PROFILES
-from density_planner_ros.nodes.mcap_replay import namespace_mover
+from density_planner_ros.nodes.replay_options import namespace_mover
 
 ROOT = Path(__file__).resolve().parents[1]
 #: absolute by ROS convention (helper topics such as /clock and /tf may join them)

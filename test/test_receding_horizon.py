@@ -18,8 +18,9 @@ from density_planner_ros.core.executive.events import Estimate, RunStatus, SimEv
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
 from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
                                                        RecedingHorizonSettings,
-                                                       ReferenceInput, direct_services)
-from density_planner_ros.core.planning.algorithm1 import PerturbationSearch, ReplannerSettings
+                                                       ReferenceInput)
+from density_planner_ros.core.executive.replanner_services import direct_services
+from density_planner_ros.core.planning.replan_settings import PerturbationSearch, ReplannerSettings
 from density_planner_ros.core.model.settings import settings_fields, settings_from_values
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.world.demo_worlds import build_world

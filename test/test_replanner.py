@@ -15,14 +15,15 @@ import numpy as np
 import pytest
 
 from density_planner_ros.core.model.config import ConfigError, load_system_config
-from density_planner_ros.analysis.evaluation import (DistanceTest, load_evaluation_config,
-                                                 sample_environment)
+from density_planner_ros.analysis.evaluation import load_evaluation_config, sample_environment
 from density_planner_ros.core.density.flow import make_flow
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
-from density_planner_ros.core.planning.algorithm1 import (CachedChecker, PerturbationSearch,
-                                                Replanner, ReplannerSettings,
-                                                direct_replanner)
+from density_planner_ros.core.risk.distance import DistanceTest
+from density_planner_ros.core.planning.algorithm1 import (CachedChecker, Replanner,
+                                                          direct_replanner)
+from density_planner_ros.core.planning.replan_settings import (PerturbationSearch,
+                                                               ReplannerSettings)
 from density_planner_ros.core.risk import RiskResult, SegmentRisk, make_estimator
 from density_planner_ros.core.world.scenario import build_scenario
 from density_planner_ros.core.model.systems import TrackingSystem

@@ -112,17 +112,17 @@ def test_importance_proposal_components_sample_their_density():
     """The importance weights divide by the proposal density: each component's sampler and
     density must agree (integral 1 over the unit cube, the same cell probabilities), a
     blend of components too."""
-    from density_planner_ros.core.risk.importance import (_Blend, _BoxMixture, _Proposal,
-                                                          _TruncatedNormal)
+    from density_planner_ros.core.risk.proposals import (Blend, BoxMixture, Proposal,
+                                                         TruncatedNormal)
     from density_planner_ros.core.model.uncertainty import InitialUncertainty
     rng = np.random.default_rng(7)
-    tn = _TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3]))
-    boxes = _BoxMixture(np.array([[0.1, 0.0, 0.5], [0.6, 0.2, 0.0]]),
-                        np.array([[0.5, 0.3, 1.0], [1.0, 0.9, 0.4]]))
+    tn = TruncatedNormal(np.array([0.95, 0.4, 0.1]), np.array([0.08, 0.5, 0.3]))
+    boxes = BoxMixture(np.array([[0.1, 0.0, 0.5], [0.6, 0.2, 0.0]]),
+                       np.array([[0.5, 0.3, 1.0], [1.0, 0.9, 0.4]]))
     # the whole mixture, with its defensive share of the initial distribution itself (a
     # 2-D error and one disturbance: a 3-D unit cube)
     unc = InitialUncertainty((0.1, 0.05), (0.0, 0.05))
-    mix = _Proposal(unc, [(0.7, tn), (0.3, boxes)], 0.1)
+    mix = Proposal(unc, [(0.7, tn), (0.3, boxes)], 0.1)
 
     class Drawn:                      # the mixture's sampler in the components' interface
         @staticmethod
@@ -132,7 +132,7 @@ def test_importance_proposal_components_sample_their_density():
         pdf = staticmethod(mix.pdf)
 
     # a blend picks its part and hands the rest of ``pick`` on to a box mixture's own pick
-    blend = _Blend((0.25, tn), (0.75, boxes))
+    blend = Blend((0.25, tn), (0.75, boxes))
     for comp in (tn, boxes, blend, Drawn()):
         uniform = rng.uniform(size=(400_000, 3))
         assert comp.pdf(uniform).mean() == pytest.approx(1.0, abs=0.01)   # integral over cube

@@ -17,7 +17,7 @@ from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.density.flow import ExactFlow, make_flow
 from density_planner_ros.core.risk.ground_truth import ground_truth
 from density_planner_ros.core.risk import make_estimator
-from density_planner_ros.core.risk.importance import PlanGeometry
+from density_planner_ros.core.risk.plan_geometry import PlanGeometry, support_corners
 from density_planner_ros.core.risk.result import (WeightedTally, clopper_pearson,
                                                   poisson_ratio, upper_bound)
 from density_planner_ros.core.world.scenario import DEFAULT_THRESHOLD, load_scenario, scenario_from_dict
@@ -279,7 +279,7 @@ def test_the_search_finds_the_likely_collisions_at_the_disturbance_bounds():
     joint move (disturbances to their bounds, errors towards the mode together) must find
     colliding states far more likely than any hit, and the boxes must span those, not the
     corners (a box over every hit spans nearly the whole support)."""
-    from density_planner_ros.core.risk.importance import ImportanceEstimator, support_corners
+    from density_planner_ros.core.risk.importance import ImportanceEstimator
     sc, _, _ = _case("hovercraft_second_two")
     flow = make_flow("network", sc.config)
     est = ImportanceEstimator(samples=1000, seed=0)
@@ -350,8 +350,6 @@ def test_the_lookahead_pushes_the_samples_only_as_far_as_the_corners_reach():
     second: the support's corners, pushed first, show that only the first segments can
     reach anything, so the pilot is pushed no further -- and the triples in reach are
     exactly those a push of the pilot through the whole plan finds."""
-    from density_planner_ros.core.risk.importance import support_corners
-
     class Counted:                        # the shipped network, counting the rows it pushes
         def __init__(self, flow):
             self.flow, self.rows = flow, []

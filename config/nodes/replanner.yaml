@@ -1,7 +1,7 @@
 # density_planner_ros replanner: Algorithm 1 through /estimate_risk and /plan_reference.
 # Every parameter is a field of core/executive/replanner.py RecedingHorizonSettings, its
-# Algorithm 1 settings (core/planning/algorithm1.py ReplannerSettings, PerturbationSearch as
-# search_*) or nodes/replanner.py ReplannerNodeSettings; the defaults are theirs.
+# Algorithm 1 settings (core/planning/replan_settings.py ReplannerSettings, PerturbationSearch
+# as search_*) or nodes/replanner.py ReplannerNodeSettings; the defaults are theirs.
 /**/replanner:
   ros__parameters:
     system: car

@@ -10,12 +10,16 @@ to and from rclpy types (imported lazily where used).
 * :mod:`.schema` -- ``message_definition("pkg/msg/Type")``: full schema text from ``.msg`` files
 * :mod:`.qos` -- ``offered_qos_profiles`` YAML <-> profile dicts <-> ``rclpy`` QoS
 * :mod:`.writer` -- :class:`BagWriter`: chunked, zstd/lz4, message indexes, statistics
-* :mod:`.reader` -- :class:`BagReader`: indexed or scanned (truncated files), decoding
-  from the file's own schema text with ``mcap_ros2``
+* :mod:`.framing` -- one record's framing: parse it, where it ends, where valid records
+  begin again after damage
+* :mod:`.records` -- :func:`scan`: the records of a file through its chunk index, or
+  record by record from the start (truncated or damaged files)
+* :mod:`.reader` -- :class:`BagReader`: indexed or scanned, decoding from the file's own
+  schema text with ``mcap_ros2``; :func:`export_rosbag2_dir`
 * :mod:`.repair` -- :func:`repair`: rewrite a cut-short file into a complete one
 """
-from density_planner_ros.bag.reader import (BagError, BagReader, RawMessage, TopicInfo,
-                                            export_rosbag2_dir, scan)
+from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo, export_rosbag2_dir
+from density_planner_ros.bag.records import BagError, scan
 from density_planner_ros.bag.repair import RepairReport, repair
 from density_planner_ros.bag.schema import SchemaNotFound, message_definition, normalize_type
 from density_planner_ros.bag.writer import BagWriter

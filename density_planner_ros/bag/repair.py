@@ -1,7 +1,7 @@
 """Rewrite a cut-short or damaged MCAP file (recorder killed, disk full, flipped bytes)
 into a complete one.
 
-The records are read with :func:`.reader.iter_file_records`: through the chunk index of
+The records are read with :func:`.records.iter_file_records`: through the chunk index of
 the summary when the file has a readable one (a chunk whose record header is damaged is
 read with the index's length), else record by record from the start, resynchronising on
 the next valid record after a damaged one. A damaged record costs at most its own content
@@ -22,7 +22,7 @@ from typing import Any
 
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 
-from density_planner_ros.bag.reader import ScanResult, iter_file_records, readable_summary
+from density_planner_ros.bag.records import ScanResult, iter_file_records, readable_summary
 from density_planner_ros.bag.writer import BagWriter
 
 

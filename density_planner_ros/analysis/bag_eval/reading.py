@@ -16,6 +16,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from density_planner_ros.bag.reader import BagReader
 from density_planner_ros.core.executive.events import event_from_msg
 from density_planner_ros.core.executive.odometry import (frame_pose, quaternion_yaw,
                                                          states_in_frame, static_frames)
@@ -33,7 +34,6 @@ TOPIC_TYPES = {i.name: i.type for i in (
     ifc.SAFE_TRAJECTORY, ifc.REFERENCE_TRAJECTORY, ifc.SAFE_RISK_REPORT, ifc.RISK_REPORT)}
 #: Types of bags recorded before the typed events, also read (``/sim_events`` as JSON).
 LEGACY_TOPIC_TYPES = {ifc.SIM_EVENTS.name: "std_msgs/msg/String"}
-
 
 
 # The same conventions as density_planner_ros.nodes.conversions, on duck-typed messages
@@ -154,7 +154,6 @@ def scenario_obstacles(msg: Any, config: SystemConfig) -> tuple[Obstacle, ...]:
                  for o in msg.obstacles)
 
 
-
 @dataclass
 class BagContents:
     """What bag-eval reads from one bag, in receive order (log time, ns) unless noted."""
@@ -186,8 +185,6 @@ def read_bag(path: str | Path, kinds: Sequence[str], namespace: str | None = Non
     ``namespace``: the robot's namespace in the bag (``r1``); None: found from the bag's
     ``.../scenario`` topic (a bag of several robots needs it). ConfigError if the bag has
     no scenario (the obstacles cannot be known)."""
-    from density_planner_ros.bag.reader import BagReader
-
     reader = BagReader(path)
     t0 = reader.start_time or 0
     try:
@@ -215,23 +212,9 @@ def read_bag(path: str | Path, kinds: Sequence[str], namespace: str | None = Non
                       for t in wanted if t in reader.topics
                       and reader.topics[t].msgtype not in (
                           TOPIC_TYPES[relative[t]], LEGACY_TOPIC_TYPES.get(relative[t]))}
-    read = undecodable = 0
-    first_error = ""
-
-    def decoded() -> Iterable[tuple[Any, Any]]:
-        nonlocal read, undecodable, first_error
-        for raw in reader.messages([t for t in wanted if t in reader.topics
-                                    and t not in skipped_topics]):
-            try:
-                msg = reader.decoder(raw.channel_id)(raw.data)
-            except Exception as exc:  # a corrupt or foreign message: skip it, read on
-                undecodable += 1
-                first_error = first_error or f"{raw.topic}: {type(exc).__name__}: {exc}"
-                continue
-            read += 1
-            yield raw, msg
-
-    for raw, msg in decoded():
+    counts = {"read": 0, "undecodable": 0, "first_error": ""}
+    for raw, msg in _decoded(reader, [t for t in wanted if t in reader.topics
+                                      and t not in skipped_topics], counts):
         t = raw.log_time
         if raw.topic == t_scenario:
             scenarios.append((t, msg))
@@ -254,18 +237,45 @@ def read_bag(path: str | Path, kinds: Sequence[str], namespace: str | None = Non
     bag_info = {"complete": reader.complete,
                 "problem": (scan.describe() if scan is not None else "") or
                 ("" if reader.complete else "no valid summary"),
-                "messages_in_file": reader.message_count, "messages_read": read,
-                "undecodable": undecodable, "first_decode_error": first_error,
+                "messages_in_file": reader.message_count, "messages_read": counts["read"],
+                "undecodable": counts["undecodable"], "first_decode_error": counts["first_error"],
                 "skipped_topics": skipped_topics, "bad_events": 0, "first_bad_event": ""}
     if not scenarios:
         what = "" if reader.complete else f" (the bag is cut short or damaged: " \
-            f"{bag_info['problem']}; {read} messages read)"
+            f"{bag_info['problem']}; {counts['read']} messages read)"
         if t_scenario in skipped_topics:
             what += f" ({t_scenario} has {skipped_topics[t_scenario]})"
         raise ConfigError(f"{path}: no {t_scenario} message: cannot know the obstacles{what}")
     estimates.sort(key=lambda x: x[0])
     config = load_system_config(scenarios[-1][1].system)
-    # the events: typed (SimEvent) or, in older bags, JSON text
+    events, estimate_events = _events(raw_events, config, t0, bag_info)
+    return BagContents(str(path), config, t0, reader.duration_s, scenarios, estimates, odom,
+                       tf_static, events, estimate_events, plans, reports, n_reports, bag_info)
+
+
+def _decoded(reader: BagReader, topics: list[str], counts: dict[str, Any]
+             ) -> Iterable[tuple[Any, Any]]:
+    """(raw, decoded) messages of ``topics``; one that does not decode (corrupt or foreign)
+    is skipped and counted in ``counts`` (``undecodable``, the ``first_error``), the
+    others too (``read``)."""
+    for raw in reader.messages(topics):
+        try:
+            msg = reader.decoder(raw.channel_id)(raw.data)
+        except Exception as exc:  # a corrupt or foreign message: skip it, read on
+            counts["undecodable"] += 1
+            counts["first_error"] = counts["first_error"] or \
+                f"{raw.topic}: {type(exc).__name__}: {exc}"
+            continue
+        counts["read"] += 1
+        yield raw, msg
+
+
+def _events(raw_events: list[tuple[int, Any]], config: SystemConfig, t0: int,
+            bag_info: dict[str, Any]) -> tuple[list[tuple[int, dict]],
+                                                dict[int, tuple[dict, Any]]]:
+    """The usable ``/sim_events`` as dicts (typed SimEvent or, in older bags, JSON text),
+    and estimate_id -> (event, its estimate); a bad one is skipped and counted in
+    ``bag_info`` (``bad_events``, the ``first_bad_event``)."""
     events: list[tuple[int, dict]] = []
     estimate_events: dict[int, tuple[dict, Any]] = {}
     for t, msg in raw_events:
@@ -279,8 +289,7 @@ def read_bag(path: str | Path, kinds: Sequence[str], namespace: str | None = Non
         events.append((t, ev))
         if est_msg is not None:
             estimate_events[int(ev["estimate_id"])] = (ev, est_msg)
-    return BagContents(str(path), config, t0, reader.duration_s, scenarios, estimates, odom,
-                       tf_static, events, estimate_events, plans, reports, n_reports, bag_info)
+    return events, estimate_events
 
 
 def latest_before(items: Sequence[tuple[int, Any]], t: int) -> Any:

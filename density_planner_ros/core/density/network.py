@@ -317,21 +317,11 @@ def _one_line(exc: BaseException, limit: int = 300) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
-                    system: str | None = None, *, check_manifest: bool = True) -> LoadedModel:
-    """Load and check a checkpoint; raise :class:`CheckpointError` with a clear reason.
-
-    ``system``/``config`` state what the caller expects; a checkpoint for another system
-    or with other dimensions is refused. A file listed in the manifest.json beside it must
-    have the sha256 recorded there (a shipped checkpoint that was edited, re-saved or
-    replaced is refused). Provenance ``shipped``: listed, matching, and in the package's
-    models/ directory; anything else loads as ``foreign``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
+def _provenance(path: Path, sha: str, check_manifest: bool) -> str:
+    """``shipped`` for a checkpoint listed in the manifest.json beside it and in the
+    package's models/ directory, else ``foreign``; CheckpointError if it is listed with
+    another sha256 (modified or replaced)."""
     provenance = "foreign"
-    sha = _file_sha256(path)
     entry = read_manifest(path.parent).get(path.name) if check_manifest else None
     if isinstance(entry, dict):
         if entry.get("sha256") != sha:
@@ -344,6 +334,12 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
                 provenance = "shipped"
         except FileNotFoundError:
             pass
+    return provenance
+
+
+def _read_payload(path: Path) -> dict[str, Any]:
+    """The checkpoint's payload, tensors and plain data only; CheckpointError for a
+    damaged file, pickled objects or another format."""
     # torch.save writes a zip archive with a CRC-32 per record: a cut, corrupted or edited
     # file is refused here, before torch reads any of it
     try:
@@ -367,6 +363,25 @@ def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
                               f"{_one_line(exc)}") from exc
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a {CHECKPOINT_FORMAT} file")
+    return payload
+
+
+def load_checkpoint(path: str | Path, config: SystemConfig | None = None,
+                    system: str | None = None, *, check_manifest: bool = True) -> LoadedModel:
+    """Load and check a checkpoint; raise :class:`CheckpointError` with a clear reason.
+
+    ``system``/``config`` state what the caller expects; a checkpoint for another system
+    or with other dimensions is refused. A file listed in the manifest.json beside it must
+    have the sha256 recorded there (a shipped checkpoint that was edited, re-saved or
+    replaced is refused). Provenance ``shipped``: listed, matching, and in the package's
+    models/ directory; anything else loads as ``foreign``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    sha = _file_sha256(path)
+    provenance = _provenance(path, sha, check_manifest)
+    payload = _read_payload(path)
     want = system or (config.system if config is not None else None)
     got = payload.get("system")
     if want is not None and got != want:

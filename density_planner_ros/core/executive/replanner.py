@@ -1,7 +1,8 @@
 """The replanner's receding-horizon logic, without ROS (``nodes/replanner.py`` adapts it).
 
-:class:`RecedingHorizon` decides what Algorithm 1 (:class:`~density_planner_ros.core.
-replanner.Replanner`) plans from which estimate, and what is published:
+:class:`RecedingHorizon` decides what Algorithm 1
+(:class:`~density_planner_ros.core.planning.algorithm1.Replanner`) plans from which estimate,
+and what is published:
 
 * **At a hold** (a ``holding`` event of the simulator, :mod:`core.executive.simulator`): from the
   hold's estimate, with its uncertainty. The horizon is ``segments - executed segments``
@@ -27,12 +28,14 @@ replanner.Replanner`) plans from which estimate, and what is published:
   also carries the risk of the plan the run started from (before any repair).
 
 Inputs are plain data (:class:`~density_planner_ros.core.executive.events.SimEventData`,
-:class:`ReferenceInput`, a :class:`~density_planner_ros.core.world.demo_worlds.World`) and may arrive
-from any thread; :meth:`RecedingHorizon.work_once` does the work on the caller's thread
-(the node's worker). The risk checker and the NLP are callables (services in the node,
-the core estimator and :class:`~density_planner_ros.core.planning.nlp_planner.ReferencePlanner` in
-:func:`direct_services`); outputs (:class:`PlanOut`, ``RunStatus``) go to ``emit``. Time
-(``retry_after``, ``reference_wait``, ``resend_after``, the continuation deadline) is
+:class:`ReferenceInput`, a :class:`~density_planner_ros.core.world.demo_worlds.World`) and
+may arrive from any thread; :meth:`RecedingHorizon.work_once` does the work on the
+caller's thread (the node's worker). The risk checker and the NLP are callables (services
+in the node, the core estimator and
+:class:`~density_planner_ros.core.planning.nlp_planner.ReferencePlanner` in
+:func:`~density_planner_ros.core.executive.replanner_services.direct_services`); outputs
+(:class:`PlanOut`, ``RunStatus``) go to ``emit``. Time (``retry_after``,
+``reference_wait``, ``resend_after``, the continuation deadline) is
 measured on the injected ``clock`` (seconds, monotonic).
 """
 from __future__ import annotations
@@ -51,7 +54,8 @@ from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.executive.events import RunStatus, SimEventData
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
-from density_planner_ros.core.planning.algorithm1 import ReplanResult, Replanner, ReplannerSettings
+from density_planner_ros.core.planning.algorithm1 import Replanner
+from density_planner_ros.core.planning.replan_settings import ReplanResult, ReplannerSettings
 from density_planner_ros.core.risk.result import RiskResult
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.settings import nested, setting, validate_settings
@@ -587,31 +591,3 @@ class RecedingHorizon:
                 "job_running_s": now - self.job_since if self.job else None, "runs": self.runs,
                 "hold_id": "" if hold is None else hold.hold_id, "done_hold": self.done_hold,
                 "finished": self.finished or ""}
-
-
-def direct_services(config: SystemConfig, *, estimator: str = "importance",
-                    samples: int = 1000, seed: int = 0, flow: Any = "network",
-                    inflate: float = 0.0, max_cpu_time: float = 10.0
-                    ) -> tuple[CheckFn, PlanFn]:
-    """The checker and planner of :class:`RecedingHorizon` on the core, without ROS: the
-    estimator over the flow model (what ``/estimate_risk`` computes) and the NLP with
-    ``inflate`` added to every obstacle (what ``/plan_reference`` does), one
-    :class:`~density_planner_ros.core.planning.nlp_planner.ReferencePlanner` per goal tolerance."""
-    from density_planner_ros.core.density.flow import make_flow
-    from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
-    from density_planner_ros.core.risk import make_estimator
-    model = make_flow(flow, config) if isinstance(flow, str) else flow
-    est = make_estimator(estimator, samples=samples, seed=seed)
-    planners: dict[float, ReferencePlanner] = {}
-
-    def check(scenario: RiskScenario) -> RiskResult:
-        return est.estimate(scenario, model)
-
-    def plan(start, goal, obstacles, segments, warm, goal_tolerance):
-        key = round(float(goal_tolerance), 9)
-        if key not in planners:
-            planners[key] = ReferencePlanner(config, PlannerSettings(
-                goal_tolerance=key, max_cpu_time=max_cpu_time))
-        return planners[key].plan(start, goal, obstacles, segments=segments,
-                                  inflate=inflate, warm_start=warm)
-    return check, plan

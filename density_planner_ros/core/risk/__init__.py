@@ -5,7 +5,8 @@
 * :mod:`.base` -- the estimator interface, the chained push, the model margin, the
   prefix cache;
 * :mod:`.importance` -- importance sampling (the fast default) and Monte Carlo through
-  the flow model: weighted trajectories;
+  the flow model: weighted trajectories, pushed and tested by :mod:`.plan_geometry`,
+  drawn from the densities of :mod:`.proposals`;
 * :mod:`.stepwise` -- the paper's barycentric estimator (over the errors, and over the
   joint (error, disturbance) samples), nearest-neighbour
   interpolation and the worst-case ``reach`` baseline: one term per step.

@@ -16,408 +16,32 @@ radius), so an obstacle out of reach costs next to nothing. The flow model scree
 the true closed loop decides: the samples inside an obstacle inflated by the model's
 calibrated error are re-simulated exactly for the point estimates
 (:meth:`PlanGeometry._resimulate`), the few hundred whose counts the network's error
-could change.
+could change. The pushes and obstacle tests are :mod:`.plan_geometry`'s, the proposal
+densities :mod:`.proposals`'.
 """
 from __future__ import annotations
 
-import copy
 import math
 import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from itertools import product
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
-from density_planner_ros.core.density.flow import ExactFlow
-from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
-from density_planner_ros.core.risk.base import (Estimator, PrefixCache, inflated_radii,
-                                                reach_radius, reference_states)
+from density_planner_ros.core.risk.base import Estimator, PrefixCache
+from density_planner_ros.core.risk.plan_geometry import PlanGeometry, support_corners
+from density_planner_ros.core.risk.proposals import (Blend, BoxMixture, Proposal,
+                                                     TruncatedNormal, Uniform)
 from density_planner_ros.core.risk.result import (EstimateInvalid, RiskResult, WeightedTally,
                                                   with_point_estimates, z_value,
                                                   zero_count_bound)
 from density_planner_ros.core.world.scenario import RiskScenario
-from density_planner_ros.core.model.systems import TrackingSystem
 
 if TYPE_CHECKING:
     from density_planner_ros.core.density.flow import FlowModel
     from density_planner_ros.core.model.uncertainty import InitialUncertainty
-
-
-class PlanGeometry:
-    """One plan, its obstacles (inflated per step by the model margin) and a flow model:
-    pushes unit-cube samples through the plan and tests them against the obstacles.
-
-    ``active`` (N, L, M) marks the (segment, step, obstacle) triples that are evaluated;
-    :meth:`set_reach` sets it from samples, and segments past the last active one are not
-    pushed. Distances are computed for the active triples only, so an obstacle out of
-    reach costs next to nothing.
-
-    A sample whose errors leave the flow model's domain at a segment's start (the network's
-    training box) is not followed from there on: it is *unknown* from that segment, never
-    counted as a hit, and its probability mass is bounded separately (``WeightedTally``).
-
-    An occupancy grid (``scenario.occupancy``) is one more obstacle, the last column
-    (index ``Mc``, after the circles): a sample is inside it when the disc of the footprint
-    radius (plus the step's model margin, for the bounds) around its position touches an
-    occupied cell (:meth:`OccupancyMap.collides`: a table lookup for most positions). Its
-    reach pre-filter uses :meth:`OccupancyMap.distance_lower_bound`, never more than the
-    true distance, so no reachable step is filtered out.
-    """
-
-    def __init__(self, scenario: RiskScenario, flow: FlowModel, margins: np.ndarray,
-                 resimulate: bool = False):
-        self.sc, self.flow = scenario, flow
-        self.unc = scenario.uncertainty
-        self.N, self.L = scenario.segments, scenario.steps_per_segment
-        self.centers, radii = obstacle_arrays(scenario.obstacles)
-        self.r = inflated_radii(radii, margins, self.N)          # (N, L, M)
-        self.r2 = (self.r**2).astype(np.float32)
-        #: the obstacles as given (no model margin), for the point estimate; None when
-        #: the margin is zero and both counts are the same
-        self.r2_nominal = ((radii**2).astype(np.float32) if np.any(margins > 0) else None)
-        #: the obstacles shrunk by the margin (N, L, M): a position inside one is inside the
-        #: obstacle as given on the true loop too, as one outside the inflated obstacle is
-        #: outside it; only a sample at some step between the two needs re-simulating
-        self.r2_deflated = (np.maximum(2.0 * radii - self.r, 0.0)**2).astype(np.float32)
-        self.c32 = self.centers.astype(np.float32)
-        self.grid = scenario.occupancy
-        self.Mc = radii.size                                     # circles; the grid after
-        self.M = self.Mc + (self.grid is not None)
-        # the grid's inflation per (segment, step) for the bounds, and as given
-        self.r_grid = (inflated_radii(np.array([scenario.footprint_radius]), margins,
-                                      self.N)[:, :, 0] if self.grid is not None else None)
-        self.pdim = scenario.config.position_dim
-        self.system = TrackingSystem(scenario.config)
-        self.q_ref = reference_states(scenario)
-        self.q_ref_f32 = self.q_ref.astype(np.float32)
-        self.active = np.ones((self.N, self.L, self.M), dtype=bool)
-        self._index_pairs()
-        #: samples re-simulated on the true closed loop so far (:meth:`hits`)
-        self.resimulated = 0
-        self._check_plan()
-        #: the true closed loop over the same triples (``active`` is shared), for the point
-        #: estimates of the samples the inflated obstacles count (:meth:`hits`); only where
-        #: a margin stands for the flow model's error
-        self.exact: PlanGeometry | None = None
-        if resimulate and self.r2_nominal is not None and flow.name != ExactFlow.name:
-            self.exact = PlanGeometry(scenario, ExactFlow(scenario.config),
-                                      np.zeros_like(margins))
-            self.exact.active = self.active
-
-    def _index_pairs(self) -> None:
-        """The (segment, obstacle) pairs with an active step, (P, 2) in row-major order,
-        and each pair's column in :meth:`clearances` ((N, M), -1 where inactive)."""
-        self.pairs = np.argwhere(self.active.any(axis=1))
-        self._column = np.full((self.N, self.M), -1)
-        self._column[self.pairs[:, 0], self.pairs[:, 1]] = np.arange(len(self.pairs))
-
-    def column(self, j: int, i: int) -> int:
-        """Column of the pair (segment j, obstacle i) in :meth:`clearances` (-1: inactive)."""
-        return int(self._column[j, i])
-
-    def _check_plan(self) -> None:
-        """Whole-plan domain: every control and the disturbance support (the samples'
-        errors are checked one by one as they are pushed)."""
-        de = self.unc.error_dim
-        d_edge = np.asarray(self.unc.disturbance_bounds, dtype=float)[None]
-        for j, u in enumerate(self.sc.controls):
-            why = self.flow.domain_violation(np.zeros((0, de)), d_edge, u)
-            if why:
-                raise EstimateInvalid(why[1], segment=j, kind="domain")
-
-    def chain(self, u: np.ndarray, all_steps: bool = False, positions: bool = True,
-              through: int | None = None):
-        """Per pushed segment: (index j, steps (1-based), positions (S, n, p) float32 (None
-        without ``positions``: the caller needs the errors only), errors at those steps,
-        followed (n,) = not unknown in segment j). All steps of the segments up to
-        ``through`` (default: all) with ``all_steps``, else the active steps up to the last
-        active segment; ``unknown_from`` (n,) is left in ``self.unknown_from`` (N: followed
-        throughout the pushed segments)."""
-        e, d = self.unc.from_unit(u)
-        n = u.shape[0]
-        self.unknown_from = np.full(n, self.N)
-        L = self.L
-        every = np.arange(1, L + 1)
-        if all_steps:
-            wanted = [every] * self.N
-            last = self.N - 1 if through is None else through
-        else:
-            any_t = self.active.any(axis=2)                      # (N, L)
-            wanted = [1 + np.flatnonzero(a) for a in any_t]
-            last = max((j for j in range(self.N) if any_t[j].any()), default=-1)
-        followed = np.ones(n, dtype=bool)
-        for j in range(last + 1):
-            out = self.flow.outside_errors(e) & followed
-            if out.any():
-                self.unknown_from[out] = j
-                followed = followed & ~out
-                e = np.where(followed[:, None], e, 0.0)     # keep the network's inputs sane
-            steps = wanted[j]
-            ends_at_l = steps.size > 0 and steps[-1] == L
-            at = steps if ends_at_l else np.append(steps, L)
-            E = self.flow.push_at(e, d, self.sc.controls[j], at)       # (K, n, de)
-            # one reduction instead of a boolean array of every value: a sum over a
-            # sample's errors is finite exactly when all of them are
-            with np.errstate(invalid="ignore", over="ignore"):
-                finite = np.isfinite(E.sum(axis=(0, 2)))
-            if not finite[followed].all():
-                raise EstimateInvalid("the flow model produced non-finite values", segment=j,
-                                      kind="non_finite")
-            E_steps = E if ends_at_l else E[:-1]
-            yield j, steps, self._positions(j, steps, E_steps) if positions else None, \
-                E_steps, followed
-            e = E[-1]
-
-    def _positions(self, j: int, steps: np.ndarray, E: np.ndarray) -> np.ndarray:
-        """(S, n, p) float32 world positions of errors E (S, n, de) at segment j's steps."""
-        q = self.q_ref_f32[j * self.L + steps]
-        return self.system.position_from_error(E, q[:, None, :])[..., :self.pdim]
-
-    def set_reach(self, u: np.ndarray, widen: float, clearances: bool = False
-                  ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Activate the triples the hull of these samples' pushes, its reach radius widened
-        by ``widen``, may touch (the others have probability 0 for these samples). With
-        ``clearances``, also return :meth:`clearances` of ``u`` with its step counts, from
-        the same pushes (the pilot's: pushing it again to the last active segment cost a
-        plan of 20 segments a tenth of its check)."""
-        self.active[:] = False
-        kept: list[tuple] = []        # chain()'s tuples at the active steps, for clearances
-        if self.M:
-            gap = self._reference_gaps()                                # (N, L, M)
-            through = self._lookahead(gap, widen)
-            for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False,
-                                                   through=through):
-                if not followed.any():
-                    continue
-                self.active[j] = self._in_reach(gap[j], E, followed, widen)
-                steps = 1 + np.flatnonzero(self.active[j].any(axis=1))
-                if clearances and steps.size:  # only these steps: a segment's push is freed
-                    E_steps = E[steps - 1]
-                    kept.append((j, steps, self._positions(j, steps, E_steps), E_steps,
-                                 followed))
-        self._index_pairs()
-        if not clearances:
-            return None
-        return self._clearances(u.shape[0], iter(kept), steps=True)
-
-    #: the look-ahead's widening of the corners' reach (:meth:`_lookahead`)
-    LOOKAHEAD_WIDEN = 3.0
-
-    def _lookahead(self, gap: np.ndarray, widen: float) -> int:
-        """The last segment :meth:`set_reach` must push its samples through (-1: none).
-
-        The support's 2^D corners, pushed through the whole plan first (32 rows for the
-        car instead of 232), bound where the samples can reach: a segment past the last
-        one whose obstacles come within ``LOOKAHEAD_WIDEN`` x the corners' reach is not
-        pushed. Where every corner is followed the corners are the support's extremes (the
-        samples' reach equals theirs, to the last bit, on every benchmark plan); where some
-        left the flow model's domain (the car's 5-sigma heading corners do after its first
-        second) interior samples reached up to 1.44x as far as the followed corners (27
-        benchmark cases, 4 office routes, 3 pilots each); for a triple of a skipped segment
-        to be active one would have to reach ``LOOKAHEAD_WIDEN / widen`` = 2.5x as far. On
-        a long route beside walls or far obstacles only the first segment or two, before
-        the initial error has contracted, can reach anything: the rest costs the corners'
-        push. Where no corner is followed any more, every segment from there is pushed."""
-        corners = support_corners(self.unc.support_box()[0].size)
-        if corners.shape[0] == 0 or self.N == 1:       # nothing to skip in one segment
-            return self.N - 1
-        last = -1
-        factor = max(self.LOOKAHEAD_WIDEN, widen)
-        for j, _, _, E, followed in self.chain(corners, all_steps=True, positions=False):
-            if not followed.any():
-                return self.N - 1
-            if self._in_reach(gap[j], E, followed, factor).any():
-                last = j
-        return last
-
-    def _in_reach(self, gap: np.ndarray, E: np.ndarray, followed: np.ndarray,
-                  widen: float) -> np.ndarray:
-        """(L, M) whether each obstacle's gap ``gap`` (L, M) at a segment's steps is within
-        the reach radius of the followed samples' errors E (L, n, de), widened by ``widen``."""
-        e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
-        return gap < widen * reach_radius(e_pos).astype(np.float64)[:, None]
-
-    def _reference_gaps(self) -> np.ndarray:
-        """(N, L, M) distance from the reference position at each step to each inflated
-        obstacle: the circles' surfaces, and a lower bound for the grid (never more than
-        the true distance, so the pre-filter never drops a reachable step)."""
-        p_ref = self.q_ref[1:, :self.pdim].reshape(self.N, self.L, self.pdim)
-        gap = np.empty((self.N, self.L, self.M))
-        if self.Mc:
-            gap[..., :self.Mc] = (center_distances(p_ref, self.centers)
-                                  - self.r[..., :self.Mc])
-        if self.grid is not None:
-            gap[..., self.Mc] = self.grid.distance_lower_bound(p_ref) - self.r_grid
-        return gap
-
-    def _pairs(self, j: int, steps: np.ndarray, pos: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Active (step row, circle) pairs of segment j and their squared distances (P, n)."""
-        if self.Mc == 0:
-            none = np.zeros(0, dtype=np.int64)
-            return none, none, np.zeros((0, pos.shape[1]), dtype=np.float32)
-        t_idx, o_idx = np.nonzero(self.active[j][steps - 1, :self.Mc])
-        diff = pos[t_idx] - self.c32[o_idx][:, None, :]
-        return t_idx, o_idx, np.einsum("pnk,pnk->pn", diff, diff)
-
-    def clearances(self, u: np.ndarray, steps: bool = False
-                   ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-        """(n, P) least signed distance of each sample to the (inflated) obstacle of each
-        active (segment, obstacle) pair (``pairs``, :meth:`column`) over the pair's active
-        steps; +inf where the sample is not followed. Only the active pairs have columns:
-        a world of far obstacles costs no memory or time here. With ``steps``, also the
-        (n,) number of (step, obstacle) pairs each sample is inside the inflated obstacles,
-        the plan risk's count (:meth:`hits`' first array summed), from the same pushes."""
-        if len(self.pairs) == 0 or u.shape[0] == 0:
-            out = np.full((u.shape[0], len(self.pairs)), np.inf)
-            return (out, np.zeros(u.shape[0])) if steps else out
-        return self._clearances(u.shape[0], self.chain(u), steps)
-
-    def _clearances(self, n: int, pushes: Iterator[tuple], steps: bool = False
-                    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-        """:meth:`clearances` of n samples from their pushes (:meth:`chain`'s tuples)."""
-        out = np.full((n, len(self.pairs)), np.inf)
-        inside = np.zeros(n)
-        for j, at, pos, _, followed in pushes:
-            if self.grid is not None and self._column[j, self.Mc] >= 0:
-                out[:, self._column[j, self.Mc]] = self._grid_clearance(j, at, pos, followed,
-                                                                        inside)
-            t_idx, o_idx, d2 = self._pairs(j, at, pos)
-            if t_idx.size == 0:
-                continue
-            step_col = at[t_idx] - 1                           # each pair's step column
-            if steps:       # the predicate of hits(), on the same float32 distances
-                hit = d2 < self.r2[j][step_col, o_idx][:, None]
-                inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
-            dist = np.sqrt(d2) - self.r[j][step_col, o_idx][:, None]
-            dist[:, ~followed] = np.inf
-            order = np.argsort(o_idx, kind="stable")           # group the pairs by obstacle
-            cols, starts = np.unique(o_idx[order], return_index=True)
-            out[:, self._column[j, cols]] = np.minimum.reduceat(dist[order], starts, axis=0).T
-        return (out, inside) if steps else out
-
-    def hits(self, u: np.ndarray, resimulate: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(inflated, nominal): each (n, N, L), the number of obstacles each sample is
-        inside per step, with the obstacles inflated by the model margin and as given (the
-        same array when the margin is zero); 0 for samples not followed, which
-        ``self.unknown_from`` tells. ``resimulate=False``: the flow model's counts only
-        (no re-simulation of the inflated hits, :meth:`_resimulate`)."""
-        out = np.zeros((u.shape[0], self.N, self.L), dtype=np.float32)
-        nominal = out if self.r2_nominal is None else np.zeros_like(out)
-        if self.M == 0:
-            self.unknown_from = np.full(u.shape[0], self.N)
-            return out, nominal
-        # samples at some step between the shrunk and the inflated obstacle (re-simulated)
-        between = np.zeros(u.shape[0], dtype=bool) if self.exact is not None else None
-        for j, steps, pos, _, followed in self.chain(u):
-            if self.grid is not None:
-                self._grid_hits(j, steps, pos, followed, out, nominal, between)
-            t_idx, o_idx, d2 = self._pairs(j, steps, pos)
-            if t_idx.size == 0:
-                continue
-            # the pairs come grouped by step (row-major nonzero): one sum per step
-            rows, starts = np.unique(t_idx, return_index=True)
-            step_col = steps[t_idx] - 1                        # each pair's step column
-            r2 = self.r2[j][step_col, o_idx]
-
-            one_each = rows.size == t_idx.size           # one obstacle per step: no sum
-
-            def count(inside: np.ndarray) -> np.ndarray:
-                inside[:, ~followed] = False
-                inside = inside.astype(np.float32)
-                return (inside if one_each else np.add.reduceat(inside, starts, axis=0)).T
-
-            inflated = d2 < r2[:, None]
-            if between is not None:
-                between |= (inflated & (d2 >= self.r2_deflated[j][step_col, o_idx][:, None])
-                            ).any(axis=0) & followed
-            out[:, j, steps[rows] - 1] += count(inflated)
-            if self.r2_nominal is not None:
-                nominal[:, j, steps[rows] - 1] += count(d2 < self.r2_nominal[o_idx][:, None])
-        if between is not None and resimulate:
-            self._resimulate(u, out, nominal, np.flatnonzero(between))
-        return out, nominal
-
-    def _resimulate(self, u: np.ndarray, out: np.ndarray, nominal: np.ndarray,
-                    rows: np.ndarray) -> None:
-        """Nominal counts from the true closed loop for the samples ``rows``, those at some
-        step between an obstacle shrunk by the margin and the inflated one (multi-fidelity:
-        the network screens, the model decides).
-
-        The margin bounds the flow model's position error (a calibrated quantile), so a
-        position clear of an inflated obstacle is clear of it on the true loop too, and one
-        inside the shrunk obstacle is inside it there: only a sample between the two at
-        some step can change its nominal count. Near a rare event the network's
-        millimetres move the point estimate by tens of percent; the true loop does not.
-        A trajectory's steps are centimetres apart, so most of the samples that enter an
-        obstacle have no step in the few millimetres between (the same margin the bound
-        already rests on decides them). These samples' bound counts become at least their
-        true counts, so every point estimate stays at most its bound. Segments the flow
-        model could not follow stay unknown (their mass is bounded apart)."""
-        if rows.size == 0:
-            return
-        exact, _ = self.exact.hits(u[rows])
-        unknown = np.arange(self.N)[None, :] >= self.unknown_from[rows][:, None]
-        exact[unknown] = 0.0
-        nominal[rows] = exact
-        out[rows] = np.maximum(out[rows], exact)
-        self.resimulated += rows.size
-
-    def worker_copy(self) -> "PlanGeometry":
-        """A copy for another thread: the arrays of the plan are shared (read only while
-        samples are counted), the per-call state (``unknown_from``, ``resimulated``, the
-        true loop's) is its own."""
-        out = copy.copy(self)
-        out.resimulated = 0
-        if self.exact is not None:
-            out.exact = copy.copy(self.exact)
-        return out
-
-    def _grid_rows(self, j: int, steps: np.ndarray) -> np.ndarray:
-        """Rows of ``steps`` (segment j's pushed steps) at which the grid is active."""
-        return np.flatnonzero(self.active[j, steps - 1, self.Mc])
-
-    def _grid_hits(self, j: int, steps: np.ndarray, pos: np.ndarray, followed: np.ndarray,
-                   out: np.ndarray, nominal: np.ndarray, between: np.ndarray | None) -> None:
-        """Add the grid's 0/1 to ``out`` (inflated) and ``nominal`` at the active steps;
-        mark in ``between`` the samples whose footprint, shrunk by the margin, is clear
-        where the inflated one collides (:meth:`_resimulate`)."""
-        rows = self._grid_rows(j, steps)
-        if rows.size == 0:
-            return
-        p = pos[rows]                                                  # (S, n, pdim)
-        cols = steps[rows] - 1
-        r = self.r_grid[j, cols][:, None]
-        hit = self.grid.collides(p, r) & followed
-        out[:, j, cols] += hit.T
-        if nominal is not out:
-            nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius)
-                                    & followed).T
-        if between is not None and hit.any():
-            shrunk = np.maximum(2.0 * self.sc.footprint_radius - r, 0.0)
-            between |= (hit & ~self.grid.collides(p, shrunk)).any(axis=0)
-
-    def _grid_clearance(self, j: int, steps: np.ndarray, pos: np.ndarray,
-                        followed: np.ndarray, inside: np.ndarray) -> np.ndarray:
-        """(n,) least clearance to the inflated grid over segment j's active steps, negative
-        exactly for the samples :meth:`collides` counts (the proposal's hits); +inf where
-        the grid is not active or the sample not followed. Adds the steps each followed
-        sample is inside to ``inside``."""
-        rows = self._grid_rows(j, steps)
-        if rows.size == 0:
-            return np.full(pos.shape[1], np.inf)
-        p = pos[rows]
-        r = self.r_grid[j, steps[rows] - 1][:, None]
-        c = self.grid.clearance(p) - r
-        hit = self.grid.collides(p, r)
-        inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
-        c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
-        return np.where(followed, c, np.inf)
 
 
 def tally_workers(chunks: int) -> int:
@@ -426,12 +50,6 @@ def tally_workers(chunks: int) -> int:
     affinity = getattr(os, "sched_getaffinity", None)
     cores = len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
     return max(1, min(chunks, cores))
-
-
-def support_corners(D: int) -> np.ndarray:
-    """The 2^D corners of the unit cube of the support (none beyond 12 dimensions): random
-    samples of the support miss its faces, where the farthest reach is."""
-    return np.array(list(product((0.0, 1.0), repeat=D))) if D <= 12 else np.zeros((0, D))
 
 
 class Tallies:
@@ -707,7 +325,7 @@ class ImportanceEstimator(TrajectoryEstimator):
             tally.set_count(seen_u.shape[0])
             self._fill(sc, geo, result, tally, t0)
             return
-        stages: list[tuple[int, Any]] = [(seen_u.shape[0], _Uniform())]
+        stages: list[tuple[int, Any]] = [(seen_u.shape[0], Uniform())]
         # rho_0 and every stage's density at the seen samples, extended as samples come
         dens, pdfs = unc.unit_density(seen_u), [np.ones(seen_u.shape[0])]
         found: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -718,7 +336,7 @@ class ImportanceEstimator(TrajectoryEstimator):
             comps = self._components(seen_u, seen_c, geo.pairs, weight, spacing, fitted=r > 0,
                                      near_share=self.NEAR_SHARE[min(r, 1)], found=found,
                                      unc=unc)
-            stage = _Proposal(unc, comps, self.DEFENSIVE)
+            stage = Proposal(unc, comps, self.DEFENSIVE)
             u = stage.draw(n_r, rng)
             pdfs = [np.concatenate([p, b.pdf(u)]) for p, (_, b) in zip(pdfs, stages)]
             stages.append((n_r, stage))
@@ -731,7 +349,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         self._coordinate_search(geo, seen_u, seen_c, weight, found)
         comps = self._components(seen_u, seen_c, geo.pairs, weight, spacing, fitted=True,
                                  near_share=self.NEAR_SHARE[1], found=found, unc=unc)
-        proposal = _Proposal(unc, comps, self.DEFENSIVE)
+        proposal = Proposal(unc, comps, self.DEFENSIVE)
         n_final = self._final_size(seen_u.shape[0], seen_k, weight, max(n_final, 1),
                                    sc.threshold)
         self._tally(geo, iter([(proposal.draw(n_final, rng), proposal.weights)]), tally)
@@ -827,17 +445,17 @@ class ImportanceEstimator(TrajectoryEstimator):
         cut); a uniform disturbance's becomes nearly flat), so the weights stay bounded."""
         if free is None or not free.any():
             return comp
-        if isinstance(comp, _BoxMixture):
+        if isinstance(comp, BoxMixture):
             lo, hi = comp.lo.copy(), comp.hi.copy()
             lo[:, free], hi[:, free] = 0.0, 1.0
-            return _BoxMixture(lo, hi)
-        if isinstance(comp, _Blend):
-            return _Blend(*((sh, self._free(c, free, unc)) for sh, c in comp.parts))
+            return BoxMixture(lo, hi)
+        if isinstance(comp, Blend):
+            return Blend(*((sh, self._free(c, free, unc)) for sh, c in comp.parts))
         spread = _unit_spread(unc, free.size)
         mean, sd = comp.mean.copy(), comp.sd.copy()
         mean[free] = 0.5
         sd[free] = np.maximum(sd[free], self.FREE_INFLATE * spread[free])
-        return _TruncatedNormal(mean, sd)
+        return TruncatedNormal(mean, sd)
 
     def _dense(self, points: np.ndarray, unc: InitialUncertainty) -> np.ndarray:
         """The colliding ``points`` whose density is within ``KEEP`` of the densest one's:
@@ -847,11 +465,11 @@ class ImportanceEstimator(TrajectoryEstimator):
         log_d = np.log(np.maximum(unc.unit_density(points), 1e-300))
         return points[log_d >= log_d.max() - math.log(self.KEEP)]
 
-    def _wide(self, comp: "_TruncatedNormal", unc: InitialUncertainty) -> "_TruncatedNormal":
+    def _wide(self, comp: "TruncatedNormal", unc: InitialUncertainty) -> "TruncatedNormal":
         """``comp`` with at least ``FREE_INFLATE`` times the distribution's spread in every
         coordinate (same centre)."""
-        return _TruncatedNormal(comp.mean, np.maximum(comp.sd, self.FREE_INFLATE
-                                                      * _unit_spread(unc, comp.mean.size)))
+        return TruncatedNormal(comp.mean, np.maximum(comp.sd, self.FREE_INFLATE
+                                                     * _unit_spread(unc, comp.mean.size)))
 
     def _components(self, u: np.ndarray, clear: np.ndarray, pairs: np.ndarray,
                     weight: np.ndarray, spacing: float, *, fitted: bool, near_share: float,
@@ -873,12 +491,12 @@ class ImportanceEstimator(TrajectoryEstimator):
                 wts = weight[hit] / weight[hit].sum()
                 mean = wts @ u[hit]
                 sd = np.sqrt(wts @ (u[hit] - mean) ** 2)
-                comp: Any = _TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
-                                                              self.MARGINS[0] * spacing))
-                comp = _Blend(((1.0 - self.WIDE), comp), (self.WIDE, self._wide(comp, unc)))
+                comp: Any = TruncatedNormal(mean, np.maximum(self.INFLATE * sd,
+                                                             self.MARGINS[0] * spacing))
+                comp = Blend(((1.0 - self.WIDE), comp), (self.WIDE, self._wide(comp, unc)))
             else:
                 margins = self.MARGINS if fitted else self.MARGINS[:1]
-                comp = _BoxMixture(*_boxes(self._dense(np.concatenate(
+                comp = BoxMixture(*_boxes(self._dense(np.concatenate(
                     [u[hit], found[(j, i)][1]]), unc), [f * spacing for f in margins]))
             comp = self._free(comp, found[(j, i)][0], unc)
             hit_comps.append((value, comp))
@@ -886,7 +504,7 @@ class ImportanceEstimator(TrajectoryEstimator):
         near_comps = []
         for _, c in near[:self.NEAR_MISSES]:
             closest = u[np.argsort(c)[:self.elite]]
-            near_comps.append(_BoxMixture(*_boxes(closest, [f * spacing for f in self.MARGINS])))
+            near_comps.append(BoxMixture(*_boxes(closest, [f * spacing for f in self.MARGINS])))
         out: list[tuple[float, Any]] = []
         hit_total = 1.0 - (near_share if near_comps else 0.0)
         if hit_comps:
@@ -933,119 +551,4 @@ def _reached_pairs(pairs: np.ndarray, clear: np.ndarray
     for col in np.flatnonzero(np.isfinite(clear).any(axis=0)):
         yield int(pairs[col, 0]), int(pairs[col, 1]), int(col), clear[:, col]
 
-
-class _Uniform:
-    """The pilot's proposal: uniform over the unit cube."""
-
-    @staticmethod
-    def pdf(u: np.ndarray) -> np.ndarray:
-        return np.ones(u.shape[0])
-
-
-class _Proposal:
-    """A mixture proposal: the defensive share (the distribution itself and uniform, half
-    each) and the given (share, component) pairs scaled to the rest; draws samples and weighs
-    them (rho_0 / q)."""
-
-    def __init__(self, unc, components: list[tuple[float, Any]], defensive: float):
-        self.unc = unc
-        self.components = [c for _, c in components]
-        share = defensive if components else 1.0
-        self.shares = np.array([share / 2, share / 2]
-                               + [(1 - share) * f for f, _ in components])
-
-    def pdf(self, u: np.ndarray, density: np.ndarray | None = None) -> np.ndarray:
-        """The proposal's density at ``u``; ``density``: rho_0 there, if known."""
-        rho = self.unc.unit_density(u) if density is None else density
-        q = self.shares[0] * rho + self.shares[1]
-        for sh, comp in zip(self.shares[2:], self.components):
-            q = q + sh * comp.pdf(u)
-        return q
-
-    def weights(self, u: np.ndarray) -> np.ndarray:
-        """rho_0 / q at samples ``u`` drawn from this proposal."""
-        rho = self.unc.unit_density(u)
-        return rho / self.pdf(u, rho)
-
-    def draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n samples (their :meth:`weights` are computed apart, chunk by chunk)."""
-        counts = np.floor(self.shares * n).astype(int)
-        counts[np.argmax(self.shares)] += n - counts.sum()        # exactly n in all
-        D = self.unc.support_box()[0].size
-        parts = [self.unc.sample_unit(counts[0], rng), rng.uniform(size=(counts[1], D))]
-        for k, comp in zip(counts[2:], self.components):
-            parts.append(comp.place(rng.uniform(size=k), rng.uniform(size=(k, D))))
-        return np.concatenate(parts)
-
-
-@dataclass(frozen=True)
-class _BoxMixture:
-    """Equal-weight mixture of uniform boxes [lo_k, hi_k] in the unit cube."""
-
-    lo: np.ndarray
-    hi: np.ndarray
-
-    def draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n random points (uniform over the cube when there are no boxes)."""
-        if self.lo.shape[0] == 0:
-            return rng.uniform(size=(n, self.lo.shape[1]))
-        k = rng.integers(0, self.lo.shape[0], size=n)
-        return rng.uniform(self.lo[k], self.hi[k])
-
-    def place(self, pick: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Points from unit-cube points: ``pick`` in [0, 1) chooses the box, ``s`` the spot."""
-        k = np.minimum((pick * self.lo.shape[0]).astype(int), self.lo.shape[0] - 1)
-        return self.lo[k] + (self.hi[k] - self.lo[k]) * s
-
-    def pdf(self, u: np.ndarray) -> np.ndarray:
-        if self.lo.shape[0] == 0:
-            return np.ones(u.shape[0])
-        inb = np.all((u[:, None, :] >= self.lo) & (u[:, None, :] <= self.hi), axis=2)
-        return (inb / np.prod(self.hi - self.lo, axis=1)).mean(axis=1)
-
-
-class _Blend:
-    """A mixture of components with fixed shares: ``pick`` chooses the part and is
-    rescaled to [0, 1) for it (a box mixture picks its box with it)."""
-
-    def __init__(self, *parts: tuple[float, Any]):
-        self.parts = parts
-        self.cum = np.cumsum([sh for sh, _ in parts])
-
-    def place(self, pick: np.ndarray, s: np.ndarray) -> np.ndarray:
-        k = np.minimum(np.searchsorted(self.cum, pick, side="right"), len(self.parts) - 1)
-        lo = np.concatenate([[0.0], self.cum])[k]
-        sub = np.clip((pick - lo) / np.asarray([sh for sh, _ in self.parts])[k], 0.0,
-                      np.nextafter(1.0, 0.0))
-        out = np.empty_like(s)
-        for i, (_, comp) in enumerate(self.parts):
-            m = k == i
-            if m.any():
-                out[m] = comp.place(sub[m], s[m])
-        return out
-
-    def pdf(self, u: np.ndarray) -> np.ndarray:
-        return sum(sh * comp.pdf(u) for sh, comp in self.parts)
-
-
-@dataclass(frozen=True)
-class _TruncatedNormal:
-    """Product of normals N(mean_k, sd_k^2) truncated to [0, 1], one per coordinate."""
-
-    mean: np.ndarray
-    sd: np.ndarray
-
-    def _cdf_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return ndtr(-self.mean / self.sd), ndtr((1 - self.mean) / self.sd)
-
-    def place(self, pick: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Points from unit-cube points ``s`` by the inverse CDF (``pick`` unused)."""
-        a, b = self._cdf_bounds()
-        return np.clip(self.mean + self.sd * ndtri(a + (b - a) * s), 0.0, 1.0)
-
-    def pdf(self, u: np.ndarray) -> np.ndarray:
-        a, b = self._cdf_bounds()
-        z = (u - self.mean) / self.sd
-        return np.exp(np.sum(-0.5 * z**2 - np.log(self.sd * (b - a)), axis=1)
-                      - 0.5 * self.mean.size * math.log(2 * math.pi))
 
