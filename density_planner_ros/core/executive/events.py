@@ -10,7 +10,7 @@ graph it is a ``density_planner_msgs/SimEvent`` on ``/sim_events``
 
 :func:`event_from_msg` and :func:`status_to_dict` read messages by attribute only, so
 they work on the installed message classes and on the dynamic objects mcap_ros2 decodes
-from a bag's own schemas (``analysis/bag_eval.py``).
+from a bag's own schemas (``analysis/bag_eval/reading.py``).
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """Reading nav_msgs/Odometry-shaped objects without ROS: heading, uncertainty and frames.
 
 The nodes (``nodes/conversions.py``) and the ROS-free bag evaluation
-(``analysis/bag_eval.py``, messages decoded by mcap-ros2-support) read the same fields, so
-both use these functions: a covariance the node refuses is refused offline too.
+(``analysis/bag_eval/reading.py``, messages decoded by mcap-ros2-support) read the same
+fields, so both use these functions: a covariance the node refuses is refused offline too.
 Only attribute access is used (``msg.pose.pose.orientation``, ``msg.pose.covariance``,
 ``msg.twist.covariance``), never a ROS type. The frame helpers put ``/odom`` (frame
 ``odom``) into ``map`` through a bag's or the graph's ``/tf_static`` (REP 105).

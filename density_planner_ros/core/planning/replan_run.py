@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
@@ -16,11 +16,19 @@ from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.risk.result import RiskResult, SegmentRisk
 from density_planner_ros.core.world.scenario import build_scenario
+from density_planner_ros.core.model.config import SystemConfig
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
-from density_planner_ros.core.planning.replan_settings import ReplannerSettings
+from density_planner_ros.core.planning.replan_settings import Checker, PlanFn, ReplannerSettings
 
-if TYPE_CHECKING:     # the run's owner; algorithm1 imports this module
-    from density_planner_ros.core.planning.algorithm1 import Replanner
+
+class Owner(Protocol):
+    """What a run uses of its :class:`~.algorithm1.Replanner`: the system, the settings and
+    the two callables (read at each call: a caller may swap ``plan`` between runs)."""
+
+    config: SystemConfig
+    settings: ReplannerSettings
+    check: Checker
+    plan: PlanFn
 
 
 class BudgetExhausted(Exception):
@@ -70,7 +78,7 @@ class Repair:
 class RunState:
     """State of one :meth:`Replanner.run` call: budgets, counters, the verified prefix."""
 
-    def __init__(self, owner: Replanner, goal_pos: np.ndarray,
+    def __init__(self, owner: Owner, goal_pos: np.ndarray,
                  obstacles: tuple[Obstacle, ...], unc: InitialUncertainty, n_seg: int, L: int):
         self.o = owner
         self.goal = goal_pos
