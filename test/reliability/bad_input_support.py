@@ -1,7 +1,7 @@
 """Helpers of the bad-input, property and file tests (test/reliability/test_bad_input.py,
 test_property.py, test_files.py): an in-process risk_estimator, message builders, a
 test-side rclpy node for the DDS tests and *independent* validity predicates (written
-from the message definitions and config/car.yaml, not from the node's own checks).
+from the message definitions and config/robots/car.yaml, not from the node's own checks).
 
 ROS domains: 60 in-process node (bad input), 61 risk_estimator process over DDS, 62
 in-process node (property tests), 63 checkpoint processes, 64 replay processes.
@@ -17,7 +17,7 @@ from ros_probe import Probe  # noqa: F401  (test/ros_probe.py, re-exported for t
 
 DOMAIN_BAD_INPUT, DOMAIN_DDS, DOMAIN_PROPERTY, DOMAIN_CHECKPOINT, DOMAIN_REPLAY = 60, 61, 62, 63, 64
 
-# config/car.yaml, written out here so the predicates do not share the node's code
+# config/robots/car.yaml, written out here so the predicates do not share the node's code
 CAR_DT = 0.02
 CAR_HORIZON = 50
 CAR_U_LOW, CAR_U_HIGH = (0.0, -1.0), (2.0, 1.0)
