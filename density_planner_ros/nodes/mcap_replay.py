@@ -46,8 +46,9 @@ for bags of :mod:`.mcap_recorder` and of rosbag2 (``ros2 bag record -s mcap``: g
   message (latched topics stay available; negative: until SIGINT).
 
 The flags of earlier versions stay as aliases: ``--start`` = ``--start-offset``,
-``--duration`` = ``--playback-duration``. The flags, their checks and the names above
-(``MAX_SECONDS``, ``namespace_mover``, ...) are :mod:`.replay_options`'.
+``--duration`` = ``--playback-duration``. The flags are :mod:`.replay_arguments`', their
+checks and the names above (``MAX_SECONDS``, ``namespace_mover``, ...)
+:mod:`.replay_options`'.
 
 Topics whose message type is not installed are skipped with a warning (rclpy needs the
 type support to publish). A cut-short or corrupted file is replayed as far as it is
@@ -68,9 +69,10 @@ from typing import Any, Iterator, Sequence
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.reader import BagReader, RawMessage, TopicInfo
-from density_planner_ros.nodes.replay_options import (ReplayOptions, ReplayStats, add_arguments,
-                                                      namespace_mover, options_from_args,
-                                                      resolve_bag, split_ros_args, stats_text)
+from density_planner_ros.nodes.replay_arguments import add_arguments
+from density_planner_ros.nodes.replay_options import (ReplayOptions, ReplayStats, namespace_mover,
+                                                      options_from_args, resolve_bag,
+                                                      split_ros_args, stats_text)
 
 
 class Replayer:
