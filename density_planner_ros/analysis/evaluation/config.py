@@ -20,7 +20,9 @@ from density_planner_ros.resources import share_path
 METHODS = ("original", "d=0.1", "d=0.2", "d=1.0", "reach", "ours")
 #: the environment family of config/evaluation.yaml's system sections as written
 DEFAULT_FAMILY = "passages"
+#: ``d=<m>``: the NLP with every obstacle inflated by m
 INFLATE = re.compile(r"^d=(\d+(\.\d*)?|\.\d+)$")
+#: ``dr=<m>``: Algorithm 1 with the distance test of m
 DISTANCE_REPLAN = re.compile(r"^dr=(\d+(\.\d*)?|\.\d+)$")
 
 

@@ -9,7 +9,9 @@
   drawn from the densities of :mod:`.proposals`;
 * :mod:`.stepwise` -- the paper's barycentric estimator (over the errors, and over the
   joint (error, disturbance) samples), nearest-neighbour
-  interpolation and the worst-case ``reach`` baseline: one term per step.
+  interpolation and the worst-case ``reach`` baseline: one term per step;
+* :mod:`.distance` -- not a risk estimator: the deterministic distance test of the
+  evaluation's distance-based re-planning, in the same interface.
 
 Estimators are selected by name (:data:`ESTIMATORS`, :func:`make_estimator`).
 """
