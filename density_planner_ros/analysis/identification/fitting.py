@@ -165,6 +165,27 @@ def _torch_step(e: Any, u_ref: Any, corr: Any, dt: float) -> Any:
                         torch.remainder(dth + math.pi, 2 * math.pi) - math.pi], dim=1)
 
 
+def _controller_modules(settings: FitSettings) -> tuple[Any, Any]:
+    """The controller's MLP (its last layer zero: the fit starts at the nominal controller)
+    and its bilinear correction (zero), in float64, drawn from torch's generator."""
+    import torch  # heavy optional dependency: only the fit trains
+    from torch import nn
+    mods: list[nn.Module] = []
+    width = 5
+    for _ in range(settings.layers):
+        mods += [nn.Linear(width, settings.hidden), nn.Tanh()]
+        width = settings.hidden
+    mods.append(nn.Linear(width, 2))
+    net = nn.Sequential(*mods).double()
+    with torch.no_grad():
+        net[-1].weight.zero_()
+        net[-1].bias.zero_()
+    bilinear = nn.Linear(9, 2, bias=False).double()
+    with torch.no_grad():
+        bilinear.weight.zero_()
+    return net, bilinear
+
+
 def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSettings,
                    progress: bool = True) -> tuple[ControllerWeights, dict[str, Any]]:
     """Train the controller MLP on windows of ``runs`` (module doc)."""
@@ -180,19 +201,7 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     in_mean = np.concatenate([np.zeros(3), (lo + hi) / 2])
     in_std = np.concatenate([e_scale, (hi - lo) / 2 / math.sqrt(3)])
     out_scale = np.array([1.0, 1.0])
-    mods: list[nn.Module] = []
-    width = 5
-    for _ in range(settings.layers):
-        mods += [nn.Linear(width, settings.hidden), nn.Tanh()]
-        width = settings.hidden
-    mods.append(nn.Linear(width, 2))
-    net = nn.Sequential(*mods).double()
-    with torch.no_grad():
-        net[-1].weight.zero_()
-        net[-1].bias.zero_()
-    bilinear = nn.Linear(9, 2, bias=False).double()
-    with torch.no_grad():
-        bilinear.weight.zero_()
+    net, bilinear = _controller_modules(settings)
     mean_t, std_t = torch.tensor(in_mean), torch.tensor(in_std)
     scale_t = torch.tensor(out_scale)
     inv = torch.tensor(1.0 / e_scale)
