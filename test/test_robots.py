@@ -133,7 +133,7 @@ def test_the_pure_pursuit_robot_file_builds_its_closed_loop():
     q_ref = np.array([3.0, -2.0, 0.7])
     q, c = system.state_from_error(e0, q_ref), system.controller_state(e0, u)
     for _ in range(50):
-        q, c = system.closed_loop_step(q, c, q_ref, u, d)
+        q, c, _ = system.closed_loop_step(q, c, q_ref, u, d)
         q_ref = system.euler_step(q_ref, u)
     np.testing.assert_allclose(system.error(q, q_ref), es[-1, :, :3], atol=1e-9)
     np.testing.assert_allclose(c - u, es[-1, :, 3:], atol=1e-9)

@@ -226,17 +226,24 @@ def settings_table(fields: Sequence[SettingField]) -> str:
 
 #: the parameters every node declares with :func:`declare_system` /
 #: :func:`declare_diagnostics_period`, as table rows
-SYSTEM_FIELD = SettingField("system", (), str, "car", "Robot model: selects "
-                            "config/<system>.yaml, the checkpoint and the state/control "
-                            "layout", choices=tuple(SYSTEMS), read_only=True)
+SYSTEM_FIELD = SettingField("system", (), str, "car", "Shipped robot, the older spelling "
+                            "of robot (used where robot is empty)", choices=tuple(SYSTEMS),
+                            read_only=True)
+ROBOT_FIELD = SettingField("robot", (), str, "", "Robot: a name of config/robots/ or a robot "
+                           "file (docs/robots.md); selects the kinematics, controller, "
+                           "checkpoint and state/control layout; empty: system",
+                           read_only=True)
 DIAGNOSTICS_FIELD = SettingField("diagnostics_period", (), float, 1.0, "Publish /diagnostics "
                                  "this often [s]; 0 = never", 0.0, 3600.0, read_only=True)
 
 
 def declare_system(node: Node) -> str:
-    f = SYSTEM_FIELD
-    return declare(node, f.name, f.default, f.description, choices=f.choices,
-                   read_only=f.read_only)
+    """Declare ``robot`` and its alias ``system``; the robot the node runs (a name of
+    config/robots/ or a robot file: load it with ``load_system_config``)."""
+    f, r = SYSTEM_FIELD, ROBOT_FIELD
+    system = declare(node, f.name, f.default, f.description, choices=f.choices,
+                     read_only=f.read_only)
+    return declare(node, r.name, r.default, r.description, read_only=r.read_only) or system
 
 
 def declare_diagnostics_period(node: Node) -> float:

@@ -43,8 +43,8 @@ from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
-                                              declare_settings, follow_parameters, publisher,
-                                              qos_of, run_node)
+                                              declare_settings, declare_system,
+                                              follow_parameters, publisher, qos_of, run_node)
 from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
@@ -56,6 +56,7 @@ POSE_TYPES = {"pose_with_covariance": PoseWithCovarianceStamped, "odometry": Odo
 class PathMonitorNode(Node):
     def __init__(self) -> None:
         super().__init__("path_monitor")
+        robot = declare_system(self)
         declare_risk_model(self)
         self.settings = declare_settings(self, PathMonitorSettings())
         self.path_topic = declare(self, "path_topic", ifc.NAV2_PLAN.name, "nav_msgs/Path "
@@ -76,7 +77,8 @@ class PathMonitorNode(Node):
         self.diagnostics_period = declare_diagnostics_period(self)
         follow_parameters(self)
 
-        self.config = load_system_config("car")
+        self.config = load_system_config(robot)
+        self.system_name = self.config.system
         self.flow, self.estimator = make_risk_model(self, self.config)
         self.monitor = PathMonitor(self.config, self.settings, self.estimator, self.flow,
                                    self.threshold)

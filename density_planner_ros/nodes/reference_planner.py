@@ -92,6 +92,7 @@ class ReferencePlannerNode(Node):
         follow_parameters(self, {"goal_tolerance": "default_tolerance"})
 
         self.config = load_system_config(self.system_name)
+        self.system_name = self.config.system
         self._planners: dict[float, ReferencePlanner] = {}
         self.world: World | None = None
         self.world_problem: str | None = None    # why the latest /scenario is unusable

@@ -91,6 +91,7 @@ class ReplannerNode(Node):
         settings = declare_settings(self, RecedingHorizonSettings())
         self.diagnostics_period = declare_diagnostics_period(self)
         self.config = load_system_config(self.system_name)
+        self.system_name = self.config.system
         self.tracker = TrackingSystem(self.config)
 
         self.stop = threading.Event()

@@ -84,7 +84,7 @@ from nav_msgs.msg import Odometry
 class RiskEstimatorNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("risk_estimator")
-        self.system_name = declare_system(self)
+        self.robot = self.system_name = declare_system(self)
         declare_risk_model(self)
         self.report_on_topic = declare(self, "report_on_topic", True, "Check every "
                                        "/reference_trajectory and publish /risk_report")
@@ -143,7 +143,8 @@ class RiskEstimatorNode(LifecycleNode):
         failure log one line and stay unconfigured."""
         t0 = time.perf_counter()
         try:
-            self.config = load_system_config(self.system_name)
+            self.config = load_system_config(self.robot)
+            self.system_name = self.config.system
             self.system = TrackingSystem(self.config)
             self.flow, self.estimator = make_risk_model(self, self.config)
             self._warm_up()

@@ -87,6 +87,7 @@ class Simulator(Node):
 
         self.config = load_system_config(self.system_name)
         path = self.node_settings.world or default_world_path(self.system_name)
+        self.system_name = self.config.system
         self.world = load_world(path, self.config)
 
         # simulated time [ns]: the wall clock at start-up + the session's simulated seconds

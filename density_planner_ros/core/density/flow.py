@@ -117,8 +117,9 @@ class NetworkFlow:
             return cls(load_checkpoint(Path(path), config), config)
         file = config.checkpoint_path(arch)
         if file is None:
-            from density_planner_ros.resources import share_path
-            file = share_path("models", checkpoint_file(config.system, arch))
+            raise ConfigError(f"the {config.system} robot file names no {arch} network "
+                              f"(network.{arch}): use the exact flow, or train one and name "
+                              f"its checkpoint there")
         model = load_checkpoint(file, config)
         shape = config.network.get(arch)
         if shape is not None:

@@ -122,8 +122,8 @@ class PathMonitor:
 
     def __init__(self, config: SystemConfig, settings: PathMonitorSettings, estimator: Any,
                  flow: Any, threshold: float):
-        if config.system != "car":
-            raise ConfigError(f"the path monitor follows nav_msgs/Path with the car model; "
+        if not config.planar:
+            raise ConfigError(f"the path monitor follows nav_msgs/Path with a planar robot; "
                               f"the {config.system} has no planar path to follow")
         self.config, self.settings = config, settings
         self.estimator, self.flow, self.threshold = estimator, flow, float(threshold)

@@ -173,6 +173,8 @@ class SimSession:
         self.estimate = Estimate(self._new_estimate_id(), world.start.copy(),
                                  self.uncertainty)                 # what everyone believes
         self.true_state = self.tracker.state_from_error(e0[0], world.start)
+        #: the controller's own state (None without one; set when the first plan starts)
+        self.controller_state: np.ndarray | None = None
         self.velocity = np.zeros(config.control_dim)
         self.path: list[np.ndarray] = [self.true_state.copy()]
         self.min_clearance = self._clearance(self.true_state)
@@ -379,9 +381,12 @@ class SimSession:
         plan = self.plan
         k, L = self.step, plan.steps_per_segment
         seg = min(k // L, plan.controls.shape[0] - 1)
-        u = self.tracker.controller(self.true_state, plan.states[k], plan.controls[seg],
-                                    self.disturbance)
-        self.true_state = self.tracker.euler_step(self.true_state, u)
+        if self.controller_state is None:        # the actuators of a lagged controller
+            self.controller_state = self.tracker.controller_state(self.initial_error,
+                                                                  plan.controls[seg])
+        self.true_state, self.controller_state, u = self.tracker.closed_loop_step(
+            self.true_state, self.controller_state, plan.states[k], plan.controls[seg],
+            self.disturbance)
         self.true_state[-1] = wrap_angle(self.true_state[-1])
         self.velocity = u
         self.step += 1
@@ -515,5 +520,5 @@ def noisy_estimate(config: SystemConfig, true_state: np.ndarray,
     est[1] = q[1] + s * e[0, 0] + c * e[0, 1]
     if config.state_dim == 4:
         est[2] = q[2] + e[0, 2]
-    est[-1] = wrap_angle(th + e[0, -1])
+    est[-1] = wrap_angle(th + e[0, config.state_dim - 1])   # the heading error
     return est

@@ -412,6 +412,19 @@ class SystemConfig:
             raise ConfigError(f"gains.actuator_lag {g['actuator_lag']:g} s must be at least "
                               f"dt {self.dt:g} s (an Euler step of a faster lag overshoots)")
 
+    def initial_std_of(self, value: Any) -> tuple[float, ...]:
+        """A scenario's or world's ``initial_std`` (None: the robot's default): one std per
+        error coordinate, or one per kinematic error coordinate, the controller's own state
+        then taking the robot's defaults (a scenario of the car runs on a robot whose
+        controller has an actuator lag)."""
+        if value is None:
+            return tuple(self.initial_std)
+        values = as_list(value, "initial_std")
+        kinematic = len(KINEMATICS[self.kinematics]["error"])
+        if len(values) == kinematic < self.error_dim:
+            values = values + list(self.initial_std[kinematic:])
+        return validated_vector("initial_std", values, self.error_dim, positive=True)
+
     def with_uncertainty(self, initial_std: Sequence[float] | None = None,
                          disturbance_bounds: Sequence[float] | None = None) -> "SystemConfig":
         """A copy with another default uncertainty (validated)."""

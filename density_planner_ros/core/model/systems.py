@@ -183,10 +183,12 @@ class TrackingSystem:
         return None
 
     def closed_loop_step(self, q: Array, c: Array | None, q_ref: Array, u_ref: Array,
-                         d: Array) -> tuple[Array, Array | None]:
-        """One world-frame Euler step of the closed loop: the state q, the controller's
-        state c (:meth:`controller_state`), towards q_ref under u_ref and disturbance d."""
-        return self.euler_step(q, self.controller(q, q_ref, u_ref, d)), c
+                         d: Array) -> tuple[Array, Array | None, Array]:
+        """One world-frame Euler step of the closed loop: the state q and the controller's
+        state c (:meth:`controller_state`) after it, towards q_ref under u_ref and
+        disturbance d, and the controls the robot moved with."""
+        u = self.controller(q, q_ref, u_ref, d)
+        return self.euler_step(q, u), c, u
 
     def next_segment_errors(self, e: Array, u_prev: Array, u_next: Array) -> Array:
         """The errors at a segment's end as the next segment's initial errors (its reference
@@ -362,9 +364,10 @@ class PurePursuitSystem(TrackingSystem):
         return np.asarray(u_ref, dtype=float) + np.asarray(e0, dtype=float)[..., self.n:]
 
     def closed_loop_step(self, q: Array, c: Array | None, q_ref: Array, u_ref: Array,
-                         d: Array) -> tuple[Array, Array]:
+                         d: Array) -> tuple[Array, Array, Array]:
         u_c = self.command(self.error(q, q_ref), u_ref)
-        return self.euler_step(q, c + d), c + self.dt * (u_c - c) / self.lag
+        u = c + d
+        return self.euler_step(q, u), c + self.dt * (u_c - c) / self.lag, u
 
     def next_segment_errors(self, e: Array, u_prev: Array, u_next: Array) -> Array:
         """The actuators keep their controls: (e_v, e_w) shift by u_prev - u_next."""
@@ -404,7 +407,7 @@ class PurePursuitSystem(TrackingSystem):
         for k in range(steps):
             if density:
                 logr[k + 1] = logr[k] - self.dt * self.divergence(es[k], d, u)
-            q, c = self.closed_loop_step(q, c, q_ref, u, d)
+            q, c, _ = self.closed_loop_step(q, c, q_ref, u, d)
             q_ref = self.euler_step(q_ref, u)
             es[k + 1, ..., :self.n] = self.error(q, q_ref)
             es[k + 1, ..., self.n:] = c - u

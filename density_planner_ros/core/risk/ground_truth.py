@@ -116,7 +116,7 @@ def closed_loop_states(scenario: RiskScenario, n: int, rng: np.random.Generator
     c = system.controller_state(e0, u_ref[0])
     yield q
     for k in range(q_ref.shape[0] - 1):
-        q, c = system.closed_loop_step(q, c, q_ref[k], u_ref[k], d)
+        q, c, _ = system.closed_loop_step(q, c, q_ref[k], u_ref[k], d)
         yield q
 
 

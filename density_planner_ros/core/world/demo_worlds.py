@@ -107,8 +107,7 @@ def build_world(config: SystemConfig, start: Any, goal: Any, goal_tolerance: Any
         raise ConfigError(f"{len(obs_raw)} obstacles exceed the limit of {MAX_OBSTACLES}")
     obs = check_obstacles([o if isinstance(o, Obstacle) else Obstacle.from_dict(o)
                            for o in obs_raw], p)
-    std = tuple(config.initial_std) if initial_std is None else validated_vector(
-        "initial_std", as_list(initial_std, "initial_std"), config.error_dim, positive=True)
+    std = config.initial_std_of(initial_std)
     bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
         "disturbance_bounds", as_list(disturbance_bounds, "disturbance_bounds"),
         config.disturbance_dim, nonnegative=True)
@@ -122,8 +121,9 @@ def world_from_dict(data: Any, config: SystemConfig | None = None,
     system = check_document(data, "world", _KNOWN_KEYS, ("start", "goal", "goal_tolerance"))
     if config is None:
         config = load_system_config(system)
-    elif config.system != system:
-        raise ConfigError(f"world describes system {system!r}, not {config.system!r}")
+    elif config.system != system and load_system_config(system).kinematics != config.kinematics:
+        raise ConfigError(f"world describes system {system!r}, not {config.system!r} (a "
+                          f"world of another robot is run only with the same kinematics)")
     world = _world_fields(config, data)
     occupancy = document_map(data, base_dir)
     if occupancy is None:
@@ -158,10 +158,16 @@ def world_path(name_or_path: str | Path) -> Path:
     raise ConfigError(f"world file {name_or_path} does not exist")
 
 
-def default_world_path(system: str) -> Path:
-    if system not in SYSTEMS:
-        raise ConfigError(f"unknown system {system!r}; expected one of {list(SYSTEMS)}")
-    return world_path(f"{system}_default")
+def default_world_path(robot: str) -> Path:
+    """The shipped world of a robot (name or robot file): ``<name>_default``, else that of
+    the shipped robot with the same kinematics (a pure-pursuit unicycle runs the car's)."""
+    if robot in SYSTEMS:
+        return world_path(f"{robot}_default")
+    config = load_system_config(robot)
+    for name in SYSTEMS:
+        if load_system_config(name).kinematics == config.kinematics:
+            return world_path(f"{name}_default")
+    raise ConfigError(f"no shipped world for {config.kinematics} kinematics (give a world)")
 
 
 def load_world(name_or_path: str | Path, config: SystemConfig | None = None) -> World:

@@ -150,9 +150,9 @@ def reference_from_path(config: SystemConfig, poses: Any, stamps: Any = None,
     ``max_deviation`` applies to stamped paths too). ``steps_per_segment`` defaults to the
     config's horizon. Raises a one-line :class:`ConfigError` for bad input or a path the car
     cannot follow."""
-    if config.system != "car":
-        raise ConfigError(f"path references are for the car (a nav_msgs/Path is planar; the "
-                          f"hovercraft's plans are 3-D), got system {config.system!r}")
+    if not config.planar:
+        raise ConfigError(f"path references are for planar robots (a nav_msgs/Path is "
+                          f"planar; the {config.system}'s plans are 3-D)")
     L = config.horizon if steps_per_segment is None else steps_per_segment
     if not _is_int(L) or L < 2:
         raise ConfigError(f"steps_per_segment must be an integer >= 2 (one Euler step cannot "

@@ -148,8 +148,7 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
                            for o in obs_raw], config.position_dim)
     for i, o in enumerate(obs):
         _check_magnitude(f"obstacle {i}", np.append(o.center, o.radius))
-    std = tuple(config.initial_std) if initial_std is None else validated_vector(
-        "initial_std", as_list(initial_std, "initial_std"), config.error_dim, positive=True)
+    std = config.initial_std_of(initial_std)
     bounds = tuple(config.disturbance_bounds) if disturbance_bounds is None else validated_vector(
         "disturbance_bounds", as_list(disturbance_bounds, "disturbance_bounds"),
         config.disturbance_dim, nonnegative=True)
@@ -165,7 +164,7 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
 def checked_grid(config: SystemConfig, occupancy: Any, footprint_radius: Any) -> float:
     """The checks of a grid and its footprint radius (scenarios and worlds): an
     OccupancyMap or None, for the car only, a radius in [0, MAX_FOOTPRINT_RADIUS] m."""
-    if occupancy is not None and config.system != "car":
+    if occupancy is not None and not config.planar:
         raise ConfigError(f"occupancy grids are 2-D: the {config.system} is not checked "
                           f"against one")
     if occupancy is not None and not isinstance(occupancy, OccupancyMap):
@@ -185,13 +184,19 @@ def _check_magnitude(name: str, values: np.ndarray) -> None:
 
 
 def scenario_from_dict(data: Any, horizon: int | None = None,
-                       base_dir: str | Path | None = None) -> RiskScenario:
+                       base_dir: str | Path | None = None,
+                       robot: SystemConfig | None = None) -> RiskScenario:
     """A scenario from its YAML mapping; ``map`` is resolved relative to ``base_dir`` (the
-    scenario file's directory)."""
+    scenario file's directory). ``robot`` checks it for another robot than the one it
+    names (of the same kinematics: the plan and the obstacles are the same)."""
     has_path = isinstance(data, Mapping) and "path" in data
     system = check_document(data, "scenario", _KNOWN_KEYS,
                             () if has_path else ("start", "controls", "steps_per_segment"))
-    config = load_system_config(system)
+    config = load_system_config(system) if robot is None else robot
+    if robot is not None and robot.system != system and (
+            load_system_config(system).kinematics != robot.kinematics):
+        raise ConfigError(f"the scenario is for {system!r}, whose kinematics differ from "
+                          f"the {robot.system}'s ({robot.kinematics})")
     extra = {k: data[k] for k in ("description", "ground_truth", "goal", "goal_tolerance")
              if k in data}
     # the optional goal is numbers like the rest (a boolean is not one)
@@ -222,7 +227,8 @@ def scenario_from_dict(data: Any, horizon: int | None = None,
                           disturbance_bounds=data.get("disturbance_bounds"),
                           threshold=data.get("threshold", DEFAULT_THRESHOLD), horizon=horizon,
                           extra=extra, occupancy=occupancy,
-                          footprint_radius=data.get("footprint_radius", 0.0), path=path_ref)
+                          footprint_radius=data.get("footprint_radius",
+                                                    config.footprint_radius), path=path_ref)
 
 
 def document_map(data: Mapping[str, Any], base_dir: str | Path | None) -> OccupancyMap | None:
@@ -271,9 +277,11 @@ def _scenario_path(data: Mapping[str, Any], config: SystemConfig,
                                max_segments=MAX_SEGMENTS)
 
 
-def load_scenario(path: str | Path, horizon: int | None = None) -> RiskScenario:
-    """Read and validate a scenario YAML file (a ``map`` relative to its directory)."""
+def load_scenario(path: str | Path, horizon: int | None = None,
+                  robot: SystemConfig | None = None) -> RiskScenario:
+    """Read and validate a scenario YAML file (a ``map`` relative to its directory), for
+    the robot it names or ``robot``."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"scenario file {path} does not exist")
-    return scenario_from_dict(read_yaml_file(path, "scenario"), horizon, path.parent)
+    return scenario_from_dict(read_yaml_file(path, "scenario"), horizon, path.parent, robot)
