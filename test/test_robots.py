@@ -35,10 +35,10 @@ def test_paper_robots_reproduce_the_recorded_estimates_bitwise():
     spec.loader.exec_module(tool)
     got = json.loads(json.dumps(tool.record(), default=tool._plain))
     want = json.loads((ROOT / "test" / "reference" / "paper_robot_estimates.json").read_text())
-    assert got["dynamics"] == want["dynamics"]
-    assert sorted(got["scenarios"]) == sorted(want["scenarios"])
-    for name in want["scenarios"]:
-        assert got["scenarios"][name] == want["scenarios"][name], name
+    assert tool.differences(got, want) == []
+    # the comparison sees a changed bit
+    got["scenarios"]["car_rare.yaml"]["importance/network"]["total_risk"] *= 1 + 2**-52
+    assert tool.differences(got, want) == ["car_rare.yaml importance/network"]
 
 
 def test_a_robot_file_loads_as_the_shipped_robot(tmp_path):

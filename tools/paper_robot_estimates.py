@@ -82,6 +82,23 @@ def record() -> dict[str, Any]:
     return out
 
 
+def differences(got: dict[str, Any], want: dict[str, Any]) -> list[str]:
+    """Where ``got`` differs from the recorded ``want``: every recorded value must be the
+    same; a key added since (a count the recording predates) must be 0 or empty. A
+    scenario added since is not compared (it has no recording)."""
+    out = []
+    if got["dynamics"] != want["dynamics"]:
+        out.append("dynamics")
+    out += [f"{name} missing" for name in sorted(set(want["scenarios"]) - set(got["scenarios"]))]
+    for name, checks in want["scenarios"].items():
+        for check, recorded in checks.items():
+            result = got["scenarios"].get(name, {}).get(check, {})
+            if any(result.get(k, object()) != v for k, v in recorded.items()) or any(
+                    result[k] for k in set(result) - set(recorded)):
+                out.append(f"{name} {check}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     g = p.add_mutually_exclusive_group(required=True)
@@ -93,9 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
         print(f"wrote {args.out}")
         return 0
-    want = json.loads(Path(args.check).read_text())
-    if figures != want:
-        print("differs from the recorded figures", file=sys.stderr)
+    diff = differences(figures, json.loads(Path(args.check).read_text()))
+    if diff:
+        print(f"differs from the recorded figures: {', '.join(diff)}", file=sys.stderr)
         return 1
     print("bitwise the same as the recorded figures")
     return 0

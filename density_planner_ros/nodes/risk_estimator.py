@@ -64,7 +64,8 @@ from density_planner_msgs.srv import EstimateRisk
 from density_planner_ros.core.executive.certificate import start_problem
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.world.geometry import Obstacle
-from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.risk import EstimateInvalid, RiskResult
+from density_planner_ros.core.risk.base import check_support
 from density_planner_ros.core.world.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenario,
                                                build_scenario)
 from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
@@ -346,20 +347,21 @@ class RiskEstimatorNode(LifecycleNode):
         return result
 
     def _check_initial_domain(self, scenario: RiskScenario) -> None:
-        """The whole initial support (mean +- cut x std, the disturbance bounds) must lie in
-        the flow model's domain: samples entering the first segment must be inside it
-        (core.risk.base.propagate). Checked here too, so that no estimator can skip them as
-        unknown and call the plan safe (with an obstacle in the world)."""
-        lo, hi = scenario.uncertainty.error_box()
-        why = self.flow.domain_violation(np.stack([lo, hi]), np.asarray(
-            scenario.uncertainty.disturbance_bounds, dtype=float)[None], scenario.controls[0])
+        """Some model must follow every sample of the initial support (mean +- cut x std,
+        the disturbance bounds): the network inside its training box, the robot's closed
+        loop beyond it up to its max_initial_std (core.risk.base.check_support). Checked
+        here too, so that no estimator can skip samples as unknown and call the plan safe
+        (with an obstacle in the world), and the refusal is the input's."""
+        try:
+            check_support(scenario, self.flow, self.estimator.follows_outside)
+        except EstimateInvalid as exc:
+            raise ConfigError(str(exc)) from None
+        why = self.flow.domain_violation(
+            np.zeros((0, scenario.config.error_dim)),
+            np.asarray(scenario.uncertainty.disturbance_bounds, dtype=float)[None],
+            scenario.controls[0])
         if why:
-            kind, text = why
-            if kind == "initial_errors":
-                text = (f"the initial uncertainty (mean +- {scenario.uncertainty.cut:g} sigma: "
-                        f"{np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()}) leaves the "
-                        f"flow model's domain (the network's training box)")
-            raise ConfigError(text)
+            raise ConfigError(why[1])
 
     def _report(self, result: RiskResult, plan_id: int) -> RiskReport:
         return cv.risk_result_to_msg(result, plan_id, self.get_clock().now().to_msg(),

@@ -23,8 +23,10 @@ CAR_HORIZON = 50
 CAR_U_LOW, CAR_U_HIGH = (0.0, -1.0), (2.0, 1.0)
 CAR_STD = (0.1, 0.1, 0.05)
 CAR_BOUNDS = (0.05, 0.05)
-CAR_ERROR_BOX = (0.6, 0.6, 0.35)
 CAR_DIST_BOX = (0.1, 0.1)
+# the widest spread the car's checks support: beyond the training box the samples are
+# followed on the closed loop (docs/robots.md)
+CAR_MAX_STD = (0.3, 0.3, 0.15)
 CUT = 5.0                      # the initial error is a Gaussian truncated at 5 sigma
 # the documented limits (README "Limits of the inputs", core/world/scenario.py)
 LIMIT_OBSTACLES = 1000
@@ -235,7 +237,9 @@ def uncertainty_problem(odom, start: Sequence[float] | None, domain: bool = True
                         ) -> str | None:
     """Why an initial state (pose + covariances) is unusable for a plan starting at
     ``start`` (None: the estimate is taken as the plan's start, zero mean error).
-    ``domain``: the uncertainty must also lie inside the network's training box."""
+    ``domain``: the spread must also be one the car supports (its max_initial_std; any
+    mean offset is followed, beyond the training box on the closed loop) and the
+    disturbances inside the network's box."""
     p = odom.pose.pose.position
     yaw = _yaw(odom.pose.pose.orientation)
     if yaw is None or not _finite((p.x, p.y)):
@@ -261,16 +265,10 @@ def uncertainty_problem(odom, start: Sequence[float] | None, domain: bool = True
         bounds = np.asarray(CAR_BOUNDS)
     else:
         bounds = np.sqrt(3 * np.maximum([T[0, 0], T[5, 5]], 0))
-    mean = np.zeros(3)
-    if start is not None:
-        dx, dy = start[0] - p.x, start[1] - p.y
-        c, s = math.cos(yaw), math.sin(yaw)
-        dth = (start[2] - yaw + math.pi) % (2 * math.pi) - math.pi
-        mean = np.array([c * dx + s * dy, -s * dx + c * dy, dth])
     if not domain:
         return None
-    if np.any(np.abs(mean) + CUT * std > np.asarray(CAR_ERROR_BOX) + 1e-6):
-        return "initial errors outside the network's box"
+    if np.any(std > np.asarray(CAR_MAX_STD) + 1e-6):
+        return "initial spread beyond the car's max_initial_std"
     if np.any(bounds > np.asarray(CAR_DIST_BOX) + 1e-6):
         return "disturbances outside the network's box"
     return None

@@ -13,7 +13,7 @@ steps, too many obstacles. They go through
   (the topics, whose reports are captured from the /risk_report publisher).
 
 "Valid" is decided by predicates written in the test from the message definitions,
-config/*.yaml and the documented limits (bad_input_support.py), not by the code under
+config/robots/*.yaml and the documented limits (bad_input_support.py), not by the code under
 test. Without any obstacle the risk is exactly 0 whatever the uncertainty, so the
 network's domain (control limits, training box) only matters when there are obstacles.
 """
@@ -33,7 +33,7 @@ from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bad_input_support import (CUT, DOMAIN_PROPERTY, LIMIT_COORD, LIMIT_OBSTACLES,  # noqa: E402
+from bad_input_support import (CAR_MAX_STD, CUT, DOMAIN_PROPERTY, LIMIT_COORD, LIMIT_OBSTACLES,  # noqa: E402
                                LIMIT_PAIRS, LIMIT_SEGMENTS, InProcessEstimator, car_rollout,
                                obstacle_msg, obstacles_problem, odometry_msg, report_ok,
                                request_msg, request_problem, trajectory_msg,
@@ -206,7 +206,10 @@ def core_problem(cfg, start, controls, L, obstacles, std, bounds, mean, threshol
             return "controls outside the limits"
         s = np.asarray(std if std is not None else cfg.initial_std)
         mu = np.abs(np.asarray(mean)) if mean is not None else 0.0
-        if np.any(mu + CUT * s > np.asarray(cfg.training.error_box) + 1e-9):
+        if cfg.system == "car":   # beyond its box the car's samples follow the closed loop
+            if np.any(s > np.asarray(CAR_MAX_STD) + 1e-9):
+                return "initial spread beyond the car's max_initial_std"
+        elif np.any(mu + CUT * s > np.asarray(cfg.training.error_box) + 1e-9):
             return "initial errors outside the training box"
         b = np.asarray(bounds if bounds is not None else cfg.disturbance_bounds)
         if np.any(b > np.asarray(cfg.training.disturbance_box) + 1e-9):

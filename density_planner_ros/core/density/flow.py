@@ -186,6 +186,78 @@ class NetworkFlow:
         return predict_errors_at(self.model.net, e0, d, u_ref, at, self.config.dt).transpose(1, 0, 2)
 
 
+class ClosedLoopBeyond:
+    """A learned flow whose samples outside the region its error was calibrated on are
+    followed on the robot's closed loop: a sample whose errors at a segment's start lie
+    outside the default support (``truncation_sigma`` x the robot's default
+    ``initial_std``, within the training box: where :mod:`.calibration` measured the
+    network's error, so where its margin holds) is pushed through that segment by
+    :class:`ExactFlow`, the rest by the network. No sample is left unknown (its mass
+    bounded apart) or refused.
+
+    For an initial support wider than the training box (a robot file's
+    ``max_initial_std``, docs/robots.md); a check whose support fits uses the network
+    alone. The name, horizon, margin and the domain of the controls and disturbances are
+    the network's (a sample the closed loop follows needs no margin; it gets the
+    network's, which only raises its bound)."""
+
+    def __init__(self, network: NetworkFlow):
+        self.network = network
+        self.exact = ExactFlow(network.config)
+        self.name = network.name
+        self.config = cfg = network.config
+        box = np.asarray(network.model.config["training"]["error_box"], dtype=float)
+        self._calibrated = np.minimum(cfg.truncation_sigma * np.asarray(cfg.initial_std), box)
+
+    @property
+    def horizon(self) -> int:
+        return self.network.horizon
+
+    def margin(self, steps: int) -> np.ndarray | None:
+        return self.network.margin(steps)
+
+    def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
+                         ) -> tuple[str, str] | None:
+        """The network's, but for the errors: every error has a model."""
+        return self.network.domain_violation(np.zeros((0, e0.shape[-1])), d, u_ref)
+
+    def outside_errors(self, e: np.ndarray) -> np.ndarray:
+        return np.zeros(e.shape[0], dtype=bool)
+
+    def routed(self, e: np.ndarray) -> np.ndarray:
+        """(n,) the samples the closed loop follows: errors outside the calibrated region."""
+        return np.any(np.abs(e) > self._calibrated + NetworkFlow._TOL, axis=-1)
+
+    def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
+        out = self.routed(e0)
+        if not out.any():
+            return self.network.push(e0, d, u_ref, steps)
+        es = np.empty((steps + 1,) + e0.shape, dtype=np.float32)
+        lr = np.empty((steps + 1, e0.shape[0]), dtype=np.float32)
+        for rows, flow in ((~out, self.network), (out, self.exact)):
+            if rows.any():
+                p = flow.push(e0[rows], d[rows], _rows_of(u_ref, rows), steps)
+                es[:, rows], lr[:, rows] = p.e, p.log_ratio
+        return Push(es, lr)
+
+    def push_at(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, at: np.ndarray
+                ) -> np.ndarray:
+        out = self.routed(e0)
+        if not out.any():
+            return self.network.push_at(e0, d, u_ref, at)
+        es = np.empty((len(at),) + e0.shape, dtype=np.float32)
+        for rows, flow in ((~out, self.network), (out, self.exact)):
+            if rows.any():
+                es[:, rows] = flow.push_at(e0[rows], d[rows], _rows_of(u_ref, rows), at)
+        return es
+
+
+def _rows_of(u_ref: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """The reference controls of the samples ``rows``: one control shared by all, or theirs."""
+    u = np.asarray(u_ref)
+    return u if u.ndim == 1 else u[rows]
+
+
 #: Flow models by name: the all-steps network (default, fast), the paper's network
 #: with time as an input, and the exact closed loop.
 FLOWS = names.FLOWS

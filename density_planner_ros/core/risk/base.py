@@ -95,6 +95,7 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
                               kind="input")
     if q_ref_all is None:
         q_ref_all = reference_states(scenario)
+    system = TrackingSystem(scenario.config)
     for j in range(first, scenario.segments):
         u = scenario.controls[j]
         dropped = None
@@ -124,7 +125,8 @@ def propagate(scenario: RiskScenario, flow: FlowModel, samples: SampleSet,
             raise EstimateInvalid("the flow model produced non-finite values", segment=j,
                                   kind="non_finite")
         yield SegmentPush(j, e, samples.d, log_rho, q_ref_all[j * L + steps], steps, dropped)
-        samples = SampleSet(e[-1], samples.d,
+        nxt = scenario.controls[min(j + 1, scenario.segments - 1)]
+        samples = SampleSet(system.next_segment_errors(e[-1], u, nxt), samples.d,
                             samples.log_rho if log_rho is None else log_rho[-1])
 
 
@@ -213,6 +215,10 @@ class Estimator(ABC):
     #: whether it checks against an occupancy grid (the trajectory estimators do; the
     #: stepwise ones integrate over discs and refuse a grid as invalid)
     grid_capable: bool = False
+    #: whether it follows each sample on its own, so that the samples of an initial
+    #: support beyond the network's box can be followed on the closed loop
+    #: (:func:`check_support`); the stepwise ones interpolate over the whole support
+    follows_outside: bool = False
 
     def __init__(self, samples: int = 1000, seed: int = 0,
                  model_margin: float | str = AUTO, confidence: float = DEFAULT_CONFIDENCE):
@@ -260,10 +266,10 @@ class Estimator(ABC):
                 raise EstimateInvalid(f"the {self.name} estimator checks circular obstacles "
                                       f"only; use importance or monte_carlo with an occupancy "
                                       f"grid", kind="input")
-            check_support(scenario, flow)
-            margins = self.margins(flow, scenario.steps_per_segment)
+            followed = check_support(scenario, flow, self.follows_outside)
+            margins = self.margins(followed, scenario.steps_per_segment)
             res.model_margin = float(margins.max(initial=0.0))
-            self._run(scenario, flow, res, margins, cache)
+            self._run(scenario, followed, res, margins, cache)
 
         return guarded_estimate(result, run)
 
@@ -277,17 +283,43 @@ class Estimator(ABC):
         return (self.name, self.samples, self.seed, self.model_margin, self.confidence)
 
 
-def check_support(scenario: RiskScenario, flow: FlowModel) -> None:
-    """The whole initial support must lie in the flow model's domain (its box, not only
-    the samples drawn from it: a support wider than the training box is refused as
-    invalid, never estimated from the part that fits)."""
-    lo, hi = scenario.uncertainty.error_box()
-    out = flow.outside_errors(np.array([lo, hi]))
-    if np.any(out):
-        raise EstimateInvalid(
-            f"the initial support +-{scenario.uncertainty.cut:g} sigma ({lo.round(3).tolist()} .. "
-            f"{hi.round(3).tolist()}) reaches outside the flow model's domain (the initial "
-            f"errors lie outside the network's training box)", segment=0, kind="domain_start")
+def check_support(scenario: RiskScenario, flow: FlowModel,
+                  follows_outside: bool = False) -> FlowModel:
+    """The flow model that follows every sample of the initial support, or
+    :class:`EstimateInvalid` (``domain_start``) with the reason none can.
+
+    ``flow`` itself where the whole support (its box, not only the samples drawn from it)
+    lies in its domain. Where it reaches beyond the network's training box: refused for a
+    robot without ``max_initial_std`` and for an estimator that needs the support inside
+    (the stepwise ones), never estimated from the part that fits; for an estimator that
+    follows single samples (``follows_outside``: importance, monte_carlo) the network wrapped
+    in :class:`~density_planner_ros.core.density.flow.ClosedLoopBeyond`, which follows the
+    samples outside the box on the robot's closed loop. A spread beyond the robot's
+    ``max_initial_std`` is refused."""
+    unc, cfg = scenario.uncertainty, scenario.config
+    if cfg.max_initial_std is not None:
+        for name, s, top in zip(cfg.error_names, unc.std, cfg.max_initial_std):
+            if s > top + 1e-12:
+                raise EstimateInvalid(
+                    f"initial_std {name} {s:g} exceeds the {cfg.system}'s max_initial_std "
+                    f"{top:g} (the widest spread its checks support; the network's training "
+                    f"box holds 5 sigma of the default)", segment=0, kind="domain_start")
+    lo, hi = unc.error_box()
+    if not np.any(flow.outside_errors(np.array([lo, hi]))):
+        return flow
+    why = (f"the initial support +-{unc.cut:g} sigma ({lo.round(3).tolist()} .. "
+           f"{hi.round(3).tolist()}) reaches outside the flow model's domain (the initial "
+           f"errors lie outside the network's training box)")
+    if cfg.max_initial_std is None:
+        raise EstimateInvalid(f"{why}; the {cfg.system} robot file sets no max_initial_std",
+                              segment=0, kind="domain_start")
+    if not follows_outside:
+        raise EstimateInvalid(f"{why}; this estimator needs it inside (importance and "
+                              f"monte_carlo follow the rest on the closed-loop model)",
+                              segment=0, kind="domain_start")
+    # flow.py imports torch: only a network has a training box, so it is loaded already
+    from density_planner_ros.core.density.flow import ClosedLoopBeyond
+    return ClosedLoopBeyond(flow)
 
 
 def inflated_radii(radii: np.ndarray, margins: np.ndarray, segments: int) -> np.ndarray:

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from density_planner_ros.core.density.flow import ClosedLoopBeyond
 from density_planner_ros.core.risk.base import Estimator, PrefixCache
 from density_planner_ros.core.risk.plan_geometry import PlanGeometry, support_corners
 from density_planner_ros.core.risk.proposals import (Blend, BoxMixture, Proposal,
@@ -94,6 +95,7 @@ class TrajectoryEstimator(Estimator):
     #: pre-filter of the (segment, step, obstacle) triples in reach
     REACH_WIDEN = 1.2
     grid_capable = True
+    follows_outside = True
 
     def __init__(self, samples: int = 1000, seed: int = 0, resimulate: bool = True,
                  **kwargs):
@@ -121,6 +123,9 @@ class TrajectoryEstimator(Estimator):
         the same, bitwise, as one thread's (the network and numpy release the GIL for a
         chunk's arrays). A default check of 1,000 samples is one chunk and one thread."""
         for u, weigh in draws:
+            if isinstance(geo.flow, ClosedLoopBeyond):
+                geo.closed_loop += int(np.count_nonzero(geo.flow.routed(
+                    geo.unc.from_unit(u)[0])))
             starts = range(0, u.shape[0], self.CHUNK)
             workers = tally_workers(len(starts))
             local = threading.local()
@@ -167,6 +172,11 @@ class TrajectoryEstimator(Estimator):
         result.unknown_mass = plan["unknown_mass"]
         result.samples_used = tally.bound.n
         result.resimulated = geo.resimulated
+        result.closed_loop_samples = geo.closed_loop
+        if geo.closed_loop:
+            result.reason = (f"{geo.closed_loop} of the estimate's {tally.bound.n} samples "
+                             f"followed on the closed loop (their initial errors lie outside "
+                             f"the region the network was calibrated on)")
 
 
 class MonteCarloEstimator(TrajectoryEstimator):

@@ -80,6 +80,9 @@ class PlanGeometry:
         self._index_pairs()
         #: samples re-simulated on the true closed loop so far (:meth:`hits`)
         self.resimulated = 0
+        #: samples of the estimate whose initial errors the network could not follow,
+        #: followed on the closed loop instead (flow.ClosedLoopBeyond)
+        self.closed_loop = 0
         self._check_plan()
         #: the true closed loop over the same triples (``active`` is shared), for the point
         #: estimates of the samples the inflated obstacles count (:meth:`hits`); only where
@@ -152,7 +155,8 @@ class PlanGeometry:
             E_steps = E if ends_at_l else E[:-1]
             yield j, steps, self._positions(j, steps, E_steps) if positions else None, \
                 E_steps, followed
-            e = E[-1]
+            e = self.system.next_segment_errors(E[-1], self.sc.controls[j],
+                                                self.sc.controls[min(j + 1, self.N - 1)])
 
     def _positions(self, j: int, steps: np.ndarray, E: np.ndarray) -> np.ndarray:
         """(S, n, p) float32 world positions of errors E (S, n, de) at segment j's steps."""

@@ -116,6 +116,10 @@ class RiskResult:
     #: samples whose point-estimate counts came from the true closed loop instead of the
     #: flow model (the ones inside an inflated obstacle; 0 without re-simulation)
     resimulated: int = 0
+    #: samples of the estimate whose initial errors lie outside the region the network was
+    #: calibrated on, followed on the robot's closed loop instead (a support wider than
+    #: the training box)
+    closed_loop_samples: int = 0
 
     @property
     def total_risk(self) -> float:
@@ -149,6 +153,7 @@ class RiskResult:
                 "confidence": self.confidence, "model_margin": self.model_margin,
                 "excluded_mass": self.excluded_mass, "unknown_mass": self.unknown_mass,
                 "resimulated": self.resimulated,
+                "closed_loop_samples": self.closed_loop_samples,
                 "bound": self.bound,
                 "invalid_segment": self.invalid_segment, "invalid_kind": self.invalid_kind,
                 "segments": [s.to_dict() for s in self.segments],
