@@ -274,7 +274,7 @@ def test_bad_paths_are_refused_with_one_line(car_config, poses, stamps, words):
 
 
 def test_other_bad_arguments(car_config, hover_config):
-    with pytest.raises(ConfigError, match="for the car.*hovercraft"):
+    with pytest.raises(ConfigError, match="for planar robots.*hovercraft"):
         reference_from_path(hover_config, GOOD)
     for steps in (1, 0, 2.5, True):
         with pytest.raises(ConfigError, match="steps_per_segment"):
