@@ -29,8 +29,8 @@ from density_planner_ros.core.world.demo_worlds import load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (declare, declare_settings, publisher,
-                                              run_node, subscription)
+from density_planner_ros.nodes.common import (declare, declare_settings, declare_system,
+                                              publisher, run_node, subscription)
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 
@@ -42,10 +42,11 @@ REPLY_WAIT = 30.0
 class GridNavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("grid_navigator")
+        robot = declare_system(self)
         world_file = declare(self, "world", "", "World file with a map (start, goal, grid); "
                              "empty: the shipped car_office world", read_only=True)
         self.settings = declare_settings(self, NavigatorSettings())
-        self.config = load_system_config("car")
+        self.config = load_system_config(robot)
         self.world = load_world(world_file or "car_office", self.config)
         if self.world.occupancy is None:
             raise ConfigError(f"world {world_file} has no map")
