@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 import re
-import reprlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import yaml
 
+from density_planner_ros.core.model.inputs import (  # noqa: F401  (re-exported)
+    MAX_YAML_BYTES, ConfigError, as_list, read_bounded, read_yaml_file, short_repr,
+    validated_probability, validated_vector)
 from density_planner_ros.resources import share_path
 
 #: The shipped robots (config/robots/<name>.yaml): the paper's two.
@@ -48,111 +49,6 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
 #: Initial-uncertainty and disturbance models the estimators support.
 INITIAL_MODELS = ("truncated_gaussian",)
 DISTURBANCE_MODELS = ("uniform",)
-
-class ConfigError(ValueError):
-    """A configuration or scenario value is missing, malformed or out of range."""
-
-
-def validated_vector(name: str, value: Any, length: int, *, positive: bool = False,
-            nonnegative: bool = False) -> tuple[float, ...]:
-    """Validate a fixed-length finite float vector and return it as a tuple."""
-    if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
-        raise ConfigError(f"{name} must be a list of {length} numbers, got {short_repr(value)}")
-    if len(value) != length:
-        raise ConfigError(f"{name} must have {length} entries, got {len(value)}")
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(f"{name} entries must be numbers, got {short_repr(v)}")
-        try:
-            f = float(v)
-        except OverflowError:         # an integer beyond the float range
-            f = math.inf
-        if not math.isfinite(f):
-            raise ConfigError(f"{name} entries must be finite, got {short_repr(v)}")
-        if positive and f <= 0:
-            raise ConfigError(f"{name} entries must be > 0, got {v!r}")
-        if nonnegative and f < 0:
-            raise ConfigError(f"{name} entries must be >= 0, got {v!r}")
-        out.append(f)
-    return tuple(out)
-
-
-def validated_probability(name: str, value: Any) -> float:
-    """A finite number in [0, 1] (thresholds, risk budgets)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            0 <= value <= 1 and math.isfinite(value)):
-        raise ConfigError(f"{name} must be a probability in [0, 1], got {short_repr(value)}")
-    return float(value)
-
-
-def short_repr(value: Any) -> str:
-    """``repr`` for a one-line error message, bounded in length and nesting (a small YAML
-    file can hold a huge structure through aliases, or an integer too long to print)."""
-    r = reprlib.Repr()
-    r.maxlevel, r.maxstring, r.maxother, r.maxlong = 3, 60, 60, 40
-    r.maxlist = r.maxtuple = r.maxdict = r.maxset = r.maxfrozenset = 6
-    try:
-        return r.repr(value)
-    except Exception:                 # e.g. an int beyond Python's digit limit
-        return f"<{type(value).__name__}>"
-
-
-def as_list(value: Any, name: str) -> list:
-    """A list or tuple (or numpy array) of a YAML/JSON input as a list; ConfigError naming
-    ``name`` for anything else (numpy is recognised without importing it here)."""
-    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
-        value = value.tolist()
-    if not isinstance(value, (list, tuple)):
-        raise ConfigError(f"{name} must be a list, got {short_repr(value)}")
-    return list(value)
-
-
-#: Largest YAML document read from a file (scenario, world, config) [bytes]: 1000
-#: obstacles take about 50 kB.
-MAX_YAML_BYTES = 16 * 1024 * 1024
-
-
-def read_bounded(path: Path, limit: int, what: str) -> bytes:
-    """The bytes of a file a user gives, at most ``limit`` of them (a larger file is refused
-    before it is read whole); a missing or unreadable one is a one-line :class:`ConfigError`
-    naming it as ``what`` ("scenario file", "map image")."""
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(limit + 1)
-    except FileNotFoundError:
-        raise ConfigError(f"{what} {path} does not exist") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
-    if len(raw) > limit:
-        raise ConfigError(f"{what} {path} is larger than the limit of {limit} bytes")
-    return raw
-
-
-def read_yaml_file(path: str | Path, kind: str) -> Any:
-    """Read a YAML file a user gives (scenario, world, system config), in one place: the
-    bytes (at most :data:`MAX_YAML_BYTES`), decoded as UTF-8, ``yaml.safe_load`` -- every
-    failure (missing or unreadable file, not UTF-8, not YAML, nested too deeply, a number
-    YAML cannot construct) a :class:`ConfigError` with one line. Returns the document
-    (check it is a mapping with :func:`check_document`)."""
-    path = Path(path)
-    raw = read_bounded(path, MAX_YAML_BYTES, f"{kind} file")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{kind} file {path} is not UTF-8 text (byte {raw[exc.start]:#04x} "
-                          f"at offset {exc.start})") from None
-    try:
-        return yaml.safe_load(text)
-    except RecursionError:
-        raise ConfigError(f"{kind} file {path} is nested too deeply to read") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"{kind} file {path} is not valid YAML: {first}") from None
-    except (ValueError, OverflowError) as exc:  # e.g. an integer of more than 4300 digits
-        raise ConfigError(f"{kind} file {path} holds a value YAML cannot read: "
-                          f"{str(exc).splitlines()[0]}") from None
-
 
 def check_document(data: Any, kind: str, known: set[str], required: Sequence[str]) -> str:
     """Common checks of a YAML document (scenario, world): a mapping with only known keys,
@@ -329,6 +225,14 @@ class SystemConfig:
             raise ConfigError(f"dt must be a positive number, got {self.dt!r}")
         if not (isinstance(self.horizon, int) and self.horizon > 0):
             raise ConfigError(f"horizon must be a positive integer, got {self.horizon!r}")
+        self._validate_controller()
+        self._validate_limits()
+        self._validate_uncertainty()
+        for arch, shape in self.network.items():
+            _validate_network(arch, shape)
+        return self
+
+    def _validate_controller(self) -> None:
         names = self.gain_names
         if not isinstance(self.gains, Mapping) or set(self.gains) != set(names):
             raise ConfigError(f"gains must be exactly {names} for the {self.controller} "
@@ -348,6 +252,8 @@ class SystemConfig:
                 if not isinstance(self.identified.get(key), str) or not self.identified[key]:
                     raise ConfigError(f"identified.{key} must be a string (written by "
                                       f"density-planner identify)")
+
+    def _validate_limits(self) -> None:
         low = validated_vector("control_low", self.control_low, self.control_dim)
         high = validated_vector("control_high", self.control_high, self.control_dim)
         if any(lo >= hi for lo, hi in zip(low, high)):
@@ -355,6 +261,14 @@ class SystemConfig:
         if low[0] < 0:
             raise ConfigError(f"control_low: the reference speed must be >= 0 (a tracking "
                               f"controller follows forward motion), got {low[0]!r}")
+        if isinstance(self.footprint_radius, bool) or not (
+                isinstance(self.footprint_radius, (int, float))
+                and 0 <= self.footprint_radius <= 5.0):
+            raise ConfigError(f"footprint_radius must be a number of metres in [0, 5], got "
+                              f"{short_repr(self.footprint_radius)}")
+
+    def _validate_uncertainty(self) -> None:
+        """The uncertainty models and the default uncertainty, inside the training box."""
         std = validated_vector("initial_std", self.initial_std, self.error_dim, positive=True)
         bounds = validated_vector("disturbance_bounds", self.disturbance_bounds,
                                   self.disturbance_dim, nonnegative=True)
@@ -363,11 +277,6 @@ class SystemConfig:
                 and math.isfinite(self.truncation_sigma) and 1.0 <= self.truncation_sigma <= 10.0):
             raise ConfigError(f"truncation_sigma must be a number in [1, 10], got "
                               f"{self.truncation_sigma!r}")
-        if isinstance(self.footprint_radius, bool) or not (
-                isinstance(self.footprint_radius, (int, float))
-                and 0 <= self.footprint_radius <= 5.0):
-            raise ConfigError(f"footprint_radius must be a number of metres in [0, 5], got "
-                              f"{short_repr(self.footprint_radius)}")
         if self.max_initial_std is not None:
             top = validated_vector("max_initial_std", self.max_initial_std, self.error_dim,
                                    positive=True)
@@ -395,9 +304,6 @@ class SystemConfig:
             if d > b + 1e-12:
                 raise ConfigError(f"training.disturbance_box: {name} +-{b:g} is smaller than "
                                   f"disturbance_bounds {d:g}")
-        for arch, shape in self.network.items():
-            _validate_network(arch, shape)
-        return self
 
     def _validate_pure_pursuit(self) -> None:
         g = self.gains
