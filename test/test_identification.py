@@ -219,3 +219,30 @@ def test_record_runs_drives_a_lagged_pure_pursuit(tmp_path):
     assert np.allclose(a[1:] - a[:-1], rpp.dt / lag * (cmd[:-1] - a[:-1]), atol=1e-9)
     runs, _ = recordings.read_bag(files[0], CAR)
     assert np.allclose(runs[0].errors[0], drawn(files[0])["initial_error"][:3], atol=1e-9)
+
+
+def test_train_and_calibrate_an_identified_robot(identified, tmp_path):
+    """train --robot FILE learns the identified loop's flow beside the file and names it in
+    the robot file; the robot's network flow then loads, and calibrate --robot measures it
+    against the identified closed loop (the exact flow of its model)."""
+    import shutil
+
+    from density_planner_ros.core.density import dataset
+    from density_planner_ros.core.density.flow import make_flow
+    out, _ = identified
+    robot = tmp_path / out.name
+    shutil.copy(out, robot)
+    shutil.copy(out.with_suffix(".pt"), tmp_path / out.with_suffix(".pt").name)
+    cfg = load_robot(robot)
+    data = dataset.generate(cfg, 600, 0, progress=False)
+    assert np.allclose(data.e[:, 1], TrackingSystem(cfg).error_flow(
+        data.e0[:, None].astype(float)[:, 0], data.d, data.u, 1)[0][1], atol=1e-6)
+    data.save(tmp_path / "data.npz")
+    assert main(["train", "--robot", str(robot), "--data", str(tmp_path / "data.npz"),
+                 "--arch", "trajectory", "--epochs", "1", "--hidden", "16", "--layers", "1",
+                 "--quiet"]) == 0
+    trained = load_robot(robot)
+    assert trained.network["trajectory"].hidden == 16
+    assert make_flow("network", trained).model.net.hidden == 16
+    assert main(["calibrate", "--robot", str(robot), "--draws", "100", "--segments", "1",
+                 "--dry-run", "--json"]) == 0

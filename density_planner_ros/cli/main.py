@@ -74,8 +74,8 @@ def _load_or_generate(system: str, path: str | None, seed: int, n: int | None, q
     cfg = load_system_config(system)
     if path:
         data = dataset.TrajectoryData.load(path)
-        if data.system != system:
-            raise UsageError(f"{path} holds {data.system} data, not {system}")
+        if data.system != cfg.system:
+            raise UsageError(f"{path} holds {data.system} data, not {cfg.system}")
         return cfg, data
     return cfg, dataset.generate(cfg, n or cfg.training.trajectories, seed, progress=not quiet)
 
@@ -117,9 +117,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     network.save_checkpoint(out, net, cfg, meta)
     _update_manifest(out)
     network.load_checkpoint(out, cfg)  # what we ship must pass the loader that guards it
+    if args.robot and cfg.base_dir is not None and out.resolve().parent == Path(cfg.base_dir):
+        _name_network(Path(args.robot), args.arch, out.name, settings)
     print(json.dumps({"checkpoint": str(out), **metrics,
                       "calibration_max_bound_m": meta["calibration"]["max_bound"]}, indent=2))
     return 0
+
+
+def _name_network(robot: Path, arch: str, checkpoint: str, settings: Any) -> None:
+    """Record a network trained beside a robot file in its ``network`` section (the file's
+    leading comment lines kept), so the robot's checks find it."""
+    import yaml
+
+    from density_planner_ros.core.model.config import SystemConfig, read_yaml_file
+    import itertools
+    lines = robot.read_text(encoding="utf-8").splitlines(keepends=True)
+    header = "".join(itertools.takewhile(lambda line: line.startswith("#"), lines))
+    data = read_yaml_file(robot, "robot")
+    data.setdefault("network", {})[arch] = {"checkpoint": checkpoint, "hidden": settings.hidden,
+                                            "layers": settings.layers, "skip": settings.skip}
+    SystemConfig.from_dict(data, robot.resolve().parent)   # still a valid robot file
+    robot.write_text(header + yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
 
 
 def _update_manifest(path: Path) -> None:
@@ -139,8 +157,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from density_planner_ros.core.density import network
     from density_planner_ros.core.density.calibration import calibrate
     from density_planner_ros.core.density.flow import NetworkFlow
-    cfg = load_system_config(args.system)
-    path = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.system, args.arch)
+    if (args.system is None) == (args.robot is None):
+        raise UsageError("give one of --system and --robot")
+    cfg = load_system_config(args.robot or args.system)
+    if args.checkpoint:
+        path = Path(args.checkpoint)
+    else:
+        path = cfg.checkpoint_path(args.arch) or default_checkpoint(cfg.system, args.arch)
     if args.draws < 100 or not 0.5 <= args.coverage < 1:
         raise UsageError("--draws must be >= 100 and --coverage in [0.5, 1)")
     model = network.load_checkpoint(path, cfg)
@@ -160,7 +183,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         def row(q: list[float]) -> str:
             return (f"step 1 {1e3 * q[0]:.2f} mm, step {len(q) // 2} "
                     f"{1e3 * q[len(q) // 2 - 1]:.2f} mm, step {len(q)} {1e3 * q[-1]:.2f} mm")
-        return (f"{args.system} ({model.net.arch} network): position error bound at "
+        return (f"{cfg.system} ({model.net.arch} network): position error bound at "
                 f"{100 * o['coverage']:g}% coverage from {o['draws']} held-out draws x "
                 f"{o['segments']} chained segments\n  first segment: "
                 f"{row(o['first_segment'])}\n  chained segments: {row(o['chained_segments'])}"
@@ -692,7 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("calibrate", help="bound a checkpoint's position error on the operating "
                        "distribution and store it in the checkpoint (model_margin: auto)")
-    c.add_argument("--system", choices=SYSTEMS, required=True)
+    c.add_argument("--system", choices=SYSTEMS, default=None)
+    c.add_argument("--robot", default=None, help="a robot's name or robot file (one written "
+                   "by identify included) instead of --system")
     c.add_argument("--checkpoint", default=None)
     c.add_argument("--arch", choices=ARCHES, default="trajectory",
                    help="which shipped checkpoint (ignored with --checkpoint)")
