@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from tqdm import tqdm
 
 from density_planner_ros.bag.reader import BagError, BagReader
 from density_planner_ros.core.executive.odometry import (quaternion_yaw, relative_pose,
@@ -304,8 +305,8 @@ def check_excitation(runs: Sequence[Run]) -> None:
 
 
 def read_runs(paths: Sequence[str | Path], config: SystemConfig, topics: Topics = Topics(),
-              profile: SpeedProfile = SpeedProfile(), min_runs: int = 4
-              ) -> tuple[list[Run], list[BagRecord]]:
+              profile: SpeedProfile = SpeedProfile(), min_runs: int = 4,
+              progress: bool = False) -> tuple[list[Run], list[BagRecord]]:
     """All runs of the bags, refused (:class:`Refused`) unless there are at least
     ``min_runs`` and they excite the loop."""
     if config.kinematics != "unicycle":
@@ -313,7 +314,7 @@ def read_runs(paths: Sequence[str | Path], config: SystemConfig, topics: Topics 
                       f"kinematics")
     runs: list[Run] = []
     records = []
-    for p in paths:
+    for p in tqdm(paths, desc="reading bags", unit="bag", disable=not progress):
         r, rec = read_bag(p, config, topics, profile)
         runs += r
         records.append(rec)

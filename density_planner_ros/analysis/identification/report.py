@@ -41,7 +41,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     t0 = time.perf_counter()
     base = base or load_system_config("car")
     out = Path(out)
-    runs, records = recordings.read_runs(bags, base, topics, profile, min_runs)
+    runs, records = recordings.read_runs(bags, base, topics, profile, min_runs, progress)
     t_read = time.perf_counter() - t0
     fit_runs, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
     weights, log = fitting.fit_controller(base, fit_runs, settings, progress)
