@@ -21,6 +21,9 @@ both predict held-out runs.
   conformal quantile of |d| per coordinate over the fitting windows, each coordinate at
   ``1 - (1 - coverage) / 2`` so the box holds a new window's d with probability at least
   ``coverage``; its coverage on held-out windows is measured and stated.
+* **Residual.** On held-out windows, the position error left after each window's own
+  disturbance is fitted, per step: its conformal quantile at the coverage (the part of the
+  identification error the disturbance model does not cover).
 * **Quality.** On held-out runs, from every ``stride``-th step: the k-step open-loop
   prediction error (world-frame position distance and heading difference) for each horizon
   k, of the identified model and of a naive model (the paper's car with its default
@@ -284,6 +287,19 @@ def fitted_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int
         b = np.einsum("hnij,hni->nj", S, r)
         d = d + np.linalg.solve(A + 1e-12 * np.eye(2), b[..., None])[..., 0]
     return d
+
+
+def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, length: int,
+                   coverage: float) -> list[float]:
+    """Per step 1..``length``: the split conformal quantile at ``coverage`` of the position
+    error between the recorded errors and the model's prediction from the same first error
+    under the window's own fitted disturbance ``d`` (the windows of
+    :func:`fitted_disturbances`): what the noise model leaves unexplained."""
+    e, u = windows(runs, length, length)
+    pred = predict(system, e[:, 0], u, d)[1:]
+    err = position_error(system.config, pred, e[:, 1:].transpose(1, 0, 2))   # (h, n)
+    q = conformal_quantile(err.T, coverage)
+    return [float(v) for v in np.where(np.isfinite(q), q, err.max(axis=1))]
 
 
 def disturbance_model(fit_d: np.ndarray, held_d: np.ndarray, coverage: float

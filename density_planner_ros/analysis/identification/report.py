@@ -51,6 +51,8 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     fit_d = fitting.fitted_disturbances(identified, fit_runs, H)
     held_d = fitting.fitted_disturbances(identified, held_runs, H)
     noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
+    noise["held_out_residual_bound"] = fitting.residual_bound(identified, held_runs, held_d, H,
+                                                              settings.coverage)
     quality = {"identified": fitting.prediction_errors(identified, held_runs, settings.horizons,
                                                        settings.stride),
                "naive": fitting.prediction_errors(naive, held_runs, settings.horizons,
@@ -128,7 +130,10 @@ def table(report: dict[str, Any]) -> str:
     n = report["noise_model"]
     lines.append(f"noise model: |d_v| <= {n['bounds'][0]:.4f} m/s, |d_w| <= {n['bounds'][1]:.4f} "
                  f"rad/s (target coverage {100 * n['coverage_target']:g}%); held-out coverage "
-                 f"{100 * n['held_out_coverage']:.0f}% of {n['held_out_windows']} windows")
+                 f"{100 * n['held_out_coverage']:.0f}% of {n['held_out_windows']} windows; "
+                 f"position residual beyond it at step {len(n['held_out_residual_bound'])}: "
+                 f"{1e3 * n['held_out_residual_bound'][-1]:.1f} mm "
+                 f"({100 * n['coverage_target']:g}% quantile)")
     lines.append(f"runs: {report['fit']['fit_runs']} fitted, {report['fit']['held_out_runs']} "
                  f"held out; reference timing: {report['timing_note']}")
     return "\n".join(lines)
