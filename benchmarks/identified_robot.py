@@ -3,7 +3,7 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
 
     python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 48]
         [--duration 20] [--cases 8] [--seeds 10] [--samples 1000] [--epochs 30]
-        [--train-trajectories 0] [--out benchmarks/results] [--work DIR]
+        [--train-trajectories 0] [--out benchmarks/results] [--work DIR] [--reuse]
 
 1. **Record.** ``--runs`` runs of ``--duration`` s of the foreign robot (default the pure
    pursuit with actuator lag of config/robots/rpp_diffdrive.yaml), recorded as rosbag2
@@ -15,8 +15,10 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
    held out for the fit's own quality figures.
 3. **Cases.** ``--cases`` rare-event paths, none of them recorded (seed 1000 + i): two
    segments of random reference controls, a 5 cm obstacle beside the reference, placed
-   from 20,000 rollouts of the true robot so that a target fraction (alternately 2e-3 and
-   4e-4) of them pass beyond its edge at one step (early or late, left or right).
+   from 100,000 rollouts of the true robot so that a target fraction (alternately 3e-4 and
+   6e-5) of them pass beyond its edge at one step (early or late, left or right); a
+   rollout inside the obstacle for several steps counts each, so the Eq. 3 truth is larger
+   early, smaller late.
 4. **Truth.** True-system Monte Carlo of the foreign loop (its own 5-dimensional
    uncertainty: the kinematic error and the actuators' state; its disturbance), sized by
    ``sized_ground_truth`` (>= 200 / p rollouts, standard error <= 5 %, at most 8 * 10^6).
@@ -63,7 +65,8 @@ from density_planner_ros.core.risk.ground_truth import closed_loop_states  # noq
 from density_planner_ros.core.world.scenario import build_scenario  # noqa: E402
 
 RADIUS = 0.05
-TARGETS = (2e-3, 4e-4)
+TARGETS = (3e-4, 6e-5)
+PLACEMENT_ROLLOUTS = 100_000
 
 
 def make_case(truth_cfg, i: int):
@@ -73,7 +76,7 @@ def make_case(truth_cfg, i: int):
     start = np.array([0.0, 0.0, 0.0])
     L = truth_cfg.horizon
     base = build_scenario(truth_cfg, start, controls.tolist(), L, [])
-    states = list(closed_loop_states(base, 20_000, np.random.default_rng(7 + i)))
+    states = list(closed_loop_states(base, PLACEMENT_ROLLOUTS, np.random.default_rng(7 + i)))
     step = int(rng.integers(15, 40)) + (L if i % 4 >= 2 else 0)
     ref = TrackingSystem(truth_cfg).reference_rollout(start, controls, L)[step]
     normal = np.array([-math.sin(ref[2]), math.cos(ref[2])]) * (1 if i % 2 == 0 else -1)
@@ -96,24 +99,33 @@ def main() -> int:
     ap.add_argument("--train-trajectories", type=int, default=0)
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     ap.add_argument("--work", default="data/identified_robot")
+    ap.add_argument("--reuse", action="store_true",
+                    help="take the robot file identified by an earlier run in --work")
     args = ap.parse_args()
     out, work = Path(args.out), Path(args.work)
     out.mkdir(parents=True, exist_ok=True)
     truth_cfg = load_robot(args.robot)
     timing: dict[str, float] = {}
 
-    t0 = time.perf_counter()
-    bags = record_runs(TrackingSystem(truth_cfg), args.runs, work / "runs", seed=0,
-                       settings=RunSettings(duration_s=args.duration), progress=False)
-    timing["record_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     robot_file = work / "identified.yaml"
-    fit_report = report.identify(bags, robot_file, topics=Topics(plan="/reference_trajectory"),
-                                 settings=fitting.FitSettings(
-        epochs=args.epochs, held_out=1 / 6), progress=sys.stderr.isatty())
-    timing["identify_s"] = time.perf_counter() - t0
+    if args.reuse and robot_file.is_file():
+        ident_cfg = load_robot(robot_file)
+        fit_report = dict(ident_cfg.identification)
+        timing["identify_s"] = fit_report["compute_time_s"]["total"]
+    else:
+        t0 = time.perf_counter()
+        bags = record_runs(TrackingSystem(truth_cfg), args.runs, work / "runs", seed=0,
+                           settings=RunSettings(duration_s=args.duration), progress=False)
+        timing["record_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        fit_report = report.identify(bags, robot_file,
+                                     topics=Topics(plan="/reference_trajectory"),
+                                     settings=fitting.FitSettings(epochs=args.epochs,
+                                                                  held_out=1 / 6),
+                                     progress=sys.stderr.isatty())
+        timing["identify_s"] = time.perf_counter() - t0
+        ident_cfg = load_robot(robot_file)
     print(report.table(fit_report))
-    ident_cfg = load_robot(robot_file)
     car_cfg = load_robot("car")
 
     if args.train_trajectories > 0:

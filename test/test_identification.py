@@ -145,14 +145,21 @@ def test_robot_file_names_its_bags_and_checkpoint(soft_runs, identified):
         assert bags[str(f)]["runs"] == 1
     assert data["identification"]["topics"]["reference"] == "/reference_trajectory"
     assert (out.parent / (out.stem + "_fit.png")).stat().st_size > 0
-    ckpt.write_bytes(ckpt.read_bytes() + b"\0")
+
+def test_a_changed_controller_checkpoint_is_refused(identified, tmp_path):
+    import shutil
+    out, _ = identified
+    robot = tmp_path / out.name
+    shutil.copy(out, robot)
+    ckpt = tmp_path / out.with_suffix(".pt").name
+    ckpt.write_bytes(out.with_suffix(".pt").read_bytes() + b"\0")
     with pytest.raises(ValueError, match="sha256 differs"):
-        TrackingSystem(replace(load_robot(out), base_dir=str(out.parent)))
+        TrackingSystem(load_robot(robot))
 
 
 # ------------------------------------------------------------------------ refusals
 def _refusal(capsys, argv) -> str:
-    code = main(["identify", *map(str, argv)])
+    code = main(["identify", "--quiet", *map(str, argv)])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err
     return err

@@ -15,12 +15,15 @@ both predict held-out runs.
   check uses (an open-loop prediction over a segment), not one-step differences, which
   odometry noise would dominate.
 * **Disturbance.** The package's disturbance is a constant added to the controls for a
-  whole rollout, uniform in a box. Per window of one horizon (non-overlapping) the constant
-  d that best explains the recorded errors under the fitted controller is found by
-  Gauss-Newton (finite-difference sensitivities, two iterations). The box is the split
-  conformal quantile of |d| per coordinate over the fitting windows, each coordinate at
-  ``1 - (1 - coverage) / 2`` so the box holds a new window's d with probability at least
-  ``coverage``; its coverage on held-out windows is measured and stated.
+  whole rollout, uniform in a box. Per window of :data:`NOISE_WINDOW` horizons
+  (non-overlapping) the constant d that best explains the recorded errors under the fitted
+  controller is found by Gauss-Newton (finite-difference sensitivities, two iterations);
+  a run's d is the mean over its windows (shorter windows would take the transients the
+  controller model misses, an actuator lag's, for disturbance, and widen the box far
+  beyond the robot's). The box is the split conformal quantile of |d| per coordinate over
+  the fitting runs, each coordinate at ``1 - (1 - coverage) / 2`` so the box holds a new
+  run's d with probability at least ``coverage``; its coverage on held-out runs is
+  measured and stated.
 * **Residual.** On held-out windows, the position error left after each window's own
   disturbance is fitted, per step: its conformal quantile at the coverage (the part of the
   identification error the disturbance model does not cover).
@@ -141,6 +144,8 @@ def prediction_errors(system: TrackingSystem, runs: Sequence[Run], horizons: Seq
 
 
 # ------------------------------------------------------------------------ torch fit
+#: Windows of the disturbance fit, in horizons.
+NOISE_WINDOW = 4
 #: Weight of the runs' disturbances' squared size in the loss [1/(m/s)^2]: a weak pull
 #: to zero that settles their common part (which the controller's bias also explains).
 DISTURBANCE_PRIOR = 1e-2
@@ -289,14 +294,21 @@ def fitted_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int
     return d
 
 
+def run_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int) -> np.ndarray:
+    """Each run's constant disturbance (n_runs, 2): the mean of its windows' fits
+    (:func:`fitted_disturbances` on windows of ``length`` steps)."""
+    return np.array([fitted_disturbances(system, [r], min(length, r.steps)).mean(axis=0)
+                     for r in runs])
+
+
 def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, length: int,
                    coverage: float) -> list[float]:
     """Per step 1..``length``: the split conformal quantile at ``coverage`` of the position
     error between the recorded errors and the model's prediction from the same first error
-    under the window's own fitted disturbance ``d`` (the windows of
-    :func:`fitted_disturbances`): what the noise model leaves unexplained."""
-    e, u = windows(runs, length, length)
-    pred = predict(system, e[:, 0], u, d)[1:]
+    under its run's fitted disturbance ``d`` (n_runs, 2), over windows of ``length`` steps:
+    what the noise model leaves unexplained."""
+    e, u, run_of = windows(runs, length, length, with_runs=True)
+    pred = predict(system, e[:, 0], u, d[run_of])[1:]
     err = position_error(system.config, pred, e[:, 1:].transpose(1, 0, 2))   # (h, n)
     q = conformal_quantile(err.T, coverage)
     return [float(v) for v in np.where(np.isfinite(q), q, err.max(axis=1))]
@@ -304,13 +316,14 @@ def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, l
 
 def disturbance_model(fit_d: np.ndarray, held_d: np.ndarray, coverage: float
                       ) -> dict[str, Any]:
-    """The uniform box of the disturbance (module doc) and its held-out coverage."""
+    """The uniform box of the disturbance from the fitting runs' ``fit_d`` (module doc) and
+    its coverage of the held-out runs' ``held_d``."""
     level = 1 - (1 - coverage) / 2
     q = conformal_quantile(np.abs(fit_d), level)
     q = np.where(np.isfinite(q), q, np.abs(fit_d).max(axis=0))
     inside = np.all(np.abs(held_d) <= q, axis=1)
     return {"bounds": [float(v) for v in q], "coverage_target": float(coverage),
-            "fit_windows": int(len(fit_d)), "held_out_windows": int(len(held_d)),
+            "fit_runs": int(len(fit_d)), "held_out_runs": int(len(held_d)),
             "held_out_coverage": float(inside.mean()) if len(inside) else float("nan"),
             "fit_mean": [float(v) for v in fit_d.mean(axis=0)],
             "held_out_max_abs": [float(v) for v in np.abs(held_d).max(axis=0)]

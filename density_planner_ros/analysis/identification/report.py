@@ -48,8 +48,9 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     identified = IdentifiedSystem(base, weights)
     naive = TrackingSystem(load_system_config("car"))
     H = base.horizon
-    fit_d = fitting.fitted_disturbances(identified, fit_runs, H)
-    held_d = fitting.fitted_disturbances(identified, held_runs, H)
+    window = fitting.NOISE_WINDOW * H
+    fit_d = fitting.run_disturbances(identified, fit_runs, window)
+    held_d = fitting.run_disturbances(identified, held_runs, window)
     noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
     noise["held_out_residual_bound"] = fitting.residual_bound(identified, held_runs, held_d, H,
                                                               settings.coverage)
@@ -85,7 +86,8 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                                  "max": observed.max(axis=0).tolist()},
         "fit": {**log, "settings": fitting.settings_dict(settings),
                 "fit_runs": len(fit_runs), "held_out_runs": len(held_runs)},
-        "noise_model": {"kind": "constant additive (d_v, d_w) per rollout, uniform in a box",
+        "noise_model": {"kind": "constant additive (d_v, d_w) per rollout, uniform in a box "
+                                f"(fitted per run on windows of {window} steps)",
                         **noise},
         "held_out_prediction": quality,
         "naive_model": "the paper's car: Kanayama with gains "
@@ -130,10 +132,11 @@ def table(report: dict[str, Any]) -> str:
     n = report["noise_model"]
     lines.append(f"noise model: |d_v| <= {n['bounds'][0]:.4f} m/s, |d_w| <= {n['bounds'][1]:.4f} "
                  f"rad/s (target coverage {100 * n['coverage_target']:g}%); held-out coverage "
-                 f"{100 * n['held_out_coverage']:.0f}% of {n['held_out_windows']} windows; "
-                 f"position residual beyond it at step {len(n['held_out_residual_bound'])}: "
-                 f"{1e3 * n['held_out_residual_bound'][-1]:.1f} mm "
-                 f"({100 * n['coverage_target']:g}% quantile)")
+                 f"{100 * n['held_out_coverage']:.0f}% of {n['held_out_runs']} runs"
+                 + (f"; position residual beyond it at step {len(n['held_out_residual_bound'])}"
+                    f": {1e3 * n['held_out_residual_bound'][-1]:.1f} mm "
+                    f"({100 * n['coverage_target']:g}% quantile)"
+                    if n.get("held_out_residual_bound") else ""))
     lines.append(f"runs: {report['fit']['fit_runs']} fitted, {report['fit']['held_out_runs']} "
                  f"held out; reference timing: {report['timing_note']}")
     return "\n".join(lines)
@@ -159,8 +162,8 @@ def plot(report: dict[str, Any], path: Path, fit_d: np.ndarray, held_d: np.ndarr
     a.set_title("held-out k-step open-loop prediction")
     a.legend(fontsize=8)
     bounds = report["noise_model"]["bounds"]
-    b.scatter(fit_d[:, 0], fit_d[:, 1], s=8, label="fitting windows")
-    b.scatter(held_d[:, 0], held_d[:, 1], s=12, marker="x", label="held-out windows")
+    b.scatter(fit_d[:, 0], fit_d[:, 1], s=8, label="fitting runs")
+    b.scatter(held_d[:, 0], held_d[:, 1], s=12, marker="x", label="held-out runs")
     b.add_patch(plt.Rectangle((-bounds[0], -bounds[1]), 2 * bounds[0], 2 * bounds[1],
                               fill=False, color="k", label="noise model box"))
     b.set_xlabel("d_v [m/s]")
