@@ -119,7 +119,7 @@ def simulate_run(system: TrackingSystem, rng: np.random.Generator, settings: Run
         # what the controller commands: a lagged controller's command before its lag
         commands[k] = (system.controller(q, ref[k], u_ref, d) if c is None
                        else system.command(system.error(q, ref[k]), u_ref))
-        q, c = system.closed_loop_step(q, c, ref[k], u_ref, d)
+        q, c, _ = system.closed_loop_step(q, c, ref[k], u_ref, d)
         states[k + 1] = q
     states[:, -1] = wrap_angle(states[:, -1])
     off = settings.map_offset_m
