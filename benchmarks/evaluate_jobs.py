@@ -1,4 +1,4 @@
-"""Wall time of the planning evaluation at 1 and 2 local worker processes (issue 18, item 4),
+"""Wall time of the planning evaluation at 1 and 2 local worker processes,
 and that both give the same report.
 
     OMP_NUM_THREADS=1 python benchmarks/evaluate_jobs.py [--system car] [--envs 4] [--seed 7]

@@ -1,4 +1,4 @@
-"""Latency of the path monitor's check of a nav_msgs/Path on an occupancy grid (issue 17:
+"""Latency of the path monitor's check of a nav_msgs/Path on an occupancy grid (target:
 a 10 m path on a 0.05 m grid of 400 x 400 cells in <= 50 ms median on one core at the
 default settings).
 

@@ -1,11 +1,11 @@
 """Latency of the risk_estimator's check of a whole 8-segment plan, with and without its
-risk_markers (issue 16, item 3: <= 100 ms median with markers).
+risk_markers (target: <= 100 ms median with markers).
 
     OMP_NUM_THREADS=1 python benchmarks/marker_latency.py [--plans 40] [--system car]
         [--markers 150:5 300:10] [--out benchmarks/results]
 
-The plans are those of test/reliability/test_load.py (where the README's earlier 291 ms
-came from): 8 segments of 50 steps from the default world's start, speed 0.8-1.0 m/s,
+The plans are those of test/reliability/test_load.py (the load test of
+docs/fail_safe.md): 8 segments of 50 steps from the default world's start, speed 0.8-1.0 m/s,
 turn rate +-0.05 rad/s, one fresh random plan per measurement (the estimator caches
 pushed prefixes, so a plan is never checked twice). The node itself runs in this
 process (its rclpy context on a private domain, localhost; nothing subscribes): the

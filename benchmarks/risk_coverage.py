@@ -1,4 +1,4 @@
-"""Risk you can trust (issue 14): the default estimator against true-system ground truth on
+"""Risk you can trust: the default estimator against true-system ground truth on
 rare-event cases, with its upper bound's coverage and the safe verdict.
 
     python benchmarks/risk_coverage.py [--suite rare|grid] [--seeds 30] [--first-seed 0]
@@ -14,7 +14,7 @@ rim of the support; obstacles reached only in the second segment, where the spre
 by the disturbances and the contracted initial error; two obstacles) and unreachable ones
 (probability exactly 0, obstacles within a metre of the route).
 
-``--suite grid`` (issue 17) takes benchmarks/cases/grid/*.yaml instead: nav_msgs/Path-style
+``--suite grid`` takes benchmarks/cases/grid/*.yaml instead: nav_msgs/Path-style
 ``path:`` scenarios on the shipped office occupancy map (config/maps/office.yaml), with and
 without pose stamps -- a doorway passed off its centre, a corridor along its wall, a corner
 cut into a doorway, one unreachable route -- checked against the grid with a 0.15 m
@@ -395,7 +395,7 @@ def main() -> int:
     ap.add_argument("--model-margin", type=margin_arg, default="auto",
                     help="'auto' (the flow's calibrated margin) or metres")
     ap.add_argument("--suite", default="rare", choices=sorted(SUITES),
-                    help="rare: benchmarks/cases (issue 14); grid: benchmarks/cases/grid")
+                    help="rare: benchmarks/cases; grid: benchmarks/cases/grid")
     ap.add_argument("--cases", default="*.yaml", help="glob of case files in the suite")
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--truth-cache", default=str(TRUTH_CACHE))

@@ -1,4 +1,4 @@
-"""Latency and accuracy of the risk estimators, side by side in one process (issue 8).
+"""Latency and accuracy of the risk estimators, taking turns seed by seed.
 
     python benchmarks/risk_latency.py [--repeats 20] [--samples 1000] [--out benchmarks/results]
 

@@ -1,4 +1,5 @@
-"""Cost of the default risk check against plan length and world size (issue 14).
+"""Cost of the default risk check against plan length and world size
+(docs/figures.md, "Cost against plan length and world size").
 
     OMP_NUM_THREADS=1 python benchmarks/risk_scaling.py [--repeats 7] [--out benchmarks/results]
 
@@ -63,7 +64,7 @@ def main() -> int:
     flow = make_flow("network", config)
     make_estimator("importance").estimate(world(config, 1, 1), flow)        # warm-up
     rows = []
-    # the grid with one reachable disc, then the issue's own case: nothing in reach
+    # the grid with one reachable disc, then the largest world with nothing in reach
     grid = [(n, m, True) for n in SEGMENTS for m in OBSTACLES] + [(16, 100, False)]
     for n, m, reachable in grid:
         sc = world(config, n, m, reachable=reachable)

@@ -85,7 +85,7 @@ evaluation:
   # needs up to ~60 on the hardest car environments; the core default is 40)
   max_nlp_calls: 100
   # Held-out figures: replan_inflate, max_nlp_calls and the search were chosen on the
-  # environments of the tuning seeds; the README's figures come from report_seed, whose
+  # environments of the tuning seeds; the figures of docs/evaluation.md come from report_seed, whose
   # environments no setting was chosen on. `evaluate` runs report_seed unless --seed is
   # given; a report on a tuning seed says that it is not held out.
   tuning_seeds: [0]

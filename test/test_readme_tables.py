@@ -1,5 +1,6 @@
-"""The README's graph, topic/service table, parameter tables and launch arguments are
-generated from the code (tools/readme_tables.py); this fails when they drift apart."""
+"""The documentation's graph, topic/service table, parameter tables (docs/nodes.md) and
+launch arguments (docs/workspace.md) are generated from the code (tools/readme_tables.py);
+this fails when they drift apart."""
 from __future__ import annotations
 
 import importlib.util
@@ -19,7 +20,7 @@ _spec.loader.exec_module(tables)
 DOMAIN = os.environ.get("DENSITY_README_DOMAIN", "89")
 
 
-def test_readme_is_generated_from_the_code():
+def test_the_generated_tables_of_docs_match_the_code():
     env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     out = subprocess.run([sys.executable, str(TOOL), "--check"], capture_output=True,
                          text=True, env=env, timeout=240, cwd=ROOT)

@@ -8,8 +8,8 @@ An argument ``REV:PATH`` is read from git. Environments are matched by their sta
 obstacles (the generator keeps a candidate only if the `original` NLP plan is
 collision-free, so a change to the NLP can shift which candidates make up the 20); per
 method it prints how many shared environments have another outcome (feasibility,
-collision probability or controls) and which. How the README's "what changed" paragraphs
-of the evaluation were measured.
+collision probability or controls) and which: how the evaluation's changes in
+CHANGELOG.md were measured.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""The README's path-monitor picture: two grid-planner paths on the office map, checked as
-the path_monitor node checks a nav_msgs/Path.
+"""The path-monitor picture of the README and docs/nav2_monitor.md: two grid-planner paths
+on the office map, checked as the path_monitor node checks a nav_msgs/Path.
 
     OMP_NUM_THREADS=1 .venv/bin/python tools/nav2_monitor_figure.py [--out docs/nav2_monitor.png]
 

@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
-"""Write the README's generated sections from the code, so they cannot drift.
+"""Write the documentation's generated sections from the code, so they cannot drift.
 
-    .venv/bin/python tools/readme_tables.py            # rewrite README.md in place
+    .venv/bin/python tools/readme_tables.py            # rewrite the pages in place
     .venv/bin/python tools/readme_tables.py --check    # exit 1 and say what differs
 
 Each section sits between ``<!-- BEGIN readme_tables: NAME -->`` and
-``<!-- END readme_tables: NAME -->`` in README.md:
+``<!-- END readme_tables: NAME -->`` in the page ``PAGES`` names for it (docs/nodes.md:
+graph, interfaces, parameters; docs/workspace.md: launch_arguments):
 
 * ``graph``: the node graph (a mermaid flowchart) from graph/interfaces.py: an edge per
   topic from each publisher to each subscriber, per service from each client to its server;
@@ -33,7 +34,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
-README = ROOT / "README.md"
 LAUNCH = ROOT / "launch" / "closed_loop.launch.py"
 #: parameters rclpy declares on every node itself
 RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
@@ -156,7 +156,7 @@ def parameter_tables() -> str:
                 if close is not None:
                     close()
                 node.destroy_node()
-            out += ["", f"#### `{name}`", "",
+            out += ["", f"### `{name}`", "",
                     "| parameter | type | default | range / choices | description |",
                     "|---|---|---|---|---|"]
             out += [f"| `{r['name']}` | {r['type']} | {r['default']} | {r['range']} | "
@@ -178,18 +178,20 @@ def launch_arguments() -> str:
     return "\n".join(rows)
 
 
-SECTIONS: dict[str, Callable[[], str]] = {
-    "graph": graph, "interfaces": interfaces_table, "parameters": parameter_tables,
-    "launch_arguments": launch_arguments,
+#: the page (relative to the repository) that holds each generated section
+PAGES: dict[str, dict[str, Callable[[], str]]] = {
+    "docs/nodes.md": {"graph": graph, "interfaces": interfaces_table,
+                      "parameters": parameter_tables},
+    "docs/workspace.md": {"launch_arguments": launch_arguments},
 }
 
 
-def render(text: str, sections: dict[str, Callable[[], str]] = SECTIONS) -> str:
-    """``text`` (the README) with every marked section of ``sections`` regenerated; each
+def render(text: str, sections: dict[str, Callable[[], str]], page: str = "the page") -> str:
+    """``text`` (a page) with every marked section of ``sections`` regenerated; each
     must be marked exactly once, and no other section."""
     found = [m.group("name") for m in _MARK.finditer(text)]
     if sorted(found) != sorted(sections):
-        raise SystemExit(f"README.md marks the sections {sorted(found)}, expected "
+        raise SystemExit(f"{page} marks the sections {sorted(found)}, expected "
                          f"{sorted(sections)} once each")
     done = {name: sections[name]() for name in found}
     return _MARK.sub(lambda m: m.group(1) + done[m.group("name")] + "\n" + m.group(4), text)
@@ -198,22 +200,25 @@ def render(text: str, sections: dict[str, Callable[[], str]] = SECTIONS) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--check", action="store_true",
-                   help="do not write: exit 1 when README.md differs from the code")
+                   help="do not write: exit 1 when a page differs from the code")
     a = p.parse_args(argv)
-    old = README.read_text()
-    new = render(old)
-    if a.check:
-        if new != old:
+    status = 0
+    for page, sections in PAGES.items():
+        path = ROOT / page
+        old = path.read_text()
+        new = render(old, sections, page)
+        if new == old:
+            continue
+        if a.check:
             stale = [m.group("name") for m, n in zip(_MARK.finditer(old), _MARK.finditer(new))
                      if m.group("body") != n.group("body")]
-            print(f"README.md is out of date in {stale}: run tools/readme_tables.py",
+            print(f"{page} is out of date in {stale}: run tools/readme_tables.py",
                   file=sys.stderr)
-            return 1
-        return 0
-    if new != old:
-        README.write_text(new)
-        print("README.md updated")
-    return 0
+            status = 1
+        else:
+            path.write_text(new)
+            print(f"{page} updated")
+    return status
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 description: >-
   Hovercraft, two-segment left turn (w = 0.6 rad/s); a small sphere on the outside of the
-  turn 1.6 s in (segment 1), its edge 5.5 cm from the reference - the issue's hard
+  turn 1.6 s in (segment 1), its edge 5.5 cm from the reference - a hard
   case: close to the reference, decided in the second segment through the chained flow
   (near the threshold)
 system: hovercraft

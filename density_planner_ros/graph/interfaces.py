@@ -3,7 +3,8 @@ subscribes (serves / calls), what it carries.
 
 The nodes, the demo monitor (``demo/closed_loop.py``), the mcap recorder, bag-eval, replay and the
 CLI tools take names from here instead of string literals, and ``tools/readme_tables.py``
-writes the README's topic table from it, so a name, a type or a QoS changes in one place.
+writes the topic table of docs/nodes.md from it, so a name, a type or a QoS changes in one
+place.
 
 Names are **relative** (``scenario``, ``estimate_risk``, ``replanner/status``): a node
 started in namespace ``/r1`` uses ``/r1/scenario``, so several robots share one ROS domain
@@ -27,7 +28,7 @@ import importlib
 from dataclasses import dataclass
 from typing import Any, Iterable
 
-#: QoS keys of :attr:`Interface.qos` and what they mean (the README's wording).
+#: QoS keys of :attr:`Interface.qos` and what they mean (the wording of docs/nodes.md).
 QOS_TEXT = {
     "latched": "latched: reliable, transient local, keep last 1",
     "events": "reliable, transient local, keep last 20",
@@ -211,7 +212,7 @@ GET_STATE = _service(
     ["risk_estimator"], ["lifecycle_manager"],
     "Lifecycle state (unconfigured, inactive, active, finalized)")
 
-#: Every interface, in the README's order.
+#: Every interface, in the order of docs/nodes.md's table.
 INTERFACES: tuple[Interface, ...] = (
     SCENARIO, STATE_ESTIMATE, ODOM, TF, TF_STATIC, CLOCK, SIM_EVENTS, REFERENCE_TRAJECTORY,
     REFERENCE_PATH, RISK_REPORT, RISK_MARKERS, SAFE_TRAJECTORY, SAFE_PATH, SAFE_RISK_REPORT,

@@ -208,7 +208,7 @@ def follow_settings(node: Node, current: Callable[[], Any], apply: Callable[[Any
 
 
 def settings_table(fields: Sequence[SettingField]) -> str:
-    """The README's parameter table of ``fields`` (markdown)."""
+    """A markdown parameter table of ``fields`` (as docs/nodes.md shows them)."""
     rows = ["| parameter | default | range / choices | description |",
             "|---|---|---|---|"]
     for f in fields:
@@ -463,7 +463,7 @@ def node_usage(factory: Callable[[], Node]) -> str:
     doc = (module.__doc__ or "").strip() if module is not None else ""
     return (f"usage: {name} [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r OLD:=NEW]]\n"
             f"       (ros2 run density_planner_ros {name} --ros-args ...; parameters: "
-            f"config/nodes/{name}.yaml, README 'Node parameters')\n\n{doc}")
+            f"config/nodes/{name}.yaml, docs/nodes.md 'Node parameters')\n\n{doc}")
 
 
 def _context_goes_down(wait: float = 2.0) -> bool:

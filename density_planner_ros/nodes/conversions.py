@@ -1,6 +1,6 @@
 """Message <-> core conversions, testable without spinning ROS (messages are plain objects).
 
-Conventions (documented in the README):
+Conventions (documented in docs/nodes.md):
 
 * ``ReferenceTrajectory.states`` is row-major ``(segments*steps_per_segment + 1) x state_dim``,
   ``controls`` row-major ``segments x control_dim``; ``states[0]`` is the plan's start.
@@ -68,7 +68,7 @@ def ns_to_stamp(ns: int) -> Time:
 
 def stamp_problem(what: str, stamp: Time, now_ns: int, max_age: float,
                   future_tolerance: float, received_ns: int | None = None) -> str | None:
-    """The freshness rule of a message stamp (README "Fail-safe behaviour";
+    """The freshness rule of a message stamp (docs/nodes.md "Freshness";
     :func:`density_planner_ros.core.executive.certificate.stamp_problem_ns`): None when fresh,
     else a one-line reason."""
     return _cert.stamp_problem_ns(what, stamp_to_ns(stamp), now_ns, max_age,

@@ -17,7 +17,7 @@ Goal region: a request's ``goal_tolerance`` > 0 is used as is; 0 means
 ``goal_tolerance_scale`` times the scenario's tolerance (so that the tracked robot, not only
 the reference, ends inside the scenario's goal region).
 
-Refused (issue 15): a request for more than ``max_segments`` segments (one line, at once);
+Refused: a request for more than ``max_segments`` segments (one line, at once);
 an unusable /scenario (another system or frame, a bad obstacle, too many) drops the world,
 so nothing is planned on the topic until a usable one arrives; state estimates in another
 frame than ``frame_id`` (empty = ``frame_id``) or stale / from the future (``max_age``,

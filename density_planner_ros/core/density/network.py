@@ -7,7 +7,7 @@ Two architectures share one checkpoint format:
   samples through T steps costs n*T rows.
 * ``trajectory`` -- the same MLP body with input (e0, d, u_ref) and all T steps of
   (e_t, log ratio) as output: one row per sample, about 20x cheaper per segment,
-  which is what online checking needs (issue 8).
+  which is what online checking needs (tens of milliseconds per check).
 
 Inputs are normalised with the training boxes. Outputs are built so that t = 0 gives
 exactly (e0, 0): ``e_t = e0 + tau * scale_e * g``, ``log ratio = tau * scale_r * h``

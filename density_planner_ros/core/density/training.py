@@ -3,7 +3,8 @@
 Rows are (trajectory, t) pairs for t = 1..T. The loss is the mean squared error of
 e_t and of the log-density ratio, each divided by its spread in the data so both
 targets weigh alike. Adam with a one-cycle learning-rate schedule reaches the
-accuracy floors of the issue in a few minutes on two cores.
+accuracy targets (state RMSE <= 1 % of each error coordinate's range,
+log-ratio RMSE <= 0.03; docs/figures.md) within half an hour on two cores.
 """
 from __future__ import annotations
 

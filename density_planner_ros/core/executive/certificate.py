@@ -128,7 +128,7 @@ def certificate_problem(cert: Certificate, *, plan_id: int, segments: int,
 
 def stamp_problem_ns(what: str, stamp_ns: int, now_ns: int, max_age: float,
                      future_tolerance: float, received_ns: int | None = None) -> str | None:
-    """The freshness rule (README "Fail-safe behaviour"): a message stamped more than
+    """The freshness rule (docs/nodes.md "Freshness"): a message stamped more than
     ``max_age`` s before ``now_ns`` is stale (a clock that was never set, 1970, is 1.7e9 s
     old), one stamped more than ``future_tolerance`` s after it is from the future (the
     allowance is for clock skew between machines). A zero stamp means "unstamped" (the ROS

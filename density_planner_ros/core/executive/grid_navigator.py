@@ -89,7 +89,8 @@ class GridNavigator:
               ) -> Step:
         """The monitor's verdict on the last path: execute it, or the next path, or give up.
         An invalid check is no verdict on the path (the monitor had no estimate or grid
-        yet, say): this round ends, and the hold is tried again at its next announcement."""
+        yet, say): the hold's attempts end here, and the hold is tried again at its next
+        announcement."""
         a = self.attempts[-1]
         a.safe, a.risk_upper, a.reason = bool(safe and valid), float(risk_upper), reason
         if a.safe:

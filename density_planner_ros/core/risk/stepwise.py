@@ -22,7 +22,7 @@ plans that share a prefix). Terms:
 and constant, so a sample's joint density is proportional to its error density given its
 own disturbance; mixing neighbours with different disturbances is the marginal in the
 interior of the reachable set and may err at its rim. (Measured on the car's rare case,
-README Fig. 5: the joint variant errs higher at the sample counts it can afford, so the
+docs/figures.md, Fig. 5: the joint variant errs higher at the sample counts it can afford, so the
 error-space estimator's bias is mostly its linear interpolation's, not the mixing.)
 ``barycentric_joint`` interpolates in the joint space, where the hull points are uniform
 in (error, disturbance) and Eq. 4's ratio integrates the joint density over both.
@@ -241,7 +241,7 @@ class BarycentricEstimator(InterpolationEstimator):
 
 
 class JointBarycentricEstimator(BarycentricEstimator):
-    """The paper's estimator over the joint (error, disturbance) samples (issue 18).
+    """The paper's estimator over the joint (error, disturbance) samples.
 
     The paper triangulates the pushed states; with a constant disturbance per sample the
     state alone is not Markov, and neighbours of different disturbances carry densities of

@@ -14,7 +14,7 @@ threshold: 1.0e-4                  # optional
 Optional informational keys: ``description``, ``ground_truth`` (recorded reference
 values), ``goal``/``goal_tolerance`` (used by the planning tools).
 
-**Grids and paths** (car; issue 17, docs/nav2_monitor.md):
+**Grids and paths** (car; docs/nav2_monitor.md):
 
 ```yaml
 map: maps/office.yaml              # map_server YAML, relative to this file; beside or
@@ -49,7 +49,7 @@ from density_planner_ros.core.model.settings import settings_fields, settings_fr
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
 DEFAULT_THRESHOLD = 1e-4
-#: Documented size limits (README, "Limits of the inputs"): larger inputs are refused with a
+#: Documented size limits (docs/fail_safe.md, "Limits of the inputs"): larger inputs are refused with a
 #: one-line reason before anything that size is allocated.
 #: Segments of one plan.
 MAX_SEGMENTS = 1000
