@@ -19,6 +19,7 @@ nav:
   - Viewing a run: viewing.md
   - ROS 2 workspace: workspace.md
   - Command line: cli.md
+  - Robot files: robots.md
   - Design notes: design.md
 markdown_extensions:
   - tables
