@@ -2,7 +2,7 @@
 ``ros2 run`` / ``ros2 launch`` expect; risk_estimator started from
 ``install/density_planner_ros/lib/density_planner_ros/`` answers with a RiskReport over DDS.
 
-The workspace is laid out as a user's clone (docs/colcon.md) and built against this
+The workspace is laid out as a user's clone (docs/workspace.md) and built against this
 environment's ROS 2 wheels by tools/colcon_check.py (`make colcon-check`), whose functions
 this test calls. One build for the module: about 1-2 minutes on 2 cores.
 """

@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = "density_planner_ros"
 MSGS = "density_planner_msgs"
 LAUNCH_FILES = ("closed_loop.launch.py",)
-#: What users type (docs/colcon.md); the check runs exactly these.
+#: What users type (docs/workspace.md); the check runs exactly these.
 CMAKE_WHEEL_ARGS = ("-DDENSITY_PLANNER_MSGS_WHEEL_BUILD=ON",)
 _SKIP_DIRS = {".git", ".venv", "build", "install", "log", "__pycache__", ".pytest_cache", "data"}
 
