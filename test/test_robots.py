@@ -151,3 +151,27 @@ def test_the_pure_pursuit_robot_file_builds_its_closed_loop():
     # across a segment boundary the actuators keep their controls
     nxt = system.next_segment_errors(es[-1], u, np.array([0.5, 0.0]))
     np.testing.assert_allclose(nxt[:, 3:] + [0.5, 0.0], es[-1, :, 3:] + u)
+
+
+def test_the_risk_command_checks_a_scenario_for_another_robot():
+    """``--robot NAME|FILE`` (``--system`` its older spelling): the car's scenario checked
+    for the pure-pursuit robot on its closed loop; a robot of other kinematics refused."""
+    import subprocess
+    import sys
+    scenario = str(ROOT / "config" / "scenarios" / "car_rare.yaml")
+
+    def run(*extra):
+        return subprocess.run([sys.executable, "-m", "density_planner_ros.cli", "risk",
+                               "--scenario", scenario, "--json", *extra],
+                              capture_output=True, text=True, timeout=300)
+
+    by_file = run("--robot", str(ROOT / "config" / "robots" / "rpp_diffdrive.yaml"),
+                  "--flow", "exact")
+    assert by_file.returncode == 0, by_file.stderr
+    out = json.loads(by_file.stdout)
+    assert out["valid"] and out["system"] == "rpp_diffdrive"
+    assert json.loads(run("--robot", "rpp_diffdrive", "--flow", "exact").stdout) \
+        ["total_risk"] == out["total_risk"]
+    other = run("--system", "hovercraft")
+    assert other.returncode == 2 and "kinematics differ" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1

@@ -353,6 +353,8 @@ def _risk_text(o: dict[str, Any]) -> str:
                      f"{_num(o.get('collision_probability_upper'))}); model margin "
                      f"{1e3 * o.get('model_margin', 0.0):.1f} mm; excluded tail mass "
                      f"{_num(o.get('excluded_mass'), '.1e')}")
+        if o.get("closed_loop_samples"):
+            lines.append(f"  {o['reason']}")
     lines += [f"  segment {s['index']}: risk {s['risk']:.3e} (upper {_num(s.get('risk_upper'))}) "
               f"{'safe' if s['safe'] else 'UNSAFE'}" for s in o["segments"]]
     lines.append(f"  compute time {o['compute_time_s']:.3f} s")
@@ -368,7 +370,7 @@ def cmd_risk(args: argparse.Namespace) -> int:
     _check_samples(args.samples)
     if args.repeat < 1:
         raise UsageError("--repeat must be >= 1")
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, robot=_robot(args))
     flow = make_flow(args.flow, scenario.config, args.checkpoint)
     if scenario.steps_per_segment > flow.horizon:
         raise UsageError(f"steps_per_segment {scenario.steps_per_segment} exceeds the network "
@@ -404,6 +406,20 @@ def _reference_used(scenario) -> dict:
     return out
 
 
+def _robot(args: argparse.Namespace):
+    """The ``--robot`` a scenario is checked for (None: the robot it names)."""
+    return load_system_config(args.robot) if args.robot else None
+
+
+def _add_robot(p: argparse.ArgumentParser, dest: str = "robot", default: str | None = None,
+               what: str = "check the scenario for this robot instead of the one it names "
+                           "(same kinematics)") -> None:
+    """``--robot NAME|FILE``, ``--system`` its older spelling for the shipped names."""
+    p.add_argument("--robot", "--system", dest=dest, default=default, metavar="NAME|FILE",
+                   help=f"robot: a name of config/robots/ ({', '.join(SYSTEMS)}) or a robot "
+                        f"file (docs/robots.md); {what}")
+
+
 def _margin_arg(text: str) -> float | str:
     """``auto`` or a number of metres (the estimator validates its range)."""
     if text == "auto":
@@ -419,7 +435,7 @@ def cmd_ground_truth(args: argparse.Namespace) -> int:
     from density_planner_ros.core.world.scenario import load_scenario
     if not 1 <= args.rollouts <= MAX_ROLLOUTS:
         raise UsageError(f"-n must be in 1..{MAX_ROLLOUTS:_} (10^8 rollouts take hours)")
-    scenario = load_scenario(args.scenario, horizon=10**6)
+    scenario = load_scenario(args.scenario, horizon=10**6, robot=_robot(args))
     gt = ground_truth(scenario, args.rollouts, args.seed, progress=not args.quiet)
     out = gt.to_dict()
     out.update({"seed": args.seed, "system": scenario.system,
@@ -475,7 +491,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                        rate=args.rate, log_dir=args.log_dir, as_json=args.json, extra=extra,
                        namespace=args.namespace, use_sim_time=args.use_sim_time == "true",
                        bag=None if args.bag in ("", "none") else
-                       (args.bag or f"bags/{args.system}_last_run.mcap"))
+                       (args.bag or f"bags/{Path(args.system).stem}_last_run.mcap"))
     return code
 
 
@@ -743,6 +759,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("risk", help="collision risk of a scenario's reference plan")
     r.add_argument("--scenario", required=True)
+    _add_robot(r)
     r.add_argument("--estimator", default=DEFAULT_ESTIMATOR,
                    help=f"one of {', '.join(ESTIMATORS)} (default {DEFAULT_ESTIMATOR})")
     r.add_argument("--samples", type=int, default=1000)
@@ -765,6 +782,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     gt = sub.add_parser("ground-truth", help="true-system Monte Carlo of a scenario")
     gt.add_argument("--scenario", required=True)
+    _add_robot(gt)
     gt.add_argument("-n", "--rollouts", type=int, default=1_000_000)
     gt.add_argument("--seed", type=int, default=0)
     gt.add_argument("--json", action="store_true")
@@ -781,7 +799,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.set_defaults(func=cmd_heatmap)
 
     d = sub.add_parser("demo", help="run the four ROS nodes in closed loop to the goal")
-    d.add_argument("--system", choices=SYSTEMS, default="car")
+    _add_robot(d, "system", "car", "the robot the nodes run")
     d.add_argument("--scenario", default=None,
                    help="world file or shipped name (default: config/worlds/<system>_default.yaml)")
     d.add_argument("--timeout", type=float, default=120.0, help="wall-clock seconds")

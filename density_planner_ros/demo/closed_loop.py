@@ -404,10 +404,14 @@ def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path)
 def demo_overrides(world, world_file: str | Path, *, estimator: str | None = None,
                    seed: int = 0, execute_segments: int | None = None, rate: float | None = None,
                    extra: Mapping[str, Mapping[str, Any]] | None = None,
-                   use_sim_time: bool = True) -> dict[str, dict[str, Any]]:
-    """Per-node ``-p`` overrides that make all nodes agree on the world and, with
+                   use_sim_time: bool = True, robot: str | None = None
+                   ) -> dict[str, dict[str, Any]]:
+    """Per-node ``-p`` overrides that make all nodes agree on the world, the robot (a
+    robot file's path as ``robot``, a shipped robot's name as ``system``) and, with
     ``use_sim_time`` (the default: the simulator drives time), on the simulator's /clock."""
-    common = {"system": world.system, "use_sim_time": bool(use_sim_time)}
+    common: dict[str, Any] = ({"system": world.system} if world.config.base_dir is None
+                              else {"robot": str(Path(robot or "").resolve())})
+    common["use_sim_time"] = bool(use_sim_time)
     out = {
         "risk_estimator": {**common, "threshold": world.threshold},
         "reference_planner": {**common, "segments": world.segments,
@@ -435,7 +439,8 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
              as_json: bool = False, extra: Mapping[str, Mapping[str, Any]] | None = None,
              quiet: bool = False, bag: str | Path | None = None,
              namespace: str = "", use_sim_time: bool = True) -> tuple[int, dict[str, Any]]:
-    """The closed loop in separate processes; returns (exit code, summary).
+    """The closed loop in separate processes, for the robot ``system`` (a name of
+    config/robots/ or a robot file); returns (exit code, summary).
 
     ``use_sim_time`` (default true): the four nodes run on the simulator's /clock, so every
     stamp, freshness rule, timer and timeout is in simulated time and ``rate`` speeds all
@@ -457,7 +462,8 @@ def run_demo(system: str = "car", scenario: str | None = None, timeout: float = 
     logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="density_demo_"))
     overrides = demo_overrides(world, wfile.resolve(), estimator=estimator, seed=seed,
                                execute_segments=execute_segments, rate=rate, extra=extra,
-                               use_sim_time=use_sim_time)
+                               use_sim_time=use_sim_time, robot=system)
+    system = config.system                  # the robot's name (``system`` may be its file)
     record = RunRecord(system)
     t0 = time.monotonic()
     record.t0 = t0
