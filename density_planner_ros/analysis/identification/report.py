@@ -71,9 +71,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
         "bags": [rec.to_dict() for rec in records],
         "topics": {"odom": topics.odom, "reference": topics.plan, "cmd_vel": topics.cmd_vel,
                    "tf": topics.tf, "tf_static": topics.tf_static},
-        "runs": [{"bag": r.bag, "reference": r.index, "start_ns": r.t0_ns,
-                  "end_ns": r.t_end_ns, "steps": r.steps, "timing": r.timing,
-                  "held_out": r in held_runs, "cmd_vel_messages": r.commands} for r in runs],
+        "runs": _run_rows(runs, held_runs),
         "timing": timings,
         "timing_note": ("some references were Paths without increasing stamps: they were "
                         "timed by the path monitor's speed profile (nominal speed "
@@ -102,6 +100,23 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                                  "hidden": settings.hidden, "layers": settings.layers,
                                  "inputs": INPUTS},
                      identification=report).validate()
+    _write_robot_file(out, config)
+    report["files"] = {"robot": str(out), "checkpoint": str(checkpoint),
+                       "plot": str(plot(report, out.with_name(out.stem + "_fit.png"),
+                                        fit_d, held_d))}
+    return report
+
+
+def _run_rows(runs: Sequence[recordings.Run], held_runs: Sequence[recordings.Run]
+              ) -> list[dict[str, Any]]:
+    """The report's line of each run: where it is in its bag, its timing, its role."""
+    return [{"bag": r.bag, "reference": r.index, "start_ns": r.t0_ns,
+             "end_ns": r.t_end_ns, "steps": r.steps, "timing": r.timing,
+             "held_out": r in held_runs, "cmd_vel_messages": r.commands} for r in runs]
+
+
+def _write_robot_file(out: Path, config: SystemConfig) -> None:
+    """The robot file: a header saying where it came from, then the config's keys."""
     robot = config.to_dict()
     out.parent.mkdir(parents=True, exist_ok=True)
     header = ("# Robot file (docs/robots.md) written by density-planner identify: the "
@@ -109,10 +124,6 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
               "(see 'identification').\n# It names no network until one is trained: "
               "density-planner train --robot FILE.\n")
     out.write_text(header + yaml.safe_dump(robot, sort_keys=False), encoding="utf-8")
-    report["files"] = {"robot": str(out), "checkpoint": str(checkpoint),
-                       "plot": str(plot(report, out.with_name(out.stem + "_fit.png"),
-                                        fit_d, held_d))}
-    return report
 
 
 def table(report: dict[str, Any]) -> str:
