@@ -56,14 +56,15 @@ def odometry_uncertainty(msg: Any, config: SystemConfig,
         R = body_rotation(yaw)
         body = R @ pose[:2, :2] @ R.T
         var = [body[0, 0], body[1, 1]]
-        if config.error_dim == 4:
+        if config.state_dim == 4:
             var.append(pose[Z, Z])
         var.append(pose[YAW, YAW])
         var = np.asarray(var)
         if np.any(var <= 0):
             raise ConfigError("pose covariance must be positive on x, y"
-                              + (", z" if config.error_dim == 4 else "") + " and yaw")
-        std = np.sqrt(var)
+                              + (", z" if config.state_dim == 4 else "") + " and yaw")
+        # the pose's spread; a controller's own state (an actuator lag's) keeps its default
+        std = np.asarray(config.initial_std_of([float(v) for v in np.sqrt(var)]))
     if np.all(twist == 0):
         bounds = np.asarray(config.disturbance_bounds, dtype=float)
     else:
