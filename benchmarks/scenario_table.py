@@ -79,6 +79,9 @@ def main() -> int:
         cells = []
         for m, f in METHODS:
             s = r["methods"][f"{m}/{f}"]
+            if not s["valid"]:        # e.g. a stepwise estimator on a support wider than the box
+                cells.append("refused")
+                continue
             cells.append(f"{s['median']:.2e} ({ratio(s['median'], r['truth'])}; "
                          f"{s['min']:.1e}..{s['max']:.1e}; {s['median_time_s']:.2f} s)")
         print(f"| {r['scenario']} | {r['truth']:.2e} ({r['truth_rollouts']:.0e}) | "
@@ -89,7 +92,8 @@ def main() -> int:
     width = 0.8 / len(METHODS)
     for k, (m, f) in enumerate(METHODS):
         ax.bar([i + k * width for i in range(len(nz))],
-               [r["methods"][f"{m}/{f}"]["median"] / r["truth"] for r in nz], width,
+               [r["methods"][f"{m}/{f}"]["median"] / r["truth"]
+                if r["methods"][f"{m}/{f}"]["valid"] else 0.0 for r in nz], width,
                label=f"{m}/{f}")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhspan(0.5, 2.0, color="g", alpha=0.1, label="within 2x")
