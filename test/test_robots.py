@@ -68,6 +68,7 @@ MISTAKES = [
     # (edit, the field the refusal must name)
     (_set("controller", "mpc"), "controller: unknown controller 'mpc'"),
     (_set("kinematics", "boat"), "kinematics: unknown model 'boat'"),
+    (_set("kinematics", ["unicycle"]), "kinematics: unknown model ['unicycle']"),
     (_set("control_high", [-1.0, 1.0]), "control_low must be below control_high"),
     (_set("control_low", [-0.5, -1.0]), "control_low: the reference speed must be >= 0"),
     (_set("gains.k2", -4.0), "gains.k2 entries must be >= 0"),

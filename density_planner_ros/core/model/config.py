@@ -212,12 +212,8 @@ class SystemConfig:
                                                                 self.system):
             raise ConfigError(f"system (the robot's name) must be a word of letters, digits "
                               f"and _, got {short_repr(self.system)}")
-        if self.kinematics not in KINEMATICS:
-            raise ConfigError(f"kinematics: unknown model {short_repr(self.kinematics)}; "
-                              f"expected one of {list(KINEMATICS)}")
-        if self.controller not in CONTROLLERS:
-            raise ConfigError(f"controller: unknown controller {short_repr(self.controller)}; "
-                              f"expected one of {list(CONTROLLERS)}")
+        _known("kinematics", self.kinematics, KINEMATICS, "model")
+        _known("controller", self.controller, CONTROLLERS, "controller")
         if self.kinematics not in CONTROLLERS[self.controller]["params"]:
             raise ConfigError(f"controller: {self.controller} is not available for "
                               f"{self.kinematics} kinematics")
@@ -284,13 +280,8 @@ class SystemConfig:
                 if s > t:
                     raise ConfigError(f"initial_std: {name} {s:g} exceeds max_initial_std "
                                       f"{t:g}")
-        if self.initial_model not in INITIAL_MODELS:
-            raise ConfigError(f"initial_model: unknown model {short_repr(self.initial_model)};"
-                              f" expected one of {list(INITIAL_MODELS)}")
-        if self.disturbance_model not in DISTURBANCE_MODELS:
-            raise ConfigError(f"disturbance_model: unknown model "
-                              f"{short_repr(self.disturbance_model)}; expected one of "
-                              f"{list(DISTURBANCE_MODELS)}")
+        _known("initial_model", self.initial_model, INITIAL_MODELS, "model")
+        _known("disturbance_model", self.disturbance_model, DISTURBANCE_MODELS, "model")
         self.training.validate(self.error_dim, self.disturbance_dim)
         # the default uncertainty must lie inside the box the network learned
         box = self.training.error_box
@@ -444,6 +435,13 @@ ROBOT_KEYS = {"system", "kinematics", "controller", "dt", "horizon", "gains", "c
               "max_initial_std", "disturbance_model", "disturbance_bounds",
               "truncation_sigma", "training", "network", "identified", "identification"}
 TRAINING_KEYS = {"error_box", "disturbance_box", "trajectories", "validation"}
+
+
+def _known(field_name: str, value: Any, choices: Any, what: str) -> None:
+    """A robot file's choice among ``choices`` (a registry's names), or the field named."""
+    if not isinstance(value, str) or value not in choices:
+        raise ConfigError(f"{field_name}: unknown {what} {short_repr(value)}; expected one "
+                          f"of {list(choices)}")
 
 
 def _vector(name: str, value: Any) -> tuple:
