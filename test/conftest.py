@@ -1,15 +1,55 @@
-"""Shared fixtures. Every test process stays on localhost for DDS discovery."""
+"""Shared fixtures. Every test process stays on localhost for DDS discovery, and every
+ROS domain a test uses comes from one :class:`ros_domains.DomainPool` for the run: checked
+free of other processes' participants and locked against other runs (test/ros_domains.py).
+
+The helper modules beside the tests (ros_probe.py, ros_domains.py, reliability/*_support.py)
+are importable by name: pytest.ini puts their folders on the path."""
 from __future__ import annotations
 
 import os
+from typing import Iterator
 
 import numpy as np
 import pytest
 
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", "42")
+from density_planner_ros.core.model.config import load_system_config
+from ros_domains import DomainPool, candidates_from_env
 
-from density_planner_ros.core.model.config import load_system_config  # noqa: E402
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+@pytest.fixture(scope="session")
+def ros_domains() -> Iterator[DomainPool]:
+    """The run's lender of ROS domain ids; a module-scoped rig takes its own with
+    ``ros_domains.lease()``."""
+    pool = DomainPool(candidates_from_env())
+    try:
+        yield pool
+    finally:
+        pool.close()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def session_domain(ros_domains: DomainPool) -> Iterator[int]:
+    """A domain of this run as ROS_DOMAIN_ID, for whatever takes the default (an rclpy
+    context without domain_id, a process started with this environment)."""
+    with ros_domains.lease() as domain:
+        previous = os.environ.get("ROS_DOMAIN_ID")
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        try:
+            yield domain
+        finally:
+            if previous is None:
+                os.environ.pop("ROS_DOMAIN_ID", None)
+            else:
+                os.environ["ROS_DOMAIN_ID"] = previous
+
+
+@pytest.fixture
+def domain_id(ros_domains: DomainPool) -> Iterator[int]:
+    """A ROS domain of this test's own (free when the test starts, given back after)."""
+    with ros_domains.lease() as domain:
+        yield domain
 
 
 @pytest.fixture(scope="session", params=["car", "hovercraft"])

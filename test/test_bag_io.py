@@ -297,7 +297,7 @@ def test_reads_a_rosbag2_mcap_bag_written_by_rosbags(tmp_path, cdr):
 
 
 # ----------------------------------------------------------------- damaged in the middle
-# Issue 15 (12): bag-repair stopped at the first bad record (one flipped message-index length
+# bag-repair once stopped at the first bad record (one flipped message-index length
 # left 73 of 553 messages, one bad chunk length dropped every later chunk). Byte edits on the
 # shipped bag, repaired by the CLI in a subprocess, read back with independent readers.
 SHIPPED_BAG = ROOT / "bags" / "car_demo.mcap"

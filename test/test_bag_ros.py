@@ -1,4 +1,5 @@
-"""mcap_recorder and mcap_replay over a real ROS graph (DDS on localhost, own domains 80-86).
+"""mcap_recorder and mcap_replay over a real ROS graph (DDS on localhost, each test on its
+own domain from the run's pool).
 
 The recorder and the replay run as processes; this test process is the other side (an
 rclpy node in its own context). Every process is stopped in a ``finally``.
@@ -32,7 +33,6 @@ from density_planner_ros.graph.processes import ros_env  # noqa: E402
 from density_planner_ros.nodes.common import EVENTS, LATCHED, REPORT, STREAM  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 
-DOMAIN_BASE = int(os.environ.get("DENSITY_BAG_TEST_DOMAIN_BASE", "80"))
 T0 = 1_700_000_000_000_000_000
 
 
@@ -126,8 +126,8 @@ def check_decodes_everywhere(path: Path) -> int:
 
 # ----------------------------------------------------------------- recorder
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_recorder_records_raw_cdr_with_qos_and_closes_on_signal(tmp_path, peer, sig):
-    domain = DOMAIN_BASE + (0 if sig == signal.SIGINT else 5)
+def test_recorder_records_raw_cdr_with_qos_and_closes_on_signal(tmp_path, peer, sig, domain_id):
+    domain = domain_id
     p = peer(domain)
     pubs = {"/scenario": p.node.create_publisher(Scenario, "/scenario", LATCHED),
             "/odom": p.node.create_publisher(Odometry, "/odom", STREAM),
@@ -201,9 +201,10 @@ def test_recorder_records_raw_cdr_with_qos_and_closes_on_signal(tmp_path, peer, 
         mr.close()
 
 
-def test_recorder_killed_leaves_readable_chunks_and_bag_repair_makes_it_whole(tmp_path, peer):
+def test_recorder_killed_leaves_readable_chunks_and_bag_repair_makes_it_whole(tmp_path, peer,
+                                                                              domain_id):
     from density_planner_ros.cli import main as cli
-    domain = DOMAIN_BASE + 1
+    domain = domain_id
     p = peer(domain)
     pub = p.node.create_publisher(Odometry, "/odom", STREAM)
     path = tmp_path / "killed.mcap"
@@ -306,8 +307,8 @@ def stop(proc: subprocess.Popen) -> None:
 
 
 @pytest.mark.parametrize("kind", ["ours", "rosbag2"])
-def test_replay_same_messages_same_order_spacing_scaled_by_rate(tmp_path, peer, kind):
-    domain = DOMAIN_BASE + 2 + (kind == "rosbag2")
+def test_replay_same_messages_same_order_spacing_scaled_by_rate(tmp_path, peer, kind, domain_id):
+    domain = domain_id
     bag, times, texts = replay_bag(tmp_path, kind)
     p = peer(domain)
     got: list[tuple[str, float]] = []
@@ -343,8 +344,9 @@ def test_replay_same_messages_same_order_spacing_scaled_by_rate(tmp_path, peer, 
     assert abs(have[-1] / want[-1] - 1.0) < 0.05       # the rate factor itself
 
 
-def test_replayed_latched_topic_reaches_late_joiner_and_start_duration_window(tmp_path, peer):
-    domain = DOMAIN_BASE + 4
+def test_replayed_latched_topic_reaches_late_joiner_and_start_duration_window(tmp_path, peer,
+                                                                              domain_id):
+    domain = domain_id
     bag, times, texts = replay_bag(tmp_path, "ours", n=40)
     start, duration = 0.5, 0.6
     window = [s for t, s in zip(times, texts)
@@ -382,7 +384,7 @@ def test_replayed_latched_topic_reaches_late_joiner_and_start_duration_window(tm
 
 
 @pytest.mark.parametrize("depth", [100, 1000])
-def test_a_stalled_recorder_keeps_queue_depth_messages_of_a_topic(tmp_path, depth):
+def test_a_stalled_recorder_keeps_queue_depth_messages_of_a_topic(tmp_path, depth, domain_id):
     """The recorder's executor starved (here: not spun at all) while 600 /clock messages
     arrive: its subscription keeps the newest ``queue_depth`` of them, and every one it
     kept is written once it runs again. (At the default 1000 a 200 Hz /clock survives a
@@ -390,7 +392,7 @@ def test_a_stalled_recorder_keeps_queue_depth_messages_of_a_topic(tmp_path, dept
     from rclpy.qos import HistoryPolicy
     from rosgraph_msgs.msg import Clock
     from density_planner_ros.nodes.mcap_recorder import McapRecorder
-    domain = DOMAIN_BASE + 6
+    domain = domain_id
     sent = 600
     peer = Peer(domain)
     ctx = rclpy.Context()

@@ -1,11 +1,11 @@
-"""The ros2 stand-ins (issue 16, item 6) over real DDS: ``density-planner topic echo``,
+"""The ros2 stand-ins over real DDS: ``density-planner topic echo``,
 ``bag info``, ``param get|set|list|describe`` and ``replay --clock``.
 
 Each command runs as its own process (``python -m density_planner_ros.cli``, localhost
 discovery) against a simulator process, the test's own rclpy node (ros_probe.Probe) or a
-bag. Domains ``DENSITY_ROS_TOOLS_DOMAIN`` (default 121) + 0 simulator, + 1 the test's
-publishers, + 2 replay, + 3 absent things. Every failure path must be one line on stderr,
-no traceback.
+bag, each on a domain of its own from the run's pool (test/ros_domains.py); a command that
+needs no graph runs on the run's domain. Every failure path must be one line on stderr, no
+traceback.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -26,7 +27,6 @@ import yaml
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
 from ros_probe import Probe  # noqa: E402
 
 from rcl_interfaces.srv import GetParameters  # noqa: E402
@@ -43,15 +43,14 @@ from density_planner_ros.core.world.demo_worlds import load_world  # noqa: E402
 from density_planner_ros.cli.ros2 import message_to_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-BASE = int(os.environ.get("DENSITY_ROS_TOOLS_DOMAIN", "121"))
-DOMAIN_SIM, DOMAIN_PUB, DOMAIN_REPLAY, DOMAIN_EMPTY = BASE, BASE + 1, BASE + 2, BASE + 3
 CLI = [sys.executable, "-m", "density_planner_ros.cli"]
 T0 = 1_700_000_000_000_000_000
 
 
-def cli(args: list[str], domain: int = DOMAIN_EMPTY, timeout: float = 120.0,
+def cli(args: list[str], domain: int | None = None, timeout: float = 120.0,
         env: dict | None = None) -> subprocess.CompletedProcess:
-    e = ros_env(domain)
+    """The command as its own process on ``domain`` (None: the run's, test/conftest.py)."""
+    e = ros_env(int(os.environ["ROS_DOMAIN_ID"]) if domain is None else domain)
     e.update(env or {})
     return subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout,
                           env=e, cwd=ROOT)
@@ -68,26 +67,34 @@ def one_line_error(res: subprocess.CompletedProcess, code: int, *keywords: str) 
 
 
 # ======================================================================= a running simulator
+@dataclass
+class Sim:
+    """The running simulator's domain and the test-side node on it."""
+    probe: Probe
+    domain: int
+
+
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory):
+def sim(tmp_path_factory, ros_domains):
     """One simulator process (car, default world) for the echo and param tests."""
-    group = ProcessGroup(DOMAIN_SIM, tmp_path_factory.mktemp("sim_logs"))
-    proc = group.start("simulator", node_command("simulator", {"system": "car"}))
-    probe = Probe(DOMAIN_SIM, "ros_tools_probe")
-    try:
-        assert probe.spin_until(lambda: probe.has_service("/simulator/get_parameters"), 90,
-                                group), proc.tail()
-        yield probe, proc
-    finally:
-        probe.close()
-        group.stop()
+    with ros_domains.lease() as domain:
+        group = ProcessGroup(domain, tmp_path_factory.mktemp("sim_logs"))
+        proc = group.start("simulator", node_command("simulator", {"system": "car"}))
+        probe = Probe(domain, "ros_tools_probe")
+        try:
+            assert probe.spin_until(lambda: probe.has_service("/simulator/get_parameters"),
+                                    90, group), proc.tail()
+            yield Sim(probe, domain)
+        finally:
+            probe.close()
+            group.stop()
 
 
 def test_topic_echo_once_scenario_prints_the_worlds_obstacles(sim):
     world = load_world("car_default")
     want = [{"center": {"x": o.center[0], "y": o.center[1], "z": 0.0}, "radius": o.radius}
             for o in world.obstacles]
-    res = cli(["topic", "echo", "--once", "/scenario", "--timeout", "60"], DOMAIN_SIM)
+    res = cli(["topic", "echo", "--once", "/scenario", "--timeout", "60"], sim.domain)
     assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
     assert res.stdout.endswith("---\n") and res.stdout.count("---\n") == 1, res.stdout
     doc = yaml.safe_load(res.stdout[:-len("---\n")])
@@ -100,7 +107,7 @@ def test_topic_echo_once_scenario_prints_the_worlds_obstacles(sim):
           f"obstacles {[(o['center']['x'], o['center']['y'], o['radius']) for o in want]}")
 
     res = cli(["topic", "echo", "--once", "/scenario", "--json", "--timeout", "60"],
-              DOMAIN_SIM)
+              sim.domain)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert len(lines) == 1 and json.loads(lines[0])["obstacles"] == want
@@ -108,7 +115,7 @@ def test_topic_echo_once_scenario_prints_the_worlds_obstacles(sim):
 
 def test_topic_echo_field_streams_odometry_as_json_lines(sim):
     res = cli(["topic", "echo", "/odom", "--field", "pose.pose.position", "--json",
-               "--timeout", "4"], DOMAIN_SIM)
+               "--timeout", "4"], sim.domain)
     assert res.returncode == 0, res.stderr
     rows = [json.loads(ln) for ln in res.stdout.splitlines()]
     # 25 Hz for what is left of 4 s after discovery
@@ -117,11 +124,11 @@ def test_topic_echo_field_streams_odometry_as_json_lines(sim):
 
 
 # ======================================================================= topic echo: QoS
-def test_topic_echo_adapts_qos_to_the_publishers(tmp_path):
+def test_topic_echo_adapts_qos_to_the_publishers(tmp_path, domain_id):
     """A latched topic published once before echo starts arrives (transient local chosen);
     forced volatile it does not (--once: exit 3, one line); a best-effort stream arrives
     (a reliable request would not match); an absent topic is exit 2, one line."""
-    probe = Probe(DOMAIN_PUB, "ros_tools_publisher")
+    probe = Probe(domain_id, "ros_tools_publisher")
     try:
         latched = probe.node.create_publisher(String, "/latched_text", QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -139,7 +146,7 @@ def test_topic_echo_adapts_qos_to_the_publishers(tmp_path):
 
         def run(args):
             proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, env=ros_env(DOMAIN_PUB), cwd=ROOT)
+                                    text=True, env=ros_env(domain_id), cwd=ROOT)
             try:
                 while proc.poll() is None and not stop[0]:
                     probe.spin_for(0.05)      # keep our publishers and timer alive
@@ -167,7 +174,7 @@ def test_topic_echo_adapts_qos_to_the_publishers(tmp_path):
     finally:
         probe.close()
     t = time.monotonic()
-    res = cli(["topic", "echo", "/not_there", "--timeout", "2"], DOMAIN_EMPTY)
+    res = cli(["topic", "echo", "/not_there", "--timeout", "2"], domain_id)
     one_line_error(res, 2, "/not_there", "does not exist")
     assert res.stdout == "" and time.monotonic() - t < 30
 
@@ -351,8 +358,7 @@ def _sim_get(probe: Probe, name: str):
 
 
 def test_param_list_describe_get_set_on_a_running_simulator(sim):
-    probe, proc = sim
-    d = DOMAIN_SIM
+    probe, d = sim.probe, sim.domain
     res = cli(["param", "list", "simulator", "--json", "--param-type"], d)
     assert res.returncode == 0, res.stderr
     params = {p["name"]: p["type"] for p in json.loads(res.stdout)["parameters"]}
@@ -406,10 +412,10 @@ def test_param_list_describe_get_set_on_a_running_simulator(sim):
     assert _sim_get(probe, name).double_value == before
 
 
-def test_param_on_an_absent_node_is_one_line():
+def test_param_on_an_absent_node_is_one_line(domain_id):
     for verb in (["get", "nobody", "rate"], ["set", "nobody", "rate", "1"],
                  ["list", "nobody"], ["describe", "nobody", "rate"]):
-        res = cli(["param", *verb, "--timeout", "2"], DOMAIN_EMPTY)
+        res = cli(["param", *verb, "--timeout", "2"], domain_id)
         one_line_error(res, 2, "node /nobody not found")
         assert res.stdout == ""
 
@@ -436,12 +442,12 @@ def clock_bag(tmp_path: Path) -> tuple[Path, list[int]]:
     return path, times
 
 
-def test_replay_clock_follows_the_bags_time_at_rate_2(tmp_path):
+def test_replay_clock_follows_the_bags_time_at_rate_2(tmp_path, domain_id):
     bag, times = clock_bag(tmp_path)
     overrides = tmp_path / "qos.yaml"
     overrides.write_text("/chatter: {durability: transient_local, depth: 50}\n")
     rate, hz = 2.0, 50.0
-    probe = Probe(DOMAIN_REPLAY, "ros_tools_clock")
+    probe = Probe(domain_id, "ros_tools_clock")
     clocks: list[tuple[float, int]] = []
     chatter: list[tuple[float, int]] = []
     probe.node.create_subscription(
@@ -455,7 +461,7 @@ def test_replay_clock_follows_the_bags_time_at_rate_2(tmp_path):
                  "--remap", "/chatter:=/replayed/chatter", "--qos-profile-overrides-path",
                  str(overrides), "--wait-for-subscribers", "30", "--delay", "0.4", "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=ros_env(DOMAIN_REPLAY), cwd=ROOT)
+                            env=ros_env(domain_id), cwd=ROOT)
     durability = []
     try:
         assert probe.spin_until(lambda: len(chatter) >= len(times) or proc.poll() is not None,

@@ -1,4 +1,4 @@
-"""Issue 9: both packages build in a colcon workspace and the install tree is what
+"""Both packages build in a colcon workspace and the install tree is what
 ``ros2 run`` / ``ros2 launch`` expect; risk_estimator started from
 ``install/density_planner_ros/lib/density_planner_ros/`` answers with a RiskReport over DDS.
 
@@ -29,8 +29,6 @@ sys.modules["colcon_check"] = check
 _spec.loader.exec_module(check)
 
 PKG, MSGS = check.PKG, check.MSGS
-#: not one of the integration tests' domains (DENSITY_TEST_DOMAIN_BASE 70..79)
-DOMAIN = int(os.environ.get("DENSITY_COLCON_DOMAIN", "80"))
 
 
 @pytest.fixture(scope="module")
@@ -98,9 +96,9 @@ def test_install_tree_is_laid_out_for_ros2_run_and_launch(workspace):
     assert all("usage" in text.lower() for text in helps.values())
 
 
-def test_nodes_from_the_install_tree_answer_over_dds(workspace, tmp_path):
+def test_nodes_from_the_install_tree_answer_over_dds(workspace, tmp_path, domain_id):
     ws, _, env = workspace
-    run = check.run_nodes(ws, env, DOMAIN, tmp_path / "logs")
+    run = check.run_nodes(ws, env, domain_id, tmp_path / "logs")
     inst = str((ws / "install").resolve())
     # risk_estimator (and the others) ran from install/density_planner_ros/lib/density_planner_ros
     assert run["exit_codes"] == {name: 0 for name in check.ros_nodes()}

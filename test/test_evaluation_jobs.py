@@ -1,4 +1,4 @@
-"""`evaluate --jobs N` and `--scheduler` (issue 18, item 4): environments evaluated by worker
+"""`evaluate --jobs N` and `--scheduler`: environments evaluated by worker
 processes or on a Dask cluster give the report one process gives -- every method's
 feasibility, plan, estimated risk and true-system collision probability -- whatever the
 number of workers (only wall times differ)."""

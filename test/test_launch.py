@@ -1,4 +1,4 @@
-"""The launch file's arguments (issue 16, item 5): it declares ``namespace``,
+"""The launch file's arguments: it declares ``namespace``,
 ``use_sim_time``, ``log_level`` and ``record`` with descriptions, and every node action
 gets them (its namespace and the TF / clock remappings, use_sim_time as a parameter, the
 log level as a ROS argument; record adds the recorder). Evaluated against stand-ins of

@@ -1,4 +1,4 @@
-"""package.xml declares what the code needs (issue 16, item 5), so ``rosdep install``
+"""package.xml declares what the code needs, so ``rosdep install``
 gives a stack that runs: every top-level import of the package (and the launch files) and
 every message package of graph/interfaces.py is an ``exec_depend``, every third-party
 import of the tests an ``exec_depend`` or ``test_depend``, each by its rosdep key."""

@@ -1,4 +1,4 @@
-"""Issue 17 without ROS: occupancy grids in the estimators and the ground truth, path
+"""Path checks on occupancy maps without ROS: occupancy grids in the estimators and the ground truth, path
 scenarios (the `risk --scenario` contract), and core.executive.path_monitor's checks and refusals.
 
 The grid: 6 m x 4 m at 0.05 m, a wall across x = 1.0 .. 1.1 with a 0.8 m doorway in

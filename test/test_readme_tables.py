@@ -16,12 +16,12 @@ TOOL = ROOT / "tools" / "readme_tables.py"
 _spec = importlib.util.spec_from_file_location("readme_tables", TOOL)
 tables = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(tables)
-#: the tool constructs the nodes (not spun): keep that off the other tests' domains
-DOMAIN = os.environ.get("DENSITY_README_DOMAIN", "89")
 
 
-def test_the_generated_tables_of_docs_match_the_code():
-    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+def test_the_generated_tables_of_docs_match_the_code(domain_id):
+    # the tool constructs the nodes (not spun): on a domain of its own
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     out = subprocess.run([sys.executable, str(TOOL), "--check"], capture_output=True,
                          text=True, env=env, timeout=240, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -303,7 +303,7 @@ def test_ground_truth_cli_same_shape(tmp_path):
     ({"steps_per_segment": 0}, "steps_per_segment"),
     ({"controls": []}, "at least one segment"),
     ({"colour": "red"}, "unknown scenario keys"),
-    # issue 15: a boolean is not a number (radius: true was a radius of 1 m)
+    # a boolean is not a number (radius: true was once a radius of 1 m)
     ({"obstacles": [{"center": [1.0, 0.0], "radius": True}]}, "obstacle radius must be a number"),
     ({"obstacles": [{"center": [True, 0.0], "radius": 0.1}]}, "obstacle centre must be a list"),
     ({"goal_tolerance": True}, "goal_tolerance"),
@@ -335,7 +335,7 @@ _GOOD_TEXT = yaml.safe_dump({**BASE, "obstacles": [{"center": [0.6, -0.32], "rad
         "5000-digit integer", "a list", "10^10 samples"])
 def test_risk_cli_refuses_unreadable_scenario_files_with_one_line(tmp_path, content, args,
                                                                    needle):
-    """Issue 15: each of these was a traceback (UnicodeDecodeError, RecursionError,
+    """Each of these was once a traceback (UnicodeDecodeError, RecursionError,
     TypeError from sorting the unknown keys, ValueError) or ran 10^10 samples."""
     path = tmp_path / "s.yaml"
     path.write_bytes(content)

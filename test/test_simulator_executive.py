@@ -16,7 +16,7 @@ from density_planner_ros.core.executive.certificate import Certificate, SegmentB
 from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.executive.events import EVENT_FIELDS, SimEventData
 from density_planner_ros.core.executive.simulator import (PlanInput, SimSession, SimulatorSettings,
-                                                  StateOut)
+                                                  StateOut, StepClock)
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.world.demo_worlds import build_world
 
@@ -296,3 +296,34 @@ def test_a_real_nlp_plan_certified_by_the_real_estimator_reaches_the_goal(car):
     r.s.advance(4 * L + 10)
     assert r.s.outcome == "goal_reached", [e.kind for e in r.events()]
     assert r.s.min_clearance > 0.1
+
+
+# ----------------------------------------------------------------- pacing on the wall clock
+def _paced_steps(rate: float, ticks: np.ndarray, dt: float = 0.02) -> int:
+    clock = StepClock(dt, start_wall=float(ticks[0]))
+    return sum(clock.owed(float(t), rate) for t in ticks[1:])
+
+
+def test_step_clock_owes_rate_simulated_seconds_per_wall_second():
+    """The simulator node's pacing (it advances its session by ``StepClock.owed`` from a
+    steady-time timer): over 10 wall seconds of uneven ticks, rate 1 owes 10 simulated
+    seconds and rate 4 owes 40 -- a quarter of the wall time per simulated second --
+    each to within one step, the fraction of a step carried from tick to tick. (How fast a
+    real demo runs at each rate on this machine: benchmarks/sim_time_rate.py.)"""
+    dt = 0.02
+    ticks = 1000.0 + np.concatenate([[0.0], np.cumsum(
+        np.random.default_rng(3).uniform(0.001, 0.009, 2000))])
+    wall = ticks[-1] - ticks[0]
+    assert wall == pytest.approx(10.0, rel=0.01)
+    sim = {rate: _paced_steps(rate, ticks, dt) * dt for rate in (1.0, 4.0)}
+    for rate, seconds in sim.items():
+        assert abs(seconds - rate * wall) < dt, (rate, seconds, wall)
+    assert (wall / sim[4.0]) / (wall / sim[1.0]) == pytest.approx(0.25, abs=0.25 * dt / 10)
+
+
+def test_step_clock_does_not_jump_after_a_stall_and_applies_a_new_rate_from_then_on():
+    clock = StepClock(0.02, start_wall=0.0)
+    assert clock.owed(3.0, 1.0) == 50                # 3 s stalled: 1 s of steps, not 3 s
+    assert clock.owed(3.02, 1.0) == 1                # and no catching up afterwards
+    assert clock.owed(3.0400001, 4.0) == 4           # rate 4 from the previous tick on
+    assert clock.owed(3.0400001, 4.0) == 0           # no wall time, no step

@@ -9,7 +9,6 @@ typestore of Jazzy (written independently of rosidl), and over DDS between two p
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -26,7 +25,6 @@ from density_planner_ros.graph.processes import ros_env  # noqa: E402
 from ros_probe import Probe  # noqa: E402  (test/ros_probe.py)
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = int(os.environ.get("DENSITY_TF2_TEST_DOMAIN", "131"))
 TYPE = "tf2_msgs/msg/TFMessage"
 
 
@@ -84,13 +82,13 @@ _PUBLISHER = textwrap.dedent("""
 """)
 
 
-def test_round_trip_between_two_processes():
+def test_round_trip_between_two_processes(domain_id):
     """A TFMessage published (latched) by another process arrives field for field, and the
     graph announces the real type hash for it."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    pub = subprocess.Popen([sys.executable, "-c", _PUBLISHER, "30"], env=ros_env(DOMAIN),
+    pub = subprocess.Popen([sys.executable, "-c", _PUBLISHER, "30"], env=ros_env(domain_id),
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(DOMAIN, "tf_subscriber")
+    probe = Probe(domain_id, "tf_subscriber")
     got: list = []
     try:
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

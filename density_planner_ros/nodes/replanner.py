@@ -3,7 +3,7 @@
 What is planned from which hold or segment-start estimate, the attempts, retries, the
 continuation budget, re-sends and the final certificate check are
 :class:`density_planner_ros.core.executive.replanner.RecedingHorizon` (ROS-free, tested
-without DDS in ``test/test_receding_horizon.py``); its module doc is the behaviour. This
+without DDS in ``test/test_replanner_executive.py``); its module doc is the behaviour. This
 node maps it onto the graph:
 
 * inputs: ``/scenario`` (an unusable one -- another system or frame, a bad obstacle, too

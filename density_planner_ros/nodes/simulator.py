@@ -3,7 +3,7 @@
 The execution state machine -- holding / executing / finished, accepting certified plans,
 segment boundaries, continuations on the move, collisions, the goal -- is
 :class:`density_planner_ros.core.executive.simulator.SimSession` (ROS-free, tested without DDS in
-``test/test_sim_session.py``); its module doc is the behaviour. This node maps it onto
+``test/test_simulator_executive.py``); its module doc is the behaviour. This node maps it onto
 the graph:
 
 * publishes the world as ``/scenario`` (latched), then ``/odom`` (true state),
@@ -52,7 +52,8 @@ from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import SimEventData
 from density_planner_ros.core.model.settings import setting
-from density_planner_ros.core.executive.simulator import PlanInput, SimSession, SimulatorSettings, StateOut
+from density_planner_ros.core.executive.simulator import (PlanInput, SimSession, SimulatorSettings,
+                                                          StateOut, StepClock)
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
@@ -116,8 +117,7 @@ class Simulator(Node):
             settings.frame_id, self.node_settings.odom_frame_id, stamp)]))
         self.pub_scenario.publish(cv.world_to_msg(self.world, stamp, settings.frame_id))
         self.session.start()
-        self.last_wall = time.monotonic()
-        self.step_budget = 0.0
+        self.step_clock = StepClock(self.config.dt, time.monotonic())
         # simulated time advances on the wall clock, never on the ROS clock it drives
         self.create_timer(self.config.dt / max(self.node_settings.rate, 1.0), self._tick,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -151,12 +151,7 @@ class Simulator(Node):
         self.session.offer_report(cv.certificate_from_msg(msg))
 
     def _tick(self) -> None:
-        now = time.monotonic()
-        self.step_budget += (now - self.last_wall) * self.node_settings.rate / self.config.dt
-        self.last_wall = now
-        steps = int(self.step_budget)
-        self.step_budget -= steps
-        self.session.advance(min(steps, 50))    # after a stall, do not jump more than 1 s
+        self.session.advance(self.step_clock.owed(time.monotonic(), self.node_settings.rate))
         self._publish_clock()
 
     # ------------------------------------------------------------------ outputs

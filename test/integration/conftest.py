@@ -1,12 +1,9 @@
 """Integration fixtures: nodes in separate processes over DDS on localhost.
 
-Every test gets its own ROS domain (``DENSITY_TEST_DOMAIN_BASE`` + a counter, default
-70..79) and localhost-only discovery, and kills its processes in a ``finally``.
+Every test gets its own ROS domain (``domain_id``, test/conftest.py: checked free, from the
+run's pool) and localhost-only discovery, and kills its processes in a ``finally``.
 """
 from __future__ import annotations
-
-import itertools
-import os
 
 import pytest
 
@@ -15,14 +12,6 @@ pytest.importorskip("density_planner_msgs")
 
 from density_planner_ros.graph.processes import ProcessGroup  # noqa: E402
 from ros_probe import Probe  # noqa: E402,F401  (test/ros_probe.py)
-
-_BASE = int(os.environ.get("DENSITY_TEST_DOMAIN_BASE", "70"))
-_COUNTER = itertools.count()
-
-
-@pytest.fixture
-def domain_id() -> int:
-    return _BASE + next(_COUNTER) % 10
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 """`density-planner demo --map office` over DDS: the simulator on the office occupancy map,
 the path monitor checking the grid planner's nav_msgs/Path against the grid, the navigator
-repairing the path the monitor calls unsafe (issue 17, item 4)."""
+repairing the path the monitor calls unsafe."""
 from __future__ import annotations
 
 import json

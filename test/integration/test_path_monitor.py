@@ -6,7 +6,7 @@ The grid: 6 m x 4 m at 0.05 m, a wall across x = 1.0 .. 1.1 with a 0.8 m doorway
 robot (footprint 0.15 m) drives through it. Checked: a path through the doorway's centre is
 safe, one 0.15 m off it is not (and its risk is the true-system Monte Carlo's within the
 sampling error), the same path given in ``odom`` is the same check, the service answers as
-the topic does, and every bad input of issue 17 comes back invalid with one line, never
+the topic does, and every bad path, map or estimate comes back invalid with one line, never
 safe, with the node still running.
 """
 from __future__ import annotations

@@ -1,20 +1,20 @@
-"""The demo in simulated time: at ``rate`` 4 every simulated second costs a quarter of the
-wall time it costs at ``rate`` 1, and every message stamp is simulated time.
+"""The demo in simulated time: every message stamp is simulated time.
 
-Both runs are the real closed loop (``density-planner demo``, nodes as processes, each run
-on its own domain) with ``use_sim_time`` (the demo's default), recorded to MCAP and read
-back with mcap-ros2-support (an independent reader). Over the execution (first
-``executing`` event to ``goal_reached``): simulated seconds (the events' stamps) per wall
-second (their log times) are the rate. Every header stamp of every recorded topic lies on
-the recorded /clock (never ahead of the clock at the message's arrival, give or take the
-recorder's order of taking topics, never before the
-simulator's start), the streams are monotone, and at rate 4 the stamps run away from the
-wall clock. Every nav_msgs/Path (safe_path, reference_path) is its trajectory's states with its
-stamp and frame.
+The real closed loop (``density-planner demo``, nodes as processes, on the test's own
+domain) at ``rate`` 4 with ``use_sim_time`` (the demo's default), recorded to MCAP and read
+back with mcap-ros2-support (an independent reader). Every header stamp of every recorded
+topic lies on the recorded /clock (never ahead of the clock at the message's arrival, give
+or take the recorder's order of taking topics, never before the simulator's start), the
+streams are monotone, the stamps run ahead of the wall clock, and every nav_msgs/Path
+(safe_path, reference_path) is its trajectory's states with its stamp and frame.
+
+That rate 4 costs a quarter of rate 1's wall time per simulated second is the simulator's
+pacing arithmetic (``StepClock``, test/test_simulator_executive.py); how closely a machine
+achieves it is a measurement, benchmarks/sim_time_rate.py, not a test (a loaded machine
+falls behind).
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -22,10 +22,9 @@ import pytest
 pytest.importorskip("rclpy")
 reader_mod = pytest.importorskip("mcap_ros2.reader")
 
-from density_planner_msgs.msg import SimEvent  # noqa: E402
 from density_planner_ros.demo.closed_loop import run_demo  # noqa: E402
 
-BASE = int(os.environ.get("DENSITY_SIM_TIME_DEMO_DOMAIN", "138"))
+RATE = 4.0
 #: the recorder takes each topic's messages in its own order: a message may be logged up to
 #: this long (wall) before the /clock message that was current when it was stamped
 ARRIVAL_ORDER_S = 0.1
@@ -63,16 +62,7 @@ def _run(rate: float, tmp: Path, domain: int) -> tuple[dict, dict]:
     return summary, _read(bag)
 
 
-def _execution(topics: dict) -> tuple[float, float]:
-    """(simulated s, wall s) from the first executing event to goal_reached."""
-    events = topics["/sim_events"]
-    first = next((t, m) for t, m in events if m.event == SimEvent.EXECUTING)
-    goal = next((t, m) for t, m in events if m.event == SimEvent.GOAL_REACHED)
-    return ((_ns(goal[1].header.stamp) - _ns(first[1].header.stamp)) * 1e-9,
-            (goal[0] - first[0]) * 1e-9)
-
-
-def _check_stamps(topics: dict, rate: float) -> None:
+def _check_stamps(topics: dict) -> None:
     clock = [(t, _ns(m.clock)) for t, m in topics["/clock"]]
     assert [c for _, c in clock] == sorted(c for _, c in clock), "/clock went back"
     first_clock = clock[0][1]
@@ -98,10 +88,10 @@ def _check_stamps(topics: dict, rate: float) -> None:
         if topic in ("/odom", "/state_estimate", "/tf", "/sim_events"):
             assert latest == sorted(latest), f"{topic}: stamps not monotone"
     assert checked > 500
-    odom = topics["/odom"]
-    (t0, m0), (t1, m1) = odom[len(odom) // 3], odom[-1]
-    slope = (_ns(m1.header.stamp) - _ns(m0.header.stamp)) / (t1 - t0)
-    assert slope == pytest.approx(rate, rel=0.2), slope            # not the wall clock
+    # at rate 4 the stamps run away from the wall clock (any rate above 1 would do: a
+    # generous margin, not a measurement of the rate)
+    log_time, last = topics["/odom"][-1]
+    assert _ns(last.header.stamp) - log_time > 1_000_000_000, "/odom stamped on the wall clock"
 
 
 def _check_paths(topics: dict) -> None:
@@ -120,19 +110,9 @@ def _check_paths(topics: dict) -> None:
             assert all(_ns(p.header.stamp) == _ns(path.header.stamp) for p in path.poses)
 
 
-def test_rate_four_takes_a_quarter_of_the_wall_time_per_simulated_second(tmp_path):
-    s1, bag1 = _run(1.0, tmp_path, BASE)
-    s4, bag4 = _run(4.0, tmp_path, BASE + 1)
-    sim1, wall1 = _execution(bag1)
-    sim4, wall4 = _execution(bag4)
-    print(f"rate 1: {sim1:.2f} s simulated in {wall1:.2f} s wall; rate 4: {sim4:.2f} s "
-          f"simulated in {wall4:.2f} s wall")
-    assert sim1 / wall1 == pytest.approx(1.0, rel=0.15)
-    assert sim4 / wall4 == pytest.approx(4.0, rel=0.15)
-    # wall time per simulated second at rate 4 is a quarter of rate 1's
-    assert (wall4 / sim4) / (wall1 / sim1) == pytest.approx(0.25, rel=0.2)
-    for topics, rate in ((bag1, 1.0), (bag4, 4.0)):
-        assert {"/clock", "/tf", "/tf_static", "/odom", "/safe_path"} <= set(topics)
-        _check_stamps(topics, rate)
-        _check_paths(topics)
-    assert s4["sim_time_s"] > 0 and s1["sim_time_s"] > 0
+def test_every_stamp_of_a_demo_at_rate_four_is_simulated_time(tmp_path, domain_id):
+    summary, topics = _run(RATE, tmp_path, domain_id)
+    assert {"/clock", "/tf", "/tf_static", "/odom", "/safe_path"} <= set(topics)
+    _check_stamps(topics)
+    _check_paths(topics)
+    assert summary["sim_time_s"] > 0

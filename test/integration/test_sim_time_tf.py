@@ -9,7 +9,6 @@ estimate at the same stamp, so every frame is reachable from map; /odom is in od
 from __future__ import annotations
 
 import math
-import os
 import time
 
 import pytest
@@ -26,7 +25,6 @@ from density_planner_ros.graph import interfaces as ifc  # noqa: E402
 from density_planner_ros.nodes.common import qos_of  # noqa: E402
 from ros_probe import Probe  # noqa: E402
 
-DOMAIN = int(os.environ.get("DENSITY_SIM_TIME_TEST_DOMAIN", "136"))
 RATE = 4.0
 
 
@@ -34,9 +32,9 @@ def _s(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def test_clock_and_tf_tree_of_a_running_simulator(tmp_path):
-    group = ProcessGroup(DOMAIN, tmp_path / "logs")
-    probe = Probe(DOMAIN, "tf_probe")
+def test_clock_and_tf_tree_of_a_running_simulator(tmp_path, domain_id):
+    group = ProcessGroup(domain_id, tmp_path / "logs")
+    probe = Probe(domain_id, "tf_probe")
     got: dict[str, list] = {"tf": [], "tf_static": [], "clock": [], "odom": [], "est": []}
     n = probe.node
     n.create_subscription(TFMessage, "/tf", got["tf"].append, qos_of(ifc.TF))

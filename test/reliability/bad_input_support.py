@@ -1,10 +1,9 @@
 """Helpers of the bad-input, property and file tests (test/reliability/test_bad_input.py,
-test_property.py, test_files.py): an in-process risk_estimator, message builders, a
-test-side rclpy node for the DDS tests and *independent* validity predicates (written
-from the message definitions and config/robots/car.yaml, not from the node's own checks).
-
-ROS domains: 60 in-process node (bad input), 61 risk_estimator process over DDS, 62
-in-process node (property tests), 63 checkpoint processes, 64 replay processes.
+test_property.py, test_files.py, test_risk_estimator_process.py): an in-process
+risk_estimator, message builders, a test-side rclpy node for the DDS tests and
+*independent* validity predicates (written from the message definitions and
+config/robots/car.yaml, not from the node's own checks). ROS domains come from the run's
+pool (test/ros_domains.py).
 """
 from __future__ import annotations
 
@@ -14,8 +13,6 @@ from typing import Any, Sequence
 
 import numpy as np
 from ros_probe import Probe  # noqa: F401  (test/ros_probe.py, re-exported for the tests)
-
-DOMAIN_BAD_INPUT, DOMAIN_DDS, DOMAIN_PROPERTY, DOMAIN_CHECKPOINT, DOMAIN_REPLAY = 60, 61, 62, 63, 64
 
 # config/robots/car.yaml, written out here so the predicates do not share the node's code
 CAR_DT = 0.02
@@ -107,6 +104,44 @@ def obstacle_msg(x: float, y: float, r: float, z: float = 0.0):
     from density_planner_msgs.msg import Obstacle
     from geometry_msgs.msg import Point
     return Obstacle(center=Point(x=float(x), y=float(y), z=float(z)), radius=float(r))
+
+
+#: one obstacle beside the default plan: a request with it is valid
+GOOD_OBSTACLES = [obstacle_msg(1.0, 0.6, 0.1)]
+
+
+def edited(msg, **fields):
+    """``msg`` with ``fields`` set (e.g. a trajectory with a wrong ``dt``)."""
+    for k, v in fields.items():
+        setattr(msg, k, v)
+    return msg
+
+
+def trajectory_with(**fields):
+    """The default trajectory_msg() with ``fields`` replaced."""
+    return edited(trajectory_msg(), **fields)
+
+
+def replaced(values, i, v) -> list:
+    """A copy of ``values`` whose entry ``i`` is ``v``."""
+    out = list(values)
+    out[i] = v
+    return out
+
+
+def covariance(at=None) -> np.ndarray:
+    """A 6x6 covariance (36 numbers): the car's default, with the entries ``at`` {(i, j): v}."""
+    P = np.zeros((6, 6))
+    P[0, 0] = P[1, 1] = 0.01
+    P[5, 5] = 0.0025
+    for (i, j), v in (at or {}).items():
+        P[i, j] = v
+    return P.ravel()
+
+
+def pose_covariance(**at) -> np.ndarray:
+    """covariance() with entries named ``pIJ``: pose_covariance(p01=0.05, p10=0.05)."""
+    return covariance(at={tuple(int(c) for c in k[1:]): v for k, v in at.items()})
 
 
 def odometry_msg(pose=(0.0, 0.0, 0.0), pose_cov=None, twist_cov=None, quat=None):

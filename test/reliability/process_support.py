@@ -1,26 +1,18 @@
-"""Helpers of the issue-15 tests (test_issue15_*.py): real node processes over DDS, driven
-and watched by a test-side node that publishes what an outside process would.
-
-ROS domains: ``DENSITY_ISSUE15_DOMAIN`` (default 81) + 0 risk_estimator, + 1 simulator,
-+ 2 replanner, + 3 reference_planner, + 4 the four nodes together (diagnostics); the other
-reliability tests use 60-69, the integration tests 70-79, the colcon test 80.
+"""Helpers of the node-process tests (test_risk_estimator_process.py,
+test_simulator_process.py, test_replanner_process.py, test_reference_planner_process.py,
+test_diagnostics.py): real node processes over DDS, driven and watched by a test-side node
+that publishes what an outside process would. Each test's ROS domain comes from the run's
+pool (the ``domain_id`` fixture, test/ros_domains.py).
 """
 from __future__ import annotations
 
-import json
 import math
-import os
-import time
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ros_probe import Probe  # noqa: F401  (test/ros_probe.py)
-
-BASE = int(os.environ.get("DENSITY_ISSUE15_DOMAIN", "81"))
-DOMAIN_ESTIMATOR, DOMAIN_SIMULATOR, DOMAIN_REPLANNER, DOMAIN_PLANNER, DOMAIN_ALL = (
-    BASE, BASE + 1, BASE + 2, BASE + 3, BASE + 4)
 
 #: a test-side reader/client that keeps everything (several publishers on /diagnostics,
 #: many answers in flight on one client)
@@ -101,10 +93,6 @@ def diagnostics_by_node(arrays) -> dict[str, dict[str, str]]:
     return out
 
 
-def event(kind: str, **fields: Any) -> str:
-    return json.dumps({"event": kind, **fields})
-
-
 def one_line(text: str) -> bool:
     return bool(text) and "\n" not in text
 
@@ -114,11 +102,3 @@ def finite(v: str) -> bool:
         return math.isfinite(float(v))
     except ValueError:
         return False
-
-
-def wait(probe, predicate, timeout: float, group=None) -> bool:
-    return probe.spin_until(predicate, timeout, group)
-
-
-def timed_out(t0: float, limit: float) -> bool:
-    return time.monotonic() - t0 > limit

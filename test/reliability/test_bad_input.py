@@ -1,23 +1,22 @@
 """Bad input: every malformed request, reference, scenario or estimate gets a report with
 valid = false, safe = false and a one-line reason naming the problem, and the node keeps
-serving (issue 7, "Bad input").
+serving (README "Fail-safe behaviour").
 
-One parametrized test per bullet of the issue, through the real risk_estimator's message
+One parametrized test per kind of bad input (non-finite numbers, lengths, empty plans and
+steps, systems, radii and covariances, sizes), through the real risk_estimator's message
 path (a RiskEstimatorNode with the shipped model in this process, its callbacks called
 directly: ``_on_request`` for /estimate_risk and ``_on_reference`` / ``_on_scenario`` /
 ``_on_estimate`` for the topics), then a good request must still get a valid answer.
 Parameters out of range are refused at set time; the CLI refuses bad scenario files with
-one line; and a real risk_estimator process answers malformed /estimate_risk requests over
-DDS and stays up. Domains 60 (in process) and 61 (process).
+one line. The same malformed requests sent to a risk_estimator process over DDS:
+test_risk_estimator_process.py.
 """
 from __future__ import annotations
 
 import array
 import math
-import sys
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,49 +24,21 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from bad_input_support import (DOMAIN_BAD_INPUT, DOMAIN_DDS, InProcessEstimator,  # noqa: E402
-                               Probe, obstacle_msg, odometry_msg, request_msg, trajectory_msg)
+from bad_input_support import (GOOD_OBSTACLES, InProcessEstimator, covariance,  # noqa: E402
+                               edited, obstacle_msg, odometry_msg, pose_covariance, replaced,
+                               request_msg, trajectory_msg, trajectory_with)
 
 NAN, INF = math.nan, math.inf
 
 
 @pytest.fixture(scope="module")
-def est():
-    e = InProcessEstimator(DOMAIN_BAD_INPUT)
-    try:
-        yield e
-    finally:
-        e.close()
-
-
-def _edit(msg, **fields):
-    for k, v in fields.items():
-        setattr(msg, k, v)
-    return msg
-
-
-def _traj(**fields):
-    return _edit(trajectory_msg(), **fields)
-
-
-def _set(values, i, v):
-    out = list(values)
-    out[i] = v
-    return out
-
-
-def _cov(at=None):
-    """A 6x6 covariance (36 numbers): the car's default, with the entries ``at`` {(i, j): v}."""
-    P = np.zeros((6, 6))
-    P[0, 0] = P[1, 1] = 0.01
-    P[5, 5] = 0.0025
-    for (i, j), v in (at or {}).items():
-        P[i, j] = v
-    return P.ravel()
-
-
-GOOD_OBSTACLES = [obstacle_msg(1.0, 0.6, 0.1)]
+def est(ros_domains):
+    with ros_domains.lease() as domain:
+        e = InProcessEstimator(domain)
+        try:
+            yield e
+        finally:
+            e.close()
 
 
 def _assert_rejected(report, keyword: str) -> None:
@@ -97,7 +68,7 @@ def _check_trajectory(est, traj, keyword):
 def _check_obstacles(est, obstacles, keyword):
     from density_planner_msgs.msg import Scenario
     _assert_rejected(est.request(request_msg(obstacles=obstacles)), keyword)
-    # a /scenario carrying them is unusable: the previous obstacles are dropped (issue 15),
+    # a /scenario carrying them is unusable: the previous obstacles are dropped,
     # and a report on the node's world says why until a usable one arrives
     est.node.obstacles = (est.node.obstacles or ())
     est.node.reference = None
@@ -126,12 +97,12 @@ def _check_odometry(est, odom, keyword):
 
 # ----------------------------------------------------------------- NaN / inf
 NON_FINITE = [
-    ("nan state", "trajectory", _traj(states=_set(trajectory_msg().states, 4, NAN)), "non-finite"),
-    ("inf state", "trajectory", _traj(states=_set(trajectory_msg().states, 0, INF)), "non-finite"),
-    ("nan control", "trajectory", _traj(controls=[0.8, NAN, 0.8, -0.1]), "non-finite"),
-    ("-inf control", "trajectory", _traj(controls=[-INF, 0.1, 0.8, -0.1]), "non-finite"),
-    ("nan pose covariance", "odometry", odometry_msg(pose_cov=_set(_cov(), 0, NAN)), "not finite"),
-    ("inf twist covariance", "odometry", odometry_msg(twist_cov=_set(np.zeros(36), 35, INF)),
+    ("nan state", "trajectory", trajectory_with(states=replaced(trajectory_msg().states, 4, NAN)), "non-finite"),
+    ("inf state", "trajectory", trajectory_with(states=replaced(trajectory_msg().states, 0, INF)), "non-finite"),
+    ("nan control", "trajectory", trajectory_with(controls=[0.8, NAN, 0.8, -0.1]), "non-finite"),
+    ("-inf control", "trajectory", trajectory_with(controls=[-INF, 0.1, 0.8, -0.1]), "non-finite"),
+    ("nan pose covariance", "odometry", odometry_msg(pose_cov=replaced(covariance(), 0, NAN)), "not finite"),
+    ("inf twist covariance", "odometry", odometry_msg(twist_cov=replaced(np.zeros(36), 35, INF)),
      "not finite"),
     ("nan pose", "odometry", odometry_msg(pose=(NAN, 0.0, 0.0)), "not finite"),
     ("nan orientation", "odometry", odometry_msg(quat=(0.0, 0.0, NAN, 1.0)), "quaternion"),
@@ -150,16 +121,16 @@ def test_nan_or_inf_anywhere_is_rejected(est, case, kind, payload, keyword):
 
 # ----------------------------------------------------------------- lengths
 LENGTHS = [
-    ("state_dim 4", _traj(state_dim=4), "dims"),
-    ("control_dim 3", _traj(control_dim=3), "dims"),
-    ("one state missing", _traj(states=list(trajectory_msg().states)[:-1]), "states must hold"),
-    ("one state too many", _traj(states=list(trajectory_msg().states) + [0.0, 0.0, 0.0]),
+    ("state_dim 4", trajectory_with(state_dim=4), "dims"),
+    ("control_dim 3", trajectory_with(control_dim=3), "dims"),
+    ("one state missing", trajectory_with(states=list(trajectory_msg().states)[:-1]), "states must hold"),
+    ("one state too many", trajectory_with(states=list(trajectory_msg().states) + [0.0, 0.0, 0.0]),
      "states must hold"),
-    ("odd number of controls", _traj(controls=[0.8, 0.1, 0.8]), "multiple of 2"),
-    ("states of 1 segment, controls of 2", _traj(states=list(trajectory_msg().states)[:63]),
+    ("odd number of controls", trajectory_with(controls=[0.8, 0.1, 0.8]), "multiple of 2"),
+    ("states of 1 segment, controls of 2", trajectory_with(states=list(trajectory_msg().states)[:63]),
      "states must hold"),
     ("states of 3 segments, controls of 2",
-     _traj(states=trajectory_msg(((0.8, 0.1),) * 3).states), "states must hold"),
+     trajectory_with(states=trajectory_msg(((0.8, 0.1),) * 3).states), "states must hold"),
 ]
 
 
@@ -170,16 +141,16 @@ def test_lengths_that_do_not_match_the_dims_or_segments_are_rejected(est, case, 
 
 # ----------------------------------------------------------------- empty, steps, dt
 EMPTY_STEPS_DT = [
-    ("empty plan", _traj(states=[], controls=[]), "empty plan"),
-    ("zero segments (start state only)", _traj(states=[0.0, 0.0, 0.0], controls=[]),
+    ("empty plan", trajectory_with(states=[], controls=[]), "empty plan"),
+    ("zero segments (start state only)", trajectory_with(states=[0.0, 0.0, 0.0], controls=[]),
      "no segments"),
-    ("steps_per_segment 0", _traj(steps_per_segment=0), "steps_per_segment"),
+    ("steps_per_segment 0", trajectory_with(steps_per_segment=0), "steps_per_segment"),
     ("steps_per_segment above the horizon", trajectory_msg(((0.8, 0.1),), L=51), "horizon"),
-    ("steps_per_segment 2^32-1", _traj(steps_per_segment=2**32 - 1), "states must hold"),
-    ("dt 0", _traj(dt=0.0), "positive"),
-    ("dt negative", _traj(dt=-0.02), "positive"),
-    ("dt nan", _traj(dt=NAN), "positive"),
-    ("dt mismatched", _traj(dt=0.01), "differs"),
+    ("steps_per_segment 2^32-1", trajectory_with(steps_per_segment=2**32 - 1), "states must hold"),
+    ("dt 0", trajectory_with(dt=0.0), "positive"),
+    ("dt negative", trajectory_with(dt=-0.02), "positive"),
+    ("dt nan", trajectory_with(dt=NAN), "positive"),
+    ("dt mismatched", trajectory_with(dt=0.01), "differs"),
 ]
 
 
@@ -190,12 +161,12 @@ def test_empty_plans_bad_steps_and_dt_are_rejected(est, case, traj, keyword):
 
 # ----------------------------------------------------------------- system
 SYSTEMS = [
-    ("unknown system", _traj(system="boat"), "system 'boat'"),
-    ("empty system", _traj(system=""), "system ''"),
+    ("unknown system", trajectory_with(system="boat"), "system 'boat'"),
+    ("empty system", trajectory_with(system=""), "system ''"),
     ("hovercraft plan to the car node",
-     _edit(trajectory_msg(), system="hovercraft", state_dim=4, control_dim=3,
+     edited(trajectory_msg(), system="hovercraft", state_dim=4, control_dim=3,
            states=[0.0] * (2 * 20 + 1) * 4, controls=[0.8, 0.0, 0.1] * 2), "hovercraft"),
-    ("car name, hovercraft layout", _traj(state_dim=4, control_dim=3), "dims"),
+    ("car name, hovercraft layout", trajectory_with(state_dim=4, control_dim=3), "dims"),
 ]
 
 
@@ -217,31 +188,27 @@ def test_scenario_of_the_other_system_is_unusable(est):
 
 
 # ----------------------------------------------------------------- radii, covariance, sizes
-def _pose_cov(**at):
-    return _cov(at={tuple(int(c) for c in k[1:]): v for k, v in at.items()})
-
-
 RADII_COVARIANCE = [
     ("zero radius", "obstacles", [obstacle_msg(1.0, 0.5, 0.0)], "radius"),
     ("negative radius", "obstacles", [obstacle_msg(1.0, 0.5, -0.3)], "radius"),
     ("one bad obstacle of three", "obstacles",
      [obstacle_msg(1.0, 0.5, 0.1), obstacle_msg(2.0, 0.5, -1e-9), obstacle_msg(3, 0, 0.1)],
      "radius"),
-    ("asymmetric pose covariance", "odometry", odometry_msg(pose_cov=_pose_cov(p01=0.005)),
+    ("asymmetric pose covariance", "odometry", odometry_msg(pose_cov=pose_covariance(p01=0.005)),
      "not symmetric"),
     ("indefinite pose covariance", "odometry",
-     odometry_msg(pose_cov=_pose_cov(p01=0.05, p10=0.05)), "positive semi-definite"),
-    ("negative variance (roll)", "odometry", odometry_msg(pose_cov=_pose_cov(p33=-1.0)),
+     odometry_msg(pose_cov=pose_covariance(p01=0.05, p10=0.05)), "positive semi-definite"),
+    ("negative variance (roll)", "odometry", odometry_msg(pose_cov=pose_covariance(p33=-1.0)),
      "positive semi-definite"),
-    ("negative yaw variance", "odometry", odometry_msg(pose_cov=_pose_cov(p55=-0.01)),
+    ("negative yaw variance", "odometry", odometry_msg(pose_cov=pose_covariance(p55=-0.01)),
      "positive semi-definite"),
     ("asymmetric twist covariance", "odometry",
-     odometry_msg(twist_cov=_set(np.zeros(36), 5, 0.001)), "twist covariance"),
+     odometry_msg(twist_cov=replaced(np.zeros(36), 5, 0.001)), "twist covariance"),
     ("negative twist variance", "odometry",
-     odometry_msg(twist_cov=_set(np.zeros(36), 0, -0.001)), "twist covariance"),
+     odometry_msg(twist_cov=replaced(np.zeros(36), 0, -0.001)), "twist covariance"),
     ("zero-length quaternion", "odometry", odometry_msg(quat=(0.0, 0.0, 0.0, 0.0)), "quaternion"),
     ("covariance too wide for the network", "odometry",
-     odometry_msg(pose_cov=_pose_cov(p00=100.0, p11=100.0)), "training box"),
+     odometry_msg(pose_cov=pose_covariance(p00=100.0, p11=100.0)), "training box"),
 ]
 
 
@@ -252,7 +219,7 @@ def test_bad_radii_and_covariances_are_rejected(est, case, kind, payload, keywor
 
 
 def _huge_states():
-    return _traj(states=array.array("d", bytes(8 * 10**7)))       # 10^7 numbers
+    return trajectory_with(states=array.array("d", bytes(8 * 10**7)))       # 10^7 numbers
 
 
 SIZES = [  # what, request, reason keyword, the documented limit
@@ -261,7 +228,7 @@ SIZES = [  # what, request, reason keyword, the documented limit
     ("1001 obstacles", lambda: request_msg(obstacles=[obstacle_msg(1.0, 0.5, 0.1)] * 1001),
      "limit of 1000"),
     ("10^7 state numbers", lambda: request_msg(_huge_states(), GOOD_OBSTACLES), "limit of 50001"),
-    ("10^6 segments", lambda: request_msg(_traj(controls=array.array("d", bytes(16 * 10**6))),
+    ("10^6 segments", lambda: request_msg(trajectory_with(controls=array.array("d", bytes(16 * 10**6))),
                                           GOOD_OBSTACLES), "limit of 1000"),
     ("201 segments (max_segments)",
      lambda: request_msg(trajectory_msg(((0.5, 0.0),) * 201, L=1), GOOD_OBSTACLES),
@@ -394,50 +361,3 @@ def test_world_loader_refuses_bad_files_with_one_line(tmp_path, content, keyword
 def _write(path, text):
     path.write_text(text)
     return path
-
-
-# ----------------------------------------------------------------- a real process over DDS
-def test_risk_estimator_process_answers_malformed_requests_and_stays_up(tmp_path):
-    from density_planner_msgs.srv import EstimateRisk
-    from density_planner_ros.graph.processes import ProcessGroup, manager_command, node_command
-    malformed = [
-        ("nan state", request_msg(_traj(states=_set(trajectory_msg().states, 4, NAN)),
-                                  GOOD_OBSTACLES), "non-finite"),
-        ("unknown system", request_msg(_traj(system="boat"), GOOD_OBSTACLES), "system"),
-        ("zero steps", request_msg(_traj(steps_per_segment=0), GOOD_OBSTACLES),
-         "steps_per_segment"),
-        ("negative radius", request_msg(obstacles=[obstacle_msg(1.0, 0.5, -1.0)]), "radius"),
-        ("indefinite covariance",
-         request_msg(obstacles=GOOD_OBSTACLES,
-                     odometry=odometry_msg(pose_cov=_pose_cov(p01=0.05, p10=0.05))),
-         "semi-definite"),
-        ("1001 obstacles", request_msg(obstacles=[obstacle_msg(1.0, 0.5, 0.1)] * 1001),
-         "limit"),
-        ("60,000 states", request_msg(_traj(states=[0.0] * 180_000), GOOD_OBSTACLES), "limit"),
-    ]
-    with ProcessGroup(DOMAIN_DDS, tmp_path / "logs") as group:
-        proc = group.start("risk_estimator", node_command("risk_estimator"))
-        group.start("lifecycle_manager", manager_command())     # configure, activate
-        probe = Probe(DOMAIN_DDS)
-        try:
-            client = probe.node.create_client(EstimateRisk, "/estimate_risk")
-            assert probe.spin_until(client.service_is_ready, 60.0), proc.tail()
-            for name, request, keyword in malformed:
-                report = probe.call(client, request, 30.0).report
-                assert not report.valid and not report.safe, name
-                assert keyword in report.reason and "\n" not in report.reason, \
-                    (name, report.reason)
-                assert proc.alive(), proc.tail()
-            good = probe.call(client, request_msg(obstacles=GOOD_OBSTACLES), 30.0).report
-            assert good.valid and not good.reason, good.reason
-            assert proc.alive(), proc.tail()
-        finally:
-            probe.close()
-        codes = group.stop()
-    assert codes["risk_estimator"] == 0
-    # every refusal was logged, one line each, with its reason
-    logged = [ln for ln in proc.log.read_text(errors="replace").splitlines()
-              if "[service]" in ln and "invalid:" in ln]
-    assert len(logged) == len(malformed), logged
-    for (name, _, keyword), line in zip(malformed, logged):
-        assert keyword in line, (name, line)

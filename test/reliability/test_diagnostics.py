@@ -1,21 +1,16 @@
-"""Issue 15 (item 11): every node publishes diagnostic_msgs/DiagnosticArray on
-/diagnostics every ``diagnostics_period``: worker alive, last success (time and age),
-queue depth, refusals by reason, stale / invalid inputs. Before the fix only
-risk_estimator published. The four nodes of the closed loop on the default car world
-(domain DENSITY_ISSUE15_DOMAIN + 4), watched until each has reported a success.
+"""Every node publishes diagnostic_msgs/DiagnosticArray on /diagnostics every
+``diagnostics_period``: worker alive, last success (time and age), queue depth, refusals
+by reason, stale / invalid inputs. The four nodes of the closed loop on the default car
+world, on the test's own domain, watched until each has reported a success.
 """
 from __future__ import annotations
-
-import sys
-from pathlib import Path
 
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from issue15_support import DEEP, DOMAIN_ALL, Probe, diagnostics_by_node, finite  # noqa: E402
+from process_support import DEEP, Probe, diagnostics_by_node, finite  # noqa: E402
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
@@ -31,11 +26,11 @@ COMMON = ("worker_alive", "successes", "last_success_age_s", "last_success_time"
           "queue_depth", "refused_total", "last_refusal", "stale_inputs", "invalid_inputs")
 
 
-def test_every_node_publishes_diagnostics(tmp_path):
+def test_every_node_publishes_diagnostics(tmp_path, domain_id):
     wfile = default_world_path("car")
     overrides = demo_overrides(load_world(wfile, load_system_config("car")), wfile)
-    group = ProcessGroup(DOMAIN_ALL, tmp_path / "logs")
-    probe = Probe(DOMAIN_ALL, "issue15_diagnostics")
+    group = ProcessGroup(domain_id, tmp_path / "logs")
+    probe = Probe(domain_id, "diagnostics_watch")
     arrays: list = []
     probe.node.create_subscription(DiagnosticArray, "/diagnostics", arrays.append, DEEP)
     try:

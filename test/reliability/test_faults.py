@@ -30,10 +30,6 @@ from density_planner_ros.core.model.config import load_system_config  # noqa: E4
 from density_planner_ros.core.world.demo_worlds import load_world  # noqa: E402
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
 
-DOMAINS = {"risk_estimator": 65, "replanner": 66, "reference_planner": 67, "mcap_recorder": 68}
-DOMAIN_LIFECYCLE = 59
-
-
 def _world_file(tmp_path) -> str:
     """The module's world: 6 m ahead past two discs the route passes with room."""
     import yaml
@@ -60,7 +56,7 @@ def _executed(watch: Watch) -> list[int]:
 
 @pytest.mark.parametrize("victim", ["risk_estimator", "replanner", "reference_planner",
                                     "mcap_recorder"])
-def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
+def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path, domain_id):
     config = load_system_config("car")
     wfile = _world_file(tmp_path)
     world = load_world(wfile, config)
@@ -70,12 +66,12 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
         # (every segment), so that each next plan needs /plan_reference
         extra = {"replanner": {"continue_on_move": False}}
     overrides = demo_overrides(world, wfile, extra=extra)
-    group = ProcessGroup(DOMAINS[victim], tmp_path / "logs")
+    group = ProcessGroup(domain_id, tmp_path / "logs")
     commands = {name: node_command(name, overrides[name]) for name in NODES}
     commands["mcap_recorder"] = recorder_command(tmp_path / "run.mcap")
     # the manager brings the estimator up, and again after its restart (its watch)
     commands["lifecycle_manager"] = manager_command()
-    watch = Watch(DOMAINS[victim])
+    watch = Watch(domain_id)
     try:
         for name in ("mcap_recorder",) + NODES + ("lifecycle_manager",):
             group.start(name, commands[name])
@@ -136,7 +132,7 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path):
         group.stop()
 
 
-def test_deactivated_estimator_holds_the_robot_and_activate_resumes(tmp_path):
+def test_deactivated_estimator_holds_the_robot_and_activate_resumes(tmp_path, domain_id):
     """The lifecycle instead of a kill: risk_estimator deactivated mid-run refuses every
     request as "not active", the replanner has no certificate, so the robot holds and no
     plan is verified; the lifecycle manager leaves a deliberate deactivation alone (the
@@ -144,8 +140,8 @@ def test_deactivated_estimator_holds_the_robot_and_activate_resumes(tmp_path):
     from density_planner_ros.nodes.lifecycle_manager import LifecycleClient
     wfile = _world_file(tmp_path)
     overrides = demo_overrides(load_world(wfile, load_system_config("car")), wfile)
-    group = ProcessGroup(DOMAIN_LIFECYCLE, tmp_path / "logs")
-    watch = Watch(DOMAIN_LIFECYCLE)
+    group = ProcessGroup(domain_id, tmp_path / "logs")
+    watch = Watch(domain_id)
     lc = LifecycleClient(watch.node, wait=lambda f, t: watch.spin_until(f.done, t, group))
     try:
         for name in NODES:

@@ -1,14 +1,17 @@
-"""Model and files: bad checkpoints and damaged or foreign MCAP files (issue 7).
+"""Model and files: bad checkpoints and damaged or foreign MCAP files.
 
 * A risk_estimator process given a missing, truncated, tampered (wrong weights or a
   flipped byte), foreign or other-system checkpoint fails its lifecycle configure with one
   line saying why, stays unconfigured and running, never advertising /estimate_risk (its
   readiness signal); a checkpoint carrying a pickle payload is refused without running
-  it. Domain 63.
+  it.
 * ``density-planner bag-eval`` and ``density-planner replay`` on truncated (several cut
   points), corrupted (flipped bytes inside a chunk) and foreign files (not MCAP, empty,
   another profile and encoding, a wrong message type, an undecodable message) finish
-  within a timeout, say what is wrong, and use what is readable. Replay on domain 64.
+  within a timeout, say what is wrong, and use what is readable.
+
+Each node process runs on the test's own ROS domain, each command on the run's domain
+(test/ros_domains.py).
 
 test/test_network.py and test/test_bag_io.py cover the same loaders in process; these
 tests go through the node processes and the command line.
@@ -16,6 +19,7 @@ tests go through the node processes and the command line.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -27,8 +31,7 @@ rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 torch = pytest.importorskip("torch")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from bad_input_support import DOMAIN_CHECKPOINT, DOMAIN_REPLAY, Probe  # noqa: E402
+from bad_input_support import Probe  # noqa: E402
 
 from density_planner_ros.graph.processes import ProcessGroup, node_command, ros_env  # noqa: E402
 from density_planner_ros.nodes.lifecycle_manager import LifecycleClient  # noqa: E402
@@ -90,15 +93,15 @@ CHECKPOINTS = [("missing", "does not exist"), ("truncated", "damaged"),
 
 
 @pytest.mark.parametrize("kind,keyword", CHECKPOINTS, ids=[c[0] for c in CHECKPOINTS])
-def test_bad_checkpoint_fails_configure_and_the_node_stays_unconfigured(tmp_path, kind,
-                                                                         keyword):
+def test_bad_checkpoint_fails_configure_and_the_node_stays_unconfigured(tmp_path, domain_id,
+                                                                         kind, keyword):
     """The lifecycle transition configure loads the checkpoint: it fails with one logged
     line, the node stays unconfigured and keeps running, /estimate_risk never appears."""
     path, system = _checkpoint(kind, tmp_path)
-    probe = Probe(DOMAIN_CHECKPOINT)
+    probe = Probe(domain_id)
     lc = LifecycleClient(probe.node, wait=lambda f, t: probe.spin_until(f.done, t))
     try:
-        with ProcessGroup(DOMAIN_CHECKPOINT, tmp_path / "logs") as group:
+        with ProcessGroup(domain_id, tmp_path / "logs") as group:
             proc = group.start("risk_estimator", node_command(
                 "risk_estimator", {"system": system, "checkpoint": str(path)}))
             assert lc.state("risk_estimator", 60.0) == "unconfigured", proc.tail()
@@ -119,8 +122,9 @@ def test_bad_checkpoint_fails_configure_and_the_node_stays_unconfigured(tmp_path
 
 
 # ======================================================================= MCAP files
-def _run(args: list[str], *, domain: int = DOMAIN_REPLAY) -> subprocess.CompletedProcess:
-    env = ros_env(domain)       # own domain, localhost discovery, one BLAS thread
+def _run(args: list[str]) -> subprocess.CompletedProcess:
+    # the run's domain (test/conftest.py session_domain), localhost discovery, one BLAS thread
+    env = ros_env(int(os.environ["ROS_DOMAIN_ID"]))
     t0 = time.monotonic()
     out = subprocess.run(CLI + args, capture_output=True, text=True, timeout=TIMEOUT,
                          env=env, cwd=ROOT)
@@ -325,7 +329,7 @@ def test_undecodable_message_is_skipped_and_counted(tmp_path):
     assert report["run"]["odom_messages"] == 4
 
 
-# ======================================================================= issue 15 (tools)
+# ======================================================================= malformed events
 MALFORMED_EVENTS = ["[1, 2]", '"x"', "3", "null", '{"event": "executing", "segments": 2}',
                     '{"event": "executing", "plan_id": "seven"}',
                     '{"event": "continued", "plan_id": 3, "segments": true}',
@@ -336,8 +340,8 @@ MALFORMED_EVENTS = ["[1, 2]", '"x"', "3", "null", '{"event": "executing", "segme
 
 def _events_bag(path: Path, extra_events: list[str]) -> dict:
     """The shipped run's /scenario and /odom rewritten with the project's writer, its
-    /sim_events as JSON text in std_msgs/String (the format before issue 16: a bag
-    recorded with typed events is converted) plus ``extra_events``; returns what its good
+    /sim_events as JSON text in std_msgs/String (the format before typed SimEvents: a
+    bag recorded with typed events is converted) plus ``extra_events``; returns what its good
     events say."""
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String

@@ -28,7 +28,6 @@ from density_planner_ros.nodes.common import LATCHED, REPORT  # noqa: E402
 
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
 
-DOMAIN = 69
 RATE_HZ, DURATION_S = 50.0, 60.0
 
 
@@ -40,12 +39,12 @@ def _rss_mb(pid: int) -> float:
     raise AssertionError("no VmRSS")
 
 
-def test_fifty_hertz_references_for_a_minute(tmp_path):
+def test_fifty_hertz_references_for_a_minute(tmp_path, domain_id):
     config = load_system_config("car")
     world = load_world(default_world_path("car"), config)
     tracker = TrackingSystem(config)
-    group = ProcessGroup(DOMAIN, tmp_path / "logs")
-    watch = Watch(DOMAIN)
+    group = ProcessGroup(domain_id, tmp_path / "logs")
+    watch = Watch(domain_id)
     n = watch.node
     reports: list[tuple[float, RiskReport]] = []
     diags: list[dict[str, str]] = []

@@ -1,5 +1,5 @@
 """Property: no input, however malformed, makes an exception escape or a report say
-safe = true when its input was invalid (issue 7, "Bad input").
+safe = true when its input was invalid (README "Fail-safe behaviour").
 
 Hypothesis (derandomized: the same examples every run) generates well-formed inputs and
 breaks each field with some probability: NaN / inf / huge / negative values, wrong
@@ -20,9 +20,7 @@ network's domain (control limits, training box) only matters when there are obst
 from __future__ import annotations
 
 import math
-import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,8 +30,7 @@ pytest.importorskip("density_planner_msgs")
 from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).parent))
-from bad_input_support import (CAR_MAX_STD, CUT, DOMAIN_PROPERTY, LIMIT_COORD, LIMIT_OBSTACLES,  # noqa: E402
+from bad_input_support import (CAR_MAX_STD, CUT, LIMIT_COORD, LIMIT_OBSTACLES,  # noqa: E402
                                LIMIT_PAIRS, LIMIT_SEGMENTS, InProcessEstimator, car_rollout,
                                obstacle_msg, obstacles_problem, odometry_msg, report_ok,
                                request_msg, request_problem, trajectory_msg,
@@ -267,12 +264,13 @@ def test_core_never_raises_and_never_calls_invalid_input_safe(flows):
 
 # ======================================================================= node
 @pytest.fixture(scope="module")
-def est():
-    e = InProcessEstimator(DOMAIN_PROPERTY)
-    try:
-        yield e
-    finally:
-        e.close()
+def est(ros_domains):
+    with ros_domains.lease() as domain:
+        e = InProcessEstimator(domain)
+        try:
+            yield e
+        finally:
+            e.close()
 
 
 NODE_FIELDS = ["system", "state_dim", "control_dim", "dt", "steps", "states length",
@@ -469,7 +467,7 @@ def test_node_topic_path_never_raises_and_never_calls_invalid_input_safe(est):
             if kind == "scenario":
                 node._on_scenario(msg)
                 accepted = msg.system == "car" and obstacles_problem(msg.obstacles) is None
-                # an unusable world drops the previous one (issue 15): nothing is judged on it
+                # an unusable world drops the previous one: nothing is judged on it
                 obstacles = list(msg.obstacles) if accepted else None
                 if reference is None:
                     assert len(est.reports) == n    # nothing to judge again
@@ -501,7 +499,7 @@ def trajectory_problem_or_estimate(traj, estimate, has_obstacles: bool):
     why = trajectory_problem(traj, domain=has_obstacles)
     if why or estimate is None:
         return why
-    # the topic path: the reference must start near the estimate (issue 15), the offset is
+    # the topic path: the reference must start near the estimate, the offset is
     # the initial error's mean
     return (start_problem(estimate, traj.states[:3])
             or uncertainty_problem(estimate, traj.states[:3], domain=has_obstacles))

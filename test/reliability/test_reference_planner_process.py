@@ -1,27 +1,22 @@
-"""Issue 15 (items 1 and 10, reference_planner side): a real reference_planner process.
+"""A real reference_planner process refuses what it cannot plan for:
 
-* item 10: ``/plan_reference`` with ``segments`` 1,000,000 is refused at once with one
-  line naming ``max_segments``, and the node answers the next request. Before the fix it
-  started building the NLP (> 12 s, blocking the node).
-* item 1: with periodic planning (``replan_period``) an unusable /scenario stops the
-  planning instead of planning on against the previous world; a usable one resumes it.
-
-Domain DENSITY_ISSUE15_DOMAIN + 3.
+* ``/plan_reference`` with ``segments`` 1,000,000 is refused at once with one line naming
+  ``max_segments``, and the node answers the next request (it once started building the
+  NLP: > 12 s, blocking the node);
+* with periodic planning (``replan_period``) an unusable /scenario stops the planning
+  instead of planning on against the previous world; a usable one resumes it.
 """
 from __future__ import annotations
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from issue15_support import (DEEP, DOMAIN_PLANNER, Probe, car_estimate, car_scenario,  # noqa: E402
+from process_support import (DEEP, Probe, car_estimate, car_scenario,  # noqa: E402
                              diagnostics_by_node, one_line)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -36,11 +31,11 @@ WORLD = dict(obstacles=[(1.5, 0.6, 0.2)], goal=(3.0, 0.0), goal_tolerance=0.3)
 
 
 @pytest.fixture
-def planner(tmp_path, request):
+def planner(tmp_path, request, domain_id):
     params = {"system": "car", "segments": 4, **getattr(request, "param", {})}
-    group = ProcessGroup(DOMAIN_PLANNER, tmp_path / "logs")
+    group = ProcessGroup(domain_id, tmp_path / "logs")
     proc = group.start("reference_planner", node_command("reference_planner", params))
-    probe = Probe(DOMAIN_PLANNER, "issue15_planner")
+    probe = Probe(domain_id, "planner_inputs")
     try:
         yield group, proc, probe
     finally:

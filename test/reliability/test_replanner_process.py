@@ -1,28 +1,25 @@
-"""Issue 15 (items 1, 6, 9, replanner side): a real replanner process whose world, state
-estimates, references and /sim_events come from this test, and whose /estimate_risk and
-/plan_reference are served by this test (so that a reply can be malformed on purpose and
-every call is counted).
+"""A real replanner process whose world, state estimates, references and /sim_events come
+from this test, and whose /estimate_risk and /plan_reference are served by this test (so
+that a reply can be malformed on purpose and every call is counted).
 
-* item 9: malformed /sim_events are ignored with a warning and counted; the worker stays
-  alive and plans the next hold. Before the fix (JSON events) ``hold_id: "x"`` killed the
-  worker outside its guard; since issue 16 the events are typed (SimEvent) and what can
-  still be wrong is checked: an unknown event constant, a hold without an estimate_id, a
-  non-finite pose, a zero quaternion, an asymmetric covariance, another frame, a segment
-  start without a plan, an estimate stamped in 1970.
-* item 6: a reply of /estimate_risk is re-checked like the simulator re-checks a report
-  (plan id, segment count, valid, safe, running totals, frame) before anything is
-  published on /safe_trajectory. Before the fix ``safe: false`` with bounds below the
-  threshold, a reply for another plan id and a reply in another frame were published.
-* item 1: after an unusable /scenario the replanner does not plan (no service call)
-  until a usable one arrives. Before the fix it planned against the previous world.
+* malformed /sim_events are ignored with a warning and counted; the worker stays alive and
+  plans the next hold. With JSON events ``hold_id: "x"`` once killed the worker outside its
+  guard; the events are typed (SimEvent) and what can still be wrong is checked: an
+  unknown event constant, a hold without an estimate_id, a non-finite pose, a zero
+  quaternion, an asymmetric covariance, another frame, a segment start without a plan, an
+  estimate stamped in 1970.
+* a reply of /estimate_risk is re-checked like the simulator re-checks a report (plan id,
+  segment count, valid, safe, running totals, frame) before anything is published on
+  /safe_trajectory: ``safe: false`` with bounds below the threshold, a reply for another
+  plan id and a reply in another frame were once published.
+* after an unusable /scenario the replanner does not plan (no service call) until a
+  usable one arrives (it once planned against the previous world).
 
-One replanner process per test (domain DENSITY_ISSUE15_DOMAIN + 2).
+One replanner process per test, on the test's own domain.
 """
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,8 +27,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from issue15_support import (DEEP, DOMAIN_REPLANNER, Probe, car_estimate, car_plan,  # noqa: E402
+from process_support import (DEEP, Probe, car_estimate, car_plan,  # noqa: E402
                              car_scenario, diagnostics_by_node, epoch_stamp, now_stamp)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -55,10 +51,10 @@ PARAMS = {"system": "car", "segments": 2, "max_attempts": 1, "reference_wait": 0
 class FakeGraph:
     """The rest of the graph, in this test: world, estimates, events and both services."""
 
-    def __init__(self, tmp):
-        self.group = ProcessGroup(DOMAIN_REPLANNER, tmp / "logs")
+    def __init__(self, tmp, domain: int):
+        self.group = ProcessGroup(domain, tmp / "logs")
         self.proc = self.group.start("replanner", node_command("replanner", PARAMS))
-        self.probe = Probe(DOMAIN_REPLANNER, "issue15_graph")
+        self.probe = Probe(domain, "replanner_graph")
         try:
             self._connect()
         except BaseException:            # never leave the process behind
@@ -144,8 +140,8 @@ class FakeGraph:
 
 
 @pytest.fixture
-def graph(tmp_path):
-    g = FakeGraph(tmp_path)
+def graph(tmp_path, domain_id):
+    g = FakeGraph(tmp_path, domain_id)
     try:
         yield g
     finally:
@@ -154,7 +150,7 @@ def graph(tmp_path):
         assert "Traceback" not in log, log[-3000:]
 
 
-# ----------------------------------------------------------------- item 9
+# ----------------------------------------------------------------- malformed events
 def holding(node, hid: int, **over) -> SimEvent:
     """A holding event at the start, its estimate the car's default uncertainty."""
     msg = SimEvent(event=SimEvent.HOLDING, hold_id=hid, estimate_id=ESTIMATE_ID,
@@ -215,7 +211,7 @@ def test_malformed_sim_events_are_ignored_and_the_worker_plans_on(graph):
     assert warned, "no warning logged"
 
 
-# ----------------------------------------------------------------- item 6
+# ----------------------------------------------------------------- replies re-checked
 REPLIES = ["safe false", "other plan id", "frame odom", "one segment more"]
 
 
@@ -236,7 +232,7 @@ def test_replies_of_estimate_risk_are_rechecked_before_publishing(graph):
     assert int(graph.diagnostics()["refused_certificate"]) >= 3
 
 
-# ----------------------------------------------------------------- item 1
+# ----------------------------------------------------------------- an unusable world
 def test_no_planning_against_a_stale_world_after_an_unusable_scenario(graph):
     graph.hold(1)
     assert graph.wait_run(1)["event"] == "plan"

@@ -1,17 +1,18 @@
-"""Issue 15 (items 1-4, 7, 8, freshness): a real risk_estimator process over DDS, fed by
-this test the way an outside process would feed it (/scenario, /state_estimate,
-/reference_trajectory, /estimate_risk). Before the fixes every case below came back
+"""A real risk_estimator process over DDS, fed by this test the way an outside process
+would feed it (/scenario, /state_estimate, /reference_trajectory, /estimate_risk): an
+unusable world, a plan far from the estimate, headings off the rollout, frames that
+disagree, stale and future stamps, malformed requests, bursts of concurrent requests and a
+request too heavy to compute are each refused (``valid: false, safe: false``, one line) or
+answered, and the process keeps serving. Each of these cases once came back
 ``valid: true, safe: true`` (or a request was never answered).
 
-One process for the module (domain DENSITY_ISSUE15_DOMAIN + 0); every test first
+One process for the module, on a domain of its own from the run's pool; every test first
 publishes the world and estimate it needs.
 """
 from __future__ import annotations
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +20,10 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from issue15_support import (DEEP, DOMAIN_ESTIMATOR, Probe, car_estimate, car_plan,  # noqa: E402
+from bad_input_support import (GOOD_OBSTACLES, obstacle_msg, odometry_msg,  # noqa: E402
+                               pose_covariance, replaced, request_msg, trajectory_msg,
+                               trajectory_with)
+from process_support import (DEEP, Probe, car_config, car_estimate, car_plan,  # noqa: E402
                              car_scenario, diagnostics_by_node, epoch_stamp, one_line,
                              stamp_at)
 
@@ -41,11 +44,11 @@ NAME = "risk_estimator: risk check"         # its status on /diagnostics
 class Rig:
     """The estimator process and this test's publishers, reader and clients."""
 
-    def __init__(self, tmp):
-        self.group = ProcessGroup(DOMAIN_ESTIMATOR, tmp / "logs")
+    def __init__(self, tmp, domain: int):
+        self.group = ProcessGroup(domain, tmp / "logs")
         self.proc = self.group.start("risk_estimator", node_command("risk_estimator"))
         self.group.start("lifecycle_manager", manager_command())   # configure, activate
-        self.probe = Probe(DOMAIN_ESTIMATOR, "issue15_estimator")
+        self.probe = Probe(domain, "estimator_inputs")
         n = self.node = self.probe.node
         self.reports: list[RiskReport] = []
         self.diags: list[DiagnosticArray] = []
@@ -114,15 +117,16 @@ def _obstacle(x, y, r):
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory):
-    r = Rig(tmp_path_factory.mktemp("issue15_estimator"))
-    try:
-        yield r
-    finally:
-        codes = r.close()
-        assert codes["risk_estimator"] == 0, r.proc.tail(40)
-        log = r.proc.log.read_text(errors="replace")
-        assert "Traceback" not in log, log[-3000:]
+def rig(tmp_path_factory, ros_domains):
+    with ros_domains.lease() as domain:
+        r = Rig(tmp_path_factory.mktemp("risk_estimator_process"), domain)
+        try:
+            yield r
+        finally:
+            codes = r.close()
+            assert codes["risk_estimator"] == 0, r.proc.tail(40)
+            log = r.proc.log.read_text(errors="replace")
+            assert "Traceback" not in log, log[-3000:]
 
 
 def _refused(report, *words) -> None:
@@ -141,7 +145,7 @@ def _good(rig) -> None:
     assert rig.service(car_plan(rig.node, STRAIGHT, plan_id=rig.plan_id())).valid
 
 
-# ----------------------------------------------------------------- item 1
+# ----------------------------------------------------------------- an unusable world
 UNUSABLE = [
     ("NaN radius", dict(obstacles=[(1.6, 0.0, 0.3), (5.0, 5.0, math.nan)])),
     ("1001 obstacles", dict(obstacles=[(1.6, 0.0, 0.3)] + [(9.0, 9.0, 0.1)] * 1000)),
@@ -177,7 +181,7 @@ def test_unusable_scenario_invalidates_every_report_until_a_usable_one(rig):
     assert int(diag["refused_scenario"]) >= 2 * len(UNUSABLE), diag
 
 
-# ----------------------------------------------------------------- item 2
+# ----------------------------------------------------------------- a plan far from the estimate
 def test_topic_plan_far_from_the_estimate_is_refused_like_the_service(rig):
     rig.world(FAR)
     rig.estimate((0.0, 0.0, 0.0))
@@ -195,13 +199,12 @@ def test_topic_plan_far_from_the_estimate_is_refused_like_the_service(rig):
     _good(rig)
 
 
-# ----------------------------------------------------------------- item 3
+# ----------------------------------------------------------------- headings off the rollout
 def test_states_whose_headings_are_off_their_rollout_are_refused(rig):
     rig.world(FAR)
     rig.estimate()
     # why it matters: the tracking controller follows the headings too
     from density_planner_ros.core.model.systems import TrackingSystem
-    from issue15_support import car_config
     tracker = TrackingSystem(car_config())
     plan = car_plan(rig.node, STRAIGHT)
     wrong = np.asarray(plan.states).reshape(-1, 3)
@@ -232,7 +235,7 @@ def test_states_whose_headings_are_off_their_rollout_are_refused(rig):
     assert rig.topic(turn).valid and rig.service(turn).valid
 
 
-# ----------------------------------------------------------------- item 4
+# ----------------------------------------------------------------- frames
 def test_frames_that_disagree_make_the_report_invalid(rig):
     cases = []
 
@@ -300,7 +303,7 @@ def test_stale_and_future_stamps_are_refused(rig):
     assert int(rig.diagnostics()["refused_stale"]) >= 4
 
 
-# ----------------------------------------------------------------- item 7
+# ----------------------------------------------------------------- concurrent requests
 def _burst(rig, clients: int, per_client: int, timeout: float) -> tuple[int, int, float]:
     """``clients`` x ``per_client`` requests sent at once; (answered, valid, seconds)."""
     cl = [rig.node.create_client(EstimateRisk, "/estimate_risk", qos_profile=DEEP)
@@ -336,7 +339,7 @@ def test_concurrent_requests_are_all_answered(rig):
     assert int(diag["service_backlog_max"]) >= 1 and int(diag["refused_busy"]) == 0, diag
 
 
-# ----------------------------------------------------------------- item 8
+# ----------------------------------------------------------------- a request too heavy to compute
 def test_heavy_request_is_refused_for_its_size_and_light_ones_stay_fast(rig):
     """10 segments x 1000 obstacles on and beside the line, then 20 light requests from
     another client while it is (or would be) computed."""
@@ -380,3 +383,55 @@ def test_heavy_request_is_refused_for_its_size_and_light_ones_stay_fast(rig):
     assert len(answered) == 20 and worst < 2.0, answered
     assert all(f.result().report.valid for f in light)
     assert int(rig.diagnostics()["refused_size"]) >= 1
+
+
+# ----------------------------------------------------------------- malformed requests
+MALFORMED = [
+    ("nan state", lambda: request_msg(trajectory_with(states=replaced(trajectory_msg().states,
+                                                                      4, math.nan)),
+                                      GOOD_OBSTACLES), "non-finite"),
+    ("unknown system", lambda: request_msg(trajectory_with(system="boat"), GOOD_OBSTACLES),
+     "system"),
+    ("zero steps", lambda: request_msg(trajectory_with(steps_per_segment=0), GOOD_OBSTACLES),
+     "steps_per_segment"),
+    ("negative radius", lambda: request_msg(obstacles=[obstacle_msg(1.0, 0.5, -1.0)]),
+     "radius"),
+    ("indefinite covariance",
+     lambda: request_msg(obstacles=GOOD_OBSTACLES, odometry=odometry_msg(
+         pose_cov=pose_covariance(p01=0.05, p10=0.05))), "semi-definite"),
+    ("1001 obstacles", lambda: request_msg(obstacles=[obstacle_msg(1.0, 0.5, 0.1)] * 1001),
+     "limit"),
+    ("60,000 states", lambda: request_msg(trajectory_with(states=[0.0] * 180_000),
+                                          GOOD_OBSTACLES), "limit"),
+]
+
+
+def _service_refusals(rig, offset: int) -> list[str]:
+    """The process's "[service] ... invalid:" log lines written after byte ``offset``."""
+    with open(rig.proc.log, "rb") as fh:
+        fh.seek(offset)
+        text = fh.read().decode(errors="replace")
+    return [ln for ln in text.splitlines() if "[service]" in ln and "invalid:" in ln]
+
+
+def test_risk_estimator_process_answers_malformed_requests_and_stays_up(rig):
+    """The in-process cases of test_bad_input.py, sent over DDS: each one is refused with
+    its reason, logged once on one line, and the process answers the next good request
+    (that it exits 0 without a traceback is the ``rig`` fixture's check)."""
+    rig.world(FAR)
+    rig.estimate()
+    offset = rig.proc.log.stat().st_size
+    for name, make, keyword in MALFORMED:
+        report = rig.probe.call(rig.client, make(), 30.0).report
+        assert not report.valid and not report.safe, name
+        assert keyword in report.reason and "\n" not in report.reason, (name, report.reason)
+        assert rig.proc.alive(), rig.proc.tail()
+    good = rig.probe.call(rig.client, request_msg(obstacles=GOOD_OBSTACLES), 30.0).report
+    assert good.valid and not good.reason, good.reason
+    assert rig.proc.alive(), rig.proc.tail()
+    # every refusal was logged, one line each, with its reason
+    rig.probe.spin_until(lambda: len(_service_refusals(rig, offset)) >= len(MALFORMED), 10.0)
+    logged = _service_refusals(rig, offset)
+    assert len(logged) == len(MALFORMED), logged
+    for (name, _, keyword), line in zip(MALFORMED, logged):
+        assert keyword in line, (name, line)

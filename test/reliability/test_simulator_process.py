@@ -1,26 +1,22 @@
-"""Issue 15 (item 6 and freshness, simulator side): a real simulator process is sent a
+"""A real simulator process is sent a
 plan on /safe_trajectory and a RiskReport on /safe_risk_report by this test, as an outside
 process could. It must check the report's plan id, segment count (== the plan's),
 ``valid``, ``safe`` and every running total (``prefix_upper``) against its threshold, the
 plan's frame and age, before it moves; and never crash on a malformed report.
 
-Before the fixes all seven malformed cases were executed, and the second one killed the
-process (IndexError in the timer). One simulator process per case (domain
-DENSITY_ISSUE15_DOMAIN + 1), ``execute_segments`` 0 (the whole certified plan runs);
-the robot holds at the default car world's start.
+All seven malformed cases were once executed, and the second one killed the process
+(IndexError in the timer). One simulator process per case, on the test's own domain,
+``execute_segments`` 0 (the whole certified plan runs); the robot holds at the default car
+world's start.
 """
 from __future__ import annotations
-
-import sys
-from pathlib import Path
 
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from issue15_support import (DEEP, DOMAIN_SIMULATOR, Probe, car_config, car_plan,  # noqa: E402
+from process_support import (DEEP, Probe, car_config, car_plan,  # noqa: E402
                              diagnostics_by_node, epoch_stamp, now_stamp, one_line)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -63,12 +59,12 @@ CASES = [
 
 
 @pytest.mark.parametrize("case,plan_kw,report_kw,expected", CASES, ids=[c[0] for c in CASES])
-def test_simulator_moves_only_on_a_rechecked_certificate(tmp_path, case, plan_kw, report_kw,
-                                                         expected):
-    group = ProcessGroup(DOMAIN_SIMULATOR, tmp_path / "logs")
+def test_simulator_moves_only_on_a_rechecked_certificate(tmp_path, domain_id, case, plan_kw,
+                                                         report_kw, expected):
+    group = ProcessGroup(domain_id, tmp_path / "logs")
     proc = group.start("simulator", node_command("simulator", {"system": "car",
                                                                "execute_segments": 0}))
-    probe = Probe(DOMAIN_SIMULATOR, "issue15_simulator")
+    probe = Probe(domain_id, "simulator_inputs")
     n = probe.node
     events: list[dict] = []
     diags: list = []

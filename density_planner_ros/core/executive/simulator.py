@@ -140,6 +140,29 @@ class StateOut:
     estimate: Estimate
 
 
+class StepClock:
+    """How many simulation steps the wall clock owes: ``rate`` simulated seconds per wall
+    second, the fraction of a step carried to the next call, and at most
+    ``max_steps`` per call (after a stall the simulation does not jump: 50 steps of the
+    car's 0.02 s are 1 s). The simulator node calls :meth:`owed` from a steady-time timer
+    and advances its session by the result; simulated time is steps x ``dt``."""
+
+    def __init__(self, dt: float, start_wall: float, max_steps: int = 50):
+        self.dt = float(dt)
+        self.max_steps = int(max_steps)
+        self.last_wall = float(start_wall)
+        self.budget = 0.0
+
+    def owed(self, now_wall: float, rate: float) -> int:
+        """Steps to advance at wall time ``now_wall`` [s] (``rate`` may change between
+        calls: it applies to the wall time since the previous call)."""
+        self.budget += (now_wall - self.last_wall) * rate / self.dt
+        self.last_wall = now_wall
+        steps = int(self.budget)
+        self.budget -= steps
+        return min(steps, self.max_steps)
+
+
 class SimSession:
     """The simulator's execution state machine (module doc)."""
 
