@@ -6,7 +6,8 @@
 PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
-# DDS discovery stays on this machine; each run gets its own domain.
+# DDS discovery stays on this machine; the demo runs on ROS_DOMAIN_ID, the tests on domains
+# of their own (test/ros_domains.py), never on this one.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 37
 export PYTHONDONTWRITEBYTECODE := 1
@@ -31,8 +32,11 @@ setup: $(VENV)/.deps-stamp $(VENV)/.msgs-stamp $(VENV)/.pkg-stamp
 demo: setup
 	$(VENV)/bin/density-planner demo
 
+# Two worker processes (pytest-xdist), each test file on one of them (a file's module-scoped
+# node processes start once); every ROS domain comes from the run's pool (test/ros_domains.py).
+TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -q -p no:cacheprovider test
+	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadfile test
 
 benchmarks: setup
 	$(PY) benchmarks/prob_vs_samples.py

@@ -13,11 +13,11 @@ import pytest
 def test_demo_reaches_the_goal_safely_on_the_default_car_world(domain_id, tmp_path):
     png = tmp_path / "demo.png"
     cmd = [sys.executable, "-m", "density_planner_ros.cli", "demo", "--system", "car",
-           "--timeout", "110", "--domain-id", str(domain_id), "--png", str(png),
+           "--timeout", "240", "--domain-id", str(domain_id), "--png", str(png),
            "--log-dir", str(tmp_path / "logs"), "--bag", str(tmp_path / "run.mcap"), "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        out, err = proc.communicate(timeout=160)
+        out, err = proc.communicate(timeout=320)
     except subprocess.TimeoutExpired:
         proc.send_signal(signal.SIGINT)          # the demo stops its nodes on SIGINT
         out, err = proc.communicate(timeout=30)

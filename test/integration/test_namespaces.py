@@ -19,11 +19,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile
 
 ROBOTS = {"r1": "car", "r2": "hovercraft"}
+#: each demo's own limit (about 40 s each on an idle machine; two at once on a loaded one
+#: take several times that), and the test's wait for both to exit
+DEMO_TIMEOUT_S, WAIT_S = 300, 420
 
 
 def _demo(ns: str, system: str, domain_id: int, tmp_path, bag: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "density_planner_ros.cli", "demo", "--system", system,
-           "--namespace", ns, "--timeout", "150", "--domain-id", str(domain_id),
+           "--namespace", ns, "--timeout", str(DEMO_TIMEOUT_S), "--domain-id", str(domain_id),
            "--png", str(tmp_path / f"{ns}.png"), "--log-dir", str(tmp_path / f"logs_{ns}"),
            "--bag", bag, "--json"]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -55,7 +58,7 @@ def test_two_namespaced_robots_share_a_domain_without_cross_talk(domain_id, prob
              for ns, system in ROBOTS.items()}
     out: dict[str, tuple[str, str]] = {}
     try:
-        deadline = time.monotonic() + 220
+        deadline = time.monotonic() + WAIT_S
         while len(out) < len(procs) and time.monotonic() < deadline:
             probe.spin_for(0.2)
             for ns, p in procs.items():

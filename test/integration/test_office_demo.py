@@ -16,9 +16,9 @@ pytest.importorskip("density_planner_msgs")
 def test_office_demo_repairs_through_the_doorway_and_reaches_the_goal(domain_id, tmp_path):
     png = tmp_path / "office.png"
     cmd = [sys.executable, "-m", "density_planner_ros.cli", "demo", "--map", "office",
-           "--timeout", "120", "--domain-id", str(domain_id), "--png", str(png),
+           "--timeout", "240", "--domain-id", str(domain_id), "--png", str(png),
            "--log-dir", str(tmp_path / "logs"), "--json"]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=320)
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
     assert lines, f"no JSON summary (exit {out.returncode}):\n{out.stderr[-3000:]}"
     s = json.loads(lines[-1])

@@ -56,7 +56,7 @@ def _run(rate: float, tmp: Path, domain: int) -> tuple[dict, dict]:
     bag = tmp / f"rate{rate:g}.mcap"
     code, summary = run_demo("car", domain_id=domain, rate=rate, bag=bag, quiet=True,
                              png=tmp / f"rate{rate:g}.png", log_dir=tmp / f"logs{rate:g}",
-                             timeout=180.0)
+                             timeout=300.0)
     assert code == 0 and summary["goal_reached"], summary
     assert summary["every_executed_plan_verified"], summary
     return summary, _read(bag)
