@@ -21,12 +21,13 @@ pytest.importorskip("density_planner_msgs")
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport  # noqa: E402
 from density_planner_msgs.srv import CheckPath  # noqa: E402
-from density_planner_ros.graph.processes import node_command  # noqa: E402
+from density_planner_ros.graph.processes import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.graph import interfaces as ifc  # noqa: E402
 from density_planner_ros.nodes.common import qos_of  # noqa: E402
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped  # noqa: E402
 from nav_msgs.msg import OccupancyGrid, Path  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
+from ros_probe import Probe  # noqa: E402  (test/ros_probe.py)
 
 RES, W, H, ORIGIN = 0.05, 120, 80, (-1.0, -2.0)
 
@@ -71,8 +72,21 @@ def straight(y: float) -> list:
     return [[0.0, 0.0, 0.0], [0.5, y, 0.0], [1.0, y, 0.0], [2.5, y, 0.0]]
 
 
-@pytest.fixture
-def rig(processes, probe, tmp_path):
+@pytest.fixture(scope="module")
+def rig(ros_domains, tmp_path_factory):
+    """One path_monitor process for the module's tests (the bad-input test restores the
+    usable grid it replaces)."""
+    with ros_domains.lease() as domain, ProcessGroup(
+            domain, tmp_path_factory.mktemp("path_monitor") / "logs") as processes:
+        probe = Probe(domain)
+        try:
+            yield _build_rig(processes, probe)
+        finally:
+            probe.close()
+
+
+def _build_rig(processes, probe):
+    """The path_monitor started, fed its grid, TF and pose; a ``Rig`` to check paths."""
     n = probe.node
     got: dict[str, list] = {"report": [], "reference": []}
     n.create_subscription(RiskReport, ifc.PATH_RISK.name, got["report"].append,
