@@ -24,21 +24,11 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-from bad_input_support import (GOOD_OBSTACLES, InProcessEstimator, covariance,  # noqa: E402
-                               edited, obstacle_msg, odometry_msg, pose_covariance, replaced,
-                               request_msg, trajectory_msg, trajectory_with)
+from bad_input_support import (GOOD_OBSTACLES, covariance, edited, obstacle_msg,  # noqa: E402
+                               odometry_msg, pose_covariance, replaced, request_msg,
+                               trajectory_msg, trajectory_with)
 
 NAN, INF = math.nan, math.inf
-
-
-@pytest.fixture(scope="module")
-def est(ros_domains):
-    with ros_domains.lease() as domain:
-        e = InProcessEstimator(domain)
-        try:
-            yield e
-        finally:
-            e.close()
 
 
 def _assert_rejected(report, keyword: str) -> None:

@@ -31,10 +31,9 @@ from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from bad_input_support import (CAR_MAX_STD, CUT, LIMIT_COORD, LIMIT_OBSTACLES,  # noqa: E402
-                               LIMIT_PAIRS, LIMIT_SEGMENTS, InProcessEstimator, car_rollout,
-                               obstacle_msg, obstacles_problem, odometry_msg, report_ok,
-                               request_msg, request_problem, trajectory_msg,
-                               uncertainty_problem)
+                               LIMIT_PAIRS, LIMIT_SEGMENTS, car_rollout, obstacle_msg, obstacles_problem,
+                               odometry_msg, report_ok, request_msg, request_problem,
+                               trajectory_msg, uncertainty_problem)
 
 from density_planner_ros.core.model.config import ConfigError, load_system_config  # noqa: E402
 
@@ -263,16 +262,6 @@ def test_core_never_raises_and_never_calls_invalid_input_safe(flows):
 
 
 # ======================================================================= node
-@pytest.fixture(scope="module")
-def est(ros_domains):
-    with ros_domains.lease() as domain:
-        e = InProcessEstimator(domain)
-        try:
-            yield e
-        finally:
-            e.close()
-
-
 NODE_FIELDS = ["system", "state_dim", "control_dim", "dt", "steps", "states length",
                "controls length", "state value", "control value", "state off its rollout",
                "control outside the limits", "obstacle value", "radius", "too many obstacles",
