@@ -24,7 +24,8 @@ The candidates are 101..232 (``DENSITY_TEST_DOMAINS="lo-hi"`` to change): the de
 ``1 + pid % 100`` when ``ROS_DOMAIN_ID`` is unset or above 101 (graph/processes.py
 ``default_domain_id``), so a demo started *after* a domain was lent cannot land on it; the
 caller's own ``ROS_DOMAIN_ID`` (where their other tools run) is never lent. 232 is the
-largest id whose ports fit below 65536. A domain given back goes to the end of the line, so
+largest id whose ports fit below 65536; the ids whose ports lie above the kernel's ephemeral
+range (215..232 on a default Linux) are lent first. A domain given back goes to the end of the line, so
 the processes of one test have left it long before it is lent again.
 """
 from __future__ import annotations
@@ -70,12 +71,26 @@ def domain_in_use(domain: int, bound: set[int] | None = None) -> bool:
     return bool(domain_ports(domain) & (bound_udp_ports() if bound is None else bound))
 
 
+def ephemeral_ports() -> range:
+    """The ports the kernel hands out to sockets bound to port 0 (every DDS participant
+    opens some): a participant's fixed port in this range may be taken by chance."""
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+    except (FileNotFoundError, ValueError):
+        lo, hi = 32768, 60999                      # the Linux default
+    return range(int(lo), int(hi) + 1)
+
+
 def candidates_from_env(environ=os.environ) -> list[int]:
-    """101..232, or ``DENSITY_TEST_DOMAINS="lo-hi"``; never the caller's ROS_DOMAIN_ID."""
+    """101..232, or ``DENSITY_TEST_DOMAINS="lo-hi"``; never the caller's ROS_DOMAIN_ID.
+    Domains whose ports lie outside the ephemeral range come first (215..232 on a default
+    Linux), so that no socket of another process can take a participant's port."""
     spec = environ.get("DENSITY_TEST_DOMAINS", "")
     lo, hi = (int(v) for v in spec.split("-")) if spec else DEFAULT_RANGE
     own = environ.get("ROS_DOMAIN_ID", "")
-    return [d for d in range(lo, hi + 1) if str(d) != own]
+    ephemeral = ephemeral_ports()
+    domains = [d for d in range(lo, hi + 1) if str(d) != own]
+    return sorted(domains, key=lambda d: any(p in ephemeral for p in domain_ports(d)))
 
 
 class DomainPool:

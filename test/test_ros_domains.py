@@ -11,7 +11,7 @@ from typing import Iterator
 import pytest
 
 from ros_domains import (PORT_BASE, DomainPool, bound_udp_ports, candidates_from_env,
-                         domain_in_use, domain_ports)
+                         domain_in_use, domain_ports, ephemeral_ports)
 
 
 def _bind(port: int) -> socket.socket:
@@ -76,7 +76,11 @@ def test_the_callers_own_domain_is_never_lent():
     assert candidates_from_env({"DENSITY_TEST_DOMAINS": "150-153", "ROS_DOMAIN_ID": "151"}) \
         == [150, 152, 153]
     whole = candidates_from_env({})
-    assert whole[0] == 101 and whole[-1] == 232      # above the demo's 1 + pid % 100
+    assert sorted(whole) == list(range(101, 233))     # above the demo's 1 + pid % 100
+    # first the domains no ephemeral socket can disturb
+    ephemeral = ephemeral_ports()
+    outside = [d for d in whole if not any(p in ephemeral for p in domain_ports(d))]
+    assert outside and whole[:len(outside)] == outside
 
 
 def test_a_running_rclpy_participant_makes_its_domain_busy(spare):
