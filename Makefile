@@ -33,10 +33,12 @@ demo: setup
 	$(VENV)/bin/density-planner demo
 
 # Two worker processes (pytest-xdist), each test file on one of them (a file's module-scoped
-# node processes start once); every ROS domain comes from the run's pool (test/ros_domains.py).
+# node processes start once), the closed-loop files one after another on one worker
+# (test/conftest.py CLOSED_LOOP); every ROS domain comes from the run's pool
+# (test/ros_domains.py).
 TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadfile test
+	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup test
 
 benchmarks: setup
 	$(PY) benchmarks/prob_vs_samples.py

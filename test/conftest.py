@@ -18,6 +18,23 @@ from ros_domains import DomainPool, candidates_from_env
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+#: the tests that run the closed loop in real time (every node, for tens of seconds, with
+#: deadlines on what happens when): under pytest-xdist they run one after another on one
+#: worker, never two at once (``make test``: ``--dist loadgroup``)
+CLOSED_LOOP = {"test_closed_loop.py", "test_diagnostics.py", "test_faults.py", "test_load.py",
+               "test_namespaces.py", "test_office_demo.py", "test_sim_time_demo.py",
+               "test_unsafe_reference.py"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """pytest-xdist groups: the closed-loop files together, every other file its own (so a
+    file's module-scoped node processes start once)."""
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("closed_loop" if name in CLOSED_LOOP
+                                                else item.nodeid.split("::")[0]))
+
+
 @pytest.fixture(scope="session")
 def ros_domains() -> Iterator[DomainPool]:
     """The run's lender of ROS domain ids; a module-scoped rig takes its own with
