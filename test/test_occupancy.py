@@ -324,6 +324,24 @@ def test_bad_map_files_are_refused_with_one_line(tmp_path, image, keys, expected
     assert expected in one_line(exc)
 
 
+def test_a_map_image_outside_its_folder_that_is_no_image_is_refused_without_its_content(
+        tmp_path):
+    """The error names the path and the reason, never the bytes of a file that is not a
+    map image (here a password-file look-alike the YAML points to outside its folder)."""
+    secret = tmp_path / "etc" / "passwd"
+    secret.parent.mkdir()
+    secret.write_text("admin:x:0:0:admin:/home/admin:/bin/zsh\ndaemon:x:1:1::/usr/sbin\n")
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    yaml_path = write_map(maps, TINY, image="../etc/passwd")
+    with pytest.raises(ConfigError) as exc:
+        load_map_yaml(yaml_path)
+    line = one_line(exc)
+    assert "no PGM (P5 or P2) header" in line and "passwd" in line, line
+    for piece in ("admin", ":x:", "zsh", "daemon"):
+        assert piece not in line, line
+
+
 def test_missing_map_file_and_key(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_map_yaml(tmp_path / "nowhere.yaml")

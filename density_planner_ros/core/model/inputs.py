@@ -105,8 +105,8 @@ def read_yaml_file(path: str | Path, kind: str) -> Any:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{kind} file {path} is not UTF-8 text (byte {raw[exc.start]:#04x} "
-                          f"at offset {exc.start})") from None
+        raise ConfigError(f"{kind} file {path} is not UTF-8 text (at byte offset "
+                          f"{exc.start})") from None
     try:
         return yaml.safe_load(text)
     except RecursionError:

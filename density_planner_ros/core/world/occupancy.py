@@ -422,9 +422,10 @@ def read_pgm(path: str | Path) -> tuple[np.ndarray, int]:
     raw = read_bounded(path, MAX_IMAGE_BYTES, "map image")
     m = _PGM_HEADER.match(raw)
     if m is None:
-        what = "a PNG image" if raw.startswith(b"\x89PNG") else short_repr(raw[:16])
-        raise ConfigError(f"map image {path} has no PGM (P5 or P2) header, it starts with "
-                          f"{what}; only PGM images are read (convert others to PGM)")
+        # the path and the reason only: the file may be anything (never quote its bytes)
+        what = " (it is a PNG image)" if raw.startswith(b"\x89PNG") else ""
+        raise ConfigError(f"map image {path} has no PGM (P5 or P2) header{what}; only PGM "
+                          f"images are read (convert others to PGM)")
     width, height, maxval = (int(g) for g in m.groups()[1:])
     if not (1 <= width <= MAX_CELLS_PER_SIDE and 1 <= height <= MAX_CELLS_PER_SIDE):
         raise ConfigError(f"map image {path} is {width} x {height} pixels: each side must be "
