@@ -78,10 +78,11 @@ class Rig:
         self.ids += 1
         return Estimate(self.ids, np.asarray(state, float), self.uncertainty)
 
-    def hold(self, hold_id=1, state=None, estimate=None, executed=0) -> SimEventData:
+    def hold(self, hold_id=1, state=None, estimate=None, executed=0, session=7
+             ) -> SimEventData:
         est = estimate or self.estimate(self.world.start if state is None else state)
-        ev = SimEventData("holding", hold_id=hold_id, estimate=est, executed_segments=executed,
-                          reason="no plan")
+        ev = SimEventData("holding", hold_id=hold_id, session=session, estimate=est,
+                          executed_segments=executed, reason="no plan")
         self.rh.on_event(ev)
         return ev
 
@@ -126,6 +127,43 @@ def test_a_hold_is_planned_from_its_estimate_after_the_reference_wait(car, world
     assert len(r.plans()) == 1
     r.work(5.0)
     assert len(r.plans()) == 2 and r.plans()[1].resend and r.plans()[1].plan_id == plan.plan_id
+
+
+def test_a_hold_after_an_absurd_hold_id_is_planned_too(car, world, services):
+    """Holds are fresh by source, not by size: hold 2^32-1 planned, then hold 6 (a new
+    estimate) is planned as well; each re-announced is not planned again."""
+    r = Rig(car, world, services, use_reference=False)
+    huge = r.hold(2**32 - 1)
+    r.work()
+    six = r.hold(6)
+    r.work()
+    r.hold(6, estimate=six.estimate)
+    r.work(1.0)
+    assert [s.hold_id for s in r.statuses("plan")] == [2**32 - 1, 6]
+    assert [p.hold_id for p in r.plans()] == [2**32 - 1, 6]
+    assert r.plans()[0].planned_from == huge.estimate_id
+    assert r.rh.pending_jobs() == 0
+
+
+def test_a_new_simulator_session_starting_at_hold_1_is_planned(car, world, services):
+    """A restarted simulator sends hold 1 again, from a new session and estimate: it is
+    planned although holds 1 and 2 of the old session were; the new session's hold 1
+    re-announced is not planned twice. A publisher that states no session (0) is told
+    apart by the estimate's identity."""
+    r = Rig(car, world, services, use_reference=False)
+    for hold_id in (1, 2):
+        r.hold(hold_id, session=11)
+        r.work()
+    new = r.hold(1, session=12)
+    r.work()
+    r.hold(1, session=12, estimate=new.estimate)
+    r.work(1.0)
+    legacy = r.hold(1, session=0)
+    r.work()
+    plans = r.statuses("plan")
+    assert [s.hold_id for s in plans] == [1, 2, 1, 1]
+    assert [s.planned_from for s in plans[2:]] == [new.estimate_id, legacy.estimate_id]
+    assert len(r.plans()) == 4
 
 
 def test_an_unsafe_reference_from_the_hold_is_repaired_with_before_and_after(car, world,

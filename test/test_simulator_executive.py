@@ -126,10 +126,23 @@ def test_a_certified_plan_from_the_hold_runs_its_verified_segments_then_holds(ca
     assert hold2.hold_id == 2 and hold2.reason == "end of verified segments"
     assert hold2.estimate_id not in (hold1.estimate_id, start.estimate_id)
     assert r.s.mode == "holding" and np.all(r.s.velocity == 0)
-    # every event carries exactly the fields its kind sets
+    # every event carries exactly the fields its kind sets, and the session
     for ev in r.events():
-        assert set(ev.to_dict()) >= {"event", "hold_id", "sim_time"}
-        assert len(ev.to_dict()) <= 3 + len(EVENT_FIELDS[ev.kind]) + 1
+        assert set(ev.to_dict()) >= {"event", "hold_id", "session", "sim_time"}
+        assert len(ev.to_dict()) <= 4 + len(EVENT_FIELDS[ev.kind]) + 1
+        assert ev.session == r.s.session > 0
+
+
+def test_every_event_states_its_session_and_a_restart_is_a_new_one(car):
+    """A restarted simulator counts holds from 1 again: its session (drawn at start-up,
+    stated in every event) is what tells its hold 1 from the old one."""
+    a, b = Rig(car), Rig(car)
+    assert a.s.session != b.s.session and a.s.session > 0 and b.s.session > 0
+    assert a.last("holding").hold_id == b.last("holding").hold_id == 1
+    assert a.last("holding").hold_key != b.last("holding").hold_key
+    given = SimSession(car, a.world, a.settings, a.clock, a.out.append, session=42)
+    given.start()
+    assert a.out[-1].session == 42 and a.out[-1].kind == "holding"
 
 
 def test_a_plan_made_from_another_estimate_is_dropped_quietly(car):

@@ -434,6 +434,7 @@ def sim_event_to_msg(config: SystemConfig, ev: SimEventData, stamp: Time | None 
         msg.header.stamp = stamp
     msg.event = EVENTS.index(ev.kind) + 1
     msg.hold_id = int(ev.hold_id)
+    msg.session = int(ev.session)
     msg.plan_id = int(ev.plan_id)
     msg.from_plan = int(ev.from_plan)
     msg.planned_from = int(ev.planned_from)

@@ -11,10 +11,12 @@ transition. A transition that fails (e.g. configure with a bad checkpoint: the n
 why and stays unconfigured) stops the bring-up there with one logged line; the nodes
 already active stay active. ``/diagnostics`` says each node's state and the outcome.
 
-After the bring-up it watches the nodes every ``check_period`` s (``get_state``): a node
-that stopped answering (it died) and answers again is a restarted process, unconfigured,
-and is brought up again (Nav2's respawn reconnection). A node that keeps answering is
-left in whatever state someone else put it in (a deliberate deactivate stays).
+After the bring-up it watches the nodes every ``check_period`` s (``get_state``, and the
+GIDs of the processes serving it in the graph): a restarted node -- a new process, told by
+its identity however fast it came back (:class:`~density_planner_ros.core.executive.
+lifecycle_manager.RestartWatch`) -- is brought up again at the next check (Nav2's respawn
+reconnection). A node whose process stays is left in whatever state someone else put it in
+(a deliberate deactivate stays).
 
 :class:`LifecycleClient` is the same logic for any rclpy node (the tests drive
 transitions with it).
@@ -30,6 +32,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
 
+from density_planner_ros.core.executive.lifecycle_manager import RestartWatch
 from density_planner_ros.graph.processes import MANAGED
 from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
                                               run_node)
@@ -116,6 +119,14 @@ class LifecycleClient:
             if time.monotonic() >= deadline:
                 return None
         return None
+
+    def servers(self, name: str) -> list[str]:
+        """The GIDs (hex) of the processes serving ``name``'s ``get_state`` now in the graph:
+        the writers of the service's reply topic (one per process; a killed one lingers
+        until its DDS lease runs out)."""
+        service = self.node.resolve_service_name(f"{name}/get_state")
+        return [bytes(info.endpoint_gid).hex() for info in
+                self.node.get_publishers_info_by_topic(f"rr{service}Reply", no_mangle=True)]
 
     def change(self, name: str, transition: str, timeout: float = 60.0) -> tuple[bool, str]:
         """Run one transition: (succeeded, the state after it or why not)."""
@@ -218,39 +229,43 @@ class LifecycleManager(Node):
         if self.stop.is_set():      # shut down during the bring-up: nothing to report
             return
         self.outcome = what
+        watch = RestartWatch(self.node_names)
+        for name in self.node_names:          # the processes just brought up
+            watch.brought_up(name, ok, self.client.servers(name))
         if ok:
             self.health.success()
             self.get_logger().info(f"managed nodes {what}")
         else:
             self.get_logger().error(f"bring-up stopped: {what}")
-        self._watch()
+        self._watch(watch)
 
-    def _watch(self) -> None:
-        """Bring up again a node that went away and came back (a restarted process)."""
-        lost: set[str] = set()
+    def _watch(self, watch: RestartWatch) -> None:
+        """Bring up again a node that restarted (a new process: ``watch`` decides)."""
         while self.check_period > 0 and not self.stop.wait(self.check_period):
             for name in self.node_names:
                 try:
                     # generous: a busy node (a long risk check) answers late, not never
                     state = self.client.state(name, timeout=max(self.check_period, 5.0))
+                    servers = self.client.servers(name)
                 except Exception as exc:  # the context is shutting down (SIGINT)
                     if self.stop.is_set() or not self.context.ok():
                         return
                     self.get_logger().warning(f"get_state of {name}: {exc}")
                     continue
                 self.states[name] = state or "no answer"
-                if state is None:
-                    if name not in lost:
-                        self.get_logger().warning(f"{name} does not answer get_state")
-                    lost.add(name)
-                elif name in lost:
-                    lost.discard(name)
-                    self.get_logger().info(f"{name} is back ({state}): bringing it up")
-                    ok, what = self.client.bring_up([name], self.transition_timeout,
-                                                    log=self.get_logger().info)
-                    self.outcome = what
-                    if not ok:
-                        self.get_logger().error(f"bring-up stopped: {what}")
+                if state is None and not watch.lost(name):
+                    self.get_logger().warning(f"{name} does not answer get_state")
+                why = watch.observe(name, state, servers)
+                if not why:
+                    continue
+                self.get_logger().info(f"{name} restarted ({why}; now {state}): "
+                                       "bringing it up")
+                ok, what = self.client.bring_up([name], self.transition_timeout,
+                                                log=self.get_logger().info)
+                watch.brought_up(name, ok, self.client.servers(name))
+                self.outcome = what
+                if not ok:
+                    self.get_logger().error(f"bring-up stopped: {what}")
 
 
 def main(args=None) -> int:

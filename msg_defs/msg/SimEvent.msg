@@ -81,3 +81,8 @@ float64 distance
 # holding: why the robot holds ("no plan", "end of verified segments", "end of plan",
 # "execution error"); plan_rejected: why the plan was refused (one line).
 string reason
+# The simulator session that published the event: a random nonzero id drawn when it
+# starts, the same in every event of the session; set in every event. hold_id counts from
+# 1 in each session, so a hold is known by (session, hold_id, estimate_id), never by the
+# size of hold_id (a restarted simulator starts at hold 1 again). 0: not stated.
+uint64 session

@@ -36,7 +36,7 @@ FINAL_EVENTS = ("goal_reached", "collision")
 #: clearance reported when there is no obstacle (a finite number for the message)
 NO_OBSTACLE_CLEARANCE = 1e9
 
-#: the fields each event sets (SimEvent.msg), besides kind, hold_id and sim_time
+#: the fields each event sets (SimEvent.msg), besides kind, hold_id, session and sim_time
 EVENT_FIELDS = {
     "holding": ("reason", "estimate_id", "executed_segments"),
     "executing": ("plan_id", "planned_from", "segments", "plan_segments"),
@@ -51,6 +51,12 @@ EVENT_FIELDS = {
                   "path_length"),
     "plan_rejected": ("plan_id", "reason"),
 }
+
+
+#: a hold as the replanner tells holds apart: (session, hold_id, estimate_id) -- by source,
+#: never by magnitude (a restarted simulator counts holds from 1 again; one absurd hold_id
+#: must not make every later hold look old)
+HoldKey = tuple[int, int, int]
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,9 @@ class SimEventData:
 
     kind: str
     hold_id: int = 0
+    #: the simulator session that emitted it (random, drawn at its start; 0: unknown, e.g.
+    #: a bag recorded before events stated it): hold ids count within one session
+    session: int = 0
     plan_id: int = 0
     from_plan: int = 0
     planned_from: int = 0
@@ -98,12 +107,17 @@ class SimEventData:
     def estimate_id(self) -> int:
         return 0 if self.estimate is None else int(self.estimate.id)
 
+    @property
+    def hold_key(self) -> HoldKey:
+        """Which hold this is, by its source: (session, hold_id, estimate_id)."""
+        return int(self.session), int(self.hold_id), self.estimate_id
+
     def to_dict(self) -> dict[str, Any]:
         """The event as a dict with the keys its kind sets (``event``, ``hold_id``,
         ``sim_time`` and :data:`EVENT_FIELDS`; ``estimate`` as the state list; the segment
         index as ``index`` for segment_start / segment_done)."""
         out: dict[str, Any] = {"event": self.kind, "hold_id": int(self.hold_id),
-                               "sim_time": float(self.sim_time)}
+                               "session": int(self.session), "sim_time": float(self.sim_time)}
         for name in EVENT_FIELDS[self.kind]:
             value = getattr(self, name)
             if name == "segment" and self.kind in ("segment_start", "segment_done"):
@@ -227,7 +241,9 @@ def event_from_msg(msg: Any, config: SystemConfig) -> SimEventData:
             raise ConfigError(f"{kind} event without a plan_id")
     position = msg.position
     return SimEventData(
-        kind, hold_id=_int(msg.hold_id, "hold_id"), plan_id=int(msg.plan_id),
+        kind, hold_id=_int(msg.hold_id, "hold_id"),
+        # a bag recorded before events stated their session has no such field: session 0
+        session=_int(getattr(msg, "session", 0), "session"), plan_id=int(msg.plan_id),
         from_plan=int(msg.from_plan), planned_from=int(msg.planned_from), estimate=est,
         segment=int(msg.segment), segments=int(msg.segments),
         plan_segments=int(msg.plan_segments), verified_segments=int(msg.verified_segments),

@@ -13,7 +13,11 @@ and what is published:
   first plan (``use_reference``; at the first hold of a run it is waited for up to
   ``reference_wait``). Up to ``max_attempts`` runs, each with one segment more; then the
   hold is tried again after ``retry_after``. A plan published for a hold the robot still
-  holds at is re-published after ``resend_after``.
+  holds at is re-published after ``resend_after``. A hold is known by its source, never by
+  the size of its id: (the simulator's ``session``, ``hold_id``, ``estimate_id``)
+  (:attr:`~density_planner_ros.core.executive.events.SimEventData.hold_key`); one that no
+  plan was published for is planned, so a restarted simulator's hold 1 is served and an
+  absurd hold_id blocks no later hold.
 * **On the move** (``segment_start``, ``continue_on_move``): the plan that continues the
   segment just started, from that segment's estimate -- the estimate's covariance is the
   initial uncertainty, its tracking error to the segment's reference start the mean:
@@ -51,7 +55,7 @@ import numpy as np
 
 from density_planner_ros.core.executive.certificate import Certificate, certificate_problem, one_line
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
-from density_planner_ros.core.executive.events import RunStatus, SimEventData
+from density_planner_ros.core.executive.events import HoldKey, RunStatus, SimEventData
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.planning.algorithm1 import Replanner
@@ -70,6 +74,10 @@ CheckFn = Callable[[RiskScenario], Any]
 #: ``plan(start, goal, obstacles, segments, warm_start, goal_tolerance) -> PlanResult``
 PlanFn = Callable[[np.ndarray, Sequence[float], Sequence[Obstacle], int,
                    "PlanResult | None", float], PlanResult]
+
+
+#: holds remembered (first seen, planned): a run has a few dozen; older ones never return
+_HOLDS_KEPT = 256
 
 
 def _node_algorithm() -> ReplannerSettings:
@@ -212,14 +220,17 @@ class RecedingHorizon:
         self.reference: ReferenceInput | None = None
         self.hold: SimEventData | None = None          # latest holding event while holding
         self.moving: SimEventData | None = None        # latest segment_start while moving
-        self.hold_seen: dict[int, float] = {}          # hold id -> when first seen
+        self.hold_seen: dict[HoldKey, float] = {}      # hold -> when first seen
         self.finished: str | None = None
-        self.done_hold = 0                             # last hold a plan was published for
+        #: the holds a plan was published for, oldest first (by identity, never by
+        #: magnitude: a new simulator session's hold 1 is new, hold 2^32-1 blocks nothing)
+        self.done_holds: dict[HoldKey, None] = {}
+        self.done_hold = 0                             # hold_id of the last one (diagnostics)
         self.done_segment: tuple[int, int] = (0, -1)   # last (plan_id, segment) continued
-        self.retry_at: dict[int, float] = {}
+        self.retry_at: dict[HoldKey, float] = {}
         self.plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # published, by id
-        #: (hold id, when, the plan, the world it was verified for)
-        self.last_published: tuple[int, float, PlanOut, World] | None = None
+        #: (hold, when, the plan, the world it was verified for)
+        self.last_published: tuple[HoldKey, float, PlanOut, World] | None = None
         self.run_world: World | None = None
         self.run_deadline: float | None = None        # clock time the run's calls end by
         self.runs = 0
@@ -241,7 +252,9 @@ class RecedingHorizon:
         with self.lock:
             if ev.kind == "holding":
                 self.hold, self.moving = ev, None
-                self.hold_seen.setdefault(int(ev.hold_id), self.clock())
+                self.hold_seen.setdefault(ev.hold_key, self.clock())
+                while len(self.hold_seen) > _HOLDS_KEPT:
+                    self.hold_seen.pop(next(iter(self.hold_seen)))
             elif ev.kind == "executing":
                 self.hold = None
             elif ev.kind == "segment_start":
@@ -285,29 +298,29 @@ class RecedingHorizon:
                 self._guarded(lambda: self._continue(moving, world), "continuation")
                 self.job = ""
             return 0.5
-        hid = int(hold.hold_id)
+        hid, key = int(hold.hold_id), hold.hold_key
         now = self.clock()
-        if hid <= self.done_hold:
-            return self._maybe_resend(hid, world)
-        if now < self.retry_at.get(hid, -math.inf):
-            return min(0.5, self.retry_at[hid] - now)
+        if key in self.done_holds:
+            return self._maybe_resend(key, world)
+        if now < self.retry_at.get(key, -math.inf):
+            return min(0.5, self.retry_at[key] - now)
         if hold.estimate is None:
             self._status(RunStatus("error", reason=f"hold {hid} carries no estimate",
                                    hold_id=hid))
-            self.retry_at = {hid: now + s.retry_after}
+            self.retry_at = {key: now + s.retry_after}
             return 0.5
         n = self._horizon(hold.estimate.state, world, int(hold.executed_segments))
         if (s.use_reference and int(hold.executed_segments) == 0
                 and self._reference_for(hold, n) is None
-                and now < self.hold_seen.get(hid, now) + s.reference_wait):
-            return min(0.1, self.hold_seen.get(hid, now) + s.reference_wait - now)
+                and now < self.hold_seen.get(key, now) + s.reference_wait):
+            return min(0.1, self.hold_seen.get(key, now) + s.reference_wait - now)
         self._job(f"hold {hid}")
         self._guarded(lambda: self._plan_for_hold(hold, world, n), f"hold {hid}", hold_id=hid)
         self.job = ""
         with self.lock:
             same_world = self.world is world
-        if hid > self.done_hold and same_world:      # no plan: the hold is tried again later
-            self.retry_at = {hid: self.clock() + s.retry_after}
+        if key not in self.done_holds and same_world:    # no plan: tried again later
+            self.retry_at = {key: self.clock() + s.retry_after}
         return 0.0
 
     def _job(self, what: str) -> None:
@@ -324,10 +337,10 @@ class RecedingHorizon:
             self._status(RunStatus("error", reason=one_line(f"{what}: {why}"), **fields))
             self.log("error", f"{what}: {why}")
 
-    def _hold_changed(self, hid: int) -> bool:
+    def _hold_changed(self, key: HoldKey) -> bool:
         with self.lock:
             return self.finished is not None or self.hold is None or \
-                int(self.hold.hold_id) != hid
+                self.hold.hold_key != key
 
     def _horizon(self, start: np.ndarray, world: World, executed: int) -> int:
         """Segments of the next plan (module doc)."""
@@ -357,12 +370,12 @@ class RecedingHorizon:
                           0.0, 0.0, 0, True), int(ref.plan_id)
 
     def _plan_for_hold(self, hold: SimEventData, world: World, n: int) -> None:
-        hid, est = int(hold.hold_id), hold.estimate
+        hid, key, est = int(hold.hold_id), hold.hold_key, hold.estimate
         s = self.settings
         start = np.asarray(est.state, dtype=float)
         tol = s.goal_tolerance_scale * world.goal_tolerance
         for attempt in range(s.max_attempts):
-            if self.stopping() or self._hold_changed(hid):
+            if self.stopping() or self._hold_changed(key):
                 return
             segs = min(n + attempt, s.max_segments)
             ref = self._reference_for(hold, segs) if attempt == 0 else None
@@ -374,8 +387,11 @@ class RecedingHorizon:
             status.planned_from = est.id
             status.used_reference = ref is not None
             status.initial_plan_id = ref[1] if ref is not None else 0
-            if self._deliver(result, status, hold_id=hid, planned_from=est.id):
-                self.done_hold = max(self.done_hold, hid)
+            if self._deliver(result, status, hold=key, planned_from=est.id):
+                self.done_holds[key] = None
+                while len(self.done_holds) > _HOLDS_KEPT:
+                    self.done_holds.pop(next(iter(self.done_holds)))
+                self.done_hold = hid
                 return
             self.log("warning", f"hold {hid} attempt {attempt + 1}: {status.reason}")
         if not self.stopping():
@@ -385,13 +401,13 @@ class RecedingHorizon:
     def _continue(self, ev: SimEventData, world: World) -> None:
         """The plan that continues the segment just started (module doc)."""
         key = (int(ev.plan_id), int(ev.segment))
-        if key <= self.done_segment:      # plan ids grow: (plan_id, segment) orders them
+        plan = self.plans.get(key[0])
+        if plan is None:
+            return                  # not ours (e.g. published before a restart)
+        if key <= self.done_segment:      # our plan ids grow: (plan_id, segment) orders them
             return
         self.done_segment = key
         pid, idx = key
-        plan = self.plans.get(pid)
-        if plan is None:
-            return                  # not ours (e.g. published before a restart)
         states, controls = plan
         N, L = controls.shape[0], self.settings.steps_per_segment
         if not 0 <= idx < N - 1:
@@ -502,7 +518,7 @@ class RecedingHorizon:
             return None, "the re-judged risk is not safe"
         return risk, ""
 
-    def _deliver(self, result: ReplanResult, status: RunStatus, *, hold_id: int = 0,
+    def _deliver(self, result: ReplanResult, status: RunStatus, *, hold: HoldKey | None = None,
                  continues: int = 0, segment: int = -1, planned_from: int = 0) -> bool:
         """Publish a feasible result whose final whole-plan check confirms it (True);
         otherwise report the run as infeasible, with the reason."""
@@ -514,7 +530,7 @@ class RecedingHorizon:
                         f"unusable /scenario: {self.world_problem}" if self.world_problem
                         else "a new /scenario") + ")")
             if risk is not None:
-                return self._publish(result, risk, status, hold_id, continues, segment,
+                return self._publish(result, risk, status, hold, continues, segment,
                                      planned_from)
             status.feasible = False
             status.reason = f"final whole-plan check did not confirm the plan: {why}"
@@ -523,8 +539,10 @@ class RecedingHorizon:
         return False
 
     def _publish(self, result: ReplanResult, risk: RiskResult, status: RunStatus,
-                 hold_id: int, continues: int, segment: int, planned_from: int) -> bool:
+                 hold: HoldKey | None, continues: int, segment: int, planned_from: int
+                 ) -> bool:
         plan_id = int(self.new_plan_id())
+        hold_id = hold[1] if hold is not None else 0
         where = f"hold={hold_id}" if hold_id else f"continues={continues}:{segment}"
         reason = (f"algorithm1: {result.reason}; nlp_calls={result.nlp_calls} "
                   f"risk_calls={result.risk_calls} perturbed={list(result.perturbed)} "
@@ -540,8 +558,8 @@ class RecedingHorizon:
         while len(self.plans) > 20:
             self.plans.pop(next(iter(self.plans)))
         self.successes += 1
-        if hold_id:
-            self.last_published = (hold_id, self.clock(), out, self.run_world)
+        if hold is not None:
+            self.last_published = (hold, self.clock(), out, self.run_world)
         what = f"hold {hold_id}" if hold_id else f"segment {segment} of plan {continues}"
         self.log("info", f"{what}: verified plan {plan_id} ({result.controls.shape[0]} "
                          f"segments, risk {result.total_risk:.3g}, perturbed "
@@ -549,19 +567,19 @@ class RecedingHorizon:
                          f"{result.risk_calls} risk calls, {status.run_time:.2f} s)")
         return True
 
-    def _maybe_resend(self, hid: int, world: World) -> float:
+    def _maybe_resend(self, key: HoldKey, world: World) -> float:
         """Re-publish the last plan for this hold (and world): the hold's estimate and the
         world it was verified for are unchanged, so is its certificate."""
         last = self.last_published
-        if last is None or last[0] != hid or last[3] is not world:
+        if last is None or last[0] != key or last[3] is not world:
             return 0.5
         wait = last[1] + self.settings.resend_after - self.clock()
         if wait > 0:
             return min(0.5, wait)
         if self.emit(dataclasses.replace(last[2], resend=True)) is False:
             return 0.5
-        self.last_published = (hid, self.clock(), last[2], world)
-        self.log("info", f"re-published plan {last[2].plan_id} for hold {hid}")
+        self.last_published = (key, self.clock(), last[2], world)
+        self.log("info", f"re-published plan {last[2].plan_id} for hold {key[1]}")
         return 0.5
 
     def _status(self, status: RunStatus) -> None:
@@ -577,7 +595,7 @@ class RecedingHorizon:
         with self.lock:
             hold, moving = self.hold, self.moving
         if hold is not None:
-            return int(int(hold.hold_id) > self.done_hold)
+            return int(hold.hold_key not in self.done_holds)
         return int(moving is not None and self.settings.continue_on_move
                    and (int(moving.plan_id), int(moving.segment)) > self.done_segment)
 

@@ -46,12 +46,17 @@ true state seen through ``estimate_std_scale`` x that error std (a localisation 
 converged), and its published uncertainty says exactly that. While holding the estimate
 stays fixed, so the planner and the estimator see one consistent start.
 
+Every event states the session (``session``: random, drawn at start-up unless given): hold
+ids count from 1 in each session, so a restarted simulator's holds are told from the old
+ones by it.
+
 Nothing malformed stops the session: an error while accepting a plan rejects it, an
 error while executing one holds the robot.
 """
 from __future__ import annotations
 
 import math
+import secrets
 from dataclasses import dataclass
 from typing import Callable
 
@@ -169,7 +174,8 @@ class SimSession:
     def __init__(self, config: SystemConfig, world: World, settings: SimulatorSettings,
                  clock: Callable[[], int], emit: Callable[[object], None],
                  log: Callable[[str, str], None] | None = None,
-                 on_refused: Callable[[str, str], None] | None = None) -> None:
+                 on_refused: Callable[[str, str], None] | None = None,
+                 session: int | None = None) -> None:
         if world.system != config.system:
             raise ConfigError(f"world is for {world.system}, the session runs {config.system}")
         self.config = config
@@ -191,6 +197,8 @@ class SimSession:
         self.initial_error = e0[0]
         self.disturbance = d[0]
         self.t_start_ns = int(clock())
+        #: stated in every event: hold ids count from 1 again in a new session (a restart)
+        self.session = int(session) if session is not None else secrets.randbits(63) + 1
         self._id_base = ((self.t_start_ns // 1_000_000) % 2**40) << 20
         self._estimates = 0
         self.estimate = Estimate(self._new_estimate_id(), world.start.copy(),
@@ -488,7 +496,8 @@ class SimSession:
         return noisy_estimate(self.config, self.true_state, self.estimate_uncertainty, rng)
 
     def _event(self, kind: str, **fields) -> None:
-        self.emit(SimEventData(kind, hold_id=self.hold_id, sim_time=self.sim_time, **fields))
+        self.emit(SimEventData(kind, hold_id=self.hold_id, session=self.session,
+                               sim_time=self.sim_time, **fields))
 
     def _planning_estimate(self) -> Estimate:
         """A new estimate that plans are made from (a hold's, a segment start's). Its noise
@@ -522,7 +531,8 @@ class SimSession:
             else 0.0
 
     def diagnostics(self) -> dict:
-        return {"mode": self.mode, "hold_id": self.hold_id, "plan_id": self.plan_id,
+        return {"mode": self.mode, "session": self.session, "hold_id": self.hold_id,
+                "plan_id": self.plan_id,
                 "estimate_id": self.estimate.id,
                 "executed_segments": self.executed_segments, "sim_time_s": self.sim_time,
                 "pending_plan": "" if self.pending is None else self.pending.plan_id,
