@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
@@ -490,3 +491,70 @@ def test_bag_reader_reads_every_chunk_around_a_damaged_one(tmp_path, shipped):
     assert not r.complete and r.message_count == shipped["count"], r.info()
     assert {(m.topic, m.log_time, m.data) for m in r.messages()} == shipped["messages"]
     assert "damaged length" in r.info()["problem"]
+
+
+def _flip_bytes(shipped, tmp_path: Path, seed: int = 0) -> tuple[Path, list[int]]:
+    """The shipped bag with 10 random bytes flipped (seeded): 2 each in chunks 3, 7 and 9,
+    in a message index and in the summary section. Returns the file and the damaged chunks'
+    offsets."""
+    data = bytearray(shipped["data"])
+    recs = shipped["records"]
+    chunks = [(p, ln) for p, op, ln in recs if op == 0x06]
+    indexes = [(p, ln) for p, op, ln in recs if op == 0x07]
+    footer = next(p for p, op, _ in recs if op == 0x02)
+    end = shipped["data_end"]
+    regions = [chunks[3], chunks[7], chunks[9], indexes[len(indexes) // 2],
+               (end - 9, footer - end)]
+    rng = np.random.default_rng(seed)
+    for at, ln in regions:
+        for _ in range(2):
+            data[int(at + 9 + rng.integers(0, ln))] ^= int(rng.integers(1, 256))
+    path = tmp_path / "flipped.mcap"
+    path.write_bytes(bytes(data))
+    return path, [chunks[i][0] for i in (3, 7, 9)]
+
+
+def test_bag_repair_keeps_every_message_the_reader_decodes_after_ten_flipped_bytes(
+        tmp_path, shipped):
+    """A recorded run with 10 flipped bytes (chunks 3, 7, 9, a message index, the summary):
+    channels first defined in a lost chunk are defined again in the summary, so their
+    messages in intact chunks are decodable -- repair keeps each one the project's reader
+    decodes (the same messages, read back by independent readers) and says, chunk by chunk,
+    what was lost; bag info and bag-eval read the same and say the same."""
+    bad, damaged = _flip_bytes(shipped, tmp_path)
+    reader = BagReader(bad)
+    decoded = {(raw.topic, raw.log_time, raw.data) for raw, _ in reader.decoded()}
+    lost = {at: {(shipped["topics"][c], t, d) for c, t, d in
+                 _chunk_messages(shipped["data"], at)} for at in damaged}
+    # the reader decodes exactly what the intact chunks hold (mcap lib on the original)
+    assert decoded == shipped["messages"] - set().union(*lost.values())
+    defined_in_lost = set().union(*(_chunk_definitions(shipped["data"], at)[0]
+                                    for at in damaged))
+    assert {m[0] for m in decoded} & defined_in_lost, "no channel defined in a lost chunk"
+
+    rep = _cli_repair(bad, tmp_path / "fixed.mcap")
+    assert rep["messages"] == len(decoded) and rep["orphan_messages"] == 0, rep
+    assert _independent_messages(tmp_path / "fixed.mcap") == decoded
+    assert rep["skipped_chunks"] == 3 and not rep["used_chunk_index"], rep
+    assert any("summary section fails" in r for r in rep["recovered"]), rep
+    # what was lost: each damaged chunk's messages, counted as the original file holds them
+    chunk_lines, others = rep["lost"][:3], rep["lost"][3:]
+    # (a flip in the summary hit the text of a schema whose channel is left without
+    # messages: that channel is not written, and said so)
+    assert all(o.startswith("no messages, not written") and "damaged" in o
+               for o in others), others
+    for at, line in zip(damaged, chunk_lines):
+        assert line.startswith(f"the chunk at byte {at} held {len(lost[at])} messages"), line
+        topics = {t for t, _, _ in lost[at]}
+        assert all(f"{t}: {sum(1 for m in lost[at] if m[0] == t)}" in line for t in topics)
+
+    info = reader.info()
+    assert info["messages"] == len(decoded) and not info["complete"]
+    assert all(line in info["problem"] for line in chunk_lines), info["problem"]
+    from density_planner_ros.analysis.bag_eval.reading import read_bag
+    contents = read_bag(bad, ["safe"])
+    assert contents.bag_info["messages_in_file"] == len(decoded)
+    assert contents.bag_info["undecodable"] == 0
+    assert all(line in contents.bag_info["problem"] for line in chunk_lines)
+    safe = {d for t, _, d in decoded if t == "/safe_trajectory"}
+    assert len(contents.plans["safe"]) == len(safe) > 0

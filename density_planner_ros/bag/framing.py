@@ -141,6 +141,12 @@ def summary_trusted(fh) -> bool:
     return _has_valid_footer(fh) and _summary_crc_ok(fh)
 
 
+def summary_fails_crc(fh) -> bool:
+    """Whether an open file ends in a valid footer whose CRC its summary section fails
+    (flipped bytes in the summary: its records may still read one by one)."""
+    return _has_valid_footer(fh) and not _summary_crc_ok(fh)
+
+
 def _summary_crc_ok(fh) -> bool:
     """Whether the summary section matches the footer's CRC (True without a CRC or a
     summary; call after :func:`_has_valid_footer`)."""

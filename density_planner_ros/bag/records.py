@@ -34,7 +34,8 @@ from mcap.stream_reader import breakup_chunk
 
 from density_planner_ros.bag.framing import (MAGIC, chunk_fields_end, natural_end,
                                              next_valid_record, opname, parse_record,
-                                             plausible_at, summary_trusted)
+                                             plausible_at, summary_fails_crc,
+                                             summary_trusted)
 
 
 class BagError(ValueError):
@@ -64,6 +65,10 @@ class ScanResult:
     #: damage read past without loss (a chunk read through its index entry), one line each
     recovered: list[str] = field(default_factory=list)
     indexed: bool = False        # read through the summary's chunk index
+    #: the messages of each skipped chunk (by its byte offset) per channel id, as the
+    #: message indexes that follow it count them (a scan reads those after the chunk)
+    lost: dict[int, dict[int, int]] = field(default_factory=dict)
+    lost_chunk: int | None = None    # the skipped chunk whose message indexes come next
 
     @property
     def complete(self) -> bool:
@@ -71,7 +76,17 @@ class ScanResult:
 
     def describe(self) -> str:
         """Everything wrong with the file, one line ("" for a complete, valid file)."""
-        return "; ".join(self.skipped + self.recovered + ([self.problem] if self.problem else []))
+        return "; ".join(self.skipped + self.lost_lines() + self.recovered +
+                         ([self.problem] if self.problem else []))
+
+    def lost_lines(self) -> list[str]:
+        """What each skipped chunk held, one line each (topic: messages)."""
+        def topic(cid: int) -> str:
+            ch = self.channels.get(cid)
+            return ch.topic if ch is not None else f"channel {cid}"
+        return [f"the chunk at byte {at} held {sum(by.values())} messages per its message "
+                f"indexes (" + ", ".join(f"{topic(c)}: {n}" for c, n in sorted(by.items())) + ")"
+                for at, by in sorted(self.lost.items())]
 
     @property
     def dropped_bytes(self) -> int:
@@ -89,12 +104,18 @@ def _collect(res: ScanResult, r: Any, keep_messages: bool) -> None:
     elif isinstance(r, Message):
         if keep_messages:
             res.messages.append(r)
+    elif isinstance(r, MessageIndex):
+        if res.lost_chunk is not None:       # an index of the chunk just skipped
+            lost = res.lost.setdefault(res.lost_chunk, {})
+            lost[r.channel_id] = lost.get(r.channel_id, 0) + len(r.records)
+        return
     elif isinstance(r, Metadata):
         res.metadata.append(r)
     elif isinstance(r, Attachment):
         res.attachments.append(r)
     elif isinstance(r, DataEnd):
         res.data_end = True
+    res.lost_chunk = None
 
 
 #: Records of the summary section and the file's ends: in a data section they are damage.
@@ -294,6 +315,7 @@ class _Scan:
         res.skipped_bytes += q - pos
         if opcode == Opcode.CHUNK:
             res.skipped_chunks += 1
+            res.lost_chunk = pos
         return q
 
 
@@ -452,7 +474,12 @@ def iter_file_records(path: str | Path, result: ScanResult | None = None,
     summary = readable_summary(path)
     if summary is not None:
         return iter_indexed_records(path, summary, result, validate_crcs, keep_messages)
-    return iter_records(path, result, validate_crcs, keep_messages)
+    res = result if result is not None else ScanResult()
+    with open(path, "rb") as fh:
+        if summary_fails_crc(fh):
+            res.recovered.append("the summary section fails the footer's CRC: not used as "
+                                 "the chunk index, its records read one by one")
+    return iter_records(path, res, validate_crcs, keep_messages)
 
 
 def scan(path: str | Path, validate_crcs: bool = True) -> ScanResult:

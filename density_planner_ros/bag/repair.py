@@ -6,8 +6,15 @@ the summary when the file has a readable one (a chunk whose record header is dam
 read with the index's length), else record by record from the start, resynchronising on
 the next valid record after a damaged one. A damaged record costs at most its own content
 (a chunk whose CRC or decompression fails: its messages); each skipped record is named in
-the report, one line each (``skipped``; ``skipped_chunks`` of them chunks). Kept: schemas,
-channels (with their metadata), messages in file order, metadata records and attachments.
+the report, one line each (``skipped``; ``skipped_chunks`` of them chunks), and what was
+lost with it (``lost``: a skipped chunk's messages by topic, as its message indexes count
+them; messages whose channel or schema record is nowhere in the file). Kept: channels
+(with their metadata) and their schemas, messages in file order, metadata records and
+attachments
+-- every message the project's reader decodes from the damaged file: the schemas and
+channels of the whole file (the summary's too, read one by one when its CRC fails) are
+gathered in a first pass, so a message of an intact chunk whose channel was defined only
+in a lost chunk and in the summary is kept.
 The output is written by :class:`.writer.BagWriter` with the same profile and library
 string: chunked, compressed, with message indexes, statistics, summary and a fresh
 ``rosbag2`` metadata record.
@@ -21,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+from mcap_ros2.decoder import DecoderFactory
 
 from density_planner_ros.bag.records import ScanResult, iter_file_records, readable_summary
 from density_planner_ros.bag.writer import BagWriter
@@ -49,6 +57,8 @@ class RepairReport:
     expected_messages: int | None = None
     #: messages of channels whose channel record was lost (undecodable: not written)
     orphan_messages: int = 0
+    #: what was lost and why, one line each (a skipped chunk's messages by topic; orphans)
+    lost: list[str] = field(default_factory=list)
     #: why the read stopped before the footer ("" if it reached it)
     end_problem: str = ""
 
@@ -71,11 +81,20 @@ class RepairReport:
                  f"({self.skipped_bytes} bytes), dropped {self.dropped_bytes} trailing bytes; "
                  f"wrote {self.output} ({self.output_bytes} bytes)"]
         lines += [f"  skipped: {s}" for s in self.skipped]
+        lines += [f"  lost: {s}" for s in self.lost]
         lines += [f"  read past: {s}" for s in self.recovered]
-        if self.orphan_messages:
-            lines.append(f"  dropped {self.orphan_messages} messages whose channel or schema "
-                         "record was lost")
         return "\n".join(lines)
+
+
+def schema_problem(message_encoding: str, schema: Schema | None) -> str:
+    """Why messages of this encoding cannot be decoded with ``schema`` ("" when they can,
+    or when the encoding is not one mcap_ros2 decodes): what the project's reader
+    (:meth:`.reader.BagReader.decoder`) would fail on."""
+    try:
+        DecoderFactory().decoder_for(message_encoding, schema)
+    except Exception as exc:  # a damaged schema text: not UTF-8, does not parse
+        return f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+    return ""
 
 
 def repair(src: str | Path, dst: str | Path | None = None, *, compression: str = "zstd",
@@ -94,8 +113,11 @@ def repair(src: str | Path, dst: str | Path | None = None, *, compression: str =
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
     tmp = Path(tmp_name)
+    known = ScanResult()              # first pass: the schemas and channels of the whole file
+    for _ in iter_file_records(src, known):
+        pass
     res = ScanResult()
-    copy = _Copy(src, tmp, compression, chunk_size)
+    copy = _Copy(src, tmp, compression, chunk_size, known)
     try:
         for rec in iter_file_records(src, res):
             copy.add(rec)
@@ -109,28 +131,39 @@ def repair(src: str | Path, dst: str | Path | None = None, *, compression: str =
                 pass
         tmp.unlink(missing_ok=True)
         raise
+    res.channels = known.channels           # the lost chunks' topics, wherever defined
+    lost = res.lost_lines() + copy.lost_lines()
+    orphans = sum(copy.orphans.values())
+    if expected is not None and expected > copy.count + orphans:
+        lost.append(f"{expected - copy.count - orphans} messages of the statistics' count "
+                    "were in the skipped records")
     return RepairReport(str(src), str(out), res.complete, res.describe(), copy.count,
                         len(copy.topics), res.chunks, res.file_bytes, res.dropped_bytes,
                         out.stat().st_size, list(res.skipped), res.skipped_chunks,
                         res.skipped_bytes, list(res.recovered), res.indexed, expected,
-                        copy.orphans, res.problem)
+                        orphans, lost=lost, end_problem=res.problem)
+
 
 
 class _Copy:
     """The records of one file copied into a new file's writer (opened at the header):
-    schemas and channels renumbered, a channel written when its first message comes (the
-    rest at the end), a message whose channel or schema record was lost dropped and
-    counted (undecodable: a reader could not tell its type)."""
+    channels and their schemas renumbered, taken from ``known`` (the first pass over the
+    whole file), a channel written when its first message comes (the rest at the end); a
+    message whose channel or schema record is lost, or whose schema is damaged, dropped
+    and counted by channel (undecodable: a reader could not tell its type)."""
 
-    def __init__(self, src: Path, tmp: Path, compression: str, chunk_size: int):
+    def __init__(self, src: Path, tmp: Path, compression: str, chunk_size: int,
+                 known: ScanResult):
         self.src, self.tmp = src, tmp
         self.compression, self.chunk_size = compression, chunk_size
+        self.known = known
         self.writer: BagWriter | None = None
         self.schema_map: dict[int, int] = {}
         self.channel_map: dict[int, int] = {}
-        self.pending_channels: dict[int, Channel] = {}
         self.topics: set[str] = set()
-        self.count = self.orphans = 0
+        self.count = 0
+        self.orphans: dict[int, int] = {}    # channel id -> messages without a definition
+        self.damaged: dict[int, str] = {}    # channel id -> why its schema does not decode
 
     def add(self, rec: Any) -> None:
         """Copy one record."""
@@ -144,23 +177,11 @@ class _Copy:
         writer = self.writer
         if writer is None:
             raise ValueError(f"{self.src}: the first record is not an MCAP header")
-        if isinstance(rec, Schema):
-            if rec.id not in self.schema_map:
-                self.schema_map[rec.id] = writer.add_schema(rec.name, rec.data, rec.encoding)
-        elif isinstance(rec, Channel):
-            if rec.id not in self.channel_map and rec.id not in self.pending_channels:
-                self.pending_channels[rec.id] = rec
-        elif isinstance(rec, Message):
-            cid = self.channel_map.get(rec.channel_id)
+        if isinstance(rec, Message):
+            cid = self._channel(rec.channel_id)
             if cid is None:
-                ch = self.pending_channels.get(rec.channel_id)
-                if ch is None or (ch.schema_id and ch.schema_id not in self.schema_map):
-                    # a message of a channel whose record, or whose schema, was lost
-                    # (undecodable: a reader could not tell its type)
-                    self.orphans += 1
-                    return
-                del self.pending_channels[rec.channel_id]
-                cid = self._add_channel(ch)
+                self.orphans[rec.channel_id] = self.orphans.get(rec.channel_id, 0) + 1
+                return
             writer.write(cid, rec.data, rec.log_time, rec.publish_time, rec.sequence)
             self.count += 1
         elif isinstance(rec, Metadata):
@@ -170,20 +191,47 @@ class _Copy:
             writer.add_attachment(rec.name, rec.data, rec.media_type, rec.log_time,
                                   rec.create_time)
 
-    def _add_channel(self, ch: Channel) -> int:
+    def _channel(self, cid: int) -> int | None:
+        """The output channel of input channel ``cid`` (added at its first use), None when
+        its channel record or its schema is nowhere in the file, or the schema is damaged
+        (a summary failing its CRC is read too: its text may not decode)."""
+        if cid in self.channel_map:
+            return self.channel_map[cid]
+        ch: Channel | None = self.known.channels.get(cid)
+        schema = self.known.schemas.get(ch.schema_id) if ch is not None and ch.schema_id \
+            else None
+        if ch is None or (ch.schema_id and schema is None):
+            return None
+        if cid not in self.damaged:
+            self.damaged[cid] = schema_problem(ch.message_encoding, schema)
+        if self.damaged[cid]:
+            return None
+        if schema is not None and schema.id not in self.schema_map:
+            self.schema_map[schema.id] = self.writer.add_schema(schema.name, schema.data,
+                                                                schema.encoding)
         sid = self.schema_map.get(ch.schema_id, 0)
-        cid = self.writer.add_channel(ch.topic, self.writer.schema_names.get(sid, ""), sid,
-                                      ch.metadata, ch.message_encoding)
-        self.channel_map[ch.id] = cid
+        self.channel_map[cid] = self.writer.add_channel(
+            ch.topic, self.writer.schema_names.get(sid, ""), sid, ch.metadata,
+            ch.message_encoding)
         self.topics.add(ch.topic)
-        return cid
+        return self.channel_map[cid]
 
     def finish(self, res: ScanResult) -> None:
         """Write the channels without messages (unless their schema was lost) and close."""
         if self.writer is None:
             raise ValueError(f"{self.src}: no MCAP header ({res.problem or 'empty file'})")
-        for ch in self.pending_channels.values():   # channels without messages keep their place
-            if ch.schema_id and ch.schema_id not in self.schema_map:
-                continue                            # (unless their schema was lost)
-            self._add_channel(ch)
+        for cid in sorted(self.known.channels):   # channels without messages keep their place
+            self._channel(cid)
         self.writer.close()
+
+    def lost_lines(self) -> list[str]:
+        """The messages dropped for want of a definition, and channels not written, why."""
+        def why(cid: int) -> str:
+            if cid not in self.known.channels:
+                return f"channel {cid}: its channel record is lost"
+            ch = self.known.channels[cid]
+            return f"channel {cid} ({ch.topic}): its schema record is " + (
+                f"damaged ({self.damaged[cid]})" if self.damaged.get(cid) else "lost")
+        return [f"{n} messages of {why(cid)}" for cid, n in sorted(self.orphans.items())] + [
+            f"no messages, not written: {why(cid)}" for cid in sorted(self.damaged)
+            if self.damaged[cid] and cid not in self.orphans]
