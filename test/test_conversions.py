@@ -307,3 +307,21 @@ def _filled_interfaces(car_config):
 def test_every_interface_type_survives_cdr(car_config):
     for msg in _filled_interfaces(car_config):
         assert deserialize_message(serialize_message(msg), type(msg)) == msg
+
+
+def test_a_sim_event_keeps_its_session_and_one_without_the_field_reads_as_session_0(
+        car_config):
+    """The simulator's session survives the message and CDR; an event decoded from a bag
+    recorded before events stated their session (no such attribute) reads as session 0."""
+    import types
+
+    from density_planner_msgs.msg import SimEvent
+    from density_planner_ros.core.executive.events import Estimate, SimEventData, event_from_msg
+    est = Estimate(77, np.zeros(3), InitialUncertainty((0.1, 0.1, 0.05), (0.0, 0.0, 0.0)))
+    ev = SimEventData("holding", hold_id=3, session=2**63 - 5, estimate=est, reason="no plan")
+    msg = deserialize_message(serialize_message(cv.sim_event_to_msg(car_config, ev)), SimEvent)
+    back = cv.sim_event_from_msg(msg, car_config)
+    assert back.hold_key == (2**63 - 5, 3, 77) == ev.hold_key
+    old = types.SimpleNamespace(**{f: getattr(msg, f) for f in msg.get_fields_and_field_types()
+                                   if f != "session"})
+    assert event_from_msg(old, car_config).hold_key == (0, 3, 77)

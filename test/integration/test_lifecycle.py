@@ -152,3 +152,39 @@ def test_a_lost_lifecycle_reply_costs_seconds_not_the_timeout(probe, domain_id):
         spinner.join(timeout=5.0)
         node.destroy_node()
         ctx.try_shutdown()
+
+
+def test_a_killed_estimator_restarted_at_once_is_brought_up_within_two_checks(processes,
+                                                                              probe):
+    """SIGKILL, and the estimator started again within 1 s: its new process answers
+    get_state before any check of the manager went unanswered (a lease keeps the old server
+    in the graph). The manager tells the restart by the new server's identity and the node
+    is active again within 2 x check_period of its first answer."""
+    import os
+    import signal
+    import time
+
+    from density_planner_ros.graph.processes import LIFECYCLE_MANAGER
+
+    check_period = 2.0
+    lc = LifecycleClient(probe.node, wait=lambda f, t: probe.spin_until(f.done, t, processes))
+    command = node_command(NODE, {"system": "car"})
+    proc = processes.start(NODE, command)
+    manager = processes.start(LIFECYCLE_MANAGER, node_command(
+        LIFECYCLE_MANAGER, {"node_names": [NODE], "check_period": check_period}))
+    assert probe.spin_until(lambda: lc.state(NODE, 5.0) == "active", 120.0), proc.tail()
+    os.killpg(proc.popen.pid, signal.SIGKILL)
+    proc.popen.wait(timeout=5)
+    t_kill = time.monotonic()
+    processes.procs.remove(proc)
+    proc = processes.start(NODE, command)
+    assert time.monotonic() - t_kill < 1.0
+    assert lc.state(NODE, 60.0) is not None, proc.tail()     # the new process answers
+    t_answer = time.monotonic()
+    assert probe.spin_until(lambda: lc.state(NODE, 1.0) == "active",
+                            2 * check_period), (lc.state(NODE, 1.0), manager.tail())
+    took = time.monotonic() - t_answer
+    assert took <= 2 * check_period, took
+    log = manager.log.read_text(errors="replace")
+    assert f"{NODE} restarted (a new process" in log, log
+    assert manager.alive() and proc.alive()
