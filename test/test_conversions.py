@@ -317,7 +317,7 @@ def test_a_sim_event_keeps_its_session_and_one_without_the_field_reads_as_sessio
 
     from density_planner_msgs.msg import SimEvent
     from density_planner_ros.core.executive.events import Estimate, SimEventData, event_from_msg
-    est = Estimate(77, np.zeros(3), InitialUncertainty((0.1, 0.1, 0.05), (0.0, 0.0, 0.0)))
+    est = Estimate(77, np.zeros(3), InitialUncertainty((0.1, 0.1, 0.05), (0.0, 0.0)))
     ev = SimEventData("holding", hold_id=3, session=2**63 - 5, estimate=est, reason="no plan")
     msg = deserialize_message(serialize_message(cv.sim_event_to_msg(car_config, ev)), SimEvent)
     back = cv.sim_event_from_msg(msg, car_config)
