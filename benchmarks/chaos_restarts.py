@@ -138,23 +138,27 @@ def run_victim(victim: str, kills: int, seed: int, domain_id: int, work: Path) -
         procs[name] = group.start(name, commands[name])
         return time.monotonic()
 
+    def new_run() -> None:
+        """The run reached its end: the simulator started again (a new run, not counted)."""
+        nonlocal restarts_of_sim
+        procs["simulator"].popen.send_signal(signal.SIGINT)
+        try:
+            procs["simulator"].popen.wait(timeout=10)
+        except Exception:  # subprocess.TimeoutExpired: it did not stop in time
+            _kill(procs["simulator"])
+        since[0] = restart("simulator")
+        restarts_of_sim += 1
+
     def moving() -> bool:
         """Wait for the loop to execute a plan in the current run (a finished run is
-        started again: a new simulator)."""
-        nonlocal restarts_of_sim
+        started again)."""
         while True:
             if not watch.spin_until(lambda: watch.finished(since[0]) or
                                     bool(watch.executed(since[0])), RECOVERY_TIMEOUT):
                 return False
             if not watch.finished(since[0]):
                 return True
-            procs["simulator"].popen.send_signal(signal.SIGINT)
-            try:
-                procs["simulator"].popen.wait(timeout=10)
-            except Exception:
-                _kill(procs["simulator"])
-            since[0] = restart("simulator")
-            restarts_of_sim += 1
+            new_run()
 
     def back(t_restart: float) -> bool:
         """The restarted node serves again."""
@@ -184,6 +188,8 @@ def run_victim(victim: str, kills: int, seed: int, domain_id: int, work: Path) -
             node_back: list[float] = []
 
             def recovered() -> bool:
+                if watch.finished(since[0]):    # the goal came first: on with a new run
+                    new_run()
                 if not node_back and back(t_restart):
                     node_back.append(time.monotonic())
                 return bool(node_back) and any(

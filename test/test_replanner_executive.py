@@ -164,6 +164,18 @@ def test_a_new_simulator_session_starting_at_hold_1_is_planned(car, world, servi
     assert [s.hold_id for s in plans] == [1, 2, 1, 1]
     assert [s.planned_from for s in plans[2:]] == [new.estimate_id, legacy.estimate_id]
     assert len(r.plans()) == 4
+    # the run of session 13 ends at the goal: its later holds are not planned; a simulator
+    # started again afterwards (session 14: a new run) is served
+    r.hold(1, session=13)
+    r.work()
+    r.rh.on_event(SimEventData("goal_reached", hold_id=1, session=13))
+    r.hold(2, session=13)
+    r.work()
+    assert len(r.plans()) == 5 and r.rh.finished == "goal_reached"
+    again = r.hold(1, session=14)
+    r.work()
+    assert len(r.plans()) == 6 and r.plans()[-1].planned_from == again.estimate_id
+    assert r.rh.finished is None
 
 
 def test_an_unsafe_reference_from_the_hold_is_repaired_with_before_and_after(car, world,

@@ -182,7 +182,8 @@ def test_a_killed_estimator_restarted_at_once_is_brought_up_within_two_checks(pr
     assert lc.state(NODE, 60.0) is not None, proc.tail()     # the new process answers
     t_answer = time.monotonic()
     assert probe.spin_until(lambda: lc.state(NODE, 1.0) == "active",
-                            2 * check_period), (lc.state(NODE, 1.0), manager.tail())
+                            2 * check_period), (lc.state(NODE, 1.0), manager.tail(),
+                                                proc.tail(40))
     took = time.monotonic() - t_answer
     assert took <= 2 * check_period, took
     log = manager.log.read_text(errors="replace")

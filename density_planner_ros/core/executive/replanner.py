@@ -17,7 +17,8 @@ and what is published:
   the size of its id: (the simulator's ``session``, ``hold_id``, ``estimate_id``)
   (:attr:`~density_planner_ros.core.executive.events.SimEventData.hold_key`); one that no
   plan was published for is planned, so a restarted simulator's hold 1 is served and an
-  absurd hold_id blocks no later hold.
+  absurd hold_id blocks no later hold. A run that ended (goal, collision) plans nothing
+  more, until an event of a new simulator session starts a new run.
 * **On the move** (``segment_start``, ``continue_on_move``): the plan that continues the
   segment just started, from that segment's estimate -- the estimate's covariance is the
   initial uncertainty, its tracking error to the segment's reference start the mean:
@@ -221,7 +222,8 @@ class RecedingHorizon:
         self.hold: SimEventData | None = None          # latest holding event while holding
         self.moving: SimEventData | None = None        # latest segment_start while moving
         self.hold_seen: dict[HoldKey, float] = {}      # hold -> when first seen
-        self.finished: str | None = None
+        self.finished: str | None = None              # how the run ended (goal, collision)
+        self.finished_session = 0                      # ... in this simulator session
         #: the holds a plan was published for, oldest first (by identity, never by
         #: magnitude: a new simulator session's hold 1 is new, hold 2^32-1 blocks nothing)
         self.done_holds: dict[HoldKey, None] = {}
@@ -250,6 +252,8 @@ class RecedingHorizon:
 
     def on_event(self, ev: SimEventData) -> None:
         with self.lock:
+            if self.finished is not None and int(ev.session) != self.finished_session:
+                self.finished = None       # a new simulator session: a new run
             if ev.kind == "holding":
                 self.hold, self.moving = ev, None
                 self.hold_seen.setdefault(ev.hold_key, self.clock())
@@ -261,7 +265,7 @@ class RecedingHorizon:
                 self.moving = ev
             elif ev.kind in ("goal_reached", "collision"):
                 self.hold = self.moving = None
-                self.finished = ev.kind
+                self.finished, self.finished_session = ev.kind, int(ev.session)
         self.wake.set()
 
     def on_reference(self, ref: ReferenceInput) -> None:
