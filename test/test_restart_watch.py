@@ -54,3 +54,13 @@ def test_without_server_identity_unconfigured_again_counts_as_a_restart():
     # a node whose bring-up failed is not retried on every check
     watch.brought_up("risk_estimator", False, [])
     assert watch.observe("risk_estimator", "unconfigured", []) == ""
+
+
+def test_a_restart_during_a_failed_bring_up_is_brought_up_at_the_next_check():
+    """Killed and started again while its activate was under way: the bring-up fails (the
+    new process is unconfigured) and is recorded with the server it began with; the new
+    server is a new process at the next check."""
+    watch = RestartWatch(["risk_estimator"])
+    watch.brought_up("risk_estimator", False, [OLD])
+    assert watch.observe("risk_estimator", "unconfigured", [OLD, NEW]).startswith(
+        "a new process")

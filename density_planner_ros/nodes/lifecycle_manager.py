@@ -224,20 +224,39 @@ class LifecycleManager(Node):
 
     def _bring_up(self) -> None:
         """The worker: bring every node up, then watch them."""
-        ok, what = self.client.bring_up(self.node_names, self.transition_timeout,
-                                        log=self.get_logger().info)
+        watch = RestartWatch(self.node_names)
+        ok, what = True, "active: " + ", ".join(self.node_names)
+        for name in self.node_names:
+            ok, why = self._bring_up_node(watch, name)
+            if not ok:
+                what = why
+                break
         if self.stop.is_set():      # shut down during the bring-up: nothing to report
             return
         self.outcome = what
-        watch = RestartWatch(self.node_names)
-        for name in self.node_names:          # the processes just brought up
-            watch.brought_up(name, ok, self.client.servers(name))
         if ok:
             self.health.success()
             self.get_logger().info(f"managed nodes {what}")
         else:
             self.get_logger().error(f"bring-up stopped: {what}")
         self._watch(watch)
+
+    def _bring_up_node(self, watch: RestartWatch, name: str,
+                       servers: list[str] | None = None) -> tuple[bool, str]:
+        """Bring ``name`` up; ``watch`` learns the processes that served it when the
+        bring-up began (``servers``, else looked up once it answers): one that appears
+        during the bring-up -- the node killed and started again meanwhile, the bring-up
+        failing on the new process's state -- is a new process at the next check."""
+        if servers is None:
+            if self.client.state(name, self.transition_timeout) is None:
+                watch.brought_up(name, False)
+                return False, f"{name}: no lifecycle services within " \
+                              f"{self.transition_timeout:g} s"
+            servers = self.client.servers(name)
+        ok, what = self.client.bring_up([name], self.transition_timeout,
+                                        log=self.get_logger().info)
+        watch.brought_up(name, ok, servers)
+        return ok, what
 
     def _watch(self, watch: RestartWatch) -> None:
         """Bring up again a node that restarted (a new process: ``watch`` decides)."""
@@ -260,9 +279,7 @@ class LifecycleManager(Node):
                     continue
                 self.get_logger().info(f"{name} restarted ({why}; now {state}): "
                                        "bringing it up")
-                ok, what = self.client.bring_up([name], self.transition_timeout,
-                                                log=self.get_logger().info)
-                watch.brought_up(name, ok, self.client.servers(name))
+                ok, what = self._bring_up_node(watch, name, servers)
                 self.outcome = what
                 if not ok:
                     self.get_logger().error(f"bring-up stopped: {what}")

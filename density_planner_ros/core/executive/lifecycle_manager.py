@@ -63,9 +63,10 @@ class RestartWatch:
         return why
 
     def brought_up(self, name: str, ok: bool, instances: Iterable[str] = ()) -> None:
-        """The outcome of a bring-up of ``name`` and the servers it was made with (they are
-        not new processes; the unconfigured-again rule applies only to a node that was
-        brought up)."""
+        """The outcome of a bring-up of ``name`` and the servers there when it began (not
+        new processes; one that appeared during it is new at the next check, so a node
+        restarted in the middle of its bring-up is brought up again). The
+        unconfigured-again rule applies only to a node that was brought up."""
         s = self._nodes[name]
         s.up = bool(ok)
         s.instances |= {str(i) for i in instances}
