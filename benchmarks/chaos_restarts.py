@@ -165,7 +165,7 @@ def run_victim(victim: str, kills: int, seed: int, domain_id: int, work: Path) -
         if victim == "risk_estimator":
             return watch.lifecycle.state(victim, 2.0) == "active"
         if victim == "reference_planner":
-            return watch.has_service(ifc.PLAN_REFERENCE.name)
+            return watch.has_service(watch.node.resolve_service_name(ifc.PLAN_REFERENCE.name))
         if victim == "replanner":
             return any(t > t_restart for t in watch.plans.values())
         return any(t > t_restart and e.get("event") == "holding" for t, e in watch.events)
