@@ -138,6 +138,7 @@ class LifecycleClient:
         future = self._send(client, request, deadline)
         if future is None:
             return False, f"{name}: no answer to {transition} within {timeout:g} s"
+        servers = set(self.servers(name))
         while not self._await(future, min(deadline, time.monotonic() + self.RESEND)):
             left = deadline - time.monotonic()
             if left <= 0 or self.should_stop():
@@ -146,6 +147,9 @@ class LifecycleClient:
             if self.state(name, min(self.RESEND, left)) == goal:
                 client.remove_pending_request(future)      # the reply was lost: the node
                 return True, goal                          # in the goal state is the answer
+            if set(self.servers(name)) - servers:          # restarted meanwhile: no reply
+                client.remove_pending_request(future)      # will come from the old one
+                return False, f"{name}: a new process appeared during {transition}"
         state = self.state(name, max(1.0, deadline - time.monotonic()))
         if not future.result().success or state != goal:
             return False, f"{name}: {transition} failed (now {state or 'unknown'}; see its log)"
