@@ -120,7 +120,7 @@ def test_a_hold_is_planned_from_its_estimate_after_the_reference_wait(car, world
     assert plan.risk.valid and plan.risk.safe and plan.risk.total_risk_upper <= GAMMA
     assert status.first_unsafe_segment == -1             # the NLP's plan was already safe
     assert status.initial_states.shape == (4 * L + 1, 3)
-    assert r.rh.done_hold == 1
+    assert r.rh.holds.last_done == 1
     # the same hold re-announced: nothing new; after resend_after the same plan again
     r.hold(1, estimate=hold.estimate)
     r.work(1.0)
@@ -143,6 +143,20 @@ def test_a_hold_after_an_absurd_hold_id_is_planned_too(car, world, services):
     assert [p.hold_id for p in r.plans()] == [2**32 - 1, 6]
     assert r.plans()[0].planned_from == huge.estimate_id
     assert r.rh.pending_jobs() == 0
+
+
+def test_the_hold_book_knows_holds_by_source_and_forgets_the_oldest():
+    from density_planner_ros.core.executive.holds import HoldBook
+    book = HoldBook(keep=3)
+    book.planned((1, 2**32 - 1, 10))
+    assert not book.is_planned((1, 6, 11)) and book.is_planned((1, 2**32 - 1, 10))
+    assert not book.is_planned((2, 2**32 - 1, 10))       # another session's hold
+    for i in range(3):
+        book.planned((1, 7 + i, 20 + i))
+    assert not book.is_planned((1, 2**32 - 1, 10)) and book.last_done == 9
+    book.see((1, 6, 11), 5.0)
+    book.see((1, 6, 11), 9.0)
+    assert book.first_seen((1, 6, 11), 0.0) == 5.0 and book.first_seen((3, 1, 1), 1.5) == 1.5
 
 
 def test_a_new_simulator_session_starting_at_hold_1_is_planned(car, world, services):

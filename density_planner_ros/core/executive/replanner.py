@@ -13,12 +13,9 @@ and what is published:
   first plan (``use_reference``; at the first hold of a run it is waited for up to
   ``reference_wait``). Up to ``max_attempts`` runs, each with one segment more; then the
   hold is tried again after ``retry_after``. A plan published for a hold the robot still
-  holds at is re-published after ``resend_after``. A hold is known by its source, never by
-  the size of its id: (the simulator's ``session``, ``hold_id``, ``estimate_id``)
-  (:attr:`~density_planner_ros.core.executive.events.SimEventData.hold_key`); one that no
-  plan was published for is planned, so a restarted simulator's hold 1 is served and an
-  absurd hold_id blocks no later hold. A run that ended (goal, collision) plans nothing
-  more, until an event of a new simulator session starts a new run.
+  holds at is re-published after ``resend_after``. Holds are known by their source
+  (:mod:`~density_planner_ros.core.executive.holds`); a run that ended plans nothing more
+  until an event of a new simulator session starts a new run.
 * **On the move** (``segment_start``, ``continue_on_move``): the plan that continues the
   segment just started, from that segment's estimate -- the estimate's covariance is the
   initial uncertainty, its tracking error to the segment's reference start the mean:
@@ -57,6 +54,7 @@ import numpy as np
 from density_planner_ros.core.executive.certificate import Certificate, certificate_problem, one_line
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.executive.events import HoldKey, RunStatus, SimEventData
+from density_planner_ros.core.executive.holds import HoldBook
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.planning.algorithm1 import Replanner
@@ -75,10 +73,6 @@ CheckFn = Callable[[RiskScenario], Any]
 #: ``plan(start, goal, obstacles, segments, warm_start, goal_tolerance) -> PlanResult``
 PlanFn = Callable[[np.ndarray, Sequence[float], Sequence[Obstacle], int,
                    "PlanResult | None", float], PlanResult]
-
-
-#: holds remembered (first seen, planned): a run has a few dozen; older ones never return
-_HOLDS_KEPT = 256
 
 
 def _node_algorithm() -> ReplannerSettings:
@@ -221,13 +215,9 @@ class RecedingHorizon:
         self.reference: ReferenceInput | None = None
         self.hold: SimEventData | None = None          # latest holding event while holding
         self.moving: SimEventData | None = None        # latest segment_start while moving
-        self.hold_seen: dict[HoldKey, float] = {}      # hold -> when first seen
-        self.finished: str | None = None              # how the run ended (goal, collision)
-        self.finished_session = 0                      # ... in this simulator session
-        #: the holds a plan was published for, oldest first (by identity, never by
-        #: magnitude: a new simulator session's hold 1 is new, hold 2^32-1 blocks nothing)
-        self.done_holds: dict[HoldKey, None] = {}
-        self.done_hold = 0                             # hold_id of the last one (diagnostics)
+        self.holds = HoldBook()                        # seen and planned holds
+        self.finished: str | None = None              # how the run ended, in the session:
+        self.finished_session = 0
         self.done_segment: tuple[int, int] = (0, -1)   # last (plan_id, segment) continued
         self.retry_at: dict[HoldKey, float] = {}
         self.plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # published, by id
@@ -256,9 +246,7 @@ class RecedingHorizon:
                 self.finished = None       # a new simulator session: a new run
             if ev.kind == "holding":
                 self.hold, self.moving = ev, None
-                self.hold_seen.setdefault(ev.hold_key, self.clock())
-                while len(self.hold_seen) > _HOLDS_KEPT:
-                    self.hold_seen.pop(next(iter(self.hold_seen)))
+                self.holds.see(ev.hold_key, self.clock())
             elif ev.kind == "executing":
                 self.hold = None
             elif ev.kind == "segment_start":
@@ -304,7 +292,7 @@ class RecedingHorizon:
             return 0.5
         hid, key = int(hold.hold_id), hold.hold_key
         now = self.clock()
-        if key in self.done_holds:
+        if self.holds.is_planned(key):
             return self._maybe_resend(key, world)
         if now < self.retry_at.get(key, -math.inf):
             return min(0.5, self.retry_at[key] - now)
@@ -316,14 +304,14 @@ class RecedingHorizon:
         n = self._horizon(hold.estimate.state, world, int(hold.executed_segments))
         if (s.use_reference and int(hold.executed_segments) == 0
                 and self._reference_for(hold, n) is None
-                and now < self.hold_seen.get(key, now) + s.reference_wait):
-            return min(0.1, self.hold_seen.get(key, now) + s.reference_wait - now)
+                and now < self.holds.first_seen(key, now) + s.reference_wait):
+            return min(0.1, self.holds.first_seen(key, now) + s.reference_wait - now)
         self._job(f"hold {hid}")
         self._guarded(lambda: self._plan_for_hold(hold, world, n), f"hold {hid}", hold_id=hid)
         self.job = ""
         with self.lock:
             same_world = self.world is world
-        if key not in self.done_holds and same_world:    # no plan: tried again later
+        if not self.holds.is_planned(key) and same_world:   # no plan: tried again later
             self.retry_at = {key: self.clock() + s.retry_after}
         return 0.0
 
@@ -392,10 +380,7 @@ class RecedingHorizon:
             status.used_reference = ref is not None
             status.initial_plan_id = ref[1] if ref is not None else 0
             if self._deliver(result, status, hold=key, planned_from=est.id):
-                self.done_holds[key] = None
-                while len(self.done_holds) > _HOLDS_KEPT:
-                    self.done_holds.pop(next(iter(self.done_holds)))
-                self.done_hold = hid
+                self.holds.planned(key)
                 return
             self.log("warning", f"hold {hid} attempt {attempt + 1}: {status.reason}")
         if not self.stopping():
@@ -599,7 +584,7 @@ class RecedingHorizon:
         with self.lock:
             hold, moving = self.hold, self.moving
         if hold is not None:
-            return int(hold.hold_key not in self.done_holds)
+            return int(not self.holds.is_planned(hold.hold_key))
         return int(moving is not None and self.settings.continue_on_move
                    and (int(moving.plan_id), int(moving.segment)) > self.done_segment)
 
@@ -611,5 +596,5 @@ class RecedingHorizon:
                 "none" if world is None else "ok",
                 "world_problem": problem or "", "job": self.job,
                 "job_running_s": now - self.job_since if self.job else None, "runs": self.runs,
-                "hold_id": "" if hold is None else hold.hold_id, "done_hold": self.done_hold,
-                "finished": self.finished or ""}
+                "hold_id": "" if hold is None else hold.hold_id,
+                "done_hold": self.holds.last_done, "finished": self.finished or ""}
