@@ -144,8 +144,11 @@ def parameter_tables() -> str:
     rclpy.init(args=["readme_tables"])
     out = ["Every parameter is declared with a default and a descriptor (ranges are enforced",
            "at set time; read-only ones can only be given at start-up); every node also has",
-           "rclpy's `use_sim_time`. Per-node YAML files in `config/nodes/` use the",
-           "`/**/<node>: ros__parameters:` layout (any namespace)."]
+           "rclpy's `use_sim_time`. Each node's parameters come from one settings dataclass",
+           "(`PARAMETERS` in its module, nesting its executive's settings and the groups",
+           "nodes share); the per-node YAML files in `config/nodes/` are generated from them",
+           "(`tools/node_params.py`) and use the `/**/<node>: ros__parameters:` layout (any",
+           "namespace)."]
     try:
         for name in _participants():
             node = _node_class(name)()

@@ -1,7 +1,18 @@
-# density_planner_ros grid_navigator: the office demo's stand-in for Nav2 (map, planner, repair).
+# density_planner_ros grid_navigator: the office demo's stand-in for a Nav2 stack
+# (core/executive/grid_navigator.py).
+# Generated from GridNavigatorParameters (density_planner_ros/nodes/grid_navigator.py) by
+# tools/node_params.py: change the dataclass, then run the tool; test/test_node_parameters.py
+# fails when this file and the dataclass differ.
 /**/grid_navigator:
   ros__parameters:
-    world: ""                          # "" = the shipped car_office world (set by the demo)
-    clearance: 0.2                     # m from occupied cells (footprint 0.15 + margin)
-    clearance_weights: [0.0, 2.0, 5.0, 10.0]   # tried in turn while the monitor says unsafe
-    spacing: 0.1                       # m between poses
+    # World file with a map (start, goal, grid); empty: the shipped car_office world (read-
+    #   only)
+    world: ''
+    # Clearance of the planned paths from occupied cells (the footprint plus a margin) [m]
+    #   (0 .. 5)
+    clearance: 0.2
+    # Clearance-cost weights tried in turn while the path monitor reports the path unsafe
+    #   (0: the shortest path)
+    clearance_weights: [0.0, 2.0, 5.0, 10.0]
+    # Pose spacing of the planned paths [m] (0.01 .. 1)
+    spacing: 0.1

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from density_planner_ros.core.model.config import SYSTEMS, ConfigError, load_system_config
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES, MAX_SAMPLES, MIN_SAMPLES
 from density_planner_ros.core.model.names import ARCHITECTURES as ARCHES
 from density_planner_ros.core.model.names import DEFAULT_ESTIMATOR, FLOWS
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
@@ -27,14 +28,9 @@ class UsageError(Exception):
     """Bad user input: reported as one line, exit status 2."""
 
 
-#: Largest ``--samples`` of the estimators (risk, heatmap, bag-eval, evaluate): the range of
-#: the risk_estimator node's ``samples`` parameter (10..10_000_000, nodes/risk_estimator.py).
-MAX_SAMPLES = 10_000_000
-
-
 def _check_samples(n: int, flag: str = "--samples") -> None:
-    if not 10 <= n <= MAX_SAMPLES:
-        raise UsageError(f"{flag} must be in 10..{MAX_SAMPLES:_}, got {n}")
+    if not MIN_SAMPLES <= n <= MAX_SAMPLES:
+        raise UsageError(f"{flag} must be in {MIN_SAMPLES}..{MAX_SAMPLES:_}, got {n}")
 
 
 def _check_out_dir(path: str | Path, flag: str = "--out") -> Path:
@@ -762,7 +758,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot(r)
     r.add_argument("--estimator", default=DEFAULT_ESTIMATOR,
                    help=f"one of {', '.join(ESTIMATORS)} (default {DEFAULT_ESTIMATOR})")
-    r.add_argument("--samples", type=int, default=1000)
+    r.add_argument("--samples", type=int, default=DEFAULT_SAMPLES)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--repeat", type=int, default=1, help="runs; compute_time_s is their median")
     r.add_argument("--flow", choices=FLOWS, default="network",
@@ -846,7 +842,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="true-system Monte Carlo rollouts per feasible plan (default 100000)")
     ev.add_argument("--estimator", default=None, help="risk estimator of reach/ours "
                     "(default: config/evaluation.yaml)")
-    ev.add_argument("--samples", type=int, default=None, help="estimator samples (default 1000)")
+    ev.add_argument("--samples", type=int, default=None, help=f"estimator samples (default {DEFAULT_SAMPLES})")
     ev.add_argument("--flow", choices=("network", "exact"), default=None)
     ev.add_argument("--config", default=None, help="default: config/evaluation.yaml")
     ev.add_argument("--out", default=str(DATA_DIR / "evaluation"),

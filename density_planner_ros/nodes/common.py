@@ -1,6 +1,6 @@
-"""Shared node plumbing: QoS profiles, typed parameter declaration (by hand, or generated
-from a core settings dataclass: :func:`declare_settings`, :func:`follow_settings`), the
-freshness and diagnostics parameters, /diagnostics (:class:`Health`), a clean main()."""
+"""Shared node plumbing: QoS profiles, typed parameters generated from a node's settings
+dataclass (:func:`declare_settings`, :func:`follow_settings`), /diagnostics
+(:class:`Health`), a clean main()."""
 from __future__ import annotations
 
 import ctypes
@@ -23,9 +23,10 @@ from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
-from density_planner_ros.core.model.config import SYSTEMS, ConfigError
+from density_planner_ros.core.model.config import ConfigError
 from density_planner_ros.core.model.settings import (SettingField, settings_fields,
                                                settings_from_values)
 from density_planner_ros.graph.interfaces import DIAGNOSTICS, Interface
@@ -97,85 +98,65 @@ def client(node: Node, iface: Interface) -> Any:
 _BIG = 1e12
 
 
-def declare(node: Node, name: str, default: Any, description: str, *,
-            low: float | None = None, high: float | None = None,
-            choices: Sequence[str] | None = None, read_only: bool = False) -> Any:
-    """Declare a typed parameter with a descriptor (range for numbers, choices for strings)."""
-    desc = ParameterDescriptor(name=name, description=description, read_only=read_only)
-    if isinstance(default, bool):
+def _declare(node: Node, f: SettingField) -> Any:
+    """Declare one scalar setting as a typed parameter with a descriptor (range for
+    numbers, choices for strings); its value (a parameter file's, ``-p``) or the default."""
+    desc = ParameterDescriptor(name=f.name, description=f.description, read_only=f.read_only)
+    low, high = f.low, f.high
+    if f.kind is bool:
         desc.type = ParameterType.PARAMETER_BOOL
-    elif isinstance(default, int):
+    elif f.kind is int:
         desc.type = ParameterType.PARAMETER_INTEGER
         desc.integer_range = [IntegerRange(from_value=int(low if low is not None else -2**62),
                                            to_value=int(high if high is not None else 2**62),
                                            step=0)]
-    elif isinstance(default, float):
+    elif f.kind is float:
         desc.type = ParameterType.PARAMETER_DOUBLE
         desc.floating_point_range = [FloatingPointRange(
             from_value=float(low if low is not None else -_BIG),
             to_value=float(high if high is not None else _BIG), step=0.0)]
-    elif isinstance(default, str):
-        desc.type = ParameterType.PARAMETER_STRING
-        if choices:
-            desc.additional_constraints = "one of: " + ", ".join(choices)
     else:
-        raise TypeError(f"unsupported parameter type for {name}: {type(default).__name__}")
-    value = node.declare_parameter(name, default, desc).value
-    if choices and value not in choices:
-        raise ConfigError(f"parameter {name} must be one of {list(choices)}, got {value!r}")
+        desc.type = ParameterType.PARAMETER_STRING
+        if f.choices:
+            desc.additional_constraints = "one of: " + ", ".join(f.choices)
+    value = node.declare_parameter(f.name, f.default, desc).value
+    if f.choices and value not in f.choices:
+        raise ConfigError(f"parameter {f.name} must be one of {list(f.choices)}, got {value!r}")
     return value
 
 
-def follow_parameters(node: Node, aliases: dict[str, str] | None = None) -> None:
-    """Apply accepted parameter changes at run time: a set parameter updates the node's
-    attribute of the same name (or ``aliases[name]``). Ranges and read-only flags are
-    enforced by the descriptors before this runs, so only valid values arrive here."""
-    aliases = aliases or {}
-
-    def apply(params) -> None:
-        for p in params:
-            attr = aliases.get(p.name, p.name)
-            if hasattr(node, attr):
-                setattr(node, attr, p.value)
-                node.get_logger().info(f"parameter {p.name} = {p.value!r}")
-    node.add_post_set_parameters_callback(apply)
-
-
-def declare_settings(node: Node, instance: Any, *, exclude: Sequence[str] = ()) -> Any:
-    """Declare one parameter per setting of the core settings dataclass ``instance``
+def declare_settings(node: Node, instance: Any) -> Any:
+    """Declare one parameter per setting of the settings dataclass ``instance``
     (``core/model/settings.py``: name, default, range or choices, description and read-only
     flag from the field's metadata; nested settings flattened with their prefix; a tuple
-    setting is a double array) and return the instance built from the values given
-    (parameter files, ``-p``), validated by the dataclass (:class:`ConfigError`)."""
+    setting is a double or string array) and return the instance built from the values
+    given (parameter files, ``-p``), validated by the dataclass (:class:`ConfigError`)."""
     values: dict[str, Any] = {}
     for f in settings_fields(instance):
-        if f.name in exclude:
-            continue
-        if f.kind is tuple:
-            values[f.name] = _declare_array(node, f)
-        else:
-            values[f.name] = declare(node, f.name, f.default, f.description, low=f.low,
-                                     high=f.high, choices=f.choices, read_only=f.read_only)
+        values[f.name] = _declare_array(node, f) if f.kind is tuple else _declare(node, f)
     return settings_from_values(instance, values)
 
 
-def _declare_array(node: Node, f: SettingField) -> tuple[float, ...]:
+def _declare_array(node: Node, f: SettingField) -> tuple[Any, ...]:
+    strings = f.items is str
     desc = ParameterDescriptor(name=f.name, description=f.description,
                                read_only=f.read_only,
-                               type=ParameterType.PARAMETER_DOUBLE_ARRAY)
-    from rclpy.parameter import Parameter
-    default = [float(v) for v in f.default] if f.default else Parameter.Type.DOUBLE_ARRAY
+                               type=ParameterType.PARAMETER_STRING_ARRAY if strings else
+                               ParameterType.PARAMETER_DOUBLE_ARRAY)
+    item = str if strings else float
+    default = [item(v) for v in f.default] if f.default else (
+        Parameter.Type.STRING_ARRAY if strings else Parameter.Type.DOUBLE_ARRAY)
     value = node.declare_parameter(f.name, default, desc).value
-    return tuple(float(v) for v in value) if value is not None else ()
+    return tuple(item(v) for v in value) if value is not None else ()
 
 
-def follow_settings(node: Node, current: Callable[[], Any], apply: Callable[[Any], None],
-                    *, exclude: Sequence[str] = ()) -> None:
+def follow_settings(node: Node, current: Callable[[], Any], apply: Callable[[Any], None]
+                    ) -> None:
     """Apply accepted changes of the parameters :func:`declare_settings` declared: a set
     is refused (with the dataclass's one-line reason) when the new settings do not
     validate, else ``apply`` gets the new instance. Ranges and read-only flags are
     enforced by the descriptors first."""
-    names = {f.name: f for f in settings_fields(current()) if f.name not in exclude}
+    names = {f.name: f for f in settings_fields(current())}
     pending: dict[str, Any] = {}
 
     def values(params) -> dict[str, Any]:
@@ -205,51 +186,6 @@ def follow_settings(node: Node, current: Callable[[], Any], apply: Callable[[Any
             node.get_logger().info(f"parameter {name} = {v!r}")
     node.add_on_set_parameters_callback(check)
     node.add_post_set_parameters_callback(post)
-
-
-def settings_table(fields: Sequence[SettingField]) -> str:
-    """A markdown parameter table of ``fields`` (as docs/nodes.md shows them)."""
-    rows = ["| parameter | default | range / choices | description |",
-            "|---|---|---|---|"]
-    for f in fields:
-        default = list(f.default) if f.kind is tuple else f.default
-        if f.choices:
-            rng = "one of: " + ", ".join(f.choices)
-        elif f.low is not None and f.high is not None:
-            rng = f"{f.low:g} .. {f.high:g}"
-        else:
-            rng = ""
-        text = f.description + (" (read-only)" if f.read_only else "")
-        rows.append(f"| `{f.name}` | `{default!r}` | {rng} | {text} |")
-    return "\n".join(rows)
-
-
-#: the parameters every node declares with :func:`declare_system` /
-#: :func:`declare_diagnostics_period`, as table rows
-SYSTEM_FIELD = SettingField("system", (), str, "car", "Shipped robot, the older spelling "
-                            "of robot (used where robot is empty)", choices=tuple(SYSTEMS),
-                            read_only=True)
-ROBOT_FIELD = SettingField("robot", (), str, "", "Robot: a name of config/robots/ or a robot "
-                           "file (docs/robots.md); selects the kinematics, controller, "
-                           "checkpoint and state/control layout; empty: system",
-                           read_only=True)
-DIAGNOSTICS_FIELD = SettingField("diagnostics_period", (), float, 1.0, "Publish /diagnostics "
-                                 "this often [s]; 0 = never", 0.0, 3600.0, read_only=True)
-
-
-def declare_system(node: Node) -> str:
-    """Declare ``robot`` and its alias ``system``; the robot the node runs (a name of
-    config/robots/ or a robot file: load it with ``load_system_config``)."""
-    f, r = SYSTEM_FIELD, ROBOT_FIELD
-    system = declare(node, f.name, f.default, f.description, choices=f.choices,
-                     read_only=f.read_only)
-    return declare(node, r.name, r.default, r.description, read_only=r.read_only) or system
-
-
-def declare_diagnostics_period(node: Node) -> float:
-    f = DIAGNOSTICS_FIELD
-    return declare(node, f.name, f.default, f.description, low=f.low, high=f.high,
-                   read_only=f.read_only)
 
 
 def log_at(node: Node, level: str, text: str) -> None:
@@ -289,17 +225,6 @@ def when_clock_starts(node: Node, callback: Callable[[], None]) -> None:
     # or the garbage collector frees it (a cycle through ``post``) and the next /clock
     # update calls into freed memory (seen as segfaults and take_message errors)
     node.__dict__.setdefault("_clock_jump_handles", []).append(handle)
-
-
-def declare_freshness(node: Node) -> None:
-    """``max_age`` and ``future_tolerance``: the freshness rule of state estimates, plans and
-    reports (see :func:`density_planner_ros.nodes.conversions.stamp_problem`)."""
-    node.max_age = declare(node, "max_age", 5.0, "A state estimate, plan or report stamped "
-                           "more than this before now is stale and refused [s]; an unstamped "
-                           "one (stamp 0) counts from its arrival", low=0.001, high=1e6)
-    node.future_tolerance = declare(node, "future_tolerance", 0.5, "Allowance for clock "
-                                    "skew: stamps up to this far after now are accepted, "
-                                    "later ones refused [s]", low=0.0, high=3600.0)
 
 
 #: refusal kinds counted on /diagnostics as ``refused_<kind>``

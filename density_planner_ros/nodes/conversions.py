@@ -384,10 +384,9 @@ def risk_result_from_msg(msg: RiskReport, threshold: float | None = None) -> Ris
 
 def invalid_result(reason: str, threshold: float, estimator: str = "", samples: int = 0,
                    kind: str = "input") -> RiskResult:
-    """An invalid result (never safe); ``kind`` one of ``risk.INVALID_KINDS``."""
-    from density_planner_ros.core.risk import RiskResult
-    return RiskResult(estimator, "", samples, threshold, valid=False, reason=reason,
-                      invalid_kind=kind)
+    """An invalid result (never safe): :func:`core.risk.result.invalid_result`."""
+    from density_planner_ros.core.risk.result import invalid_result as invalid  # torch
+    return invalid(reason, threshold, estimator, samples, kind)
 
 
 def certificate_from_msg(report: RiskReport) -> Certificate:

@@ -17,6 +17,7 @@ continues the hold's attempts.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
@@ -29,8 +30,8 @@ from density_planner_ros.core.world.demo_worlds import load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (declare, declare_settings, declare_system,
-                                              publisher, run_node, subscription)
+from density_planner_ros.core.model.settings import RobotSettings, nested, setting
+from density_planner_ros.nodes.common import declare_settings, publisher, run_node, subscription
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 
@@ -39,14 +40,27 @@ from nav_msgs.msg import OccupancyGrid, Path
 REPLY_WAIT = 30.0
 
 
+@dataclass(frozen=True)
+class GridNavigatorParameters:
+    """Every parameter of the office demo's navigator: the robot, its world and the
+    executive's."""
+
+    robot: RobotSettings = nested(RobotSettings, "the robot")
+    world: str = setting("", "World file with a map (start, goal, grid); empty: the shipped "
+                         "car_office world", read_only=True)
+    navigator: NavigatorSettings = nested(NavigatorSettings, "the executive's")
+
+
+#: the node's parameters (config/nodes/grid_navigator.yaml: tools/node_params.py)
+PARAMETERS = GridNavigatorParameters
+
+
 class GridNavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("grid_navigator")
-        robot = declare_system(self)
-        world_file = declare(self, "world", "", "World file with a map (start, goal, grid); "
-                             "empty: the shipped car_office world", read_only=True)
-        self.settings = declare_settings(self, NavigatorSettings())
-        self.config = load_system_config(robot)
+        params = declare_settings(self, GridNavigatorParameters())
+        world_file, self.settings = params.world, params.navigator
+        self.config = load_system_config(params.robot.name)
         self.world = load_world(world_file or "car_office", self.config)
         if self.world.occupancy is None:
             raise ConfigError(f"world {world_file} has no map")

@@ -25,17 +25,18 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
 
 from density_planner_ros.core.executive.lifecycle_manager import RestartWatch
+from density_planner_ros.core.model.settings import (diagnostics_setting, setting,
+                                                     validate_settings)
 from density_planner_ros.graph.processes import MANAGED
-from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
-                                              run_node)
+from density_planner_ros.nodes.common import Health, declare_settings, run_node
 
 #: transition name -> (lifecycle_msgs/Transition id, the state it ends in)
 TRANSITIONS = {
@@ -183,25 +184,38 @@ class _Never:
         return False
 
 
+@dataclass(frozen=True)
+class LifecycleManagerParameters:
+    """Every parameter of the lifecycle manager (all read-only: they shape the bring-up)."""
+
+    node_names: tuple = setting(MANAGED, "Managed nodes, brought up in this order (names "
+                                "relative to the manager's namespace)", read_only=True,
+                                items=str)
+    autostart: bool = setting(True, "Configure and activate the managed nodes at start-up",
+                              read_only=True)
+    transition_timeout: float = setting(120.0, "Longest wait for a node's lifecycle services "
+                                        "and for one transition (configure loads the model) "
+                                        "[s]", range=(0.1, 3600.0), read_only=True)
+    check_period: float = setting(1.0, "Ask every managed node's state this often after the "
+                                  "bring-up, to bring a restarted one up again [s]; 0 = "
+                                  "never", range=(0.0, 3600.0), read_only=True)
+    diagnostics_period: float = diagnostics_setting()
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (config/nodes/lifecycle_manager.yaml: tools/node_params.py)
+PARAMETERS = LifecycleManagerParameters
+
+
 class LifecycleManager(Node):
     def __init__(self) -> None:
         super().__init__("lifecycle_manager")
-        self.node_names = list(self.declare_parameter(
-            "node_names", list(MANAGED), ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-                description="Managed nodes, brought up in this order (names relative to "
-                            "the manager's namespace)")).value)
-        self.autostart = declare(self, "autostart", True, "Configure and activate the "
-                                 "managed nodes at start-up", read_only=True)
-        self.transition_timeout = declare(self, "transition_timeout", 120.0, "Longest wait "
-                                          "for a node's lifecycle services and for one "
-                                          "transition (configure loads the model) [s]",
-                                          low=0.1, high=3600.0, read_only=True)
-        self.check_period = declare(self, "check_period", 1.0, "Ask every managed node's "
-                                    "state this often after the bring-up, to bring a "
-                                    "restarted one up again [s]; 0 = never", low=0.0,
-                                    high=3600.0, read_only=True)
-        self.diagnostics_period = declare_diagnostics_period(self)
+        p = declare_settings(self, LifecycleManagerParameters())
+        self.node_names = list(p.node_names)
+        self.autostart, self.transition_timeout = p.autostart, p.transition_timeout
+        self.check_period, self.diagnostics_period = p.check_period, p.diagnostics_period
         self.stop = threading.Event()
         self.states: dict[str, str] = {}
         self.outcome = "waiting" if self.autostart else "autostart off"

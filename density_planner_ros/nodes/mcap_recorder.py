@@ -28,6 +28,7 @@ import argparse
 import importlib
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -37,9 +38,9 @@ from rclpy.node import Node
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.schema import SchemaNotFound, message_definition
 from density_planner_ros.bag.writer import BagWriter
+from density_planner_ros.core.model.settings import setting, validate_settings
 from density_planner_ros.graph import interfaces as ifc
-from density_planner_ros.nodes.common import declare, run_node
-from rcl_interfaces.msg import ParameterDescriptor
+from density_planner_ros.nodes.common import declare_settings, run_node
 
 #: Every topic of this package's graph (graph/interfaces.py: relative names, resolved in
 #: the recorder's namespace) and its type: these are subscribed at start-up, before their
@@ -49,6 +50,39 @@ KNOWN_TOPICS = {i.name: i.type for i in ifc.TOPICS}
 #: The latched ones (transient local publishers).
 KNOWN_LATCHED = frozenset(i.name for i in ifc.TOPICS if i.latched)
 DEFAULT_TOPICS = tuple(KNOWN_TOPICS)
+COMPRESSIONS = ("zstd", "lz4", "none")
+
+
+@dataclass(frozen=True)
+class RecorderParameters:
+    """Every parameter of the recorder (all read-only: they shape the file). The command
+    line's options set the defaults the parameters are declared with."""
+
+    output: str = setting("", "The .mcap file to write (must not exist)", read_only=True)
+    topics: tuple = setting(DEFAULT_TOPICS, "Topics to record (relative names resolve in "
+                            "the recorder's namespace); default: the package's graph",
+                            read_only=True, items=str)
+    all_topics: bool = setting(False, "Record every discovered topic (topics is ignored)",
+                               read_only=True, param="all")
+    compression: str = setting("zstd", "Chunk compression", choices=COMPRESSIONS,
+                               read_only=True)
+    chunk_size: int = setting(1 << 20, "Uncompressed chunk size [bytes]",
+                              range=(1024, 1 << 30), read_only=True)
+    flush_interval: float = setting(1.0, "Close and write the open chunk at least this "
+                                    "often [s]", range=(0.01, 3600.0), read_only=True)
+    discovery_period: float = setting(0.2, "Poll the graph for new topics this often [s]",
+                                      range=(0.01, 60.0), read_only=True)
+    queue_depth: int = setting(1000, "Messages each subscription holds until the recorder "
+                               "takes them; a topic loses its oldest when the recorder "
+                               "stalls longer than this many messages (the default: 5 s of "
+                               "a 200 Hz /clock)", range=(1, 100000), read_only=True)
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (no file in config/nodes: the command line sets them)
+PARAMETERS = RecorderParameters
 
 
 def message_class(type_name: str) -> Any:
@@ -80,33 +114,18 @@ class _Topic:
 
 class McapRecorder(Node):
     def __init__(self, output: str = "", topics: Sequence[str] = (), all_topics: bool = False,
-                 compression: str = "zstd", chunk_size: int = 1 << 20,
-                 flush_interval: float = 1.0, discovery_period: float = 0.2,
-                 queue_depth: int = 1000, context: Context | None = None) -> None:
+                 *, context: Context | None = None, **options: Any) -> None:
+        """``output`` (empty: ``recording_<date>_<time>.mcap``), ``topics`` (empty: the
+        package's graph), ``all_topics`` and ``options`` (other fields of
+        :class:`RecorderParameters`) are the defaults of the parameters."""
         super().__init__("mcap_recorder", context=context)
-        self.output = declare(self, "output", output or default_output(), "The .mcap file to "
-                              "write (must not exist)", read_only=True)
-        topic_default = list(topics) if topics else list(DEFAULT_TOPICS)
-        self.topics = [self.resolve_topic_name(t) for t in self.declare_parameter(
-            "topics", topic_default, ParameterDescriptor(
-                description="Topics to record (relative names resolve in the recorder's "
-                "namespace); default: the package's graph", read_only=True)).value or []]
-        self.all_topics = declare(self, "all", bool(all_topics), "Record every discovered "
-                                  "topic (topics is ignored)", read_only=True)
-        self.compression = declare(self, "compression", compression, "Chunk compression",
-                                   choices=("zstd", "lz4", "none"), read_only=True)
-        self.chunk_size = declare(self, "chunk_size", int(chunk_size), "Uncompressed chunk "
-                                  "size [bytes]", low=1024, high=1 << 30, read_only=True)
-        self.flush_interval = declare(self, "flush_interval", float(flush_interval), "Close "
-                                      "and write the open chunk at least this often [s]",
-                                      low=0.01, high=3600.0, read_only=True)
-        period = declare(self, "discovery_period", float(discovery_period), "Poll the graph "
-                         "for new topics this often [s]", low=0.01, high=60.0, read_only=True)
-        self.depth = declare(self, "queue_depth", int(queue_depth), "Messages each "
-                             "subscription holds until the recorder takes them; a topic "
-                             "loses its oldest when the recorder stalls longer than this "
-                             "many messages (the default: 5 s of a 200 Hz /clock)",
-                             low=1, high=100000, read_only=True)
+        p = declare_settings(self, RecorderParameters(
+            output=output or default_output(), topics=tuple(topics) or DEFAULT_TOPICS,
+            all_topics=bool(all_topics), **options))
+        self.output, self.all_topics, self.compression = p.output, p.all_topics, p.compression
+        self.topics = [self.resolve_topic_name(t) for t in p.topics]
+        self.chunk_size, self.flush_interval = p.chunk_size, p.flush_interval
+        period, self.depth = p.discovery_period, p.queue_depth
         self.writer = BagWriter(self.output, compression=self.compression,
                                 chunk_size=self.chunk_size, flush_interval=self.flush_interval)
         self.state: dict[str, _Topic] = {}
@@ -211,18 +230,21 @@ class McapRecorder(Node):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    d = RecorderParameters()
     p = argparse.ArgumentParser(prog="mcap_recorder", description=__doc__.splitlines()[0])
     p.add_argument("topics", nargs="*", help="topics to record (default: this package's graph)")
     p.add_argument("-o", "--output", default="", help="the .mcap file (default: "
                    "recording_<date>_<time>.mcap)")
     p.add_argument("-a", "--all", action="store_true", help="record every discovered topic")
-    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
-    p.add_argument("--chunk-size", type=int, default=1 << 20, help="bytes (default 1 MiB)")
-    p.add_argument("--flush-interval", type=float, default=1.0,
+    p.add_argument("--compression", choices=COMPRESSIONS, default=d.compression)
+    p.add_argument("--chunk-size", type=int, default=d.chunk_size,
+                   help=f"bytes (default {d.chunk_size})")
+    p.add_argument("--flush-interval", type=float, default=d.flush_interval,
                    help="close the open chunk at least this often [s]")
-    p.add_argument("--discovery-period", type=float, default=0.2, help="[s]")
-    p.add_argument("--queue-depth", type=int, default=1000,
-                   help="messages each subscription holds until taken (default 1000)")
+    p.add_argument("--discovery-period", type=float, default=d.discovery_period, help="[s]")
+    p.add_argument("--queue-depth", type=int, default=d.queue_depth,
+                   help=f"messages each subscription holds until taken (default "
+                   f"{d.queue_depth})")
     return p
 
 
@@ -233,9 +255,10 @@ def main(args: Sequence[str] | None = None) -> int:
     if opts.output and Path(opts.output).exists():
         print(f"mcap_recorder: {opts.output} exists; not overwriting", file=sys.stderr)
         return 2
-    return run_node(lambda: McapRecorder(opts.output, opts.topics, opts.all, opts.compression,
-                                         opts.chunk_size, opts.flush_interval,
-                                         opts.discovery_period, opts.queue_depth), argv)
+    return run_node(lambda: McapRecorder(
+        opts.output, opts.topics, opts.all, compression=opts.compression,
+        chunk_size=opts.chunk_size, flush_interval=opts.flush_interval,
+        discovery_period=opts.discovery_period, queue_depth=opts.queue_depth), argv)
 
 
 if __name__ == "__main__":

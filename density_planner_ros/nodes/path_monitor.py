@@ -26,6 +26,7 @@ runs beside Nav2's lifecycle-managed servers and serves as soon as its model is 
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
@@ -38,14 +39,16 @@ from density_planner_ros.core.model.config import ConfigError, load_system_confi
 from density_planner_ros.core.executive.odometry import odometry_uncertainty, quaternion_yaw
 from density_planner_ros.core.executive.path_monitor import (GridInput, PathCheck, PathInput,
                                                    PathMonitor, PathMonitorSettings)
+from density_planner_ros.core.model.settings import (RobotSettings, diagnostics_setting,
+                                                     nested, setting, validate_settings)
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
+from density_planner_ros.core.risk.risk_model import RiskModelSettings, make_risk_model
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
-                                              declare_settings, declare_system,
-                                              follow_parameters, publisher, qos_of, run_node)
-from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
+from density_planner_ros.nodes.common import (Health, declare_settings, follow_settings,
+                                              publisher, qos_of, run_node)
+from density_planner_ros.nodes.views import MarkerSettings
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from tf2_msgs.msg import TFMessage
@@ -53,57 +56,77 @@ from tf2_msgs.msg import TFMessage
 POSE_TYPES = {"pose_with_covariance": PoseWithCovarianceStamped, "odometry": Odometry}
 
 
+@dataclass(frozen=True)
+class PathMonitorParameters:
+    """Every parameter of the path monitor: the robot, the flow model and estimator, the monitor's
+    rules (the executive's), the Nav2 topics it reads, the markers."""
+
+    robot: RobotSettings = nested(RobotSettings, "the robot")
+    model: RiskModelSettings = nested(RiskModelSettings, "flow model and estimator")
+    monitor: PathMonitorSettings = nested(PathMonitorSettings, "what a check accepts")
+    path_topic: str = setting(ifc.NAV2_PLAN.name, "nav_msgs/Path topic to check (Nav2's "
+                              "planner_server: plan)", read_only=True)
+    costmap_topic: str = setting(ifc.NAV2_COSTMAP.name, "nav_msgs/OccupancyGrid topic (a "
+                                 "Nav2 costmap or a map_server map; transient local)",
+                                 read_only=True)
+    pose_topic: str = setting(ifc.NAV2_POSE.name, "Localisation estimate topic; empty: the "
+                              "config's default uncertainty around each path's first pose",
+                              read_only=True)
+    pose_type: str = setting("pose_with_covariance", "Message type of pose_topic",
+                             choices=tuple(POSE_TYPES), read_only=True)
+    markers: MarkerSettings = nested(MarkerSettings, "the reachable set in path_risk/markers")
+    diagnostics_period: float = diagnostics_setting()
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (config/nodes/path_monitor.yaml: tools/node_params.py)
+PARAMETERS = PathMonitorParameters
+
+
 class PathMonitorNode(Node):
     def __init__(self) -> None:
         super().__init__("path_monitor")
-        robot = declare_system(self)
-        declare_risk_model(self)
-        self.settings = declare_settings(self, PathMonitorSettings())
-        self.path_topic = declare(self, "path_topic", ifc.NAV2_PLAN.name, "nav_msgs/Path "
-                                  "topic to check (Nav2's planner_server: plan)", read_only=True)
-        self.costmap_topic = declare(self, "costmap_topic", ifc.NAV2_COSTMAP.name,
-                                     "nav_msgs/OccupancyGrid topic (a Nav2 costmap or a "
-                                     "map_server map; transient local)", read_only=True)
-        self.pose_topic = declare(self, "pose_topic", ifc.NAV2_POSE.name, "Localisation "
-                                  "estimate topic; empty: the config's default uncertainty "
-                                  "around each path's first pose", read_only=True)
-        self.pose_type = declare(self, "pose_type", "pose_with_covariance", "Message type of "
-                                 "pose_topic", choices=tuple(POSE_TYPES), read_only=True)
-        self.marker_samples = declare(self, "marker_samples", 150, "Samples drawn in the "
-                                      "markers' reachable set; 0 = no reachable set", low=0,
-                                      high=100000)
-        self.marker_stride = declare(self, "marker_stride", 5, "Draw the reachable set every "
-                                     "this many steps", low=1, high=1000)
-        self.diagnostics_period = declare_diagnostics_period(self)
-        follow_parameters(self)
-
-        self.config = load_system_config(robot)
+        self.params = p = declare_settings(self, PathMonitorParameters())
+        self.config = load_system_config(p.robot.name)
         self.system_name = self.config.system
-        self.flow, self.estimator = make_risk_model(self, self.config)
-        self.monitor = PathMonitor(self.config, self.settings, self.estimator, self.flow,
-                                   self.threshold)
+        self.flow, self.estimator = make_risk_model(p.model, self.config)
+        self.monitor = PathMonitor(self.config, p.monitor, self.estimator, self.flow,
+                                   p.model.threshold)
+        follow_settings(self, lambda: self.params, self._set_params)
         self.frames: dict[str, tuple[str, np.ndarray]] = {}
         self.pose: tuple[np.ndarray, InitialUncertainty, str] | None = None
         self.pose_problem = ""
         self.checks = 0
-        self.health = Health(self, "path check", self.diagnostics_period,
+        self.health = Health(self, "path check", p.diagnostics_period,
                              values=self._diagnostic_values)
         self.pub_report = publisher(self, ifc.PATH_RISK)
         self.pub_reference = publisher(self, ifc.PATH_REFERENCE)
         self.pub_markers = publisher(self, ifc.PATH_RISK_MARKERS)
-        self.create_subscription(OccupancyGrid, self.costmap_topic, self._on_grid,
+        self.create_subscription(OccupancyGrid, p.costmap_topic, self._on_grid,
                                  qos_of(ifc.NAV2_COSTMAP))
         self.create_subscription(TFMessage, ifc.TF.name, self._on_tf, qos_of(ifc.TF))
         self.create_subscription(TFMessage, ifc.TF_STATIC.name, self._on_tf,
                                  qos_of(ifc.TF_STATIC))
-        if self.pose_topic:
-            self.create_subscription(POSE_TYPES[self.pose_type], self.pose_topic,
+        if p.pose_topic:
+            self.create_subscription(POSE_TYPES[p.pose_type], p.pose_topic,
                                      self._on_pose, qos_of(ifc.NAV2_POSE))
-        self.create_subscription(Path, self.path_topic, self._on_path, qos_of(ifc.NAV2_PLAN))
+        self.create_subscription(Path, p.path_topic, self._on_path, qos_of(ifc.NAV2_PLAN))
         self.create_service(CheckPath, ifc.CHECK_PATH.name, self._on_service,
                             qos_profile=qos_of(ifc.CHECK_PATH))
-        self.get_logger().info(f"checking {self.path_topic} against {self.costmap_topic} "
-                               f"({self.estimator_name}, {self.samples} samples)")
+        self.get_logger().info(f"checking {p.path_topic} against {p.costmap_topic} "
+                               f"({p.model.estimator_name}, {p.model.samples} samples)")
+
+    def _set_params(self, new: PathMonitorParameters) -> None:
+        """A run-time parameter change: the monitor's rules and the threshold apply from
+        the next check on (occupied_threshold and unknown from the next grid on)."""
+        self.params = new
+        self.monitor.settings, self.monitor.threshold = new.monitor, float(new.model.threshold)
+
+    def _invalid(self, reason: str) -> PathCheck:
+        m = self.params.model
+        return PathCheck(cv.invalid_result(reason, m.threshold, m.estimator_name, m.samples))
 
     # ------------------------------------------------------------------ inputs
     def _on_grid(self, msg: OccupancyGrid) -> None:
@@ -156,24 +179,20 @@ class PathMonitorNode(Node):
         try:
             return self._check_unguarded(msg)
         except Exception as exc:  # the node keeps running whatever the input does
-            return self.checks, PathCheck(cv.invalid_result(
-                f"internal error: {type(exc).__name__}: {exc}", self.threshold,
-                self.estimator_name, self.samples))
+            return self.checks, self._invalid(f"internal error: {type(exc).__name__}: {exc}")
 
     def _check_unguarded(self, msg: Path) -> tuple[int, PathCheck]:
         self.checks += 1
-        self.monitor.threshold = float(self.threshold)      # may change at run time
-        if self.pose_topic and self.pose is None:
-            why = self.pose_problem or f"no localisation estimate on {self.pose_topic} yet"
-            return self.checks, PathCheck(cv.invalid_result(why, self.threshold,
-                                                            self.estimator_name, self.samples))
+        topic = self.params.pose_topic
+        if topic and self.pose is None:
+            return self.checks, self._invalid(
+                self.pose_problem or f"no localisation estimate on {topic} yet")
         try:
             poses = np.array([[p.pose.position.x, p.pose.position.y,
                                quaternion_yaw(p.pose.orientation)] for p in msg.poses],
                              dtype=float).reshape(-1, 3)
         except ConfigError as exc:
-            return self.checks, PathCheck(cv.invalid_result(
-                f"path pose: {exc}", self.threshold, self.estimator_name, self.samples))
+            return self.checks, self._invalid(f"path pose: {exc}")
         stamps = np.array([p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec
                            for p in msg.poses], dtype=float)
         est, unc, frame = self.pose if self.pose is not None else (None, None, None)
@@ -222,11 +241,12 @@ class PathMonitorNode(Node):
         markers = [views.clear_marker(), *views.reference_markers(
             views.positions_3d(ref.states[:, :2]), ref.steps_per_segment,
             {s.index: s.safe for s in r.segments})]
-        if self.marker_samples > 0 and r.valid and check.scenario is not None:
+        mk = self.params.markers
+        if mk.marker_samples > 0 and r.valid and check.scenario is not None:
             try:
                 markers.append(views.reachable_set(check.scenario, self.flow,
-                                                   self.marker_samples, self.marker_stride,
-                                                   self.seed))
+                                                   mk.marker_samples, mk.marker_stride,
+                                                   self.params.model.seed))
             except Exception as exc:  # markers are best effort
                 self.get_logger().debug(f"no reachable-set markers: {exc}")
         self.pub_markers.publish(views.marker_array_cdr(
@@ -238,8 +258,8 @@ class PathMonitorNode(Node):
                 "grid": (f"{g.occupied.shape[1]}x{g.occupied.shape[0]} at {g.resolution:g} m "
                          f"in {g.frame_id}") if g is not None else self.monitor.grid_problem,
                 "pose": "none" if self.pose is None else "ok",
-                "threshold": self.threshold,
-                "start_tolerance": self.settings.start_tolerance,
+                "threshold": self.params.model.threshold,
+                "start_tolerance": self.params.monitor.start_tolerance,
                 "transforms": len(self.frames)}
 
 

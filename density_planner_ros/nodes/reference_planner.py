@@ -26,6 +26,7 @@ frame than ``frame_id`` (empty = ``frame_id``) or stale / from the future (``max
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
@@ -33,63 +34,76 @@ from rclpy.node import Node
 from density_planner_msgs.msg import ReferenceTrajectory, Scenario, SimEvent
 from density_planner_msgs.srv import PlanReference
 from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.core.model.settings import (RobotSettings, diagnostics_setting,
+                                                     future_tolerance_setting, max_age_setting,
+                                                     nested, setting, validate_settings)
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.world.demo_worlds import World
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (Health, declare, declare_diagnostics_period,
-                                              declare_freshness, declare_system,
-                                              follow_parameters, publisher, qos_of, run_node,
-                                              subscription)
+from density_planner_ros.nodes.common import (Health, declare_settings, follow_settings,
+                                              publisher, qos_of, run_node, subscription)
 from nav_msgs.msg import Odometry
+
+
+@dataclass(frozen=True)
+class ReferencePlannerParameters:
+    """Every parameter of the reference planner: the NLP's shape, goal region, margin and
+    solver budget (core/planning/nlp_planner.py PlannerSettings per solve), when it plans
+    on its own, the frame and freshness rule of its inputs."""
+
+    robot: RobotSettings = nested(RobotSettings, "the robot")
+    segments: int = setting(8, "Segments of a plan when a request asks for 0",
+                            range=(1, 1000))
+    max_segments: int = setting(100, "Longest plan a request may ask for [segments]; more "
+                                "are refused at once", range=(1, 1000))
+    steps_per_segment: int = setting(50, "Euler steps per segment (at most the network "
+                                     "horizon)", range=(1, 50), read_only=True)
+    goal_tolerance_scale: float = setting(0.5, "NLP goal radius = this x the scenario's "
+                                          "goal_tolerance (requests with goal_tolerance 0)",
+                                          range=(0.01, 1.0))
+    goal_tolerance: float = setting(0.15, "NLP goal radius [m] before any scenario is known",
+                                    range=(1e-3, 100.0))
+    inflate: float = setting(0.1, "Safety margin added to every obstacle radius in the NLP "
+                             "[m]; the density check decides whether the plan is safe (the "
+                             "replanner's re-plans add its replan_inflate)", range=(0.0, 10.0))
+    effort_weight: float = setting(1e-3, "Weight of sum ||u_j||^2 in the NLP objective",
+                                   range=(0.0, 1e6), read_only=True)
+    max_iter: int = setting(300, "ipopt iteration limit", range=(1, 100000), read_only=True)
+    max_cpu_time: float = setting(10.0, "ipopt CPU time limit per solve [s]",
+                                  range=(0.01, 3600.0), read_only=True)
+    plan_on_scenario: bool = setting(True, "Plan and publish /reference_trajectory when a "
+                                     "new /scenario arrives")
+    replan_period: float = setting(0.0, "Plan from the latest estimate and publish this "
+                                   "often [s]; 0 = off", range=(0.0, 3600.0), read_only=True)
+    publish_service_plans: bool = setting(False, "Also publish every /plan_reference result "
+                                          "on /reference_trajectory")
+    hold_wait: float = setting(1.0, "With plan_on_scenario: wait at most this long after a "
+                               "new /scenario for the simulator's hold (its estimate and "
+                               "estimate_id) before planning from the latest state estimate "
+                               "[s]", range=(0.0, 60.0))
+    frame_id: str = setting("map", "Frame of the published plans; the scenario, the "
+                            "estimates and the events must be in it (an empty frame_id "
+                            "counts as this one)")
+    max_age: float = max_age_setting()
+    future_tolerance: float = future_tolerance_setting()
+    diagnostics_period: float = diagnostics_setting()
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (config/nodes/reference_planner.yaml: tools/node_params.py)
+PARAMETERS = ReferencePlannerParameters
 
 
 class ReferencePlannerNode(Node):
     def __init__(self) -> None:
         super().__init__("reference_planner")
-        self.system_name = declare_system(self)
-        self.segments = declare(self, "segments", 8, "Segments of a plan when a request "
-                                "asks for 0", low=1, high=1000)
-        self.max_segments = declare(self, "max_segments", 100, "Longest plan a request may ask "
-                                    "for [segments]; more are refused at once", low=1,
-                                    high=1000)
-        self.steps = declare(self, "steps_per_segment", 50, "Euler steps per segment (at most "
-                             "the network horizon)", low=1, high=50, read_only=True)
-        self.goal_tolerance_scale = declare(self, "goal_tolerance_scale", 0.5, "NLP goal "
-                                            "radius = this x the scenario's goal_tolerance "
-                                            "(requests with goal_tolerance 0)", low=0.01,
-                                            high=1.0)
-        self.default_tolerance = declare(self, "goal_tolerance", 0.15, "NLP goal radius [m] "
-                                         "before any scenario is known", low=1e-3, high=100.0)
-        self.inflate = declare(self, "inflate", 0.1, "Safety margin added to every obstacle "
-                               "radius in the NLP [m]; the density check decides whether "
-                               "the plan is safe (the replanner's re-plans add its "
-                               "replan_inflate)", low=0.0, high=10.0)
-        self.effort_weight = declare(self, "effort_weight", 1e-3, "Weight of sum ||u_j||^2 in "
-                                     "the NLP objective", low=0.0, high=1e6, read_only=True)
-        self.max_iter = declare(self, "max_iter", 300, "ipopt iteration limit", low=1,
-                                high=100000, read_only=True)
-        self.max_cpu_time = declare(self, "max_cpu_time", 10.0, "ipopt CPU time limit per "
-                                    "solve [s]", low=0.01, high=3600.0, read_only=True)
-        self.plan_on_scenario = declare(self, "plan_on_scenario", True, "Plan and publish "
-                                        "/reference_trajectory when a new /scenario arrives")
-        self.replan_period = declare(self, "replan_period", 0.0, "Plan from the latest "
-                                     "estimate and publish this often [s]; 0 = off", low=0.0,
-                                     high=3600.0, read_only=True)
-        self.publish_service_plans = declare(self, "publish_service_plans", False, "Also "
-                                             "publish every /plan_reference result on "
-                                             "/reference_trajectory")
-        self.hold_wait = declare(self, "hold_wait", 1.0, "With plan_on_scenario: wait at most "
-                                 "this long after a new /scenario for the simulator's hold "
-                                 "(its estimate and estimate_id) before planning from the "
-                                 "latest state estimate [s]", low=0.0, high=60.0)
-        self.frame_id = declare(self, "frame_id", "map", "Frame of the published plans; the "
-                                "scenario, the estimates and the events must be in it (an "
-                                "empty frame_id counts as this one)")
-        declare_freshness(self)
-        self.diagnostics_period = declare_diagnostics_period(self)
-        follow_parameters(self, {"goal_tolerance": "default_tolerance"})
+        self.params = declare_settings(self, ReferencePlannerParameters())
+        self.system_name = self.params.robot.name
+        follow_settings(self, lambda: self.params, self._set_params)
 
         self.config = load_system_config(self.system_name)
         self.system_name = self.config.system
@@ -101,7 +115,7 @@ class ReferencePlannerNode(Node):
         self.hold: tuple[int, np.ndarray] | None = None   # (estimate_id, state) while holding
         self.want_plan_since: float | None = None          # a new scenario waits for its hold
         self.plan_id = 0
-        self.health = Health(self, "planning", self.diagnostics_period,
+        self.health = Health(self, "planning", self.params.diagnostics_period,
                              values=self._diagnostic_values)
         self.pub = publisher(self, ifc.REFERENCE_TRAJECTORY)
         self.pub_path = publisher(self, ifc.REFERENCE_PATH)
@@ -111,10 +125,14 @@ class ReferencePlannerNode(Node):
         self.create_service(PlanReference, ifc.PLAN_REFERENCE.name, self._on_request,
                             qos_profile=qos_of(ifc.PLAN_REFERENCE))
         self.create_timer(0.1, self._plan_pending)
-        if self.replan_period > 0:
-            self.create_timer(self.replan_period, self._plan_and_publish)
+        if self.params.replan_period > 0:
+            self.create_timer(self.params.replan_period, self._plan_and_publish)
         self.get_logger().info(f"{self.system_name} reference planner ready "
-                               f"({self.segments} x {self.steps} steps)")
+                               f"({self.params.segments} x {self.params.steps_per_segment} "
+                               f"steps)")
+
+    def _set_params(self, new: ReferencePlannerParameters) -> None:
+        self.params = new
 
     # ------------------------------------------------------------------ core
     def _planner(self, tolerance: float) -> ReferencePlanner:
@@ -123,33 +141,34 @@ class ReferencePlannerNode(Node):
             if len(self._planners) >= 4:
                 self._planners.pop(next(iter(self._planners)))
             self._planners[key] = ReferencePlanner(self.config, PlannerSettings(
-                segments=self.segments, steps_per_segment=self.steps, goal_tolerance=key,
-                effort_weight=self.effort_weight, max_iter=self.max_iter,
-                max_cpu_time=self.max_cpu_time))
+                segments=self.params.segments, steps_per_segment=self.params.steps_per_segment,
+                goal_tolerance=key, effort_weight=self.params.effort_weight,
+                max_iter=self.params.max_iter, max_cpu_time=self.params.max_cpu_time))
         return self._planners[key]
 
     def _tolerance(self, requested: float) -> float:
         if requested > 0:
             return float(requested)
         if self.world is not None:
-            return self.goal_tolerance_scale * self.world.goal_tolerance
-        return self.default_tolerance
+            return self.params.goal_tolerance_scale * self.world.goal_tolerance
+        return self.params.goal_tolerance
 
     def _plan(self, start, goal, obstacles, segments: int, tolerance: float) -> PlanResult:
-        n = int(segments) or self.segments
-        if n > self.max_segments:
-            raise _TooLarge(f"{n} segments exceed max_segments {self.max_segments}")
+        n = int(segments) or self.params.segments
+        if n > self.params.max_segments:
+            raise _TooLarge(f"{n} segments exceed max_segments {self.params.max_segments}")
         result = self._planner(self._tolerance(tolerance)).plan(
-            start, goal, obstacles, segments=n, inflate=self.inflate)
+            start, goal, obstacles, segments=n, inflate=self.params.inflate)
         if result.success:
             self.health.success()
         return result
 
     def _message(self, result: PlanResult, planned_from: int = 0) -> ReferenceTrajectory:
         self.plan_id += 1
-        return cv.trajectory_to_msg(self.config, result.states, result.controls, self.steps,
-                                    self._next_id(), self.get_clock().now().to_msg(),
-                                    self.frame_id, planned_from=planned_from)
+        return cv.trajectory_to_msg(self.config, result.states, result.controls,
+                                    self.params.steps_per_segment, self._next_id(),
+                                    self.get_clock().now().to_msg(), self.params.frame_id,
+                                    planned_from=planned_from)
 
     def _now_s(self) -> float:
         """The node's clock [s]: simulated time with use_sim_time (hold_wait runs on it)."""
@@ -163,7 +182,7 @@ class ReferencePlannerNode(Node):
     def _on_scenario(self, msg: Scenario) -> None:
         """A usable world replaces the current one; an unusable one drops it."""
         try:
-            why = cv.frame_problem({"scenario": msg.header.frame_id}, self.frame_id)
+            why = cv.frame_problem({"scenario": msg.header.frame_id}, self.params.frame_id)
             if why:
                 raise ConfigError(why)
             self.world, self.world_problem = cv.world_from_msg(msg, self.config), None
@@ -173,14 +192,14 @@ class ReferencePlannerNode(Node):
             self.get_logger().error(f"unusable scenario, nothing is planned on the topic until "
                                     f"a usable one arrives: {exc}")
             return
-        if self.plan_on_scenario:
+        if self.params.plan_on_scenario:
             self.want_plan_since = self._now_s()
             self._plan_pending()
 
     def _on_event(self, msg: SimEvent) -> None:
         """Follow the simulator's hold: its estimate is what a reference is planned from."""
         try:
-            ev = cv.sim_event_from_msg(msg, self.config, self.frame_id)
+            ev = cv.sim_event_from_msg(msg, self.config, self.params.frame_id)
         except ConfigError as exc:
             self.health.refused("event", f"/sim_events: {exc}")
             self.get_logger().warning(f"ignoring /sim_events message: {exc}",
@@ -201,19 +220,19 @@ class ReferencePlannerNode(Node):
             return
         if self.want_plan_since <= 0.0:     # the scenario came before the first /clock
             self.want_plan_since = now
-        if self.hold is None and now - self.want_plan_since < self.hold_wait:
+        if self.hold is None and now - self.want_plan_since < self.params.hold_wait:
             return
         self.want_plan_since = None
         self._plan_and_publish()
 
     def _on_estimate(self, msg: Odometry) -> None:
         try:
-            why = cv.frame_problem({"state estimate": msg.header.frame_id}, self.frame_id)
+            why = cv.frame_problem({"state estimate": msg.header.frame_id}, self.params.frame_id)
             if why:
                 raise _Refused("frame", why)
             why = cv.stamp_problem("state estimate", msg.header.stamp,
-                                   self.get_clock().now().nanoseconds, self.max_age,
-                                   self.future_tolerance)
+                                   self.get_clock().now().nanoseconds, self.params.max_age,
+                                   self.params.future_tolerance)
             if why:
                 raise _Refused("stale", why)
             self.estimate = cv.state_from_odometry(msg, self.config)
@@ -226,7 +245,7 @@ class ReferencePlannerNode(Node):
         return {"world": ("unusable" if self.world_problem else
                           "none" if self.world is None else "ok"),
                 "world_problem": self.world_problem or "", "plans_published": self.plan_id,
-                "max_segments": self.max_segments,
+                "max_segments": self.params.max_segments,
                 "estimate_age_s": (None if self.estimate is None else
                                    (self.get_clock().now().nanoseconds
                                     - self.estimate_received_ns) * 1e-9)}
@@ -239,9 +258,9 @@ class ReferencePlannerNode(Node):
             planned_from, start = self.hold
         elif self.estimate is not None:
             age = (self.get_clock().now().nanoseconds - self.estimate_received_ns) * 1e-9
-            if age > self.max_age:
+            if age > self.params.max_age:
                 why = (f"the latest state estimate arrived {age:.3g} s ago (max_age "
-                       f"{self.max_age:g} s): not planned from")
+                       f"{self.params.max_age:g} s): not planned from")
                 self.health.refused("stale", why)
                 self.get_logger().warning(why, throttle_duration_sec=5)
                 return
@@ -287,7 +306,7 @@ class ReferencePlannerNode(Node):
         if not result.success:
             return response                 # the interface: no trajectory on failure
         response.trajectory = self._message(result)
-        if self.publish_service_plans:
+        if self.params.publish_service_plans:
             self._publish(response.trajectory)
         return response
 

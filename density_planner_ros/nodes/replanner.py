@@ -25,10 +25,10 @@ node maps it onto the graph:
   (density_planner_msgs/ReplanStatus, reliable + transient local, depth 20) for every run,
   feasible or not, with the risk of the plan it started from and after the repair.
 
-Parameters: every field of :class:`~density_planner_ros.core.executive.replanner.
-RecedingHorizonSettings` and of its Algorithm 1 settings (``ReplannerSettings``,
-``PerturbationSearch`` as ``search_*``), generated from the dataclasses, plus
-:class:`ReplannerNodeSettings`. Refused inputs (events that are not a valid SimEvent: an
+Parameters: :class:`ReplannerParameters`, i.e. every field of
+:class:`~density_planner_ros.core.executive.replanner.RecedingHorizonSettings` and of its
+Algorithm 1 settings (``ReplannerSettings``, ``PerturbationSearch`` as ``search_*``),
+generated from the dataclasses, plus :class:`ReplannerNodeSettings`. Refused inputs (events that are not a valid SimEvent: an
 unknown constant, a hold without an estimate_id, a non-finite estimate or unusable
 covariance, another frame; estimates older than ``max_age`` or from the future) are
 ignored with a warning and counted on ``/diagnostics``, which also says whether the
@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from rclpy.node import Node
@@ -53,14 +53,14 @@ from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHoriz
                                                        RecedingHorizonSettings, ReferenceInput)
 from density_planner_ros.core.risk import RiskResult
 from density_planner_ros.core.world.scenario import RiskScenario
-from density_planner_ros.core.model.settings import setting
-from density_planner_ros.core.executive.simulator import FUTURE_TOLERANCE_TEXT, MAX_AGE_TEXT
+from density_planner_ros.core.model.settings import (RobotSettings, diagnostics_setting,
+                                                     future_tolerance_setting, max_age_setting,
+                                                     nested, setting, validate_settings)
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (Health, client, declare_diagnostics_period,
-                                              declare_settings, declare_system,
+from density_planner_ros.nodes.common import (Health, client, declare_settings,
                                               follow_settings, log_at, publisher, run_node,
                                               subscription)
 
@@ -77,19 +77,42 @@ class ReplannerNodeSettings:
     frame_id: str = setting("map", "Frame of the published plans; the scenario, events, "
                             "references and risk reports must be in it (an empty frame_id "
                             "counts as this one)")
-    max_age: float = setting(5.0, MAX_AGE_TEXT + " (here: the estimates of /sim_events)",
-                             unit="s", range=(0.001, 1e6))
-    future_tolerance: float = setting(0.5, FUTURE_TOLERANCE_TEXT, unit="s",
-                                      range=(0.0, 3600.0))
+    max_age: float = max_age_setting("here: the estimates of /sim_events")
+    future_tolerance: float = future_tolerance_setting()
+
+
+def _node_horizon() -> RecedingHorizonSettings:
+    """The executive's settings as the node runs them: its re-plans after a repair add
+    0.3 m to the obstacles (0.4 m with the reference planner's ``inflate`` 0.1), so that a
+    remainder planned to graze an obstacle is not unsafe again at the next check."""
+    s = RecedingHorizonSettings()
+    return replace(s, algorithm=replace(s.algorithm, replan_inflate=0.3))
+
+
+@dataclass(frozen=True)
+class ReplannerParameters:
+    """Every parameter of the replanner: the robot, the node's own, the executive's
+    (receding horizon and Algorithm 1)."""
+
+    robot: RobotSettings = nested(RobotSettings, "the robot")
+    node: ReplannerNodeSettings = nested(ReplannerNodeSettings, "the node's own")
+    horizon: RecedingHorizonSettings = nested(_node_horizon, "the executive's")
+    diagnostics_period: float = diagnostics_setting()
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (config/nodes/replanner.yaml: tools/node_params.py)
+PARAMETERS = ReplannerParameters
 
 
 class ReplannerNode(Node):
     def __init__(self) -> None:
         super().__init__("replanner")
-        self.system_name = declare_system(self)
-        self.node_settings = declare_settings(self, ReplannerNodeSettings())
-        settings = declare_settings(self, RecedingHorizonSettings())
-        self.diagnostics_period = declare_diagnostics_period(self)
+        params = declare_settings(self, ReplannerParameters())
+        self.system_name, self.node_settings = params.robot.name, params.node
+        settings = params.horizon
         self.config = load_system_config(self.system_name)
         self.system_name = self.config.system
         self.tracker = TrackingSystem(self.config)
@@ -104,9 +127,10 @@ class ReplannerNode(Node):
                                          self._emit, clock=self._now_s,
                                          should_stop=self._stopping, log=self._log,
                                          on_refused=self._refused)
-        follow_settings(self, lambda: self.node_settings, self._set_node_settings)
-        follow_settings(self, lambda: self.executive.settings, self._set_settings)
-        self.health = Health(self, "algorithm 1", self.diagnostics_period,
+        follow_settings(self, lambda: replace(params, node=self.node_settings,
+                                              horizon=self.executive.settings),
+                        self._set_params)
+        self.health = Health(self, "algorithm 1", params.diagnostics_period,
                              values=self._diagnostic_values,
                              worker=lambda: self.worker.is_alive(),
                              queue=self.executive.pending_jobs)
@@ -132,11 +156,8 @@ class ReplannerNode(Node):
         self.worker.join(timeout=10.0)
 
     # ------------------------------------------------------------------ parameters
-    def _set_node_settings(self, new: ReplannerNodeSettings) -> None:
-        self.node_settings = new
-
-    def _set_settings(self, new: RecedingHorizonSettings) -> None:
-        self.executive.settings = new
+    def _set_params(self, new: ReplannerParameters) -> None:
+        self.node_settings, self.executive.settings = new.node, new.horizon
 
     @property
     def frame_id(self) -> str:

@@ -32,12 +32,14 @@ A managed (lifecycle) node, as Nav2's servers are; the bringup's lifecycle_manag
   RSS.
 
 What every check refuses (valid = false, safe = false, a one-line reason; the node keeps
-running): malformed input; states that are not the Euler rollout of the controls (every
-coordinate, the heading modulo 2 pi); a check that needs the node's world while the latest
-/scenario was unusable (NaN, too many obstacles, another system or frame: the previous
-obstacles are dropped, not kept); inputs whose frame_id is not ``frame_id`` (empty =
-``frame_id``); a plan that starts off its estimate; more than ``max_pairs`` segments x
-obstacles; stale or future stamps (``max_age``, ``future_tolerance``). ``/estimate_risk``
+running): malformed input (a message that cannot be read; the rest is checked by
+:class:`~density_planner_ros.core.executive.risk_estimator.RiskChecker`, no ROS there, its
+module doc lists the rules in order); states that are not the Euler rollout of the
+controls; a check that needs the node's world while the latest /scenario was unusable
+(NaN, too many obstacles, another system or frame: the previous obstacles are dropped, not
+kept); inputs whose frame_id is not ``frame_id`` (empty = ``frame_id``); a plan that
+starts off its estimate; more than ``max_pairs`` segments x obstacles; stale or future
+stamps (``max_age``, ``future_tolerance``). ``/estimate_risk``
 keeps ``service_queue_depth`` requests: the node takes every waiting request off the DDS
 queue between two checks and answers them in turn (roughly in arrival order), answering a
 request at once as busy when that many already wait.
@@ -47,11 +49,10 @@ warmed the model).
 """
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
+from dataclasses import dataclass
 
-import numpy as np
 from rclpy.guard_condition import GuardCondition
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
@@ -61,79 +62,71 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
 from density_planner_msgs.srv import EstimateRisk
-from density_planner_ros.core.executive.certificate import start_problem
+from density_planner_ros.core.executive.risk_estimator import (RiskChecker,
+                                                               RiskEstimatorSettings,
+                                                               StartInput, TrajectoryInput,
+                                                               WorldInput)
 from density_planner_ros.core.model.config import ConfigError, load_system_config
-from density_planner_ros.core.world.geometry import Obstacle
-from density_planner_ros.core.risk import EstimateInvalid, RiskResult
-from density_planner_ros.core.risk.base import check_support
-from density_planner_ros.core.world.scenario import (MAX_SEGMENT_OBSTACLES, RiskScenario,
-                                               build_scenario)
-from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
-from density_planner_ros.core.model.uncertainty import InitialUncertainty
-from density_planner_ros.nodes import conversions as cv
+from density_planner_ros.core.model.settings import (RobotSettings, diagnostics_setting,
+                                                     nested, setting, validate_settings)
+from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.risk.risk_model import RiskModelSettings, make_risk_model
 from density_planner_ros.graph import interfaces as ifc
+from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.risk_model import declare_risk_model, make_risk_model
-from density_planner_ros.nodes.common import (Health, MemoryRelease, declare,
-                                              declare_diagnostics_period,
-                                              declare_freshness, declare_system,
-                                              follow_parameters, publisher, run_node,
+from density_planner_ros.nodes.common import (Health, MemoryRelease, declare_settings,
+                                              follow_settings, publisher, run_node,
                                               subscription, when_clock_starts)
+from density_planner_ros.nodes.views import MarkerSettings
 from nav_msgs.msg import Odometry
+
+
+@dataclass(frozen=True)
+class RiskEstimatorParameters:
+    """Every parameter of the risk estimator: the robot, the flow model and estimator, the
+    checks' rules (the executive's), what is published, the service's queue."""
+
+    robot: RobotSettings = nested(RobotSettings, "the robot")
+    model: RiskModelSettings = nested(RiskModelSettings, "flow model and estimator")
+    report_on_topic: bool = setting(True, "Check every /reference_trajectory and publish "
+                                    "/risk_report")
+    markers: MarkerSettings = nested(MarkerSettings, "the reachable set in /risk_markers")
+    markers_on_service: bool = setting(False, "Also publish /risk_markers for /estimate_risk "
+                                       "requests")
+    check: RiskEstimatorSettings = nested(RiskEstimatorSettings, "what a check accepts")
+    service_queue_depth: int = setting(200, "/estimate_risk requests that may wait (DDS "
+                                       "history depth of the service and the node's own "
+                                       "backlog); beyond it a request is answered at once as "
+                                       "busy", range=(1, 10000), read_only=True)
+    diagnostics_period: float = diagnostics_setting()
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (config/nodes/risk_estimator.yaml: tools/node_params.py)
+PARAMETERS = RiskEstimatorParameters
 
 
 class RiskEstimatorNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("risk_estimator")
-        self.robot = self.system_name = declare_system(self)
-        declare_risk_model(self)
-        self.report_on_topic = declare(self, "report_on_topic", True, "Check every "
-                                       "/reference_trajectory and publish /risk_report")
-        # 150 samples every 5th step: as many points as 300 every 10th, at half the push
-        # (benchmarks/marker_latency.py)
-        self.marker_samples = declare(self, "marker_samples", 150, "Samples drawn in "
-                                      "/risk_markers' reachable set; 0 = no reachable set",
-                                      low=0, high=100000)
-        self.marker_stride = declare(self, "marker_stride", 5, "Draw the reachable set every "
-                                     "this many steps", low=1, high=1000)
-        self.markers_on_service = declare(self, "markers_on_service", False, "Also publish "
-                                          "/risk_markers for /estimate_risk requests")
-        self.max_segments = declare(self, "max_segments", 200, "Longest trajectory accepted "
-                                    "[segments]", low=1, high=1000)
-        self.frame_id = declare(self, "frame_id", "map", "Frame of reports and markers; every "
-                                "input (plan, scenario, state estimate, initial state) must "
-                                "be in it (an empty frame_id counts as this one)")
-        self.max_pairs = declare(self, "max_pairs", 2000, "Most segments x obstacles of one "
-                                 "check (service and topic); more are refused at once with "
-                                 "one line: it bounds the time one check holds the node",
-                                 low=1, high=MAX_SEGMENT_OBSTACLES)
-        self.start_tolerance = declare(self, "start_tolerance", 0.5, "A plan must start within "
-                                       "this distance of the state it is judged from (the "
-                                       "latest /state_estimate; a request's initial_state) [m]",
-                                       low=0.0, high=1e4)
-        self.start_heading_tolerance = declare(self, "start_heading_tolerance", 0.5, "... and "
-                                               "within this heading of it [rad]", low=0.0,
-                                               high=math.pi)
-        self.service_queue_depth = declare(self, "service_queue_depth", 200, "/estimate_risk "
-                                           "requests that may wait (DDS history depth of the "
-                                           "service and the node's own backlog); beyond it a "
-                                           "request is answered at once as busy", low=1,
-                                           high=10000, read_only=True)
-        declare_freshness(self)
-        self.diagnostics_period = declare_diagnostics_period(self)
-        follow_parameters(self)
+        self.params = declare_settings(self, RiskEstimatorParameters())
+        self.robot = self.system_name = self.params.robot.name
+        follow_settings(self, lambda: self.params, self._set_params)
 
         self.lifecycle_state = "unconfigured"
         self.active = False
         self._judging_at_clock_start = False
-        self.config = self.system = self.flow = self.estimator = None
+        self.config = self.flow = None
+        self.checker: RiskChecker | None = None
         self.service = None
         self._entities: list = []       # what on_configure / on_activate create
         self._backlog: deque = deque()
         self._reset_inputs()
         self.stats = _Stats()
         self.memory = MemoryRelease()
-        self.health = Health(self, "risk check", self.diagnostics_period,
+        self.health = Health(self, "risk check", self.params.diagnostics_period,
                              values=self._diagnostic_values, queue=lambda: len(self._backlog),
                              warn=self._slow)
         self.get_logger().info("unconfigured: waiting for configure (lifecycle_manager)")
@@ -146,16 +139,19 @@ class RiskEstimatorNode(LifecycleNode):
         try:
             self.config = load_system_config(self.robot)
             self.system_name = self.config.system
-            self.system = TrackingSystem(self.config)
-            self.flow, self.estimator = make_risk_model(self, self.config)
-            self._warm_up()
+            self.flow, estimator = make_risk_model(self.params.model, self.config)
+            self.checker = RiskChecker(self.config, self.params.check, self.params.model,
+                                       self.flow, estimator, self._now_ns,
+                                       on_refused=self.health.refused)
+            self.checker.warm_up()
         except Exception as exc:  # a bad checkpoint, flow or setting: stay unconfigured
             self._release()
             self.get_logger().error("configure failed, staying unconfigured: " + " ".join(
                 f"{type(exc).__name__}: {exc}".split()))
             return TransitionCallbackReturn.FAILURE
-        self.get_logger().info(f"{self.estimator_name} estimator on the {self.flow_kind} flow "
-                               f"({self.samples} samples) warm in "
+        m = self.params.model
+        self.get_logger().info(f"{m.estimator_name} estimator on the {m.flow} flow "
+                               f"({m.samples} samples) warm in "
                                f"{time.perf_counter() - t0:.2f} s")
         self.pub_report = publisher(self, ifc.RISK_REPORT)
         self.pub_markers = publisher(self, ifc.RISK_MARKERS)
@@ -189,7 +185,7 @@ class RiskEstimatorNode(LifecycleNode):
         if self.service is not None or self.config is None:   # cleaned up meanwhile
             return
         self._backlog_gc = self.create_guard_condition(self._serve_backlog)
-        qos = QoSProfile(depth=self.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
+        qos = QoSProfile(depth=self.params.service_queue_depth, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
@@ -238,156 +234,54 @@ class RiskEstimatorNode(LifecycleNode):
         self._entities = []
         self.service = None
         self._backlog.clear()
-        self.config = self.system = self.flow = self.estimator = None
+        self.config = self.flow = self.checker = None
         self._reset_inputs()
 
     def _reset_inputs(self) -> None:
-        self.obstacles: tuple[Obstacle, ...] | None = None
-        self.scenario_frame = ""
-        self.scenario_problem: str | None = None    # why the latest /scenario is unusable
         self.estimate: Odometry | None = None
         self.estimate_received_ns: int | None = None
         self.reference: ReferenceTrajectory | None = None
         self.reference_received_ns: int | None = None
-        self._last_scenario: RiskScenario | None = None
+
+    def _set_params(self, new: RiskEstimatorParameters) -> None:
+        """A run-time parameter change: the checks' rules and the threshold apply from the
+        next check on."""
+        self.params = new
+        if self.checker is not None:
+            self.checker.settings, self.checker.model = new.check, new.model
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
 
     # ------------------------------------------------------------------ core
-    def _warm_up(self) -> None:
-        """One estimate of a short plan beside an obstacle: loads, traces and caches it all."""
-        cfg = self.config
-        start = np.zeros(cfg.state_dim)
-        u = np.asarray(cfg.control_low) + 0.5 * (np.asarray(cfg.control_high)
-                                                 - np.asarray(cfg.control_low))
-        ref = self.system.reference_rollout(start, u[None], 10)
-        p = cfg.position_dim
-        center = ref[-1, :p].copy()
-        center[1] += 0.25
-        scenario = build_scenario(cfg, start, u[None], 10, [Obstacle(tuple(center), 0.1)],
-                                  threshold=self.threshold)
-        result = self.estimator.estimate(scenario, self.flow)
-        if not result.valid:   # e.g. no calibrated margin: every report would be invalid
-            raise ConfigError(f"the warm-up estimate is invalid: {result.reason}")
-
-    def _estimate(self, msg: ReferenceTrajectory, uncertainty: InitialUncertainty | None,
-                  estimate_pose: np.ndarray | None, obstacles, *,
-                  frames: dict[str, str] | None = None, late=(),
-                  received_ns: int | None = None, pose_name: str = "state estimate"
-                  ) -> RiskResult:
-        """The checks in the order a reason names the first problem: the plan's content,
-        then the world, the size, the frames, the start, the stamps (``late``: (kind,
-        problem) pairs of the caller's inputs), then the estimate itself."""
+    def _plan_input(self, msg: ReferenceTrajectory, received_ns: int | None = None
+                    ) -> TrajectoryInput:
+        """A reference as the checker's input (``problem``: why it cannot be read)."""
+        stamp = cv.stamp_to_ns(msg.header.stamp)
         try:
             states, controls, L = cv.trajectory_from_msg(msg, self.config)
-            if controls.shape[0] > self.max_segments:
-                raise ConfigError(f"{controls.shape[0]} segments exceed max_segments "
-                                  f"{self.max_segments}")
-            if L > self.flow.horizon:
-                raise ConfigError(f"steps_per_segment {L} exceeds the flow horizon "
-                                  f"{self.flow.horizon}")
-            rollout = self.system.reference_rollout(states[0], controls, L)
-            diff = rollout - states
-            diff[:, -1] = wrap_angle(diff[:, -1])           # the heading modulo 2 pi
-            gap = float(np.max(np.abs(diff)))
-            if not gap <= 1e-3:  # also a NaN gap (an overflowing rollout)
-                k, c = np.unravel_index(int(np.nanargmax(np.abs(diff))) if np.any(
-                    np.isfinite(diff)) else 0, diff.shape)
-                what = "heading" if c == diff.shape[1] - 1 else f"coordinate {c}"
-                unit = "rad" if c == diff.shape[1] - 1 else "m"
-                raise ConfigError(f"states are not the Euler rollout of the controls (state "
-                                  f"{k}: {what} off by {gap:.3g} {unit})")
-            if obstacles is None:
-                raise _Refusal("scenario", f"the latest /scenario is unusable: "
-                               f"{self.scenario_problem}" if self.scenario_problem else
-                               "no obstacles: no /scenario received and the request does not "
-                               "carry obstacles")
-            pairs = controls.shape[0] * len(obstacles)
-            if pairs > self.max_pairs:
-                raise _Refusal("size", f"too large a check: {controls.shape[0]} segments x "
-                               f"{len(obstacles)} obstacles = {pairs} segment-obstacle pairs "
-                               f"exceed max_pairs {self.max_pairs}")
-            why = cv.frame_problem({"plan": msg.header.frame_id, **(frames or {})},
-                                   self.frame_id)
-            if why:
-                raise _Refusal("frame", why)
-            mean = None
-            if estimate_pose is not None:
-                why = start_problem("plan", states[0], estimate_pose, self.config.position_dim,
-                                    self.start_tolerance, self.start_heading_tolerance,
-                                    pose_name)
-                if why:
-                    raise _Refusal("start", why)
-                mean = cv.estimate_mean_error(self.config, estimate_pose, states[0])
-            now = self.get_clock().now().nanoseconds
-            late = list(late) + [("stale", cv.stamp_problem(
-                "plan", msg.header.stamp, now, self.max_age, self.future_tolerance,
-                received_ns))]
-            for kind, why in late:
-                if why:
-                    raise _Refusal(kind, why)
-            unc = uncertainty or InitialUncertainty.from_config(self.config)
-            scenario = build_scenario(self.config, states[0], controls, L, list(obstacles),
-                                      initial_std=list(unc.std),
-                                      disturbance_bounds=list(unc.disturbance_bounds),
-                                      initial_mean=None if mean is None else list(mean),
-                                      threshold=self.threshold, horizon=self.flow.horizon)
-            if obstacles:
-                self._check_initial_domain(scenario)
         except ConfigError as exc:
-            kind = getattr(exc, "kind", "input")
-            self.health.refused(kind, str(exc))
-            # a stamp refused for its age says when the check ran, not what the plan holds
-            return cv.invalid_result(str(exc), self.threshold, self.estimator_name,
-                                     self.samples, kind="stale" if kind == "stale" else "input")
-        try:
-            result = self.estimator.estimate(scenario, self.flow)
-        except Exception as exc:  # the node keeps running whatever the estimator does
-            result = cv.invalid_result(f"estimator error: {type(exc).__name__}: {exc}",
-                                       self.threshold, self.estimator_name, self.samples)
-        self._last_scenario = scenario
-        return result
-
-    def _check_initial_domain(self, scenario: RiskScenario) -> None:
-        """Some model must follow every sample of the initial support (mean +- cut x std,
-        the disturbance bounds): the network inside its training box, the robot's closed
-        loop beyond it up to its max_initial_std (core.risk.base.check_support). Checked
-        here too, so that no estimator can skip samples as unknown and call the plan safe
-        (with an obstacle in the world), and the refusal is the input's."""
-        try:
-            check_support(scenario, self.flow, self.estimator.follows_outside)
-        except EstimateInvalid as exc:
-            raise ConfigError(str(exc)) from None
-        why = self.flow.domain_violation(
-            np.zeros((0, scenario.config.error_dim)),
-            np.asarray(scenario.uncertainty.disturbance_bounds, dtype=float)[None],
-            scenario.controls[0])
-        if why:
-            raise ConfigError(why[1])
+            return TrajectoryInput(None, None, 0, msg.header.frame_id, stamp, received_ns,
+                                   problem=str(exc))
+        return TrajectoryInput(states, controls, L, msg.header.frame_id, stamp, received_ns)
 
     def _report(self, result: RiskResult, plan_id: int) -> RiskReport:
         return cv.risk_result_to_msg(result, plan_id, self.get_clock().now().to_msg(),
-                                     self.frame_id)
+                                     self.params.check.frame_id)
 
     # ------------------------------------------------------------------ callbacks
     def _on_scenario(self, msg: Scenario) -> None:
-        """A usable world replaces the obstacles; an unusable one (another system or frame,
-        a bad obstacle, too many) drops them: until a usable one arrives every check that
-        needs the node's world is refused with the reason (never judged on the old world)."""
+        """A usable world replaces the obstacles; an unusable one drops them
+        (:meth:`RiskChecker.set_world`); either way the latest reference is judged again."""
         try:
-            if msg.system != self.system_name:
-                raise ConfigError(f"scenario is for system {msg.system!r}, this node runs "
-                                  f"{self.system_name!r}")
-            why = cv.frame_problem({"scenario": msg.header.frame_id}, self.frame_id)
-            if why:
-                raise ConfigError(why)
-            obstacles = cv.obstacles_from_msg(msg.obstacles, self.config.position_dim)
+            world = WorldInput(msg.system, msg.header.frame_id,
+                               cv.obstacles_from_msg(msg.obstacles, self.config.position_dim))
         except ConfigError as exc:
-            self.obstacles, self.scenario_problem = None, " ".join(str(exc).split())
-            self.health.refused("scenario", f"unusable /scenario: {exc}")
+            world = WorldInput(msg.system, msg.header.frame_id, problem=str(exc))
+        why = self.checker.set_world(world)
+        if why:
             self.get_logger().error(f"unusable scenario, every check on the node's world is "
-                                    f"refused until a usable one arrives: {exc}")
-        else:
-            self.obstacles, self.scenario_problem = obstacles, None
-            self.scenario_frame = msg.header.frame_id
+                                    f"refused until a usable one arrives: {why}")
         if self.reference is not None:      # the world changed: judge the reference again
             self._on_reference(self.reference, self.reference_received_ns)
 
@@ -405,7 +299,7 @@ class RiskEstimatorNode(LifecycleNode):
         self.reference = msg
         self.reference_received_ns = (self.get_clock().now().nanoseconds if received_ns is None
                                       else received_ns)
-        if not self.report_on_topic or not self.active:
+        if not self.params.report_on_topic or not self.active:
             return
         if self.get_clock().now().nanoseconds == 0:
             # use_sim_time and no /clock processed yet (e.g. right after the model load):
@@ -414,29 +308,22 @@ class RiskEstimatorNode(LifecycleNode):
                 self._judging_at_clock_start = True
                 when_clock_starts(self, self._judge_latest)
             return
-        unc, pose, frames, late = None, None, {}, []
+        start = None
         if self.estimate is not None:
             try:
-                pose = cv.state_from_odometry(self.estimate, self.config)  # a finite pose too
-                unc = cv.uncertainty_from_odometry(self.estimate, self.config)
+                start = StartInput(cv.state_from_odometry(self.estimate, self.config),
+                                   cv.uncertainty_from_odometry(self.estimate, self.config),
+                                   "state estimate", "state estimate",
+                                   self.estimate.header.frame_id,
+                                   cv.stamp_to_ns(self.estimate.header.stamp),
+                                   self.estimate_received_ns)
             except ConfigError as exc:
-                self.health.refused("input", f"state estimate: {exc}")
-                result = cv.invalid_result(f"state estimate: {exc}", self.threshold,
-                                           self.estimator_name, self.samples)
-                report = self._report(result, msg.plan_id)
+                report = self._report(self.checker.refuse("input", f"state estimate: {exc}"),
+                                      msg.plan_id)
                 self.pub_report.publish(report)
                 self._log(report, "topic")
                 return
-            frames["state estimate"] = self.estimate.header.frame_id
-            late.append(("stale", cv.stamp_problem(
-                "state estimate", self.estimate.header.stamp,
-                self.get_clock().now().nanoseconds, self.max_age, self.future_tolerance,
-                self.estimate_received_ns)))
-        if self.obstacles is not None:
-            frames["scenario"] = self.scenario_frame
-        self._last_scenario = None
-        result = self._estimate(msg, unc, pose, self.obstacles, frames=frames, late=late,
-                                received_ns=self.reference_received_ns)
+        result = self.checker.check(self._plan_input(msg, self.reference_received_ns), start)
         report = self._report(result, msg.plan_id)
         self.pub_report.publish(report)
         self._log(report, "topic")
@@ -465,19 +352,21 @@ class RiskEstimatorNode(LifecycleNode):
         st = self.stats
         lat = sorted(st.latencies)
         median = lat[len(lat) // 2] if lat else None
-        model = getattr(getattr(self.flow, "model", None), "sha256", "") or self.flow_kind
+        m, checker = self.params.model, self.checker
+        model = getattr(getattr(self.flow, "model", None), "sha256", "") or m.flow
+        problem = checker.world_problem if checker is not None else None
         return {"lifecycle_state": self.lifecycle_state, "system": self.system_name,
-                "flow": self.flow_kind,
-                "estimator": self.estimator_name, "samples": self.samples,
+                "flow": m.flow,
+                "estimator": m.estimator_name, "samples": m.samples,
                 "model": model, "references_received": st.n_received,
                 "references_processed": st.n_processed, "references_skipped": st.n_skipped,
                 "service_requests": st.n_service, "invalid_reports": st.n_invalid,
-                "service_queue_depth": self.service_queue_depth,
+                "service_queue_depth": self.params.service_queue_depth,
                 "service_backlog": len(self._backlog), "service_backlog_max": st.backlog_max,
-                "max_pairs": self.max_pairs,
-                "world": ("unusable" if self.scenario_problem else
-                          "none" if self.obstacles is None else "ok"),
-                "world_problem": self.scenario_problem or "",
+                "max_pairs": self.params.check.max_pairs,
+                "world": ("unusable" if problem else
+                          "none" if checker is None or checker.world is None else "ok"),
+                "world_problem": problem or "",
                 "latency_last_s": st.last_latency, "latency_median_s": median,
                 "latency_max_s": lat[-1] if lat else None,
                 "plan_age_last_s": st.last_age, "plan_age_max_s": st.max_age}
@@ -505,14 +394,13 @@ class RiskEstimatorNode(LifecycleNode):
             request, header = taken if taken is not None else (None, None)
             if header is None or request is None:
                 break
-            if len(self._backlog) >= self.service_queue_depth:
+            depth = self.params.service_queue_depth
+            if len(self._backlog) >= depth:
                 reason = (f"busy: {len(self._backlog)} requests are waiting "
-                          f"(service_queue_depth {self.service_queue_depth}); try again")
-                self.health.refused("busy", reason)
+                          f"(service_queue_depth {depth}); try again")
                 response = EstimateRisk.Response()
-                response.report = self._report(cv.invalid_result(
-                    reason, self.threshold, self.estimator_name, self.samples),
-                    request.trajectory.plan_id)
+                response.report = self._report(self.checker.refuse("busy", reason),
+                                               request.trajectory.plan_id)
                 self._log(response.report, "service")
                 self._send(response, header)
                 continue
@@ -542,40 +430,29 @@ class RiskEstimatorNode(LifecycleNode):
         if not self.active:
             why = (f"{self.get_fully_qualified_name()} is not active (lifecycle state "
                    f"{self.lifecycle_state}): the plan was not checked")
-            self.health.refused("inactive", why)
-            response.report = self._report(cv.invalid_result(
-                why, self.threshold, self.estimator_name, self.samples),
-                request.trajectory.plan_id)
+            response.report = self._report(self.checker.refuse("inactive", why),
+                                           request.trajectory.plan_id)
             self._log(response.report, "service")
             return response
-        unc, pose, frames, late = None, None, {}, []
+        start, obstacles = None, None       # the initial state's default, the node's world
         try:
             if request.use_obstacles:
                 obstacles = cv.obstacles_from_msg(request.obstacles, self.config.position_dim)
-            else:
-                obstacles = self.obstacles
-                if obstacles is not None:
-                    frames["scenario"] = self.scenario_frame
             if request.use_initial_state:
-                pose = cv.state_from_odometry(request.initial_state, self.config)
-                unc = cv.uncertainty_from_odometry(request.initial_state, self.config)
-                frames["initial state"] = request.initial_state.header.frame_id
-                late.append(("stale", cv.stamp_problem(
-                    "initial state", request.initial_state.header.stamp,
-                    self.get_clock().now().nanoseconds, self.max_age, self.future_tolerance)))
+                init = request.initial_state
+                start = StartInput(cv.state_from_odometry(init, self.config),
+                                   cv.uncertainty_from_odometry(init, self.config),
+                                   "initial state", "request's initial state",
+                                   init.header.frame_id, cv.stamp_to_ns(init.header.stamp))
         except ConfigError as exc:
-            self.health.refused("input", f"invalid request: {exc}")
-            result = cv.invalid_result(f"invalid request: {exc}", self.threshold,
-                                       self.estimator_name, self.samples)
-            response.report = self._report(result, request.trajectory.plan_id)
+            response.report = self._report(self.checker.refuse(
+                "input", f"invalid request: {exc}"), request.trajectory.plan_id)
             self._log(response.report, "service")
             return response
-        self._last_scenario = None
-        result = self._estimate(request.trajectory, unc, pose, obstacles, frames=frames,
-                                late=late, pose_name="request's initial state")
+        result = self.checker.check(self._plan_input(request.trajectory), start, obstacles)
         response.report = self._report(result, request.trajectory.plan_id)
         self._log(response.report, "service")
-        if self.markers_on_service:
+        if self.params.markers_on_service:
             self._markers(request.trajectory, result)
         self.memory.after_work()
         return response
@@ -599,7 +476,8 @@ class RiskEstimatorNode(LifecycleNode):
         """risk_markers (latched) for the plan just checked, serialized by nodes/views.py
         (its module doc: what is drawn, and why straight to CDR)."""
         hover = self.config.state_dim == 4
-        markers = [views.clear_marker(), *views.obstacle_markers(self.obstacles or (), hover)]
+        markers = [views.clear_marker(), *views.obstacle_markers(self.checker.world or (),
+                                                                 hover)]
         try:
             states, _, L = cv.trajectory_from_msg(msg, self.config)
         except ConfigError:
@@ -608,24 +486,16 @@ class RiskEstimatorNode(LifecycleNode):
             p = self.config.position_dim
             markers += views.reference_markers(views.positions_3d(states[:, :p]), L,
                                                {s.index: s.safe for s in result.segments})
-            scenario = self._last_scenario
-            if self.marker_samples > 0 and scenario is not None and result.valid:
+            scenario, mk = self.checker.last_scenario, self.params.markers
+            if mk.marker_samples > 0 and scenario is not None and result.valid:
                 try:
-                    markers.append(views.reachable_set(scenario, self.flow,
-                                                       self.marker_samples,
-                                                       self.marker_stride, self.seed))
+                    markers.append(views.reachable_set(scenario, self.flow, mk.marker_samples,
+                                                       mk.marker_stride,
+                                                       self.params.model.seed))
                 except Exception as exc:  # markers are best effort
                     self.get_logger().debug(f"no reachable-set markers: {exc}")
         self.pub_markers.publish(views.marker_array_cdr(
-            markers, self.frame_id, self.get_clock().now().nanoseconds))
-
-
-class _Refusal(ConfigError):
-    """A refused check, with its /diagnostics kind (common.REFUSAL_KINDS)."""
-
-    def __init__(self, kind: str, reason: str) -> None:
-        super().__init__(reason)
-        self.kind = kind
+            markers, self.params.check.frame_id, self.get_clock().now().nanoseconds))
 
 
 class _Stats:

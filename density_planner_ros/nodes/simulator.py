@@ -28,9 +28,9 @@ the graph:
   with every state publication (``publish_rate``): the state estimate, where the robot
   believes it is. ``/odom`` is the true state (the simulator's ground truth) in frame
   ``odom`` with child ``base_link``; read it in ``map`` through ``map -> odom``;
-* declares its parameters from :class:`~density_planner_ros.core.executive.simulator.
-  SimulatorSettings` (and :class:`SimulatorNodeSettings` for what only the node uses),
-  and publishes ``/diagnostics`` every ``diagnostics_period``: mode, hold, plan, pending
+* declares its parameters from :class:`SimulatorParameters` (the session's
+  :class:`~density_planner_ros.core.executive.simulator.SimulatorSettings` and
+  :class:`SimulatorNodeSettings` for what only the node uses), and publishes ``/diagnostics`` every ``diagnostics_period``: mode, hold, plan, pending
   plan, plans accepted (successes) and refused by reason.
 
 Nothing malformed stops the node: a plan message that cannot be read is refused with its
@@ -39,7 +39,7 @@ one-line reason (``plan_rejected``), a report that cannot be read certifies noth
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -51,15 +51,14 @@ from rclpy.node import Node
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import SimEventData
-from density_planner_ros.core.model.settings import setting
+from density_planner_ros.core.model.settings import (RobotSettings, diagnostics_setting,
+                                                     nested, setting, validate_settings)
 from density_planner_ros.core.executive.simulator import (PlanInput, SimSession, SimulatorSettings,
                                                           StateOut, StepClock)
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
-from density_planner_ros.nodes.common import (Health, declare_diagnostics_period,
-                                              declare_settings, declare_system,
-                                              follow_settings, log_at, publisher, run_node,
+from density_planner_ros.nodes.common import (Health, declare_settings, follow_settings, log_at, publisher, run_node,
                                               subscription)
 
 
@@ -78,13 +77,29 @@ class SimulatorNodeSettings:
                                  "TF (map -> odom is the identity on /tf_static)")
 
 
+@dataclass(frozen=True)
+class SimulatorParameters:
+    """Every parameter of the simulator: the robot, the node's own, the session's."""
+
+    robot: RobotSettings = nested(RobotSettings, "the robot")
+    node: SimulatorNodeSettings = nested(SimulatorNodeSettings, "the node's own")
+    session: SimulatorSettings = nested(SimulatorSettings, "the session's")
+    diagnostics_period: float = diagnostics_setting()
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
+
+
+#: the node's parameters (config/nodes/simulator.yaml: tools/node_params.py)
+PARAMETERS = SimulatorParameters
+
+
 class Simulator(Node):
     def __init__(self) -> None:
         super().__init__("simulator")
-        self.system_name = declare_system(self)
-        self.node_settings = declare_settings(self, SimulatorNodeSettings())
-        settings = declare_settings(self, SimulatorSettings())
-        self.diagnostics_period = declare_diagnostics_period(self)
+        params = declare_settings(self, SimulatorParameters())
+        self.system_name, self.node_settings = params.robot.name, params.node
+        settings = params.session
 
         self.config = load_system_config(self.system_name)
         path = self.node_settings.world or default_world_path(self.system_name)
@@ -102,13 +117,13 @@ class Simulator(Node):
         self.pub_odom = publisher(self, ifc.ODOM)
         self.pub_estimate = publisher(self, ifc.STATE_ESTIMATE)
         self.pub_events = publisher(self, ifc.SIM_EVENTS)
-        self.health = Health(self, "execution", self.diagnostics_period,
+        self.health = Health(self, "execution", params.diagnostics_period,
                              values=lambda: self.session.diagnostics(),
                              queue=lambda: 0 if self.session.pending is None else 1)
         self.session = SimSession(self.config, self.world, settings, self._now_ns, self._emit,
                                   log=self._log, on_refused=self.health.refused)
-        follow_settings(self, lambda: self.node_settings, self._set_node_settings)
-        follow_settings(self, lambda: self.session.settings, self._set_settings)
+        follow_settings(self, lambda: replace(params, node=self.node_settings,
+                                              session=self.session.settings), self._set_params)
         subscription(self, ifc.SAFE_TRAJECTORY, self._on_plan)
         subscription(self, ifc.SAFE_RISK_REPORT, self._on_report)
 
@@ -130,11 +145,8 @@ class Simulator(Node):
             f"{s.disturbance.round(4).tolist()}")
 
     # ------------------------------------------------------------------ parameters
-    def _set_node_settings(self, new: SimulatorNodeSettings) -> None:
-        self.node_settings = new
-
-    def _set_settings(self, new: SimulatorSettings) -> None:
-        self.session.settings = new
+    def _set_params(self, new: SimulatorParameters) -> None:
+        self.node_settings, self.session.settings = new.node, new.session
 
     # ------------------------------------------------------------------ inputs
     def _on_plan(self, msg: ReferenceTrajectory) -> None:

@@ -27,6 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from density_planner_ros.core.model.settings import setting, validate_settings
 from density_planner_ros.core.world.geometry import Obstacle
 
 #: visualization_msgs/Marker constants used here (the message's own values)
@@ -38,6 +39,21 @@ SAFE_RGBA = (0.1, 0.8, 0.1, 1.0)
 UNSAFE_RGBA = (0.9, 0.1, 0.1, 1.0)
 UNKNOWN_RGBA = (0.2, 0.3, 0.9, 1.0)
 OBSTACLE_RGBA = (0.4, 0.4, 0.4, 0.8)
+
+
+@dataclass(frozen=True)
+class MarkerSettings:
+    """How much of the reachable set the markers of a check draw (risk_estimator's
+    /risk_markers, path_monitor's path_risk/markers): 150 samples every 5th step are as
+    many points as 300 every 10th, at half the push (benchmarks/marker_latency.py)."""
+
+    marker_samples: int = setting(150, "Samples drawn in the markers' reachable set; 0 = no "
+                                  "reachable set", range=(0, 100000))
+    marker_stride: int = setting(5, "Draw the reachable set every this many steps",
+                                 range=(1, 1000))
+
+    def __post_init__(self) -> None:
+        validate_settings(self)
 
 
 class _Cdr:

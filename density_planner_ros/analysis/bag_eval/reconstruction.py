@@ -12,6 +12,7 @@ from density_planner_ros.analysis.bag_eval.reading import (BagContents, latest_b
                                                            stamp_ns, trajectory_arrays)
 from density_planner_ros.core.executive.odometry import odometry_uncertainty
 from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES, DEFAULT_THRESHOLD
 from density_planner_ros.core.model.systems import TrackingSystem, same_state
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
@@ -107,8 +108,9 @@ class Recomputer:
             estimator=self.estimator or on_est or "importance",
             flow=self.flow or on_flow or "network",
             samples=int(self.samples or (rep.samples if rep is not None and rep.samples
-                                         else 1000)),
-            threshold=float(rep.threshold) if rep is not None and rep.threshold > 0 else 1e-4,
+                                         else DEFAULT_SAMPLES)),
+            threshold=(float(rep.threshold) if rep is not None and rep.threshold > 0
+                       else DEFAULT_THRESHOLD),
             uncertainty=InitialUncertainty.from_config(config),
             states=np.zeros((0, config.state_dim)))
         try:

@@ -9,6 +9,8 @@ import numpy as np
 
 from density_planner_ros.analysis.figures import save_figure
 from density_planner_ros.analysis.bag_eval.comparison import BagEvaluation
+from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
+
 
 def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
     """The run with the obstacles and the plans coloured by risk, and the risk over time."""
@@ -26,7 +28,8 @@ def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
     risks = [p.risk for p in ev.plans if p.valid and p.risk is not None]
     pos_r = [r for r in risks if r > 0]
     lo = min(pos_r) if pos_r else 1e-8
-    hi = max(max(pos_r, default=1e-4), max((p.threshold for p in ev.plans), default=1e-4))
+    hi = max(max(pos_r, default=DEFAULT_THRESHOLD),
+             max((p.threshold for p in ev.plans), default=DEFAULT_THRESHOLD))
     norm = LogNorm(vmin=min(lo, hi / 10), vmax=hi)
     cmap = plt.get_cmap("plasma")
     for ax, (a, b, la, lb) in zip(axes[:len(views)], views):

@@ -13,6 +13,7 @@ from typing import Any, Mapping, Sequence
 from density_planner_ros.core.model.config import (ConfigError, SystemConfig, load_system_config,
                                                    read_yaml_file, validated_vector)
 from density_planner_ros.core.planning.replan_settings import BUDGETS, PerturbationSearch
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES, DEFAULT_THRESHOLD
 from density_planner_ros.core.risk import DEFAULT_ESTIMATOR, ESTIMATORS
 from density_planner_ros.resources import share_path
 
@@ -139,10 +140,10 @@ class EvaluationSettings:
     max_attempts: int = 200
     rollouts: int = 100_000
     methods: tuple[str, ...] = METHODS
-    threshold: float = 1e-4
+    threshold: float = DEFAULT_THRESHOLD
     budget: str = "total"
     estimator: str = "default"    #: a risk.ESTIMATORS name; "default": risk.DEFAULT_ESTIMATOR
-    samples: int = 1000
+    samples: int = DEFAULT_SAMPLES
     flow: str = "network"
     search: PerturbationSearch = field(default_factory=PerturbationSearch)
     replan_inflate: float = 0.0   #: m, see ReplannerSettings.replan_inflate (reach and ours)

@@ -19,12 +19,13 @@ from density_planner_ros.analysis.evaluation.config import (DEFAULT_FAMILY, Envi
 from density_planner_ros.analysis.evaluation.environments import Environment
 from density_planner_ros.analysis.figures import save_figure
 from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
 from density_planner_ros.core.planning.replan_settings import PerturbationSearch
 from density_planner_ros.core.risk.result import clopper_pearson
 from density_planner_ros.core.world.geometry import Obstacle
 
 #: A collision probability at or below this counts as "safe" in the summary.
-SAFE_COLLISION = 1e-4
+SAFE_COLLISION = DEFAULT_THRESHOLD
 
 
 @dataclass

@@ -10,6 +10,7 @@ from typing import Any
 from density_planner_ros.core.density.flow import make_flow
 from density_planner_ros.core.executive.replanner import CheckFn, PlanFn
 from density_planner_ros.core.model.config import SystemConfig
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
 from density_planner_ros.core.risk import make_estimator
 from density_planner_ros.core.risk.result import RiskResult
@@ -17,7 +18,7 @@ from density_planner_ros.core.world.scenario import RiskScenario
 
 
 def direct_services(config: SystemConfig, *, estimator: str = "importance",
-                    samples: int = 1000, seed: int = 0, flow: Any = "network",
+                    samples: int = DEFAULT_SAMPLES, seed: int = 0, flow: Any = "network",
                     inflate: float = 0.0, max_cpu_time: float = 10.0
                     ) -> tuple[CheckFn, PlanFn]:
     """The checker and planner of :class:`RecedingHorizon` on the core, without ROS: the

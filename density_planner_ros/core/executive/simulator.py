@@ -68,16 +68,12 @@ from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.executive.events import (NO_OBSTACLE_CLEARANCE, Estimate,
                                              SimEventData)
 from density_planner_ros.core.world.geometry import clearance, inside
-from density_planner_ros.core.model.settings import setting, validate_settings
+from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
+from density_planner_ros.core.model.settings import (future_tolerance_setting, max_age_setting,
+                                                     setting, validate_settings)
 from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.core.world.demo_worlds import World
-
-#: descriptions of the freshness rule shared by every node's settings
-MAX_AGE_TEXT = ("A state estimate, plan or report stamped more than this before now is "
-                "stale and refused; an unstamped one (stamp 0) counts from its arrival")
-FUTURE_TOLERANCE_TEXT = ("Allowance for clock skew: stamps up to this far after now are "
-                         "accepted, later ones refused")
 
 
 @dataclass(frozen=True)
@@ -94,7 +90,7 @@ class SimulatorSettings:
                                     range=(0, 1000))
     require_safe_report: bool = setting(True, "Execute a plan only after a safe RiskReport "
                                         "with its plan_id arrives on /safe_risk_report")
-    threshold: float = setting(1e-4, "Risk threshold gamma a report must certify the plan "
+    threshold: float = setting(DEFAULT_THRESHOLD, "Risk threshold gamma a report must certify the plan "
                                "for (every running total prefix_upper <= min(the report's "
                                "threshold, this))", range=(0.0, 1.0))
     estimate_noise: bool = setting(True, "Estimate = true state + a draw of the estimate "
@@ -109,9 +105,8 @@ class SimulatorSettings:
                                  "executing any plan", unit="s", range=(0.0, 3600.0))
     frame_id: str = setting("map", "Frame of all published poses; plans and reports must "
                             "be in it (an empty frame_id counts as this one)")
-    max_age: float = setting(5.0, MAX_AGE_TEXT, unit="s", range=(0.001, 1e6))
-    future_tolerance: float = setting(0.5, FUTURE_TOLERANCE_TEXT, unit="s",
-                                      range=(0.0, 3600.0))
+    max_age: float = max_age_setting()
+    future_tolerance: float = future_tolerance_setting()
 
     def __post_init__(self) -> None:
         validate_settings(self)

@@ -55,6 +55,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
 from density_planner_ros.core.world.geometry import Obstacle, check_obstacles, clearance, inside
 from density_planner_ros.core.planning.nlp_planner import PlannerSettings, PlanResult, ReferencePlanner
 from density_planner_ros.core.risk.result import RiskResult, SegmentRisk
@@ -458,8 +459,9 @@ class CachedChecker:
 
 
 def direct_replanner(config: SystemConfig, settings: ReplannerSettings = ReplannerSettings(),
-                     *, estimator: str = "barycentric", samples: int = 1000, seed: int = 0,
-                     flow: Any = "network", planner_settings: PlannerSettings | None = None
+                     *, estimator: str = "barycentric", samples: int = DEFAULT_SAMPLES,
+                     seed: int = 0, flow: Any = "network",
+                     planner_settings: PlannerSettings | None = None
                      ) -> Replanner:
     """Algorithm 1 wired to the core estimator and :class:`ReferencePlanner` (no ROS).
 

@@ -13,6 +13,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.risk.result import RiskResult
@@ -179,8 +180,8 @@ class PerturbationSearch:
 class ReplannerSettings:
     """Threshold, safety budget, perturbation search and work limits of Algorithm 1."""
 
-    threshold: float = setting(1e-4, "Risk threshold gamma a verified plan must meet (on "
-                               "the upper bounds)", range=(0.0, 1.0))
+    threshold: float = setting(DEFAULT_THRESHOLD, "Risk threshold gamma a verified plan "
+                               "must meet (on the upper bounds)", range=(0.0, 1.0))
     #: ``"total"``: accept segment j if the risk of the plan prefix 0..j is <= threshold
     #: (so the whole plan's Eq. 3 risk is <= threshold); ``"per_segment"``: the paper's
     #: literal per-segment check.

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 import numpy as np
 
 from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES, MIN_SAMPLES
 from density_planner_ros.core.risk.result import (DEFAULT_CONFIDENCE, EstimateInvalid,
                                                   RiskResult, guarded_estimate)
 from density_planner_ros.core.world.scenario import RiskScenario
@@ -220,10 +221,10 @@ class Estimator(ABC):
     #: (:func:`check_support`); the stepwise ones interpolate over the whole support
     follows_outside: bool = False
 
-    def __init__(self, samples: int = 1000, seed: int = 0,
+    def __init__(self, samples: int = DEFAULT_SAMPLES, seed: int = 0,
                  model_margin: float | str = AUTO, confidence: float = DEFAULT_CONFIDENCE):
-        if isinstance(samples, bool) or not (isinstance(samples, int) and samples >= 10):
-            raise ValueError(f"samples must be an integer >= 10, got {samples!r}")
+        if isinstance(samples, bool) or not (isinstance(samples, int) and samples >= MIN_SAMPLES):
+            raise ValueError(f"samples must be an integer >= {MIN_SAMPLES}, got {samples!r}")
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ValueError(f"seed must be an integer, got {seed!r}")
         if model_margin != AUTO and (isinstance(model_margin, bool) or not isinstance(

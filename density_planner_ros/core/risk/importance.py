@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 import numpy as np
 
 from density_planner_ros.core.density.flow import ClosedLoopBeyond
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
 from density_planner_ros.core.risk.base import Estimator, PrefixCache
 from density_planner_ros.core.risk.plan_geometry import PlanGeometry, support_corners
 from density_planner_ros.core.risk.proposals import (Blend, BoxMixture, Proposal,
@@ -97,7 +98,7 @@ class TrajectoryEstimator(Estimator):
     grid_capable = True
     follows_outside = True
 
-    def __init__(self, samples: int = 1000, seed: int = 0, resimulate: bool = True,
+    def __init__(self, samples: int = DEFAULT_SAMPLES, seed: int = 0, resimulate: bool = True,
                  **kwargs):
         super().__init__(samples, seed, **kwargs)
         if not isinstance(resimulate, bool):
@@ -296,7 +297,7 @@ class ImportanceEstimator(TrajectoryEstimator):
     #: fractions of the way to the mode the search tries (:meth:`_coordinate_search`)
     SEARCH_LEVELS = 4
 
-    def __init__(self, samples: int = 1000, seed: int = 0, elite: int = 10,
+    def __init__(self, samples: int = DEFAULT_SAMPLES, seed: int = 0, elite: int = 10,
                  max_samples: int | None = None, target_rel_error: float = 0.25, **kwargs):
         super().__init__(samples, seed, **kwargs)
         if isinstance(elite, bool) or not (isinstance(elite, int) and elite >= 1):

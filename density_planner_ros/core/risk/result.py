@@ -160,6 +160,13 @@ class RiskResult:
                 "compute_time_s": self.compute_time_s}
 
 
+def invalid_result(reason: str, threshold: float, estimator: str = "", samples: int = 0,
+                   kind: str = "input") -> RiskResult:
+    """An invalid result (never safe); ``kind`` one of :data:`INVALID_KINDS`."""
+    return RiskResult(estimator, "", samples, threshold, valid=False, reason=reason,
+                      invalid_kind=kind)
+
+
 def guarded_estimate(result: RiskResult, run: Callable[[RiskResult], None]) -> RiskResult:
     """Fill ``result`` with ``run`` and time it; numerical trouble (an invalid estimate, a
     degenerate hull, overflow) makes it invalid with a one-line reason instead of raising."""

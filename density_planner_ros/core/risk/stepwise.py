@@ -46,6 +46,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
 from density_planner_ros.core.world.geometry import obstacle_arrays
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
 from density_planner_ros.core.risk.base import (Estimator, PrefixCache, SampleSet,
                                                 inflated_radii, propagate, reference_states,
                                                 relevant_obstacles, scenario_key)
@@ -65,7 +66,7 @@ class StepwiseEstimator(Estimator):
     #: whether the Gaussian tail beyond the support is added to the bounds
     counts_tail = True
 
-    def __init__(self, samples: int = 1000, seed: int = 0, hull_samples: int = 20_000,
+    def __init__(self, samples: int = DEFAULT_SAMPLES, seed: int = 0, hull_samples: int = 20_000,
                  **kwargs):
         super().__init__(samples, seed, **kwargs)
         if isinstance(hull_samples, bool) or not (isinstance(hull_samples, int)

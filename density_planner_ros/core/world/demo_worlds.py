@@ -39,8 +39,9 @@ from density_planner_ros.core.model.config import (SYSTEMS, ConfigError, SystemC
                                              validated_probability, validated_vector)
 from density_planner_ros.core.world.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.world.occupancy import OccupancyMap
-from density_planner_ros.core.world.scenario import (DEFAULT_THRESHOLD, MAX_OBSTACLES, MAX_SEGMENTS,
-                                              checked_grid, document_map)
+from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
+from density_planner_ros.core.world.scenario import (MAX_OBSTACLES, MAX_SEGMENTS, checked_grid,
+                                                     document_map)
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
 _KNOWN_KEYS = {"description", "system", "start", "goal", "goal_tolerance", "segments",

@@ -41,6 +41,7 @@ import numpy as np
 from density_planner_ros.core.model.config import (ConfigError, SystemConfig, as_list, check_document,
                                              load_system_config, read_yaml_file, short_repr,
                                              validated_probability, validated_vector)
+from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
 from density_planner_ros.core.world.geometry import Obstacle, check_obstacles
 from density_planner_ros.core.world.occupancy import OccupancyMap, load_map_yaml
 from density_planner_ros.core.world.path_reference import (PathReference, SpeedProfile,
@@ -48,7 +49,6 @@ from density_planner_ros.core.world.path_reference import (PathReference, SpeedP
 from density_planner_ros.core.model.settings import settings_fields, settings_from_values
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 
-DEFAULT_THRESHOLD = 1e-4
 #: Documented size limits (docs/fail_safe.md, "Limits of the inputs"): larger inputs are refused with a
 #: one-line reason before anything that size is allocated.
 #: Segments of one plan.
