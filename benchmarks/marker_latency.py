@@ -12,8 +12,8 @@ process (its rclpy context on a private domain, localhost; nothing subscribes): 
 default flow (all-steps network), importance estimator, 1,000 samples. In one run,
 alternating plan by plan:
 
-* **estimate only**: the node's check of a plan (``_estimate``: input checks and the
-  estimator) -- what a ``estimate_risk`` call costs;
+* **estimate only**: the node's check of a plan (its ``RiskChecker.check``: input checks
+  and the estimator) -- what a ``estimate_risk`` call costs;
 * **estimate + markers**, once per ``--markers`` setting (``marker_samples``:
   ``marker_stride``; the default compares the node's 150:5 with the earlier 300:10, which
   draw about as many points): everything the node does for a ``reference_trajectory``
@@ -55,10 +55,13 @@ def main(argv: list[str] | None = None) -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     import rclpy
 
+    from dataclasses import replace
+
     from density_planner_ros.core.model.systems import TrackingSystem
     from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.nodes.risk_estimator import RiskEstimatorNode
+    from density_planner_ros.nodes.views import MarkerSettings
 
     rclpy.init(args=["--ros-args", "-p", f"system:={args.system}",
                      "-p", "diagnostics_period:=0.0"], domain_id=args.domain_id)
@@ -76,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         config = node.config
         world = load_world(default_world_path(args.system), config)
         tracker = TrackingSystem(config)
-        node._on_scenario(cv.world_to_msg(world, node.get_clock().now().to_msg(),
-                                          node.frame_id))
+        frame_id = node.params.check.frame_id
+        node._on_scenario(cv.world_to_msg(world, node.get_clock().now().to_msg(), frame_id))
         current: dict[str, dict[str, list[float]]] = {}
         estimate = _instrument(node, current)
         rng = np.random.default_rng(0)
@@ -88,14 +91,14 @@ def main(argv: list[str] | None = None) -> int:
                 u = np.column_stack([u[:, 0], np.zeros(8), u[:, 1]])
             states = tracker.reference_rollout(world.start, u, 50)
             msg = cv.trajectory_to_msg(config, states, u, 50, k + 1,
-                                       node.get_clock().now().to_msg(), node.frame_id)
+                                       node.get_clock().now().to_msg(), frame_id)
             column = k % len(labels)
             t0 = time.perf_counter()
             if column == 0:
-                result = estimate(msg, None, None, node.obstacles)
+                result = estimate(node._plan_input(msg))
                 valid += bool(result.valid)
             else:
-                node.marker_samples, node.marker_stride = settings[column - 1]
+                node.params = replace(node.params, markers=MarkerSettings(*settings[column - 1]))
                 current["parts"] = parts[labels[column]]
                 node._on_reference(msg)
             dt = time.perf_counter() - t0
@@ -138,9 +141,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _instrument(node, current: dict[str, dict[str, list[float]]]):
     """Time the node's own steps inside ``_on_reference`` by wrapping its bound methods
-    (into ``current["parts"]``, the column being measured); returns the unwrapped
-    ``_estimate`` (the estimate-only column calls it)."""
-    original = node._estimate
+    and the reachable set's function (into ``current["parts"]``, the column being
+    measured); returns the unwrapped check (the estimate-only column calls it)."""
+    from density_planner_ros.nodes import views
+    original = node.checker.check
 
     def wrap(owner, name: str, key: str) -> None:
         fn = getattr(owner, name)
@@ -152,10 +156,10 @@ def _instrument(node, current: dict[str, dict[str, list[float]]]):
             finally:
                 current["parts"][key].append(time.perf_counter() - t0)
         setattr(owner, name, run)
-    wrap(node, "_estimate", "check")
+    wrap(node.checker, "check", "check")
     wrap(node, "_report", "report")
     wrap(node.pub_report, "publish", "report")
-    wrap(node, "_reachable", "reachable")
+    wrap(views, "reachable_set", "reachable")
     wrap(node, "_markers", "markers")
     return original
 

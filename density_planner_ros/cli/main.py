@@ -842,7 +842,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="true-system Monte Carlo rollouts per feasible plan (default 100000)")
     ev.add_argument("--estimator", default=None, help="risk estimator of reach/ours "
                     "(default: config/evaluation.yaml)")
-    ev.add_argument("--samples", type=int, default=None, help=f"estimator samples (default {DEFAULT_SAMPLES})")
+    ev.add_argument("--samples", type=int, default=None,
+                    help=f"estimator samples (default {DEFAULT_SAMPLES})")
     ev.add_argument("--flow", choices=("network", "exact"), default=None)
     ev.add_argument("--config", default=None, help="default: config/evaluation.yaml")
     ev.add_argument("--out", default=str(DATA_DIR / "evaluation"),

@@ -28,11 +28,12 @@ node maps it onto the graph:
 Parameters: :class:`ReplannerParameters`, i.e. every field of
 :class:`~density_planner_ros.core.executive.replanner.RecedingHorizonSettings` and of its
 Algorithm 1 settings (``ReplannerSettings``, ``PerturbationSearch`` as ``search_*``),
-generated from the dataclasses, plus :class:`ReplannerNodeSettings`. Refused inputs (events that are not a valid SimEvent: an
-unknown constant, a hold without an estimate_id, a non-finite estimate or unusable
-covariance, another frame; estimates older than ``max_age`` or from the future) are
-ignored with a warning and counted on ``/diagnostics``, which also says whether the
-worker is alive and what it is doing. The worker runs each loop under a guard.
+generated from the dataclasses, plus :class:`ReplannerNodeSettings`. Refused inputs
+(events that are not a valid SimEvent: an unknown constant, a hold without an
+estimate_id, a non-finite estimate or unusable covariance, another frame; estimates older
+than ``max_age`` or from the future) are ignored with a warning and counted on
+``/diagnostics``, which also says whether the worker is alive and what it is doing. The
+worker runs each loop under a guard.
 """
 from __future__ import annotations
 

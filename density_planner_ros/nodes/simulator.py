@@ -30,8 +30,9 @@ the graph:
   ``odom`` with child ``base_link``; read it in ``map`` through ``map -> odom``;
 * declares its parameters from :class:`SimulatorParameters` (the session's
   :class:`~density_planner_ros.core.executive.simulator.SimulatorSettings` and
-  :class:`SimulatorNodeSettings` for what only the node uses), and publishes ``/diagnostics`` every ``diagnostics_period``: mode, hold, plan, pending
-  plan, plans accepted (successes) and refused by reason.
+  :class:`SimulatorNodeSettings` for what only the node uses), and publishes
+  ``/diagnostics`` every ``diagnostics_period``: mode, hold, plan, pending plan, plans
+  accepted (successes) and refused by reason.
 
 Nothing malformed stops the node: a plan message that cannot be read is refused with its
 one-line reason (``plan_rejected``), a report that cannot be read certifies nothing.
@@ -58,8 +59,8 @@ from density_planner_ros.core.executive.simulator import (PlanInput, SimSession,
 from density_planner_ros.core.world.demo_worlds import default_world_path, load_world
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
-from density_planner_ros.nodes.common import (Health, declare_settings, follow_settings, log_at, publisher, run_node,
-                                              subscription)
+from density_planner_ros.nodes.common import (Health, declare_settings, follow_settings,
+                                              log_at, publisher, run_node, subscription)
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ def _assert_still_serving(est) -> None:
 def _check_trajectory(est, traj, keyword):
     """Both paths: /estimate_risk and /reference_trajectory -> /risk_report."""
     _assert_rejected(est.request(request_msg(traj, GOOD_OBSTACLES)), keyword)
-    est.node.obstacles = tuple()            # a scenario without obstacles is known
+    est.node.checker.world = tuple()            # a scenario without obstacles is known
     est.node.estimate = None
     n = len(est.reports)
     est.node._on_reference(traj)
@@ -60,10 +60,10 @@ def _check_obstacles(est, obstacles, keyword):
     _assert_rejected(est.request(request_msg(obstacles=obstacles)), keyword)
     # a /scenario carrying them is unusable: the previous obstacles are dropped,
     # and a report on the node's world says why until a usable one arrives
-    est.node.obstacles = (est.node.obstacles or ())
+    est.node.checker.world = (est.node.checker.world or ())
     est.node.reference = None
     est.node._on_scenario(Scenario(system="car", obstacles=obstacles))
-    assert est.node.obstacles is None
+    assert est.node.checker.world is None
     est.node.estimate = None
     est.node._on_reference(trajectory_msg())
     _assert_rejected(est.reports[-1], keyword)
@@ -75,7 +75,7 @@ def _check_odometry(est, odom, keyword):
     _assert_rejected(est.request(request_msg(obstacles=GOOD_OBSTACLES, odometry=odom)), keyword)
     # the same estimate on /state_estimate: the next /reference_trajectory's report says so
     from density_planner_ros.core.world.geometry import Obstacle
-    est.node.obstacles = (Obstacle((1.0, 0.6), 0.1),)
+    est.node.checker.world = (Obstacle((1.0, 0.6), 0.1),)
     est.node._on_estimate(odom)
     try:
         est.node._on_reference(trajectory_msg())
@@ -167,10 +167,10 @@ def test_unknown_or_other_system_is_rejected(est, case, traj, keyword):
 
 def test_scenario_of_the_other_system_is_unusable(est):
     from density_planner_msgs.msg import Scenario
-    est.node.obstacles = (est.node.obstacles or ())
+    est.node.checker.world = (est.node.checker.world or ())
     est.node.reference = None
     est.node._on_scenario(Scenario(system="hovercraft", obstacles=[obstacle_msg(1, 0, 0.2)]))
-    assert est.node.obstacles is None
+    assert est.node.checker.world is None
     est.node.estimate = None
     est.node._on_reference(trajectory_msg())
     _assert_rejected(est.reports[-1], "system 'hovercraft'")

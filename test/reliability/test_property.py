@@ -397,7 +397,7 @@ def _count(seen, report, why):
 def test_node_request_path_never_raises_and_never_calls_invalid_input_safe(est):
     from density_planner_msgs.msg import Scenario
     est.node._on_scenario(Scenario(system="car", obstacles=SCENARIO_OBSTACLES))
-    assert est.node.obstacles is not None
+    assert est.node.checker.world is not None
     seen = Counter()
 
     @settings(max_examples=NODE_EXAMPLES, **SETTINGS)
@@ -449,7 +449,7 @@ def test_node_topic_path_never_raises_and_never_calls_invalid_input_safe(est):
     @given(topic_sequences())
     def check(sequence):
         node = est.node
-        node.obstacles = node.estimate = node.reference = node.scenario_problem = None
+        node.checker.world = node.estimate = node.reference = node.checker.world_problem = None
         obstacles = estimate = reference = None     # the test's own model of the node
         for kind, msg in sequence:
             n = len(est.reports)

@@ -90,9 +90,9 @@ class SimulatorSettings:
                                     range=(0, 1000))
     require_safe_report: bool = setting(True, "Execute a plan only after a safe RiskReport "
                                         "with its plan_id arrives on /safe_risk_report")
-    threshold: float = setting(DEFAULT_THRESHOLD, "Risk threshold gamma a report must certify the plan "
-                               "for (every running total prefix_upper <= min(the report's "
-                               "threshold, this))", range=(0.0, 1.0))
+    threshold: float = setting(DEFAULT_THRESHOLD, "Risk threshold gamma a report must "
+                               "certify the plan for (every running total prefix_upper <= "
+                               "min(the report's threshold, this))", range=(0.0, 1.0))
     estimate_noise: bool = setting(True, "Estimate = true state + a draw of the estimate "
                                    "uncertainty (false: exact)")
     estimate_std_scale: float = setting(0.5, "Error std of the state estimate after "
