@@ -5,8 +5,8 @@
 # fails when this file and the dataclass differ.
 /**/reference_planner:
   ros__parameters:
-    # Robot model: selects config/<system>.yaml, the checkpoint and the state/control layout
-    #   (one of: car, hovercraft; read-only)
+    # Robot model: selects config/robots/<system>.yaml, the checkpoint and the state/control
+    #   layout (one of: car, hovercraft; read-only)
     system: car
     # Segments of a plan when a request asks for 0 (1 .. 1000)
     segments: 8

@@ -5,8 +5,8 @@
 # fails when this file and the dataclass differ.
 /**/risk_estimator:
   ros__parameters:
-    # Robot model: selects config/<system>.yaml, the checkpoint and the state/control layout
-    #   (one of: car, hovercraft; read-only)
+    # Robot model: selects config/robots/<system>.yaml, the checkpoint and the state/control
+    #   layout (one of: car, hovercraft; read-only)
     system: car
     # Flow checkpoint (.pt); empty: the shipped checkpoint of the chosen flow (read-only)
     checkpoint: ''

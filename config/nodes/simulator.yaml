@@ -5,8 +5,8 @@
 # fails when this file and the dataclass differ.
 /**/simulator:
   ros__parameters:
-    # Robot model: selects config/<system>.yaml, the checkpoint and the state/control layout
-    #   (one of: car, hovercraft; read-only)
+    # Robot model: selects config/robots/<system>.yaml, the checkpoint and the state/control
+    #   layout (one of: car, hovercraft; read-only)
     system: car
     # World file (path or shipped name such as car_default); empty:
     #   config/worlds/<system>_default.yaml (read-only)
