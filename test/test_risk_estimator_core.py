@@ -162,12 +162,13 @@ def test_each_rule_refuses_with_its_kind_and_reason(car_config, model, path):
     kind, why = rig.refusal(plan_of(states[:3 * L + 1], u[:3], stamp_ns=0, received_ns=old),
                             None, obstacles)
     assert (kind, why) == ("stale", "plan is unstamped and arrived 6 s ago (max_age 5 s)")
-    # the initial support must lie in the flow model's domain
+    # some model must follow every sample of the initial support: 10 x the default spread
+    # is beyond the car's max_initial_std
     unc = InitialUncertainty.from_config(car_config)
     wide = dataclasses.replace(start_at(states[0], car_config), uncertainty=dataclasses.replace(
         unc, std=tuple(10 * s for s in unc.std)))
     kind, why = rig.refusal(ok, wide, obstacles)
-    assert kind == "input" and "leaves the flow model's domain" in why
+    assert kind == "input" and "exceeds the car's max_initial_std" in why
     # and what passes every rule is estimated: the heading modulo 2 pi is the same plan
     passed = rig.checker.check(plan_of(turned, u[:3]), None, obstacles)
     assert passed.valid and rig.refused == []

@@ -5,6 +5,13 @@
 # fails when this file and the dataclass differ.
 /**/grid_navigator:
   ros__parameters:
+    # Shipped robot, the older spelling of robot (used where robot is empty) (one of: car,
+    #   hovercraft; read-only)
+    system: car
+    # Robot: a name of config/robots/ or a robot file (docs/robots.md); selects the
+    #   kinematics, controller, checkpoint and state/control layout; empty: system (read-
+    #   only)
+    robot: ''
     # World file with a map (start, goal, grid); empty: the shipped car_office world (read-
     #   only)
     world: ''

@@ -5,9 +5,13 @@
 # fails when this file and the dataclass differ.
 /**/reference_planner:
   ros__parameters:
-    # Robot model: selects config/robots/<system>.yaml, the checkpoint and the state/control
-    #   layout (one of: car, hovercraft; read-only)
+    # Shipped robot, the older spelling of robot (used where robot is empty) (one of: car,
+    #   hovercraft; read-only)
     system: car
+    # Robot: a name of config/robots/ or a robot file (docs/robots.md); selects the
+    #   kinematics, controller, checkpoint and state/control layout; empty: system (read-
+    #   only)
+    robot: ''
     # Segments of a plan when a request asks for 0 (1 .. 1000)
     segments: 8
     # Longest plan a request may ask for [segments]; more are refused at once (1 .. 1000)

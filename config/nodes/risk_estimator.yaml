@@ -5,9 +5,13 @@
 # fails when this file and the dataclass differ.
 /**/risk_estimator:
   ros__parameters:
-    # Robot model: selects config/robots/<system>.yaml, the checkpoint and the state/control
-    #   layout (one of: car, hovercraft; read-only)
+    # Shipped robot, the older spelling of robot (used where robot is empty) (one of: car,
+    #   hovercraft; read-only)
     system: car
+    # Robot: a name of config/robots/ or a robot file (docs/robots.md); selects the
+    #   kinematics, controller, checkpoint and state/control layout; empty: system (read-
+    #   only)
+    robot: ''
     # Flow checkpoint (.pt); empty: the shipped checkpoint of the chosen flow (read-only)
     checkpoint: ''
     # Flow model: network (shipped all-steps checkpoint), paper-network (the paper's time-

@@ -5,9 +5,13 @@
 # fails when this file and the dataclass differ.
 /**/simulator:
   ros__parameters:
-    # Robot model: selects config/robots/<system>.yaml, the checkpoint and the state/control
-    #   layout (one of: car, hovercraft; read-only)
+    # Shipped robot, the older spelling of robot (used where robot is empty) (one of: car,
+    #   hovercraft; read-only)
     system: car
+    # Robot: a name of config/robots/ or a robot file (docs/robots.md); selects the
+    #   kinematics, controller, checkpoint and state/control layout; empty: system (read-
+    #   only)
+    robot: ''
     # World file (path or shipped name such as car_default); empty:
     #   config/worlds/<system>_default.yaml (read-only)
     world: ''
