@@ -40,7 +40,7 @@ from density_planner_ros.bag import BagReader, BagWriter  # noqa: E402
 from density_planner_ros.bag import qos as qosmod  # noqa: E402
 from density_planner_ros.graph.processes import ProcessGroup, node_command, ros_env  # noqa: E402
 from density_planner_ros.core.world.demo_worlds import load_world  # noqa: E402
-from density_planner_ros.cli.ros2 import message_to_dict  # noqa: E402
+from density_planner_ros.cli.ros2.messages import message_to_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "density_planner_ros.cli"]
@@ -524,7 +524,7 @@ def test_replay_flag_errors_are_one_line(tmp_path, args, keywords):
 
 def test_param_value_is_converted_into_the_declared_type():
     from rcl_interfaces.msg import ParameterDescriptor as D
-    from density_planner_ros.cli.ros2 import ToolError, parameter_value, python_value
+    from density_planner_ros.cli.ros2.param import ToolError, parameter_value, python_value
 
     def conv(text, t, **kw):
         return python_value(parameter_value(text, D(name="p", type=t, **kw)))

@@ -11,7 +11,7 @@ import torch
 from density_planner_ros.cli import main as cli_main
 from density_planner_ros.core.density import dataset, training
 from density_planner_ros.core.model.config import load_system_config
-from density_planner_ros.core.density.flow import checkpoint_file
+from density_planner_ros.core.model.names import checkpoint_file
 from density_planner_ros.core.density.network import (ARCHITECTURES, CheckpointError, load_checkpoint,
                                               predict_errors_at, predict_trajectories)
 from density_planner_ros.resources import share_path

@@ -263,12 +263,6 @@ def _rows_of(u_ref: np.ndarray, rows: np.ndarray) -> np.ndarray:
 FLOWS = names.FLOWS
 
 
-def checkpoint_file(system: str, arch: str = "trajectory") -> str:
-    """Shipped checkpoint names: models/<system>.pt is the paper's (e0, d, u, t) network,
-    models/<system>_trajectory.pt the all-steps network."""
-    return f"{system}.pt" if arch == "time" else f"{system}_{arch}.pt"
-
-
 def make_flow(kind: str, config: SystemConfig, checkpoint: str | Path | None = None) -> FlowModel:
     """A flow model by name (see :data:`FLOWS`); ``checkpoint`` overrides the shipped file."""
     if kind == "network":

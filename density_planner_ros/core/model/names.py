@@ -13,3 +13,9 @@ ARCHITECTURES = ("time", "trajectory")
 #: risk estimators (core.risk.ESTIMATORS), in the order the help lists them
 ESTIMATOR_NAMES = ("barycentric", "barycentric_joint", "nearest", "monte_carlo", "importance", "reach")
 DEFAULT_ESTIMATOR = "importance"
+
+
+def checkpoint_file(system: str, arch: str = "trajectory") -> str:
+    """Shipped checkpoint names: models/<system>.pt is the paper's (e0, d, u, t) network,
+    models/<system>_trajectory.pt the all-steps network."""
+    return f"{system}.pt" if arch == "time" else f"{system}_{arch}.pt"

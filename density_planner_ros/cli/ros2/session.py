@@ -1,0 +1,128 @@
+"""rclpy for one stand-in call: a hidden node spun by hand, the node-name helpers, and
+:func:`run`, which turns every failure into one line on stderr with an exit status."""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from typing import Any, Callable
+
+#: How long a stand-in waits for the node or topic it talks to [s] (without ``--timeout``).
+DEFAULT_DISCOVERY_TIMEOUT = 5.0
+
+
+class ToolError(Exception):
+    """A failure reported as one line on stderr with an exit status (default 2)."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(" ".join(str(message).split()))
+        self.code = code
+
+
+
+# ======================================================================= the graph
+class Session:
+    """rclpy in this process: a hidden node (``_density_planner_cli_<pid>``, no parameter
+    services of its own) on ``ROS_DOMAIN_ID``, spun by hand, closed on exit."""
+
+    def __init__(self, verb: str):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.utilities import get_default_context
+        self.rclpy = rclpy
+        self.context = get_default_context() if not rclpy.ok() else rclpy.Context()
+        rclpy.init(args=[sys.argv[0] if sys.argv else "density-planner"], context=self.context)
+        self.node = None
+        self.executor = None
+        try:
+            self.node = rclpy.create_node(f"_density_planner_{verb}_{os.getpid()}",
+                                          context=self.context, start_parameter_services=False)
+            self.executor = SingleThreadedExecutor(context=self.context)
+            self.executor.add_node(self.node)
+        except BaseException:
+            self.close()
+            raise
+
+    def ok(self) -> bool:
+        return self.context.ok()
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float | None) -> bool:
+        """Spin until ``predicate()`` (True), the timeout or a shutdown (False)."""
+        from rclpy.executors import ExternalShutdownException
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.ok():
+            if predicate():
+                return True
+            left = 0.05 if deadline is None else min(0.05, deadline - time.monotonic())
+            if left <= 0:
+                break
+            try:
+                self.executor.spin_once(timeout_sec=left)
+            except ExternalShutdownException:
+                break
+        return predicate()
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown(timeout_sec=1.0)
+        if self.node is not None:
+            self.node.destroy_node()
+        self.context.try_shutdown()
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def positive(value: float | None, flag: str) -> float | None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ToolError(f"{flag} must be a finite number > 0, got {value:g}")
+    return value
+
+def absolute_node_name(name: str) -> str:
+    name = name.strip()
+    if not name or name == "/":
+        raise ToolError("a node name is required")
+    return name if name.startswith("/") else "/" + name
+
+
+def node_names(node: Any) -> set[str]:
+    return {(ns.rstrip("/") + "/" + n) for n, ns in node.get_node_names_and_namespaces()}
+
+
+# ======================================================================= entry point
+def run(label: str, func: Callable[[argparse.Namespace], int], args: argparse.Namespace
+        ) -> int:
+    """Run one stand-in; every failure is one line ``density-planner LABEL: error: ...``."""
+    try:
+        return int(func(args) or 0)
+    except ToolError as exc:
+        stderr_line(f"density-planner {label}: error: {exc}")
+        return exc.code
+    except KeyboardInterrupt:
+        return 0
+    except BrokenPipeError:            # e.g. ``topic echo /odom | head``
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
+    except Exception as exc:           # rclpy/DDS failures: one line, not a traceback
+        from rclpy.executors import ExternalShutdownException
+        if isinstance(exc, ExternalShutdownException):
+            return 0
+        stderr_line(f"density-planner {label}: error: {type(exc).__name__}: {exc}")
+        return 1
+
+
+def stderr_line(text: str) -> None:
+    try:
+        print(" ".join(text.split()), file=sys.stderr, flush=True)
+    except (BrokenPipeError, OSError):
+        pass
+
+

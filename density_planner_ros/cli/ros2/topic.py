@@ -1,0 +1,212 @@
+"""``topic echo``: find the topic's type on the graph, subscribe with a QoS every
+publisher is compatible with (ros2cli's rule), print each message as YAML + ``---`` or as
+JSON lines."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any, Sequence
+
+from density_planner_ros.cli.ros2.messages import (DEFAULT_TRUNCATE_LENGTH, convert,
+                                                   is_message, message_class, message_to_dict,
+                                                   message_to_yaml, yaml_dump)
+from density_planner_ros.cli.ros2.session import (DEFAULT_DISCOVERY_TIMEOUT, Session,
+                                                  ToolError, positive, run)
+
+#: Longest a ``topic echo`` waits for a publisher after the topic appeared (QoS choice) [s].
+PUBLISHER_GRACE = 1.0
+QOS_PRESETS = ("default", "system_default", "sensor_data", "services_default", "parameters",
+               "parameter_events", "action_status_default", "best_available")
+RELIABILITIES = ("system_default", "reliable", "best_effort", "best_available")
+DURABILITIES = ("system_default", "transient_local", "volatile", "best_available")
+HISTORIES = ("system_default", "keep_last", "keep_all")
+
+
+def _full_topic_name(node: Any, topic: str) -> str:
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    try:
+        name = expand_topic_name(topic, node.get_name(), node.get_namespace())
+        validate_full_topic_name(name)
+    except (InvalidTopicNameException, ValueError) as exc:
+        raise ToolError(f"invalid topic name {topic!r}: {exc}") from exc
+    return name
+
+
+
+def choose_qos(node: Any, topic: str, args: argparse.Namespace) -> tuple[Any, list[str]]:
+    """ros2cli's ``EchoVerb.choose_qos``: explicit ``--qos-*`` flags on the preset, else the
+    preset adapted to the publishers on the graph. Returns the profile and notes."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, ReliabilityPolicy
+    if args.qos_profile not in QOS_PRESETS:
+        raise ToolError(f"--qos-profile must be one of {', '.join(QOS_PRESETS)}, got "
+                        f"{args.qos_profile!r}")
+    profile = QoSPresetProfiles.get_from_short_key(args.qos_profile)
+    notes: list[str] = []
+    explicit = any(v is not None for v in (args.qos_reliability, args.qos_durability,
+                                           args.qos_depth, args.qos_history))
+    if explicit:
+        if args.qos_history:
+            profile.history = HistoryPolicy.get_from_short_key(args.qos_history)
+        if args.qos_reliability:
+            profile.reliability = ReliabilityPolicy.get_from_short_key(args.qos_reliability)
+        if args.qos_durability:
+            profile.durability = DurabilityPolicy.get_from_short_key(args.qos_durability)
+        if args.qos_depth is not None:
+            if args.qos_depth < 0:
+                raise ToolError(f"--qos-depth must be >= 0, got {args.qos_depth}")
+            profile.depth = args.qos_depth
+        if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL and profile.depth == 0:
+            profile.depth = 1
+        return profile, notes
+    pubs = node.get_publishers_info_by_topic(topic)
+    if not pubs:
+        return profile, notes
+    reliable = sum(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
+    latched = sum(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
+    if reliable == len(pubs):
+        profile.reliability = ReliabilityPolicy.RELIABLE
+    else:
+        if reliable:
+            notes.append("some, but not all, publishers are reliable: subscribing best "
+                         "effort (it connects to all of them)")
+        profile.reliability = ReliabilityPolicy.BEST_EFFORT
+    if latched == len(pubs):
+        profile.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    else:
+        if latched:
+            notes.append("some, but not all, publishers are transient local: subscribing "
+                         "volatile (it connects to all of them)")
+        profile.durability = DurabilityPolicy.VOLATILE
+    return profile, notes
+
+
+def _select_field(msg: Any, path: Sequence[str]) -> Any:
+    for name in path:
+        if not is_message(msg) or name not in msg.get_fields_and_field_types():
+            raise ToolError(f"invalid field {'.'.join(path)!r}: no field {name!r}")
+        msg = getattr(msg, name)
+    return msg
+
+
+def _format_message(value: Any, args: argparse.Namespace) -> str:
+    truncate = None if args.full_length else args.truncate_length
+    if args.json:
+        data = (message_to_dict(value, truncate_length=truncate, no_arr=args.no_arr,
+                                no_str=args.no_str, json_safe=True) if is_message(value)
+                else convert(value, None, truncate, args.no_arr, args.no_str, True))
+        return json.dumps(data, allow_nan=False)
+    if is_message(value):
+        return message_to_yaml(value, truncate_length=truncate, no_arr=args.no_arr,
+                               no_str=args.no_str, flow_style=args.flow_style) + "---"
+    data = convert(value, None, truncate, args.no_arr, args.no_str, False)
+    if isinstance(data, list):
+        return yaml_dump(data, args.flow_style) + "---"
+    return f"{data}\n---"
+
+
+def topic_echo(args: argparse.Namespace) -> int:
+    timeout = positive(args.timeout, "--timeout")
+    if args.truncate_length is not None and args.truncate_length < 0:
+        raise ToolError(f"--truncate-length must be >= 0, got {args.truncate_length}")
+    path = [p for p in (args.field or "").split(".") if p]
+    if args.field is not None and not path:
+        raise ToolError(f"invalid --field {args.field!r}")
+    t_start = time.monotonic()
+    deadline = None if timeout is None else t_start + timeout
+    with Session("echo") as s:
+        topic = _full_topic_name(s.node, args.topic_name)
+        found: list[list[str]] = []
+
+        def discovered() -> bool:
+            found[:] = [t for n, t in s.node.get_topic_names_and_types() if n == topic]
+            return bool(found)
+
+        if args.message_type:
+            cls = message_class(args.message_type)
+            s.spin_until(discovered, min(PUBLISHER_GRACE, timeout or PUBLISHER_GRACE))
+        else:
+            wait = timeout if timeout is not None else DEFAULT_DISCOVERY_TIMEOUT
+            if not s.spin_until(discovered, wait):
+                if not s.ok():
+                    return 0
+                raise ToolError(f"topic {topic} does not exist (not on the graph within "
+                                f"{wait:g} s)")
+            types = found[0]
+            if len(types) > 1:
+                raise ToolError(f"cannot echo topic {topic}: it has more than one type "
+                                f"({', '.join(types)}); give the type")
+            cls = message_class(types[0])
+        # a topic may appear through a subscriber first: give its publishers a moment, so
+        # a latched topic is subscribed transient local
+        grace = PUBLISHER_GRACE if deadline is None else \
+            max(0.0, min(PUBLISHER_GRACE, deadline - time.monotonic()))
+        s.spin_until(lambda: bool(s.node.get_publishers_info_by_topic(topic)), grace)
+        if path:
+            _select_field(cls(), path)   # a bad --field fails now, not at the first message
+        qos, notes = choose_qos(s.node, topic, args)
+        for note in notes:
+            print(f"density-planner topic echo: warning: {note}", file=sys.stderr)
+        received = [0]
+        done = [False]
+
+        def on_message(msg: Any) -> None:
+            if done[0]:
+                return
+            value = _select_field(msg, path) if path else msg
+            print(_format_message(value, args), flush=True)
+            received[0] += 1
+            if args.once:
+                done[0] = True
+
+        s.node.create_subscription(cls, topic, on_message, qos)
+        left = None if deadline is None else max(0.0, deadline - time.monotonic())
+        s.spin_until(lambda: done[0], left)
+        if args.once and not received[0] and s.ok():
+            raise ToolError(f"no message on {topic} within {timeout:g} s", 3)
+    return 0
+
+
+def cmd_topic_echo(args: argparse.Namespace) -> int:
+    return run("topic echo", topic_echo, args)
+
+
+
+
+def add_parser(sub: Any) -> None:
+    """``topic echo`` with ros2cli's flag names."""
+    tp = sub.add_parser("topic", help="ros2 topic stand-in: echo")
+    verbs = tp.add_subparsers(dest="topic_verb", required=True, metavar="verb")
+    te = verbs.add_parser("echo", help="print the messages of a topic (YAML like ros2 topic "
+                          "echo, or JSON lines)")
+    te.add_argument("topic_name", help="e.g. /scenario")
+    te.add_argument("message_type", nargs="?", default=None,
+                    help="e.g. std_msgs/msg/String (default: the type on the graph)")
+    te.add_argument("--once", action="store_true", help="print the first message and exit")
+    te.add_argument("--timeout", type=float, default=None, metavar="S",
+                    help="stop after S s (and wait at most S s for the topic, default "
+                         f"{DEFAULT_DISCOVERY_TIMEOUT:g} s); with --once and no message: exit 3")
+    te.add_argument("--json", action="store_true", help="one JSON object per message and line")
+    te.add_argument("--qos-profile", default="sensor_data",
+                    help=f"preset to start from: {', '.join(QOS_PRESETS)}")
+    te.add_argument("--qos-depth", type=int, default=None, metavar="N",
+                    help="history depth (default: the preset's)")
+    te.add_argument("--qos-history", choices=HISTORIES, default=None,
+                    help="history policy (default: the preset's)")
+    te.add_argument("--qos-reliability", choices=RELIABILITIES, default=None,
+                    help="default: compatible with the publishers on the graph")
+    te.add_argument("--qos-durability", choices=DURABILITIES, default=None,
+                    help="default: compatible with the publishers on the graph")
+    te.add_argument("--field", default=None,
+                    help="print one field, e.g. pose.pose.position (default: the message)")
+    te.add_argument("--full-length", "-f", action="store_true",
+                    help="do not truncate long arrays and strings")
+    te.add_argument("--truncate-length", "-l", type=int, default=DEFAULT_TRUNCATE_LENGTH,
+                    help="truncate arrays and strings to this length")
+    te.add_argument("--no-arr", action="store_true", help="do not print array fields")
+    te.add_argument("--no-str", action="store_true", help="do not print string fields")
+    te.add_argument("--flow-style", action="store_true", help="YAML flow style")
+    te.set_defaults(func=cmd_topic_echo)
