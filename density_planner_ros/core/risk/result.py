@@ -24,8 +24,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
-from scipy.special import gammaincinv, ndtri
-from scipy.stats import beta
+from scipy.special import betaincinv, gammaincinv, ndtri
 
 #: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
 #: ``stale``: a node refused the check for when its inputs arrived (a plan or estimate
@@ -211,10 +210,12 @@ def zero_count_bound(n: int, confidence: float) -> float:
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Two-sided Clopper-Pearson interval of a binomial rate k / n at ``confidence``."""
+    """Two-sided Clopper-Pearson interval of a binomial rate k / n at ``confidence``: beta
+    quantiles by ``betaincinv``, what ``scipy.stats.beta.ppf`` computes (the same bits),
+    without importing scipy.stats (about 0.6 s)."""
     a = 1.0 - confidence
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, a / 2))
+    hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - a / 2))
     return lo, hi
 
 

@@ -30,7 +30,6 @@ from typing import Any, Sequence
 
 import numpy as np
 import yaml
-from scipy.ndimage import distance_transform_edt
 
 from density_planner_ros.core.model.config import (ConfigError, read_bounded, read_yaml_file,
                                              short_repr, validated_probability)
@@ -153,6 +152,9 @@ class OccupancyMap:
         cell centre (0 in occupied cells, inf when none is)."""
         if not self.occupied.any():
             return np.full(self.occupied.shape, np.inf, dtype=np.float32)
+        # scipy.ndimage (about 0.3 s to import): only a check against a grid needs it, not
+        # every command that reads a scenario or a world
+        from scipy.ndimage import distance_transform_edt
         return distance_transform_edt(~self.occupied).astype(np.float32)
 
     @cached_property
