@@ -1,8 +1,8 @@
 """Stand-ins for the ``ros2`` tools that PyPI lacks (no ros2cli, no rosbag2 there).
 
-``density-planner topic echo``, ``bag info`` (cli/bag_info.py) and ``density-planner param
-get|set|list|describe`` behave and print like ``ros2 topic echo``, ``ros2 bag info`` and
-``ros2 param`` of ROS 2 Jazzy (ros2cli 0.32, rosbag2 0.26), built from what is on PyPI:
+``density-planner topic``, ``node``, ``service``, ``lifecycle``, ``param`` and ``bag info``
+(cli/bag_info.py) behave and print like their ``ros2`` namesakes of ROS 2 Jazzy (ros2cli
+0.32, rosbag2 0.26), built from what is on PyPI:
 
 * ``topic echo TOPIC [TYPE]`` (:mod:`.topic`) finds the topic's type on the graph
   (``get_topic_names_and_types``), subscribes with a QoS every publisher is compatible with
@@ -14,6 +14,10 @@ get|set|list|describe`` behave and print like ``ros2 topic echo``, ``ros2 bag in
 * ``param`` (:mod:`.param`) talks to the node's standard parameter services
   (``/NODE/get_parameters``, ``set_parameters``, ``list_parameters``,
   ``describe_parameters``; rcl_interfaces).
+* ``topic list|info|hz`` (:mod:`.topic`), ``node list`` (:mod:`.node`), ``service call``
+  (:mod:`.service`) and ``lifecycle nodes|get|set`` (:mod:`.lifecycle`) print what their
+  ros2cli namesakes print. The ``list`` verbs spin for discovery until the graph has
+  settled (at most ``--spin-time``); the others wait for the thing they name.
 
 Exit status: 0 done; 2 bad input or nothing to talk to (a topic or node absent within
 ``--timeout``, an unknown parameter, a damaged or non-bag file, a VALUE that is not of the
@@ -25,10 +29,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from density_planner_ros.cli.ros2 import param, topic
+from density_planner_ros.cli.ros2 import lifecycle, node, param, service, topic
 
 
 def add_parsers(sub: Any) -> None:
     """The ``ros2`` verbs as subcommands, with ros2cli's flag names."""
-    topic.add_parser(sub)
-    param.add_parser(sub)
+    for verb in (topic, node, service, lifecycle, param):
+        verb.add_parser(sub)

@@ -11,6 +11,10 @@ from typing import Any, Callable
 
 #: How long a stand-in waits for the node or topic it talks to [s] (without ``--timeout``).
 DEFAULT_DISCOVERY_TIMEOUT = 5.0
+#: Longest the ``list`` verbs spin for discovery [s] (``--spin-time``).
+DEFAULT_SPIN_TIME = 2.0
+#: How long the graph must stay the same before a ``list`` verb answers [s].
+SETTLED = 0.3
 
 
 class ToolError(Exception):
@@ -63,6 +67,36 @@ class Session:
             except ExternalShutdownException:
                 break
         return predicate()
+
+    def settle(self, spin_time: float) -> None:
+        """Spin until the graph this node sees has stopped changing (the same node and
+        topic names for :data:`SETTLED` s after something was seen), at most ``spin_time``
+        s: what ros2cli's ``--spin-time`` waits for discovery, ended early once discovery
+        is done."""
+        def snapshot() -> tuple:
+            return (tuple(sorted(self.node.get_node_names_and_namespaces())),
+                    tuple(sorted((n, tuple(t)) for n, t in self.node.get_topic_names_and_types())))
+        deadline = time.monotonic() + spin_time
+        last, since = snapshot(), time.monotonic()
+        while self.ok() and time.monotonic() < deadline:
+            self.spin_until(lambda: False, min(0.05, max(0.0, deadline - time.monotonic())))
+            now = snapshot()
+            if now != last:
+                last, since = now, time.monotonic()
+            elif len(last[0]) > 1 and time.monotonic() - since >= SETTLED:
+                return
+
+    def call(self, client: Any, request: Any, timeout: float, what: str) -> Any:
+        """One service call: wait for the service, send, spin until the answer."""
+        if not self.spin_until(client.service_is_ready, timeout):
+            raise ToolError(f"{what} is not available (no server within {timeout:g} s)")
+        future = client.call_async(request)
+        if not self.spin_until(future.done, timeout):
+            future.cancel()
+            raise ToolError(f"{what} did not answer within {timeout:g} s")
+        if future.exception() is not None:
+            raise ToolError(f"{what} failed: {future.exception()}")
+        return future.result()
 
     def close(self) -> None:
         if self.executor is not None:

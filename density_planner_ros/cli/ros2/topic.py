@@ -4,7 +4,9 @@ JSON lines."""
 from __future__ import annotations
 
 import argparse
+import collections
 import json
+import math
 import sys
 import time
 from typing import Any, Sequence
@@ -12,8 +14,8 @@ from typing import Any, Sequence
 from density_planner_ros.cli.ros2.messages import (DEFAULT_TRUNCATE_LENGTH, convert,
                                                    is_message, message_class, message_to_dict,
                                                    message_to_yaml, yaml_dump)
-from density_planner_ros.cli.ros2.session import (DEFAULT_DISCOVERY_TIMEOUT, Session,
-                                                  ToolError, positive, run)
+from density_planner_ros.cli.ros2.session import (DEFAULT_DISCOVERY_TIMEOUT, DEFAULT_SPIN_TIME,
+                                                  Session, ToolError, positive, run)
 
 #: Longest a ``topic echo`` waits for a publisher after the topic appeared (QoS choice) [s].
 PUBLISHER_GRACE = 1.0
@@ -170,15 +172,146 @@ def topic_echo(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_topic_echo(args: argparse.Namespace) -> int:
-    return run("topic echo", topic_echo, args)
+def cmd_topic(args: argparse.Namespace) -> int:
+    verbs = {"echo": topic_echo, "list": topic_list, "info": topic_info, "hz": topic_hz}
+    return run(f"topic {args.topic_verb}", verbs[args.topic_verb], args)
 
 
+
+
+
+# ======================================================================= topic list / info / hz
+def hidden(name: str) -> bool:
+    """ros2cli's rule: a name with a token starting with ``_`` is hidden."""
+    return any(part.startswith("_") for part in name.split("/") if part)
+
+
+def topic_list(args: argparse.Namespace) -> int:
+    """``ros2 topic list``: the topics on the graph, sorted; ``-t`` with their types."""
+    with Session("topic") as s:
+        s.settle(positive(args.spin_time, "--spin-time"))
+        topics = sorted((n, t) for n, t in s.node.get_topic_names_and_types()
+                        if args.include_hidden_topics or not hidden(n))
+    if args.count_topics:
+        print(len(topics))
+    elif args.json:
+        print(json.dumps([{"name": n, "types": list(t)} for n, t in topics]))
+    else:
+        for name, types in topics:
+            print(f"{name} [{', '.join(types)}]" if args.show_types else name)
+    return 0
+
+
+def _qos_text(q: Any) -> list[str]:
+    """ros2cli's QoS block of ``topic info -v``."""
+    def duration(d: Any) -> str:
+        ns = d.nanoseconds
+        return "Infinite" if ns >= 2**63 - 1 else f"{ns} nanoseconds"
+    depth = "UNKNOWN" if q.depth == 0 else str(q.depth)
+    return ["QoS profile:",
+            f"  Reliability: {q.reliability.name}",
+            f"  History (Depth): {q.history.name} ({depth})",
+            f"  Durability: {q.durability.name}",
+            f"  Lifespan: {duration(q.lifespan)}",
+            f"  Deadline: {duration(q.deadline)}",
+            f"  Liveliness: {q.liveliness.name}",
+            f"  Liveliness lease duration: {duration(q.liveliness_lease_duration)}"]
+
+
+def _endpoint_text(info: Any) -> list[str]:
+    gid = ".".join(f"{b:02x}" for b in info.endpoint_gid)
+    return [f"Node name: {info.node_name}", f"Node namespace: {info.node_namespace}",
+            f"Topic type: {info.topic_type}", f"Endpoint type: {info.endpoint_type.name}",
+            f"GID: {gid}", *_qos_text(info.qos_profile), ""]
+
+
+def topic_info(args: argparse.Namespace) -> int:
+    """``ros2 topic info``: type, publisher and subscription counts (``-v``: each endpoint
+    with its QoS)."""
+    timeout = positive(args.timeout, "--timeout") or DEFAULT_DISCOVERY_TIMEOUT
+    with Session("topic") as s:
+        topic = _full_topic_name(s.node, args.topic_name)
+        types: list[str] = []
+
+        def found() -> bool:
+            types[:] = [t for n, ts in s.node.get_topic_names_and_types() if n == topic
+                        for t in ts]
+            return bool(types)
+
+        if not s.spin_until(found, timeout):
+            raise ToolError(f"unknown topic {topic} (not on the graph within {timeout:g} s)")
+        s.settle(min(timeout, 1.0))      # the other endpoints of the topic
+        pubs = s.node.get_publishers_info_by_topic(topic)
+        subs = [i for i in s.node.get_subscriptions_info_by_topic(topic)
+                if i.node_name != s.node.get_name()]
+    if args.json:
+        print(json.dumps({"name": topic, "types": types, "publisher_count": len(pubs),
+                          "subscription_count": len(subs)}))
+        return 0
+    lines = [f"Type: {'; '.join(types)}"]
+    for label, infos in (("Publisher", pubs), ("Subscription", subs)):
+        if args.verbose:
+            lines += ["", f"{label} count: {len(infos)}", ""]
+            for info in infos:
+                lines += _endpoint_text(info)
+        else:
+            lines.append(f"{label} count: {len(infos)}")
+    print("\n".join(lines).rstrip("\n"))
+    return 0
+
+
+def rate_text(periods: Sequence[float]) -> str:
+    """ros2cli's ``topic hz`` block of one window of inter-arrival times [s]."""
+    n = len(periods)
+    mean = sum(periods) / n
+    std = math.sqrt(sum((p - mean) ** 2 for p in periods) / n)
+    return (f"average rate: {1.0 / mean:.3f}\n\tmin: {min(periods):.3f}s max: "
+            f"{max(periods):.3f}s std dev: {std:.5f}s window: {n + 1}")
+
+
+def topic_hz(args: argparse.Namespace) -> int:
+    """``ros2 topic hz``: the receive rate over the last ``--window`` messages, printed
+    every second (wall clock), until ``--timeout`` or Ctrl-C."""
+    timeout = positive(args.timeout, "--timeout")
+    if args.window < 2:
+        raise ToolError(f"--window must be >= 2, got {args.window}")
+    deadline = None if timeout is None else time.monotonic() + timeout
+    with Session("hz") as s:
+        topic = _full_topic_name(s.node, args.topic_name)
+        types: list[str] = []
+
+        def found() -> bool:
+            types[:] = [t for n, ts in s.node.get_topic_names_and_types() if n == topic
+                        for t in ts]
+            return bool(types) and bool(s.node.get_publishers_info_by_topic(topic))
+
+        wait = timeout if timeout is not None else DEFAULT_DISCOVERY_TIMEOUT
+        if not s.spin_until(found, wait):
+            raise ToolError(f"topic {topic} has no publisher (none on the graph within "
+                            f"{wait:g} s)")
+        qos, _ = choose_qos(s.node, topic, argparse.Namespace(
+            qos_profile="sensor_data", qos_reliability=None, qos_durability=None,
+            qos_depth=None, qos_history=None))    # ros2cli's hz: the echo rule
+        stamps: collections.deque[float] = collections.deque(maxlen=args.window + 1)
+        s.node.create_subscription(message_class(types[0]), topic,
+                                   lambda _m: stamps.append(time.monotonic()), qos,
+                                   raw=True)
+        printed = 0
+        while s.ok() and (deadline is None or time.monotonic() < deadline):
+            left = 1.0 if deadline is None else min(1.0, deadline - time.monotonic())
+            s.spin_until(lambda: False, max(left, 0.0))
+            if len(stamps) >= 2:
+                t = list(stamps)
+                print(rate_text([b - a for a, b in zip(t, t[1:])]), flush=True)
+                printed += 1
+        if not printed and s.ok():
+            raise ToolError(f"no two messages on {topic} within {timeout:g} s", 3)
+    return 0
 
 
 def add_parser(sub: Any) -> None:
     """``topic echo`` with ros2cli's flag names."""
-    tp = sub.add_parser("topic", help="ros2 topic stand-in: echo")
+    tp = sub.add_parser("topic", help="ros2 topic stand-in: list, info, hz, echo")
     verbs = tp.add_subparsers(dest="topic_verb", required=True, metavar="verb")
     te = verbs.add_parser("echo", help="print the messages of a topic (YAML like ros2 topic "
                           "echo, or JSON lines)")
@@ -209,4 +342,32 @@ def add_parser(sub: Any) -> None:
     te.add_argument("--no-arr", action="store_true", help="do not print array fields")
     te.add_argument("--no-str", action="store_true", help="do not print string fields")
     te.add_argument("--flow-style", action="store_true", help="YAML flow style")
-    te.set_defaults(func=cmd_topic_echo)
+    te.set_defaults(func=cmd_topic)
+
+    tl = verbs.add_parser("list", help="the topics on the graph (like ros2 topic list)")
+    tl.add_argument("-t", "--show-types", action="store_true", help="each topic's type")
+    tl.add_argument("-c", "--count-topics", action="store_true", help="only their number")
+    tl.add_argument("-a", "--include-hidden-topics", action="store_true",
+                    help="also hidden topics (a name token starting with _)")
+    tl.add_argument("--spin-time", type=float, default=DEFAULT_SPIN_TIME, metavar="S",
+                    help="longest wait for discovery; it ends once the graph is settled")
+    tl.add_argument("--json", action="store_true", help="one JSON list of names and types")
+    tl.set_defaults(func=cmd_topic)
+
+    ti = verbs.add_parser("info", help="a topic's type and endpoint counts (like ros2 topic "
+                          "info)")
+    ti.add_argument("topic_name", help="e.g. /odom")
+    ti.add_argument("-v", "--verbose", action="store_true",
+                    help="each publisher and subscription with its QoS")
+    ti.add_argument("--timeout", type=float, default=None, metavar="S",
+                    help=f"wait up to S s for the topic (default {DEFAULT_DISCOVERY_TIMEOUT:g})")
+    ti.add_argument("--json", action="store_true", help="print one JSON object")
+    ti.set_defaults(func=cmd_topic)
+
+    th = verbs.add_parser("hz", help="a topic's receive rate (like ros2 topic hz)")
+    th.add_argument("topic_name", help="e.g. /odom")
+    th.add_argument("-w", "--window", type=int, default=10000,
+                    help="messages the statistics are over")
+    th.add_argument("--timeout", type=float, default=None, metavar="S",
+                    help="stop after S s (default: at Ctrl-C); no two messages by then: exit 3")
+    th.set_defaults(func=cmd_topic)
