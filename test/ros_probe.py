@@ -52,3 +52,14 @@ class Probe:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+def one_line_error(res: Any, code: int, *keywords: str) -> str:
+    """A finished command (subprocess.CompletedProcess) that exited ``code`` with one line
+    on stderr holding every keyword and no traceback; returns the line."""
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == code, (res.returncode, res.stdout, res.stderr)
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    for k in keywords:
+        assert k in lines[0], (k, lines[0])
+    return lines[0]

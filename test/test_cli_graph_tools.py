@@ -22,7 +22,7 @@ rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
 sys.path.insert(0, str(Path(__file__).parent))
-from ros_probe import Probe  # noqa: E402
+from ros_probe import Probe, one_line_error  # noqa: E402
 
 from lifecycle_msgs.srv import GetState  # noqa: E402
 
@@ -41,15 +41,6 @@ def cli(args: list[str], timeout: float = 180.0) -> subprocess.CompletedProcess:
 def ok(res: subprocess.CompletedProcess) -> str:
     assert res.returncode == 0 and "Traceback" not in res.stderr, (res.returncode, res.stderr)
     return res.stdout
-
-
-def one_line_error(res: subprocess.CompletedProcess, code: int, *keywords: str) -> str:
-    lines = res.stderr.strip().splitlines()
-    assert res.returncode == code, (res.returncode, res.stdout, res.stderr)
-    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
-    for k in keywords:
-        assert k in lines[0], (k, lines[0])
-    return lines[0]
 
 
 def until(args: list[str], predicate, deadline_s: float = 90.0) -> str:

@@ -27,7 +27,7 @@ import yaml
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-from ros_probe import Probe  # noqa: E402
+from ros_probe import Probe, one_line_error  # noqa: E402
 
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -54,16 +54,6 @@ def cli(args: list[str], domain: int | None = None, timeout: float = 120.0,
     e.update(env or {})
     return subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout,
                           env=e, cwd=ROOT)
-
-
-def one_line_error(res: subprocess.CompletedProcess, code: int, *keywords: str) -> str:
-    """Exit ``code``, one line on stderr holding every keyword, no traceback."""
-    lines = res.stderr.strip().splitlines()
-    assert res.returncode == code, (res.returncode, res.stdout, res.stderr)
-    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
-    for k in keywords:
-        assert k in lines[0], (k, lines[0])
-    return lines[0]
 
 
 # ======================================================================= a running simulator

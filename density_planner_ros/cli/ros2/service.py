@@ -81,14 +81,8 @@ def service_call(args: argparse.Namespace) -> int:
         name = _full_topic_name(s.node, args.service_name)
         type_name = args.service_type
         if type_name is None:
-            types: list[str] = []
-
-            def found() -> bool:
-                types[:] = [t for n, ts in s.node.get_service_names_and_types() if n == name
-                            for t in ts]
-                return bool(types)
-
-            if not s.spin_until(found, timeout):
+            types = s.wait_types(name, timeout, service=True)
+            if not types:
                 raise ToolError(f"service {name} not found (not on the graph within "
                                 f"{timeout:g} s); give its type to wait for it")
             type_name = types[0]

@@ -86,6 +86,20 @@ class Session:
             elif len(last[0]) > 1 and time.monotonic() - since >= SETTLED:
                 return
 
+    def wait_types(self, name: str, timeout: float, service: bool = False) -> list[str]:
+        """The types of a topic (or a service) once it is on the graph; [] if it is not
+        there within ``timeout`` s."""
+        listing = (self.node.get_service_names_and_types if service
+                   else self.node.get_topic_names_and_types)
+        found: list[str] = []
+
+        def seen() -> bool:
+            found[:] = [t for n, ts in listing() if n == name for t in ts]
+            return bool(found)
+
+        self.spin_until(seen, timeout)
+        return found
+
     def call(self, client: Any, request: Any, timeout: float, what: str) -> Any:
         """One service call: wait for the service, send, spin until the answer."""
         if not self.spin_until(client.service_is_ready, timeout):

@@ -121,23 +121,17 @@ def topic_echo(args: argparse.Namespace) -> int:
     deadline = None if timeout is None else t_start + timeout
     with Session("echo") as s:
         topic = _full_topic_name(s.node, args.topic_name)
-        found: list[list[str]] = []
-
-        def discovered() -> bool:
-            found[:] = [t for n, t in s.node.get_topic_names_and_types() if n == topic]
-            return bool(found)
-
         if args.message_type:
             cls = message_class(args.message_type)
-            s.spin_until(discovered, min(PUBLISHER_GRACE, timeout or PUBLISHER_GRACE))
+            s.wait_types(topic, min(PUBLISHER_GRACE, timeout or PUBLISHER_GRACE))
         else:
             wait = timeout if timeout is not None else DEFAULT_DISCOVERY_TIMEOUT
-            if not s.spin_until(discovered, wait):
+            types = s.wait_types(topic, wait)
+            if not types:
                 if not s.ok():
                     return 0
                 raise ToolError(f"topic {topic} does not exist (not on the graph within "
                                 f"{wait:g} s)")
-            types = found[0]
             if len(types) > 1:
                 raise ToolError(f"cannot echo topic {topic}: it has more than one type "
                                 f"({', '.join(types)}); give the type")
@@ -231,14 +225,8 @@ def topic_info(args: argparse.Namespace) -> int:
     timeout = positive(args.timeout, "--timeout") or DEFAULT_DISCOVERY_TIMEOUT
     with Session("topic") as s:
         topic = _full_topic_name(s.node, args.topic_name)
-        types: list[str] = []
-
-        def found() -> bool:
-            types[:] = [t for n, ts in s.node.get_topic_names_and_types() if n == topic
-                        for t in ts]
-            return bool(types)
-
-        if not s.spin_until(found, timeout):
+        types = s.wait_types(topic, timeout)
+        if not types:
             raise ToolError(f"unknown topic {topic} (not on the graph within {timeout:g} s)")
         s.settle(min(timeout, 1.0))      # the other endpoints of the topic
         pubs = s.node.get_publishers_info_by_topic(topic)
@@ -278,15 +266,10 @@ def topic_hz(args: argparse.Namespace) -> int:
     deadline = None if timeout is None else time.monotonic() + timeout
     with Session("hz") as s:
         topic = _full_topic_name(s.node, args.topic_name)
-        types: list[str] = []
-
-        def found() -> bool:
-            types[:] = [t for n, ts in s.node.get_topic_names_and_types() if n == topic
-                        for t in ts]
-            return bool(types) and bool(s.node.get_publishers_info_by_topic(topic))
-
         wait = timeout if timeout is not None else DEFAULT_DISCOVERY_TIMEOUT
-        if not s.spin_until(found, wait):
+        types = s.wait_types(topic, wait)
+        if not types or not s.spin_until(
+                lambda: bool(s.node.get_publishers_info_by_topic(topic)), wait):
             raise ToolError(f"topic {topic} has no publisher (none on the graph within "
                             f"{wait:g} s)")
         qos, _ = choose_qos(s.node, topic, argparse.Namespace(
