@@ -208,3 +208,30 @@ def test_calibrate_writes_a_copy_by_default(tmp_path, capsys, monkeypatch):
     assert rec["written"] and Path(rec["checkpoint"]) == Path("data/models/car_trajectory.pt")
     assert (tmp_path / "data" / "models" / "car_trajectory.pt").is_file()
     assert _models_digest() == before
+
+
+# ----------------------------------------------------------------- service call's request
+def test_a_yaml_request_fills_nested_messages_and_sequences_of_messages():
+    from geometry_msgs.msg import Point, Pose, PoseArray
+    from rcl_interfaces.srv import SetParameters
+
+    from density_planner_ros.cli.ros2.service import set_message_fields
+    from density_planner_ros.cli.ros2.session import ToolError
+    msg = set_message_fields(PoseArray(), {"header": {"frame_id": "map"}, "poses": [
+        {"position": {"x": 1, "y": 2.5}}, {"orientation": {"w": 1.0}}]})
+    want = PoseArray()
+    want.header.frame_id = "map"
+    want.poses = [Pose(position=Point(x=1.0, y=2.5)), Pose()]
+    want.poses[1].orientation.w = 1.0
+    assert msg == want
+    req = set_message_fields(SetParameters.Request(), {"parameters": [
+        {"name": "rate", "value": {"type": 3, "double_value": 2}}]})
+    assert req.parameters[0].name == "rate" and req.parameters[0].value.double_value == 2.0
+    with pytest.raises(ToolError, match="no field 'nope'"):
+        set_message_fields(PoseArray(), {"nope": 1})
+    with pytest.raises(ToolError, match="field 'frame_id'"):
+        set_message_fields(PoseArray(), {"header": {"frame_id": 3}})
+    with pytest.raises(ToolError, match="field 'poses'"):
+        set_message_fields(PoseArray(), {"poses": 1.0})
+    with pytest.raises(ToolError, match="field 'header'"):
+        set_message_fields(PoseArray(), {"header": "map"})

@@ -38,6 +38,29 @@ def _element_class(msg: Any, name: str) -> Any | None:
     return getattr(importlib.import_module(".".join(namespaces)), value_type.name)
 
 
+def _primitive(current: Any, value: Any) -> Any:
+    """``value`` for a field now holding ``current``, in its type (an integer for a float);
+    a value of another type is refused here, since rclpy checks field types only when
+    ``ROS_PYTHON_CHECK_FIELDS`` is set."""
+    if is_message(current):
+        raise TypeError("expected a mapping of its fields")
+    if hasattr(current, "__len__") and not isinstance(current, (str, bytes)):
+        if not isinstance(value, list):
+            raise TypeError("expected a list")
+        return value
+    for kind in (bool, str, bytes):
+        if isinstance(current, kind) != isinstance(value, kind):
+            raise TypeError(f"expected {type(current).__name__}")
+    if isinstance(current, int) and not isinstance(current, bool) and \
+            not isinstance(value, int):
+        raise TypeError("expected an integer")
+    if isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError("expected a number")
+        return float(value)
+    return value
+
+
 def set_message_fields(msg: Any, values: dict[str, Any]) -> Any:
     """Fill ``msg`` from a mapping, recursively (nested messages from mappings, sequences
     of messages from lists of mappings, an integer where a float is declared)."""
@@ -55,9 +78,8 @@ def set_message_fields(msg: Any, values: dict[str, Any]) -> Any:
             if element is not None:
                 value = [set_message_fields(element(), v) if isinstance(v, dict) else v
                          for v in value]
-            elif isinstance(current, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
+            else:
+                value = _primitive(current, value)
             setattr(msg, name, value)
         except (AssertionError, TypeError, ValueError) as exc:
             raise ToolError(f"field {name!r} of {type(msg).__name__} cannot take "
