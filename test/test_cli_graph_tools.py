@@ -123,6 +123,8 @@ def test_topic_hz_prints_self_consistent_windows(graph):
 def test_service_call_prints_request_and_response(graph):
     out = ok(cli(["service", "call", "/simulator/get_parameters",
                   "rcl_interfaces/srv/GetParameters", "{names: [system]}", "--timeout", "60"]))
+    # ros2cli's line while the service is not yet discovered
+    out = out.removeprefix("waiting for service to become available...\n")
     assert out.startswith("requester: making request: "
                           "rcl_interfaces.srv.GetParameters_Request(names=['system'])\n\n"
                           "response:\nrcl_interfaces.srv.GetParameters_Response("), out

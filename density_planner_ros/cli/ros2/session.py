@@ -13,8 +13,10 @@ from typing import Any, Callable
 DEFAULT_DISCOVERY_TIMEOUT = 5.0
 #: Longest the ``list`` verbs spin for discovery [s] (``--spin-time``).
 DEFAULT_SPIN_TIME = 2.0
-#: How long the graph must stay the same before a ``list`` verb answers [s].
-SETTLED = 0.3
+#: How long the graph must stay the same before a ``list`` verb answers [s], and the
+#: shortest spin of one (participants on one machine announce themselves within it).
+SETTLED = 0.5
+MIN_SPIN = 1.0
 
 
 class ToolError(Exception):
@@ -70,9 +72,10 @@ class Session:
 
     def settle(self, spin_time: float) -> None:
         """Spin until the graph this node sees has stopped changing (the same node and
-        topic names for :data:`SETTLED` s after something was seen), at most ``spin_time``
-        s: what ros2cli's ``--spin-time`` waits for discovery, ended early once discovery
-        is done."""
+        topic names for :data:`SETTLED` s, after at least :data:`MIN_SPIN` s and another
+        node seen), at most ``spin_time`` s: what ros2cli's ``--spin-time`` waits for
+        discovery, ended early once discovery is done."""
+        start = time.monotonic()
         def snapshot() -> tuple:
             return (tuple(sorted(self.node.get_node_names_and_namespaces())),
                     tuple(sorted((n, tuple(t)) for n, t in self.node.get_topic_names_and_types())))
@@ -83,7 +86,8 @@ class Session:
             now = snapshot()
             if now != last:
                 last, since = now, time.monotonic()
-            elif len(last[0]) > 1 and time.monotonic() - since >= SETTLED:
+            elif (len(last[0]) > 1 and time.monotonic() - since >= SETTLED
+                  and time.monotonic() - start >= MIN_SPIN):
                 return
 
     def wait_types(self, name: str, timeout: float, service: bool = False) -> list[str]:
