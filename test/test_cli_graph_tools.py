@@ -74,10 +74,10 @@ def _probe_nodes(probe: Probe) -> set[str]:
 
 
 def test_node_list_prints_the_graphs_nodes_sorted_without_hidden_ones(graph):
-    out = until(["node", "list"], lambda o: {"/simulator", "/risk_estimator"}
-                <= set(o.split()))
+    want = {"/simulator", "/risk_estimator", "/graph_tools_probe"}
+    out = until(["node", "list"], lambda o: want <= set(o.split()))
     names = out.split()
-    assert {"/simulator", "/risk_estimator", "/graph_tools_probe"} <= set(names), out
+    assert want <= set(names), out
     assert names == sorted(names) and not any("/_" in n for n in names)
     assert set(names) <= _probe_nodes(graph) | {"/graph_tools_probe"}
     count = ok(cli(["node", "list", "--count-nodes"]))
