@@ -95,7 +95,6 @@ def test_a_missing_scenario_lists_the_shipped_ones(capsys):
 @pytest.mark.parametrize("argv,meant", [
     (["rsik", "--scenario", "car_rare"], "risk"),
     (["risk", "--scenario", "car_rare", "--estimator", "impotance"], "importance"),
-    (["demo", "--system", "hovercarft"], "hovercraft"),
     (["risk", "--scenario", "car_rare", "--flow", "exakt"], "exact"),
     (["topic", "ecko", "/odom"], "echo"),
 ])
@@ -108,6 +107,9 @@ def test_a_typo_in_a_choice_gets_did_you_mean(capsys, argv, meant):
     (["risk", "--scenario", "car_rar"], "car_rare"),
     (["demo", "--world", "car_defualt"], "car_default"),
     (["demo", "-p", "simulater:rate=2"], "simulator"),
+    (["demo", "--system", "hovercarft"], "hovercraft"),
+    (["risk", "--scenario", "car_rare", "--robot", "rpp_difdrive"], "rpp_diffdrive"),
+    (["train", "--robot", "cra"], "car"),
 ])
 def test_a_typo_in_a_name_gets_did_you_mean(capsys, argv, meant):
     line = _one_line_error(capsys, cli_main(argv))

@@ -170,6 +170,22 @@ def read_document(text: str, kind: str, flag: str) -> tuple[Path, Any]:
     return path, data
 
 
+def robot_arg(text: str, flag: str = "--robot") -> str:
+    """A ``--robot``: a robot file, or the name of a shipped one (config/robots/), a typo
+    of a name refused with what was meant (before anything heavy is loaded)."""
+    path = Path(text)
+    if path.suffix in (".yaml", ".yml") or path.parent != Path("."):
+        return text
+    try:
+        names = sorted(p.stem for p in share_path("config", "robots").glob("*.yaml"))
+    except FileNotFoundError:
+        return text
+    if text not in names:
+        raise UsageError(f"{flag} {text}: no such robot{did_you_mean(text, names)} (shipped "
+                         f"robots: {', '.join(names)}; or give a robot file)")
+    return text
+
+
 # ----------------------------------------------------------------- checkpoints
 def shipped_checkpoint(system: str, arch: str) -> Path:
     """The shipped models/ checkpoint of a system and architecture."""

@@ -7,13 +7,14 @@ given instead is refused with the command that takes it.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 import yaml
 
 from density_planner_ros.cli.common import (UsageError, add_json, did_you_mean, read_document,
-                                            shipped_names)
-from density_planner_ros.core.model.config import SYSTEMS
+                                            robot_arg, shipped_names)
+from density_planner_ros.cli.risk import add_robot
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 from density_planner_ros.graph.processes import NODES as NODE_NAMES
 
@@ -44,6 +45,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         code, _ = run_office_demo(timeout=args.timeout, domain_id=args.domain_id,
                                   log_dir=args.log_dir, png=args.png, as_json=args.json)
         return code
+    robot_arg(args.system, "--robot")
     extra = parse_params(args.param)
     world = None
     if args.world:
@@ -56,14 +58,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
                        rate=args.rate, log_dir=args.log_dir, as_json=args.json, extra=extra,
                        namespace=args.namespace, use_sim_time=args.use_sim_time == "true",
                        bag=None if args.bag in ("", "none") else
-                       (args.bag or f"bags/{args.system}_last_run.mcap"))
+                       (args.bag or f"bags/{Path(args.system).stem}_last_run.mcap"))
     return code
 
 
 def add_parsers(sub: Any) -> None:
     d = sub.add_parser("demo", help="run the four ROS nodes in closed loop to the goal")
-    d.add_argument("--system", choices=SYSTEMS, default="car",
-                   help="robot model: car or hovercraft")
+    add_robot(d, "system", "car", "the robot the nodes run")
     d.add_argument("--world", "--scenario", dest="world", default=None, metavar="FILE|NAME",
                    help="world file or shipped name (" + ", ".join(shipped_names("world"))
                         + "; default: <system>_default)")

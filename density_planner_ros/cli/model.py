@@ -9,14 +9,18 @@ inside the command, after the arguments and paths are checked.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from density_planner_ros.cli.common import (DATA_DIR, UsageError, add_json, add_quiet,
                                             checked_out_file, emit, is_shipped_model_file,
-                                            shipped_checkpoint)
-from density_planner_ros.core.model.config import SYSTEMS, load_system_config
+                                            robot_arg, shipped_checkpoint)
+from density_planner_ros.core.model.config import (SYSTEMS, SystemConfig, load_system_config,
+                                                  read_yaml_file)
 from density_planner_ros.core.model.names import ARCHITECTURES as ARCHES
 from density_planner_ros.core.model.names import checkpoint_file
 
@@ -36,12 +40,12 @@ def cmd_generate_data(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_or_generate(cfg: Any, robot: str, path: str | None, seed: int, quiet: bool):
+def _load_or_generate(cfg: Any, path: str | None, seed: int, quiet: bool):
     from density_planner_ros.core.density import dataset   # torch
     if path:
         data = dataset.TrajectoryData.load(path)
-        if data.system != robot:
-            raise UsageError(f"{path} holds {data.system} data, not {robot}")
+        if data.system != cfg.system:
+            raise UsageError(f"{path} holds {data.system} data, not {cfg.system}")
         return data
     return dataset.generate(cfg, cfg.training.trajectories, seed, progress=not quiet)
 
@@ -69,8 +73,7 @@ def _train_out(args: argparse.Namespace, cfg: Any) -> Path:
 def cmd_train(args: argparse.Namespace) -> int:
     if (args.system is None) == (args.robot is None):
         raise UsageError("give one of --system and --robot")
-    robot = args.robot or args.system
-    cfg = load_system_config(robot)
+    cfg = load_system_config(robot_arg(args.robot) if args.robot else args.system)
     out = _train_out(args, cfg)
     if args.data and not Path(args.data).is_file():
         raise UsageError(f"--data {args.data} does not exist")
@@ -80,7 +83,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from density_planner_ros.core.density import network, training
     from density_planner_ros.core.density.calibration import calibrate
     from density_planner_ros.core.density.flow import NetworkFlow
-    data = _load_or_generate(cfg, robot, args.data, args.data_seed, args.quiet)
+    data = _load_or_generate(cfg, args.data, args.data_seed, args.quiet)
     n_val = cfg.training.validation if len(data) == cfg.training.trajectories else max(1, len(data) // 5)
     train_data, val_data = data.subset(slice(0, len(data) - n_val)), data.subset(slice(len(data) - n_val, None))
     settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads,
@@ -98,9 +101,23 @@ def cmd_train(args: argparse.Namespace) -> int:
     network.save_checkpoint(out, net, cfg, meta)
     _update_manifest(out)
     network.load_checkpoint(out, cfg)  # what we ship must pass the loader that guards it
+    if args.robot and cfg.base_dir is not None and out.resolve().parent == Path(cfg.base_dir):
+        _name_network(Path(args.robot), args.arch, out.name, settings)
     print(json.dumps({"checkpoint": str(out), **metrics,
                       "calibration_max_bound_m": meta["calibration"]["max_bound"]}, indent=2))
     return 0
+
+
+def _name_network(robot: Path, arch: str, checkpoint: str, settings: Any) -> None:
+    """Record a network trained beside a robot file in its ``network`` section (the file's
+    leading comment lines kept), so the robot's checks find it."""
+    lines = robot.read_text(encoding="utf-8").splitlines(keepends=True)
+    header = "".join(itertools.takewhile(lambda line: line.startswith("#"), lines))
+    data = read_yaml_file(robot, "robot")
+    data.setdefault("network", {})[arch] = {"checkpoint": checkpoint, "hidden": settings.hidden,
+                                            "layers": settings.layers, "skip": settings.skip}
+    SystemConfig.from_dict(data, robot.resolve().parent)   # still a valid robot file
+    robot.write_text(header + yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
 
 
 def _update_manifest(path: Path) -> None:
@@ -116,7 +133,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     distribution and store the per-step bound in its metadata (core.density.calibration)."""
     if args.draws < 100 or not 0.5 <= args.coverage < 1:
         raise UsageError("--draws must be >= 100 and --coverage in [0.5, 1)")
-    path = Path(args.checkpoint) if args.checkpoint else shipped_checkpoint(args.system, args.arch)
+    if (args.system is None) == (args.robot is None):
+        raise UsageError("give one of --system and --robot")
+    cfg = load_system_config(robot_arg(args.robot) if args.robot else args.system)
+    if args.checkpoint:
+        path = Path(args.checkpoint)
+    else:
+        path = cfg.checkpoint_path(args.arch) or shipped_checkpoint(cfg.system, args.arch)
     if not path.is_file():
         raise UsageError(f"--checkpoint {path} does not exist")
     out = None if args.dry_run else checked_out_file(
@@ -125,7 +148,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from density_planner_ros.core.density import network
     from density_planner_ros.core.density.calibration import calibrate
     from density_planner_ros.core.density.flow import NetworkFlow
-    cfg = load_system_config(args.system)
     model = network.load_checkpoint(path, cfg)
     record = calibrate(NetworkFlow(model, cfg), cfg, draws=args.draws, coverage=args.coverage,
                        segments=args.segments, seed=args.seed)
@@ -143,7 +165,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         def row(q: list[float]) -> str:
             return (f"step 1 {1e3 * q[0]:.2f} mm, step {len(q) // 2} "
                     f"{1e3 * q[len(q) // 2 - 1]:.2f} mm, step {len(q)} {1e3 * q[-1]:.2f} mm")
-        return (f"{args.system} ({model.net.arch} network): position error bound at "
+        return (f"{cfg.system} ({model.net.arch} network): position error bound at "
                 f"{100 * o['coverage']:g}% coverage from {o['draws']} held-out draws x "
                 f"{o['segments']} chained segments\n  first segment: "
                 f"{row(o['first_segment'])}\n  chained segments: {row(o['chained_segments'])}"
@@ -242,6 +264,13 @@ def _system(p: argparse.ArgumentParser, required: bool = True) -> None:
                        help=SYSTEM_HELP + " (default: both)")
 
 
+def _system_or_robot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--system", choices=SYSTEMS, default=None,
+                   help=SYSTEM_HELP + " (default: none; give it or --robot)")
+    p.add_argument("--robot", default=None, help="a robot's name or robot file (one written "
+                   "by identify included) instead of --system (default: none)")
+
+
 def _checkpoint(p: argparse.ArgumentParser, default_arch: str) -> None:
     p.add_argument("--checkpoint", default=None,
                    help="a .pt file (default: the shipped models/ checkpoint of --arch)")
@@ -270,10 +299,7 @@ def add_parsers(sub: Any) -> None:
     g.set_defaults(func=cmd_generate_data)
 
     t = sub.add_parser("train", help="train the flow/density network on CPU")
-    t.add_argument("--system", choices=SYSTEMS, default=None,
-                   help=SYSTEM_HELP + " (default: none; give it or --robot)")
-    t.add_argument("--robot", default=None, help="a robot's name or robot file (one written "
-                   "by identify included) instead of --system (default: none)")
+    _system_or_robot(t)
     t.add_argument("--data", default=None, help="an npz from generate-data (default: generate "
                    "it with --data-seed)")
     t.add_argument("--data-seed", type=int, default=0, help="seed of generated training data")
@@ -304,7 +330,7 @@ def add_parsers(sub: Any) -> None:
     c = sub.add_parser("calibrate", help="bound a checkpoint's position error on the operating "
                        "distribution and store it in a copy of the checkpoint "
                        "(model_margin: auto)")
-    _system(c)
+    _system_or_robot(c)
     _checkpoint(c, "trajectory")
     c.add_argument("--draws", type=int, default=20_000, help="held-out draws (>= 100)")
     c.add_argument("--coverage", type=float, default=0.99, help="coverage of the bound, in "

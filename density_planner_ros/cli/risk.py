@@ -14,7 +14,8 @@ from typing import Any
 
 from density_planner_ros.cli.common import (MAX_ROLLOUTS, UsageError, add_json, add_quiet,
                                             check_out_dir, check_samples, emit, read_document,
-                                            shipped_names)
+                                            robot_arg, shipped_names)
+from density_planner_ros.core.model.config import SYSTEMS, load_system_config
 from density_planner_ros.core.model.names import DEFAULT_ESTIMATOR, FLOWS
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 
@@ -46,6 +47,8 @@ def risk_text(o: dict[str, Any]) -> str:
                      f"{_num(o.get('collision_probability_upper'))}); model margin "
                      f"{1e3 * o.get('model_margin', 0.0):.1f} mm; excluded tail mass "
                      f"{_num(o.get('excluded_mass'), '.1e')}")
+        if o.get("closed_loop_samples"):
+            lines.append(f"  {o['reason']}")
     lines += [f"  segment {s['index']}: risk {s['risk']:.3e} (upper {_num(s.get('risk_upper'))}) "
               f"{'safe' if s['safe'] else 'UNSAFE'}" for s in o["segments"]]
     lines.append(f"  compute time {o['compute_time_s']:.3f} s")
@@ -77,12 +80,15 @@ def margin_arg(text: str) -> float | str:
         raise UsageError(f"--model-margin must be 'auto' or metres, got {text!r}") from None
 
 
-def _scenario(text: str, horizon: int | None = None) -> Any:
-    """The ``--scenario`` file or name, read once and validated."""
-    path, data = read_document(text, "scenario", "--scenario")
-    # scipy (the occupancy grid's distance transform): loaded once the file is known good
+def _scenario(args: argparse.Namespace, horizon: int | None = None) -> Any:
+    """The ``--scenario`` file or name, read once and validated, for ``--robot`` if given
+    (another robot of the same kinematics) or the robot it names."""
+    robot = robot_arg(args.robot) if getattr(args, "robot", None) else None
+    path, data = read_document(args.scenario, "scenario", "--scenario")
+    # numpy and the world's geometry: loaded once the flags and the file are known good
     from density_planner_ros.core.world.scenario import scenario_from_dict
-    return scenario_from_dict(data, horizon, path.parent)
+    return scenario_from_dict(data, horizon, path.parent,
+                              load_system_config(robot) if robot else None)
 
 
 def cmd_risk(args: argparse.Namespace) -> int:
@@ -90,7 +96,7 @@ def cmd_risk(args: argparse.Namespace) -> int:
     if args.repeat < 1:
         raise UsageError("--repeat must be >= 1")
     margin = margin_arg(args.model_margin)
-    scenario = _scenario(args.scenario)
+    scenario = _scenario(args)
     # torch (the flow network) and scipy (the bounds): after every input is checked
     from density_planner_ros.core.density.flow import make_flow
     from density_planner_ros.core.risk import make_estimator
@@ -117,7 +123,7 @@ def cmd_risk(args: argparse.Namespace) -> int:
 def cmd_ground_truth(args: argparse.Namespace) -> int:
     if not 1 <= args.rollouts <= MAX_ROLLOUTS:
         raise UsageError(f"-n must be in 1..{MAX_ROLLOUTS:_} (10^8 rollouts take hours)")
-    scenario = _scenario(args.scenario, horizon=10**6)
+    scenario = _scenario(args, horizon=10**6)
     from density_planner_ros.core.risk.ground_truth import ground_truth   # torch (core.risk)
     gt = ground_truth(scenario, args.rollouts, args.seed, progress=not args.quiet)
     out = gt.to_dict()
@@ -130,7 +136,7 @@ def cmd_ground_truth(args: argparse.Namespace) -> int:
 def cmd_heatmap(args: argparse.Namespace) -> int:
     check_samples(args.samples)
     check_out_dir(args.out)
-    scenario = _scenario(args.scenario)
+    scenario = _scenario(args)
     # torch (the flow), matplotlib (the pictures)
     from density_planner_ros.analysis.heatmap import render
     from density_planner_ros.core.density.flow import make_flow
@@ -156,6 +162,16 @@ def add_scenario(p: argparse.ArgumentParser) -> None:
                    help=f"a risk scenario YAML file or a shipped name ({names})")
 
 
+def add_robot(p: argparse.ArgumentParser, dest: str = "robot", default: str | None = None,
+              what: str = "check the scenario for this robot instead of the one it names "
+                          "(same kinematics)") -> None:
+    """``--robot NAME|FILE``, ``--system`` its older spelling for the shipped names."""
+    p.add_argument("--robot", "--system", dest=dest, default=default, metavar="NAME|FILE",
+                   help=f"robot: a name of config/robots/ ({', '.join(SYSTEMS)}) or a robot "
+                        f"file (docs/robots.md); {what}"
+                        + ("" if default else " (default: the scenario's own)"))
+
+
 def _flow(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flow", choices=FLOWS, default="network", help=FLOW_HELP)
     p.add_argument("--checkpoint", default=None,
@@ -165,6 +181,7 @@ def _flow(p: argparse.ArgumentParser) -> None:
 def add_parsers(sub: Any) -> None:
     r = sub.add_parser("risk", help="collision risk of a scenario's reference plan")
     add_scenario(r)
+    add_robot(r)
     r.add_argument("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
                    help="risk estimator")
     r.add_argument("--samples", type=int, default=1000,
@@ -185,6 +202,7 @@ def add_parsers(sub: Any) -> None:
 
     gt = sub.add_parser("ground-truth", help="true-system Monte Carlo of a scenario")
     add_scenario(gt)
+    add_robot(gt)
     gt.add_argument("-n", "--rollouts", type=int, default=1_000_000,
                     help=f"rollouts of the true closed loop (1..{MAX_ROLLOUTS:_})")
     gt.add_argument("--seed", type=int, default=0, help="seed of the rollouts")
