@@ -15,15 +15,13 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from density_planner_ros.core.model.config import read_yaml_file
+from density_planner_ros.core.model.defaults import MAX_SAMPLES, MIN_SAMPLES
 from density_planner_ros.core.model.names import checkpoint_file
 from density_planner_ros.resources import share_path
 
 DATA_DIR = Path("data")
 #: Largest true-system Monte Carlo run (ground-truth -n, evaluate --rollouts)
 MAX_ROLLOUTS = 100_000_000
-#: Largest ``--samples`` of the estimators (risk, heatmap, bag-eval, evaluate): the range of
-#: the risk_estimator node's ``samples`` parameter (10..10_000_000).
-MAX_SAMPLES = 10_000_000
 #: Where the shipped documents live, by kind, and the command that takes each kind.
 KIND_DIRS = {"scenario": ("config", "scenarios"), "world": ("config", "worlds")}
 KIND_USE = {"scenario": "risk --scenario", "world": "demo --world"}
@@ -80,8 +78,8 @@ def add_quiet(parser: argparse.ArgumentParser) -> None:
 
 
 def check_samples(n: int, flag: str = "--samples") -> None:
-    if not 10 <= n <= MAX_SAMPLES:
-        raise UsageError(f"{flag} must be in 10..{MAX_SAMPLES:_}, got {n}")
+    if not MIN_SAMPLES <= n <= MAX_SAMPLES:
+        raise UsageError(f"{flag} must be in {MIN_SAMPLES}..{MAX_SAMPLES:_}, got {n}")
 
 
 def check_out_dir(path: str | Path, flag: str = "--out") -> Path:

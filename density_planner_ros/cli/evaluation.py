@@ -11,6 +11,7 @@ from typing import Any
 from density_planner_ros.cli.common import (DATA_DIR, MAX_ROLLOUTS, UsageError, add_json,
                                             add_quiet, check_out_dir, check_samples, emit)
 from density_planner_ros.core.model.config import SYSTEMS, ConfigError
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 
 
@@ -83,7 +84,8 @@ def add_parsers(sub: Any) -> None:
                     help="true-system Monte Carlo rollouts per feasible plan (default 100000)")
     ev.add_argument("--estimator", choices=ESTIMATORS, default=None,
                     help="risk estimator of reach/ours (default: config/evaluation.yaml)")
-    ev.add_argument("--samples", type=int, default=None, help="estimator samples (default 1000)")
+    ev.add_argument("--samples", type=int, default=None,
+                    help=f"estimator samples (default {DEFAULT_SAMPLES})")
     ev.add_argument("--flow", choices=("network", "exact"), default=None,
                     help="flow of the estimators (default: config/evaluation.yaml)")
     ev.add_argument("--config", default=None, help="the evaluation settings (default: "

@@ -16,6 +16,7 @@ from density_planner_ros.cli.common import (MAX_ROLLOUTS, UsageError, add_json, 
                                             check_out_dir, check_samples, emit, read_document,
                                             robot_arg, shipped_names)
 from density_planner_ros.core.model.config import SYSTEMS, load_system_config
+from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
 from density_planner_ros.core.model.names import DEFAULT_ESTIMATOR, FLOWS
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 
@@ -184,7 +185,7 @@ def add_parsers(sub: Any) -> None:
     add_robot(r)
     r.add_argument("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
                    help="risk estimator")
-    r.add_argument("--samples", type=int, default=1000,
+    r.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
                    help="initial-state samples of the estimator")
     r.add_argument("--seed", type=int, default=0, help="seed of the estimator's draws")
     r.add_argument("--repeat", type=int, default=1, help="runs; compute_time_s is their median")
