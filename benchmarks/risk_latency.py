@@ -16,6 +16,12 @@ speed-up over barycentric, and the error against true-system ground truth
 standard error of at most 1.5 %, 2 * 10^7 rollouts at most). Then a sweep over
 sample counts (time and error against samples, PNG) and the fast default at
 512,000 samples.
+
+First, a per-stage profile of the fast default (``--profile-only`` prints it alone): in
+a process of its own, the functions of each stage are wrapped with a clock that charges
+each call its own time minus that of the wrapped calls inside it, so every millisecond
+of an estimate is charged to exactly one stage (network forward, the true loop's error
+flow, clearances and hit counts, re-simulation, proposal, and the rest: bookkeeping).
 """
 from __future__ import annotations
 
@@ -24,6 +30,8 @@ import json
 import multiprocessing
 import statistics
 import sys
+import time
+from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -41,6 +49,12 @@ from density_planner_ros.analysis.benchmarking import sized_ground_truth  # noqa
 from tqdm import tqdm  # noqa: E402
 
 from density_planner_ros.core.density.flow import make_flow  # noqa: E402
+from density_planner_ros.core.density.network import DensityNet  # noqa: E402
+from density_planner_ros.core.model.systems import TrackingSystem  # noqa: E402
+from density_planner_ros.core.risk.importance import (ImportanceEstimator,  # noqa: E402
+                                                      TrajectoryEstimator)
+from density_planner_ros.core.risk.plan_geometry import PlanGeometry  # noqa: E402
+from density_planner_ros.core.risk.proposals import Proposal  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
 from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
@@ -91,6 +105,91 @@ def _worker_run(estimator: str, samples: int, seeds) -> list[Timed]:
     return out
 
 
+#: (stage, [(class, method)]) the profile charges; the rest of an estimate is bookkeeping
+STAGES = [
+    ("network forward", [(DensityNet, "errors_at")]),
+    ("error flow (true loop)", [(TrackingSystem, "error_flow")]),
+    ("clearances and hit counts", [(PlanGeometry, "_clearances"), (PlanGeometry, "hits"),
+                                   (PlanGeometry, "set_reach")]),
+    ("re-simulation", [(PlanGeometry, "_resimulate")]),
+    ("proposal", [(ImportanceEstimator, "_coordinate_search"),
+                  (ImportanceEstimator, "_components"), (ImportanceEstimator, "_final_size"),
+                  (Proposal, "draw"), (Proposal, "pdf"), (Proposal, "weights")]),
+    ("tally and result", [(TrajectoryEstimator, "_fill"), (TrajectoryEstimator, "_tally")]),
+]
+
+
+#: stages whose wrapped calls inside them stay theirs (the true loop's hit counts are the
+#: re-simulation's), except the leaves (the network, the true loop's error flow)
+INHERITED, LEAVES = {"re-simulation"}, {"network forward", "error flow (true loop)"}
+
+
+class StageClock:
+    """Exclusive time per stage: a wrapped call is charged its own time less that of the
+    wrapped calls it makes (a stack of the children's times)."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = defaultdict(float)
+        self._children: list[float] = []
+        self._stages: list[str] = []
+
+    def install(self) -> None:
+        for stage, methods in STAGES:
+            for owner, name in methods:
+                setattr(owner, name, self._wrap(getattr(owner, name), stage))
+
+    def _wrap(self, fn, stage: str):
+        def timed(*args, **kwargs):
+            outer = self._stages[-1] if self._stages else None
+            own = outer if outer in INHERITED and stage not in LEAVES else stage
+            t0 = time.perf_counter()
+            self._children.append(0.0)
+            self._stages.append(own)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = time.perf_counter() - t0
+                self._stages.pop()
+                self.totals[own] += elapsed - self._children.pop()
+                if self._children:
+                    self._children[-1] += elapsed
+        return timed
+
+
+def _worker_profile(samples: int, seeds) -> list[dict[str, float]]:
+    """Per estimate, the seconds of each stage (and ``total``), the stages' functions
+    wrapped in this process (a worker of its own: the timed ones run unwrapped)."""
+    sc, flow = _SEGMENT["sc"], _SEGMENT["flow"]
+    clock = StageClock()
+    clock.install()
+    out = []
+    for s in seeds:
+        clock.totals.clear()
+        r = make_estimator("importance", samples=samples, seed=s).estimate(sc, flow)
+        row = dict(clock.totals)
+        row["bookkeeping"] = r.compute_time_s - sum(row.values())
+        row["total"] = r.compute_time_s
+        out.append(row)
+    return out
+
+
+def stage_profile(repeats: int, samples: int) -> dict[str, dict[str, float]]:
+    """Print and return the median milliseconds per stage of the fast default."""
+    stages = [s for s, _ in STAGES] + ["bookkeeping", "total"]
+    report = {}
+    print("| system | " + " | ".join(stages) + " |\n|---|" + "---|" * len(stages))
+    for system in CASES:
+        w = Worker(system, "importance", "network")
+        rows = w.pool.submit(_worker_profile, samples, list(range(repeats))).result()
+        w.close()
+        med = {s: 1000 * statistics.median(r.get(s, 0.0) for r in rows) for s in stages}
+        report[system] = med
+        print(f"| {system} | " + " | ".join(f"{med[s]:.2f} ms" for s in stages) + " |")
+    print("(medians per stage over the seeds, so the stages need not add up to the "
+          "median total; one 50-step segment, fast default)")
+    return report
+
+
 class Worker:
     """One estimator's process for one system's segment (spawned: it imports this module,
     so _common's OMP_NUM_THREADS=1 holds there too; warmed up)."""
@@ -109,7 +208,9 @@ class Worker:
 
 
 def large_only() -> int:
-    """Median time of the fast default at 512,000 samples, 3 seeds per system."""
+    """Median time of the fast default at 512,000 samples, 3 seeds per system, and where
+    the time of one such estimate goes."""
+    stage_profile(1, 512_000)
     print("| system | importance, 512,000 samples: median time | estimates |\n|---|---|---|")
     for system in CASES:
         w = Worker(system, "importance", "network")
@@ -126,15 +227,20 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--sweep-repeats", type=int, default=5)
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--profile-only", action="store_true",
+                    help="only print the per-stage profile of the fast default")
     ap.add_argument("--large-only", action="store_true",
                     help="only time the fast default at 512,000 samples (no ground truth, "
                          "nothing written): a quick check of the large-sample target")
     args = ap.parse_args()
     if args.large_only:
         return large_only()
+    if args.profile_only:
+        stage_profile(args.repeats, args.samples)
+        return 0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report: dict = {}
+    report: dict = {"profile_ms": stage_profile(args.repeats, args.samples)}
     workers: dict[str, dict[str, Worker]] = {}
     print("| system | estimator | median time per segment | speed-up vs barycentric | "
           "median abs error | estimate / truth (min..max) | upper bound >= truth |\n"
@@ -172,7 +278,8 @@ def main() -> int:
         report[system] = {"truth": gt.total_risk, "truth_se": gt.standard_error(),
                           "truth_rollouts": gt.rollouts, "methods": rows}
     print("(truth: " + ", ".join(f"{s} {r['truth']:.3e} +- {r['truth_se']:.1e} from "
-                                  f"{r['truth_rollouts']:.0e} rollouts" for s, r in report.items())
+                                  f"{r['truth_rollouts']:.0e} rollouts"
+                                  for s, r in ((s, report[s]) for s in CASES))
           + ")")
 
     # sweep: time and error against sample count
