@@ -51,6 +51,7 @@ from tqdm import tqdm  # noqa: E402
 from density_planner_ros.core.density.flow import make_flow  # noqa: E402
 from density_planner_ros.core.density.network import DensityNet  # noqa: E402
 from density_planner_ros.core.model.systems import TrackingSystem  # noqa: E402
+from density_planner_ros.core.risk import importance  # noqa: E402
 from density_planner_ros.core.risk.importance import (ImportanceEstimator,  # noqa: E402
                                                       TrajectoryEstimator)
 from density_planner_ros.core.risk.plan_geometry import PlanGeometry  # noqa: E402
@@ -162,6 +163,9 @@ def _worker_profile(samples: int, seeds) -> list[dict[str, float]]:
     sc, flow = _SEGMENT["sc"], _SEGMENT["flow"]
     clock = StageClock()
     clock.install()
+    # the clock's stacks are one thread's: the chunks of a large estimate are counted on
+    # this thread alone (the same sums, bitwise), so the profile is one core's work
+    importance.tally_workers = lambda chunks: 1
     out = []
     for s in seeds:
         clock.totals.clear()
@@ -174,7 +178,8 @@ def _worker_profile(samples: int, seeds) -> list[dict[str, float]]:
 
 
 def stage_profile(repeats: int, samples: int) -> dict[str, dict[str, float]]:
-    """Print and return the median milliseconds per stage of the fast default."""
+    """Print and return the median milliseconds per stage of the fast default, on one
+    thread (a check of more than one chunk counts its chunks on every core otherwise)."""
     stages = [s for s, _ in STAGES] + ["bookkeeping", "total"]
     report = {}
     print("| system | " + " | ".join(stages) + " |\n|---|" + "---|" * len(stages))
@@ -185,8 +190,8 @@ def stage_profile(repeats: int, samples: int) -> dict[str, dict[str, float]]:
         med = {s: 1000 * statistics.median(r.get(s, 0.0) for r in rows) for s in stages}
         report[system] = med
         print(f"| {system} | " + " | ".join(f"{med[s]:.2f} ms" for s in stages) + " |")
-    print("(medians per stage over the seeds, so the stages need not add up to the "
-          "median total; one 50-step segment, fast default)")
+    print(f"(fast default, one 50-step segment, {samples:,} samples, one thread; medians "
+          f"per stage over {repeats} seed(s): they need not add up to the median total)")
     return report
 
 
