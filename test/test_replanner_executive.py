@@ -15,7 +15,10 @@ import pytest
 from density_planner_ros.core.executive.certificate import Certificate
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import Estimate, RunStatus, SimEventData
-from density_planner_ros.core.planning.nlp_planner import PlannerSettings, ReferencePlanner
+from density_planner_ros.core.planning.nlp_planner import (PlannerSettings, PlanResult,
+                                                         ReferencePlanner)
+from density_planner_ros.core.risk import RiskResult
+from density_planner_ros.core.executive.run_record import UNAVAILABLE
 from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
                                                        RecedingHorizonSettings,
                                                        ReferenceInput)
@@ -267,6 +270,62 @@ def test_no_verified_plan_waits_retry_after(car, services):
     assert 0 < r.work(1.0) <= 2.0 and len(r.statuses()) == 1    # not before retry_after
     r.work(2.5)
     assert len(r.statuses()) == 2 and not r.plans()
+
+
+def test_a_reference_from_before_the_checker_was_up_is_planned_once_it_answers(car, world,
+                                                                                services):
+    """The risk checker comes up after the simulator, the reference planner and the
+    replanner (a node started late, or slow under load): its silence ends the hold's run at
+    once, and the same hold's reference is planned and verified once it answers, with no
+    new hold (no restart) -- never a run that waits on the silent service call by call."""
+    check, plan = services
+    calls = {"risk": 0, "plan": 0}
+    up = {"risk": False}
+
+    def late_check(scenario):
+        calls["risk"] += 1
+        if not up["risk"]:
+            return RiskResult("", "", 0, scenario.threshold, valid=False, reason="/estimate_risk "
+                              "not available, timed out or failed", invalid_kind=UNAVAILABLE)
+        return check(scenario)
+
+    def counted_plan(*a):
+        calls["plan"] += 1
+        return plan(*a)
+
+    r = Rig(car, world, (late_check, counted_plan), retry_after=3.0)
+    est = r.estimate(world.start)
+    ref = grazing_reference(car, world, est)
+    r.rh.on_reference(ref)
+    r.hold(estimate=est)
+    r.work()
+    (st,) = r.statuses()
+    assert st.kind == "error" and "did not answer" in st.reason and not r.plans()
+    assert calls == {"risk": 1, "plan": 0}      # one unanswered check, no NLP, no more attempts
+    assert 0 < r.work(1.0) <= 2.0 and calls["risk"] == 1       # not before retry_after
+    up["risk"] = True
+    r.work(2.5)
+    (plan_out,) = r.plans()
+    done = r.statuses()[-1]
+    assert done.kind == "plan" and done.hold_id == 1 and done.used_reference
+    assert done.initial_plan_id == ref.plan_id and plan_out.planned_from == est.id
+    assert plan_out.risk.valid and plan_out.risk.safe and plan_out.risk.total_risk_upper <= GAMMA
+
+
+def test_a_silent_planner_ends_the_run_at_once(car, world, services):
+    check, _ = services
+    calls = {"plan": 0}
+
+    def silent_plan(start, goal, obstacles, segments, warm, tol):
+        calls["plan"] += 1
+        return PlanResult(False, UNAVAILABLE, "/plan_reference not available", np.zeros((1, 4)),
+                          np.zeros((1, 2)), float("inf"), 0.0, 0)
+
+    r = Rig(car, world, (check, silent_plan), use_reference=False)
+    r.hold()
+    r.work()
+    (st,) = r.statuses()
+    assert st.kind == "error" and "reference plan" in st.reason and calls["plan"] == 1
 
 
 def test_a_reply_whose_certificate_does_not_certify_is_never_published(car, world, services):

@@ -30,12 +30,16 @@ def test_rviz_config_uses_the_interfaces_and_their_qos():
             continue
         topic = d["Topic"]
         iface = TOPICS[topic["Value"]]                     # a known topic
-        assert d["Class"].rsplit("/", 1)[1] == iface.type.rsplit("/", 1)[1], d["Name"]
+        # RViz's display of a nav_msgs/OccupancyGrid is its Map display
+        display = {"OccupancyGrid": "Map"}.get(iface.type.rsplit("/", 1)[1],
+                                               iface.type.rsplit("/", 1)[1])
+        assert d["Class"].rsplit("/", 1)[1] == display, d["Name"]
         want = "Transient Local" if iface.latched else "Volatile"
         assert topic["Durability Policy"] == want, d["Name"]
         assert topic["Reliability Policy"] == "Reliable" and topic["Depth"] >= 1
         shown.add(topic["Value"])
     assert {"/risk_markers", "/safe_path", "/reference_path", "/odom"} <= shown
+    assert {"/map", "/plan", "/path_risk/markers"} <= shown        # the path monitor's view
     markers = next(d for d in displays if d["Class"].endswith("/MarkerArray"))
     assert set(markers["Namespaces"]) == {"obstacles", "reference", "reachable"}
 
@@ -52,7 +56,8 @@ def test_foxglove_layout_uses_the_interfaces():
     assert sorted(_leaves(layout["layout"])) == sorted(panels)
     world = panels["3D!dp_world"]
     assert world["followTf"] == "map"
-    assert {"/risk_markers", "/safe_path", "/reference_path", "/odom"} <= set(world["topics"])
+    assert {"/risk_markers", "/safe_path", "/reference_path", "/odom", "/map", "/plan",
+            "/path_risk/markers"} <= set(world["topics"])
     named = set(world["topics"])
     for key, cfg in panels.items():
         if "topicPath" in cfg:

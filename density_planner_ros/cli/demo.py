@@ -19,18 +19,20 @@ from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 from density_planner_ros.graph.processes import NODES as NODE_NAMES
 
 
-def parse_params(items: list[str] | None) -> dict[str, dict[str, object]]:
-    """``-p NODE:NAME=VALUE`` items as per-node overrides (VALUE read as YAML)."""
+def parse_params(items: list[str] | None, nodes: tuple[str, ...] = NODE_NAMES
+                 ) -> dict[str, dict[str, object]]:
+    """``-p NODE:NAME=VALUE`` items as per-node overrides (VALUE read as YAML), ``NODE``
+    one of ``nodes``."""
     extra: dict[str, dict[str, object]] = {}
     for item in items or []:
         node, sep, rest = item.partition(":")
         name, eq, value = rest.partition("=")
         if not (sep and eq and node and name):
             raise UsageError(f"--param {item!r}: expected NODE:NAME=VALUE")
-        if node not in NODE_NAMES:
+        if node not in nodes:
             raise UsageError(f"--param {item!r}: unknown node {node!r}"
-                             f"{did_you_mean(node, NODE_NAMES)} (one of "
-                             f"{', '.join(NODE_NAMES)})")
+                             f"{did_you_mean(node, nodes)} (one of "
+                             f"{', '.join(nodes)})")
         extra.setdefault(node, {})[name] = yaml.safe_load(value)
     return extra
 
@@ -40,11 +42,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
     if args.map:
-        # rclpy and matplotlib: the monitor and the picture
-        from density_planner_ros.demo.office import run_office_demo
-        code, _ = run_office_demo(timeout=args.timeout, domain_id=args.domain_id,
-                                  log_dir=args.log_dir, png=args.png, as_json=args.json)
-        return code
+        return _office(args)
     robot_arg(args.system, "--robot")
     extra = parse_params(args.param)
     world = None
@@ -57,8 +55,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
                        seed=args.seed, execute_segments=args.execute_segments,
                        rate=args.rate, log_dir=args.log_dir, as_json=args.json, extra=extra,
                        namespace=args.namespace, use_sim_time=args.use_sim_time == "true",
-                       bag=None if args.bag in ("", "none") else
+                       talk=not args.quiet, bag=None if args.bag in ("", "none") else
                        (args.bag or f"bags/{Path(args.system).stem}_last_run.mcap"))
+    return code
+
+
+def _office(args: argparse.Namespace) -> int:
+    """``--map office``: the flags it honours passed on, the others refused with one line
+    before any node starts (demo/office.py office_options)."""
+    from density_planner_ros.core.model.config import ConfigError
+    # rclpy and matplotlib: the monitor and the picture
+    from density_planner_ros.demo.office import OFFICE_NODES, office_options, run_office_demo
+    try:
+        options = office_options(system=args.system, scenario=args.world,
+                                 namespace=args.namespace,
+                                 execute_segments=args.execute_segments,
+                                 use_sim_time=args.use_sim_time == "true",
+                                 estimator=args.estimator, seed=args.seed, rate=args.rate,
+                                 params=parse_params(args.param, OFFICE_NODES))
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    code, _ = run_office_demo(timeout=args.timeout, domain_id=args.domain_id,
+                              log_dir=args.log_dir, png=args.png, as_json=args.json,
+                              quiet=args.quiet, extra=options,
+                              bag=None if args.bag in ("", "none") else
+                              (args.bag or "bags/office_last_run.mcap"))
     return code
 
 
@@ -97,4 +118,7 @@ def add_parsers(sub: Any) -> None:
                         "(simulator, path_monitor, grid_navigator; docs/nav2_monitor.md; "
                         "default: none)")
     add_json(d, "the summary")
+    d.add_argument("--quiet", action="store_true",
+                   help="no progress lines while the run goes on, no diagnosis: the summary "
+                        "only (default: they are printed)")
     d.set_defaults(func=cmd_demo)

@@ -14,6 +14,7 @@ from density_planner_ros.core.executive.events import status_to_dict
 from density_planner_ros.core.executive.odometry import frame_pose, states_in_frame, static_frames
 from density_planner_ros.core.model.config import SystemConfig, load_system_config
 from density_planner_ros.graph import interfaces as ifc
+from density_planner_ros.demo.progress import Progress
 from density_planner_ros.graph.processes import ProcessGroup
 from density_planner_ros.nodes import conversions as cv
 
@@ -26,12 +27,14 @@ class RunRecord:
     events: list[dict] = field(default_factory=list)
     path: list[np.ndarray] = field(default_factory=list)        # true positions (/odom)
     plans: dict[int, np.ndarray] = field(default_factory=dict)  # /safe_trajectory states
+    plan_controls: dict[int, np.ndarray] = field(default_factory=dict)  # ... and controls
     plan_order: list[int] = field(default_factory=list)
     reports: dict[int, dict] = field(default_factory=dict)      # /safe_risk_report
     statuses: list[dict] = field(default_factory=list)          # /replanner/status
     references: dict[int, np.ndarray] = field(default_factory=dict)
     topic_reports: list[dict] = field(default_factory=list)     # /risk_report
     first_plan_wall: float | None = None
+    started: dict[str, float] = field(default_factory=dict)     # node -> wall s started
     t0: float = field(default_factory=time.monotonic)
 
     def outcome(self) -> str | None:
@@ -46,16 +49,19 @@ def _report_dict(msg: Any) -> dict[str, Any]:
             "total_risk_upper": msg.total_risk_upper, "threshold": msg.threshold,
             "segments": len(msg.segments), "reason": msg.reason,
             "compute_time": msg.compute_time,
-            "prefix_upper": [x.prefix_upper for x in msg.segments]}
+            "prefix_upper": [x.prefix_upper for x in msg.segments],
+            "risk_upper": [x.risk_upper for x in msg.segments]}
 
 
 class _Callbacks:
     """The monitor's subscriptions: each message into the :class:`RunRecord` (odometry and
     /tf_static kept as received, put into the map frame at the end)."""
 
-    def __init__(self, record: RunRecord, config: SystemConfig):
+    def __init__(self, record: RunRecord, config: SystemConfig,
+                 progress: Progress | None = None):
         self.record = record
         self.config = config
+        self.progress = progress
         self.odom: list[tuple[str, np.ndarray]] = []     # (frame, true state) as received
         self.tf_static: list = []
 
@@ -68,30 +74,37 @@ class _Callbacks:
             return
         ev["wall"] = self.wall()
         self.record.events.append(ev)
+        if self.progress is not None:
+            self.progress.on_event(ev)
 
     def on_odom(self, msg: Any) -> None:
         self.odom.append((msg.header.frame_id, cv.state_from_odometry(msg, self.config)))
 
     def on_plan(self, msg: Any) -> None:
         try:
-            states, _, _ = cv.trajectory_from_msg(msg, self.config)
+            states, controls, _ = cv.trajectory_from_msg(msg, self.config)
         except Exception:
             return
         rec = self.record
         if msg.plan_id not in rec.plans:
             rec.plans[msg.plan_id] = states
+            rec.plan_controls[msg.plan_id] = controls
             rec.plan_order.append(msg.plan_id)
             if rec.first_plan_wall is None:
                 rec.first_plan_wall = self.wall()
 
     def on_report(self, msg: Any) -> None:
         self.record.reports[msg.plan_id] = {**_report_dict(msg), "wall": self.wall()}
+        if self.progress is not None:
+            self.progress.on_check_time(float(msg.compute_time))
 
     def on_topic_report(self, msg: Any) -> None:
         self.record.topic_reports.append({
             "plan_id": msg.plan_id, "safe": msg.safe, "valid": msg.valid,
             "total_risk": msg.total_risk, "total_risk_upper": msg.total_risk_upper,
             "prefix_upper": [s.prefix_upper for s in msg.segments]})
+        if self.progress is not None and msg.valid:
+            self.progress.on_check_time(float(msg.compute_time))
 
     def on_reference(self, msg: Any) -> None:
         try:
@@ -101,9 +114,16 @@ class _Callbacks:
 
     def on_status(self, msg: Any) -> None:
         try:
-            self.record.statuses.append(status_to_dict(msg, self.config.state_dim))
+            st = status_to_dict(msg, self.config.state_dim)
         except Exception:  # a malformed status: not shown
-            pass
+            return
+        self.record.statuses.append(st)
+        if self.progress is not None:
+            self.progress.on_status(st)
+
+    def on_clock(self, msg: Any) -> None:
+        if self.progress is not None:
+            self.progress.on_clock(msg.clock.sec + msg.clock.nanosec * 1e-9)
 
     def subscriptions(self) -> tuple[tuple[ifc.Interface, Any], ...]:
         return ((ifc.SIM_EVENTS, self.on_event), (ifc.ODOM, self.on_odom),
@@ -111,15 +131,21 @@ class _Callbacks:
                 (ifc.SAFE_TRAJECTORY, self.on_plan), (ifc.SAFE_RISK_REPORT, self.on_report),
                 (ifc.RISK_REPORT, self.on_topic_report),
                 (ifc.REFERENCE_TRAJECTORY, self.on_reference),
-                (ifc.REPLANNER_STATUS, self.on_status))
+                (ifc.REPLANNER_STATUS, self.on_status), (ifc.CLOCK, self.on_clock))
 
 
-def _spin(executor: Any, record: RunRecord, timeout: float, group: ProcessGroup) -> str:
-    """Spin until goal, collision, timeout or a dead node; then drain what is in flight."""
+def _spin(executor: Any, record: RunRecord, timeout: float, group: ProcessGroup,
+          node: Any = None, progress: Progress | None = None) -> str:
+    """Spin until goal, collision, timeout or a dead node; then drain what is in flight.
+    Every 0.5 s ``progress`` is told the node names on the graph."""
     reason = "timeout"
     deadline = record.t0 + timeout
+    next_names = 0.0
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
+        if progress is not None and time.monotonic() >= next_names:
+            next_names = time.monotonic() + 0.5
+            progress.on_nodes(node.get_node_names(), dict(record.started))
         out = record.outcome()
         if out:
             reason = out
@@ -137,10 +163,11 @@ def _spin(executor: Any, record: RunRecord, timeout: float, group: ProcessGroup)
 
 
 def watch(system: str, record: RunRecord, timeout: float, group: ProcessGroup,
-          domain_id: int, namespace: str = "") -> str:
+          domain_id: int, namespace: str = "", progress: Progress | None = None) -> str:
     """Spin a monitor node in this process until goal, collision, timeout or a crash; it
-    lives in the robot's ``namespace``, so it sees that robot's topics only. Returns the
-    reason the run ended."""
+    lives in the robot's ``namespace``, so it sees that robot's topics only; ``progress``
+    is told what it sees (nodes on the graph, events, runs, /clock, check times). Returns
+    the reason the run ended."""
     os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
     import rclpy   # the monitor node
     from rclpy.executors import SingleThreadedExecutor
@@ -153,12 +180,14 @@ def watch(system: str, record: RunRecord, timeout: float, group: ProcessGroup,
                              namespace=ifc.normalize_namespace(namespace) or None)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    callbacks = _Callbacks(record, config)
+    callbacks = _Callbacks(record, config, progress)
     for iface, callback in callbacks.subscriptions():
         # every message, not only the newest: a missed report leaves its plan "unverified"
-        subscription(node, iface, callback, every_message(qos_of(iface)))
+        # (/clock: only its pace matters)
+        subscription(node, iface, callback, qos_of(iface) if iface is ifc.CLOCK
+                     else every_message(qos_of(iface)))
     try:
-        reason = _spin(executor, record, timeout, group)
+        reason = _spin(executor, record, timeout, group, node, progress)
     except KeyboardInterrupt:
         reason = "interrupted"
     finally:

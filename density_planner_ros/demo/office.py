@@ -30,40 +30,95 @@ import numpy as np
 from density_planner_ros.graph.processes import ProcessGroup, default_domain_id, node_command
 
 WORLD = "car_office"
+#: the office loop's nodes (``-p NODE:NAME=VALUE`` may name these)
+OFFICE_NODES = ("simulator", "path_monitor", "grid_navigator")
 
 
-def office_overrides(world_file: Path, world) -> dict[str, dict[str, Any]]:
-    """The three nodes' parameters: one world, one clock, the monitor on the grid."""
+def office_options(*, system: str = "car", scenario: str | None = None,
+                   namespace: str = "", execute_segments: int | None = None,
+                   use_sim_time: bool = True, estimator: str | None = None,
+                   seed: int = 0, rate: float | None = None,
+                   params: dict[str, dict[str, Any]] | None = None
+                   ) -> dict[str, dict[str, Any]]:
+    """The flags of ``density-planner demo`` as the office loop takes them: extra node
+    parameters for the ones it honours (``--estimator`` the monitor's, ``--seed`` and
+    ``--rate`` the simulator's, ``-p`` any of :data:`OFFICE_NODES`); a flag it cannot
+    honour is refused with one line (ConfigError) naming why, never ignored."""
+    from density_planner_ros.core.model.config import ConfigError
+    if system != "car":
+        raise ConfigError(f"--map office runs the car (the office world is a car world), "
+                          f"not --system {system}")
+    if scenario:
+        raise ConfigError("--map office runs its own world (config/worlds/car_office.yaml): "
+                          "drop --world/--scenario, or run the closed loop without --map")
+    if namespace:
+        raise ConfigError("--map office runs at the root namespace: drop --namespace")
+    if execute_segments is not None:
+        raise ConfigError("--map office executes each certified path whole (the navigator "
+                          "re-plans at holds only): drop --execute-segments")
+    if not use_sim_time:
+        raise ConfigError("--map office runs on the simulator's /clock: drop "
+                          "--use-sim-time false")
+    out: dict[str, dict[str, Any]] = {"simulator": {"seed": int(seed)}}
+    if rate is not None:
+        out["simulator"]["rate"] = float(rate)
+    if estimator:
+        out["path_monitor"] = {"estimator": estimator}
+    for node, values in (params or {}).items():
+        if node not in OFFICE_NODES:
+            raise ConfigError(f"--param {node}:...: the office loop runs "
+                              f"{', '.join(OFFICE_NODES)}, not {node}")
+        out.setdefault(node, {}).update(values)
+    return out
+
+
+def office_overrides(world_file: Path, world,
+                     extra: dict[str, dict[str, Any]] | None = None
+                     ) -> dict[str, dict[str, Any]]:
+    """The three nodes' parameters: one world, one clock, the monitor on the grid, then
+    ``extra`` (:func:`office_options`)."""
     common = {"use_sim_time": True}
-    return {"simulator": {**common, "system": "car", "world": str(world_file),
-                          "execute_segments": 0, "threshold": world.threshold},
-            "path_monitor": {**common, "costmap_topic": "map", "pose_topic": "state_estimate",
-                             "pose_type": "odometry", "footprint_radius": world.footprint_radius,
-                             "threshold": world.threshold},
-            "grid_navigator": {**common, "world": str(world_file)}}
+    out = {"simulator": {**common, "system": "car", "world": str(world_file),
+                         "execute_segments": 0, "threshold": world.threshold},
+           "path_monitor": {**common, "costmap_topic": "map", "pose_topic": "state_estimate",
+                            "pose_type": "odometry", "footprint_radius": world.footprint_radius,
+                            "threshold": world.threshold},
+           "grid_navigator": {**common, "world": str(world_file)}}
+    for node, values in (extra or {}).items():
+        out[node].update(values)
+    return out
 
 
 def run_office_demo(timeout: float = 120.0, domain_id: int | None = None,
                     log_dir: str | Path | None = None, png: str | Path | None = None,
-                    as_json: bool = False, quiet: bool = False) -> tuple[int, dict[str, Any]]:
-    """Run the office loop (module doc); returns (exit code, summary)."""
+                    as_json: bool = False, quiet: bool = False,
+                    extra: dict[str, dict[str, Any]] | None = None,
+                    bag: str | Path | None = None) -> tuple[int, dict[str, Any]]:
+    """Run the office loop (module doc) with ``extra`` node parameters
+    (:func:`office_options`), recording every topic into ``bag`` if given; returns
+    (exit code, summary)."""
     from density_planner_ros.core.world.demo_worlds import load_world, world_path
     wfile = world_path(WORLD).resolve()
     world = load_world(wfile)
     domain = default_domain_id() if domain_id is None else int(domain_id)
     logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="density_office_"))
-    overrides = office_overrides(wfile, world)
+    overrides = office_overrides(wfile, world, extra)
     group = ProcessGroup(domain, logs)
     t0 = time.monotonic()
     try:
-        for name in ("simulator", "path_monitor", "grid_navigator"):
+        if bag:
+            from density_planner_ros.graph.recorder_process import recorder_command
+            Path(bag).unlink(missing_ok=True)
+            Path(bag).parent.mkdir(parents=True, exist_ok=True)
+            group.start("mcap_recorder", recorder_command(bag))
+        for name in OFFICE_NODES:
             group.start(name, node_command(name, overrides[name]))
         seen = _watch(domain, timeout, group)
     finally:
         codes = group.stop()
     summary = _summary(seen, world, time.monotonic() - t0)
     summary.update({"exit_codes": codes, "log_dir": str(logs), "domain_id": domain,
-                    "world": str(wfile)})
+                    "world": str(wfile), "bag": str(bag) if bag else None})
     out_png = Path(png) if png else Path("demo_office.png")
     try:
         summary["png"] = str(_plot(seen, world, summary, out_png))
@@ -81,7 +136,7 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from density_planner_msgs.msg import ReplanStatus, RiskReport, SimEvent
+    from density_planner_msgs.msg import ReferenceTrajectory, ReplanStatus, RiskReport, SimEvent
     from density_planner_ros.core.model.config import load_system_config
     from density_planner_ros.nodes import conversions as cv
     from density_planner_ros.graph import interfaces as ifc
@@ -90,7 +145,7 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
 
     config = load_system_config("car")
     seen: dict[str, Any] = {"events": [], "status": [], "path": [], "reports": {},
-                            "reason": "timeout"}
+                            "checked": {}, "reason": "timeout", "t0": time.monotonic()}
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node("office_monitor", context=context)
@@ -100,7 +155,19 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
     def on_event(msg: SimEvent) -> None:
         ev = cv.sim_event_to_dict(msg, config)
         if ev is not None:
+            ev["wall"] = time.monotonic() - seen["t0"]
             seen["events"].append(ev)
+
+    def on_checked_path(msg: ReferenceTrajectory) -> None:
+        try:
+            states = cv.trajectory_from_msg(msg, config)[0]
+        except Exception:  # an unreadable path is not drawn
+            return
+        seen["checked"].setdefault(int(msg.plan_id), {})["states"] = states[:, :2]
+
+    def on_path_risk(msg: RiskReport) -> None:
+        seen["checked"].setdefault(int(msg.plan_id), {}).update(
+            valid=bool(msg.valid), safe=bool(msg.safe), bound=float(msg.total_risk_upper))
 
     def on_status(msg: ReplanStatus) -> None:
         seen["status"].append({"hold_id": int(msg.hold_id), "feasible": bool(msg.feasible),
@@ -118,6 +185,10 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
                              every_message(qos_of(ifc.NAVIGATOR_STATUS)))
     node.create_subscription(RiskReport, ifc.SAFE_RISK_REPORT.name, on_report,
                              every_message(qos_of(ifc.SAFE_RISK_REPORT)))
+    node.create_subscription(ReferenceTrajectory, ifc.PATH_REFERENCE.name, on_checked_path,
+                             every_message(qos_of(ifc.PATH_REFERENCE)))
+    node.create_subscription(RiskReport, ifc.PATH_RISK.name, on_path_risk,
+                             every_message(qos_of(ifc.PATH_RISK)))
     node.create_subscription(Odometry, ifc.ODOM.name, lambda m: seen["path"].append(
         cv.state_from_odometry(m, config)), every_message(qos_of(ifc.ODOM)))
     deadline = time.monotonic() + timeout
@@ -140,64 +211,121 @@ def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
 
 
 def _summary(seen: dict[str, Any], world, wall: float) -> dict[str, Any]:
+    """The closed-loop demo's summary keys (``demo.summary.summary_text`` prints them), the
+    office's own beside them (``per_hold``, ``repaired_holds``, ...)."""
     ev = seen["events"]
     end = next((e for e in ev if e["event"] in ("goal_reached", "collision")), None)
-    executed = [e["plan_id"] for e in ev if e["event"] == "executing"]
+    executing = [e for e in ev if e["event"] == "executing"]
+    executed = [e["plan_id"] for e in executing]
     status = seen["status"]
+    unverified = [p for p in executed if not seen["reports"].get(p, (False, 1.0))[0]]
+    path = np.asarray(seen["path"])[:, :2] if seen["path"] else np.zeros((0, 2))
+    per_plan = [{"hold_id": h["hold_id"], "continues": 0,
+                 "segments": next((e.get("plan_segments") for e in executing
+                                   if e.get("hold_id") == h["hold_id"]), 0),
+                 "total_risk": None, "total_risk_upper": h["executed_risk_upper"],
+                 "safe": True, "perturbed": [], "nlp_calls": h["paths"],
+                 "risk_calls": h["paths"], "time_s": None,
+                 "executed": any(e.get("hold_id") == h["hold_id"] for e in executing)}
+                for h in status if h["feasible"]]
+    holds = {e.get("hold_id") for e in ev if e["event"] == "holding"}
     return {
+        "system": "car (office map)",
         "outcome": end["event"] if end else seen["reason"],
+        "goal_reached": bool(end and end["event"] == "goal_reached"),
+        "collision": bool(end and end["event"] == "collision"),
+        "wall_time_s": wall, "sim_time_s": end.get("sim_time") if end else None,
+        "time_to_first_plan_s": executing[0]["wall"] if executing else None,
+        "plans": len(per_plan), "executed_plans": len(executed),
+        "replans": max(len(executed) - 1, 0),
+        "perturbation_repairs": 0, "infeasible_runs": sum(not h["feasible"] for h in status),
+        "segment_boundaries": sum(1 for e in ev if e["event"] == "segment_done"),
+        "continued_on_move": 0, "median_lead_time_s": None, "min_lead_time_s": None,
+        "stops_after_start": len([h for h in holds if int(h or 0) > 1]),
+        "every_executed_plan_verified": bool(executed) and not unverified,
+        "unverified_executed": unverified, "per_plan": per_plan, "repairs": [],
         "holds": len(status), "paths_checked": sum(s["paths"] for s in status),
         "repaired_holds": sum(1 for s in status if s["feasible"] and s["paths"] > 1),
-        "per_hold": status, "executed_plans": executed,
-        "every_executed_plan_certified": bool(executed) and all(
-            seen["reports"].get(p, (False, 1.0))[0] for p in executed),
-        "collision": bool(end and end["event"] == "collision"),
+        "per_hold": status, "executed_plan_ids": executed,
+        "every_executed_plan_certified": bool(executed) and not unverified,
         "min_clearance_m": float(end.get("min_clearance", float("nan"))) if end else None,
-        "path_length_m": float(end.get("path_length", 0.0)) if end else None,
-        "final_goal_distance_m": (float(np.linalg.norm(seen["path"][-1][:2] - world.goal))
-                                  if seen["path"] else None),
-        "goal_tolerance": world.goal_tolerance, "wall_time_s": wall}
+        "path_length_m": float(end.get("path_length", 0.0)) if end else 0.0,
+        "final_position": path[-1].tolist() if len(path) else None,
+        "goal": world.goal.tolist(),
+        "final_goal_distance_m": (float(np.linalg.norm(path[-1] - world.goal))
+                                  if len(path) else None),
+        "goal_tolerance": world.goal_tolerance, "threshold": world.threshold}
 
 
 def _text(s: dict[str, Any]) -> str:
-    lines = [f"office demo: {s['outcome']} in {s['wall_time_s']:.1f} s wall; "
-             f"{s['paths_checked']} path(s) checked over {s['holds']} hold(s), "
-             f"{s['repaired_holds']} repaired"]
+    """The closed-loop demo's summary, then each hold's checked paths and the repair."""
+    from density_planner_ros.demo.summary import summary_text
+    lines = [summary_text(s)]
     for h in s["per_hold"]:
-        lines.append(f"  hold {h['hold_id']}: {h['paths']} path(s), first bound "
-                     f"{h['first_risk_upper']:.3g}, executed bound {h['executed_risk_upper']:.3g}"
-                     f" ({h['reason']})")
-    if s["min_clearance_m"] is not None:
-        certified = ("every executed plan certified" if s["every_executed_plan_certified"]
-                     else "AN UNCERTIFIED PLAN RAN")
-        lines.append(f"  travelled {s['path_length_m']:.2f} m, closest {s['min_clearance_m']:.3f}"
-                     f" m to the walls (footprint included), {certified}")
+        repaired = (f"; the shortest path's bound {h['first_risk_upper']:.2e} > "
+                    f"{s['threshold']:g}, the navigator's clearance cost repaired it"
+                    if h["feasible"] and h["paths"] > 1 else "")
+        lines.append(f"  hold {h['hold_id']}: {h['paths']} path(s) checked, executed bound "
+                     f"{h['executed_risk_upper']:.2e}{repaired} ({h['reason']})")
     lines.append(f"  picture: {s.get('png')}; node logs: {s['log_dir']}")
+    if s.get("bag"):
+        lines.append(f"  recorded: {s['bag']} (density-planner bag info {s['bag']})")
     return "\n".join(lines)
 
 
 def _plot(seen: dict[str, Any], world, summary: dict[str, Any], path: Path) -> Path:
+    """The run on the map: walls, every path the monitor checked coloured by its risk
+    bound (log scale; the unsafe ones dashed), the executed robot path, start and goal
+    region, axes in metres and a legend for each element."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
     g = world.occupancy
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ax.imshow(g.occupied, origin="lower", cmap="Greys", vmin=0, vmax=1.3,
-              extent=[g.origin[0], g.origin[0] + g.width * g.resolution,
-                      g.origin[1], g.origin[1] + g.height * g.resolution])
+    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    ax.imshow(np.where(g.occupied, 1.0, np.nan), origin="lower", cmap="Greys", vmin=0,
+              vmax=1.2, extent=[g.origin[0], g.origin[0] + g.width * g.resolution,
+                                g.origin[1], g.origin[1] + g.height * g.resolution])
+    thr = float(world.threshold)
+    checked = [c for _, c in sorted(seen["checked"].items()) if "states" in c and "bound" in c]
+    bounds = [max(c["bound"], 1e-12) for c in checked if c.get("valid")]
+    norm = LogNorm(vmin=min(bounds + [thr / 10]), vmax=max(bounds + [thr * 10]))
+    cmap = plt.get_cmap("RdYlGn_r")
+    for c in checked:
+        if not c.get("valid"):
+            continue
+        ax.plot(c["states"][:, 0], c["states"][:, 1], color=cmap(norm(max(c["bound"], 1e-12))),
+                lw=3.5 if c["safe"] else 1.6, ls="-" if c["safe"] else "--", alpha=0.9)
     if seen["path"]:
         p = np.asarray(seen["path"])
-        ax.plot(p[:, 0], p[:, 1], color="tab:green", lw=2, label="robot (true state)")
-    ax.plot(*world.start[:2], "bo", label="start")
+        ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.3, label="robot (true state)")
+    ax.plot(*world.start[:2], "ko", ms=6)
     ax.add_patch(plt.Circle(world.goal, world.goal_tolerance, color="tab:orange", alpha=0.5))
     lo = np.minimum(world.start[:2], world.goal) - 1.5
     hi = np.maximum(world.start[:2], world.goal) + 1.5
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    ax.set_title(f"office demo: {summary['outcome']}, {summary['repaired_holds']} repaired "
-                 f"hold(s)", fontsize=10)
-    ax.legend(loc="lower right", fontsize=8)
-    fig.savefig(path, dpi=100, bbox_inches="tight")
+    ax.set_xlabel("x [m] (map frame)")
+    ax.set_ylabel("y [m]")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    bar = fig.colorbar(sm, ax=ax, shrink=0.8, pad=0.02)
+    bar.set_label(f"checked path: collision risk upper bound (threshold {thr:g})")
+    bar.ax.axhline(thr, color="k", lw=1.5)
+    handles = [Patch(color="0.35", label="occupied cell (office map)"),
+               Line2D([], [], color=cmap(0.95), ls="--", lw=1.6,
+                      label="checked path, unsafe (bound > threshold)"),
+               Line2D([], [], color=cmap(0.05), lw=3.5,
+                      label="checked path, certified (the repair)"),
+               Line2D([], [], color="tab:blue", lw=1.3, label="robot (true state, executed)"),
+               Line2D([], [], color="k", marker="o", ls="", label="start"),
+               Patch(color="tab:orange", alpha=0.5,
+                     label=f"goal region (r = {world.goal_tolerance:g} m)")]
+    ax.legend(handles=handles, loc="upper left", fontsize=7.5, framealpha=0.9)
+    ax.set_title(f"office demo: {summary['outcome']}, {summary['paths_checked']} path(s) "
+                 f"checked, {summary['repaired_holds']} repaired hold(s)", fontsize=10)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

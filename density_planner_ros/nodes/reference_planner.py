@@ -9,7 +9,11 @@ hold (the ``holding`` event on ``/sim_events``) and says so in the plan's
 Algorithm 1's first plan for that hold); while the robot moves, or without a simulator,
 from the latest state estimate (or the scenario's start before any), ``planned_from`` 0.
 A new scenario is planned for once the hold is known, at most ``hold_wait`` after it
-arrived. The plan is a nominal reference: collision
+arrived. While the robot still holds at the estimate the latest reference was planned from
+(same world), a hold re-announcement re-publishes that reference restamped once it is
+older than ``max_age``: the plan is as current as when it was made, and a node that came
+up late (a risk_estimator started after the others) judges it again, fresh, instead of
+reporting it stale for good. The plan is a nominal reference: collision
 avoidance uses the obstacle radii plus ``inflate``, the risk of the uncertain robot is
 judged by the risk estimator.
 
@@ -115,6 +119,8 @@ class ReferencePlannerNode(Node):
         self.hold: tuple[int, np.ndarray] | None = None   # (estimate_id, state) while holding
         self.want_plan_since: float | None = None          # a new scenario waits for its hold
         self.plan_id = 0
+        #: the latest reference on the topic and the world it was planned in
+        self.latest: tuple[ReferenceTrajectory, World | None] | None = None
         self.health = Health(self, "planning", self.params.diagnostics_period,
                              values=self._diagnostic_values)
         self.pub = publisher(self, ifc.REFERENCE_TRAJECTORY)
@@ -208,6 +214,7 @@ class ReferencePlannerNode(Node):
         if ev.kind == "holding":
             self.hold = (ev.estimate.id, np.asarray(ev.estimate.state, dtype=float))
             self._plan_pending()
+            self._refresh(ev.estimate.id)
         elif ev.kind in ("executing", "segment_start", "goal_reached", "collision"):
             self.hold = None
 
@@ -310,8 +317,27 @@ class ReferencePlannerNode(Node):
             self._publish(response.trajectory)
         return response
 
+    def _refresh(self, estimate_id: int) -> None:
+        """Re-publish the latest reference restamped if the robot still holds at the
+        estimate it was planned from, in the same world, and it is older than ``max_age``
+        (module doc)."""
+        last = self.latest
+        if (last is None or not estimate_id or int(last[0].planned_from) != int(estimate_id)
+                or last[1] is not self.world):
+            return
+        now = self.get_clock().now()
+        age = (now.nanoseconds - cv.stamp_to_ns(last[0].header.stamp)) * 1e-9
+        if now.nanoseconds == 0 or age <= self.params.max_age:
+            return
+        last[0].header.stamp = now.to_msg()
+        self._publish(last[0])
+        self.get_logger().info(f"re-published reference {last[0].plan_id} restamped: the robot "
+                               f"still holds at estimate {estimate_id}",
+                               throttle_duration_sec=30)
+
     def _publish(self, msg: ReferenceTrajectory) -> None:
         """reference_trajectory and, beside it, its nav_msgs/Path (reference_path)."""
+        self.latest = (msg, self.world)
         self.pub.publish(msg)
         self.pub_path.publish(views.trajectory_path_cdr(msg, self.config.state_dim,
                                                         self.config.position_dim))

@@ -50,6 +50,7 @@ from density_planner_msgs.srv import EstimateRisk, PlanReference
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import RunStatus
 from density_planner_ros.core.planning.nlp_planner import PlanResult
+from density_planner_ros.core.executive.run_record import UNAVAILABLE
 from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
                                                        RecedingHorizonSettings, ReferenceInput)
 from density_planner_ros.core.risk import RiskResult
@@ -300,7 +301,9 @@ class ReplannerNode(Node):
         req.use_obstacles = True
         resp = self._call(self.risk_client, req, self.node_settings.risk_timeout)
         if resp is None:
-            return cv.invalid_result("/estimate_risk timed out or failed", thr)
+            # nobody answered: nothing was judged, the run stops (core.executive.replanner)
+            return cv.invalid_result("/estimate_risk not available, timed out or failed", thr,
+                                     kind=UNAVAILABLE)
         report = resp.report
         # a reply for another request, another plan length or frame is no answer at all
         why = (f"the reply is for plan {report.plan_id}, the request was {rid}"
@@ -323,7 +326,8 @@ class ReplannerNode(Node):
         t0 = time.perf_counter()
         resp = self._call(self.plan_client, req, self.node_settings.plan_timeout)
         if resp is None:
-            return PlanResult(False, "failed", "/plan_reference timed out or failed",
+            return PlanResult(False, UNAVAILABLE, "/plan_reference not available, timed out "
+                              "or failed",
                               np.zeros((1, self.config.state_dim)),
                               np.zeros((1, self.config.control_dim)), math.inf,
                               time.perf_counter() - t0, 0, False)

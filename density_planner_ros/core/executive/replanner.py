@@ -22,6 +22,11 @@ and what is published:
   Algorithm 1 over the segment being executed (frozen: re-checked, never changed) and the
   rest of the current plan, repaired where the new estimate makes it unsafe, within
   ``continuation_time``.
+* **A service that does not answer ends the run** (:mod:`.run_record`): a check whose
+  result is ``unavailable`` (the risk checker not running, not yet active, timed out) or a
+  plan request of that status judges nothing, so the run stops at once, reports an
+  ``error`` and the hold is tried again after ``retry_after``: nodes started in any order,
+  one slow to come up, converge to a plan once all answer, without a restart.
 * **Only verified plans leave**: a feasible run's final whole-plan check (the checker's
   reply for exactly the returned controls, re-checked with
   :func:`~density_planner_ros.core.executive.certificate.certificate_problem`) must certify it, and
@@ -51,10 +56,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from density_planner_ros.core.executive.certificate import Certificate, certificate_problem, one_line
+from density_planner_ros.core.executive.certificate import certificate_problem, one_line
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.executive.events import HoldKey, RunStatus, SimEventData
 from density_planner_ros.core.executive.holds import HoldBook
+from density_planner_ros.core.executive.run_record import RunRecord, controls_key
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.planning.algorithm1 import Replanner
@@ -166,18 +172,6 @@ class PlanOut:
     resend: bool = False
 
 
-class _RunRecord:
-    """What one Algorithm 1 run checked: every reply by controls, the first check."""
-
-    def __init__(self) -> None:
-        self.checks: dict[bytes, tuple[RiskResult, Certificate]] = {}
-        self.first: tuple[np.ndarray, np.ndarray, RiskResult] | None = None
-
-
-def _key(controls: np.ndarray) -> bytes:
-    return np.ascontiguousarray(controls, dtype=float).tobytes()
-
-
 def _finite_or(v: float, fallback: float) -> float:
     v = float(v)
     return v if math.isfinite(v) else fallback
@@ -229,7 +223,7 @@ class RecedingHorizon:
         self.job = ""
         self.job_since = clock()
         self.successes = 0
-        self._record = _RunRecord()
+        self._record = RunRecord()
 
     # ------------------------------------------------------------------ inputs
     def set_world(self, world: World | None, problem: str | None = None) -> None:
@@ -383,6 +377,8 @@ class RecedingHorizon:
                 self.holds.planned(key)
                 return
             self.log("warning", f"hold {hid} attempt {attempt + 1}: {status.reason}")
+            if self._record.unavailable:
+                break       # more attempts would wait on the same silent service
         if not self.stopping():
             self.log("error", f"hold {hid}: no verified plan; the robot keeps holding "
                               f"(trying again in {s.retry_after:g} s)")
@@ -430,20 +426,15 @@ class RecedingHorizon:
         settings = dataclasses.replace(alg, goal_tolerance=float(tol),
                                        max_time_s=alg.max_time_s if max_time is None
                                        else float(max_time))
-        rec = _RunRecord()
+        rec = RunRecord()
         self._record = rec
 
         def check(scenario: RiskScenario) -> RiskResult:
-            out = self.check(scenario)
-            result, cert = out if isinstance(out, tuple) else (out, Certificate.from_result(out))
-            rec.checks[_key(scenario.controls)] = (result, cert)
-            if rec.first is None:
-                rec.first = (np.asarray(scenario.start, float),
-                             np.asarray(scenario.controls, float), result)
-            return result
+            return rec.check(self.check, scenario)
 
         def plan(s, goal, obstacles, n, warm):
-            return self.plan(s, goal, obstacles, n, warm, float(tol))
+            return rec.plan(self.plan, self.config.state_dim, self.config.control_dim,
+                            s, goal, obstacles, n, warm, float(tol))
 
         replanner = Replanner(self.config, check, plan, settings)
         self.run_world = world
@@ -466,10 +457,13 @@ class RecedingHorizon:
                            run_time=time.perf_counter() - t0,
                            best_candidate_risk=result.best_candidate_risk,
                            threshold=float(settings.threshold))
+        if rec.unavailable:
+            status.kind = "error"
+            status.reason = f"a service did not answer, nothing was judged: {rec.unavailable}"
         self._before(status, rec, settings)
         return result, status
 
-    def _before(self, status: RunStatus, rec: _RunRecord, settings: ReplannerSettings) -> None:
+    def _before(self, status: RunStatus, rec: RunRecord, settings: ReplannerSettings) -> None:
         """The first check of the run: the plan Algorithm 1 started from, before repairs."""
         if rec.first is None:
             return
@@ -493,7 +487,7 @@ class RecedingHorizon:
     def _final(self, result: ReplanResult) -> tuple[RiskResult | None, str]:
         """The re-judged check of exactly ``result``'s controls, if its reply certifies
         them (as the simulator will check it); else (None, why)."""
-        got = self._record.checks.get(_key(result.controls))
+        got = self._record.checks.get(controls_key(result.controls))
         if got is None:
             return None, "no risk check of these controls"
         risk, cert = got
@@ -523,7 +517,8 @@ class RecedingHorizon:
                                      planned_from)
             status.feasible = False
             status.reason = f"final whole-plan check did not confirm the plan: {why}"
-        status.kind = "infeasible"
+        if status.kind != "error":
+            status.kind = "infeasible"
         self._status(status)
         return False
 

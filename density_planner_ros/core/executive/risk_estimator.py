@@ -158,9 +158,12 @@ class RiskChecker:
     def refuse(self, kind: str, reason: str) -> RiskResult:
         """Count a refusal of ``kind`` and give its invalid result; a stamp refused for
         its age says when the check ran, not what the plan holds (invalid kind
-        ``stale``), every other refusal is about the input."""
+        ``stale``), a node not active judged nothing (``unavailable``: a caller retries
+        later rather than taking it for an unsafe plan), every other refusal is about the
+        input."""
         self.on_refused(kind, reason)
-        return self.invalid(reason, "stale" if kind == "stale" else "input")
+        return self.invalid(reason, {"stale": "stale", "inactive": "unavailable"}.get(
+            kind, "input"))
 
     # ------------------------------------------------------------------ world
     def set_world(self, world: WorldInput) -> str | None:

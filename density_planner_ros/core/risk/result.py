@@ -28,9 +28,10 @@ from scipy.special import betaincinv, gammaincinv, ndtri
 
 #: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
 #: ``stale``: a node refused the check for when its inputs arrived (a plan or estimate
-#: stamped too long ago or in the future), not for what they hold
+#: stamped too long ago or in the future), not for what they hold; ``unavailable``: no
+#: checker answered (not running, not yet active, timed out): nothing was judged
 INVALID_KINDS = ("input", "domain_start", "domain", "non_finite", "degenerate", "no_margin",
-                 "numerical", "stale")
+                 "numerical", "stale", "unavailable")
 
 #: Default confidence of the one-sided upper bounds.
 DEFAULT_CONFIDENCE = 0.95
