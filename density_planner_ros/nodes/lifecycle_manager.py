@@ -273,6 +273,11 @@ class LifecycleManager(Node):
             servers = self.client.servers(name)
         ok, what = self.client.bring_up([name], self.transition_timeout,
                                         log=self.get_logger().info)
+        now = self.client.servers(name)
+        if not ok and set(now) - set(servers):     # restarted during it: the new process now
+            self.get_logger().info(f"{name} restarted during its bring-up ({what}): "
+                                   "bringing it up")
+            return self._bring_up_node(watch, name, now)
         watch.brought_up(name, ok, servers)
         return ok, what
 
