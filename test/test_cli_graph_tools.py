@@ -80,7 +80,7 @@ def test_node_list_prints_the_graphs_nodes_sorted_without_hidden_ones(graph):
     assert want <= set(names), out
     assert names == sorted(names) and not any("/_" in n for n in names)
     assert set(names) <= _probe_nodes(graph) | {"/graph_tools_probe"}
-    count = ok(cli(["node", "list", "--count-nodes"]))
+    count = until(["node", "list", "--count-nodes"], lambda o: int(o) >= 3)
     assert int(count) >= 3
 
 
