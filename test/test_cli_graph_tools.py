@@ -3,13 +3,12 @@
 
 Each command is its own process (``python -m density_planner_ros.cli``, localhost
 discovery); what it prints is checked against the graph as the test's own rclpy node
-(ros_probe.Probe) sees it. Domain ``DENSITY_GRAPH_TOOLS_DOMAIN`` (default 126): a simulator
+(ros_probe.Probe) sees it, on a domain of the run's pool (test/ros_domains.py): a simulator
 and an unmanaged risk_estimator (no lifecycle manager: the test drives its transitions).
 """
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
@@ -21,7 +20,6 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("density_planner_msgs")
 
-sys.path.insert(0, str(Path(__file__).parent))
 from ros_probe import Probe, one_line_error  # noqa: E402
 
 from lifecycle_msgs.srv import GetState  # noqa: E402
@@ -29,13 +27,13 @@ from lifecycle_msgs.srv import GetState  # noqa: E402
 from density_planner_ros.graph.processes import ProcessGroup, node_command, ros_env  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = int(os.environ.get("DENSITY_GRAPH_TOOLS_DOMAIN", "126"))
 CLI = [sys.executable, "-m", "density_planner_ros.cli"]
 
 
-def cli(args: list[str], timeout: float = 180.0) -> subprocess.CompletedProcess:
+def cli(graph: Probe, args: list[str], timeout: float = 180.0) -> subprocess.CompletedProcess:
+    """One stand-in command as its own process, on the domain of ``graph``'s nodes."""
     return subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout,
-                          env=ros_env(DOMAIN), cwd=ROOT)
+                          env=ros_env(graph.domain_id), cwd=ROOT)
 
 
 def ok(res: subprocess.CompletedProcess) -> str:
@@ -43,22 +41,28 @@ def ok(res: subprocess.CompletedProcess) -> str:
     return res.stdout
 
 
-def until(args: list[str], predicate, deadline_s: float = 90.0) -> str:
+def until(graph: Probe, args: list[str], predicate, deadline_s: float = 90.0) -> str:
     """Run a listing until its output satisfies ``predicate`` (discovery on a loaded
     machine may need more than one spin); returns that output."""
     deadline = time.monotonic() + deadline_s
     while True:
-        out = ok(cli(args))
+        out = ok(cli(graph, args))
         if predicate(out) or time.monotonic() > deadline:
             return out
 
 
 @pytest.fixture(scope="module")
-def graph(tmp_path_factory):
-    group = ProcessGroup(DOMAIN, tmp_path_factory.mktemp("graph_logs"))
+def graph(tmp_path_factory, ros_domains):
+    with ros_domains.lease() as domain:
+        yield from _graph(domain, tmp_path_factory.mktemp("graph_logs"))
+
+
+def _graph(domain: int, logs: Path):
+    group = ProcessGroup(domain, logs)
     sim = group.start("simulator", node_command("simulator", {"system": "car"}))
     est = group.start("risk_estimator", node_command("risk_estimator", {"system": "car"}))
-    probe = Probe(DOMAIN, "graph_tools_probe")
+    probe = Probe(domain, "graph_tools_probe")
+    probe.domain_id = domain
     try:
         assert probe.spin_until(lambda: probe.has_service("/simulator/get_parameters")
                                 and probe.has_service("/risk_estimator/get_state"), 120,
@@ -75,17 +79,17 @@ def _probe_nodes(probe: Probe) -> set[str]:
 
 def test_node_list_prints_the_graphs_nodes_sorted_without_hidden_ones(graph):
     want = {"/simulator", "/risk_estimator", "/graph_tools_probe"}
-    out = until(["node", "list"], lambda o: want <= set(o.split()))
+    out = until(graph, ["node", "list"], lambda o: want <= set(o.split()))
     names = out.split()
     assert want <= set(names), out
     assert names == sorted(names) and not any("/_" in n for n in names)
     assert set(names) <= _probe_nodes(graph) | {"/graph_tools_probe"}
-    count = until(["node", "list", "--count-nodes"], lambda o: int(o) >= 3)
+    count = until(graph, ["node", "list", "--count-nodes"], lambda o: int(o) >= 3)
     assert int(count) >= 3
 
 
 def test_topic_list_with_types_matches_the_graph(graph):
-    out = until(["topic", "list", "-t"], lambda o: "/odom [" in o and "/scenario [" in o)
+    out = until(graph, ["topic", "list", "-t"], lambda o: "/odom [" in o and "/scenario [" in o)
     rows = dict(re.fullmatch(r"(\S+) \[(.+)\]", ln).groups() for ln in out.splitlines())
     assert rows["/odom"] == "nav_msgs/msg/Odometry"
     assert rows["/scenario"] == "density_planner_msgs/msg/Scenario"
@@ -96,19 +100,19 @@ def test_topic_list_with_types_matches_the_graph(graph):
 
 
 def test_topic_info_counts_the_endpoints(graph):
-    out = ok(cli(["topic", "info", "/odom", "--timeout", "60"]))
+    out = ok(cli(graph, ["topic", "info", "/odom", "--timeout", "60"]))
     pubs = graph.node.count_publishers("/odom")
     assert out.splitlines()[:2] == ["Type: nav_msgs/msg/Odometry", f"Publisher count: {pubs}"]
     assert pubs == 1 and re.fullmatch(r"Subscription count: \d+", out.splitlines()[2])
-    verbose = ok(cli(["topic", "info", "-v", "/scenario", "--timeout", "60"]))
+    verbose = ok(cli(graph, ["topic", "info", "-v", "/scenario", "--timeout", "60"]))
     assert "Node name: simulator" in verbose and "Endpoint type: PUBLISHER" in verbose
     assert "  Durability: TRANSIENT_LOCAL" in verbose     # /scenario is latched
-    one_line_error(cli(["topic", "info", "/not_there", "--timeout", "2"]), 2,
+    one_line_error(cli(graph, ["topic", "info", "/not_there", "--timeout", "2"]), 2,
                    "unknown topic /not_there")
 
 
 def test_topic_hz_prints_self_consistent_windows(graph):
-    out = ok(cli(["topic", "hz", "/odom", "--window", "20", "--timeout", "8"]))
+    out = ok(cli(graph, ["topic", "hz", "/odom", "--window", "20", "--timeout", "8"]))
     blocks = re.findall(r"average rate: ([\d.]+)\n\tmin: ([\d.]+)s max: ([\d.]+)s "
                         r"std dev: ([\d.]+)s window: (\d+)", out)
     assert blocks, out
@@ -117,11 +121,11 @@ def test_topic_hz_prints_self_consistent_windows(graph):
         assert 2 <= int(window) <= 21
         # the mean period lies between the shortest and the longest (3 printed decimals)
         assert lo - 1e-3 <= 1.0 / rate <= hi + 1e-3 and 0 <= std <= hi
-    one_line_error(cli(["topic", "hz", "/odom", "--window", "1"]), 2, "--window")
+    one_line_error(cli(graph, ["topic", "hz", "/odom", "--window", "1"]), 2, "--window")
 
 
 def test_service_call_prints_request_and_response(graph):
-    out = ok(cli(["service", "call", "/simulator/get_parameters",
+    out = ok(cli(graph, ["service", "call", "/simulator/get_parameters",
                   "rcl_interfaces/srv/GetParameters", "{names: [system]}", "--timeout", "60"]))
     # ros2cli's line while the service is not yet discovered
     out = out.removeprefix("waiting for service to become available...\n")
@@ -129,14 +133,14 @@ def test_service_call_prints_request_and_response(graph):
                           "rcl_interfaces.srv.GetParameters_Request(names=['system'])\n\n"
                           "response:\nrcl_interfaces.srv.GetParameters_Response("), out
     assert "string_value='car'" in out
-    res = json.loads(ok(cli(["service", "call", "/simulator/get_parameters",
+    res = json.loads(ok(cli(graph, ["service", "call", "/simulator/get_parameters",
                              "{names: [system]}", "--json", "--timeout", "60"])))
     assert res["type"] == "rcl_interfaces/srv/GetParameters"
     assert res["response"]["values"][0]["string_value"] == "car"
-    one_line_error(cli(["service", "call", "/simulator/get_parameters",
+    one_line_error(cli(graph, ["service", "call", "/simulator/get_parameters",
                         "rcl_interfaces/srv/GetParameters", "{nmes: [system]}"]), 2,
                    "no field 'nmes'")
-    one_line_error(cli(["service", "call", "/nothing_here", "--timeout", "2"]), 2,
+    one_line_error(cli(graph, ["service", "call", "/nothing_here", "--timeout", "2"]), 2,
                    "service /nothing_here not found")
 
 
@@ -149,22 +153,22 @@ def _state_id(probe: Probe) -> int:
 
 
 def test_lifecycle_nodes_get_and_set_drive_a_managed_node(graph):
-    out = until(["lifecycle", "nodes"], lambda o: "/risk_estimator" in o.split())
+    out = until(graph, ["lifecycle", "nodes"], lambda o: "/risk_estimator" in o.split())
     assert "/risk_estimator" in out.split() and "/simulator" not in out.split()
     start = _state_id(graph)
     assert start == 1      # unconfigured: no lifecycle manager in this domain
-    assert ok(cli(["lifecycle", "get", "risk_estimator", "--timeout", "60"])) == \
+    assert ok(cli(graph, ["lifecycle", "get", "risk_estimator", "--timeout", "60"])) == \
         "unconfigured [1]\n"
-    line = one_line_error(cli(["lifecycle", "set", "risk_estimator", "configur"]), 2,
+    line = one_line_error(cli(graph, ["lifecycle", "set", "risk_estimator", "configur"]), 2,
                           "unknown transition 'configur'", "did you mean 'configure'?")
     print(line)
-    assert ok(cli(["lifecycle", "set", "/risk_estimator", "configure", "--timeout", "120"])
+    assert ok(cli(graph, ["lifecycle", "set", "/risk_estimator", "configure", "--timeout", "120"])
               ) == "Transitioning successful\n"
     assert _state_id(graph) == 2
-    got = json.loads(ok(cli(["lifecycle", "get", "risk_estimator", "--json"])))
+    got = json.loads(ok(cli(graph, ["lifecycle", "get", "risk_estimator", "--json"])))
     assert got == {"node": "/risk_estimator", "state": "inactive", "id": 2}
-    assert ok(cli(["lifecycle", "set", "risk_estimator", "activate", "--timeout", "60"])) == \
+    assert ok(cli(graph, ["lifecycle", "set", "risk_estimator", "activate", "--timeout", "60"])) == \
         "Transitioning successful\n"
     assert _state_id(graph) == 3
-    one_line_error(cli(["lifecycle", "get", "simulator", "--timeout", "2"]), 2,
+    one_line_error(cli(graph, ["lifecycle", "get", "simulator", "--timeout", "2"]), 2,
                    "not a managed (lifecycle) node")
