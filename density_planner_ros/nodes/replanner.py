@@ -301,9 +301,11 @@ class ReplannerNode(Node):
         req.use_obstacles = True
         resp = self._call(self.risk_client, req, self.node_settings.risk_timeout)
         if resp is None:
-            # nobody answered: nothing was judged, the run stops (core.executive.replanner)
-            return cv.invalid_result("/estimate_risk not available, timed out or failed", thr,
-                                     kind=UNAVAILABLE)
+            if not self.risk_client.service_is_ready():
+                # no server: nothing was judged, the run stops (core.executive.replanner)
+                return cv.invalid_result("/estimate_risk is not available", thr,
+                                         kind=UNAVAILABLE)
+            return cv.invalid_result("/estimate_risk timed out or failed", thr)
         report = resp.report
         # a reply for another request, another plan length or frame is no answer at all
         why = (f"the reply is for plan {report.plan_id}, the request was {rid}"
@@ -326,8 +328,12 @@ class ReplannerNode(Node):
         t0 = time.perf_counter()
         resp = self._call(self.plan_client, req, self.node_settings.plan_timeout)
         if resp is None:
-            return PlanResult(False, UNAVAILABLE, "/plan_reference not available, timed out "
-                              "or failed",
+            # no server at all: nothing was planned, the run stops; a busy one timed out:
+            # a failed plan (Algorithm 1 goes on)
+            ready = self.plan_client.service_is_ready()
+            return PlanResult(False, "failed" if ready else UNAVAILABLE,
+                              "/plan_reference timed out or failed" if ready else
+                              "/plan_reference is not available",
                               np.zeros((1, self.config.state_dim)),
                               np.zeros((1, self.config.control_dim)), math.inf,
                               time.perf_counter() - t0, 0, False)

@@ -23,8 +23,8 @@ and what is published:
   rest of the current plan, repaired where the new estimate makes it unsafe, within
   ``continuation_time``.
 * **A service that does not answer ends the run** (:mod:`.run_record`): a check whose
-  result is ``unavailable`` (the risk checker not running, not yet active, timed out) or a
-  plan request of that status judges nothing, so the run stops at once, reports an
+  result is ``unavailable`` (no risk checker advertised, or it is not yet active; a busy
+  one that timed out is not) or a plan request of that status judges nothing, so the run stops at once, reports an
   ``error`` and the hold is tried again after ``retry_after``: nodes started in any order,
   one slow to come up, converge to a plan once all answer, without a restart.
 * **Only verified plans leave**: a feasible run's final whole-plan check (the checker's

@@ -29,7 +29,7 @@ from scipy.special import betaincinv, gammaincinv, ndtri
 #: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
 #: ``stale``: a node refused the check for when its inputs arrived (a plan or estimate
 #: stamped too long ago or in the future), not for what they hold; ``unavailable``: no
-#: checker answered (not running, not yet active, timed out): nothing was judged
+#: checker answered (none advertised, or not yet active; a busy one that timed out is not): nothing was judged
 INVALID_KINDS = ("input", "domain_start", "domain", "non_finite", "degenerate", "no_margin",
                  "numerical", "stale", "unavailable")
 
