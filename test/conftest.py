@@ -26,9 +26,12 @@ CLOSED_LOOP = {"test_closed_loop.py", "test_diagnostics.py", "test_faults.py", "
                "test_unsafe_reference.py"}
 
 
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """pytest-xdist groups: the closed-loop files together, every other file its own (so a
-    file's module-scoped node processes start once)."""
+    file's module-scoped node processes start once). First among the hooks: xdist's own
+    hook reads the group markers into the node ids, so they must be there before it runs
+    (without tryfirst two closed-loop files ran at once, one on each worker)."""
     for item in items:
         name = item.path.name
         item.add_marker(pytest.mark.xdist_group("closed_loop" if name in CLOSED_LOOP
