@@ -54,7 +54,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
     try:
         settings = fitting.FitSettings(epochs=args.epochs, hidden=args.hidden,
                                        layers=args.layers, held_out=args.held_out,
-                                       seed=args.seed, threads=args.threads)
+                                       seed=args.seed, threads=args.threads,
+                                       actuator_lag=not args.no_actuator_lag)
         profile = SpeedProfile(nominal_speed=args.nominal_speed)
     except ConfigError as exc:
         raise UsageError(str(exc)) from exc
@@ -106,6 +107,9 @@ def add_parsers(sub: Any) -> None:
     idf.add_argument("--layers", type=int, default=2, help="hidden layers")
     idf.add_argument("--seed", type=int, default=0, help="seed of the fit")
     idf.add_argument("--threads", type=int, default=1, help="torch threads")
+    idf.add_argument("--no-actuator-lag", action="store_true",
+                     help="fit the kinematic error only, without the actuator state the "
+                     "odometry's twist measures")
     add_json(idf, "the identification report")
     add_quiet(idf)
     idf.set_defaults(func=cmd_identify)

@@ -65,6 +65,9 @@ class FitSettings:
     horizons: tuple[int, ...] = (1, 5, 10, 25, 50)
     seed: int = 0
     threads: int = 1
+    #: also identify an actuator lag: the error is extended by the measured controls (the
+    #: odometry's twist) minus the reference's (module doc)
+    actuator_lag: bool = True
 
     def __post_init__(self) -> None:
         for name in ("hidden", "layers", "epochs", "window", "stride", "batch_size", "threads"):
@@ -90,15 +93,17 @@ def split_runs(runs: Sequence[Run], held_out: float, seed: int) -> tuple[list[Ru
     return [runs[i] for i in fit], [runs[i] for i in held]
 
 
-def windows(runs: Sequence[Run], length: int, stride: int, with_runs: bool = False
-            ) -> tuple[np.ndarray, ...]:
-    """Windows of ``length`` steps every ``stride`` steps: errors (n, length+1, 3) and
-    reference controls (n, length, 2) (and with ``with_runs`` the index of each window's
-    run)."""
+def windows(runs: Sequence[Run], length: int, stride: int, with_runs: bool = False,
+            lag: bool = False) -> tuple[np.ndarray, ...]:
+    """Windows of ``length`` steps every ``stride`` steps: errors (n, length+1, 3; with
+    ``lag`` 5, :meth:`Run.lag_errors`: only a window's first extra coordinates are against
+    its own step's control, so compare the kinematic part after it) and reference controls
+    (n, length, 2) (and with ``with_runs`` the index of each window's run)."""
     es, us, ids = [], [], []
     for i, r in enumerate(runs):
+        err = r.lag_errors() if lag else r.errors
         for s in range(0, r.steps - length + 1, stride):
-            es.append(r.errors[s:s + length + 1])
+            es.append(err[s:s + length + 1])
             us.append(r.u_ref[s:s + length])
             ids.append(i)
     if not es:
@@ -108,17 +113,27 @@ def windows(runs: Sequence[Run], length: int, stride: int, with_runs: bool = Fal
 
 
 # ------------------------------------------------------------------------ prediction
+def lagged(system: TrackingSystem) -> bool:
+    """Whether the system's error carries an actuator state after the kinematic error."""
+    return system.config.error_dim > system.n
+
+
 def predict(system: TrackingSystem, e0: np.ndarray, u: np.ndarray,
             d: np.ndarray | None = None) -> np.ndarray:
-    """Open-loop errors (h+1, n, 3) from ``e0`` (n, 3) under per-step reference controls
+    """Open-loop errors (h+1, n, de) from ``e0`` (n, de) under per-step reference controls
     ``u`` (n, h, 2) and constant disturbances ``d`` (n, 2; zero when None), one
-    :meth:`TrackingSystem.error_flow` step at a time (the controls may change every step)."""
+    :meth:`TrackingSystem.error_flow` step at a time (the controls may change every step:
+    the errors pass from one to the next as from segment to segment,
+    :meth:`TrackingSystem.next_segment_errors`)."""
     n, h = u.shape[0], u.shape[1]
     d = np.zeros((n, 2)) if d is None else d
-    out = np.empty((h + 1, n, 3))
+    out = np.empty((h + 1,) + e0.shape)
     out[0] = e0
+    e = e0
     for k in range(h):
-        out[k + 1] = system.error_flow(out[k], d, u[:, k], 1, density=False)[0][1]
+        if k:
+            e = system.next_segment_errors(out[k], u[:, k - 1], u[:, k])
+        out[k + 1] = system.error_flow(e, d, u[:, k], 1, density=False)[0][1]
     return out
 
 
@@ -130,11 +145,11 @@ def prediction_errors(system: TrackingSystem, runs: Sequence[Run], horizons: Seq
     out = {}
     for h in horizons:
         try:
-            e, u = windows(runs, h, stride)
+            e, u = windows(runs, h, stride, lag=lagged(system))
         except ConfigError:
             continue
-        pred = predict(system, e[:, 0], u)[-1]
-        pos = position_error(system.config, pred, e[:, -1])
+        pred = predict(system, e[:, 0], u)[-1][:, :3]
+        pos = position_error(system, pred, e[:, -1, :3])
         head = wrap_angle(pred[:, -1] - e[:, -1, -1])
         out[str(h)] = {"windows": int(len(pos)), "position_rmse": float(np.sqrt(np.mean(pos ** 2))),
                        "position_median": float(np.median(pos)),
@@ -149,20 +164,21 @@ NOISE_WINDOW = 4
 #: Weight of the runs' disturbances' squared size in the loss [1/(m/s)^2]: a weak pull
 #: to zero that settles their common part (which the controller's bias also explains).
 DISTURBANCE_PRIOR = 1e-2
-#: The bilinear gains' learning rate, in multiples of the MLP's.
+#: The bilinear gains' (and the lags') learning rate, in multiples of the MLP's.
 BILINEAR_LR = 10.0
+#: The lags' start [s] in the fit.
+LAG_START = 0.05
 
 
-def _torch_step(e: Any, u_ref: Any, corr: Any, dt: float) -> Any:
-    """One world-frame Euler step of robot and reference from the reference at the origin,
-    the error after it (the arithmetic of TrackingSystem.error_flow, in torch)."""
+def _torch_step(e: Any, u_ref: Any, v: Any, w: Any, dt: float) -> Any:
+    """One world-frame Euler step of the robot (moving with v, w) and the reference from the
+    reference at the origin, the error after it (the arithmetic of
+    TrackingSystem.error_flow, in torch)."""
     import torch  # heavy optional dependency: only the fit trains
     th = -e[:, 2]
     c, s = torch.cos(th), torch.sin(th)
     px = -(c * e[:, 0] - s * e[:, 1])
     py = -(s * e[:, 0] + c * e[:, 1])
-    v = u_ref[:, 0] * torch.cos(e[:, 2]) + corr[:, 0]
-    w = u_ref[:, 1] + corr[:, 1]
     px = px + dt * v * c
     py = py + dt * v * s
     th = th + dt * w
@@ -196,13 +212,27 @@ def _controller_modules(settings: FitSettings) -> tuple[Any, Any]:
 
 def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSettings,
                    progress: bool = True) -> tuple[ControllerWeights, dict[str, Any]]:
-    """Train the controller MLP on windows of ``runs`` (module doc)."""
+    """Train the controller MLP on windows of ``runs`` (module doc); with
+    ``settings.actuator_lag`` also the lags, reported as ``actuator_lag`` [s] (tau_v,
+    tau_w)."""
     import torch  # heavy optional dependency: only the fit trains
     from torch import nn
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
     rng = np.random.default_rng(settings.seed)
+    lag = settings.actuator_lag
     e_np, u_np, run_of = windows(runs, settings.window, settings.stride, with_runs=True)
+    if lag:
+        # the measured controls (the odometry's twist) of the same windows
+        tw_np = np.asarray([r.twist[s:s + settings.window + 1] for r in runs
+                            for s in range(0, r.steps - settings.window + 1, settings.stride)])
+        a_scale = np.maximum(np.concatenate([r.lag_errors()[:, 3:] for r in runs]).std(axis=0),
+                             1e-3)
+        TW, inv_a = torch.tensor(tw_np), torch.tensor(1.0 / a_scale)
+    # the lags' excess over dt, in log (tau = dt + exp(.) >= dt: the Euler step is stable),
+    # started at LAG_START
+    log_tau = torch.full((2,), math.log(LAG_START - config.dt), dtype=torch.float64,
+                         requires_grad=True)
     all_e = np.concatenate([r.errors for r in runs])
     e_scale = np.maximum(all_e.std(axis=0), 1e-3)
     lo, hi = np.asarray(config.control_low, float), np.asarray(config.control_high, float)
@@ -221,7 +251,8 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     # the bilinear gains are O(1) and few: a larger step, so the few hundred steps of a
     # small data set reach them
     groups = [{"params": [*net.parameters(), D], "lr": settings.max_lr},
-              {"params": list(bilinear.parameters()), "lr": BILINEAR_LR * settings.max_lr}]
+              {"params": list(bilinear.parameters()) + ([log_tau] if lag else []),
+               "lr": BILINEAR_LR * settings.max_lr}]
     opt = torch.optim.Adam(groups)
     batches = math.ceil(len(E) / settings.batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in groups],
@@ -237,13 +268,24 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
         for b in range(batches):
             idx = perm[b * settings.batch_size:(b + 1) * settings.batch_size]
             e, u, target = E[idx, 0], U[idx], E[idx]
+            d_run = D[R[idx]]
+            tau = config.dt + torch.exp(log_tau)
             loss = 0.0
+            if lag:
+                a = TW[idx, 0]
             for k in range(settings.window):
                 uk = u[:, k]
                 feats = torch.cat([e, uk[:, :1] * e, uk[:, 1:] * e], dim=1)
                 corr = (net((torch.cat([e, uk], dim=1) - mean_t) / std_t) * scale_t
-                        + bilinear(feats) + D[R[idx]])
-                e = _torch_step(e, u[:, k], corr, config.dt)
+                        + bilinear(feats))
+                cmd = torch.stack([uk[:, 0] * torch.cos(e[:, 2]) + corr[:, 0],
+                                   uk[:, 1] + corr[:, 1]], dim=1) + d_run
+                if lag:   # the robot moves with its actuators' output, which follows cmd
+                    e = _torch_step(e, uk, a[:, 0], a[:, 1], config.dt)
+                    a = a + config.dt * (cmd - a) / tau
+                    loss = loss + torch.mean(((a - TW[idx, k + 1]) * inv_a) ** 2)
+                else:
+                    e = _torch_step(e, uk, cmd[:, 0], cmd[:, 1], config.dt)
                 diff = e - target[:, k + 1]
                 diff = torch.cat([diff[:, :2], torch.remainder(diff[:, 2:] + math.pi,
                                                                2 * math.pi) - math.pi], dim=1)
@@ -263,9 +305,11 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
                                 tuple(m.bias.detach().numpy().copy() for m in linears),
                                 in_mean, in_std, out_scale,
                                 bilinear.weight.detach().numpy().copy())
-    return weights, {"windows": int(len(E)), "epochs": settings.epochs,
-                     "final_loss": losses[-1], "first_loss": losses[0],
-                     "fit_time_s": time.perf_counter() - t0}
+    log = {"windows": int(len(E)), "epochs": settings.epochs, "final_loss": losses[-1],
+           "first_loss": losses[0], "fit_time_s": time.perf_counter() - t0}
+    if lag:
+        log["actuator_lag"] = [float(v) for v in config.dt + torch.exp(log_tau).detach()]
+    return weights, log
 
 
 # ------------------------------------------------------------------------ disturbance
@@ -273,17 +317,17 @@ def fitted_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int
                         iterations: int = 2, delta: float = 1e-3) -> np.ndarray:
     """Per non-overlapping window of ``length`` steps, the constant disturbance (n, 2) that
     best explains the recorded errors under ``system`` (module doc)."""
-    e, u = windows(runs, length, length)
+    e, u = windows(runs, length, length, lag=lagged(system))
     scale = np.maximum(np.concatenate([r.errors for r in runs]).std(axis=0), 1e-3)
-    target = e[:, 1:].transpose(1, 0, 2)                      # (h, n, 3)
+    target = e[:, 1:, :3].transpose(1, 0, 2)                  # (h, n, 3)
     d = np.zeros((len(e), 2))
     for _ in range(iterations):
-        base = predict(system, e[:, 0], u, d)[1:]
+        base = predict(system, e[:, 0], u, d)[1:, ..., :3]
         sens = []
         for j in range(2):
             dj = d.copy()
             dj[:, j] += delta
-            sens.append((predict(system, e[:, 0], u, dj)[1:] - base) / delta)
+            sens.append((predict(system, e[:, 0], u, dj)[1:, ..., :3] - base) / delta)
         S = np.stack(sens, axis=-1) / scale[:, None]             # (h, n, 3, 2)
         r = (target - base)
         r[..., 2] = wrap_angle(r[..., 2])
@@ -307,9 +351,9 @@ def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, l
     error between the recorded errors and the model's prediction from the same first error
     under its run's fitted disturbance ``d`` (n_runs, 2), over windows of ``length`` steps:
     what the noise model leaves unexplained."""
-    e, u, run_of = windows(runs, length, length, with_runs=True)
-    pred = predict(system, e[:, 0], u, d[run_of])[1:]
-    err = position_error(system.config, pred, e[:, 1:].transpose(1, 0, 2))   # (h, n)
+    e, u, run_of = windows(runs, length, length, with_runs=True, lag=lagged(system))
+    pred = predict(system, e[:, 0], u, d[run_of])[1:, ..., :3]
+    err = position_error(system, pred, e[:, 1:, :3].transpose(1, 0, 2))   # (h, n)
     q = conformal_quantile(err.T, coverage)
     return [float(v) for v in np.where(np.isfinite(q), q, err.max(axis=1))]
 

@@ -87,6 +87,17 @@ class Run:
     errors: np.ndarray         #: (K+1, 3)
     timing: str                #: "stamps", "speed profile" or "reference trajectory"
     commands: int = 0          #: cmd_vel messages during the run
+    #: (K+1, 2) the odometry's body twist (v, omega) at each step (the measured controls)
+    twist: np.ndarray | None = None
+
+    def lag_errors(self) -> np.ndarray:
+        """(K+1, 5) the error followed by the measured controls minus the reference's
+        (e_v, e_w), each step's against its own reference control (the last step's against
+        the control of the step before it)."""
+        if self.twist is None:
+            raise ConfigError("the run carries no odometry twist")
+        u = np.vstack([self.u_ref, self.u_ref[-1:]])
+        return np.concatenate([self.errors, self.twist - u], axis=1)
 
     @property
     def steps(self) -> int:
@@ -131,18 +142,22 @@ def _pose(p: Any) -> tuple[float, float, float]:
     return float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation)
 
 
-def _odometry(reader: BagReader, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
-    """Times [ns] (header stamps, the record time where a stamp is zero), poses (n, 3)
-    and the frame of the odometry on ``topic``, in time order."""
-    times, poses, frame = [], [], ""
+def _odometry(reader: BagReader, topic: str
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Times [ns] (header stamps, the record time where a stamp is zero), poses (n, 3),
+    body twists (n, 2: linear x, angular z) and the frame of the odometry on ``topic``, in
+    time order."""
+    times, poses, twists, frame = [], [], [], ""
     for raw, msg in reader.decoded([topic]):
         t = _ns(msg.header.stamp) or raw.log_time
         times.append(t)
         poses.append(_pose(msg.pose.pose))
+        twists.append((float(msg.twist.twist.linear.x), float(msg.twist.twist.angular.z)))
         frame = frame or str(msg.header.frame_id)
     t = np.asarray(times, dtype=np.int64)
     order = np.argsort(t, kind="stable")
-    return t[order], np.asarray(poses, dtype=float)[order], frame
+    return (t[order], np.asarray(poses, dtype=float)[order],
+            np.asarray(twists, dtype=float).reshape(-1, 2)[order], frame)
 
 
 @dataclass
@@ -246,7 +261,7 @@ def read_bag(path: str | Path, config: SystemConfig, topics: Topics = Topics(),
             not reader.topics[topics.plan].message_count:
         raise Refused(f"{path}: no reference (no nav_msgs/msg/Path or ReferenceTrajectory "
                       f"messages on {topics.plan})")
-    t_odom, poses, odom_frame = _odometry(reader, topics.odom)
+    t_odom, poses, twists, odom_frame = _odometry(reader, topics.odom)
     refs = _references(reader, topics, config, profile, record.skipped)
     cmd_times = np.asarray([raw.log_time for raw in reader.messages([topics.cmd_vel])],
                            dtype=np.int64)
@@ -283,8 +298,11 @@ def read_bag(path: str | Path, config: SystemConfig, topics: Topics = Topics(),
         u_ref = ref.controls[np.arange(K) // ref.steps_per_segment]
         errors = system.error(q, ref_states)
         n_cmd = int(np.count_nonzero((cmd_times >= t[0]) & (cmd_times <= t[K])))
+        tf = (t[:K + 1] - t_odom[0]).astype(float)
+        to = (t_odom - t_odom[0]).astype(float)
+        twist = np.stack([np.interp(tf, to, twists[:, j]) for j in range(2)], axis=-1)
         runs.append(Run(str(path), i, int(t[0]), config.dt, ref_states, q, u_ref, errors,
-                        ref.timing, n_cmd))
+                        ref.timing, n_cmd, twist))
     record.runs = len(runs)
     return runs, record
 

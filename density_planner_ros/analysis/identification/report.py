@@ -22,13 +22,35 @@ import numpy as np
 import yaml
 
 from density_planner_ros.analysis.identification import fitting, recordings
-from density_planner_ros.core.model.config import SystemConfig, load_system_config
+from density_planner_ros.core.model.config import (IDENTIFIED_EXTRA_STATE, SystemConfig,
+                                                   load_system_config)
 from density_planner_ros.core.model.identified import save_controller
-from density_planner_ros.core.model.systems import IdentifiedSystem, TrackingSystem
+from density_planner_ros.core.model.systems import (IdentifiedLagSystem, IdentifiedSystem,
+                                                    TrackingSystem)
 from density_planner_ros.core.world.path_reference import SpeedProfile
 
 #: What the identified controller reads: the fit's inputs, stated in the robot file.
 INPUTS = ["e_x", "e_y", "e_theta", "v_ref", "omega_ref"]
+#: What an identified actuator lag adds: its state, the measured controls (odometry twist).
+LAG_INPUTS = ["v (odometry twist linear.x)", "omega (odometry twist angular.z)"]
+
+
+def lag_uncertainty(base: SystemConfig, runs: Sequence[recordings.Run]
+                    ) -> dict[str, tuple[float, ...]]:
+    """The actuator state's default initial std, its largest accepted one and its training
+    box, from the data: the spread of (v - v_ref, omega - omega_ref) the odometry measured at
+    the runs' first steps (a check starts where a recorded run would), its largest
+    three times that, the box the larger of 5 sigma of the largest and the largest
+    |e_v|, |e_w| the runs reached (a reference's step moves the state by the step)."""
+    first = np.array([r.lag_errors()[0, 3:] for r in runs])
+    std = np.maximum(first.std(axis=0), 1e-3)
+    reached = np.abs(np.concatenate([r.lag_errors()[:, 3:] for r in runs])).max(axis=0)
+    top = 3 * std
+    box = np.maximum(base.truncation_sigma * top, reached)
+    return {"initial_std": tuple(base.initial_std) + tuple(float(v) for v in std),
+            "max_initial_std": None if base.max_initial_std is None else
+            tuple(base.max_initial_std) + tuple(float(v) for v in top),
+            "error_box": tuple(base.training.error_box) + tuple(float(v) for v in box)}
 
 
 def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig | None = None,
@@ -45,27 +67,40 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     t_read = time.perf_counter() - t0
     fit_runs, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
     weights, log = fitting.fit_controller(base, fit_runs, settings, progress)
-    identified = IdentifiedSystem(base, weights)
+    name = re.sub(r"\W", "_", out.stem)
+    name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
+    section: dict[str, Any] = {"checkpoint": out.with_suffix(".pt").name, "sha256": "",
+                               "hidden": settings.hidden, "layers": settings.layers,
+                               "inputs": INPUTS}
+    uncertainty: dict[str, Any] = {}
+    if settings.actuator_lag:
+        section.update(extra_state=list(IDENTIFIED_EXTRA_STATE),
+                       actuator_lag=log["actuator_lag"], inputs=INPUTS + LAG_INPUTS)
+        uncertainty = lag_uncertainty(base, fit_runs)
+    # the closed loop being identified (its checkpoint is not written yet)
+    loop = replace(base, system=name, controller="identified", gains={}, identified=section)
+    identified = (IdentifiedLagSystem(loop, weights) if settings.actuator_lag
+                  else IdentifiedSystem(loop, weights))
     naive = TrackingSystem(load_system_config("car"))
     H = base.horizon
     window = fitting.NOISE_WINDOW * H
     fit_d = fitting.run_disturbances(identified, fit_runs, window)
     held_d = fitting.run_disturbances(identified, held_runs, window)
     noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
-    noise["held_out_residual_bound"] = fitting.residual_bound(identified, held_runs, held_d, H,
-                                                              settings.coverage)
+    # over two horizons: a plan's first segment and the one chained after it
+    residual = fitting.residual_bound(identified, held_runs, held_d, 2 * H, settings.coverage)
+    noise["held_out_residual_bound"] = residual
     quality = {"identified": fitting.prediction_errors(identified, held_runs, settings.horizons,
                                                        settings.stride),
                "naive": fitting.prediction_errors(naive, held_runs, settings.horizons,
                                                   settings.stride)}
     timings = sorted({r.timing for r in runs})
     checkpoint = out.with_suffix(".pt")
-    sha = save_controller(checkpoint, weights, {"inputs": INPUTS,
+    sha = save_controller(checkpoint, weights, {"inputs": section["inputs"],
                                                 "settings": fitting.settings_dict(settings)})
     box = np.maximum(np.asarray(base.training.disturbance_box), 2 * np.asarray(noise["bounds"]))
-    name = re.sub(r"\W", "_", out.stem)
-    name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
-    observed = np.concatenate([r.errors for r in runs])
+    observed = np.concatenate([r.lag_errors() if settings.actuator_lag else r.errors
+                               for r in runs])
     report = {
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "bags": [rec.to_dict() for rec in records],
@@ -77,9 +112,15 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                         "timed by the path monitor's speed profile (nominal speed "
                         f"{profile.nominal_speed:g} m/s), not by the robot's planner"
                         if "speed profile" in timings else "every reference carried its timing"),
-        "inputs_used": INPUTS + ["odometry pose (interpolated at the reference's steps)"],
-        "inputs_not_used": ["odometry twist", "cmd_vel (counted per run, not fitted)",
-                            "pose/twist covariance"],
+        "inputs_used": section["inputs"] + ["odometry pose (interpolated at the reference's "
+                                            "steps)"],
+        "inputs_not_used": (([] if settings.actuator_lag else ["odometry twist"])
+                            + ["cmd_vel (counted per run, not fitted)",
+                               "pose/twist covariance"]),
+        "initial_uncertainty_note": (
+            "e_x, e_y, e_theta: the base robot's; e_v, e_w: the spread of the odometry's "
+            "twist minus the reference control at the fitting runs' first steps"
+            if settings.actuator_lag else "the base robot's"),
         "observed_error_range": {"min": observed.min(axis=0).tolist(),
                                  "max": observed.max(axis=0).tolist()},
         "fit": {**log, "settings": fitting.settings_dict(settings),
@@ -92,13 +133,12 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                        f"{dict(load_system_config('car').gains)}, no disturbance",
         "compute_time_s": {"read": t_read, "total": time.perf_counter() - t0},
     }
-    config = replace(base, system=name, controller="identified", gains={},
-                     disturbance_bounds=tuple(noise["bounds"]), network={},
-                     training=replace(base.training,
-                                      disturbance_box=tuple(float(v) for v in box)),
-                     identified={"checkpoint": checkpoint.name, "sha256": sha,
-                                 "hidden": settings.hidden, "layers": settings.layers,
-                                 "inputs": INPUTS},
+    training = replace(base.training, disturbance_box=tuple(float(v) for v in box))
+    if uncertainty:
+        training = replace(training, error_box=uncertainty.pop("error_box"))
+    config = replace(loop, disturbance_bounds=tuple(noise["bounds"]), network={},
+                     training=training, **uncertainty,
+                     identified={**section, "sha256": sha, "residual_bound": residual},
                      identification=report).validate()
     _write_robot_file(out, config)
     report["files"] = {"robot": str(out), "checkpoint": str(checkpoint),

@@ -54,11 +54,13 @@ def conformal_quantile(scores: np.ndarray, coverage: float) -> np.ndarray:
     return np.sort(scores, axis=0)[k - 1]
 
 
-def position_error(config: SystemConfig, e_a: np.ndarray, e_b: np.ndarray) -> np.ndarray:
+def position_error(config: SystemConfig | TrackingSystem, e_a: np.ndarray, e_b: np.ndarray
+                   ) -> np.ndarray:
     """World-frame distance between the robots whose tracking errors to the same reference
-    state are ``e_a`` and ``e_b`` (independent of the reference pose)."""
-    sys = TrackingSystem(config)
-    ref = np.zeros(config.state_dim)
+    state are ``e_a`` and ``e_b`` (independent of the reference pose); ``config`` may be
+    the closed loop itself (one being identified has no robot file yet)."""
+    sys = config if isinstance(config, TrackingSystem) else TrackingSystem(config)
+    ref = np.zeros(sys.n)
     return np.linalg.norm(sys.position_from_error(np.asarray(e_a, float), ref)
                           - sys.position_from_error(np.asarray(e_b, float), ref), axis=-1)
 

@@ -22,6 +22,7 @@ from density_planner_ros.core.density.network import (
     predict_trajectories,
     stored_margin,
 )
+from density_planner_ros.core.model.identified import identification_margin
 from density_planner_ros.core.model.systems import TrackingSystem
 
 
@@ -83,9 +84,10 @@ class ExactFlow:
     def outside_errors(self, e: np.ndarray) -> np.ndarray:
         return np.zeros(e.shape[0], dtype=bool)
 
-    def margin(self, steps: int) -> np.ndarray:
-        """The exact flow has no model error."""
-        return np.zeros((2, steps))
+    def margin(self, steps: int) -> np.ndarray | None:
+        """The exact flow of the robot's model has no error of its own; an identified
+        model's identification error (its held-out residual) is what remains."""
+        return identification_margin(self.config, steps)
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         es, lr = self.system.error_flow(e0, d, u_ref, steps)
@@ -162,10 +164,15 @@ class NetworkFlow:
 
     def margin(self, steps: int) -> np.ndarray | None:
         """The per-step position-error quantiles of the checkpoint's calibration (None when
-        it has none; measured by :mod:`density_planner_ros.core.density.calibration`)."""
+        it has none; measured by :mod:`density_planner_ros.core.density.calibration`), plus
+        an identified robot's identification margin (:func:`identification_margin`)."""
         if self._fingerprint is None:
             self._fingerprint = self.model.fingerprint
-        return stored_margin(self.model.metadata, steps, self._fingerprint)
+        cal = stored_margin(self.model.metadata, steps, self._fingerprint)
+        ident = identification_margin(self.config, steps)
+        # the network's error to the model plus the model's error to the robot: the
+        # triangle inequality, so the sum bounds the network's error to the robot
+        return None if cal is None or ident is None else cal + ident
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         if steps > self.horizon:

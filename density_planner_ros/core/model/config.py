@@ -46,6 +46,10 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "identified": {"params": {"unicycle": ()}, "extra_error": ()},
 }
 
+#: The actuator state an identified loop may carry (its measured controls minus the
+#: reference's, from the odometry's twist).
+IDENTIFIED_EXTRA_STATE = ("e_v", "e_w")
+
 #: Initial-uncertainty and disturbance models the estimators support.
 INITIAL_MODELS = ("truncated_gaussian",)
 DISTURBANCE_MODELS = ("uniform",)
@@ -157,7 +161,11 @@ class SystemConfig:
     @property
     def error_names(self) -> tuple[str, ...]:
         """The kinematic error, then the controller's own state (an actuator lag's)."""
-        return KINEMATICS[self.kinematics]["error"] + CONTROLLERS[self.controller]["extra_error"]
+        extra = CONTROLLERS[self.controller]["extra_error"]
+        if self.controller == "identified" and self.identified is not None:
+            # an identified loop with an actuator state names it (identify writes it)
+            extra = tuple(self.identified.get("extra_state", ()))
+        return KINEMATICS[self.kinematics]["error"] + extra
 
     @property
     def control_names(self) -> tuple[str, ...]:
@@ -248,6 +256,7 @@ class SystemConfig:
                 if not isinstance(self.identified.get(key), str) or not self.identified[key]:
                     raise ConfigError(f"identified.{key} must be a string (written by "
                                       f"density-planner identify)")
+            self._validate_identified_lag()
 
     def _validate_limits(self) -> None:
         low = validated_vector("control_low", self.control_low, self.control_dim)
@@ -295,6 +304,22 @@ class SystemConfig:
             if d > b + 1e-12:
                 raise ConfigError(f"training.disturbance_box: {name} +-{b:g} is smaller than "
                                   f"disturbance_bounds {d:g}")
+
+    def _validate_identified_lag(self) -> None:
+        """An identified actuator state is (e_v, e_w) with a lag of at least dt each."""
+        extra = tuple(self.identified.get("extra_state", ()))
+        if extra not in ((), IDENTIFIED_EXTRA_STATE):
+            raise ConfigError(f"identified.extra_state must be {list(IDENTIFIED_EXTRA_STATE)} "
+                              f"or absent, got {short_repr(list(extra))}")
+        lag = self.identified.get("actuator_lag")
+        if not extra:
+            if lag is not None:
+                raise ConfigError("identified.actuator_lag needs identified.extra_state")
+            return
+        lag = validated_vector("identified.actuator_lag", lag, 2, positive=True)
+        if min(lag) < self.dt:
+            raise ConfigError(f"identified.actuator_lag {list(lag)} s must be at least dt "
+                              f"{self.dt:g} s (an Euler step of a faster lag overshoots)")
 
     def _validate_pure_pursuit(self) -> None:
         g = self.gains

@@ -199,3 +199,25 @@ def robot_controller(config: SystemConfig) -> ControllerWeights:
     except OSError:
         raise ConfigError(f"identified controller checkpoint {path} does not exist") from None
     return _cached(str(path), config.identified["sha256"], (st.st_size, st.st_mtime_ns))
+
+
+def identification_margin(config: SystemConfig, steps: int) -> np.ndarray | None:
+    """(2, steps) bound [m] on the identified model's own position error at steps 1..steps
+    of a plan's first segment (row 0) and of its later segments (row 1, steps H+1.. of a
+    rollout): the conformal quantile of the held-out recorded runs' per-step residual the
+    robot file stores (``identified.residual_bound``, measured over two horizons). Zeros for
+    a robot that was not identified; None when the stored record is missing or too short
+    for ``steps`` (no bound can be given, so a check needing one is refused, not passed)."""
+    if config.controller != "identified" or config.identified is None:
+        return np.zeros((2, steps))
+    raw = config.identified.get("residual_bound")
+    if raw is None:
+        return None
+    try:
+        r = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    H = int(config.horizon)
+    if r.ndim != 1 or len(r) < H + steps or not np.all(np.isfinite(r)) or np.any(r < 0):
+        return None
+    return np.stack([r[:steps], r[H:H + steps]])

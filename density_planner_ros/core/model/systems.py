@@ -5,7 +5,9 @@ Hovercraft (Appendix B): state (x, y, z, theta), controls (v, v_z, w).
 Controllers: the paper's Lyapunov controller (``kanayama``, :class:`TrackingSystem`) and a
 regulated pure pursuit with a first-order actuator lag (``pure_pursuit``,
 :class:`PurePursuitSystem`, whose lag state extends the error) and a controller identified
-from recorded runs (``identified``, :class:`IdentifiedSystem`).
+from recorded runs (``identified``: :class:`IdentifiedSystem`, or
+:class:`IdentifiedLagSystem` when the fit also identified an actuator lag from the
+odometry's twist).
 
 The tracking error follows Kanayama's convention (docs/design.md):
 ``e_xy = R(theta) (p_ref - p)``, ``e_z = z_ref - z``, ``e_theta = theta_ref - theta``
@@ -61,7 +63,7 @@ class TrackingSystem:
         if cls is TrackingSystem and config.controller == "pure_pursuit":
             cls = PurePursuitSystem
         if cls is TrackingSystem and config.controller == "identified":
-            cls = IdentifiedSystem
+            cls = IdentifiedLagSystem if config.error_dim > config.state_dim else IdentifiedSystem
         return super().__new__(cls)
 
     def __init__(self, config: SystemConfig):
@@ -353,7 +355,17 @@ class PurePursuitSystem(TrackingSystem):
 
     def controller_from_error(self, e: Array, u_ref: Array, d: Array) -> Array:
         """The controls the robot moves with: the actuators' a = u_ref + (e_v, e_w), plus d."""
-        return u_ref + e[..., self.n:] + d
+        return self.moved_with(u_ref + e[..., self.n:], d)
+
+    def moved_with(self, a: Array, d: Array) -> Array:
+        """The controls the robot moves with from the actuators' a: here a + d (the
+        disturbance acts after the lag)."""
+        return a + d
+
+    def lag_target(self, e: Array, u_ref: Array, d: Array) -> Array:
+        """What the actuators follow: the command for kinematic errors e (d acts after the
+        lag, not here)."""
+        return self.command(e, u_ref)
 
     def controller(self, q: Array, q_ref: Array, u_ref: Array, d: Array) -> Array:
         raise TypeError("the pure pursuit's controls depend on its actuator state: use "
@@ -365,8 +377,8 @@ class PurePursuitSystem(TrackingSystem):
 
     def closed_loop_step(self, q: Array, c: Array | None, q_ref: Array, u_ref: Array,
                          d: Array) -> tuple[Array, Array, Array]:
-        u_c = self.command(self.error(q, q_ref), u_ref)
-        u = c + d
+        u_c = self.lag_target(self.error(q, q_ref), u_ref, d)
+        u = self.moved_with(c, d)
         return self.euler_step(q, u), c + self.dt * (u_c - c) / self.lag, u
 
     def next_segment_errors(self, e: Array, u_prev: Array, u_next: Array) -> Array:
@@ -378,12 +390,12 @@ class PurePursuitSystem(TrackingSystem):
     def error_dynamics(self, e: Array, d: Array, u_ref: Array) -> Array:
         """e' = F(e; d, u_ref): the kinematic error under the actual controls, the lag."""
         v_r, w_r = u_ref[..., 0], u_ref[..., 1]
-        a = u_ref + e[..., self.n:] + d
+        a = self.moved_with(u_ref + e[..., self.n:], d)
         out = np.empty(np.broadcast_shapes(e.shape, d.shape[:-1] + (e.shape[-1],)))
         out[..., 0] = a[..., 1] * e[..., 1] - a[..., 0] + v_r * np.cos(e[..., 2])
         out[..., 1] = -a[..., 1] * e[..., 0] + v_r * np.sin(e[..., 2])
         out[..., 2] = w_r - a[..., 1]
-        out[..., self.n:] = (self.command(e[..., :self.n], u_ref) - u_ref
+        out[..., self.n:] = (self.lag_target(e[..., :self.n], u_ref, d) - u_ref
                              - e[..., self.n:]) / self.lag
         return out
 
@@ -414,6 +426,19 @@ class PurePursuitSystem(TrackingSystem):
         return es, logr
 
 
+def identified_command(weights: ControllerWeights, e: Array, u_ref: Array) -> Array:
+    """(v, omega) an identified controller commands at kinematic errors e (..., 3) and
+    reference controls u_ref: the feedforward (v_ref cos e_theta, omega_ref) plus the
+    learned correction (:mod:`density_planner_ros.core.model.identified`), no disturbance."""
+    e = np.asarray(e, dtype=float)
+    u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e.shape[:-1] + (2,))
+    corr, _ = weights.correction(e, u_ref)
+    u = np.empty(e.shape[:-1] + (2,))
+    u[..., 0] = u_ref[..., 0] * np.cos(e[..., -1]) + corr[..., 0]
+    u[..., 1] = u_ref[..., 1] + corr[..., 1]
+    return u
+
+
 class IdentifiedSystem(TrackingSystem):
     """The closed loop of a unicycle whose controller was identified from its recorded runs
     (:mod:`density_planner_ros.core.model.identified`: the MLP, why this structure), behind :class:`TrackingSystem`'s interface:
@@ -438,10 +463,8 @@ class IdentifiedSystem(TrackingSystem):
         shape = e_arr.shape[:-1]
         u_arr = np.stack([np.broadcast_to(np.asarray(u, dtype=float), shape) for u in u_ref],
                          axis=-1)
-        corr, _ = self.weights.correction(e_arr, u_arr)
-        v = u_arr[..., 0] * np.cos(e_arr[..., -1]) + corr[..., 0] + d[0]
-        w = u_arr[..., -1] + corr[..., 1] + d[-1]
-        return v, w
+        u = identified_command(self.weights, e_arr, u_arr)
+        return u[..., 0] + d[0], u[..., 1] + d[-1]
 
     def control_rows(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
                      ) -> list[Any]:
@@ -472,3 +495,43 @@ class IdentifiedSystem(TrackingSystem):
         _, jac = self.weights.correction(e, u, jacobian=True)
         return (e[..., 1] * jac[..., 1, 0] - jac[..., 0, 0] - e[..., 0] * jac[..., 1, 1]
                 - jac[..., 1, 2])
+
+
+class IdentifiedLagSystem(PurePursuitSystem):
+    """An identified unicycle whose actuators lag its controller's command: the error is the
+    kinematic one followed by the measured controls minus the reference's (e_v, e_w), the
+    odometry's twist minus u_ref (docs/robots.md). The robot moves with the measured
+    controls; they follow the identified command plus the constant disturbance with a
+    first-order lag per channel, ``a' = (u_c(e, u_ref) + d - a) / tau`` (the disturbance
+    enters before the lag: what the twist measures is the actuators' output). The pure
+    pursuit's plumbing (segment chaining, world-frame rollouts) carries the state; the
+    kinematic rates depend on a only, so div g = -1/tau_v - 1/tau_w exactly, the trace of
+    the learned field's Jacobian over all five coordinates."""
+
+    def __init__(self, config: SystemConfig, weights: ControllerWeights | None = None):
+        """``weights``: the controller's (default: the checkpoint the robot file names)."""
+        if config.kinematics != "unicycle":
+            raise ConfigError(f"an identified controller drives a unicycle, not "
+                              f"{config.kinematics} kinematics")
+        super().__init__(config)
+        self.weights = weights if weights is not None else robot_controller(config)
+
+    def _set_gains(self, g: Any) -> None:
+        """The lags per channel (tau_v, tau_w) of the robot file's identified section."""
+        self.lag = np.asarray(self.config.identified["actuator_lag"], dtype=float)
+
+    def command(self, e: Array, u_ref: Array) -> Array:
+        return identified_command(self.weights, e, u_ref)
+
+    def moved_with(self, a: Array, d: Array) -> Array:
+        """The robot moves with the actuators' (measured) controls."""
+        return a
+
+    def lag_target(self, e: Array, u_ref: Array, d: Array) -> Array:
+        """The actuators follow the command plus the disturbance."""
+        return self.command(e, u_ref) + d
+
+    def divergence(self, e: Array, d: Array, u_ref: Array) -> Array:
+        """div_e g = -1/tau_v - 1/tau_w (class doc)."""
+        return np.full(np.broadcast_shapes(e.shape[:-1], d.shape[:-1]),
+                       -float(np.sum(1.0 / self.lag)))
