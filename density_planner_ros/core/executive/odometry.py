@@ -75,7 +75,8 @@ def odometry_uncertainty(msg: Any, config: SystemConfig,
             raise ConfigError("twist covariance must be >= 0 on its diagonal")
         bounds = np.sqrt(3.0 * var)
     return InitialUncertainty(tuple(float(v) for v in std), tuple(float(v) for v in bounds),
-                              tuple(mean) if mean is not None else (), config.truncation_sigma)
+                              tuple(mean) if mean is not None else (), config.truncation_sigma,
+                              config.disturbance_model)
 
 
 # ----------------------------------------------------------------- frames (TF, planar)

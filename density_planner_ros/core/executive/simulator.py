@@ -184,7 +184,8 @@ class SimSession:
         self.uncertainty = world.uncertainty                 # at start-up
         self.estimate_uncertainty = InitialUncertainty(
             tuple(settings.estimate_std_scale * v for v in self.uncertainty.std),
-            self.uncertainty.disturbance_bounds, cut=self.uncertainty.cut)
+            self.uncertainty.disturbance_bounds, cut=self.uncertainty.cut,
+            disturbance_model=self.uncertainty.disturbance_model)
         self.published_uncertainty = self.uncertainty
         self.rng = np.random.default_rng(settings.seed)            # world, final estimate
         self.rng_stream = np.random.default_rng([settings.seed, 1])  # streamed estimates

@@ -52,7 +52,7 @@ IDENTIFIED_EXTRA_STATE = ("e_v", "e_w")
 
 #: Initial-uncertainty and disturbance models the estimators support.
 INITIAL_MODELS = ("truncated_gaussian",)
-DISTURBANCE_MODELS = ("uniform",)
+DISTURBANCE_MODELS = ("uniform", "truncated_gaussian")
 
 def check_document(data: Any, kind: str, known: set[str], required: Sequence[str]) -> str:
     """Common checks of a YAML document (scenario, world): a mapping with only known keys,

@@ -2,7 +2,9 @@
 
 Default (docs/design.md): the initial error is Gaussian with a diagonal covariance,
 truncated at ``cut`` standard deviations per coordinate (the system config's
-``truncation_sigma``, 5); the disturbance is uniform in +-bounds. The support is a box,
+``truncation_sigma``, 5); the disturbance is uniform in +-bounds (``uniform``) or, with
+the ``truncated_gaussian`` disturbance model, Gaussian with a standard deviation of
+bounds / :data:`DISTURBANCE_CUT` truncated at +-bounds. The support is a box,
 so a region the flow cannot reach from that box has probability exactly zero. The
 Gaussian mass outside the box, :attr:`InitialUncertainty.excluded_mass`, is what the
 truncation leaves out of every estimate; the estimators add it to their upper bounds.
@@ -24,7 +26,10 @@ from typing import Sequence
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.model.config import DISTURBANCE_MODELS, ConfigError, SystemConfig
+
+#: A truncated-Gaussian disturbance's bounds in its standard deviations.
+DISTURBANCE_CUT = 3.0
 
 
 def check_covariance(name: str, cov: np.ndarray) -> None:
@@ -54,12 +59,14 @@ def excluded_gaussian_mass(cut: float, dims: int) -> float:
 
 @dataclass(frozen=True)
 class InitialUncertainty:
-    """Truncated-Gaussian error around ``mean`` and uniform disturbances."""
+    """Truncated-Gaussian error around ``mean`` and uniform (or truncated-Gaussian)
+    disturbances."""
 
     std: tuple[float, ...]
     disturbance_bounds: tuple[float, ...]
     mean: tuple[float, ...] = field(default=())
     cut: float = DEFAULT_TRUNCATION_SIGMA
+    disturbance_model: str = "uniform"
 
     def __post_init__(self) -> None:
         std = np.asarray(self.std, dtype=float)
@@ -77,6 +84,9 @@ class InitialUncertainty:
         if isinstance(self.cut, bool) or not (isinstance(self.cut, (int, float))
                                               and math.isfinite(self.cut) and self.cut > 0):
             raise ConfigError(f"truncation_sigma must be a number > 0, got {self.cut!r}")
+        if self.disturbance_model not in DISTURBANCE_MODELS:
+            raise ConfigError(f"disturbance_model must be one of {list(DISTURBANCE_MODELS)}, "
+                              f"got {self.disturbance_model!r}")
         object.__setattr__(self, "mean", tuple(float(v) for v in mean))
         object.__setattr__(self, "cut", float(self.cut))
 
@@ -84,7 +94,12 @@ class InitialUncertainty:
     def from_config(cls, config: SystemConfig, mean: Sequence[float] | None = None
                     ) -> "InitialUncertainty":
         return cls(tuple(config.initial_std), tuple(config.disturbance_bounds),
-                   tuple(mean) if mean is not None else (), config.truncation_sigma)
+                   tuple(mean) if mean is not None else (), config.truncation_sigma,
+                   config.disturbance_model)
+
+    @property
+    def gaussian_disturbance(self) -> bool:
+        return self.disturbance_model == "truncated_gaussian"
 
     @property
     def excluded_mass(self) -> float:
@@ -129,7 +144,12 @@ class InitialUncertainty:
         u = rng.uniform(lo_p, hi_p, size=(n, self.error_dim))
         e0 = np.asarray(self.mean) + np.asarray(self.std) * ndtri(u)
         b = np.asarray(self.disturbance_bounds)
-        d = rng.uniform(-1.0, 1.0, size=(n, self.disturbance_dim)) * b
+        if self.gaussian_disturbance:
+            lo_d, hi_d = ndtr(-DISTURBANCE_CUT), ndtr(DISTURBANCE_CUT)
+            u_d = rng.uniform(lo_d, hi_d, size=(n, self.disturbance_dim))
+            d = ndtri(u_d) * (b / DISTURBANCE_CUT)
+        else:
+            d = rng.uniform(-1.0, 1.0, size=(n, self.disturbance_dim)) * b
         return e0, d
 
     def sample_support(self, n: int, rng: np.random.Generator, *, corners: bool = False
@@ -164,6 +184,10 @@ class InitialUncertainty:
         # truncated normal per error coordinate: its CDF mapped onto [0, 1]
         z = ndtri(lo_p + (hi_p - lo_p) * p[:, :de])
         u[:, :de] = np.clip((z + self.cut) / (2 * self.cut), 0.0, 1.0)
+        if self.gaussian_disturbance:
+            c = DISTURBANCE_CUT
+            z = ndtri(ndtr(-c) + (ndtr(c) - ndtr(-c)) * p[:, de:])
+            u[:, de:] = np.clip((z + c) / (2 * c), 0.0, 1.0)
         return u
 
     def log_density(self, e0: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -175,6 +199,13 @@ class InitialUncertainty:
         inside = np.all(np.abs(zt) <= self.cut + 1e-12, axis=-1)
         act = self.active_disturbances
         b = np.asarray(self.disturbance_bounds)[act]
-        lp = lp - np.sum(np.log(2 * b))
+        if self.gaussian_disturbance:
+            sd = b / DISTURBANCE_CUT
+            zd = d[..., act] / sd
+            log_norm_d = math.log(ndtr(DISTURBANCE_CUT) - ndtr(-DISTURBANCE_CUT))
+            lp = lp + np.sum(-0.5 * zd**2 - 0.5 * math.log(2 * math.pi) - np.log(sd)
+                             - log_norm_d, axis=-1)
+        else:
+            lp = lp - np.sum(np.log(2 * b))
         inside &= np.all(np.abs(d[..., act]) <= b + 1e-12, axis=-1)
         return np.where(inside, lp, -np.inf)

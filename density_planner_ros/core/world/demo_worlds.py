@@ -76,7 +76,8 @@ class World:
     @property
     def uncertainty(self) -> InitialUncertainty:
         return InitialUncertainty(self.initial_std, self.disturbance_bounds,
-                                  cut=self.config.truncation_sigma)
+                                  cut=self.config.truncation_sigma,
+                                  disturbance_model=self.config.disturbance_model)
 
     def to_dict(self) -> dict[str, Any]:
         return {"description": self.description, "system": self.system,

@@ -156,7 +156,8 @@ def build_scenario(config: SystemConfig, start: Any, controls: Any, steps_per_se
         "initial_mean", as_list(initial_mean, "initial_mean"), config.error_dim)
     radius = checked_grid(config, occupancy, footprint_radius)
     return RiskScenario(config, start_v, ctrl_v, L, obs,
-                        InitialUncertainty(std, bounds, mean, config.truncation_sigma),
+                        InitialUncertainty(std, bounds, mean, config.truncation_sigma,
+                                           config.disturbance_model),
                         validated_probability("threshold", threshold), dict(extra or {}),
                         occupancy, radius, path)
 
