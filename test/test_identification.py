@@ -20,7 +20,8 @@ from density_planner_ros.cli.main import main
 from density_planner_ros.core.density.calibration import position_error
 from density_planner_ros.core.model.config import load_robot, load_system_config
 from density_planner_ros.core.model.identified import ControllerWeights
-from density_planner_ros.core.model.systems import IdentifiedSystem, TrackingSystem
+from density_planner_ros.core.model.systems import (IdentifiedLagSystem, IdentifiedSystem,
+                                                    TrackingSystem)
 
 CAR = load_system_config("car")
 #: The "unknown" loop: Kanayama with gains other than the paper car's 2/4/4.
@@ -42,9 +43,32 @@ def soft_runs(tmp_path_factory):
 @pytest.fixture(scope="module")
 def identified(soft_runs, tmp_path_factory):
     out = tmp_path_factory.mktemp("robot") / "soft.yaml"
+    # the Kanayama loop moves with its command: the kinematic fit, without an actuator state
     rep = report.identify(soft_runs, out, topics=REFERENCE,
-                          settings=fitting.FitSettings(epochs=30), progress=False)
+                          settings=fitting.FitSettings(epochs=30, actuator_lag=False),
+                          progress=False)
     return out, rep
+
+
+@pytest.fixture(scope="module")
+def lagged_runs(tmp_path_factory):
+    """Runs of the pure pursuit with its actuator lag and truncated-Gaussian disturbance."""
+    out = tmp_path_factory.mktemp("lagged_runs")
+    return record_runs(TrackingSystem(load_robot("rpp_diffdrive")), 12, out, seed=4,
+                       settings=RunSettings(duration_s=8.0), progress=False)
+
+
+@pytest.fixture(scope="module")
+def lagged_fits(lagged_runs, tmp_path_factory):
+    """The lagged runs identified with the actuator state and without it."""
+    out = tmp_path_factory.mktemp("lagged_robot")
+    fits = {}
+    for lag in (True, False):
+        path = out / f"rpp_{'lag' if lag else 'kinematic'}.yaml"
+        fits[lag] = path, report.identify(
+            lagged_runs, path, topics=REFERENCE,
+            settings=fitting.FitSettings(epochs=15, actuator_lag=lag), progress=False)
+    return fits
 
 
 def test_recorded_runs_read_back_with_rosbags(soft_runs, tmp_path):
@@ -253,3 +277,96 @@ def test_train_and_calibrate_an_identified_robot(identified, tmp_path):
     assert make_flow("network", trained).model.net.hidden == 16
     assert main(["calibrate", "--robot", str(robot), "--draws", "100", "--segments", "1",
                  "--dry-run", "--json"]) == 0
+
+
+def test_identified_lagged_loop_predicts_lagged_runs_better_than_the_kinematic_fit(
+        lagged_fits):
+    """On held-out runs of a lagged robot, the fit with the actuator state (the odometry's
+    twist) predicts the recorded errors better than the kinematic-only fit at every horizon
+    from 5 steps, and finds lags near the robot's (0.1 s)."""
+    (lag_file, lag_rep), (_, kin_rep) = lagged_fits[True], lagged_fits[False]
+    for k in ("5", "10", "25", "50"):
+        assert (lag_rep["held_out_prediction"]["identified"][k]["position_rmse"]
+                < kin_rep["held_out_prediction"]["identified"][k]["position_rmse"])
+    cfg = load_robot(lag_file)
+    assert isinstance(TrackingSystem(cfg), IdentifiedLagSystem)
+    assert cfg.error_names == ("e_x", "e_y", "e_theta", "e_v", "e_w")
+    tau = np.asarray(cfg.identified["actuator_lag"])
+    assert np.all(np.abs(tau - 0.1) < 0.03), tau
+
+
+def test_identified_lag_state_starts_with_the_spread_the_odometry_measured(lagged_runs,
+                                                                           lagged_fits):
+    """The actuator state's default initial std is the spread, over the fitting runs, of the
+    measured controls minus the reference's at the first step: what the simulator drew (the
+    actuators' initial error plus the disturbance they output)."""
+    path, rep = lagged_fits[True]
+    cfg = load_robot(path)
+    fit_bags = {(r["bag"], r["reference"]) for r in rep["runs"] if not r["held_out"]}
+    drawn_first = np.array([np.add(drawn(f)["initial_error"][3:], drawn(f)["disturbance"])
+                            for f in lagged_runs if (str(f), 0) in fit_bags])
+    assert len(drawn_first) == rep["fit"]["fit_runs"]
+    assert np.allclose(cfg.initial_std[3:], drawn_first.std(axis=0), rtol=1e-6, atol=1e-9)
+    assert cfg.initial_std[:3] == CAR.initial_std
+
+
+def test_identified_lag_divergence_is_the_trace_of_its_jacobian():
+    """div g of the lagged identified loop equals the finite-difference trace of its error
+    dynamics over all five coordinates."""
+    rng = np.random.default_rng(1)
+    w = ControllerWeights((rng.normal(size=(8, 5)), rng.normal(size=(2, 8))),
+                          (rng.normal(size=8), rng.normal(size=2)), np.zeros(5),
+                          np.full(5, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 9)))
+    cfg = replace(CAR, controller="identified", gains={},
+                  initial_std=CAR.initial_std + (0.02, 0.02),
+                  identified={"checkpoint": "x.pt", "sha256": "0", "extra_state": ["e_v", "e_w"],
+                              "actuator_lag": [0.08, 0.12]})
+    system = TrackingSystem(cfg, w)
+    assert isinstance(system, IdentifiedLagSystem)
+    e = rng.normal(size=(6, 5)) * 0.2
+    d = rng.normal(size=(6, 2)) * 0.05
+    u = np.column_stack([rng.uniform(0, 2, 6), rng.uniform(-1, 1, 6)])
+    h, fd = 1e-6, np.zeros(6)
+    for i in range(5):
+        step = np.zeros(5)
+        step[i] = h
+        fd += (system.error_dynamics(e + step, d, u)[:, i]
+               - system.error_dynamics(e - step, d, u)[:, i]) / (2 * h)
+    assert np.allclose(system.divergence(e, d, u), fd, atol=1e-6)
+    # and the rollout is the Euler step of those dynamics: exactly for the actuator state,
+    # to second order in dt for the kinematic error (the world-frame step's)
+    es, _ = system.error_flow(e, d, u, 1)
+    euler = e + cfg.dt * system.error_dynamics(e, d, u)
+    assert np.allclose(es[1, :, 3:], euler[:, 3:], atol=1e-12)
+    assert np.allclose(es[1, :, :3], euler[:, :3], atol=10 * cfg.dt ** 2)
+
+
+def test_identified_margin_is_the_held_out_residual_and_missing_one_refuses(lagged_fits,
+                                                                           tmp_path):
+    """The exact flow of an identified robot carries the held-out residual as its margin
+    (first segment: steps 1..L, chained: L+1..2L); a robot file without that record gets
+    no margin, so an 'auto' check is refused, never passed."""
+    from density_planner_ros.core.density.flow import make_flow
+    from density_planner_ros.core.risk import make_estimator
+    from density_planner_ros.core.world.scenario import build_scenario
+    path, rep = lagged_fits[True]
+    cfg = load_robot(path)
+    H = cfg.horizon
+    residual = np.asarray(rep["noise_model"]["held_out_residual_bound"])
+    assert residual.shape == (2 * H,) and np.all(residual[5:] > 0)
+    m = make_flow("exact", cfg).margin(H)
+    assert np.array_equal(m, np.stack([residual[:H], residual[H:]]))
+    sc = build_scenario(cfg, [0, 0, 0], [[1.0, 0.2], [0.8, -0.2]], H,
+                        [{"center": [0.6, 0.4], "radius": 0.1}])
+    r = make_estimator("importance", samples=200, seed=0).estimate(sc, make_flow("exact", cfg))
+    assert r.valid and r.model_margin == pytest.approx(residual.max())
+    data = yaml.safe_load(path.read_text())
+    del data["identified"]["residual_bound"]
+    bare = tmp_path / path.name
+    bare.write_text(yaml.safe_dump(data))
+    (tmp_path / path.with_suffix(".pt").name).write_bytes(path.with_suffix(".pt").read_bytes())
+    cfg = load_robot(bare)
+    assert make_flow("exact", cfg).margin(H) is None
+    sc = build_scenario(cfg, [0, 0, 0], [[1.0, 0.2]], H, [{"center": [0.6, 0.4], "radius": 0.1}])
+    r = make_estimator("importance", samples=200, seed=0).estimate(sc, make_flow("exact", cfg))
+    assert not r.valid and "calibrated error margin" in r.reason

@@ -176,3 +176,34 @@ def test_the_risk_command_checks_a_scenario_for_another_robot():
     other = run("--system", "hovercraft")
     assert other.returncode == 2 and "kinematics differ" in other.stderr
     assert len(other.stderr.strip().splitlines()) == 1
+
+
+def test_truncated_gaussian_disturbance_is_scipys_truncated_normal():
+    """rpp_diffdrive's disturbance is Gaussian with std bound / 3, cut at the bound: its
+    draws (directly and through the unit cube the importance estimator uses) and its log
+    density are scipy's truncated normal."""
+    import numpy as np
+    from scipy.stats import truncnorm
+
+    from density_planner_ros.core.model.uncertainty import InitialUncertainty
+    cfg = load_robot("rpp_diffdrive")
+    assert cfg.disturbance_model == "truncated_gaussian"
+    unc = InitialUncertainty.from_config(cfg)
+    b = np.asarray(cfg.disturbance_bounds)
+    ref = truncnorm(-3.0, 3.0, scale=b / 3.0)
+    _, d = unc.sample(200_000, np.random.default_rng(0))
+    assert np.all(np.abs(d) <= b)
+    assert np.allclose(d.std(axis=0), ref.std(), rtol=0.01)
+    _, d_unit = unc.from_unit(unc.sample_unit(200_000, np.random.default_rng(1)))
+    assert np.allclose(d_unit.std(axis=0), ref.std(), rtol=0.01)
+    e0 = np.zeros((5, cfg.error_dim))
+    dd = np.random.default_rng(2).uniform(-b, b, (5, 2))
+    got = unc.log_density(e0, dd) - unc.log_density(e0, np.zeros_like(dd))
+    want = (ref.logpdf(dd) - ref.logpdf(np.zeros_like(dd))).sum(axis=1)
+    assert np.allclose(got, want, atol=1e-12)
+    # normalised: the density integrates to one over the disturbance box
+    z = np.random.default_rng(3).uniform(-b, b, (400_000, 2))
+    mass = np.exp(unc.log_density(np.zeros((len(z), cfg.error_dim)), z)
+                  - unc.log_density(np.zeros((1, cfg.error_dim)), np.zeros((1, 2))))
+    lp0 = ref.logpdf(np.zeros(2)).sum()
+    assert np.mean(mass) * np.exp(lp0) * np.prod(2 * b) == pytest.approx(1.0, rel=0.01)

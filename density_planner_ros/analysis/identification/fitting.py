@@ -150,7 +150,7 @@ def prediction_errors(system: TrackingSystem, runs: Sequence[Run], horizons: Seq
             continue
         pred = predict(system, e[:, 0], u)[-1][:, :3]
         pos = position_error(system, pred, e[:, -1, :3])
-        head = wrap_angle(pred[:, -1] - e[:, -1, -1])
+        head = wrap_angle(pred[:, 2] - e[:, -1, 2])
         out[str(h)] = {"windows": int(len(pos)), "position_rmse": float(np.sqrt(np.mean(pos ** 2))),
                        "position_median": float(np.median(pos)),
                        "position_p95": float(np.percentile(pos, 95)),
