@@ -29,6 +29,18 @@ SOFT = replace(CAR, gains={"k1": 0.8, "k2": 1.5, "k3": 2.0})
 REFERENCE = recordings.Topics(plan="/reference_trajectory")
 
 
+def fd_divergence(system: TrackingSystem, e: np.ndarray, d: np.ndarray, u: np.ndarray,
+                  h: float = 1e-6) -> np.ndarray:
+    """The trace of the error dynamics' Jacobian by central differences (the reference)."""
+    fd = np.zeros(e.shape[0])
+    for i in range(e.shape[1]):
+        step = np.zeros(e.shape[1])
+        step[i] = h
+        fd += (system.error_dynamics(e + step, d, u)[:, i]
+               - system.error_dynamics(e - step, d, u)[:, i]) / (2 * h)
+    return fd
+
+
 def drawn(path) -> dict:
     return json.loads(BagReader(path).metadata()["run"][0]["drawn"])
 
@@ -122,13 +134,7 @@ def test_identified_divergence_is_the_exact_divergence_of_its_vector_field():
     e = rng.normal(size=(6, 3)) * 0.2
     d = rng.normal(size=(6, 2)) * 0.05
     u = np.column_stack([rng.uniform(0, 2, 6), rng.uniform(-1, 1, 6)])
-    h, fd = 1e-6, np.zeros(6)
-    for i in range(3):
-        step = np.zeros(3)
-        step[i] = h
-        fd += (system.error_dynamics(e + step, d, u)[:, i]
-               - system.error_dynamics(e - step, d, u)[:, i]) / (2 * h)
-    assert np.allclose(system.divergence(e, d, u), fd, atol=1e-7)
+    assert np.allclose(system.divergence(e, d, u), fd_divergence(system, e, d, u), atol=1e-7)
 
 
 def test_identify_recovers_an_unknown_kanayama_loop_better_than_the_paper_car(soft_runs,
@@ -326,13 +332,7 @@ def test_identified_lag_divergence_is_the_trace_of_its_jacobian():
     e = rng.normal(size=(6, 5)) * 0.2
     d = rng.normal(size=(6, 2)) * 0.05
     u = np.column_stack([rng.uniform(0, 2, 6), rng.uniform(-1, 1, 6)])
-    h, fd = 1e-6, np.zeros(6)
-    for i in range(5):
-        step = np.zeros(5)
-        step[i] = h
-        fd += (system.error_dynamics(e + step, d, u)[:, i]
-               - system.error_dynamics(e - step, d, u)[:, i]) / (2 * h)
-    assert np.allclose(system.divergence(e, d, u), fd, atol=1e-6)
+    assert np.allclose(system.divergence(e, d, u), fd_divergence(system, e, d, u), atol=1e-6)
     # and the rollout is the Euler step of those dynamics: exactly for the actuator state,
     # to second order in dt for the kinematic error (the world-frame step's)
     es, _ = system.error_flow(e, d, u, 1)

@@ -439,20 +439,24 @@ def identified_command(weights: ControllerWeights, e: Array, u_ref: Array) -> Ar
     return u
 
 
-class IdentifiedSystem(TrackingSystem):
-    """The closed loop of a unicycle whose controller was identified from its recorded runs
-    (:mod:`density_planner_ros.core.model.identified`: the MLP, why this structure), behind :class:`TrackingSystem`'s interface:
-    world-frame Euler rollouts, the error flow with its exact Liouville divergence, the
-    controller from the error. Everything a check, the data generator and the ground truth
-    use goes through :meth:`control_rows` and :meth:`divergence`."""
+class _Identified:
+    """What the identified loops share: a unicycle and the controller's weights."""
 
     def __init__(self, config: SystemConfig, weights: ControllerWeights | None = None):
         """``weights``: the controller's (default: the checkpoint the robot file names)."""
         if config.kinematics != "unicycle":
             raise ConfigError(f"an identified controller drives a unicycle, not "
                               f"{config.kinematics} kinematics")
-        super().__init__(config)
+        super().__init__(config)  # type: ignore[call-arg]  # the TrackingSystem after it
         self.weights = weights if weights is not None else robot_controller(config)
+
+
+class IdentifiedSystem(_Identified, TrackingSystem):
+    """The closed loop of a unicycle whose controller was identified from its recorded runs
+    (:mod:`density_planner_ros.core.model.identified`: the MLP, why this structure), behind :class:`TrackingSystem`'s interface:
+    world-frame Euler rollouts, the error flow with its exact Liouville divergence, the
+    controller from the error. Everything a check, the data generator and the ground truth
+    use goes through :meth:`control_rows` and :meth:`divergence`."""
 
     def _set_gains(self, g: Any) -> None:
         """The identified controller has no gains (a base robot's are not used)."""
@@ -497,7 +501,7 @@ class IdentifiedSystem(TrackingSystem):
                 - jac[..., 1, 2])
 
 
-class IdentifiedLagSystem(PurePursuitSystem):
+class IdentifiedLagSystem(_Identified, PurePursuitSystem):
     """An identified unicycle whose actuators lag its controller's command: the error is the
     kinematic one followed by the measured controls minus the reference's (e_v, e_w), the
     odometry's twist minus u_ref (docs/robots.md). The robot moves with the measured
@@ -507,14 +511,6 @@ class IdentifiedLagSystem(PurePursuitSystem):
     pursuit's plumbing (segment chaining, world-frame rollouts) carries the state; the
     kinematic rates depend on a only, so div g = -1/tau_v - 1/tau_w exactly, the trace of
     the learned field's Jacobian over all five coordinates."""
-
-    def __init__(self, config: SystemConfig, weights: ControllerWeights | None = None):
-        """``weights``: the controller's (default: the checkpoint the robot file names)."""
-        if config.kinematics != "unicycle":
-            raise ConfigError(f"an identified controller drives a unicycle, not "
-                              f"{config.kinematics} kinematics")
-        super().__init__(config)
-        self.weights = weights if weights is not None else robot_controller(config)
 
     def _set_gains(self, g: Any) -> None:
         """The lags per channel (tau_v, tau_w) of the robot file's identified section."""
