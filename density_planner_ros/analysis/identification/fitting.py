@@ -189,6 +189,46 @@ def _torch_step(e: Any, u_ref: Any, v: Any, w: Any, dt: float) -> Any:
                         torch.remainder(dth + math.pi, 2 * math.pi) - math.pi], dim=1)
 
 
+def _twist_windows(runs: Sequence[Run], settings: FitSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The measured controls (the odometry's twist) of the fit's windows (n, window+1, 2)
+    and the inverse spread of the actuator state (2,), its loss weights."""
+    tw = np.asarray([r.twist[s:s + settings.window + 1] for r in runs
+                     for s in range(0, r.steps - settings.window + 1, settings.stride)])
+    scale = np.maximum(np.concatenate([r.lag_errors()[:, 3:] for r in runs]).std(axis=0), 1e-3)
+    return tw, 1.0 / scale
+
+
+def _window_loss(correction: Any, E: Any, U: Any, d: Any, inv: Any,
+                 twist: tuple[Any, Any, Any] | None, dt: float) -> Any:
+    """The mean over a batch's windows and steps of the squared scaled error between the
+    open-loop rollout from each window's first recorded error and the recorded errors
+    (E (n, h+1, 3), controls U (n, h, 2), the runs' disturbances d (n, 2)). With ``twist``
+    = (the windows' measured controls (n, h+1, 2), their inverse scales, the lags tau) the
+    robot moves with its actuators' output, which follows the command plus d with the lag,
+    started at the measured controls and also compared with them."""
+    import torch  # heavy optional dependency: only the fit trains
+    e, h = E[:, 0], U.shape[1]
+    a = twist[0][:, 0] if twist is not None else None
+    loss = 0.0
+    for k in range(h):
+        uk = U[:, k]
+        corr = correction(e, uk)
+        cmd = torch.stack([uk[:, 0] * torch.cos(e[:, 2]) + corr[:, 0],
+                           uk[:, 1] + corr[:, 1]], dim=1) + d
+        if twist is not None:
+            tw, inv_a, tau = twist
+            e = _torch_step(e, uk, a[:, 0], a[:, 1], dt)
+            a = a + dt * (cmd - a) / tau
+            loss = loss + torch.mean(((a - tw[:, k + 1]) * inv_a) ** 2)
+        else:
+            e = _torch_step(e, uk, cmd[:, 0], cmd[:, 1], dt)
+        diff = e - E[:, k + 1]
+        diff = torch.cat([diff[:, :2], torch.remainder(diff[:, 2:] + math.pi,
+                                                       2 * math.pi) - math.pi], dim=1)
+        loss = loss + torch.mean((diff * inv) ** 2)
+    return loss / h
+
+
 def _controller_modules(settings: FitSettings) -> tuple[Any, Any]:
     """The controller's MLP (its last layer zero: the fit starts at the nominal controller)
     and its bilinear correction (zero), in float64, drawn from torch's generator."""
@@ -222,13 +262,8 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     rng = np.random.default_rng(settings.seed)
     lag = settings.actuator_lag
     e_np, u_np, run_of = windows(runs, settings.window, settings.stride, with_runs=True)
-    if lag:
-        # the measured controls (the odometry's twist) of the same windows
-        tw_np = np.asarray([r.twist[s:s + settings.window + 1] for r in runs
-                            for s in range(0, r.steps - settings.window + 1, settings.stride)])
-        a_scale = np.maximum(np.concatenate([r.lag_errors()[:, 3:] for r in runs]).std(axis=0),
-                             1e-3)
-        TW, inv_a = torch.tensor(tw_np), torch.tensor(1.0 / a_scale)
+    TW, inv_a = (torch.tensor(a) for a in _twist_windows(runs, settings)) if lag else (None,
+                                                                                       None)
     # the lags' excess over dt, in log (tau = dt + exp(.) >= dt: the Euler step is stable),
     # started at LAG_START
     log_tau = torch.full((2,), math.log(LAG_START - config.dt), dtype=torch.float64,
@@ -258,6 +293,11 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in groups],
                                                 total_steps=settings.epochs * batches,
                                                 pct_start=0.1)
+
+    def correction(e: Any, uk: Any) -> Any:
+        feats = torch.cat([e, uk[:, :1] * e, uk[:, 1:] * e], dim=1)
+        return net((torch.cat([e, uk], dim=1) - mean_t) / std_t) * scale_t + bilinear(feats)
+
     t0 = time.perf_counter()
     losses = []
     bar = tqdm(total=settings.epochs, desc="fitting the controller", unit="epoch",
@@ -267,30 +307,9 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
         total = 0.0
         for b in range(batches):
             idx = perm[b * settings.batch_size:(b + 1) * settings.batch_size]
-            e, u, target = E[idx, 0], U[idx], E[idx]
-            d_run = D[R[idx]]
-            tau = config.dt + torch.exp(log_tau)
-            loss = 0.0
-            if lag:
-                a = TW[idx, 0]
-            for k in range(settings.window):
-                uk = u[:, k]
-                feats = torch.cat([e, uk[:, :1] * e, uk[:, 1:] * e], dim=1)
-                corr = (net((torch.cat([e, uk], dim=1) - mean_t) / std_t) * scale_t
-                        + bilinear(feats))
-                cmd = torch.stack([uk[:, 0] * torch.cos(e[:, 2]) + corr[:, 0],
-                                   uk[:, 1] + corr[:, 1]], dim=1) + d_run
-                if lag:   # the robot moves with its actuators' output, which follows cmd
-                    e = _torch_step(e, uk, a[:, 0], a[:, 1], config.dt)
-                    a = a + config.dt * (cmd - a) / tau
-                    loss = loss + torch.mean(((a - TW[idx, k + 1]) * inv_a) ** 2)
-                else:
-                    e = _torch_step(e, uk, cmd[:, 0], cmd[:, 1], config.dt)
-                diff = e - target[:, k + 1]
-                diff = torch.cat([diff[:, :2], torch.remainder(diff[:, 2:] + math.pi,
-                                                               2 * math.pi) - math.pi], dim=1)
-                loss = loss + torch.mean((diff * inv) ** 2)
-            loss = loss / settings.window + DISTURBANCE_PRIOR * torch.mean(D[R[idx]] ** 2)
+            twist = (TW[idx], inv_a, config.dt + torch.exp(log_tau)) if lag else None
+            loss = _window_loss(correction, E[idx], U[idx], D[R[idx]], inv, twist, config.dt)
+            loss = loss + DISTURBANCE_PRIOR * torch.mean(D[R[idx]] ** 2)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -53,6 +53,38 @@ def lag_uncertainty(base: SystemConfig, runs: Sequence[recordings.Run]
             "error_box": tuple(base.training.error_box) + tuple(float(v) for v in box)}
 
 
+def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dict[str, Any],
+          fit_runs: Sequence[recordings.Run]) -> tuple[SystemConfig, dict[str, Any]]:
+    """The robot being identified, named after ``out``, before its checkpoint is written
+    (its ``identified`` section without the sha256), and with an actuator lag the extra
+    state's uncertainty (:func:`lag_uncertainty`)."""
+    name = re.sub(r"\W", "_", out.stem)
+    name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
+    section: dict[str, Any] = {"checkpoint": out.with_suffix(".pt").name, "sha256": "",
+                               "hidden": settings.hidden, "layers": settings.layers,
+                               "inputs": INPUTS}
+    uncertainty: dict[str, Any] = {}
+    if settings.actuator_lag:
+        section.update(extra_state=list(IDENTIFIED_EXTRA_STATE),
+                       actuator_lag=log["actuator_lag"], inputs=INPUTS + LAG_INPUTS)
+        uncertainty = lag_uncertainty(base, fit_runs)
+    loop = replace(base, system=name, controller="identified", gains={}, identified=section)
+    return loop, uncertainty
+
+
+def _inputs_record(section: dict[str, Any], lag: bool) -> dict[str, Any]:
+    """What the fit read, what it did not, and where the initial uncertainty came from."""
+    return {
+        "inputs_used": section["inputs"] + ["odometry pose (interpolated at the reference's "
+                                            "steps)"],
+        "inputs_not_used": (([] if lag else ["odometry twist"])
+                            + ["cmd_vel (counted per run, not fitted)", "pose/twist covariance"]),
+        "initial_uncertainty_note": (
+            "e_x, e_y, e_theta: the base robot's; e_v, e_w: the spread of the odometry's "
+            "twist minus the reference control at the fitting runs' first steps"
+            if lag else "the base robot's")}
+
+
 def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig | None = None,
              topics: recordings.Topics = recordings.Topics(),
              profile: SpeedProfile = SpeedProfile(), min_runs: int = 4,
@@ -67,20 +99,9 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     t_read = time.perf_counter() - t0
     fit_runs, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
     weights, log = fitting.fit_controller(base, fit_runs, settings, progress)
-    name = re.sub(r"\W", "_", out.stem)
-    name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
-    section: dict[str, Any] = {"checkpoint": out.with_suffix(".pt").name, "sha256": "",
-                               "hidden": settings.hidden, "layers": settings.layers,
-                               "inputs": INPUTS}
-    uncertainty: dict[str, Any] = {}
-    if settings.actuator_lag:
-        section.update(extra_state=list(IDENTIFIED_EXTRA_STATE),
-                       actuator_lag=log["actuator_lag"], inputs=INPUTS + LAG_INPUTS)
-        uncertainty = lag_uncertainty(base, fit_runs)
-    # the closed loop being identified (its checkpoint is not written yet)
-    loop = replace(base, system=name, controller="identified", gains={}, identified=section)
-    identified = (IdentifiedLagSystem(loop, weights) if settings.actuator_lag
-                  else IdentifiedSystem(loop, weights))
+    loop, uncertainty = _loop(base, out, settings, log, fit_runs)
+    section = dict(loop.identified)
+    identified = (IdentifiedLagSystem if settings.actuator_lag else IdentifiedSystem)(loop, weights)
     naive = TrackingSystem(load_system_config("car"))
     H = base.horizon
     window = fitting.NOISE_WINDOW * H
@@ -99,8 +120,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     sha = save_controller(checkpoint, weights, {"inputs": section["inputs"],
                                                 "settings": fitting.settings_dict(settings)})
     box = np.maximum(np.asarray(base.training.disturbance_box), 2 * np.asarray(noise["bounds"]))
-    observed = np.concatenate([r.lag_errors() if settings.actuator_lag else r.errors
-                               for r in runs])
+    observed = np.concatenate([r.lag_errors() if settings.actuator_lag else r.errors for r in runs])
     report = {
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "bags": [rec.to_dict() for rec in records],
@@ -112,15 +132,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                         "timed by the path monitor's speed profile (nominal speed "
                         f"{profile.nominal_speed:g} m/s), not by the robot's planner"
                         if "speed profile" in timings else "every reference carried its timing"),
-        "inputs_used": section["inputs"] + ["odometry pose (interpolated at the reference's "
-                                            "steps)"],
-        "inputs_not_used": (([] if settings.actuator_lag else ["odometry twist"])
-                            + ["cmd_vel (counted per run, not fitted)",
-                               "pose/twist covariance"]),
-        "initial_uncertainty_note": (
-            "e_x, e_y, e_theta: the base robot's; e_v, e_w: the spread of the odometry's "
-            "twist minus the reference control at the fitting runs' first steps"
-            if settings.actuator_lag else "the base robot's"),
+        **_inputs_record(section, settings.actuator_lag),
         "observed_error_range": {"min": observed.min(axis=0).tolist(),
                                  "max": observed.max(axis=0).tolist()},
         "fit": {**log, "settings": fitting.settings_dict(settings),
