@@ -366,9 +366,7 @@ class RecedingHorizon:
             segs = min(n + attempt, s.max_segments)
             ref = self._reference_for(hold, segs) if attempt == 0 else None
             initial = ref[0] if ref is not None else None
-            unc = InitialUncertainty(est.uncertainty.std, est.uncertainty.disturbance_bounds,
-                                     (), est.uncertainty.cut,
-                                     est.uncertainty.disturbance_model)
+            unc = dataclasses.replace(est.uncertainty, mean=())
             result, status = self._algorithm1(start, world, unc, segs, tol, initial)
             status.hold_id, status.attempt = hid, attempt + 1
             status.planned_from = est.id
@@ -403,8 +401,7 @@ class RecedingHorizon:
         start = states[idx * L]
         mean = self.tracker.error(np.asarray(ev.estimate.state, float), start)
         u = ev.estimate.uncertainty
-        unc = InitialUncertainty(u.std, u.disturbance_bounds, tuple(float(v) for v in mean),
-                                 u.cut, u.disturbance_model)
+        unc = dataclasses.replace(u, mean=tuple(float(v) for v in mean))
         initial = PlanResult(True, "solved", f"plan {pid} from segment {idx}",
                              states[idx * L:], controls[idx:], 0.0, 0.0, 0, True)
         tol = self.settings.goal_tolerance_scale * world.goal_tolerance
