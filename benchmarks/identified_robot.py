@@ -3,13 +3,15 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
 
     python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 48]
         [--duration 20] [--cases 8] [--seeds 10] [--samples 1000] [--epochs 30]
-        [--train-trajectories 0] [--out benchmarks/results] [--work DIR] [--reuse]
+        [--train-trajectories 0] [--no-actuator-lag] [--out benchmarks/results]
+        [--work DIR] [--reuse]
 
 1. **Record.** ``--runs`` runs of ``--duration`` s of the foreign robot (default the pure
    pursuit with actuator lag of config/robots/rpp_diffdrive.yaml), recorded as rosbag2
    MCAP by ``record-runs`` (seed 0): the identification is told nothing about its
    controller, its lag or its noise.
-2. **Identify.** ``identify`` on ``/odom`` and the runs' ReferenceTrajectory (the
+2. **Identify.** ``identify`` (with the actuator state from the odometry's twist unless
+   ``--no-actuator-lag``) on ``/odom`` and the runs' ReferenceTrajectory (the
    references the cases' checks are given as controls; a check of a ``nav_msgs/Path``
    through the path monitor would fit on the stamped ``/plan`` instead), a sixth of the runs
    held out for the fit's own quality figures.
@@ -23,8 +25,9 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
    uncertainty: the kinematic error and the actuators' state; its disturbance), sized by
    ``sized_ground_truth`` (>= 200 / p rollouts, standard error <= 5 %, at most 8 * 10^6).
 5. **Estimates.** The importance estimator (``--samples``, seeds 0..``--seeds``-1) on the
-   closed loop of (a) the identified robot (its robot file's uncertainty: the kinematic
-   initial error std, the fitted disturbance box) and (b) the paper car (its defaults),
+   closed loop of (a) the identified robot (its robot file's uncertainty: the initial error
+   std, the actuator state's from the data; the fitted disturbance box; its margin the
+   held-out residual) and (b) the paper car (its defaults),
    both through the exact closed loop of their model (``flow exact``): the model's error
    alone, without a network's. Per case: mean estimate / truth and its range, the fraction
    of seeds whose upper bound covers the truth.
@@ -97,6 +100,8 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--train-trajectories", type=int, default=0)
+    ap.add_argument("--no-actuator-lag", action="store_true",
+                    help="identify the kinematic error only (no actuator state)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     ap.add_argument("--work", default="data/identified_robot")
     ap.add_argument("--reuse", action="store_true",
@@ -120,8 +125,9 @@ def main() -> int:
         t0 = time.perf_counter()
         fit_report = report.identify(bags, robot_file,
                                      topics=Topics(plan="/reference_trajectory"),
-                                     settings=fitting.FitSettings(epochs=args.epochs,
-                                                                  held_out=1 / 6),
+                                     settings=fitting.FitSettings(
+                                         epochs=args.epochs, held_out=1 / 6,
+                                         actuator_lag=not args.no_actuator_lag),
                                      progress=sys.stderr.isatty())
         timing["identify_s"] = time.perf_counter() - t0
         ident_cfg = load_robot(robot_file)

@@ -64,9 +64,12 @@ def identified(soft_runs, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def lagged_runs(tmp_path_factory):
-    """Runs of the pure pursuit with its actuator lag and truncated-Gaussian disturbance."""
+    """Runs of the pure pursuit with its actuator lag and a truncated-Gaussian disturbance
+    (a noise the identification's uniform box does not assume)."""
     out = tmp_path_factory.mktemp("lagged_runs")
-    return record_runs(TrackingSystem(load_robot("rpp_diffdrive")), 12, out, seed=4,
+    rpp = replace(load_robot("rpp_diffdrive"), disturbance_model="truncated_gaussian",
+                  disturbance_bounds=(0.075, 0.075)).validate()
+    return record_runs(TrackingSystem(rpp), 12, out, seed=4,
                        settings=RunSettings(duration_s=8.0), progress=False)
 
 

@@ -179,15 +179,17 @@ def test_the_risk_command_checks_a_scenario_for_another_robot():
 
 
 def test_truncated_gaussian_disturbance_is_scipys_truncated_normal():
-    """rpp_diffdrive's disturbance is Gaussian with std bound / 3, cut at the bound: its
-    draws (directly and through the unit cube the importance estimator uses) and its log
-    density are scipy's truncated normal."""
+    """A robot file's ``disturbance_model: truncated_gaussian`` is Gaussian with std
+    bound / 3, cut at the bound: its draws (directly and through the unit cube the
+    importance estimator uses) and its log density are scipy's truncated normal."""
+    from dataclasses import replace
+
     import numpy as np
     from scipy.stats import truncnorm
 
     from density_planner_ros.core.model.uncertainty import InitialUncertainty
-    cfg = load_robot("rpp_diffdrive")
-    assert cfg.disturbance_model == "truncated_gaussian"
+    cfg = replace(load_robot("rpp_diffdrive"), disturbance_model="truncated_gaussian",
+                  disturbance_bounds=(0.075, 0.075)).validate()
     unc = InitialUncertainty.from_config(cfg)
     b = np.asarray(cfg.disturbance_bounds)
     ref = truncnorm(-3.0, 3.0, scale=b / 3.0)
