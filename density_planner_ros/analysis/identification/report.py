@@ -53,6 +53,13 @@ def lag_uncertainty(base: SystemConfig, runs: Sequence[recordings.Run]
             "error_box": tuple(base.training.error_box) + tuple(float(v) for v in box)}
 
 
+class _NoAliases(yaml.SafeDumper):
+    """Writes a list the file names twice (the lags, the residual) out both times."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
 def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dict[str, Any],
           fit_runs: Sequence[recordings.Run]) -> tuple[SystemConfig, dict[str, Any]]:
     """The robot being identified, named after ``out``, before its checkpoint is written
@@ -175,7 +182,8 @@ def _write_robot_file(out: Path, config: SystemConfig) -> None:
               "unicycle's\n# kinematics with a controller identified from recorded runs "
               "(see 'identification').\n# It names no network until one is trained: "
               "density-planner train --robot FILE.\n")
-    out.write_text(header + yaml.safe_dump(robot, sort_keys=False), encoding="utf-8")
+    out.write_text(header + yaml.dump(robot, Dumper=_NoAliases, sort_keys=False),
+                   encoding="utf-8")
 
 
 def table(report: dict[str, Any]) -> str:
