@@ -22,6 +22,7 @@ def share_roots() -> tuple[Path, ...]:
     if (_SOURCE_ROOT / "package.xml").is_file():
         roots.append(_SOURCE_ROOT)
     try:  # ament_index_python ships with the ROS wheels and with every ROS install
+        # local: ament_index_python (only in a ROS install; the source tree works without it)
         from ament_index_python.packages import (PackageNotFoundError,
                                                  get_package_share_directory)
         try:

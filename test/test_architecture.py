@@ -12,6 +12,10 @@ The rules, and how to pass them:
   counted). ``from a.b import c`` ties to the module ``a.b.c`` if there is one, else to
   ``a.b`` (the package's ``__init__``; the parent packages Python initialises on the way
   are not counted).
+* **Local imports say why**: an import inside a function (kept there because a heavy
+  optional dependency -- torch, rclpy, matplotlib, casadi, ... -- must not load with the
+  module) carries a comment on its line or on the comment line(s) directly above it; a run
+  of imports (blank lines allowed) shares the comment above its first one.
 * **Size**: at most :data:`MAX_MODULE_LINES` lines per module and :data:`MAX_FUNCTION_LINES`
   per function (or method, or nested function, ``def`` to its last line), unless the
   function's docstring holds a sentence that starts with :data:`LONG_MARKER` and says why
@@ -183,6 +187,51 @@ def test_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"a"}, "c": {"d"}}) == [["a", "b"]]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": {"c"}}) == []
+
+
+def _uncommented_local_imports(source: str) -> list[int]:
+    """Lines of the imports inside functions of ``source`` with no comment on their own lines
+    nor on a comment line directly above their run of imports."""
+    lines = source.splitlines()
+    commented = {tok.start[0] for tok in tokenize.generate_tokens(io.StringIO(source).readline)
+                 if tok.type == tokenize.COMMENT}
+    local = {node for fn in ast.walk(ast.parse(source))
+             if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef))
+             for node in ast.walk(fn) if isinstance(node, (ast.Import, ast.ImportFrom))}
+    occupied = {n for node in local for n in range(node.lineno, node.end_lineno + 1)}
+    missing = []
+    for node in sorted(local, key=lambda node: node.lineno):
+        if commented & set(range(node.lineno, node.end_lineno + 1)):
+            continue
+        above = node.lineno - 1
+        while above >= 1 and (above in occupied or not lines[above - 1].strip()):
+            above -= 1
+        if not (above >= 1 and lines[above - 1].lstrip().startswith("#")):
+            missing.append(node.lineno)
+    return missing
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_every_import_inside_a_function_says_why(module):
+    source = MODULES[module].read_text(encoding="utf-8")
+    missing = _uncommented_local_imports(source)
+    assert not missing, (f"{MODULES[module].relative_to(ROOT)}: imports inside a function "
+                         f"without a comment naming the heavy dependency, lines {missing}; "
+                         f"move them to the module top or say why they are local")
+
+
+def test_the_local_import_check_can_fail():
+    """A bare local import is found; one with a comment on its line, or in a run under a
+    comment line, is not."""
+    bare = "def f():\n    x = 1\n    import json\n    return json, x\n"
+    assert _uncommented_local_imports(bare) == [3]
+    inline = "def f():\n    import torch  # local: torch\n    return torch\n"
+    assert _uncommented_local_imports(inline) == []
+    grouped = ("def f():\n    # local: rclpy\n    import rclpy\n\n"
+               "    from rclpy.qos import (QoSProfile,\n        HistoryPolicy)\n"
+               "    return rclpy, QoSProfile, HistoryPolicy\n")
+    assert _uncommented_local_imports(grouped) == []
+    assert _uncommented_local_imports("import json\n\n\ndef f():\n    return json\n") == []
 
 
 def _long_because(doc: str | None) -> bool:

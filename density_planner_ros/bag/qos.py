@@ -173,6 +173,7 @@ def offer_for_replay(profiles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 def to_rclpy(p: Mapping[str, Any]) -> Any:
     """``rclpy.qos.QoSProfile`` of a profile dict (imports rclpy)."""
+    # local: rclpy (the bag package works without ROS)
     from rclpy.duration import Duration
     from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                            ReliabilityPolicy)

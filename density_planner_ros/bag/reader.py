@@ -29,6 +29,7 @@ from mcap.records import Metadata, Statistics
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.records import (MAGIC, BagError, ScanResult, corrupt_chunk, scan,
                                              summary_trusted)
+import shutil
 
 
 @dataclass(frozen=True)
@@ -213,6 +214,7 @@ class BagReader:
 
     def decoder(self, channel_id: int) -> Callable[[bytes], Any]:
         """A CDR decoder of a channel built from the schema text in the file (mcap_ros2)."""
+        # local: mcap_ros2 (loaded only when messages are decoded)
         from mcap_ros2.decoder import DecoderFactory
         if not hasattr(self, "_factory"):
             self._factory = DecoderFactory()
@@ -283,7 +285,6 @@ def export_rosbag2_dir(path: str | Path, out_dir: str | Path, *, link: bool = Tr
                 raise OSError
             target.hardlink_to(reader.path)
         except OSError:
-            import shutil
             shutil.copyfile(reader.path, target)
     meta = {"rosbag2_bagfile_information": rosbag2_metadata_of(reader)}
     (out / "metadata.yaml").write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")

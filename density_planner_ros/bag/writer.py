@@ -28,6 +28,7 @@ from mcap_ros2._dynamic import serialize_dynamic
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.bag.schema import message_definition, normalize_type
+from importlib.metadata import version
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
@@ -46,7 +47,6 @@ def _parsed_qos(text: str) -> list[dict[str, Any]]:
 
 def library_id() -> str:
     try:
-        from importlib.metadata import version
         mcap_v = version("mcap")
     except Exception:  # pragma: no cover - metadata missing in odd installs
         mcap_v = "?"
@@ -182,6 +182,7 @@ class BagWriter:
     def write_message(self, topic: str, msg: Any, log_time: int | None = None,
                       publish_time: int | None = None) -> None:
         """Serialize a typed ROS message with rclpy and write it (registers the topic)."""
+        # local: rclpy (the bag package works without ROS)
         from rclpy.serialization import serialize_message
         if topic not in self.channels:
             mod = type(msg).__module__.split(".")[0]

@@ -60,6 +60,7 @@ def _bag_files(path: Path) -> tuple[list[Path], list[str], int, dict[str, Any]]:
 
 def bag_info(path: str | Path) -> dict[str, Any]:
     """What ``ros2 bag info`` shows, from :class:`BagReader` (JSON-friendly)."""
+    # local: mcap_ros2 (the CLI answers argument errors before it loads)
     from density_planner_ros.bag.reader import BagError, BagReader
     p = Path(path)
     files, names, size, meta = _bag_files(p)

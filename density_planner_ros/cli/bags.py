@@ -19,6 +19,7 @@ from density_planner_ros.nodes.replay_arguments import add_arguments as add_repl
 
 def cmd_bag_repair(args: argparse.Namespace) -> int:
     """Rewrite a cut-short .mcap (recorder killed) into a complete file (bag.repair)."""
+    # local: mcap_ros2 (the CLI answers argument errors before it loads)
     from density_planner_ros.bag.reader import BagError
     from density_planner_ros.bag.repair import repair
     try:
@@ -59,6 +60,7 @@ def cmd_bag_eval(args: argparse.Namespace) -> int:
     check_out_dir(args.out)          # before the evaluation, not after it
     # torch (the flows and estimators), matplotlib (the figure)
     from density_planner_ros.analysis.bag_eval import bad_events_text, evaluate_bag, write_outputs
+    # local: mcap_ros2 (the CLI answers argument errors before it loads)
     from density_planner_ros.bag.reader import BagError
     try:
         ev = evaluate_bag(args.file, estimator=args.estimator, samples=args.samples,

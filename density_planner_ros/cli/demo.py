@@ -17,6 +17,7 @@ from density_planner_ros.cli.common import (UsageError, add_json, did_you_mean, 
 from density_planner_ros.cli.risk import add_robot
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
 from density_planner_ros.graph.processes import NODES as NODE_NAMES
+from density_planner_ros.core.model.config import ConfigError
 
 
 def parse_params(items: list[str] | None, nodes: tuple[str, ...] = NODE_NAMES
@@ -63,7 +64,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def _office(args: argparse.Namespace) -> int:
     """``--map office``: the flags it honours passed on, the others refused with one line
     before any node starts (demo/office.py office_options)."""
-    from density_planner_ros.core.model.config import ConfigError
     # rclpy and matplotlib: the monitor and the picture
     from density_planner_ros.demo.office import OFFICE_NODES, office_options, run_office_demo
     try:

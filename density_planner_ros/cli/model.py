@@ -80,6 +80,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     # torch: training, the checkpoint format and the calibration's network flow
     import torch
 
+    # local: torch (argument errors answer before it loads)
     from density_planner_ros.core.density import network, training
     from density_planner_ros.core.density.calibration import calibrate
     from density_planner_ros.core.density.flow import NetworkFlow
@@ -146,6 +147,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         args.out or MODELS_OUT / path.name, args.force, "calibrate")
     # torch: the checkpoint, the network flow and the calibration's rollouts
     from density_planner_ros.core.density import network
+    # local: torch (argument errors answer before it loads)
     from density_planner_ros.core.density.calibration import calibrate
     from density_planner_ros.core.density.flow import NetworkFlow
     model = network.load_checkpoint(path, cfg)
@@ -231,6 +233,7 @@ def cmd_model_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"--checkpoint {path} does not exist")
     # torch: the checkpoint, the data set and the evaluation
     from density_planner_ros.core.density import dataset, training
+    # local: torch (argument errors answer before it loads)
     from density_planner_ros.core.density.network import load_checkpoint
     cfg = load_system_config(args.system)
     model = load_checkpoint(path, cfg)

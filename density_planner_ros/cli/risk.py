@@ -100,6 +100,7 @@ def cmd_risk(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     # torch (the flow network) and scipy (the bounds): after every input is checked
     from density_planner_ros.core.density.flow import make_flow
+    # local: torch (argument errors answer before it loads)
     from density_planner_ros.core.risk import make_estimator
     flow = make_flow(args.flow, scenario.config, args.checkpoint)
     if scenario.steps_per_segment > flow.horizon:
@@ -140,6 +141,7 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     # torch (the flow), matplotlib (the pictures)
     from density_planner_ros.analysis.heatmap import render
+    # local: torch (argument errors answer before it loads)
     from density_planner_ros.core.density.flow import make_flow
     from density_planner_ros.core.risk import EstimateInvalid
     flow = make_flow(args.flow, scenario.config, args.checkpoint)

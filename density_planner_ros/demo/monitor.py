@@ -169,7 +169,8 @@ def watch(system: str, record: RunRecord, timeout: float, group: ProcessGroup,
     is told what it sees (nodes on the graph, events, runs, /clock, check times). Returns
     the reason the run ended."""
     os.environ.update({"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
-    import rclpy   # the monitor node
+    # local: rclpy (the monitor module is usable without ROS)
+    import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     from density_planner_ros.nodes.common import every_message, qos_of, subscription

@@ -28,6 +28,9 @@ from typing import Any
 import numpy as np
 
 from density_planner_ros.graph.processes import ProcessGroup, default_domain_id, node_command
+from density_planner_ros.core.model.config import ConfigError, load_system_config
+from density_planner_ros.graph import interfaces as ifc
+from density_planner_ros.graph.recorder_process import recorder_command
 
 WORLD = "car_office"
 #: the office loop's nodes (``-p NODE:NAME=VALUE`` may name these)
@@ -44,7 +47,6 @@ def office_options(*, system: str = "car", scenario: str | None = None,
     parameters for the ones it honours (``--estimator`` the monitor's, ``--seed`` and
     ``--rate`` the simulator's, ``-p`` any of :data:`OFFICE_NODES`); a flag it cannot
     honour is refused with one line (ConfigError) naming why, never ignored."""
-    from density_planner_ros.core.model.config import ConfigError
     if system != "car":
         raise ConfigError(f"--map office runs the car (the office world is a car world), "
                           f"not --system {system}")
@@ -97,6 +99,7 @@ def run_office_demo(timeout: float = 120.0, domain_id: int | None = None,
     """Run the office loop (module doc) with ``extra`` node parameters
     (:func:`office_options`), recording every topic into ``bag`` if given; returns
     (exit code, summary)."""
+    # local: scipy (demo_worlds pulls it in; the CLI answers argument errors first)
     from density_planner_ros.core.world.demo_worlds import load_world, world_path
     wfile = world_path(WORLD).resolve()
     world = load_world(wfile)
@@ -107,7 +110,6 @@ def run_office_demo(timeout: float = 120.0, domain_id: int | None = None,
     t0 = time.monotonic()
     try:
         if bag:
-            from density_planner_ros.graph.recorder_process import recorder_command
             Path(bag).unlink(missing_ok=True)
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
             group.start("mcap_recorder", recorder_command(bag))
@@ -133,13 +135,12 @@ def run_office_demo(timeout: float = 120.0, domain_id: int | None = None,
 def _watch(domain: int, timeout: float, group: ProcessGroup) -> dict[str, Any]:
     """Spin a monitor until goal, collision, timeout or a crash."""
     os.environ.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    # local: rclpy and ROS message packages (the CLI answers argument errors without ROS)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     from density_planner_msgs.msg import ReferenceTrajectory, ReplanStatus, RiskReport, SimEvent
-    from density_planner_ros.core.model.config import load_system_config
     from density_planner_ros.nodes import conversions as cv
-    from density_planner_ros.graph import interfaces as ifc
     from density_planner_ros.nodes.common import every_message, qos_of
     from nav_msgs.msg import Odometry
 
@@ -259,6 +260,7 @@ def _summary(seen: dict[str, Any], world, wall: float) -> dict[str, Any]:
 
 def _text(s: dict[str, Any]) -> str:
     """The closed-loop demo's summary, then each hold's checked paths and the repair."""
+    # local: ROS message packages (summary imports them)
     from density_planner_ros.demo.summary import summary_text
     lines = [summary_text(s)]
     for h in s["per_hold"]:
@@ -277,8 +279,10 @@ def _plot(seen: dict[str, Any], world, summary: dict[str, Any], path: Path) -> P
     """The run on the map: walls, every path the monitor checked coloured by its risk
     bound (log scale; the unsafe ones dashed), the executed robot path, start and goal
     region, axes in metres and a legend for each element."""
+    # local: matplotlib
     import matplotlib
     matplotlib.use("Agg")
+    # local: matplotlib (pyplot once the Agg backend is chosen)
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
     from matplotlib.lines import Line2D

@@ -135,6 +135,7 @@ def plot_run(record: RunRecord, world, summary: dict[str, Any], out: str | Path,
     repair's running bound before and after it."""
     import matplotlib   # only when a picture is drawn
     matplotlib.use("Agg")
+    # local: matplotlib
     import matplotlib.pyplot as plt
 
     hover = world.config.position_dim == 3

@@ -54,6 +54,7 @@ def reachable_sets(world: Any, segments: Sequence[ExecutedSegment], samples: int
     densities (k*n,) (module doc); empty arrays where the flow cannot follow it."""
     # torch: the network flow is loaded only when a picture is drawn
     from density_planner_ros.core.density.flow import make_flow
+    # local: torch (core.risk) and scipy (scenario)
     from density_planner_ros.core.risk import reachable_points
     from density_planner_ros.core.world.scenario import build_scenario
     cfg = world.config

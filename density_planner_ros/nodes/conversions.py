@@ -346,6 +346,7 @@ def risk_result_from_msg(msg: RiskReport, threshold: float | None = None) -> Ris
     """A RiskResult from a report, re-checked: a segment whose risk or bounds are not finite
     numbers >= 0 makes the result invalid. With ``threshold`` the safety flags are re-judged
     against it (on the bounds, as the estimator does)."""
+    # local: torch (core.risk estimators)
     from density_planner_ros.core.risk import RiskResult, SegmentRisk
     thr = float(msg.threshold) if threshold is None else float(threshold)
     est, _, flow = msg.estimator.partition("/")
@@ -528,6 +529,7 @@ def plan_result_from_response(success: bool, message: str, trajectory: Reference
                               solve_time_s: float = 0.0) -> PlanResult:
     """A PlanResult from a PlanReference response. Slack and collision-freedom are
     recomputed from the states and ``obstacles`` (no inflation)."""
+    # local: casadi (nlp_planner)
     from density_planner_ros.core.planning.nlp_planner import PlanResult
     status = "solved" if success else ("infeasible" if "infeasible" in message.lower()
                                         or "unreachable" in message.lower() else "failed")

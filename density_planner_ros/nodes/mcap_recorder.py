@@ -41,6 +41,7 @@ from density_planner_ros.bag.writer import BagWriter
 from density_planner_ros.core.model.settings import setting, validate_settings
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes.common import declare_settings, run_node
+from rclpy.utilities import remove_ros_args
 
 #: Every topic of this package's graph (graph/interfaces.py: relative names, resolved in
 #: the recorder's namespace) and its type: these are subscribed at start-up, before their
@@ -249,7 +250,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    from rclpy.utilities import remove_ros_args
     argv = list(sys.argv if args is None else args)
     opts = build_parser().parse_args(remove_ros_args(argv)[1:])
     if opts.output and Path(opts.output).exists():

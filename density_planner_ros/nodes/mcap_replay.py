@@ -162,6 +162,7 @@ class Replayer:
         self.clock_timer = None
         self.clock_topics = set(options.clock_topics or ())
         if options.clock_enabled:
+            # local: rclpy and ROS message packages (usable without ROS)
             from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
             from rosgraph_msgs.msg import Clock
             self._clock_cls = Clock
@@ -388,6 +389,7 @@ class Replayer:
         return self._finish(t_begin)
 
     def _finish(self, t_begin: float) -> ReplayStats:
+        # local: rclpy (usable without ROS)
         from rclpy.duration import Duration
         t_acks = time.monotonic() - t_begin
         # let reliable subscribers get the tail (an ack may wait for a DDS heartbeat: bounded)
@@ -422,6 +424,7 @@ def replay(options: ReplayOptions, args: Sequence[str] | None = None,
     Uses rclpy's default context (its SIGINT/SIGTERM handlers end the replay) unless that
     is already initialized in this process, then a private context (stop via Ctrl-C is then
     up to the caller)."""
+    # local: rclpy (replay options and bag reading work without ROS)
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.utilities import get_default_context

@@ -14,6 +14,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 from density_planner_ros.bag import qos as qosmod
 from density_planner_ros.graph import interfaces as ifc
+import yaml
 
 
 #: Longest time a flag may give [s]: what int64 nanoseconds hold (about 292 years).
@@ -146,7 +147,6 @@ def load_qos_overrides(path: str | Path) -> dict[str, dict[str, Any]]:
     """rosbag2's ``--qos-profile-overrides-path`` file: ``{topic: {policy: value}}`` with the
     policies history, depth, reliability, durability, deadline, lifespan, liveliness,
     liveliness_lease_duration ({sec, nsec}) and avoid_ros_namespace_conventions."""
-    import yaml
     p = Path(path)
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))

@@ -239,6 +239,7 @@ def reachable_set(scenario: Any, flow: Any, samples: int, stride: int, seed: int
     """The reachable-set marker of a checked plan: ``samples`` draws of the initial support
     (seeded) pushed through ``flow`` (one batched push per segment), every ``stride``-th
     step, coloured by their learned density."""
+    # local: torch (core.risk estimators)
     from density_planner_ros.core.risk import reachable_points
     chunks = [(positions_3d(pos), log_rho) for pos, log_rho in
               reachable_points(scenario, flow, samples, stride, seed)]

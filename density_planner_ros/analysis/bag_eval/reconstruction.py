@@ -15,6 +15,7 @@ from density_planner_ros.core.model.config import ConfigError
 from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES, DEFAULT_THRESHOLD
 from density_planner_ros.core.model.systems import TrackingSystem, same_state
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
+from density_planner_ros.core.world.scenario import build_scenario
 
 
 @dataclass
@@ -98,9 +99,9 @@ class Recomputer:
 
     def __call__(self, t: int, msg: Any, report: tuple[int | None, Any]) -> Recomputation:
         """The plan ``msg`` received at ``t`` with its last online ``report`` (time, message)."""
+        # local: torch (flow map, risk estimators)
         from density_planner_ros.core.density.flow import make_flow
         from density_planner_ros.core.risk import make_estimator
-        from density_planner_ros.core.world.scenario import build_scenario
         config = self.contents.config
         rep_t, rep = report
         on_est, _, on_flow = (rep.estimator.partition("/") if rep is not None else ("", "", ""))

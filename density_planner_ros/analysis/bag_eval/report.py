@@ -14,8 +14,10 @@ from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
 
 def plot_evaluation(ev: BagEvaluation, out: str | Path) -> Path:
     """The run with the obstacles and the plans coloured by risk, and the risk over time."""
+    # local: matplotlib
     import matplotlib
     matplotlib.use("Agg")
+    # local: matplotlib (pyplot once the Agg backend is chosen)
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Circle

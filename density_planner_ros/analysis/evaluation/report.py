@@ -201,6 +201,7 @@ class EvaluationReport:
         """Fig. 8 style: feasibility and collision probability per method (PNG)."""
         import matplotlib                 # local: matplotlib, only for the figure
         matplotlib.use("Agg")
+        # local: matplotlib
         import matplotlib.pyplot as plt
         methods = list(self.settings.methods)
         sums = [self.summary(m) for m in methods]

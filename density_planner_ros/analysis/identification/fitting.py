@@ -47,6 +47,7 @@ from density_planner_ros.core.density.calibration import conformal_quantile, pos
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.model.identified import ControllerWeights
 from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
+from torch import nn
 
 
 @dataclass(frozen=True)
@@ -233,7 +234,6 @@ def _controller_modules(settings: FitSettings) -> tuple[Any, Any]:
     """The controller's MLP (its last layer zero: the fit starts at the nominal controller)
     and its bilinear correction (zero), in float64, drawn from torch's generator."""
     import torch  # heavy optional dependency: only the fit trains
-    from torch import nn
     mods: list[nn.Module] = []
     width = 5
     for _ in range(settings.layers):
@@ -256,7 +256,6 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     ``settings.actuator_lag`` also the lags, reported as ``actuator_lag`` [s] (tau_v,
     tau_w)."""
     import torch  # heavy optional dependency: only the fit trains
-    from torch import nn
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
     rng = np.random.default_rng(settings.seed)

@@ -217,6 +217,7 @@ def plot(report: dict[str, Any], path: Path, fit_d: np.ndarray, held_d: np.ndarr
     """Prediction error per horizon (identified vs naive) and the fitted disturbances."""
     import matplotlib  # heavy optional dependency: only the plot needs it
     matplotlib.use("Agg")
+    # local: matplotlib
     import matplotlib.pyplot as plt
     q = report["held_out_prediction"]
     ks = [int(k) for k in q["identified"]]

@@ -36,6 +36,7 @@ def _state(s: Session, node: str, timeout: float) -> Any:
 
 
 def _transitions(s: Session, node: str, timeout: float) -> list[Any]:
+    # local: ROS message packages (argument errors answer without ROS)
     from lifecycle_msgs.srv import GetAvailableTransitions
     client = s.node.create_client(GetAvailableTransitions, f"{node}/get_available_transitions")
     res = s.call(client, GetAvailableTransitions.Request(), timeout,
@@ -66,6 +67,7 @@ def lifecycle(args: argparse.Namespace) -> int:
 
 def _set(s: Session, node: str, args: argparse.Namespace, timeout: float) -> int:
     """``lifecycle set``: a transition by label or id among the available ones."""
+    # local: ROS message packages (argument errors answer without ROS)
     from lifecycle_msgs.srv import ChangeState
     available = _transitions(s, node, timeout)
     chosen = next((t for t in available if args.transition in (t.label, str(t.id))), None)

@@ -11,6 +11,7 @@ from typing import Any
 import yaml
 
 from density_planner_ros.cli.ros2.session import ToolError
+import numpy as np
 
 #: Longest array or string printed whole by ``topic echo`` (rosidl_runtime_py's default).
 DEFAULT_TRUNCATE_LENGTH = 128
@@ -36,7 +37,6 @@ def _array_info(value: Any, field_type: str) -> str:
 
 def convert(value: Any, field_type: str | None, truncate: int | None, no_arr: bool,
              no_str: bool, json_safe: bool) -> Any:
-    import numpy as np
     if is_message(value):
         return message_to_dict(value, truncate_length=truncate, no_arr=no_arr, no_str=no_str,
                                json_safe=json_safe)

@@ -33,6 +33,7 @@ class ParamClient:
     """The parameter services of one remote node, through rclpy's AsyncParameterClient."""
 
     def __init__(self, session: Session, node_name: str, timeout: float):
+        # local: rclpy (argument errors answer without ROS)
         from rclpy.parameter_client import AsyncParameterClient
         self.s = session
         self.name = absolute_node_name(node_name)
@@ -75,6 +76,7 @@ class ParamClient:
         return sorted(res.result.names)
 
     def set(self, name: str, value: Any) -> Any:
+        # local: ROS message packages (argument errors answer without ROS)
         from rcl_interfaces.msg import Parameter as ParameterMsg
         res = self.call("set_parameters",
                         self.client.set_parameters([ParameterMsg(name=name, value=value)]))
@@ -111,6 +113,7 @@ def parameter_value(text: str, descriptor: Any) -> Any:
     and converted into the declared type of the parameter (``descriptor.type``) where that
     loses nothing: an integer for a double, any text for a string, integer lists for double
     arrays, an integral double for an integer; anything else is a :class:`ToolError`."""
+    # local: rclpy and ROS message packages (argument errors answer without ROS)
     from rcl_interfaces.msg import ParameterValue
     from rclpy.parameter import get_parameter_value
     raw = yaml_value = None

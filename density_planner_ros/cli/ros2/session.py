@@ -34,6 +34,7 @@ class Session:
     services of its own) on ``ROS_DOMAIN_ID``, spun by hand, closed on exit."""
 
     def __init__(self, verb: str):
+        # local: rclpy (argument errors answer without ROS)
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.utilities import get_default_context
@@ -56,6 +57,7 @@ class Session:
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float | None) -> bool:
         """Spin until ``predicate()`` (True), the timeout or a shutdown (False)."""
+        # local: rclpy (argument errors answer without ROS)
         from rclpy.executors import ExternalShutdownException
         deadline = None if timeout is None else time.monotonic() + timeout
         while self.ok():
@@ -164,6 +166,7 @@ def run(label: str, func: Callable[[argparse.Namespace], int], args: argparse.Na
             pass
         return 0
     except Exception as exc:           # rclpy/DDS failures: one line, not a traceback
+        # local: rclpy (argument errors answer without ROS)
         from rclpy.executors import ExternalShutdownException
         if isinstance(exc, ExternalShutdownException):
             return 0

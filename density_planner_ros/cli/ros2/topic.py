@@ -27,6 +27,7 @@ HISTORIES = ("system_default", "keep_last", "keep_all")
 
 
 def _full_topic_name(node: Any, topic: str) -> str:
+    # local: rclpy (argument errors answer without ROS)
     from rclpy.exceptions import InvalidTopicNameException
     from rclpy.expand_topic_name import expand_topic_name
     from rclpy.validate_full_topic_name import validate_full_topic_name
@@ -42,6 +43,7 @@ def _full_topic_name(node: Any, topic: str) -> str:
 def choose_qos(node: Any, topic: str, args: argparse.Namespace) -> tuple[Any, list[str]]:
     """ros2cli's ``EchoVerb.choose_qos``: explicit ``--qos-*`` flags on the preset, else the
     preset adapted to the publishers on the graph. Returns the profile and notes."""
+    # local: rclpy (argument errors answer without ROS)
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, ReliabilityPolicy
     if args.qos_profile not in QOS_PRESETS:
         raise ToolError(f"--qos-profile must be one of {', '.join(QOS_PRESETS)}, got "

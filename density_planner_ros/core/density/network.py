@@ -34,6 +34,7 @@ from torch import nn
 
 from density_planner_ros.core.model import names
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.resources import share_path
 
 CHECKPOINT_FORMAT = "density_planner_ros/flow-density/1"
 
@@ -248,7 +249,6 @@ MANIFEST = "manifest.json"
 
 
 def shipped_models_dir() -> Path:
-    from density_planner_ros.resources import share_path
     return share_path("models")
 
 

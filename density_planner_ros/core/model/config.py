@@ -18,6 +18,7 @@ from density_planner_ros.core.model.inputs import (  # noqa: F401  (re-exported)
     MAX_YAML_BYTES, ConfigError, as_list, read_bounded, read_yaml_file, short_repr,
     validated_probability, validated_vector)
 from density_planner_ros.resources import share_path
+from density_planner_ros.core.model.names import ARCHITECTURES
 
 #: The shipped robots (config/robots/<name>.yaml): the paper's two.
 SYSTEMS = ("car", "hovercraft")
@@ -517,7 +518,6 @@ def _network_shape(arch: str, data: Any) -> NetworkShape:
 
 
 def _validate_network(arch: str, shape: NetworkShape) -> None:
-    from density_planner_ros.core.model.names import ARCHITECTURES
     if arch not in ARCHITECTURES:
         raise ConfigError(f"network: unknown architecture {short_repr(arch)}; expected one "
                           f"of {list(ARCHITECTURES)}")

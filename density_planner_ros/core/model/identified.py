@@ -46,6 +46,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
+import pickle
 
 #: Format tag of an identified controller's checkpoint.
 CONTROLLER_FORMAT = "density_planner_ros/identified-controller/1"
@@ -157,7 +158,6 @@ def load_controller(path: str | Path, sha256: str | None = None
                     ) -> tuple[ControllerWeights, dict[str, Any]]:
     """Read a controller checkpoint (never running code from it); with ``sha256`` the file
     must be the one the robot file names."""
-    import pickle
 
     import torch  # heavy optional dependency: only checkpoint I/O needs it
     path = Path(path)

@@ -66,6 +66,8 @@ from density_planner_ros.core.planning.replan_run import (BudgetExhausted, Repai
                                                           SegmentSearch)
 from density_planner_ros.core.planning.replan_settings import (Checker, PlanFn, ReplannerSettings,
                                                                ReplanResult, is_int, require)
+from density_planner_ros.core.density.flow import make_flow
+from density_planner_ros.core.risk import PrefixCache, make_estimator
 
 #: Slack on the goal-region test of the returned plan (floating-point rounding only).
 _GOAL_EPS = 1e-9
@@ -449,7 +451,6 @@ class CachedChecker:
     """
 
     def __init__(self, estimator: Any, flow: Any, max_entries: int = 256):
-        from density_planner_ros.core.risk import PrefixCache
         self.estimator = estimator
         self.flow = flow
         self.cache = PrefixCache(max_entries)
@@ -471,8 +472,6 @@ def direct_replanner(config: SystemConfig, settings: ReplannerSettings = Replann
     exceed ``settings.goal_tolerance`` (the replanner checks the goal region itself);
     by default it is the same.
     """
-    from density_planner_ros.core.density.flow import make_flow
-    from density_planner_ros.core.risk import make_estimator
     planner_settings = planner_settings or PlannerSettings(goal_tolerance=settings.goal_tolerance)
     require(planner_settings.goal_tolerance <= settings.goal_tolerance,
             f"the NLP's goal_tolerance ({planner_settings.goal_tolerance:g}) exceeds the "

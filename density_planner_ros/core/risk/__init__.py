@@ -52,6 +52,7 @@ from density_planner_ros.core.risk.stepwise import (
     ReachEstimator,
     StepwiseEstimator,
 )
+import inspect
 
 ESTIMATORS: dict[str, type[Estimator]] = {
     cls.name: cls for cls in (BarycentricEstimator, JointBarycentricEstimator, NearestEstimator,
@@ -78,7 +79,6 @@ def make_estimator(name: str, **kwargs: Any) -> Estimator:
 @lru_cache(maxsize=None)
 def _parameters(cls: type) -> frozenset[str]:
     """Keyword arguments the constructors of ``cls`` (and its bases) accept."""
-    import inspect
     names: set[str] = set()
     for klass in cls.__mro__:
         if "__init__" in vars(klass):

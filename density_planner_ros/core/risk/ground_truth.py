@@ -20,6 +20,7 @@ from tqdm import tqdm
 from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.systems import TrackingSystem
+from density_planner_ros.core.risk.result import clopper_pearson, z_value
 
 
 @dataclass
@@ -45,12 +46,10 @@ class GroundTruth:
 
     def collision_interval(self) -> tuple[float, float]:
         """Clopper-Pearson interval of the touch probability at ``confidence``."""
-        from density_planner_ros.core.risk.result import clopper_pearson
         return clopper_pearson(self.collisions, self.rollouts, self.confidence)
 
     def total_risk_upper(self) -> float:
         """One-sided upper bound of the Eq. 3 risk (normal, with the count's own variance)."""
-        from density_planner_ros.core.risk.result import z_value
         return self.total_risk + z_value(self.confidence) * self.standard_error()
 
     @property
@@ -74,7 +73,6 @@ class GroundTruth:
     def to_dict(self) -> dict[str, Any]:
         """The keys of a risk result, for the truth: point values, standard errors, upper
         bounds (normal for the Eq. 3 risk, Clopper-Pearson for the touch probabilities)."""
-        from density_planner_ros.core.risk.result import clopper_pearson, z_value
         L, n, z = self.steps_per_segment, self.rollouts, z_value(self.confidence)
         # a two-sided interval at 1 - 2 alpha has the one-sided bound at 1 - alpha on top
         two_sided = 2 * self.confidence - 1

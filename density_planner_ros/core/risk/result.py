@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.special import betaincinv, gammaincinv, ndtri
+from scipy.spatial import QhullError
 
 #: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
 #: ``stale``: a node refused the check for when its inputs arrived (a plan or estimate
@@ -170,7 +171,6 @@ def invalid_result(reason: str, threshold: float, estimator: str = "", samples: 
 def guarded_estimate(result: RiskResult, run: Callable[[RiskResult], None]) -> RiskResult:
     """Fill ``result`` with ``run`` and time it; numerical trouble (an invalid estimate, a
     degenerate hull, overflow) makes it invalid with a one-line reason instead of raising."""
-    from scipy.spatial import QhullError
     t_start = time.perf_counter()
     try:
         run(result)

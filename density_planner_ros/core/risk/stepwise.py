@@ -310,6 +310,7 @@ class ReachEstimator(StepwiseEstimator):
     @staticmethod
     def touches(points: np.ndarray, center: np.ndarray, radius: float) -> bool:
         """Whether conv(points) comes closer than ``radius`` to ``center``."""
+        # local: scipy.optimize (only the NNLS fit needs it)
         from scipy.optimize import nnls
         if np.min(np.einsum("nk,nk->n", points - center, points - center)) < radius ** 2:
             return True

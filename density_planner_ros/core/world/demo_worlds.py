@@ -43,6 +43,7 @@ from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
 from density_planner_ros.core.world.scenario import (MAX_OBSTACLES, MAX_SEGMENTS, checked_grid,
                                                      document_map)
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
+from density_planner_ros.resources import share_path
 
 _KNOWN_KEYS = {"description", "system", "start", "goal", "goal_tolerance", "segments",
                "steps_per_segment", "obstacles", "initial_std", "disturbance_bounds",
@@ -152,7 +153,6 @@ def world_path(name_or_path: str | Path) -> Path:
     if path.is_file():
         return path
     if path.suffix == "" and path.parent == Path("."):
-        from density_planner_ros.resources import share_path
         try:
             return share_path("config", "worlds", f"{path.name}.yaml")
         except FileNotFoundError:
