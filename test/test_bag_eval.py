@@ -21,7 +21,7 @@ from density_planner_ros.core.executive.odometry import odometry_uncertainty
 from density_planner_ros.core.model.config import load_system_config
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted((ROOT / "bags").glob("*.mcap"))
+SHIPPED = sorted((ROOT / "bags").glob("*_demo.mcap"))  # the shipped runs, not a demo's last run
 
 
 def _online_report(cv, config, flow, estimator, traj, estimate, obstacles, threshold):
