@@ -14,6 +14,7 @@ class Probe:
     """A test-side rclpy node in its own context on the test's domain."""
 
     def __init__(self, domain_id: int, name: str = "probe"):
+        self.domain_id = domain_id      # where its nodes are: a test's commands run there too
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)

@@ -62,7 +62,6 @@ def _graph(domain: int, logs: Path):
     sim = group.start("simulator", node_command("simulator", {"system": "car"}))
     est = group.start("risk_estimator", node_command("risk_estimator", {"system": "car"}))
     probe = Probe(domain, "graph_tools_probe")
-    probe.domain_id = domain
     try:
         assert probe.spin_until(lambda: probe.has_service("/simulator/get_parameters")
                                 and probe.has_service("/risk_estimator/get_state"), 120,
