@@ -173,6 +173,10 @@ def test_a_killed_estimator_restarted_at_once_is_brought_up_within_two_checks(pr
     manager = processes.start(LIFECYCLE_MANAGER, node_command(
         LIFECYCLE_MANAGER, {"node_names": [NODE], "check_period": check_period}))
     assert probe.spin_until(lambda: lc.state(NODE, 5.0) == "active", 120.0), proc.tail()
+    # The node turns active before the manager has its activate reply: kill only once the
+    # manager's bring-up is over, so what follows is the watch's restart, not the bring-up's.
+    assert probe.spin_until(lambda: "managed nodes active" in manager.log.read_text(
+        errors="replace"), 60.0), manager.tail()
     os.killpg(proc.popen.pid, signal.SIGKILL)
     proc.popen.wait(timeout=5)
     t_kill = time.monotonic()
