@@ -128,8 +128,10 @@ class ProcessGroup:
     def dead(self) -> list[NodeProcess]:
         return [p for p in self.procs if not p.alive()]
 
-    def stop(self, grace: float = 5.0, term_grace: float = 3.0) -> dict[str, int | None]:
-        """SIGINT every group, then SIGTERM, then SIGKILL; returns the exit codes."""
+    def stop(self, grace: float = 10.0, term_grace: float = 5.0) -> dict[str, int | None]:
+        """SIGINT every group, then SIGTERM, then SIGKILL; returns the exit codes. The graces
+        are for a loaded machine (a node's DDS teardown took over 8 s at a load of 12 on 2
+        cores); an idle one exits in well under a second, and the wait ends when all have."""
         for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, term_grace),
                           (signal.SIGKILL, 2.0)):
             alive = [p for p in self.procs if p.alive()]

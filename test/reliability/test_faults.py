@@ -92,7 +92,11 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path, dom
         if victim == "mcap_recorder":
             assert watch.spin_until(lambda: _finished(watch) is not None, 60)
             assert _finished(watch) == "goal_reached"
-            assert not [e for t, e in watch.named("holding") if t > t_kill]   # not disturbed
+            # the loop went on without its recorder: a hold after the kill is a continuation
+            # verified late (a loaded machine holds at a segment's end), never a fault hold
+            after = [e for t, e in watch.named("holding") if t > t_kill]
+            assert all(e.get("reason") in ("end of verified segments", "end of plan")
+                       for e in after), after
             assert all(p.alive() for p in group.procs if p.name != victim)
             return
 
