@@ -11,14 +11,16 @@ first start (``run_demo(start_delays=...)``), on the default world of ``--system
 passes when the robot reaches the goal and every plan it executed was verified (a safe
 report for exactly that plan) with no node restarted. Printed per run: the order and
 start times, the first verified plan after the last node started, the outcome, the
-planner's infeasible / error runs; results are merged by seed into
-``start_order.json`` (so the seeds may be run one process at a time).
+planner's infeasible runs and the directory of the run's node logs and picture; results
+are merged by seed into ``start_order.json`` (so the seeds may be run one process at a
+time).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -39,11 +41,13 @@ def schedule(seed: int, max_delay: float) -> list[tuple[str, float]]:
 
 def run_one(seed: int, args: argparse.Namespace, out: Path) -> dict:
     plan = schedule(seed, args.max_delay)
+    logs = Path(tempfile.mkdtemp(prefix=f"start_order_{args.system}_{seed}_"))
     code, s = run_demo(args.system, timeout=args.timeout, domain_id=args.domain_id,
-                       png=out / f"start_order_{args.system}_{seed}.png", seed=seed,
-                       quiet=True, start_delays=plan)
+                       png=logs / "demo.png", log_dir=logs, seed=seed, quiet=True,
+                       start_delays=plan)
     started = s.get("nodes_started_s") or {}
-    last = max(started.values()) if len(started) == len(NODES) else None
+    # the four nodes' starts (``started`` also names the lifecycle manager)
+    last = max(started[n] for n in NODES) if all(n in started for n in NODES) else None
     first = s.get("time_to_first_plan_s")
     row = {"seed": seed, "system": args.system, "order": [n for n, _ in plan],
            "delays_s": [round(d, 2) for _, d in plan],
@@ -70,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="a run's limit from the first start [s] (default: 240)")
     ap.add_argument("--domain-id", type=int, default=161, help="ROS_DOMAIN_ID (default: 161)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"),
-                    help="directory of start_order.json and the runs' PNGs")
+                    help="directory of start_order.json (each run's picture and node logs go to a "
+                         "temporary directory, printed)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
