@@ -67,3 +67,52 @@ def test_a_dead_node_is_named_and_a_healthy_timeout_says_what_it_did():
                  "segments": 4, "time_s": 1.0})
     (line,) = p.diagnosis("timeout", ["replanner"])
     assert line.startswith("timeout with 1 verified plans, 0 infeasible")
+
+
+def test_a_silent_wait_says_within_four_seconds_what_the_run_waits_for():
+    p, lines, wall = rig()
+    started = {"simulator": 0.0, "replanner": 0.0}
+    p.tick(list(started))
+    assert lines == []                                  # nothing is up: nothing to say yet
+    wall.t = 1.0
+    p.on_nodes(["simulator"], started)
+    wall.t = 4.9
+    p.tick(list(started))
+    assert len(lines) == 1                              # 3.9 s after the last line
+    wall.t = 5.0
+    p.tick(list(started))
+    assert lines[-1] == "[   5.0 s] waiting: replanner not up yet"
+    wall.t = 6.0
+    p.on_nodes(["simulator", "replanner"], started)
+    p.on_diagnostics("replanner", {"job": "hold 1", "job_running_s": "7.5"})
+    p.on_diagnostics("risk_estimator", {"successes": "12"})
+    wall.t = 9.9
+    p.tick(list(started))
+    assert len(lines) == 3
+    wall.t = 10.0
+    p.tick(list(started))
+    assert lines[-1] == ("[  10.0 s] waiting: the replanner is planning hold 1 (7.5 s so far "
+                         "on its clock) (12 risk checks answered)")
+    wall.t = 19.9
+    p.tick(list(started))
+    assert len(lines) == 4                              # a waiting line repeats every 10 s
+    wall.t = 20.0
+    p.tick(list(started))
+    assert len(lines) == 5
+    p.on_status({"event": "plan", "plan_id": 7, "hold_id": 1, "total_risk_upper": 4e-5,
+                 "segments": 8, "time_s": 14.0, "threshold": 1e-4})
+    wall.t = 23.9                                       # 3.9 s after the plan's line
+    p.tick(list(started))
+    assert len(lines) == 6 and "plan 7 for hold 1" in lines[-1]
+
+
+def test_a_waiting_line_names_a_slow_simulated_clock():
+    p, lines, wall = rig()
+    p.on_nodes(["simulator"], {"simulator": 0.0})
+    for k in range(5):                  # 4 wall s, 1.2 simulated s: 0.3x
+        wall.t = float(k)
+        p.on_clock(0.3 * k)
+    wall.t = 4.0
+    p.tick(["simulator"])
+    assert lines[-1].endswith("waiting: the next hold, plan or segment (simulated clock at "
+                              "0.30x wall time)")

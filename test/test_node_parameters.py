@@ -152,3 +152,17 @@ def test_the_literal_finder_finds_what_it_looks_for():
     assert sorted(found) == sorted(["threshold 0.0001", "samples=1000", "max_samples=10000000",
                                     "samples=1000", "--samples default 1000", "samples = 1000",
                                     "marker_stride defined again", "MAX_SAMPLES defined again"])
+
+
+def test_the_replanners_plan_timeout_outlasts_the_reference_planners_cpu_budget():
+    """A /plan_reference call that times out is a failed plan, while its server goes on
+    solving it and the next call queues behind: the timeout must not assume a fast
+    machine. One call is at most 3 ipopt solves (the straight guess, then one past each
+    side of the first obstacle) of ``max_cpu_time`` CPU each; the timeout leaves room for
+    a CPU shared three ways (busy loops on every core beside the demo)."""
+    def params(name: str) -> dict:
+        data = yaml.safe_load((ROOT / "config" / "nodes" / f"{name}.yaml").read_text())
+        return data[f"/**/{name}"]["ros__parameters"]
+    solves_per_call, share = 3, 3
+    assert params("replanner")["plan_timeout"] >= \
+        solves_per_call * share * params("reference_planner")["max_cpu_time"]

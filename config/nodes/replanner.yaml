@@ -14,8 +14,11 @@
     robot: ''
     # Timeout of one /estimate_risk call (timeout = unsafe) [s] (0.1 .. 3600)
     risk_timeout: 5.0
-    # Timeout of one /plan_reference call (timeout = plan failed) [s] (0.1 .. 3600)
-    plan_timeout: 15.0
+    # Timeout of one /plan_reference call (timeout = plan failed). The reference planner may
+    #   take 3 ipopt solves of max_cpu_time (10 s) CPU each; a call that timed out keeps the
+    #   server busy and the next queues behind it, so this leaves room for a CPU shared 3
+    #   ways (a server that leaves the graph ends the wait at once) [s] (0.1 .. 3600)
+    plan_timeout: 90.0
     # Frame of the published plans; the scenario, events, references and risk reports must
     #   be in it (an empty frame_id counts as this one)
     frame_id: map

@@ -58,8 +58,9 @@ class _Callbacks:
     /tf_static kept as received, put into the map frame at the end)."""
 
     def __init__(self, record: RunRecord, config: SystemConfig,
-                 progress: Progress | None = None):
+                 progress: Progress | None = None, namespace: str = ""):
         self.record = record
+        self.namespace = ifc.normalize_namespace(namespace).strip("/")
         self.config = config
         self.progress = progress
         self.odom: list[tuple[str, np.ndarray]] = []     # (frame, true state) as received
@@ -125,19 +126,32 @@ class _Callbacks:
         if self.progress is not None:
             self.progress.on_clock(msg.clock.sec + msg.clock.nanosec * 1e-9)
 
+    def on_diagnostics(self, msg: Any) -> None:
+        """The robot's nodes' /diagnostics (``"<namespace>/<node>: <title>"``) to ``progress``:
+        what the waiting lines say (the replanner's job, the checks answered)."""
+        if self.progress is None:
+            return
+        for status in msg.status:
+            where = status.name.split(":", 1)[0]
+            ns, _, node = where.rpartition("/")
+            if ns == self.namespace:
+                self.progress.on_diagnostics(node, {kv.key: kv.value for kv in status.values})
+
     def subscriptions(self) -> tuple[tuple[ifc.Interface, Any], ...]:
         return ((ifc.SIM_EVENTS, self.on_event), (ifc.ODOM, self.on_odom),
                 (ifc.TF_STATIC, self.tf_static.append),
                 (ifc.SAFE_TRAJECTORY, self.on_plan), (ifc.SAFE_RISK_REPORT, self.on_report),
                 (ifc.RISK_REPORT, self.on_topic_report),
                 (ifc.REFERENCE_TRAJECTORY, self.on_reference),
-                (ifc.REPLANNER_STATUS, self.on_status), (ifc.CLOCK, self.on_clock))
+                (ifc.REPLANNER_STATUS, self.on_status), (ifc.CLOCK, self.on_clock),
+                (ifc.DIAGNOSTICS, self.on_diagnostics))
 
 
 def _spin(executor: Any, record: RunRecord, timeout: float, group: ProcessGroup,
           node: Any = None, progress: Progress | None = None) -> str:
     """Spin until goal, collision, timeout or a dead node; then drain what is in flight.
-    Every 0.5 s ``progress`` is told the node names on the graph."""
+    Every 0.5 s ``progress`` is told the node names on the graph (and may say what the run
+    waits for)."""
     reason = "timeout"
     deadline = record.t0 + timeout
     next_names = 0.0
@@ -146,6 +160,7 @@ def _spin(executor: Any, record: RunRecord, timeout: float, group: ProcessGroup,
         if progress is not None and time.monotonic() >= next_names:
             next_names = time.monotonic() + 0.5
             progress.on_nodes(node.get_node_names(), dict(record.started))
+            progress.tick(list(record.started))
         out = record.outcome()
         if out:
             reason = out
@@ -181,11 +196,11 @@ def watch(system: str, record: RunRecord, timeout: float, group: ProcessGroup,
                              namespace=ifc.normalize_namespace(namespace) or None)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    callbacks = _Callbacks(record, config, progress)
+    callbacks = _Callbacks(record, config, progress, namespace)
     for iface, callback in callbacks.subscriptions():
         # every message, not only the newest: a missed report leaves its plan "unverified"
-        # (/clock: only its pace matters)
-        subscription(node, iface, callback, qos_of(iface) if iface is ifc.CLOCK
+        # (/clock: only its pace matters; /diagnostics: only the latest values)
+        subscription(node, iface, callback, qos_of(iface) if iface in (ifc.CLOCK, ifc.DIAGNOSTICS)
                      else every_message(qos_of(iface)))
     try:
         reason = _spin(executor, record, timeout, group, node, progress)

@@ -4,7 +4,10 @@
 ``/sim_events``, ``/replanner/status``, ``/clock``, the risk reports -- into one line per
 thing a user waits for: each node up (seconds after the demo started it), each verified
 plan (repaired or not, with its bound against the threshold), each hold and why, each
-segment k/n, a run that found no plan and why. :meth:`Progress.diagnosis` explains a run
+segment k/n, a run that found no plan and why; and, after ``QUIET_AFTER`` s without a
+line, what the run is waiting for (a node not up yet, the replanner's job and for how
+long, from its /diagnostics; the risk checks answered; the simulated clock's pace), so a
+slow machine is never silent. :meth:`Progress.diagnosis` explains a run
 that did not reach the goal, from figures measured during the run: the simulated clock's
 pace against wall time (CPU overload), the risk check's time against the replanner's
 continuation budget (an estimator too slow for the loop), the lowest bound any candidate
@@ -18,6 +21,20 @@ from typing import Any, Callable, Sequence
 
 #: the replanner's default budget of one on-the-move run [s] (config/nodes/replanner.yaml)
 CONTINUATION_TIME = 0.6
+#: wall seconds without a line after which the demo says what it is waiting for (below the
+#: 5 s a user should wait for the first word once the nodes are up) ...
+QUIET_AFTER = 4.0
+#: ... and how often it repeats that while nothing else happens
+WAITING_EVERY = 10.0
+
+
+def _number(v: Any) -> float | None:
+    """A /diagnostics value as a finite number (None: empty or not a number)."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
 
 
 def _bound(v: Any) -> str:
@@ -43,9 +60,13 @@ class Progress:
         self.lowest_bound: float | None = None                # over every run's candidates
         self.runs = {"plan": 0, "infeasible": 0, "error": 0}
         self.last_problem = ""
+        self.diagnostics: dict[str, dict[str, str]] = {}     # node -> its /diagnostics values
+        self.last_line = -math.inf                            # wall s of the last line
+        self.waiting = False                                  # the last line said "waiting"
 
-    def say(self, text: str) -> None:
-        self.emit(f"[{self.clock():6.1f} s] {text}")
+    def say(self, text: str, waiting: bool = False) -> None:
+        self.last_line, self.waiting = self.clock(), waiting
+        self.emit(f"[{self.last_line:6.1f} s] {text}")
 
     # ------------------------------------------------------------------ inputs
     def on_nodes(self, names: Sequence[str], started: dict[str, float]) -> None:
@@ -54,6 +75,37 @@ class Progress:
             if name not in self.up:
                 self.up[name] = self.clock()
                 self.say(f"{name} up ({self.up[name] - started[name]:.1f} s after its start)")
+
+    def on_diagnostics(self, node: str, values: dict[str, str]) -> None:
+        """A node's latest /diagnostics values (key -> text), by node name."""
+        self.diagnostics[node] = dict(values)
+
+    def tick(self, started: Sequence[str]) -> None:
+        """Called every fraction of a second: after ``QUIET_AFTER`` s without a line (once
+        a node is up; ``WAITING_EVERY`` s after a waiting line) say what the run waits for;
+        ``started``: the nodes the demo has started so far."""
+        silent = self.clock() - self.last_line
+        if not self.up or silent < (WAITING_EVERY if self.waiting else QUIET_AFTER):
+            return
+        missing = [n for n in started if n not in self.up]
+        rep = self.diagnostics.get("replanner", {})
+        job, running = rep.get("job", ""), _number(rep.get("job_running_s"))
+        if missing:
+            what = f"{', '.join(missing)} not up yet"
+        elif job:
+            what = f"the replanner is planning {job}" + (
+                f" ({running:.1f} s so far on its clock)" if running is not None else "")
+        else:
+            what = "the next hold, plan or segment"
+        extra = []
+        checks = _number(self.diagnostics.get("risk_estimator", {}).get("successes"))
+        if checks is not None:
+            extra.append(f"{checks:.0f} risk checks answered")
+        pace = self.clock_pace()
+        if pace is not None and pace < 0.9 * self.rate:
+            extra.append(f"simulated clock at {pace:.2f}x wall time")
+        self.say(f"waiting: {what}" + (f" ({'; '.join(extra)})" if extra else ""),
+                 waiting=True)
 
     def on_clock(self, sim_s: float) -> None:
         self.clock_samples.append((self.clock(), float(sim_s)))

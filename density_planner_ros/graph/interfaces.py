@@ -151,7 +151,7 @@ REPLANNER_STATUS = _topic(
     ["demo_monitor"], "One per Algorithm 1 run, with the risk before and after the repair")
 DIAGNOSTICS = _topic(
     "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "report", ["every node"],
-    ["monitors, rqt_robot_monitor"],
+    ["demo_monitor", "monitors, rqt_robot_monitor"],
     "One status per node (`<namespace>/<node>: <title>`): worker alive, last success, "
     "queue depth, refusals by reason, stale / invalid inputs, RSS and the node's own values")
 ESTIMATE_RISK = _service(

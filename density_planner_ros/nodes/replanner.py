@@ -74,8 +74,13 @@ class ReplannerNodeSettings:
 
     risk_timeout: float = setting(5.0, "Timeout of one /estimate_risk call (timeout = "
                                   "unsafe)", unit="s", range=(0.1, 3600.0))
-    plan_timeout: float = setting(15.0, "Timeout of one /plan_reference call (timeout = "
-                                  "plan failed)", unit="s", range=(0.1, 3600.0))
+    plan_timeout: float = setting(90.0, "Timeout of one /plan_reference call (timeout = "
+                                  "plan failed). The reference planner may take 3 ipopt "
+                                  "solves of max_cpu_time (10 s) CPU each; a call that timed "
+                                  "out keeps the server busy and the next queues behind it, "
+                                  "so this leaves room for a CPU shared 3 ways (a server that "
+                                  "leaves the graph ends the wait at once)", unit="s",
+                                  range=(0.1, 3600.0))
     frame_id: str = setting("map", "Frame of the published plans; the scenario, events, "
                             "references and risk reports must be in it (an empty frame_id "
                             "counts as this one)")
@@ -254,8 +259,9 @@ class ReplannerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _call(self, client, request, timeout: float):
-        """call_async + wait from this worker thread; None on timeout, failure or stop. The
-        timeout (and the run's deadline) is on the node's clock, polled every 20 ms wall."""
+        """call_async + wait from this worker thread; None on timeout, failure, stop or a
+        server that left the graph (checked every 0.5 s wall). The timeout (and the run's
+        deadline) is on the node's clock, polled every 20 ms wall."""
         deadline = self._now_s() + timeout
         if self.executive.run_deadline is not None:
             deadline = min(deadline, self.executive.run_deadline)
@@ -266,8 +272,12 @@ class ReplannerNode(Node):
         future = client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
+        next_ready = time.monotonic() + 0.5
         while not done.wait(0.02):
-            if self._stopping() or self._now_s() > deadline:
+            gone = False
+            if time.monotonic() >= next_ready:        # the server left the graph: no answer
+                next_ready, gone = time.monotonic() + 0.5, not client.service_is_ready()
+            if gone or self._stopping() or self._now_s() > deadline:
                 try:
                     client.remove_pending_request(future)
                 except Exception:
