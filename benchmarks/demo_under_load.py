@@ -209,7 +209,7 @@ def plot(rows: list[dict], path: Path) -> None:
     b.set_ylabel("last node up -> next progress line [s]")
     b.set_title("silence after the nodes are up")
     a.legend(loc="upper left", fontsize=8)
-    b.legend(loc="upper left", fontsize=8)
+    b.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
