@@ -19,6 +19,7 @@ A checkpoint is a plain dictionary of tensors and primitive values, loaded with
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import pickle
@@ -26,7 +27,7 @@ import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -130,8 +131,8 @@ class DensityNet(nn.Module):
         return y
 
     def _derived(self) -> dict[str, Any]:
-        """Tensors derived from the weights for :meth:`errors_at`: the body's transposed
-        weights and, per requested step set, the output rows. Kept in eval mode while no
+        """Tensors derived from the weights for :meth:`errors_at`: the body's weights and,
+        per requested step set, the output rows. Kept in eval mode while no
         weight or buffer changes: the key is their ids (a tensor replaced by assignment)
         and version counters (which every in-place update -- an optimiser step,
         ``load_state_dict`` -- bumps). A check asks for the same few step sets many times;
@@ -144,7 +145,7 @@ class DensityNet(nn.Module):
         key = tuple((id(t), t._version) for t in tensors)
         cache = self.__dict__.get("_derived_cache")
         if self.training or cache is None or cache["key"] != key:
-            body = [(layer.weight.t(), layer.bias) for layer in self.mlp[:-1]
+            body = [(layer.weight, layer.bias) for layer in self.mlp[:-1]
                     if isinstance(layer, nn.Linear)]
             cache = {"key": key, "body": body, "rows": {}}
             if not self.training:
@@ -152,8 +153,8 @@ class DensityNet(nn.Module):
         return cache
 
     def _output_rows(self, at: torch.Tensor, derived: dict[str, Any]):
-        """(output weights^T, bias, skip weights^T or None, scale) of the errors at steps
-        ``at`` (1-based)."""
+        """(output weights (S * de, hidden), bias, skip weights^T or None, scale) of the
+        errors at steps ``at`` (1-based)."""
         key = tuple(at.tolist())
         rows_cache = derived["rows"]
         if key not in rows_cache:
@@ -161,7 +162,7 @@ class DensityNet(nn.Module):
             rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
             out = self.mlp[-1]
             scale = (at.to(out.weight.dtype)[:, None] / self.horizon) * self.out_scale[:de]
-            entry = (out.weight[rows].t(), out.bias[rows],
+            entry = (out.weight[rows], out.bias[rows],
                      self.skip_linear.weight[rows].t() if self.skip == "bilinear" else None,
                      scale)
             if self.training:
@@ -186,6 +187,12 @@ class DensityNet(nn.Module):
         contiguous over the samples: the positions and distances computed from it next
         run on contiguous rows (a sample-major layout cost the hovercraft's 512,000-sample
         check a tenth of its time in strided reads).
+
+        Without autograd (an estimate) the products run on oneDNN's fused linear
+        (:func:`_fused_linear`) where torch has it: on this project's AVX-512 machine 2-2.5x
+        faster than MKL's sgemm for these shapes, which dispatches a slower kernel on AMD
+        CPUs; the outputs differ from the addmm path's in the last bits of float32 (a
+        different summation order), far inside the calibrated model margin.
         """
         if self.arch != "trajectory":
             raise ValueError("errors_at needs the all-steps architecture")
@@ -193,14 +200,32 @@ class DensityNet(nn.Module):
         derived = self._derived()
         xn = (x - self.in_mean) / self.in_std
         hidden = xn
-        for w_t, b in derived["body"]:       # the body's Linear + ReLU, as plain matmuls
-            hidden = torch.addmm(b, hidden, w_t).relu_()
-        w_t, b, skip_t, scale = self._output_rows(at, derived)
-        raw = torch.addmm(b[:, None], w_t.t(), hidden.t())                # (S * de, n)
+        fused = _fused_linear() if not torch.is_grad_enabled() else None
+        for w, b in derived["body"]:       # the body's Linear + ReLU
+            hidden = (fused(hidden, w, b, "relu", [], "") if fused is not None
+                      else torch.addmm(b, hidden, w.t()).relu_())
+        w, b, skip_t, scale = self._output_rows(at, derived)
+        if fused is not None:      # (S * de, n): the samples as the product's inner rows
+            raw = fused(w, hidden, None, "none", [], "").add_(b[:, None])
+        else:
+            raw = torch.addmm(b[:, None], w, hidden.t())
         if skip_t is not None:
             raw += skip_t.t() @ self._skip_features(xn).t()
         return raw.view(at.numel(), de, x.shape[0]).mul_(scale[:, :, None]).add_(
             x[:, :de].t()[None])
+
+
+@functools.cache
+def _fused_linear() -> Callable[..., torch.Tensor] | None:
+    """torch's oneDNN linear with a fused activation (x, weight, bias, "relu" or "none",
+    [], "") -> x @ weight^T + bias, or None where this torch build has no oneDNN. The op is
+    torch's own (inductor's CPU lowering of Linear)."""
+    if not torch.backends.mkldnn.is_available():
+        return None
+    try:
+        return torch.ops.mkldnn._linear_pointwise
+    except (AttributeError, RuntimeError):
+        return None
 
 
 @dataclass
