@@ -109,6 +109,7 @@ class NetworkFlow:
         self.config = config
         self._fingerprint: str | None = None
         torch.set_num_threads(1)  # estimators run beside numpy/qhull on 2 cores
+        model.net.warm_fused()    # before the first check, not in it
 
     @classmethod
     def from_checkpoint(cls, config: SystemConfig, path: str | Path | None = None,

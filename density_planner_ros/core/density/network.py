@@ -153,8 +153,9 @@ class DensityNet(nn.Module):
         return cache
 
     def _output_rows(self, at: torch.Tensor, derived: dict[str, Any]):
-        """(output weights (S * de, hidden), bias, skip weights^T or None, scale) of the
-        errors at steps ``at`` (1-based)."""
+        """(output weights (R, hidden), bias (R,), skip weights^T or None, scale) of the
+        errors at steps ``at`` (1-based), R = S * de rows, the weights and bias padded with
+        zero rows to a multiple of ``FUSED_PAD`` (the fused path's fixed shapes)."""
         key = tuple(at.tolist())
         rows_cache = derived["rows"]
         if key not in rows_cache:
@@ -162,7 +163,9 @@ class DensityNet(nn.Module):
             rows = ((at[:, None] - 1) * (de + 1) + torch.arange(de)).reshape(-1)
             out = self.mlp[-1]
             scale = (at.to(out.weight.dtype)[:, None] / self.horizon) * self.out_scale[:de]
-            entry = (out.weight[rows], out.bias[rows],
+            pad = -rows.numel() % self.FUSED_PAD
+            entry = (torch.nn.functional.pad(out.weight[rows], (0, 0, 0, pad)),
+                     torch.nn.functional.pad(out.bias[rows], (0, pad)),
                      self.skip_linear.weight[rows].t() if self.skip == "bilinear" else None,
                      scale)
             if self.training:
@@ -175,6 +178,45 @@ class DensityNet(nn.Module):
     def train(self, mode: bool = True) -> "DensityNet":
         self.__dict__.pop("_derived_cache", None)
         return super().train(mode)
+
+    #: rows per block of the fused path, and the multiple its shapes are padded to
+    FUSED_BLOCK, FUSED_PAD = 512, 32
+
+    def _fused_raw(self, fused: Callable[..., torch.Tensor], xn: torch.Tensor,
+                   body: list[tuple[torch.Tensor, torch.Tensor]], w: torch.Tensor,
+                   b: torch.Tensor, R: int) -> torch.Tensor:
+        """(R, n) raw outputs of the normalised rows ``xn`` on the fused path, block by
+        block (:meth:`errors_at`)."""
+        n = xn.shape[0]
+        raw = torch.empty((R, n), dtype=xn.dtype)
+        for s in range(0, n, self.FUSED_BLOCK):
+            hidden = xn[s:s + self.FUSED_BLOCK]
+            m = hidden.shape[0]
+            hidden = torch.nn.functional.pad(hidden, (0, 0, 0, -m % self.FUSED_PAD))
+            for w_l, b_l in body:
+                hidden = fused(hidden, w_l, b_l, "relu", [], "")
+            raw[:, s:s + m] = fused(hidden, w, b, "none", [], "")[:m, :R].t()
+        return raw
+
+    def warm_fused(self) -> None:
+        """Make the fused path's kernels for every block size and output width it can meet
+        (:meth:`errors_at`), so that no estimate pays for building one; nothing without
+        oneDNN or for the per-step architecture."""
+        fused = _fused_linear()
+        body = self._derived()["body"]
+        shapes = (tuple(w.shape for w, _ in body), self.horizon * self.error_dim)
+        if fused is None or self.arch != "trajectory" or shapes in _WARM:
+            return
+        _WARM.add(shapes)         # the kernels are the process's, for any weights
+        widths = range(self.FUSED_PAD, self.horizon * self.error_dim + self.FUSED_PAD,
+                       self.FUSED_PAD)
+        with torch.inference_mode():
+            for m in range(self.FUSED_PAD, self.FUSED_BLOCK + 1, self.FUSED_PAD):
+                hidden = torch.zeros((m, body[0][0].shape[1]))
+                for w_l, b_l in body:
+                    hidden = fused(hidden, w_l, b_l, "relu", [], "")
+                for r in widths:
+                    fused(hidden, torch.zeros((r, self.hidden)), torch.zeros(r), "none", [], "")
 
     def errors_at(self, x: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
         """``trajectory`` only: rows (e0, d, u) -> errors at steps ``at`` (1-based), without
@@ -192,27 +234,34 @@ class DensityNet(nn.Module):
         (:func:`_fused_linear`) where torch has it: on this project's AVX-512 machine 2-2.5x
         faster than MKL's sgemm for these shapes, which dispatches a slower kernel on AMD
         CPUs; the outputs differ from the addmm path's in the last bits of float32 (a
-        different summation order), far inside the calibrated model margin.
+        different summation order), far inside the calibrated model margin. oneDNN builds
+        a kernel per shape (about a millisecond each, cached for the process), so the rows
+        go in blocks of ``FUSED_BLOCK`` and every product's dimensions are padded to
+        multiples of ``FUSED_PAD``: a few dozen shapes, all made by :meth:`warm_fused`.
         """
         if self.arch != "trajectory":
             raise ValueError("errors_at needs the all-steps architecture")
         de = self.error_dim
         derived = self._derived()
         xn = (x - self.in_mean) / self.in_std
-        hidden = xn
-        fused = _fused_linear() if not torch.is_grad_enabled() else None
-        for w, b in derived["body"]:       # the body's Linear + ReLU
-            hidden = (fused(hidden, w, b, "relu", [], "") if fused is not None
-                      else torch.addmm(b, hidden, w.t()).relu_())
         w, b, skip_t, scale = self._output_rows(at, derived)
-        if fused is not None:      # (S * de, n): the samples as the product's inner rows
-            raw = fused(w, hidden, None, "none", [], "").add_(b[:, None])
+        R = at.numel() * de
+        fused = _fused_linear() if not torch.is_grad_enabled() else None
+        if fused is not None:
+            raw = self._fused_raw(fused, xn, derived["body"], w, b, R)
         else:
-            raw = torch.addmm(b[:, None], w, hidden.t())
+            hidden = xn
+            for w_l, b_l in derived["body"]:       # the body's Linear + ReLU
+                hidden = torch.addmm(b_l, hidden, w_l.t()).relu_()
+            raw = torch.addmm(b[:R, None], w[:R], hidden.t())               # (R, n)
         if skip_t is not None:
             raw += skip_t.t() @ self._skip_features(xn).t()
         return raw.view(at.numel(), de, x.shape[0]).mul_(scale[:, :, None]).add_(
             x[:, :de].t()[None])
+
+
+#: the layer shapes :meth:`DensityNet.warm_fused` has made the kernels for in this process
+_WARM: set[tuple] = set()
 
 
 @functools.cache
@@ -481,6 +530,8 @@ def predict_errors_at(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndar
     with torch.inference_mode():
         if net.arch == "trajectory":      # component-major in memory (DensityNet.errors_at)
             steps = torch.from_numpy(np.asarray(at, dtype=np.int64))
+            if n <= batch:                # one batch: the network's own array, no copy
+                return net.errors_at(torch.from_numpy(base), steps).numpy().transpose(2, 0, 1)
             major = np.empty((at.size, de, n), dtype=np.float32)
             for s in range(0, n, batch):
                 major[:, :, s:s + batch] = net.errors_at(torch.from_numpy(base[s:s + batch]),

@@ -18,6 +18,7 @@ draws from the distribution itself.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from itertools import product
@@ -115,20 +116,33 @@ class InitialUncertainty:
     def disturbance_dim(self) -> int:
         return len(self.disturbance_bounds)
 
+    @functools.cached_property
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The fields as read-only arrays and the boxes made of them, once per distribution
+        (an estimate asks for them a few hundred times)."""
+        m, s = np.asarray(self.mean), np.asarray(self.std)
+        act = np.flatnonzero(np.asarray(self.disturbance_bounds) > 0)
+        b = np.asarray(self.disturbance_bounds)[act]
+        lo, hi = m - self.cut * s, m + self.cut * s
+        out = {"mean": m, "std": s, "active": act, "bounds": np.asarray(self.disturbance_bounds),
+               "error_lo": lo, "error_hi": hi,
+               "lo": np.concatenate([lo, -b]), "hi": np.concatenate([hi, b])}
+        for a in out.values():
+            a.setflags(write=False)
+        return out
+
     @property
     def active_disturbances(self) -> np.ndarray:
-        """Indices of the disturbance coordinates with a non-zero bound."""
-        return np.flatnonzero(np.asarray(self.disturbance_bounds) > 0)
+        """Indices of the disturbance coordinates with a non-zero bound (read only)."""
+        return self._arrays["active"]
 
     def error_box(self) -> tuple[np.ndarray, np.ndarray]:
-        m, s = np.asarray(self.mean), np.asarray(self.std)
-        return m - self.cut * s, m + self.cut * s
+        """Box of the truncated error (read-only arrays)."""
+        return self._arrays["error_lo"], self._arrays["error_hi"]
 
     def support_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """Box of the augmented (e, d_active) support."""
-        lo, hi = self.error_box()
-        b = np.asarray(self.disturbance_bounds)[self.active_disturbances]
-        return np.concatenate([lo, -b]), np.concatenate([hi, b])
+        """Box of the augmented (e, d_active) support (read-only arrays)."""
+        return self._arrays["lo"], self._arrays["hi"]
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Augmented samples (n, de + active) -> (e0 (n, de), d (n, dd) with zeros filled in)."""
@@ -192,13 +206,13 @@ class InitialUncertainty:
 
     def log_density(self, e0: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Normalised log density of (e0, d); -inf outside the support."""
-        m, s = np.asarray(self.mean), np.asarray(self.std)
+        m, s = self._arrays["mean"], self._arrays["std"]
         zt = (e0 - m) / s
         log_norm = math.log(ndtr(self.cut) - ndtr(-self.cut))
         lp = np.sum(-0.5 * zt**2 - 0.5 * math.log(2 * math.pi) - np.log(s) - log_norm, axis=-1)
         inside = np.all(np.abs(zt) <= self.cut + 1e-12, axis=-1)
         act = self.active_disturbances
-        b = np.asarray(self.disturbance_bounds)[act]
+        b = self._arrays["bounds"][act]
         if self.gaussian_disturbance:
             sd = b / DISTURBANCE_CUT
             zd = d[..., act] / sd

@@ -349,11 +349,12 @@ class ImportanceEstimator(TrajectoryEstimator):
                                      unc=unc)
             stage = Proposal(unc, comps, self.DEFENSIVE)
             u = stage.draw(n_r, rng)
-            pdfs = [np.concatenate([p, b.pdf(u)]) for p, (_, b) in zip(pdfs, stages)]
+            rho = unc.unit_density(u)              # once: every stage's pdf needs it
+            pdfs = [np.concatenate([p, b.pdf(u, rho)]) for p, (_, b) in zip(pdfs, stages)]
             stages.append((n_r, stage))
             seen_u = np.concatenate([seen_u, u])
-            pdfs.append(stage.pdf(seen_u))
-            dens = np.concatenate([dens, unc.unit_density(u)])
+            dens = np.concatenate([dens, rho])
+            pdfs.append(stage.pdf(seen_u, dens))
             c, k = geo.clearances(u, steps=True)
             seen_c, seen_k = np.concatenate([seen_c, c]), np.concatenate([seen_k, k])
         weight = dens / _mixture(stages, pdfs)

@@ -19,7 +19,9 @@ class Uniform:
     """The pilot's proposal: uniform over the unit cube."""
 
     @staticmethod
-    def pdf(u: np.ndarray) -> np.ndarray:
+    def pdf(u: np.ndarray, density: np.ndarray | None = None) -> np.ndarray:
+        """1 everywhere (``density``, rho_0 at ``u``, is not needed: :meth:`Proposal.pdf`'s
+        signature)."""
         return np.ones(u.shape[0])
 
 
