@@ -185,7 +185,7 @@ def test_resimulation_counts_the_inflated_samples_on_the_true_loop(rare):
     plain = PlanGeometry(sc, flow, margins)
     plain.active = geo.active
     network_out, network_nominal = plain.hits(u)
-    assert plain.resimulated == 0 and plain.exact is None
+    assert plain.resimulated == 0 and not plain.resimulating
     # the samples between: recomputed here from the network's distances at the active steps
     centers = np.array([o.center for o in sc.obstacles])
     r0 = np.array([o.radius for o in sc.obstacles])

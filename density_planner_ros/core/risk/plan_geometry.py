@@ -84,14 +84,23 @@ class PlanGeometry:
         #: followed on the closed loop instead (flow.ClosedLoopBeyond)
         self.closed_loop = 0
         self._check_plan()
-        #: the true closed loop over the same triples (``active`` is shared), for the point
-        #: estimates of the samples the inflated obstacles count (:meth:`hits`); only where
-        #: a margin stands for the flow model's error
-        self.exact: PlanGeometry | None = None
-        if resimulate and self.r2_nominal is not None and flow.name != ExactFlow.name:
-            self.exact = PlanGeometry(scenario, ExactFlow(scenario.config),
-                                      np.zeros_like(margins))
-            self.exact.active = self.active
+        #: whether the point estimates of the samples the inflated obstacles count come
+        #: from the true closed loop (:meth:`hits`); only where a margin stands for the
+        #: flow model's error
+        self.resimulating = bool(resimulate and self.r2_nominal is not None
+                                 and flow.name != ExactFlow.name)
+        self._margins = margins
+        self._exact: PlanGeometry | None = None
+
+    def exact(self) -> "PlanGeometry":
+        """The true closed loop over the same triples (``active`` is shared), made at the
+        first re-simulation: a check with nothing to re-simulate (nothing in reach, or no
+        sample near an obstacle's surface) does not pay for its plan arrays."""
+        if self._exact is None:
+            self._exact = PlanGeometry(self.sc, ExactFlow(self.sc.config),
+                                       np.zeros_like(self._margins))
+            self._exact.active = self.active
+        return self._exact
 
     def _index_pairs(self) -> None:
         """The (segment, obstacle) pairs with an active step, (P, 2) in row-major order,
@@ -298,7 +307,7 @@ class PlanGeometry:
             self.unknown_from = np.full(u.shape[0], self.N)
             return out, nominal
         # samples at some step between the shrunk and the inflated obstacle (re-simulated)
-        between = np.zeros(u.shape[0], dtype=bool) if self.exact is not None else None
+        between = np.zeros(u.shape[0], dtype=bool) if self.resimulating else None
         for j, steps, pos, _, followed in self.chain(u):
             if self.grid is not None:
                 self._grid_hits(j, steps, pos, followed, out, nominal, between)
@@ -346,7 +355,7 @@ class PlanGeometry:
         model could not follow stay unknown (their mass is bounded apart)."""
         if rows.size == 0:
             return
-        exact, _ = self.exact.hits(u[rows])
+        exact, _ = self.exact().hits(u[rows])
         unknown = np.arange(self.N)[None, :] >= self.unknown_from[rows][:, None]
         exact[unknown] = 0.0
         nominal[rows] = exact
@@ -359,8 +368,8 @@ class PlanGeometry:
         true loop's) is its own."""
         out = copy.copy(self)
         out.resimulated = 0
-        if self.exact is not None:
-            out.exact = copy.copy(self.exact)
+        if self.resimulating:                   # made once, here, not by every thread
+            out._exact = copy.copy(self.exact())
         return out
 
     def _grid_rows(self, j: int, steps: np.ndarray) -> np.ndarray:
