@@ -71,12 +71,15 @@ class Tallies:
         self.merge(self.partial(w, hits, unknown_from))
 
     def partial(self, w: np.ndarray, hits: tuple[np.ndarray, np.ndarray],
-                unknown_from: np.ndarray) -> tuple:
-        """One batch's sums of both tallies (:meth:`WeightedTally.partial`)."""
-        bound = self.bound.partial(w, hits[0].astype(np.float64), unknown_from)
+                unknown_from: np.ndarray, segments: int | None = None) -> tuple:
+        """One batch's sums of both tallies (:meth:`WeightedTally.partial`); ``segments``:
+        only the first ones can count anything (the pushed ones, :meth:`PlanGeometry.pushed`),
+        so only they are summed step by step."""
+        J = slice(None) if segments is None else slice(0, segments)
+        bound = self.bound.partial(w, hits[0][:, J].astype(np.float64), unknown_from)
         if self.nominal is self.bound:
             return bound, None
-        return bound, self.nominal.partial(w, hits[1].astype(np.float64), unknown_from)
+        return bound, self.nominal.partial(w, hits[1][:, J].astype(np.float64), unknown_from)
 
     def merge(self, part: tuple) -> None:
         self.bound.merge(part[0])
@@ -140,7 +143,8 @@ class TrajectoryEstimator(Estimator):
                         copies.append(g)
                 chunk = u[s:s + self.CHUNK]
                 hits = g.hits(chunk)
-                return tally.partial(weigh(chunk).astype(np.float64), hits, g.unknown_from)
+                return tally.partial(weigh(chunk).astype(np.float64), hits, g.unknown_from,
+                                     g.pushed())
 
             if workers == 1:
                 for s in starts:

@@ -102,6 +102,11 @@ class PlanGeometry:
             self._exact.active = self.active
         return self._exact
 
+    def pushed(self) -> int:
+        """How many segments :meth:`hits` pushes (up to the last with an active triple):
+        the samples count nothing in the others."""
+        return 1 + max(np.flatnonzero(self.active.any(axis=(1, 2))), default=-1)
+
     def _index_pairs(self) -> None:
         """The (segment, obstacle) pairs with an active step, (P, 2) in row-major order,
         and each pair's column in :meth:`clearances` ((N, M), -1 where inactive)."""

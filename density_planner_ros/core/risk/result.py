@@ -260,8 +260,9 @@ class WeightedTally:
 
     def add(self, w: np.ndarray, hits: np.ndarray, unknown_from: np.ndarray | None = None
             ) -> None:
-        """w (n,), hits (n, N, L): number of obstacles each sample is inside per step;
-        unknown_from (n,): the segment from which a sample was not followed (N: never)."""
+        """w (n,), hits (n, J, L): number of obstacles each sample is inside per step of the
+        first J <= N segments (none in the others); unknown_from (n,): the segment from
+        which a sample was not followed (N: never)."""
         self.merge(self.partial(w, hits, unknown_from))
 
     def partial(self, w: np.ndarray, hits: np.ndarray, unknown_from: np.ndarray | None = None
@@ -270,8 +271,13 @@ class WeightedTally:
         them; :meth:`merge` adds them, batch by batch in order: the same sums, bitwise)."""
         if hits.size == 0:
             return w.shape[0], None, {}
-        per_step = np.einsum("n,njl->jl", w, hits)
-        h = hits.sum(axis=2)                        # (n, N)
+        # hits may hold the first J <= N segments only (the rest count nothing): the
+        # per-step sums of those, every per-segment sum over all N, the same bits
+        J = hits.shape[1]
+        per_step = np.zeros((self.segments, self.steps))
+        per_step[:J] = np.einsum("n,njl->jl", w, hits)
+        h = np.zeros((w.shape[0], self.segments))  # (n, N)
+        h[:, :J] = hits.sum(axis=2)
         H = np.cumsum(h, axis=1)
         if unknown_from is None:
             unknown_from = np.full(w.shape[0], self.segments)
