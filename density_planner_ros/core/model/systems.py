@@ -282,13 +282,12 @@ class TrackingSystem:
         q = list(np.moveaxis(self.state_from_error(e0, np.zeros(e0.shape[:-1] + (self.n,))),
                              -1, 0))
         c, s = np.cos(q[-1]), np.sin(q[-1])
-        if ref_u is not None:
-            step_u = list(ref_u)
-            q_ref = [np.float64(0.0)] * self.n
+        if ref_u is not None:         # the reference's steps: scalars, once per control
+            refs = self._reference_steps(tuple(float(v) for v in ref_u), steps)
         else:
-            step_u = list(np.moveaxis(u_ref, -1, 0))
             q_ref = [np.zeros(e0.shape[:-1]) for _ in range(self.n)]
-        c_ref, s_ref = np.cos(q_ref[-1]), np.sin(q_ref[-1])
+            refs = [(q_ref, np.cos(q_ref[-1]), np.sin(q_ref[-1]))]
+            step_u = list(np.moveaxis(u_ref, -1, 0))
         u_rows = list(np.moveaxis(u_ref, -1, 0))
         d_rows = list(np.moveaxis(d, -1, 0))
         es = np.empty((steps + 1,) + e0.shape)
@@ -301,15 +300,44 @@ class TrackingSystem:
             u = self.control_rows(e, u_rows, d_rows)
             q = [a + self.dt * f for a, f in
                  zip(q, self.vector_field(q[-1], u, cos=lambda _: c, sin=lambda _: s))]
-            q_ref = [a + self.dt * f for a, f in
-                     zip(q_ref, self.vector_field(q_ref[-1], step_u, cos=lambda _: c_ref,
-                                                  sin=lambda _: s_ref))]
+            if ref_u is None:
+                refs.append(self._reference_step(*refs[-1], step_u))
+            q_ref = refs[k + 1][0]
             c, s = np.cos(q[-1]), np.sin(q[-1])
-            c_ref, s_ref = np.cos(q_ref[-1]), np.sin(q_ref[-1])
             e = self.error_rows(q, q_ref, c, s)
             for i, r in enumerate(e):
                 es[k + 1, ..., i] = r
         return es, logr
+
+    def _reference_step(self, q_ref: list[Any], c_ref: Any, s_ref: Any, step_u: list[Any]
+                        ) -> tuple[list[Any], Any, Any]:
+        """One Euler step of :meth:`error_flow`'s reference (its components, the cosine
+        and sine of its heading) under the reference controls ``step_u``."""
+        q_ref = [a + self.dt * f for a, f in
+                 zip(q_ref, self.vector_field(q_ref[-1], step_u, cos=lambda _: c_ref,
+                                              sin=lambda _: s_ref))]
+        return q_ref, np.cos(q_ref[-1]), np.sin(q_ref[-1])
+
+    def _reference_steps(self, ref_u: tuple[float, ...], steps: int
+                         ) -> list[tuple[list[Any], Any, Any]]:
+        """Steps 0..steps of the reference from the origin under one constant control (the
+        same scalar arithmetic as step by step): kept per control, so the re-simulations of
+        a plan's segments do not recompute them for every sample batch."""
+        cache = self.__dict__.setdefault("_reference_cache", {})
+        refs = cache.get(ref_u)
+        if refs is not None and len(refs) > steps:
+            return refs
+        # extended in a list of its own, then stored whole: a list another thread reads
+        # is never changed
+        zero = [np.float64(0.0)] * self.n
+        refs = list(refs or [(zero, np.cos(zero[-1]), np.sin(zero[-1]))])
+        step_u = [np.float64(v) for v in ref_u]
+        while len(refs) <= steps:
+            refs.append(self._reference_step(*refs[-1], step_u))
+        if len(cache) > 256:
+            cache.clear()
+        cache[ref_u] = refs
+        return refs
 
 
 class PurePursuitSystem(TrackingSystem):
