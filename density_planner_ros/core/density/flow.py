@@ -142,8 +142,10 @@ class NetworkFlow:
     _TOL = 1e-9
 
     def outside_errors(self, e: np.ndarray) -> np.ndarray:
-        box = np.asarray(self.model.config["training"]["error_box"])
-        return np.any(np.abs(e) > box + self._TOL, axis=-1)
+        box = self.__dict__.get("_box")
+        if box is None:               # the training box + tolerance, once (every segment)
+            box = self._box = np.asarray(self.model.config["training"]["error_box"]) + self._TOL
+        return np.any(np.abs(e) > box, axis=-1)
 
     def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
                          ) -> tuple[str, str] | None:

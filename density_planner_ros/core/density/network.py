@@ -498,8 +498,7 @@ def predict_trajectories(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.n
     ``u`` is (m,) for one control shared by all samples or (n, m).
     """
     n, de = e0.shape
-    u = np.broadcast_to(u, (n, net.control_dim))
-    base = np.concatenate([e0, d, u], axis=1).astype(np.float32)
+    base = _input_rows(net, e0, d, u)
     with torch.inference_mode():
         if net.arch == "trajectory":
             if steps > net.horizon:
@@ -519,14 +518,23 @@ def predict_trajectories(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.n
     return out[..., :de], out[..., de]
 
 
+def _input_rows(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndarray
+                ) -> np.ndarray:
+    """The network's input rows (e0, d, u) (n, de + dd + m), written straight into float32
+    (one pass, the same rounding as converting their concatenation); ``u`` (m,) or (n, m)."""
+    n, de = e0.shape
+    base = np.empty((n, de + d.shape[1] + net.control_dim), dtype=np.float32)
+    base[:, :de], base[:, de:de + d.shape[1]], base[:, de + d.shape[1]:] = e0, d, u
+    return base
+
+
 def predict_errors_at(net: DensityNet, e0: np.ndarray, d: np.ndarray, u: np.ndarray,
                       at: np.ndarray, dt: float, batch: int = 2048) -> np.ndarray:
     """Errors (n, len(at), de) at the 1-based steps ``at`` only (float32, no grad)."""
     n, de = e0.shape
     if at.size and (at.min() < 1 or at.max() > net.horizon):
         raise ValueError(f"steps {at.min()}..{at.max()} outside 1..{net.horizon}")
-    u = np.broadcast_to(u, (n, net.control_dim))
-    base = np.concatenate([e0, d, u], axis=1).astype(np.float32)
+    base = _input_rows(net, e0, d, u)
     with torch.inference_mode():
         if net.arch == "trajectory":      # component-major in memory (DensityNet.errors_at)
             steps = torch.from_numpy(np.asarray(at, dtype=np.int64))
