@@ -17,6 +17,10 @@ standard error of at most 1.5 %, 2 * 10^7 rollouts at most). Then a sweep over
 sample counts (time and error against samples, PNG) and the fast default at
 512,000 samples.
 
+``--timing-only``: the profile and the median times with the speed-ups only (no ground
+truth, sweep or 512,000 samples; minutes), and the fast default's median beside its
+profile.
+
 First, a per-stage profile of the fast default (``--profile-only`` prints it alone): in
 a process of its own, the functions of each stage are wrapped with a clock that charges
 each call its own time minus that of the wrapped calls inside it, so every millisecond
@@ -49,7 +53,8 @@ from density_planner_ros.analysis.benchmarking import sized_ground_truth  # noqa
 from tqdm import tqdm  # noqa: E402
 
 from density_planner_ros.core.density.flow import make_flow  # noqa: E402
-from density_planner_ros.core.density.network import DensityNet  # noqa: E402
+from density_planner_ros.core.density.network import (DensityNet,  # noqa: E402
+                                                      fused_linear_available)
 from density_planner_ros.core.model.systems import TrackingSystem  # noqa: E402
 from density_planner_ros.core.risk import importance  # noqa: E402
 from density_planner_ros.core.risk.importance import (ImportanceEstimator,  # noqa: E402
@@ -226,6 +231,48 @@ def large_only() -> int:
     return 0
 
 
+def network_path() -> str:
+    """Which products the all-steps network's check runs on (DensityNet.errors_at)."""
+    return ("oneDNN fused linear (torch.ops.mkldnn._linear_pointwise)"
+            if fused_linear_available() else "torch.addmm (this torch has no oneDNN)")
+
+
+def print_beside(profile: dict[str, dict[str, float]], medians: dict[str, float]) -> None:
+    """The fast default's median time per segment beside where its milliseconds go (the
+    profile's stages, from its own run: its total need not equal the timed median)."""
+    stages = [s for s, _ in STAGES] + ["bookkeeping", "total"]
+    print("| system | fast default: median time | " + " | ".join(
+        f"profile: {s}" for s in stages) + " |\n|---|---|" + "---|" * len(stages))
+    for system, med in medians.items():
+        print(f"| {system} | {1000 * med:.1f} ms | "
+              + " | ".join(f"{profile[system][s]:.2f} ms" for s in stages) + " |")
+
+
+def timing_only(repeats: int, samples: int) -> int:
+    """The per-stage profile and the median times (the three estimators taking turns seed
+    by seed, each in its process), speed-ups against the faithful estimator, and the two
+    side by side; no ground truth."""
+    profile = stage_profile(repeats, samples)
+    print("| system | estimator | median time per segment | speed-up vs barycentric |\n"
+          "|---|---|---|---|")
+    medians = {}
+    for system in CASES:
+        workers = {label: Worker(system, est, flow) for label, est, flow in METHODS}
+        times: dict[str, list[float]] = {label: [] for label, _, _ in METHODS}
+        for s in tqdm(range(repeats), desc=system, unit="seed", leave=False):
+            for label, _, _ in METHODS:
+                times[label] += [r.compute_time_s for r in workers[label].run(samples, [s])]
+        for w in workers.values():
+            w.close()
+        med = {label: statistics.median(t) for label, t in times.items()}
+        for label, m in med.items():
+            print(f"| {system} | {label} | {1000 * m:.1f} ms | "
+                  f"{med[METHODS[0][0]] / m:.0f}x |")
+        medians[system] = med[METHODS[1][0]]
+    print_beside(profile, medians)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20)
@@ -237,12 +284,18 @@ def main() -> int:
     ap.add_argument("--large-only", action="store_true",
                     help="only time the fast default at 512,000 samples (no ground truth, "
                          "nothing written): a quick check of the large-sample target")
+    ap.add_argument("--timing-only", action="store_true",
+                    help="the profile and the timing table only (no ground truth, sweep or "
+                         "512,000 samples, nothing written): minutes instead of an hour")
     args = ap.parse_args()
+    print(f"network products: {network_path()}")
     if args.large_only:
         return large_only()
     if args.profile_only:
         stage_profile(args.repeats, args.samples)
         return 0
+    if args.timing_only:
+        return timing_only(args.repeats, args.samples)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {"profile_ms": stage_profile(args.repeats, args.samples)}
@@ -282,6 +335,8 @@ def main() -> int:
               + "..".join(f"{x:.2f}" for x in sorted(rows['importance@512000']['ratios'])[::2]) + " |")
         report[system] = {"truth": gt.total_risk, "truth_se": gt.standard_error(),
                           "truth_rollouts": gt.rollouts, "methods": rows}
+    print_beside(report["profile_ms"], {s: report[s]["methods"][METHODS[1][0]]["median_time_s"]
+                                        for s in CASES})
     print("(truth: " + ", ".join(f"{s} {r['truth']:.3e} +- {r['truth_se']:.1e} from "
                                   f"{r['truth_rollouts']:.0e} rollouts"
                                   for s, r in ((s, report[s]) for s in CASES))

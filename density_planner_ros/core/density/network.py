@@ -260,6 +260,11 @@ class DensityNet(nn.Module):
             x[:, :de].t()[None])
 
 
+def fused_linear_available() -> bool:
+    """Whether :meth:`DensityNet.errors_at` runs on oneDNN's fused linear (without autograd)."""
+    return _fused_linear() is not None
+
+
 #: the layer shapes :meth:`DensityNet.warm_fused` has made the kernels for in this process
 _WARM: set[tuple] = set()
 
