@@ -261,7 +261,10 @@ class PlanGeometry:
             none = np.zeros(0, dtype=np.int64)
             return none, none, np.zeros((0, pos.shape[1]), dtype=np.float32)
         t_idx, o_idx = np.nonzero(self.active[j][steps - 1, :self.Mc])
-        diff = pos[t_idx] - self.c32[o_idx][:, None, :]
+        if 0 < t_idx.size == pos.shape[0] and _one_value(o_idx):
+            diff = pos - self.c32[o_idx[0]]        # one obstacle at every row: no gather
+        else:
+            diff = pos[t_idx] - self.c32[o_idx][:, None, :]
         return t_idx, o_idx, np.einsum("pnk,pnk->pn", diff, diff)
 
     def clearances(self, u: np.ndarray, steps: bool = False
@@ -295,6 +298,9 @@ class PlanGeometry:
                 inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
             dist = np.sqrt(d2) - self.r[j][step_col, o_idx][:, None]
             dist[:, ~followed] = np.inf
+            if _one_value(o_idx):                              # one obstacle: one minimum
+                out[:, self._column[j, o_idx[0]]] = dist.min(axis=0)
+                continue
             order = np.argsort(o_idx, kind="stable")           # group the pairs by obstacle
             cols, starts = np.unique(o_idx[order], return_index=True)
             out[:, self._column[j, cols]] = np.minimum.reduceat(dist[order], starts, axis=0).T
@@ -417,6 +423,11 @@ class PlanGeometry:
         inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
         c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
         return np.where(followed, c, np.inf)
+
+
+def _one_value(idx: np.ndarray) -> bool:
+    """Whether a non-empty index array holds a single value (one obstacle's pairs)."""
+    return bool(idx[0] == idx[-1] and (idx == idx[0]).all())
 
 
 def support_corners(D: int) -> np.ndarray:
