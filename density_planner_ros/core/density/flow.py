@@ -46,7 +46,8 @@ class FlowModel(Protocol):
     def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
                          ) -> tuple[str, str] | None:
         """(kind, why) when these inputs are outside what the model is valid for, kind one
-        of ``initial_errors``, ``disturbances``, ``controls``; None when inside."""
+        of ``initial_errors``, ``disturbances``, ``controls``; None when inside. ``u_ref``:
+        one control (m,) or several (k, m) (a violation of any of them)."""
 
     def outside_errors(self, e: np.ndarray) -> np.ndarray:
         """(n,) which samples' errors lie outside what the model is valid for (the network's

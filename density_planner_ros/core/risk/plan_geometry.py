@@ -123,6 +123,9 @@ class PlanGeometry:
         errors are checked one by one as they are pushed)."""
         de = self.unc.error_dim
         d_edge = np.asarray(self.unc.disturbance_bounds, dtype=float)[None]
+        if not self.flow.domain_violation(np.zeros((0, de)), d_edge,
+                                          np.asarray(self.sc.controls, dtype=float)):
+            return                      # all controls at once; segment by segment to name one
         for j, u in enumerate(self.sc.controls):
             why = self.flow.domain_violation(np.zeros((0, de)), d_edge, u)
             if why:
