@@ -230,7 +230,7 @@ class DensityNet(nn.Module):
         run on contiguous rows (a sample-major layout cost the hovercraft's 512,000-sample
         check a tenth of its time in strided reads).
 
-        Without autograd (an estimate) the products run on oneDNN's fused linear
+        Without autograd, in float32 (an estimate), the products run on oneDNN's fused linear
         (:func:`_fused_linear`) where torch has it: on this project's AVX-512 machine 2-2.5x
         faster than MKL's sgemm for these shapes, which dispatches a slower kernel on AMD
         CPUs; the outputs differ from the addmm path's in the last bits of float32 (a
@@ -246,7 +246,8 @@ class DensityNet(nn.Module):
         xn = (x - self.in_mean) / self.in_std
         w, b, skip_t, scale = self._output_rows(at, derived)
         R = at.numel() * de
-        fused = _fused_linear() if not torch.is_grad_enabled() else None
+        fused = (_fused_linear() if not torch.is_grad_enabled() and x.dtype == torch.float32
+                 else None)
         if fused is not None:
             raw = self._fused_raw(fused, xn, derived["body"], w, b, R)
         else:
