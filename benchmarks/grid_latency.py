@@ -4,8 +4,10 @@ default settings).
 
     OMP_NUM_THREADS=1 python benchmarks/grid_latency.py [--repeats 15] [--out benchmarks/results]
 
-The grid is the shipped office map (config/maps/office.yaml: 400 x 400 cells at 0.05 m)
-with a 0.15 m footprint. The paths come from the project's grid planner
+The grids: the shipped office map (config/maps/office.yaml: 400 x 400 cells at 0.05 m),
+and maps like nav2_bringup's depot (0.05 m) and warehouse (1006 x 1674 cells at 0.03 m),
+made procedurally by _nav2_like_maps.py, with 6 m routes (12 one-second segments) 0.6 m
+beside a wall or down the middle of an aisle between shelves; a 0.15 m footprint. The paths come from the project's grid planner
 (core/planning/grid_planner.py, clearance 0.35 m) between rooms, through doorways and along the
 corridor, 9-11 m long; each is checked as the path_monitor node checks it
 (:meth:`PathMonitor.check`: the path into the car's reference by the default speed
@@ -27,6 +29,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+import _nav2_like_maps as nav2_like  # noqa: E402
 
 import matplotlib  # noqa: E402
 
@@ -49,6 +52,13 @@ ROUTES = (("room to corridor", (5.0, 4.5), (11.0, 9.0)),
           ("along the corridor", (0.5, 9.0), (10.5, 9.2)),
           ("room to room", (2.5, 5.5), (3.0, 13.0)),
           ("corridor to room", (8.0, 9.0), (16.5, 3.0)))
+#: 6 m routes (12 one-second segments at 0.5 m/s) beside walls on the Nav2-like maps
+#: (_nav2_like_maps.py): 0.6 m from a wall (the middle of a warehouse aisle), within reach
+#: of the initial spread
+NAV2_ROUTES = {"depot": (("along a room's wall", (1.0, 13.4), (7.0, 13.4)),
+                         ("along the outer wall, room 2", (21.5, 0.8), (27.5, 0.8))),
+               "warehouse": (("down aisle 1", (3.6, 5.0), (3.6, 11.0)),
+                             ("down aisle 3", (8.0, 30.0), (8.0, 36.0)))}
 TARGET_S = 0.050
 
 
@@ -59,10 +69,14 @@ def main() -> int:
     args = ap.parse_args()
     config = load_system_config("car")
     flow = make_flow("network", config)
-    grid = load_map_yaml(share_path("config", "maps", "office.yaml"))
+    maps = {"office": load_map_yaml(share_path("config", "maps", "office.yaml")),
+            "depot": nav2_like.depot(), "warehouse": nav2_like.warehouse()}
     settings = PathMonitorSettings(footprint_radius=0.15)
     rows = []
-    for name, start, goal in ROUTES:
+    routes = [("office", *r) for r in ROUTES] + [(m, *r) for m, rs in NAV2_ROUTES.items()
+                                                 for r in rs]
+    for map_name, name, start, goal in routes:
+        grid = maps[map_name]
         poses = plan_grid_path(grid, start, goal, 0.35)
         length = float(np.sum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)))
         total, ref_t, est_t, risks = [], [], [], []
@@ -85,38 +99,46 @@ def main() -> int:
             est_t.append(check.result.compute_time_s)
             risks.append(check.result.total_risk_upper)
         q = np.percentile(total, [25, 50, 75])
-        rows.append({"route": name, "length_m": length, "poses": int(poses.shape[0]),
+        rows.append({"map": map_name, "cells": list(grid.occupied.shape),
+                     "resolution_m": grid.resolution,
+                     "route": name, "length_m": length, "poses": int(poses.shape[0]),
                      "segments": int(check.reference.controls.shape[0]),
                      "median_s": float(q[1]), "q25_s": float(q[0]), "q75_s": float(q[2]),
                      "reference_median_s": statistics.median(ref_t),
                      "estimate_median_s": statistics.median(est_t),
                      "samples_used_last": int(check.result.samples_used),
                      "risk_upper_median": statistics.median(risks)})
-    print(f"path monitor check on the office map (400 x 400 cells, 0.05 m), footprint 0.15 m, "
-          f"importance 1000 samples, network flow, {args.repeats} repeats, one core\n")
-    print("| route | length | segments | median | quartiles | reference | estimate | "
+    print(f"path monitor check, footprint 0.15 m, importance 1000 samples, network flow, "
+          f"{args.repeats} repeats, one core\n")
+    print("| map | route | length | segments | median | quartiles | reference | estimate | "
           "risk upper |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['route']} | {r['length_m']:.1f} m | {r['segments']} | "
+        cells = "x".join(str(c) for c in r["cells"][::-1])
+        print(f"| {r['map']} ({cells} at {r['resolution_m']:g} m) | {r['route']} | "
+              f"{r['length_m']:.1f} m | {r['segments']} | "
               f"{1e3 * r['median_s']:.0f} ms | {1e3 * r['q25_s']:.0f}-{1e3 * r['q75_s']:.0f} | "
               f"{1e3 * r['reference_median_s']:.0f} ms | {1e3 * r['estimate_median_s']:.0f} ms | "
               f"{r['risk_upper_median']:.2g} |")
-    overall = statistics.median(r["median_s"] for r in rows)
-    print(f"\nmedian over routes {1e3 * overall:.0f} ms (target {1e3 * TARGET_S:.0f} ms): "
-          f"{'met' if overall <= TARGET_S else 'MISSED'}")
+    overall = statistics.median(r["median_s"] for r in rows if r["map"] == "office")
+    print(f"\nmedian over the office routes {1e3 * overall:.0f} ms (target "
+          f"{1e3 * TARGET_S:.0f} ms): {'met' if overall <= TARGET_S else 'MISSED'}")
+    for m in NAV2_ROUTES:
+        worst = max(r["median_s"] for r in rows if r["map"] == m)
+        print(f"{m}: the slower route's median {1e3 * worst:.0f} ms (target "
+              f"{1e3 * TARGET_S:.0f} ms): {'met' if worst <= TARGET_S else 'MISSED'}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "grid_latency.json").write_text(json.dumps(
         {"repeats": args.repeats, "target_s": TARGET_S, "median_over_routes_s": overall,
          "routes": rows}, indent=1))
-    fig, ax = plt.subplots(figsize=(7, 3.2))
+    fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(rows) + 1.2))
     y = np.arange(len(rows))
     med = np.array([r["median_s"] for r in rows]) * 1e3
     err = np.array([[r["median_s"] - r["q25_s"], r["q75_s"] - r["median_s"]] for r in rows]).T
     ax.barh(y, med, xerr=err * 1e3, color="tab:blue", alpha=0.8)
     ax.axvline(1e3 * TARGET_S, color="tab:red", ls="--", label="target 50 ms")
-    ax.set_yticks(y, [f"{r['route']} ({r['length_m']:.0f} m)" for r in rows])
+    ax.set_yticks(y, [f"{r['map']}: {r['route']} ({r['length_m']:.0f} m)" for r in rows])
     ax.set_xlabel("check latency [ms] (median, quartiles)")
     ax.legend(loc="lower right")
     fig.tight_layout()

@@ -92,6 +92,9 @@ class Timed(NamedTuple):
     compute_time_s: float
     total_risk: float
     total_risk_upper: float
+    #: the worker's CPU time for the estimate (on a shared machine it counts the check's
+    #: own work, not the time slices other jobs took from it)
+    cpu_time_s: float
 
 
 _SEGMENT: dict = {}          # a worker process's segment and flow
@@ -106,8 +109,11 @@ def _worker_run(estimator: str, samples: int, seeds) -> list[Timed]:
     sc, flow = _SEGMENT["sc"], _SEGMENT["flow"]
     out = []
     for s in seeds:
-        r = make_estimator(estimator, samples=samples, seed=s).estimate(sc, flow)
-        out.append(Timed(r.compute_time_s, r.total_risk, r.total_risk_upper))
+        est = make_estimator(estimator, samples=samples, seed=s)
+        t0 = time.process_time()
+        r = est.estimate(sc, flow)
+        out.append(Timed(r.compute_time_s, r.total_risk, r.total_risk_upper,
+                         time.process_time() - t0))
     return out
 
 
@@ -253,21 +259,25 @@ def timing_only(repeats: int, samples: int) -> int:
     by seed, each in its process), speed-ups against the faithful estimator, and the two
     side by side; no ground truth."""
     profile = stage_profile(repeats, samples)
-    print("| system | estimator | median time per segment | speed-up vs barycentric |\n"
-          "|---|---|---|---|")
+    print("| system | estimator | median time per segment | speed-up vs barycentric | "
+          "median CPU time | speed-up in CPU time |\n|---|---|---|---|---|---|")
     medians = {}
     for system in CASES:
         workers = {label: Worker(system, est, flow) for label, est, flow in METHODS}
-        times: dict[str, list[float]] = {label: [] for label, _, _ in METHODS}
+        runs: dict[str, list[Timed]] = {label: [] for label, _, _ in METHODS}
         for s in tqdm(range(repeats), desc=system, unit="seed", leave=False):
             for label, _, _ in METHODS:
-                times[label] += [r.compute_time_s for r in workers[label].run(samples, [s])]
+                runs[label] += workers[label].run(samples, [s])
         for w in workers.values():
             w.close()
-        med = {label: statistics.median(t) for label, t in times.items()}
-        for label, m in med.items():
-            print(f"| {system} | {label} | {1000 * m:.1f} ms | "
-                  f"{med[METHODS[0][0]] / m:.0f}x |")
+        med = {label: statistics.median(r.compute_time_s for r in rs)
+               for label, rs in runs.items()}
+        cpu = {label: statistics.median(r.cpu_time_s for r in rs) for label, rs in runs.items()}
+        base = METHODS[0][0]
+        for label in med:
+            print(f"| {system} | {label} | {1000 * med[label]:.1f} ms | "
+                  f"{med[base] / med[label]:.0f}x | {1000 * cpu[label]:.1f} ms | "
+                  f"{cpu[base] / cpu[label]:.0f}x |")
         medians[system] = med[METHODS[1][0]]
     print_beside(profile, medians)
     return 0
