@@ -78,10 +78,13 @@
     speed_start_speed: 0.0
     # Speed at the path's end (0: to rest), at most nominal_speed [m/s] (0 .. 100)
     speed_end_speed: 0.0
+    # map_server map (YAML file or shipped name, config/maps/) to check against, loaded at
+    #   configure and published on map; empty: the grid on costmap_topic (read-only)
+    map: ''
     # nav_msgs/Path topic to check (Nav2's planner_server: plan) (read-only)
     path_topic: plan
-    # nav_msgs/OccupancyGrid topic (a Nav2 costmap or a map_server map; transient local)
-    #   (read-only)
+    # nav_msgs/OccupancyGrid topic (a Nav2 costmap or a map_server map; transient local);
+    #   not read when map is given (read-only)
     costmap_topic: global_costmap/costmap
     # Localisation estimate topic; empty: the config's default uncertainty around each
     #   path's first pose (read-only)

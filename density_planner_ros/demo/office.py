@@ -6,7 +6,8 @@ Three processes over DDS on localhost, all on the simulator's /clock:
   a 0.15 m footprint; collisions are checked against the grid), executing every segment of
   a certified plan;
 * ``path_monitor`` checking against the grid on ``map``, from the simulator's
-  ``state_estimate`` (its covariance is the initial uncertainty);
+  ``state_estimate`` (its covariance is the initial uncertainty); a managed node, brought
+  up by a ``lifecycle_manager``;
 * ``grid_navigator`` (the stand-in for a Nav2 stack): publishes the map, plans a path on
   the grid at every hold, has the monitor check it, re-plans with a clearance cost while it
   is unsafe (the repair through the doorways) and hands the certified reference and report
@@ -27,7 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from density_planner_ros.graph.processes import ProcessGroup, default_domain_id, node_command
+from density_planner_ros.graph.processes import (LIFECYCLE_MANAGER, ProcessGroup,
+                                                 default_domain_id, manager_command,
+                                                 node_command)
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.graph.recorder_process import recorder_command
@@ -35,6 +38,8 @@ from density_planner_ros.graph.recorder_process import recorder_command
 WORLD = "car_office"
 #: the office loop's nodes (``-p NODE:NAME=VALUE`` may name these)
 OFFICE_NODES = ("simulator", "path_monitor", "grid_navigator")
+#: the managed ones among them, brought up by the loop's lifecycle_manager
+OFFICE_MANAGED = ("path_monitor",)
 
 
 def office_options(*, system: str = "car", scenario: str | None = None,
@@ -115,6 +120,8 @@ def run_office_demo(timeout: float = 120.0, domain_id: int | None = None,
             group.start("mcap_recorder", recorder_command(bag))
         for name in OFFICE_NODES:
             group.start(name, node_command(name, overrides[name]))
+        group.start(LIFECYCLE_MANAGER, manager_command(managed=OFFICE_MANAGED,
+                                                       use_sim_time=True))
         seen = _watch(domain, timeout, group)
     finally:
         codes = group.stop()

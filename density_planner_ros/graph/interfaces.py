@@ -190,9 +190,10 @@ PATH_RISK_MARKERS = _topic(
     ["rviz / foxglove"], "The checked reference coloured by segment safety, the reachable "
     "set by density")
 MAP = _topic(
-    "map", "nav_msgs/msg/OccupancyGrid", "latched", ["grid_navigator"],
+    "map", "nav_msgs/msg/OccupancyGrid", "latched", ["grid_navigator", "path_monitor"],
     ["path_monitor (costmap_topic)", "rviz / foxglove"],
-    "The office demo's occupancy grid, as map_server publishes a map")
+    "The office demo's occupancy grid, or the path monitor's map file (parameter `map`), as "
+    "map_server publishes a map")
 NAVIGATOR_STATUS = _topic(
     "grid_navigator/status", "density_planner_msgs/msg/ReplanStatus", "events",
     ["grid_navigator"], ["demo_monitor"],
@@ -201,16 +202,22 @@ CHECK_PATH = _service(
     "check_path", "density_planner_msgs/srv/CheckPath", "service_queue", ["path_monitor"],
     ["a behaviour tree, a controller", "grid_navigator"],
     "Is this nav_msgs/Path safe? The same check as a path on `plan`")
-#: the standard services of a managed node (rclpy.lifecycle), for every managed node
-#: ``<node>/change_state`` and ``<node>/get_state``; the lifecycle manager calls them
-CHANGE_STATE = _service(
-    "risk_estimator/change_state", "lifecycle_msgs/srv/ChangeState", "default",
-    ["risk_estimator"], ["lifecycle_manager"],
-    "Lifecycle transition (configure, activate, deactivate, cleanup, shutdown)")
-GET_STATE = _service(
-    "risk_estimator/get_state", "lifecycle_msgs/srv/GetState", "default",
-    ["risk_estimator"], ["lifecycle_manager"],
-    "Lifecycle state (unconfigured, inactive, active, finalized)")
+
+
+def _lifecycle_services(node: str) -> tuple[Interface, Interface]:
+    """The standard services of a managed node (rclpy.lifecycle), ``<node>/change_state``
+    and ``<node>/get_state``; the lifecycle manager calls them."""
+    return (_service(f"{node}/change_state", "lifecycle_msgs/srv/ChangeState", "default",
+                     [node], ["lifecycle_manager"],
+                     "Lifecycle transition (configure, activate, deactivate, cleanup, "
+                     "shutdown)"),
+            _service(f"{node}/get_state", "lifecycle_msgs/srv/GetState", "default",
+                     [node], ["lifecycle_manager"],
+                     "Lifecycle state (unconfigured, inactive, active, finalized)"))
+
+
+CHANGE_STATE, GET_STATE = _lifecycle_services("risk_estimator")
+PATH_MONITOR_CHANGE_STATE, PATH_MONITOR_GET_STATE = _lifecycle_services("path_monitor")
 
 #: Every interface, in the order of docs/nodes.md's table.
 INTERFACES: tuple[Interface, ...] = (
@@ -218,7 +225,7 @@ INTERFACES: tuple[Interface, ...] = (
     REFERENCE_PATH, RISK_REPORT, RISK_MARKERS, SAFE_TRAJECTORY, SAFE_PATH, SAFE_RISK_REPORT,
     REPLANNER_STATUS, DIAGNOSTICS, ESTIMATE_RISK, PLAN_REFERENCE, CHANGE_STATE, GET_STATE,
     NAV2_PLAN, NAV2_COSTMAP, NAV2_POSE, PATH_RISK, PATH_REFERENCE, PATH_RISK_MARKERS,
-    CHECK_PATH, MAP, NAVIGATOR_STATUS)
+    CHECK_PATH, MAP, NAVIGATOR_STATUS, PATH_MONITOR_CHANGE_STATE, PATH_MONITOR_GET_STATE)
 TOPICS: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "topic")
 SERVICES: tuple[Interface, ...] = tuple(i for i in INTERFACES if i.kind == "service")
 

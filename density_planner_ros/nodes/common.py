@@ -1,6 +1,7 @@
 """Shared node plumbing: QoS profiles, typed parameters generated from a node's settings
 dataclass (:func:`declare_settings`, :func:`follow_settings`), /diagnostics
-(:class:`Health`), a clean main()."""
+(:class:`Health`), the managed nodes' common lifecycle (:class:`ManagedNode`), a clean
+main()."""
 from __future__ import annotations
 
 import ctypes
@@ -22,9 +23,14 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.guard_condition import GuardCondition
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.service import Service
+from rclpy.subscription import Subscription
 
 from density_planner_ros.core.model.config import ConfigError
 from density_planner_ros.core.model.settings import (SettingField, settings_fields,
@@ -368,6 +374,76 @@ class MemoryRelease:
         if self._trim is not None and now - self._last >= self.period:
             self._last = now
             self._trim(0)
+
+
+class ManagedNode(LifecycleNode):
+    """A managed (lifecycle) node as Nav2's servers are (risk_estimator, path_monitor): it
+    starts unconfigured; the subclass's ``on_configure`` loads what it needs and adds the
+    interfaces it creates to ``self.entities`` (on failure it returns
+    :meth:`configure_failed`: one logged line, the node stays unconfigured and alive, and
+    configure may be tried again); ``on_activate`` sets ``active``. Deactivate stops the
+    serving (``active`` false: the subclass refuses with :meth:`not_active_reason`);
+    cleanup, shutdown, an error and SIGINT (``close``) destroy ``entities`` and call
+    :meth:`released`, which drops the subclass's model and inputs."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.lifecycle_state = "unconfigured"
+        self.active = False
+        self.entities: list[Any] = []       # what on_configure / on_activate create
+
+    def configure_failed(self, exc: BaseException) -> TransitionCallbackReturn:
+        """Log why configure failed (one line), release what it made, stay unconfigured."""
+        self._release()
+        self.get_logger().error("configure failed, staying unconfigured: " + " ".join(
+            f"{type(exc).__name__}: {exc}".split()))
+        return TransitionCallbackReturn.FAILURE
+
+    def not_active_reason(self, what: str = "the plan") -> str:
+        """The one-line reason of a refusal while the node is not active."""
+        return (f"{self.get_fully_qualified_name()} is not active (lifecycle state "
+                f"{self.lifecycle_state}): {what} was not checked")
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self.lifecycle_state = "inactive"
+        self.get_logger().info("inactive: requests are refused, no reports")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().info("cleaned up: unconfigured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.lifecycle_state = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def close(self) -> None:
+        """run_node's end (SIGINT): release as on_shutdown does."""
+        self._release()
+
+    def released(self) -> None:
+        """Drop the subclass's model and inputs (after its interfaces are destroyed)."""
+
+    def _release(self) -> None:
+        """Destroy every interface of ``entities``, then :meth:`released`."""
+        self.active = False
+        self.lifecycle_state = "unconfigured"
+        destroy = {Publisher: self.destroy_publisher, Subscription: self.destroy_subscription,
+                   Service: self.destroy_service, GuardCondition: self.destroy_guard_condition}
+        for entity in self.entities:
+            try:
+                destroy[next(k for k in destroy if isinstance(entity, k))](entity)
+            except Exception:  # the context is already gone (SIGINT)
+                pass
+        self.entities = []
+        self.released()
 
 
 def event_json(kind: str, **fields: Any) -> str:

@@ -42,6 +42,7 @@ from density_planner_ros.core.executive.simulator import noisy_estimate  # noqa:
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.core.world.demo_worlds import World, build_world
+from density_planner_ros.core.world.occupancy import OccupancyMap
 
 if TYPE_CHECKING:  # imported where used: core.risk pulls in torch, nlp_planner casadi
     from density_planner_ros.core.planning.nlp_planner import PlanResult
@@ -54,7 +55,7 @@ from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario  
 from density_planner_msgs.msg import ReplanStatus, SimEvent  # noqa: E402
 from density_planner_msgs.msg import SegmentRisk as SegmentRiskMsg  # noqa: E402
 from geometry_msgs.msg import Point, Quaternion, TransformStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import OccupancyGrid, Odometry  # noqa: E402
 
 
 # ----------------------------------------------------------------- time
@@ -123,6 +124,21 @@ def world_from_msg(msg: Scenario, config: SystemConfig) -> World:
         raise ConfigError(f"scenario is for system {msg.system!r}, this node runs {config.system!r}")
     return build_world(config, list(msg.start), list(msg.goal), msg.goal_tolerance,
                        list(obstacles_from_msg(msg.obstacles, config.position_dim)))
+
+
+# ----------------------------------------------------------------- occupancy grids
+def occupancy_to_msg(grid: OccupancyMap, stamp: Time | None = None) -> OccupancyGrid:
+    """A grid as map_server publishes a map: occupied cells 100, the others 0."""
+    m = OccupancyGrid()
+    m.header.frame_id = grid.frame_id
+    if stamp is not None:
+        m.header.stamp = stamp
+    m.info.resolution = float(grid.resolution)
+    m.info.width, m.info.height = grid.width, grid.height
+    m.info.origin.position.x, m.info.origin.position.y = map(float, grid.origin[:2])
+    m.info.origin.orientation = yaw_to_quaternion(float(grid.origin[2]))
+    m.data = np.where(grid.occupied, 100, 0).astype(np.int8).ravel().tolist()
+    return m
 
 
 # ----------------------------------------------------------------- trajectories

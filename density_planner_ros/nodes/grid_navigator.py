@@ -33,7 +33,7 @@ from density_planner_ros.nodes import views
 from density_planner_ros.core.model.settings import RobotSettings, nested, setting
 from density_planner_ros.nodes.common import declare_settings, publisher, run_node, subscription
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import OccupancyGrid, Path
+from nav_msgs.msg import Path
 
 
 #: s (wall) a hold waits for the monitor's replies before its next announcement restarts it
@@ -77,23 +77,11 @@ class GridNavigatorNode(Node):
         self.served_hold = 0               # the last hold a path was executed for
         self.busy_since = 0.0
         self.estimate_id = 0
-        self.pub_map.publish(self._grid_msg())
+        self.pub_map.publish(cv.occupancy_to_msg(self.world.occupancy,
+                                                   self.get_clock().now().to_msg()))
         self.get_logger().info(f"office navigator: goal {self.world.goal.tolist()}, "
                                f"clearance {self.settings.clearance} m, weights "
                                f"{list(self.settings.clearance_weights)}")
-
-    def _grid_msg(self) -> OccupancyGrid:
-        g = self.world.occupancy
-        m = OccupancyGrid()
-        m.header.frame_id = g.frame_id
-        m.header.stamp = self.get_clock().now().to_msg()
-        m.info.resolution = float(g.resolution)
-        m.info.width, m.info.height = g.width, g.height
-        m.info.origin.position.x, m.info.origin.position.y = map(float, g.origin[:2])
-        m.info.origin.orientation.z = float(np.sin(g.origin[2] / 2))
-        m.info.origin.orientation.w = float(np.cos(g.origin[2] / 2))
-        m.data = np.where(g.occupied, 100, 0).astype(np.int8).ravel().tolist()
-        return m
 
     def _on_event(self, msg: SimEvent) -> None:
         try:

@@ -21,8 +21,22 @@ this node maps topics and parameters onto it.
 * ``/diagnostics``: checks, refusals by reason, the grid in force.
 
 A check that cannot be made is reported ``valid: false, safe: false`` with one line
-(core/executive/path_monitor.py lists the cases); the node keeps running. Not a managed node: it
-runs beside Nav2's lifecycle-managed servers and serves as soon as its model is loaded.
+(core/executive/path_monitor.py lists the cases); the node keeps running.
+
+A managed (lifecycle) node, as Nav2's servers and the risk_estimator are; a
+lifecycle_manager (``node_names: [path_monitor]``; launch/path_monitor.launch.py starts
+both) drives it:
+
+* **configure** loads the robot, the flow model and, with ``map``, the map file (then
+  published on ``map``, latched, as map_server would, and ``costmap_topic`` is not read),
+  and subscribes the inputs. A bad robot, checkpoint, setting or map fails the transition
+  with one logged line: the node stays unconfigured and keeps running.
+* **activate** starts serving: ``check_path`` is advertised (its appearance means the node
+  is ready), every path gets a report (the latest one that arrived while inactive is
+  checked at once).
+* **deactivate**: no reports; ``check_path`` answers ``valid: false, safe: false`` "not
+  active" -- never a false safe.
+* **cleanup** / **shutdown** release the model, the grid, the inputs and the interfaces.
 """
 from __future__ import annotations
 
@@ -31,7 +45,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from density_planner_msgs.msg import ReferenceTrajectory
 from density_planner_msgs.srv import CheckPath
@@ -46,8 +60,8 @@ from density_planner_ros.core.risk.risk_model import RiskModelSettings, make_ris
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (Health, declare_settings, follow_settings,
-                                              publisher, qos_of, run_node)
+from density_planner_ros.nodes.common import (Health, ManagedNode, declare_settings,
+                                              follow_settings, publisher, qos_of, run_node)
 from density_planner_ros.nodes.views import MarkerSettings
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
@@ -64,11 +78,14 @@ class PathMonitorParameters:
     robot: RobotSettings = nested(RobotSettings, "the robot")
     model: RiskModelSettings = nested(RiskModelSettings, "flow model and estimator")
     monitor: PathMonitorSettings = nested(PathMonitorSettings, "what a check accepts")
+    map: str = setting("", "map_server map (YAML file or shipped name, config/maps/) to check "
+                       "against, loaded at configure and published on map; empty: the grid "
+                       "on costmap_topic", read_only=True)
     path_topic: str = setting(ifc.NAV2_PLAN.name, "nav_msgs/Path topic to check (Nav2's "
                               "planner_server: plan)", read_only=True)
     costmap_topic: str = setting(ifc.NAV2_COSTMAP.name, "nav_msgs/OccupancyGrid topic (a "
-                                 "Nav2 costmap or a map_server map; transient local)",
-                                 read_only=True)
+                                 "Nav2 costmap or a map_server map; transient local); not "
+                                 "read when map is given", read_only=True)
     pose_topic: str = setting(ifc.NAV2_POSE.name, "Localisation estimate topic; empty: the "
                               "config's default uncertainty around each path's first pose",
                               read_only=True)
@@ -85,48 +102,103 @@ class PathMonitorParameters:
 PARAMETERS = PathMonitorParameters
 
 
-class PathMonitorNode(Node):
+class PathMonitorNode(ManagedNode):
     def __init__(self) -> None:
         super().__init__("path_monitor")
-        self.params = p = declare_settings(self, PathMonitorParameters())
-        self.config = load_system_config(p.robot.name)
-        self.system_name = self.config.system
-        self.flow, self.estimator = make_risk_model(p.model, self.config)
-        self.monitor = PathMonitor(self.config, p.monitor, self.estimator, self.flow,
-                                   p.model.threshold)
+        self.params = declare_settings(self, PathMonitorParameters())
+        self.system_name = self.params.robot.name
         follow_settings(self, lambda: self.params, self._set_params)
-        self.frames: dict[str, tuple[str, np.ndarray]] = {}
-        self.pose: tuple[np.ndarray, InitialUncertainty, str] | None = None
-        self.pose_problem = ""
+        self.config = self.flow = None
+        self.monitor: PathMonitor | None = None
+        self.service = None
         self.checks = 0
-        self.health = Health(self, "path check", p.diagnostics_period,
+        self._reset_inputs()
+        self.health = Health(self, "path check", self.params.diagnostics_period,
                              values=self._diagnostic_values)
+        self.get_logger().info("unconfigured: waiting for configure (lifecycle_manager)")
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the robot, the model and the map file if given, subscribe the inputs; on any
+        failure log one line and stay unconfigured."""
+        p = self.params
+        try:
+            self.config = load_system_config(p.robot.name)
+            self.system_name = self.config.system
+            self.flow, estimator = make_risk_model(p.model, self.config)
+            self.monitor = PathMonitor(self.config, p.monitor, estimator, self.flow,
+                                       p.model.threshold)
+            if p.map:
+                self.monitor.load_map(p.map)
+        except Exception as exc:  # a bad robot, checkpoint, setting or map: unconfigured
+            return self.configure_failed(exc)
         self.pub_report = publisher(self, ifc.PATH_RISK)
         self.pub_reference = publisher(self, ifc.PATH_REFERENCE)
         self.pub_markers = publisher(self, ifc.PATH_RISK_MARKERS)
-        self.create_subscription(OccupancyGrid, p.costmap_topic, self._on_grid,
-                                 qos_of(ifc.NAV2_COSTMAP))
-        self.create_subscription(TFMessage, ifc.TF.name, self._on_tf, qos_of(ifc.TF))
-        self.create_subscription(TFMessage, ifc.TF_STATIC.name, self._on_tf,
-                                 qos_of(ifc.TF_STATIC))
+        self.entities += [self.pub_report, self.pub_reference, self.pub_markers,
+                          self.create_subscription(TFMessage, ifc.TF.name, self._on_tf,
+                                                   qos_of(ifc.TF)),
+                          self.create_subscription(TFMessage, ifc.TF_STATIC.name, self._on_tf,
+                                                   qos_of(ifc.TF_STATIC)),
+                          self.create_subscription(Path, p.path_topic, self._on_path,
+                                                   qos_of(ifc.NAV2_PLAN))]
+        if p.map:
+            pub_map = publisher(self, ifc.MAP)
+            pub_map.publish(cv.occupancy_to_msg(self.monitor.grid,
+                                                self.get_clock().now().to_msg()))
+            self.entities.append(pub_map)
+            source = f"the map {p.map}"
+        else:
+            self.entities.append(self.create_subscription(
+                OccupancyGrid, p.costmap_topic, self._on_grid, qos_of(ifc.NAV2_COSTMAP)))
+            source = p.costmap_topic
         if p.pose_topic:
-            self.create_subscription(POSE_TYPES[p.pose_type], p.pose_topic,
-                                     self._on_pose, qos_of(ifc.NAV2_POSE))
-        self.create_subscription(Path, p.path_topic, self._on_path, qos_of(ifc.NAV2_PLAN))
-        self.create_service(CheckPath, ifc.CHECK_PATH.name, self._on_service,
-                            qos_profile=qos_of(ifc.CHECK_PATH))
-        self.get_logger().info(f"checking {p.path_topic} against {p.costmap_topic} "
+            self.entities.append(self.create_subscription(
+                POSE_TYPES[p.pose_type], p.pose_topic, self._on_pose, qos_of(ifc.NAV2_POSE)))
+        self.get_logger().info(f"inactive: checking {p.path_topic} against {source} "
                                f"({p.model.estimator_name}, {p.model.samples} samples)")
+        self.lifecycle_state = "inactive"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Serve: advertise check_path (once: it stays while inactive, to refuse) and
+        check the latest path that arrived while inactive."""
+        self.active = True
+        self.lifecycle_state = "active"
+        if self.service is None:
+            self.service = self.create_service(CheckPath, ifc.CHECK_PATH.name,
+                                               self._on_service,
+                                               qos_profile=qos_of(ifc.CHECK_PATH))
+            self.entities.append(self.service)
+        self.get_logger().info(f"active: {self.resolve_service_name(ifc.CHECK_PATH.name)}")
+        if self.path is not None:
+            self._on_path(self.path)
+        return TransitionCallbackReturn.SUCCESS
+
+    def released(self) -> None:
+        """Drop the model, the grid and the inputs (ManagedNode: the interfaces are gone)."""
+        self.service = None
+        self.config = self.flow = self.monitor = None
+        self._reset_inputs()
+
+    def _reset_inputs(self) -> None:
+        self.frames: dict[str, tuple[str, np.ndarray]] = {}
+        self.pose: tuple[np.ndarray, InitialUncertainty, str] | None = None
+        self.pose_problem = ""
+        self.path: Path | None = None       # the latest path on path_topic
 
     def _set_params(self, new: PathMonitorParameters) -> None:
         """A run-time parameter change: the monitor's rules and the threshold apply from
         the next check on (occupied_threshold and unknown from the next grid on)."""
         self.params = new
-        self.monitor.settings, self.monitor.threshold = new.monitor, float(new.model.threshold)
+        if self.monitor is not None:
+            self.monitor.settings = new.monitor
+            self.monitor.threshold = float(new.model.threshold)
 
-    def _invalid(self, reason: str) -> PathCheck:
+    def _invalid(self, reason: str, kind: str = "input") -> PathCheck:
         m = self.params.model
-        return PathCheck(cv.invalid_result(reason, m.threshold, m.estimator_name, m.samples))
+        return PathCheck(cv.invalid_result(reason, m.threshold, m.estimator_name, m.samples,
+                                           kind))
 
     # ------------------------------------------------------------------ inputs
     def _on_grid(self, msg: OccupancyGrid) -> None:
@@ -216,11 +288,17 @@ class PathMonitorNode(Node):
                                    f"{r.total_risk_upper:.3g}) {'SAFE' if r.safe else 'UNSAFE'}"
                                    f" ({len(r.segments)} segments, {r.compute_time_s:.3f} s)")
         else:
-            self.health.refused("input", r.reason)
+            self.health.refused("inactive" if r.invalid_kind == "unavailable" else "input",
+                                r.reason)
             self.get_logger().warning(f"[{via}] path {plan_id}: invalid: {r.reason}")
         return report, ref
 
     def _on_path(self, msg: Path) -> None:
+        """A path on path_topic: checked and reported while active, kept for activation
+        while inactive."""
+        self.path = msg
+        if not self.active:
+            return
         plan_id, check = self._check(msg)
         report, ref = self._outputs(plan_id, check, "topic")
         if check.reference is not None:     # before the report: a reader of both has both
@@ -230,6 +308,13 @@ class PathMonitorNode(Node):
 
     def _on_service(self, request: CheckPath.Request, response: CheckPath.Response
                     ) -> CheckPath.Response:
+        """A check_path request (refused while the node is not active)."""
+        if not self.active:
+            self.checks += 1
+            check = self._invalid(self.not_active_reason("the path"), "unavailable")
+            response.report, response.reference = self._outputs(self.checks, check,
+                                                                "service")
+            return response
         plan_id, check = self._check(request.path)
         response.report, response.reference = self._outputs(plan_id, check, "service")
         return response
@@ -253,10 +338,11 @@ class PathMonitorNode(Node):
             markers, self.monitor.grid.frame_id, self.get_clock().now().nanoseconds))
 
     def _diagnostic_values(self) -> dict:
-        g = self.monitor.grid
-        return {"checks": self.checks,
+        g = self.monitor.grid if self.monitor is not None else None
+        problem = self.monitor.grid_problem if self.monitor is not None else "not configured"
+        return {"lifecycle_state": self.lifecycle_state, "checks": self.checks,
                 "grid": (f"{g.occupied.shape[1]}x{g.occupied.shape[0]} at {g.resolution:g} m "
-                         f"in {g.frame_id}") if g is not None else self.monitor.grid_problem,
+                         f"in {g.frame_id}") if g is not None else problem,
                 "pose": "none" if self.pose is None else "ok",
                 "threshold": self.params.model.threshold,
                 "start_tolerance": self.params.monitor.start_tolerance,

@@ -53,11 +53,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from rclpy.guard_condition import GuardCondition
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.publisher import Publisher
-from rclpy.service import Service
-from rclpy.subscription import Subscription
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from density_planner_msgs.msg import ReferenceTrajectory, RiskReport, Scenario
@@ -74,9 +70,9 @@ from density_planner_ros.core.risk.risk_model import RiskModelSettings, make_ris
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (Health, MemoryRelease, declare_settings,
-                                              follow_settings, publisher, run_node,
-                                              subscription, when_clock_starts)
+from density_planner_ros.nodes.common import (Health, ManagedNode, MemoryRelease,
+                                              declare_settings, follow_settings, publisher,
+                                              run_node, subscription, when_clock_starts)
 from density_planner_ros.nodes.views import MarkerSettings
 from nav_msgs.msg import Odometry
 
@@ -108,20 +104,17 @@ class RiskEstimatorParameters:
 PARAMETERS = RiskEstimatorParameters
 
 
-class RiskEstimatorNode(LifecycleNode):
+class RiskEstimatorNode(ManagedNode):
     def __init__(self) -> None:
         super().__init__("risk_estimator")
         self.params = declare_settings(self, RiskEstimatorParameters())
         self.robot = self.system_name = self.params.robot.name
         follow_settings(self, lambda: self.params, self._set_params)
 
-        self.lifecycle_state = "unconfigured"
-        self.active = False
         self._judging_at_clock_start = False
         self.config = self.flow = None
         self.checker: RiskChecker | None = None
         self.service = None
-        self._entities: list = []       # what on_configure / on_activate create
         self._backlog: deque = deque()
         self._reset_inputs()
         self.stats = _Stats()
@@ -145,21 +138,18 @@ class RiskEstimatorNode(LifecycleNode):
                                        on_refused=self.health.refused)
             self.checker.warm_up()
         except Exception as exc:  # a bad checkpoint, flow or setting: stay unconfigured
-            self._release()
-            self.get_logger().error("configure failed, staying unconfigured: " + " ".join(
-                f"{type(exc).__name__}: {exc}".split()))
-            return TransitionCallbackReturn.FAILURE
+            return self.configure_failed(exc)
         m = self.params.model
         self.get_logger().info(f"{m.estimator_name} estimator on the {m.flow} flow "
                                f"({m.samples} samples) warm in "
                                f"{time.perf_counter() - t0:.2f} s")
         self.pub_report = publisher(self, ifc.RISK_REPORT)
         self.pub_markers = publisher(self, ifc.RISK_MARKERS)
-        self._entities += [self.pub_report, self.pub_markers,
-                           subscription(self, ifc.SCENARIO, self._on_scenario),
-                           subscription(self, ifc.STATE_ESTIMATE, self._on_estimate),
-                           subscription(self, ifc.REFERENCE_TRAJECTORY,
-                                        self._on_reference_message)]
+        self.entities += [self.pub_report, self.pub_markers,
+                          subscription(self, ifc.SCENARIO, self._on_scenario),
+                          subscription(self, ifc.STATE_ESTIMATE, self._on_estimate),
+                          subscription(self, ifc.REFERENCE_TRAJECTORY,
+                                       self._on_reference_message)]
         self.lifecycle_state = "inactive"
         return TransitionCallbackReturn.SUCCESS
 
@@ -190,48 +180,14 @@ class RiskEstimatorNode(LifecycleNode):
                          durability=DurabilityPolicy.VOLATILE)
         self.service = self.create_service(EstimateRisk, ifc.ESTIMATE_RISK.name,
                                            self._on_service, qos_profile=qos)
-        self._entities += [self._backlog_gc, self.service]
+        self.entities += [self._backlog_gc, self.service]
         self._advertised()
 
     def _advertised(self) -> None:
         self.get_logger().info(f"active: {self.resolve_service_name(ifc.ESTIMATE_RISK.name)}")
 
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.active = False
-        self.lifecycle_state = "inactive"
-        self.get_logger().info("inactive: requests are refused, no reports")
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        self.get_logger().info("cleaned up: unconfigured")
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        self.lifecycle_state = "finalized"
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return TransitionCallbackReturn.SUCCESS
-
-    def close(self) -> None:
-        """run_node's end (SIGINT): release as on_shutdown does."""
-        self._release()
-
-    def _release(self) -> None:
-        """Drop the model, the inputs and every interface on_configure / on_activate made."""
-        self.active = False
-        self.lifecycle_state = "unconfigured"
-        destroy = {Publisher: self.destroy_publisher, Subscription: self.destroy_subscription,
-                   Service: self.destroy_service, GuardCondition: self.destroy_guard_condition}
-        for entity in self._entities:
-            try:
-                destroy[next(k for k in destroy if isinstance(entity, k))](entity)
-            except Exception:  # the context is already gone (SIGINT)
-                pass
-        self._entities = []
+    def released(self) -> None:
+        """Drop the model and the inputs (ManagedNode: the interfaces are gone)."""
         self.service = None
         self._backlog.clear()
         self.config = self.flow = self.checker = None
@@ -428,9 +384,8 @@ class RiskEstimatorNode(LifecycleNode):
         default uncertainty (``initial_state`` must be fresh, in ``frame_id``, at the
         plan's start within the tolerances). Refused while the node is not active."""
         if not self.active:
-            why = (f"{self.get_fully_qualified_name()} is not active (lifecycle state "
-                   f"{self.lifecycle_state}): the plan was not checked")
-            response.report = self._report(self.checker.refuse("inactive", why),
+            response.report = self._report(self.checker.refuse("inactive",
+                                                               self.not_active_reason()),
                                            request.trajectory.plan_id)
             self._log(response.report, "service")
             return response

@@ -2,6 +2,8 @@
 ``global_costmap/costmap`` (transient local), ``/tf_static`` map -> odom, an AMCL-style
 ``amcl_pose`` with covariance, nav_msgs/Path on ``plan`` and the ``check_path`` service.
 
+The node is managed: the rig brings it up through its lifecycle (configure, activate) as a
+lifecycle_manager would (test_path_monitor_lifecycle.py checks the transitions themselves).
 The grid: 6 m x 4 m at 0.05 m, a wall across x = 1.0 .. 1.1 with a 0.8 m doorway; the
 robot (footprint 0.15 m) drives through it. Checked: a path through the doorway's centre is
 safe, one 0.15 m off it is not (and its risk is the true-system Monte Carlo's within the
@@ -24,6 +26,7 @@ from density_planner_msgs.srv import CheckPath  # noqa: E402
 from density_planner_ros.graph.processes import ProcessGroup, node_command  # noqa: E402
 from density_planner_ros.graph import interfaces as ifc  # noqa: E402
 from density_planner_ros.nodes.common import qos_of  # noqa: E402
+from density_planner_ros.nodes.lifecycle_manager import LifecycleClient  # noqa: E402
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped  # noqa: E402
 from nav_msgs.msg import OccupancyGrid, Path  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
@@ -100,8 +103,12 @@ def _build_rig(processes, probe):
                                        qos_of(ifc.NAV2_POSE)),
             "path": n.create_publisher(Path, ifc.NAV2_PLAN.name, qos_of(ifc.NAV2_PLAN))}
     client = n.create_client(CheckPath, ifc.CHECK_PATH.name)
-    processes.start("path_monitor", node_command("path_monitor", {"footprint_radius": 0.15}))
-    assert probe.spin_until(client.service_is_ready, 90, processes), "no check_path service"
+    proc = processes.start("path_monitor", node_command("path_monitor",
+                                                        {"footprint_radius": 0.15}))
+    lc = LifecycleClient(n, wait=lambda f, t: probe.spin_until(f.done, t, processes))
+    assert lc.change("path_monitor", "configure", 90) == (True, "inactive"), proc.tail()
+    assert lc.change("path_monitor", "activate", 30) == (True, "active"), proc.tail()
+    assert probe.spin_until(client.service_is_ready, 30, processes), "no check_path service"
     pubs["grid"].publish(grid_msg(grid_values()))
     t = TransformStamped()
     t.header.frame_id, t.child_frame_id = "map", "odom"

@@ -38,7 +38,8 @@ import numpy as np
 from density_planner_ros.core.executive.certificate import one_line, start_problem
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
 from density_planner_ros.core.world.geometry import Obstacle
-from density_planner_ros.core.world.occupancy import OccupancyMap, occupancy_from_message_fields
+from density_planner_ros.core.world.occupancy import (OccupancyMap, load_map_yaml, map_path,
+                                                     occupancy_from_message_fields)
 from density_planner_ros.core.executive.odometry import relative_pose, states_in_frame
 from density_planner_ros.core.world.path_reference import (PathReference, SpeedProfile,
                                                      reference_from_path)
@@ -144,6 +145,16 @@ class PathMonitor:
             return self.drop_grid(str(exc))
         self.use_grid(omap)
         return ""
+
+    def load_map(self, name_or_path: str) -> OccupancyMap:
+        """Check against a map_server map (YAML + PGM, or a shipped map's name) from now on,
+        its cells judged by the settings' ``occupied_threshold`` and ``unknown`` as a grid
+        message's are; :class:`ConfigError` when it cannot be read."""
+        omap = load_map_yaml(map_path(name_or_path),
+                             occupied_threshold=self.settings.occupied_threshold,
+                             unknown=self.settings.unknown)
+        self.use_grid(omap)
+        return omap
 
     def use_grid(self, omap: OccupancyMap) -> None:
         """Check against ``omap`` from now on (a grid already built, e.g. from a map file)."""

@@ -33,6 +33,7 @@ import yaml
 
 from density_planner_ros.core.model.config import (ConfigError, read_bounded, read_yaml_file,
                                              short_repr, validated_probability)
+from density_planner_ros.resources import share_path
 
 #: Largest side of a grid [cells] (4096 x 4096: query tables of about 150 MB).
 MAX_CELLS_PER_SIDE = 4096
@@ -358,6 +359,21 @@ def occupancy_from_message_fields(width: Any, height: Any, resolution: Any, orig
 
 
 # ---------------------------------------------------------------------- map_server files
+def map_path(name_or_path: str | Path) -> Path:
+    """A map_server YAML file: an existing path, or the name of a shipped map (``office``:
+    config/maps/office.yaml)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    if path.suffix == "" and path.parent == Path(".") and path.name:
+        try:
+            return share_path("config", "maps", f"{path.name}.yaml")
+        except FileNotFoundError:
+            pass
+    raise ConfigError(f"map file {name_or_path} does not exist (a map_server YAML file or a "
+                      f"shipped map name: config/maps/)")
+
+
 def load_map_yaml(path: str | Path, *, frame_id: str = "map", **thresholds: Any) -> OccupancyMap:
     """A map_server map (YAML + PGM image) as an :class:`OccupancyMap`.
 
