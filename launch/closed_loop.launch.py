@@ -64,16 +64,14 @@ ARGUMENTS = (
     ("record", "false", "false | true | FILE.mcap: record the robot's topics with "
                         "mcap_recorder (true: recording_<date>_<time>.mcap)"),
 )
-#: log levels rcl accepts (--log-level)
-LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
 
 
 def _nodes(context, *args, **kwargs):
     # Imported here, at launch time, from the installed package: the overrides are the
     # demo's own, computed from the same world file.
-    from density_planner_ros.graph.processes import (LIFECYCLE_MANAGER, MANAGED, NODES, namespace_remappings)
+    from density_planner_ros.graph.processes import (LIFECYCLE_MANAGER, MANAGED, NODES,
+                                                     launch_node_arguments)
     from density_planner_ros.demo.closed_loop import demo_overrides
-    from density_planner_ros.core.model.config import ConfigError
     from density_planner_ros.core.model.config import load_system_config
     from density_planner_ros.core.world.demo_worlds import default_world_path, load_world, world_path
 
@@ -92,20 +90,12 @@ def _nodes(context, *args, **kwargs):
     overrides[LIFECYCLE_MANAGER] = {"node_names": list(MANAGED)}
     params_dir = arg("params_dir") or os.path.join(
         get_package_share_directory(PACKAGE), "config", "nodes")
-    sim_time = arg("use_sim_time").lower()
-    if sim_time not in ("true", "false"):
-        raise ConfigError(f"use_sim_time must be true or false, got {sim_time!r}")
-    level = arg("log_level").lower()
-    if level not in LOG_LEVELS:
-        raise ConfigError(f"log_level must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
-    namespace = arg("namespace").strip("/")
-    common = dict(namespace=namespace, output=arg("output"), emulate_tty=True,
-                  remappings=namespace_remappings(namespace),
-                  ros_arguments=["--log-level", level])
+    common, sim_time = launch_node_arguments(arg("namespace"), arg("output"),
+                                             arg("use_sim_time"), arg("log_level"))
     nodes = [
         Node(package=PACKAGE, executable=name, name=name,
              parameters=[os.path.join(params_dir, f"{name}.yaml"),
-                         {**overrides[name], "use_sim_time": sim_time == "true"}], **common)
+                         {**overrides[name], "use_sim_time": sim_time}], **common)
         for name in NODES + (LIFECYCLE_MANAGER,)
     ]
     record = arg("record")
@@ -113,7 +103,7 @@ def _nodes(context, *args, **kwargs):
         out = [] if record.lower() == "true" else ["-o", record]
         nodes.append(Node(package=PACKAGE, executable="mcap_recorder", name="mcap_recorder",
                           arguments=out,
-                          parameters=[{"use_sim_time": sim_time == "true"}], **common))
+                          parameters=[{"use_sim_time": sim_time}], **common))
     return nodes
 
 

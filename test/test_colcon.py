@@ -80,8 +80,16 @@ def test_install_tree_is_laid_out_for_ros2_run_and_launch(workspace):
     assert info["density_planner_msgs"].startswith(str(inst / MSGS))
     assert info["msg_libraries"] and all(p.startswith(str(inst / MSGS)) for p in
                                          info["msg_libraries"])
-    # the launch file names the demo's nodes with installed executables and parameter files
-    for system, launch in info["launch"].items():
+    assert (share / "launch" / "path_monitor.launch.py").is_file()
+    # the launch files name their nodes with installed executables and parameter files
+    for system, launches in info["launch"].items():
+        monitor = launches["path_monitor.launch.py"]
+        assert sorted(n["executable"] for n in monitor["nodes"]) == [
+            "lifecycle_manager", "path_monitor"]
+        for n in monitor["nodes"]:
+            assert [p for p in n["parameters"] if isinstance(p, str)] == [
+                str(share / "config" / "nodes" / f"{n['executable']}.yaml")]
+        launch = launches["closed_loop.launch.py"]
         assert sorted(n["executable"] for n in launch["nodes"]) == sorted(check.ros_nodes())
         for n in launch["nodes"]:
             files = [p for p in n["parameters"] if isinstance(p, str)]

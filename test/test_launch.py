@@ -72,3 +72,49 @@ def test_every_node_gets_namespace_sim_time_log_level_and_record(tmp_path):
 def test_a_bad_value_is_refused_with_one_line(name, value):
     with pytest.raises(Exception, match=f"{name} must be"):
         _launch(**{name: value})
+
+
+MONITOR_LAUNCH = ROOT / "launch" / "path_monitor.launch.py"
+
+
+def _monitor(**arguments: str) -> dict:
+    return check.evaluate_launch_file(MONITOR_LAUNCH, dict(os.environ), sys.executable,
+                                      params_dir=PARAMS, **arguments)
+
+
+def _given(node: dict) -> dict:
+    return {k: v for p in node["parameters"] if isinstance(p, dict) for k, v in p.items()}
+
+
+def test_path_monitor_launch_starts_the_monitor_and_its_lifecycle_manager():
+    declared = {a["name"]: a for a in _monitor()["arguments"]}
+    for name in ("map", "path_topic", "robot", "footprint", "namespace", "use_sim_time"):
+        assert len(declared[name]["description"]) > 20, declared[name]
+    nodes = {n["executable"]: n for n in _monitor()["nodes"]}
+    assert sorted(nodes) == ["lifecycle_manager", "path_monitor"]
+    assert _given(nodes["lifecycle_manager"])["node_names"] == ["path_monitor"]
+    for n in nodes.values():
+        assert [p for p in n["parameters"] if isinstance(p, str)] == [
+            f"{PARAMS}/{n['executable']}.yaml"]
+        assert n["namespace"] == "" and _given(n)["use_sim_time"] is False
+    # empty arguments keep the YAML's values: no override but use_sim_time
+    assert _given(nodes["path_monitor"]) == {"use_sim_time": False}
+
+
+def test_path_monitor_launch_arguments_become_the_monitor_parameters(tmp_path):
+    nodes = {n["executable"]: n for n in _monitor(
+        map="office", path_topic="planner/path", robot="rpp_diffdrive", footprint="0.2",
+        pose_topic="none", namespace="/robot1", use_sim_time="true")["nodes"]}
+    assert _given(nodes["path_monitor"]) == {
+        "map": "office", "path_topic": "planner/path", "robot": "rpp_diffdrive",
+        "footprint_radius": 0.2, "pose_topic": "", "use_sim_time": True}
+    for n in nodes.values():
+        assert n["namespace"] == "robot1"
+        assert ("/tf", "tf") in map(tuple, n["remappings"])
+
+
+@pytest.mark.parametrize("name,value", [("footprint", "wide"), ("use_sim_time", "maybe"),
+                                        ("log_level", "loud")])
+def test_a_bad_path_monitor_launch_value_is_refused_with_one_line(name, value):
+    with pytest.raises(Exception, match=f"{name} must be"):
+        _monitor(**{name: value})

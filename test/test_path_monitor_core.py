@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from density_planner_ros.core.density.flow import make_flow
+from density_planner_ros.core.model.config import ConfigError
 from density_planner_ros.core.risk.ground_truth import ground_truth
 from density_planner_ros.core.world.occupancy import occupancy_from_values, write_map_yaml
 from density_planner_ros.core.executive.path_monitor import (GridInput, PathInput, PathMonitor,
@@ -180,3 +181,22 @@ def test_no_grid_yet_is_invalid(car_config, flow):
     m = PathMonitor(car_config, PathMonitorSettings(), make_estimator("importance"), flow, 1e-4)
     r = m.check(PathInput(1, "map", door_path(0.0)), {}).result
     assert not r.valid and not r.safe and "no occupancy grid" in r.reason
+
+
+def test_a_map_file_checks_as_the_same_grid_on_a_message(tmp_path, car_config, flow, monitor):
+    """load_map (the node's ``map`` parameter) and set_grid (a grid message) give the same
+    check; a missing file is a one-line ConfigError naming it."""
+    write_map_yaml(occupancy_from_values(door_values(), RES, ORIGIN), tmp_path / "door.yaml",
+                   "door.pgm")
+    from_file = PathMonitor(car_config, PathMonitorSettings(footprint_radius=0.15),
+                            make_estimator("importance"), flow, 1e-4)
+    grid = from_file.load_map(str(tmp_path / "door.yaml"))
+    assert np.array_equal(grid.occupied, monitor.grid.occupied) and from_file.grid is grid
+    for y in (0.0, 0.25):
+        a = from_file.check(PathInput(1, "map", door_path(y)), {}).result
+        b = monitor.check(PathInput(1, "map", door_path(y)), {}).result
+        assert a.valid and (a.total_risk, a.safe) == (b.total_risk, b.safe), a.reason
+    with pytest.raises(ConfigError, match="nowhere.yaml does not exist"):
+        from_file.load_map(str(tmp_path / "nowhere.yaml"))
+    office = from_file.load_map("office")                  # a shipped map by name
+    assert (office.width, office.height) == (400, 400)

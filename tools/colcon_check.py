@@ -15,9 +15,10 @@
    ``lib/density_planner_ros/`` holds every console script of setup.py; with
    ``install/setup.bash`` sourced, ``get_package_share_directory`` and the package's own
    lookup (``density_planner_ros.resources.share_path``) resolve into the install tree and
-   both Python packages and the interface libraries load from it; the launch file
-   evaluates (against stand-ins of launch/launch_ros, which are not installable here) to
-   the demo's four nodes with executables and parameter files that exist.
+   both Python packages and the interface libraries load from it; the launch files
+   evaluate (against stand-ins of launch/launch_ros, which are not installable here) to
+   their nodes (closed_loop: the demo's four and the lifecycle manager; path_monitor: the
+   monitor and its lifecycle manager) with executables and parameter files that exist.
 4. Starts every ROS node from ``lib/density_planner_ros/`` with its installed parameter
    file (the demo's four and the lifecycle_manager, which configures and activates the
    managed risk_estimator), waits until all are on the graph, gets a RiskReport from
@@ -44,7 +45,8 @@ from typing import Any, Callable
 ROOT = Path(__file__).resolve().parents[1]
 PKG = "density_planner_ros"
 MSGS = "density_planner_msgs"
-LAUNCH_FILES = ("closed_loop.launch.py",)
+#: the launch files; each starts the nodes :func:`launch_nodes` names for it
+LAUNCH_FILES = ("closed_loop.launch.py", "path_monitor.launch.py")
 #: What users type (docs/workspace.md); the check runs exactly these.
 CMAKE_WHEEL_ARGS = ("-DDENSITY_PLANNER_MSGS_WHEEL_BUILD=ON",)
 _SKIP_DIRS = {".git", ".venv", "build", "install", "log", "__pycache__", ".pytest_cache", "data"}
@@ -82,6 +84,14 @@ def ros_nodes() -> tuple[str, ...]:
     """The demo's nodes and the lifecycle manager that brings the managed ones up."""
     from density_planner_ros.graph.processes import LIFECYCLE_MANAGER, NODES
     return tuple(NODES) + (LIFECYCLE_MANAGER,)
+
+
+def launch_nodes(name: str) -> tuple[str, ...]:
+    """The executables launch file ``name`` starts: the closed loop's graph
+    (:func:`ros_nodes`), or the path monitor and its lifecycle manager."""
+    from density_planner_ros.graph.processes import LIFECYCLE_MANAGER
+    return ros_nodes() if name == "closed_loop.launch.py" else ("path_monitor",
+                                                                 LIFECYCLE_MANAGER)
 
 
 def source_files(root: Path = ROOT) -> list[Path]:
@@ -351,18 +361,20 @@ def evaluate_launch_file(file: Path, env: dict[str, str], python: str = sys.exec
 
 def check_launch_file(ws: Path, env: dict[str, str], python: str = sys.executable,
                       **arguments: str) -> dict[str, Any]:
-    """Evaluate the installed launch file against stand-ins and check what it names."""
+    """Evaluate the installed launch files against stand-ins and check what they name;
+    returns each file's evaluation by name."""
     from density_planner_ros.graph.processes import NODES
     share = (ws / "install" / PKG / "share" / PKG).resolve()
     lib = (ws / "install" / PKG / "lib" / PKG).resolve()
     problems = []
-    result = None
+    results = {}
     for name in LAUNCH_FILES:
-        result = evaluate_launch_file(share / "launch" / name, env, python, **arguments)
+        result = results[name] = evaluate_launch_file(share / "launch" / name, env, python,
+                                                      **arguments)
         nodes = result["nodes"]
         names = sorted(n["executable"] for n in nodes)
-        if names != sorted(ros_nodes()):
-            problems.append(f"{name} starts {names}, the demo starts {sorted(ros_nodes())}")
+        if names != sorted(launch_nodes(name)):
+            problems.append(f"{name} starts {names}, expected {sorted(launch_nodes(name))}")
         for n in nodes:
             if n.get("package") != PKG:
                 problems.append(f"{name}: node {n} of package {n.get('package')}")
@@ -382,7 +394,7 @@ def check_launch_file(ws: Path, env: dict[str, str], python: str = sys.executabl
                 if world is not None and not Path(world).resolve().is_relative_to(share):
                     problems.append(f"{name}: world {world} not in {share}")
     _require(not problems, "launch file:\n  " + "\n  ".join(problems))
-    return result
+    return results
 
 
 # ----------------------------------------------------------------- running the executables

@@ -6,7 +6,8 @@
 
 Each section sits between ``<!-- BEGIN readme_tables: NAME -->`` and
 ``<!-- END readme_tables: NAME -->`` in the page ``PAGES`` names for it (docs/nodes.md:
-graph, interfaces, parameters; docs/workspace.md: launch_arguments):
+graph, interfaces, parameters; docs/workspace.md: launch_arguments; docs/nav2_monitor.md:
+monitor_launch_arguments):
 
 * ``graph``: the node graph (a mermaid flowchart) from graph/interfaces.py: an edge per
   topic from each publisher to each subscriber, per service from each client to its server;
@@ -16,8 +17,9 @@ graph, interfaces, parameters; docs/workspace.md: launch_arguments):
   manager), the path monitor and the office demo's grid navigator from the parameters the node really declares: each node class is constructed
   (rclpy, no parameter file, nothing spun) and asked for its parameters and descriptors
   (type, default, range or choices, read-only, description);
-* ``launch_arguments``: the launch file's ``ARGUMENTS`` (read with ast: launch is not
-  installable here).
+* ``launch_arguments``, ``monitor_launch_arguments``: the ``ARGUMENTS`` of
+  launch/closed_loop.launch.py and launch/path_monitor.launch.py (read with ast: launch is
+  not installable here).
 
 test/test_readme_tables.py runs ``--check``. Run it with its own ``ROS_DOMAIN_ID``: the
 nodes are created (the simulator publishes its world once) but not spun.
@@ -35,6 +37,7 @@ from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "launch" / "closed_loop.launch.py"
+MONITOR_LAUNCH = ROOT / "launch" / "path_monitor.launch.py"
 #: parameters rclpy declares on every node itself
 RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
 #: declare()'s stand-ins for "no bound" (nodes/common.py)
@@ -170,9 +173,9 @@ def parameter_tables() -> str:
 
 
 # ----------------------------------------------------------------- launch arguments
-def launch_arguments() -> str:
-    """The launch file's ARGUMENTS, read from its source."""
-    tree = ast.parse(LAUNCH.read_text())
+def launch_arguments(file: Path = LAUNCH) -> str:
+    """A launch file's ARGUMENTS, read from its source."""
+    tree = ast.parse(file.read_text())
     args = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
                 and any(getattr(t, "id", "") == "ARGUMENTS" for t in n.targets))
     rows = ["| argument | default | meaning |", "| --- | --- | --- |"]
@@ -186,6 +189,7 @@ PAGES: dict[str, dict[str, Callable[[], str]]] = {
     "docs/nodes.md": {"graph": graph, "interfaces": interfaces_table,
                       "parameters": parameter_tables},
     "docs/workspace.md": {"launch_arguments": launch_arguments},
+    "docs/nav2_monitor.md": {"monitor_launch_arguments": lambda: launch_arguments(MONITOR_LAUNCH)},
 }
 
 

@@ -66,6 +66,28 @@ def namespace_arguments(namespace: str = "") -> list[str]:
     return out
 
 
+#: log levels rcl accepts (--log-level)
+LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
+
+
+def launch_node_arguments(namespace: str, output: str, use_sim_time: str, log_level: str
+                          ) -> tuple[dict[str, Any], bool]:
+    """What every launch_ros ``Node`` of the launch files (launch/) gets from their common
+    arguments: namespace, output, the TF / clock remappings into the namespace and the log
+    level as keyword arguments, and ``use_sim_time`` as a bool. ValueError with one line
+    for a value that is not true/false or not a log level."""
+    sim_time = use_sim_time.strip().lower()
+    if sim_time not in ("true", "false"):
+        raise ValueError(f"use_sim_time must be true or false, got {sim_time!r}")
+    level = log_level.strip().lower()
+    if level not in LOG_LEVELS:
+        raise ValueError(f"log_level must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
+    ns = namespace.strip().strip("/")
+    return (dict(namespace=ns, output=output, emulate_tty=True,
+                 remappings=namespace_remappings(ns), ros_arguments=["--log-level", level]),
+            sim_time == "true")
+
+
 def manager_command(namespace: str = "", managed: Sequence[str] = MANAGED,
                     use_sim_time: bool = False) -> list[str]:
     """The lifecycle manager's command line: it configures and activates ``managed``
