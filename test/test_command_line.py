@@ -151,20 +151,32 @@ def test_every_flag_has_help_and_every_optional_value_flag_a_default():
     ["risk", "--scenario", "car_default"],
     ["risk", "--scenario", "car_rare", "--samples", "5"],
     ["train", "--system", "car", "--out", "models/car.pt"],
-], ids=["missing file", "world for a scenario", "bad --samples", "shipped --out"])
+    ["risk", "--scenario", "car_rare", "--bogus"],
+    ["risk", "--scenario", "car_rare", "--estimator", "importanse"],
+    ["rsik"],
+    ["demo", "--world", "nowhere"],
+    ["ros2", "topic", "hz", "/odom", "--window", "0"],
+], ids=["missing file", "world for a scenario", "bad --samples", "shipped --out", "bad flag",
+        "bad choice", "bad command", "missing world", "ros2 bad value"])
 def test_input_errors_are_found_before_torch_is_imported(argv):
+    """Argument and path errors answer before torch, rclpy, numpy or the other heavy
+    packages are imported (what makes them answer at once); checked in a fresh interpreter
+    by what sys.modules holds, not by a time."""
     code = ("import json, sys\n"
             "from density_planner_ros.cli import main\n"
-            f"code = main({argv!r})\n"
-            "heavy = sorted(m for m in sys.modules\n"
-            "               if m.split('.')[0] in ('torch', 'rclpy', 'matplotlib', 'scipy'))\n"
+            "try:\n"
+            f"    code = main({argv!r})\n"
+            "except SystemExit as exc:            # argparse's usage errors\n"
+            "    code = exc.code\n"
+            "heavy = sorted(m for m in sys.modules if m.split('.')[0] in\n"
+            "               ('torch', 'rclpy', 'matplotlib', 'scipy', 'numpy', 'casadi'))\n"
             "print(json.dumps({'code': code, 'heavy': heavy}))\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["code"] == 2 and out["heavy"] == [], out
-    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert "error:" in res.stderr.strip().splitlines()[-1], res.stderr
 
 
 # ----------------------------------------------------------------- shipped checkpoints

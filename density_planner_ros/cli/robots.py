@@ -8,7 +8,6 @@ from typing import Any
 
 from density_planner_ros.cli.common import UsageError, add_json, add_quiet, check_out_dir, emit
 from density_planner_ros.core.model.config import ConfigError, load_robot
-from density_planner_ros.core.world.path_reference import SpeedProfile
 
 
 def _robot(arg: str) -> tuple[Any, Any]:
@@ -50,6 +49,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise UsageError("--min-runs must be >= 2 (one run to fit, one held out)")
     # torch (the calibration's network flow, the fitted controller)
     from density_planner_ros.analysis.identification import fitting, recordings, report
+    from density_planner_ros.core.world.path_reference import SpeedProfile  # local: numpy
     base, _ = _robot(args.base)
     try:
         settings = fitting.FitSettings(epochs=args.epochs, hidden=args.hidden,

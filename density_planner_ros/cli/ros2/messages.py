@@ -11,7 +11,6 @@ from typing import Any
 import yaml
 
 from density_planner_ros.cli.ros2.session import ToolError
-import numpy as np
 
 #: Longest array or string printed whole by ``topic echo`` (rosidl_runtime_py's default).
 DEFAULT_TRUNCATE_LENGTH = 128
@@ -54,6 +53,9 @@ def convert(value: Any, field_type: str | None, truncate: int | None, no_arr: bo
         if truncate is not None and len(value) > truncate:
             return value[:truncate] + "..."
         return value
+    # local: numpy (0.1-0.2 s: the CLI answers argument errors before it; rclpy has loaded
+    # it by the time a message is converted)
+    import numpy as np
     if isinstance(value, (list, tuple, array.array, np.ndarray)):
         if no_arr and field_type is not None:
             return _array_info(value, field_type)

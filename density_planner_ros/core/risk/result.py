@@ -19,13 +19,13 @@ truncated initial support leaves out (``excluded_mass``), counted once.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.special import betaincinv, gammaincinv, ndtri
-from scipy.spatial import QhullError
 
 #: Kinds of :class:`EstimateInvalid` (``RiskResult.invalid_kind``).
 #: ``stale``: a node refused the check for when its inputs arrived (a plan or estimate
@@ -168,18 +168,29 @@ def invalid_result(reason: str, threshold: float, estimator: str = "", samples: 
                       invalid_kind=kind)
 
 
+def _qhull_errors() -> tuple[type, ...]:
+    """scipy.spatial's QhullError, once scipy.spatial is loaded: only the estimators that
+    build hulls (stepwise.py, which imports it) raise it, and importing scipy.spatial for
+    every other estimate would cost about 0.1 s of CPU per process."""
+    spatial = sys.modules.get("scipy.spatial")
+    return (spatial.QhullError,) if spatial is not None else ()
+
+
 def guarded_estimate(result: RiskResult, run: Callable[[RiskResult], None]) -> RiskResult:
     """Fill ``result`` with ``run`` and time it; numerical trouble (an invalid estimate, a
     degenerate hull, overflow) makes it invalid with a one-line reason instead of raising."""
     t_start = time.perf_counter()
     try:
         run(result)
-    except (EstimateInvalid, QhullError, FloatingPointError, ValueError) as exc:
+    except Exception as exc:
+        qhull = _qhull_errors()             # loaded by now if ``run`` built a hull
+        if not isinstance(exc, (EstimateInvalid, FloatingPointError, ValueError, *qhull)):
+            raise
         result.valid = False
         result.reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         result.invalid_segment = getattr(exc, "segment", None)
         result.invalid_kind = getattr(exc, "kind", "numerical")
-        if isinstance(exc, QhullError):
+        if isinstance(exc, qhull):
             result.invalid_kind = "degenerate"
     result.compute_time_s = time.perf_counter() - t_start
     return result

@@ -43,7 +43,6 @@ from abc import abstractmethod
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
 from density_planner_ros.core.world.geometry import obstacle_arrays
 from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES
@@ -226,6 +225,8 @@ class BarycentricEstimator(InterpolationEstimator):
     name = "barycentric"
 
     def hull_points(self, e, log_rho, rng):
+        # local: scipy.spatial (about 0.1 s of CPU; the default estimator does not need it)
+        from scipy.spatial import Delaunay
         rho = _relative_density(log_rho)
         tri = Delaunay(e)
         simplices = tri.simplices
@@ -260,6 +261,8 @@ class NearestEstimator(InterpolationEstimator):
     name = "nearest"
 
     def hull_points(self, e, log_rho, rng):
+        # local: scipy.spatial (about 0.1 s of CPU; the default estimator does not need it)
+        from scipy.spatial import ConvexHull, cKDTree
         rho = _relative_density(log_rho)
         # Rejection sampling in a box aligned with the principal axes of the samples: the
         # contracted reachable set is thin and tilted, so an axis-aligned box wastes most draws.
@@ -310,8 +313,9 @@ class ReachEstimator(StepwiseEstimator):
     @staticmethod
     def touches(points: np.ndarray, center: np.ndarray, radius: float) -> bool:
         """Whether conv(points) comes closer than ``radius`` to ``center``."""
-        # local: scipy.optimize (only the NNLS fit needs it)
+        # local: scipy.optimize (only the NNLS fit needs it), scipy.spatial (as above)
         from scipy.optimize import nnls
+        from scipy.spatial import ConvexHull
         if np.min(np.einsum("nk,nk->n", points - center, points - center)) < radius ** 2:
             return True
         hull = ConvexHull(points)
