@@ -13,10 +13,14 @@ from typing import Any, Callable
 DEFAULT_DISCOVERY_TIMEOUT = 5.0
 #: Longest the ``list`` verbs spin for discovery [s] (``--spin-time``).
 DEFAULT_SPIN_TIME = 2.0
-#: How long the graph must stay the same before a ``list`` verb answers [s], and the
-#: shortest spin of one (participants on one machine announce themselves within it).
-SETTLED = 0.5
-MIN_SPIN = 1.0
+#: How long the graph must stay the same, once another node is seen, before a ``list``
+#: verb answers [s]: on one machine a participant's endpoints follow its discovery within
+#: milliseconds, and the participants that were up all answer this one's announcement at
+#: once (a busy machine can spread that out: ``--spin-time`` bounds the wait, and
+#: ``--spin-time`` with a larger value and a quiet graph still answers early).
+SETTLED = 0.25
+#: How often the graph is looked at while waiting for it [s].
+POLL = 0.02
 
 
 class ToolError(Exception):
@@ -30,13 +34,14 @@ class ToolError(Exception):
 
 # ======================================================================= the graph
 class Session:
-    """rclpy in this process: a hidden node (``_density_planner_cli_<pid>``, no parameter
-    services of its own) on ``ROS_DOMAIN_ID``, spun by hand, closed on exit."""
+    """rclpy in this process: a hidden node (``_density_planner_cli_<pid>``, no services
+    of its own) on ``ROS_DOMAIN_ID``, spun by hand, closed on exit."""
 
     def __init__(self, verb: str):
         # local: rclpy (argument errors answer without ROS)
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
         from rclpy.utilities import get_default_context
         self.rclpy = rclpy
         self.context = get_default_context() if not rclpy.ok() else rclpy.Context()
@@ -44,8 +49,12 @@ class Session:
         self.node = None
         self.executor = None
         try:
-            self.node = rclpy.create_node(f"_density_planner_{verb}_{os.getpid()}",
-                                          context=self.context, start_parameter_services=False)
+            # no services of its own: neither parameters nor ~/get_type_description (a
+            # service less to create and to announce; about 0.2 s on a busy machine)
+            self.node = rclpy.create_node(
+                f"_density_planner_{verb}_{os.getpid()}", context=self.context,
+                start_parameter_services=False, parameter_overrides=[
+                    Parameter("start_type_description_service", value=False)])
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
         except BaseException:
@@ -63,7 +72,7 @@ class Session:
         while self.ok():
             if predicate():
                 return True
-            left = 0.05 if deadline is None else min(0.05, deadline - time.monotonic())
+            left = POLL if deadline is None else min(POLL, deadline - time.monotonic())
             if left <= 0:
                 break
             try:
@@ -73,23 +82,24 @@ class Session:
         return predicate()
 
     def settle(self, spin_time: float) -> None:
-        """Spin until the graph this node sees has stopped changing (the same node and
-        topic names for :data:`SETTLED` s, after at least :data:`MIN_SPIN` s and another
-        node seen), at most ``spin_time`` s: what ros2cli's ``--spin-time`` waits for
-        discovery, ended early once discovery is done."""
-        start = time.monotonic()
+        """Spin until the graph this node sees has stopped changing: another node seen and
+        the same node, topic and service names for :data:`SETTLED` s, at most
+        ``spin_time`` s -- what ros2cli's ``--spin-time`` waits for discovery, ended as
+        soon as discovery is done rather than after a fixed spin. An empty graph (no other
+        node) takes the whole ``spin_time``: nothing tells it from one not yet
+        discovered."""
         def snapshot() -> tuple:
             return (tuple(sorted(self.node.get_node_names_and_namespaces())),
-                    tuple(sorted((n, tuple(t)) for n, t in self.node.get_topic_names_and_types())))
+                    tuple(sorted((n, tuple(t)) for n, t in self.node.get_topic_names_and_types())),
+                    tuple(sorted(n for n, _ in self.node.get_service_names_and_types())))
         deadline = time.monotonic() + spin_time
         last, since = snapshot(), time.monotonic()
         while self.ok() and time.monotonic() < deadline:
-            self.spin_until(lambda: False, min(0.05, max(0.0, deadline - time.monotonic())))
+            self.spin_until(lambda: False, min(POLL, max(0.0, deadline - time.monotonic())))
             now = snapshot()
             if now != last:
                 last, since = now, time.monotonic()
-            elif (len(last[0]) > 1 and time.monotonic() - since >= SETTLED
-                  and time.monotonic() - start >= MIN_SPIN):
+            elif len(last[0]) > 1 and time.monotonic() - since >= SETTLED:
                 return
 
     def wait_types(self, name: str, timeout: float, service: bool = False) -> list[str]:
