@@ -401,14 +401,15 @@ class PlanGeometry:
         p = pos[rows]                                                  # (S, n, pdim)
         cols = steps[rows] - 1
         r = self.r_grid[j, cols][:, None]
-        hit = self.grid.collides(p, r) & followed
+        at = self.grid.locate(p)                   # once for the three radii below
+        hit = self.grid.collides(p, r, located=at) & followed
         out[:, j, cols] += hit.T
         if nominal is not out:
-            nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius)
-                                    & followed).T
+            nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius,
+                                                       located=at) & followed).T
         if between is not None and hit.any():
             shrunk = np.maximum(2.0 * self.sc.footprint_radius - r, 0.0)
-            between |= (hit & ~self.grid.collides(p, shrunk)).any(axis=0)
+            between |= (hit & ~self.grid.collides(p, shrunk, located=at)).any(axis=0)
 
     def _grid_clearance(self, j: int, steps: np.ndarray, pos: np.ndarray,
                         followed: np.ndarray, inside: np.ndarray) -> np.ndarray:
@@ -421,8 +422,9 @@ class PlanGeometry:
             return np.full(pos.shape[1], np.inf)
         p = pos[rows]
         r = self.r_grid[j, steps[rows] - 1][:, None]
-        c = self.grid.clearance(p) - r
-        hit = self.grid.collides(p, r)
+        at = self.grid.locate(p)
+        c = self.grid.clearance(p, located=at) - r
+        hit = self.grid.collides(p, r, located=at)
         inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
         c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
         return np.where(followed, c, np.inf)

@@ -26,7 +26,7 @@ import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 import yaml
@@ -172,6 +172,11 @@ class OccupancyMap:
         j0, j1 = np.clip(j - k, 0, self.width), np.clip(j + k + 1, 0, self.width)
         return sat[i1, j1] - sat[i0, j1] - sat[i1, j0] + sat[i0, j0]
 
+    def locate(self, positions: Any) -> "Located":
+        """Where the (..., 2) positions lie on the grid, for several queries of the same
+        positions (:meth:`collides`, :meth:`clearance` with ``located``): computed once."""
+        return Located(np.shape(positions)[:-1], *self._locate(positions))
+
     def _locate(self, positions: Any) -> tuple[np.ndarray, ...]:
         """Flat cell coordinates u (column), v (row) of the positions, the non-finite mask
         (u = v = 0 there), the clamped cell (i, j) and the distance ``gap`` [cells] from each
@@ -186,19 +191,27 @@ class OccupancyMap:
         i = np.minimum(vc.astype(np.int64), self.height - 1)
         return u, v, bad, i, j, np.hypot(u - uc, v - vc)
 
+    def _located(self, positions: Any, located: "Located | None"
+                 ) -> tuple[tuple[int, ...], tuple[np.ndarray, ...]]:
+        """(shape, :meth:`_locate`'s arrays) of the positions, or of ``located``."""
+        if located is None:
+            return np.shape(positions)[:-1], self._locate(positions)
+        return located.shape, located[1:]
+
     def _border(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Distance [cells] to the plane outside the grid's open rectangle (0 outside)."""
         return np.maximum(np.minimum(np.minimum(u, self.width - u),
                                      np.minimum(v, self.height - v)), 0.0)
 
     # ------------------------------------------------------------------ queries
-    def collides(self, positions: Any, radius: Any = 0.0) -> np.ndarray:
+    def collides(self, positions: Any, radius: Any = 0.0, *,
+                 located: "Located | None" = None) -> np.ndarray:
         """Bool ``positions.shape[:-1]``: whether the closed disc of ``radius`` [m] (a number
         or an array broadcastable to ``positions.shape[:-1]``) around each (x, y) position
         meets a closed occupied cell (or the outside, see :attr:`outside_occupied`).
-        Non-finite positions collide (never a false free)."""
-        shape = np.shape(positions)[:-1]
-        u, v, bad, i, j, gap = self._locate(positions)
+        Non-finite positions collide (never a false free). ``located``: the positions'
+        :meth:`locate` (then ``positions`` is not read)."""
+        shape, (u, v, bad, i, j, gap) = self._located(positions, located)
         r = self._radius_cells(radius, shape)
         hit = bad.copy()
         if self.outside_occupied:
@@ -269,18 +282,31 @@ class OccupancyMap:
         out[bad] = 0.0
         return out.reshape(shape)
 
-    def clearance(self, positions: Any) -> np.ndarray:
+    def clearance(self, positions: Any, *, located: "Located | None" = None) -> np.ndarray:
         """Float ``positions.shape[:-1]`` [m]: the approximate distance (within about one cell)
         from each position to the occupied set, 0 in occupied cells, outside the grid when it
-        counts as occupied and for non-finite positions; to rank near misses."""
-        shape = np.shape(positions)[:-1]
-        u, v, bad, i, j, gap = self._locate(positions)
+        counts as occupied and for non-finite positions; to rank near misses. ``located``:
+        as for :meth:`collides`."""
+        shape, (u, v, bad, i, j, gap) = self._located(positions, located)
         d = np.maximum(np.maximum(self._centre_distance[i, j] - 0.5, 0.0), gap)
         if self.outside_occupied:
             d = np.minimum(d, self._border(u, v))
         out = d * self.resolution
         out[bad] = 0.0
         return out.reshape(shape)
+
+
+class Located(NamedTuple):
+    """Positions located on a grid (:meth:`OccupancyMap.locate`): their shape and the flat
+    (N,) arrays of :meth:`OccupancyMap._locate`."""
+
+    shape: tuple[int, ...]
+    u: np.ndarray
+    v: np.ndarray
+    bad: np.ndarray
+    i: np.ndarray
+    j: np.ndarray
+    gap: np.ndarray
 
 
 def _window(c: np.ndarray, k: int, size: int) -> np.ndarray:
