@@ -27,6 +27,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -112,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     env = ros_env(domain)
     results = measure(OFFLINE, a.runs, env)
     if not a.skip_ros:
-        with ProcessGroup(domain, ROOT / "benchmarks" / "results" / "cli_latency_logs") as g:
+        logs = tempfile.mkdtemp(prefix="cli_latency_")      # the node's log, if it fails
+        with ProcessGroup(domain, logs) as g:
             proc = g.start("risk_estimator", node_command("risk_estimator"))
             _wait_for(NODE, env, proc)
             results.update(measure(ONLINE, a.runs, env))
