@@ -15,8 +15,8 @@ Arguments (all optional; an empty value keeps the node's YAML value):
                    loads it at configure, checks against it and publishes it on ``map``;
                    empty: the grid on costmap_topic (a Nav2 costmap or map_server's map)
     path_topic     nav_msgs/Path topic to check (Nav2's planner_server: plan)
-    robot          robot name of config/robots/ or a robot file (a planar one: car,
-                   rpp_diffdrive, ...)
+    robot          robot name of config/robots/ or a robot file (a planar robot with a
+                   trained network: docs/robots.md)
     footprint      robot radius against the grid [m] (footprint_radius; 0 for an
                    inflated Nav2 costmap, the robot's radius for a map)
     costmap_topic  nav_msgs/OccupancyGrid topic when no map is given
