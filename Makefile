@@ -10,7 +10,10 @@ PY     := $(VENV)/bin/python
 # of their own (test/ros_domains.py), never on this one.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 37
-export PYTHONDONTWRITEBYTECODE := 1
+# Compiled bytecode goes to .venv/pycache, never next to the sources: every node process and
+# command of a run reads it instead of compiling the package again (about 1 s of CPU each).
+export PYTHONPYCACHEPREFIX := $(CURDIR)/$(VENV)/pycache
+unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: setup demo test benchmarks colcon-check clean
 
