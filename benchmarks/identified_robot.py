@@ -1,15 +1,21 @@
 """A robot the package does not know, identified from its recorded runs: its risk estimates
 beside the paper car model's, against true-system Monte Carlo of the robot itself.
 
-    python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 48]
-        [--duration 20] [--cases 8] [--seeds 10] [--samples 1000] [--epochs 30]
+    python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 240]
+        [--duration 4] [--cases 8] [--seeds 10] [--samples 1000] [--epochs 30]
         [--train-trajectories 0] [--no-actuator-lag] [--out benchmarks/results]
         [--work DIR] [--reuse]
 
 1. **Record.** ``--runs`` runs of ``--duration`` s of the foreign robot (default the pure
-   pursuit with actuator lag of config/robots/rpp_diffdrive.yaml), recorded as rosbag2
-   MCAP by ``record-runs`` (seed 0): the identification is told nothing about its
-   controller, its lag or its noise.
+   pursuit with actuator lag and truncated-Gaussian noise of
+   config/robots/rpp_diffdrive.yaml), recorded as rosbag2 MCAP by ``record-runs`` (seed
+   0): the identification is told nothing about its controller, its lag or its noise.
+   Many short runs rather than few long ones: each run holds one transient from an initial
+   error drawn from the robot's initial distribution, and the rare late collisions of a
+   check come from that distribution's tail (2-3 sigma errors not yet decayed), which a
+   fit learns only from transients; past them a run repeats the steady state. The
+   default, 240 runs of 4 s (two horizons each), is the same 16 minutes of driving as 48
+   runs of 20 s with five times the transients.
 2. **Identify.** ``identify`` (with the actuator state from the odometry's twist unless
    ``--no-actuator-lag``) on ``/odom`` and the runs' ReferenceTrajectory (the
    references the cases' checks are given as controls; a check of a ``nav_msgs/Path``
@@ -23,11 +29,13 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
    early, smaller late.
 4. **Truth.** True-system Monte Carlo of the foreign loop (its own 5-dimensional
    uncertainty: the kinematic error and the actuators' state; its disturbance), sized by
-   ``sized_ground_truth`` (>= 200 / p rollouts, standard error <= 5 %, at most 8 * 10^6).
+   ``sized_ground_truth`` (>= 200 / p rollouts, standard error <= 5 %, at most 8 * 10^6);
+   kept in ``--work`` (truth_<case>.json) and reused while the robot and the case are the
+   same.
 5. **Estimates.** The importance estimator (``--samples``, seeds 0..``--seeds``-1) on the
    closed loop of (a) the identified robot (its robot file's uncertainty: the initial error
-   std, the actuator state's from the data; the fitted disturbance box; its margin the
-   held-out residual) and (b) the paper car (its defaults),
+   std, the actuator state's from the data; the fitted disturbance model, its shape and
+   bounds; its margin the held-out residual) and (b) the paper car (its defaults),
    both through the exact closed loop of their model (``flow exact``): the model's error
    alone, without a network's. Per case: mean estimate / truth and its range, the fraction
    of seeds whose upper bound covers the truth.
@@ -90,11 +98,32 @@ def make_case(truth_cfg, i: int):
     return start, controls, L, obstacle, step
 
 
+def case_truth(truth_cfg, start, controls, L: int, obstacle, cache: Path) -> dict:
+    """True-system Monte Carlo of a case (module doc, step 4): it depends on the robot and
+    the case only, so it is kept in ``cache`` and taken from there while both are the same."""
+    key = json.dumps({"robot": truth_cfg.to_dict(), "start": np.asarray(start).tolist(),
+                      "controls": np.asarray(controls).tolist(), "steps": L,
+                      "obstacle": obstacle}, sort_keys=True)
+    if cache.is_file():
+        stored = json.loads(cache.read_text(encoding="utf-8"))
+        if stored.get("key") == key:
+            return stored["truth"]
+    t0 = time.perf_counter()
+    gt = sized_ground_truth(build_scenario(truth_cfg, start, np.asarray(controls).tolist(), L,
+                                           obstacle),
+                            seed=2026, minimum=200_000, maximum=8_000_000, rel_se=0.05)
+    out = {"truth": gt.total_risk, "truth_se": gt.standard_error(),
+           "truth_rollouts": gt.rollouts, "truth_time_s": time.perf_counter() - t0}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps({"key": key, "truth": out}), encoding="utf-8")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="rpp_diffdrive")
-    ap.add_argument("--runs", type=int, default=48)
-    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--runs", type=int, default=240)
+    ap.add_argument("--duration", type=float, default=4.0)
     ap.add_argument("--cases", type=int, default=8)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--samples", type=int, default=1000)
@@ -156,14 +185,9 @@ def main() -> int:
     rows = []
     for i in range(args.cases):
         start, controls, L, obstacle, step = make_case(truth_cfg, i)
-        truth_sc = build_scenario(truth_cfg, start, controls.tolist(), L, obstacle)
-        t0 = time.perf_counter()
-        gt = sized_ground_truth(truth_sc, seed=2026, minimum=200_000, maximum=8_000_000,
-                                rel_se=0.05)
-        row = {"case": i, "step": step, "obstacle": obstacle[0],
-               "controls": controls.tolist(), "truth": gt.total_risk,
-               "truth_se": gt.standard_error(), "truth_rollouts": gt.rollouts,
-               "truth_time_s": time.perf_counter() - t0}
+        row = {"case": i, "step": step, "obstacle": obstacle[0], "controls": controls.tolist(),
+               **case_truth(truth_cfg, start, controls, L, obstacle, work / f"truth_{i}.json")}
+        truth = row["truth"]
         for name, cfg in (("identified", ident_cfg), ("car", car_cfg)):
             sc = build_scenario(cfg, start, controls.tolist(), L, obstacle)
             flow = make_flow("exact", cfg)
@@ -173,14 +197,14 @@ def main() -> int:
                 est.append(r.total_risk if r.valid else math.nan)
                 up.append(r.total_risk_upper if r.valid else math.nan)
                 times.append(r.compute_time_s)
-            ratio = [e / gt.total_risk for e in est] if gt.total_risk > 0 else []
+            ratio = [e / truth for e in est] if truth > 0 else []
             row[name] = {"mean_ratio": float(np.nanmean(ratio)) if ratio else math.nan,
                          "min_ratio": float(np.nanmin(ratio)) if ratio else math.nan,
                          "max_ratio": float(np.nanmax(ratio)) if ratio else math.nan,
-                         "coverage": float(np.mean([u >= gt.total_risk for u in up])),
+                         "coverage": float(np.mean([u >= truth for u in up])),
                          "ratios": ratio, "median_time_s": statistics.median(times)}
         rows.append(row)
-        print(f"case {i}: truth {gt.total_risk:.2e}; identified {row['identified']['mean_ratio']:.2f}x"
+        print(f"case {i}: truth {truth:.2e}; identified {row['identified']['mean_ratio']:.2f}x"
               f" (cover {row['identified']['coverage']:.0%}); car {row['car']['mean_ratio']:.2f}x"
               f" (cover {row['car']['coverage']:.0%})", flush=True)
 

@@ -373,3 +373,45 @@ def test_identified_margin_is_the_held_out_residual_and_missing_one_refuses(lagg
     sc = build_scenario(cfg, [0, 0, 0], [[1.0, 0.2]], H, [{"center": [0.6, 0.4], "radius": 0.1}])
     r = make_estimator("importance", samples=200, seed=0).estimate(sc, make_flow("exact", cfg))
     assert not r.valid and "calibrated error margin" in r.reason
+
+
+def test_disturbance_shape_quantile_and_kurtosis_match_scipys_truncated_normal():
+    """The truncated-Gaussian model's |d| quantiles and kurtosis are scipy's truncnorm's at
+    +-DISTURBANCE_CUT (an independent implementation); the uniform's are p and 9/5."""
+    from scipy.stats import truncnorm, uniform
+    from density_planner_ros.core.model.uncertainty import (DISTURBANCE_CUT,
+                                                            disturbance_abs_quantile,
+                                                            disturbance_kurtosis)
+    c = DISTURBANCE_CUT
+    for p in (0.5, 0.9, 0.975):
+        # |z| <= x with probability p: the symmetric distribution's (1 + p) / 2 quantile
+        assert disturbance_abs_quantile("truncated_gaussian", p) == pytest.approx(
+            truncnorm.ppf((1 + p) / 2, -c, c) / c, rel=1e-9)
+        assert disturbance_abs_quantile("uniform", p) == pytest.approx(
+            uniform.ppf((1 + p) / 2, -1, 2), rel=1e-12)
+    assert disturbance_kurtosis("truncated_gaussian") == pytest.approx(
+        3 + float(truncnorm.stats(-c, c, moments="k")), rel=1e-9)
+    assert disturbance_kurtosis("uniform") == pytest.approx(3 + float(uniform.stats(moments="k")))
+
+
+@pytest.mark.parametrize("shape", ["uniform", "truncated_gaussian"])
+def test_disturbance_model_takes_the_shape_and_bounds_of_the_runs_disturbances(shape):
+    """Disturbances drawn (by scipy, not the package) from either shape with bounds
+    (0.05, 0.08), plus a small estimation noise: the fit names the shape they were drawn
+    from and bounds within 10 % of the drawn ones, and the held-out runs lie inside its
+    quantile as often as the coverage promises."""
+    from scipy.stats import truncnorm
+    rng = np.random.default_rng(5)
+    bounds = np.array([0.05, 0.08])
+
+    def draw(n: int) -> np.ndarray:
+        if shape == "uniform":
+            d = rng.uniform(-1, 1, size=(n, 2)) * bounds
+        else:
+            d = truncnorm.rvs(-3, 3, size=(n, 2), random_state=rng) * bounds / 3
+        return d + rng.normal(scale=0.002, size=(n, 2))
+
+    noise = fitting.disturbance_model(draw(1000), draw(1000), coverage=0.95)
+    assert noise["model"] == shape
+    assert np.allclose(noise["bounds"], bounds, rtol=0.1), noise["bounds"]
+    assert noise["held_out_coverage"] >= 0.9

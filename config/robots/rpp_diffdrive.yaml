@@ -15,11 +15,11 @@ footprint_radius: 0.0
 initial_model: truncated_gaussian
 initial_std: [0.1, 0.1, 0.05, 0.02, 0.02]   # e_x, e_y, e_theta, e_v, e_w
 max_initial_std: [0.3, 0.3, 0.15, 0.05, 0.05]
-disturbance_model: uniform     # or truncated_gaussian: N(0, (bound / 3)^2) cut at +-bound
-disturbance_bounds: [0.05, 0.05]
+disturbance_model: truncated_gaussian   # N(0, (bound / 3)^2) cut at +-bound
+disturbance_bounds: [0.08, 0.08]
 truncation_sigma: 5.0
 training:
   error_box: [0.6, 0.6, 0.35, 0.3, 0.3]
-  disturbance_box: [0.1, 0.1]
+  disturbance_box: [0.16, 0.16]
   trajectories: 100000
   validation: 10000

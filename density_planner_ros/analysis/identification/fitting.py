@@ -44,9 +44,11 @@ from tqdm import tqdm
 
 from density_planner_ros.analysis.identification.recordings import Run
 from density_planner_ros.core.density.calibration import conformal_quantile, position_error
-from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.model.config import DISTURBANCE_MODELS, ConfigError, SystemConfig
 from density_planner_ros.core.model.identified import ControllerWeights
 from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
+from density_planner_ros.core.model.uncertainty import (disturbance_abs_quantile,
+                                                        disturbance_kurtosis)
 from torch import nn
 
 
@@ -376,15 +378,37 @@ def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, l
     return [float(v) for v in np.where(np.isfinite(q), q, err.max(axis=1))]
 
 
+def disturbance_shape(d: np.ndarray) -> tuple[str, float]:
+    """(model, kurtosis): which of the package's disturbance models the fitted disturbances
+    ``d`` (n, k) have the shape of -- the one whose kurtosis E[d^4] / E[d^2]^2 (scale-free:
+    9/5 flat, 2.83 bell-shaped, :func:`disturbance_kurtosis`) is nearer theirs, pooled over
+    the coordinates (each about its own zero, as the models are) -- and that kurtosis."""
+    m2 = np.mean(d ** 2, axis=0)
+    m4 = np.mean(d ** 4, axis=0)
+    active = m2 > 0
+    if not active.any():
+        return "uniform", float("nan")
+    kurt = float(np.mean(m4[active] / m2[active] ** 2))
+    model = min(DISTURBANCE_MODELS, key=lambda m: abs(disturbance_kurtosis(m) - kurt))
+    return model, kurt
+
+
 def disturbance_model(fit_d: np.ndarray, held_d: np.ndarray, coverage: float
                       ) -> dict[str, Any]:
-    """The uniform box of the disturbance from the fitting runs' ``fit_d`` (module doc) and
-    its coverage of the held-out runs' ``held_d``."""
+    """The disturbance model of the fitting runs' ``fit_d`` (module doc): its shape
+    (:func:`disturbance_shape`) and, per coordinate, the bound at which that shape's
+    ``1 - (1 - coverage) / 2`` quantile of |d| is the split conformal quantile of the
+    fitting runs' |d| (so a new run's d lies within the model's quantile with probability
+    at least that); and the share of the held-out runs' ``held_d`` inside that quantile."""
     level = 1 - (1 - coverage) / 2
     q = conformal_quantile(np.abs(fit_d), level)
     q = np.where(np.isfinite(q), q, np.abs(fit_d).max(axis=0))
+    shape, kurt = disturbance_shape(fit_d)
+    bounds = q / disturbance_abs_quantile(shape, level)
     inside = np.all(np.abs(held_d) <= q, axis=1)
-    return {"bounds": [float(v) for v in q], "coverage_target": float(coverage),
+    return {"model": shape, "kurtosis": kurt, "bounds": [float(v) for v in bounds],
+            "quantile": [float(v) for v in q], "quantile_level": float(level),
+            "coverage_target": float(coverage),
             "fit_runs": int(len(fit_d)), "held_out_runs": int(len(held_d)),
             "held_out_coverage": float(inside.mean()) if len(inside) else float("nan"),
             "fit_mean": [float(v) for v in fit_d.mean(axis=0)],

@@ -12,6 +12,7 @@ and how each reference was timed) and the held-out quality figures.
 from __future__ import annotations
 
 import datetime
+import math
 import re
 import time
 from dataclasses import replace
@@ -144,8 +145,9 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                                  "max": observed.max(axis=0).tolist()},
         "fit": {**log, "settings": fitting.settings_dict(settings),
                 "fit_runs": len(fit_runs), "held_out_runs": len(held_runs)},
-        "noise_model": {"kind": "constant additive (d_v, d_w) per rollout, uniform in a box "
-                                f"(fitted per run on windows of {window} steps)",
+        "noise_model": {"kind": f"constant additive (d_v, d_w) per rollout, {noise['model']} "
+                                f"(its shape by the kurtosis of the runs' disturbances, fitted "
+                                f"per run on windows of {window} steps)",
                         **noise},
         "held_out_prediction": quality,
         "naive_model": "the paper's car: Kanayama with gains "
@@ -155,7 +157,8 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     training = replace(base.training, disturbance_box=tuple(float(v) for v in box))
     if uncertainty:
         training = replace(training, error_box=uncertainty.pop("error_box"))
-    config = replace(loop, disturbance_bounds=tuple(noise["bounds"]), network={},
+    config = replace(loop, disturbance_bounds=tuple(noise["bounds"]),
+                     disturbance_model=noise["model"], network={},
                      training=training, **uncertainty,
                      identified={**section, "sha256": sha, "residual_bound": residual},
                      identification=report).validate()
@@ -201,7 +204,8 @@ def table(report: dict[str, Any]) -> str:
                      f"{1e3 * b.get('position_p95', np.nan):.2f} | "
                      f"{1e3 * a['heading_rmse']:.2f} | {1e3 * b.get('heading_rmse', np.nan):.2f} |")
     n = report["noise_model"]
-    lines.append(f"noise model: |d_v| <= {n['bounds'][0]:.4f} m/s, |d_w| <= {n['bounds'][1]:.4f} "
+    lines.append(f"noise model: {n.get('model', 'uniform')} (kurtosis {n.get('kurtosis', math.nan):.2f}), "
+                 f"|d_v| <= {n['bounds'][0]:.4f} m/s, |d_w| <= {n['bounds'][1]:.4f} "
                  f"rad/s (target coverage {100 * n['coverage_target']:g}%); held-out coverage "
                  f"{100 * n['held_out_coverage']:.0f}% of {n['held_out_runs']} runs"
                  + (f"; position residual beyond it at step {len(n['held_out_residual_bound'])}"
@@ -237,7 +241,8 @@ def plot(report: dict[str, Any], path: Path, fit_d: np.ndarray, held_d: np.ndarr
     b.scatter(fit_d[:, 0], fit_d[:, 1], s=8, label="fitting runs")
     b.scatter(held_d[:, 0], held_d[:, 1], s=12, marker="x", label="held-out runs")
     b.add_patch(plt.Rectangle((-bounds[0], -bounds[1]), 2 * bounds[0], 2 * bounds[1],
-                              fill=False, color="k", label="noise model box"))
+                              fill=False, color="k",
+                              label=f"noise model bounds ({report['noise_model'].get('model', 'uniform')})"))
     b.set_xlabel("d_v [m/s]")
     b.set_ylabel("d_w [rad/s]")
     b.set_title(f"fitted disturbances (held-out coverage "

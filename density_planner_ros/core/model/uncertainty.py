@@ -47,6 +47,36 @@ def check_covariance(name: str, cov: np.ndarray) -> None:
         raise ConfigError(f"{name} covariance is not positive semi-definite")
 
 
+def disturbance_abs_quantile(model: str, p: float) -> float:
+    """The ``p`` quantile of |d| / bound under a disturbance model: ``p`` for the uniform
+    one; for the truncated Gaussian (std bound / DISTURBANCE_CUT, cut at the bound) the
+    point x with P(|z| <= x DISTURBANCE_CUT | |z| <= DISTURBANCE_CUT) = p, z standard
+    normal."""
+    if model not in DISTURBANCE_MODELS:
+        raise ConfigError(f"disturbance_model must be one of {list(DISTURBANCE_MODELS)}, "
+                          f"got {model!r}")
+    if model == "uniform":
+        return float(p)
+    c = DISTURBANCE_CUT
+    return float(ndtri(0.5 + p * (ndtr(c) - 0.5)) / c)
+
+
+def disturbance_kurtosis(model: str) -> float:
+    """E[d^4] / E[d^2]^2 of one disturbance coordinate under a model (scale-free): 9/5 for
+    the uniform one; for the normal truncated at c = DISTURBANCE_CUT, with
+    m2 = 1 - 2 c phi(c) / Z and m4 = 3 m2 - 2 c^3 phi(c) / Z (Z = 2 Phi(c) - 1; by parts),
+    m4 / m2^2 (2.83 at c = 3)."""
+    if model not in DISTURBANCE_MODELS:
+        raise ConfigError(f"disturbance_model must be one of {list(DISTURBANCE_MODELS)}, "
+                          f"got {model!r}")
+    if model == "uniform":
+        return 1.8
+    c = DISTURBANCE_CUT
+    phi, z = math.exp(-0.5 * c * c) / math.sqrt(2 * math.pi), 2 * float(ndtr(c)) - 1
+    m2 = 1 - 2 * c * phi / z
+    return (3 * m2 - 2 * c ** 3 * phi / z) / m2 ** 2
+
+
 #: truncation of the Gaussian initial error [std per coordinate] when no config says otherwise
 DEFAULT_TRUNCATION_SIGMA = 5.0
 
