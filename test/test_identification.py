@@ -415,3 +415,25 @@ def test_disturbance_model_takes_the_shape_and_bounds_of_the_runs_disturbances(s
     assert noise["model"] == shape
     assert np.allclose(noise["bounds"], bounds, rtol=0.1), noise["bounds"]
     assert noise["held_out_coverage"] >= 0.9
+
+
+def test_command_disturbances_recover_each_lagged_runs_drawn_disturbance(lagged_runs):
+    """From a lagged robot's cmd_vel and odometry twist alone, through its lag, each run's
+    disturbance is the one the recording drew (bag metadata: the independent reference)."""
+    runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
+    assert fitting.commanded(runs)
+    tau = load_robot("rpp_diffdrive").gains["actuator_lag"]
+    d = fitting.command_disturbances(runs, [tau, tau], CAR.dt)
+    truth = np.array([drawn(f)["disturbance"] for f in lagged_runs])
+    assert np.max(np.abs(d - truth)) < 1e-4
+
+
+def test_lagged_identification_fits_the_commands_and_states_its_noise_source(lagged_fits):
+    """With an actuator state the fit uses the recorded commands (the controller's output)
+    and takes the runs' disturbances from them; the kinematic fit does neither."""
+    _, rep = lagged_fits[True]
+    assert rep["fit"]["commands_fitted"]
+    assert "commands and twist" in rep["noise_model"]["kind"]
+    _, rep = lagged_fits[False]
+    assert not rep["fit"]["commands_fitted"]
+    assert "windows" in rep["noise_model"]["kind"]

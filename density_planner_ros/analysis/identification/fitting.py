@@ -201,6 +201,30 @@ def _twist_windows(runs: Sequence[Run], settings: FitSettings) -> tuple[np.ndarr
     return tw, 1.0 / scale
 
 
+def commanded(runs: Sequence[Run]) -> bool:
+    """Whether every run carries the command (cmd_vel) of each of its steps."""
+    return all(r.command is not None for r in runs)
+
+
+def _command_windows(runs: Sequence[Run], settings: FitSettings) -> np.ndarray:
+    """The recorded commands of the fit's windows' steps (n, window, 2)."""
+    return np.asarray([r.command[s:s + settings.window] for r in runs
+                       for s in range(0, r.steps - settings.window + 1, settings.stride)])
+
+
+def _command_loss(correction: Any, E: Any, U: Any, C: Any, inv_a: Any) -> Any:
+    """The mean squared scaled difference between the controller's command at the recorded
+    errors E (n, h+1, 3) under the controls U (n, h, 2) and the recorded commands C
+    (n, h, 2): with an actuator lag the controller's output is measured (cmd_vel, before
+    the lag), so it is fitted as a regression too, at every recorded error (a run's
+    transient included), not only through the rolled-out pose."""
+    import torch  # heavy optional dependency: only the fit trains
+    e, u = E[:, :-1].reshape(-1, 3), U.reshape(-1, 2)
+    corr = correction(e, u)
+    cmd = torch.stack([u[:, 0] * torch.cos(e[:, 2]) + corr[:, 0], u[:, 1] + corr[:, 1]], dim=1)
+    return torch.mean(((cmd - C.reshape(-1, 2)) * inv_a) ** 2)
+
+
 def _window_loss(correction: Any, E: Any, U: Any, d: Any, inv: Any,
                  twist: tuple[Any, Any, Any] | None, dt: float) -> Any:
     """The mean over a batch's windows and steps of the squared scaled error between the
@@ -265,6 +289,9 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     e_np, u_np, run_of = windows(runs, settings.window, settings.stride, with_runs=True)
     TW, inv_a = (torch.tensor(a) for a in _twist_windows(runs, settings)) if lag else (None,
                                                                                        None)
+    # a lagged robot's recorded command is the controller's own output (a robot without
+    # a lag moves with its command, disturbance included: no separate label)
+    C = torch.tensor(_command_windows(runs, settings)) if lag and commanded(runs) else None
     # the lags' excess over dt, in log (tau = dt + exp(.) >= dt: the Euler step is stable),
     # started at LAG_START
     log_tau = torch.full((2,), math.log(LAG_START - config.dt), dtype=torch.float64,
@@ -311,6 +338,8 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
             twist = (TW[idx], inv_a, config.dt + torch.exp(log_tau)) if lag else None
             loss = _window_loss(correction, E[idx], U[idx], D[R[idx]], inv, twist, config.dt)
             loss = loss + DISTURBANCE_PRIOR * torch.mean(D[R[idx]] ** 2)
+            if C is not None:
+                loss = loss + _command_loss(correction, E[idx], U[idx], C[idx], inv_a)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -329,6 +358,7 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
            "first_loss": losses[0], "fit_time_s": time.perf_counter() - t0}
     if lag:
         log["actuator_lag"] = [float(v) for v in config.dt + torch.exp(log_tau).detach()]
+    log["commands_fitted"] = C is not None
     return weights, log
 
 
@@ -363,6 +393,19 @@ def run_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int) -
     (:func:`fitted_disturbances` on windows of ``length`` steps)."""
     return np.array([fitted_disturbances(system, [r], min(length, r.steps)).mean(axis=0)
                      for r in runs])
+
+
+def command_disturbances(runs: Sequence[Run], lag: Sequence[float], dt: float) -> np.ndarray:
+    """Each run's constant disturbance (n_runs, 2) from its commands and twist: the
+    actuators follow ``m' = (u_c + d - m) / tau`` (the identified loop's lag, m the
+    measured controls), so every Euler step gives ``d = tau (m_{k+1} - m_k) / dt + m_k -
+    u_c,k``; a run's d is their mean. What the actuators did beyond what they were told,
+    from the measurements alone: the controller model's error does not enter it (a
+    pose-only fit of a turn-rate offset, which the controller cancels in the pose, takes
+    that error for disturbance)."""
+    tau = np.asarray(lag, dtype=float)
+    return np.array([(tau * (r.twist[1:r.steps + 1] - r.twist[:r.steps]) / dt
+                      + r.twist[:r.steps] - r.command).mean(axis=0) for r in runs])
 
 
 def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, length: int,

@@ -89,6 +89,9 @@ class Run:
     commands: int = 0          #: cmd_vel messages during the run
     #: (K+1, 2) the odometry's body twist (v, omega) at each step (the measured controls)
     twist: np.ndarray | None = None
+    #: (K, 2) the cmd_vel (linear.x, angular.z) in effect at each step (the last message at
+    #: or before it, within MAX_ODOM_GAP_S); None when a step has none
+    command: np.ndarray | None = None
 
     def lag_errors(self) -> np.ndarray:
         """(K+1, 5) the error followed by the measured controls minus the reference's
@@ -158,6 +161,30 @@ def _odometry(reader: BagReader, topic: str
     order = np.argsort(t, kind="stable")
     return (t[order], np.asarray(poses, dtype=float)[order],
             np.asarray(twists, dtype=float).reshape(-1, 2)[order], frame)
+
+
+def _commands(reader: BagReader, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """Log times (n,) and (linear.x, angular.z) (n, 2) of the geometry_msgs/Twist commands
+    on ``topic``, in time order (none: empty)."""
+    if reader.topics.get(topic) is None or \
+            reader.topics[topic].msgtype != "geometry_msgs/msg/Twist":
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+    rows = [(raw.log_time, float(msg.linear.x), float(msg.angular.z))
+            for raw, msg in reader.decoded([topic])]
+    rows.sort(key=lambda r: r[0])
+    return (np.asarray([r[0] for r in rows], dtype=np.int64),
+            np.asarray([r[1:] for r in rows], dtype=float).reshape(-1, 2))
+
+
+def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray | None:
+    """The command in effect at each of the times ``t`` (the last at or before it, as a
+    base holds its cmd_vel), or None when one has none within MAX_ODOM_GAP_S."""
+    if not len(times):
+        return None
+    k = np.searchsorted(times, t, side="right") - 1
+    if np.any(k < 0) or np.any(t - times[np.maximum(k, 0)] > MAX_ODOM_GAP_S * 1e9):
+        return None
+    return values[k]
 
 
 @dataclass
@@ -263,8 +290,7 @@ def read_bag(path: str | Path, config: SystemConfig, topics: Topics = Topics(),
                       f"messages on {topics.plan})")
     t_odom, poses, twists, odom_frame = _odometry(reader, topics.odom)
     refs = _references(reader, topics, config, profile, record.skipped)
-    cmd_times = np.asarray([raw.log_time for raw in reader.messages([topics.cmd_vel])],
-                           dtype=np.int64)
+    cmd_times, cmds = _commands(reader, topics.cmd_vel)
     system = TrackingSystem(config)
     tf_msgs: list[tuple[int, Any]] | None = None   # decoded when a run needs a transform
     runs = []
@@ -302,7 +328,7 @@ def read_bag(path: str | Path, config: SystemConfig, topics: Topics = Topics(),
         to = (t_odom - t_odom[0]).astype(float)
         twist = np.stack([np.interp(tf, to, twists[:, j]) for j in range(2)], axis=-1)
         runs.append(Run(str(path), i, int(t[0]), config.dt, ref_states, q, u_ref, errors,
-                        ref.timing, n_cmd, twist))
+                        ref.timing, n_cmd, twist, _held(cmd_times, cmds, t[:K])))
     record.runs = len(runs)
     return runs, record
 

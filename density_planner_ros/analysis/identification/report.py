@@ -80,13 +80,16 @@ def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dic
     return loop, uncertainty
 
 
-def _inputs_record(section: dict[str, Any], lag: bool) -> dict[str, Any]:
+def _inputs_record(section: dict[str, Any], lag: bool, commands: bool) -> dict[str, Any]:
     """What the fit read, what it did not, and where the initial uncertainty came from."""
+    cmd = ["cmd_vel (the controller's output before the lag: fitted as a regression, and "
+           "with the twist the runs' disturbances)"] if commands else []
     return {
         "inputs_used": section["inputs"] + ["odometry pose (interpolated at the reference's "
-                                            "steps)"],
+                                            "steps)"] + cmd,
         "inputs_not_used": (([] if lag else ["odometry twist"])
-                            + ["cmd_vel (counted per run, not fitted)", "pose/twist covariance"]),
+                            + ([] if commands else ["cmd_vel (counted per run, not fitted)"])
+                            + ["pose/twist covariance"]),
         "initial_uncertainty_note": (
             "e_x, e_y, e_theta: the base robot's; e_v, e_w: the spread of the odometry's "
             "twist minus the reference control at the fitting runs' first steps"
@@ -113,8 +116,14 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     naive = TrackingSystem(load_system_config("car"))
     H = base.horizon
     window = fitting.NOISE_WINDOW * H
-    fit_d = fitting.run_disturbances(identified, fit_runs, window)
-    held_d = fitting.run_disturbances(identified, held_runs, window)
+    if settings.actuator_lag and fitting.commanded(runs):
+        fit_d, held_d = (fitting.command_disturbances(rs, log["actuator_lag"], base.dt)
+                         for rs in (fit_runs, held_runs))
+        d_source = "from each run's commands and twist through the fitted lag"
+    else:
+        fit_d = fitting.run_disturbances(identified, fit_runs, window)
+        held_d = fitting.run_disturbances(identified, held_runs, window)
+        d_source = f"fitted per run on windows of {window} steps"
     noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
     # over two horizons: a plan's first segment and the one chained after it
     residual = fitting.residual_bound(identified, held_runs, held_d, 2 * H, settings.coverage)
@@ -140,14 +149,14 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
                         "timed by the path monitor's speed profile (nominal speed "
                         f"{profile.nominal_speed:g} m/s), not by the robot's planner"
                         if "speed profile" in timings else "every reference carried its timing"),
-        **_inputs_record(section, settings.actuator_lag),
+        **_inputs_record(section, settings.actuator_lag, log["commands_fitted"]),
         "observed_error_range": {"min": observed.min(axis=0).tolist(),
                                  "max": observed.max(axis=0).tolist()},
         "fit": {**log, "settings": fitting.settings_dict(settings),
                 "fit_runs": len(fit_runs), "held_out_runs": len(held_runs)},
         "noise_model": {"kind": f"constant additive (d_v, d_w) per rollout, {noise['model']} "
-                                f"(its shape by the kurtosis of the runs' disturbances, fitted "
-                                f"per run on windows of {window} steps)",
+                                f"(its shape by the kurtosis of the runs' disturbances, "
+                                f"{d_source})",
                         **noise},
         "held_out_prediction": quality,
         "naive_model": "the paper's car: Kanayama with gains "
