@@ -212,6 +212,20 @@ def _command_windows(runs: Sequence[Run], settings: FitSettings) -> np.ndarray:
                        for s in range(0, r.steps - settings.window + 1, settings.stride)])
 
 
+def _lag_targets(runs: Sequence[Run], settings: FitSettings) -> tuple[Any, Any, Any]:
+    """With an actuator lag, the fit's tensors of the windows' measured controls, their
+    inverse scales (:func:`_twist_windows`) and the recorded commands (None without
+    cmd_vel); all None without a lag. A lagged robot's recorded command is the controller's
+    own output; a robot without a lag moves with its command, disturbance included: no
+    separate label."""
+    import torch  # heavy optional dependency: only the fit trains
+    if not settings.actuator_lag:
+        return None, None, None
+    tw, inv_a = (torch.tensor(a) for a in _twist_windows(runs, settings))
+    cmd = torch.tensor(_command_windows(runs, settings)) if commanded(runs) else None
+    return tw, inv_a, cmd
+
+
 def _command_loss(correction: Any, E: Any, U: Any, C: Any, inv_a: Any) -> Any:
     """The mean squared scaled difference between the controller's command at the recorded
     errors E (n, h+1, 3) under the controls U (n, h, 2) and the recorded commands C
@@ -287,11 +301,7 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     rng = np.random.default_rng(settings.seed)
     lag = settings.actuator_lag
     e_np, u_np, run_of = windows(runs, settings.window, settings.stride, with_runs=True)
-    TW, inv_a = (torch.tensor(a) for a in _twist_windows(runs, settings)) if lag else (None,
-                                                                                       None)
-    # a lagged robot's recorded command is the controller's own output (a robot without
-    # a lag moves with its command, disturbance included: no separate label)
-    C = torch.tensor(_command_windows(runs, settings)) if lag and commanded(runs) else None
+    TW, inv_a, C = _lag_targets(runs, settings)
     # the lags' excess over dt, in log (tau = dt + exp(.) >= dt: the Euler step is stable),
     # started at LAG_START
     log_tau = torch.full((2,), math.log(LAG_START - config.dt), dtype=torch.float64,
