@@ -77,9 +77,9 @@ from tqdm import tqdm  # noqa: E402
 
 import density_planner_ros  # noqa: E402
 from density_planner_ros.core.density.flow import FLOWS, make_flow  # noqa: E402
+from density_planner_ros.core.model.config import load_system_config  # noqa: E402
 from density_planner_ros.core.risk import ESTIMATORS, make_estimator  # noqa: E402
 from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
-from density_planner_ros.resources import share_path  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SUITES = {"rare": HERE / "cases", "grid": HERE / "cases" / "grid"}
@@ -126,8 +126,19 @@ def case_text(path: Path) -> str:
     return "".join(lines)
 
 
+#: The robot's settings a true-system rollout depends on (not its networks, training box,
+#: provenance or where its file lives): a truth stays valid while these are unchanged.
+TRUTH_CONFIG = ("system", "dt", "horizon", "gains", "control_low", "control_high",
+                "initial_std", "disturbance_bounds", "truncation_sigma", "kinematics",
+                "controller", "footprint_radius", "initial_model", "disturbance_model",
+                "identified")
+
+
 def config_key(system: str) -> str:
-    return sha256(share_path("config", f"{system}.yaml").read_bytes())
+    """sha256 of the robot's :data:`TRUTH_CONFIG` settings (canonical JSON)."""
+    config = load_system_config(system)
+    fields = {name: getattr(config, name) for name in TRUTH_CONFIG}
+    return sha256(json.dumps(fields, sort_keys=True, default=repr).encode())
 
 
 def code_key() -> str:
