@@ -69,6 +69,12 @@ evaluation:
   envs: 20
   max_attempts: 200
   rollouts: 100000                  # true-system Monte Carlo rollouts per feasible plan
+  # looks (rollouts) at which a plan's true-system Monte Carlo stops once its Clopper-Pearson
+  # interval lies wholly above or below `threshold` (Bonferroni over the looks, `rollouts` the
+  # last): a plan colliding in most rollouts is decided after 1000, one without collisions
+  # after 50000 (its 98.3 % upper bound, 9.6e-5, is then below 1e-4); [] gives every plan
+  # `rollouts`
+  truth_looks: [1000, 50000]
   # d=<m>: one NLP with the obstacles inflated by m; dr=<m>: Algorithm 1 with a distance
   # test (unsafe when the reference comes within m of a surface) in place of the risk
   methods: [original, d=0.1, d=0.2, d=1.0, dr=0.1, dr=0.2, reach, ours]

@@ -152,6 +152,10 @@ class EvaluationSettings:
     tuning_seeds: tuple[int, ...] = (0,)
     #: the seed of the reported figures (``evaluate`` without ``--seed``); never tuned on
     report_seed: int = 1
+    #: rollout counts below ``rollouts`` at which the true-system Monte Carlo of a plan
+    #: stops once its interval is decided against ``threshold`` (:meth:`looks`); empty:
+    #: every plan gets ``rollouts``
+    truth_looks: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if not (isinstance(self.envs, int) and self.envs >= 1):
@@ -187,10 +191,22 @@ class EvaluationSettings:
         object.__setattr__(self, "tuning_seeds", seeds)
         if isinstance(self.report_seed, bool) or not isinstance(self.report_seed, int):
             raise ConfigError(f"report_seed must be an integer, got {self.report_seed!r}")
+        looks = self.truth_looks
+        if not (isinstance(looks, (list, tuple)) and all(
+                isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in looks)
+                and all(b > a for a, b in zip(looks, looks[1:]))):
+            raise ConfigError(f"truth_looks must be increasing rollout counts >= 1, got "
+                              f"{looks!r}")
+        object.__setattr__(self, "truth_looks", tuple(looks))
         if self.report_seed in seeds:
             raise ConfigError(f"report_seed {self.report_seed} is one of the tuning_seeds "
                               f"{list(seeds)}: the reported figures must come from "
                               f"environments no setting was chosen on")
+
+    def looks(self) -> tuple[int, ...]:
+        """The rollout counts at which the truth of a plan is looked at: the
+        ``truth_looks`` below ``rollouts``, then ``rollouts`` itself (the most simulated)."""
+        return tuple(n for n in self.truth_looks if n < self.rollouts) + (self.rollouts,)
 
     def held_out(self, seed: int) -> bool:
         """Whether a run on ``seed`` is held out (no setting was chosen on its environments)."""
@@ -243,14 +259,15 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
              "samples", "flow", "search", "replan_inflate", "max_nlp_calls", "tuning_seeds",
-             "report_seed"}
+             "report_seed", "truth_looks"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")
     if "search" in ev:
         ev["search"] = PerturbationSearch(**dict(ev["search"]))
-    if "methods" in ev:
-        ev["methods"] = tuple(ev["methods"])
+    for key in ("methods", "truth_looks"):
+        if isinstance(ev.get(key), list):
+            ev[key] = tuple(ev[key])
     ev.update({k: v for k, v in overrides.items() if v is not None})
     try:
         settings = EvaluationSettings(**ev)

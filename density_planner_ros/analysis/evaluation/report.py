@@ -21,7 +21,8 @@ from density_planner_ros.analysis.figures import save_figure
 from density_planner_ros.core.model.config import ConfigError
 from density_planner_ros.core.model.defaults import DEFAULT_THRESHOLD
 from density_planner_ros.core.planning.replan_settings import PerturbationSearch
-from density_planner_ros.core.risk.result import clopper_pearson
+from density_planner_ros.core.risk.ground_truth import SequentialTruth
+from density_planner_ros.core.risk.result import mean_rate_interval
 from density_planner_ros.core.world.geometry import Obstacle
 
 #: A collision probability at or below this counts as "safe" in the summary.
@@ -44,6 +45,19 @@ class MethodOutcome:
     nlp_calls: int = 0
     risk_calls: int = 0
     ground_truth_time_s: float = 0.0
+    #: the truth's rollouts and collisions (None: a report from before the sequential
+    #: truth, where every feasible plan got the settings' ``rollouts``)
+    rollouts: int | None = None
+    collisions: int | None = None
+    #: the truth's interval against the threshold: above, below or undecided
+    truth_decision: str | None = None
+
+    def set_truth(self, truth: SequentialTruth) -> None:
+        """Record a plan's true-system measurement."""
+        self.collision_probability = truth.collision_probability
+        self.ground_truth_time_s = truth.compute_time_s
+        self.rollouts, self.collisions = truth.rollouts, truth.collisions
+        self.truth_decision = truth.decision
 
     def to_dict(self) -> dict[str, Any]:
         return {"method": self.method, "feasible": self.feasible, "reason": self.reason,
@@ -53,7 +67,9 @@ class MethodOutcome:
                 "estimated_risk": self.estimated_risk,
                 "time_to_first_safe_s": self.time_to_first_safe_s,
                 "perturbed": list(self.perturbed), "nlp_calls": self.nlp_calls,
-                "risk_calls": self.risk_calls, "ground_truth_time_s": self.ground_truth_time_s}
+                "risk_calls": self.risk_calls, "ground_truth_time_s": self.ground_truth_time_s,
+                "rollouts": self.rollouts, "collisions": self.collisions,
+                "truth_decision": self.truth_decision}
 
 
 def _median(values: Sequence[float]) -> float | None:
@@ -77,19 +93,26 @@ class EvaluationReport:
     def summary(self, method: str) -> dict[str, Any]:
         rows = [o[method] for o in self.outcomes]
         feas = [r for r in rows if r.feasible]
-        probs = [r.collision_probability for r in feas if r.collision_probability is not None]
+        measured = [r for r in feas if r.collision_probability is not None]
+        probs = [r.collision_probability for r in measured]
+        # (collisions, rollouts) per measured plan; a report without them gave every plan
+        # the settings' rollouts
+        counts = [(r.collisions, r.rollouts) if r.rollouts is not None else
+                  (int(round(r.collision_probability * self.settings.rollouts)),
+                   self.settings.rollouts) for r in measured]
+        collisions = int(sum(k for k, _ in counts))
+        trials = int(sum(t for _, t in counts))
         n = len(rows)
-        # every feasible plan gets the same number of rollouts, so the mean of the plans'
-        # rates is the pooled rate: collisions over all their rollouts, with its exact
-        # (Clopper-Pearson) interval; a handful of collisions gives a wide one
-        collisions = int(sum(round(p * self.settings.rollouts) for p in probs))
-        trials = len(probs) * self.settings.rollouts
         out: dict[str, Any] = {
             "feasibility": (len(feas) / n) if n else 0.0,
+            # the mean of the plans' rates with its interval (mean_rate_interval: the pooled
+            # rate's Clopper-Pearson interval when every plan got the same rollouts)
             "collision_probability": float(np.mean(probs)) if probs else None,
             "collisions": collisions, "rollouts_pooled": trials,
-            "collision_interval_95": list(clopper_pearson(collisions, trials)) if trials
-            else None,
+            "collision_interval_95": list(mean_rate_interval(
+                [k for k, _ in counts], [t for _, t in counts])) if counts else None,
+            "plans_above_threshold": sum(r.truth_decision == "above" for r in measured),
+            "plans_below_threshold": sum(r.truth_decision == "below" for r in measured),
             "median_plan_time_s": _median([r.plan_time_s for r in rows]),
             "feasible_envs": len(feas),
             "max_collision_probability": float(np.max(probs)) if probs else None,
@@ -115,7 +138,7 @@ class EvaluationReport:
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
             "search": s.search.to_dict(),
             "replan_inflate": s.replan_inflate, "max_nlp_calls": s.max_nlp_calls,
-            "attempts": self.attempts,
+            "truth_looks": list(s.looks()), "attempts": self.attempts,
             "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
         }
         if details:
@@ -144,7 +167,9 @@ class EvaluationReport:
                 # reports written before the seed split carry neither: the config's apply
                 tuning_seeds=(tuple(int(x) for x in data["tuning_seeds"])
                               if "tuning_seeds" in data else None),
-                report_seed=int(data["report_seed"]) if "report_seed" in data else None)
+                report_seed=int(data["report_seed"]) if "report_seed" in data else None,
+                # a report from before the sequential truth: one look, every rollout
+                truth_looks=tuple(int(x) for x in data.get("truth_looks", ())))
             envs, outcomes = [], []
             for e in data["environments"]:
                 envs.append(Environment(int(e["index"]), int(e["attempt"]),
@@ -167,16 +192,25 @@ class EvaluationReport:
             raise ConfigError(f"not an evaluation report written with details: "
                               f"{type(exc).__name__}: {exc}") from exc
 
+    def truth_rule(self) -> str:
+        """How many true-system rollouts each feasible plan got, in words."""
+        looks = self.settings.looks()
+        if len(looks) == 1:
+            return f"{looks[0]} true-system rollouts per feasible plan"
+        return (f"true-system rollouts per feasible plan stopped at the first of "
+                f"{', '.join(map(str, looks))} where the Clopper-Pearson interval (at "
+                f"{100 - 5 / len(looks):.4g} %, Bonferroni over the looks) is decided "
+                f"against gamma {self.settings.threshold:g}")
+
     def table(self) -> str:
         """The per-method table (Markdown)."""
         held = ("held out: no setting was chosen on these environments"
                 if self.settings.held_out(self.seed) else
                 "a tuning seed: the settings were chosen on these environments, not held out")
         lines = [f"{self.system}, {self.spec.family} family: {len(self.environments)} "
-                 f"environments (seed {self.seed}, {held}), {self.settings.rollouts} "
-                 f"true-system rollouts per feasible plan",
+                 f"environments (seed {self.seed}, {held}), {self.truth_rule()}",
                  "",
-                 "| method | feasibility | mean collision probability [95 % CP] "
+                 "| method | feasibility | mean collision probability [95 %] "
                  "| collisions / rollouts | max | median plan time [s] |",
                  "|---|---|---|---|---|---|"]
         for m in self.settings.methods:
@@ -220,7 +254,7 @@ class EvaluationReport:
         # a mean of zero has no bar on the log axis; it is labelled "0" at the bottom
         floor = min([0.3 / self.settings.rollouts] + [c / 3 for c in positive])
         b.bar(x, [c or 0.0 for c in cps], color="tab:red")
-        # the pooled rate's 95 % Clopper-Pearson interval (from the floor when it starts at 0)
+        # the mean rate's 95 % interval (from the floor when it starts at 0)
         for xi, s, c in zip(x, sums, cps):
             if s["collision_interval_95"] is not None:
                 lo, hi = s["collision_interval_95"]
@@ -235,8 +269,8 @@ class EvaluationReport:
             label = "n/a" if c is None else ("0" if c == 0 else f"{c:.1e}")
             b.text(xi, (c if c else floor) * 1.3, label, ha="center", va="bottom", fontsize=8)
         b.set_xticks(x, methods)
-        b.set_ylabel("mean collision probability (95 % CP interval)")
-        b.set_title(f"{self.system}: safety ({self.settings.rollouts} rollouts per plan)")
+        b.set_ylabel("mean collision probability (95 % interval)")
+        b.set_title(f"{self.system}: safety (<= {self.settings.rollouts} rollouts per plan)")
         fig.tight_layout()
         return save_figure(fig, path, dpi=120)
 

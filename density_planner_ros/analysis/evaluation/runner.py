@@ -9,16 +9,17 @@ import logging
 import multiprocessing
 import pickle
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 from tqdm import tqdm
 
 from density_planner_ros.analysis.evaluation.config import (DISTANCE_REPLAN, INFLATE,
                                                             EnvironmentSpec, EvaluationSettings,
-                                                            load_evaluation_config)
+                                                            load_evaluation_config,
+                                                            runs_algorithm_1)
 from density_planner_ros.analysis.evaluation.environments import Environment, environments
 from density_planner_ros.analysis.evaluation.report import EvaluationReport, MethodOutcome
 from density_planner_ros.core.density.flow import make_flow
@@ -31,7 +32,7 @@ from density_planner_ros.core.planning.nlp_planner import (PlannerSettings, Plan
 from density_planner_ros.core.planning.replan_settings import ReplannerSettings
 from density_planner_ros.core.risk import ReachEstimator
 from density_planner_ros.core.risk.distance import DistanceTest
-from density_planner_ros.core.risk.ground_truth import ground_truth
+from density_planner_ros.core.risk.ground_truth import SequentialTruth, sequential_truth
 from density_planner_ros.core.world.scenario import build_scenario
 
 class Evaluator:
@@ -49,7 +50,7 @@ class Evaluator:
         self.uncertainty = InitialUncertainty.from_config(self.config)
         self._replanners: dict[str, Replanner] = {}
         self._flow = None
-        self._gt_cache: dict[str, tuple[float, float]] = {}
+        self._gt_cache: dict[str, SequentialTruth] = {}
 
     def replanner(self, method: str, seed: int) -> Replanner:
         if method not in self._replanners:
@@ -108,42 +109,38 @@ class Evaluator:
                              perturbed=list(res.perturbed), nlp_calls=res.nlp_calls,
                              risk_calls=res.risk_calls)
 
-    def collision_probability(self, env: Environment, controls: np.ndarray, seed: int
-                              ) -> tuple[float, float]:
-        """True-system MC collision probability of a plan (cached per plan)."""
-        key = hashlib.sha1(np.ascontiguousarray(controls).tobytes()
-                           + env.goal.tobytes() + str(env.index).encode()).hexdigest()
+    def truth(self, env: Environment, controls: np.ndarray, seed: int) -> SequentialTruth:
+        """True-system collision probability of a plan, stopped once decided against the
+        threshold at the looks of the settings (cached per plan: methods that return the
+        same plan share its rollouts)."""
+        key = _plan_key(env, controls)
         if key not in self._gt_cache:
             sc = build_scenario(self.config, env.start, controls, self.spec.steps_per_segment,
                                 list(env.obstacles), horizon=10**6)
-            gt = ground_truth(sc, self.settings.rollouts, seed)
-            self._gt_cache[key] = (gt.collision_probability, gt.compute_time_s)
+            self._gt_cache[key] = sequential_truth(sc, float(self.settings.threshold),
+                                                   self.settings.looks(), seed)
         return self._gt_cache[key]
 
     def run_environment(self, env: Environment, original: PlanResult, seed: int
                         ) -> dict[str, MethodOutcome]:
-        """Every method on one environment. Its numbers depend only on the environment,
-        its original plan and ``seed`` (the estimators reseed per check, the ground truth
-        per environment, the caches return what a fresh computation would), so the
-        environments may run in any order and in any process."""
-        outs: dict[str, MethodOutcome] = {}
-        gt_seed = int(np.random.default_rng([seed, env.attempt, 1]).integers(2**31))
-        for method in self.settings.methods:
-            o = self.run_method(method, env, original, seed)
+        """Every method on one environment, in this process (:meth:`run` splits the same
+        work into tasks)."""
+        outs = {m: self.run_method(m, env, original, seed) for m in self.settings.methods}
+        for o in outs.values():
             if o.feasible and o.controls is not None:
-                o.collision_probability, o.ground_truth_time_s = \
-                    self.collision_probability(env, o.controls, gt_seed)
-            outs[method] = o
+                o.set_truth(self.truth(env, o.controls, truth_seed(seed, env)))
         return outs
 
-    def run(self, seed: int = 0, progress: bool = False,
-            on_env: Callable[[Environment, dict[str, MethodOutcome]], None] | None = None,
-            jobs: int = 1, scheduler: str | None = None) -> EvaluationReport:
-        """Every method on every environment. ``jobs`` > 1: the environments are drawn
-        here (in order: which attempts are kept depends on the NLP), then evaluated by
-        that many worker processes (:func:`_evaluate_in_worker`); ``scheduler``: the same
-        on a Dask cluster (:meth:`_on_cluster`). The report is the same as with one job,
-        whatever the number of workers or machines."""
+    def run(self, seed: int = 0, progress: bool = False, jobs: int = 1,
+            scheduler: str | None = None) -> EvaluationReport:
+        """Every method on every environment. The environments are drawn here, in order
+        (which attempts are kept depends on the NLP); each (environment, method) is one
+        planning task and each distinct feasible plan one truth task, run here
+        (``jobs`` 1), by ``jobs`` spawned worker processes or on a Dask ``scheduler``
+        (:meth:`_on_cluster`). A task's result depends only on its inputs and ``seed``
+        (the estimators reseed per check, the truth per environment, the caches return
+        what a fresh computation would), so the report is the same whatever ran the
+        tasks, in whatever order."""
         if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
             raise ConfigError(f"jobs must be an integer >= 1, got {jobs!r}")
         if scheduler is not None and jobs > 1:
@@ -152,54 +149,92 @@ class Evaluator:
         if scheduler is not None:
             _parse_scheduler(scheduler)          # a bad address fails before any NLP
         t0 = time.perf_counter()
-        envs: list[Environment] = []
-        outcomes: list[dict[str, MethodOutcome]] = []
+        drawn = environments(self.spec, self.planner, self.settings, seed)
         with tqdm(total=self.settings.envs, desc=f"evaluate {self.system}", unit="env",
                   disable=not progress) as bar:
-            drawn = environments(self.spec, self.planner, self.settings, seed)
             if scheduler is not None:
-                results = self._on_cluster(list(drawn), seed, scheduler)
+                envs, outcomes = self._on_cluster(drawn, seed, scheduler, bar)
             elif jobs == 1:
-                results = ((env, self.run_environment(env, original, seed))
-                           for env, original in drawn)
+                envs, outcomes = self._tasks(_Inline(self), drawn, seed, bar)
             else:
-                results = self._in_workers(list(drawn), seed, jobs)
-            for env, outs in results:
-                envs.append(env)
-                outcomes.append(outs)
-                if on_env is not None:
-                    on_env(env, outs)
-                bar.update(1)
+                ctx = multiprocessing.get_context("spawn")  # torch, the NLP: not fork-safe
+                with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                    envs, outcomes = self._tasks(_Remote(pool, self), drawn, seed, bar)
         last_attempt = envs[-1].attempt if envs else -1
         attempts = last_attempt + 1 if len(envs) >= self.settings.envs else \
             self.settings.max_attempts
         return EvaluationReport(self.system, seed, self.settings, self.spec, envs, outcomes,
                                 attempts, time.perf_counter() - t0)
 
-    def _in_workers(self, drawn: list[tuple[Environment, PlanResult]], seed: int, jobs: int
-                    ) -> Iterator[tuple[Environment, dict[str, MethodOutcome]]]:
-        """(environment, outcomes) in environment order, computed by ``jobs`` spawned
-        processes (spawn, not fork: torch and the NLP are not fork-safe), each with an
-        Evaluator of its own."""
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(self.system, self.spec, self.settings)) as pool:
-            futures = [pool.submit(_evaluate_in_worker, env, original, seed)
-                       for env, original in drawn]
-            for (env, _), fut in zip(drawn, futures):
-                yield env, fut.result()
+    def _tasks(self, run: "_Inline | _Remote", drawn: Iterator[tuple[Environment, PlanResult]],
+               seed: int, bar: tqdm) -> tuple[list[Environment], list[dict[str, MethodOutcome]]]:
+        """The planning tasks of every drawn environment (submitted as soon as it is drawn,
+        the Algorithm 1 methods first: they take longest), then one truth task per distinct
+        feasible plan as its first plan comes back."""
+        order = sorted(self.settings.methods, key=lambda m: not runs_algorithm_1(m))
+        envs: list[Environment] = []
+        outcomes: list[dict[str, MethodOutcome]] = []
+        plans: dict[Future, tuple[int, str]] = {}
+        truths: dict[str, Future] = {}                  # plan key -> its truth task
+        waiting: dict[Future, list[tuple[int, MethodOutcome]]] = {}
+        open_tasks: list[int] = []                      # per environment: tasks to come
+        pending: set[Future] = set()
 
-    def _on_cluster(self, drawn: list[tuple[Environment, PlanResult]], seed: int,
-                    scheduler: str) -> Iterator[tuple[Environment, dict[str, MethodOutcome]]]:
-        """(environment, outcomes) in environment order from a Dask cluster.
+        def collect(done: set[Future]) -> None:
+            for fut in done:
+                if fut in plans:
+                    i, method = plans.pop(fut)
+                    o = outcomes[i][method] = fut.result()
+                    open_tasks[i] -= 1
+                    if o.feasible and o.controls is not None:
+                        key = _plan_key(envs[i], o.controls)
+                        if key not in truths:
+                            truths[key] = run.submit("truth", envs[i], o.controls,
+                                                     truth_seed(seed, envs[i]))
+                            pending.add(truths[key])
+                            waiting[truths[key]] = []
+                        if truths[key] in waiting:
+                            waiting[truths[key]].append((i, o))
+                            open_tasks[i] += 1
+                        else:                           # already measured for another method
+                            o.set_truth(truths[key].result())
+                else:
+                    for i, o in waiting.pop(fut):
+                        o.set_truth(fut.result())
+                        open_tasks[i] -= 1
+            bar.n = sum(n == 0 for n in open_tasks)
+            bar.refresh()
+
+        for env, original in drawn:
+            envs.append(env)
+            outcomes.append({})
+            open_tasks.append(len(order))
+            for method in order:
+                fut = run.submit("plan", method, env, original, seed)
+                plans[fut] = (env.index, method)
+                pending.add(fut)
+            done = {f for f in pending if f.done()}
+            pending -= done
+            collect(done)
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            pending -= done
+            collect(done)
+        return envs, [{m: outs[m] for m in self.settings.methods} for outs in outcomes]
+
+    def _on_cluster(self, drawn: Iterator[tuple[Environment, PlanResult]], seed: int,
+                    scheduler: str, bar: tqdm
+                    ) -> tuple[list[Environment], list[dict[str, MethodOutcome]]]:
+        """The tasks of :meth:`_tasks` on a Dask cluster.
 
         Dask distributed rather than Ray: pure-Python wheels (Ray's runtime is a large
-        binary with its own object store and dashboard), and its futures are those of
-        ``concurrent.futures``, so this is the local pool's loop with another executor.
-        ``scheduler`` is ``local:N`` (N worker processes on this machine, on 127.0.0.1) or
-        the address of a running scheduler (``tcp://host:8786``; its workers need this
-        package, its models and ``OMP_NUM_THREADS=1``). Each worker builds one Evaluator
-        per configuration and keeps it (:func:`_evaluate_on_cluster`)."""
+        binary with its own object store and dashboard), and its executor's futures are
+        those of ``concurrent.futures``, so this is the local pool's loop with another
+        executor. ``scheduler`` is ``local:N`` (N worker processes on this machine, a
+        scheduler on 127.0.0.1 reached over tcp) or the address of a running scheduler
+        (``tcp://host:8786``; its workers need this package, its models and
+        ``OMP_NUM_THREADS=1``). Each worker builds one Evaluator per configuration and
+        keeps it (:func:`_on_worker`)."""
         try:
             from dask.distributed import Client, LocalCluster   # local: optional, heavy
         except ImportError as exc:        # pragma: no cover - pinned in requirements.lock
@@ -208,20 +243,62 @@ class Evaluator:
         cluster = None
         if local is not None:
             cluster = LocalCluster(n_workers=local, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None,
+                                   host="127.0.0.1", protocol="tcp", dashboard_address=None,
                                    silence_logs=logging.ERROR)
         try:
             with Client(cluster if cluster is not None else scheduler, timeout=30) as client:
-                futures = [client.submit(_evaluate_on_cluster, self.system, self.spec,
-                                         self.settings, env, original, seed, pure=False)
-                           for env, original in drawn]
-                for (env, _), fut in zip(drawn, futures):
-                    yield env, fut.result()
+                return self._tasks(_Remote(client.get_executor(pure=False), self), drawn,
+                                   seed, bar)
         except OSError as exc:
             raise ConfigError(f"scheduler {scheduler}: {exc}") from exc
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def truth_seed(seed: int, env: Environment) -> int:
+    """The seed of the true-system rollouts of every plan of ``env`` (one per environment:
+    the same plan gets the same rollouts whichever method returned it)."""
+    return int(np.random.default_rng([seed, env.attempt, 1]).integers(2**31))
+
+
+def _plan_key(env: Environment, controls: np.ndarray) -> str:
+    return hashlib.sha1(np.ascontiguousarray(controls).tobytes() + env.goal.tobytes()
+                        + str(env.index).encode()).hexdigest()
+
+
+class _Inline:
+    """Runs a task here at once and returns its finished future (``jobs`` 1)."""
+
+    def __init__(self, evaluator: Evaluator):
+        self.evaluator = evaluator
+
+    def submit(self, task: str, *args: Any) -> Future:
+        fut: Future = Future()
+        fut.set_result(_run_task(self.evaluator, task, *args))
+        return fut
+
+
+class _Remote:
+    """Submits a task to an executor's worker processes, with what a worker needs to build
+    its own Evaluator (the system, spec and settings)."""
+
+    def __init__(self, executor: Executor, evaluator: Evaluator):
+        self.executor = executor
+        self.build = (evaluator.system, evaluator.spec, evaluator.settings)
+
+    def submit(self, task: str, *args: Any) -> Future:
+        return self.executor.submit(_on_worker, self.build, task, *args)
+
+
+def _run_task(ev: Evaluator, task: str, *args: Any) -> Any:
+    """A planning task (method, environment, original plan, seed) -> MethodOutcome without
+    its truth, or a truth task (environment, controls, truth seed) -> SequentialTruth."""
+    if task == "plan":
+        method, env, original, seed = args
+        return ev.run_method(method, env, original, seed)
+    env, controls, seed = args
+    return ev.truth(env, controls, seed)
 
 
 def _parse_scheduler(scheduler: str) -> int | None:
@@ -243,25 +320,14 @@ def _parse_scheduler(scheduler: str) -> int | None:
 _WORKER: dict[str, Evaluator] = {}
 
 
-def _worker_init(system: str, spec: EnvironmentSpec, settings: EvaluationSettings) -> None:
-    """A worker process's own Evaluator (its NLP, flow model and caches)."""
-    _WORKER["evaluator"] = Evaluator(system, spec, settings)
-
-
-def _evaluate_in_worker(env: Environment, original: PlanResult, seed: int
-                        ) -> dict[str, MethodOutcome]:
-    return _WORKER["evaluator"].run_environment(env, original, seed)
-
-
-def _evaluate_on_cluster(system: str, spec: EnvironmentSpec, settings: EvaluationSettings,
-                         env: Environment, original: PlanResult, seed: int
-                         ) -> dict[str, MethodOutcome]:
-    """One environment in a Dask worker, with the worker's Evaluator of this configuration
-    (built on its first task: the NLP, flow model and caches)."""
-    key = hashlib.sha256(pickle.dumps((system, spec, settings))).hexdigest()
+def _on_worker(build: tuple[str, EnvironmentSpec, EvaluationSettings], task: str, *args: Any
+               ) -> Any:
+    """One task in a worker process, with the worker's Evaluator of this configuration
+    (built on its first task: the NLP, flow model and caches, kept for the next)."""
+    key = hashlib.sha256(pickle.dumps(build)).hexdigest()
     if key not in _WORKER:
-        _WORKER[key] = Evaluator(system, spec, settings)
-    return _WORKER[key].run_environment(env, original, seed)
+        _WORKER[key] = Evaluator(*build)
+    return _run_task(_WORKER[key], task, *args)
 
 
 def evaluate(system: str, *, seed: int | None = None, config_path: str | Path | None = None,

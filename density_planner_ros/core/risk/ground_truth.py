@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -105,11 +105,18 @@ class GroundTruth:
 def closed_loop_states(scenario: RiskScenario, n: int, rng: np.random.Generator
                        ) -> Iterator[np.ndarray]:
     """World states (n, state_dim) of ``n`` true-system rollouts at steps t = 0..T."""
+    return closed_loop_states_from(scenario, *scenario.uncertainty.sample(n, rng))
+
+
+def closed_loop_states_from(scenario: RiskScenario, e0: np.ndarray, d: np.ndarray
+                            ) -> Iterator[np.ndarray]:
+    """World states of the rollouts that start at errors ``e0`` under disturbances ``d``
+    (one row each) at steps t = 0..T. Every row is simulated on its own, so a slice of the
+    draws gives the same rollouts as the whole (the sequential truth's looks)."""
     system = TrackingSystem(scenario.config)
     L = scenario.steps_per_segment
     q_ref = system.reference_rollout(scenario.start, scenario.controls, L)
     u_ref = np.repeat(scenario.controls, L, axis=0)
-    e0, d = scenario.uncertainty.sample(n, rng)
     q = system.state_from_error(e0, q_ref[0])
     c = system.controller_state(e0, u_ref[0])
     yield q
@@ -152,18 +159,7 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
             for k, q in enumerate(states):
                 if not M:
                     continue
-                pos = q[:, :pdim]
-                hits = []
-                if Mc:
-                    # exact pre-filter: only circles the box around this step's states reaches
-                    lo, hi = pos.min(axis=0), pos.max(axis=0)
-                    gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0)
-                    for i in np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2):
-                        diff = pos - centers[i]
-                        hits.append((i, np.einsum("nk,nk->n", diff, diff) < r2[i]))
-                if grid is not None:
-                    hits.append((Mc, grid.collides(pos, scenario.footprint_radius)))
-                for i, ins in hits:
+                for i, ins in _step_hits(q[:, :pdim], centers, r2, scenario):
                     counts[k, i] += np.count_nonzero(ins)
                     inside_steps[:, i] += ins
                     seg_steps[:, k // L] += ins
@@ -176,3 +172,140 @@ def ground_truth(scenario: RiskScenario, rollouts: int, seed: int = 0, *,
     return GroundTruth(rollouts, counts / rollouts, collided / rollouts, count_sq / rollouts,
                        scenario.steps_per_segment, scenario.threshold, time.perf_counter() - t0,
                        seg_touch, seg_sq / rollouts)
+
+
+def _step_hits(pos: np.ndarray, centers: np.ndarray, r2: np.ndarray, scenario: RiskScenario
+               ) -> list[tuple[int, np.ndarray]]:
+    """(obstacle index, which rollouts are inside it) at one step, for the obstacles any
+    rollout reaches: the circles (an exact pre-filter skips those the box around the
+    states misses), then the occupancy grid, if any, as index ``len(r2)``."""
+    hits = []
+    if r2.size:
+        # per column: numpy reduces an (n, 2) array along axis 0 two values at a time,
+        # ~50x slower than the two 1-D reductions (same values)
+        lo = np.array([pos[:, j].min() for j in range(pos.shape[1])])
+        hi = np.array([pos[:, j].max() for j in range(pos.shape[1])])
+        gap = np.maximum(np.maximum(lo - centers, centers - hi), 0.0)
+        for i in np.flatnonzero(np.einsum("mk,mk->m", gap, gap) < r2):
+            diff = pos - centers[i]
+            hits.append((int(i), np.einsum("nk,nk->n", diff, diff) < r2[i]))
+    if scenario.occupancy is not None:
+        hits.append((r2.size, scenario.occupancy.collides(pos, scenario.footprint_radius)))
+    return hits
+
+
+def count_collisions(scenario: RiskScenario, e0: np.ndarray, d: np.ndarray) -> int:
+    """How many of the rollouts from (``e0``, ``d``) touch an obstacle at some step t >= 1
+    (what :func:`ground_truth` counts as collided)."""
+    centers, radii = obstacle_arrays(scenario.obstacles)
+    if not radii.size and scenario.occupancy is None:
+        return 0
+    r2 = radii**2
+    pdim = scenario.config.position_dim
+    collided = np.zeros(e0.shape[0], dtype=bool)
+    states = closed_loop_states_from(scenario, e0, d)
+    next(states)  # t = 0 is not counted
+    for q in states:
+        for _, ins in _step_hits(q[:, :pdim], centers, r2, scenario):
+            collided |= ins
+    return int(np.count_nonzero(collided))
+
+
+#: The decisions of a sequential truth against the threshold gamma.
+DECISIONS = ("above", "below", "undecided")
+
+
+def decide(collisions: int, rollouts: int, threshold: float, confidence: float
+           ) -> tuple[str, tuple[float, float]]:
+    """The Clopper-Pearson interval of ``collisions / rollouts`` at ``confidence`` and what
+    it says about the threshold: wholly above it, wholly below it, or undecided."""
+    lo, hi = clopper_pearson(collisions, rollouts, confidence)
+    return ("above" if lo > threshold else "below" if hi < threshold else "undecided"), (lo, hi)
+
+
+@dataclass(frozen=True)
+class SequentialTruth:
+    """A true-system collision probability measured until its interval is decided against
+    the threshold (:func:`sequential_truth`)."""
+
+    collisions: int
+    rollouts: int                   #: rollouts simulated (the look it stopped at)
+    decision: str                   #: one of DECISIONS
+    interval: tuple[float, float]   #: Clopper-Pearson at the looks' simultaneous level
+    level: float                    #: that level: 1 - (1 - confidence) / len(looks)
+    compute_time_s: float
+
+    @property
+    def collision_probability(self) -> float:
+        return self.collisions / self.rollouts
+
+
+#: Rollouts per seeded block of draws of :func:`sequential_truth`.
+DRAW_BLOCK = 1000
+#: Rollouts simulated at once (memory: a few arrays of this many states).
+SIM_CHUNK = 250_000
+
+
+def seeded_draws(scenario: RiskScenario, seed: int, start: int, stop: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Initial errors and disturbances of rollouts ``start..stop-1`` of the stream
+    ``seed``: rollout i is row ``i % DRAW_BLOCK`` of ``sample(DRAW_BLOCK)`` from
+    ``default_rng([seed, i // DRAW_BLOCK])``, so any range is drawn without the ones
+    before it and every run on the same seed sees the same rollouts."""
+    parts_e, parts_d = [], []
+    for b in range(start // DRAW_BLOCK, -(-stop // DRAW_BLOCK)):
+        e0, d = scenario.uncertainty.sample(DRAW_BLOCK, np.random.default_rng([seed, b]))
+        lo, hi = max(start - b * DRAW_BLOCK, 0), min(stop - b * DRAW_BLOCK, DRAW_BLOCK)
+        parts_e.append(e0[lo:hi])
+        parts_d.append(d[lo:hi])
+    return np.concatenate(parts_e), np.concatenate(parts_d)
+
+
+def sequential_decision(count: Callable[[int, int], int], looks: Sequence[int],
+                        threshold: float, confidence: float = 0.95
+                        ) -> tuple[int, int, str, tuple[float, float], float]:
+    """Stop at the first look whose interval is decided against ``threshold``.
+
+    ``count(a, b)`` is the number of events among trials ``a..b-1`` of one fixed stream;
+    ``looks`` are increasing trial counts, the last the most that are run. Every look's
+    interval is a Clopper-Pearson interval at ``level = 1 - (1 - confidence) / len(looks)``
+    (Bonferroni over the looks): all of them cover the true rate at once with probability
+    >= ``confidence``, so a decision (above or below) is wrong with probability at most
+    ``1 - confidence`` whatever look it stops at, and the interval at the stop is a valid
+    ``confidence`` interval despite the data-dependent stop. One look is the fixed-size
+    test at ``confidence``. Returns (events, trials, decision, interval, level)."""
+    looks = tuple(int(n) for n in looks)
+    if not looks or looks[0] < 1 or any(b <= a for a, b in zip(looks, looks[1:])):
+        raise ValueError(f"looks must be increasing counts >= 1, got {list(looks)}")
+    if not 0 < threshold < 1:
+        raise ValueError(f"threshold must be in (0, 1), got {threshold!r}")
+    level = 1.0 - (1.0 - confidence) / len(looks)
+    events, done = 0, 0
+    decision, interval = "undecided", (0.0, 1.0)
+    for n in looks:
+        events += count(done, n)
+        done = n
+        decision, interval = decide(events, n, threshold, level)
+        if decision != "undecided":
+            break
+    return events, done, decision, interval, level
+
+
+def sequential_truth(scenario: RiskScenario, threshold: float, looks: Sequence[int],
+                     seed: int = 0, confidence: float = 0.95) -> SequentialTruth:
+    """True-system collision probability of ``scenario``'s plan, stopped at the first look
+    whose interval lies wholly above or wholly below ``threshold``
+    (:func:`sequential_decision`). The rollouts are the seeded stream of
+    :func:`seeded_draws`, so a look's count is exactly the count of the first rollouts of
+    the fixed-size run (one look) on the same seed."""
+    t0 = time.perf_counter()
+
+    def count(a: int, b: int) -> int:
+        return sum(count_collisions(scenario, *seeded_draws(scenario, seed, lo,
+                                                            min(lo + SIM_CHUNK, b)))
+                   for lo in range(a, b, SIM_CHUNK))
+
+    collisions, rollouts, decision, interval, level = sequential_decision(
+        count, looks, threshold, confidence)
+    return SequentialTruth(collisions, rollouts, decision, interval, level,
+                           time.perf_counter() - t0)

@@ -231,6 +231,30 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     return lo, hi
 
 
+def mean_rate_interval(counts: Sequence[int], trials: Sequence[int],
+                       confidence: float = 0.95) -> tuple[float, float]:
+    """Interval of the mean of several binomial rates ``counts[i] / trials[i]``.
+
+    With equal ``trials`` the mean is the pooled rate and the interval its Clopper-Pearson
+    one. Otherwise the mean is a weighted sum of counts (weight 1 / (m n_i)) and the
+    interval is Fay and Feuer's gamma interval for such sums (Stat. Med. 16, 1997, the
+    one for directly standardised rates): exact Poisson (Garwood) when the weights are
+    equal, conservative for binomial counts, whose variance is below the Poisson one."""
+    k = np.asarray(counts, dtype=float)
+    n = np.asarray(trials, dtype=float)
+    if k.size == 0 or k.shape != n.shape or np.any(n < 1) or np.any(k < 0) or np.any(k > n):
+        raise ValueError("counts and trials must be equally long, 0 <= count <= trials")
+    if np.all(n == n[0]):
+        return clopper_pearson(int(k.sum()), int(n.sum()), confidence)
+    a = 1.0 - confidence
+    w = 1.0 / (k.size * n)
+    y, v, wm = float(w @ k), float(w**2 @ k), float(w.max())
+    lo = 0.0 if y == 0 else v / y * float(gammaincinv(y * y / v, a / 2))
+    vu, yu = v + wm * wm, y + wm
+    hi = vu / yu * float(gammaincinv(yu * yu / vu, 1 - a / 2))
+    return lo, min(hi, 1.0)
+
+
 def upper_bound(mean: float, se: float, contributing: int, confidence: float,
                 extra: float) -> float:
     """One-sided bound: the larger of the normal bound and, on few contributing samples,
