@@ -121,16 +121,6 @@ class Evaluator:
                                                    self.settings.looks(), seed)
         return self._gt_cache[key]
 
-    def run_environment(self, env: Environment, original: PlanResult, seed: int
-                        ) -> dict[str, MethodOutcome]:
-        """Every method on one environment, in this process (:meth:`run` splits the same
-        work into tasks)."""
-        outs = {m: self.run_method(m, env, original, seed) for m in self.settings.methods}
-        for o in outs.values():
-            if o.feasible and o.controls is not None:
-                o.set_truth(self.truth(env, o.controls, truth_seed(seed, env)))
-        return outs
-
     def run(self, seed: int = 0, progress: bool = False, jobs: int = 1,
             scheduler: str | None = None) -> EvaluationReport:
         """Every method on every environment. The environments are drawn here, in order
