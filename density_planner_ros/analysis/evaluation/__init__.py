@@ -8,9 +8,10 @@ environment, and per method:
 * feasibility -- the fraction of environments where the method returns a plan that
   reaches the goal region (and satisfies the method's own acceptance rule, below);
 * safety -- the mean true-system collision probability of its feasible plans, each
-  measured by ``rollouts`` (>= 10^5 by default) world-frame Monte Carlo rollouts
-  (:func:`ground_truth.ground_truth`): a rollout collides if it touches any obstacle
-  at any step;
+  measured by up to ``rollouts`` (10^5 by default) world-frame Monte Carlo rollouts,
+  stopped at the first of ``truth_looks`` where its Clopper-Pearson interval is decided
+  against gamma (:func:`ground_truth.sequential_truth`): a rollout collides if it
+  touches any obstacle at any step;
 * the median planning time, and for the Algorithm 1 methods the median time from
   detecting an unsafe segment to having it verified safe.
 
