@@ -75,6 +75,9 @@ evaluation:
   # after 50000 (its 98.3 % upper bound, 9.6e-5, is then below 1e-4); [] gives every plan
   # `rollouts`
   truth_looks: [1000, 50000]
+  # ... and stops above `threshold` only once it has seen this many collisions (each such
+  # plan's rate then known to about 15 %: the mean over plans is dominated by them)
+  truth_min_collisions: 50
   # d=<m>: one NLP with the obstacles inflated by m; dr=<m>: Algorithm 1 with a distance
   # test (unsafe when the reference comes within m of a surface) in place of the risk
   methods: [original, d=0.1, d=0.2, d=1.0, dr=0.1, dr=0.2, reach, ours]

@@ -133,3 +133,19 @@ def test_sequential_truth_refuses_bad_looks(car_config):
     for looks in ((), (1000, 1000), (0, 10)):
         with pytest.raises(ValueError, match="looks"):
             sequential_truth(sc, GAMMA, looks)
+
+
+def test_a_decision_above_waits_for_the_minimum_of_collisions():
+    """A rate of 5e-3 is decided above gamma after 1,000 trials (a handful of events);
+    with min_events 50 the same stream stops at 50,000 instead, above, with its count."""
+    looks = (1000, 50_000, 100_000)
+    rng = np.random.default_rng(29)
+    by_look = dict(zip(looks, np.cumsum(rng.binomial(np.diff((0,) + looks), 5e-3))))
+
+    def count(a, b):
+        return int(by_look[b] - by_look.get(a, 0))
+
+    early = sequential_decision(count, looks, GAMMA)
+    assert early[1:3] == (1000, "above") and early[0] < 50
+    late = sequential_decision(count, looks, GAMMA, min_events=50)
+    assert late[1:3] == (50_000, "above") and late[0] == by_look[50_000] >= 50

@@ -156,6 +156,8 @@ class EvaluationSettings:
     #: stops once its interval is decided against ``threshold`` (:meth:`looks`); empty:
     #: every plan gets ``rollouts``
     truth_looks: tuple[int, ...] = ()
+    #: collisions a plan's truth must have seen before it stops decided above threshold
+    truth_min_collisions: int = 0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.envs, int) and self.envs >= 1):
@@ -198,6 +200,11 @@ class EvaluationSettings:
             raise ConfigError(f"truth_looks must be increasing rollout counts >= 1, got "
                               f"{looks!r}")
         object.__setattr__(self, "truth_looks", tuple(looks))
+        if (isinstance(self.truth_min_collisions, bool)
+                or not isinstance(self.truth_min_collisions, int)
+                or self.truth_min_collisions < 0):
+            raise ConfigError(f"truth_min_collisions must be an integer >= 0, got "
+                              f"{self.truth_min_collisions!r}")
         if self.report_seed in seeds:
             raise ConfigError(f"report_seed {self.report_seed} is one of the tuning_seeds "
                               f"{list(seeds)}: the reported figures must come from "
@@ -259,7 +266,7 @@ def load_evaluation_config(system: str, path: str | Path | None = None,
     ev = dict(data.get("evaluation") or {})
     known = {"envs", "max_attempts", "rollouts", "methods", "threshold", "budget", "estimator",
              "samples", "flow", "search", "replan_inflate", "max_nlp_calls", "tuning_seeds",
-             "report_seed", "truth_looks"}
+             "report_seed", "truth_looks", "truth_min_collisions"}
     unknown = set(ev) - known
     if unknown:
         raise ConfigError(f"{file}: unknown evaluation keys {sorted(unknown)}")

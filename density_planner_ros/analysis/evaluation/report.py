@@ -138,7 +138,8 @@ class EvaluationReport:
             "estimator": s.estimator, "samples": s.samples, "flow": s.flow,
             "search": s.search.to_dict(),
             "replan_inflate": s.replan_inflate, "max_nlp_calls": s.max_nlp_calls,
-            "truth_looks": list(s.looks()), "attempts": self.attempts,
+            "truth_looks": list(s.looks()), "truth_min_collisions": s.truth_min_collisions,
+            "attempts": self.attempts,
             "requested_envs": s.envs, "wall_time_s": self.wall_time_s,
         }
         if details:
@@ -169,7 +170,8 @@ class EvaluationReport:
                               if "tuning_seeds" in data else None),
                 report_seed=int(data["report_seed"]) if "report_seed" in data else None,
                 # a report from before the sequential truth: one look, every rollout
-                truth_looks=tuple(int(x) for x in data.get("truth_looks", ())))
+                truth_looks=tuple(int(x) for x in data.get("truth_looks", ())),
+                truth_min_collisions=int(data.get("truth_min_collisions", 0)))
             envs, outcomes = [], []
             for e in data["environments"]:
                 envs.append(Environment(int(e["index"]), int(e["attempt"]),
@@ -200,7 +202,8 @@ class EvaluationReport:
         return (f"true-system rollouts per feasible plan stopped at the first of "
                 f"{', '.join(map(str, looks))} where the Clopper-Pearson interval (at "
                 f"{100 - 5 / len(looks):.4g} %, Bonferroni over the looks) is decided "
-                f"against gamma {self.settings.threshold:g}")
+                f"against gamma {self.settings.threshold:g} (above it only after "
+                f"{self.settings.truth_min_collisions} collisions)")
 
     def table(self) -> str:
         """The per-method table (Markdown)."""

@@ -117,8 +117,9 @@ class Evaluator:
         if key not in self._gt_cache:
             sc = build_scenario(self.config, env.start, controls, self.spec.steps_per_segment,
                                 list(env.obstacles), horizon=10**6)
-            self._gt_cache[key] = sequential_truth(sc, float(self.settings.threshold),
-                                                   self.settings.looks(), seed)
+            self._gt_cache[key] = sequential_truth(
+                sc, float(self.settings.threshold), self.settings.looks(), seed,
+                min_events=self.settings.truth_min_collisions)
         return self._gt_cache[key]
 
     def run(self, seed: int = 0, progress: bool = False, jobs: int = 1,

@@ -262,7 +262,7 @@ def seeded_draws(scenario: RiskScenario, seed: int, start: int, stop: int
 
 
 def sequential_decision(count: Callable[[int, int], int], looks: Sequence[int],
-                        threshold: float, confidence: float = 0.95
+                        threshold: float, confidence: float = 0.95, min_events: int = 0
                         ) -> tuple[int, int, str, tuple[float, float], float]:
     """Stop at the first look whose interval is decided against ``threshold``.
 
@@ -273,7 +273,11 @@ def sequential_decision(count: Callable[[int, int], int], looks: Sequence[int],
     >= ``confidence``, so a decision (above or below) is wrong with probability at most
     ``1 - confidence`` whatever look it stops at, and the interval at the stop is a valid
     ``confidence`` interval despite the data-dependent stop. One look is the fixed-size
-    test at ``confidence``. Returns (events, trials, decision, interval, level)."""
+    test at ``confidence``. A decision above stops only once ``min_events`` events were
+    seen (a rate decided above gamma after a handful of events is known to within a
+    factor of a few, and a mean over plans is dominated by its largest rates); stopping
+    later keeps the coverage, which holds at every look. Returns (events, trials,
+    decision, interval, level) at the stop."""
     looks = tuple(int(n) for n in looks)
     if not looks or looks[0] < 1 or any(b <= a for a, b in zip(looks, looks[1:])):
         raise ValueError(f"looks must be increasing counts >= 1, got {list(looks)}")
@@ -286,13 +290,14 @@ def sequential_decision(count: Callable[[int, int], int], looks: Sequence[int],
         events += count(done, n)
         done = n
         decision, interval = decide(events, n, threshold, level)
-        if decision != "undecided":
+        if decision == "below" or (decision == "above" and events >= min_events):
             break
     return events, done, decision, interval, level
 
 
 def sequential_truth(scenario: RiskScenario, threshold: float, looks: Sequence[int],
-                     seed: int = 0, confidence: float = 0.95) -> SequentialTruth:
+                     seed: int = 0, confidence: float = 0.95, min_events: int = 0
+                     ) -> SequentialTruth:
     """True-system collision probability of ``scenario``'s plan, stopped at the first look
     whose interval lies wholly above or wholly below ``threshold``
     (:func:`sequential_decision`). The rollouts are the seeded stream of
@@ -306,6 +311,6 @@ def sequential_truth(scenario: RiskScenario, threshold: float, looks: Sequence[i
                    for lo in range(a, b, SIM_CHUNK))
 
     collisions, rollouts, decision, interval, level = sequential_decision(
-        count, looks, threshold, confidence)
+        count, looks, threshold, confidence, min_events)
     return SequentialTruth(collisions, rollouts, decision, interval, level,
                            time.perf_counter() - t0)
