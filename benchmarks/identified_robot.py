@@ -35,7 +35,9 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
 5. **Estimates.** The importance estimator (``--samples``, seeds 0..``--seeds``-1) on the
    closed loop of (a) the identified robot (its robot file's uncertainty: the initial error
    std, the actuator state's from the data; the fitted disturbance model, its shape and
-   bounds; its margin the held-out residual) and (b) the paper car (its defaults),
+   bounds; its margin, the obstacle inflation of the upper bound, the larger of the
+   held-out residual's quantile over typical windows and over windows starting >= 2 sigma
+   out, per held-out run its worst: ``report.margin``) and (b) the paper car (its defaults),
    both through the exact closed loop of their model (``flow exact``): the model's error
    alone, without a network's. Per case: mean estimate / truth and its range, the fraction
    of seeds whose upper bound covers the truth.
@@ -134,7 +136,8 @@ def main() -> int:
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
     ap.add_argument("--work", default="data/identified_robot")
     ap.add_argument("--reuse", action="store_true",
-                    help="take the robot file identified by an earlier run in --work")
+                    help="take the robot file identified by an earlier run in --work (its "
+                         "margin measured again from --work/runs)")
     args = ap.parse_args()
     out, work = Path(args.out), Path(args.work)
     out.mkdir(parents=True, exist_ok=True)
@@ -143,6 +146,9 @@ def main() -> int:
 
     robot_file = work / "identified.yaml"
     if args.reuse and robot_file.is_file():
+        bags = sorted((work / "runs").glob("*.mcap"))
+        if bags:  # the margin as the current code measures it, from the same held-out runs
+            report.remeasure_margin(robot_file, bags, topics=Topics(plan="/reference_trajectory"))
         ident_cfg = load_robot(robot_file)
         fit_report = dict(ident_cfg.identification)
         timing["identify_s"] = fit_report["compute_time_s"]["total"]

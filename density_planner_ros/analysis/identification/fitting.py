@@ -26,7 +26,12 @@ both predict held-out runs.
   measured and stated.
 * **Residual.** On held-out windows, the position error left after each window's own
   disturbance is fitted, per step: its conformal quantile at the coverage (the part of the
-  identification error the disturbance model does not cover).
+  identification error the disturbance model does not cover). The model's error grows with
+  the size of the error it starts from, and a check's rare events come from the tail of
+  the initial spread, which typical windows seldom visit; so the margin is the larger of
+  that quantile and a start-conditioned one (:func:`start_conditioned_bound`): per held-out
+  run the largest error over its windows starting at least ``margin_start_sigma`` initial
+  standard deviations away, and the conformal quantile of these per-run scores.
 * **Quality.** On held-out runs, from every ``stride``-th step: the k-step open-loop
   prediction error (world-frame position distance and heading difference) for each horizon
   k, of the identified model and of a naive model (the paper's car with its default
@@ -71,6 +76,9 @@ class FitSettings:
     #: also identify an actuator lag: the error is extended by the measured controls (the
     #: odometry's twist) minus the reference's (module doc)
     actuator_lag: bool = True
+    #: the start-conditioned margin's threshold: windows whose first kinematic error is at
+    #: least this many initial standard deviations (Mahalanobis norm) from the reference
+    margin_start_sigma: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("hidden", "layers", "epochs", "window", "stride", "batch_size", "threads"):
@@ -81,6 +89,10 @@ class FitSettings:
             raise ConfigError(f"held_out must be in (0, 1), got {self.held_out!r}")
         if not 0.5 <= self.coverage < 1:
             raise ConfigError(f"coverage must be in [0.5, 1), got {self.coverage!r}")
+        if not (isinstance(self.margin_start_sigma, (int, float))
+                and 0 <= self.margin_start_sigma < 5):
+            raise ConfigError(f"margin_start_sigma must be a number in [0, 5), got "
+                              f"{self.margin_start_sigma!r}")
         if not (self.max_lr > 0 and math.isfinite(self.max_lr)):
             raise ConfigError("max_lr must be a positive number")
         if not self.horizons or any(not isinstance(h, int) or h < 1 for h in self.horizons):
@@ -429,6 +441,41 @@ def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, l
     err = position_error(system, pred, e[:, 1:, :3].transpose(1, 0, 2))   # (h, n)
     q = conformal_quantile(err.T, coverage)
     return [float(v) for v in np.where(np.isfinite(q), q, err.max(axis=1))]
+
+
+def start_conditioned_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray,
+                            length: int, coverage: float, initial_std: Sequence[float],
+                            start_sigma: float) -> tuple[list[float], dict[str, Any]]:
+    """Per step 1..``length``: a bound on the model's position error where it is least
+    trusted, after large start errors, and its record.
+
+    Windows start at every step of the held-out ``runs``; those whose first kinematic error
+    has a Mahalanobis norm (in units of ``initial_std``) of at least ``start_sigma`` count.
+    A run's score at step k is the largest error at k over its counting windows (under its
+    run's disturbance ``d``, as :func:`residual_bound`), so the runs stay exchangeable
+    (overlapping windows of one run are not); the bound is the split conformal quantile at
+    ``coverage`` of the scores: a new run's every window from such a start stays within it
+    at k with probability at least ``coverage``. Too few counting runs for that quantile:
+    the largest score (the record says so); none: every window counts."""
+    e, u, run_of = windows(runs, length, 1, with_runs=True, lag=lagged(system))
+    z = np.sqrt(((e[:, 0, :3] / np.asarray(initial_std, dtype=float)[:3]) ** 2).sum(axis=1))
+    keep = z >= start_sigma
+    met = bool(keep.any())
+    if not met:
+        keep = np.ones_like(keep)
+    e, u, run_of = e[keep], u[keep], run_of[keep]
+    pred = predict(system, e[:, 0], u, d[run_of])[1:, ..., :3]
+    err = position_error(system, pred, e[:, 1:, :3].transpose(1, 0, 2))   # (h, n)
+    counted = np.unique(run_of)
+    scores = np.array([err[:, run_of == r].max(axis=1) for r in counted])  # (runs, h)
+    q = conformal_quantile(scores, coverage)
+    finite = bool(np.all(np.isfinite(q)))
+    bound = q if finite else scores.max(axis=0)
+    record = {"start_sigma": float(start_sigma), "start_sigma_met": met,
+              "windows": int(len(run_of)), "runs": int(len(counted)),
+              "statistic": (f"{100 * coverage:g}% conformal quantile over runs" if finite
+                            else "largest over runs (too few for the quantile)")}
+    return [float(v) for v in bound], record
 
 
 def disturbance_shape(d: np.ndarray) -> tuple[str, float]:

@@ -24,7 +24,7 @@ import yaml
 
 from density_planner_ros.analysis.identification import fitting, recordings
 from density_planner_ros.core.model.config import (IDENTIFIED_EXTRA_STATE, SystemConfig,
-                                                   load_system_config)
+                                                   load_robot, load_system_config)
 from density_planner_ros.core.model.identified import save_controller
 from density_planner_ros.core.model.systems import (IdentifiedLagSystem, IdentifiedSystem,
                                                     TrackingSystem)
@@ -116,18 +116,13 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     naive = TrackingSystem(load_system_config("car"))
     H = base.horizon
     window = fitting.NOISE_WINDOW * H
-    if settings.actuator_lag and fitting.commanded(runs):
-        fit_d, held_d = (fitting.command_disturbances(rs, log["actuator_lag"], base.dt)
-                         for rs in (fit_runs, held_runs))
-        d_source = "from each run's commands and twist through the fitted lag"
-    else:
-        fit_d = fitting.run_disturbances(identified, fit_runs, window)
-        held_d = fitting.run_disturbances(identified, held_runs, window)
-        d_source = f"fitted per run on windows of {window} steps"
+    commands = settings.actuator_lag and fitting.commanded(runs)
+    fit_d, held_d = (_disturbances(identified, rs, commands, window) for rs in (fit_runs, held_runs))
+    d_source = ("from each run's commands and twist through the fitted lag" if commands
+                else f"fitted per run on windows of {window} steps")
     noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
-    # over two horizons: a plan's first segment and the one chained after it
-    residual = fitting.residual_bound(identified, held_runs, held_d, 2 * H, settings.coverage)
-    noise["held_out_residual_bound"] = residual
+    residual, margin_record = margin(identified, held_runs, held_d, settings)
+    noise.update(margin_record)
     quality = {"identified": fitting.prediction_errors(identified, held_runs, settings.horizons,
                                                        settings.stride),
                "naive": fitting.prediction_errors(naive, held_runs, settings.horizons,
@@ -186,6 +181,62 @@ def _run_rows(runs: Sequence[recordings.Run], held_runs: Sequence[recordings.Run
              "held_out": r in held_runs, "cmd_vel_messages": r.commands} for r in runs]
 
 
+def _disturbances(system: TrackingSystem, runs: Sequence[recordings.Run], commands: bool,
+                  window: int) -> np.ndarray:
+    """Each run's constant disturbance: from its commands and twist through the fitted lag
+    where the runs carry commands and the loop an actuator state, else fitted on its pose."""
+    if commands:
+        return fitting.command_disturbances(runs, system.config.identified["actuator_lag"],
+                                            system.config.dt)
+    return fitting.run_disturbances(system, runs, window)
+
+
+def margin(identified: TrackingSystem, held_runs: Sequence[recordings.Run], held_d: np.ndarray,
+           settings: fitting.FitSettings) -> tuple[list[float], dict[str, Any]]:
+    """(the robot file's ``identified.residual_bound``, its record for the report): per step
+    of two horizons (a plan's first segment and the one chained after it) the larger of
+    the typical windows' residual quantile (:func:`fitting.residual_bound`) and the
+    start-conditioned bound (:func:`fitting.start_conditioned_bound`): a check's upper
+    bound inflates the obstacles by it, so it must hold where the model is least trusted,
+    for the tail of the initial spread the rare events come from."""
+    length = 2 * identified.config.horizon
+    typical = fitting.residual_bound(identified, held_runs, held_d, length, settings.coverage)
+    conditioned, record = fitting.start_conditioned_bound(
+        identified, held_runs, held_d, length, settings.coverage,
+        identified.config.initial_std, settings.margin_start_sigma)
+    bound = [max(a, b) for a, b in zip(typical, conditioned)]
+    return bound, {"held_out_residual_bound": bound, "typical_residual_bound": typical,
+                   "start_conditioned_residual_bound": conditioned,
+                   "start_conditioned": record}
+
+
+def remeasure_margin(robot_file: str | Path, bags: Sequence[str | Path],
+                     topics: recordings.Topics = recordings.Topics(),
+                     profile: SpeedProfile = SpeedProfile()) -> dict[str, Any]:
+    """Measure an identified robot file's margin (:func:`margin`) again from the bags it was
+    identified on, the fit unchanged (the same held-out split by its stored settings), and
+    rewrite the file with it; returns the margin's record."""
+    robot_file = Path(robot_file)
+    config = load_robot(robot_file)
+    stored = dict(config.identification["fit"]["settings"])
+    stored["horizons"] = tuple(stored["horizons"])
+    settings = fitting.FitSettings(**stored)
+    runs, _ = recordings.read_runs(bags, load_system_config("car"), topics, profile,
+                                   progress=False)
+    _, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
+    identified = TrackingSystem(config)
+    commands = settings.actuator_lag and fitting.commanded(runs)
+    held_d = _disturbances(identified, held_runs, commands,
+                           fitting.NOISE_WINDOW * config.horizon)
+    bound, record = margin(identified, held_runs, held_d, settings)
+    identification = dict(config.identification)
+    identification["noise_model"] = {**identification["noise_model"], **record}
+    _write_robot_file(robot_file, replace(config, identified={**config.identified,
+                                                              "residual_bound": bound},
+                                          identification=identification))
+    return record
+
+
 def _write_robot_file(out: Path, config: SystemConfig) -> None:
     """The robot file: a header saying where it came from, then the config's keys."""
     robot = config.to_dict()
@@ -221,6 +272,15 @@ def table(report: dict[str, Any]) -> str:
                     f": {1e3 * n['held_out_residual_bound'][-1]:.1f} mm "
                     f"({100 * n['coverage_target']:g}% quantile)"
                     if n.get("held_out_residual_bound") else ""))
+    if n.get("start_conditioned"):
+        c, b = n["start_conditioned"], np.asarray(n["held_out_residual_bound"])
+        lines.append(f"model margin (obstacle inflation of the upper bound): the larger of the "
+                     f"typical windows' quantile and, from starts >= {c['start_sigma']:g} "
+                     f"sigma ({c['windows']} windows of {c['runs']} held-out runs), the "
+                     f"{c['statistic']} of each run's largest error; max "
+                     f"{1e3 * b.max():.1f} mm, at steps 25/50/75/100: "
+                     + "/".join(f"{1e3 * b[k - 1]:.1f}" for k in (25, 50, 75, 100) if k <= len(b))
+                     + " mm")
     lines.append(f"runs: {report['fit']['fit_runs']} fitted, {report['fit']['held_out_runs']} "
                  f"held out; reference timing: {report['timing_note']}")
     return "\n".join(lines)
