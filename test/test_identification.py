@@ -375,6 +375,76 @@ def test_identified_margin_is_the_held_out_residual_and_missing_one_refuses(lagg
     assert not r.valid and "calibrated error margin" in r.reason
 
 
+def _world_xy(e: np.ndarray) -> np.ndarray:
+    """World position of the robot whose error (in its own frame) to the origin's reference
+    pose is e: p = -R(theta) e_xy with the robot's heading theta = -e_theta."""
+    c, s = np.cos(-e[:, 2]), np.sin(-e[:, 2])
+    return -np.column_stack([c * e[:, 0] - s * e[:, 1], s * e[:, 0] + c * e[:, 1]])
+
+
+def _start_conditioned_reference(system, runs, d, length, coverage, std, sigma):
+    """The start-conditioned bound by direct loops: per run, every start whose kinematic
+    error's Mahalanobis norm is >= sigma, its window predicted alone, the world distance
+    of the world positions (:func:`_world_xy`); per step the
+    ceil((n + 1) coverage)-th smallest of the runs' largest errors, or their largest."""
+    scores = []
+    for r, run in enumerate(runs):
+        rec = run.lag_errors()
+        starts = [s for s in range(run.steps - length + 1)
+                  if np.sqrt(np.sum((rec[s, :3] / np.asarray(std[:3])) ** 2)) >= sigma]
+        if not starts:
+            continue
+        worst = np.zeros(length)
+        for s in starts:
+            pred = fitting.predict(system, rec[s][None], run.u_ref[None, s:s + length],
+                                   d[r][None])[1:, 0, :3]
+            gap = np.hypot(*(_world_xy(pred) - _world_xy(rec[s + 1:s + length + 1])).T)
+            worst = np.maximum(worst, gap)
+        scores.append(worst)
+    n = len(scores)
+    k = int(np.ceil((n + 1) * coverage))
+    columns = np.sort(np.array(scores), axis=0)
+    return columns[k - 1] if k <= n else columns[-1], n
+
+
+@pytest.mark.parametrize("coverage,sigma", [(0.5, 0.0), (0.95, 2.0)])
+def test_start_conditioned_margin_matches_a_direct_loop_and_bounds_the_robot_file(
+        lagged_runs, lagged_fits, tmp_path, coverage, sigma):
+    """The identified robot's margin where the model is least trusted: per held-out run its
+    worst window from a start >= the threshold, then the conformal order statistic over runs
+    (with few runs, their largest) -- equal to a direct loop over runs and starts; the robot
+    file's margin is its maximum with the typical windows' quantile, and measuring it again
+    from the bags reproduces the file's margin exactly."""
+    path, rep = lagged_fits[True]
+    cfg = load_robot(path)
+    system = TrackingSystem(cfg)
+    settings = fitting.FitSettings(**{**rep["fit"]["settings"],
+                                      "horizons": tuple(rep["fit"]["settings"]["horizons"])})
+    runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
+    _, held = fitting.split_runs(runs, settings.held_out, settings.seed)
+    d = fitting.command_disturbances(held, cfg.identified["actuator_lag"], cfg.dt)
+    L = 2 * cfg.horizon
+    bound, record = fitting.start_conditioned_bound(system, held, d, L, coverage,
+                                                    cfg.initial_std, sigma)
+    reference, n = _start_conditioned_reference(system, held, d, L, coverage,
+                                                cfg.initial_std, sigma)
+    # every start counts at 0 sigma (the order statistic), one run at least at 2 (the largest)
+    assert record["start_sigma_met"] and record["runs"] == n >= (len(held) if sigma == 0 else 1)
+    assert np.allclose(bound, reference, rtol=1e-9, atol=1e-12)
+    noise = rep["noise_model"]
+    stored = np.asarray(noise["held_out_residual_bound"])
+    assert np.array_equal(stored, np.maximum(noise["typical_residual_bound"],
+                                             noise["start_conditioned_residual_bound"]))
+    assert np.array_equal(stored, np.asarray(cfg.identified["residual_bound"]))
+    if (coverage, sigma) == (settings.coverage, settings.margin_start_sigma):
+        assert np.allclose(noise["start_conditioned_residual_bound"], bound, rtol=1e-12)
+    copy = tmp_path / path.name
+    copy.write_text(path.read_text())
+    (tmp_path / path.with_suffix(".pt").name).write_bytes(path.with_suffix(".pt").read_bytes())
+    report.remeasure_margin(copy, lagged_runs, REFERENCE)
+    assert np.allclose(load_robot(copy).identified["residual_bound"], stored, rtol=1e-12)
+
+
 def test_disturbance_shape_quantile_and_kurtosis_match_scipys_truncated_normal():
     """The truncated-Gaussian model's |d| quantiles and kurtosis are scipy's truncnorm's at
     +-DISTURBANCE_CUT (an independent implementation); the uniform's are p and 9/5."""
