@@ -104,6 +104,15 @@ def client(node: Node, iface: Interface) -> Any:
 _BIG = 1e12
 
 
+def service_servers(node: Node, service: str) -> set[str]:
+    """The GIDs (hex) of the processes serving ``service`` now in the graph: the writers of
+    its reply topic, one per process. A restarted server shows as a new GID (the killed
+    one lingers until its DDS lease runs out), which is how a caller tells a restart."""
+    name = node.resolve_service_name(service)
+    return {bytes(info.endpoint_gid).hex() for info in
+            node.get_publishers_info_by_topic(f"rr{name}Reply", no_mangle=True)}
+
+
 def _declare(node: Node, f: SettingField) -> Any:
     """Declare one scalar setting as a typed parameter with a descriptor (range for
     numbers, choices for strings); its value (a parameter file's, ``-p``) or the default."""

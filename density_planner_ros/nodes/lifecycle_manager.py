@@ -36,7 +36,7 @@ from density_planner_ros.core.executive.lifecycle_manager import RestartWatch
 from density_planner_ros.core.model.settings import (diagnostics_setting, setting,
                                                      validate_settings)
 from density_planner_ros.graph.processes import MANAGED
-from density_planner_ros.nodes.common import Health, declare_settings, run_node
+from density_planner_ros.nodes.common import Health, declare_settings, run_node, service_servers
 
 #: transition name -> (lifecycle_msgs/Transition id, the state it ends in)
 TRANSITIONS = {
@@ -125,9 +125,7 @@ class LifecycleClient:
         """The GIDs (hex) of the processes serving ``name``'s ``get_state`` now in the graph:
         the writers of the service's reply topic (one per process; a killed one lingers
         until its DDS lease runs out)."""
-        service = self.node.resolve_service_name(f"{name}/get_state")
-        return [bytes(info.endpoint_gid).hex() for info in
-                self.node.get_publishers_info_by_topic(f"rr{service}Reply", no_mangle=True)]
+        return sorted(service_servers(self.node, f"{name}/get_state"))
 
     def change(self, name: str, transition: str, timeout: float = 60.0) -> tuple[bool, str]:
         """Run one transition: (succeeded, the state after it or why not)."""

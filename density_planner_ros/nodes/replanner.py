@@ -41,6 +41,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from rclpy.node import Node
@@ -62,7 +63,7 @@ from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.nodes import conversions as cv
 from density_planner_ros.graph import interfaces as ifc
 from density_planner_ros.nodes import views
-from density_planner_ros.nodes.common import (Health, client, declare_settings,
+from density_planner_ros.nodes.common import (Health, client, declare_settings, service_servers,
                                               follow_settings, log_at, publisher, run_node,
                                               subscription)
 
@@ -260,7 +261,8 @@ class ReplannerNode(Node):
 
     def _call(self, client, request, timeout: float):
         """call_async + wait from this worker thread; None on timeout, failure, stop or a
-        server that left the graph (checked every 0.5 s wall). The timeout (and the run's
+        server that left the graph (checked every 0.5 s wall); a server restarted meanwhile
+        (a new process in the graph) is asked again. The timeout (and the run's
         deadline) is on the node's clock, polled every 20 ms wall."""
         deadline = self._now_s() + timeout
         if self.executive.run_deadline is not None:
@@ -269,22 +271,43 @@ class ReplannerNode(Node):
             if self._stopping() or self._now_s() > deadline:
                 return None
             time.sleep(0.02)
-        future = client.call_async(request)
         done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
+        futures: list[Any] = []
+
+        def send() -> None:
+            futures.append(client.call_async(request))
+            futures[-1].add_done_callback(lambda _f: done.set())
+
+        servers = service_servers(self, client.srv_name)
+        send()
         next_ready = time.monotonic() + 0.5
         while not done.wait(0.02):
             gone = False
-            if time.monotonic() >= next_ready:        # the server left the graph: no answer
-                next_ready, gone = time.monotonic() + 0.5, not client.service_is_ready()
+            if time.monotonic() >= next_ready:
+                next_ready = time.monotonic() + 0.5
+                now = service_servers(self, client.srv_name)
+                gone = not client.service_is_ready()      # the server left: no answer
+                if now - servers:
+                    # a new server process (a restart: the request went to the old one,
+                    # which will never answer): ask it too, keep waiting for either
+                    servers |= now
+                    send()
             if gone or self._stopping() or self._now_s() > deadline:
+                for future in futures:
+                    try:
+                        client.remove_pending_request(future)
+                    except Exception:
+                        pass
+                return None
+        answered = next(f for f in futures if f.done())
+        for future in futures:
+            if future is not answered:
                 try:
                     client.remove_pending_request(future)
                 except Exception:
                     pass
-                return None
         try:
-            return future.result()
+            return answered.result()
         except Exception:  # the service raised or was cancelled
             return None
 
