@@ -281,35 +281,31 @@ class ReplannerNode(Node):
         servers = service_servers(self, client.srv_name)
         send()
         next_ready = time.monotonic() + 0.5
-        while not done.wait(0.02):
-            gone = False
-            if time.monotonic() >= next_ready:
-                next_ready = time.monotonic() + 0.5
-                now = service_servers(self, client.srv_name)
-                gone = not client.service_is_ready()      # the server left: no answer
-                if now - servers:
-                    # a new server process (a restart: the request went to the old one,
-                    # which will never answer): ask it too, keep waiting for either
-                    servers |= now
-                    send()
-            if gone or self._stopping() or self._now_s() > deadline:
-                for future in futures:
+        try:
+            while not done.wait(0.02):
+                gone = False
+                if time.monotonic() >= next_ready:
+                    next_ready = time.monotonic() + 0.5
+                    now = service_servers(self, client.srv_name)
+                    gone = not client.service_is_ready()      # the server left: no answer
+                    if now - servers:
+                        # a new server process (a restart: the request went to the old one,
+                        # which will never answer): ask it too, keep waiting for either
+                        servers |= now
+                        send()
+                if gone or self._stopping() or self._now_s() > deadline:
+                    return None
+            try:
+                return next(f for f in futures if f.done()).result()
+            except Exception:  # the service raised or was cancelled
+                return None
+        finally:
+            for future in futures:
+                if not future.done():
                     try:
                         client.remove_pending_request(future)
                     except Exception:
                         pass
-                return None
-        answered = next(f for f in futures if f.done())
-        for future in futures:
-            if future is not answered:
-                try:
-                    client.remove_pending_request(future)
-                except Exception:
-                    pass
-        try:
-            return answered.result()
-        except Exception:  # the service raised or was cancelled
-            return None
 
     def _check(self, scenario: RiskScenario) -> RiskResult | tuple:
         """/estimate_risk for one scenario: the re-judged result and the reply's

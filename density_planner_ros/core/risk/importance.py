@@ -228,7 +228,7 @@ class ImportanceEstimator(TrajectoryEstimator):
        samples misses the support's faces), pushed through the whole plan; it fixes the
        (segment, step, obstacle) triples in reach (the reach radius widened by 20 %);
     2. two refinement rounds. Pairs some sample hit get components (a box around the
-       hits in round 1; from round 2 on a product of truncated normals fitted to the hits
+       hits in the first round; from the second on a product of truncated normals fitted to the hits
        weighted by rho_0 / q, a cross-entropy step towards the zero-variance proposal
        rho_0 1{hit} / P, or boxes while there are fewer than ``elite`` hits), sharing the
        draws in proportion to the square root of their estimated probability (at least a
@@ -274,7 +274,7 @@ class ImportanceEstimator(TrajectoryEstimator):
     #: rounds use the first; the later proposals mix all (a wider box catches the hits
     #: just outside the tight one, which would otherwise carry large weights)
     MARGINS = (0.25, 0.75)
-    #: near-miss pairs searched per round and their share of its draws (round 1, later)
+    #: near-miss pairs searched per round and their share of its draws (the first round, the later ones)
     NEAR_MISSES = 4
     NEAR_SHARE = (0.2, 0.1)
     #: a hit pair's share is at least this fraction of the largest one's
