@@ -37,7 +37,10 @@ def test_clock_and_tf_tree_of_a_running_simulator(tmp_path, domain_id):
     probe = Probe(domain_id, "tf_probe")
     got: dict[str, list] = {"tf": [], "tf_static": [], "clock": [], "odom": [], "est": []}
     n = probe.node
-    n.create_subscription(TFMessage, "/tf", got["tf"].append, qos_of(ifc.TF))
+    tf_seen: list[float] = []          # monotonic time at which each /tf message arrived
+    n.create_subscription(TFMessage, "/tf", lambda m: (got["tf"].append(m),
+                                                       tf_seen.append(time.monotonic())),
+                          qos_of(ifc.TF))
     n.create_subscription(TFMessage, "/tf_static", got["tf_static"].append,
                           qos_of(ifc.TF_STATIC))
     n.create_subscription(Clock, "/clock", lambda m: got["clock"].append(
@@ -85,7 +88,11 @@ def test_clock_and_tf_tree_of_a_running_simulator(tmp_path, domain_id):
     # state estimate of the same stamp, /odom in odom
     stamps = [_s(t.header.stamp) for t in dynamic]
     assert stamps == sorted(stamps)
-    assert c0 - 0.5 <= stamps[-1] <= c1 + 0.5 and stamps[-1] - time.time() > 1.0
+    # /tf and /clock are separate readers: the last /tf can arrive before the /clock sample
+    # published just ahead of it, so its upper bound is the clock extrapolated at RATE to the
+    # moment the /tf arrived (never ahead of what the simulator's clock could have reached)
+    ahead = RATE * max(0.0, tf_seen[-1] - w1)
+    assert c0 - 0.5 <= stamps[-1] <= c1 + ahead + 0.5 and stamps[-1] - time.time() > 1.0
     est = {_s(m.header.stamp): m for m in got["est"]}
     matched = [t for t in dynamic if _s(t.header.stamp) in est]
     assert len(matched) >= 0.8 * len(dynamic)
