@@ -14,7 +14,9 @@ children: what the command costs, less sensitive to other jobs than the wall tim
 * ``risk --scenario config/scenarios/car_rare.yaml``: one two-segment estimate (the
   default estimator, 1,000 samples), dominated by ``import torch``;
 * the ros2 stand-ins against a running node: a ``risk_estimator`` process (unconfigured:
-  a managed node with parameters and lifecycle services) and its ``/diagnostics``;
+  a managed node with parameters and lifecycle services) and its ``/diagnostics``, served
+  by the graph daemon (cli/ros2/graph_daemon.py; the first call that starts it is a row of
+  its own: the daemon is stopped before each of its runs), and two with ``--no-daemon``;
 * the floors: ``python -c pass`` and ``python -c 'import rclpy'`` in the same interpreter.
 
 Timings taken while other jobs use the CPU are provisional: compare the rows of one run.
@@ -49,9 +51,12 @@ OFFLINE = (
     ("risk --scenario car_rare.yaml", [CLI, "risk", "--scenario",
                                        "config/scenarios/car_rare.yaml"]),
 )
-#: ... and those that talk to the running node
+#: ... and those that talk to the running node: served by the graph daemon (started by the
+#: warm-up round), the first call that starts it, and two in a process of their own
+STOP_DAEMON = [CLI, "daemon", "stop"]
 ONLINE = (
     ("python -c 'import rclpy'", [sys.executable, "-c", "import rclpy"]),
+    ("node list (starts the daemon)", [CLI, "node", "list"], STOP_DAEMON),
     ("node list", [CLI, "node", "list"]),
     ("topic list", [CLI, "topic", "list"]),
     ("topic info /diagnostics", [CLI, "topic", "info", "/diagnostics"]),
@@ -61,6 +66,9 @@ ONLINE = (
     ("service call get_state", [CLI, "service", "call", f"{NODE}/get_state",
                                 "lifecycle_msgs/srv/GetState"]),
     ("topic echo --once /diagnostics", [CLI, "topic", "echo", "--once", "/diagnostics"]),
+    ("node list --no-daemon", [CLI, "node", "list", "--no-daemon"]),
+    ("topic echo --once --no-daemon", [CLI, "topic", "echo", "--once", "/diagnostics",
+                                       "--no-daemon"]),
 )
 
 
@@ -78,10 +86,13 @@ def timed(cmd: list[str], env: dict[str, str]) -> tuple[int, float, float]:
 
 
 def measure(commands, runs: int, env: dict[str, str]) -> dict[str, list[tuple]]:
-    """Every command ``runs`` times, round-robin (one warm-up round first, not kept)."""
-    out: dict[str, list[tuple]] = {label: [] for label, _ in commands}
+    """Every command ``runs`` times, round-robin (one warm-up round first, not kept); a
+    command's third element, if any, runs untimed before each of its runs."""
+    out: dict[str, list[tuple]] = {c[0]: [] for c in commands}
     for k in range(runs + 1):
-        for label, cmd in commands:
+        for label, cmd, *before in commands:
+            for prep in before:
+                subprocess.run(prep, env=env, cwd=ROOT, capture_output=True, timeout=120)
             result = timed(cmd, env)
             if k > 0:
                 out[label].append(result)
@@ -114,10 +125,15 @@ def main(argv: list[str] | None = None) -> int:
     results = measure(OFFLINE, a.runs, env)
     if not a.skip_ros:
         logs = tempfile.mkdtemp(prefix="cli_latency_")      # the node's log, if it fails
+        env["DENSITY_PLANNER_DAEMON_DIR"] = os.path.join(logs, "daemons")   # this run's own
         with ProcessGroup(domain, logs) as g:
             proc = g.start("risk_estimator", node_command("risk_estimator"))
-            _wait_for(NODE, env, proc)
-            results.update(measure(ONLINE, a.runs, env))
+            try:
+                _wait_for(NODE, env, proc)
+                results.update(measure(ONLINE, a.runs, env))
+            finally:
+                subprocess.run([CLI, "daemon", "stop", "--all"], env=env, capture_output=True,
+                               timeout=60)
     print(f"density-planner end to end, {a.runs} runs each (median; load average "
           f"{os.getloadavg()[0]:.1f} at the end)")
     print(table(results))

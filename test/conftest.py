@@ -7,15 +7,25 @@ are importable by name: pytest.ini puts their folders on the path."""
 from __future__ import annotations
 
 import os
+import tempfile
 from typing import Iterator
 
 import numpy as np
 import pytest
 
+from density_planner_ros.cli.ros2 import graph_daemon
 from density_planner_ros.core.model.config import load_system_config
 from ros_domains import DomainPool, candidates_from_env
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# the stand-ins' graph daemons of this test process live in a directory of its own (never a
+# developer's daemon answering a test, never a test's daemon left running after the run)
+os.environ["DENSITY_PLANNER_DAEMON_DIR"] = tempfile.mkdtemp(prefix="density_planner_daemons_")
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """Stop the graph daemons the stand-ins of this test process started."""
+    graph_daemon.stop_all()
 
 
 #: the tests that run the closed loop in real time (every node, for tens of seconds, with

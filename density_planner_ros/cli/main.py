@@ -12,6 +12,7 @@ from typing import Sequence
 
 from density_planner_ros.cli import bags, demo, evaluation, model, risk, robots, ros2
 from density_planner_ros.cli.common import Parser, UsageError
+from density_planner_ros.cli.ros2 import daemon, graph_daemon
 from density_planner_ros.core.model.config import ConfigError
 
 #: The command groups, in the order ``--help`` lists their commands.
@@ -30,7 +31,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if daemon.use_daemon(args) and graph_daemon.shared_context() is None:
+        code = graph_daemon.forward(argv)
+        if code is not None:
+            return code
     try:
         return int(args.func(args) or 0)
     except (UsageError, ConfigError, FileNotFoundError) as exc:   # CheckpointError included

@@ -24,15 +24,23 @@ Exit status: 0 done; 2 bad input or nothing to talk to (a topic or node absent w
 parameter's type), one line on stderr; 3 the node refused a ``param set`` (its reason on
 stderr) or ``topic echo --once`` got no message within ``--timeout``. Ctrl-C ends
 ``topic echo`` with 0. rclpy is imported only when a command runs.
+
+Every call goes through the graph daemon (cli/ros2/graph_daemon.py: one long-lived
+participant per environment, started by the first call, ``density-planner daemon
+stop|status``), so it needs neither discovery nor ``import rclpy`` of its own: it answers in
+a fraction of a second once the daemon runs; ``--no-daemon`` runs it in its own process.
 """
 from __future__ import annotations
 
 from typing import Any
 
-from density_planner_ros.cli.ros2 import lifecycle, node, param, service, topic
+from density_planner_ros.cli.ros2 import daemon, lifecycle, node, param, service, topic
 
 
 def add_parsers(sub: Any) -> None:
-    """The ``ros2`` verbs as subcommands, with ros2cli's flag names."""
+    """The ``ros2`` verbs as subcommands, with ros2cli's flag names (and ``--no-daemon``),
+    and ``daemon`` for the graph daemon that serves them."""
     for verb in (topic, node, service, lifecycle, param):
         verb.add_parser(sub)
+        daemon.add_no_daemon(sub.choices[verb.__name__.rsplit(".", 1)[-1]])
+    daemon.add_parser(sub)

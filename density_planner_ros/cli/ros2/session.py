@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
+import re
 import os
 import sys
 import time
 from typing import Any, Callable
+
+from density_planner_ros.cli.ros2 import graph_daemon
 
 #: How long a stand-in waits for the node or topic it talks to [s] (without ``--timeout``).
 DEFAULT_DISCOVERY_TIMEOUT = 5.0
@@ -21,6 +25,8 @@ DEFAULT_SPIN_TIME = 2.0
 SETTLED = 0.25
 #: How often the graph is looked at while waiting for it [s].
 POLL = 0.02
+#: Numbers the hidden nodes of one process (a daemon makes one per call).
+_SERIAL = itertools.count()
 
 
 class ToolError(Exception):
@@ -34,8 +40,10 @@ class ToolError(Exception):
 
 # ======================================================================= the graph
 class Session:
-    """rclpy in this process: a hidden node (``_density_planner_cli_<pid>``, no services
-    of its own) on ``ROS_DOMAIN_ID``, spun by hand, closed on exit."""
+    """rclpy for one call: a hidden node (``_density_planner_<verb>_<pid>_<n>``, no services
+    of its own) on ``ROS_DOMAIN_ID``, spun by hand, closed on exit. In the graph daemon
+    (cli/ros2/graph_daemon.py) the node joins the daemon's context, whose participant has
+    long seen the graph; in a process of its own the node brings a new context."""
 
     def __init__(self, verb: str):
         # local: rclpy (argument errors answer without ROS)
@@ -44,15 +52,22 @@ class Session:
         from rclpy.parameter import Parameter
         from rclpy.utilities import get_default_context
         self.rclpy = rclpy
-        self.context = get_default_context() if not rclpy.ok() else rclpy.Context()
-        rclpy.init(args=[sys.argv[0] if sys.argv else "density-planner"], context=self.context)
+        shared = graph_daemon.shared_context()
+        self.owns_context = shared is None
+        if shared is None:
+            self.context = get_default_context() if not rclpy.ok() else rclpy.Context()
+            rclpy.init(args=[sys.argv[0] if sys.argv else "density-planner"],
+                       context=self.context)
+            self.since = time.monotonic()
+        else:
+            self.context, self.since = shared
         self.node = None
         self.executor = None
         try:
             # no services of its own: neither parameters nor ~/get_type_description (a
             # service less to create and to announce; about 0.2 s on a busy machine)
             self.node = rclpy.create_node(
-                f"_density_planner_{verb}_{os.getpid()}", context=self.context,
+                f"_density_planner_{verb}_{os.getpid()}_{next(_SERIAL)}", context=self.context,
                 start_parameter_services=False, parameter_overrides=[
                     Parameter("start_type_description_service", value=False)])
             self.executor = SingleThreadedExecutor(context=self.context)
@@ -62,7 +77,8 @@ class Session:
             raise
 
     def ok(self) -> bool:
-        return self.context.ok()
+        """rclpy is up and the caller is still there (a daemon's caller may hang up)."""
+        return self.context.ok() and not graph_daemon.caller_gone()
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float | None) -> bool:
         """Spin until ``predicate()`` (True), the timeout or a shutdown (False)."""
@@ -82,24 +98,28 @@ class Session:
         return predicate()
 
     def settle(self, spin_time: float) -> None:
-        """Spin until the graph this node sees has stopped changing: another node seen and
-        the same node, topic and service names for :data:`SETTLED` s, at most
+        """Spin until the graph this node sees has stopped changing: another process's node
+        seen and the same node, topic and service names for :data:`SETTLED` s, at most
         ``spin_time`` s -- what ros2cli's ``--spin-time`` waits for discovery, ended as
         soon as discovery is done rather than after a fixed spin. An empty graph (no other
         node) takes the whole ``spin_time``: nothing tells it from one not yet
-        discovered."""
+        discovered. The time counts from the participant's start: a daemon's participant,
+        up for longer than ``spin_time``, answers at once (as ``ros2 daemon`` does)."""
+        own = re.compile(rf"_density_planner_\w+_{os.getpid()}(_\d+)?")   # this process's
+
         def snapshot() -> tuple:
             return (tuple(sorted(self.node.get_node_names_and_namespaces())),
                     tuple(sorted((n, tuple(t)) for n, t in self.node.get_topic_names_and_types())),
                     tuple(sorted(n for n, _ in self.node.get_service_names_and_types())))
-        deadline = time.monotonic() + spin_time
+        deadline = self.since + spin_time
         last, since = snapshot(), time.monotonic()
         while self.ok() and time.monotonic() < deadline:
             self.spin_until(lambda: False, min(POLL, max(0.0, deadline - time.monotonic())))
             now = snapshot()
             if now != last:
                 last, since = now, time.monotonic()
-            elif len(last[0]) > 1 and time.monotonic() - since >= SETTLED:
+            elif (any(not own.fullmatch(n) for n, _ in last[0])
+                  and time.monotonic() - since >= SETTLED):
                 return
 
     def wait_types(self, name: str, timeout: float, service: bool = False) -> list[str]:
@@ -133,7 +153,8 @@ class Session:
             self.executor.shutdown(timeout_sec=1.0)
         if self.node is not None:
             self.node.destroy_node()
-        self.context.try_shutdown()
+        if self.owns_context:
+            self.context.try_shutdown()
 
     def __enter__(self) -> "Session":
         return self
@@ -170,8 +191,12 @@ def run(label: str, func: Callable[[argparse.Namespace], int], args: argparse.Na
     except KeyboardInterrupt:
         return 0
     except BrokenPipeError:            # e.g. ``topic echo /odom | head``
+        discard = getattr(sys.stdout, "discard", None)     # the daemon's per-caller output
         try:
-            sys.stdout = open(os.devnull, "w")
+            if discard is not None:
+                discard()
+            else:
+                sys.stdout = open(os.devnull, "w")
         except OSError:
             pass
         return 0
