@@ -169,6 +169,8 @@ def forward(argv: list[str]) -> int | None:
                     sys.stderr.flush()
                 elif "x" in frame:
                     return int(frame["x"])
+        except KeyboardInterrupt:       # as in its own process: Ctrl-C ends a call with 0
+            return 0
         except (OSError, ValueError):
             pass
         if not taken:
