@@ -56,7 +56,6 @@ OFFLINE = (
 STOP_DAEMON = [CLI, "daemon", "stop"]
 ONLINE = (
     ("python -c 'import rclpy'", [sys.executable, "-c", "import rclpy"]),
-    ("node list (starts the daemon)", [CLI, "node", "list"], STOP_DAEMON),
     ("node list", [CLI, "node", "list"]),
     ("topic list", [CLI, "topic", "list"]),
     ("topic info /diagnostics", [CLI, "topic", "info", "/diagnostics"]),
@@ -69,6 +68,13 @@ ONLINE = (
     ("node list --no-daemon", [CLI, "node", "list", "--no-daemon"]),
     ("topic echo --once --no-daemon", [CLI, "topic", "echo", "--once", "/diagnostics",
                                        "--no-daemon"]),
+)
+#: ... and, after those (a daemon younger than ``--spin-time`` makes a listing wait), the
+#: first call, which starts the daemon
+FIRST_CALL = (
+    ("node list (starts the daemon)", [CLI, "node", "list"], STOP_DAEMON),
+    ("topic echo --once (starts the daemon)", [CLI, "topic", "echo", "--once",
+                                               "/diagnostics"], STOP_DAEMON),
 )
 
 
@@ -131,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 _wait_for(NODE, env, proc)
                 results.update(measure(ONLINE, a.runs, env))
+                results.update(measure(FIRST_CALL, a.runs, env))
             finally:
                 subprocess.run([CLI, "daemon", "stop", "--all"], env=env, capture_output=True,
                                timeout=60)

@@ -1,5 +1,5 @@
 """The stand-ins' graph daemon (cli/ros2/graph_daemon.py) over real DDS and real processes:
-a second call is served by the daemon the first one started and prints what a call in its
+a call after the first is served by the daemon the first one started and prints what a call in its
 own process prints; a caller that hangs up ends its command in the daemon; a killed daemon
 is replaced, ``daemon stop`` ends one, an idle one ends by itself, and two domains never
 share one.
@@ -100,10 +100,18 @@ def listed(domain: int, args: list[str], want: str, deadline_s: float = 90.0) ->
         time.sleep(0.2)
 
 
+def running(domain: int) -> dict[str, str]:
+    """The daemon's status once it listens (the first call starts it in the background)."""
+    until(lambda: status(domain) is not None, 60, "the daemon listens")
+    return status(domain)
+
+
 def test_a_second_call_is_served_by_the_daemon_and_prints_what_its_own_process_prints(talker):
+    cli(talker, ["daemon", "stop"])
+    # the first call runs in its own process and starts the daemon for the next ones
     listed(talker, ["node", "list"], "/daemon_talker")
-    first = status(talker)
-    assert first is not None and alive(first["pid"])
+    first = running(talker)
+    assert alive(first["pid"])
     by_daemon = listed(talker, ["topic", "list", "-t"], "/daemon_chatter")
     alone = listed(talker, ["topic", "list", "-t", "--no-daemon"], "/daemon_chatter")
     assert by_daemon == alone and "/daemon_chatter [std_msgs/msg/String]" in by_daemon
@@ -121,6 +129,7 @@ def test_a_second_call_is_served_by_the_daemon_and_prints_what_its_own_process_p
 
 def test_a_caller_that_hangs_up_ends_its_command_in_the_daemon(talker):
     listed(talker, ["node", "list"], "/daemon_talker")
+    running(talker)
     proc = subprocess.Popen(CLI + ["topic", "echo", "/daemon_chatter"], text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env=ros_env(talker), cwd=ROOT)
@@ -140,12 +149,12 @@ def test_a_caller_that_hangs_up_ends_its_command_in_the_daemon(talker):
 
 def test_a_killed_daemon_is_replaced_and_stop_ends_it(talker):
     listed(talker, ["node", "list"], "/daemon_talker")
-    old = status(talker)["pid"]
+    old = running(talker)["pid"]
     os.kill(int(old), signal.SIGKILL)
     until(lambda: not alive(old), 30, "the killed daemon is gone")
-    # its socket file is still there; the next call starts a new daemon and answers
+    # its socket file is still there; the next call answers and starts a new daemon
     listed(talker, ["node", "list"], "/daemon_talker")
-    new = status(talker)["pid"]
+    new = running(talker)["pid"]
     assert new != old and alive(new)
     assert "has been stopped" in ok(cli(talker, ["daemon", "stop"]))
     until(lambda: not alive(new), 30, "the stopped daemon ends")

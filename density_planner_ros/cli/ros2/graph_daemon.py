@@ -8,9 +8,10 @@ the stand-ins, and it serves every verb (``topic echo`` and ``service call`` too
 the graph queries).
 
 * The first stand-in call of an environment starts the daemon (``python -m
-  density_planner_ros.cli daemon serve``, a session of its own, log next to its socket) and
-  waits for it; every call then connects to its Unix socket, sends its argument list and
-  prints what the daemon streams back. The daemon runs the same command in a thread of its
+  density_planner_ros.cli daemon serve``, a session of its own, log next to its socket)
+  and, as ros2cli does, runs itself in its own process meanwhile; every later call
+  connects to the daemon's Unix socket, sends its argument list and prints what the daemon
+  streams back. The daemon runs the same command in a thread of its
   own, on a fresh hidden node of the shared context (already discovered), with that
   thread's stdout and stderr routed to the caller.
 * One daemon per environment: the socket's name is a hash of what changes the graph a
@@ -20,7 +21,9 @@ the graph queries).
   user's own, mode 0700).
 * It ends after :data:`IDLE_TIMEOUT` s without a request (``DENSITY_PLANNER_DAEMON_TIMEOUT``
   to change), on ``density-planner daemon stop``, or on SIGTERM. A call that finds no
-  daemon, or one that ends before it took the request, runs in its own process as before;
+  daemon, or one that ends before it took the request, runs in its own process as before
+  (and starts a new daemon when none runs or starts: a daemon holds a lock file for its
+  whole life, so two are never started for one environment);
   ``--no-daemon`` (or ``DENSITY_PLANNER_NO_DAEMON=1``) always does.
 * Ctrl-C in the caller closes the connection: the daemon's command sees it as a shutdown
   (``Session.ok()`` false) and ends, exactly as in its own process.
@@ -50,8 +53,7 @@ from typing import IO, Any, Callable, Iterator
 
 #: A daemon without a request for this long [s] ends (``DENSITY_PLANNER_DAEMON_TIMEOUT``).
 IDLE_TIMEOUT = 900.0
-#: Longest a caller waits for a daemon it started to listen [s]; then it runs the command
-#: itself.
+#: Longest ``daemon start`` waits for the daemon it started to listen [s].
 START_TIMEOUT = 20.0
 #: Environment variables that change the graph a participant sees or how it joins.
 GRAPH_ENV = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS",
@@ -114,28 +116,35 @@ def _connect(path: Path) -> socket.socket | None:
         return None
 
 
-def _start(path: Path) -> socket.socket | None:
-    """Start a daemon for ``path`` (one caller at a time: the others wait on the lock and
-    find it listening) and connect to it; None if it does not listen within
-    :data:`START_TIMEOUT` s."""
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        sock = _connect(path)
-        if sock is not None:
-            return sock
+def _daemon_alive(path: Path) -> bool:
+    """A daemon (running or still starting) holds the lock file next to ``path`` from its
+    first moment to its end."""
+    with open(path.with_suffix(".lock"), "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(lock, fcntl.LOCK_UN)
+        return False
+
+
+def _start(path: Path, wait: bool) -> socket.socket | None:
+    """Start a daemon for ``path`` unless one runs or starts already; with ``wait``,
+    connect to it (None if it does not listen within :data:`START_TIMEOUT` s)."""
+    if not _daemon_alive(path):
         with open(path.with_suffix(".log"), "w") as log:
-            proc = subprocess.Popen(
+            subprocess.Popen(
                 [sys.executable, "-m", "density_planner_ros.cli", "daemon", "serve",
                  "--socket", str(path)],
                 stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True,
                 env={**os.environ, "DENSITY_PLANNER_NO_DAEMON": "1"})
-        deadline = time.monotonic() + START_TIMEOUT
-        while time.monotonic() < deadline and proc.poll() is None:
-            sock = _connect(path)
-            if sock is not None:
-                return sock
-            time.sleep(0.02)
-        return None
+    deadline = time.monotonic() + START_TIMEOUT
+    while wait and time.monotonic() < deadline:
+        sock = _connect(path)
+        if sock is not None:
+            return sock
+        time.sleep(0.02)
+    return None
 
 
 def _frames(sock: socket.socket) -> Iterator[dict[str, Any]]:
@@ -149,10 +158,11 @@ def forward(argv: list[str]) -> int | None:
     None when no daemon took the command (then the caller runs it itself)."""
     try:
         path = socket_path()
-        sock = _connect(path) or _start(path)
+        sock = _connect(path)
+        if sock is None:            # this call runs itself; the daemon serves the next ones
+            _start(path, wait=False)
+            return None
     except OSError:
-        return None
-    if sock is None:
         return None
     with sock:
         taken = False
@@ -184,7 +194,7 @@ def control(op: str, start: bool = False) -> dict[str, Any] | None:
     """``stop`` or ``status`` of this environment's daemon: its answer, None if none runs
     (``start``: start one first if none runs; None if it does not come up)."""
     path = socket_path()
-    sock = _connect(path) or (_start(path) if start else None)
+    sock = _connect(path) or (_start(path, wait=True) if start else None)
     if sock is None:
         return None
     with sock:
@@ -279,8 +289,9 @@ def _serve_one(conn: socket.socket, run: Callable[[list[str]], int],
         if request.get("op") in ("stop", "status"):
             send({"pid": os.getpid(), "since_s": round(time.monotonic() - _SHARED["since"], 1),
                   "served": state["served"], "socket": state["socket"]})
-            if request["op"] == "stop":
+            if request["op"] == "stop":       # no new caller reaches this daemon from now on
                 state["stop"] = True
+                _unlink_if_ours(Path(state["socket"]), state["inode"])
             return
         argv = request.get("argv")
         if not isinstance(argv, list) or not all(isinstance(a, str) for a in argv):
@@ -309,6 +320,11 @@ def _serve_one(conn: socket.socket, run: Callable[[list[str]], int],
 def serve(path: Path, run: Callable[[list[str]], int], idle: float) -> int:
     """Listen on ``path`` until :func:`idle_timeout` passes without a caller, a ``stop``
     request or SIGTERM; every caller is served in a thread of its own by ``run(argv)``."""
+    lock = open(path.with_suffix(".lock"), "a")     # held to the end (_daemon_alive)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:                          # another one was started at once
+        return 0
     # local: rclpy (the callers' side of this module must not load it)
     import rclpy
     context = rclpy.Context()
@@ -323,7 +339,7 @@ def serve(path: Path, run: Callable[[list[str]], int], idle: float) -> int:
     sys.stdout, sys.stderr = _Router("o", log), _Router("e", log)
     state: dict[str, Any] = {"served": 0, "stop": False, "socket": str(path)}
     signal.signal(signal.SIGTERM, lambda *_: state.update(stop=True))
-    listener, inode = _listen(path)
+    listener, state["inode"] = _listen(path)
     last = time.monotonic()
     busy: list[threading.Thread] = []
     try:
@@ -337,13 +353,18 @@ def serve(path: Path, run: Callable[[list[str]], int], idle: float) -> int:
                 conn, _ = listener.accept()
             except socket.timeout:
                 continue
+            if state["stop"]:                 # taken after a stop: the caller runs it itself
+                conn.close()
+                break
             state["served"] += 1
             t = threading.Thread(target=_serve_one, args=(conn, run, state), daemon=True)
             t.start()
             busy.append(t)
     finally:
-        _unlink_if_ours(path, inode)
+        _unlink_if_ours(path, state["inode"])
         listener.close()
+        for t in busy:                        # the calls under way end first (bounded)
+            t.join(timeout=5.0)
         anchor.destroy_node()
         context.try_shutdown()
     return 0
