@@ -17,6 +17,8 @@ estimator's prefix cache is not used by the monitor, so every repeat is a full c
 each repeat uses its own estimator seed. Parts, timed in the same calls: the reference
 (``reference_from_path``) and the estimate. Prints a table (median, quartiles per path)
 and writes grid_latency.json and grid_latency.png (per-path medians with quartiles).
+Then, with the stages' functions wrapped after the timed runs (_stage_profile.py), where
+the milliseconds of each route's check go.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
 import _nav2_like_maps as nav2_like  # noqa: E402
+from _stage_profile import StageClock, print_profile  # noqa: E402
 
 import matplotlib  # noqa: E402
 
@@ -62,6 +65,27 @@ NAV2_ROUTES = {"depot": (("along a room's wall", (1.0, 13.4), (7.0, 13.4)),
 TARGET_S = 0.050
 
 
+def stage_profile(config, flow, settings, maps, paths, repeats: int
+                  ) -> dict[str, dict[str, float]]:
+    """Print and return the median milliseconds per stage of each route's estimate (the
+    clock wraps the stages' functions for the rest of the process: after the timed runs)."""
+    clock = StageClock()
+    clock.install()
+    report = {}
+    for (map_name, name), poses in paths.items():
+        def check(seed: int) -> float:
+            monitor = PathMonitor(config, settings, make_estimator("importance", seed=seed),
+                                  flow, 1e-4)
+            monitor.use_grid(maps[map_name])
+            return monitor.check(PathInput(seed, "map", poses), {}).result.compute_time_s
+        check(0)                                             # warm-up
+        report[f"{map_name}: {name}"] = clock.profile(check, range(1, repeats + 1))
+    print_profile(report, "route (the estimate)")
+    print(f"(medians per stage over {repeats} seeds, one thread, the clock's own cost "
+          f"included: they need not add up to the table's medians)")
+    return report
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
@@ -75,9 +99,10 @@ def main() -> int:
     rows = []
     routes = [("office", *r) for r in ROUTES] + [(m, *r) for m, rs in NAV2_ROUTES.items()
                                                  for r in rs]
+    paths = {}
     for map_name, name, start, goal in routes:
         grid = maps[map_name]
-        poses = plan_grid_path(grid, start, goal, 0.35)
+        poses = paths[map_name, name] = plan_grid_path(grid, start, goal, 0.35)
         length = float(np.sum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)))
         total, ref_t, est_t, risks = [], [], [], []
         for k in range(args.repeats + 1):
@@ -127,11 +152,12 @@ def main() -> int:
         worst = max(r["median_s"] for r in rows if r["map"] == m)
         print(f"{m}: the slower route's median {1e3 * worst:.0f} ms (target "
               f"{1e3 * TARGET_S:.0f} ms): {'met' if worst <= TARGET_S else 'MISSED'}")
+    profile = stage_profile(config, flow, settings, maps, paths, min(args.repeats, 5))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "grid_latency.json").write_text(json.dumps(
         {"repeats": args.repeats, "target_s": TARGET_S, "median_over_routes_s": overall,
-         "routes": rows}, indent=1))
+         "routes": rows, "profile_ms": profile}, indent=1))
     fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(rows) + 1.2))
     y = np.arange(len(rows))
     med = np.array([r["median_s"] for r in rows]) * 1e3

@@ -25,7 +25,8 @@ First, a per-stage profile of the fast default (``--profile-only`` prints it alo
 a process of its own, the functions of each stage are wrapped with a clock that charges
 each call its own time minus that of the wrapped calls inside it, so every millisecond
 of an estimate is charged to exactly one stage (network forward, the true loop's error
-flow, clearances and hit counts, re-simulation, proposal, and the rest: bookkeeping).
+flow, clearances and hit counts, re-simulation, proposal, and the rest: bookkeeping;
+_stage_profile.py).
 """
 from __future__ import annotations
 
@@ -35,7 +36,6 @@ import multiprocessing
 import statistics
 import sys
 import time
-from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -49,18 +49,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+from _stage_profile import COLUMNS, StageClock, print_profile  # noqa: E402
 from density_planner_ros.analysis.benchmarking import sized_ground_truth  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from density_planner_ros.core.density.flow import make_flow  # noqa: E402
-from density_planner_ros.core.density.network import (DensityNet,  # noqa: E402
-                                                      fused_linear_available)
-from density_planner_ros.core.model.systems import TrackingSystem  # noqa: E402
-from density_planner_ros.core.risk import importance  # noqa: E402
-from density_planner_ros.core.risk.importance import (ImportanceEstimator,  # noqa: E402
-                                                      TrajectoryEstimator)
-from density_planner_ros.core.risk.plan_geometry import PlanGeometry  # noqa: E402
-from density_planner_ros.core.risk.proposals import Proposal  # noqa: E402
+from density_planner_ros.core.density.network import fused_linear_available  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
 from density_planner_ros.core.world.scenario import load_scenario  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
@@ -117,90 +111,25 @@ def _worker_run(estimator: str, samples: int, seeds) -> list[Timed]:
     return out
 
 
-#: (stage, [(class, method)]) the profile charges; the rest of an estimate is bookkeeping
-STAGES = [
-    ("network forward", [(DensityNet, "errors_at")]),
-    ("error flow (true loop)", [(TrackingSystem, "error_flow")]),
-    ("clearances and hit counts", [(PlanGeometry, "_clearances"), (PlanGeometry, "hits"),
-                                   (PlanGeometry, "set_reach")]),
-    ("re-simulation", [(PlanGeometry, "_resimulate")]),
-    ("proposal", [(ImportanceEstimator, "_coordinate_search"),
-                  (ImportanceEstimator, "_components"), (ImportanceEstimator, "_final_size"),
-                  (Proposal, "draw"), (Proposal, "pdf"), (Proposal, "weights")]),
-    ("tally and result", [(TrajectoryEstimator, "_fill"), (TrajectoryEstimator, "_tally")]),
-]
-
-
-#: stages whose wrapped calls inside them stay theirs (the true loop's hit counts are the
-#: re-simulation's), except the leaves (the network, the true loop's error flow)
-INHERITED, LEAVES = {"re-simulation"}, {"network forward", "error flow (true loop)"}
-
-
-class StageClock:
-    """Exclusive time per stage: a wrapped call is charged its own time less that of the
-    wrapped calls it makes (a stack of the children's times)."""
-
-    def __init__(self) -> None:
-        self.totals: dict[str, float] = defaultdict(float)
-        self._children: list[float] = []
-        self._stages: list[str] = []
-
-    def install(self) -> None:
-        for stage, methods in STAGES:
-            for owner, name in methods:
-                setattr(owner, name, self._wrap(getattr(owner, name), stage))
-
-    def _wrap(self, fn, stage: str):
-        def timed(*args, **kwargs):
-            outer = self._stages[-1] if self._stages else None
-            own = outer if outer in INHERITED and stage not in LEAVES else stage
-            t0 = time.perf_counter()
-            self._children.append(0.0)
-            self._stages.append(own)
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                elapsed = time.perf_counter() - t0
-                self._stages.pop()
-                self.totals[own] += elapsed - self._children.pop()
-                if self._children:
-                    self._children[-1] += elapsed
-        return timed
-
-
-def _worker_profile(samples: int, seeds) -> list[dict[str, float]]:
-    """Per estimate, the seconds of each stage (and ``total``), the stages' functions
-    wrapped in this process (a worker of its own: the timed ones run unwrapped)."""
+def _worker_profile(samples: int, seeds) -> dict[str, float]:
+    """Median milliseconds per stage of the fast default (and ``total``), the stages'
+    functions wrapped in this process (a worker of its own: the timed ones run unwrapped)."""
     sc, flow = _SEGMENT["sc"], _SEGMENT["flow"]
     clock = StageClock()
     clock.install()
-    # the clock's stacks are one thread's: the chunks of a large estimate are counted on
-    # this thread alone (the same sums, bitwise), so the profile is one core's work
-    importance.tally_workers = lambda chunks: 1
-    out = []
-    for s in seeds:
-        clock.totals.clear()
-        r = make_estimator("importance", samples=samples, seed=s).estimate(sc, flow)
-        row = dict(clock.totals)
-        row["bookkeeping"] = r.compute_time_s - sum(row.values())
-        row["total"] = r.compute_time_s
-        out.append(row)
-    return out
+    return clock.profile(lambda s: make_estimator("importance", samples=samples, seed=s)
+                         .estimate(sc, flow).compute_time_s, seeds)
 
 
 def stage_profile(repeats: int, samples: int) -> dict[str, dict[str, float]]:
     """Print and return the median milliseconds per stage of the fast default, on one
     thread (a check of more than one chunk counts its chunks on every core otherwise)."""
-    stages = [s for s, _ in STAGES] + ["bookkeeping", "total"]
     report = {}
-    print("| system | " + " | ".join(stages) + " |\n|---|" + "---|" * len(stages))
     for system in CASES:
         w = Worker(system, "importance", "network")
-        rows = w.pool.submit(_worker_profile, samples, list(range(repeats))).result()
+        report[system] = w.pool.submit(_worker_profile, samples, list(range(repeats))).result()
         w.close()
-        med = {s: 1000 * statistics.median(r.get(s, 0.0) for r in rows) for s in stages}
-        report[system] = med
-        print(f"| {system} | " + " | ".join(f"{med[s]:.2f} ms" for s in stages) + " |")
+    print_profile(report, "system")
     print(f"(fast default, one 50-step segment, {samples:,} samples, one thread; medians "
           f"per stage over {repeats} seed(s): they need not add up to the median total)")
     return report
@@ -246,12 +175,11 @@ def network_path() -> str:
 def print_beside(profile: dict[str, dict[str, float]], medians: dict[str, float]) -> None:
     """The fast default's median time per segment beside where its milliseconds go (the
     profile's stages, from its own run: its total need not equal the timed median)."""
-    stages = [s for s, _ in STAGES] + ["bookkeeping", "total"]
     print("| system | fast default: median time | " + " | ".join(
-        f"profile: {s}" for s in stages) + " |\n|---|---|" + "---|" * len(stages))
+        f"profile: {s}" for s in COLUMNS) + " |\n|---|---|" + "---|" * len(COLUMNS))
     for system, med in medians.items():
         print(f"| {system} | {1000 * med:.1f} ms | "
-              + " | ".join(f"{profile[system][s]:.2f} ms" for s in stages) + " |")
+              + " | ".join(f"{profile[system][s]:.2f} ms" for s in COLUMNS) + " |")
 
 
 def timing_only(repeats: int, samples: int) -> int:

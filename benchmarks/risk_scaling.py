@@ -10,7 +10,8 @@ should cost next to nothing per (segment, obstacle) pair. One reachable disc 0.2
 beside the route in the first second is added to every world (``+1``), so the estimator
 has real work too. The default estimator (importance sampling, all-steps network, 1,000
 samples), median of ``--repeats`` seeds. Prints a table of time against N and M and writes
-risk_scaling.json / risk_scaling.png.
+risk_scaling.json / risk_scaling.png. Then, with the stages' functions wrapped after the
+timed runs (_stage_profile.py), where the milliseconds of the 16-segment worlds go.
 """
 from __future__ import annotations
 
@@ -28,6 +29,9 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _stage_profile import StageClock, print_profile  # noqa: E402
 
 from density_planner_ros.core.model.config import load_system_config  # noqa: E402
 from density_planner_ros.core.density.flow import make_flow  # noqa: E402
@@ -55,6 +59,23 @@ def world(config, segments: int, obstacles: int, seed: int = 0, reachable: bool 
     return build_scenario(config, [0.0, 0.0, 0.0], controls, 50, obs)
 
 
+def stage_profile(config, flow, repeats: int) -> dict[str, dict[str, float]]:
+    """Print and return the median milliseconds per stage of the 16-segment worlds (the
+    clock wraps the stages' functions for the rest of the process: after the timed runs)."""
+    clock = StageClock()
+    clock.install()
+    report = {}
+    for n, m, reachable in ((16, 0, True), (16, 100, True), (16, 100, False)):
+        sc = world(config, n, m, reachable=reachable)
+        report[f"{n} x {m} far + {int(reachable)} reachable"] = clock.profile(
+            lambda s: make_estimator("importance", seed=s).estimate(sc, flow).compute_time_s,
+            range(repeats))
+    print_profile(report, "world")
+    print(f"(medians per stage over {repeats} seeds, one thread, the clock's own cost "
+          f"included: they need not add up to the table's medians)")
+    return report
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -80,9 +101,11 @@ def main() -> int:
     for r in rows:
         print(f"| {r['segments']} | {r['far_obstacles']} | {r['reachable_obstacles']} | "
               f"{1e3 * r['median_time_s']:.1f} | {r['median_risk']:.2e} |")
+    profile = stage_profile(config, flow, args.repeats)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "risk_scaling.json").write_text(json.dumps(rows, indent=2) + "\n")
+    (out / "risk_scaling.json").write_text(json.dumps({"rows": rows, "profile_ms": profile},
+                                                      indent=2) + "\n")
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for m in OBSTACLES:
         sel = [r for r in rows if r["far_obstacles"] == m and r["reachable_obstacles"]]

@@ -130,6 +130,18 @@ class DensityNet(nn.Module):
         y[..., :de] += x[:, None, :de]
         return y
 
+    def state_key(self) -> tuple:
+        """Identity of the weights and normalisation as they are now: each tensor's id and
+        version counter (which every in-place update -- an optimiser step,
+        ``load_state_dict`` -- bumps, and an assignment replaces), for caches of what the
+        network computes (:meth:`_derived`, the estimators' look-ahead)."""
+        tensors = [t for layer in self.mlp if isinstance(layer, nn.Linear)
+                   for t in (layer.weight, layer.bias)]
+        if self.skip == "bilinear":
+            tensors.append(self.skip_linear.weight)
+        tensors += [self.in_mean, self.in_std, self.out_scale]
+        return tuple((id(t), t._version) for t in tensors)
+
     def _derived(self) -> dict[str, Any]:
         """Tensors derived from the weights for :meth:`errors_at`: the body's weights and,
         per requested step set, the output rows. Kept in eval mode while no
@@ -137,12 +149,7 @@ class DensityNet(nn.Module):
         and version counters (which every in-place update -- an optimiser step,
         ``load_state_dict`` -- bumps). A check asks for the same few step sets many times;
         rebuilding them per call cost a third of a small batch's push."""
-        tensors = [t for layer in self.mlp if isinstance(layer, nn.Linear)
-                   for t in (layer.weight, layer.bias)]
-        if self.skip == "bilinear":
-            tensors.append(self.skip_linear.weight)
-        tensors += [self.in_mean, self.in_std, self.out_scale]
-        key = tuple((id(t), t._version) for t in tensors)
+        key = self.state_key()
         cache = self.__dict__.get("_derived_cache")
         if self.training or cache is None or cache["key"] != key:
             body = [(layer.weight, layer.bias) for layer in self.mlp[:-1]

@@ -13,14 +13,17 @@ change. The estimators that weight these samples are in
 from __future__ import annotations
 
 import copy
+import threading
+import weakref
 from itertools import product
 from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 
-from density_planner_ros.core.density.flow import ExactFlow
+from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
 from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
-from density_planner_ros.core.risk.base import inflated_radii, reach_radius, reference_states
+from density_planner_ros.core.risk.base import (PrefixCache, inflated_radii, reach_radius,
+                                                reference_states)
 from density_planner_ros.core.risk.result import EstimateInvalid
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.systems import TrackingSystem
@@ -132,16 +135,23 @@ class PlanGeometry:
                 raise EstimateInvalid(why[1], segment=j, kind="domain")
 
     def chain(self, u: np.ndarray, all_steps: bool = False, positions: bool = True,
-              through: int | None = None):
+              through: int | None = None,
+              start: tuple[int, np.ndarray, np.ndarray] | None = None):
         """Per pushed segment: (index j, steps (1-based), positions (S, n, p) float32 (None
         without ``positions``: the caller needs the errors only), errors at those steps,
         followed (n,) = not unknown in segment j). All steps of the segments up to
         ``through`` (default: all) with ``all_steps``, else the active steps up to the last
         active segment; ``unknown_from`` (n,) is left in ``self.unknown_from`` (N: followed
-        throughout the pushed segments)."""
+        throughout the pushed segments). ``start`` = (k, errors, followed): the same
+        samples' chain continued from segment k, whose initial errors (after
+        ``next_segment_errors``) and followed mask an earlier chain left (``unknown_from``
+        then counts from segment k on)."""
         e, d = self.unc.from_unit(u)
         n = u.shape[0]
         self.unknown_from = np.full(n, self.N)
+        first, followed = 0, np.ones(n, dtype=bool)
+        if start is not None:
+            first, e, followed = start
         L = self.L
         every = np.arange(1, L + 1)
         if all_steps:
@@ -151,8 +161,7 @@ class PlanGeometry:
             any_t = self.active.any(axis=2)                      # (N, L)
             wanted = [1 + np.flatnonzero(a) for a in any_t]
             last = max((j for j in range(self.N) if any_t[j].any()), default=-1)
-        followed = np.ones(n, dtype=bool)
-        for j in range(last + 1):
+        for j in range(first, last + 1):
             out = self.flow.outside_errors(e) & followed
             if out.any():
                 self.unknown_from[out] = j
@@ -196,7 +205,7 @@ class PlanGeometry:
                                                    through=through):
                 if not followed.any():
                     continue
-                self.active[j] = self._in_reach(gap[j], E, followed, widen)
+                self.active[j] = _in_reach(gap[j], self._reach(E, followed), widen)
                 steps = 1 + np.flatnonzero(self.active[j].any(axis=1))
                 if clearances and steps.size:  # only these steps: a segment's push is freed
                     E_steps = E[steps - 1]
@@ -224,25 +233,72 @@ class PlanGeometry:
         to be active one would have to reach ``LOOKAHEAD_WIDEN / widen`` = 2.5x as far. On
         a long route beside walls or far obstacles only the first segment or two, before
         the initial error has contracted, can reach anything: the rest costs the corners'
-        push. Where no corner is followed any more, every segment from there is pushed."""
+        push. Where no corner is followed any more, every segment from there is pushed.
+
+        The corners' reach per segment depends on the network, the support and the
+        controls only, not on the obstacles or the start: it is kept per plan prefix for
+        the network flow (:meth:`_corner_reach`), so a check of a plan whose first
+        segments an earlier check pushed (a repeated check, the candidates of a repair that
+        share a prefix) pushes the corners through the rest only, with the same bits."""
         corners = support_corners(self.unc.support_box()[0].size)
         if corners.shape[0] == 0 or self.N == 1:       # nothing to skip in one segment
             return self.N - 1
         last = -1
         factor = max(self.LOOKAHEAD_WIDEN, widen)
-        for j, _, _, E, followed in self.chain(corners, all_steps=True, positions=False):
-            if not followed.any():
+        for j, reach in enumerate(self._corner_reach(corners)):
+            if reach is None:
                 return self.N - 1
-            if self._in_reach(gap[j], E, followed, factor).any():
+            if _in_reach(gap[j], reach, factor).any():
                 last = j
         return last
 
-    def _in_reach(self, gap: np.ndarray, E: np.ndarray, followed: np.ndarray,
-                  widen: float) -> np.ndarray:
-        """(L, M) whether each obstacle's gap ``gap`` (L, M) at a segment's steps is within
-        the reach radius of the followed samples' errors E (L, n, de), widened by ``widen``."""
+    def _corner_reach(self, corners: np.ndarray) -> list[np.ndarray | None]:
+        """Per segment, the followed corners' reach radius at each step ((L,) float64,
+        :meth:`_reach`), up to the first segment none is followed in (None there).
+
+        From the flow's :class:`PrefixCache` of corner pushes where it has one (the network
+        flow, keyed by its weights' state, the support and the controls so far): the
+        longest cached prefix's radii, and the chain continued from its end errors."""
+        cache = _corner_cache(self.flow)
+        controls = np.asarray(self.sc.controls, dtype=float)
+        base = self._corner_key() if cache is not None else b""
+        k, entry = (0, None)
+        if cache is not None:
+            with _CORNER_LOCK:
+                k, entry = cache.longest(base, controls)
+        reach: list[np.ndarray | None] = [] if entry is None else list(entry[0])
+        if entry is not None and (k == self.N or reach[-1] is None):
+            return reach
+        start = None if entry is None else (
+            k, self.system.next_segment_errors(entry[1], controls[k - 1], controls[k]),
+            entry[2])
+        for j, _, _, E, followed in self.chain(corners, all_steps=True, positions=False,
+                                               start=start):
+            reach.append(self._reach(E, followed) if followed.any() else None)
+            if cache is not None:
+                with _CORNER_LOCK:
+                    cache.store(base, controls, j + 1,
+                                (tuple(reach), E[-1].copy(), followed.copy()))
+            if reach[-1] is None:
+                break
+        return reach
+
+    def _corner_key(self) -> bytes:
+        """Everything the corners' pushes depend on but the controls: the network's
+        weights (their state, :meth:`DensityNet.state_key`), the system's segment chaining,
+        the steps per segment, the position and error dimensions and the support box."""
+        lo, hi = self.unc.support_box()
+        return (repr((self.flow.model.net.state_key(), type(self.system).__name__, self.L,
+                      self.pdim, self.unc.error_dim, self.unc.disturbance_dim,
+                      np.asarray(self.unc.active_disturbances).tolist())).encode()
+                + np.ascontiguousarray(lo, dtype=float).tobytes()
+                + np.ascontiguousarray(hi, dtype=float).tobytes())
+
+    def _reach(self, E: np.ndarray, followed: np.ndarray) -> np.ndarray:
+        """(L,) float64 reach radius of the followed samples' errors E (L, n, de) at a
+        segment's steps (the pre-filter's, :func:`_in_reach`)."""
         e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
-        return gap < widen * reach_radius(e_pos).astype(np.float64)[:, None]
+        return reach_radius(e_pos).astype(np.float64)
 
     def _reference_gaps(self) -> np.ndarray:
         """(N, L, M) distance from the reference position at each step to each inflated
@@ -428,6 +484,40 @@ class PlanGeometry:
         inside += np.where(followed, np.count_nonzero(hit, axis=0), 0)
         c = np.where(hit, np.minimum(c, -1e-9), np.maximum(c, 1e-9)).min(axis=0)
         return np.where(followed, c, np.inf)
+
+
+def _in_reach(gap: np.ndarray, reach: np.ndarray, widen: float) -> np.ndarray:
+    """(L, M) whether each obstacle's gap ``gap`` (L, M) at a segment's steps is within the
+    samples' reach radius ``reach`` (L,) there, widened by ``widen``."""
+    return gap < widen * reach[:, None]
+
+
+#: corner pushes kept per network flow (:meth:`PlanGeometry._corner_reach`): plan prefixes
+#: of about a kilobyte each, while the flow lives
+_CORNER_CACHES: "weakref.WeakKeyDictionary[NetworkFlow, PrefixCache]" = (
+    weakref.WeakKeyDictionary())
+_CORNER_LOCK = threading.Lock()
+#: prefixes kept per flow
+CORNER_CACHE_ENTRIES = 4096
+
+
+def _corner_cache(flow: "FlowModel") -> PrefixCache | None:
+    """The network flow's cache of corner pushes (made on first use); None for another
+    flow (the exact loop, or the network beside the closed loop: made per check)."""
+    if type(flow) is not NetworkFlow:
+        return None
+    with _CORNER_LOCK:
+        cache = _CORNER_CACHES.get(flow)
+        if cache is None:
+            cache = _CORNER_CACHES[flow] = PrefixCache(CORNER_CACHE_ENTRIES)
+    return cache
+
+
+def clear_corner_cache(flow: "FlowModel") -> None:
+    """Forget the flow's corner pushes: the next check pushes the corners through its whole
+    plan, as a first check does (benchmarks time both)."""
+    with _CORNER_LOCK:
+        _CORNER_CACHES.pop(flow, None)
 
 
 def _one_value(idx: np.ndarray) -> bool:

@@ -51,6 +51,9 @@ MAX_IMAGE_BYTES = 4 * MAX_CELLS_PER_SIDE**2 + 4096
 _SQRT2 = math.sqrt(2.0)
 #: float32 rounding of the stored distance transform (values < 6000 cells) [cells]
 _TABLE_SLACK = 1e-3
+#: Most points of the half-cell lattice table of exact distances (:attr:`OccupancyMap._lattice_distance`,
+#: float32: 128 MB, a 2828 x 2828 grid); a larger grid is bounded by its cell-centre table
+MAX_LATTICE_POINTS = 1 << 25
 #: window cells compared at once in the exact test (bounds the temporary arrays)
 _WINDOW_CHUNK = 1 << 21
 _PGM_HEADER = re.compile(rb"(P[25])(?:\s|#[^\r\n]*[\r\n])+(\d+)(?:\s|#[^\r\n]*[\r\n])+(\d+)"
@@ -159,6 +162,35 @@ class OccupancyMap:
         return distance_transform_edt(~self.occupied).astype(np.float32)
 
     @cached_property
+    def _lattice_distance(self) -> np.ndarray | None:
+        """(2H+1, 2W+1) float32: the exact distance [cells] from each point (b/2, a/2) of the
+        half-cell lattice (cell corners, edge midpoints and centres; row b, column a) to the
+        union of the closed occupied cells, inf when none is; None for a grid of more than
+        :data:`MAX_LATTICE_POINTS` points (:meth:`collides` then bounds by the cell-centre
+        table alone).
+
+        Exact because the nearest point of a closed cell [j, j+1] x [i, i+1] to a lattice
+        point is the point clamped to it, whose coordinates are the point's own or integers:
+        a lattice point. So the distance to the occupied set is the Euclidean distance
+        transform of the lattice points that lie in an occupied cell. A position within
+        delta of its nearest lattice point is within delta of that distance (1-Lipschitz),
+        delta <= sqrt(2)/4 cells: only positions whose disc's reach is within a third of a
+        cell of that distance need :meth:`_window_hits` (about a third of the band the
+        cell-centre bounds leave)."""
+        h, w = self.occupied.shape
+        if (2 * h + 1) * (2 * w + 1) > MAX_LATTICE_POINTS:
+            return None
+        if not self.occupied.any():
+            return np.full((2 * h + 1, 2 * w + 1), np.inf, dtype=np.float32)
+        inside = np.zeros((2 * h + 1, 2 * w + 1), dtype=bool)
+        for di in range(3):                 # cell (i, j) holds points 2i..2i+2 x 2j..2j+2
+            for dj in range(3):
+                inside[di:di + 2 * h:2, dj:dj + 2 * w:2] |= self.occupied
+        # scipy.ndimage: imported with the grid's first check, as for _centre_distance
+        from scipy.ndimage import distance_transform_edt
+        return distance_transform_edt(~inside, sampling=0.5).astype(np.float32)
+
+    @cached_property
     def _summed_area(self) -> np.ndarray:
         """(H+1, W+1) int32: occupied cells in rows < a and columns < b at [a, b]."""
         sat = np.zeros((self.height + 1, self.width + 1), dtype=np.int32)
@@ -173,9 +205,12 @@ class OccupancyMap:
         return sat[i1, j1] - sat[i0, j1] - sat[i1, j0] + sat[i0, j0]
 
     def locate(self, positions: Any) -> "Located":
-        """Where the (..., 2) positions lie on the grid, for several queries of the same
-        positions (:meth:`collides`, :meth:`clearance` with ``located``): computed once."""
-        return Located(np.shape(positions)[:-1], *self._locate(positions))
+        """Where the (..., 2) positions lie on the grid and bounds of their distances to the
+        occupied set, for several queries of the same positions (:meth:`collides`,
+        :meth:`clearance` with ``located``): computed once."""
+        u, v, bad, i, j, gap = self._locate(positions)
+        return Located(np.shape(positions)[:-1], u, v, bad, i, j, gap,
+                       *self._distance_bounds(u, v, i, j, gap))
 
     def _locate(self, positions: Any) -> tuple[np.ndarray, ...]:
         """Flat cell coordinates u (column), v (row) of the positions, the non-finite mask
@@ -191,12 +226,40 @@ class OccupancyMap:
         i = np.minimum(vc.astype(np.int64), self.height - 1)
         return u, v, bad, i, j, np.hypot(u - uc, v - vc)
 
+    def _distance_bounds(self, u: np.ndarray, v: np.ndarray, i: np.ndarray, j: np.ndarray,
+                         gap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) [cells] bounds of each position's distance to the occupied cells,
+        the upper one also to the outside where it counts as occupied: a disc of radius
+        r >= upper collides, one of r < lower meets no occupied cell (:meth:`collides`)."""
+        lattice = self._lattice_distance
+        if lattice is not None:
+            # the nearest lattice point (clamped to the lattice) is delta away: the position's
+            # distance to the occupied set is the point's, exact, within delta
+            a = np.clip(np.rint(2.0 * u), 0, 2 * self.width).astype(np.int64)
+            b = np.clip(np.rint(2.0 * v), 0, 2 * self.height).astype(np.int64)
+            d_q = lattice[b, a].astype(np.float64)
+            delta = np.hypot(u - 0.5 * a, v - 0.5 * b) + _TABLE_SLACK
+            lower, upper = d_q - delta, d_q + delta
+        else:
+            d_c = self._centre_distance[i, j].astype(np.float64)
+            # within reach of the occupied cell whose centre is nearest to the position's
+            # cell's centre (a position at distance D >= 0.5 from a cell's centre is within
+            # D - 0.5 of the cell); 0 in an occupied cell
+            upper = np.hypot(u - j - 0.5, v - i - 0.5) + d_c - 0.5 + _TABLE_SLACK
+            upper[self.occupied[i, j] & (gap == 0)] = 0.0
+            # the cell's centre is within sqrt(2)/2 of the position, every occupied cell
+            # within sqrt(2)/2 of its centre
+            lower = np.maximum(d_c - _SQRT2 - _TABLE_SLACK, gap)
+        if self.outside_occupied:
+            upper = np.minimum(upper, self._border(u, v))
+        return lower, upper
+
     def _located(self, positions: Any, located: "Located | None"
                  ) -> tuple[tuple[int, ...], tuple[np.ndarray, ...]]:
         """(shape, :meth:`_locate`'s arrays) of the positions, or of ``located``."""
         if located is None:
             return np.shape(positions)[:-1], self._locate(positions)
-        return located.shape, located[1:]
+        return located.shape, located[1:7]
 
     def _border(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Distance [cells] to the plane outside the grid's open rectangle (0 outside)."""
@@ -210,32 +273,22 @@ class OccupancyMap:
         or an array broadcastable to ``positions.shape[:-1]``) around each (x, y) position
         meets a closed occupied cell (or the outside, see :attr:`outside_occupied`).
         Non-finite positions collide (never a false free). ``located``: the positions'
-        :meth:`locate` (then ``positions`` is not read)."""
-        shape, (u, v, bad, i, j, gap) = self._located(positions, located)
-        r = self._radius_cells(radius, shape)
-        hit = bad.copy()
-        if self.outside_occupied:
-            hit |= self._border(u, v) <= r
-        todo = np.flatnonzero(~hit)
-        u, v, i, j, gap, r = u[todo], v[todo], i[todo], j[todo], gap[todo], r[todo]
-        d_c = self._centre_distance[i, j].astype(np.float64)
-        # accept: in an occupied cell, or within reach of the occupied cell whose centre is
-        # nearest to the position's cell's centre (a position at distance D >= 0.5 from a
-        # cell's centre is within D - 0.5 of the cell)
-        upper = np.hypot(u - j - 0.5, v - i - 0.5) + d_c - 0.5 + _TABLE_SLACK
-        sure = (self.occupied[i, j] & (gap == 0)) | (upper <= r)
-        # reject: farther than the lower bound (the cell's centre is within sqrt(2)/2 of the
-        # position, every occupied cell within sqrt(2)/2 of its centre) or no occupied cell
-        # in the window of the disc's reach (k = floor(r) + 1, not ceil(r): a position on
-        # its cell's lower edge reaches r + 1 cells down)
-        maybe = ~sure & (np.maximum(d_c - _SQRT2 - _TABLE_SLACK, gap) <= r)
+        :meth:`locate` (then ``positions`` is not read; several radii share its bounds)."""
+        at = self.locate(positions) if located is None else located
+        r = self._radius_cells(radius, at.shape)
+        # accept: within the upper bound (or not finite); reject: beyond the lower bound
+        hit = at.bad | (at.upper <= r)
+        maybe = np.flatnonzero(~hit & (at.lower <= r))
+        i, j, r = at.i[maybe], at.j[maybe], r[maybe]
+        # reject: no occupied cell in the window of the disc's reach (k = floor(r) + 1, not
+        # ceil(r): a position on its cell's lower edge reaches r + 1 cells down)
         k = np.minimum(np.floor(r).astype(np.int64) + 1, max(self.height, self.width))
-        maybe[maybe] = self._window_count(i[maybe], j[maybe], k[maybe]) > 0
-        # the rest (a band about two cells wide at the disc's reach): cell by cell
-        rest = np.flatnonzero(maybe)
-        sure[rest] = self._window_hits(u[rest], v[rest], r[rest], i[rest], j[rest], k[rest])
-        hit[todo] = sure
-        return hit.reshape(shape)
+        some = self._window_count(i, j, k) > 0
+        # the rest (a band about a third of a cell wide at the disc's reach): cell by cell
+        rest = maybe[some]
+        hit[rest] = self._window_hits(at.u[rest], at.v[rest], r[some], i[some], j[some],
+                                      k[some])
+        return hit.reshape(at.shape)
 
     def _radius_cells(self, radius: Any, shape: tuple[int, ...]) -> np.ndarray:
         """Flat (N,) radii in cells, widened by :data:`TOUCH_TOLERANCE`."""
@@ -297,8 +350,8 @@ class OccupancyMap:
 
 
 class Located(NamedTuple):
-    """Positions located on a grid (:meth:`OccupancyMap.locate`): their shape and the flat
-    (N,) arrays of :meth:`OccupancyMap._locate`."""
+    """Positions located on a grid (:meth:`OccupancyMap.locate`): their shape, the flat
+    (N,) arrays of :meth:`OccupancyMap._locate` and the bounds of their distances."""
 
     shape: tuple[int, ...]
     u: np.ndarray
@@ -307,6 +360,9 @@ class Located(NamedTuple):
     i: np.ndarray
     j: np.ndarray
     gap: np.ndarray
+    #: bounds [cells] of the distance to the occupied set (:meth:`OccupancyMap._distance_bounds`)
+    lower: np.ndarray
+    upper: np.ndarray
 
 
 def _window(c: np.ndarray, k: int, size: int) -> np.ndarray:
