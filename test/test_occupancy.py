@@ -95,6 +95,45 @@ def test_collides_never_misses_a_touch_with_a_rotated_origin(seed, outside_occup
         assert not got[d > radius + 1e-7].any()              # and exact beyond rounding
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_lattice_table_holds_the_exact_distances_to_the_occupied_cells(seed):
+    # every point of the half-cell lattice (corners, edge midpoints, centres): the table's
+    # distance is the brute-force distance to the closed occupied squares
+    rng = np.random.default_rng(300 + seed)
+    m = random_grid(rng, 0.25, 0.0, False)
+    if not m.occupied.any():
+        m = OccupancyMap(np.ones((2, 3), dtype=bool), 0.25, m.origin, outside_occupied=False)
+    h, w = m.occupied.shape
+    b, a = np.mgrid[0:2 * h + 1, 0:2 * w + 1]
+    pts = m.to_world(np.stack([a / 2.0, b / 2.0], axis=-1))
+    want = brute_distance(m.occupied, m.resolution, m.origin, pts, False) / m.resolution
+    np.testing.assert_allclose(m._lattice_distance, want, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("outside_occupied", [True, False])
+def test_collides_is_the_same_with_and_without_the_lattice_table(monkeypatch, outside_occupied):
+    # the lattice's tighter bounds only decide sooner what the window test decides: the
+    # same answers, position by position, as the cell-centre bounds alone (a grid too
+    # large for the table) and as the brute force, radii in the band of a cell's width
+    rng = np.random.default_rng(17)
+    occupied = rng.random((40, 60)) < 0.05
+    with_table = OccupancyMap(occupied, 0.05, (0.3, -0.2, 0.4), outside_occupied=outside_occupied)
+    assert with_table._lattice_distance is not None       # built (and kept) before the patch
+    monkeypatch.setattr("density_planner_ros.core.world.occupancy.MAX_LATTICE_POINTS", 0)
+    without = OccupancyMap(occupied, 0.05, (0.3, -0.2, 0.4), outside_occupied=outside_occupied)
+    assert without._lattice_distance is None
+    cells = np.stack([rng.uniform(-3, 63, 20000), rng.uniform(-3, 43, 20000)], axis=1)
+    pts = with_table.to_world(cells)
+    d = brute_distance(occupied, 0.05, with_table.origin, pts, outside_occupied)
+    for radius in (0.0, 0.07, 0.15, rng.uniform(0.0, 0.3, 20000)):
+        got = with_table.collides(pts, radius)
+        np.testing.assert_array_equal(got, without.collides(pts, radius))
+        assert got[d <= radius].all() and not got[d > np.asarray(radius) + 1e-7].any()
+    at = with_table.locate(pts)               # several radii on one located set
+    np.testing.assert_array_equal(with_table.collides(pts, 0.15, located=at),
+                                  without.collides(pts, 0.15))
+
+
 def test_a_shared_edge_counts_as_occupied():
     occupied = np.array([[False, True], [False, False]])    # cell (row 0, column 1)
     m = OccupancyMap(occupied, 1.0, (0.0, 0.0, 0.0), outside_occupied=False)

@@ -384,6 +384,86 @@ def test_the_lookahead_pushes_the_samples_only_as_far_as_the_corners_reach():
     assert geo.active.any() and np.array_equal(geo.active, full.active)
 
 
+def _figures(r):
+    """Everything an estimate reports that a cache must not change, segment by segment."""
+    return ([(s.risk, s.risk_upper, s.prefix_upper) for s in r.segments],
+            r.total_risk, r.total_risk_upper, r.collision_probability,
+            r.collision_probability_upper, r.unknown_mass, r.excluded_mass, r.samples_used,
+            r.resimulated)
+
+
+def test_the_corners_look_ahead_kept_per_plan_prefix_changes_no_estimate():
+    """The corners' pushes are kept per plan prefix for the network flow: a repeated check,
+    a check of a plan that shares only its first segments, and a check after the weights
+    changed in place give, bitwise, the figures of a check that pushes the corners through
+    the whole plan (a cleared cache) -- on seeded worlds of far discs with one disc just
+    inside the look-ahead's reach in a late segment, where the pilot must be pushed that
+    far -- and the tail mass is accounted for in every bound. A warm check pushes no corner
+    through a segment an earlier check pushed them through."""
+    import torch
+    from density_planner_ros.core.risk.plan_geometry import clear_corner_cache
+
+    base = scenario_from_dict({"system": "car", "start": [0.0, 0.0, 0.0],
+                               "controls": [[1.0, 0.0]] * 12, "steps_per_segment": 50,
+                               "obstacles": []})
+    flow = make_flow("network", base.config)
+    rows = []
+    push_at = flow.push_at
+    flow.push_at = lambda e0, d, u, at: (rows.append(e0.shape[0]), push_at(e0, d, u, at))[1]
+    corners = support_corners(5).shape[0]
+    # the corners' reach at step 30 of segment 8, measured with a cleared cache: a disc
+    # whose gap there is 0.95 x the look-ahead's reach is just inside it
+    geo = PlanGeometry(base, flow, np.full((2, 50), 0.01))
+    clear_corner_cache(flow)
+    reach = geo._corner_reach(support_corners(5))[8][29]
+    widen = geo.LOOKAHEAD_WIDEN
+    ref = geo.q_ref[1 + 8 * 50 + 29]
+    for seed in range(3):
+        rng = np.random.default_rng(40 + seed)
+        est = make_estimator("importance", seed=seed)
+        r_in = 0.05 + est.margins(flow, 50)[1, 29]          # inflated by the margin there
+        inside = {"center": [float(ref[0]), float(ref[1] + r_in + 0.95 * widen * reach)],
+                  "radius": 0.05}
+        far = [{"center": [float(x), float(s) * (r + g)], "radius": float(r)}
+               for x, s, r, g in zip(rng.uniform(2.5, 12.0, 40), rng.choice([-1, 1], 40),
+                                     rng.uniform(0.1, 0.2, 40), rng.uniform(0.55, 1.0, 40))]
+        near = {"center": [0.6, -0.35], "radius": 0.1}
+        plan = {"system": "car", "start": [0.0, 0.0, 0.0], "steps_per_segment": 50,
+                "obstacles": [near, inside] + far}
+        sc = scenario_from_dict({**plan, "controls": [[1.0, 0.0]] * 12})
+        turn = scenario_from_dict({**plan, "controls": [[1.0, 0.0]] * 6 + [[0.8, 0.3]] * 6})
+        g = PlanGeometry(sc, flow, est.margins(flow, 50))
+        clear_corner_cache(flow)
+        assert g._lookahead(g._reference_gaps(), 1.2) >= 8      # the disc just inside
+        for plan_sc in (sc, turn):
+            clear_corner_cache(flow)
+            rows.clear()
+            cold = est.estimate(plan_sc, flow)
+            cold_corner_pushes = rows.count(corners)
+            rows.clear()
+            warm = est.estimate(plan_sc, flow)                   # the same plan again
+            assert cold.valid and _figures(warm) == _figures(cold)
+            assert cold_corner_pushes - rows.count(corners) == 12
+            assert cold.total_risk_upper >= cold.excluded_mass > 0
+            assert cold.excluded_mass == sc.uncertainty.excluded_mass
+        # the turning plan after the straight one: the first 6 segments' corners are kept
+        clear_corner_cache(flow)
+        est.estimate(sc, flow)
+        rows.clear()
+        prefix = est.estimate(turn, flow)
+        assert rows.count(corners) == 6 + (cold_corner_pushes - 12)
+        assert _figures(prefix) == _figures(cold)
+    # weights changed in place (here by adding zero): the kept corners are not used
+    rows.clear()
+    est.estimate(turn, flow)
+    assert rows.count(corners) == cold_corner_pushes - 12      # all warm
+    with torch.no_grad():
+        flow.model.net.mlp[0].bias.add_(0.0)
+    rows.clear()
+    assert _figures(est.estimate(turn, flow)) == _figures(cold)
+    assert rows.count(corners) == cold_corner_pushes             # pushed again
+
+
 def test_center_distances_are_numpys_norm_bitwise():
     from density_planner_ros.core.world.geometry import center_distances
     rng = np.random.default_rng(0)
