@@ -303,22 +303,46 @@ class OccupancyMap:
 
     def _window_hits(self, u: np.ndarray, v: np.ndarray, r: np.ndarray, i: np.ndarray,
                      j: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """The exact test against the occupied cells of a window holding every cell within
-        ``k`` cells of (i, j): the reach of a disc of r < k cells around a position whose
-        clamped cell is (i, j)."""
+        """The exact test against the occupied cells within ``k`` cells of (i, j): the reach
+        of a disc of r < k cells around a position whose clamped cell is (i, j).
+
+        Row by row: in a row of the window the occupied cell nearest to the position along
+        the row is the nearest to the left of column j or to its right (:attr:`_row_nearest`),
+        and the distance to a row's cells grows with their distance along it, so a disc
+        meets an occupied cell of the row exactly when it meets one of those two -- the
+        same float comparison as cell by cell, for two cells a row instead of 2k + 1. A
+        row's nearest occupied cell beyond the window is beyond the disc's reach (k > r)."""
         out = np.zeros(u.shape, dtype=bool)
+        left, right = self._row_nearest
         for kk in np.unique(k):
             sel = np.flatnonzero(k == kk)
-            rows, cols = _window(i[sel], kk, self.height), _window(j[sel], kk, self.width)
-            step = max(1, _WINDOW_CHUNK // (rows.shape[1] * cols.shape[1]))
+            rows = _window(i[sel], kk, self.height)
+            step = max(1, _WINDOW_CHUNK // rows.shape[1])
             for s in range(0, sel.size, step):
                 idx, w = sel[s:s + step], slice(s, s + step)
-                dy = np.maximum(np.maximum(rows[w] - v[idx, None], v[idx, None] - rows[w] - 1), 0.0)
-                dx = np.maximum(np.maximum(cols[w] - u[idx, None], u[idx, None] - cols[w] - 1), 0.0)
-                near = dy[:, :, None] ** 2 + dx[:, None, :] ** 2 <= r[idx, None, None] ** 2
-                near &= self.occupied[rows[w][:, :, None], cols[w][:, None, :]]
-                out[idx] = near.any(axis=(1, 2))
+                vv, uu = v[idx, None], u[idx, None]
+                dy = np.maximum(np.maximum(rows[w] - vv, vv - rows[w] - 1), 0.0)
+                dy2, r2 = dy ** 2, r[idx, None] ** 2
+                hit = np.zeros(idx.size, dtype=bool)
+                for nearest in (left, right):
+                    col = nearest[rows[w], j[idx, None]]
+                    dx = np.maximum(np.maximum(col - uu, uu - col - 1), 0.0)
+                    # a column outside the grid: the row has no occupied cell on that side
+                    hit |= ((dy2 + dx ** 2 <= r2) & (col >= 0) & (col < self.width)).any(axis=1)
+                out[idx] = hit
         return out
+
+    @cached_property
+    def _row_nearest(self) -> tuple[np.ndarray, np.ndarray]:
+        """(left, right), (H, W) int16 each (W <= MAX_CELLS_PER_SIDE): the column of the
+        nearest occupied cell at or left of each cell in its row (-1: none), and at or right
+        of it (W: none)."""
+        cols = np.arange(self.width, dtype=np.int16)
+        none_left, none_right = np.int16(-1), np.int16(self.width)
+        left = np.maximum.accumulate(np.where(self.occupied, cols, none_left), axis=1)
+        right = np.minimum.accumulate(np.where(self.occupied, cols, none_right)[:, ::-1],
+                                      axis=1)[:, ::-1]
+        return left, np.ascontiguousarray(right)
 
     def distance_lower_bound(self, positions: Any) -> np.ndarray:
         """Float ``positions.shape[:-1]`` [m]: at most the Euclidean distance from each
