@@ -13,8 +13,10 @@ corridor, 9-11 m long; each is checked as the path_monitor node checks it
 (:meth:`PathMonitor.check`: the path into the car's reference by the default speed
 profile, then the default estimator -- importance, 1,000 samples, adaptive up to 8,000 --
 on the shipped network against the grid), timed per call after one warm-up. The
-estimator's prefix cache is not used by the monitor, so every repeat is a full check;
-each repeat uses its own estimator seed. Parts, timed in the same calls: the reference
+estimator's prefix cache is not used by the monitor; each repeat uses its own estimator
+seed, as a first check of the path (the network's kept corner pushes cleared,
+PlanGeometry._corner_reach) and as a repeated one (``repeated``: the corners' look-ahead
+kept from the first); CPU time is the first check's own work on a shared machine. Parts, timed in the same calls: the reference
 (``reference_from_path``) and the estimate. Prints a table (median, quartiles per path)
 and writes grid_latency.json and grid_latency.png (per-path medians with quartiles).
 Then, with the stages' functions wrapped after the timed runs (_stage_profile.py), where
@@ -48,6 +50,7 @@ from density_planner_ros.core.executive.path_monitor import (PathInput, PathMoni
                                                    PathMonitorSettings)
 from density_planner_ros.core.world.path_reference import reference_from_path  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
+from density_planner_ros.core.risk.plan_geometry import clear_corner_cache  # noqa: E402
 from density_planner_ros.resources import share_path  # noqa: E402
 
 #: (name, start, goal) on the office map
@@ -79,10 +82,11 @@ def stage_profile(config, flow, settings, maps, paths, repeats: int
             monitor.use_grid(maps[map_name])
             return monitor.check(PathInput(seed, "map", poses), {}).result.compute_time_s
         check(0)                                             # warm-up
-        report[f"{map_name}: {name}"] = clock.profile(check, range(1, repeats + 1))
+        report[f"{map_name}: {name}"] = clock.profile(
+            lambda seed: (clear_corner_cache(flow), check(seed))[1], range(1, repeats + 1))
     print_profile(report, "route (the estimate)")
-    print(f"(medians per stage over {repeats} seeds, one thread, the clock's own cost "
-          f"included: they need not add up to the table's medians)")
+    print(f"(first checks; medians per stage over {repeats} seeds, one thread, the clock's "
+          f"own cost included: they need not add up to the table's medians)")
     return report
 
 
@@ -104,54 +108,67 @@ def main() -> int:
         grid = maps[map_name]
         poses = paths[map_name, name] = plan_grid_path(grid, start, goal, 0.35)
         length = float(np.sum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)))
-        total, ref_t, est_t, risks = [], [], [], []
+        total, cpu, again, ref_t, est_t, risks = [], [], [], [], [], []
         for k in range(args.repeats + 1):
-            monitor = PathMonitor(config, settings, make_estimator("importance", seed=k), flow,
-                                  1e-4)
-            monitor.use_grid(grid)
-            t0 = time.perf_counter()
-            check = monitor.check(PathInput(k, "map", poses), {})
-            t1 = time.perf_counter()
-            reference_from_path(config, poses, None, settings.speed,
-                                steps_per_segment=config.horizon)
-            t2 = time.perf_counter()
-            if not check.result.valid:
-                raise SystemExit(f"{name}: invalid check: {check.result.reason}")
-            if k == 0:
-                continue                                     # warm-up
-            total.append(t1 - t0)
-            ref_t.append(t2 - t1)
-            est_t.append(check.result.compute_time_s)
-            risks.append(check.result.total_risk_upper)
+            for first in (True, False):
+                if first:
+                    clear_corner_cache(flow)
+                monitor = PathMonitor(config, settings, make_estimator("importance", seed=k),
+                                      flow, 1e-4)
+                monitor.use_grid(grid)
+                t0, c0 = time.perf_counter(), time.process_time()
+                check = monitor.check(PathInput(k, "map", poses), {})
+                t1, c1 = time.perf_counter(), time.process_time()
+                if not check.result.valid:
+                    raise SystemExit(f"{name}: invalid check: {check.result.reason}")
+                if k == 0:
+                    continue                                     # warm-up
+                if not first:
+                    again.append(t1 - t0)
+                    continue
+                reference_from_path(config, poses, None, settings.speed,
+                                    steps_per_segment=config.horizon)
+                ref_t.append(time.perf_counter() - t1)
+                total.append(t1 - t0)
+                cpu.append(c1 - c0)
+                est_t.append(check.result.compute_time_s)
+                risks.append(check.result.total_risk_upper)
         q = np.percentile(total, [25, 50, 75])
         rows.append({"map": map_name, "cells": list(grid.occupied.shape),
                      "resolution_m": grid.resolution,
                      "route": name, "length_m": length, "poses": int(poses.shape[0]),
                      "segments": int(check.reference.controls.shape[0]),
                      "median_s": float(q[1]), "q25_s": float(q[0]), "q75_s": float(q[2]),
+                     "cpu_median_s": statistics.median(cpu),
+                     "repeated_median_s": statistics.median(again),
                      "reference_median_s": statistics.median(ref_t),
                      "estimate_median_s": statistics.median(est_t),
                      "samples_used_last": int(check.result.samples_used),
                      "risk_upper_median": statistics.median(risks)})
     print(f"path monitor check, footprint 0.15 m, importance 1000 samples, network flow, "
-          f"{args.repeats} repeats, one core\n")
-    print("| map | route | length | segments | median | quartiles | reference | estimate | "
-          "risk upper |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          f"{args.repeats} repeats, one core (first checks: the network's kept corner pushes "
+          f"cleared before each; repeated: the same path checked again)\n")
+    print("| map | route | length | segments | median | quartiles | CPU time | repeated | "
+          "reference | estimate | risk upper |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         cells = "x".join(str(c) for c in r["cells"][::-1])
         print(f"| {r['map']} ({cells} at {r['resolution_m']:g} m) | {r['route']} | "
               f"{r['length_m']:.1f} m | {r['segments']} | "
               f"{1e3 * r['median_s']:.0f} ms | {1e3 * r['q25_s']:.0f}-{1e3 * r['q75_s']:.0f} | "
+              f"{1e3 * r['cpu_median_s']:.0f} ms | {1e3 * r['repeated_median_s']:.0f} ms | "
               f"{1e3 * r['reference_median_s']:.0f} ms | {1e3 * r['estimate_median_s']:.0f} ms | "
               f"{r['risk_upper_median']:.2g} |")
     overall = statistics.median(r["median_s"] for r in rows if r["map"] == "office")
-    print(f"\nmedian over the office routes {1e3 * overall:.0f} ms (target "
-          f"{1e3 * TARGET_S:.0f} ms): {'met' if overall <= TARGET_S else 'MISSED'}")
+    again = statistics.median(r["repeated_median_s"] for r in rows if r["map"] == "office")
+    print(f"\nmedian over the office routes {1e3 * overall:.0f} ms, repeated {1e3 * again:.0f} "
+          f"ms (target {1e3 * TARGET_S:.0f} ms): {'met' if overall <= TARGET_S else 'MISSED'}")
     for m in NAV2_ROUTES:
         worst = max(r["median_s"] for r in rows if r["map"] == m)
-        print(f"{m}: the slower route's median {1e3 * worst:.0f} ms (target "
-              f"{1e3 * TARGET_S:.0f} ms): {'met' if worst <= TARGET_S else 'MISSED'}")
+        worst_again = max(r["repeated_median_s"] for r in rows if r["map"] == m)
+        print(f"{m}: the slower route's median {1e3 * worst:.0f} ms, repeated "
+              f"{1e3 * worst_again:.0f} ms (target {1e3 * TARGET_S:.0f} ms): "
+              f"{'met' if worst <= TARGET_S else 'MISSED'}")
     profile = stage_profile(config, flow, settings, maps, paths, min(args.repeats, 5))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

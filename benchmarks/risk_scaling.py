@@ -9,7 +9,9 @@ initial support once it has contracted, so their risk is exactly zero and a chec
 should cost next to nothing per (segment, obstacle) pair. One reachable disc 0.25 m
 beside the route in the first second is added to every world (``+1``), so the estimator
 has real work too. The default estimator (importance sampling, all-steps network, 1,000
-samples), median of ``--repeats`` seeds. Prints a table of time against N and M and writes
+samples), median of ``--repeats`` seeds, as a first check of the plan (the network's kept
+corner pushes cleared, PlanGeometry._corner_reach) and as a repeated one, wall and CPU
+time (the check's own work on a shared machine). Prints a table of time against N and M and writes
 risk_scaling.json / risk_scaling.png. Then, with the stages' functions wrapped after the
 timed runs (_stage_profile.py), where the milliseconds of the 16-segment worlds go.
 """
@@ -20,7 +22,9 @@ import json
 import os
 import statistics
 import sys
+import time
 from pathlib import Path
+from typing import Callable
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -37,6 +41,8 @@ from density_planner_ros.core.model.config import load_system_config  # noqa: E4
 from density_planner_ros.core.density.flow import make_flow  # noqa: E402
 from density_planner_ros.core.world.geometry import Obstacle  # noqa: E402
 from density_planner_ros.core.risk import make_estimator  # noqa: E402
+from density_planner_ros.core.risk.plan_geometry import clear_corner_cache  # noqa: E402
+from density_planner_ros.core.risk.result import RiskResult  # noqa: E402
 from density_planner_ros.core.world.scenario import build_scenario  # noqa: E402
 
 SEGMENTS = (1, 4, 16)
@@ -59,6 +65,14 @@ def world(config, segments: int, obstacles: int, seed: int = 0, reachable: bool 
     return build_scenario(config, [0.0, 0.0, 0.0], controls, 50, obs)
 
 
+def timed(check: Callable[[], RiskResult]) -> tuple[RiskResult, float]:
+    """A check's result and the CPU time [s] it took (on a shared machine the check's own
+    work, without the time slices other jobs took)."""
+    t0 = time.process_time()
+    result = check()
+    return result, time.process_time() - t0
+
+
 def stage_profile(config, flow, repeats: int) -> dict[str, dict[str, float]]:
     """Print and return the median milliseconds per stage of the 16-segment worlds (the
     clock wraps the stages' functions for the rest of the process: after the timed runs)."""
@@ -68,11 +82,11 @@ def stage_profile(config, flow, repeats: int) -> dict[str, dict[str, float]]:
     for n, m, reachable in ((16, 0, True), (16, 100, True), (16, 100, False)):
         sc = world(config, n, m, reachable=reachable)
         report[f"{n} x {m} far + {int(reachable)} reachable"] = clock.profile(
-            lambda s: make_estimator("importance", seed=s).estimate(sc, flow).compute_time_s,
-            range(repeats))
+            lambda s: (clear_corner_cache(flow), make_estimator("importance", seed=s)
+                       .estimate(sc, flow))[1].compute_time_s, range(repeats))
     print_profile(report, "world")
-    print(f"(medians per stage over {repeats} seeds, one thread, the clock's own cost "
-          f"included: they need not add up to the table's medians)")
+    print(f"(first checks; medians per stage over {repeats} seeds, one thread, the clock's "
+          f"own cost included: they need not add up to the table's medians)")
     return report
 
 
@@ -89,18 +103,33 @@ def main() -> int:
     grid = [(n, m, True) for n in SEGMENTS for m in OBSTACLES] + [(16, 100, False)]
     for n, m, reachable in grid:
         sc = world(config, n, m, reachable=reachable)
-        res = [make_estimator("importance", seed=s).estimate(sc, flow)
-               for s in range(args.repeats)]
-        if not all(r.valid for r in res):
-            raise SystemExit(f"invalid estimate: {res[0].reason}")
+        first, repeated = [], []
+        for s in range(args.repeats):
+            first.append(timed(lambda: (clear_corner_cache(flow),
+                                        make_estimator("importance", seed=s).estimate(sc, flow))[1]))
+            repeated.append(timed(lambda: make_estimator("importance", seed=s).estimate(sc, flow)))
+        if not all(r.valid for r, _ in first + repeated):
+            raise SystemExit(f"invalid estimate: {first[0][0].reason}")
+        if any(a.total_risk != b.total_risk for (a, _), (b, _) in zip(first, repeated)):
+            raise SystemExit("a repeated check differs from the first")
         rows.append({"segments": n, "far_obstacles": m, "reachable_obstacles": int(reachable),
-                     "median_time_s": statistics.median(r.compute_time_s for r in res),
-                     "median_risk": statistics.median(r.total_risk for r in res)})
-    print("| segments | far obstacles | reachable obstacles | median time [ms] | median risk |")
-    print("|---|---|---|---|---|")
+                     "median_time_s": statistics.median(r.compute_time_s for r, _ in first),
+                     "median_cpu_s": statistics.median(c for _, c in first),
+                     "median_repeated_s": statistics.median(r.compute_time_s
+                                                            for r, _ in repeated),
+                     "median_repeated_cpu_s": statistics.median(c for _, c in repeated),
+                     "median_risk": statistics.median(r.total_risk for r, _ in first)})
+    print("| segments | far obstacles | reachable obstacles | median time [ms] | median CPU "
+          "time [ms] | repeated: median time [ms] | repeated: median CPU time [ms] | "
+          "median risk |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['segments']} | {r['far_obstacles']} | {r['reachable_obstacles']} | "
-              f"{1e3 * r['median_time_s']:.1f} | {r['median_risk']:.2e} |")
+              f"{1e3 * r['median_time_s']:.1f} | {1e3 * r['median_cpu_s']:.1f} | "
+              f"{1e3 * r['median_repeated_s']:.1f} | {1e3 * r['median_repeated_cpu_s']:.1f} | "
+              f"{r['median_risk']:.2e} |")
+    print("(first check: the network's kept corner pushes cleared before each; repeated: the "
+          "same plan checked again, its corners' look-ahead kept)")
     profile = stage_profile(config, flow, args.repeats)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -114,12 +143,12 @@ def main() -> int:
     none = [r for r in rows if not r["reachable_obstacles"]]
     ax.plot([r["segments"] for r in none], [1e3 * r["median_time_s"] for r in none], "k*",
             ms=10, label="100 far obstacles, none reachable")
-    ax.axhline(50, color="k", ls="--", lw=0.8)
+    ax.axhline(25, color="k", ls="--", lw=0.8)
     ax.set_ylim(0, max(60.0, 1.15e3 * max(r["median_time_s"] for r in rows)))
-    ax.text(1, 51, "target 50 ms (16 segments x 100)", fontsize=7)
+    ax.text(1, 26, "target 25 ms (16 segments x 100 far, none in reach)", fontsize=7)
     ax.set_xscale("log", base=2)
     ax.set_xlabel("segments")
-    ax.set_ylabel("median check time [ms]")
+    ax.set_ylabel("median time of a first check [ms]")
     ax.set_title("default risk check: cost vs plan length and world size")
     ax.legend(fontsize=7)
     fig.tight_layout()
