@@ -8,11 +8,14 @@ along the grid's x axis, rows along its y axis (row 0 is the lowest y). The mess
 
 :meth:`OccupancyMap.collides` is the exact predicate "the closed disc of radius r around
 the position meets a closed occupied cell" (a position on an edge shared by a free and an
-occupied cell touches the occupied one), answered in O(1) for most positions by
-precomputed tables (cell-centre distance transform, summed-area table); only positions in
-a band of about two cells around the disc's reach compare against the cells of their
-window. Distances within :data:`TOUCH_TOLERANCE` of r count as touching, so rounding (the
-origin's rotation, float32 positions) never turns a touching disc into a free one.
+occupied cell touches the occupied one), answered in O(1) for most positions by tables
+computed once per map (the exact distance from each point of the half-cell lattice to the
+occupied cells, or the cell-centre distance transform for a grid too large for it, and a
+summed-area table); only positions in a band about a third of a cell wide (two cells with
+the cell-centre table) around the disc's reach compare against the nearest occupied cell
+of each row of their window. Distances within :data:`TOUCH_TOLERANCE` of r count as
+touching, so rounding (the origin's rotation, float32 positions) never turns a touching
+disc into a free one.
 
 Outside the grid: with ``outside_occupied`` (the default, a safety checker's choice, the
 same as for unknown cells) the plane outside the grid's rectangle is one more obstacle,
@@ -35,7 +38,7 @@ from density_planner_ros.core.model.config import (ConfigError, read_bounded, re
                                              short_repr, validated_probability)
 from density_planner_ros.resources import share_path
 
-#: Largest side of a grid [cells] (4096 x 4096: query tables of about 150 MB).
+#: Largest side of a grid [cells] (query tables of at most about 230 MB).
 MAX_CELLS_PER_SIDE = 4096
 #: Coarsest resolution accepted [m/cell].
 MAX_RESOLUTION = 100.0
@@ -284,7 +287,7 @@ class OccupancyMap:
         # ceil(r): a position on its cell's lower edge reaches r + 1 cells down)
         k = np.minimum(np.floor(r).astype(np.int64) + 1, max(self.height, self.width))
         some = self._window_count(i, j, k) > 0
-        # the rest (a band about a third of a cell wide at the disc's reach): cell by cell
+        # the rest (a band about a third of a cell wide at the disc's reach): row by row
         rest = maybe[some]
         hit[rest] = self._window_hits(at.u[rest], at.v[rest], r[some], i[some], j[some],
                                       k[some])
