@@ -2,7 +2,10 @@
 stage are wrapped with a clock that charges each call its own time minus that of the
 wrapped calls inside it, so every millisecond of an estimate is charged to exactly one
 stage (network forward, the true loop's error flow, the look-ahead, clearances and hit
-counts, grid tests, re-simulation, proposal, tally; the rest of it is bookkeeping).
+counts, grid tests, re-simulation, proposal, tally; the rest of it is bookkeeping). The
+clock reads this thread's CPU time: on a shared machine a check's own work, without the
+time slices other jobs took from it (which a wall clock would charge to whichever stage
+was running).
 
 :meth:`StageClock.install` wraps the classes' methods for the rest of the process: a
 script times its checks first, or profiles in a process of its own.
@@ -69,26 +72,28 @@ class StageClock:
             outer = self._stages[-1] if self._stages else None
             own = (outer if outer in ABSORBING
                    or (outer in INHERITED and stage not in LEAVES) else stage)
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             self._children.append(0.0)
             self._stages.append(own)
             try:
                 return fn(*args, **kwargs)
             finally:
-                elapsed = time.perf_counter() - t0
+                elapsed = time.thread_time() - t0
                 self._stages.pop()
                 self.totals[own] += elapsed - self._children.pop()
                 if self._children:
                     self._children[-1] += elapsed
         return timed
 
-    def profile(self, check: Callable[[int], float], seeds) -> dict[str, float]:
-        """Median milliseconds per stage of ``check(seed)`` (which runs one check and
-        returns its compute time [s]) over ``seeds``: the ``COLUMNS``."""
+    def profile(self, check: Callable[[int], object], seeds) -> dict[str, float]:
+        """Median CPU milliseconds per stage of ``check(seed)`` (one check) over ``seeds``:
+        the ``COLUMNS``, ``total`` the whole call's."""
         rows = []
         for s in seeds:
             self.totals.clear()
-            total = check(s)
+            t0 = time.thread_time()
+            check(s)
+            total = time.thread_time() - t0
             row = dict(self.totals)
             row["bookkeeping"] = total - sum(row.values())
             row["total"] = total
@@ -97,7 +102,7 @@ class StageClock:
 
 
 def print_profile(rows: dict[str, dict[str, float]], what: str) -> None:
-    """A table of per-stage medians [ms], one row per case (``what`` names the column)."""
+    """A table of per-stage medians [CPU ms], one row per case (``what`` names the column)."""
     print(f"| {what} | " + " | ".join(COLUMNS) + " |\n|---|" + "---|" * len(COLUMNS))
     for case, med in rows.items():
         print(f"| {case} | " + " | ".join(f"{med[c]:.2f} ms" for c in COLUMNS) + " |")

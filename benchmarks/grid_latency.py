@@ -76,17 +76,17 @@ def stage_profile(config, flow, settings, maps, paths, repeats: int
     clock.install()
     report = {}
     for (map_name, name), poses in paths.items():
-        def check(seed: int) -> float:
+        def check(seed: int):
             monitor = PathMonitor(config, settings, make_estimator("importance", seed=seed),
                                   flow, 1e-4)
             monitor.use_grid(maps[map_name])
-            return monitor.check(PathInput(seed, "map", poses), {}).result.compute_time_s
+            return monitor.check(PathInput(seed, "map", poses), {})
         check(0)                                             # warm-up
         report[f"{map_name}: {name}"] = clock.profile(
             lambda seed: (clear_corner_cache(flow), check(seed))[1], range(1, repeats + 1))
-    print_profile(report, "route (the estimate)")
-    print(f"(first checks; medians per stage over {repeats} seeds, one thread, the clock's "
-          f"own cost included: they need not add up to the table's medians)")
+    print_profile(report, "route (the monitor's check)")
+    print(f"(first checks; median CPU time per stage over {repeats} seeds, one thread, the "
+          f"clock's own cost included: they need not add up to the table's medians)")
     return report
 
 

@@ -118,7 +118,7 @@ def _worker_profile(samples: int, seeds) -> dict[str, float]:
     clock = StageClock()
     clock.install()
     return clock.profile(lambda s: make_estimator("importance", samples=samples, seed=s)
-                         .estimate(sc, flow).compute_time_s, seeds)
+                         .estimate(sc, flow), seeds)
 
 
 def stage_profile(repeats: int, samples: int) -> dict[str, dict[str, float]]:
@@ -130,8 +130,8 @@ def stage_profile(repeats: int, samples: int) -> dict[str, dict[str, float]]:
         report[system] = w.pool.submit(_worker_profile, samples, list(range(repeats))).result()
         w.close()
     print_profile(report, "system")
-    print(f"(fast default, one 50-step segment, {samples:,} samples, one thread; medians "
-          f"per stage over {repeats} seed(s): they need not add up to the median total)")
+    print(f"(fast default, one 50-step segment, {samples:,} samples, one thread; median CPU "
+          f"time per stage over {repeats} seed(s): they need not add up to the median total)")
     return report
 
 
@@ -174,7 +174,8 @@ def network_path() -> str:
 
 def print_beside(profile: dict[str, dict[str, float]], medians: dict[str, float]) -> None:
     """The fast default's median time per segment beside where its milliseconds go (the
-    profile's stages, from its own run: its total need not equal the timed median)."""
+    profile's stages in CPU time, from its own run: its total need not equal the timed
+    median)."""
     print("| system | fast default: median time | " + " | ".join(
         f"profile: {s}" for s in COLUMNS) + " |\n|---|---|" + "---|" * len(COLUMNS))
     for system, med in medians.items():

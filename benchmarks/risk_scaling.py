@@ -82,11 +82,11 @@ def stage_profile(config, flow, repeats: int) -> dict[str, dict[str, float]]:
     for n, m, reachable in ((16, 0, True), (16, 100, True), (16, 100, False)):
         sc = world(config, n, m, reachable=reachable)
         report[f"{n} x {m} far + {int(reachable)} reachable"] = clock.profile(
-            lambda s: (clear_corner_cache(flow), make_estimator("importance", seed=s)
-                       .estimate(sc, flow))[1].compute_time_s, range(repeats))
+            lambda s: (clear_corner_cache(flow),
+                       make_estimator("importance", seed=s).estimate(sc, flow)), range(repeats))
     print_profile(report, "world")
-    print(f"(first checks; medians per stage over {repeats} seeds, one thread, the clock's "
-          f"own cost included: they need not add up to the table's medians)")
+    print(f"(first checks; median CPU time per stage over {repeats} seeds, one thread, the "
+          f"clock's own cost included: they need not add up to the table's medians)")
     return report
 
 
