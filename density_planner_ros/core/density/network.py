@@ -135,11 +135,14 @@ class DensityNet(nn.Module):
         version counter (which every in-place update -- an optimiser step,
         ``load_state_dict`` -- bumps, and an assignment replaces), for caches of what the
         network computes (:meth:`_derived`, the estimators' look-ahead)."""
-        tensors = [t for layer in self.mlp if isinstance(layer, nn.Linear)
-                   for t in (layer.weight, layer.bias)]
+        # the modules' own tables, not attribute access through nn.Module.__getattr__
+        # (a check asks for this once per push: a tenth of a small push's time)
+        tensors = [t for layer in self.mlp._modules.values() if isinstance(layer, nn.Linear)
+                   for t in (layer._parameters["weight"], layer._parameters["bias"])]
         if self.skip == "bilinear":
-            tensors.append(self.skip_linear.weight)
-        tensors += [self.in_mean, self.in_std, self.out_scale]
+            tensors.append(self._modules["skip_linear"]._parameters["weight"])
+        buffers = self._buffers
+        tensors += [buffers["in_mean"], buffers["in_std"], buffers["out_scale"]]
         return tuple((id(t), t._version) for t in tensors)
 
     def _derived(self) -> dict[str, Any]:
