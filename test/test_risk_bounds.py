@@ -384,6 +384,40 @@ def test_the_lookahead_pushes_the_samples_only_as_far_as_the_corners_reach():
     assert geo.active.any() and np.array_equal(geo.active, full.active)
 
 
+def test_the_spatial_cull_of_far_circles_gives_the_dense_pre_filter_bitwise():
+    """The pre-filter's gaps are computed only for the circles whose distance to a
+    segment's box of reference positions comes within the reach: on seeded worlds of 200
+    circles near and far, at reach radii of the support's corners and widenings that put
+    single circles just inside and just outside the reach at one step, the mask is the one
+    the gaps of every circle at every step give (computed here directly)."""
+    from density_planner_ros.core.world.geometry import center_distances
+    for seed in range(3):
+        rng = np.random.default_rng(60 + seed)
+        obstacles = [{"center": [float(x), float(s) * (r + g)], "radius": float(r)}
+                     for x, s, r, g in zip(rng.uniform(-1, 9, 200), rng.choice([-1, 1], 200),
+                                           rng.uniform(0.05, 0.3, 200),
+                                           rng.uniform(0.0, 3.0, 200))]
+        sc = scenario_from_dict({"system": "car", "start": [0.0, 0.0, 0.0],
+                                 "controls": [[1.0, 0.0]] * 4 + [[0.8, 0.4]] * 4,
+                                 "steps_per_segment": 50, "obstacles": obstacles})
+        geo = PlanGeometry(sc, make_flow("network", sc.config), np.full((2, 50), 0.01))
+        gaps = geo._reference_gaps()
+        reach = geo._corner_reach(support_corners(5))
+        centers = np.array([o.center for o in sc.obstacles])
+        culled = 0
+        for j in range(geo.N):
+            p_ref = geo.q_ref[1 + j * 50:1 + (j + 1) * 50, :2]
+            dense = center_distances(p_ref, centers) - geo.r[j]              # (L, M)
+            ratio = dense / reach[j][:, None]
+            edge = [float(ratio[:, i].min()) for i in rng.choice(200, 5, replace=False)]
+            for widen in [0.5, 1.2, 3.0] + [w * f for w in edge for f in (1 - 1e-12, 1 + 1e-12)]:
+                want = dense < widen * reach[j][:, None]
+                got = gaps.within(j, reach[j], widen)
+                np.testing.assert_array_equal(got, want)
+                culled += int(np.count_nonzero(gaps.lower[j] >= (widen * reach[j]).max()))
+        assert culled > 0                              # far circles were never computed
+
+
 def _figures(r):
     """Everything an estimate reports that a cache must not change, segment by segment."""
     return ([(s.risk, s.risk_upper, s.prefix_upper) for s in r.segments],

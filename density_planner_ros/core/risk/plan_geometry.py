@@ -199,13 +199,13 @@ class PlanGeometry:
         self.active[:] = False
         kept: list[tuple] = []        # chain()'s tuples at the active steps, for clearances
         if self.M:
-            gap = self._reference_gaps()                                # (N, L, M)
+            gap = self._reference_gaps()
             through = self._lookahead(gap, widen)
             for j, _, _, E, followed in self.chain(u, all_steps=True, positions=False,
                                                    through=through):
                 if not followed.any():
                     continue
-                self.active[j] = _in_reach(gap[j], self._reach(E, followed), widen)
+                self.active[j] = gap.within(j, self._reach(E, followed), widen)
                 steps = 1 + np.flatnonzero(self.active[j].any(axis=1))
                 if clearances and steps.size:  # only these steps: a segment's push is freed
                     E_steps = E[steps - 1]
@@ -219,7 +219,7 @@ class PlanGeometry:
     #: the look-ahead's widening of the corners' reach (:meth:`_lookahead`)
     LOOKAHEAD_WIDEN = 3.0
 
-    def _lookahead(self, gap: np.ndarray, widen: float) -> int:
+    def _lookahead(self, gap: "ReferenceGaps", widen: float) -> int:
         """The last segment :meth:`set_reach` must push its samples through (-1: none).
 
         The support's 2^D corners, pushed through the whole plan first (32 rows for the
@@ -248,7 +248,7 @@ class PlanGeometry:
         for j, reach in enumerate(self._corner_reach(corners)):
             if reach is None:
                 return self.N - 1
-            if _in_reach(gap[j], reach, factor).any():
+            if gap.within(j, reach, factor).any():
                 last = j
         return last
 
@@ -296,22 +296,14 @@ class PlanGeometry:
 
     def _reach(self, E: np.ndarray, followed: np.ndarray) -> np.ndarray:
         """(L,) float64 reach radius of the followed samples' errors E (L, n, de) at a
-        segment's steps (the pre-filter's, :func:`_in_reach`)."""
+        segment's steps (the pre-filter's, :meth:`ReferenceGaps.within`)."""
         e_pos = E[:, :, :self.pdim] if followed.all() else E[:, followed, :self.pdim]
         return reach_radius(e_pos).astype(np.float64)
 
-    def _reference_gaps(self) -> np.ndarray:
-        """(N, L, M) distance from the reference position at each step to each inflated
-        obstacle: the circles' surfaces, and a lower bound for the grid (never more than
-        the true distance, so the pre-filter never drops a reachable step)."""
-        p_ref = self.q_ref[1:, :self.pdim].reshape(self.N, self.L, self.pdim)
-        gap = np.empty((self.N, self.L, self.M))
-        if self.Mc:
-            gap[..., :self.Mc] = (center_distances(p_ref, self.centers)
-                                  - self.r[..., :self.Mc])
-        if self.grid is not None:
-            gap[..., self.Mc] = self.grid.distance_lower_bound(p_ref) - self.r_grid
-        return gap
+    def _reference_gaps(self) -> "ReferenceGaps":
+        """The distances from the reference positions to the inflated obstacles, for the
+        pre-filter (:class:`ReferenceGaps`)."""
+        return ReferenceGaps(self)
 
     def _pairs(self, j: int, steps: np.ndarray, pos: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -486,10 +478,48 @@ class PlanGeometry:
         return np.where(followed, c, np.inf)
 
 
-def _in_reach(gap: np.ndarray, reach: np.ndarray, widen: float) -> np.ndarray:
-    """(L, M) whether each obstacle's gap ``gap`` (L, M) at a segment's steps is within the
-    samples' reach radius ``reach`` (L,) there, widened by ``widen``."""
-    return gap < widen * reach[:, None]
+class ReferenceGaps:
+    """The pre-filter's distances from the reference position at each step to each
+    inflated obstacle: the circles' surfaces, and a lower bound for the grid (never more
+    than the true distance, so the pre-filter never drops a reachable step).
+
+    A spatial cull keeps a world of far circles from costing a distance per (segment,
+    step, circle): per segment, each circle's distance to the bounding box of the
+    segment's reference positions, less its largest inflated radius there, bounds its gap
+    at every step from below; :meth:`within` computes the gaps at the steps only for the
+    circles whose bound comes within the reach. The others' gaps exceed it too (the bound
+    is below each step's gap, to rounding far inside :data:`CULL_SLACK`), so the answer is
+    the one the gaps of every circle give, bitwise."""
+
+    #: [m] added to the reach a circle's lower bound is compared with (rounding)
+    CULL_SLACK = 1e-9
+
+    def __init__(self, geo: PlanGeometry):
+        self.geo = geo
+        self.p_ref = geo.q_ref[1:, :geo.pdim].reshape(geo.N, geo.L, geo.pdim)
+        self.grid_gap = (geo.grid.distance_lower_bound(self.p_ref) - geo.r_grid
+                         if geo.grid is not None else None)               # (N, L)
+        if geo.Mc:
+            lo, hi = self.p_ref.min(axis=1), self.p_ref.max(axis=1)      # (N, p)
+            c = geo.centers[None]
+            outside = np.maximum(np.maximum(lo[:, None] - c, c - hi[:, None]), 0.0)
+            box = np.sqrt(np.einsum("nmk,nmk->nm", outside, outside))
+            self.lower = box - geo.r[..., :geo.Mc].max(axis=1)            # (N, Mc)
+
+    def within(self, j: int, reach: np.ndarray, widen: float) -> np.ndarray:
+        """(L, M) whether each obstacle's gap at segment j's steps is within the reach
+        radius ``reach`` (L,) there, widened by ``widen``."""
+        geo = self.geo
+        limit = widen * reach[:, None]
+        out = np.zeros((geo.L, geo.M), dtype=bool)
+        if geo.Mc:
+            near = np.flatnonzero(self.lower[j] < limit.max() + self.CULL_SLACK)
+            if near.size:
+                gap = center_distances(self.p_ref[j], geo.centers[near]) - geo.r[j][:, near]
+                out[:, near] = gap < limit
+        if self.grid_gap is not None:
+            out[:, geo.Mc] = self.grid_gap[j] < limit[:, 0]
+        return out
 
 
 #: corner pushes kept per network flow (:meth:`PlanGeometry._corner_reach`): plan prefixes
