@@ -253,7 +253,9 @@ def test_settings_are_validated(car):
     with pytest.raises(ConfigError, match="max_candidates"):
         PerturbationSearch(max_candidates=0)
     with pytest.raises(ConfigError, match="order"):
-        PerturbationSearch(order="random")
+        PerturbationSearch(order="spiral")
+    with pytest.raises(ConfigError, match="seed"):
+        PerturbationSearch(seed=-1)
     with pytest.raises(ConfigError, match="ranges needs 2"):
         Replanner(car, lambda s: None, lambda *a: None,
                   ReplannerSettings(search=PerturbationSearch(ranges=(0.1, 0.1, 0.1))))
@@ -265,6 +267,24 @@ def test_search_grid_is_documented_shape(car):
     np.testing.assert_allclose(np.abs(du).max(axis=0), [0.8, 0.8])   # 0.4 of the spans
     du, dist, _ = PerturbationSearch(steps=2, order="nearest").grid(car)
     assert du.shape == (24, 2) and dist.min() == pytest.approx(0.5)
+
+
+def test_random_candidates_are_seeded_admissible_and_another_seed_draws_others(car):
+    search = PerturbationSearch(order="random", max_candidates=40, range_fraction=1.0, seed=3)
+    unit, _, ray = search.grid(car)
+    again, _, _ = PerturbationSearch(order="random", max_candidates=40, seed=3).grid(car)
+    other, _, _ = PerturbationSearch(order="random", max_candidates=40, seed=4).grid(car)
+    assert unit.shape == (40, 2) and np.all(ray == -1)
+    np.testing.assert_array_equal(unit, again)
+    assert not np.any(np.isclose(unit, other).all(axis=1))
+    # spread over what keeps every control of the window within the limits
+    base = np.array([[1.9, -0.5], [1.5, 0.2]])
+    du, dist = search.admissible(car, unit, base)
+    for row in base:
+        assert np.all(row + du >= np.asarray(car.control_low) - 1e-12)
+        assert np.all(row + du <= np.asarray(car.control_high) + 1e-12)
+    assert du[:, 0].min() < -1.0 and du[:, 0].max() > 0.0       # v: -1.5 .. +0.1
+    np.testing.assert_allclose(dist, np.linalg.norm(du / search.ranges_for(car), axis=1))
 
 
 # ------------------------------------------------------------------ evaluation CLI

@@ -13,20 +13,21 @@ import numpy as np
 import pytest
 
 from density_planner_ros.core.executive.certificate import Certificate
+from density_planner_ros.core.executive.escalation import HoldEscalation
 from density_planner_ros.core.model.config import ConfigError, load_system_config
 from density_planner_ros.core.executive.events import Estimate, RunStatus, SimEventData
 from density_planner_ros.core.planning.nlp_planner import (PlannerSettings, PlanResult,
                                                          ReferencePlanner)
 from density_planner_ros.core.risk import RiskResult
 from density_planner_ros.core.executive.run_record import UNAVAILABLE
-from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
-                                                       RecedingHorizonSettings,
-                                                       ReferenceInput)
+from density_planner_ros.core.executive.replanner import PlanOut, RecedingHorizon, ReferenceInput
+from density_planner_ros.core.executive.replanner_settings import RecedingHorizonSettings
 from density_planner_ros.core.executive.replanner_services import direct_services
 from density_planner_ros.core.planning.replan_settings import PerturbationSearch, ReplannerSettings
 from density_planner_ros.core.model.settings import settings_fields, settings_from_values
 from density_planner_ros.core.model.systems import TrackingSystem
-from density_planner_ros.core.world.demo_worlds import build_world
+from density_planner_ros.core.world.demo_worlds import build_world, default_world_path, load_world
+from density_planner_ros.core.world.scenario import build_scenario
 
 L = 50
 GAMMA = 1e-4
@@ -51,6 +52,12 @@ def car():
 @pytest.fixture(scope="module")
 def services(car):
     return direct_services(car, inflate=0.3)
+
+
+@pytest.fixture(scope="module")
+def demo_services(car):
+    """As the demo runs them: the reference planner's inflate 0.1 m."""
+    return direct_services(car, inflate=0.1)
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +95,15 @@ class Rig:
                           executed_segments=executed, reason="no plan")
         self.rh.on_event(ev)
         return ev
+
+    def hold_with_grazing_reference(self) -> tuple[Estimate, ReferenceInput]:
+        """A hold whose reference (planned from its estimate) grazes the disc, worked once."""
+        est = self.estimate(self.world.start)
+        ref = grazing_reference(self.car, self.world, est)
+        self.rh.on_reference(ref)
+        self.hold(estimate=est)
+        self.work()
+        return est, ref
 
     def plans(self) -> list[PlanOut]:
         return [o for o in self.out if isinstance(o, PlanOut)]
@@ -224,6 +240,67 @@ def test_an_unsafe_reference_from_the_hold_is_repaired_with_before_and_after(car
           f"perturbed {status.perturbed}, {status.nlp_calls} NLP + {status.risk_calls} risk")
 
 
+def test_a_retry_does_not_repeat_the_failed_search_and_finds_what_it_missed(car, world,
+                                                                           services):
+    """The configured search (here a tiny one) cannot repair the grazing reference; the
+    hold's estimate is fixed, so repeating it would fail for ever. The retry goes one stage
+    further: a fresh plan with the obstacles inflated, searched over the whole control
+    range -- and finds a verified plan."""
+    tiny = PerturbationSearch(range_fraction=0.01, steps=1, max_window=1, backtrack=False)
+    r = Rig(car, world, services, max_attempts=1, retry_after=3.0,
+            algorithm=ReplannerSettings(search=tiny, max_nlp_calls=20, max_time_s=120.0))
+    est, ref = r.hold_with_grazing_reference()
+    (first,) = r.statuses()
+    assert first.kind == "infeasible" and first.used_reference and not r.plans()
+    assert first.reason.startswith("stage configured: segment 2: no safe perturbation")
+    assert r.rh.diagnostics()["hold_stage"] == "widened"       # what the retry will be
+    r.work(3.1)
+    second = r.statuses()[-1]
+    assert second.kind == "plan" and second.reason.startswith("stage widened: ")
+    assert not second.used_reference and second.attempt == 2
+    (plan,) = r.plans()
+    assert plan.planned_from == est.id and plan.risk.safe and plan.risk.total_risk_upper <= GAMMA
+    assert not np.allclose(plan.controls, ref.controls)
+
+
+def test_retries_at_a_hold_with_no_safe_motion_escalate_hold_and_say_why(car, demo_services):
+    """The demo's hold just past its first disc (0.14 m clearance, estimate std 0.05 m):
+    its spread reaches into the disc, so every control of the first segment is above the
+    threshold (checked here at the top speed). Every retry checks other controls
+    (configured, widened, sampled 1, sampled 2), none is published, and the diagnostics
+    name the stage and the lowest risk any candidate reached. A new estimate of the hold
+    starts again at the configured search."""
+    world = load_world(default_world_path("car"), car)
+    check, _ = demo_services
+    r = Rig(car, world, demo_services, segments=8, use_reference=False, max_attempts=1,
+            retry_after=3.0, escalation=HoldEscalation(candidates=8))
+    unc = dataclasses.replace(world.uncertainty, std=(0.05, 0.05, 0.025))
+    state = np.array([0.981, -0.186, -0.405])
+    top = check(build_scenario(car, state, np.array([[car.control_high[0], 0.0]]), L,
+                               world.obstacles, initial_std=list(unc.std),
+                               disturbance_bounds=list(unc.disturbance_bounds),
+                               threshold=GAMMA))
+    assert top.valid and top.segments[0].prefix_upper > GAMMA      # no escape at full speed
+    r.ids += 1
+    r.hold(hold_id=3, estimate=Estimate(r.ids, state, unc), executed=2)
+    stages = ["configured", "widened", "sampled 1", "sampled 2"]
+    for k, stage in enumerate(stages):
+        r.work(3.1 if k else 0.0)
+        st = r.statuses()[-1]
+        assert st.kind == "infeasible" and st.attempt == k + 1, st.reason
+        assert st.reason.startswith(f"stage {stage}: segment 0: no safe perturbation")
+        assert st.best_candidate_risk > GAMMA
+    assert len(r.statuses()) == len(stages) and not r.plans()
+    best = [st.best_candidate_risk for st in r.statuses()]
+    assert len(set(best)) == len(best)                  # each retry checked other controls
+    diag = r.rh.diagnostics()
+    assert diag["hold_stage"] == "sampled 3" and diag["hold_retries"] == 4
+    assert diag["hold_lowest_risk"] == min(best)
+    r.ids += 1
+    r.hold(hold_id=3, estimate=Estimate(r.ids, state + [0.0, -0.1, 0.0], unc), executed=2)
+    assert r.rh.diagnostics()["hold_stage"] == "configured"
+
+
 def test_continuations_keep_the_segment_being_executed(car, world, services):
     r = Rig(car, world, services, use_reference=False)
     r.hold()
@@ -294,11 +371,7 @@ def test_a_reference_from_before_the_checker_was_up_is_planned_once_it_answers(c
         return plan(*a)
 
     r = Rig(car, world, (late_check, counted_plan), retry_after=3.0)
-    est = r.estimate(world.start)
-    ref = grazing_reference(car, world, est)
-    r.rh.on_reference(ref)
-    r.hold(estimate=est)
-    r.work()
+    est, ref = r.hold_with_grazing_reference()
     (st,) = r.statuses()
     assert st.kind == "error" and "did not answer" in st.reason and not r.plans()
     assert calls == {"risk": 1, "plan": 0}      # one unanswered check, no NLP, no more attempts

@@ -201,6 +201,48 @@ def test_start_delay_and_hold_reannouncement_follow_the_clock(car):
     assert r.s.mode == "executing"
 
 
+def test_a_long_hold_is_relocalised_at_rest_down_to_the_floor_then_stays(car):
+    """At rest the localisation fuses more measurements: after relocalize_after x 2^(k-1)
+    of a hold its k-th new estimate (new id, re-announced) with the std of one batch per
+    relocalize_after, estimate_std_scale / sqrt(1 + 2^(k-1)), down to relocalize_floor;
+    never at start-up."""
+    r = Rig(car, execute_segments=1, relocalize_after=10.0, relocalize_floor=0.25,
+            hold_event_period=100.0)
+    init = np.asarray(r.world.uncertainty.std)
+    r.clock.sleep(25.0)                                      # the start-up hold: never
+    r.s.advance(1)
+    assert len(r.events("holding")) == 1 and r.s.relocalized == 0
+    r.offer(r.plan([[0.5, 0.0]]), r.certificate(n=1))
+    r.s.advance(L)
+    hold2 = r.last("holding")
+    assert hold2.hold_id == 2
+    np.testing.assert_allclose(hold2.estimate.uncertainty.std, 0.5 * init)
+    seen = [hold2.estimate]
+    t0 = r.clock()
+    for k, expected in enumerate((0.5 / np.sqrt(2), 0.5 / np.sqrt(3), 0.25), start=1):
+        r.clock.t = t0 + int((10 * 2 ** (k - 1) - 0.1) * 1e9)
+        r.s.advance(1)
+        assert r.last("holding").estimate.id == seen[-1].id          # not before its time
+        r.clock.t = t0 + int((10 * 2 ** (k - 1) + 0.1) * 1e9)
+        r.s.advance(1)
+        ev = r.last("holding")
+        assert ev.hold_id == 2 and ev.estimate.id not in [e.id for e in seen]
+        np.testing.assert_allclose(ev.estimate.uncertainty.std, expected * init)
+        # its noise is a draw of that std around the true state: within 5 sigma
+        err = TrackingSystem(car).error(r.s.true_state, ev.estimate.state)
+        assert np.all(np.abs(err) <= 5 * expected * init + 1e-12)
+        assert r.s.diagnostics()["estimate_id"] == ev.estimate.id
+        seen.append(ev.estimate)
+    r.clock.sleep(80.0)                                      # at the floor: it stays
+    r.s.advance(1)
+    assert r.last("holding").estimate.id == seen[-1].id and r.s.relocalized == 3
+    # a plan from an estimate it replaced is dropped quietly, one from the latest runs
+    r.offer(r.plan([[0.5, 0.0]], planned_from=seen[0].id, plan_id=8), r.certificate(8, n=1))
+    assert r.s.mode == "holding" and not r.events("plan_rejected")
+    r.offer(r.plan([[0.5, 0.0]], plan_id=9), r.certificate(9, n=1))
+    assert r.s.mode == "executing" and r.last("executing").planned_from == seen[-1].id
+
+
 def test_a_continuation_replaces_the_plan_without_a_stop(car):
     r = Rig(car, execute_segments=1)
     r.offer(r.plan([[0.5, 0.0]] * 3, plan_id=1), r.certificate(1, n=3))

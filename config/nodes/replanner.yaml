@@ -78,9 +78,12 @@
     # Absolute perturbation range per control (v[, v_z], w); empty = range_fraction of each
     #   span
     # search_ranges: []    (unset)
-    # Candidate order: rays (probe and bisect the grid's rays) or nearest (every grid point
-    #   by distance) (one of: rays, nearest)
+    # Candidate order: rays (probe and bisect the grid's rays), nearest (every grid point by
+    #   distance) or random (max_candidates seeded uniform draws in the range, by distance)
+    #   (one of: rays, nearest, random)
     search_order: rays
+    # Seed of the candidates of order random (0 .. 2.14748e+09)
+    search_seed: 0
     # Candidates risk-checked per unsafe segment and window (1 .. 100000)
     search_max_candidates: 64
     # Most consecutive segments perturbed together (1 .. 10)
@@ -103,5 +106,20 @@
     #   repair (then one cold retry with the real obstacles); 0 = the paper's re-plan [m] (0
     #   .. 10)
     replan_inflate: 0.3
+    # Each retry of a hold whose runs found no safe plan goes one stage further: configured,
+    #   widened, sampled 1, 2, ... (false: every retry repeats the configured runs)
+    escalation_enabled: true
+    # Perturbation range of the escalated runs (widened, sampled) per control as a fraction
+    #   of its span; 1: the whole control range from any control (1e-06 .. 1)
+    escalation_range_fraction: 1.0
+    # Grid steps per side and control of the widened run (order nearest) (1 .. 50)
+    escalation_steps: 6
+    # Candidates risk-checked per unsafe segment and window in an escalated run (widened:
+    #   the nearest grid points; sampled: seeded uniform draws) (1 .. 100000)
+    escalation_candidates: 48
+    # The escalated runs start from a fresh NLP plan with the obstacles inflated by this
+    #   much more (at most a quarter of the estimate's clearance; if that fails, the real
+    #   obstacles) [m] (0 .. 10)
+    escalation_inflate: 0.3
     # Publish /diagnostics this often [s]; 0 = never (0 .. 3600; read-only)
     diagnostics_period: 1.0

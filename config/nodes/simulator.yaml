@@ -43,6 +43,14 @@
     estimate_std_scale: 0.5
     # Re-publish the holding event this often while holding [s] (0.1 .. 3600)
     hold_event_period: 2.0
+    # While holding (after start-up), localise the robot at rest again after this long, then
+    #   after twice, four times, ... as long: a new hold estimate with one batch of
+    #   measurements per this long (std estimate_std_scale / sqrt(1 + 2^(k-1)) after the
+    #   k-th); 0 = never [s] (0 .. 3600)
+    relocalize_after: 10.0
+    # Smallest error std of a hold's estimate after re-localising, as a fraction of the
+    #   world's initial error std (0.01 .. 1; read-only)
+    relocalize_floor: 0.1
     # Hold at least this long after start-up before executing any plan [s] (0 .. 3600)
     start_delay: 0.0
     # Frame of all published poses; plans and reports must be in it (an empty frame_id

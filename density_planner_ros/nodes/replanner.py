@@ -26,14 +26,16 @@ node maps it onto the graph:
   feasible or not, with the risk of the plan it started from and after the repair.
 
 Parameters: :class:`ReplannerParameters`, i.e. every field of
-:class:`~density_planner_ros.core.executive.replanner.RecedingHorizonSettings` and of its
-Algorithm 1 settings (``ReplannerSettings``, ``PerturbationSearch`` as ``search_*``),
-generated from the dataclasses, plus :class:`ReplannerNodeSettings`. Refused inputs
+:class:`~density_planner_ros.core.executive.replanner_settings.RecedingHorizonSettings`, of
+its Algorithm 1 settings (``ReplannerSettings``, ``PerturbationSearch`` as ``search_*``)
+and of its escalation (``HoldEscalation`` as ``escalation_*``), generated from the
+dataclasses, plus :class:`ReplannerNodeSettings`. Refused inputs
 (events that are not a valid SimEvent: an unknown constant, a hold without an
 estimate_id, a non-finite estimate or unusable covariance, another frame; estimates older
 than ``max_age`` or from the future) are ignored with a warning and counted on
-``/diagnostics``, which also says whether the worker is alive and what it is doing. The
-worker runs each loop under a guard.
+``/diagnostics``, which also says whether the worker is alive and what it is doing, and
+at a hold its escalation stage (``hold_stage``, ``hold_retries``, ``hold_lowest_risk``:
+why the robot still holds). The worker runs each loop under a guard.
 """
 from __future__ import annotations
 
@@ -53,7 +55,8 @@ from density_planner_ros.core.executive.events import RunStatus
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.executive.run_record import UNAVAILABLE
 from density_planner_ros.core.executive.replanner import (PlanOut, RecedingHorizon,
-                                                       RecedingHorizonSettings, ReferenceInput)
+                                                       ReferenceInput)
+from density_planner_ros.core.executive.replanner_settings import RecedingHorizonSettings
 from density_planner_ros.core.risk import RiskResult
 from density_planner_ros.core.world.scenario import RiskScenario
 from density_planner_ros.core.model.settings import (RobotSettings, diagnostics_setting,

@@ -12,10 +12,14 @@ and what is published:
   ``planned_from`` is the hold's ``estimate_id``) with that many segments is Algorithm 1's
   first plan (``use_reference``; at the first hold of a run it is waited for up to
   ``reference_wait``). Up to ``max_attempts`` runs, each with one segment more; then the
-  hold is tried again after ``retry_after``. A plan published for a hold the robot still
-  holds at is re-published after ``resend_after``. Holds are known by their source
-  (:mod:`~density_planner_ros.core.executive.holds`); a run that ended plans nothing more
-  until an event of a new simulator session starts a new run.
+  hold is tried again after ``retry_after``, escalating (below). A plan published for a
+  hold the robot still holds at is re-published after ``resend_after``. Holds are known by
+  their source (:mod:`~density_planner_ros.core.executive.holds`); a run that ended plans
+  nothing more until an event of a new simulator session starts a new run.
+* **Retries at a hold escalate** (:mod:`.escalation`): the hold's estimate is fixed, so
+  each retry after runs that found no safe plan goes one stage further (``configured``,
+  ``widened``, ``sampled 1``, ``sampled 2``, ...) instead of repeating them; the stage
+  starts each run's ``reason`` and is on :meth:`RecedingHorizon.diagnostics`.
 * **On the move** (``segment_start``, ``continue_on_move``): the plan that continues the
   segment just started, from that segment's estimate -- the estimate's covariance is the
   initial uncertainty, its tracking error to the segment's reference start the mean:
@@ -58,16 +62,18 @@ import numpy as np
 
 from density_planner_ros.core.executive.certificate import certificate_problem, one_line
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.executive.escalation import EscalationBook, stage_name
+from density_planner_ros.core.executive.replanner_settings import RecedingHorizonSettings
 from density_planner_ros.core.executive.events import HoldKey, RunStatus, SimEventData
 from density_planner_ros.core.executive.holds import HoldBook
 from density_planner_ros.core.executive.run_record import RunRecord, controls_key
 from density_planner_ros.core.world.geometry import Obstacle
 from density_planner_ros.core.planning.nlp_planner import PlanResult
 from density_planner_ros.core.planning.algorithm1 import Replanner
-from density_planner_ros.core.planning.replan_settings import ReplanResult, ReplannerSettings
+from density_planner_ros.core.planning.replan_settings import (PerturbationSearch, ReplanResult,
+                                                               ReplannerSettings)
 from density_planner_ros.core.risk.result import RiskResult
 from density_planner_ros.core.world.scenario import RiskScenario
-from density_planner_ros.core.model.settings import nested, setting, validate_settings
 from density_planner_ros.core.model.systems import TrackingSystem
 from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.core.world.demo_worlds import World
@@ -79,67 +85,6 @@ CheckFn = Callable[[RiskScenario], Any]
 #: ``plan(start, goal, obstacles, segments, warm_start, goal_tolerance) -> PlanResult``
 PlanFn = Callable[[np.ndarray, Sequence[float], Sequence[Obstacle], int,
                    "PlanResult | None", float], PlanResult]
-
-
-def _node_algorithm() -> ReplannerSettings:
-    """Algorithm 1's limits for a robot that waits: fewer NLP solves and less time than
-    the offline evaluation allows."""
-    return ReplannerSettings(max_nlp_calls=20, max_time_s=120.0)
-
-
-@dataclass(frozen=True)
-class RecedingHorizonSettings:
-    """The settings of :class:`RecedingHorizon` (the replanner node's parameters)."""
-
-    segments: int = setting(8, "Horizon of the first plan [segments]; later plans use "
-                            "segments - executed segments (at least what the goal distance "
-                            "needs at 75% of the top speed); 0: from the distance at "
-                            "nominal_speed", range=(0, 1000))
-    min_segments: int = setting(1, "Shortest plan [segments]", range=(1, 1000))
-    max_segments: int = setting(20, "Longest plan [segments]", range=(1, 1000))
-    nominal_speed: float = setting(0.75, "Speed that sizes the horizon from the distance to "
-                                   "the goal when segments = 0", unit="m/s",
-                                   range=(0.01, 100.0))
-    steps_per_segment: int = setting(50, "Euler steps per segment", range=(1, 50),
-                                     read_only=True)
-    goal_tolerance_scale: float = setting(0.5, "Plans must end within this x the "
-                                          "scenario's goal_tolerance (also sent to the "
-                                          "NLP; Algorithm 1's goal_tolerance)",
-                                          range=(0.01, 1.0))
-    use_reference: bool = setting(True, "Start Algorithm 1 from a /reference_trajectory "
-                                  "planned from the hold's estimate (its planned_from)")
-    reference_wait: float = setting(2.0, "At the first hold, wait this long for such a "
-                                    "reference before planning one", unit="s",
-                                    range=(0.0, 60.0))
-    max_attempts: int = setting(3, "Runs per hold (each with one segment more) before "
-                                "pausing", range=(1, 100))
-    retry_after: float = setting(3.0, "After a hold's runs found no verified plan (e.g. a "
-                                 "service was down), try that hold again after this long",
-                                 unit="s", range=(0.1, 3600.0))
-    continue_on_move: bool = setting(True, "At each segment start, prepare the next plan "
-                                     "from the new estimate while the segment runs (false: "
-                                     "plan only at holds)")
-    continuation_time: float = setting(0.6, "Time budget of one on-the-move run on the "
-                                       "executive's clock (the node's: simulated with "
-                                       "use_sim_time); keep it below the segment duration",
-                                       unit="s", range=(0.05, 3600.0))
-    resend_after: float = setting(5.0, "Re-publish the last verified plan if the robot "
-                                  "still holds for it after this long", unit="s",
-                                  range=(0.1, 3600.0))
-    #: Algorithm 1 (threshold, budget, perturbation search, work limits, replan_inflate)
-    algorithm: ReplannerSettings = nested(_node_algorithm, "Algorithm 1")
-
-    def __post_init__(self) -> None:
-        validate_settings(self)
-        if not isinstance(self.algorithm, ReplannerSettings):
-            raise ConfigError("algorithm must be a ReplannerSettings")
-        if self.min_segments > self.max_segments:
-            raise ConfigError(f"min_segments {self.min_segments} exceeds max_segments "
-                              f"{self.max_segments}")
-
-    @property
-    def threshold(self) -> float:
-        return float(self.algorithm.threshold)
 
 
 @dataclass(frozen=True)
@@ -214,6 +159,7 @@ class RecedingHorizon:
         self.finished_session = 0
         self.done_segment: tuple[int, int] = (0, -1)   # last (plan_id, segment) continued
         self.retry_at: dict[HoldKey, float] = {}
+        self.escalation = EscalationBook()              # the stage of the hold retried
         self.plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # published, by id
         #: (hold, when, the plan, the world it was verified for)
         self.last_published: tuple[HoldKey, float, PlanOut, World] | None = None
@@ -356,31 +302,49 @@ class RecedingHorizon:
                           0.0, 0.0, 0, True), int(ref.plan_id)
 
     def _plan_for_hold(self, hold: SimEventData, world: World, n: int) -> None:
+        """The runs of this hold's stage (module doc); after infeasible ones the next retry
+        goes one stage further."""
         hid, key, est = int(hold.hold_id), hold.hold_key, hold.estimate
         s = self.settings
         start = np.asarray(est.state, dtype=float)
         tol = s.goal_tolerance_scale * world.goal_tolerance
-        for attempt in range(s.max_attempts):
+        stage, lowest = self.escalation.of(key)
+        name = stage_name(stage)
+        search, inflate = (None, 0.0) if stage == 0 else s.escalation.run(
+            stage, s.algorithm.search, self.config, start, world.obstacles)
+        judged = False
+        for attempt in range(s.max_attempts if stage == 0 else 1):
             if self.stopping() or self._hold_changed(key):
                 return
             segs = min(n + attempt, s.max_segments)
-            ref = self._reference_for(hold, segs) if attempt == 0 else None
+            ref = self._reference_for(hold, segs) if stage == attempt == 0 else None
             initial = ref[0] if ref is not None else None
             unc = dataclasses.replace(est.uncertainty, mean=())
-            result, status = self._algorithm1(start, world, unc, segs, tol, initial)
-            status.hold_id, status.attempt = hid, attempt + 1
+            result, status = self._algorithm1(start, world, unc, segs, tol, initial,
+                                              search=search, initial_inflate=inflate)
+            status.hold_id = hid
+            status.attempt = attempt + 1 if stage == 0 else s.max_attempts + stage
             status.planned_from = est.id
             status.used_reference = ref is not None
             status.initial_plan_id = ref[1] if ref is not None else 0
-            if self._deliver(result, status, hold=key, planned_from=est.id):
+            if result.best_candidate_risk is not None:
+                best = float(result.best_candidate_risk)
+                lowest = best if lowest is None else min(lowest, best)
+            if self._deliver(result, status, hold=key, planned_from=est.id, stage=name):
                 self.holds.planned(key)
                 return
-            self.log("warning", f"hold {hid} attempt {attempt + 1}: {status.reason}")
+            self.log("warning", f"hold {hid} attempt {status.attempt}: {status.reason}")
             if self._record.unavailable:
                 break       # more attempts would wait on the same silent service
+            judged = True
+        # a retry after a silent service repeats this stage; after judged runs, the next
+        nxt = stage + 1 if (judged and s.escalation.enabled
+                            and not self._record.unavailable) else stage
+        self.escalation.ended(key, nxt, lowest)
         if not self.stopping():
-            self.log("error", f"hold {hid}: no verified plan; the robot keeps holding "
-                              f"(trying again in {s.retry_after:g} s)")
+            self.log("error", f"hold {hid}: no verified plan ({name}); the robot keeps "
+                              f"holding (trying again in {s.retry_after:g} s, "
+                              f"{stage_name(nxt)})")
 
     def _continue(self, ev: SimEventData, world: World) -> None:
         """The plan that continues the segment just started (module doc)."""
@@ -417,13 +381,16 @@ class RecedingHorizon:
 
     def _algorithm1(self, start: np.ndarray, world: World, uncertainty: InitialUncertainty,
                     segments: int, tol: float, initial: PlanResult | None, *,
-                    max_time: float | None = None, frozen: int = 0
+                    max_time: float | None = None, frozen: int = 0,
+                    search: PerturbationSearch | None = None, initial_inflate: float = 0.0
                     ) -> tuple[ReplanResult, RunStatus]:
-        """One Algorithm 1 run: its result and its status (not yet emitted)."""
+        """One Algorithm 1 run: its result and its status (not yet emitted). ``search``
+        replaces the configured perturbation search (an escalated stage's)."""
         alg = self.settings.algorithm
         settings = dataclasses.replace(alg, goal_tolerance=float(tol),
                                        max_time_s=alg.max_time_s if max_time is None
-                                       else float(max_time))
+                                       else float(max_time),
+                                       search=alg.search if search is None else search)
         rec = RunRecord()
         self._record = rec
 
@@ -443,7 +410,7 @@ class RecedingHorizon:
         try:
             result = replanner.run(start, world.goal, world.obstacles, uncertainty, segments,
                                    self.settings.steps_per_segment, initial_plan=initial,
-                                   frozen=frozen)
+                                   frozen=frozen, initial_inflate=initial_inflate)
         finally:
             self.run_deadline = None
         status = RunStatus("infeasible", reason=result.reason, segments=int(segments),
@@ -500,9 +467,14 @@ class RecedingHorizon:
         return risk, ""
 
     def _deliver(self, result: ReplanResult, status: RunStatus, *, hold: HoldKey | None = None,
-                 continues: int = 0, segment: int = -1, planned_from: int = 0) -> bool:
+                 continues: int = 0, segment: int = -1, planned_from: int = 0,
+                 stage: str = "") -> bool:
         """Publish a feasible result whose final whole-plan check confirms it (True);
-        otherwise report the run as infeasible, with the reason."""
+        otherwise report the run as infeasible, with the reason (after its ``stage``, at
+        a hold)."""
+        def staged(reason: str) -> str:
+            return f"stage {stage}: {reason}" if stage else reason
+
         if result.feasible:
             risk, why = self._final(result)
             with self.lock:
@@ -511,10 +483,12 @@ class RecedingHorizon:
                         f"unusable /scenario: {self.world_problem}" if self.world_problem
                         else "a new /scenario") + ")")
             if risk is not None:
+                status.reason = staged(status.reason)
                 return self._publish(result, risk, status, hold, continues, segment,
                                      planned_from)
             status.feasible = False
             status.reason = f"final whole-plan check did not confirm the plan: {why}"
+        status.reason = staged(status.reason)
         if status.kind != "error":
             status.kind = "infeasible"
         self._status(status)
@@ -582,6 +556,8 @@ class RecedingHorizon:
                    and (int(moving.plan_id), int(moving.segment)) > self.done_segment)
 
     def diagnostics(self) -> dict[str, Any]:
+        """What the executive is doing; at a hold also its escalation stage (module doc),
+        how many retries found no safe plan and the lowest risk any candidate reached."""
         with self.lock:
             world, problem, hold = self.world, self.world_problem, self.hold
         now = self.clock()
@@ -590,4 +566,5 @@ class RecedingHorizon:
                 "world_problem": problem or "", "job": self.job,
                 "job_running_s": now - self.job_since if self.job else None, "runs": self.runs,
                 "hold_id": "" if hold is None else hold.hold_id,
-                "done_hold": self.holds.last_done, "finished": self.finished or ""}
+                "done_hold": self.holds.last_done, "finished": self.finished or "",
+                **self.escalation.diagnostics(None if hold is None else hold.hold_key)}

@@ -44,7 +44,14 @@ State estimate: at start-up the true state is drawn around the world's start wit
 world's initial uncertainty and the estimate is the start. Afterwards the estimate is the
 true state seen through ``estimate_std_scale`` x that error std (a localisation that has
 converged), and its published uncertainty says exactly that. While holding the estimate
-stays fixed, so the planner and the estimator see one consistent start.
+stays fixed, so the planner and the estimator see one consistent start -- until the robot
+at rest is localised again, at doubling times of the hold (not the start-up one): after
+``T = relocalize_after x 2^(k-1)`` the ``k``-th new estimate (new ``estimate_id``,
+``holding`` re-announced; its noise a draw of its published std) has fused one batch of
+measurements per ``relocalize_after`` so far, std ``estimate_std_scale / sqrt(1 + 2^(k-1))``
+x the world's initial std, down to ``relocalize_floor``; a planner thus gets ever longer
+with each estimate. A hold whose estimate's spread reaches into an obstacle may admit no
+safe motion at all: such a new estimate, not a retried search, ends it.
 
 Every event states the session (``session``: random, drawn at start-up unless given): hold
 ids count from 1 in each session, so a restarted simulator's holds are told from the old
@@ -101,6 +108,15 @@ class SimulatorSettings:
                                         range=(0.01, 1.0), read_only=True)
     hold_event_period: float = setting(2.0, "Re-publish the holding event this often while "
                                        "holding", unit="s", range=(0.1, 3600.0))
+    relocalize_after: float = setting(10.0, "While holding (after start-up), localise the "
+                                      "robot at rest again after this long, then after "
+                                      "twice, four times, ... as long: a new hold estimate "
+                                      "with one batch of measurements per this long "
+                                      "(std estimate_std_scale / sqrt(1 + 2^(k-1)) after "
+                                      "the k-th); 0 = never", unit="s", range=(0.0, 3600.0))
+    relocalize_floor: float = setting(0.1, "Smallest error std of a hold's estimate after "
+                                      "re-localising, as a fraction of the world's initial "
+                                      "error std", range=(0.01, 1.0), read_only=True)
     start_delay: float = setting(0.0, "Hold at least this long after start-up before "
                                  "executing any plan", unit="s", range=(0.0, 3600.0))
     frame_id: str = setting("map", "Frame of all published poses; plans and reports must "
@@ -221,6 +237,7 @@ class SimSession:
         self.sim_time = 0.0
         self.next_publish = 0.0
         self.last_hold_event_ns: int | None = None
+        self.hold_since_ns, self.relocalized = 0, 0   # the current hold's start, re-localisations
         self.accepted = 0
         self.outcome: str | None = None
 
@@ -271,6 +288,8 @@ class SimSession:
                                        (now - self.last_hold_event_ns) * 1e-9
                                        >= self.settings.hold_event_period):
             self._hold_event()
+        if self.mode == "holding":
+            self._maybe_relocalize(now)
         if self.pending is not None:
             self._accept_safely()
 
@@ -450,10 +469,33 @@ class SimSession:
         self.velocity = np.zeros(self.config.control_dim)
         self.hold_id += 1
         self.hold_reason = reason
+        self.hold_since_ns, self.relocalized = int(self.clock()), 0
         self.segment_estimate_id = 0
         if self.hold_id > 1:
             self.published_uncertainty = self.estimate_uncertainty
             self.estimate = self._planning_estimate()
+        self._publish_state()
+        self._hold_event()
+
+    def _maybe_relocalize(self, now: int) -> None:
+        """The hold's next estimate at ``relocalize_after x 2^k`` at rest (module doc),
+        until its std reaches ``relocalize_floor``."""
+        s, k = self.settings, self.relocalized + 1
+        if (s.relocalize_after <= 0 or self.hold_id <= 1
+                or (now - self.hold_since_ns) * 1e-9 < s.relocalize_after * 2 ** (k - 1)):
+            return
+        scale = max(s.relocalize_floor, s.estimate_std_scale / math.sqrt(1 + 2 ** (k - 1)))
+        last = max(s.relocalize_floor, s.estimate_std_scale / math.sqrt(1 + 2 ** (k - 2))
+                   if k > 1 else s.estimate_std_scale)
+        if scale >= last:
+            return                      # at the floor: the estimate stays
+        self.relocalized = k
+        self.published_uncertainty = InitialUncertainty(
+            tuple(scale * v for v in self.uncertainty.std), self.uncertainty.disturbance_bounds,
+            cut=self.uncertainty.cut, disturbance_model=self.uncertainty.disturbance_model)
+        self.estimate = self._planning_estimate(self.published_uncertainty)
+        self.log("info", f"hold {self.hold_id}: re-localised at rest ({k}), a new estimate "
+                         f"with {scale:g} x the initial error std")
         self._publish_state()
         self._hold_event()
 
@@ -485,24 +527,29 @@ class SimSession:
         self.emit(StateOut(self.true_state.copy(), np.asarray(self.velocity, float).copy(),
                            estimate))
 
-    def _draw_estimate(self, rng: np.random.Generator) -> np.ndarray:
-        """The true state seen through the estimate uncertainty (exact without noise)."""
+    def _draw_estimate(self, rng: np.random.Generator,
+                       uncertainty: InitialUncertainty | None = None) -> np.ndarray:
+        """The true state seen through ``uncertainty`` (by default the estimate
+        uncertainty; exact without noise)."""
         if not self.settings.estimate_noise:
             return self.true_state.copy()
-        return noisy_estimate(self.config, self.true_state, self.estimate_uncertainty, rng)
+        return noisy_estimate(self.config, self.true_state,
+                              uncertainty or self.estimate_uncertainty, rng)
 
     def _event(self, kind: str, **fields) -> None:
         self.emit(SimEventData(kind, hold_id=self.hold_id, session=self.session,
                                sim_time=self.sim_time, **fields))
 
-    def _planning_estimate(self) -> Estimate:
-        """A new estimate that plans are made from (a hold's, a segment start's). Its noise
-        is drawn from a generator of its own, keyed by (seed, its index), so a run's
-        estimates do not depend on how many streamed ones the timing put in between: the
-        same seed and plans give the same estimates under any load."""
+    def _planning_estimate(self, uncertainty: InitialUncertainty | None = None) -> Estimate:
+        """A new estimate that plans are made from (a hold's, a segment start's), with
+        ``uncertainty`` (by default the estimate uncertainty). Its noise is drawn from a
+        generator of its own, keyed by (seed, its index), so a run's estimates do not
+        depend on how many streamed ones the timing put in between: the same seed and
+        plans give the same estimates under any load."""
         eid = self._new_estimate_id()
         rng = np.random.default_rng([self.settings.seed, 2, self._estimates])
-        return Estimate(eid, self._draw_estimate(rng), self.published_uncertainty)
+        unc = uncertainty or self.estimate_uncertainty
+        return Estimate(eid, self._draw_estimate(rng, unc), unc)
 
     def _new_estimate_id(self) -> int:
         self._estimates += 1
@@ -529,7 +576,7 @@ class SimSession:
     def diagnostics(self) -> dict:
         return {"mode": self.mode, "session": self.session, "hold_id": self.hold_id,
                 "plan_id": self.plan_id,
-                "estimate_id": self.estimate.id,
+                "estimate_id": self.estimate.id, "relocalized": self.relocalized,
                 "executed_segments": self.executed_segments, "sim_time_s": self.sim_time,
                 "pending_plan": "" if self.pending is None else self.pending.plan_id,
                 "threshold": self.settings.threshold, "min_clearance_m": self.min_clearance}

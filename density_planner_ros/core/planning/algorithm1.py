@@ -65,7 +65,8 @@ from density_planner_ros.core.model.uncertainty import InitialUncertainty
 from density_planner_ros.core.planning.replan_run import (BudgetExhausted, Repair, RunState,
                                                           SegmentSearch)
 from density_planner_ros.core.planning.replan_settings import (Checker, PlanFn, ReplannerSettings,
-                                                               ReplanResult, is_int, require)
+                                                               ReplanResult, is_int, is_real,
+                                                               require)
 from density_planner_ros.core.density.flow import make_flow
 from density_planner_ros.core.risk import PrefixCache, make_estimator
 
@@ -95,7 +96,7 @@ class Replanner:
     def run(self, start: Sequence[float] | np.ndarray, goal: Sequence[float] | np.ndarray,
             obstacles: Sequence[Obstacle], uncertainty: InitialUncertainty, segments: int,
             steps_per_segment: int = 50, initial_plan: PlanResult | None = None,
-            frozen: int = 0) -> ReplanResult:
+            frozen: int = 0, initial_inflate: float = 0.0) -> ReplanResult:
         """Plan ``segments`` segments from ``start`` into the goal region, every one verified.
 
         ``initial_plan`` (a plan from ``start`` with ``segments`` segments of
@@ -103,6 +104,9 @@ class Replanner:
         received from elsewhere. ``frozen`` segments at its front are never changed (the
         segment a robot is already executing, when the next plan is prepared on the move):
         they are checked like the others, and the run is infeasible if one is unsafe.
+        ``initial_inflate`` (m): without ``initial_plan``, the first NLP solve keeps this
+        much more away from the obstacles (if it fails, one solve with the real ones), so
+        that the plan Algorithm 1 starts from is not the one that just failed.
         Raises :class:`ConfigError` for malformed inputs, never for a plan that cannot be
         made safe.
         """
@@ -128,12 +132,14 @@ class Replanner:
         require(is_int(frozen) and 0 <= frozen <= segments,
                 f"frozen must be an integer in 0..segments, got {frozen!r}")
         require(frozen == 0 or initial_plan is not None, "frozen segments need an initial_plan")
+        require(is_real(initial_inflate) and 0 <= float(initial_inflate) < math.inf,
+                f"initial_inflate must be a finite number >= 0, got {initial_inflate!r}")
         if initial_plan is not None:
             self._check_plan(initial_plan, q0, int(segments), int(steps_per_segment))
         run = RunState(self, g[:p], obs, uncertainty, int(segments), int(steps_per_segment))
         run.frozen = int(frozen)
         try:
-            return self._run(run, q0, initial_plan)
+            return self._run(run, q0, initial_plan, float(initial_inflate))
         except BudgetExhausted as exc:
             return self._infeasible(run, q0, str(exc))
 
@@ -149,12 +155,13 @@ class Replanner:
         require(bool(np.allclose(np.asarray(plan.states)[0], q0, atol=1e-6)),
                 "the plan does not start at the start state")
 
-    def _run(self, run: RunState, q0: np.ndarray, initial: PlanResult | None) -> ReplanResult:
+    def _run(self, run: RunState, q0: np.ndarray, initial: PlanResult | None,
+             initial_inflate: float) -> ReplanResult:
         N, L = run.N, run.L
         if initial is not None:
             plan, why = (initial, "") if initial.success else (None, initial.message)
         else:
-            plan, why = run.plan(q0, N, None, inflate=0.0)
+            plan, why = run.plan(q0, N, None, inflate=initial_inflate)
         if plan is None:
             return self._infeasible(run, q0, f"initial NLP plan failed: {why}")
         controls = np.array(plan.controls, dtype=float)
@@ -239,8 +246,11 @@ class Replanner:
         first = j - w + 1
         q_s = states[first * L]
         base = controls[first:j + 1]
+        du_all, dist_all = self._du, self._dist
+        if self.settings.search.order == "random":      # draws spread over what is admissible
+            du_all, dist_all = self.settings.search.admissible(self.config, self._du, base)
         out = []
-        for du, dist, ray in zip(self._du, self._dist, self._ray):
+        for du, dist, ray in zip(du_all, dist_all, self._ray):
             window = base + du
             if np.any(window < self._low - 1e-12) or np.any(window > self._high + 1e-12):
                 fr.skipped_limits += 1
@@ -297,7 +307,7 @@ class Replanner:
         cands = self._window_candidates(run, fr, states, controls, j, w)
         limit = fr.checked + self.settings.search.max_candidates
         key = (lambda i: (round(cands[i][1], 9), -cands[i][2], i))
-        if self.settings.search.order == "nearest":
+        if self.settings.search.order != "rays":       # nearest, random: by distance
             for i in sorted(range(len(cands)), key=key):
                 if fr.checked >= limit:
                     return

@@ -27,7 +27,7 @@ PlanFn = Callable[[np.ndarray, Sequence[float], Sequence[Obstacle], int, "PlanRe
                   PlanResult]
 
 BUDGETS = ("total", "per_segment")
-ORDERS = ("rays", "nearest")
+ORDERS = ("rays", "nearest", "random")
 
 
 def is_int(value: Any) -> bool:
@@ -75,6 +75,13 @@ class PerturbationSearch:
       ``(2 steps + 1)^m``.
     * ``"nearest"``: every grid point in increasing distance; the first safe one wins
       (the exact closest safe grid candidate, at up to ``max_candidates`` checks).
+    * ``"random"``: ``max_candidates`` offsets drawn uniformly from the admissible part
+      of the box ``|du_k| <= ranges_k`` (where ``u + du`` is within the control limits)
+      with the generator of ``seed`` (no grid: ``steps`` is unused), checked in
+      increasing distance like ``"nearest"``. Another seed is another set of
+      candidates; the replanner's escalation at a hold draws a new one per retry, so its
+      retries do not repeat one search. Only the candidates are drawn: each is
+      risk-checked like any other.
 
     The safe candidates are tried in increasing distance (ties: larger minimum
     clearance of the candidate's reference to the obstacles, then grid order), and the
@@ -104,8 +111,10 @@ class PerturbationSearch:
     steps: int = setting(4, "Perturbation grid steps per side and control", range=(1, 50))
     ranges: tuple[float, ...] = setting((), "Absolute perturbation range per control (v[, "
                                         "v_z], w); empty = range_fraction of each span")
-    order: str = setting("rays", "Candidate order: rays (probe and bisect the grid's rays) "
-                         "or nearest (every grid point by distance)", choices=ORDERS)
+    order: str = setting("rays", "Candidate order: rays (probe and bisect the grid's rays), "
+                         "nearest (every grid point by distance) or random (max_candidates "
+                         "seeded uniform draws in the range, by distance)", choices=ORDERS)
+    seed: int = setting(0, "Seed of the candidates of order random", range=(0, 2**31 - 1))
     max_candidates: int = setting(64, "Candidates risk-checked per unsafe segment and "
                                   "window", range=(1, 100000))
     max_window: int = setting(2, "Most consecutive segments perturbed together",
@@ -130,6 +139,8 @@ class PerturbationSearch:
                 f"search.ranges entries must be finite numbers > 0, got {list(r)}")
         object.__setattr__(self, "ranges", tuple(float(v) for v in r))
         require(self.order in ORDERS, f"search.order must be one of {ORDERS}, got {self.order!r}")
+        require(is_int(self.seed) and 0 <= self.seed <= 2**31 - 1,
+                f"search.seed must be an integer in 0..2^31-1, got {self.seed!r}")
         require(is_int(self.max_candidates) and self.max_candidates >= 1,
                 f"search.max_candidates must be an integer >= 1, got {self.max_candidates!r}")
         require(is_int(self.max_window) and 1 <= self.max_window <= 10,
@@ -154,9 +165,15 @@ class PerturbationSearch:
 
         ``"nearest"``: the whole grid without zero (ray id -1). ``"rays"``: the points
         on the rays, ray by ray in ascending step (ray id = index of the direction).
+        ``"random"``: ``max_candidates`` seeded draws in ``[-1, 1]^m`` (ray id -1), the
+        fractions of the admissible interval of each coordinate that
+        :meth:`admissible` maps to offsets once the controls they perturb are known.
         """
         ranges = self.ranges_for(config)
         m = config.control_dim
+        if self.order == "random":
+            unit = np.random.default_rng(self.seed).uniform(-1.0, 1.0, (self.max_candidates, m))
+            return unit, np.linalg.norm(unit, axis=1), np.full(len(unit), -1)
         if self.order == "nearest":
             idx = np.array([i for i in product(range(-self.steps, self.steps + 1), repeat=m)
                             if any(i)], dtype=float)
@@ -168,9 +185,22 @@ class PerturbationSearch:
             ray = np.repeat(np.arange(len(dirs)), self.steps)
         return idx / self.steps * ranges, np.linalg.norm(idx / self.steps, axis=1), ray
 
+    def admissible(self, config: SystemConfig, unit: np.ndarray, base: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Order ``"random"``: the offsets (K, m) and their distances (K,) of the draws
+        ``unit`` (K, m) in ``[-1, 1]`` for the controls ``base`` (w, m) of a window: each
+        coordinate spread over the part of ``[-ranges, ranges]`` that keeps every control
+        of the window within the limits."""
+        ranges = self.ranges_for(config)
+        lo = np.maximum(-ranges, np.max(np.asarray(config.control_low) - base, axis=0))
+        hi = np.minimum(ranges, np.min(np.asarray(config.control_high) - base, axis=0))
+        hi = np.maximum(hi, lo)
+        du = lo + (np.asarray(unit) + 1.0) / 2.0 * (hi - lo)
+        return du, np.linalg.norm(du / ranges, axis=1)
+
     def to_dict(self) -> dict[str, Any]:
         return {"range_fraction": self.range_fraction, "steps": self.steps,
-                "ranges": list(self.ranges), "order": self.order,
+                "ranges": list(self.ranges), "order": self.order, "seed": self.seed,
                 "max_candidates": self.max_candidates, "max_window": self.max_window,
                 "prescreen": self.prescreen, "backtrack": self.backtrack,
                 "max_nlp_failures": self.max_nlp_failures}
