@@ -30,6 +30,9 @@ find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(nav_msgs REQUIRED)
+if(DENSITY_PLANNER_MSGS_WHEEL_BUILD)
+  ros_wheel_c_generators_only()
+endif()
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Obstacle.msg"

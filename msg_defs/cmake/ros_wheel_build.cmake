@@ -4,6 +4,7 @@
 # a package that calls them only in a wheel build is unaffected in a sourced ROS prefix.
 #
 #   ros_wheel_setup()            before find_package(ament_cmake ...)
+#   ros_wheel_c_generators_only() after find_package(rosidl_default_generators ...)
 #   ros_wheel_fix_py_targets()   after rosidl_generate_interfaces(...)
 #
 # Macros, not functions: they set CMAKE_PREFIX_PATH, PYTHON_INSTALL_DIR and Python3_*
@@ -46,6 +47,27 @@ macro(ros_wheel_setup)
       OUTPUT_STRIP_TRAILING_WHITESPACE)
     set(PYTHON_INSTALL_DIR "${_rwb_pyinstall}" CACHE INTERNAL "Python install dir relative to the prefix")
   endif()
+endmacro()
+
+macro(ros_wheel_c_generators_only)
+  # The wheels hold rclpy but no rclcpp: nothing in a wheel environment can use the C++
+  # message headers and type supports, and compiling them (generator_cpp, typesupport_cpp,
+  # introspection_cpp, fastrtps_cpp) is most of an interface package's build time. Keep
+  # every other generator, in its registered order: the type description (RIHS01 hashes),
+  # C, the C type supports (introspection_c, fastrtps_c: rmw_fastrtps_cpp serializes
+  # rclpy's messages with the latter) and Python.
+  set(_rwb_cpp_generators rosidl_generator_cpp rosidl_typesupport_cpp
+    rosidl_typesupport_introspection_cpp rosidl_typesupport_fastrtps_cpp)
+  set(_rwb_kept)
+  foreach(_rwb_ext IN LISTS AMENT_EXTENSIONS_rosidl_generate_idl_interfaces)
+    string(REPLACE ":" ";" _rwb_ext_parts "${_rwb_ext}")
+    list(GET _rwb_ext_parts 0 _rwb_ext_pkg)
+    if(NOT _rwb_ext_pkg IN_LIST _rwb_cpp_generators)
+      list(APPEND _rwb_kept "${_rwb_ext}")
+    endif()
+  endforeach()
+  set(AMENT_EXTENSIONS_rosidl_generate_idl_interfaces ${_rwb_kept})
+  message(STATUS "${PROJECT_NAME}: interface generators (no C++ in a wheel build): ${_rwb_kept}")
 endmacro()
 
 macro(ros_wheel_fix_py_targets)
