@@ -17,9 +17,11 @@ unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: setup demo test benchmarks colcon-check clean
 
+# --no-compile: pip would byte-compile all ~10,000 modules of the locked packages (torch's
+# mostly), about 40 s of one core; a run compiles the few it imports, once, into .venv/pycache.
 $(VENV)/.deps-stamp: requirements.lock
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --disable-pip-version-check -q -r requirements.lock
+	$(PY) -m pip install --disable-pip-version-check -q --no-compile -r requirements.lock
 	@touch $@
 
 $(VENV)/.msgs-stamp: $(VENV)/.deps-stamp $(shell find msg_defs vendor -type f 2>/dev/null)
@@ -36,9 +38,9 @@ demo: setup
 	$(VENV)/bin/density-planner demo
 
 # Two worker processes (pytest-xdist), each test file on one of them (a file's module-scoped
-# node processes start once), the closed-loop files one after another on one worker
-# (test/conftest.py CLOSED_LOOP); every ROS domain comes from the run's pool
-# (test/ros_domains.py).
+# node processes start once), the closed-loop files one after another on one worker, the
+# longest files first (test/conftest.py: FileGroupScheduling); every ROS domain comes from
+# the run's pool (test/ros_domains.py).
 TEST_WORKERS ?= 2
 test: setup
 	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup test
