@@ -288,7 +288,9 @@ def test_random_candidates_are_seeded_admissible_and_another_seed_draws_others(c
 
 
 # ------------------------------------------------------------------ evaluation CLI
-#: A small world for the CLI contract: 3-segment plans past one or two discs.
+#: A small world for the CLI contract: 3-segment plans past one disc beside the route, which
+#: the straight plan may graze: Algorithm 1 and the distance re-plan each find a plan in a
+#: few NLP solves (a disc on the route, or two, cost them tens of solves, most of the test).
 SMALL_EVAL = """
 car:
   start: [0.0, 0.0, 0.0]
@@ -296,7 +298,7 @@ car:
   segments: 3
   steps_per_segment: 50
   goal_tolerance: 0.3
-  obstacles: {count: [1, 2], radius: [0.2, 0.3], along: [0.4, 0.7], lateral: [-0.3, 0.3],
+  obstacles: {count: [1, 1], radius: [0.2, 0.3], along: [0.4, 0.7], lateral: [0.2, 0.3],
               min_start_gap: 0.5, min_goal_gap: 0.5}
 evaluation: {envs: 5, max_attempts: 50, rollouts: 100000, threshold: 1.0e-4}
 """
@@ -416,6 +418,8 @@ def test_evaluate_cli_json_contract(tmp_path):
         cp = m["collision_probability"]
         assert cp is None or (isinstance(cp, float) and 0.0 <= cp <= 1.0)
     assert out["methods"]["original"]["feasibility"] == 1.0   # kept only if feasible
+    # (so that the checks of the re-plans below have plans to check)
+    assert all(out["methods"][name]["feasibility"] > 0 for name in ("ours", "dr=0.2"))
     assert out["rollouts"] == 2000
     for key in ("json", "table", "plot"):
         assert (tmp_path / "eval").joinpath(out["files"][key].split("/")[-1]).is_file()
