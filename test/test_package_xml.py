@@ -23,6 +23,7 @@ ROSDEP_KEYS = {
     "mcap": "mcap-ros2-support",           # the key's pip package depends on mcap
     "mcap_ros2": "mcap-ros2-support",
     "pytest": "python3-pytest", "hypothesis": "python3-hypothesis",
+    "xdist": "python3-pytest-xdist",        # the suite's scheduler (test/xdist_groups.py)
     "rosbags": "python3-rosbags-pip",
     "dask": "python3-distributed",          # evaluate --scheduler (dask.distributed)
 }
