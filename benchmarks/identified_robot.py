@@ -2,7 +2,7 @@
 beside the paper car model's, against true-system Monte Carlo of the robot itself.
 
     python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 240]
-        [--duration 4] [--cases 8] [--seeds 10] [--samples 1000] [--epochs 30]
+        [--duration 4] [--cases 8] [--first-case 0] [--seeds 10] [--samples 1000] [--epochs 30]
         [--train-trajectories 0] [--no-actuator-lag] [--out benchmarks/results]
         [--work DIR] [--reuse]
 
@@ -17,11 +17,14 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
    default, 240 runs of 4 s (two horizons each), is the same 16 minutes of driving as 48
    runs of 20 s with five times the transients.
 2. **Identify.** ``identify`` (with the actuator state from the odometry's twist unless
-   ``--no-actuator-lag``) on ``/odom`` and the runs' ReferenceTrajectory (the
+   ``--no-actuator-lag``; with it and the recorded cmd_vel the controller is the
+   regression of the commands, ``--epochs`` only counts without them) on ``/odom`` and the
+   runs' ReferenceTrajectory (the
    references the cases' checks are given as controls; a check of a ``nav_msgs/Path``
    through the path monitor would fit on the stamped ``/plan`` instead), a sixth of the runs
    held out for the fit's own quality figures.
-3. **Cases.** ``--cases`` rare-event paths, none of them recorded (seed 1000 + i): two
+3. **Cases.** ``--cases`` rare-event paths from ``--first-case`` on (the table's are 0-7;
+   the fit's settings were chosen on 8-15), none of them recorded (seed 1000 + i): two
    segments of random reference controls, a 5 cm obstacle beside the reference, placed
    from 100,000 rollouts of the true robot so that a target fraction (alternately 3e-4 and
    6e-5) of them pass beyond its edge at one step (early or late, left or right); a
@@ -127,6 +130,8 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=240)
     ap.add_argument("--duration", type=float, default=4.0)
     ap.add_argument("--cases", type=int, default=8)
+    ap.add_argument("--first-case", type=int, default=0,
+                    help="the first case's index (8 and on: cases the table does not report)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--epochs", type=int, default=30)
@@ -189,7 +194,7 @@ def main() -> int:
         timing["train_validation_rmse_percent"] = metrics["state_rmse_percent_of_range"]
 
     rows = []
-    for i in range(args.cases):
+    for i in range(args.first_case, args.first_case + args.cases):
         start, controls, L, obstacle, step = make_case(truth_cfg, i)
         row = {"case": i, "step": step, "obstacle": obstacle[0], "controls": controls.tolist(),
                **case_truth(truth_cfg, start, controls, L, obstacle, work / f"truth_{i}.json")}
@@ -245,7 +250,7 @@ def main() -> int:
             ax.scatter([x] * len(r[name]["ratios"]), r[name]["ratios"], marker=marker, s=10,
                        alpha=0.4, color=f"C{k}")
             ax.scatter([x], [r[name]["mean_ratio"]], marker=marker, s=50, color=f"C{k}",
-                       label=name if r["case"] == 0 else None)
+                       label=name if r is rows[0] else None)
     ax.axhspan(0.5, 2.0, color="g", alpha=0.1, label="0.5-2x")
     ax.set_yscale("log")
     ax.set_xlabel("held-out case")

@@ -140,6 +140,43 @@ def test_identified_divergence_is_the_exact_divergence_of_its_vector_field():
     assert np.allclose(system.divergence(e, d, u), fd_divergence(system, e, d, u), atol=1e-7)
 
 
+def test_identified_divergence_with_lookahead_features_is_exact():
+    """With the look-ahead features (curvatures to reference points ahead, in the MLP's
+    inputs and the linear part) the divergence is still the exact trace of the field's
+    Jacobian, against central differences."""
+    rng = np.random.default_rng(2)
+    look = np.array([[0.3, 0.0], [0.0, 0.6]])
+    w = ControllerWeights((rng.normal(size=(8, 9)), rng.normal(size=(2, 8))),
+                          (rng.normal(size=8), rng.normal(size=2)), np.zeros(9),
+                          np.full(9, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 15)) * 0.1,
+                          look)
+    system = IdentifiedSystem(CAR, w)
+    e = rng.normal(size=(6, 3)) * 0.1
+    d = rng.normal(size=(6, 2)) * 0.05
+    u = np.column_stack([rng.uniform(0.2, 2, 6), rng.uniform(-1, 1, 6)])
+    # Richardson's extrapolation of central differences: the curvatures' third derivatives
+    # are large near the robot, so plain differences err by ~1e-5
+    fd = (4 * fd_divergence(system, e, d, u, h=1e-5) - fd_divergence(system, e, d, u, h=2e-5)) / 3
+    assert np.allclose(system.divergence(e, d, u), fd, rtol=1e-7, atol=1e-7)
+
+
+def test_lookahead_curvature_is_the_pure_pursuits_at_its_lookahead():
+    """The look-ahead feature at the pure pursuit's own look-ahead is its curvature
+    (config/robots/rpp_diffdrive.yaml: 0.3 m below 0.5 m/s), minus the reference's:
+    the package's pure pursuit as the independent reference."""
+    from density_planner_ros.core.model.identified import lookahead_curvatures
+    rpp = TrackingSystem(load_robot("rpp_diffdrive"))
+    rng = np.random.default_rng(3)
+    e = rng.normal(size=(20, 3)) * np.array([0.05, 0.05, 0.1])
+    u = np.column_stack([rng.uniform(0.1, 0.45, 20), rng.uniform(-0.5, 0.5, 20)])
+    k, _ = lookahead_curvatures(e, u, np.array([[0.3, 0.0]]))
+    cmd = rpp.command(e, u)
+    unregulated = np.abs(cmd[:, 1] / cmd[:, 0]) * rpp.min_turn_radius < 1
+    assert unregulated.sum() > 10
+    assert np.allclose((k[:, 0] + u[:, 1] / u[:, 0])[unregulated],
+                       (cmd[:, 1] / cmd[:, 0])[unregulated], rtol=1e-9)
+
+
 def test_identify_recovers_an_unknown_kanayama_loop_better_than_the_paper_car(soft_runs,
                                                                               identified):
     """On the held-out runs, from each 10th step: the identified model's 50-step open-loop
@@ -418,8 +455,7 @@ def test_start_conditioned_margin_matches_a_direct_loop_and_bounds_the_robot_fil
     path, rep = lagged_fits[True]
     cfg = load_robot(path)
     system = TrackingSystem(cfg)
-    settings = fitting.FitSettings(**{**rep["fit"]["settings"],
-                                      "horizons": tuple(rep["fit"]["settings"]["horizons"])})
+    settings = fitting.settings_from_dict(rep["fit"]["settings"])
     runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
     _, held = fitting.split_runs(runs, settings.held_out, settings.seed)
     d = fitting.command_disturbances(held, cfg.identified["actuator_lag"], cfg.dt)
@@ -496,6 +532,33 @@ def test_command_disturbances_recover_each_lagged_runs_drawn_disturbance(lagged_
     d = fitting.command_disturbances(runs, [tau, tau], CAR.dt)
     truth = np.array([drawn(f)["disturbance"] for f in lagged_runs])
     assert np.max(np.abs(d - truth)) < 1e-4
+
+
+def test_actuator_lags_are_the_recorded_robots(lagged_runs):
+    """From cmd_vel and the odometry's twist alone, the least-squares lags are the pure
+    pursuit's (0.1 s, config/robots/rpp_diffdrive.yaml) to 1e-3 s."""
+    runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
+    tau = load_robot("rpp_diffdrive").gains["actuator_lag"]
+    assert np.allclose(fitting.actuator_lags(runs, CAR.dt), [tau, tau], atol=1e-3)
+
+
+def test_command_regression_predicts_held_out_commands(lagged_runs, lagged_fits):
+    """The lagged fit is the regression of the recorded commands: on the held-out runs its
+    command is within a tenth of the commands' spread (RMSE per channel), where the
+    feedforward alone (v_ref cos e_theta, omega_ref) is not."""
+    from density_planner_ros.core.model.systems import identified_command
+    path, rep = lagged_fits[True]
+    assert rep["fit"]["method"].startswith("command regression")
+    runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
+    _, held = fitting.split_runs(runs, 0.25, 0)
+    e = np.concatenate([r.errors[:r.steps] for r in held])
+    u = np.concatenate([r.u_ref for r in held])
+    c = np.concatenate([r.command for r in held])
+    pred = identified_command(TrackingSystem(load_robot(path)).weights, e, u)
+    ff = np.column_stack([u[:, 0] * np.cos(e[:, 2]), u[:, 1]])
+    rmse = np.sqrt(np.mean((pred - c) ** 2, axis=0))
+    assert np.all(rmse < 0.1 * c.std(axis=0)), (rmse, c.std(axis=0))
+    assert np.any(np.sqrt(np.mean((ff - c) ** 2, axis=0)) > 0.1 * c.std(axis=0))
 
 
 def test_lagged_identification_fits_the_commands_and_states_its_noise_source(lagged_fits):

@@ -13,17 +13,21 @@ both predict held-out runs.
   controller (a run's disturbance is not the controller's to explain), and the loss is the mean squared error of the rolled-out
   errors, each coordinate divided by its spread in the data. A multi-step loss fits what a
   check uses (an open-loop prediction over a segment), not one-step differences, which
-  odometry noise would dominate.
+  odometry noise would dominate. A lagged loop whose runs carry cmd_vel measures the
+  controller's output: there the controller is a regression of the commands instead
+  (:func:`fit_commands`) and the lags a least-squares fit of the twist
+  (:func:`actuator_lags`).
 * **Disturbance.** The package's disturbance is a constant added to the controls for a
   whole rollout, uniform in a box. Per window of :data:`NOISE_WINDOW` horizons
   (non-overlapping) the constant d that best explains the recorded errors under the fitted
   controller is found by Gauss-Newton (finite-difference sensitivities, two iterations);
   a run's d is the mean over its windows (shorter windows would take the transients the
   controller model misses, an actuator lag's, for disturbance, and widen the box far
-  beyond the robot's). The box is the split conformal quantile of |d| per coordinate over
-  the fitting runs, each coordinate at ``1 - (1 - coverage) / 2`` so the box holds a new
-  run's d with probability at least ``coverage``; its coverage on held-out runs is
-  measured and stated.
+  beyond the robot's); with cmd_vel and a lag, from the commands and twist
+  (:func:`command_disturbances`). The model's shape is the one of the runs' kurtosis, its
+  bound per coordinate the one with the runs' mean square (the efficient scale: a check's
+  late rare events depend on it, and each run gives one draw); the share of held-out runs
+  inside its ``1 - (1 - coverage) / 2`` quantile is measured and stated.
 * **Residual.** On held-out windows, the position error left after each window's own
   disturbance is fitted, per step: its conformal quantile at the coverage (the part of the
   identification error the disturbance model does not cover). The model's error grows with
@@ -50,10 +54,12 @@ from tqdm import tqdm
 from density_planner_ros.analysis.identification.recordings import Run
 from density_planner_ros.core.density.calibration import conformal_quantile, position_error
 from density_planner_ros.core.model.config import DISTURBANCE_MODELS, ConfigError, SystemConfig
-from density_planner_ros.core.model.identified import ControllerWeights
+from density_planner_ros.core.model.identified import (ControllerWeights, controller_inputs,
+                                                       linear_features)
 from density_planner_ros.core.model.systems import TrackingSystem, wrap_angle
 from density_planner_ros.core.model.uncertainty import (disturbance_abs_quantile,
-                                                        disturbance_kurtosis)
+                                                        disturbance_kurtosis,
+                                                        disturbance_second_moment)
 from torch import nn
 
 
@@ -79,9 +85,21 @@ class FitSettings:
     #: the start-conditioned margin's threshold: windows whose first kinematic error is at
     #: least this many initial standard deviations (Mahalanobis norm) from the reference
     margin_start_sigma: float = 2.0
+    #: the MLP's look-ahead features (distance [m], time [s]) rows
+    #: (:func:`~density_planner_ros.core.model.identified.lookahead_curvatures`): a generic
+    #: grid of short and long look-aheads, none of them a controller's own
+    lookahead: tuple[tuple[float, float], ...] = ((0.25, 0.0), (0.5, 0.0), (1.0, 0.0),
+                                                  (0.0, 0.5), (0.0, 1.0))
+    #: L-BFGS iterations of the command regression (a lagged loop with cmd_vel)
+    iterations: int = 400
+    #: the command regression's weight of a step: 1 + this times its error's squared
+    #: Mahalanobis norm in initial standard deviations (the rare events of a check come
+    #: from the large-error transients, a few per cent of the steps)
+    start_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("hidden", "layers", "epochs", "window", "stride", "batch_size", "threads"):
+        for name in ("hidden", "layers", "epochs", "window", "stride", "batch_size", "threads",
+                     "iterations"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
@@ -97,6 +115,11 @@ class FitSettings:
             raise ConfigError("max_lr must be a positive number")
         if not self.horizons or any(not isinstance(h, int) or h < 1 for h in self.horizons):
             raise ConfigError("horizons must be integers >= 1")
+        if any(len(r) != 2 or min(r) < 0 or sum(r) <= 0 for r in self.lookahead):
+            raise ConfigError(f"lookahead rows are (distance >= 0, time >= 0), not both 0, got "
+                              f"{self.lookahead!r}")
+        if not (self.start_weight >= 0 and math.isfinite(self.start_weight)):
+            raise ConfigError(f"start_weight must be a number >= 0, got {self.start_weight!r}")
 
 
 def split_runs(runs: Sequence[Run], held_out: float, seed: int) -> tuple[list[Run], list[Run]]:
@@ -287,7 +310,7 @@ def _controller_modules(settings: FitSettings) -> tuple[Any, Any]:
     and its bilinear correction (zero), in float64, drawn from torch's generator."""
     import torch  # heavy optional dependency: only the fit trains
     mods: list[nn.Module] = []
-    width = 5
+    width = 5 + 2 * len(settings.lookahead)
     for _ in range(settings.layers):
         mods += [nn.Linear(width, settings.hidden), nn.Tanh()]
         width = settings.hidden
@@ -296,17 +319,122 @@ def _controller_modules(settings: FitSettings) -> tuple[Any, Any]:
     with torch.no_grad():
         net[-1].weight.zero_()
         net[-1].bias.zero_()
-    bilinear = nn.Linear(9, 2, bias=False).double()
+    bilinear = nn.Linear(9 + 3 * len(settings.lookahead), 2, bias=False).double()
     with torch.no_grad():
         bilinear.weight.zero_()
     return net, bilinear
+
+
+def _input_scales(config: SystemConfig, e: np.ndarray, u: np.ndarray, settings: FitSettings
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(in_mean, in_std) of the MLP's inputs: the errors about zero by their spread in the
+    data, the controls by the limits' uniform spread, the look-ahead features about zero
+    by their spread (:func:`~density_planner_ros.core.model.identified.controller_inputs`)."""
+    lo, hi = np.asarray(config.control_low, float), np.asarray(config.control_high, float)
+    x, _ = controller_inputs(e, u, np.asarray(settings.lookahead, dtype=float).reshape(-1, 2))
+    feats = np.maximum(x[:, 5:].std(axis=0), 1e-3)
+    in_mean = np.concatenate([np.zeros(3), (lo + hi) / 2, np.zeros(feats.size)])
+    in_std = np.concatenate([np.maximum(e.std(axis=0), 1e-3), (hi - lo) / 2 / math.sqrt(3),
+                             feats])
+    return in_mean, in_std
+
+
+def _torch_correction(net: Any, bilinear: Any, in_mean: np.ndarray, in_std: np.ndarray,
+                      lookahead: np.ndarray) -> Any:
+    """The (dv, domega) of :meth:`ControllerWeights.correction` in torch, for the fit."""
+    import torch  # heavy optional dependency: only the fit trains
+    mean_t, std_t = torch.tensor(in_mean), torch.tensor(in_std)
+
+    def correction(e: Any, uk: Any) -> Any:
+        x, _ = controller_inputs(e, uk, lookahead, xp=torch)
+        return net((x - mean_t) / std_t) + bilinear(linear_features(e, uk, x, xp=torch))
+    return correction
+
+
+def _weights(net: Any, bilinear: Any, in_mean: np.ndarray, in_std: np.ndarray,
+             lookahead: np.ndarray) -> ControllerWeights:
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    return ControllerWeights(tuple(m.weight.detach().numpy().copy() for m in linears),
+                             tuple(m.bias.detach().numpy().copy() for m in linears),
+                             in_mean, in_std, np.ones(2), bilinear.weight.detach().numpy().copy(),
+                             lookahead)
+
+
+def actuator_lags(runs: Sequence[Run], dt: float) -> np.ndarray:
+    """(tau_v, tau_w) [s] of first-order actuators ``m' = (u_c + d - m) / tau`` from the
+    runs' measured controls m (the odometry's twist) and commands u_c, each run with its
+    own constant d: per channel the least-squares slope alpha = dt / tau of
+    ``m_{k+1} - m_k = alpha (u_c,k - m_k) + alpha d`` with one intercept per run (what the
+    robot's actuators did, measured: no controller model enters it)."""
+    num, den = np.zeros(2), np.zeros(2)
+    for r in runs:
+        y = r.twist[1:r.steps + 1] - r.twist[:r.steps]
+        x = r.command - r.twist[:r.steps]
+        x, y = x - x.mean(axis=0), y - y.mean(axis=0)
+        num += (x * y).sum(axis=0)
+        den += (x * x).sum(axis=0)
+    alpha = num / np.maximum(den, 1e-300)
+    if np.any(alpha <= 0) or np.any(alpha > 1):
+        raise ConfigError(f"the recorded twist does not follow cmd_vel as a first-order lag "
+                          f"of at least one step (slope dt/tau {alpha.tolist()})")
+    return dt / alpha
+
+
+def fit_commands(config: SystemConfig, runs: Sequence[Run], settings: FitSettings,
+                 progress: bool = True) -> tuple[ControllerWeights, dict[str, Any]]:
+    """A lagged loop whose runs carry cmd_vel: the controller is a regression of the
+    recorded commands on the recorded errors and reference controls at every step (full
+    batch, L-BFGS, each step weighted by ``1 + start_weight z^2``, z its error's
+    Mahalanobis norm in initial standard deviations), the lags a least-squares fit of the
+    twist to the commands (:func:`actuator_lags`). The controller's output is measured, so
+    no rollout needs to explain it: the regression reaches the transients from large
+    initial errors, which a check's rare events come from, as closely as the steady state."""
+    import torch  # heavy optional dependency: only the fit trains
+    torch.manual_seed(settings.seed)
+    torch.set_num_threads(settings.threads)
+    t0 = time.perf_counter()
+    e = np.concatenate([r.errors[:r.steps] for r in runs])
+    u = np.concatenate([r.u_ref for r in runs])
+    c = np.concatenate([r.command for r in runs])
+    lookahead = np.asarray(settings.lookahead, dtype=float).reshape(-1, 2)
+    in_mean, in_std = _input_scales(config, e, u, settings)
+    net, bilinear = _controller_modules(settings)
+    correction = _torch_correction(net, bilinear, in_mean, in_std, lookahead)
+    z2 = ((e / np.asarray(config.initial_std, dtype=float)[:3]) ** 2).sum(axis=1)
+    w = torch.tensor(1.0 + settings.start_weight * z2)[:, None]
+    E, U, C = torch.tensor(e), torch.tensor(u), torch.tensor(c)
+    ff = torch.stack([U[:, 0] * torch.cos(E[:, 2]), U[:, 1]], dim=1)
+    inv = torch.tensor(1.0 / np.maximum(c.std(axis=0), 1e-3))
+    opt = torch.optim.LBFGS([*net.parameters(), *bilinear.parameters()], lr=1.0,
+                            max_iter=settings.iterations, history_size=50,
+                            line_search_fn="strong_wolfe", tolerance_grad=1e-12,
+                            tolerance_change=1e-15)
+    losses: list[float] = []
+
+    def closure() -> Any:
+        opt.zero_grad(set_to_none=True)
+        loss = torch.mean(w * ((ff + correction(E, U) - C) * inv) ** 2)
+        loss.backward()
+        losses.append(float(loss.detach()))
+        return loss
+
+    opt.step(closure)
+    lag = actuator_lags(runs, config.dt)
+    log = {"method": "command regression (L-BFGS) and least-squares lags", "samples": int(len(E)),
+           "iterations": settings.iterations, "evaluations": len(losses),
+           "final_loss": losses[-1], "first_loss": losses[0],
+           "fit_time_s": time.perf_counter() - t0,
+           "actuator_lag": [float(v) for v in lag], "commands_fitted": True}
+    return _weights(net, bilinear, in_mean, in_std, lookahead), log
 
 
 def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSettings,
                    progress: bool = True) -> tuple[ControllerWeights, dict[str, Any]]:
     """Train the controller MLP on windows of ``runs`` (module doc); with
     ``settings.actuator_lag`` also the lags, reported as ``actuator_lag`` [s] (tau_v,
-    tau_w)."""
+    tau_w). A lagged loop whose runs carry cmd_vel is fitted by :func:`fit_commands`."""
+    if settings.actuator_lag and commanded(runs):
+        return fit_commands(config, runs, settings, progress)
     import torch  # heavy optional dependency: only the fit trains
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
@@ -320,13 +448,10 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
                          requires_grad=True)
     all_e = np.concatenate([r.errors for r in runs])
     e_scale = np.maximum(all_e.std(axis=0), 1e-3)
-    lo, hi = np.asarray(config.control_low, float), np.asarray(config.control_high, float)
-    in_mean = np.concatenate([np.zeros(3), (lo + hi) / 2])
-    in_std = np.concatenate([e_scale, (hi - lo) / 2 / math.sqrt(3)])
-    out_scale = np.array([1.0, 1.0])
+    lookahead = np.asarray(settings.lookahead, dtype=float).reshape(-1, 2)
+    in_mean, in_std = _input_scales(config, np.concatenate([r.errors[:r.steps] for r in runs]),
+                                    np.concatenate([r.u_ref for r in runs]), settings)
     net, bilinear = _controller_modules(settings)
-    mean_t, std_t = torch.tensor(in_mean), torch.tensor(in_std)
-    scale_t = torch.tensor(out_scale)
     inv = torch.tensor(1.0 / e_scale)
     E, U = torch.tensor(e_np), torch.tensor(u_np)
     # each run's own constant disturbance, fitted beside the controller, so that the
@@ -344,10 +469,7 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
                                                 total_steps=settings.epochs * batches,
                                                 pct_start=0.1)
 
-    def correction(e: Any, uk: Any) -> Any:
-        feats = torch.cat([e, uk[:, :1] * e, uk[:, 1:] * e], dim=1)
-        return net((torch.cat([e, uk], dim=1) - mean_t) / std_t) * scale_t + bilinear(feats)
-
+    correction = _torch_correction(net, bilinear, in_mean, in_std, lookahead)
     t0 = time.perf_counter()
     losses = []
     bar = tqdm(total=settings.epochs, desc="fitting the controller", unit="epoch",
@@ -371,11 +493,7 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
         bar.set_postfix(loss=f"{losses[-1]:.3e}")
         bar.update(1)
     bar.close()
-    linears = [m for m in net if isinstance(m, nn.Linear)]
-    weights = ControllerWeights(tuple(m.weight.detach().numpy().copy() for m in linears),
-                                tuple(m.bias.detach().numpy().copy() for m in linears),
-                                in_mean, in_std, out_scale,
-                                bilinear.weight.detach().numpy().copy())
+    weights = _weights(net, bilinear, in_mean, in_std, lookahead)
     log = {"windows": int(len(E)), "epochs": settings.epochs, "final_loss": losses[-1],
            "first_loss": losses[0], "fit_time_s": time.perf_counter() - t0}
     if lag:
@@ -496,16 +614,17 @@ def disturbance_shape(d: np.ndarray) -> tuple[str, float]:
 def disturbance_model(fit_d: np.ndarray, held_d: np.ndarray, coverage: float
                       ) -> dict[str, Any]:
     """The disturbance model of the fitting runs' ``fit_d`` (module doc): its shape
-    (:func:`disturbance_shape`) and, per coordinate, the bound at which that shape's
-    ``1 - (1 - coverage) / 2`` quantile of |d| is the split conformal quantile of the
-    fitting runs' |d| (so a new run's d lies within the model's quantile with probability
-    at least that); and the share of the held-out runs' ``held_d`` inside that quantile."""
+    (:func:`disturbance_shape`) and, per coordinate, the bound whose model has the fitting
+    runs' mean square |d|^2 (:func:`disturbance_second_moment`: the maximum-likelihood
+    scale of a Gaussian, the efficient one of either shape); and the share of the held-out
+    runs' ``held_d`` inside the model's ``1 - (1 - coverage) / 2`` quantile of |d|, beside
+    the fitting runs' split conformal quantile of |d| at that level (the record)."""
     level = 1 - (1 - coverage) / 2
     q = conformal_quantile(np.abs(fit_d), level)
     q = np.where(np.isfinite(q), q, np.abs(fit_d).max(axis=0))
     shape, kurt = disturbance_shape(fit_d)
-    bounds = q / disturbance_abs_quantile(shape, level)
-    inside = np.all(np.abs(held_d) <= q, axis=1)
+    bounds = np.sqrt(np.mean(fit_d ** 2, axis=0) / disturbance_second_moment(shape))
+    inside = np.all(np.abs(held_d) <= bounds * disturbance_abs_quantile(shape, level), axis=1)
     return {"model": shape, "kurtosis": kurt, "bounds": [float(v) for v in bounds],
             "quantile": [float(v) for v in q], "quantile_level": float(level),
             "coverage_target": float(coverage),
@@ -519,4 +638,14 @@ def disturbance_model(fit_d: np.ndarray, held_d: np.ndarray, coverage: float
 def settings_dict(settings: FitSettings) -> dict[str, Any]:
     out = asdict(settings)
     out["horizons"] = list(settings.horizons)
+    out["lookahead"] = [list(r) for r in settings.lookahead]
     return out
+
+
+def settings_from_dict(stored: dict[str, Any]) -> FitSettings:
+    """The settings :func:`settings_dict` stored (a file written before the look-ahead
+    features existed fitted without them)."""
+    stored = dict(stored)
+    stored["horizons"] = tuple(stored["horizons"])
+    stored["lookahead"] = tuple(tuple(r) for r in stored.get("lookahead", ()))
+    return FitSettings(**stored)

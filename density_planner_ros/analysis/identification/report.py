@@ -218,9 +218,7 @@ def remeasure_margin(robot_file: str | Path, bags: Sequence[str | Path],
     rewrite the file with it; returns the margin's record."""
     robot_file = Path(robot_file)
     config = load_robot(robot_file)
-    stored = dict(config.identification["fit"]["settings"])
-    stored["horizons"] = tuple(stored["horizons"])
-    settings = fitting.FitSettings(**stored)
+    settings = fitting.settings_from_dict(config.identification["fit"]["settings"])
     runs, _ = recordings.read_runs(bags, load_system_config("car"), topics, profile,
                                    progress=False)
     _, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)

@@ -22,6 +22,17 @@ equation holds exactly for the identified model. With the feedforward part alone
 (dv = domega = 0) the loop has no feedback; the paper's Kanayama controller is
 dv = k1 e_x, domega = v_ref (k2 e_y + k3 sin e_theta), which the MLP can represent.
 
+**Look-ahead features.** A path follower steers towards the reference ahead of it. The
+MLP reads, beside (e, u_ref), for each of a few look-ahead distances (m) and times (s,
+times v_ref) the curvature of the arc that leaves the robot along its heading and passes
+through the reference's point that far ahead on its constant-control arc, minus the
+reference's own curvature (:func:`lookahead_curvatures`: zero at e = 0), and that curvature
+times the feedforward speed. They are smooth in e (their Jacobian is exact too) and do not
+name a controller: they only give the MLP the reference's geometry ahead in the robot's
+frame, which a tracking controller's command depends on strongly and rationally (the
+look-ahead point moves by a sizeable fraction of its distance within the initial spread),
+where a small tanh MLP of the raw error fits the large-error transients poorly.
+
 Why the structure and not a black-box e' = MLP(e, u_ref): the kinematics are physics, not
 data; keeping them leaves the MLP only what is unknown (the controller, including the
 average effect of actuator lag), makes the disturbance enter where the car's does (so the
@@ -38,6 +49,7 @@ checkpoint is a dictionary of tensors and primitive values loaded with
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -52,35 +64,120 @@ import pickle
 CONTROLLER_FORMAT = "density_planner_ros/identified-controller/1"
 
 
+def lookahead_curvatures(e: Any, u_ref: Any, lookahead: np.ndarray, xp: Any = np,
+                         jacobian: bool = False) -> tuple[Any, Any]:
+    """(n, J) the look-ahead features' curvatures (module doc) at kinematic errors e (n, 3)
+    and reference controls u_ref (n, 2), for ``lookahead`` (J, 2) rows (distance [m],
+    time [s]): the look-ahead is distance + time * v_ref. ``xp``: numpy, or torch for the
+    fit (the same arithmetic). With ``jacobian`` (numpy only) also their derivatives with
+    respect to e, (n, J, 3)."""
+    v, w = u_ref[..., :1], u_ref[..., 1:2]
+    moving = v > 0
+    kr = xp.where(moving, w / xp.where(moving, v, xp.ones_like(v)), xp.zeros_like(w))
+    look = xp.asarray(lookahead[:, 0]) + v * xp.asarray(lookahead[:, 1])   # (n, J)
+    half = 0.5 * kr * look                    # half the reference arc's angle
+    sx = look * xp.sinc(2.0 * half / math.pi)          # the arc's point, reference frame
+    sy = look * half * xp.sinc(half / math.pi) ** 2
+    c, s = xp.cos(e[..., 2:3]), xp.sin(e[..., 2:3])
+    px = e[..., :1] + c * sx - s * sy
+    py = e[..., 1:2] + s * sx + c * sy
+    r2 = px * px + py * py + 1e-12
+    k = 2.0 * py / r2
+    if not jacobian:
+        return k - kr, None
+    dk_dpx = -4.0 * px * py / r2 ** 2
+    dk_dpy = 2.0 / r2 - 4.0 * py * py / r2 ** 2
+    jac = np.stack([dk_dpx, dk_dpy, dk_dpx * (-s * sx - c * sy) + dk_dpy * (c * sx - s * sy)],
+                   axis=-1)
+    return k - kr, jac
+
+
+def controller_inputs(e: Any, u_ref: Any, lookahead: np.ndarray, xp: Any = np,
+                      jacobian: bool = False) -> tuple[Any, Any]:
+    """The MLP's raw inputs (n, 5 + 2J): (e, u_ref), the look-ahead curvatures k_j and
+    v_ref cos(e_theta) k_j (module doc); with ``jacobian`` (numpy only) their derivatives
+    with respect to e (n, 5 + 2J, 3)."""
+    k, dk = lookahead_curvatures(e, u_ref, lookahead, xp, jacobian)
+    vff = u_ref[..., :1] * xp.cos(e[..., 2:3])
+    x = xp.concatenate([e, u_ref, k, vff * k], -1)
+    if not jacobian:
+        return x, None
+    n, J = e.shape[:-1], k.shape[-1]
+    jac = np.zeros(n + (5 + 2 * J, 3))
+    jac[..., 0, 0] = jac[..., 1, 1] = jac[..., 2, 2] = 1.0
+    jac[..., 5:5 + J, :] = dk
+    jac[..., 5 + J:, :] = vff[..., None] * dk
+    jac[..., 5 + J:, 2] -= (u_ref[..., :1] * np.sin(e[..., 2:3])) * k
+    return x, jac
+
+
+def linear_features(e: Any, u_ref: Any, x: Any, xp: Any = np) -> Any:
+    """The linear part's features (n, 9 + 3J) from the errors, the controls and the MLP's
+    raw inputs x (:func:`controller_inputs`): (e, v_ref e, omega_ref e), then the look-ahead
+    curvatures k_j, v_ref cos(e_theta) k_j and e_x k_j (a speed that follows e_x times a
+    curvature: a path follower's turn rate, linear in them)."""
+    k = x[..., 5:5 + (x.shape[-1] - 5) // 2]
+    return xp.concatenate([e, u_ref[..., :1] * e, u_ref[..., 1:2] * e, x[..., 5:],
+                           e[..., :1] * k], -1)
+
+
+def linear_jacobian(e: np.ndarray, u_ref: np.ndarray, x: np.ndarray, dx: np.ndarray
+                    ) -> np.ndarray:
+    """d :func:`linear_features` / de (n, 9 + 3J, 3) from x and its Jacobian dx."""
+    J = (x.shape[-1] - 5) // 2
+    n = e.shape[:-1]
+    out = np.zeros(n + (9 + 3 * J, 3))
+    for i in range(3):
+        out[..., i, i] = 1.0
+        out[..., 3 + i, i] = u_ref[..., 0]
+        out[..., 6 + i, i] = u_ref[..., 1]
+    out[..., 9:9 + 2 * J, :] = dx[..., 5:, :]
+    out[..., 9 + 2 * J:, :] = e[..., :1, None] * dx[..., 5:5 + J, :]
+    out[..., 9 + 2 * J:, 0] += x[..., 5:5 + J]
+    return out
+
+
 @dataclass(frozen=True)
 class ControllerWeights:
     """``(e, u_ref) -> (dv, domega)``: an MLP (tanh hidden layers, a linear output) plus a
-    bilinear part ``linear @ (e, v_ref e, omega_ref e)``, which holds a linear feedback
-    whose gains change with the reference control (Kanayama's is one) and extrapolates it,
-    leaving the MLP the nonlinear rest.
+    linear part ``linear @ (e, v_ref e, omega_ref e, look-ahead terms)``
+    (:func:`linear_features`), which holds a linear feedback whose gains change with the
+    reference control (Kanayama's is one) or a turn rate that follows a look-ahead
+    curvature, and extrapolates it, leaving the MLP the nonlinear rest.
 
     Inputs are normalised as ``(x - in_mean) / in_std`` with x = (e_x, e_y, e_theta, v_ref,
-    omega_ref); outputs are multiplied by ``out_scale``."""
+    omega_ref) followed by the look-ahead features of the ``lookahead`` rows (none: the
+    raw inputs only; :func:`controller_inputs`); outputs are multiplied by ``out_scale``."""
 
     weights: tuple[np.ndarray, ...]   #: (out, in) matrices, hidden layers then the output
     biases: tuple[np.ndarray, ...]
-    in_mean: np.ndarray               #: (5,)
-    in_std: np.ndarray                #: (5,)
+    in_mean: np.ndarray               #: (5 + 2J,)
+    in_std: np.ndarray                #: (5 + 2J,)
     out_scale: np.ndarray             #: (2,)
-    #: (2, 9) the bilinear part: (dv, domega) += linear @ (e, v_ref e, omega_ref e)
+    #: (2, 9 + 3J) the linear part: (dv, domega) += linear @ :func:`linear_features`
+    #: (e, v_ref e, omega_ref e and the look-ahead terms)
     linear: np.ndarray = field(default_factory=lambda: np.zeros((2, 9)))
+    #: (J, 2) the look-ahead features' (distance [m], time [s]) rows
+    lookahead: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or len(self.weights) < 1:
             raise ConfigError("an identified controller needs matching weights and biases")
-        if self.weights[0].shape[1] != 5 or self.weights[-1].shape[0] != 2:
-            raise ConfigError(f"an identified controller maps 5 inputs to 2 outputs, got "
-                              f"{self.weights[0].shape[1]} -> {self.weights[-1].shape[0]}")
-        if self.linear.shape != (2, 9):
-            raise ConfigError(f"an identified controller's bilinear part is (2, 9), got "
-                              f"{self.linear.shape}")
+        inputs = 5 + 2 * len(self.lookahead)
+        if self.lookahead.ndim != 2 or self.lookahead.shape[1] != 2:
+            raise ConfigError(f"an identified controller's look-ahead rows are (J, 2), got "
+                              f"{self.lookahead.shape}")
+        if self.weights[0].shape[1] != inputs or self.weights[-1].shape[0] != 2:
+            raise ConfigError(f"an identified controller maps {inputs} inputs to 2 outputs, "
+                              f"got {self.weights[0].shape[1]} -> {self.weights[-1].shape[0]}")
+        if self.in_mean.shape != (inputs,) or self.in_std.shape != (inputs,):
+            raise ConfigError(f"an identified controller's input scales have {inputs} "
+                              f"entries, got {self.in_mean.shape} and {self.in_std.shape}")
+        if self.linear.shape != (2, 9 + 3 * len(self.lookahead)):
+            raise ConfigError(f"an identified controller's linear part is (2, "
+                              f"{9 + 3 * len(self.lookahead)}), got {self.linear.shape}")
         for a in (*self.weights, *self.biases, self.in_mean, self.in_std, self.out_scale,
-                  self.linear):
+                  self.linear, self.lookahead):
             if not np.all(np.isfinite(a)):
                 raise ConfigError("an identified controller's weights must be finite")
         if np.any(self.in_std <= 0):
@@ -90,13 +187,11 @@ class ControllerWeights:
                    ) -> tuple[np.ndarray, np.ndarray | None]:
         """(dv, domega) at errors ``e`` (n, 3) and controls ``u_ref`` (n, 2), and with
         ``jacobian`` their derivatives with respect to e: (n, 2, 3) (forward mode)."""
-        x = np.concatenate([e, u_ref], axis=-1)
+        x, dx = controller_inputs(e, u_ref, self.lookahead, jacobian=jacobian)
         h = (x - self.in_mean) / self.in_std
         tangent = None
         if jacobian:   # dh/de: (n, 3, width)
-            tangent = np.zeros(h.shape[:-1] + (3, h.shape[-1]))
-            for i in range(3):
-                tangent[..., i, i] = 1.0 / self.in_std[i]
+            tangent = np.swapaxes(dx, -1, -2) / self.in_std
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
             z = h @ w.T + b
@@ -108,14 +203,11 @@ class ControllerWeights:
                     tangent = tangent * (1.0 - h * h)[..., None, :]
             else:
                 h = z
-        out = h * self.out_scale
-        v_r, w_r = u_ref[..., :1], u_ref[..., 1:2]
-        L = self.linear
-        out = out + e @ L[:, :3].T + (v_r * e) @ L[:, 3:6].T + (w_r * e) @ L[:, 6:].T
+        out = h * self.out_scale + linear_features(e, u_ref, x) @ self.linear.T
         if tangent is None:
             return out, None
         jac = np.swapaxes(tangent * self.out_scale, -1, -2)
-        return out, jac + L[:, :3] + v_r[..., None] * L[:, 3:6] + w_r[..., None] * L[:, 6:]
+        return out, jac + self.linear @ linear_jacobian(e, u_ref, x, dx)
 
     def to_tensors(self) -> dict[str, Any]:
         """Plain tensors for a checkpoint (torch: the optional dependency of the fit)."""
@@ -123,7 +215,8 @@ class ControllerWeights:
         out: dict[str, Any] = {"in_mean": torch.tensor(self.in_mean),
                                "in_std": torch.tensor(self.in_std),
                                "out_scale": torch.tensor(self.out_scale),
-                               "linear": torch.tensor(self.linear)}
+                               "linear": torch.tensor(self.linear),
+                               "lookahead": torch.tensor(self.lookahead)}
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
             out[f"weight{k}"] = torch.tensor(w)
             out[f"bias{k}"] = torch.tensor(b)
@@ -138,7 +231,8 @@ class ControllerWeights:
                        np.asarray(data["in_mean"], dtype=float),
                        np.asarray(data["in_std"], dtype=float),
                        np.asarray(data["out_scale"], dtype=float),
-                       np.asarray(data["linear"], dtype=float))
+                       np.asarray(data["linear"], dtype=float),
+                       np.asarray(data.get("lookahead", np.zeros((0, 2))), dtype=float))
         except KeyError as exc:
             raise ConfigError(f"identified controller checkpoint lacks {exc.args[0]!r}") from None
 

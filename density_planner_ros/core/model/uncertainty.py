@@ -71,10 +71,29 @@ def disturbance_kurtosis(model: str) -> float:
                           f"got {model!r}")
     if model == "uniform":
         return 1.8
+    m2, m4 = _truncated_normal_moments()
+    return m4 / m2 ** 2
+
+
+def _truncated_normal_moments() -> tuple[float, float]:
+    """E[z^2], E[z^4] of the standard normal truncated at +-DISTURBANCE_CUT (by parts)."""
     c = DISTURBANCE_CUT
     phi, z = math.exp(-0.5 * c * c) / math.sqrt(2 * math.pi), 2 * float(ndtr(c)) - 1
     m2 = 1 - 2 * c * phi / z
-    return (3 * m2 - 2 * c ** 3 * phi / z) / m2 ** 2
+    return m2, 3 * m2 - 2 * c ** 3 * phi / z
+
+
+def disturbance_second_moment(model: str) -> float:
+    """E[d^2] / bound^2 of one disturbance coordinate under a model: 1/3 for the uniform
+    one, m2 / DISTURBANCE_CUT^2 for the truncated Gaussian (:func:`disturbance_kurtosis`).
+    How a bound is estimated from data: the second moment is the efficient statistic of
+    the scale (a tail quantile of a few hundred runs errs by several times more)."""
+    if model not in DISTURBANCE_MODELS:
+        raise ConfigError(f"disturbance_model must be one of {list(DISTURBANCE_MODELS)}, "
+                          f"got {model!r}")
+    if model == "uniform":
+        return 1.0 / 3.0
+    return _truncated_normal_moments()[0] / DISTURBANCE_CUT ** 2
 
 
 #: truncation of the Gaussian initial error [std per coordinate] when no config says otherwise
