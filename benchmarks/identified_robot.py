@@ -129,6 +129,8 @@ def main() -> int:
     ap.add_argument("--robot", default="rpp_diffdrive")
     ap.add_argument("--runs", type=int, default=240)
     ap.add_argument("--duration", type=float, default=4.0)
+    ap.add_argument("--initial-spread", type=float, default=1.0,
+                    help="the recorded runs' kinematic start error std in the robot's own")
     ap.add_argument("--cases", type=int, default=8)
     ap.add_argument("--first-case", type=int, default=0,
                     help="the first case's index (8 and on: cases the table does not report)")
@@ -160,7 +162,9 @@ def main() -> int:
     else:
         t0 = time.perf_counter()
         bags = record_runs(TrackingSystem(truth_cfg), args.runs, work / "runs", seed=0,
-                           settings=RunSettings(duration_s=args.duration), progress=False)
+                           settings=RunSettings(duration_s=args.duration,
+                                                initial_spread=args.initial_spread),
+                           progress=False)
         timing["record_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         fit_report = report.identify(bags, robot_file,

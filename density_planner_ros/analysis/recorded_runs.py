@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +61,10 @@ class RunSettings:
     turn_fraction: float = 0.8     #: fraction of the turn-rate limits
     equal_stamps: bool = False     #: /plan poses all stamped with the path's time (Nav2)
     map_offset_m: float = 5.0      #: largest |x|, |y| of the map -> odom offset
+    #: the kinematic initial error's std in the robot's initial std (its actuator state's
+    #: stays): above 1 the runs hold more of the large-error transients a check's rare
+    #: events come from, as runs started off the plan on purpose would
+    initial_spread: float = 1.0
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
@@ -69,6 +73,8 @@ class RunSettings:
             raise ValueError("speed fractions must satisfy 0 <= speed_low <= speed_high <= 1")
         if not 0 <= self.turn_fraction <= 1:
             raise ValueError("turn_fraction must be in [0, 1]")
+        if not (self.initial_spread > 0 and math.isfinite(self.initial_spread)):
+            raise ValueError(f"initial spread must be > 0, got {self.initial_spread!r}")
 
 
 @dataclass
@@ -108,7 +114,12 @@ def simulate_run(system: TrackingSystem, rng: np.random.Generator, settings: Run
                                np.asarray(cfg.control_high, float), segments, settings)
     start = np.array([rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-math.pi, math.pi)])
     ref = system.reference_rollout(start, controls, L)
-    e0, d = (a[0] for a in InitialUncertainty.from_config(cfg).sample(1, rng))
+    unc = InitialUncertainty.from_config(cfg)
+    if settings.initial_spread != 1.0:
+        n = system.n
+        unc = replace(unc, std=tuple(v * (settings.initial_spread if i < n else 1.0)
+                                     for i, v in enumerate(unc.std)))
+    e0, d = (a[0] for a in unc.sample(1, rng))
     q = system.state_from_error(e0, ref[0])
     c = system.controller_state(e0, controls[0])
     states = np.empty_like(ref)

@@ -32,7 +32,8 @@ def cmd_record_runs(args: argparse.Namespace) -> int:
         raise UsageError(f"record-runs drives unicycle robots (a nav_msgs/Path is planar), "
                          f"not {cfg.kinematics} kinematics")
     try:
-        settings = RunSettings(duration_s=args.duration, equal_stamps=args.equal_stamps)
+        settings = RunSettings(duration_s=args.duration, equal_stamps=args.equal_stamps,
+                               initial_spread=args.initial_spread)
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
     files = record_runs(system, args.runs, args.out, args.seed, settings,
@@ -79,6 +80,9 @@ def add_parsers(sub: Any) -> None:
     rr.add_argument("--out", required=True, help="directory for run_000.mcap, ...")
     rr.add_argument("--duration", type=float, default=20.0, help="seconds per run")
     rr.add_argument("--seed", type=int, default=0, help="seed of the references")
+    rr.add_argument("--initial-spread", type=float, default=1.0,
+                    help="the starts' kinematic error std in the robot's initial std (above 1: "
+                         "more large-error transients to fit)")
     rr.add_argument("--equal-stamps", action="store_true",
                     help="stamp every /plan pose with the path's time, as Nav2 does")
     add_json(rr, "the files written")

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -424,7 +424,8 @@ def fit_commands(config: SystemConfig, runs: Sequence[Run], settings: FitSetting
            "iterations": settings.iterations, "evaluations": len(losses),
            "final_loss": losses[-1], "first_loss": losses[0],
            "fit_time_s": time.perf_counter() - t0,
-           "actuator_lag": [float(v) for v in lag], "commands_fitted": True}
+           "actuator_lag": [float(v) for v in lag], "commands_fitted": True,
+           "lookahead": lookahead.tolist()}
     return _weights(net, bilinear, in_mean, in_std, lookahead), log
 
 
@@ -432,9 +433,13 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
                    progress: bool = True) -> tuple[ControllerWeights, dict[str, Any]]:
     """Train the controller MLP on windows of ``runs`` (module doc); with
     ``settings.actuator_lag`` also the lags, reported as ``actuator_lag`` [s] (tau_v,
-    tau_w). A lagged loop whose runs carry cmd_vel is fitted by :func:`fit_commands`."""
+    tau_w). A lagged loop whose runs carry cmd_vel is fitted by :func:`fit_commands`; the
+    rollout fit reads the raw inputs only (no look-ahead features: its few hundred gradient
+    steps through rollouts fit a wider input layer worse on a small data set, 3x the
+    50-step error of the raw inputs on test_identification's Kanayama runs)."""
     if settings.actuator_lag and commanded(runs):
         return fit_commands(config, runs, settings, progress)
+    settings = replace(settings, lookahead=())
     import torch  # heavy optional dependency: only the fit trains
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
@@ -496,6 +501,7 @@ def fit_controller(config: SystemConfig, runs: Sequence[Run], settings: FitSetti
     weights = _weights(net, bilinear, in_mean, in_std, lookahead)
     log = {"windows": int(len(E)), "epochs": settings.epochs, "final_loss": losses[-1],
            "first_loss": losses[0], "fit_time_s": time.perf_counter() - t0}
+    log["lookahead"] = []
     if lag:
         log["actuator_lag"] = [float(v) for v in config.dt + torch.exp(log_tau).detach()]
     log["commands_fitted"] = C is not None
