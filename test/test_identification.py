@@ -534,6 +534,20 @@ def test_command_disturbances_recover_each_lagged_runs_drawn_disturbance(lagged_
     assert np.max(np.abs(d - truth)) < 1e-4
 
 
+def test_initial_spread_widens_the_kinematic_starts_only():
+    """A run recorded with ``initial_spread`` 2 starts from the same draw as one without,
+    its kinematic error twice as far out, its actuator state and disturbance the same."""
+    from density_planner_ros.analysis.recorded_runs import simulate_run
+    rpp = TrackingSystem(load_robot("rpp_diffdrive"))
+    runs = [simulate_run(rpp, np.random.default_rng([9, 0]), RunSettings(duration_s=1.0,
+                                                                        initial_spread=f), 0)
+            for f in (1.0, 2.0)]
+    (e1, e2), (d1, d2) = ([np.asarray(r.drawn[k]) for r in runs]
+                          for k in ("initial_error", "disturbance"))
+    assert np.allclose(e2[:3], 2 * e1[:3], rtol=1e-12) and np.array_equal(e2[3:], e1[3:])
+    assert np.array_equal(d1, d2)
+
+
 def test_actuator_lags_are_the_recorded_robots(lagged_runs):
     """From cmd_vel and the odometry's twist alone, the least-squares lags are the pure
     pursuit's (0.1 s, config/robots/rpp_diffdrive.yaml) to 1e-3 s."""
