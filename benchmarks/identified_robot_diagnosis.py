@@ -10,9 +10,8 @@ widened by ``--widen`` inside the same support, weights the density ratio) of th
 risk (the sum over steps of the probability of being inside the obstacle) under
 
 * ``truth``: the true loop from the true uncertainty;
-* ``dyn``: the identified loop from the *same* draws (its actuator state is the measured
-  twist, the true actuators' output plus the disturbance: a_id = a + d), so only the
-  identified dynamics differ;
+* ``dyn``: the identified loop from the *same* draws (its actuator state the actuators' own,
+  as the true loop's), so only the identified dynamics differ;
 * ``dyn+d``: as ``dyn`` with the identified noise model's disturbance (each true draw's d
   rescaled by the ratio of the bounds), so the dynamics and the noise scale differ;
 * ``model``: the identified loop from the identified robot's own uncertainty (what its
@@ -104,13 +103,9 @@ def main() -> int:
         rng = np.random.default_rng(args.seed + 100 * i)
         e0, d, logw = widened(t_unc, args.samples, args.widen, rng)
         w = np.exp(logw)
-        e_id = e0.copy()
-        e_id[:, 3:] += d
         hit_t, off_t = rollout(truth_cfg, start, controls, L, obstacle, e0, d, step, normal, ref[:2])
-        hit_i, off_i = rollout(ident_cfg, start, controls, L, obstacle, e_id, d, step, normal, ref[:2])
-        e_id2 = e0.copy()
-        e_id2[:, 3:] += d * scale
-        hit_s, _ = rollout(ident_cfg, start, controls, L, obstacle, e_id2, d * scale, step, normal,
+        hit_i, off_i = rollout(ident_cfg, start, controls, L, obstacle, e0, d, step, normal, ref[:2])
+        hit_s, _ = rollout(ident_cfg, start, controls, L, obstacle, e0, d * scale, step, normal,
                            ref[:2])
         e1, d1, logw1 = widened(i_unc, args.samples, args.widen, rng)
         hit_m, _ = rollout(ident_cfg, start, controls, L, obstacle, e1, d1, step, normal, ref[:2])
@@ -123,10 +118,8 @@ def main() -> int:
             dj = np.zeros((1, 2))
             dj[0, j] = truth_cfg.disturbance_bounds[j]
             z = np.zeros((1, len(t_unc.std)))
-            zi = z.copy()
-            zi[:, 3:] += dj
             _, o_t = rollout(truth_cfg, start, controls, L, obstacle, z, dj, step, normal, ref[:2])
-            _, o_i = rollout(ident_cfg, start, controls, L, obstacle, zi, dj, step, normal, ref[:2])
+            _, o_i = rollout(ident_cfg, start, controls, L, obstacle, z, dj, step, normal, ref[:2])
             steady.append(f"{1e3 * o_t[0]:.1f}/{1e3 * o_i[0]:.1f}")
         print(f"| {i} | {step} | {truth:.2e} | {np.mean(w * hit_i) / truth:.2f} | "
               f"{np.mean(w * hit_s) / truth:.2f} | {np.mean(np.exp(logw1) * hit_m) / truth:.2f} | "

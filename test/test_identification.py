@@ -341,18 +341,19 @@ def test_identified_lagged_loop_predicts_lagged_runs_better_than_the_kinematic_f
     assert np.all(np.abs(tau - 0.1) < 0.03), tau
 
 
-def test_identified_lag_state_starts_with_the_spread_the_odometry_measured(lagged_runs,
-                                                                           lagged_fits):
+def test_identified_lag_state_starts_with_the_spread_the_actuators_had(lagged_runs,
+                                                                       lagged_fits):
     """The actuator state's default initial std is the spread, over the fitting runs, of the
-    measured controls minus the reference's at the first step: what the simulator drew (the
-    actuators' initial error plus the disturbance they output)."""
+    measured controls minus each run's measured disturbance minus the reference's at the
+    first step: what the simulator drew as the actuators' initial error (bag metadata), the
+    disturbance drawn apart, as the identified loop draws them."""
     path, rep = lagged_fits[True]
     cfg = load_robot(path)
     fit_bags = {(r["bag"], r["reference"]) for r in rep["runs"] if not r["held_out"]}
-    drawn_first = np.array([np.add(drawn(f)["initial_error"][3:], drawn(f)["disturbance"])
+    drawn_first = np.array([drawn(f)["initial_error"][3:]
                             for f in lagged_runs if (str(f), 0) in fit_bags])
     assert len(drawn_first) == rep["fit"]["fit_runs"]
-    assert np.allclose(cfg.initial_std[3:], drawn_first.std(axis=0), rtol=1e-6, atol=1e-9)
+    assert np.allclose(cfg.initial_std[3:], drawn_first.std(axis=0), rtol=1e-3, atol=1e-6)
     assert cfg.initial_std[:3] == CAR.initial_std
 
 

@@ -156,6 +156,17 @@ def lagged(system: TrackingSystem) -> bool:
     return system.config.error_dim > system.n
 
 
+def actuator_start(system: TrackingSystem, e0: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """A window's first error as the model's state: for a lagged loop the measured twist
+    minus the run's disturbance ``d`` (n, 2) in the actuator coordinates (the actuators'
+    own controls; the robot moves with them plus d, :class:`IdentifiedLagSystem`)."""
+    if not lagged(system):
+        return e0
+    out = np.array(e0, dtype=float, copy=True)
+    out[:, system.n:] -= d
+    return out
+
+
 def predict(system: TrackingSystem, e0: np.ndarray, u: np.ndarray,
             d: np.ndarray | None = None) -> np.ndarray:
     """Open-loop errors (h+1, n, de) from ``e0`` (n, de) under per-step reference controls
@@ -518,12 +529,13 @@ def fitted_disturbances(system: TrackingSystem, runs: Sequence[Run], length: int
     target = e[:, 1:, :3].transpose(1, 0, 2)                  # (h, n, 3)
     d = np.zeros((len(e), 2))
     for _ in range(iterations):
-        base = predict(system, e[:, 0], u, d)[1:, ..., :3]
+        base = predict(system, actuator_start(system, e[:, 0], d), u, d)[1:, ..., :3]
         sens = []
         for j in range(2):
             dj = d.copy()
             dj[:, j] += delta
-            sens.append((predict(system, e[:, 0], u, dj)[1:, ..., :3] - base) / delta)
+            sens.append((predict(system, actuator_start(system, e[:, 0], dj), u, dj)
+                         [1:, ..., :3] - base) / delta)
         S = np.stack(sens, axis=-1) / scale[:, None]             # (h, n, 3, 2)
         r = (target - base)
         r[..., 2] = wrap_angle(r[..., 2])
@@ -561,7 +573,7 @@ def residual_bound(system: TrackingSystem, runs: Sequence[Run], d: np.ndarray, l
     under its run's fitted disturbance ``d`` (n_runs, 2), over windows of ``length`` steps:
     what the noise model leaves unexplained."""
     e, u, run_of = windows(runs, length, length, with_runs=True, lag=lagged(system))
-    pred = predict(system, e[:, 0], u, d[run_of])[1:, ..., :3]
+    pred = predict(system, actuator_start(system, e[:, 0], d[run_of]), u, d[run_of])[1:, ..., :3]
     err = position_error(system, pred, e[:, 1:, :3].transpose(1, 0, 2))   # (h, n)
     q = conformal_quantile(err.T, coverage)
     return [float(v) for v in np.where(np.isfinite(q), q, err.max(axis=1))]
@@ -588,7 +600,7 @@ def start_conditioned_bound(system: TrackingSystem, runs: Sequence[Run], d: np.n
     if not met:
         keep = np.ones_like(keep)
     e, u, run_of = e[keep], u[keep], run_of[keep]
-    pred = predict(system, e[:, 0], u, d[run_of])[1:, ..., :3]
+    pred = predict(system, actuator_start(system, e[:, 0], d[run_of]), u, d[run_of])[1:, ..., :3]
     err = position_error(system, pred, e[:, 1:, :3].transpose(1, 0, 2))   # (h, n)
     counted = np.unique(run_of)
     scores = np.array([err[:, run_of == r].max(axis=1) for r in counted])  # (runs, h)

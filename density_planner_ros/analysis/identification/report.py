@@ -36,14 +36,15 @@ INPUTS = ["e_x", "e_y", "e_theta", "v_ref", "omega_ref"]
 LAG_INPUTS = ["v (odometry twist linear.x)", "omega (odometry twist angular.z)"]
 
 
-def lag_uncertainty(base: SystemConfig, runs: Sequence[recordings.Run]
+def lag_uncertainty(base: SystemConfig, runs: Sequence[recordings.Run], d: np.ndarray
                     ) -> dict[str, tuple[float, ...]]:
     """The actuator state's default initial std, its largest accepted one and its training
-    box, from the data: the spread of (v - v_ref, omega - omega_ref) the odometry measured at
-    the runs' first steps (a check starts where a recorded run would), its largest
-    three times that, the box the larger of 5 sigma of the largest and the largest
-    |e_v|, |e_w| the runs reached (a reference's step moves the state by the step)."""
-    first = np.array([r.lag_errors()[0, 3:] for r in runs])
+    box, from the data: the spread of the actuators' own (v - v_ref, omega - omega_ref) at
+    the runs' first steps, the odometry's twist minus each run's disturbance ``d`` (a check
+    starts where a recorded run would; the disturbance is drawn apart), its largest three
+    times that, the box the larger of 5 sigma of the largest and the largest |e_v|, |e_w|
+    the runs' twist reached (a reference's step moves the state by the step)."""
+    first = np.array([r.lag_errors()[0, 3:] for r in runs]) - d
     std = np.maximum(first.std(axis=0), 1e-3)
     reached = np.abs(np.concatenate([r.lag_errors()[:, 3:] for r in runs])).max(axis=0)
     top = 3 * std
@@ -61,23 +62,19 @@ class _NoAliases(yaml.SafeDumper):
         return True
 
 
-def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dict[str, Any],
-          fit_runs: Sequence[recordings.Run]) -> tuple[SystemConfig, dict[str, Any]]:
+def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dict[str, Any]
+          ) -> SystemConfig:
     """The robot being identified, named after ``out``, before its checkpoint is written
-    (its ``identified`` section without the sha256), and with an actuator lag the extra
-    state's uncertainty (:func:`lag_uncertainty`)."""
+    (its ``identified`` section without the sha256)."""
     name = re.sub(r"\W", "_", out.stem)
     name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
     section: dict[str, Any] = {"checkpoint": out.with_suffix(".pt").name, "sha256": "",
                                "hidden": settings.hidden, "layers": settings.layers,
                                "inputs": INPUTS}
-    uncertainty: dict[str, Any] = {}
     if settings.actuator_lag:
         section.update(extra_state=list(IDENTIFIED_EXTRA_STATE),
                        actuator_lag=log["actuator_lag"], inputs=INPUTS + LAG_INPUTS)
-        uncertainty = lag_uncertainty(base, fit_runs)
-    loop = replace(base, system=name, controller="identified", gains={}, identified=section)
-    return loop, uncertainty
+    return replace(base, system=name, controller="identified", gains={}, identified=section)
 
 
 def _inputs_record(section: dict[str, Any], lag: bool, commands: bool) -> dict[str, Any]:
@@ -92,7 +89,8 @@ def _inputs_record(section: dict[str, Any], lag: bool, commands: bool) -> dict[s
                             + ["pose/twist covariance"]),
         "initial_uncertainty_note": (
             "e_x, e_y, e_theta: the base robot's; e_v, e_w: the spread of the odometry's "
-            "twist minus the reference control at the fitting runs' first steps"
+            "twist minus the run's disturbance minus the reference control at the fitting "
+            "runs' first steps"
             if lag else "the base robot's")}
 
 
@@ -110,7 +108,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     t_read = time.perf_counter() - t0
     fit_runs, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
     weights, log = fitting.fit_controller(base, fit_runs, settings, progress)
-    loop, uncertainty = _loop(base, out, settings, log, fit_runs)
+    loop = _loop(base, out, settings, log)
     section = dict(loop.identified)
     identified = (IdentifiedLagSystem if settings.actuator_lag else IdentifiedSystem)(loop, weights)
     naive = TrackingSystem(load_system_config("car"))
@@ -120,6 +118,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     fit_d, held_d = (_disturbances(identified, rs, commands, window) for rs in (fit_runs, held_runs))
     d_source = ("from each run's commands and twist through the fitted lag" if commands
                 else f"fitted per run on windows of {window} steps")
+    uncertainty = lag_uncertainty(base, fit_runs, fit_d) if settings.actuator_lag else {}
     noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
     residual, margin_record = margin(identified, held_runs, held_d, settings)
     noise.update(margin_record)

@@ -531,14 +531,17 @@ class IdentifiedSystem(_Identified, TrackingSystem):
 
 class IdentifiedLagSystem(_Identified, PurePursuitSystem):
     """An identified unicycle whose actuators lag its controller's command: the error is the
-    kinematic one followed by the measured controls minus the reference's (e_v, e_w), the
-    odometry's twist minus u_ref (docs/robots.md). The robot moves with the measured
-    controls; they follow the identified command plus the constant disturbance with a
-    first-order lag per channel, ``a' = (u_c(e, u_ref) + d - a) / tau`` (the disturbance
-    enters before the lag: what the twist measures is the actuators' output). The pure
-    pursuit's plumbing (segment chaining, world-frame rollouts) carries the state; the
-    kinematic rates depend on a only, so div g = -1/tau_v - 1/tau_w exactly, the trace of
-    the learned field's Jacobian over all five coordinates."""
+    kinematic one followed by the actuators' controls minus the reference's (e_v, e_w)
+    (docs/robots.md). The actuators follow the identified command with a first-order lag
+    per channel, ``a' = (u_c(e, u_ref) - a) / tau``, and the robot moves with a + d, the
+    constant disturbance after the lag: the odometry's twist measures a + d, and a run's
+    actuator state is its twist minus its measured d. (With d before the lag and the twist
+    as the state the dynamics are the same, but a rollout's start would draw the twist
+    independently of d, which the twist is not: the start's spread of the actuators' own
+    state is what is independent of d.) The pure pursuit's plumbing (segment chaining,
+    world-frame rollouts) carries the state; the kinematic rates depend on a only, so
+    div g = -1/tau_v - 1/tau_w exactly, the trace of the learned field's Jacobian over all
+    five coordinates."""
 
     def _set_gains(self, g: Any) -> None:
         """The lags per channel (tau_v, tau_w) of the robot file's identified section."""
@@ -546,14 +549,6 @@ class IdentifiedLagSystem(_Identified, PurePursuitSystem):
 
     def command(self, e: Array, u_ref: Array) -> Array:
         return identified_command(self.weights, e, u_ref)
-
-    def moved_with(self, a: Array, d: Array) -> Array:
-        """The robot moves with the actuators' (measured) controls."""
-        return a
-
-    def lag_target(self, e: Array, u_ref: Array, d: Array) -> Array:
-        """The actuators follow the command plus the disturbance."""
-        return self.command(e, u_ref) + d
 
     def divergence(self, e: Array, d: Array, u_ref: Array) -> Array:
         """div_e g = -1/tau_v - 1/tau_w (class doc)."""
