@@ -2,7 +2,7 @@
 beside the paper car model's, against true-system Monte Carlo of the robot itself.
 
     python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 240]
-        [--duration 4] [--cases 8] [--first-case 0] [--seeds 10] [--samples 1000] [--epochs 30]
+        [--duration 4] [--initial-spread 2] [--cases 8] [--first-case 0] [--seeds 10] [--samples 1000] [--epochs 30]
         [--train-trajectories 0] [--no-actuator-lag] [--out benchmarks/results]
         [--work DIR] [--reuse]
 
@@ -10,7 +10,11 @@ beside the paper car model's, against true-system Monte Carlo of the robot itsel
    pursuit with actuator lag and truncated-Gaussian noise of
    config/robots/rpp_diffdrive.yaml), recorded as rosbag2 MCAP by ``record-runs`` (seed
    0): the identification is told nothing about its controller, its lag or its noise.
-   Many short runs rather than few long ones: each run holds one transient from an initial
+   Each run starts from a kinematic error drawn with ``--initial-spread`` (default 2) times
+   the robot's initial std (its actuator state and disturbance as the robot's own): the
+   check's rare events come from the 2-3 sigma starts, and wider starts put the fit's
+   data there (chosen on cases 10 and 11: the identified dynamics' error there went from
+   14x and 3.5x to 1.0x and 1.3x). Many short runs rather than few long ones: each run holds one transient from an initial
    error drawn from the robot's initial distribution, and the rare late collisions of a
    check come from that distribution's tail (2-3 sigma errors not yet decayed), which a
    fit learns only from transients; past them a run repeats the steady state. The
@@ -129,7 +133,7 @@ def main() -> int:
     ap.add_argument("--robot", default="rpp_diffdrive")
     ap.add_argument("--runs", type=int, default=240)
     ap.add_argument("--duration", type=float, default=4.0)
-    ap.add_argument("--initial-spread", type=float, default=1.0,
+    ap.add_argument("--initial-spread", type=float, default=2.0,
                     help="the recorded runs' kinematic start error std in the robot's own")
     ap.add_argument("--cases", type=int, default=8)
     ap.add_argument("--first-case", type=int, default=0,

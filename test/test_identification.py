@@ -422,19 +422,21 @@ def _world_xy(e: np.ndarray) -> np.ndarray:
 
 def _start_conditioned_reference(system, runs, d, length, coverage, std, sigma):
     """The start-conditioned bound by direct loops: per run, every start whose kinematic
-    error's Mahalanobis norm is >= sigma, its window predicted alone, the world distance
-    of the world positions (:func:`_world_xy`); per step the
-    ceil((n + 1) coverage)-th smallest of the runs' largest errors, or their largest."""
+    error's Mahalanobis norm is >= sigma, its window predicted alone from the actuators' own
+    state (the twist minus the run's disturbance), the world distance of the world positions
+    (:func:`_world_xy`); per step the ceil((n + 1) coverage)-th smallest of the runs'
+    largest errors, or their largest."""
     scores = []
     for r, run in enumerate(runs):
         rec = run.lag_errors()
+        start = rec - np.concatenate([np.zeros(3), d[r]])
         starts = [s for s in range(run.steps - length + 1)
                   if np.sqrt(np.sum((rec[s, :3] / np.asarray(std[:3])) ** 2)) >= sigma]
         if not starts:
             continue
         worst = np.zeros(length)
         for s in starts:
-            pred = fitting.predict(system, rec[s][None], run.u_ref[None, s:s + length],
+            pred = fitting.predict(system, start[s][None], run.u_ref[None, s:s + length],
                                    d[r][None])[1:, 0, :3]
             gap = np.hypot(*(_world_xy(pred) - _world_xy(rec[s + 1:s + length + 1])).T)
             worst = np.maximum(worst, gap)
