@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from density_planner_ros.analysis.identification import fitting, recordings, report
+from density_planner_ros.analysis.identification import disturbances, fitting, recordings, report
 from density_planner_ros.analysis.recorded_runs import RunSettings, record_runs
 from density_planner_ros.bag.reader import BagReader, export_rosbag2_dir
 from density_planner_ros.bag.writer import BagWriter
@@ -122,7 +122,7 @@ def test_equal_stamps_are_timed_by_the_speed_profile(tmp_path):
 
 def test_disturbance_fit_recovers_each_runs_drawn_disturbance(soft_runs):
     runs, _ = recordings.read_runs(soft_runs, CAR, REFERENCE)
-    d = fitting.fitted_disturbances(TrackingSystem(SOFT), runs, CAR.horizon)
+    d = disturbances.fitted_disturbances(TrackingSystem(SOFT), runs, CAR.horizon)
     per_run = [fitting.windows([r], CAR.horizon, CAR.horizon)[0].shape[0] for r in runs]
     truth = np.repeat([drawn(f)["disturbance"] for f in soft_runs], per_run, axis=0)
     assert np.max(np.abs(d - truth)) < 1e-3
@@ -461,9 +461,9 @@ def test_start_conditioned_margin_matches_a_direct_loop_and_bounds_the_robot_fil
     settings = fitting.settings_from_dict(rep["fit"]["settings"])
     runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
     _, held = fitting.split_runs(runs, settings.held_out, settings.seed)
-    d = fitting.command_disturbances(held, cfg.identified["actuator_lag"], cfg.dt)
+    d = disturbances.command_disturbances(held, cfg.identified["actuator_lag"], cfg.dt)
     L = 2 * cfg.horizon
-    bound, record = fitting.start_conditioned_bound(system, held, d, L, coverage,
+    bound, record = disturbances.start_conditioned_bound(system, held, d, L, coverage,
                                                     cfg.initial_std, sigma)
     reference, n = _start_conditioned_reference(system, held, d, L, coverage,
                                                 cfg.initial_std, sigma)
@@ -520,7 +520,7 @@ def test_disturbance_model_takes_the_shape_and_bounds_of_the_runs_disturbances(s
             d = truncnorm.rvs(-3, 3, size=(n, 2), random_state=rng) * bounds / 3
         return d + rng.normal(scale=0.002, size=(n, 2))
 
-    noise = fitting.disturbance_model(draw(1000), draw(1000), coverage=0.95)
+    noise = disturbances.disturbance_model(draw(1000), draw(1000), coverage=0.95)
     assert noise["model"] == shape
     assert np.allclose(noise["bounds"], bounds, rtol=0.1), noise["bounds"]
     assert noise["held_out_coverage"] >= 0.9
@@ -532,7 +532,7 @@ def test_command_disturbances_recover_each_lagged_runs_drawn_disturbance(lagged_
     runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)
     assert fitting.commanded(runs)
     tau = load_robot("rpp_diffdrive").gains["actuator_lag"]
-    d = fitting.command_disturbances(runs, [tau, tau], CAR.dt)
+    d = disturbances.command_disturbances(runs, [tau, tau], CAR.dt)
     truth = np.array([drawn(f)["disturbance"] for f in lagged_runs])
     assert np.max(np.abs(d - truth)) < 1e-4
 

@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
-from density_planner_ros.analysis.identification import fitting, recordings
+from density_planner_ros.analysis.identification import disturbances, fitting, recordings
 from density_planner_ros.core.model.config import (IDENTIFIED_EXTRA_STATE, SystemConfig,
                                                    load_robot, load_system_config)
 from density_planner_ros.core.model.identified import save_controller
@@ -119,7 +119,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     d_source = ("from each run's commands and twist through the fitted lag" if commands
                 else f"fitted per run on windows of {window} steps")
     uncertainty = lag_uncertainty(base, fit_runs, fit_d) if settings.actuator_lag else {}
-    noise = fitting.disturbance_model(fit_d, held_d, settings.coverage)
+    noise = disturbances.disturbance_model(fit_d, held_d, settings.coverage)
     residual, margin_record = margin(identified, held_runs, held_d, settings)
     noise.update(margin_record)
     quality = {"identified": fitting.prediction_errors(identified, held_runs, settings.horizons,
@@ -185,22 +185,22 @@ def _disturbances(system: TrackingSystem, runs: Sequence[recordings.Run], comman
     """Each run's constant disturbance: from its commands and twist through the fitted lag
     where the runs carry commands and the loop an actuator state, else fitted on its pose."""
     if commands:
-        return fitting.command_disturbances(runs, system.config.identified["actuator_lag"],
+        return disturbances.command_disturbances(runs, system.config.identified["actuator_lag"],
                                             system.config.dt)
-    return fitting.run_disturbances(system, runs, window)
+    return disturbances.run_disturbances(system, runs, window)
 
 
 def margin(identified: TrackingSystem, held_runs: Sequence[recordings.Run], held_d: np.ndarray,
            settings: fitting.FitSettings) -> tuple[list[float], dict[str, Any]]:
     """(the robot file's ``identified.residual_bound``, its record for the report): per step
     of two horizons (a plan's first segment and the one chained after it) the larger of
-    the typical windows' residual quantile (:func:`fitting.residual_bound`) and the
-    start-conditioned bound (:func:`fitting.start_conditioned_bound`): a check's upper
+    the typical windows' residual quantile (:func:`disturbances.residual_bound`) and the
+    start-conditioned bound (:func:`disturbances.start_conditioned_bound`): a check's upper
     bound inflates the obstacles by it, so it must hold where the model is least trusted,
     for the tail of the initial spread the rare events come from."""
     length = 2 * identified.config.horizon
-    typical = fitting.residual_bound(identified, held_runs, held_d, length, settings.coverage)
-    conditioned, record = fitting.start_conditioned_bound(
+    typical = disturbances.residual_bound(identified, held_runs, held_d, length, settings.coverage)
+    conditioned, record = disturbances.start_conditioned_bound(
         identified, held_runs, held_d, length, settings.coverage,
         identified.config.initial_std, settings.margin_start_sigma)
     bound = [max(a, b) for a, b in zip(typical, conditioned)]
