@@ -37,12 +37,11 @@ setup: $(VENV)/.deps-stamp $(VENV)/.msgs-stamp $(VENV)/.pkg-stamp
 demo: setup
 	$(VENV)/bin/density-planner demo
 
-# Three worker processes (pytest-xdist) on two cores: the closed-loop files, one after
-# another on one worker, mostly wait on simulated time, and a third worker fills that time
-# (idle: 503 s against 536 s with two); each test file on one worker (a file's
-# module-scoped node processes start once), the longest files first (test/conftest.py:
-# FileGroupScheduling); every ROS domain comes from the run's pool (test/ros_domains.py).
-TEST_WORKERS ?= 3
+# Two worker processes (pytest-xdist), each test file on one of them (a file's module-scoped
+# node processes start once), the closed-loop files one after another on one worker, the
+# longest files first (test/conftest.py: FileGroupScheduling); every ROS domain comes from
+# the run's pool (test/ros_domains.py).
+TEST_WORKERS ?= 2
 test: setup
 	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup test
 
