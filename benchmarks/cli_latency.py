@@ -52,7 +52,7 @@ OFFLINE = (
                                        "config/scenarios/car_rare.yaml"]),
 )
 #: ... and those that talk to the running node: served by the graph daemon (started by the
-#: warm-up round), the first call that starts it, and two in a process of their own
+#: warm-up pass), the first call that starts it, and two in a process of their own
 STOP_DAEMON = [CLI, "daemon", "stop"]
 ONLINE = (
     ("python -c 'import rclpy'", [sys.executable, "-c", "import rclpy"]),
@@ -92,7 +92,7 @@ def timed(cmd: list[str], env: dict[str, str]) -> tuple[int, float, float]:
 
 
 def measure(commands, runs: int, env: dict[str, str]) -> dict[str, list[tuple]]:
-    """Every command ``runs`` times, round-robin (one warm-up round first, not kept); a
+    """Every command ``runs`` times, round-robin (one warm-up pass first, not kept); a
     command's third element, if any, runs untimed before each of its runs."""
     out: dict[str, list[tuple]] = {c[0]: [] for c in commands}
     for k in range(runs + 1):

@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    if daemon.use_daemon(args) and graph_daemon.shared_context() is None:
+    if daemon.use_daemon(args):
         code = graph_daemon.forward(argv)
         if code is not None:
             return code

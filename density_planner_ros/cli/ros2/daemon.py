@@ -16,9 +16,9 @@ STANDINS = ("topic", "node", "service", "lifecycle", "param")
 
 
 def use_daemon(args: argparse.Namespace) -> bool:
-    """Whether this parsed command goes through the graph daemon."""
+    """Whether this parsed command goes through the graph daemon (never inside one)."""
     return (args.command in STANDINS and not getattr(args, "no_daemon", False)
-            and not graph_daemon.disabled())
+            and not graph_daemon.disabled() and graph_daemon.shared_context() is None)
 
 
 def add_no_daemon(parser: argparse.ArgumentParser) -> None:

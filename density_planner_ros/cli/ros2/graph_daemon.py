@@ -136,8 +136,7 @@ def _start(path: Path, wait: bool) -> socket.socket | None:
             subprocess.Popen(
                 [sys.executable, "-m", "density_planner_ros.cli", "daemon", "serve",
                  "--socket", str(path)],
-                stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True,
-                env={**os.environ, "DENSITY_PLANNER_NO_DAEMON": "1"})
+                stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True)
     deadline = time.monotonic() + START_TIMEOUT
     while wait and time.monotonic() < deadline:
         sock = _connect(path)
@@ -147,10 +146,22 @@ def _start(path: Path, wait: bool) -> socket.socket | None:
     return None
 
 
+def _line(frame: dict[str, Any]) -> bytes:
+    """One frame of the protocol (module doc): a JSON object on a line of its own."""
+    return (json.dumps(frame) + "\n").encode()
+
+
 def _frames(sock: socket.socket) -> Iterator[dict[str, Any]]:
     with sock.makefile("r", encoding="utf-8") as reader:
         for line in reader:
             yield json.loads(line)
+
+
+def _ask(sock: socket.socket, op: str) -> dict[str, Any] | None:
+    """A daemon's answer to ``stop`` or ``status`` (None if it closed without one)."""
+    with sock:
+        sock.sendall(_line({"op": op}))
+        return next(_frames(sock), None)
 
 
 def forward(argv: list[str]) -> int | None:
@@ -167,7 +178,7 @@ def forward(argv: list[str]) -> int | None:
     with sock:
         taken = False
         try:
-            sock.sendall((json.dumps({"argv": argv}) + "\n").encode())
+            sock.sendall(_line({"argv": argv}))
             for frame in _frames(sock):
                 if "ack" in frame:
                     taken = True
@@ -195,13 +206,7 @@ def control(op: str, start: bool = False) -> dict[str, Any] | None:
     (``start``: start one first if none runs; None if it does not come up)."""
     path = socket_path()
     sock = _connect(path) or (_start(path, wait=True) if start else None)
-    if sock is None:
-        return None
-    with sock:
-        sock.sendall((json.dumps({"op": op}) + "\n").encode())
-        for frame in _frames(sock):
-            return frame
-    return None
+    return None if sock is None else _ask(sock, op)
 
 
 def stop_all() -> int:
@@ -209,11 +214,7 @@ def stop_all() -> int:
     stopped = 0
     for path in runtime_dir().glob("graph-*.sock"):
         sock = _connect(path)
-        if sock is None:
-            continue
-        with sock:
-            sock.sendall((json.dumps({"op": "stop"}) + "\n").encode())
-            stopped += any(True for _ in _frames(sock))
+        stopped += sock is not None and _ask(sock, "stop") is not None
     return stopped
 
 
@@ -279,7 +280,7 @@ def _serve_one(conn: socket.socket, run: Callable[[list[str]], int],
 
     def send(frame: dict[str, Any]) -> None:
         with lock:
-            conn.sendall((json.dumps(frame) + "\n").encode())
+            conn.sendall(_line(frame))
 
     with conn, conn.makefile("r", encoding="utf-8") as reader:
         try:
@@ -308,13 +309,11 @@ def _serve_one(conn: socket.socket, run: Callable[[list[str]], int],
         except BaseException as exc:      # never the daemon's end: one line for the caller
             print(f"density-planner: error: {type(exc).__name__}: {exc}", file=sys.stderr)
             code = 1
+        _REQUEST.sink, _REQUEST.gone = None, None
         try:
-            _REQUEST.sink = None
             send({"x": int(code or 0)})
-        except OSError:
+        except OSError:                   # the caller is gone
             pass
-        finally:
-            _REQUEST.sink, _REQUEST.gone = None, None
 
 
 def serve(path: Path, run: Callable[[list[str]], int], idle: float) -> int:
