@@ -37,23 +37,39 @@ def timed(file: Path, robot, flow, repeat: int) -> tuple[float, float]:
             statistics.median(r.total_risk for r in runs))
 
 
+def check_times(robot: str, flow_kind: str, repeat: int) -> list[dict]:
+    """Per default-spread car scenario: the median check time and risk of the paper car (its
+    all-steps network) and of ``robot`` through ``flow_kind``."""
+    car, other = load_robot("car"), load_robot(robot)
+    car_flow, other_flow = make_flow("network", car), make_flow(flow_kind, other)
+    rows = []
+    for file in sorted(share_path("config", "scenarios").glob("car_*.yaml")):
+        if load_scenario(file).uncertainty.std != car.initial_std:
+            continue                                  # the default spread only
+        t_car, r_car = timed(file, car, car_flow, repeat)
+        t_other, r_other = timed(file, other, other_flow, repeat)
+        rows.append({"scenario": file.stem, "car_s": t_car, "robot_s": t_other,
+                     "ratio": t_other / t_car, "car_risk": r_car, "robot_risk": r_other})
+    return rows
+
+
+def table(rows: list[dict], system: str, flow_kind: str) -> str:
+    """The rows of :func:`check_times` as a markdown table."""
+    lines = [f"| scenario | car (network) | {system} ({flow_kind}) | ratio | car risk | "
+             f"{system} risk |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['scenario']} | {1e3 * r['car_s']:.1f} ms | {1e3 * r['robot_s']:.1f} ms | "
+              f"{r['ratio']:.2f} | {r['car_risk']:.2e} | {r['robot_risk']:.2e} |" for r in rows]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="rpp_diffdrive", help="robot name or file")
     ap.add_argument("--flow", default="exact", help="the robot's flow model")
     ap.add_argument("--repeat", type=int, default=10)
     args = ap.parse_args(argv)
-    car, other = load_robot("car"), load_robot(args.robot)
-    car_flow, other_flow = make_flow("network", car), make_flow(args.flow, other)
-    print(f"| scenario | car (network) | {other.system} ({args.flow}) | ratio | car risk | "
-          f"{other.system} risk |\n|---|---|---|---|---|---|")
-    for file in sorted(share_path("config", "scenarios").glob("car_*.yaml")):
-        if load_scenario(file).uncertainty.std != car.initial_std:
-            continue                                  # the default spread only
-        t_car, r_car = timed(file, car, car_flow, args.repeat)
-        t_other, r_other = timed(file, other, other_flow, args.repeat)
-        print(f"| {file.stem} | {1e3 * t_car:.1f} ms | {1e3 * t_other:.1f} ms | "
-              f"{t_other / t_car:.2f} | {r_car:.2e} | {r_other:.2e} |")
+    rows = check_times(args.robot, args.flow, args.repeat)
+    print(table(rows, load_robot(args.robot).system, args.flow))
     return 0
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +85,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from density_planner_ros.core.density import network, training
     from density_planner_ros.core.density.calibration import calibrate
     from density_planner_ros.core.density.flow import NetworkFlow
+    t0 = time.perf_counter()
     data = _load_or_generate(cfg, args.data, args.data_seed, args.quiet)
+    timing = {"data_s": time.perf_counter() - t0}
     n_val = cfg.training.validation if len(data) == cfg.training.trajectories else max(1, len(data) // 5)
     train_data, val_data = data.subset(slice(0, len(data) - n_val)), data.subset(slice(len(data) - n_val, None))
     settings = training.TrainSettings(epochs=args.epochs, seed=args.seed, threads=args.threads,
@@ -96,8 +99,11 @@ def cmd_train(args: argparse.Namespace) -> int:
             "batch_size": settings.batch_size, "max_lr": settings.max_lr,
             "architecture": _architecture_text(settings, args.arch, cfg.horizon, args.skip),
             "torch": str(torch.__version__), "validation": metrics}
+    timing["train_s"] = metrics["train_time_s"]
     model = network.LoadedModel(net, cfg.system, cfg.to_dict(), meta, None, "")
+    t0 = time.perf_counter()
     meta["calibration"] = calibrate(NetworkFlow(model, cfg), cfg, seed=args.data_seed)
+    timing["calibrate_s"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     network.save_checkpoint(out, net, cfg, meta)
     _update_manifest(out)
@@ -105,7 +111,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.robot and cfg.base_dir is not None and out.resolve().parent == Path(cfg.base_dir):
         _name_network(Path(args.robot), args.arch, out.name, settings)
     print(json.dumps({"checkpoint": str(out), **metrics,
-                      "calibration_max_bound_m": meta["calibration"]["max_bound"]}, indent=2))
+                      "calibration_max_bound_m": meta["calibration"]["max_bound"],
+                      "timing": timing}, indent=2))
     return 0
 
 

@@ -20,7 +20,9 @@ uint8 event
 uint64 plan_id
 # At a hold: its hold_id (SimEvent.hold_id); 0 on the move.
 uint32 hold_id
-# At a hold: 1, 2, ... (each attempt plans one segment more); 0 on the move.
+# At a hold: 1, 2, ... (the first max_attempts plan one segment more each; later
+# retries, the escalation stages, go on counting and name their stage in reason);
+# 0 on the move.
 uint32 attempt
 # On the move: the plan whose segment is continued; 0 at a hold.
 uint64 continues

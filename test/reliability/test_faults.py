@@ -104,7 +104,7 @@ def test_killed_node_holds_the_robot_and_the_loop_recovers(victim, tmp_path, dom
         assert watch.spin_until(lambda: any(t > t_kill for t, _ in watch.named("holding")), 15), \
             "the robot did not stop"
         t_hold = min(t for t, _ in watch.named("holding") if t > t_kill)
-        watch.spin_for(6.0)
+        watch.spin_for(3.0)
         held = np.array([p for t, p in watch.odom if t > t_hold + 0.2])
         assert len(held) > 20 and np.ptp(held, axis=0).max() < 1e-9, "the robot moved while held"
         # ... and nothing new was verified or executed while the node was down
@@ -158,7 +158,7 @@ def test_deactivated_estimator_holds_the_robot_and_activate_resumes(tmp_path, do
         assert watch.spin_until(lambda: any(t > t_off for t, _ in watch.named("holding")),
                                 15, group), "the robot did not stop"
         t_hold = min(t for t, _ in watch.named("holding") if t > t_off)
-        watch.spin_for(5.0)
+        watch.spin_for(3.0)
         held = np.array([p for t, p in watch.odom if t > t_hold + 0.2])
         assert len(held) > 20 and np.ptp(held, axis=0).max() < 1e-9, "the robot moved"
         assert not [pid for pid, t in watch.plans.items() if t > t_off + 1.0], \

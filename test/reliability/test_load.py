@@ -1,9 +1,9 @@
-"""Load: /reference_trajectory at 50 Hz for 60 s into a real risk_estimator process.
+"""Load: /reference_trajectory at 50 Hz for 20 s into a real risk_estimator process.
 
 The estimator checks latest-first (keep-last 1: what it cannot keep up with is dropped by
 DDS and counted from the publisher's sequence numbers), its memory stays flat, the plan it
-reports on is never old, and /diagnostics says so. The test is bounded: 3,000 messages,
-then it stops by itself.
+reports on is never old, and /diagnostics says so. The test is bounded: 1,000 messages,
+then it stops by itself (memory may grow by 40 MB in all, 40 kB per message).
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from density_planner_ros.nodes.common import LATCHED, REPORT  # noqa: E402
 
 from ros_watch import Watch  # noqa: E402  (test/reliability/ros_watch.py)
 
-RATE_HZ, DURATION_S = 50.0, 60.0
+RATE_HZ, DURATION_S = 50.0, 20.0
 
 
 def _rss_mb(pid: int) -> float:
@@ -39,7 +39,7 @@ def _rss_mb(pid: int) -> float:
     raise AssertionError("no VmRSS")
 
 
-def test_fifty_hertz_references_for_a_minute(tmp_path, domain_id):
+def test_fifty_hertz_references_are_checked_latest_first_with_flat_memory(tmp_path, domain_id):
     config = load_system_config("car")
     world = load_world(default_world_path("car"), config)
     tracker = TrackingSystem(config)

@@ -8,22 +8,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-import torch
 
 from density_planner_ros.core.model import names
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
-from density_planner_ros.core.density.network import (
-    LoadedModel,
-    load_checkpoint,
-    predict_errors_at,
-    predict_trajectories,
-    stored_margin,
-)
 from density_planner_ros.core.model.identified import identification_margin
 from density_planner_ros.core.model.systems import TrackingSystem
+
+if TYPE_CHECKING:
+    from density_planner_ros.core.density.network import LoadedModel
 
 
 @dataclass(frozen=True)
@@ -100,12 +95,25 @@ class ExactFlow:
         return es[at]
 
 
+def _network():
+    """:mod:`density_planner_ros.core.density.network`, imported on first use (see
+    :class:`NetworkFlow`)."""
+    from density_planner_ros.core.density import network  # torch: NetworkFlow's doc
+    return network
+
+
 class NetworkFlow:
-    """The trained network: one batched forward pass over all steps of a segment."""
+    """The trained network: one batched forward pass over all steps of a segment.
+
+    The network module (and torch, about 2.5 s of CPU to import) is loaded when a network
+    flow is first made, not with this module: the exact flow, the results and the
+    estimators' interfaces serve processes that never load a network (the replanner, the
+    simulator) without it."""
 
     name = "network"
 
     def __init__(self, model: LoadedModel, config: SystemConfig):
+        import torch  # the class doc: torch only once a network flow exists
         self.model = model
         self.config = config
         self._fingerprint: str | None = None
@@ -118,13 +126,13 @@ class NetworkFlow:
         """The given checkpoint, or the robot's own of architecture ``arch`` (its robot
         file's ``network``; a checkpoint of another shape is refused)."""
         if path is not None:
-            return cls(load_checkpoint(Path(path), config), config)
+            return cls(_network().load_checkpoint(Path(path), config), config)
         file = config.checkpoint_path(arch)
         if file is None:
             raise ConfigError(f"the {config.system} robot file names no {arch} network "
                               f"(network.{arch}): use the exact flow, or train one and name "
                               f"its checkpoint there")
-        model = load_checkpoint(file, config)
+        model = _network().load_checkpoint(file, config)
         shape = config.network.get(arch)
         if shape is not None:
             net = model.net
@@ -172,7 +180,7 @@ class NetworkFlow:
         an identified robot's identification margin (:func:`identification_margin`)."""
         if self._fingerprint is None:
             self._fingerprint = self.model.fingerprint
-        cal = stored_margin(self.model.metadata, steps, self._fingerprint)
+        cal = _network().stored_margin(self.model.metadata, steps, self._fingerprint)
         ident = identification_margin(self.config, steps)
         # the network's error to the model plus the model's error to the robot: the
         # triangle inequality, so the sum bounds the network's error to the robot
@@ -181,7 +189,8 @@ class NetworkFlow:
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         if steps > self.horizon:
             raise ConfigError(f"{steps} steps exceed the network horizon of {self.horizon}")
-        e, r = predict_trajectories(self.model.net, e0, d, u_ref, steps, self.config.dt)
+        e, r = _network().predict_trajectories(self.model.net, e0, d, u_ref, steps,
+                                                  self.config.dt)
         n, de = e0.shape
         es = np.empty((steps + 1, n, de), dtype=np.float32)  # float32: what the net computes
         es[0] = e0
@@ -194,7 +203,8 @@ class NetworkFlow:
                 ) -> np.ndarray:
         if at.max() > self.horizon:
             raise ConfigError(f"{at.max()} steps exceed the network horizon of {self.horizon}")
-        return predict_errors_at(self.model.net, e0, d, u_ref, at, self.config.dt).transpose(1, 0, 2)
+        return _network().predict_errors_at(self.model.net, e0, d, u_ref, at,
+                                               self.config.dt).transpose(1, 0, 2)
 
 
 class ClosedLoopBeyond:

@@ -1,0 +1,155 @@
+"""From a robot's recorded runs to its default check: how long each step takes, and how the
+identified robot's check compares with the paper car's.
+
+    python benchmarks/identified_pipeline.py [--robot rpp_diffdrive] [--runs 240]
+        [--duration 4] [--epochs 300] [--hidden 256] [--repeat 10]
+        [--work data/identified_pipeline] [--out benchmarks/results]
+
+The commands a user runs (docs/robots.md, "A robot from its recorded runs"), each as its
+own process on one torch thread, timed end to end:
+
+1. ``record-runs``: ``--runs`` runs of ``--duration`` s of the foreign robot (default
+   config/robots/rpp_diffdrive.yaml: a pure pursuit with actuator lag and non-uniform noise
+   the identification is not told about), started at twice its initial spread. The
+   default 240 x 4 s is the same 16 minutes of 50 Hz driving as 40 runs of 20 s, with six
+   times the transients a fit learns from (docs/robots.md says why). Not part of the
+   robot's cost: a real robot's bags are recorded anyway.
+2. ``identify`` on ``/odom``, the stamped ``/plan`` and ``/cmd_vel``, a sixth held out.
+3. ``train --robot FILE --arch trajectory``: data generation on the identified closed
+   loop, the all-steps network (``--hidden`` x 3, bilinear skip, ``--epochs``) and its
+   calibration against the identified model (the split comes from train's own JSON).
+
+Then the default check (importance, 1,000 samples) on the car's default-spread scenarios,
+median of ``--repeat`` seeds: the identified robot on its trained network, on its exact
+closed loop, and the paper car on its shipped network, side by side in one process
+(benchmarks/robot_check_time.py). Writes identified_pipeline.json / .md / .png to ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
+import robot_check_time  # noqa: E402
+
+BUDGET_S = 45 * 60   # identify + train + calibrate, the figure this benchmark checks
+
+
+def run(args: list[str]) -> tuple[float, str]:
+    """(wall time [s], stdout) of one ``density-planner`` command; its failure stops the run."""
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "density_planner_ros.cli", *args],
+                         capture_output=True, text=True, env={**os.environ,
+                                                              "OMP_NUM_THREADS": "1"})
+    if out.returncode != 0:
+        raise SystemExit(f"density-planner {' '.join(args[:1])} failed:\n{out.stderr[-2000:]}")
+    return time.perf_counter() - t0, out.stdout
+
+
+def last_json(text: str) -> dict:
+    """The JSON object a command printed last (train prints one after its progress)."""
+    return json.loads(text[text.rindex("\n{") + 1 if "\n{" in text else text.index("{"):])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="rpp_diffdrive", help="the foreign robot to record")
+    ap.add_argument("--runs", type=int, default=240)
+    ap.add_argument("--duration", type=float, default=4.0)
+    ap.add_argument("--epochs", type=int, default=300)
+    ap.add_argument("--hidden", type=int, default=256)
+    ap.add_argument("--repeat", type=int, default=10)
+    ap.add_argument("--work", default="data/identified_pipeline")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    args = ap.parse_args(argv)
+    work, out = Path(args.work), Path(args.out)
+    runs, robot = work / "runs", work / "identified.yaml"
+    work.mkdir(parents=True, exist_ok=True)
+    for old in [*runs.glob("*.mcap"), *work.glob("identified*")]:
+        old.unlink()
+
+    timing: dict[str, float] = {}
+    print(f"record-runs: {args.runs} runs of {args.duration:g} s", flush=True)
+    timing["record_s"], _ = run(["record-runs", "--robot", args.robot, "--runs",
+                                 str(args.runs), "--duration", str(args.duration),
+                                 "--initial-spread", "2", "--out", str(runs), "--quiet"])
+    print("identify", flush=True)
+    timing["identify_s"], text = run(["identify", *map(str, sorted(runs.glob("*.mcap"))),
+                                      "--out", str(robot), "--held-out", str(1 / 6),
+                                      "--json", "--quiet"])
+    fit = json.loads(text)
+    print(f"train: {args.hidden} x 3 bilinear, {args.epochs} epochs", flush=True)
+    timing["train_command_s"], text = run(["train", "--robot", str(robot), "--arch",
+                                           "trajectory", "--epochs", str(args.epochs),
+                                           "--hidden", str(args.hidden), "--skip", "bilinear",
+                                           "--quiet"])
+    trained = last_json(text)
+    timing.update({f"train_{k}": v for k, v in trained["timing"].items()})
+    total = timing["identify_s"] + timing["train_command_s"]
+
+    print("check times", flush=True)
+    network_rows = robot_check_time.check_times(str(robot), "network", args.repeat)
+    exact_rows = robot_check_time.check_times(str(robot), "exact", args.repeat)
+    system = fit.get("system", robot.stem)
+    lines = [
+        f"{args.runs} recorded runs of {args.duration:g} s of {args.robot}; identify + train "
+        f"+ calibrate {total / 60:.1f} min (budget {BUDGET_S / 60:.0f} min): identify "
+        f"{timing['identify_s']:.0f} s, data {timing['train_data_s']:.0f} s, train "
+        f"{timing['train_train_s']:.0f} s, calibrate {timing['train_calibrate_s']:.0f} s "
+        f"(recording {timing['record_s']:.0f} s, not counted); network validation state "
+        f"RMSE {trained['state_rmse_percent_of_range']} % of range, calibrated bound "
+        f"{1e3 * trained['calibration_max_bound_m']:.2f} mm",
+        "", robot_check_time.table(network_rows, system, "network"),
+        "", robot_check_time.table(exact_rows, system, "exact")]
+    print("\n".join(lines))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "identified_pipeline.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    (out / "identified_pipeline.json").write_text(json.dumps(
+        {"args": vars(args), "timing": timing, "total_s": total, "budget_s": BUDGET_S,
+         "network": {k: trained[k] for k in ("state_rmse_percent_of_range",
+                                              "calibration_max_bound_m")},
+         "check_network": network_rows, "check_exact": exact_rows}, indent=1),
+        encoding="utf-8")
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    parts = [("identify", timing["identify_s"]), ("data", timing["train_data_s"]),
+             ("train", timing["train_train_s"]), ("calibrate", timing["train_calibrate_s"])]
+    left = 0.0
+    for k, (name, secs) in enumerate(parts):
+        a.barh([0], [secs / 60], left=left, color=f"C{k}", label=f"{name} {secs / 60:.1f} min")
+        left += secs / 60
+    a.axvline(BUDGET_S / 60, color="k", ls="--", label="45 min budget")
+    a.set_yticks([])
+    a.set_xlabel("minutes on one core")
+    a.set_title("identify + train + calibrate")
+    a.legend(fontsize=8, loc="upper right")
+    names = [r["scenario"].removeprefix("car_") for r in network_rows]
+    x = range(len(names))
+    for k, (label, key, rows) in enumerate((("paper car, network", "car_s", network_rows),
+                                            ("identified, network", "robot_s", network_rows),
+                                            ("identified, exact loop", "robot_s", exact_rows))):
+        b.bar([i + (k - 1) * 0.27 for i in x], [1e3 * r[key] for r in rows], width=0.27,
+              label=label, color=f"C{k}")
+    b.set_xticks(list(x), names, rotation=30, fontsize=8)
+    b.set_yscale("log")
+    b.set_ylabel("median default check [ms]")
+    b.set_title("check time, car scenarios")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "identified_pipeline.png", dpi=100)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
