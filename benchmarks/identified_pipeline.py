@@ -14,7 +14,8 @@ own process on one torch thread, timed end to end:
    default 240 x 4 s is the same 16 minutes of 50 Hz driving as 40 runs of 20 s, with six
    times the transients a fit learns from (docs/robots.md says why). Not part of the
    robot's cost: a real robot's bags are recorded anyway.
-2. ``identify`` on ``/odom``, the stamped ``/plan`` and ``/cmd_vel``, a sixth held out.
+2. ``identify`` on ``/odom``, the runs' ReferenceTrajectory (as benchmarks/identified_robot.py,
+   whose accuracy table this robot's network then serves) and ``/cmd_vel``, a sixth held out.
 3. ``train --robot FILE --arch trajectory``: data generation on the identified closed
    loop, the all-steps network (``--hidden`` x 3, bilinear skip, ``--epochs``) and its
    calibration against the identified model (the split comes from train's own JSON).
@@ -87,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     print("identify", flush=True)
     timing["identify_s"], text = run(["identify", *map(str, sorted(runs.glob("*.mcap"))),
                                       "--out", str(robot), "--held-out", str(1 / 6),
+                                      "--plan-topic", "/reference_trajectory",
                                       "--json", "--quiet"])
     fit = json.loads(text)
     print(f"train: {args.hidden} x 3 bilinear, {args.epochs} epochs", flush=True)

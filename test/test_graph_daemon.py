@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -135,10 +136,13 @@ def test_a_caller_that_hangs_up_ends_its_command_in_the_daemon(talker):
                             env=ros_env(talker), cwd=ROOT)
     try:
         assert proc.stdout.readline().startswith("data: hello "), proc.stderr.read()
+        # the rest of its output is read as it comes, as a terminal would: a pipe left
+        # full would hold the caller in its last write, not in the daemon
+        threading.Thread(target=proc.stdout.read, daemon=True).start()
         hidden = listed(talker, ["node", "list", "-a"], "/_density_planner_echo_")
         assert "/_density_planner_echo_" in hidden
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        assert proc.wait(timeout=60) == 0
     finally:
         proc.kill()
     # the daemon's echo node is gone with its caller

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +22,7 @@ from density_planner_ros.core.density.calibration import position_error
 from density_planner_ros.core.model.config import load_robot, load_system_config
 from density_planner_ros.core.model.identified import ControllerWeights
 from density_planner_ros.core.model.systems import (IdentifiedLagSystem, IdentifiedSystem,
-                                                    TrackingSystem)
+                                                    TrackingSystem, identified_command)
 
 CAR = load_system_config("car")
 #: The "unknown" loop: Kanayama with gains other than the paper car's 2/4/4.
@@ -140,6 +141,61 @@ def test_identified_divergence_is_the_exact_divergence_of_its_vector_field():
     assert np.allclose(system.divergence(e, d, u), fd_divergence(system, e, d, u), atol=1e-7)
 
 
+def test_a_saturated_identified_command_keeps_the_divergence_exact():
+    """Where the identified command saturates at its range it no longer varies with e: the
+    divergence drops those derivatives, and central differences away from the clip's kink
+    agree."""
+    rng = np.random.default_rng(1)
+    w = ControllerWeights((rng.normal(size=(8, 5)), rng.normal(size=(2, 8))),
+                          (rng.normal(size=8), rng.normal(size=2)), np.zeros(5),
+                          np.full(5, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 9)))
+    system = IdentifiedSystem(CAR, w)
+    e = rng.normal(size=(40, 3)) * 0.3
+    u = np.column_stack([rng.uniform(0.2, 1.8, 40), rng.uniform(-0.8, 0.8, 40)])
+    d = np.zeros((40, 2))
+    free = identified_command(w, e, u)
+    # saturate about a third of each channel's commands
+    system.command_bounds = np.quantile(free, [1 / 6, 5 / 6], axis=0)
+    clipped = identified_command(w, e, u, system.command_bounds)
+    assert np.all(clipped >= system.command_bounds[0]) and np.all(
+        clipped <= system.command_bounds[1])
+    inside = np.all((free > system.command_bounds[0]) & (free < system.command_bounds[1]), -1)
+    assert np.array_equal(clipped[inside], free[inside])       # bitwise inside the range
+    far = np.min(np.abs(free[:, None, :] - system.command_bounds[None]), axis=(1, 2)) > 1e-3
+    assert far.sum() > 20 and (~inside[far]).sum() > 5
+    assert np.allclose(system.divergence(e[far], d[far], u[far]),
+                       fd_divergence(system, e[far], d[far], u[far]), atol=1e-6)
+    unsaturated = IdentifiedSystem(CAR, w)
+    assert not np.allclose(system.divergence(e[far & ~inside], d[far & ~inside], u[far & ~inside]),
+                           unsaturated.divergence(e[far & ~inside], d[far & ~inside],
+                                                  u[far & ~inside]))
+
+
+def test_an_identified_robots_training_data_stays_bounded_from_its_box_corners(lagged_fits):
+    """The identified commands saturate at the range of the fitting runs' own commands (a
+    quarter of their span past it): from the training box's corners, where the MLP
+    extrapolates, the identified closed loop stays within what a unicycle with those
+    commands can reach in a horizon, so a network can be trained on it."""
+    from density_planner_ros.core.density import dataset
+    path, rep = lagged_fits[True]
+    cfg = load_robot(path)
+    low, high = np.asarray(cfg.identified["command_range"])
+    assert np.all(low < high)
+    data = dataset.generate(cfg, 2000, 0, progress=False)
+    assert np.isfinite(data.e).all() and np.isfinite(data.logr).all()
+    box, dbox = np.asarray(cfg.training.error_box), np.asarray(cfg.training.disturbance_box)
+    u_top = np.maximum(np.abs(cfg.control_low), np.abs(cfg.control_high))
+    # the actuators move between their start (u_ref + e0) and the clipped command, so their
+    # error to u_ref stays within the start's box or the range's distance from u_ref
+    act = np.maximum(box[3:], np.maximum(np.abs(low), np.abs(high)) + u_top)
+    assert np.all(np.abs(data.e[..., 3:]) <= act + 1e-5)
+    # the robot's speed is its actuator's plus d, the reference's at most u_top: the
+    # position error grows by at most their sum over the horizon
+    v_robot = np.maximum(u_top[0] + box[3], np.abs([low[0], high[0]]).max()) + dbox[0]
+    reach = np.hypot(box[0], box[1]) + (v_robot + u_top[0]) * cfg.horizon * cfg.dt
+    assert np.hypot(data.e[..., 0], data.e[..., 1]).max() <= reach + 1e-5
+
+
 def test_identified_divergence_with_lookahead_features_is_exact():
     """With the look-ahead features (curvatures to reference points ahead, in the MLP's
     inputs and the linear part) the divergence is still the exact trace of the field's
@@ -225,6 +281,26 @@ def test_a_changed_controller_checkpoint_is_refused(identified, tmp_path):
     ckpt.write_bytes(out.with_suffix(".pt").read_bytes() + b"\0")
     with pytest.raises(ValueError, match="sha256 differs"):
         TrackingSystem(load_robot(robot))
+
+
+@pytest.mark.parametrize("commands,keyword", [
+    ([[0.0, -1.0]], "must be [[v, omega] low"),
+    ([[0.0, "fast"], [2.0, 1.0]], "command_range[0] entries must be numbers"),
+    ([[0.0, 1.0], [2.0, -1.0]], "low row must be below the high row"),
+])
+def test_a_robot_file_with_a_bad_command_range_is_refused_naming_it(identified, tmp_path,
+                                                                    commands, keyword):
+    import shutil
+    out, _ = identified
+    robot = tmp_path / out.name
+    shutil.copy(out.with_suffix(".pt"), tmp_path / out.with_suffix(".pt").name)
+    data = yaml.safe_load(out.read_text())
+    assert len(data["identified"]["command_range"]) == 2     # identify wrote one
+    data["identified"]["command_range"] = commands
+    robot.write_text(yaml.safe_dump(data))
+    with pytest.raises(ValueError, match=re.escape(f"identified.{keyword}")
+                       if keyword.startswith("command_range") else re.escape(keyword)):
+        load_robot(robot)
 
 
 # ------------------------------------------------------------------------ refusals
@@ -563,7 +639,6 @@ def test_command_regression_predicts_held_out_commands(lagged_runs, lagged_fits)
     """The lagged fit is the regression of the recorded commands: on the held-out runs its
     command is within a tenth of the commands' spread (RMSE per channel), where the
     feedforward alone (v_ref cos e_theta, omega_ref) is not."""
-    from density_planner_ros.core.model.systems import identified_command
     path, rep = lagged_fits[True]
     assert rep["fit"]["method"].startswith("command regression")
     runs, _ = recordings.read_runs(lagged_runs, CAR, REFERENCE)

@@ -25,15 +25,18 @@ import yaml
 from density_planner_ros.analysis.identification import disturbances, fitting, recordings
 from density_planner_ros.core.model.config import (IDENTIFIED_EXTRA_STATE, SystemConfig,
                                                    load_robot, load_system_config)
-from density_planner_ros.core.model.identified import save_controller
+from density_planner_ros.core.model.identified import ControllerWeights, save_controller
 from density_planner_ros.core.model.systems import (IdentifiedLagSystem, IdentifiedSystem,
-                                                    TrackingSystem)
+                                                    TrackingSystem, identified_command)
 from density_planner_ros.core.world.path_reference import SpeedProfile
 
 #: What the identified controller reads: the fit's inputs, stated in the robot file.
 INPUTS = ["e_x", "e_y", "e_theta", "v_ref", "omega_ref"]
 #: What an identified actuator lag adds: its state, the measured controls (odometry twist).
 LAG_INPUTS = ["v (odometry twist linear.x)", "omega (odometry twist angular.z)"]
+#: How far past the commands the fitted controller gives on its fitting runs it may command,
+#: as a fraction of their span on each side (:func:`command_range`).
+COMMAND_MARGIN = 0.25
 
 
 def lag_uncertainty(base: SystemConfig, runs: Sequence[recordings.Run], d: np.ndarray
@@ -62,15 +65,29 @@ class _NoAliases(yaml.SafeDumper):
         return True
 
 
-def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dict[str, Any]
-          ) -> SystemConfig:
+def command_range(weights: ControllerWeights, runs: Sequence[recordings.Run]
+                  ) -> list[list[float]]:
+    """``identified.command_range``: [[v, omega] low, [v, omega] high], the commands the
+    fitted controller gives on its fitting runs' errors and references, widened by
+    :data:`COMMAND_MARGIN` of their span on each side: where its commands saturate
+    (:class:`~density_planner_ros.core.model.systems.IdentifiedSystem` says why)."""
+    e = np.concatenate([r.errors[:-1] for r in runs])
+    u_ref = np.concatenate([r.u_ref for r in runs])
+    c = identified_command(weights, e, u_ref)
+    low, high = c.min(axis=0), c.max(axis=0)
+    pad = COMMAND_MARGIN * (high - low)
+    return [[float(v) for v in low - pad], [float(v) for v in high + pad]]
+
+
+def _loop(base: SystemConfig, out: Path, settings: fitting.FitSettings, log: dict[str, Any],
+          commands: list[list[float]]) -> SystemConfig:
     """The robot being identified, named after ``out``, before its checkpoint is written
-    (its ``identified`` section without the sha256)."""
+    (its ``identified`` section without the sha256); ``commands``: its command range."""
     name = re.sub(r"\W", "_", out.stem)
     name = name if re.match(r"[A-Za-z]", name) else f"robot_{name}"
     section: dict[str, Any] = {"checkpoint": out.with_suffix(".pt").name, "sha256": "",
                                "hidden": settings.hidden, "layers": settings.layers,
-                               "inputs": INPUTS}
+                               "inputs": INPUTS, "command_range": commands}
     if settings.actuator_lag:
         section.update(extra_state=list(IDENTIFIED_EXTRA_STATE),
                        actuator_lag=log["actuator_lag"], inputs=INPUTS + LAG_INPUTS)
@@ -108,7 +125,7 @@ def identify(bags: Sequence[str | Path], out: str | Path, *, base: SystemConfig 
     t_read = time.perf_counter() - t0
     fit_runs, held_runs = fitting.split_runs(runs, settings.held_out, settings.seed)
     weights, log = fitting.fit_controller(base, fit_runs, settings, progress)
-    loop = _loop(base, out, settings, log)
+    loop = _loop(base, out, settings, log, command_range(weights, fit_runs))
     section = dict(loop.identified)
     identified = (IdentifiedLagSystem if settings.actuator_lag else IdentifiedSystem)(loop, weights)
     naive = TrackingSystem(load_system_config("car"))

@@ -307,7 +307,20 @@ class SystemConfig:
                                   f"disturbance_bounds {d:g}")
 
     def _validate_identified_lag(self) -> None:
-        """An identified actuator state is (e_v, e_w) with a lag of at least dt each."""
+        """An identified actuator state is (e_v, e_w) with a lag of at least dt each; a
+        command range is a low and a high (v, omega) row, low below high."""
+        commands = self.identified.get("command_range")
+        if commands is not None:
+            rows = commands if isinstance(commands, (list, tuple)) and len(commands) == 2 \
+                else None
+            if rows is None:
+                raise ConfigError(f"identified.command_range must be [[v, omega] low, "
+                                  f"[v, omega] high], got {short_repr(commands)}")
+            low = validated_vector("identified.command_range[0]", rows[0], 2)
+            high = validated_vector("identified.command_range[1]", rows[1], 2)
+            if any(lo >= hi for lo, hi in zip(low, high)):
+                raise ConfigError("identified.command_range: the low row must be below the "
+                                  "high row in both controls")
         extra = tuple(self.identified.get("extra_state", ()))
         if extra not in ((), IDENTIFIED_EXTRA_STATE):
             raise ConfigError(f"identified.extra_state must be {list(IDENTIFIED_EXTRA_STATE)} "

@@ -454,13 +454,21 @@ class PurePursuitSystem(TrackingSystem):
         return es, logr
 
 
-def identified_command(weights: ControllerWeights, e: Array, u_ref: Array) -> Array:
+def identified_command(weights: ControllerWeights, e: Array, u_ref: Array,
+                       bounds: np.ndarray | None = None) -> Array:
     """(v, omega) an identified controller commands at kinematic errors e (..., 3) and
     reference controls u_ref: the feedforward (v_ref cos e_theta, omega_ref) plus the
-    learned correction (:mod:`density_planner_ros.core.model.identified`), no disturbance."""
+    learned correction (:mod:`density_planner_ros.core.model.identified`), no disturbance;
+    saturated at ``bounds`` ((2, 2): low and high row, the robot file's
+    ``identified.command_range``) where it has them."""
     e = np.asarray(e, dtype=float)
     u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e.shape[:-1] + (2,))
-    corr, _ = weights.correction(e, u_ref)
+    u = _corrected(e, u_ref, weights.correction(e, u_ref)[0])
+    return u if bounds is None else np.clip(u, bounds[0], bounds[1])
+
+
+def _corrected(e: np.ndarray, u_ref: np.ndarray, corr: np.ndarray) -> np.ndarray:
+    """The feedforward (v_ref cos e_theta, omega_ref) plus the correction ``corr``."""
     u = np.empty(e.shape[:-1] + (2,))
     u[..., 0] = u_ref[..., 0] * np.cos(e[..., -1]) + corr[..., 0]
     u[..., 1] = u_ref[..., 1] + corr[..., 1]
@@ -468,7 +476,16 @@ def identified_command(weights: ControllerWeights, e: Array, u_ref: Array) -> Ar
 
 
 class _Identified:
-    """What the identified loops share: a unicycle and the controller's weights."""
+    """What the identified loops share: a unicycle, the controller's weights and the range
+    its commands saturate at.
+
+    An MLP's output past the data it was fitted on grows without bound: from the corners of
+    a training box, a controller identified on runs started within 0.6 m commanded hundreds
+    of rad/s in one step and its closed loop diverged (errors of 1e16 in a second), which
+    no network can learn. A robot's actuators saturate; the identified robot saturates
+    where its data ended (``identified.command_range``, written by ``identify``: the
+    commands it gave on its own fitting runs, widened by a quarter of their span each
+    side). Inside that range the commands are unchanged, bitwise."""
 
     def __init__(self, config: SystemConfig, weights: ControllerWeights | None = None):
         """``weights``: the controller's (default: the checkpoint the robot file names)."""
@@ -477,6 +494,9 @@ class _Identified:
                               f"{config.kinematics} kinematics")
         super().__init__(config)  # type: ignore[call-arg]  # the TrackingSystem after it
         self.weights = weights if weights is not None else robot_controller(config)
+        limits = config.identified.get("command_range") if config.identified else None
+        self.command_bounds = None if limits is None else np.asarray(limits, dtype=float)
+
 
 
 class IdentifiedSystem(_Identified, TrackingSystem):
@@ -495,7 +515,7 @@ class IdentifiedSystem(_Identified, TrackingSystem):
         shape = e_arr.shape[:-1]
         u_arr = np.stack([np.broadcast_to(np.asarray(u, dtype=float), shape) for u in u_ref],
                          axis=-1)
-        u = identified_command(self.weights, e_arr, u_arr)
+        u = identified_command(self.weights, e_arr, u_arr, self.command_bounds)
         return u[..., 0] + d[0], u[..., 1] + d[-1]
 
     def control_rows(self, e: Sequence[Any], u_ref: Sequence[Any], d: Sequence[Any]
@@ -524,7 +544,11 @@ class IdentifiedSystem(_Identified, TrackingSystem):
         shape = np.broadcast_shapes(e.shape[:-1], np.shape(u_ref)[:-1])
         e = np.broadcast_to(e, shape + (3,))
         u = np.broadcast_to(np.asarray(u_ref, dtype=float), shape + (2,))
-        _, jac = self.weights.correction(e, u, jacobian=True)
+        corr, jac = self.weights.correction(e, u, jacobian=True)
+        if self.command_bounds is not None:   # a saturated command does not vary with e
+            c = _corrected(e, u, corr)
+            free = (c >= self.command_bounds[0]) & (c <= self.command_bounds[1])
+            jac = jac * free[..., :, None]
         return (e[..., 1] * jac[..., 1, 0] - jac[..., 0, 0] - e[..., 0] * jac[..., 1, 1]
                 - jac[..., 1, 2])
 
@@ -548,7 +572,7 @@ class IdentifiedLagSystem(_Identified, PurePursuitSystem):
         self.lag = np.asarray(self.config.identified["actuator_lag"], dtype=float)
 
     def command(self, e: Array, u_ref: Array) -> Array:
-        return identified_command(self.weights, e, u_ref)
+        return identified_command(self.weights, e, u_ref, self.command_bounds)
 
     def divergence(self, e: Array, d: Array, u_ref: Array) -> Array:
         """div_e g = -1/tau_v - 1/tau_w (class doc)."""
