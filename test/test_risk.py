@@ -221,10 +221,12 @@ def _write(tmp_path, data, name="s.yaml"):
 
 
 def test_risk_cli_contract(tmp_path):
-    f = _write(tmp_path, {**BASE, "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}],
+    # one segment (the disc is beside its first metre): the contract, not the estimate
+    f = _write(tmp_path, {**BASE, "controls": BASE["controls"][:1],
+                          "obstacles": [{"center": [0.6, -0.32], "radius": 0.1}],
                           "initial_std": [0.1, 0.1, 0.05], "disturbance_bounds": [0.05, 0.05]})
     res = _run(["risk", "--scenario", f, "--estimator", "nearest", "--samples", "500",
-                "--seed", "1", "--repeat", "3", "--json"])
+                "--seed", "1", "--repeat", "2", "--json"])
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     for key, typ in [("total_risk", float), ("safe", bool), ("threshold", float),
@@ -240,7 +242,7 @@ def test_risk_cli_contract(tmp_path):
     assert out["collision_probability_upper"] == pytest.approx(min(1.0, out["total_risk_upper"]))
     assert out["total_risk_upper"] >= out["total_risk"] + out["excluded_mass"]
     assert out["estimator"] == "nearest" and out["samples"] == 500
-    assert len(out["compute_times_s"]) == 3
+    assert len(out["compute_times_s"]) == 2
     assert out["compute_time_s"] == pytest.approx(float(np.median(out["compute_times_s"])))
     seg = out["segments"][0]
     assert set(seg) >= {"index", "risk", "per_step", "safe", "risk_upper",
