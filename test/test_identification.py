@@ -129,11 +129,16 @@ def test_disturbance_fit_recovers_each_runs_drawn_disturbance(soft_runs):
     assert np.max(np.abs(d - truth)) < 1e-3
 
 
+def random_controller(rng: np.random.Generator) -> ControllerWeights:
+    """An identified controller with random weights: one tanh layer of 8 and a linear part."""
+    return ControllerWeights((rng.normal(size=(8, 5)), rng.normal(size=(2, 8))),
+                             (rng.normal(size=8), rng.normal(size=2)), np.zeros(5),
+                             np.full(5, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 9)))
+
+
 def test_identified_divergence_is_the_exact_divergence_of_its_vector_field():
     rng = np.random.default_rng(0)
-    w = ControllerWeights((rng.normal(size=(8, 5)), rng.normal(size=(2, 8))),
-                          (rng.normal(size=8), rng.normal(size=2)), np.zeros(5),
-                          np.full(5, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 9)))
+    w = random_controller(rng)
     system = IdentifiedSystem(CAR, w)
     e = rng.normal(size=(6, 3)) * 0.2
     d = rng.normal(size=(6, 2)) * 0.05
@@ -146,9 +151,7 @@ def test_a_saturated_identified_command_keeps_the_divergence_exact():
     divergence drops those derivatives, and central differences away from the clip's kink
     agree."""
     rng = np.random.default_rng(1)
-    w = ControllerWeights((rng.normal(size=(8, 5)), rng.normal(size=(2, 8))),
-                          (rng.normal(size=8), rng.normal(size=2)), np.zeros(5),
-                          np.full(5, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 9)))
+    w = random_controller(rng)
     system = IdentifiedSystem(CAR, w)
     e = rng.normal(size=(40, 3)) * 0.3
     u = np.column_stack([rng.uniform(0.2, 1.8, 40), rng.uniform(-0.8, 0.8, 40)])
@@ -437,9 +440,7 @@ def test_identified_lag_divergence_is_the_trace_of_its_jacobian():
     """div g of the lagged identified loop equals the finite-difference trace of its error
     dynamics over all five coordinates."""
     rng = np.random.default_rng(1)
-    w = ControllerWeights((rng.normal(size=(8, 5)), rng.normal(size=(2, 8))),
-                          (rng.normal(size=8), rng.normal(size=2)), np.zeros(5),
-                          np.full(5, 0.4), np.array([0.3, 0.5]), rng.normal(size=(2, 9)))
+    w = random_controller(rng)
     cfg = replace(CAR, controller="identified", gains={},
                   initial_std=CAR.initial_std + (0.02, 0.02),
                   identified={"checkpoint": "x.pt", "sha256": "0", "extra_state": ["e_v", "e_w"],
