@@ -3,7 +3,7 @@ identified robot's check compares with the paper car's.
 
     python benchmarks/identified_pipeline.py [--robot rpp_diffdrive] [--runs 240]
         [--duration 4] [--epochs 300] [--hidden 256] [--repeat 10]
-        [--work data/identified_pipeline] [--out benchmarks/results]
+        [--work data/identified_pipeline] [--out benchmarks/results] [--reuse]
 
 The commands a user runs (docs/robots.md, "A robot from its recorded runs"), each as its
 own process on one torch thread, timed end to end:
@@ -23,7 +23,9 @@ own process on one torch thread, timed end to end:
 Then the default check (importance, 1,000 samples) on the car's default-spread scenarios,
 median of ``--repeat`` seeds: the identified robot on its trained network, on its exact
 closed loop, and the paper car on its shipped network, side by side in one process
-(benchmarks/robot_check_time.py). Writes identified_pipeline.json / .md / .png to ``--out``.
+(benchmarks/robot_check_time.py); and where the network is wrong, per band of reference
+speed (:func:`network_error_by_speed`). Writes identified_pipeline.json / .md / .png to
+``--out``.
 """
 from __future__ import annotations
 
@@ -41,6 +43,7 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import _common  # noqa: E402,F401  (OMP_NUM_THREADS=1 before numpy and torch)
 import robot_check_time  # noqa: E402
 
@@ -63,6 +66,63 @@ def last_json(text: str) -> dict:
     return json.loads(text[text.rindex("\n{") + 1 if "\n{" in text else text.index("{"):])
 
 
+#: reference-speed bands [m/s] of :func:`network_error_by_speed`
+SPEED_BANDS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 1.0), (1.0, 2.0))
+
+
+def network_error_by_speed(robot: Path, draws: int = 3000, seed: int = 5) -> list[dict]:
+    """Where the trained network is wrong: the worst position error over one segment of its
+    flow against the identified loop's exact one, per band of reference speed, on draws of
+    the default support (5 sigma) with reference controls over the whole control range."""
+    from density_planner_ros.core.density.flow import ExactFlow, make_flow
+    from density_planner_ros.core.model.config import load_robot
+    cfg = load_robot(robot)
+    rng = np.random.default_rng(seed)
+    std, db = np.asarray(cfg.initial_std), np.asarray(cfg.disturbance_bounds)
+    e0 = np.clip(rng.normal(size=(draws, len(std))) * std, -5 * std, 5 * std)
+    d = np.clip(rng.normal(size=(draws, len(db))) * db / 3, -db, db)
+    u = rng.uniform(cfg.control_low, cfg.control_high, size=(draws, 2))
+    net = make_flow("network", cfg).push(e0.astype(np.float32), d.astype(np.float32),
+                                         u.astype(np.float32), cfg.horizon).e
+    exact = ExactFlow(cfg).push(e0, d, u, cfg.horizon).e
+    err = np.hypot(net[..., 0] - exact[..., 0], net[..., 1] - exact[..., 1]).max(axis=0)
+    rows = []
+    for lo, hi in SPEED_BANDS:
+        m = (u[:, 0] >= lo) & (u[:, 0] < hi)
+        rows.append({"v_ref": [lo, hi], "draws": int(m.sum()),
+                     "median_m": float(np.median(err[m])),
+                     "p99_m": float(np.quantile(err[m], 0.99))})
+    return rows
+
+
+def build(args: argparse.Namespace, work: Path, robot: Path) -> tuple[dict, dict]:
+    """Record, identify and train (module doc, steps 1-3): (timing [s], the network's
+    validation error and calibrated bound)."""
+    runs = work / "runs"
+    work.mkdir(parents=True, exist_ok=True)
+    for old in [*runs.glob("*.mcap"), *work.glob("identified*")]:
+        old.unlink()
+    timing: dict[str, float] = {}
+    print(f"record-runs: {args.runs} runs of {args.duration:g} s", flush=True)
+    timing["record_s"], _ = run(["record-runs", "--robot", args.robot, "--runs",
+                                 str(args.runs), "--duration", str(args.duration),
+                                 "--initial-spread", "2", "--out", str(runs), "--quiet"])
+    print("identify", flush=True)
+    timing["identify_s"], _ = run(["identify", *map(str, sorted(runs.glob("*.mcap"))),
+                                   "--out", str(robot), "--held-out", str(1 / 6),
+                                   "--plan-topic", "/reference_trajectory", "--json",
+                                   "--quiet"])
+    print(f"train: {args.hidden} x 3 bilinear, {args.epochs} epochs", flush=True)
+    timing["train_command_s"], text = run(["train", "--robot", str(robot), "--arch",
+                                           "trajectory", "--epochs", str(args.epochs),
+                                           "--hidden", str(args.hidden), "--skip", "bilinear",
+                                           "--quiet"])
+    trained = last_json(text)
+    timing.update({f"train_{k}": v for k, v in trained["timing"].items()})
+    return timing, {k: trained[k] for k in ("state_rmse_percent_of_range",
+                                             "calibration_max_bound_m")}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="rpp_diffdrive", help="the foreign robot to record")
@@ -73,55 +133,47 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=10)
     ap.add_argument("--work", default="data/identified_pipeline")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"))
+    ap.add_argument("--reuse", action="store_true", help="take the robot trained by an "
+                    "earlier run in --work and that run's timing from --out; time the "
+                    "checks again")
     args = ap.parse_args(argv)
     work, out = Path(args.work), Path(args.out)
-    runs, robot = work / "runs", work / "identified.yaml"
-    work.mkdir(parents=True, exist_ok=True)
-    for old in [*runs.glob("*.mcap"), *work.glob("identified*")]:
-        old.unlink()
-
-    timing: dict[str, float] = {}
-    print(f"record-runs: {args.runs} runs of {args.duration:g} s", flush=True)
-    timing["record_s"], _ = run(["record-runs", "--robot", args.robot, "--runs",
-                                 str(args.runs), "--duration", str(args.duration),
-                                 "--initial-spread", "2", "--out", str(runs), "--quiet"])
-    print("identify", flush=True)
-    timing["identify_s"], text = run(["identify", *map(str, sorted(runs.glob("*.mcap"))),
-                                      "--out", str(robot), "--held-out", str(1 / 6),
-                                      "--plan-topic", "/reference_trajectory",
-                                      "--json", "--quiet"])
-    fit = json.loads(text)
-    print(f"train: {args.hidden} x 3 bilinear, {args.epochs} epochs", flush=True)
-    timing["train_command_s"], text = run(["train", "--robot", str(robot), "--arch",
-                                           "trajectory", "--epochs", str(args.epochs),
-                                           "--hidden", str(args.hidden), "--skip", "bilinear",
-                                           "--quiet"])
-    trained = last_json(text)
-    timing.update({f"train_{k}": v for k, v in trained["timing"].items()})
+    robot = work / "identified.yaml"
+    previous = out / "identified_pipeline.json"
+    if args.reuse and robot.is_file() and previous.is_file():
+        stored = json.loads(previous.read_text(encoding="utf-8"))
+        timing, network = stored["timing"], stored["network"]
+    else:
+        timing, network = build(args, work, robot)
     total = timing["identify_s"] + timing["train_command_s"]
 
     print("check times", flush=True)
     network_rows = robot_check_time.check_times(str(robot), "network", args.repeat)
     exact_rows = robot_check_time.check_times(str(robot), "exact", args.repeat)
-    system = fit.get("system", robot.stem)
+    by_speed = network_error_by_speed(robot)
+    system = robot.stem
     lines = [
         f"{args.runs} recorded runs of {args.duration:g} s of {args.robot}; identify + train "
         f"+ calibrate {total / 60:.1f} min (budget {BUDGET_S / 60:.0f} min): identify "
         f"{timing['identify_s']:.0f} s, data {timing['train_data_s']:.0f} s, train "
         f"{timing['train_train_s']:.0f} s, calibrate {timing['train_calibrate_s']:.0f} s "
         f"(recording {timing['record_s']:.0f} s, not counted); network validation state "
-        f"RMSE {trained['state_rmse_percent_of_range']} % of range, calibrated bound "
-        f"{1e3 * trained['calibration_max_bound_m']:.2f} mm",
+        f"RMSE {network['state_rmse_percent_of_range']} % of range, calibrated bound "
+        f"{1e3 * network['calibration_max_bound_m']:.2f} mm",
         "", robot_check_time.table(network_rows, system, "network"),
-        "", robot_check_time.table(exact_rows, system, "exact")]
+        "", robot_check_time.table(exact_rows, system, "exact"),
+        "", "| reference speed [m/s] | draws | network's worst position error over a segment:"
+        " median | p99 |", "|---|---|---|---|"] + [
+        f"| {r['v_ref'][0]:g}-{r['v_ref'][1]:g} | {r['draws']} | {1e3 * r['median_m']:.1f} mm "
+        f"| {1e3 * r['p99_m']:.1f} mm |" for r in by_speed]
     print("\n".join(lines))
     out.mkdir(parents=True, exist_ok=True)
     (out / "identified_pipeline.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out / "identified_pipeline.json").write_text(json.dumps(
         {"args": vars(args), "timing": timing, "total_s": total, "budget_s": BUDGET_S,
-         "network": {k: trained[k] for k in ("state_rmse_percent_of_range",
-                                              "calibration_max_bound_m")},
-         "check_network": network_rows, "check_exact": exact_rows}, indent=1),
+         "network": network,
+         "check_network": network_rows, "check_exact": exact_rows,
+         "network_error_by_speed": by_speed}, indent=1),
         encoding="utf-8")
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
