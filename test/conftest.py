@@ -8,6 +8,7 @@ are importable by name: pytest.ini puts their folders on the path."""
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from typing import Iterator
 
@@ -25,8 +26,10 @@ os.environ["DENSITY_PLANNER_DAEMON_DIR"] = tempfile.mkdtemp(prefix="density_plan
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
-    """Stop the graph daemons the stand-ins of this test process started."""
+    """Stop the graph daemons the stand-ins of this test process started, and remove their
+    directory (sockets, locks, logs)."""
     graph_daemon.stop_all()
+    shutil.rmtree(os.environ["DENSITY_PLANNER_DAEMON_DIR"], ignore_errors=True)
 
 
 @pytest.hookimpl(optionalhook=True)
