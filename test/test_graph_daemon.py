@@ -101,6 +101,13 @@ def listed(domain: int, args: list[str], want: str, deadline_s: float = 90.0) ->
         time.sleep(0.2)
 
 
+def signal_masks(pid: int) -> dict[str, str]:
+    """A process's pending, blocked, ignored and caught signal masks (/proc)."""
+    with open(f"/proc/{pid}/status") as fh:
+        return {k: v.strip() for k, v in (line.split(":", 1) for line in fh)
+                if k in ("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt")}
+
+
 def running(domain: int) -> dict[str, str]:
     """The daemon's status once it listens (the first call starts it in the background)."""
     until(lambda: status(domain) is not None, 60, "the daemon listens")
@@ -142,7 +149,13 @@ def test_a_caller_that_hangs_up_ends_its_command_in_the_daemon(talker):
         hidden = listed(talker, ["node", "list", "-a"], "/_density_planner_echo_")
         assert "/_density_planner_echo_" in hidden
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 0
+        try:
+            code = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the caller ignored SIGINT for 60 s; its signal masks: "
+                                 f"{signal_masks(proc.pid)}, this test process's: "
+                                 f"{signal_masks(os.getpid())}; the daemon: {status(talker)}")
+        assert code == 0
     finally:
         proc.kill()
     # the daemon's echo node is gone with its caller

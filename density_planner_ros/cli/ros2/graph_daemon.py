@@ -164,9 +164,20 @@ def _ask(sock: socket.socket, op: str) -> dict[str, Any] | None:
         return next(_frames(sock), None)
 
 
+def _interruptible() -> None:
+    """Let Ctrl-C end this call as it ends a ros2cli one (rclpy installs its own SIGINT
+    handler whatever it inherited): SIGINT raises KeyboardInterrupt even when the process
+    was started with it ignored or blocked, as a parent that ignores or blocks SIGINT
+    passes on to its children."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def forward(argv: list[str]) -> int | None:
     """Run a stand-in's ``argv`` in the daemon and relay its output: the exit status, or
     None when no daemon took the command (then the caller runs it itself)."""
+    _interruptible()
     try:
         path = socket_path()
         sock = _connect(path)
