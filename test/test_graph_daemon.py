@@ -145,7 +145,9 @@ def test_a_caller_that_hangs_up_ends_its_command_in_the_daemon(talker):
         assert proc.stdout.readline().startswith("data: hello "), proc.stderr.read()
         # the rest of its output is read as it comes, as a terminal would: a pipe left
         # full would hold the caller in its last write, not in the daemon
+        errors: list[str] = []
         threading.Thread(target=proc.stdout.read, daemon=True).start()
+        threading.Thread(target=lambda: errors.extend(proc.stderr), daemon=True).start()
         hidden = listed(talker, ["node", "list", "-a"], "/_density_planner_echo_")
         assert "/_density_planner_echo_" in hidden
         proc.send_signal(signal.SIGINT)
@@ -154,7 +156,8 @@ def test_a_caller_that_hangs_up_ends_its_command_in_the_daemon(talker):
         except subprocess.TimeoutExpired:
             raise AssertionError(f"the caller ignored SIGINT for 60 s; its signal masks: "
                                  f"{signal_masks(proc.pid)}, this test process's: "
-                                 f"{signal_masks(os.getpid())}; the daemon: {status(talker)}")
+                                 f"{signal_masks(os.getpid())}; the daemon: {status(talker)}; "
+                                 f"its stderr: {''.join(errors)[-2000:]!r}")
         assert code == 0
     finally:
         proc.kill()
