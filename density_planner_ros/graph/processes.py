@@ -124,6 +124,19 @@ class NodeProcess:
         except OSError:
             return ""
 
+    def note_signal_masks(self) -> None:
+        """Append the process's pending, blocked, ignored and caught signal masks (/proc) to
+        its log: why a node outlived SIGINT and SIGTERM."""
+        try:
+            with open(f"/proc/{self.popen.pid}/status") as fh:
+                masks = [line.strip() for line in fh if line.startswith(("SigPnd", "ShdPnd",
+                                                                          "SigBlk", "SigIgn",
+                                                                          "SigCgt"))]
+            with open(self.log, "a") as out:
+                out.write(f"[group] still running after SIGINT and SIGTERM: {' '.join(masks)}\n")
+        except OSError:
+            pass
+
 
 class ProcessGroup:
     """Node processes, each in its own session; stop() is safe to call twice."""
@@ -159,6 +172,9 @@ class ProcessGroup:
             alive = [p for p in self.procs if p.alive()]
             if not alive:
                 break
+            if sig == signal.SIGKILL:   # why it did not end: its signal masks, in its log
+                for p in alive:
+                    p.note_signal_masks()
             for p in alive:
                 try:
                     os.killpg(p.popen.pid, sig)

@@ -9,6 +9,7 @@ import ctypes.util
 import json
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -499,6 +500,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     if "-h" in user or "--help" in user:
         print(node_usage(factory))
         return 0
+    # rclpy's SIGINT/SIGTERM handlers end the spin, but not while the signals are blocked,
+    # and a blocked mask is inherited across exec from whatever started the node
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     rclpy.init(args=argv)
     node = None
     code = 0
