@@ -22,7 +22,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from density_planner_ros.graph.processes import ros_env  # noqa: E402
+from density_planner_ros.graph.processes import ros_env, signal_masks  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "density_planner_ros.cli"]
@@ -99,13 +99,6 @@ def listed(domain: int, args: list[str], want: str, deadline_s: float = 90.0) ->
             return out
         assert time.monotonic() < deadline, f"{want} not in {args} within {deadline_s} s"
         time.sleep(0.2)
-
-
-def signal_masks(pid: int) -> dict[str, str]:
-    """A process's pending, blocked, ignored and caught signal masks (/proc)."""
-    with open(f"/proc/{pid}/status") as fh:
-        return {k: v.strip() for k, v in (line.split(":", 1) for line in fh)
-                if k in ("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt")}
 
 
 def running(domain: int) -> dict[str, str]:

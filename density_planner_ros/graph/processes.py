@@ -125,17 +125,21 @@ class NodeProcess:
             return ""
 
     def note_signal_masks(self) -> None:
-        """Append the process's pending, blocked, ignored and caught signal masks (/proc) to
-        its log: why a node outlived SIGINT and SIGTERM."""
+        """Append the process's signal masks (:func:`signal_masks`) to its log: why a node
+        outlived SIGINT and SIGTERM."""
         try:
-            with open(f"/proc/{self.popen.pid}/status") as fh:
-                masks = [line.strip() for line in fh if line.startswith(("SigPnd", "ShdPnd",
-                                                                          "SigBlk", "SigIgn",
-                                                                          "SigCgt"))]
+            masks = " ".join(f"{k}: {v}" for k, v in signal_masks(self.popen.pid).items())
             with open(self.log, "a") as out:
-                out.write(f"[group] still running after SIGINT and SIGTERM: {' '.join(masks)}\n")
+                out.write(f"[group] still running after SIGINT and SIGTERM: {masks}\n")
         except OSError:
             pass
+
+
+def signal_masks(pid: int) -> dict[str, str]:
+    """A process's pending, blocked, ignored and caught signal masks (/proc/PID/status)."""
+    with open(f"/proc/{pid}/status") as fh:
+        return {k: v.strip() for k, v in (line.split(":", 1) for line in fh)
+                if k in ("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt")}
 
 
 class ProcessGroup:

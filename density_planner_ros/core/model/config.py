@@ -311,13 +311,11 @@ class SystemConfig:
         command range is a low and a high (v, omega) row, low below high."""
         commands = self.identified.get("command_range")
         if commands is not None:
-            rows = commands if isinstance(commands, (list, tuple)) and len(commands) == 2 \
-                else None
-            if rows is None:
+            if not (isinstance(commands, (list, tuple)) and len(commands) == 2):
                 raise ConfigError(f"identified.command_range must be [[v, omega] low, "
                                   f"[v, omega] high], got {short_repr(commands)}")
-            low = validated_vector("identified.command_range[0]", rows[0], 2)
-            high = validated_vector("identified.command_range[1]", rows[1], 2)
+            low = validated_vector("identified.command_range[0]", commands[0], 2)
+            high = validated_vector("identified.command_range[1]", commands[1], 2)
             if any(lo >= hi for lo, hi in zip(low, high)):
                 raise ConfigError("identified.command_range: the low row must be below the "
                                   "high row in both controls")

@@ -498,7 +498,6 @@ class _Identified:
         self.command_bounds = None if limits is None else np.asarray(limits, dtype=float)
 
 
-
 class IdentifiedSystem(_Identified, TrackingSystem):
     """The closed loop of a unicycle whose controller was identified from its recorded runs
     (:mod:`density_planner_ros.core.model.identified`: the MLP, why this structure), behind :class:`TrackingSystem`'s interface:
