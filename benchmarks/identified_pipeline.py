@@ -71,9 +71,11 @@ SPEED_BANDS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 1.0), (1.0, 2.0))
 
 
 def network_error_by_speed(robot: Path, draws: int = 3000, seed: int = 5) -> list[dict]:
-    """Where the trained network is wrong: the worst position error over one segment of its
-    flow against the identified loop's exact one, per band of reference speed, on draws of
+    """Where the trained network is wrong: the worst world-frame position error over one
+    segment of its flow against the identified loop's exact one (as the calibration
+    measures it), per band of reference speed, on draws of
     the default support (5 sigma) with reference controls over the whole control range."""
+    from density_planner_ros.core.density.calibration import position_error
     from density_planner_ros.core.density.flow import ExactFlow, make_flow
     from density_planner_ros.core.model.config import load_robot
     cfg = load_robot(robot)
@@ -85,7 +87,7 @@ def network_error_by_speed(robot: Path, draws: int = 3000, seed: int = 5) -> lis
     net = make_flow("network", cfg).push(e0.astype(np.float32), d.astype(np.float32),
                                          u.astype(np.float32), cfg.horizon).e
     exact = ExactFlow(cfg).push(e0, d, u, cfg.horizon).e
-    err = np.hypot(net[..., 0] - exact[..., 0], net[..., 1] - exact[..., 1]).max(axis=0)
+    err = position_error(cfg, net, exact).max(axis=0)
     rows = []
     for lo, hi in SPEED_BANDS:
         m = (u[:, 0] >= lo) & (u[:, 0] < hi)
