@@ -176,9 +176,14 @@ class ProcessGroup:
             alive = [p for p in self.procs if p.alive()]
             if not alive:
                 break
-            if sig == signal.SIGKILL:   # why it did not end: its signal masks, in its log
+            if sig == signal.SIGKILL:   # why it did not end: its masks and stacks, in its log
                 for p in alive:
                     p.note_signal_masks()
+                    try:
+                        os.kill(p.popen.pid, signal.SIGUSR1)   # run_node's faulthandler
+                    except ProcessLookupError:
+                        pass
+                time.sleep(0.5)
             for p in alive:
                 try:
                     os.killpg(p.popen.pid, sig)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import faulthandler
 import json
 import math
 import os
@@ -503,6 +504,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     # rclpy's SIGINT/SIGTERM handlers end the spin, but not while the signals are blocked,
     # and a blocked mask is inherited across exec from whatever started the node
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    # SIGUSR1 prints every thread's stack to the log: where a node that does not end waits
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=argv)
     node = None
     code = 0
