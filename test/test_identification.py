@@ -219,6 +219,38 @@ def test_identified_divergence_with_lookahead_features_is_exact():
     assert np.allclose(system.divergence(e, d, u), fd, rtol=1e-7, atol=1e-7)
 
 
+@pytest.mark.parametrize("hidden", [0, 1, 2])
+def test_a_controller_at_one_fixed_control_commands_what_the_general_one_does(hidden):
+    """A segment's rollout evaluates the controller at one reference control
+    (``ControllerWeights.at_control``, its u_ref-only parts folded once): the commands
+    match the general evaluation to rounding, with and without hidden layers, at rest and
+    moving, and a rollout through it is the rollout of the general command."""
+    rng = np.random.default_rng(4)
+    look = np.array([[0.3, 0.0], [0.5, 0.0], [0.0, 0.6]])
+    widths = [11] + [8] * hidden + [2]
+    w = ControllerWeights(tuple(rng.normal(size=(b, a)) for a, b in zip(widths, widths[1:])),
+                          tuple(rng.normal(size=b) for b in widths[1:]),
+                          rng.normal(size=11) * 0.1, rng.uniform(0.2, 0.6, 11),
+                          np.array([0.3, 0.5]), rng.normal(size=(2, 18)) * 0.1, look)
+    e = rng.normal(size=(50, 3)) * np.array([0.2, 0.2, 0.5])
+    for u in ([0.0, 0.4], [0.8, 0.0], [1.2, -0.7]):
+        general, _ = w.correction(e, np.tile(u, (50, 1)))
+        fixed = w.at_control(np.array(u)).correction(e)
+        assert np.allclose(fixed, general, rtol=1e-12, atol=1e-12)
+        assert np.max(np.abs(general)) > 0.1                    # not a vanishing output
+    cfg = replace(CAR, controller="identified", gains={},
+                  initial_std=CAR.initial_std + (0.02, 0.02),
+                  identified={"checkpoint": "x.pt", "sha256": "0", "extra_state": ["e_v", "e_w"],
+                              "actuator_lag": [0.08, 0.12]})
+    system = TrackingSystem(cfg, w)
+    e0 = rng.normal(size=(20, 5)) * 0.05
+    d = rng.normal(size=(20, 2)) * 0.02
+    rows = np.tile([0.9, 0.3], (20, 1))            # a row each: the general evaluation
+    shared, _ = system.error_flow(e0, d, np.array([0.9, 0.3]), 30, density=False)
+    apart, _ = system.error_flow(e0, d, rows, 30, density=False)
+    assert np.allclose(shared, apart, rtol=1e-10, atol=1e-12)
+
+
 def test_lookahead_curvature_is_the_pure_pursuits_at_its_lookahead():
     """The look-ahead feature at the pure pursuit's own look-ahead is its curvature
     (config/robots/rpp_diffdrive.yaml: 0.3 m below 0.5 m/s), minus the reference's:

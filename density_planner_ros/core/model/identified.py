@@ -182,6 +182,21 @@ class ControllerWeights:
                 raise ConfigError("an identified controller's weights must be finite")
         if np.any(self.in_std <= 0):
             raise ConfigError("an identified controller's input scales must be > 0")
+        object.__setattr__(self, "_at_control", {})
+
+    def at_control(self, u_ref: np.ndarray) -> "FixedControl":
+        """The controller with its reference control fixed at ``u_ref`` (2,): what a
+        segment's rollout evaluates at every step (:class:`FixedControl`; kept for the
+        last few controls)."""
+        u = np.asarray(u_ref, dtype=float).reshape(2)
+        key = u.tobytes()
+        cache = self._at_control
+        fixed = cache.get(key)
+        if fixed is None:
+            if len(cache) >= 64:
+                cache.clear()
+            fixed = cache[key] = FixedControl(self, u)
+        return fixed
 
     def correction(self, e: np.ndarray, u_ref: np.ndarray, jacobian: bool = False
                    ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -235,6 +250,69 @@ class ControllerWeights:
                        np.asarray(data.get("lookahead", np.zeros((0, 2))), dtype=float))
         except KeyError as exc:
             raise ConfigError(f"identified controller checkpoint lacks {exc.args[0]!r}") from None
+
+
+class FixedControl:
+    """:meth:`ControllerWeights.correction` at one reference control, without the Jacobian.
+
+    A rollout of a segment evaluates the controller at every step with the same u_ref, so
+    what depends on u_ref alone is done once here: the reference arc's look-ahead points,
+    the input normalisation and the u_ref columns of the first layer, the linear part's
+    u_ref-dependent gains and the output scale, all folded into two matrices over the
+    features (e, k, cos(e_theta) k, e_x k). The same function as :meth:`correction`, to
+    rounding (a step of a rollout of 256 samples costs about a fifth)."""
+
+    def __init__(self, weights: ControllerWeights, u_ref: np.ndarray):
+        v, w = float(u_ref[0]), float(u_ref[1])
+        J = len(weights.lookahead)
+        self.kr = w / v if v > 0 else 0.0
+        look = weights.lookahead[:, 0] + v * weights.lookahead[:, 1]
+        half = 0.5 * self.kr * look
+        self.arc = (look * np.sinc(2.0 * half / math.pi)
+                    + 1j * look * half * np.sinc(half / math.pi) ** 2)
+        w0, std, mean = weights.weights[0], weights.in_std, weights.in_mean
+        scaled = w0 / std                       # (H, 5 + 2J): the normalisation folded in
+        x_u = np.array([v, w])
+        bias = weights.biases[0] - scaled @ mean + scaled[:, 3:5] @ x_u
+        # first layer over (e, k, cos(e_theta) k, e_x k): the inputs v_ref cos(e_theta) k
+        # are v times the third block; the fourth block feeds the linear part only
+        first = np.zeros((3 + 3 * J, w0.shape[0]))
+        first[:3] = scaled[:, :3].T
+        first[3:3 + J] = scaled[:, 5:5 + J].T
+        first[3 + J:3 + 2 * J] = v * scaled[:, 5 + J:].T
+        lin = weights.linear
+        linear = np.zeros((3 + 3 * J, 2))
+        linear[:3] = (lin[:, 0:3] + v * lin[:, 3:6] + w * lin[:, 6:9]).T
+        linear[3:3 + J] = lin[:, 9:9 + J].T
+        linear[3 + J:3 + 2 * J] = v * lin[:, 9 + J:9 + 2 * J].T
+        linear[3 + 2 * J:] = lin[:, 9 + 2 * J:].T
+        self.linear = linear
+        scale = weights.out_scale
+        if len(weights.weights) == 1:         # no hidden layer: the first is the output
+            first, bias = first * scale, bias * scale
+        self.first, self.bias = first, bias
+        self.hidden = [(np.ascontiguousarray(w.T), b)
+                       for w, b in zip(weights.weights[1:-1], weights.biases[1:-1])]
+        self.out = ((np.ascontiguousarray(weights.weights[-1].T) * scale,
+                     weights.biases[-1] * scale)
+                    if len(weights.weights) > 1 else None)
+
+    def correction(self, e: np.ndarray) -> np.ndarray:
+        """(dv, domega) at kinematic errors ``e`` (n, 3)."""
+        theta = e[:, 2:3]
+        c = np.cos(theta)
+        # the look-ahead points in the robot's frame, as complex numbers: the error plus
+        # the reference arc's points rotated by the heading error
+        p = (e[:, :1] + 1j * e[:, 1:2]) + np.exp(1j * theta) * self.arc
+        k = 2.0 * p.imag / (p.real * p.real + p.imag * p.imag + 1e-12) - self.kr
+        feats = np.concatenate([e, k, c * k, e[:, :1] * k], axis=1)
+        z = feats @ self.first + self.bias
+        if self.out is None:
+            return z + feats @ self.linear
+        h = np.tanh(z)
+        for w, b in self.hidden:
+            h = np.tanh(h @ w + b)
+        return h @ self.out[0] + self.out[1] + feats @ self.linear
 
 
 def save_controller(path: str | Path, weights: ControllerWeights,

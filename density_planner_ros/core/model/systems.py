@@ -437,8 +437,12 @@ class PurePursuitSystem(TrackingSystem):
         reference from the origin, their errors, and the Liouville log-density ratio."""
         e0 = np.asarray(e0, dtype=float)
         d = np.asarray(d, dtype=float)
-        u = np.broadcast_to(np.asarray(u_ref, dtype=float), e0.shape[:-1] + (self.m,))
-        q_ref = np.zeros(e0.shape[:-1] + (self.n,))
+        u_in = np.asarray(u_ref, dtype=float)
+        u = np.broadcast_to(u_in, e0.shape[:-1] + (self.m,))
+        # one reference control for every rollout: one reference state per step (the
+        # same arithmetic as a row per rollout, a fraction of the work)
+        shared = u_in.ndim == 1
+        q_ref = np.zeros(self.n if shared else e0.shape[:-1] + (self.n,))
         q = self.state_from_error(e0, q_ref)
         c = self.controller_state(e0, u)
         es = np.empty((steps + 1,) + e0.shape)
@@ -448,7 +452,7 @@ class PurePursuitSystem(TrackingSystem):
             if density:
                 logr[k + 1] = logr[k] - self.dt * self.divergence(es[k], d, u)
             q, c, _ = self.closed_loop_step(q, c, q_ref, u, d)
-            q_ref = self.euler_step(q_ref, u)
+            q_ref = self.euler_step(q_ref, u_in if shared else u)
             es[k + 1, ..., :self.n] = self.error(q, q_ref)
             es[k + 1, ..., self.n:] = c - u
         return es, logr
@@ -462,9 +466,25 @@ def identified_command(weights: ControllerWeights, e: Array, u_ref: Array,
     saturated at ``bounds`` ((2, 2): low and high row, the robot file's
     ``identified.command_range``) where it has them."""
     e = np.asarray(e, dtype=float)
-    u_ref = np.broadcast_to(np.asarray(u_ref, dtype=float), e.shape[:-1] + (2,))
-    u = _corrected(e, u_ref, weights.correction(e, u_ref)[0])
+    u_in = np.asarray(u_ref, dtype=float)
+    u_ref = np.broadcast_to(u_in, e.shape[:-1] + (2,))
+    row = _one_control(u_in)
+    if row is not None and e.ndim == 2:     # a segment's rollout: u_ref fixed, done once
+        corr = weights.at_control(row).correction(e)
+    else:
+        corr = weights.correction(e, u_ref)[0]
+    u = _corrected(e, u_ref, corr)
     return u if bounds is None else np.clip(u, bounds[0], bounds[1])
+
+
+def _one_control(u_ref: np.ndarray) -> np.ndarray | None:
+    """The single reference control every row of ``u_ref`` holds, where its layout says so
+    (one row, or rows broadcast from one: stride 0), else None (rows may differ)."""
+    if u_ref.ndim == 1:
+        return u_ref
+    if u_ref.ndim == 2 and (u_ref.shape[0] == 1 or u_ref.strides[0] == 0):
+        return u_ref[0]
+    return None
 
 
 def _corrected(e: np.ndarray, u_ref: np.ndarray, corr: np.ndarray) -> np.ndarray:
