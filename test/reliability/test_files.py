@@ -92,33 +92,59 @@ CHECKPOINTS = [("missing", "does not exist"), ("truncated", "damaged"),
                ("pickle payload", "pickled objects")]
 
 
+@pytest.fixture(scope="module")
+def bad_checkpoint_nodes(tmp_path_factory, ros_domains):
+    """Every bad checkpoint's risk_estimator, all started at once (each in a namespace of
+    its own on one domain: the checkpoint is read only at start, so one process per file),
+    taken through configure; per kind what the node said and did."""
+    tmp = tmp_path_factory.mktemp("bad_checkpoints")
+    out: dict[str, dict] = {}
+    with ros_domains.lease() as domain:
+        probe = Probe(domain)
+        lc = LifecycleClient(probe.node, wait=lambda f, t: probe.spin_until(f.done, t))
+        try:
+            with ProcessGroup(domain, tmp / "logs") as group:
+                procs = {}
+                for i, (kind, _) in enumerate(CHECKPOINTS):
+                    path, system = _checkpoint(kind, tmp)
+                    procs[kind] = group.start(f"risk_estimator_{i}", node_command(
+                        "risk_estimator", {"system": system, "checkpoint": str(path)},
+                        namespace=f"bad{i}"))
+                for i, (kind, _) in enumerate(CHECKPOINTS):
+                    node = f"/bad{i}/risk_estimator"
+                    out[kind] = {"before": lc.state(node, 60.0), "tail": procs[kind].tail(),
+                                 "logger": f"bad{i}.risk_estimator"}
+                    out[kind]["change"] = lc.change(node, "configure", 60.0)
+                    out[kind]["after"] = lc.state(node, 10.0)
+                probe.spin_until(lambda: False, 0.5)
+                for i, (kind, _) in enumerate(CHECKPOINTS):
+                    out[kind]["alive"] = procs[kind].alive()
+                    out[kind]["service"] = probe.has_service(f"/bad{i}/estimate_risk")
+                    out[kind]["log"] = procs[kind].log.read_text(errors="replace")
+        finally:
+            probe.close()
+    out["pwned"] = (tmp / "pwned").exists()
+    return out
+
+
 @pytest.mark.parametrize("kind,keyword", CHECKPOINTS, ids=[c[0] for c in CHECKPOINTS])
-def test_bad_checkpoint_fails_configure_and_the_node_stays_unconfigured(tmp_path, domain_id,
+def test_bad_checkpoint_fails_configure_and_the_node_stays_unconfigured(bad_checkpoint_nodes,
                                                                          kind, keyword):
     """The lifecycle transition configure loads the checkpoint: it fails with one logged
     line, the node stays unconfigured and keeps running, /estimate_risk never appears."""
-    path, system = _checkpoint(kind, tmp_path)
-    probe = Probe(domain_id)
-    lc = LifecycleClient(probe.node, wait=lambda f, t: probe.spin_until(f.done, t))
-    try:
-        with ProcessGroup(domain_id, tmp_path / "logs") as group:
-            proc = group.start("risk_estimator", node_command(
-                "risk_estimator", {"system": system, "checkpoint": str(path)}))
-            assert lc.state("risk_estimator", 60.0) == "unconfigured", proc.tail()
-            ok, why = lc.change("risk_estimator", "configure", 60.0)
-            assert not ok and "now unconfigured" in why, why
-            assert lc.state("risk_estimator", 10.0) == "unconfigured"
-            probe.spin_until(lambda: False, 0.5)
-            assert proc.alive(), "the node exited instead of staying unconfigured"
-            assert not probe.has_service("/estimate_risk"), "/estimate_risk appeared"
-            log = proc.log.read_text(errors="replace")
-    finally:
-        probe.close()
+    node = bad_checkpoint_nodes[kind]
+    assert node["before"] == "unconfigured", node["tail"]
+    ok, why = node["change"]
+    assert not ok and "now unconfigured" in why, why
+    assert node["after"] == "unconfigured"
+    assert node["alive"], "the node exited instead of staying unconfigured"
+    assert not node["service"], "/estimate_risk appeared"
+    log = node["log"]
     lines = [ln for ln in log.splitlines() if "configure failed" in ln]
     assert len(lines) == 1 and keyword in lines[0], log
-    assert "staying unconfigured" in lines[0] and "[risk_estimator]" in lines[0]
+    assert "staying unconfigured" in lines[0] and f"[{node['logger']}]" in lines[0]
     assert "Traceback" not in log, log
-    assert not (tmp_path / "pwned").exists(), "the pickle payload ran"
+    assert not bad_checkpoint_nodes["pwned"], "the pickle payload ran"
 
 
 # ======================================================================= MCAP files
