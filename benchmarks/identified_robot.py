@@ -2,7 +2,7 @@
 beside the paper car model's, against true-system Monte Carlo of the robot itself.
 
     python benchmarks/identified_robot.py [--robot rpp_diffdrive] [--runs 240]
-        [--duration 4] [--initial-spread 2] [--cases 8] [--first-case 0] [--seeds 10] [--samples 1000] [--epochs 30]
+        [--duration 4] [--initial-spread 2] [--cases 8] [--first-case 0] [--seeds 40] [--samples 1000] [--epochs 30]
         [--train-trajectories 0] [--no-actuator-lag] [--out benchmarks/results]
         [--work DIR] [--reuse]
 
@@ -138,7 +138,7 @@ def main() -> int:
     ap.add_argument("--cases", type=int, default=8)
     ap.add_argument("--first-case", type=int, default=0,
                     help="the first case's index (8 and on: cases the table does not report)")
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=40)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--train-trajectories", type=int, default=0)
@@ -217,7 +217,11 @@ def main() -> int:
                 up.append(r.total_risk_upper if r.valid else math.nan)
                 times.append(r.compute_time_s)
             ratio = [e / truth for e in est] if truth > 0 else []
-            row[name] = {"mean_ratio": float(np.nanmean(ratio)) if ratio else math.nan,
+            valid = [r for r in ratio if not math.isnan(r)]
+            row[name] = {"mean_ratio": float(np.mean(valid)) if valid else math.nan,
+                         # the mean's own sampling error over the seeds (the truth's se apart)
+                         "mean_ratio_se": (float(np.std(valid, ddof=1) / math.sqrt(len(valid)))
+                                           if len(valid) > 1 else math.nan),
                          "min_ratio": float(np.nanmin(ratio)) if ratio else math.nan,
                          "max_ratio": float(np.nanmax(ratio)) if ratio else math.nan,
                          "coverage": float(np.mean([u >= truth for u in up])),
@@ -227,12 +231,13 @@ def main() -> int:
               f" (cover {row['identified']['coverage']:.0%}); car {row['car']['mean_ratio']:.2f}x"
               f" (cover {row['car']['coverage']:.0%})", flush=True)
 
-    lines = ["| case | truth (se) | identified mean/truth [range] | identified upper covers | "
+    lines = ["| case | truth (se) | identified mean/truth ± se [range] | identified upper covers | "
              "paper car mean/truth [range] | paper car upper covers |", "|---|---|---|---|---|---|"]
     for r in rows:
         a, b = r["identified"], r["car"]
         lines.append(f"| {r['case']} | {r['truth']:.2e} ({r['truth_se']:.1e}) | "
-                     f"{a['mean_ratio']:.2f} [{a['min_ratio']:.2f}, {a['max_ratio']:.2f}] | "
+                     f"{a['mean_ratio']:.2f} ± {a['mean_ratio_se']:.2f} "
+                     f"[{a['min_ratio']:.2f}, {a['max_ratio']:.2f}] | "
                      f"{100 * a['coverage']:.0f}% | {b['mean_ratio']:.2f} [{b['min_ratio']:.2f}, "
                      f"{b['max_ratio']:.2f}] | {100 * b['coverage']:.0f}% |")
     pairs = [r["identified"]["coverage"] for r in rows]
