@@ -436,6 +436,35 @@ def test_train_and_calibrate_an_identified_robot(identified, tmp_path):
                  "--dry-run", "--json"]) == 0
 
 
+def test_an_identified_robots_resimulation_band_leaves_out_its_identification_margin(
+        identified):
+    """The obstacles a check inflates carry the whole margin (the network's error plus the
+    identified model's error to the robot); the band in which a sample is re-simulated on
+    the identified loop carries the network's part only: re-simulating on that loop cannot
+    remove its own error to the robot. For a robot that was not identified the band is the
+    margin."""
+    from density_planner_ros.core.model.identified import identification_margin
+    from density_planner_ros.core.density.flow import make_flow
+    from density_planner_ros.core.risk.plan_geometry import PlanGeometry
+    from density_planner_ros.core.world.scenario import build_scenario
+    out, _ = identified
+    cfg = load_robot(out)
+    L = cfg.horizon
+    ident = identification_margin(cfg, L)
+    assert ident is not None and ident.max() > 0.005
+    network_part = np.full((2, L), 0.01)
+    for robot, margins, band in ((cfg, ident + network_part, network_part),
+                                 (CAR, network_part, network_part)):
+        sc = build_scenario(robot, [0.0, 0.0, 0.0], [[1.0, 0.0], [1.0, 0.2]], L,
+                            [{"center": [0.6, 0.3], "radius": 0.1}])
+        geo = PlanGeometry(sc, make_flow("exact", robot), margins)
+        rows = np.minimum(np.arange(2), 1)
+        np.testing.assert_allclose(np.sqrt(geo.r2[..., 0]), 0.1 + margins[rows], rtol=1e-6)
+        np.testing.assert_allclose(np.sqrt(geo.r2_band[..., 0]), 0.1 + band[rows], rtol=1e-6)
+        np.testing.assert_allclose(np.sqrt(geo.r2_deflated[..., 0]), 0.1 - band[rows],
+                                   rtol=1e-6)
+
+
 def test_identified_lagged_loop_predicts_lagged_runs_better_than_the_kinematic_fit(
         lagged_fits):
     """On held-out runs of a lagged robot, the fit with the actuator state (the odometry's

@@ -182,3 +182,34 @@ def test_calibrate_cli_binds_the_bound_to_the_checkpoint(tmp_path, capsys):
     err = position_error(cfg, flow.push(e0, d, u, 50).e[1:].astype(float),
                          ExactFlow(cfg).push(e0, d, u, 50).e[1:])          # (50, n)
     assert np.mean(np.any(err > bound[0][:, None], axis=0)) < 0.05
+
+
+def test_a_speed_floors_bound_covers_fresh_plans_at_or_above_it():
+    """The calibration's bound for plans whose reference speed is at least a floor
+    (``by_min_speed``) is the conformal quantile of those draws: on fresh first segments
+    from that population each step's error stays under it at its coverage (99 %, at least
+    97 % of 2,000 here), and a network flow gives it to a plan that fast."""
+    from density_planner_ros.core.density.calibration import calibrate, position_error
+    from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
+    from density_planner_ros.core.density.network import stored_margin
+    cfg = load_system_config("car")
+    flow = NetworkFlow.from_checkpoint(cfg, share_path("models", "car_trajectory.pt"))
+    rec = calibrate(flow, cfg, draws=6000, seed=3)
+    floors = {r["min_speed"]: r for r in rec["by_min_speed"]}
+    assert set(floors) == {0.1, 0.3, 0.6}      # 1.0: fewer than 1,000 of 6,000 draws reach it
+    assert [floors[f]["draws"] for f in (0.1, 0.3, 0.6)] == sorted(
+        (floors[f]["draws"] for f in (0.1, 0.3, 0.6)), reverse=True)
+    assert 0.25 < floors[0.6]["draws"] / 6000 < 0.45        # (0.7)^3 of the draws
+    bound = np.asarray(floors[0.6]["first_segment"])
+    rng = np.random.default_rng(77)
+    half = 5 * np.asarray(cfg.initial_std)
+    e0 = rng.uniform(-half, half, size=(2000, 3))
+    d = rng.uniform(-1, 1, size=(2000, 2)) * np.asarray(cfg.disturbance_bounds)
+    u = rng.uniform([0.6, cfg.control_low[1]], cfg.control_high, size=(2000, 2))
+    err = position_error(cfg, flow.push(e0, d, u, 50).e[1:].astype(float),
+                         ExactFlow(cfg).push(e0, d, u, 50).e[1:])          # (50, n)
+    assert np.all(np.mean(err <= bound[:, None], axis=1) >= 0.97)
+    meta = {"calibration": rec}
+    np.testing.assert_array_equal(stored_margin(meta, 50, min_speed=0.8)[0], bound)
+    np.testing.assert_array_equal(stored_margin(meta, 50, min_speed=0.05),
+                                  stored_margin(meta, 50))

@@ -113,6 +113,24 @@ def test_conformal_quantile_covers_new_draws():
         assert stored_margin(bad, 10) is None
 
 
+def test_a_plan_takes_the_bound_of_the_largest_speed_floor_its_slowest_segment_reaches():
+    """A calibration's per-speed records (``by_min_speed``) hold for the plans whose every
+    reference speed reaches their floor: a plan gets the one of the largest floor at or
+    below its lowest speed, the all-draws bound below every floor, and a malformed record
+    is passed over (never a smaller bound from it)."""
+    def rec(value: float, floor=None) -> dict:
+        out = {"first_segment": [value] * 50, "chained_segments": [2 * value] * 50}
+        return out if floor is None else {"min_speed": floor, **out}
+    cal = {**rec(0.3), "by_min_speed": [rec(0.1, 0.3), rec(0.05, 0.6), rec(0.08, 1.0),
+                                        {"min_speed": 1.5, "first_segment": [-1.0] * 50,
+                                         "chained_segments": [0.0] * 50}]}
+    meta = {"calibration": cal}
+    for speed, want in ((None, 0.3), (0.2, 0.3), (0.3, 0.1), (0.9, 0.05), (1.2, 0.08),
+                        (1.8, 0.08), (math.nan, 0.3)):
+        m = stored_margin(meta, 10, min_speed=speed)
+        assert m.shape == (2, 10) and m[0, 0] == want and m[1, 0] == 2 * want, speed
+
+
 BASE = {"system": "car", "start": [0.0, 0.0, 0.0], "controls": [[1.0, 0.0], [1.0, 0.3]],
         "steps_per_segment": 50}
 
@@ -601,7 +619,7 @@ def test_no_calibration_means_invalid_never_safe():
     class Uncalibrated(ExactFlow):
         name = "uncalibrated"
 
-        def margin(self, steps):
+        def margin(self, steps, controls=None):
             return None
 
     res = make_estimator("importance", samples=200).estimate(sc, Uncalibrated(sc.config))

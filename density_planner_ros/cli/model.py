@@ -180,6 +180,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 f"{row(o['first_segment'])}\n  chained segments: {row(o['chained_segments'])}"
                 f"\n  largest {1e3 * o['max_bound']:.2f} mm (median score "
                 f"{1e3 * o['median_score']:.2f} mm)"
+                + "".join(f"\n  plans at >= {r['min_speed']:g} m/s on every segment "
+                          f"({r['draws']} draws): largest {1e3 * r['max_bound']:.2f} mm"
+                          for r in o.get("by_min_speed", []))
                 + ("" if not o["written"] else f"; written to {o['checkpoint']}"))
 
     emit(record, args.json, text)

@@ -24,6 +24,17 @@ ceil((n+1) * coverage)-th smallest of n draws, at least the score of a new draw 
 same distribution with probability ``coverage`` (for exchangeable draws). The checks
 inflate each obstacle at step t of a plan's first segment by the first bound, at step t
 of a later segment by the chained one.
+
+**By reference speed.** A network's error is not the same across its controls: a robot
+identified from runs at 0.3-1.2 m/s is an extrapolation near rest, and its network's
+error there (10 cm and more) would inflate every obstacle of every check. So the record
+also holds, for each speed floor of :data:`SPEED_FLOORS` above the lowest speed limit,
+the same two quantiles over the draws whose reference speed is at least the floor on
+every one of their segments (``by_min_speed``): the draws are independent, and those
+selected by their own controls are independent draws of the plans with that property,
+so each quantile has its coverage for them. A check takes the record of the largest
+floor its plan's lowest reference speed reaches (:func:`~.network.stored_margin`); a
+plan slower than every floor takes the bound over all draws.
 """
 from __future__ import annotations
 
@@ -42,6 +53,10 @@ DEFAULT_COVERAGE = 0.99
 DEFAULT_DRAWS = 20_000
 #: Calibration draws use seeds from this offset on, away from the training data's seeds.
 SEED_OFFSET = 9_000
+#: Reference speed floors [m/s] of the per-speed bounds (module doc), each kept where at
+#: least :data:`MIN_FLOOR_DRAWS` draws reach it.
+SPEED_FLOORS = (0.1, 0.3, 0.6, 1.0)
+MIN_FLOOR_DRAWS = 1_000
 
 
 def conformal_quantile(scores: np.ndarray, coverage: float) -> np.ndarray:
@@ -91,6 +106,7 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
     tr = flow.model.config["training"]
     err_box = np.asarray(tr["error_box"], dtype=float)
     scores = np.zeros((2, draws, T))            # first segment, chained segments
+    min_speed = np.full(draws, np.inf)          # each draw's lowest reference speed
     dropped = 0
     for s in range(0, draws, chunk):
         n = min(chunk, draws - s)
@@ -100,7 +116,9 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
         worst = np.zeros((2, n, T))
         alive = np.arange(n)
         for k in range(segments):
-            u = rng.uniform(lo, hi, size=(n, lo.size))[alive]
+            u_all = rng.uniform(lo, hi, size=(n, lo.size))
+            min_speed[s:s + n] = np.minimum(min_speed[s:s + n], u_all[:, 0])
+            u = u_all[alive]
             pe = flow.push(e_net, d[alive], u, T).e.astype(float)
             px = exact.push(e_ex, d[alive], u, T).e
             row = min(k, 1)
@@ -115,11 +133,23 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
         scores[:, s:s + n] = worst
     q_first = conformal_quantile(scores[0], coverage)
     q_chained = conformal_quantile(scores[1], coverage) if segments > 1 else q_first
+    by_speed = []
+    for floor in SPEED_FLOORS:
+        sel = min_speed >= floor
+        if floor <= lo[0] or sel.sum() < MIN_FLOOR_DRAWS:
+            continue
+        f = conformal_quantile(scores[0, sel], coverage)
+        c = conformal_quantile(scores[1, sel], coverage) if segments > 1 else f
+        by_speed.append({"min_speed": float(floor), "draws": int(sel.sum()),
+                         "first_segment": [float(v) for v in f],
+                         "chained_segments": [float(v) for v in c],
+                         "max_bound": float(max(f.max(), c.max()))})
     return {"coverage": float(coverage), "draws": int(draws), "segments": int(segments),
             "seed": int(seed), "fingerprint": flow.model.fingerprint,
             "first_segment": [float(v) for v in q_first],
             "chained_segments": [float(v) for v in q_chained],
             "max_bound": float(max(q_first.max(), q_chained.max())),
+            "by_min_speed": by_speed,
             "median_score": float(np.median(scores)), "max_score": float(scores.max()),
             "not_continued": int(dropped),
             "operating_distribution": {
@@ -127,5 +157,7 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
                                  f"{config.truncation_sigma} x initial_std, within the "
                                  f"training box)",
                 "disturbance": f"uniform over +-{bounds.tolist()}",
-                "controls": "uniform within the control limits, one per segment"},
+                "controls": "uniform within the control limits, one per segment; "
+                            "by_min_speed: the draws whose reference speed is at least "
+                            "min_speed on every segment"},
             "compute_time_s": time.perf_counter() - t0}

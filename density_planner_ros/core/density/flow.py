@@ -48,10 +48,11 @@ class FlowModel(Protocol):
         """(n,) which samples' errors lie outside what the model is valid for (the network's
         training box); an estimator may stop following those and bound their mass."""
 
-    def margin(self, steps: int) -> np.ndarray | None:
+    def margin(self, steps: int, controls: np.ndarray | None = None) -> np.ndarray | None:
         """Calibrated bound [m] on the model's position error at steps 1..steps: (2, steps),
         row 0 for a plan's first segment, row 1 for the later (chained) ones; None when the
-        model carries no calibration."""
+        model carries no calibration. ``controls`` (k, m): the plan's reference controls,
+        where the bound depends on them (a network's bound by reference speed)."""
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push: ...
 
@@ -80,7 +81,7 @@ class ExactFlow:
     def outside_errors(self, e: np.ndarray) -> np.ndarray:
         return np.zeros(e.shape[0], dtype=bool)
 
-    def margin(self, steps: int) -> np.ndarray | None:
+    def margin(self, steps: int, controls: np.ndarray | None = None) -> np.ndarray | None:
         """The exact flow of the robot's model has no error of its own; an identified
         model's identification error (its held-out residual) is what remains."""
         return identification_margin(self.config, steps)
@@ -174,13 +175,17 @@ class NetworkFlow:
                                 f"{lo.tolist()}..{hi.tolist()}")
         return None
 
-    def margin(self, steps: int) -> np.ndarray | None:
+    def margin(self, steps: int, controls: np.ndarray | None = None) -> np.ndarray | None:
         """The per-step position-error quantiles of the checkpoint's calibration (None when
-        it has none; measured by :mod:`density_planner_ros.core.density.calibration`), plus
-        an identified robot's identification margin (:func:`identification_margin`)."""
+        it has none; measured by :mod:`density_planner_ros.core.density.calibration`; with
+        the plan's ``controls``, those for its lowest reference speed), plus an identified
+        robot's identification margin (:func:`identification_margin`)."""
         if self._fingerprint is None:
             self._fingerprint = self.model.fingerprint
-        cal = _network().stored_margin(self.model.metadata, steps, self._fingerprint)
+        min_speed = (float(np.min(np.asarray(controls, dtype=float)[..., 0]))
+                     if controls is not None and np.size(controls) else None)
+        cal = _network().stored_margin(self.model.metadata, steps, self._fingerprint,
+                                       min_speed)
         ident = identification_margin(self.config, steps)
         # the network's error to the model plus the model's error to the robot: the
         # triangle inequality, so the sum bounds the network's error to the robot
@@ -234,8 +239,8 @@ class ClosedLoopBeyond:
     def horizon(self) -> int:
         return self.network.horizon
 
-    def margin(self, steps: int) -> np.ndarray | None:
-        return self.network.margin(steps)
+    def margin(self, steps: int, controls: np.ndarray | None = None) -> np.ndarray | None:
+        return self.network.margin(steps, controls)
 
     def domain_violation(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray
                          ) -> tuple[str, str] | None:

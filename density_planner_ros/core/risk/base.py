@@ -240,12 +240,14 @@ class Estimator(ABC):
         self.model_margin = model_margin
         self.confidence = confidence
 
-    def margins(self, flow: FlowModel, steps: int) -> np.ndarray:
+    def margins(self, flow: FlowModel, steps: int, controls: np.ndarray | None = None
+                ) -> np.ndarray:
         """(2, steps) obstacle inflation [m] per step t = 1..steps of a plan's first segment
-        (row 0) and of its later segments (row 1)."""
+        (row 0) and of its later segments (row 1); ``controls``: the plan's (the flow's
+        bound may depend on them)."""
         if self.model_margin != AUTO:
             return np.full((2, steps), float(self.model_margin))
-        m = flow.margin(steps)
+        m = flow.margin(steps, controls)
         if m is None:
             raise EstimateInvalid(
                 f"model_margin is 'auto' but the {flow.name} flow model carries no calibrated "
@@ -268,7 +270,7 @@ class Estimator(ABC):
                                       f"only; use importance or monte_carlo with an occupancy "
                                       f"grid", kind="input")
             followed = check_support(scenario, flow, self.follows_outside)
-            margins = self.margins(followed, scenario.steps_per_segment)
+            margins = self.margins(followed, scenario.steps_per_segment, scenario.controls)
             res.model_margin = float(margins.max(initial=0.0))
             self._run(scenario, followed, res, margins, cache)
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Iterator
 import numpy as np
 
 from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
+from density_planner_ros.core.model.identified import identification_margin
 from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
 from density_planner_ros.core.risk.base import (PrefixCache, inflated_radii, reach_radius,
                                                 reference_states)
@@ -64,10 +65,15 @@ class PlanGeometry:
         #: the obstacles as given (no model margin), for the point estimate; None when
         #: the margin is zero and both counts are the same
         self.r2_nominal = ((radii**2).astype(np.float32) if np.any(margins > 0) else None)
-        #: the obstacles shrunk by the margin (N, L, M): a position inside one is inside the
-        #: obstacle as given on the true loop too, as one outside the inflated obstacle is
-        #: outside it; only a sample at some step between the two needs re-simulating
-        self.r2_deflated = (np.maximum(2.0 * radii - self.r, 0.0)**2).astype(np.float32)
+        #: the band the flow model's own error can move a position across (:meth:`_band`):
+        #: a position inside the obstacle shrunk by it is inside the obstacle as given on
+        #: the closed loop too, as one outside the obstacle grown by it is outside; only a
+        #: sample at some step between the two needs re-simulating
+        band = self._band(margins)
+        self._band_is_margin = bool(np.array_equal(band, margins))
+        r_band = self.r if self._band_is_margin else inflated_radii(radii, band, scenario.segments)
+        self.r2_band = self.r2 if self._band_is_margin else (r_band**2).astype(np.float32)
+        self.r2_deflated = (np.maximum(2.0 * radii - r_band, 0.0)**2).astype(np.float32)
         self.c32 = self.centers.astype(np.float32)
         self.grid = scenario.occupancy
         self.Mc = radii.size                                     # circles; the grid after
@@ -75,6 +81,8 @@ class PlanGeometry:
         # the grid's inflation per (segment, step) for the bounds, and as given
         self.r_grid = (inflated_radii(np.array([scenario.footprint_radius]), margins,
                                       self.N)[:, :, 0] if self.grid is not None else None)
+        self.r_grid_band = (inflated_radii(np.array([scenario.footprint_radius]), band,
+                                           self.N)[:, :, 0] if self.grid is not None else None)
         self.pdim = scenario.config.position_dim
         self.system = TrackingSystem(scenario.config)
         self.q_ref = reference_states(scenario)
@@ -94,6 +102,17 @@ class PlanGeometry:
                                  and flow.name != ExactFlow.name)
         self._margins = margins
         self._exact: PlanGeometry | None = None
+
+    def _band(self, margins: np.ndarray) -> np.ndarray:
+        """(2, L) the part of the margin that stands for the flow model's own error: the
+        margin less an identified robot's identification margin (its model's error to the
+        robot, which re-simulating on that model cannot remove, so it decides no
+        re-simulation; the bounds keep the whole margin). The whole margin where the robot
+        has none."""
+        ident = identification_margin(self.sc.config, margins.shape[1])
+        if ident is None or not np.any(ident):
+            return margins
+        return np.maximum(margins - ident, 0.0)
 
     def exact(self) -> "PlanGeometry":
         """The true closed loop over the same triples (``active`` is shared), made at the
@@ -390,7 +409,9 @@ class PlanGeometry:
 
             inflated = d2 < r2[:, None]
             if between is not None:
-                between |= (inflated & (d2 >= self.r2_deflated[j][step_col, o_idx][:, None])
+                grown = (inflated if self._band_is_margin
+                         else d2 < self.r2_band[j][step_col, o_idx][:, None])
+                between |= (grown & (d2 >= self.r2_deflated[j][step_col, o_idx][:, None])
                             ).any(axis=0) & followed
             out[:, j, steps[rows] - 1] += count(inflated)
             if self.r2_nominal is not None:
@@ -402,13 +423,15 @@ class PlanGeometry:
     def _resimulate(self, u: np.ndarray, out: np.ndarray, nominal: np.ndarray,
                     rows: np.ndarray) -> None:
         """Nominal counts from the true closed loop for the samples ``rows``, those at some
-        step between an obstacle shrunk by the margin and the inflated one (multi-fidelity:
-        the network screens, the model decides).
+        step between an obstacle shrunk by the flow model's error band and the one grown by
+        it (:meth:`_band`; multi-fidelity: the network screens, the model decides).
 
-        The margin bounds the flow model's position error (a calibrated quantile), so a
-        position clear of an inflated obstacle is clear of it on the true loop too, and one
-        inside the shrunk obstacle is inside it there: only a sample between the two at
-        some step can change its nominal count. Near a rare event the network's
+        The band bounds the flow model's position error to its closed loop (a calibrated
+        quantile), so a position clear of the grown obstacle is clear of it on that loop
+        too, and one inside the shrunk obstacle is inside it there: only a sample between
+        the two at some step can change its nominal count. (An identified robot's model
+        error to the robot is in the margin of the bounds, not in the band: re-simulating on
+        the identified loop would not remove it.) Near a rare event the network's
         millimetres move the point estimate by tens of percent; the true loop does not.
         A trajectory's steps are centimetres apart, so most of the samples that enter an
         obstacle have no step in the few millimetres between (the same margin the bound
@@ -456,8 +479,11 @@ class PlanGeometry:
             nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius,
                                                        located=at) & followed).T
         if between is not None and hit.any():
-            shrunk = np.maximum(2.0 * self.sc.footprint_radius - r, 0.0)
-            between |= (hit & ~self.grid.collides(p, shrunk, located=at)).any(axis=0)
+            rb = r if self._band_is_margin else self.r_grid_band[j, cols][:, None]
+            grown = hit if self._band_is_margin else (
+                self.grid.collides(p, rb, located=at) & followed)
+            shrunk = np.maximum(2.0 * self.sc.footprint_radius - rb, 0.0)
+            between |= (grown & ~self.grid.collides(p, shrunk, located=at)).any(axis=0)
 
     def _grid_clearance(self, j: int, steps: np.ndarray, pos: np.ndarray,
                         followed: np.ndarray, inside: np.ndarray) -> np.ndarray:
