@@ -23,8 +23,9 @@ own process on one torch thread, timed end to end:
 Then the default check (importance, 1,000 samples) on the car's default-spread scenarios,
 median of ``--repeat`` seeds: the identified robot on its trained network, on its exact
 closed loop, and the paper car on its shipped network, side by side in one process
-(benchmarks/robot_check_time.py); and where the network is wrong, per band of reference
-speed (:func:`network_error_by_speed`). Writes identified_pipeline.json / .md / .png to
+(benchmarks/robot_check_time.py); where the network is wrong, per band of reference
+speed (:func:`network_error_by_speed`), and the calibrated bounds it carries by speed floor
+(:func:`calibration_record`). Writes identified_pipeline.json / .md / .png to
 ``--out``.
 """
 from __future__ import annotations
@@ -97,6 +98,14 @@ def network_error_by_speed(robot: Path, draws: int = 3000, seed: int = 5) -> lis
     return rows
 
 
+def calibration_record(robot: Path) -> dict:
+    """The calibration the robot's trained network carries (train's, or a later
+    ``calibrate``'s): its bound over all draws and per reference speed floor."""
+    from density_planner_ros.core.density.flow import make_flow
+    from density_planner_ros.core.model.config import load_robot
+    return dict(make_flow("network", load_robot(robot)).model.metadata["calibration"])
+
+
 def build(args: argparse.Namespace, work: Path, robot: Path) -> tuple[dict, dict]:
     """Record, identify and train (module doc, steps 1-3): (timing [s], the network's
     validation error and calibrated bound)."""
@@ -153,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     network_rows = robot_check_time.check_times(str(robot), "network", args.repeat)
     exact_rows = robot_check_time.check_times(str(robot), "exact", args.repeat)
     by_speed = network_error_by_speed(robot)
+    cal = calibration_record(robot)
     system = robot.stem
     lines = [
         f"{args.runs} recorded runs of {args.duration:g} s of {args.robot}; identify + train "
@@ -167,7 +177,12 @@ def main(argv: list[str] | None = None) -> int:
         "", "| reference speed [m/s] | draws | network's worst position error over a segment:"
         " median | p99 |", "|---|---|---|---|"] + [
         f"| {r['v_ref'][0]:g}-{r['v_ref'][1]:g} | {r['draws']} | {1e3 * r['median_m']:.1f} mm "
-        f"| {1e3 * r['p99_m']:.1f} mm |" for r in by_speed]
+        f"| {1e3 * r['p99_m']:.1f} mm |" for r in by_speed] + [
+        "", "| plans at reference speeds of at least [m/s] | calibration draws | the "
+        "network's calibrated bound (largest step) |", "|---|---|---|",
+        f"| any | {cal['draws']} | {1e3 * cal['max_bound']:.1f} mm |"] + [
+        f"| {r['min_speed']:g} | {r['draws']} | {1e3 * r['max_bound']:.1f} mm |"
+        for r in cal.get("by_min_speed", [])]
     print("\n".join(lines))
     out.mkdir(parents=True, exist_ok=True)
     (out / "identified_pipeline.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -175,7 +190,11 @@ def main(argv: list[str] | None = None) -> int:
         {"args": vars(args), "timing": timing, "total_s": total, "budget_s": BUDGET_S,
          "network": network,
          "check_network": network_rows, "check_exact": exact_rows,
-         "network_error_by_speed": by_speed}, indent=1),
+         "network_error_by_speed": by_speed,
+         "calibration": {**{k: v for k, v in cal.items()
+                            if k not in ("first_segment", "chained_segments", "by_min_speed")},
+                         "by_min_speed": [{k: r[k] for k in ("min_speed", "draws", "max_bound")}
+                                          for r in cal.get("by_min_speed", [])]}}, indent=1),
         encoding="utf-8")
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
