@@ -191,7 +191,7 @@ def test_a_speed_floors_bound_covers_fresh_plans_at_or_above_it():
     97 % of 2,000 here), and a network flow gives it to a plan that fast."""
     from density_planner_ros.core.density.calibration import calibrate, position_error
     from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
-    from density_planner_ros.core.density.network import stored_margin
+    from density_planner_ros.core.density.margins import stored_margin
     cfg = load_system_config("car")
     flow = NetworkFlow.from_checkpoint(cfg, share_path("models", "car_trajectory.pt"))
     rec = calibrate(flow, cfg, draws=6000, seed=3)

@@ -12,7 +12,7 @@ import yaml
 from scipy.stats import chi2, norm
 
 from density_planner_ros.core.density.calibration import conformal_quantile
-from density_planner_ros.core.density.network import stored_margin
+from density_planner_ros.core.density.margins import stored_margin
 from density_planner_ros.core.model.config import load_system_config
 from density_planner_ros.core.density.flow import ExactFlow, make_flow
 from density_planner_ros.core.risk.ground_truth import ground_truth

@@ -35,6 +35,7 @@ from rclpy.service import Service
 from rclpy.subscription import Subscription
 
 from density_planner_ros.core.model.config import ConfigError
+from density_planner_ros.nodes.shutdown_watchdog import ShutdownWatchdog
 from density_planner_ros.core.model.settings import (SettingField, settings_fields,
                                                settings_from_values)
 from density_planner_ros.graph.interfaces import DIAGNOSTICS, Interface
@@ -507,10 +508,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     # SIGUSR1 prints every thread's stack to the log: where a node that does not end waits
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=argv)
+    watchdog = ShutdownWatchdog(Path(argv[0]).stem or "node")
     node = None
     code = 0
     try:
         node = factory()
+        watchdog.name = node.get_name()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
@@ -531,6 +534,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         if not _context_goes_down():
             raise
     finally:
+        watchdog.arm(code)              # the teardown below ends the process within its grace
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:

@@ -33,7 +33,7 @@ the same two quantiles over the draws whose reference speed is at least the floo
 every one of their segments (``by_min_speed``): the draws are independent, and those
 selected by their own controls are independent draws of the plans with that property,
 so each quantile has its coverage for them. A check takes the record of the largest
-floor its plan's lowest reference speed reaches (:func:`~.network.stored_margin`); a
+floor its plan's lowest reference speed reaches (:func:`~.margins.stored_margin`); a
 plan slower than every floor takes the bound over all draws.
 """
 from __future__ import annotations
@@ -78,6 +78,26 @@ def position_error(config: SystemConfig | TrackingSystem, e_a: np.ndarray, e_b: 
     ref = np.zeros(sys.n)
     return np.linalg.norm(sys.position_from_error(np.asarray(e_a, float), ref)
                           - sys.position_from_error(np.asarray(e_b, float), ref), axis=-1)
+
+
+def by_min_speed(scores: np.ndarray, min_speed: np.ndarray, speed_limit: float,
+                 coverage: float, segments: int) -> list[dict[str, Any]]:
+    """The calibration's per-speed records (module doc): for each floor of
+    :data:`SPEED_FLOORS` above ``speed_limit`` (the lowest reference speed) that at least
+    :data:`MIN_FLOOR_DRAWS` draws reach on every segment (``min_speed``: each draw's
+    lowest), the conformal quantiles of those draws' ``scores`` (2, draws, steps)."""
+    out = []
+    for floor in SPEED_FLOORS:
+        sel = min_speed >= floor
+        if floor <= speed_limit or sel.sum() < MIN_FLOOR_DRAWS:
+            continue
+        first = conformal_quantile(scores[0, sel], coverage)
+        chained = conformal_quantile(scores[1, sel], coverage) if segments > 1 else first
+        out.append({"min_speed": float(floor), "draws": int(sel.sum()),
+                    "first_segment": [float(v) for v in first],
+                    "chained_segments": [float(v) for v in chained],
+                    "max_bound": float(max(first.max(), chained.max()))})
+    return out
 
 
 def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
@@ -133,17 +153,7 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
         scores[:, s:s + n] = worst
     q_first = conformal_quantile(scores[0], coverage)
     q_chained = conformal_quantile(scores[1], coverage) if segments > 1 else q_first
-    by_speed = []
-    for floor in SPEED_FLOORS:
-        sel = min_speed >= floor
-        if floor <= lo[0] or sel.sum() < MIN_FLOOR_DRAWS:
-            continue
-        f = conformal_quantile(scores[0, sel], coverage)
-        c = conformal_quantile(scores[1, sel], coverage) if segments > 1 else f
-        by_speed.append({"min_speed": float(floor), "draws": int(sel.sum()),
-                         "first_segment": [float(v) for v in f],
-                         "chained_segments": [float(v) for v in c],
-                         "max_bound": float(max(f.max(), c.max()))})
+    by_speed = by_min_speed(scores, min_speed, float(lo[0]), coverage, segments)
     return {"coverage": float(coverage), "draws": int(draws), "segments": int(segments),
             "seed": int(seed), "fingerprint": flow.model.fingerprint,
             "first_segment": [float(v) for v in q_first],

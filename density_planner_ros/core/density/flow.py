@@ -14,6 +14,7 @@ import numpy as np
 
 from density_planner_ros.core.model import names
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
+from density_planner_ros.core.density.margins import stored_margin
 from density_planner_ros.core.model.identified import identification_margin
 from density_planner_ros.core.model.systems import TrackingSystem
 
@@ -184,8 +185,7 @@ class NetworkFlow:
             self._fingerprint = self.model.fingerprint
         min_speed = (float(np.min(np.asarray(controls, dtype=float)[..., 0]))
                      if controls is not None and np.size(controls) else None)
-        cal = _network().stored_margin(self.model.metadata, steps, self._fingerprint,
-                                       min_speed)
+        cal = stored_margin(self.model.metadata, steps, self._fingerprint, min_speed)
         ident = identification_margin(self.config, steps)
         # the network's error to the model plus the model's error to the robot: the
         # triangle inequality, so the sum bounds the network's error to the robot
