@@ -213,3 +213,36 @@ def test_a_speed_floors_bound_covers_fresh_plans_at_or_above_it():
     np.testing.assert_array_equal(stored_margin(meta, 50, min_speed=0.8)[0], bound)
     np.testing.assert_array_equal(stored_margin(meta, 50, min_speed=0.05),
                                   stored_margin(meta, 50))
+
+
+def test_a_plan_that_slows_down_keeps_the_tighter_bound_before_it_does(tmp_path):
+    """Segment k's bound is that of the lowest reference speed of segments 0..k (its error
+    depends on the controls up to it): a plan at 1.2 / 1.1 / 0.2 m/s inflates its first two
+    segments by the 1 m/s floor's bounds and only the slow last one by the all-draws bound,
+    and a check inflates each segment's obstacles by its own row."""
+    from density_planner_ros.core.density.flow import NetworkFlow
+    from density_planner_ros.core.density import network
+    from density_planner_ros.core.risk.plan_geometry import PlanGeometry
+    from density_planner_ros.core.world.scenario import build_scenario
+    cfg = load_system_config("car")
+    shipped = NetworkFlow.from_checkpoint(cfg, share_path("models", "car_trajectory.pt"))
+    model = shipped.model
+    cal = dict(model.metadata["calibration"])
+    cal["by_min_speed"] = [{"min_speed": 1.0, "first_segment": [0.001] * 50,
+                            "chained_segments": [0.0015] * 50}]
+    path = network.save_checkpoint(tmp_path / "floors.pt", model.net, model.config,
+                                   {**model.metadata, "calibration": cal})
+    flow = NetworkFlow.from_checkpoint(cfg, path)
+    everything = np.asarray(cal["chained_segments"][:50])
+    slowing = np.array([[1.2, 0.0], [1.1, 0.1], [0.2, 0.0]])
+    m = flow.margin(50, slowing)
+    assert m.shape == (3, 50)
+    np.testing.assert_array_equal(m[0], 0.001)
+    np.testing.assert_array_equal(m[1], 0.0015)
+    np.testing.assert_array_equal(m[2], everything)
+    fast = flow.margin(50, slowing[:2])
+    assert fast.shape == (2, 50) and fast[0, 0] == 0.001 and fast[1, 0] == 0.0015
+    sc = build_scenario(cfg, [0.0, 0.0, 0.0], slowing.tolist(), 50,
+                        [{"center": [1.0, 0.3], "radius": 0.1}])
+    geo = PlanGeometry(sc, flow, m)
+    np.testing.assert_allclose(geo.r[:, :, 0], 0.1 + m, rtol=1e-12)

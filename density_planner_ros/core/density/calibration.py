@@ -32,9 +32,11 @@ also holds, for each speed floor of :data:`SPEED_FLOORS` above the lowest speed 
 the same two quantiles over the draws whose reference speed is at least the floor on
 every one of their segments (``by_min_speed``): the draws are independent, and those
 selected by their own controls are independent draws of the plans with that property,
-so each quantile has its coverage for them. A check takes the record of the largest
-floor its plan's lowest reference speed reaches (:func:`~.margins.stored_margin`); a
-plan slower than every floor takes the bound over all draws.
+so each quantile has its coverage for them. A check's segment k takes the record of the
+largest floor the lowest reference speed of segments 0..k reaches (a segment's error
+depends on the controls up to it; :func:`~.margins.stored_margin`,
+:meth:`~.flow.NetworkFlow.margin`); one slower than every floor takes the bound over all
+draws.
 """
 from __future__ import annotations
 

@@ -51,9 +51,10 @@ class FlowModel(Protocol):
 
     def margin(self, steps: int, controls: np.ndarray | None = None) -> np.ndarray | None:
         """Calibrated bound [m] on the model's position error at steps 1..steps: (2, steps),
-        row 0 for a plan's first segment, row 1 for the later (chained) ones; None when the
-        model carries no calibration. ``controls`` (k, m): the plan's reference controls,
-        where the bound depends on them (a network's bound by reference speed)."""
+        row 0 for a plan's first segment, row 1 for the later (chained) ones, or (N, steps)
+        one row per segment of the plan; None when the model carries no calibration.
+        ``controls`` (N, m): the plan's reference controls, where the bound depends on them
+        (a network's bound by reference speed)."""
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push: ...
 
@@ -178,18 +179,37 @@ class NetworkFlow:
 
     def margin(self, steps: int, controls: np.ndarray | None = None) -> np.ndarray | None:
         """The per-step position-error quantiles of the checkpoint's calibration (None when
-        it has none; measured by :mod:`density_planner_ros.core.density.calibration`; with
-        the plan's ``controls``, those for its lowest reference speed), plus an identified
-        robot's identification margin (:func:`identification_margin`)."""
+        it has none; measured by :mod:`density_planner_ros.core.density.calibration`), plus
+        an identified robot's identification margin (:func:`identification_margin`).
+
+        With the plan's ``controls`` and a calibration kept by reference speed, segment k
+        takes the bound of its speed floor: the lowest reference speed of segments 0..k
+        (a segment's error depends on the controls up to it, not on later ones, so a plan
+        that slows down at its end keeps the tighter bound before). Then one row per
+        segment (N, steps), where the segments' bounds differ; else the two rows."""
         if self._fingerprint is None:
             self._fingerprint = self.model.fingerprint
-        min_speed = (float(np.min(np.asarray(controls, dtype=float)[..., 0]))
-                     if controls is not None and np.size(controls) else None)
-        cal = stored_margin(self.model.metadata, steps, self._fingerprint, min_speed)
         ident = identification_margin(self.config, steps)
+        cal = self._calibrated(steps, controls)
+        if cal is None or ident is None:
+            return None
         # the network's error to the model plus the model's error to the robot: the
         # triangle inequality, so the sum bounds the network's error to the robot
-        return None if cal is None or ident is None else cal + ident
+        return cal + ident[np.minimum(np.arange(cal.shape[0]), 1)]
+
+    def _calibrated(self, steps: int, controls: np.ndarray | None) -> np.ndarray | None:
+        """The calibration's bounds for :meth:`margin`: (2, steps), or (N, steps) by segment."""
+        meta, fp = self.model.metadata, self._fingerprint
+        if controls is None or not np.size(controls):
+            return stored_margin(meta, steps, fp)
+        u = np.asarray(controls, dtype=float)
+        floors = np.minimum.accumulate(u.reshape(-1, u.shape[-1])[:, 0])
+        rows = [stored_margin(meta, steps, fp, float(v)) for v in floors]
+        if any(r is None for r in rows):
+            return None
+        if all(np.array_equal(r, rows[0]) for r in rows[1:]):
+            return rows[0]
+        return np.stack([rows[0][0]] + [r[1] for r in rows[1:]])
 
     def push(self, e0: np.ndarray, d: np.ndarray, u_ref: np.ndarray, steps: int) -> Push:
         if steps > self.horizon:

@@ -243,8 +243,8 @@ class Estimator(ABC):
     def margins(self, flow: FlowModel, steps: int, controls: np.ndarray | None = None
                 ) -> np.ndarray:
         """(2, steps) obstacle inflation [m] per step t = 1..steps of a plan's first segment
-        (row 0) and of its later segments (row 1); ``controls``: the plan's (the flow's
-        bound may depend on them)."""
+        (row 0) and of its later segments (row 1), or (N, steps) per segment;
+        ``controls``: the plan's (the flow's bound may depend on them)."""
         if self.model_margin != AUTO:
             return np.full((2, steps), float(self.model_margin))
         m = flow.margin(steps, controls)
@@ -326,9 +326,10 @@ def check_support(scenario: RiskScenario, flow: FlowModel,
 
 
 def inflated_radii(radii: np.ndarray, margins: np.ndarray, segments: int) -> np.ndarray:
-    """(N, L, M) radius of each obstacle at each step t = 1..L of each segment: the first
-    segment's margins for segment 0, the chained ones after it."""
-    rows = np.minimum(np.arange(segments), 1)
+    """(N, L, M) radius of each obstacle at each step t = 1..L of each segment: margins
+    (2, L) -- the first segment's for segment 0, the chained ones after it -- or (N, L),
+    one row per segment."""
+    rows = np.minimum(np.arange(segments), margins.shape[0] - 1)
     return radii[None, None, :] + margins[rows][:, :, None]
 
 

@@ -104,7 +104,7 @@ class PlanGeometry:
         self._exact: PlanGeometry | None = None
 
     def _band(self, margins: np.ndarray) -> np.ndarray:
-        """(2, L) the part of the margin that stands for the flow model's own error: the
+        """The part of the margin (its rows) that stands for the flow model's own error: the
         margin less an identified robot's identification margin (its model's error to the
         robot, which re-simulating on that model cannot remove, so it decides no
         re-simulation; the bounds keep the whole margin). The whole margin where the robot
@@ -112,7 +112,7 @@ class PlanGeometry:
         ident = identification_margin(self.sc.config, margins.shape[1])
         if ident is None or not np.any(ident):
             return margins
-        return np.maximum(margins - ident, 0.0)
+        return np.maximum(margins - ident[np.minimum(np.arange(margins.shape[0]), 1)], 0.0)
 
     def exact(self) -> "PlanGeometry":
         """The true closed loop over the same triples (``active`` is shared), made at the
