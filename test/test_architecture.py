@@ -42,7 +42,8 @@ PKG = ROOT / PKG_NAME
 
 #: Floor of each top-level part of the package, from the ground up (docs/architecture.md).
 FLOORS = {
-    "resources": 1, "bag": 1, "graph": 1,     # ROS-free I/O and the graph's contract
+    "resources": 1, "bytecode": 1,            # shipped files; the entry points' bytecode cache
+    "bag": 1, "graph": 1,                     # ROS-free I/O and the graph's contract
     "core": 2,                                # ROS-free numerics and executives
     "analysis": 3,                            # applications on the core
     "nodes": 4,                               # thin rclpy adapters

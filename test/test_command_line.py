@@ -249,3 +249,22 @@ def test_a_yaml_request_fills_nested_messages_and_sequences_of_messages():
         set_message_fields(PoseArray(), {"poses": 1.0})
     with pytest.raises(ToolError, match="field 'header'"):
         set_message_fields(PoseArray(), {"header": "map"})
+
+
+def test_commands_read_the_environments_bytecode_cache_whoever_starts_them(tmp_path):
+    """A command started outside make (no PYTHONPYCACHEPREFIX; bytecode writing off, as
+    some shells set it) reads the compiled modules make's runs keep in .venv/pycache
+    instead of compiling torch again; a cache the caller chose is left alone."""
+    import os
+    cache = Path(sys.prefix) / "pycache"
+    assert cache.is_dir(), f"{cache}: make's runs compile into it (Makefile)"
+    probe = ["-c", "import sys, density_planner_ros.cli; print(sys.pycache_prefix)"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPYCACHEPREFIX"}
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    out = subprocess.run([sys.executable, *probe], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == str(cache), out.stderr
+    env["PYTHONPYCACHEPREFIX"] = str(tmp_path)
+    out = subprocess.run([sys.executable, *probe], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == str(tmp_path), out.stderr

@@ -34,6 +34,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from rclpy.service import Service
 from rclpy.subscription import Subscription
 
+from density_planner_ros.bytecode import use_environment_cache
 from density_planner_ros.core.model.config import ConfigError
 from density_planner_ros.nodes.shutdown_watchdog import ShutdownWatchdog
 from density_planner_ros.core.model.settings import (SettingField, settings_fields,
@@ -497,6 +498,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     The node may define ``close()`` (stop and join its worker threads); it runs after
     spinning ends and before ``rclpy.shutdown()``. Configuration errors exit with 2.
     """
+    use_environment_cache()       # torch and the rest a node imports at configure
     argv = list(args) if args is not None else sys.argv
     user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     if "-h" in user or "--help" in user:
