@@ -82,6 +82,14 @@ def position_error(config: SystemConfig | TrackingSystem, e_a: np.ndarray, e_b: 
                           - sys.position_from_error(np.asarray(e_b, float), ref), axis=-1)
 
 
+def _bound_rows(scores: np.ndarray, coverage: float, segments: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The first-segment and chained bounds of ``scores`` (2, draws, steps): their conformal
+    quantiles (the first segment's for both when there is no chained one)."""
+    first = conformal_quantile(scores[0], coverage)
+    return first, conformal_quantile(scores[1], coverage) if segments > 1 else first
+
+
 def by_min_speed(scores: np.ndarray, min_speed: np.ndarray, speed_limit: float,
                  coverage: float, segments: int) -> list[dict[str, Any]]:
     """The calibration's per-speed records (module doc): for each floor of
@@ -93,8 +101,7 @@ def by_min_speed(scores: np.ndarray, min_speed: np.ndarray, speed_limit: float,
         sel = min_speed >= floor
         if floor <= speed_limit or sel.sum() < MIN_FLOOR_DRAWS:
             continue
-        first = conformal_quantile(scores[0, sel], coverage)
-        chained = conformal_quantile(scores[1, sel], coverage) if segments > 1 else first
+        first, chained = _bound_rows(scores[:, sel], coverage, segments)
         out.append({"min_speed": float(floor), "draws": int(sel.sum()),
                     "first_segment": [float(v) for v in first],
                     "chained_segments": [float(v) for v in chained],
@@ -153,8 +160,7 @@ def calibrate(flow: Any, config: SystemConfig, *, draws: int = DEFAULT_DRAWS,
             dropped += int((~keep).sum())
             alive, e_net, e_ex = alive[keep], pe[-1][keep], px[-1][keep]
         scores[:, s:s + n] = worst
-    q_first = conformal_quantile(scores[0], coverage)
-    q_chained = conformal_quantile(scores[1], coverage) if segments > 1 else q_first
+    q_first, q_chained = _bound_rows(scores, coverage, segments)
     by_speed = by_min_speed(scores, min_speed, float(lo[0]), coverage, segments)
     return {"coverage": float(coverage), "draws": int(draws), "segments": int(segments),
             "seed": int(seed), "fingerprint": flow.model.fingerprint,

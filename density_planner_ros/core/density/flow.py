@@ -14,7 +14,8 @@ import numpy as np
 
 from density_planner_ros.core.model import names
 from density_planner_ros.core.model.config import ConfigError, SystemConfig
-from density_planner_ros.core.density.margins import stored_margin
+from density_planner_ros.core.density.margins import (CalibrationBounds, calibration_bounds,
+                                                      segment_rows)
 from density_planner_ros.core.model.identified import identification_margin
 from density_planner_ros.core.model.systems import TrackingSystem
 
@@ -120,6 +121,8 @@ class NetworkFlow:
         self.model = model
         self.config = config
         self._fingerprint: str | None = None
+        #: the calibration's parsed bounds per number of steps (:meth:`_calibrated`)
+        self._bounds: dict[int, CalibrationBounds] = {}
         torch.set_num_threads(1)  # estimators run beside numpy/qhull on 2 cores
         model.net.warm_fused()    # before the first check, not in it
 
@@ -187,27 +190,30 @@ class NetworkFlow:
         (a segment's error depends on the controls up to it, not on later ones, so a plan
         that slows down at its end keeps the tighter bound before). Then one row per
         segment (N, steps), where the segments' bounds differ; else the two rows."""
-        if self._fingerprint is None:
-            self._fingerprint = self.model.fingerprint
         ident = identification_margin(self.config, steps)
         cal = self._calibrated(steps, controls)
         if cal is None or ident is None:
             return None
         # the network's error to the model plus the model's error to the robot: the
         # triangle inequality, so the sum bounds the network's error to the robot
-        return cal + ident[np.minimum(np.arange(cal.shape[0]), 1)]
+        return cal + segment_rows(ident, cal.shape[0])
 
     def _calibrated(self, steps: int, controls: np.ndarray | None) -> np.ndarray | None:
         """The calibration's bounds for :meth:`margin`: (2, steps), or (N, steps) by segment."""
-        meta, fp = self.model.metadata, self._fingerprint
+        bounds = self._bounds.get(steps)
+        if bounds is None:              # parsed once per horizon: every check asks
+            if self._fingerprint is None:
+                self._fingerprint = self.model.fingerprint
+            bounds = calibration_bounds(self.model.metadata, steps, self._fingerprint)
+            if bounds is None:
+                return None
+            self._bounds[steps] = bounds
         if controls is None or not np.size(controls):
-            return stored_margin(meta, steps, fp)
+            return bounds.at(None)
         u = np.asarray(controls, dtype=float)
-        floors = np.minimum.accumulate(u.reshape(-1, u.shape[-1])[:, 0])
-        rows = [stored_margin(meta, steps, fp, float(v)) for v in floors]
-        if any(r is None for r in rows):
-            return None
-        if all(np.array_equal(r, rows[0]) for r in rows[1:]):
+        rows = [bounds.at(float(v))
+                for v in np.minimum.accumulate(u.reshape(-1, u.shape[-1])[:, 0])]
+        if all(r is rows[0] for r in rows[1:]):
             return rows[0]
         return np.stack([rows[0][0]] + [r[1] for r in rows[1:]])
 

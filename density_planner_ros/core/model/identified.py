@@ -64,13 +64,10 @@ import pickle
 CONTROLLER_FORMAT = "density_planner_ros/identified-controller/1"
 
 
-def lookahead_curvatures(e: Any, u_ref: Any, lookahead: np.ndarray, xp: Any = np,
-                         jacobian: bool = False) -> tuple[Any, Any]:
-    """(n, J) the look-ahead features' curvatures (module doc) at kinematic errors e (n, 3)
-    and reference controls u_ref (n, 2), for ``lookahead`` (J, 2) rows (distance [m],
-    time [s]): the look-ahead is distance + time * v_ref. ``xp``: numpy, or torch for the
-    fit (the same arithmetic). With ``jacobian`` (numpy only) also their derivatives with
-    respect to e, (n, J, 3)."""
+def reference_arc(u_ref: Any, lookahead: np.ndarray, xp: Any = np) -> tuple[Any, Any, Any]:
+    """(kr, sx, sy): the curvature of the reference's constant-control arc (n, 1) and its
+    points at the ``lookahead`` (J, 2) rows' distances ahead, (n, J) each, in the
+    reference's frame, for reference controls u_ref (n, 2). They depend on u_ref only."""
     v, w = u_ref[..., :1], u_ref[..., 1:2]
     moving = v > 0
     kr = xp.where(moving, w / xp.where(moving, v, xp.ones_like(v)), xp.zeros_like(w))
@@ -78,6 +75,17 @@ def lookahead_curvatures(e: Any, u_ref: Any, lookahead: np.ndarray, xp: Any = np
     half = 0.5 * kr * look                    # half the reference arc's angle
     sx = look * xp.sinc(2.0 * half / math.pi)          # the arc's point, reference frame
     sy = look * half * xp.sinc(half / math.pi) ** 2
+    return kr, sx, sy
+
+
+def lookahead_curvatures(e: Any, u_ref: Any, lookahead: np.ndarray, xp: Any = np,
+                         jacobian: bool = False) -> tuple[Any, Any]:
+    """(n, J) the look-ahead features' curvatures (module doc) at kinematic errors e (n, 3)
+    and reference controls u_ref (n, 2), for ``lookahead`` (J, 2) rows (distance [m],
+    time [s]): the look-ahead is distance + time * v_ref. ``xp``: numpy, or torch for the
+    fit (the same arithmetic). With ``jacobian`` (numpy only) also their derivatives with
+    respect to e, (n, J, 3)."""
+    kr, sx, sy = reference_arc(u_ref, lookahead, xp)
     c, s = xp.cos(e[..., 2:3]), xp.sin(e[..., 2:3])
     px = e[..., :1] + c * sx - s * sy
     py = e[..., 1:2] + s * sx + c * sy
@@ -265,11 +273,9 @@ class FixedControl:
     def __init__(self, weights: ControllerWeights, u_ref: np.ndarray):
         v, w = float(u_ref[0]), float(u_ref[1])
         J = len(weights.lookahead)
-        self.kr = w / v if v > 0 else 0.0
-        look = weights.lookahead[:, 0] + v * weights.lookahead[:, 1]
-        half = 0.5 * self.kr * look
-        self.arc = (look * np.sinc(2.0 * half / math.pi)
-                    + 1j * look * half * np.sinc(half / math.pi) ** 2)
+        kr, sx, sy = reference_arc(np.asarray(u_ref, dtype=float)[None], weights.lookahead)
+        self.kr = float(kr[0, 0])
+        self.arc = sx[0] + 1j * sy[0]           # the arc's points as complex numbers
         w0, std, mean = weights.weights[0], weights.in_std, weights.in_mean
         scaled = w0 / std                       # (H, 5 + 2J): the normalisation folded in
         x_u = np.array([v, w])

@@ -441,8 +441,8 @@ class PurePursuitSystem(TrackingSystem):
         u = np.broadcast_to(u_in, e0.shape[:-1] + (self.m,))
         # one reference control for every rollout: one reference state per step (the
         # same arithmetic as a row per rollout, a fraction of the work)
-        shared = u_in.ndim == 1
-        q_ref = np.zeros(self.n if shared else e0.shape[:-1] + (self.n,))
+        one = _one_control(u_in)
+        q_ref = np.zeros(self.n if one is not None else e0.shape[:-1] + (self.n,))
         q = self.state_from_error(e0, q_ref)
         c = self.controller_state(e0, u)
         es = np.empty((steps + 1,) + e0.shape)
@@ -452,7 +452,7 @@ class PurePursuitSystem(TrackingSystem):
             if density:
                 logr[k + 1] = logr[k] - self.dt * self.divergence(es[k], d, u)
             q, c, _ = self.closed_loop_step(q, c, q_ref, u, d)
-            q_ref = self.euler_step(q_ref, u_in if shared else u)
+            q_ref = self.euler_step(q_ref, u if one is None else one)
             es[k + 1, ..., :self.n] = self.error(q, q_ref)
             es[k + 1, ..., self.n:] = c - u
         return es, logr

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 
+from density_planner_ros.core.density.margins import segment_rows
 from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
 from density_planner_ros.core.model.defaults import DEFAULT_SAMPLES, MIN_SAMPLES
 from density_planner_ros.core.risk.result import (DEFAULT_CONFIDENCE, EstimateInvalid,
@@ -329,8 +330,7 @@ def inflated_radii(radii: np.ndarray, margins: np.ndarray, segments: int) -> np.
     """(N, L, M) radius of each obstacle at each step t = 1..L of each segment: margins
     (2, L) -- the first segment's for segment 0, the chained ones after it -- or (N, L),
     one row per segment."""
-    rows = np.minimum(np.arange(segments), margins.shape[0] - 1)
-    return radii[None, None, :] + margins[rows][:, :, None]
+    return radii[None, None, :] + segment_rows(margins, segments)[:, :, None]
 
 
 def scenario_key(scenario: RiskScenario, flow: Any, estimator: Estimator) -> bytes:

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Iterator
 import numpy as np
 
 from density_planner_ros.core.density.flow import ExactFlow, NetworkFlow
+from density_planner_ros.core.density.margins import segment_rows
 from density_planner_ros.core.model.identified import identification_margin
 from density_planner_ros.core.world.geometry import center_distances, obstacle_arrays
 from density_planner_ros.core.risk.base import (PrefixCache, inflated_radii, reach_radius,
@@ -81,8 +82,9 @@ class PlanGeometry:
         # the grid's inflation per (segment, step) for the bounds, and as given
         self.r_grid = (inflated_radii(np.array([scenario.footprint_radius]), margins,
                                       self.N)[:, :, 0] if self.grid is not None else None)
-        self.r_grid_band = (inflated_radii(np.array([scenario.footprint_radius]), band,
-                                           self.N)[:, :, 0] if self.grid is not None else None)
+        self.r_grid_band = (self.r_grid if self._band_is_margin or self.grid is None else
+                            inflated_radii(np.array([scenario.footprint_radius]), band,
+                                           self.N)[:, :, 0])
         self.pdim = scenario.config.position_dim
         self.system = TrackingSystem(scenario.config)
         self.q_ref = reference_states(scenario)
@@ -112,7 +114,7 @@ class PlanGeometry:
         ident = identification_margin(self.sc.config, margins.shape[1])
         if ident is None or not np.any(ident):
             return margins
-        return np.maximum(margins - ident[np.minimum(np.arange(margins.shape[0]), 1)], 0.0)
+        return np.maximum(margins - segment_rows(ident, margins.shape[0]), 0.0)
 
     def exact(self) -> "PlanGeometry":
         """The true closed loop over the same triples (``active`` is shared), made at the
@@ -479,7 +481,7 @@ class PlanGeometry:
             nominal[:, j, cols] += (self.grid.collides(p, self.sc.footprint_radius,
                                                        located=at) & followed).T
         if between is not None and hit.any():
-            rb = r if self._band_is_margin else self.r_grid_band[j, cols][:, None]
+            rb = self.r_grid_band[j, cols][:, None]
             grown = hit if self._band_is_margin else (
                 self.grid.collides(p, rb, located=at) & followed)
             shrunk = np.maximum(2.0 * self.sc.footprint_radius - rb, 0.0)
