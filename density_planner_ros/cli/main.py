@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Sequence
 
 from density_planner_ros.cli import bags, demo, evaluation, model, risk, robots, ros2
@@ -33,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if args.command == "daemon" and args.daemon_verb == "serve":
+        return graph_daemon.serve(Path(args.socket), main, graph_daemon.idle_timeout())
     if daemon.use_daemon(args):
         code = graph_daemon.forward(argv)
         if code is not None:

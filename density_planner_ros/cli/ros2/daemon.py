@@ -5,7 +5,6 @@ ahead of a first call."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 from density_planner_ros.cli.ros2 import graph_daemon
@@ -33,10 +32,6 @@ def add_no_daemon(parser: argparse.ArgumentParser) -> None:
 
 def daemon(args: argparse.Namespace) -> int:
     verb = args.daemon_verb
-    if verb == "serve":
-        # local: cli.main builds the parser that imports this module (a cycle at import)
-        from density_planner_ros.cli.main import main
-        return graph_daemon.serve(Path(args.socket), main, graph_daemon.idle_timeout())
     if verb == "start":
         if graph_daemon.control("status", start=True) is None:
             raise ToolError("the graph daemon did not start (see "
@@ -70,6 +65,7 @@ def add_parser(sub: Any) -> None:
     stop.add_argument("--all", action="store_true",
                       help="stop the daemons of every environment (domain, RMW, ...)")
     verbs.add_parser("status", help="whether it runs, since when, how many calls it served")
+    # ``serve`` runs the whole command line for its callers: cli/main.py dispatches it.
     serve = verbs.add_parser("serve", help=argparse.SUPPRESS)
     serve.add_argument("--socket", required=True, help="the Unix socket to listen on")
     for verb in verbs.choices.values():
