@@ -16,7 +16,7 @@ from density_planner_ros.cli.common import (UsageError, add_json, did_you_mean, 
                                             robot_arg, shipped_names)
 from density_planner_ros.cli.risk import add_robot
 from density_planner_ros.core.model.names import ESTIMATOR_NAMES as ESTIMATORS
-from density_planner_ros.graph.processes import NODES as NODE_NAMES
+from density_planner_ros.graph.processes import NODES as NODE_NAMES, terminate_as_interrupt
 from density_planner_ros.core.model.config import ConfigError
 
 
@@ -42,8 +42,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """The closed loop: all four nodes as processes over DDS (density_planner_ros.demo)."""
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
-    if args.map:
-        return _office(args)
+    with terminate_as_interrupt():          # kill/timeout stop the nodes as Ctrl-C does
+        return _office(args) if args.map else _closed_loop(args)
+
+
+def _closed_loop(args: argparse.Namespace) -> int:
+    """The four nodes' loop on a world (demo/closed_loop.py run_demo)."""
     robot_arg(args.system, "--robot")
     extra = parse_params(args.param)
     world = None

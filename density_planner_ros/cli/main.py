@@ -45,6 +45,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ConfigError, FileNotFoundError) as exc:   # CheckpointError included
         print(f"density-planner {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:     # Ctrl-C, or kill/timeout where a command maps them
+        print(f"density-planner {args.command}: interrupted ({exc or 'SIGINT'})",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

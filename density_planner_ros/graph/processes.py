@@ -8,14 +8,16 @@ namespace if asked, and stop them with SIGINT, then SIGTERM, then SIGKILL.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 from density_planner_ros.graph.interfaces import INTERFACES, normalize_namespace
 from density_planner_ros.resources import share_path
@@ -204,6 +206,36 @@ class ProcessGroup:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+#: the signals by which a program that owns a :class:`ProcessGroup` is asked to end besides
+#: Ctrl-C: ``kill`` and ``timeout`` (SIGTERM), a closed terminal (SIGHUP)
+TERMINATING = (signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """While a program's process group runs: the first SIGTERM or SIGHUP raises
+    KeyboardInterrupt where the program is, as Ctrl-C does, and later ones are ignored
+    until the block ends, so the group's ``stop`` (SIGINT, SIGTERM, SIGKILL with their
+    graces) runs to its end. With their default action the program died at once and left
+    its nodes, each in a session of its own, running on the domain. Signal handlers are the
+    main thread's: elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, _frame: Any) -> None:
+        for sig in TERMINATING:
+            signal.signal(sig, signal.SIG_IGN)
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in TERMINATING}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def default_domain_id() -> int:
