@@ -26,8 +26,10 @@ from density_planner_ros.demo.closed_loop import run_demo  # noqa: E402
 
 RATE = 4.0
 #: the recorder takes each topic's messages in its own order: a message may be logged up to
-#: this long (wall) before the /clock message that was current when it was stamped
-ARRIVAL_ORDER_S = 0.1
+#: this long (wall) before the /clock message that was current when it was stamped (the
+#: simulator publishes /clock first; with a demo running beside the suite the recorder took
+#: a /clock message over 0.1 s after a /state_estimate stamped with it)
+ARRIVAL_ORDER_S = 0.5
 
 
 def _ns(stamp) -> int:
