@@ -268,3 +268,43 @@ def test_commands_read_the_environments_bytecode_cache_whoever_starts_them(tmp_p
     out = subprocess.run([sys.executable, *probe], env=env, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == str(tmp_path), out.stderr
+
+
+#: the module of the command line's entry point (the package's ``main`` is its function)
+_MAIN = sys.modules[cli_main.__module__]
+
+
+def _parser_whose_command_raises(exc: BaseException) -> argparse.ArgumentParser:
+    """A top-level parser whose one command raises ``exc``."""
+    def command(_args):
+        raise exc
+    p = argparse.ArgumentParser(prog="density-planner")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("risk").set_defaults(func=command)
+    return p
+
+
+def _raised_from_interrupt() -> RuntimeError:
+    try:
+        try:
+            raise KeyboardInterrupt("SIGTERM")
+        except KeyboardInterrupt as interrupt:
+            raise RuntimeError("a library's own error") from interrupt
+    except RuntimeError as exc:
+        return exc
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt("SIGTERM"), _raised_from_interrupt()],
+                         ids=["interrupt", "an error caused by an interrupt"])
+def test_an_interrupted_command_ends_with_one_line_and_exit_130(capsys, monkeypatch, exc):
+    monkeypatch.setattr(_MAIN, "build_parser", lambda: _parser_whose_command_raises(exc))
+    assert cli_main(["risk"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["density-planner risk: interrupted (SIGTERM)"], err
+
+
+def test_an_error_not_caused_by_an_interrupt_is_raised_as_it_is(monkeypatch):
+    monkeypatch.setattr(_MAIN, "build_parser",
+                        lambda: _parser_whose_command_raises(RuntimeError("a bug")))
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli_main(["risk"])

@@ -45,10 +45,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ConfigError, FileNotFoundError) as exc:   # CheckpointError included
         print(f"density-planner {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as exc:     # Ctrl-C, or kill/timeout where a command maps them
-        print(f"density-planner {args.command}: interrupted ({exc or 'SIGINT'})",
-              file=sys.stderr)
-        return 130
+    except Exception as exc:
+        # Ctrl-C, or kill/timeout where a command maps them (cli/demo.py), raised inside a
+        # library that turned it into an error of its own
+        interrupt = _interrupt_behind(exc)
+        if interrupt is None:
+            raise
+        return _interrupted(args.command, interrupt)
+    except KeyboardInterrupt as exc:
+        return _interrupted(args.command, exc)
+
+
+def _interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt that caused ``exc`` (its ``__cause__``/``__context__`` chain)."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def _interrupted(command: str, exc: KeyboardInterrupt) -> int:
+    print(f"density-planner {command}: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":
